@@ -1,0 +1,93 @@
+"""On-disk cache of C code generated from CasADi functions and compiled with the system gcc.
+
+THIS IS THE ONLY MODULE IN ``controller`` THAT TOUCHES FILES OR STARTS PROCESSES.
+
+A CasADi ``Function`` is written to C (``Function.generate``), compiled into a shared library
+with ``gcc``/``cc`` and loaded back with ``casadi.external``. The library lives in
+``$NMPC_GCS_CACHE`` (default ``~/.cache/nmpc-gcs``) under a name derived from a caller-given key
+(a hash of everything that determines the problem structure), so a second process with the
+same problem loads the library in milliseconds instead of compiling it again. When no compiler
+is found or compilation fails, the caller gets ``None`` and should use the uncompiled function
+(a warning goes to the ``controller.nmpc`` logger).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+log = logging.getLogger("controller.nmpc")
+
+#: Flags for gcc: -O2 is the sweet spot (O3 compiles much longer for the same speed here).
+CFLAGS = ("-O2", "-fPIC", "-shared")
+#: Compile timeout (s): a generated problem that takes longer is a bug, not a feature.
+COMPILE_TIMEOUT_S = 300.0
+
+
+def cache_dir() -> Path:
+    """Directory holding the compiled artefacts ($NMPC_GCS_CACHE or ~/.cache/nmpc-gcs)."""
+    env = os.environ.get("NMPC_GCS_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "nmpc-gcs"
+
+
+def structure_key(*parts: object) -> str:
+    """A short stable hash of ``repr`` of the parts (the problem-structure description)."""
+    digest = hashlib.sha256(repr(parts).encode()).hexdigest()
+    return digest[:16]
+
+
+def find_compiler() -> str | None:
+    """Path of gcc or cc, or None."""
+    return shutil.which("gcc") or shutil.which("cc")
+
+
+def library_path(name: str, key: str) -> Path:
+    """Where the compiled library for (name, key) lives."""
+    return cache_dir() / f"{name}_{key}.so"
+
+
+def compiled(fn: ca.Function, key: str) -> ca.Function | None:
+    """``fn`` compiled to native code, from the cache when present; None if it cannot be built.
+
+    ``key`` must change whenever anything that changes ``fn`` changes (see ``structure_key``).
+    """
+    name = fn.name()
+    lib = library_path(name, key)
+    if lib.exists():
+        try:
+            return ca.external(name, str(lib))
+        except RuntimeError as exc:  # corrupt or incompatible file: rebuild it
+            log.warning("cached library %s could not be loaded (%s); rebuilding", lib, exc)
+    compiler = find_compiler()
+    if compiler is None:
+        log.warning("no C compiler (gcc/cc) found: using the uncompiled CasADi function %s", name)
+        return None
+    try:
+        lib.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+            c_file = f"{name}.c"
+            gen = ca.CodeGenerator(c_file, {"with_header": False, "casadi_real": "double"})
+            gen.add(fn)
+            gen.generate(tmp + os.sep)
+            tmp_lib = Path(tmp) / f"{name}.so"
+            cmd = [compiler, *CFLAGS, str(Path(tmp) / c_file), "-o", str(tmp_lib), "-lm"]
+            log.info("compiling %s (%s) into %s", name, key, lib)
+            subprocess.run(cmd, check=True, capture_output=True, timeout=COMPILE_TIMEOUT_S)
+            os.replace(tmp_lib, lib)  # atomic: concurrent processes never see half a file
+        return ca.external(name, str(lib))
+    except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
+        detail = getattr(exc, "stderr", b"") or b""
+        log.warning(
+            "compiling %s failed (%s %s): using the uncompiled CasADi function",
+            name,
+            exc,
+            detail.decode(errors="replace")[:500],
+        )
+        return None

@@ -1,0 +1,184 @@
+"""Commercial-quadrotor kinematics with first-order velocity dynamics (the paper's model).
+
+State ``x = [x, y, z, psi, u, v, w, r]``: ENU position (m), yaw (rad, CCW from +x), body FLU
+velocities (m/s) and yaw rate (rad/s). Input ``u = [u_x, u_y, u_z, u_psi]``: forward, left, up
+velocity commands (m/s) and yaw-rate command (rad/s).
+
+    eta_dot = R(psi) v_b
+    v_b_dot = S v_b + F u
+
+This module is the single source of truth for the model: the NMPC (CasADi expressions) and
+the SITL mock (numpy integration) both call it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+NX = 8
+NU = 4
+
+#: Default velocity-loop time constants (s) for forward, left, up, yaw rate: a typical
+#: velocity-controlled commercial quadrotor (PX4/DJI class) tracks a body-velocity setpoint
+#: with tau ~ 0.5 s horizontally, ~0.33 s vertically and ~0.2 s in yaw rate.
+DEFAULT_TAU = (0.5, 0.5, 1.0 / 3.0, 0.2)
+#: Default steady-state gains (1 = the setpoint is the steady-state velocity).
+DEFAULT_GAIN = (1.0, 1.0, 1.0, 1.0)
+#: Default input bound per axis: 1 m/s forward/left/up, 1 rad/s yaw rate.
+DEFAULT_U_MAX = (1.0, 1.0, 1.0, 1.0)
+
+
+def _as_matrix(value: float | Sequence[float] | np.ndarray, name: str) -> np.ndarray:
+    """A 4x4 matrix from a 4x4 array or a 4-vector diagonal."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == (NU,):
+        arr = np.diag(arr)
+    if arr.shape != (NU, NU):
+        raise ValueError(
+            f"{name} must be a 4-vector (diagonal) or a 4x4 matrix, got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} has non-finite entries")
+    return arr
+
+
+def _as_u_max(value: float | Sequence[float] | np.ndarray) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(NU, float(arr))
+    if arr.shape != (NU,):
+        raise ValueError(f"u_max must be a scalar or a 4-vector, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ValueError(f"u_max must be finite and > 0 on every axis, got {arr.tolist()}")
+    return arr
+
+
+@dataclass(frozen=True)
+class QuadModel:
+    """Model parameters: ``S`` (1/s) and ``F`` (1/s) 4x4, and ``u_max`` per axis
+    (m/s, m/s, m/s, rad/s)."""
+
+    S: np.ndarray = field(default_factory=lambda: -np.diag(1.0 / np.array(DEFAULT_TAU)))
+    F: np.ndarray = field(
+        default_factory=lambda: np.diag(np.array(DEFAULT_GAIN) / np.array(DEFAULT_TAU))
+    )
+    u_max: np.ndarray = field(default_factory=lambda: np.array(DEFAULT_U_MAX))
+
+    def __post_init__(self) -> None:
+        S = _as_matrix(self.S, "S")
+        F = _as_matrix(self.F, "F")
+        if abs(np.linalg.det(F)) < 1e-9:
+            raise ValueError("F must be invertible (the auxiliary law uses F^-1)")
+        object.__setattr__(self, "S", S)
+        object.__setattr__(self, "F", F)
+        object.__setattr__(self, "u_max", _as_u_max(self.u_max))
+
+    @classmethod
+    def from_time_constants(
+        cls,
+        tau: Sequence[float] = DEFAULT_TAU,
+        gain: Sequence[float] = DEFAULT_GAIN,
+        u_max: float | Sequence[float] = DEFAULT_U_MAX,
+    ) -> QuadModel:
+        """Diagonal first-order velocity loops: ``S = -diag(1/tau)``, ``F = diag(gain/tau)``."""
+        tau_arr = np.asarray(tau, dtype=float)
+        if tau_arr.shape != (NU,) or np.any(tau_arr <= 0):
+            raise ValueError(f"tau must be four positive time constants (s), got {tau}")
+        gain_arr = np.asarray(gain, dtype=float)
+        return cls(S=-np.diag(1.0 / tau_arr), F=np.diag(gain_arr / tau_arr), u_max=u_max)
+
+    @property
+    def F_inv(self) -> np.ndarray:
+        return np.linalg.inv(self.F)
+
+    def scaled(self, factor: float) -> QuadModel:
+        """The vehicle with S and F scaled by ``factor`` (model mismatch: faster/slower loops)."""
+        return QuadModel(S=self.S * factor, F=self.F * factor, u_max=self.u_max)
+
+
+def rotation(psi: float) -> np.ndarray:
+    """R(psi): body FLU (yaw-only) to world ENU, acting on [u, v, w, r]."""
+    c, s = np.cos(psi), np.sin(psi)
+    return np.array(
+        [[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+    )
+
+
+def rotation_dot(psi: float, r: float) -> np.ndarray:
+    """d/dt R(psi) = r * dR/dpsi."""
+    c, s = np.cos(psi), np.sin(psi)
+    return r * np.array(
+        [[-s, -c, 0.0, 0.0], [c, -s, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]]
+    )
+
+
+def dynamics(x: np.ndarray, u: np.ndarray, model: QuadModel) -> np.ndarray:
+    """x_dot = f(x, u) (numpy)."""
+    x = np.asarray(x, dtype=float)
+    v_b = x[4:8]
+    eta_dot = rotation(x[3]) @ v_b
+    v_dot = model.S @ v_b + model.F @ np.asarray(u, dtype=float)
+    return np.concatenate([eta_dot, v_dot])
+
+
+def rotation_casadi(psi: ca.SX | ca.MX) -> ca.SX | ca.MX:
+    """R(psi) as a CasADi expression."""
+    c, s = ca.cos(psi), ca.sin(psi)
+    return ca.vertcat(
+        ca.horzcat(c, -s, 0, 0),
+        ca.horzcat(s, c, 0, 0),
+        ca.horzcat(0, 0, 1, 0),
+        ca.horzcat(0, 0, 0, 1),
+    )
+
+
+def dynamics_casadi(x: ca.SX | ca.MX, u: ca.SX | ca.MX, S: np.ndarray, F: np.ndarray):
+    """x_dot = f(x, u) as a CasADi expression (S, F numeric 4x4)."""
+    v_b = x[4:8]
+    eta_dot = rotation_casadi(x[3]) @ v_b
+    v_dot = ca.DM(S) @ v_b + ca.DM(F) @ u
+    return ca.vertcat(eta_dot, v_dot)
+
+
+def rk4_step(
+    x: np.ndarray,
+    u: np.ndarray,
+    dt: float,
+    model: QuadModel,
+    substeps: int = 1,
+    accel_disturbance: np.ndarray | None = None,
+) -> np.ndarray:
+    """Integrate f over ``dt`` seconds with a held input, RK4 with ``substeps`` sub-steps.
+
+    ``accel_disturbance`` (4,) is added to v_b_dot, in the body frame (m/s^2, rad/s^2).
+    """
+    h = dt / substeps
+    d = (
+        np.zeros(NX)
+        if accel_disturbance is None
+        else np.concatenate([np.zeros(4), accel_disturbance])
+    )
+    x = np.asarray(x, dtype=float).copy()
+    for _ in range(substeps):
+        k1 = dynamics(x, u, model) + d
+        k2 = dynamics(x + 0.5 * h * k1, u, model) + d
+        k3 = dynamics(x + 0.5 * h * k2, u, model) + d
+        k4 = dynamics(x + h * k3, u, model) + d
+        x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def rk4_casadi(x, u, dt: float, S: np.ndarray, F: np.ndarray, substeps: int = 1):
+    """RK4 discretisation of ``dynamics_casadi`` over ``dt`` with a held input."""
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = dynamics_casadi(x, u, S, F)
+        k2 = dynamics_casadi(x + 0.5 * h * k1, u, S, F)
+        k3 = dynamics_casadi(x + 0.5 * h * k2, u, S, F)
+        k4 = dynamics_casadi(x + h * k3, u, S, F)
+        x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x

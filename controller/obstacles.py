@@ -1,0 +1,71 @@
+"""The paper's sigmoid potential-field obstacle cost and clearance geometry.
+
+    J_oa = lambda / (1 + exp(-k d)),  d = r_s^2 - |p - p_o|^2
+
+For a vertical cylinder the distance is horizontal only (an infinitely tall pole).
+The cost is soft: clearance to the *physical* radius is measured separately.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+Shape = Literal["sphere", "cylinder"]
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """An obstacle, paper frame: centre (ENU m), physical radius (m), safety radius r_s (m)."""
+
+    center: tuple[float, float, float]
+    radius: float
+    safety_radius: float
+    shape: Shape = "sphere"
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if self.shape not in ("sphere", "cylinder"):
+            raise ValueError(f"obstacle shape must be 'sphere' or 'cylinder', got {self.shape!r}")
+        if not self.radius > 0:
+            raise ValueError(f"obstacle radius must be > 0 m, got {self.radius}")
+        if not self.safety_radius >= self.radius:
+            raise ValueError(
+                f"safety_radius ({self.safety_radius} m) must be >= radius ({self.radius} m)"
+            )
+
+    def _offset(self, p: np.ndarray) -> np.ndarray:
+        off = np.asarray(p, dtype=float)[..., 0:3] - np.asarray(self.center)
+        if self.shape == "cylinder":
+            off = off.copy()
+            off[..., 2] = 0.0
+        return off
+
+    def distance_to_center(self, p: np.ndarray) -> np.ndarray | float:
+        """Distance (m) from p to the centre (axis for a cylinder)."""
+        return np.linalg.norm(self._offset(p), axis=-1)
+
+    def clearance(self, p: np.ndarray) -> np.ndarray | float:
+        """Distance (m) from p to the physical surface; negative inside."""
+        return self.distance_to_center(p) - self.radius
+
+
+def obstacle_cost(p: np.ndarray, obstacles: list[Obstacle], lam: float, k: float) -> float:
+    """Sum of sigmoid potentials at position p (3,) (numpy)."""
+    total = 0.0
+    for ob in obstacles:
+        d = ob.safety_radius**2 - float(ob.distance_to_center(p)) ** 2
+        total += lam / (1.0 + np.exp(-k * d))
+    return total
+
+
+def obstacle_cost_casadi(p, center, safety_radius, lam, k, cylinder: bool = False):
+    """One sigmoid potential as a CasADi expression; ``center``/``safety_radius`` may be
+    parameters so obstacles can move without rebuilding the problem."""
+    off = p[0:3] - center
+    sq = off[0] ** 2 + off[1] ** 2 + (0 if cylinder else off[2] ** 2)
+    d = safety_radius**2 - sq
+    return lam / (1.0 + ca.exp(-k * d))

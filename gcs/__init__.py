@@ -1,0 +1,1 @@
+"""Ground station: missions, MAVLink link, offboard NMPC runner, safety, records, CLI, TUI."""

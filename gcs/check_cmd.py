@@ -1,0 +1,98 @@
+"""`gcs check MISSION`: validate a mission and print the preflight numbers; nothing is flown."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from gcs.mission import Mission, MissionError, load_mission
+
+
+@dataclass(frozen=True)
+class MissionNumbers:
+    """Preflight figures that need no vehicle: Lemma 1 bounds and Theorem 1 at the start state."""
+
+    bounds: object  # controller.reference.LemmaBounds
+    theorem: object  # controller.theorem.Theorem1Result
+    start_state: np.ndarray  # (8,) assumed state at OFFBOARD start (hover at take-off point)
+    start_error_m: float
+    h0: np.ndarray  # h(x0) (4,), unsaturated
+
+
+def mission_numbers(mission: Mission, x0: np.ndarray | None = None) -> MissionNumbers:
+    """Theorem 1 at ``x0`` (default: hovering above home at the take-off altitude, facing the
+    reference's initial heading) against the reference over the planned tracking time."""
+    from controller.lyapunov import auxiliary_law
+    from controller.theorem import theorem1_check
+
+    ref0 = mission.reference.sample(0.0)
+    if x0 is None:
+        x0 = np.array([0.0, 0.0, mission.vehicle.takeoff_altitude, ref0.eta[3], 0, 0, 0, 0])
+    bounds = mission.reference.bounds(0.0, mission.plan.track_duration_s)
+    gains = mission.controller.gains
+    res = theorem1_check(mission.vehicle.model, gains, bounds, x0, ref0)
+    h0 = auxiliary_law(x0, ref0, mission.vehicle.model, gains)
+    err = float(np.linalg.norm(ref0.eta[:3] - x0[:3]))
+    return MissionNumbers(bounds, res, x0, err, h0)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("check")
+    def check(
+        mission: Path = typer.Argument(..., help="Mission file (TOML)."),
+    ) -> None:
+        """Validate MISSION and print preflight numbers (Theorem 1 margin); exit 2 if invalid."""
+        from rich.console import Console
+        from rich.table import Table
+
+        console = Console()
+        try:
+            m = load_mission(mission)
+        except MissionError as exc:
+            typer.echo(f"invalid mission: {exc}", err=True)
+            raise typer.Exit(2) from None
+        nums = mission_numbers(m)
+        cfg = m.controller
+        console.print(f"[bold]{m.name}[/]: {m.description}")
+        console.print(
+            f"trajectory {m.trajectory_type}, tracking {m.plan.track_duration_s:.1f} s, "
+            f"hold {m.plan.hold_s:.1f} s, land {m.plan.land}; {len(m.obstacles)} obstacle(s)"
+        )
+        console.print(
+            f"NMPC: N={cfg.horizon}, delta={cfg.delta * 1000:.0f} ms "
+            f"(horizon {cfg.horizon * cfg.delta:.2f} s), solver {cfg.solver}, "
+            f"stability constraint {'on' if cfg.stability_constraint else 'off'}, "
+            f"obstacle cost {'on' if cfg.obstacle_cost else 'off'}"
+        )
+        console.print(
+            f"u_max = {np.round(m.vehicle.model.u_max, 3).tolist()} (m/s, m/s, m/s, rad/s)"
+        )
+        b = nums.bounds
+        console.print(
+            f"Lemma 1 bounds: sup|eta_r| {b.eta_sup:.3f}, sup|eta_r_dot| {b.eta_dot_sup:.3f}, "
+            f"sup|eta_r_ddot| {b.eta_ddot_sup:.3f}"
+        )
+        console.print(
+            f"start: {nums.start_error_m:.2f} m from the reference; "
+            f"|h(x0)|_inf = {np.max(np.abs(nums.h0)):.3f}"
+        )
+        t = nums.theorem
+        table = Table(title="Theorem 1, condition (2)")
+        for k in ("term", "value"):
+            table.add_column(k)
+        for k, v in t.terms.items():
+            table.add_row(k, f"{v:.4f}")
+        table.add_row("lhs (as written)", f"{t.lhs:.4f}")
+        table.add_row("lhs (|1-alpha1^2|)", f"{t.conservative_lhs:.4f}")
+        table.add_row("u_max (min axis)", f"{t.u_max:.4f}")
+        console.print(table)
+        console.print(t.describe())
+        if not t.satisfied:
+            console.print(
+                "[yellow]The recursive-feasibility guarantee does not hold for this mission; "
+                "the certified fallback h(x) may saturate. The flight may still be fine.[/]"
+            )
+        console.print("[green]mission valid[/]")

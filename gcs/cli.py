@@ -1,0 +1,38 @@
+"""`gcs` command line: each sub-command lives in its own module and registers itself here."""
+
+from __future__ import annotations
+
+import importlib
+
+import typer
+
+app = typer.Typer(
+    name="gcs",
+    help="NMPC ground station for quadrotors over MAVLink (PX4 / ArduPilot / bundled sitl-mock).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+@app.callback()
+def _root() -> None:
+    """NMPC ground station for quadrotors over MAVLink. Positions are local ENU metres from home."""
+
+
+#: Modules that define `register(app)`; one line per sub-command module.
+_COMMAND_MODULES: list[str] = [
+    "gcs.check_cmd",
+]
+
+for _name in _COMMAND_MODULES:
+    importlib.import_module(_name).register(app)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

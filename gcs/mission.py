@@ -1,0 +1,517 @@
+"""Mission files (TOML): schema, validation and conversion to controller objects.
+
+Frames and units: positions are local ENU metres from home (x east, y north, z up), yaw in
+degrees in the file (CCW from east) and radians inside. Converted to MAVLink NED/FRD only by
+``controller.frames`` at the link boundary. Schema: ``missions/README.md``.
+
+Every error is a :class:`MissionError` whose text is one line: ``FILE: key.path: what is wrong``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from controller.lyapunov import LbscGains
+from controller.model import QuadModel
+from controller.obstacles import Obstacle
+from controller.reference import Reference
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+class MissionError(ValueError):
+    """A mission file is unreadable or invalid; ``str()`` is one line naming file and key."""
+
+    def __init__(self, path: str | Path, key: str, message: str) -> None:
+        self.path = str(path)
+        self.key = key
+        self.message = message
+        super().__init__(f"{self.path}: {key}: {message}" if key else f"{self.path}: {message}")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _finite(values: list[float] | float, name: str) -> None:
+    arr = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite numbers")
+
+
+class VehicleSection(_Strict):
+    """[vehicle]: the model the NMPC uses (and the mock flies): S, F (1/s) or tau (s) + gain."""
+
+    tau: Vec4 | None = None
+    gain: Vec4 | None = None
+    S: list[float] | list[list[float]] | None = None
+    F: list[float] | list[list[float]] | None = None
+    u_max: float | Vec4 = 1.0
+    takeoff_altitude: PosFloat = 1.5
+    takeoff_speed: PosFloat = 1.0
+    land_speed: PosFloat = 0.7
+
+    @field_validator("u_max")
+    @classmethod
+    def _u_max_positive(cls, v: float | list[float]) -> float | list[float]:
+        arr = np.atleast_1d(np.asarray(v, dtype=float))
+        if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+            raise ValueError(f"must be > 0 on every axis (m/s, m/s, m/s, rad/s), got {v}")
+        return v
+
+    @field_validator("tau")
+    @classmethod
+    def _tau_positive(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and (not all(math.isfinite(t) and t > 0 for t in v)):
+            raise ValueError(f"time constants must be > 0 s, got {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _one_model_form(self) -> VehicleSection:
+        if (self.S is None) != (self.F is None):
+            raise ValueError("give both S and F, or neither (then tau/gain are used)")
+        if self.S is not None and (self.tau is not None or self.gain is not None):
+            raise ValueError("give either S and F, or tau (and gain), not both")
+        return self
+
+    def to_model(self) -> QuadModel:
+        if self.S is not None:
+            return QuadModel(
+                S=np.asarray(self.S, float), F=np.asarray(self.F, float), u_max=self.u_max
+            )
+        return QuadModel.from_time_constants(
+            tau=self.tau or (0.5, 0.5, 1.0 / 3.0, 0.2),
+            gain=self.gain or (1, 1, 1, 1),
+            u_max=self.u_max,
+        )
+
+
+class YawSection(_Strict):
+    """[trajectory.yaw]: heading reference mode."""
+
+    mode: Literal["fixed", "tangent", "look_at"] = "tangent"
+    yaw_deg: float = 0.0  # fixed heading, degrees CCW from east
+    point: Vec3 | None = None  # look_at target, ENU m
+
+    @model_validator(mode="after")
+    def _point_for_look_at(self) -> YawSection:
+        if self.mode == "look_at" and self.point is None:
+            raise ValueError("mode 'look_at' needs point = [x, y, z] (ENU m)")
+        return self
+
+
+class TrajectorySection(_Strict):
+    """[trajectory]: one of the controller's reference types; see missions/README.md."""
+
+    type: Literal["hover", "line", "circle", "figure_eight", "helix", "waypoints"]
+    position: Vec3 | None = None  # hover
+    start: Vec3 | None = None  # line
+    end: Vec3 | None = None  # line
+    center: Vec3 | None = None  # circle, figure_eight, helix
+    radius: PosFloat | None = None
+    period: PosFloat | None = None  # s per lap
+    phase_deg: float = 0.0
+    clockwise: bool = False
+    climb_rate: float | None = None  # helix, m/s
+    points: list[Vec3] | None = None  # waypoints
+    duration: PosFloat | None = None  # line, s
+    max_speed: PosFloat | None = None  # line, waypoints, m/s
+    max_accel: PosFloat | None = None  # waypoints, m/s^2
+    yaw: YawSection = YawSection()
+
+    @model_validator(mode="after")
+    def _required_per_type(self) -> TrajectorySection:
+        need = {
+            "hover": ["position"],
+            "line": ["start", "end"],
+            "circle": ["center", "radius", "period"],
+            "figure_eight": ["center", "radius", "period"],
+            "helix": ["center", "radius", "period", "climb_rate"],
+            "waypoints": ["points", "max_speed"],
+        }[self.type]
+        missing = [k for k in need if getattr(self, k) is None]
+        if missing:
+            raise ValueError(f"type '{self.type}' needs {', '.join(missing)}")
+        if self.type == "line" and (self.duration is None) == (self.max_speed is None):
+            raise ValueError("type 'line' needs exactly one of duration (s) or max_speed (m/s)")
+        if self.type == "waypoints" and len(self.points or []) < 2:
+            raise ValueError("type 'waypoints' needs at least 2 points")
+        return self
+
+    def to_reference(self) -> Reference:
+        from controller import trajectories as tr
+
+        y = self.yaw
+        if y.mode == "fixed":
+            yaw = tr.YawFixed(math.radians(y.yaw_deg))
+        elif y.mode == "tangent":
+            yaw = tr.YawTangent()
+        else:
+            yaw = tr.YawLookAt(y.point)
+        phase = math.radians(self.phase_deg)
+        if self.type == "hover":
+            path = tr.Hover(self.position)
+        elif self.type == "line":
+            path = tr.Line(self.start, self.end, duration=self.duration, max_speed=self.max_speed)
+        elif self.type == "circle":
+            path = tr.Circle(
+                self.center, self.radius, self.period, phase=phase, clockwise=self.clockwise
+            )
+        elif self.type == "figure_eight":
+            path = tr.FigureEight(self.center, self.radius, self.period, phase=phase)
+        elif self.type == "helix":
+            path = tr.Helix(
+                self.center, self.radius, self.period, climb_rate=self.climb_rate, phase=phase
+            )
+        else:
+            path = tr.Waypoints(self.points, max_speed=self.max_speed, max_accel=self.max_accel)
+        return tr.Trajectory(path, yaw)
+
+
+class ObstacleSection(_Strict):
+    """[[obstacles]]: centre ENU m, physical radius m, safety radius r_s m (>= radius)."""
+
+    name: str = ""
+    shape: Literal["sphere", "cylinder"] = "sphere"
+    center: Vec3
+    radius: PosFloat
+    safety_radius: PosFloat
+
+    @model_validator(mode="after")
+    def _rs_covers_radius(self) -> ObstacleSection:
+        _finite(self.center, "center")
+        if self.safety_radius < self.radius:
+            raise ValueError(
+                f"safety_radius ({self.safety_radius} m) must be >= radius ({self.radius} m)"
+            )
+        return self
+
+
+def _diag_pd(v: float | list[float], n: int, name: str, allow_zero: bool) -> np.ndarray:
+    arr = np.asarray(v, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape == (n, n):
+        if not np.allclose(arr, arr.T):
+            raise ValueError(f"{name} must be symmetric")
+        eig = np.linalg.eigvalsh(arr)
+        if np.min(eig) < 0 or (not allow_zero and np.min(eig) <= 0):
+            kind = "positive semi-definite" if allow_zero else "positive definite"
+            raise ValueError(f"{name} must be {kind}, smallest eigenvalue {np.min(eig):.3g}")
+        return arr
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must be a scalar, a {n}-vector (diagonal) or a {n}x{n} matrix")
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0) or (not allow_zero and np.any(arr <= 0)):
+        kind = ">= 0" if allow_zero else "> 0"
+        raise ValueError(
+            f"{name} diagonal entries must be {kind} (positive definite), got {arr.tolist()}"
+        )
+    return np.diag(arr)
+
+
+class ControllerSection(_Strict):
+    """[controller]: NMPC parameters (paper notation)."""
+
+    horizon: Annotated[int, Field(ge=1, le=400)] = 20
+    delta: PosFloat = 0.05  # s
+    Q: float | list[float] | list[list[float]] = [10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    R: float | list[float] | list[list[float]] = 0.1
+    Q_terminal: float | list[float] | list[list[float]] | None = None
+    alpha1: PosFloat = 1.0
+    alpha2: PosFloat = 1.0
+    obstacle_lambda: NonNegFloat = 50.0
+    obstacle_k: PosFloat = 5.0
+    solver: Literal["fast", "ipopt"] = "fast"
+    stability_constraint: bool = True
+    obstacle_cost: bool = True
+    deadline_ms: PosFloat | None = None
+    rk4_substeps: Annotated[int, Field(ge=1, le=20)] | None = None
+
+    @field_validator("Q")
+    @classmethod
+    def _q_psd(cls, v):
+        _diag_pd(v, 8, "Q", allow_zero=True)
+        return v
+
+    @field_validator("R")
+    @classmethod
+    def _r_pd(cls, v):
+        _diag_pd(v, 4, "R", allow_zero=False)
+        return v
+
+    @field_validator("Q_terminal")
+    @classmethod
+    def _qt_psd(cls, v):
+        if v is not None:
+            _diag_pd(v, 8, "Q_terminal", allow_zero=True)
+        return v
+
+    @model_validator(mode="after")
+    def _delta_within_one_second(self) -> ControllerSection:
+        if self.deadline_ms is not None and self.deadline_ms > 1000.0 * self.delta:
+            raise ValueError(
+                f"deadline_ms ({self.deadline_ms}) must not exceed the control period delta "
+                f"({1000.0 * self.delta:g} ms)"
+            )
+        return self
+
+    def to_config(self):
+        from controller.nmpc import NmpcConfig
+
+        q = _diag_pd(self.Q, 8, "Q", True)
+        kwargs: dict[str, Any] = dict(
+            horizon=self.horizon,
+            delta=self.delta,
+            Q=q,
+            R=_diag_pd(self.R, 4, "R", False),
+            Q_terminal=q
+            if self.Q_terminal is None
+            else _diag_pd(self.Q_terminal, 8, "Q_terminal", True),
+            gains=LbscGains(self.alpha1, self.alpha2),
+            obstacle_lambda=self.obstacle_lambda,
+            obstacle_k=self.obstacle_k,
+            stability_constraint=self.stability_constraint,
+            obstacle_cost=self.obstacle_cost,
+            solver=self.solver,
+            deadline_s=None if self.deadline_ms is None else self.deadline_ms / 1000.0,
+        )
+        if self.rk4_substeps is not None:
+            kwargs["rk4_substeps"] = self.rk4_substeps
+        return NmpcConfig(**kwargs)
+
+
+class SafetySection(_Strict):
+    """[safety]: limits enforced by the GCS safety monitor (ENU m, s)."""
+
+    geofence_min: Vec3 = [-20.0, -20.0, -0.5]
+    geofence_max: Vec3 = [20.0, 20.0, 10.0]
+    max_altitude: PosFloat = 10.0
+    max_tracking_error: PosFloat = 3.0
+    telemetry_timeout_s: PosFloat = 0.5
+    abort_action: Literal["hold", "land"] = "land"
+
+    @model_validator(mode="after")
+    def _box(self) -> SafetySection:
+        if any(lo >= hi for lo, hi in zip(self.geofence_min, self.geofence_max, strict=True)):
+            raise ValueError("geofence_min must be < geofence_max on every axis")
+        return self
+
+
+class PlanSection(_Strict):
+    """[plan]: take off, track for ``duration`` s or ``laps`` laps, hold ``hold_s`` s, land."""
+
+    duration: PosFloat | None = None
+    laps: PosFloat | None = None
+    hold_s: NonNegFloat = 1.0
+    land: bool = True
+
+    @model_validator(mode="after")
+    def _one_length(self) -> PlanSection:
+        if self.duration is not None and self.laps is not None:
+            raise ValueError("give duration (s) or laps, not both")
+        return self
+
+
+class MissionFile(_Strict):
+    """The whole TOML document."""
+
+    name: Annotated[str, Field(min_length=1, max_length=80, pattern=r"^[A-Za-z0-9_.-]+$")]
+    description: str = ""
+    vehicle: VehicleSection = VehicleSection()
+    trajectory: TrajectorySection
+    obstacles: list[ObstacleSection] = []
+    controller: ControllerSection = ControllerSection()
+    safety: SafetySection = SafetySection()
+    plan: PlanSection = PlanSection()
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """The vehicle as the mission describes it."""
+
+    model: QuadModel
+    takeoff_altitude: float  # m above home
+    takeoff_speed: float  # m/s
+    land_speed: float  # m/s
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """GCS safety limits: geofence box (ENU m), altitude (m), tracking error (m), staleness (s)."""
+
+    geofence_min: np.ndarray
+    geofence_max: np.ndarray
+    max_altitude: float
+    max_tracking_error: float
+    telemetry_timeout_s: float
+    abort_action: str
+
+
+@dataclass(frozen=True)
+class FlightPlan:
+    """Tracking length (s of reference time), hold time after tracking (s), land at the end."""
+
+    track_duration_s: float
+    hold_s: float
+    land: bool
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A validated mission, ready to fly."""
+
+    name: str
+    description: str
+    path: Path
+    text: str
+    vehicle: VehicleSpec
+    reference: Reference
+    trajectory_type: str
+    obstacles: list[Obstacle]
+    controller: Any  # controller.nmpc.NmpcConfig
+    safety: SafetyLimits
+    plan: FlightPlan
+
+
+def _key_path(loc: tuple[Any, ...]) -> str:
+    """pydantic error location -> "section.key[i]" (drops union-branch tags)."""
+    parts: list[str] = []
+    for p in loc:
+        if isinstance(p, int):
+            if parts:
+                parts[-1] = f"{parts[-1]}[{p}]"
+        elif isinstance(p, str) and ("[" in p or "function" in p or p in ("float", "int", "bool")):
+            continue
+        else:
+            parts.append(str(p))
+    return ".".join(parts)
+
+
+def _first_error(path: Path, exc: ValidationError) -> MissionError:
+    errs = exc.errors(include_url=False)
+    # Prefer errors whose location is the most specific non-union branch
+    err = min(
+        errs, key=lambda e: (len([p for p in e["loc"] if isinstance(p, str) and "[" in p]), 0)
+    )
+    key = _key_path(tuple(err["loc"]))
+    msg = err["msg"]
+    if err["type"] == "extra_forbidden":
+        msg = "unknown key (not in the mission schema; see missions/README.md)"
+    elif msg.startswith("Value error, "):
+        msg = msg[len("Value error, ") :]
+    inp = err.get("input")
+    if err["type"] not in ("extra_forbidden", "missing", "value_error") and not isinstance(
+        inp, dict
+    ):
+        msg = f"{msg} (got {inp!r})"
+    more = f" (+{len(errs) - 1} more)" if len(errs) > 1 else ""
+    return MissionError(path, key, msg + more)
+
+
+def parse_mission(text: str, path: str | Path = "<mission>") -> Mission:
+    """Validate TOML text and build the controller objects; raises MissionError."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise MissionError(path, "", f"invalid TOML: {exc}") from None
+    try:
+        doc = MissionFile.model_validate(data)
+    except ValidationError as exc:
+        raise _first_error(path, exc) from None
+    try:
+        model = doc.vehicle.to_model()
+    except ValueError as exc:
+        raise MissionError(path, "vehicle", str(exc)) from None
+    try:
+        reference = doc.trajectory.to_reference()
+    except ValueError as exc:
+        raise MissionError(path, "trajectory", str(exc)) from None
+    try:
+        config = doc.controller.to_config()
+    except ValueError as exc:
+        raise MissionError(path, "controller", str(exc)) from None
+    obstacles = [
+        Obstacle(tuple(o.center), o.radius, o.safety_radius, o.shape, o.name or f"obstacle{i}")
+        for i, o in enumerate(doc.obstacles)
+    ]
+    if doc.plan.duration is not None:
+        track = doc.plan.duration
+    elif doc.plan.laps is not None:
+        if not reference.duration:
+            raise MissionError(
+                path,
+                "plan.laps",
+                f"trajectory '{doc.trajectory.type}' has no lap length; use plan.duration",
+            )
+        track = doc.plan.laps * reference.duration
+    elif reference.duration:
+        track = reference.duration
+    else:
+        raise MissionError(
+            path, "plan.duration", f"needed for trajectory '{doc.trajectory.type}' (s)"
+        )
+    if track < doc.controller.delta:
+        raise MissionError(path, "plan.duration", f"tracking time {track} s is shorter than delta")
+    s = doc.safety
+    return Mission(
+        name=doc.name,
+        description=doc.description,
+        path=path,
+        text=text,
+        vehicle=VehicleSpec(
+            model, doc.vehicle.takeoff_altitude, doc.vehicle.takeoff_speed, doc.vehicle.land_speed
+        ),
+        reference=reference,
+        trajectory_type=doc.trajectory.type,
+        obstacles=obstacles,
+        controller=config,
+        safety=SafetyLimits(
+            np.array(s.geofence_min),
+            np.array(s.geofence_max),
+            s.max_altitude,
+            s.max_tracking_error,
+            s.telemetry_timeout_s,
+            s.abort_action,
+        ),
+        plan=FlightPlan(track, doc.plan.hold_s, doc.plan.land),
+    )
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read and validate a mission file; raises MissionError (one line: file, key, problem)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MissionError(path, "", f"cannot read: {exc}") from None
+    return parse_mission(text, path)
+
+
+def load_vehicle(path: str | Path) -> VehicleSpec:
+    """Only the [vehicle] section (what sitl-mock --mission needs), validated."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise MissionError(path, "", f"cannot read mission: {exc}") from None
+    try:
+        v = VehicleSection.model_validate(data.get("vehicle", {}))
+        return VehicleSpec(v.to_model(), v.takeoff_altitude, v.takeoff_speed, v.land_speed)
+    except ValidationError as exc:
+        err = _first_error(path, exc)
+        raise MissionError(
+            path, "vehicle." + err.key if err.key else "vehicle", err.message
+        ) from None
+    except ValueError as exc:
+        raise MissionError(path, "vehicle", str(exc)) from None
