@@ -1,0 +1,135 @@
+"""Mission files: every bundled one loads; broken ones fail with one line naming the key."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from gcs.cli import app
+from gcs.mission import MissionError, load_mission, load_vehicle, parse_mission
+
+MISSIONS = sorted(Path(__file__).resolve().parents[1].joinpath("missions").glob("*.toml"))
+
+GOOD = """
+name = "t"
+[trajectory]
+type = "circle"
+center = [0, 0, 1.5]
+radius = 2.0
+period = 20.0
+[[obstacles]]
+center = [2, 0, 1.5]
+radius = 0.3
+safety_radius = 0.8
+"""
+
+
+def test_bundled_missions_present():
+    names = {p.stem for p in MISSIONS}
+    assert {
+        "hover",
+        "line",
+        "circle",
+        "figure_eight",
+        "helix",
+        "waypoints",
+        "paper_obstacle",
+    } <= names
+
+
+@pytest.mark.parametrize("path", MISSIONS, ids=lambda p: p.stem)
+def test_bundled_mission_loads(path):
+    m = load_mission(path)
+    assert m.name == path.stem
+    assert m.plan.track_duration_s > 0
+    ref = m.reference.sample(0.0)
+    assert np.all(np.isfinite(ref.eta))
+    # every reference stays inside the mission's own geofence and altitude limit
+    ts = np.linspace(0, m.plan.track_duration_s, 400)
+    p = m.reference.sample_many(ts).eta[:, :3]
+    assert np.all(p >= m.safety.geofence_min) and np.all(p <= m.safety.geofence_max)
+    assert np.all(p[:, 2] <= m.safety.max_altitude)
+
+
+def test_defaults_and_conversion():
+    m = parse_mission(GOOD, "good.toml")
+    assert m.controller.horizon == 20 and m.controller.delta == pytest.approx(0.05)
+    np.testing.assert_allclose(np.diag(m.vehicle.model.S), [-2, -2, -3, -5])
+    assert m.obstacles[0].safety_radius == pytest.approx(0.8)
+    assert m.plan.track_duration_s == pytest.approx(20.0)  # one lap by default
+
+
+BROKEN = [
+    ("name = 't'\n[trajectory\n", "", "invalid TOML"),
+    (GOOD + "\nbogus = 1\n", "bogus", "unknown key"),
+    (
+        GOOD.replace("radius = 2.0", "radius = 2.0\nradiuss = 1"),
+        "trajectory.radiuss",
+        "unknown key",
+    ),
+    (GOOD.replace("radius = 0.3", "radius = -0.3"), "obstacles[0].radius", "greater than 0"),
+    (GOOD.replace("center = [2, 0, 1.5]", "center = [2, 0]"), "obstacles[0].center", "at least 3"),
+    (GOOD.replace("radius = 2.0", 'radius = "big"'), "trajectory.radius", "valid number"),
+    (GOOD.replace("safety_radius = 0.8", "safety_radius = 0.1"), "obstacles[0]", "safety_radius"),
+    (GOOD + "\n[vehicle]\nu_max = 0\n", "vehicle.u_max", "> 0"),
+    (GOOD + "\n[vehicle]\nu_max = [1, 1, -1, 1]\n", "vehicle.u_max", "> 0"),
+    (GOOD + "\n[controller]\nQ = [1, 1, 1, 1, 1, 1, 1, -1]\n", "controller.Q", "positive"),
+    (
+        GOOD + "\n[controller]\nR = [[1, 2, 0, 0], [2, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]\n",
+        "controller.R",
+        "positive definite",
+    ),
+    (GOOD + "\n[controller]\nR = 0\n", "controller.R", "positive"),
+    (GOOD + "\n[controller]\nhorizon = 0\n", "controller.horizon", "greater than or equal to 1"),
+    (GOOD + "\n[controller]\ndelta = 0.05\ndeadline_ms = 80\n", "controller", "deadline_ms"),
+    (GOOD + "\n[plan]\nduration = 0.01\n", "plan.duration", "shorter than delta"),
+    (GOOD.replace('type = "circle"', 'type = "spiral"'), "trajectory.type", "Input should be"),
+    (GOOD.replace("period = 20.0", ""), "trajectory", "needs period"),
+    (
+        GOOD + "\n[safety]\ngeofence_min = [0, 0, 0]\ngeofence_max = [0, 1, 1]\n",
+        "safety",
+        "geofence_min",
+    ),
+    (GOOD + "\n[vehicle]\ntau = [0.5, 0.5, 0, 0.2]\n", "vehicle.tau", "> 0"),
+    (GOOD.replace('name = "t"', 'name = "bad name!"'), "name", "pattern"),
+    ("[trajectory]\ntype='hover'\nposition=[0,0,1]\n", "name", "Field required"),
+]
+
+
+@pytest.mark.parametrize("text,key,words", BROKEN)
+def test_broken_mission_names_the_key(text, key, words):
+    with pytest.raises(MissionError) as info:
+        parse_mission(text, "broken.toml")
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert msg.startswith("broken.toml: ")
+    assert info.value.key == key, msg
+    assert words in msg, msg
+
+
+def test_unreadable_file(tmp_path):
+    with pytest.raises(MissionError, match="cannot read"):
+        load_mission(tmp_path / "nope.toml")
+
+
+def test_load_vehicle_only(tmp_path):
+    p = tmp_path / "v.toml"
+    p.write_text("[vehicle]\nS = [-1, -1, -2, -3]\nF = [1, 1, 2, 3]\nu_max = 2\n")
+    v = load_vehicle(p)
+    np.testing.assert_allclose(v.model.u_max, [2, 2, 2, 2])
+    p.write_text("[vehicle]\nS = [-1, -1, -2, -3]\n")
+    with pytest.raises(MissionError, match="both S and F"):
+        load_vehicle(p)
+
+
+def test_gcs_check_cli(tmp_path):
+    runner = CliRunner()
+    ok = runner.invoke(app, ["check", str(MISSIONS[0])])
+    assert ok.exit_code == 0, ok.output
+    assert "Theorem 1" in ok.output
+    bad = tmp_path / "bad.toml"
+    bad.write_text(GOOD.replace("radius = 0.3", "radius = -0.3"))
+    res = runner.invoke(app, ["check", str(bad)])
+    assert res.exit_code == 2
+    assert "obstacles[0].radius" in res.output
