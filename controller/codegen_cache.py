@@ -19,6 +19,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 import casadi as ca
@@ -53,16 +54,16 @@ def library_path(name: str, key: str) -> Path:
     return cache_dir() / f"{name}_{key}.so"
 
 
-def compiled(fn: ca.Function, key: str) -> ca.Function | None:
-    """``fn`` compiled to native code, from the cache when present; None if it cannot be built.
+def compiled(fns: Sequence[ca.Function], key: str, name: str) -> list[ca.Function] | None:
+    """The functions ``fns`` compiled into one shared library ``name``, loaded from the cache
+    when present; None if it cannot be built (no compiler, compile error).
 
-    ``key`` must change whenever anything that changes ``fn`` changes (see ``structure_key``).
-    """
-    name = fn.name()
+    ``key`` must change whenever anything that changes the functions changes (see
+    ``structure_key``)."""
     lib = library_path(name, key)
     if lib.exists():
         try:
-            return ca.external(name, str(lib))
+            return [ca.external(f.name(), str(lib)) for f in fns]
         except RuntimeError as exc:  # corrupt or incompatible file: rebuild it
             log.warning("cached library %s could not be loaded (%s); rebuilding", lib, exc)
     compiler = find_compiler()
@@ -74,18 +75,19 @@ def compiled(fn: ca.Function, key: str) -> ca.Function | None:
         with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
             c_file = f"{name}.c"
             gen = ca.CodeGenerator(c_file, {"with_header": False, "casadi_real": "double"})
-            gen.add(fn)
+            for f in fns:
+                gen.add(f)
             gen.generate(tmp + os.sep)
             tmp_lib = Path(tmp) / f"{name}.so"
             cmd = [compiler, *CFLAGS, str(Path(tmp) / c_file), "-o", str(tmp_lib), "-lm"]
             log.info("compiling %s (%s) into %s", name, key, lib)
             subprocess.run(cmd, check=True, capture_output=True, timeout=COMPILE_TIMEOUT_S)
             os.replace(tmp_lib, lib)  # atomic: concurrent processes never see half a file
-        return ca.external(name, str(lib))
+        return [ca.external(f.name(), str(lib)) for f in fns]
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
         detail = getattr(exc, "stderr", b"") or b""
         log.warning(
-            "compiling %s failed (%s %s): using the uncompiled CasADi function",
+            "compiling %s failed (%s %s): using the uncompiled CasADi functions",
             name,
             exc,
             detail.decode(errors="replace")[:500],

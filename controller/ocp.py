@@ -43,7 +43,7 @@ import casadi as ca
 import numpy as np
 
 from controller.model import NU, NX, QuadModel, rk4_casadi
-from controller.obstacles import Obstacle, obstacle_cost_casadi
+from controller.obstacles import Obstacle
 
 #: Numbers per obstacle parameter slot: centre (3), safety radius, lambda, zmask.
 OBSTACLE_SLOT = 6
@@ -122,7 +122,7 @@ def obstacle_slots(obstacles: Sequence[Obstacle], max_obstacles: int, lam: float
         )
     slots = np.zeros((max_obstacles, OBSTACLE_SLOT))
     slots[:, 3] = 1.0  # harmless radius for empty slots
-    slots[:, 2] = -1e3  # far away, and lambda 0 anyway
+    slots[:, 2] = -100.0  # far below, and lambda 0 anyway
     for i, ob in enumerate(obstacles):
         zmask = 0.0 if ob.shape == "cylinder" else 1.0
         slots[i] = [*ob.center, ob.safety_radius, lam, zmask]
@@ -138,123 +138,114 @@ def shift_yaw_branch(x_ref: np.ndarray, psi_measured: float) -> np.ndarray:
     return out
 
 
+#: Clamp of the sigmoid's exponent: exp(60) ~ 1e26 keeps lambda / (1 + e) and its derivatives
+#: finite (the unclamped exp(-k d) overflows to inf beyond ~12 m at k = 5, and autodiff then
+#: gives inf/inf = NaN gradients); the clamped potential differs by < 1e-26 lambda.
+EXP_CLAMP = 60.0
+
+
+def sigmoid_potential(pos, slot, k: float):
+    """The paper's J_oa = lambda / (1 + exp(-k d)), d = r_s^2 - |D (p - p_o)|^2, for one
+    parameter slot [cx, cy, cz, r_s, lambda, zmask] (D = diag(1, 1, zmask)). Same formula as
+    ``controller.obstacles.obstacle_cost_casadi`` with the exponent clamped (``EXP_CLAMP``)."""
+    off = ca.vertcat(pos[0] - slot[0], pos[1] - slot[1], slot[5] * (pos[2] - slot[2]))
+    d = slot[3] ** 2 - ca.dot(off, off)
+    return slot[4] / (1.0 + ca.exp(ca.fmin(-k * d, EXP_CLAMP)))
+
+
 class Ocp:
-    """Symbolic P(x): ``w``, ``p``, cost ``J``, constraints ``g`` with bounds, and the
-    Gauss-Newton QP data for real-time iterations. Built once per spec."""
+    """Symbolic P(x): ``w``, ``p``, cost ``J``, constraints ``g`` with bounds (the exact NLP, an
+    SX graph, for IPOPT) and the Gauss-Newton QP data for real-time iterations (an MX graph
+    that maps one SX stage function over the horizon, so generated C code and its compile
+    time do not grow with N). Both are built from the same stage functions."""
 
     def __init__(self, spec: OcpSpec) -> None:
         self.spec = spec
-        N, d = spec.N, spec.delta
-        S = np.array(spec.S).reshape(NU, NU)
-        F = np.array(spec.F).reshape(NU, NU)
-        Q = ca.DM(np.diag(spec.Q))
-        R = ca.DM(np.diag(spec.R))
-        Qf = ca.DM(np.diag(spec.Q_terminal))
-
+        N = spec.N
+        self._build_stage_functions()
         w = ca.SX.sym("w", spec.nw)
         p = ca.SX.sym("p", spec.np_)
         self.w, self.p = w, p
-        xs = [w[spec.x_index(k)] for k in range(N + 1)]
+        x_meas, xr, obs, g_stab, rhs_stab = self.split_params(p)
+        xs = [x_meas] + [w[spec.x_index(k)] for k in range(1, N + 1)]
         us = [w[spec.u_index(k)] for k in range(N)]
-        off = NX
-        xr = [p[off + k * NX : off + (k + 1) * NX] for k in range(N + 1)]
-        off += (N + 1) * NX
-        obs = [p[off + j * OBSTACLE_SLOT : off + (j + 1) * OBSTACLE_SLOT] for j in range(spec.max_obstacles)]
-        off += spec.max_obstacles * OBSTACLE_SLOT
-        g_stab = p[off : off + NU]
-        rhs_stab = p[off + NU]
-        self.x_meas = p[0:NX]
-
-        # one-stage integrator as a function, so the graph shares the RK4 structure
-        xk, uk = ca.SX.sym("xk", NX), ca.SX.sym("uk", NU)
-        f_disc = ca.Function("f_disc", [xk, uk], [rk4_casadi(xk, uk, d, S, F, spec.rk4_substeps)])
-
         cost = 0
-        gaps = []
-        h_oa = []  # convexified obstacle Hessian blocks per stage (3x3), for the fast path
+        rows, lbg, ubg = [], [], []
         for k in range(N):
-            e = xs[k] - xr[k]
-            oa = 0
-            if spec.obstacle_cost:
-                pos = xs[k][0:3]
-                for slot in obs:
-                    p_eff = ca.vertcat(pos[0], pos[1], slot[5] * pos[2] + (1 - slot[5]) * slot[2])
-                    oa += obstacle_cost_casadi(p_eff, slot[0:3], slot[3], slot[4], spec.obstacle_k)
-            cost += d * (ca.bilin(Q, e, e) + oa + ca.bilin(R, us[k], us[k]))
-            gaps.append(f_disc(xs[k], us[k]) - xs[k + 1])
-        eN = xs[N] - xr[N]
-        cost += ca.bilin(Qf, eN, eN)
-        self.J = cost
-
-        rows = []
-        lbg, ubg = [], []
-        for k in range(N):
-            rows.append(gaps[k])
+            cost += self.stage_cost(xs[k], us[k], xr[:, k], obs)
+            rows.append(self.f_disc(xs[k], us[k]) - xs[k + 1])
             lbg += [0.0] * NX
             ubg += [0.0] * NX
             if k == 0 and spec.stability_constraint:
                 rows.append(ca.dot(g_stab, us[0]) - rhs_stab)
                 lbg.append(0.0)
                 ubg.append(np.inf)
+        cost += self.terminal_cost(xs[N], xr[:, N])
+        self.J = cost
         self.g = ca.vertcat(*rows)
         self.lbg = np.array(lbg)
         self.ubg = np.array(ubg)
-        self._obs = obs
-        self._xs, self._us = xs, us
-        self._h_oa = h_oa
 
-    # ------------------------------------------------------------------ numeric helpers
-    def pack_params(
-        self, x: np.ndarray, x_ref: np.ndarray, obstacle_block: np.ndarray, g: np.ndarray, rhs: float
-    ) -> np.ndarray:
-        """p from the measured state (8,), reference rows (N+1, 8), the obstacle block,
-        the stability-constraint gradient g (4,) and right-hand side g'h."""
-        return np.concatenate([x, np.asarray(x_ref).ravel(), obstacle_block, g, [rhs]])
-
-    def variable_bounds(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(lbw, ubw): x_0 fixed to x, |u| <= u_max, other states free."""
+    # ------------------------------------------------------------------ building blocks
+    def split_params(self, p):
+        """(x (8,), x_r (8, N+1), obstacle block (6 M,), g (4,), g'h) views of p."""
         spec = self.spec
-        lbw = np.full(spec.nw, -np.inf)
-        ubw = np.full(spec.nw, np.inf)
-        u_max = np.array(spec.u_max)
-        for k in range(spec.N):
-            lbw[spec.u_index(k)] = -u_max
-            ubw[spec.u_index(k)] = u_max
-        lbw[spec.x_index(0)] = x
-        ubw[spec.x_index(0)] = x
-        return lbw, ubw
+        N = spec.N
+        off = NX
+        xr = ca.reshape(p[off : off + (N + 1) * NX], NX, N + 1)
+        off += (N + 1) * NX
+        obs = p[off : off + spec.max_obstacles * OBSTACLE_SLOT]
+        off += spec.max_obstacles * OBSTACLE_SLOT
+        return p[0:NX], xr, obs, p[off : off + NU], p[off + NU]
 
-    # ------------------------------------------------------------------ CasADi functions
-    def cost_function(self) -> ca.Function:
-        """J(w, p)."""
-        return ca.Function("nmpc_cost", [self.w, self.p], [self.J], ["w", "p"], ["J"])
+    def _build_stage_functions(self) -> None:
+        spec = self.spec
+        d = spec.delta
+        S = np.array(spec.S).reshape(NU, NU)
+        F = np.array(spec.F).reshape(NU, NU)
+        Q, R, Qf = (ca.DM(np.diag(v)) for v in (spec.Q, spec.R, spec.Q_terminal))
+        x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+        xr = ca.SX.sym("xr", NX)
+        obs = ca.SX.sym("obs", spec.max_obstacles * OBSTACLE_SLOT)
+        slots = [obs[j * OBSTACLE_SLOT : (j + 1) * OBSTACLE_SLOT] for j in range(spec.max_obstacles)]
+        self.f_disc = ca.Function(
+            "f_disc", [x, u], [rk4_casadi(x, u, d, S, F, spec.rk4_substeps)]
+        )
+        oa = 0
+        if spec.obstacle_cost:
+            for slot in slots:
+                oa += sigmoid_potential(x[0:3], slot, spec.obstacle_k)
+        e = x - xr
+        l_stage = d * (ca.bilin(Q, e, e) + oa + ca.bilin(R, u, u))
+        self.stage_cost = ca.Function("stage_cost", [x, u, xr, obs], [l_stage])
+        eN = x - xr
+        self.terminal_cost = ca.Function("terminal_cost", [x, xr], [ca.bilin(Qf, eN, eN)])
+        self._sym = (x, u, xr, obs, slots, l_stage, e)
 
-    def obstacle_hessian(self, mode: str) -> ca.SX:
-        """Positive semidefinite approximation of the Hessian of the obstacle terms w.r.t. w
-        (block diagonal on the positions). The exact Hessian of lambda*sigmoid(k d) is
+    def obstacle_hessian_block(self, mode: str) -> ca.Function:
+        """(x, obs) -> 3x3 PSD approximation of the Hessian of the obstacle terms w.r.t. the
+        position, times delta. The exact Hessian of lambda*sigmoid(k d) is
 
             -2 lambda k s' D + 4 lambda k^2 s'' o o',  o = D (p - p_o), s' = s(1-s), s'' = s'(1-2s)
 
-        with eigenvalue -2 lambda k s' (< 0) across and -2 lambda k s' + 4 lambda k^2 s'' |o|^2 along
-        ``o``. ``project`` clips the negative eigenvalues to 0, ``mirror`` flips their sign,
+        with eigenvalue -2 lambda k s' (< 0) across ``o`` and -2 lambda k s' + 4 lambda k^2 s'' |o|^2
+        along it. ``project`` clips the negative eigenvalues to 0, ``mirror`` flips their sign,
         ``gauss_newton`` keeps max(0, 4 lambda k^2 s'') o o' (the convex-outer-function GN term).
         """
         if mode not in HESSIAN_MODES:
             raise ValueError(f"obstacle Hessian mode must be one of {HESSIAN_MODES}, got {mode!r}")
         spec = self.spec
-        H = ca.SX(spec.nw, spec.nw)
-        if not spec.obstacle_cost:
-            return H
+        x, _, _, obs, slots, _, _ = self._sym
         kk = spec.obstacle_k
-        for k in range(spec.N):
-            pos = self._xs[k][0:3]
-            blk = ca.SX(3, 3)
-            for slot in self._obs:
+        blk = ca.SX(3, 3)
+        if spec.obstacle_cost:
+            pos = x[0:3]
+            for slot in slots:
                 zm = slot[5]
                 o = ca.vertcat(pos[0] - slot[0], pos[1] - slot[1], zm * (pos[2] - slot[2]))
                 D = ca.diag(ca.vertcat(1, 1, zm))
                 rho2 = ca.dot(o, o)
-                s = 1.0 / (1.0 + ca.exp(-kk * (slot[3] ** 2 - rho2)))
+                s = 1.0 / (1.0 + ca.exp(ca.fmin(-kk * (slot[3] ** 2 - rho2), EXP_CLAMP)))
                 s1 = s * (1 - s)
                 s2 = s1 * (1 - 2 * s)
                 lam = slot[4]
@@ -267,50 +258,133 @@ class Ocp:
                     blk += ca.fmax(4 * lam * kk**2 * s2, 0) * oo
                 else:  # mirror
                     blk += ca.fabs(along_over_rho2) * oo - across * (D - oo / (rho2 + 1e-9))
-            i0 = spec.x_index(k).start
-            H[i0 : i0 + 3, i0 : i0 + 3] = spec.delta * blk
-        return H
+        return ca.Function("oa_hess", [x, obs], [spec.delta * blk])
 
-    def qp_function(self, hessian_mode: str) -> ca.Function:
-        """(w, p) -> (H, q, A, lba, uba, lbx, ubx): the Gauss-Newton QP in the step dw at w.
-
-        H = exact Hessian of the quadratic terms + convexified obstacle Hessian, q = grad J,
-        A = dg/dw, bounds shifted by g(w) and w. Inputs: x_0 in w should equal the measured
-        state (then its bound row is dx_0 = 0)."""
+    def _stage_qp_function(self, mode: str) -> ca.Function:
+        """(x_k, u_k, x_{k+1}, x_r,k, obs) -> (A_k, B_k, gap_k, Hxx_k, q_x, q_u, l_k)."""
         spec = self.spec
-        Hq = ca.SX(spec.nw, spec.nw)
-        Qd, Rd, Qfd = (np.array(spec.Q), np.array(spec.R), np.array(spec.Q_terminal))
-        for k in range(spec.N):
-            i = spec.x_index(k).start
-            for a in range(NX):
-                Hq[i + a, i + a] = 2 * spec.delta * Qd[a]
-            j = spec.u_index(k).start
-            for a in range(NU):
-                Hq[j + a, j + a] = 2 * spec.delta * Rd[a]
-        iN = spec.x_index(spec.N).start
+        x, u, xr, obs, _, l_stage, _ = self._sym
+        x_next = ca.SX.sym("x_next", NX)
+        xn = self.f_disc(x, u)
+        A = ca.jacobian(xn, x)
+        B = ca.jacobian(xn, u)
+        Hxx = ca.SX(NX, NX)
         for a in range(NX):
-            Hq[iN + a, iN + a] = 2 * Qfd[a]
-        H = Hq + self.obstacle_hessian(hessian_mode)
-        q = ca.gradient(self.J, self.w)
-        A = ca.jacobian(self.g, self.w)
-        gv = self.g
-        lba = ca.DM(self.lbg) - gv
-        uba = ca.DM(self.ubg) - gv
-        lbw_u = np.full(spec.nw, -np.inf)
-        ubw_u = np.full(spec.nw, np.inf)
+            Hxx[a, a] = 2 * spec.delta * spec.Q[a]
+        Hxx[0:3, 0:3] += self.obstacle_hessian_block(mode)(x, obs)
+        qx = ca.gradient(l_stage, x)
+        qu = ca.gradient(l_stage, u)
+        return ca.Function(
+            "stage_qp", [x, u, x_next, xr, obs],
+            [ca.densify(A), ca.densify(B), xn - x_next, Hxx, qx, qu, l_stage],
+        )
+
+    # ------------------------------------------------------------------ numeric helpers
+    def pack_params(
+        self, x: np.ndarray, x_ref: np.ndarray, obstacle_block: np.ndarray, g: np.ndarray, rhs: float
+    ) -> np.ndarray:
+        """p from the measured state (8,), reference rows (N+1, 8), the obstacle block,
+        the stability-constraint gradient g (4,) and right-hand side g'h."""
+        return np.concatenate([x, np.asarray(x_ref).ravel(), obstacle_block, g, [rhs]])
+
+    def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lbw, ubw): |u| <= u_max, states free."""
+        spec = self.spec
+        lbw = np.full(spec.nw, -np.inf)
+        ubw = np.full(spec.nw, np.inf)
         u_max = np.array(spec.u_max)
         for k in range(spec.N):
-            lbw_u[spec.u_index(k)] = -u_max
-            ubw_u[spec.u_index(k)] = u_max
-        lbx = ca.SX(ca.DM(lbw_u)) - self.w
-        ubx = ca.SX(ca.DM(ubw_u)) - self.w
-        i0 = spec.x_index(0)
-        lbx[i0] = self.x_meas - self.w[i0]
-        ubx[i0] = self.x_meas - self.w[i0]
+            lbw[spec.u_index(k)] = -u_max
+            ubw[spec.u_index(k)] = u_max
+        return lbw, ubw
+
+    # ------------------------------------------------------------------ CasADi functions
+    def cost_function(self) -> ca.Function:
+        """J(w, p) (SX graph of the whole horizon)."""
+        return ca.Function("nmpc_cost", [self.w, self.p], [self.J], ["w", "p"], ["J"])
+
+    def mapped_cost_function(self) -> ca.Function:
+        """J(w, p) as an MX graph mapping the stage cost (small generated code for any N)."""
+        spec = self.spec
+        N = spec.N
+        w = ca.MX.sym("w", spec.nw)
+        p = ca.MX.sym("p", spec.np_)
+        x_meas, xr, obs, _, _ = self.split_params(p)
+        body = ca.reshape(w, NU + NX, N)
+        U, Xn = body[0:NU, :], body[NU:, :]
+        X = ca.horzcat(x_meas, Xn[:, 0 : N - 1])
+        l_all = self.stage_cost.map(N, "serial")(X, U, xr[:, 0:N], obs)
+        J = ca.sum2(l_all) + self.terminal_cost(Xn[:, N - 1], xr[:, N])
+        return ca.Function("nmpc_cost_mapped", [w, p], [J], ["w", "p"], ["J"])
+
+    def qp_function(self, hessian_mode: str) -> ca.Function:
+        """(w, p) -> (H, q, A, lba, uba, lbx, ubx, J): the Gauss-Newton QP in the step dw at w
+        and the cost J(w).
+
+        H = exact Hessian of the quadratic terms + convexified obstacle Hessian (block diagonal),
+        q = grad J, A = dg/dw (HPIPM block layout), bounds shifted by g(w) and w."""
+        spec = self.spec
+        N = spec.N
+        stage = self._stage_qp_function(hessian_mode).map(N, "serial")
+        w = ca.MX.sym("w", spec.nw)
+        p = ca.MX.sym("p", spec.np_)
+        x_meas, xr, obs, g_stab, rhs_stab = self.split_params(p)
+        body = ca.reshape(w, NU + NX, N)  # column k = [u_k; x_{k+1}]
+        U = body[0:NU, :]
+        Xn = body[NU:, :]
+        X = ca.horzcat(x_meas, Xn[:, 0 : N - 1])
+        A_all, B_all, gap, Hxx_all, qx, qu, l_all = stage(X, U, Xn, xr[:, 0:N], obs)
+        A_k = ca.horzsplit(A_all, NX)
+        B_k = ca.horzsplit(B_all, NU)
+        Hxx = ca.horzsplit(Hxx_all, NX)
+        xN = Xn[:, N - 1]
+        eN = xN - xr[:, N]
+        Qf = np.array(spec.Q_terminal)
+        Hu = ca.MX(ca.DM(np.diag(2 * spec.delta * np.array(spec.R))))
+        HN = ca.MX(ca.DM(np.diag(2 * Qf)))
+        blocks = [Hu]
+        for k in range(1, N):
+            blocks += [Hxx[k], Hu]
+        blocks.append(HN)
+        H = ca.diagcat(*blocks)
+        q_parts = [qu[:, 0]]
+        for k in range(1, N):
+            q_parts += [qx[:, k], qu[:, k]]
+        q_parts.append(2 * ca.DM(Qf) * eN)
+        q = ca.vertcat(*q_parts)
+
+        # constraint Jacobian, block rows [gap_0; stab; gap_1; ...; gap_{N-1}]
+        col_sizes = [NU] + [NX, NU] * (N - 1) + [NX]
+        minus_eye = ca.MX(-ca.DM.eye(NX))
+
+        def zero_row(n_rows: int) -> list:
+            return [ca.MX(n_rows, c) for c in col_sizes]
+
+        rows = []
+        lba, uba = [], []
+        row = zero_row(NX)
+        row[0], row[1] = B_k[0], minus_eye
+        rows.append(ca.horzcat(*row))
+        lba.append(-gap[:, 0])
+        uba.append(-gap[:, 0])
+        if spec.stability_constraint:
+            row = zero_row(1)
+            row[0] = g_stab.T
+            rows.append(ca.horzcat(*row))
+            lba.append(rhs_stab - ca.dot(g_stab, U[:, 0]))
+            uba.append(ca.MX(ca.DM(np.inf)))
+        for k in range(1, N):
+            row = zero_row(NX)
+            j = 2 * k - 1  # column block of x_k
+            row[j], row[j + 1], row[j + 2] = A_k[k], B_k[k], minus_eye
+            rows.append(ca.horzcat(*row))
+            lba.append(-gap[:, k])
+            uba.append(-gap[:, k])
+        A = ca.vertcat(*rows)
+        lbw, ubw = self.variable_bounds()
+        J = ca.sum2(l_all) + ca.bilin(ca.DM(np.diag(Qf)), eN, eN)
         return ca.Function(
-            "nmpc_qp",
-            [self.w, self.p],
-            [H, q, A, lba, uba, lbx, ubx],
-            ["w", "p"],
-            ["H", "q", "A", "lba", "uba", "lbx", "ubx"],
+            "nmpc_qp", [w, p],
+            [H, q, A, ca.vertcat(*lba), ca.vertcat(*uba), ca.DM(lbw) - w, ca.DM(ubw) - w, J],
+            ["w", "p"], ["H", "q", "A", "lba", "uba", "lbx", "ubx", "J"],
         )

@@ -62,8 +62,8 @@ def register(app: typer.Typer) -> None:
             f"hold {m.plan.hold_s:.1f} s, land {m.plan.land}; {len(m.obstacles)} obstacle(s)"
         )
         console.print(
-            f"NMPC: N={cfg.horizon}, delta={cfg.delta * 1000:.0f} ms "
-            f"(horizon {cfg.horizon * cfg.delta:.2f} s), solver {cfg.solver}, "
+            f"NMPC: N={cfg.N}, delta={cfg.delta * 1000:.0f} ms "
+            f"(horizon {cfg.N * cfg.delta:.2f} s), solver {cfg.solver}, "
             f"stability constraint {'on' if cfg.stability_constraint else 'off'}, "
             f"obstacle cost {'on' if cfg.obstacle_cost else 'off'}"
         )

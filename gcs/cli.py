@@ -23,6 +23,9 @@ def _root() -> None:
 #: Modules that define `register(app)`; one line per sub-command module.
 _COMMAND_MODULES: list[str] = [
     "gcs.check_cmd",
+    "gcs.fly_cmd",
+    "gcs.run_cmd",
+    "gcs.reproduce",
 ]
 
 for _name in _COMMAND_MODULES:

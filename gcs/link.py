@@ -19,7 +19,7 @@ import struct
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -65,6 +65,13 @@ SIGNING_ERROR_NO_KEY = "vehicle rejects unsigned commands: check --signing-key"
 SIGNING_ERROR_BAD_KEY = "vehicle frames fail our signature check: check --signing-key"
 
 
+#: Message types the receive thread decodes into TelemetryState; the rest are only logged.
+_HANDLED_TYPES = frozenset({
+    "BAD_DATA", "HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "EXTENDED_SYS_STATE",
+    "SYS_STATUS", "COMMAND_ACK", "STATUSTEXT",
+})
+
+
 class LinkError(RuntimeError):
     """A link-level failure with a one-line operator-readable reason."""
 
@@ -91,10 +98,13 @@ def load_signing_key(path: str | Path) -> bytes:
     """
     try:  # the mock's helper is the reference implementation, if present
         from sitl_mock.signing import load_signing_key as mock_loader  # type: ignore
-
-        return bytes(mock_loader(path))
     except (ImportError, AttributeError):
-        pass
+        mock_loader = None
+    if mock_loader is not None:
+        try:
+            return bytes(mock_loader(path))
+        except ValueError as exc:  # SigningKeyError
+            raise LinkError(str(exc)) from None
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -108,8 +118,9 @@ def load_signing_key(path: str | Path) -> bytes:
 
 class TlogWriter:
     """Thread-safe .tlog writer: each record is an 8-byte big-endian usec timestamp + one raw
-    MAVLink frame (the format of mavutil's ``setup_logfile``), written unbuffered so a killed
-    process leaves every complete record on disk."""
+    MAVLink frame (the format of mavutil's ``setup_logfile``; readable by mavlogdump.py and
+    ``mavutil.mavlink_connection(path)``), one unbuffered write per record so a killed process
+    leaves every complete record on disk."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -285,6 +296,7 @@ class VehicleLink:
         self._t0 = time.monotonic()
         self._intervals: dict[int, float] = {}
         self.sent_setpoints = 0
+        self._msg_count = 0
         try:
             self.conn = mavutil.mavlink_connection(
                 url,
@@ -298,8 +310,9 @@ class VehicleLink:
             raise LinkError(f"cannot open MAVLink connection {url!r}: {exc}") from exc
         self.tlog: TlogWriter | None = None
         if tlog_path is not None:
+            # incoming frames are written by the receive thread (mavutil's own logfile hook
+            # is skipped by its UDP classes), outgoing ones by the send callback
             self.tlog = TlogWriter(tlog_path)
-            self.conn.logfile = self.tlog  # mavutil writes incoming frames through .write()
         self.conn.mav.set_send_callback(self._on_sent)
         if signing_key is not None:
             self.conn.setup_signing(bytes(signing_key), sign_outgoing=True)
@@ -397,8 +410,13 @@ class VehicleLink:
     def _handle(self, msg: Any) -> None:
         now = time.monotonic()
         mtype = msg.get_type()
+        if self.tlog is not None and mtype != "BAD_DATA":
+            self.tlog.write_frame(msg.get_msgbuf())
+        self._msg_count += 1
+        if mtype not in _HANDLED_TYPES:
+            return  # logged only: keep the receive thread cheap (it shares the GIL)
         st = self._state
-        upd: dict[str, Any] = {"messages": st.messages + 1}
+        upd: dict[str, Any] = {"messages": self._msg_count}
         if mtype == "BAD_DATA":
             reason = str(getattr(msg, "reason", ""))
             if "signature" in reason.lower():
@@ -565,6 +583,16 @@ class VehicleLink:
                 raise LinkError(SIGNING_ERROR_BAD_KEY)
         return CommandResult(command, None, tuple(seen), retries + 1)
 
+    def send_command_nowait(self, command: int, params: tuple[float, ...] = ()) -> bool:
+        """Send one COMMAND_LONG without waiting (its ACKs are still recorded)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        st = self._state
+        with self._cond:
+            self._acks[command] = []
+        return self._send(
+            lambda mav: mav.command_long_send(st.vehicle_sysid, st.vehicle_compid, command, 0, *p)
+        )
+
     def set_message_interval(self, msg_id: int, rate_hz: float, timeout_wall_s: float = 1.0) -> CommandResult:
         """MAV_CMD_SET_MESSAGE_INTERVAL (rate in vehicle time)."""
         self._intervals[msg_id] = rate_hz
@@ -643,5 +671,5 @@ class VehicleLink:
 __all__ = [
     "DEFAULT_URL", "MODE_HOLD", "MODE_LAND", "MODE_OFFBOARD", "MODE_TAKEOFF", "CommandResult",
     "LinkError", "TelemetryState", "TlogWriter", "VehicleLink", "load_signing_key",
-    "px4_custom_mode", "px4_mode_name", "field",
+    "px4_custom_mode", "px4_mode_name",
 ]

@@ -197,26 +197,17 @@ class ObstacleSection(_Strict):
         return self
 
 
-def _diag_pd(v: float | list[float], n: int, name: str, allow_zero: bool) -> np.ndarray:
+def _diag_pd(v: float | list[float], n: int, name: str, allow_zero: bool) -> tuple[float, ...]:
+    """A diagonal weight from a scalar or n entries; PD (or PSD with ``allow_zero``)."""
     arr = np.asarray(v, dtype=float)
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
-    if arr.shape == (n, n):
-        if not np.allclose(arr, arr.T):
-            raise ValueError(f"{name} must be symmetric")
-        eig = np.linalg.eigvalsh(arr)
-        if np.min(eig) < 0 or (not allow_zero and np.min(eig) <= 0):
-            kind = "positive semi-definite" if allow_zero else "positive definite"
-            raise ValueError(f"{name} must be {kind}, smallest eigenvalue {np.min(eig):.3g}")
-        return arr
     if arr.shape != (n,):
-        raise ValueError(f"{name} must be a scalar, a {n}-vector (diagonal) or a {n}x{n} matrix")
+        raise ValueError(f"{name} must be a scalar or {n} diagonal entries, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)) or np.any(arr < 0) or (not allow_zero and np.any(arr <= 0)):
-        kind = ">= 0" if allow_zero else "> 0"
-        raise ValueError(
-            f"{name} diagonal entries must be {kind} (positive definite), got {arr.tolist()}"
-        )
-    return np.diag(arr)
+        kind = "positive semi-definite (entries >= 0)" if allow_zero else "positive definite (> 0)"
+        raise ValueError(f"{name} must be {kind}, got {arr.tolist()}")
+    return tuple(float(x) for x in arr)
 
 
 class ControllerSection(_Strict):
@@ -224,9 +215,9 @@ class ControllerSection(_Strict):
 
     horizon: Annotated[int, Field(ge=1, le=400)] = 20
     delta: PosFloat = 0.05  # s
-    Q: float | list[float] | list[list[float]] = [10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 1.0, 1.0]
-    R: float | list[float] | list[list[float]] = 0.1
-    Q_terminal: float | list[float] | list[list[float]] | None = None
+    Q: float | list[float] = [10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 1.0, 1.0]  # diagonal
+    R: float | list[float] = 0.1  # diagonal
+    Q_terminal: float | list[float] | None = None  # diagonal
     alpha1: PosFloat = 1.0
     alpha2: PosFloat = 1.0
     obstacle_lambda: NonNegFloat = 50.0
@@ -270,7 +261,7 @@ class ControllerSection(_Strict):
 
         q = _diag_pd(self.Q, 8, "Q", True)
         kwargs: dict[str, Any] = dict(
-            horizon=self.horizon,
+            N=self.horizon,
             delta=self.delta,
             Q=q,
             R=_diag_pd(self.R, 4, "R", False),

@@ -54,7 +54,7 @@ def test_bundled_mission_loads(path):
 
 def test_defaults_and_conversion():
     m = parse_mission(GOOD, "good.toml")
-    assert m.controller.horizon == 20 and m.controller.delta == pytest.approx(0.05)
+    assert m.controller.N == 20 and m.controller.delta == pytest.approx(0.05)
     np.testing.assert_allclose(np.diag(m.vehicle.model.S), [-2, -2, -3, -5])
     assert m.obstacles[0].safety_radius == pytest.approx(0.8)
     assert m.plan.track_duration_s == pytest.approx(20.0)  # one lap by default
@@ -62,7 +62,7 @@ def test_defaults_and_conversion():
 
 BROKEN = [
     ("name = 't'\n[trajectory\n", "", "invalid TOML"),
-    (GOOD + "\nbogus = 1\n", "bogus", "unknown key"),
+    ("bogus = 1\n" + GOOD, "bogus", "unknown key"),
     (
         GOOD.replace("radius = 2.0", "radius = 2.0\nradiuss = 1"),
         "trajectory.radiuss",
@@ -75,11 +75,7 @@ BROKEN = [
     (GOOD + "\n[vehicle]\nu_max = 0\n", "vehicle.u_max", "> 0"),
     (GOOD + "\n[vehicle]\nu_max = [1, 1, -1, 1]\n", "vehicle.u_max", "> 0"),
     (GOOD + "\n[controller]\nQ = [1, 1, 1, 1, 1, 1, 1, -1]\n", "controller.Q", "positive"),
-    (
-        GOOD + "\n[controller]\nR = [[1, 2, 0, 0], [2, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]\n",
-        "controller.R",
-        "positive definite",
-    ),
+    (GOOD + "\n[controller]\nR = [1, 1, 0, 1]\n", "controller.R", "positive definite"),
     (GOOD + "\n[controller]\nR = 0\n", "controller.R", "positive"),
     (GOOD + "\n[controller]\nhorizon = 0\n", "controller.horizon", "greater than or equal to 1"),
     (GOOD + "\n[controller]\ndelta = 0.05\ndeadline_ms = 80\n", "controller", "deadline_ms"),

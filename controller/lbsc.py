@@ -1,0 +1,72 @@
+"""The LBSC-only controller: u = saturate(h(x), u_max), the paper's auxiliary law on its own.
+
+Same ``step(x, t, reference) -> StepRecord`` interface as ``NmpcController`` so studies and the
+runner can swap the two. Frames and units as in ``controller.lyapunov`` (paper frame ENU/FLU).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from controller.lyapunov import (
+    LbscGains,
+    auxiliary_law,
+    constraint_gradient,
+    lyapunov_value,
+    saturate,
+)
+from controller.model import NU, NX, QuadModel
+from controller.nmpc import StepRecord, lbsc_rollout
+from controller.reference import Reference
+
+
+class LbscController:
+    """Saturated Lyapunov backstepping law. ``predicted_states`` is the closed-loop rollout of
+    the same law over ``horizon_steps`` steps of ``delta`` s (for display only)."""
+
+    def __init__(
+        self, model: QuadModel, gains: LbscGains | None = None, horizon_steps: int = 20,
+        delta: float = 0.05,
+    ) -> None:
+        if horizon_steps < 1:
+            raise ValueError(f"horizon_steps must be >= 1, got {horizon_steps}")
+        if not (math.isfinite(delta) and delta > 0):
+            raise ValueError(f"delta must be > 0 s, got {delta!r}")
+        self.model = model
+        self.gains = gains or LbscGains()
+        self.horizon_steps = int(horizon_steps)
+        self.delta = float(delta)
+
+    def reset(self) -> None:
+        """Stateless: nothing to forget."""
+
+    def step(self, x: np.ndarray, t: float, reference: Reference) -> StepRecord:
+        """u = saturate(h(x)) at the measured state x (8,) and time t (s)."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (NX,):
+            raise ValueError(f"state must have 8 entries [x, y, z, psi, u, v, w, r], got {x.shape}")
+        n = self.horizon_steps
+        if not (np.all(np.isfinite(x)) and math.isfinite(t)):
+            nan = float("nan")
+            return StepRecord(
+                t=float(t), u=np.zeros(NU), h=np.full(NU, nan), h_saturated=False,
+                status="rejected", iterations=0, solve_ms=0.0, cost=nan, V=nan, margin=nan,
+                fallback=True, fallback_reason="non-finite state",
+                predicted_states=np.full((n + 1, NX), nan), predicted_inputs=np.zeros((n, NU)),
+            )
+        t0 = time.perf_counter()
+        ref = reference.sample(t)
+        h = auxiliary_law(x, ref, self.model, self.gains)
+        u = saturate(h, self.model.u_max)
+        solve_ms = (time.perf_counter() - t0) * 1e3
+        g = constraint_gradient(x, ref, self.model, self.gains)
+        states, inputs = lbsc_rollout(x, t, reference, self.model, self.gains, n, self.delta)
+        return StepRecord(
+            t=float(t), u=u, h=h, h_saturated=bool(np.any(np.abs(h) > self.model.u_max)),
+            status="lbsc", iterations=0, solve_ms=solve_ms, cost=float("nan"),
+            V=lyapunov_value(x, ref, self.gains), margin=float(g @ (u - h)), fallback=False,
+            fallback_reason="", predicted_states=states, predicted_inputs=inputs,
+        )

@@ -1,0 +1,353 @@
+"""The paper's Lyapunov-constrained NMPC (problem P(x)) with a certified fallback.
+
+``NmpcController.step(x, t, reference)`` solves P(x) at the measured state ``x`` (paper frame,
+ENU/FLU, 8,) and time ``t`` (s) and returns a ``StepRecord`` whose ``u`` (4,) always satisfies
+``|u_i| <= u_max_i``. Whenever the solver fails, returns non-finite numbers, violates the input
+bounds or the stability constraint (1d) beyond a small tolerance, or misses the deadline, the
+step returns the certified fallback ``saturate(h(x), u_max)`` (the paper's auxiliary law) and
+says why in ``fallback_reason``.
+
+The problem is built once (``controller.ocp``); the back-end (``controller.solvers``) is chosen
+by ``NmpcConfig.solver``: ``"ipopt"`` (exact NLP, converged) or ``"fast"`` (real-time iteration,
+Gauss-Newton QP, HPIPM, compiled QP data).
+
+Choices (documented here because the paper is silent):
+* Yaw error: the reference yaw over the horizon (continuous, unwrapped) is shifted by the
+  multiple of 2 pi that puts psi_r(t) nearest the measured (wrapped) yaw, so the quadratic cost
+  sees the wrapped error and stays smooth; z1 in V and h(x) is wrapped by ``controller.lyapunov``.
+* Cost quadrature: stage terms times delta (rectangle rule on the sampling grid), terminal
+  term ``|x_N - x_r,N|^2_Qf`` not scaled (acados convention).
+* RK4 sub-steps: default 1. With delta = 0.05 s and the fastest model pole at 5 1/s
+  (yaw-rate loop, |lambda| delta = 0.25) one RK4 step has a local error ~ (0.25)^5 / 120 ~ 1e-5
+  relative, far below the model mismatch of any real vehicle; 2 sub-steps double the
+  QP-data cost for no visible change in the closed loop (checked in the tests against a
+  16-sub-step integration).
+* A non-finite measured state gives the zero command (hold still) flagged ``non-finite state``:
+  h(x) is not defined there.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller.lyapunov import (
+    LbscGains,
+    auxiliary_law,
+    constraint_gradient,
+    lyapunov_value,
+    saturate,
+)
+from controller.model import NU, NX, QuadModel, rk4_step
+from controller.obstacles import Obstacle
+from controller.ocp import HESSIAN_MODES, Ocp, make_spec, obstacle_slots, shift_yaw_branch
+from controller.reference import Reference, RefSample
+from controller.solvers import IpoptBackend, RtiBackend, RtiOptions, SolveResult
+
+log = logging.getLogger("controller.nmpc")
+
+DEFAULT_Q = (10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+DEFAULT_R = (0.1, 0.1, 0.1, 0.1)
+SOLVERS = ("fast", "ipopt")
+
+
+def _diag(value: float | Sequence[float] | None, n: int, name: str, strict: bool) -> tuple[float, ...]:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must be a scalar or {n} diagonal entries, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} has non-finite entries: {arr.tolist()}")
+    if strict and np.any(arr <= 0):
+        raise ValueError(f"{name} must be positive definite (all diagonal entries > 0): {arr.tolist()}")
+    if np.any(arr < 0):
+        raise ValueError(f"{name} must be positive semidefinite (entries >= 0): {arr.tolist()}")
+    return tuple(float(v) for v in arr)
+
+
+@dataclass(frozen=True)
+class NmpcConfig:
+    """NMPC settings. Times in s, weights dimensionless (SI units of the state/input).
+
+    ``Q`` (8 diag) weights the state error, ``R`` (4 diag) the input, ``Q_terminal`` (default
+    Q) the terminal error; ``obstacle_lambda``/``obstacle_k`` are the sigmoid's lambda and k
+    (1/m^2); ``max_obstacles`` fixed parameter slots; ``deadline_s`` per-step solve budget (None:
+    no budget). Fast-path knobs: ``sqp_iterations`` (1 = real-time iteration),
+    ``hessian_mode`` (PSD treatment of the obstacle Hessian), ``hpipm_mode``, ``compile``.
+    ``bound_tol``: an input overshoot up to this is clipped, more is a violation;
+    ``margin_tol``: relative tolerance on the stability margin.
+    """
+
+    N: int = 20
+    delta: float = 0.05
+    Q: tuple[float, ...] = DEFAULT_Q
+    R: tuple[float, ...] = DEFAULT_R
+    Q_terminal: tuple[float, ...] | None = None
+    gains: LbscGains = field(default_factory=LbscGains)
+    obstacle_lambda: float = 50.0
+    obstacle_k: float = 5.0
+    stability_constraint: bool = True
+    obstacle_cost: bool = True
+    solver: str = "fast"
+    rk4_substeps: int = 1
+    max_obstacles: int = 4
+    deadline_s: float | None = None
+    sqp_iterations: int = 1
+    hessian_mode: str = "project"
+    hpipm_mode: str = "speed"
+    compile: bool = True
+    bound_tol: float = 1e-7
+    margin_tol: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.N, int | np.integer) or self.N < 1:
+            raise ValueError(f"horizon N must be an integer >= 1, got {self.N!r}")
+        if not (math.isfinite(self.delta) and self.delta > 0):
+            raise ValueError(f"sampling period delta must be > 0 s, got {self.delta!r}")
+        object.__setattr__(self, "N", int(self.N))
+        object.__setattr__(self, "Q", _diag(self.Q, NX, "Q", strict=False))
+        object.__setattr__(self, "R", _diag(self.R, NU, "R", strict=True))
+        qf = self.Q if self.Q_terminal is None else self.Q_terminal
+        object.__setattr__(self, "Q_terminal", _diag(qf, NX, "Q_terminal", strict=False))
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+        if not (self.obstacle_lambda >= 0 and math.isfinite(self.obstacle_lambda)):
+            raise ValueError(f"obstacle_lambda must be >= 0, got {self.obstacle_lambda!r}")
+        if not (self.obstacle_k > 0 and math.isfinite(self.obstacle_k)):
+            raise ValueError(f"obstacle_k must be > 0 (1/m^2), got {self.obstacle_k!r}")
+        if not (isinstance(self.rk4_substeps, int) and self.rk4_substeps >= 1):
+            raise ValueError(f"rk4_substeps must be an integer >= 1, got {self.rk4_substeps!r}")
+        if not (isinstance(self.max_obstacles, int) and self.max_obstacles >= 0):
+            raise ValueError(f"max_obstacles must be an integer >= 0, got {self.max_obstacles!r}")
+        if self.deadline_s is not None and not self.deadline_s > 0:
+            raise ValueError(f"deadline_s must be > 0 s or None, got {self.deadline_s!r}")
+        if not (isinstance(self.sqp_iterations, int) and self.sqp_iterations >= 1):
+            raise ValueError(f"sqp_iterations must be an integer >= 1, got {self.sqp_iterations!r}")
+        if self.hessian_mode not in HESSIAN_MODES:
+            raise ValueError(f"hessian_mode must be one of {HESSIAN_MODES}, got {self.hessian_mode!r}")
+        if self.hpipm_mode not in ("speed_abs", "speed", "balance", "robust"):
+            raise ValueError(f"hpipm_mode must be speed_abs|speed|balance|robust, got {self.hpipm_mode!r}")
+        if not self.bound_tol >= 0 or not self.margin_tol >= 0:
+            raise ValueError("bound_tol and margin_tol must be >= 0")
+
+
+@dataclass
+class StepRecord:
+    """One controller step. ``u`` (4,) is what to send (|u_i| <= u_max_i always); ``h`` the
+    unsaturated auxiliary law; ``margin`` = z2' R F (u - h) (>= 0: constraint (1d) holds);
+    ``V`` the Lyapunov value at the measured state; ``solve_ms`` the solver's wall time;
+    ``iterations`` IPOPT iterations or, for the fast path, HPIPM interior-point iterations;
+    ``predicted_states`` (N+1, 8) starting at the measured state and ``predicted_inputs`` (N, 4)."""
+
+    t: float
+    u: np.ndarray
+    h: np.ndarray
+    h_saturated: bool
+    status: str
+    iterations: int
+    solve_ms: float
+    cost: float
+    V: float
+    margin: float
+    fallback: bool
+    fallback_reason: str
+    predicted_states: np.ndarray
+    predicted_inputs: np.ndarray
+
+
+def rollout(
+    x: np.ndarray, inputs: np.ndarray, delta: float, model: QuadModel, substeps: int = 1
+) -> np.ndarray:
+    """States x_0..x_N (N+1, 8) of the model under the held inputs (N, 4)."""
+    states = [np.asarray(x, dtype=float)]
+    for u in inputs:
+        states.append(rk4_step(states[-1], u, delta, model, substeps))
+    return np.array(states)
+
+
+def lbsc_rollout(
+    x: np.ndarray, t: float, reference: Reference, model: QuadModel, gains: LbscGains,
+    n_steps: int, delta: float, substeps: int = 1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-loop prediction under saturate(h): (states (n+1, 8), inputs (n, 4))."""
+    batch = reference.sample_many(t + delta * np.arange(n_steps))
+    states = [np.asarray(x, dtype=float)]
+    inputs = []
+    for k in range(n_steps):
+        u = saturate(auxiliary_law(states[-1], batch[k], model, gains), model.u_max)
+        inputs.append(u)
+        states.append(rk4_step(states[-1], u, delta, model, substeps))
+    return np.array(states), np.array(inputs)
+
+
+class NmpcController:
+    """The paper's NMPC. Build once (compiles on the first use of a structure), then ``step``."""
+
+    def __init__(
+        self, model: QuadModel, config: NmpcConfig | None = None,
+        obstacles: Sequence[Obstacle] = (),
+    ) -> None:
+        self.model = model
+        self.config = config = config or NmpcConfig()
+        self.spec = make_spec(
+            model, N=config.N, delta=config.delta, Q=config.Q, R=config.R,
+            Q_terminal=config.Q_terminal, rk4_substeps=config.rk4_substeps,
+            max_obstacles=config.max_obstacles, obstacle_k=config.obstacle_k,
+            stability_constraint=config.stability_constraint, obstacle_cost=config.obstacle_cost,
+        )
+        t0 = time.perf_counter()
+        self.ocp = Ocp(self.spec)
+        if config.solver == "ipopt":
+            self.backend: IpoptBackend | RtiBackend = IpoptBackend(self.ocp, config.deadline_s)
+        else:
+            self.backend = RtiBackend(
+                self.ocp,
+                RtiOptions(
+                    sqp_iterations=config.sqp_iterations, hessian_mode=config.hessian_mode,
+                    hpipm_mode=config.hpipm_mode, compile=config.compile,
+                ),
+            )
+        self.build_s = time.perf_counter() - t0
+        log.info("NMPC (%s, N=%d) built in %.2f s", config.solver, config.N, self.build_s)
+        self._obstacle_block = np.zeros(0)
+        self.set_obstacles(obstacles)
+        self.fallback_count = 0
+        self.reset()
+
+    # ---------------------------------------------------------------- public API
+    @property
+    def obstacles(self) -> tuple[Obstacle, ...]:
+        return self._obstacles
+
+    def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
+        """Replace the obstacle set (at most ``max_obstacles``); no rebuild."""
+        lam = self.config.obstacle_lambda if self.config.obstacle_cost else 0.0
+        self._obstacle_block = obstacle_slots(list(obstacles), self.config.max_obstacles, lam)
+        self._obstacles = tuple(obstacles)
+
+    def reset(self) -> None:
+        """Forget the warm start (the next step starts from the rolled-out auxiliary law)."""
+        self._w_prev: np.ndarray | None = None
+        self._t_prev: float | None = None
+
+    def step(self, x: np.ndarray, t: float, reference: Reference) -> StepRecord:
+        """Solve P(x) at the measured state x (8,) and time t (s); see the module docstring."""
+        cfg, spec, model = self.config, self.spec, self.model
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (NX,):
+            raise ValueError(f"state must have 8 entries [x, y, z, psi, u, v, w, r], got {x.shape}")
+        N, d = cfg.N, cfg.delta
+        if not (np.all(np.isfinite(x)) and math.isfinite(t)):
+            return self._nonfinite_record(x, t)
+
+        batch = reference.sample_many(t + d * np.arange(N + 1))
+        ref0: RefSample = batch[0]
+        x_ref = shift_yaw_branch(batch.states(), x[3])
+        h = auxiliary_law(x, ref0, model, cfg.gains)
+        g = constraint_gradient(x, ref0, model, cfg.gains)
+        g_h = float(g @ h)
+        V = lyapunov_value(x, ref0, cfg.gains)
+        u_max = model.u_max
+        h_sat = saturate(h, u_max)
+
+        w0 = self._warm_start(x, t, reference)
+        p = self.ocp.pack_params(x, x_ref, self._obstacle_block, g, g_h)
+        res: SolveResult = self.backend.solve(w0, p)
+
+        reason = self._check(res, g, g_h, u_max)
+        states, inputs = (None, None)
+        if not reason:
+            states, inputs = spec.split(res.w)
+            inputs = np.clip(inputs, -u_max, u_max)  # remove overshoots <= bound_tol
+        if reason:
+            self.fallback_count += 1
+            u = h_sat
+            pred_x, pred_u = self._fallback_prediction(x, t, reference, h_sat)
+            # a late but valid solution still makes a good warm start; a failed one does not
+            keep = reason == "deadline" and np.all(np.isfinite(res.w))
+            self._w_prev = res.w.copy() if keep else None
+            self._t_prev = t if keep else None
+            cost = self.backend.cost(spec.join(pred_x[1:], pred_u), p)
+        else:
+            u = inputs[0].copy()
+            pred_x = np.vstack([x[None, :], states])
+            pred_u = inputs
+            self._w_prev = res.w.copy()
+            self._t_prev = t
+            cost = res.cost
+        margin = float(g @ (u - h))
+        return StepRecord(
+            t=float(t), u=u, h=h, h_saturated=bool(np.any(np.abs(h) > u_max)),
+            status=res.status, iterations=res.iterations, solve_ms=res.solve_s * 1e3,
+            cost=cost, V=V, margin=margin, fallback=bool(reason), fallback_reason=reason,
+            predicted_states=pred_x, predicted_inputs=pred_u,
+        )
+
+    # ---------------------------------------------------------------- internals
+    def _check(self, res: SolveResult, g: np.ndarray, g_h: float, u_max: np.ndarray) -> str:
+        """'' if the solution is usable, else the fallback reason."""
+        cfg = self.config
+        if cfg.deadline_s is not None and res.solve_s > cfg.deadline_s:
+            return "deadline"
+        if not res.success:
+            return f"solver failed ({res.status})"
+        if not np.all(np.isfinite(res.w)):
+            return "non-finite solution"
+        _, inputs = self.spec.split(res.w)
+        excess = float(np.max(np.abs(inputs) - u_max))
+        if excess > cfg.bound_tol:
+            return f"input bound violated by {excess:.3g}"
+        if cfg.stability_constraint:
+            u0 = np.clip(inputs[0], -u_max, u_max)
+            margin = float(g @ u0) - g_h
+            tol = cfg.margin_tol * max(1.0, abs(g_h), float(np.abs(g) @ u_max))
+            if margin < -tol:
+                return f"stability constraint violated (margin {margin:.3g})"
+        return ""
+
+    def _warm_start(self, x: np.ndarray, t: float, reference: Reference) -> np.ndarray:
+        """Shifted previous solution, or the rolled-out auxiliary law on the first step."""
+        cfg, spec = self.config, self.spec
+        if self._w_prev is not None and self._t_prev is not None:
+            shift = int(round((t - self._t_prev) / cfg.delta))
+            if 0 <= shift <= cfg.N:
+                states, inputs = spec.split(self._w_prev)
+                if shift > 0:
+                    states = np.vstack([states[shift:], np.repeat(states[-1:], shift, axis=0)])
+                    inputs = np.vstack([inputs[shift:], np.repeat(inputs[-1:], shift, axis=0)])
+                # keep the guessed yaw on the measured branch
+                turns = np.round((x[3] - states[0, 3]) / (2 * np.pi))
+                states[:, 3] += 2 * np.pi * turns
+                return spec.join(states, inputs)
+        pred_x, pred_u = lbsc_rollout(
+            x, t, reference, self.model, cfg.gains, cfg.N, cfg.delta, cfg.rk4_substeps
+        )
+        return spec.join(pred_x[1:], pred_u)
+
+    def _fallback_prediction(
+        self, x: np.ndarray, t: float, reference: Reference, u0: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.config
+        pred_x, pred_u = lbsc_rollout(
+            x, t, reference, self.model, cfg.gains, cfg.N, cfg.delta, cfg.rk4_substeps
+        )
+        pred_u[0] = u0
+        return pred_x, pred_u
+
+    def _nonfinite_record(self, x: np.ndarray, t: float) -> StepRecord:
+        self.fallback_count += 1
+        self.reset()
+        N = self.config.N
+        nan = float("nan")
+        return StepRecord(
+            t=float(t), u=np.zeros(NU), h=np.full(NU, nan), h_saturated=False, status="rejected",
+            iterations=0, solve_ms=0.0, cost=nan, V=nan, margin=nan, fallback=True,
+            fallback_reason="non-finite state", predicted_states=np.full((N + 1, NX), nan),
+            predicted_inputs=np.zeros((N, NU)),
+        )

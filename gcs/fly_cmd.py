@@ -1,0 +1,48 @@
+"""`gcs fly [MISSION]`: the Textual terminal ground station (see gcs/tui/)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("fly")
+    def fly(
+        mission: Path | None = typer.Argument(
+            None, help="Mission file (TOML); without it a picker over --missions-dir opens."
+        ),
+        connect: str | None = typer.Option(
+            None,
+            "--connect",
+            help="Vehicle URL, e.g. udpin:127.0.0.1:14540 (PX4 SITL). Default: start the "
+            "bundled sitl-mock and connect to it.",
+        ),
+        signing_key: Path | None = typer.Option(
+            None, "--signing-key", help="MAVLink 2 signing passphrase file (one line)."
+        ),
+        speed: float = typer.Option(
+            1.0,
+            "--speed",
+            min=0.1,
+            max=50.0,
+            help="Bundled mock only: simulated time runs K times faster than real time.",
+        ),
+        missions_dir: Path = typer.Option(
+            Path("missions"), "--missions-dir", help="Folder the mission picker lists."
+        ),
+    ) -> None:
+        """Fly from the terminal: vehicle, mission and controller panels; keys for every command."""
+        if connect is not None and speed != 1.0:
+            typer.echo("--speed applies to the bundled mock only; drop it with --connect", err=True)
+            raise typer.Exit(2)
+        if signing_key is not None and not signing_key.is_file():
+            typer.echo(f"--signing-key: {signing_key}: no such file", err=True)
+            raise typer.Exit(2)
+        if mission is not None and not mission.is_file():
+            typer.echo(f"MISSION: {mission}: no such file", err=True)
+            raise typer.Exit(2)
+        from gcs.tui.app import run_app
+
+        run_app(mission, connect, signing_key, speed, missions_dir)

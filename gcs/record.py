@@ -1,0 +1,289 @@
+"""Flight record: ``runs/<UTC time>_<mission>/`` with telemetry.tlog (both directions, written
+by :class:`gcs.link.TlogWriter`), control.csv (one row per control step), events.jsonl,
+summary.json and a copy of the mission (mission.toml).
+
+Every file is written continually (each row/line flushed) so a killed GCS leaves a readable
+record up to the kill. Paper frame (ENU m, rad, FLU m/s) in control.csv; times are vehicle
+time in s (``t_vehicle_s`` = time_boot_ms / 1000 of the state, ``t_ref_s`` = reference time,
+0 at the OFFBOARD start).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from controller.frames import wrap_angle
+
+STATE_NAMES = ("x", "y", "z", "psi", "u", "v", "w", "r")
+INPUT_NAMES = ("u_x", "u_y", "u_z", "u_psi")
+SUMMARY_KEYS = (
+    "result", "reason", "rmse_m", "max_err_m", "yaw_rmse_rad", "min_clearance_m", "max_abs_u",
+    "u_max", "u_max_violations", "fallbacks", "solve_ms_median", "solve_ms_p99", "duration_s",
+)
+
+
+def default_run_dir(mission_name: str, root: str | Path = "runs") -> Path:
+    """``root/<UTC time>_<mission>`` (e.g. runs/20261213T051500Z_paper_obstacle); not created."""
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")[:-4] + "Z"
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", mission_name) or "mission"
+    return Path(root) / f"{stamp}_{safe}"
+
+
+def control_columns(obstacle_names: Sequence[str]) -> list[str]:
+    """The control.csv header for a mission with these obstacles."""
+    cols = ["step", "t_vehicle_s", "t_ref_s", "phase"]
+    cols += list(STATE_NAMES)
+    cols += ["ref_x", "ref_y", "ref_z", "ref_psi", "ref_vx", "ref_vy", "ref_vz", "ref_r"]
+    cols += ["pos_err_m", "yaw_err_rad"]
+    cols += [f"sent_{n}" for n in INPUT_NAMES]
+    cols += [f"nmpc_{n}" for n in INPUT_NAMES]
+    cols += [f"h_{n}" for n in INPUT_NAMES]
+    cols += ["V", "margin", "solve_ms", "iterations", "status", "fallback", "fallback_reason",
+             "deadline_missed", "sent", "safety_action", "age_vehicle_s", "age_wall_s"]
+    cols += [f"clearance_{n}_m" for n in obstacle_names]
+    return cols
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool | np.bool_):
+        return "1" if v else "0"
+    if isinstance(v, int | np.integer):
+        return str(int(v))
+    if isinstance(v, float | np.floating):
+        f = float(v)
+        return "nan" if math.isnan(f) else repr(round(f, 9))
+    return "" if v is None else str(v)
+
+
+@dataclass
+class StepRow:
+    """One control step as logged (paper frame)."""
+
+    step: int
+    t_vehicle_s: float
+    t_ref_s: float
+    phase: str
+    x: np.ndarray  # (8,)
+    ref_eta: np.ndarray  # (4,)
+    ref_eta_dot: np.ndarray  # (4,) world rates
+    u_sent: np.ndarray | None  # (4,) or None when nothing was sent
+    u_nmpc: np.ndarray  # (4,)
+    h: np.ndarray  # (4,) unsaturated h(x)
+    V: float
+    margin: float
+    solve_ms: float
+    iterations: int
+    status: str
+    fallback: bool
+    fallback_reason: str
+    deadline_missed: bool
+    safety_action: str
+    age_vehicle_s: float
+    age_wall_s: float
+
+
+class FlightRecord:
+    """Writes one run directory. Thread-safe (events may come from any thread)."""
+
+    def __init__(self, out_dir: str | Path, mission: Any) -> None:
+        self.dir = Path(out_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.mission = mission
+        self.obstacles = list(mission.obstacles)
+        self.obstacle_names = [o.name or f"obstacle{i}" for i, o in enumerate(self.obstacles)]
+        self.u_max = np.asarray(mission.vehicle.model.u_max, dtype=float)
+        (self.dir / "mission.toml").write_text(mission.text, encoding="utf-8")
+        self._lock = threading.Lock()
+        self._csv_file: TextIO = open(self.dir / "control.csv", "w", newline="", encoding="utf-8")  # noqa: SIM115
+        self._csv = csv.writer(self._csv_file)
+        self._csv.writerow(control_columns(self.obstacle_names))
+        self._csv_file.flush()
+        self._events_file: TextIO = open(self.dir / "events.jsonl", "a", encoding="utf-8")  # noqa: SIM115
+        # metrics accumulated over tracking steps
+        self._sq_err: list[float] = []
+        self._yaw_sq: list[float] = []
+        self._max_err = 0.0
+        self._min_clear = [math.inf] * len(self.obstacles)
+        self._max_abs_u = np.zeros(4)
+        self._solve_ms: list[float] = []
+        self._t_first: float | None = None
+        self._t_last: float | None = None
+        self.rows = 0
+        self.fallbacks = 0
+        self.u_max_violations = 0
+        self._closed = False
+        self.summary_written = False
+
+    @property
+    def tlog_path(self) -> Path:
+        return self.dir / "telemetry.tlog"
+
+    # ------------------------------------------------------------------ rows
+    def clearances(self, p: np.ndarray) -> list[float]:
+        """Distance (m) from p (3,) to each obstacle's physical surface."""
+        return [float(o.clearance(np.asarray(p, dtype=float)[0:3])) for o in self.obstacles]
+
+    def log_step(self, row: StepRow) -> None:
+        """Append one control.csv row (flushed) and update the metrics."""
+        x = np.asarray(row.x, dtype=float)
+        ref = np.asarray(row.ref_eta, dtype=float)
+        err = float(np.linalg.norm(ref[0:3] - x[0:3]))
+        yaw_err = float(wrap_angle(ref[3] - x[3]))
+        clear = self.clearances(x)
+        sent = row.u_sent is not None
+        u_sent = np.asarray(row.u_sent, dtype=float) if sent else np.full(4, np.nan)
+        values: list[Any] = [row.step, row.t_vehicle_s, row.t_ref_s, row.phase]
+        values += list(x) + list(ref) + list(np.asarray(row.ref_eta_dot, dtype=float))
+        values += [err, yaw_err]
+        values += list(u_sent) + list(np.asarray(row.u_nmpc, dtype=float))
+        values += list(np.asarray(row.h, dtype=float))
+        values += [row.V, row.margin, row.solve_ms, row.iterations, row.status, row.fallback,
+                   row.fallback_reason, row.deadline_missed, sent, row.safety_action,
+                   row.age_vehicle_s, row.age_wall_s]
+        values += clear
+        with self._lock:
+            if self._closed:
+                return
+            self._csv.writerow([_fmt(v) for v in values])
+            self._csv_file.flush()
+            self.rows += 1
+            self._sq_err.append(err * err)
+            self._yaw_sq.append(yaw_err * yaw_err)
+            self._max_err = max(self._max_err, err)
+            for i, c in enumerate(clear):
+                self._min_clear[i] = min(self._min_clear[i], c)
+            if sent:
+                self._max_abs_u = np.maximum(self._max_abs_u, np.abs(u_sent))
+                if np.any(np.abs(u_sent) > self.u_max * (1 + 1e-9)):
+                    self.u_max_violations += 1
+            if math.isfinite(row.solve_ms):
+                self._solve_ms.append(row.solve_ms)
+            if row.fallback or row.deadline_missed:
+                self.fallbacks += 1
+            if self._t_first is None:
+                self._t_first = row.t_ref_s
+            self._t_last = row.t_ref_s
+
+    def log_event(self, kind: str, message: str, t_vehicle_s: float | None = None, **data: Any) -> dict[str, Any]:
+        """Append one events.jsonl line (flushed); returns the event dict."""
+        ev = {"wall_utc": datetime.now(UTC).isoformat(timespec="milliseconds"),
+              "t_vehicle_s": t_vehicle_s, "kind": kind, "message": message}
+        ev.update({k: _jsonable(v) for k, v in data.items()})
+        with self._lock:
+            if not self._closed:
+                self._events_file.write(json.dumps(ev) + "\n")
+                self._events_file.flush()
+        return ev
+
+    # ------------------------------------------------------------------ summary
+    def metrics(self) -> dict[str, Any]:
+        """Tracking metrics so far (paper-order 4-lists; None where undefined)."""
+        with self._lock:
+            sq, ysq, solve = list(self._sq_err), list(self._yaw_sq), list(self._solve_ms)
+            return {
+                "rmse_m": float(math.sqrt(np.mean(sq))) if sq else None,
+                "max_err_m": float(self._max_err) if sq else None,
+                "yaw_rmse_rad": float(math.sqrt(np.mean(ysq))) if ysq else None,
+                "min_clearance_m": [None if math.isinf(c) else float(c) for c in self._min_clear],
+                "max_abs_u": [float(v) for v in self._max_abs_u],
+                "u_max": [float(v) for v in self.u_max],
+                "u_max_violations": int(self.u_max_violations),
+                "fallbacks": int(self.fallbacks),
+                "solve_ms_median": float(np.median(solve)) if solve else None,
+                "solve_ms_p99": float(np.percentile(solve, 99)) if solve else None,
+                "duration_s": (float(self._t_last - self._t_first)
+                               if self._t_first is not None and self._t_last is not None else 0.0),
+                "steps": int(self.rows),
+            }
+
+    def write_summary(self, result: str, reason: str, **extra: Any) -> dict[str, Any]:
+        """Write summary.json (atomically: temp file + rename) and return it."""
+        if result not in ("completed", "aborted", "failed"):
+            raise ValueError(f"result must be completed|aborted|failed, got {result!r}")
+        summary: dict[str, Any] = {"result": result, "reason": reason}
+        summary.update(self.metrics())
+        summary["obstacles"] = self.obstacle_names
+        summary["mission"] = self.mission.name
+        summary["written_utc"] = datetime.now(UTC).isoformat(timespec="seconds")
+        summary.update({k: _jsonable(v) for k, v in extra.items()})
+        tmp = self.dir / "summary.json.tmp"
+        tmp.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        tmp.replace(self.dir / "summary.json")
+        self.summary_written = True
+        return summary
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._csv_file.close()
+            self._events_file.close()
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return [_jsonable(x) for x in v.tolist()]
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, np.floating | float):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if isinstance(v, str | int | bool) or v is None:
+        return v
+    return str(v)
+
+
+def read_control_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """control.csv as columns: numeric columns as float arrays, others as str arrays."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        raise ValueError(f"{path}: empty control.csv")
+    header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
+    out: dict[str, np.ndarray] = {}
+    for j, name in enumerate(header):
+        col = [r[j] for r in body]
+        try:
+            out[name] = np.array([float(c) if c != "" else math.nan for c in col], dtype=float)
+        except ValueError:
+            out[name] = np.array(col, dtype=object)
+    return out
+
+
+def read_events(path: str | Path) -> list[dict[str, Any]]:
+    """events.jsonl as a list of dicts (a torn last line is skipped)."""
+    out: list[dict[str, Any]] = []
+    p = Path(path)
+    if not p.exists():
+        return out
+    for line in p.read_text(encoding="utf-8").splitlines():
+        if not line.strip():
+            continue
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def utc_now_iso() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+

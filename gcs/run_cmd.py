@@ -1,0 +1,194 @@
+"""`gcs run MISSION --headless`: fly a mission end to end and write its run directory.
+
+Without ``--connect`` the bundled ``sitl-mock`` is started on a free loopback port with the
+mission's vehicle (``--mission FILE``) and stopped afterwards. Exit codes: 0 the mission
+completed within its limits; 1 it was aborted or failed (reason printed); 2 the mission file
+is invalid (nothing was started or armed).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import typer
+
+
+@dataclass
+class BundledMock:
+    """A running bundled mock: ``gcs_url`` is where this GCS listens (the mock's API/offboard
+    link, like PX4's 14540), ``monitor_url`` its second (GCS) link, free for observers."""
+
+    gcs_url: str
+    monitor_url: str
+    pid: int
+    log_dir: Path | None
+
+
+def parse_mock_options(items: list[str]) -> dict[str, Any]:
+    """``["loss=0.2", "wind=1,0,0"]`` -> ``{"loss": "0.2", "wind": "1,0,0"}`` (sitl-mock options)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--mock-option wants KEY=VALUE, got {item!r}")
+        out[key.strip().lstrip("-").replace("-", "_")] = value.strip()
+    return out
+
+
+@contextlib.contextmanager
+def bundled_mock(
+    mission: Path,
+    speed: float,
+    signing_key: Path | None = None,
+    log_dir: Path | None = None,
+    options: dict[str, Any] | None = None,
+) -> Iterator[BundledMock]:
+    """Start the bundled sitl-mock on free loopback ports (``sitl_mock.testing.running_mock``)
+    flying the mission's vehicle; stop it on exit."""
+    from sitl_mock.testing import running_mock
+
+    opts: dict[str, Any] = {"speed": f"{speed:g}", "mission": str(mission)}
+    if signing_key is not None:
+        opts["signing_key"] = str(signing_key)
+    if log_dir is not None:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        opts["log"] = str(log_dir)
+    opts.update(options or {})
+    with running_mock(**opts) as handle:
+        yield BundledMock(handle.api_url, handle.gcs_url, handle.pid, log_dir)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("run")
+    def run(
+        mission: Path = typer.Argument(..., help="Mission file (TOML)."),
+        headless: bool = typer.Option(False, "--headless", help="No TUI: fly and exit."),
+        connect: str | None = typer.Option(
+            None, "--connect", help="pymavlink connection (udpin:/udpout:/tcp:/serial); "
+            "default: start the bundled sitl-mock."),
+        out: Path | None = typer.Option(None, "--out", help="Run directory (default runs/<UTC>_<mission>)."),
+        speed: float = typer.Option(1.0, "--speed", min=0.01, help="Vehicle time / wall time "
+                                    "(passed to the bundled mock; with --connect, the vehicle's)."),
+        signing_key: Path | None = typer.Option(None, "--signing-key", help="MAVLink 2 signing "
+                                                "passphrase file (one line)."),
+        quiet: bool = typer.Option(False, "--quiet", help="No progress display."),
+        mock_option: list[str] = typer.Option(
+            [], "--mock-option", help="Bundled mock only: KEY=VALUE sitl-mock option, e.g. "
+            "loss=0.2, latency_ms=50, wind=1,0,0, mismatch=0.2 (repeatable)."),
+    ) -> None:
+        """Fly MISSION (headless): exit 0 only when it completed within its limits."""
+        from gcs.mission import MissionError, load_mission
+
+        try:
+            m = load_mission(mission)
+        except MissionError as exc:
+            typer.echo(str(exc), err=True)
+            raise typer.Exit(2) from None
+        if not headless:
+            typer.echo("note: the TUI is not wired to `gcs run` yet; running headless", err=True)
+        key = None
+        if signing_key is not None:
+            from gcs.link import LinkError, load_signing_key
+
+            try:
+                key = load_signing_key(signing_key)
+            except LinkError as exc:
+                typer.echo(f"error: {exc}", err=True)
+                raise typer.Exit(2) from None
+        from gcs.record import default_run_dir
+
+        try:
+            mock_opts = parse_mock_options(mock_option)
+        except ValueError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
+        if connect is not None and mock_opts:
+            typer.echo("error: --mock-option applies to the bundled mock only", err=True)
+            raise typer.Exit(2)
+        run_dir = out if out is not None else default_run_dir(m.name)
+        code = _fly(m, mission, connect, run_dir, speed, key, signing_key, quiet, mock_opts)
+        raise typer.Exit(code)
+
+
+def _fly(m: Any, mission_path: Path, connect: str | None, run_dir: Path, speed: float,
+         key: bytes | None, key_path: Path | None, quiet: bool,
+         mock_opts: dict[str, Any] | None = None) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from gcs.runner import FlightSession, SessionEvent, run_mission
+
+    console = Console(stderr=True, quiet=quiet)
+    holder: dict[str, object] = {}
+
+    def on_event(ev: SessionEvent) -> None:
+        if ev.kind in ("phase", "safety.fallback"):
+            return
+        style = {"critical": "bold red", "warning": "yellow"}.get(ev.severity, "")
+        t = f"{ev.t_vehicle_s:8.2f}" if ev.t_vehicle_s is not None else "       -"
+        console.print(f"[dim]{t}[/] {ev.kind}: {ev.message}", style=style, markup=True,
+                      highlight=False)
+
+    def fly(url: str) -> None:
+        holder["result"] = run_mission(
+            m, url, run_dir, signing_key=key, time_scale=speed, on_event=on_event,
+            on_session=lambda s: holder.__setitem__("session", s))
+
+    with contextlib.ExitStack() as stack:
+        if connect is None:
+            try:
+                mock = stack.enter_context(bundled_mock(
+                    mission_path.resolve(), speed, key_path, run_dir / "mock", mock_opts))
+            except RuntimeError as exc:
+                console.print(f"error: bundled sitl-mock did not start: {exc}", style="bold red")
+                print(run_dir)
+                return 1
+            url = mock.gcs_url
+            console.print(f"bundled sitl-mock started (pid {mock.pid}, speed {speed:g}x), "
+                          f"GCS on {url}; observers: {mock.monitor_url}")
+        else:
+            url = connect
+        worker = threading.Thread(target=fly, args=(url,), name="gcs-run", daemon=True)
+        worker.start()
+        progress = Progress(TextColumn("{task.description}"), BarColumn(),
+                            TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
+                            console=console, transient=True, disable=quiet)
+        try:
+            with progress:
+                task = progress.add_task("connecting", total=1.0)
+                while worker.is_alive():
+                    worker.join(0.2)
+                    sess = holder.get("session")
+                    if isinstance(sess, FlightSession) and not sess._closed:
+                        snap = sess.snapshot()
+                        desc = f"{snap.phase:<10} {snap.mode:<12} t={snap.elapsed_s:6.1f}s"
+                        if snap.solve_ms_median is not None:
+                            desc += f" solve {snap.solve_ms_median:.1f}ms"
+                        progress.update(task, completed=snap.progress, description=desc)
+        except KeyboardInterrupt:
+            sess = holder.get("session")
+            if isinstance(sess, FlightSession):
+                console.print("interrupted: abort (hold, then land)", style="bold red")
+                sess.abort()
+                worker.join(180.0 / max(speed, 1.0) + 30.0)
+    res = holder.get("result")
+    if res is None:
+        console.print("run ended without a result", style="bold red")
+        print(run_dir)
+        return 1
+    s = res.summary  # type: ignore[attr-defined]
+    style = "bold green" if res.exit_code == 0 else "bold red"  # type: ignore[attr-defined]
+    console.print(f"{res.result}: {res.reason}", style=style)  # type: ignore[attr-defined]
+    if s.get("rmse_m") is not None:
+        console.print(
+            f"rmse {s['rmse_m']:.3f} m, max err {s['max_err_m']:.3f} m, yaw rmse "
+            f"{s['yaw_rmse_rad']:.3f} rad, min clearance {s['min_clearance_m']}, "
+            f"fallbacks {s['fallbacks']}, solve median {s['solve_ms_median']:.2f} ms "
+            f"p99 {s['solve_ms_p99']:.2f} ms")
+    print(res.run_dir)  # type: ignore[attr-defined]
+    return int(res.exit_code)  # type: ignore[attr-defined]

@@ -1,0 +1,256 @@
+"""Safety monitor: the last gate between the controller and the link.
+
+Pure logic (no I/O, no threads): the runner feeds it each control step's numbers and sends
+only what :meth:`SafetyMonitor.gate` lets through. Paper frame throughout (ENU m, rad;
+inputs u = [u_x, u_y, u_z, u_psi] in m/s, m/s, m/s, rad/s). Times are vehicle time (s).
+
+Rules, in order of evaluation:
+
+1. Stale telemetry (state older than ``telemetry_timeout_s`` in vehicle time *or* wall time,
+   wall time scaled by the vehicle's speed factor): no setpoint leaves. The stream stops, so
+   the vehicle's own offboard-loss failsafe takes over if it lasts; the runner also asks for
+   ``abort_action``.
+2. Geofence box, maximum altitude, position tracking error: ``abort_action`` (hold or land).
+3. Non-finite controller output: the certified fallback (saturated h(x)) is sent if it is
+   finite, else nothing and ``abort_action``.
+4. Any |u_i| > u_max_i: clipped to the bound (counted as a u_max violation of the controller).
+5. The controller's own fallback (solver failure, missed deadline) is flagged and counted.
+6. Operator abort: hold at once, then land.
+
+Every event is returned as a :class:`SafetyEvent` and counted in :attr:`SafetyMonitor.counts`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+Action = Literal["continue", "hold", "land"]
+#: u_max tolerance: an output counts as violating only beyond this relative excess.
+U_MAX_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class SafetyEvent:
+    """One safety event: ``kind`` (stable identifier), ``severity`` info|warning|critical,
+    a human ``message``, the vehicle time ``t`` (s, None if unknown), the action taken."""
+
+    kind: str
+    severity: str
+    message: str
+    t: float | None = None
+    action: str = "none"
+    data: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind, "severity": self.severity, "message": self.message, "t": self.t,
+            "action": self.action, **({"data": self.data} if self.data else {}),
+        }
+
+
+@dataclass(frozen=True)
+class GateDecision:
+    """What may leave: ``u`` (4,) to send, or None (nothing is sent this period); ``action``
+    the runner must take now; ``fallback`` True when u is the certified fallback."""
+
+    u: np.ndarray | None
+    action: Action
+    events: tuple[SafetyEvent, ...]
+    fallback: bool = False
+    clipped: bool = False
+
+    @property
+    def send(self) -> bool:
+        return self.u is not None
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The limits the monitor enforces (ENU m, s); built from the mission's SafetyLimits."""
+
+    u_max: np.ndarray
+    geofence_min: np.ndarray
+    geofence_max: np.ndarray
+    max_altitude: float
+    max_tracking_error: float
+    telemetry_timeout_s: float
+    abort_action: Literal["hold", "land"] = "land"
+
+    @classmethod
+    def from_mission(cls, safety: Any, u_max: np.ndarray) -> Limits:
+        """From ``Mission.safety`` (SafetyLimits) and the vehicle's u_max (4,)."""
+        action = safety.abort_action
+        if action not in ("hold", "land"):
+            raise ValueError(f"abort_action must be 'hold' or 'land', got {action!r}")
+        return cls(
+            u_max=np.asarray(u_max, dtype=float),
+            geofence_min=np.asarray(safety.geofence_min, dtype=float),
+            geofence_max=np.asarray(safety.geofence_max, dtype=float),
+            max_altitude=float(safety.max_altitude),
+            max_tracking_error=float(safety.max_tracking_error),
+            telemetry_timeout_s=float(safety.telemetry_timeout_s),
+            abort_action=action,
+        )
+
+
+def within_u_max(u: np.ndarray, u_max: np.ndarray) -> bool:
+    """True when every |u_i| <= u_max_i (with a 1e-9 relative tolerance) and u is finite."""
+    u = np.asarray(u, dtype=float)
+    return bool(np.all(np.isfinite(u)) and np.all(np.abs(u) <= u_max * (1.0 + U_MAX_RTOL)))
+
+
+class SafetyMonitor:
+    """Stateful gate; one instance per flight. Not thread-safe: call from the control loop."""
+
+    def __init__(self, limits: Limits, time_scale: float = 1.0) -> None:
+        self.limits = limits
+        self.time_scale = max(float(time_scale), 1e-3)
+        self.counts: Counter[str] = Counter()
+        self.events: list[SafetyEvent] = []
+        self.u_max_violations = 0
+        self.fallbacks = 0
+        self.missed_deadlines = 0
+        self.stale_steps = 0
+        self.tripped: SafetyEvent | None = None  # first limit event that asked for hold/land
+
+    # -------------------------------------------------------------- helpers
+    def _event(self, kind: str, severity: str, message: str, t: float | None,
+               action: str = "none", **data: Any) -> SafetyEvent:
+        ev = SafetyEvent(kind, severity, message, t, action, data)
+        self.counts[kind] += 1
+        self.events.append(ev)
+        return ev
+
+    def record_external(self, kind: str, severity: str, message: str, t: float | None = None,
+                        action: str = "none", **data: Any) -> SafetyEvent:
+        """Log and count an event found outside the gate (link loss, operator abort, ...)."""
+        return self._event(kind, severity, message, t, action, **data)
+
+    def is_stale(self, age_vehicle_s: float, age_wall_s: float) -> bool:
+        """Telemetry older than the timeout in vehicle time or in (scaled) wall time."""
+        lim = self.limits.telemetry_timeout_s
+        return (not age_vehicle_s <= lim) or (not age_wall_s * self.time_scale <= lim)
+
+    def check_limits(self, x: np.ndarray, ref_eta: np.ndarray | None, t: float | None) -> list[SafetyEvent]:
+        """Geofence, altitude and tracking-error checks at state ``x`` (8,) against the
+        reference position ``ref_eta`` (4,) or None (no tracking check)."""
+        lim = self.limits
+        p = np.asarray(x, dtype=float)[0:3]
+        out: list[SafetyEvent] = []
+        act = lim.abort_action
+        if not np.all(np.isfinite(p)):
+            out.append(self._event("bad_state", "critical", "non-finite position in telemetry", t, act))
+            return out
+        if np.any(p < lim.geofence_min) or np.any(p > lim.geofence_max):
+            out.append(self._event(
+                "geofence", "critical",
+                f"position {np.round(p, 2).tolist()} m outside geofence "
+                f"{lim.geofence_min.tolist()}..{lim.geofence_max.tolist()}: {act}", t, act,
+                position=p.tolist()))
+        if p[2] > lim.max_altitude:
+            out.append(self._event(
+                "altitude", "critical",
+                f"altitude {p[2]:.2f} m above max_altitude {lim.max_altitude} m: {act}", t, act))
+        if ref_eta is not None:
+            err = float(np.linalg.norm(np.asarray(ref_eta, dtype=float)[0:3] - p))
+            if not err <= lim.max_tracking_error:
+                out.append(self._event(
+                    "tracking_error", "critical",
+                    f"tracking error {err:.2f} m exceeds max_tracking_error "
+                    f"{lim.max_tracking_error} m: {act}", t, act, error_m=err))
+        return out
+
+    # -------------------------------------------------------------- the gate
+    def gate(
+        self,
+        u: np.ndarray,
+        *,
+        x: np.ndarray,
+        ref_eta: np.ndarray | None,
+        t: float | None,
+        age_vehicle_s: float,
+        age_wall_s: float,
+        h_saturated: np.ndarray | None = None,
+        controller_fallback: bool = False,
+        fallback_reason: str = "",
+        deadline_missed: bool = False,
+    ) -> GateDecision:
+        """Decide what leaves for one control step.
+
+        ``u`` is the controller's output (4,); ``h_saturated`` the certified fallback at the
+        same state; ``controller_fallback``/``fallback_reason`` the StepRecord's flag;
+        ``deadline_missed`` True when the step finished after its period (the runner then
+        passes the fallback as ``u`` and sets this).
+        """
+        lim = self.limits
+        events: list[SafetyEvent] = []
+        if self.is_stale(age_vehicle_s, age_wall_s):
+            self.stale_steps += 1
+            events.append(self._event(
+                "stale_telemetry", "warning",
+                f"telemetry {max(age_vehicle_s, age_wall_s * self.time_scale):.2f} s old "
+                f"(limit {lim.telemetry_timeout_s} s): no setpoint sent", t, "block",
+                age_vehicle_s=age_vehicle_s, age_wall_s=age_wall_s))
+            return GateDecision(None, "continue", tuple(events))
+
+        limit_events = self.check_limits(x, ref_eta, t)
+        events.extend(limit_events)
+        action: Action = "continue"
+        if limit_events:
+            action = lim.abort_action
+            if self.tripped is None:
+                self.tripped = limit_events[0]
+
+        u_arr = np.asarray(u, dtype=float).reshape(-1)
+        fallback = bool(controller_fallback or deadline_missed)
+        if u_arr.shape != (4,) or not np.all(np.isfinite(u_arr)):
+            h = None if h_saturated is None else np.asarray(h_saturated, dtype=float).reshape(-1)
+            if h is not None and h.shape == (4,) and np.all(np.isfinite(h)):
+                events.append(self._event(
+                    "nonfinite_u", "critical",
+                    "controller output not finite: certified fallback h(x) sent", t, "fallback"))
+                u_arr, fallback = h, True
+            else:
+                events.append(self._event(
+                    "nonfinite_u", "critical",
+                    f"controller output and fallback not finite: nothing sent; {lim.abort_action}",
+                    t, lim.abort_action))
+                if self.tripped is None:
+                    self.tripped = events[-1]
+                return GateDecision(None, lim.abort_action, tuple(events), fallback=True)
+
+        clipped = False
+        if not within_u_max(u_arr, lim.u_max):
+            self.u_max_violations += 1
+            excess = float(np.max(np.abs(u_arr) - lim.u_max))
+            events.append(self._event(
+                "u_max_violation", "warning",
+                f"controller output {np.round(u_arr, 4).tolist()} exceeds u_max by {excess:.3g}: "
+                "clipped", t, "clip", excess=excess))
+            u_arr = np.clip(u_arr, -lim.u_max, lim.u_max)
+            clipped = True
+
+        if fallback:
+            self.fallbacks += 1
+            if deadline_missed:
+                self.missed_deadlines += 1
+            reason = "missed deadline" if deadline_missed else (fallback_reason or "solver fallback")
+            events.append(self._event(
+                "fallback", "info", f"certified fallback h(x) used: {reason}", t, "fallback",
+                reason=reason))
+        return GateDecision(u_arr, action, tuple(events), fallback=fallback, clipped=clipped)
+
+
+def format_counts(counts: Counter[str]) -> str:
+    """'kind: n, ...' for a status line."""
+    return ", ".join(f"{k}: {v}" for k, v in sorted(counts.items())) or "none"
+
+
+def finite_or_none(v: float) -> float | None:
+    """JSON-friendly float."""
+    return float(v) if v is not None and math.isfinite(v) else None

@@ -1,0 +1,17 @@
+"""Textual terminal ground station (`gcs fly`): panels, plots, operator keys.
+
+The UI never runs the control loop: it drives a :class:`gcs.runner.FlightSession` (its own
+control thread) through :class:`gcs.tui.session.SessionAdapter` and polls its snapshot.
+"""
+
+from __future__ import annotations
+
+__all__ = ["GroundStationApp"]
+
+
+def __getattr__(name: str):  # lazy: importing gcs.tui must not import textual
+    if name == "GroundStationApp":
+        from gcs.tui.app import GroundStationApp
+
+        return GroundStationApp
+    raise AttributeError(name)

@@ -1,0 +1,473 @@
+"""`gcs fly` main application: panels, operator keys, confirmations, quit handling.
+
+The app never touches the link or the controller directly: operator commands go to a
+:class:`gcs.tui.session.Session` in worker threads (they block on ACKs), and the panels are
+refreshed from ``session.view()`` by a timer (``poll_hz``). The control loop lives in the
+session's own thread, so rendering cannot delay setpoints.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+from textual.app import App, ComposeResult, SystemCommand
+from textual.binding import Binding
+from textual.containers import Vertical, VerticalScroll
+from textual.screen import Screen
+from textual.widgets import Footer, Header
+
+from gcs.mission import Mission, MissionError, load_mission
+from gcs.tui.screens import (
+    ConfirmScreen,
+    HelpScreen,
+    MissionPickerScreen,
+    PreflightScreen,
+    QuitScreen,
+)
+from gcs.tui.session import CommandRefused, PreflightInfo, Session, SessionAdapter
+from gcs.tui.view import FlightHistory, FlightView, UiEvent, reference_path
+from gcs.tui.widgets import (
+    AltitudePlot,
+    EventLog,
+    HealthPanel,
+    InputBars,
+    MissionPanel,
+    StatusPanel,
+    TopDownPlot,
+)
+
+SessionFactory = Callable[[Mission], Session]
+
+#: Runner phases in which the vehicle is in the air.
+AIRBORNE_PHASES = ("takeoff", "ready", "prestream", "tracking", "paused", "hold", "landing")
+
+#: (action, key, footer label, palette help) for every operator command.
+OPERATOR_COMMANDS: tuple[tuple[str, str, str, str], ...] = (
+    (
+        "connect",
+        "c",
+        "Connect",
+        "Connect to the vehicle (bundled mock unless --connect) and run preflight",
+    ),
+    ("arm", "a", "Arm", "Arm the vehicle (needs a passed preflight)"),
+    ("takeoff", "t", "Take off", "Take off to the mission's take-off altitude"),
+    ("start_mission", "s", "Start", "Start NMPC tracking of the mission"),
+    ("pause_resume", "p", "Pause/Resume", "Pause (hold position) or resume the mission"),
+    ("land", "l", "Land", "Land now"),
+    ("abort", "x", "ABORT", "Immediate hold, then land"),
+)
+
+
+class FlightScreen(Screen[None]):
+    """The main screen: all panels."""
+
+    def compose(self) -> ComposeResult:
+        yield Header()
+        with Vertical(id="body"):
+            with VerticalScroll(id="left"):
+                yield StatusPanel(id="status", classes="panel")
+                yield MissionPanel(id="mission", classes="panel")
+                yield HealthPanel(id="health", classes="panel")
+                yield InputBars(id="inputs", classes="panel")
+            with Vertical(id="right"):
+                yield TopDownPlot(id="topdown", classes="plot")
+                yield AltitudePlot(id="altitude", classes="plot")
+                yield EventLog(id="events", classes="panel", wrap=True, markup=False, max_lines=500)
+        yield Footer()
+
+    def on_mount(self) -> None:
+        titles = {
+            "status": "Vehicle",
+            "mission": "Mission",
+            "health": "Controller",
+            "inputs": "Inputs |u| / u_max",
+            "topdown": "Top view",
+            "altitude": "Altitude",
+            "events": "Events",
+        }
+        for wid, title in titles.items():
+            self.query_one(f"#{wid}").border_title = title
+        log = self.query_one(EventLog)
+        for ev in getattr(self.app, "events", []):  # what happened before this screen existed
+            log.add(ev)
+
+
+class GroundStationApp(App[None]):
+    """Terminal ground station for one vehicle (see module docstring)."""
+
+    CSS_PATH = "app.tcss"
+    TITLE = "gcs fly"
+    BINDINGS = [
+        *[Binding(key, action, label) for action, key, label, _ in OPERATOR_COMMANDS],
+        Binding("m", "pick_mission", "Missions"),
+        Binding("question_mark,f1", "help", "Help", key_display="?"),
+        Binding("q", "quit", "Quit"),
+    ]
+
+    def __init__(
+        self,
+        mission_path: Path | None = None,
+        connect_url: str | None = None,
+        signing_key: Path | None = None,
+        speed: float = 1.0,
+        missions_dir: Path = Path("missions"),
+        session_factory: SessionFactory | None = None,
+        poll_hz: float = 5.0,
+    ) -> None:
+        super().__init__()
+        self.mission_path = mission_path
+        self.connect_url = connect_url
+        self.signing_key = signing_key
+        self.speed = speed
+        self.missions_dir = missions_dir
+        self.session_factory = session_factory or self._default_session
+        self.poll_hz = poll_hz
+        self.mission: Mission | None = None
+        self.session: Session | None = None
+        self.preflight: PreflightInfo | None = None
+        self.view = FlightView()
+        self.history = FlightHistory()
+        self.ref_path = None
+        self.busy: str | None = None  # label of the running operator command
+        self.quitting = False
+        self.events: list[UiEvent] = []  # every event shown (tests read it)
+        self._last_plot_key: Any = None
+
+    # -- set-up -------------------------------------------------------------------------------
+    def _default_session(self, mission: Mission) -> Session:
+        return SessionAdapter(
+            mission, url=self.connect_url, signing_key=self.signing_key, speed=self.speed
+        )
+
+    def on_mount(self) -> None:
+        self.push_screen(FlightScreen())
+        self.set_interval(1.0 / self.poll_hz, self._poll)
+        initial: Path | None = None
+        if self.mission_path is not None:
+            try:
+                self._set_mission(load_mission(self.mission_path))
+            except MissionError as exc:
+                initial = self.mission_path
+                self.notify(str(exc), title="invalid mission", severity="error", timeout=10)
+        if self.mission is None:
+            self._open_picker(initial)
+
+    def _open_picker(self, extra: Path | None = None) -> None:
+        self.push_screen(
+            MissionPickerScreen(
+                self.missions_dir, extra=extra, can_go_back=self.mission is not None
+            ),
+            self._picked,
+        )
+
+    def _picked(self, mission: Mission | None) -> None:
+        if mission is not None:
+            self._set_mission(mission)
+
+    def _set_mission(self, mission: Mission) -> None:
+        if self.session is not None:
+            self._log("operator", "info", "closing the session of the previous mission")
+            old, self.session = self.session, None
+            old.close()
+        self.mission = mission
+        self.preflight = None
+        self.history.clear()
+        self.ref_path = reference_path(mission.reference, mission.plan.track_duration_s)
+        self._last_plot_key = None
+        self.sub_title = mission.name
+        self._log("operator", "info", f"mission {mission.name} loaded from {mission.path}")
+        if self.connect_url is None:
+            self._log("operator", "info", "press c to start the bundled mock and connect")
+        else:
+            self._log("operator", "info", f"press c to connect to {self.connect_url}")
+
+    # -- polling ------------------------------------------------------------------------------
+    def _poll(self) -> None:
+        if self.session is not None:
+            self.view = self.session.view()
+            for ev in self.session.drain_events():
+                self._show_event(ev)
+        elif self.mission is not None:
+            self.view = FlightView(u_max=self.mission.vehicle.model.u_max)
+        self.history.add(self.view)
+        if not isinstance(self.screen, FlightScreen) and not self._flight_screen_visible():
+            return
+        self._render_panels()
+
+    def _flight_screen_visible(self) -> bool:
+        return any(isinstance(s, FlightScreen) for s in self.screen_stack[-2:])
+
+    def _render_panels(self) -> None:
+        try:
+            scr = next(s for s in self.screen_stack if isinstance(s, FlightScreen))
+        except StopIteration:
+            return
+        if not scr.query(StatusPanel):
+            return  # not composed yet
+        v = self.view
+        name = self.mission.name if self.mission else "(none)"
+        if self.preflight is None:
+            pf, pf_ok = "not run (connect first)", None
+        else:
+            pf, pf_ok = self.preflight.headline, self.preflight.ok
+        if self.busy:
+            pf = f"{pf}   [{self.busy}...]"
+        scr.query_one(StatusPanel).show(v)
+        scr.query_one(MissionPanel).show(v, name, pf, pf_ok)
+        scr.query_one(HealthPanel).show(v)
+        scr.query_one(InputBars).show(v)
+        plot_key = (len(self.history), v.vehicle_time_s, v.steps)
+        if plot_key != self._last_plot_key:
+            self._last_plot_key = plot_key
+            obstacles = self.mission.obstacles if self.mission else []
+            scr.query_one(TopDownPlot).show(self.ref_path, self.history, v, obstacles)
+            scr.query_one(AltitudePlot).show(self.history)
+
+    # -- event log ----------------------------------------------------------------------------
+    def _log(self, source: str, severity: str, text: str) -> None:
+        self._show_event(UiEvent(self.view.vehicle_time_s, severity, source, text))
+
+    def _show_event(self, ev: UiEvent) -> None:
+        self.events.append(ev)
+        for scr in self.screen_stack:
+            if isinstance(scr, FlightScreen):
+                for log in scr.query(EventLog):
+                    log.add(ev)
+        if ev.severity == "critical":
+            self.notify(ev.text, title=ev.source, severity="error", timeout=8)
+
+    # -- operator commands --------------------------------------------------------------------
+    def _call(
+        self,
+        label: str,
+        fn: Callable[[], Any],
+        done: Callable[[Any], None] | None = None,
+        exclusive: bool = True,
+        on_error: Callable[[BaseException], None] | None = None,
+    ) -> None:
+        """Run a blocking session call in a worker thread; log its outcome, then call
+        ``done(result)`` or ``on_error(exc)`` on the UI thread."""
+        if exclusive and self.busy:
+            self.notify(f"wait: {self.busy} is still running", severity="warning")
+            return
+        if exclusive:
+            self.busy = label
+        self._log("operator", "info", f"{label} ...")
+
+        def work() -> None:
+            try:
+                result = fn()
+            except (CommandRefused, Exception) as exc:  # noqa: BLE001 - reported, not raised
+                self.call_from_thread(self._finished, label, exc, None, done, exclusive, on_error)
+            else:
+                self.call_from_thread(self._finished, label, None, result, done, exclusive, None)
+
+        self.run_worker(work, thread=True, group="commands", exit_on_error=False)
+
+    def _finished(
+        self,
+        label: str,
+        exc: BaseException | None,
+        result: Any,
+        done: Callable[[Any], None] | None,
+        exclusive: bool,
+        on_error: Callable[[BaseException], None] | None,
+    ) -> None:
+        if exclusive:
+            self.busy = None
+        if exc is not None:
+            text = str(exc) or type(exc).__name__
+            self._log("operator", "warning", f"{label} failed: {text}")
+            self.notify(text, title=f"{label} failed", severity="error", timeout=8)
+            if on_error is not None:
+                on_error(exc)
+        else:
+            self._log("operator", "info", f"{label}: done")
+            if done is not None:
+                done(result)
+        self._poll()
+
+    def _confirm(self, title: str, question: str, then: Callable[[], None]) -> None:
+        self.push_screen(ConfirmScreen(title, question), lambda ok: then() if ok else None)
+
+    def _need_session(self, what: str) -> Session | None:
+        if self.mission is None:
+            self.notify("pick a mission first (m)", severity="warning")
+            return None
+        if self.session is None:
+            self.notify(f"{what}: connect first (c)", severity="warning")
+            return None
+        return self.session
+
+    def action_connect(self) -> None:
+        if self.mission is None:
+            self.notify("pick a mission first (m)", severity="warning")
+            return
+        if self.session is not None and self.view.link in ("connected", "connecting"):
+            self.notify("already connected", severity="information")
+            return
+        if self.session is None:
+            self.session = self.session_factory(self.mission)
+        session = self.session
+
+        def connect_and_preflight() -> PreflightInfo:
+            session.start()
+            return session.preflight()
+
+        self._call("connect + preflight", connect_and_preflight, done=self._preflight_done)
+
+    def _preflight_done(self, info: PreflightInfo) -> None:
+        self.preflight = info
+        self._log("preflight", "info" if info.ok else "warning", info.headline)
+        self.push_screen(PreflightScreen(info))
+
+    def action_arm(self) -> None:
+        s = self._need_session("arm")
+        if s is None:
+            return
+        if self.preflight is None or not self.preflight.ok:
+            self.notify("arming is blocked: preflight has not passed", severity="error")
+            return
+        if self.view.armed:
+            self.notify("already armed", severity="information")
+            return
+        self._confirm(
+            "Arm?",
+            f"Arm the vehicle for mission {self.mission.name}? Props spin.",
+            lambda: self._call("arm", s.arm),
+        )
+
+    def action_takeoff(self) -> None:
+        s = self._need_session("take off")
+        if s is None:
+            return
+        if not self.view.armed:
+            self.notify("take off: arm first (a)", severity="warning")
+            return
+        if self.view.landed == "IN_AIR" or self.view.phase in AIRBORNE_PHASES:
+            self.notify("already airborne", severity="information")
+            return
+        alt = self.mission.vehicle.takeoff_altitude
+        self._confirm(
+            "Take off?",
+            f"Take off to {alt:.1f} m above home (offboard climb, then Hold)?",
+            lambda: self._call("take off", s.takeoff),
+        )
+
+    def action_start_mission(self) -> None:
+        s = self._need_session("start")
+        if s is None:
+            return
+        if self.view.phase not in ("ready", "hold"):
+            self.notify(
+                f"start: take off first (t); phase is {self.view.phase}", severity="warning"
+            )
+            return
+        self._confirm(
+            "Start mission?",
+            f"Start NMPC tracking of {self.mission.name} "
+            f"({self.mission.plan.track_duration_s:.0f} s of reference, then hold "
+            f"{self.mission.plan.hold_s:.0f} s{', then land' if self.mission.plan.land else ''})?",
+            lambda: self._call("mission", s.start_mission, done=self._mission_done),
+        )
+
+    def _mission_done(self, outcome: str) -> None:
+        self._log("mission", "info" if outcome == "completed" else "warning", f"mission {outcome}")
+        if outcome == "completed" and self.mission.plan.land and self.session is not None:
+            self._log("mission", "info", "plan.land: landing")
+            self._call("land", self.session.land, exclusive=False)
+
+    def action_pause_resume(self) -> None:
+        s = self._need_session("pause")
+        if s is None:
+            return
+        phase = self.view.phase
+        if phase == "paused":
+            self._call("resume", s.resume, exclusive=False)
+        elif phase in ("tracking", "prestream", "takeoff"):
+            self._call("pause (hold)", s.pause, exclusive=False)
+        else:
+            self.notify(f"nothing to pause or resume (phase {phase})", severity="warning")
+
+    def action_land(self) -> None:
+        s = self._need_session("land")
+        if s is None:
+            return
+        self._call("land", s.land, exclusive=False)
+
+    def action_abort(self) -> None:
+        s = self._need_session("abort")
+        if s is None:
+            return
+        self._call("ABORT (hold, then land)", s.abort, exclusive=False)
+
+    def action_pick_mission(self) -> None:
+        if self.view.armed:
+            self.notify("land and disarm before changing the mission", severity="warning")
+            return
+        self._open_picker(self.mission.path if self.mission else None)
+
+    def action_help(self) -> None:
+        self.push_screen(HelpScreen())
+
+    def get_system_commands(self, screen: Screen) -> Iterable[SystemCommand]:
+        yield from super().get_system_commands(screen)
+        for action, key, label, help_text in OPERATOR_COMMANDS:
+            yield SystemCommand(f"{label} ({key})", help_text, getattr(self, f"action_{action}"))
+        yield SystemCommand("Missions (m)", "Pick another mission", self.action_pick_mission)
+        yield SystemCommand("Keys and panels (?)", "Show the help screen", self.action_help)
+
+    # -- quitting -----------------------------------------------------------------------------
+    async def action_quit(self) -> None:
+        """Quit; while flying, ask first what the vehicle should do (land / hold / cancel)."""
+        if self.quitting:
+            return
+        if self.session is not None and self.view.flying:
+            owns = bool(getattr(self.session, "owns_vehicle", False))
+            self.push_screen(QuitScreen(owns), self._quit_choice)
+            return
+        self.quitting = True
+        self.exit()
+
+    def _quit_choice(self, choice: str | None) -> None:
+        s = self.session
+        if choice not in ("land", "hold") or s is None:
+            return
+        self.quitting = True
+        if choice == "land":
+            label = "land, then quit"
+            self.notify("landing; the ground station quits when the vehicle is down", timeout=10)
+            fn: Callable[[], Any] = lambda: s.land_and_release(wait_landed_s=60.0)  # noqa: E731
+        else:
+            label = "hold, then quit"
+            fn = s.hold_and_release
+
+        def failed(_: BaseException) -> None:
+            self.quitting = False  # the operator decides again
+
+        self._call(label, fn, done=lambda _: self.exit(), exclusive=False, on_error=failed)
+
+    def on_unmount(self) -> None:
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+
+
+def run_app(
+    mission_path: Path | None,
+    connect_url: str | None,
+    signing_key: Path | None,
+    speed: float,
+    missions_dir: Path,
+) -> None:
+    """Run the ground station in this terminal until the operator quits."""
+    app = GroundStationApp(
+        mission_path=mission_path,
+        connect_url=connect_url,
+        signing_key=signing_key,
+        speed=speed,
+        missions_dir=missions_dir,
+    )
+    app.run()

@@ -1,0 +1,264 @@
+"""``sitl-mock`` command line (argparse): options -> :class:`sitl_mock.server.MockConfig`."""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import math
+import sys
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+
+from controller.model import QuadModel
+
+from .server import LinkSpec, MockConfig, MockServer
+from .signing import SigningKeyError, load_signing_key
+
+DEFAULT_OUTS = [("127.0.0.1", 14540), ("127.0.0.1", 14550)]
+DEFAULT_LISTEN = [14580, 18570]
+
+
+class CliError(ValueError):
+    """A command-line value is invalid (the message names the option)."""
+
+
+def _floats(text: str, n: int | None, option: str) -> list[float]:
+    try:
+        vals = [float(s) for s in text.split(",")]
+    except ValueError:
+        raise CliError(f"{option}: expected comma-separated numbers, got {text!r}") from None
+    if n is not None and len(vals) != n:
+        raise CliError(f"{option}: expected {n} comma-separated numbers, got {len(vals)}")
+    if not all(math.isfinite(v) for v in vals):
+        raise CliError(f"{option}: values must be finite, got {text!r}")
+    return vals
+
+
+def parse_out(text: str) -> tuple[str, int]:
+    """``udp:HOST:PORT`` (or ``HOST:PORT``) -> (host, port)."""
+    body = text[4:] if text.startswith(("udp:", "udpout:")) else text
+    body = body.split(":", 1)[1] if text.startswith("udpout:") else body
+    host, sep, port_s = body.rpartition(":")
+    if not sep or not host:
+        raise CliError(f"--out: expected udp:HOST:PORT, got {text!r}")
+    try:
+        port = int(port_s)
+        ipaddress.ip_address(host)
+    except ValueError:
+        raise CliError(f"--out: expected udp:IPv4:PORT with a numeric IP, got {text!r}") from None
+    if not 1 <= port <= 65535:
+        raise CliError(f"--out: port must be 1..65535, got {port}")
+    return host, port
+
+
+def parse_listen(text: str, bind: str) -> tuple[str, int]:
+    """``PORT`` or ``HOST:PORT`` -> (host, port); 0 = any free port."""
+    host, sep, port_s = text.rpartition(":")
+    host = host if sep else bind
+    try:
+        port = int(port_s)
+        ipaddress.ip_address(host)
+    except ValueError:
+        raise CliError(f"--listen: expected PORT or IP:PORT, got {text!r}") from None
+    if not 0 <= port <= 65535:
+        raise CliError(f"--listen: port must be 0..65535, got {port}")
+    return host, port
+
+
+def _vehicle_table_model(path: Path) -> tuple[QuadModel, dict[str, float]]:
+    """Fallback reader of a mission file's ``[vehicle]`` table (tau/gain or S/F, u_max)."""
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise CliError(f"--mission: {path}: cannot read TOML: {exc}") from None
+    veh = data.get("vehicle", {})
+    if not isinstance(veh, dict):
+        raise CliError(f"--mission: {path}: [vehicle] must be a table")
+    try:
+        u_max = veh.get("u_max", 1.0)
+        if "S" in veh or "F" in veh:
+            if "S" not in veh or "F" not in veh:
+                raise ValueError("give both S and F")
+            model = QuadModel(S=veh["S"], F=veh["F"], u_max=u_max)
+        else:
+            model = QuadModel.from_time_constants(
+                veh.get("tau", (0.5, 0.5, 1 / 3, 0.2)), veh.get("gain", (1, 1, 1, 1)), u_max
+            )
+    except (ValueError, TypeError) as exc:
+        raise CliError(f"--mission: {path}: vehicle: {exc}") from None
+    extra = {k: float(veh[k]) for k in ("takeoff_altitude", "takeoff_speed", "land_speed")
+             if k in veh}
+    return model, extra
+
+
+def load_vehicle(path: Path) -> tuple[QuadModel, dict[str, float]]:
+    """The mission's vehicle model (via gcs.mission when available) + take-off/land values."""
+    try:
+        from gcs.mission import load_mission
+    except ImportError:
+        return _vehicle_table_model(path)
+    try:
+        spec = load_mission(path).vehicle
+    except ValueError as exc:  # MissionError is a ValueError with a one-line message
+        raise CliError(f"--mission: {exc}") from None
+    return spec.model, {
+        "takeoff_altitude": spec.takeoff_altitude,
+        "takeoff_speed": spec.takeoff_speed,
+        "land_speed": spec.land_speed,
+    }
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="sitl-mock",
+        description="PX4-like MAVLink 2 quadrotor over UDP, flying the paper's model "
+        "(controller.model). Link i listens on --listen[i] and sends to --out[i] until "
+        "someone talks to it, then replies to the last sender. Link 0 is the API/offboard "
+        "link (fast telemetry), others are GCS links.",
+    )
+    p.add_argument("--out", action="append", metavar="udp:HOST:PORT",
+                   help="where link i sends (repeatable; default udp:127.0.0.1:14540 and "
+                   "udp:127.0.0.1:14550)")
+    p.add_argument("--listen", action="append", metavar="[IP:]PORT",
+                   help="port link i binds (repeatable; default 14580, 18570; 0 = free port)")
+    p.add_argument("--bind", default="127.0.0.1",
+                   help="address the links bind to (default 127.0.0.1; 0.0.0.0 only if asked)")
+    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="simulated seconds per wall second (default 1 = real time)")
+    p.add_argument("--mission", type=Path, help="mission TOML; its [vehicle] table sets the model")
+    p.add_argument("--tau", help="4 time constants fwd,left,up,yaw (s); overrides the mission")
+    p.add_argument("--gain", help="4 steady-state gains (-); overrides the mission")
+    p.add_argument("--u-max", dest="u_max", help="u_max: 1 or 4 values (m/s, m/s, m/s, rad/s)")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing: passphrase file (key = SHA-256 of line 1)")
+    p.add_argument("--log", type=Path, metavar="DIR", help="write state.csv, setpoints.csv, "
+                   "traffic.tlog and summary.json to DIR")
+    p.add_argument("--loss", type=float, default=0.0,
+                   help="drop this fraction of incoming and outgoing datagrams (0..1)")
+    p.add_argument("--latency-ms", type=float, default=0.0,
+                   help="delay every datagram in each direction by this (simulated ms)")
+    p.add_argument("--wind", default="0,0,0", metavar="VX,VY,VZ",
+                   help="steady wind, ENU m/s: velocity disturbance on the plant")
+    p.add_argument("--gust", type=float, default=0.0, metavar="M/S",
+                   help="gust sigma (m/s, per ENU axis; 2 s correlation time)")
+    p.add_argument("--mismatch", type=float, default=0.0, metavar="FRACTION",
+                   help="true plant S, F = nominal * (1 + FRACTION)")
+    p.add_argument("--noise", type=float, default=0.0, metavar="SIGMA",
+                   help="Gaussian noise on reported position (m) and velocity (m/s)")
+    p.add_argument("--seed", type=int, help="random seed (noise, loss, gusts)")
+    p.add_argument("--home", default="47.397742,8.545594,488.0", metavar="LAT,LON,ALT",
+                   help="home (deg, deg, m AMSL); default PX4 SITL's")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a parameter at start-up (repeatable)")
+    p.add_argument("--duration", type=float, help="exit after this many wall seconds")
+    return p
+
+
+def config_from_args(ns: argparse.Namespace) -> MockConfig:
+    """Validate parsed options; raises CliError naming the bad option."""
+    outs = [parse_out(o) for o in ns.out] if ns.out else list(DEFAULT_OUTS)
+    listens = [parse_listen(s, ns.bind) for s in ns.listen] if ns.listen else []
+    try:
+        ipaddress.ip_address(ns.bind)
+    except ValueError:
+        raise CliError(f"--bind: not an IP address: {ns.bind!r}") from None
+    links = []
+    for i, (host, port) in enumerate(outs):
+        if i < len(listens):
+            lhost, lport = listens[i]
+        else:
+            lhost, lport = ns.bind, DEFAULT_LISTEN[i] if i < len(DEFAULT_LISTEN) else 0
+        links.append(LinkSpec(lhost, lport, host, port, "api" if i == 0 else "gcs"))
+    if len(listens) > len(outs):
+        raise CliError(f"--listen given {len(listens)} times but only {len(outs)} --out links")
+    if not 1 <= ns.sysid <= 250:
+        raise CliError(f"--sysid: must be 1..250, got {ns.sysid}")
+    if not (math.isfinite(ns.speed) and 0.01 <= ns.speed <= 1000):
+        raise CliError(f"--speed: must be in 0.01..1000, got {ns.speed}")
+    if not 0.0 <= ns.loss < 1.0:
+        raise CliError(f"--loss: must be a fraction in [0, 1), got {ns.loss}")
+    if not (math.isfinite(ns.latency_ms) and 0 <= ns.latency_ms <= 10000):
+        raise CliError(f"--latency-ms: must be 0..10000, got {ns.latency_ms}")
+    if not (math.isfinite(ns.gust) and ns.gust >= 0):
+        raise CliError(f"--gust: must be >= 0 m/s, got {ns.gust}")
+    if not (math.isfinite(ns.mismatch) and -0.9 <= ns.mismatch <= 10):
+        raise CliError(f"--mismatch: must be in [-0.9, 10], got {ns.mismatch}")
+    if not (math.isfinite(ns.noise) and ns.noise >= 0):
+        raise CliError(f"--noise: must be >= 0, got {ns.noise}")
+    wind = _floats(ns.wind, 3, "--wind")
+    home = _floats(ns.home, 3, "--home")
+    if not (-90 <= home[0] <= 90 and -180 <= home[1] <= 180):
+        raise CliError(f"--home: latitude/longitude out of range: {ns.home}")
+
+    model = QuadModel()
+    extra: dict[str, float] = {}
+    if ns.mission is not None:
+        model, extra = load_vehicle(ns.mission)
+    if ns.tau or ns.gain or ns.u_max:
+        tau = _floats(ns.tau, 4, "--tau") if ns.tau else [-1 / s for s in model.S.diagonal()]
+        gain = (_floats(ns.gain, 4, "--gain") if ns.gain
+                else list(model.F.diagonal() * tau))
+        u_max: list[float] | float = list(model.u_max)
+        if ns.u_max:
+            vals = _floats(ns.u_max, None, "--u-max")
+            if len(vals) not in (1, 4):
+                raise CliError("--u-max: give 1 or 4 values")
+            u_max = vals[0] if len(vals) == 1 else vals
+        try:
+            model = QuadModel.from_time_constants(tau, gain, u_max)
+        except ValueError as exc:
+            raise CliError(f"--tau/--gain/--u-max: {exc}") from None
+
+    key = None
+    if ns.signing_key is not None:
+        try:
+            key = load_signing_key(ns.signing_key)
+        except SigningKeyError as exc:
+            raise CliError(f"--signing-key: {exc}") from None
+    params: dict[str, float] = {}
+    for item in ns.param:
+        name, sep, val = item.partition("=")
+        if not sep:
+            raise CliError(f"--param: expected NAME=VALUE, got {item!r}")
+        try:
+            params[name.strip()] = float(val)
+        except ValueError:
+            raise CliError(f"--param: {name}: not a number: {val!r}") from None
+    return MockConfig(
+        links=links, sysid=ns.sysid, speed=ns.speed, model=model,
+        takeoff_alt=extra.get("takeoff_altitude"), takeoff_speed=extra.get("takeoff_speed"),
+        land_speed=extra.get("land_speed"), signing_key=key, log_dir=ns.log, loss=ns.loss,
+        latency_ms=ns.latency_ms, wind_enu=(wind[0], wind[1], wind[2]), gust=ns.gust,
+        mismatch=ns.mismatch, noise=ns.noise, seed=ns.seed,
+        home=(home[0], home[1], home[2]), params=params,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console-script entry point; returns the exit status."""
+    parser = build_parser()
+    ns = parser.parse_args(argv)
+    try:
+        cfg = config_from_args(ns)
+        server = MockServer(cfg)
+    except CliError as exc:
+        parser.error(str(exc))
+    except ValueError as exc:  # e.g. a --param out of range / unknown
+        parser.error(str(exc))
+    except OSError as exc:
+        print(f"sitl-mock: cannot open link sockets: {exc}", file=sys.stderr)
+        return 2
+    ports = ", ".join(
+        f"{link.spec.kind} {link.spec.listen_host}:{link.local_port}->"
+        f"{link.target[0]}:{link.target[1]}" for link in server.links
+    )
+    print(f"sitl-mock: sysid {cfg.sysid}, speed {cfg.speed:g}x, links: {ports}",
+          file=sys.stderr, flush=True)
+    server.run(duration_s=ns.duration)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,234 @@
+"""`gcs fly` (Textual) driven by Textual's Pilot against the real bundled sitl-mock process.
+
+One flight at --speed 5: pick a mission in the picker (an invalid one shows its error and
+cannot be flown), arming refused before preflight, connect + preflight (Theorem 1 shown), arm,
+take off, start, telemetry and mode update, u bars and event log react, pause (the mission
+clock stops, Hold), resume, land with the key; then a second take-off and quit mid-flight:
+the quit dialog can be cancelled, and "land" lands the vehicle before the app exits.
+Every wait has a timeout; the app's unmount stops the session and the mock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("textual")
+
+from rich.console import Console  # noqa: E402
+
+from gcs.tui.app import FlightScreen, GroundStationApp  # noqa: E402
+from gcs.tui.screens import (  # noqa: E402
+    ConfirmScreen,
+    MissionPickerScreen,
+    PreflightScreen,
+    QuitScreen,
+)
+from gcs.tui.session import SessionAdapter  # noqa: E402
+from gcs.tui.widgets import EventLog, InputBars, StatusPanel  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SPEED = 5.0
+SIZE = (140, 42)
+
+BROKEN_MISSION = """\
+name = "broken"
+[trajectory]
+type = "circle"
+center = [0.0, 0.0, 1.5]
+radius = 1.0
+period = 10.0
+[[obstacles]]
+center = [1.0, 0.0, 1.5]
+radius = 0.5
+safety_radius = 0.2
+"""
+
+
+def text_of(widget) -> str:
+    """Plain text of a Static panel as it renders now."""
+    out = io.StringIO()
+    console = Console(file=out, width=max(widget.size.width, 60), record=True)
+    console.print(widget.content)
+    return console.export_text()
+
+
+def log_text(log: EventLog) -> str:
+    return "\n".join(strip.text for strip in log.lines)
+
+
+async def wait_until(pilot, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return
+        await pilot.pause(0.1)
+    app = pilot.app
+    raise AssertionError(
+        f"timed out after {timeout_s} s waiting for {what}; phase {app.view.phase}, "
+        f"mode {app.view.mode}, events: {[e.text for e in app.events[-12:]]}"
+    )
+
+
+@pytest.fixture
+def missions_dir(tmp_path: Path) -> Path:
+    d = tmp_path / "missions"
+    d.mkdir()
+    shutil.copy(REPO / "missions" / "paper_obstacle.toml", d / "paper_obstacle.toml")
+    (d / "a_broken.toml").write_text(BROKEN_MISSION)
+    return d
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_fly_mission_from_the_tui(missions_dir: Path, tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    app = GroundStationApp(
+        mission_path=None,
+        missions_dir=missions_dir,
+        speed=SPEED,
+        session_factory=lambda m: SessionAdapter(m, speed=SPEED, run_dir=run_dir),
+    )
+    asyncio.run(_fly(app, run_dir))
+
+
+async def _fly(app: GroundStationApp, run_dir: Path) -> None:
+    async with app.run_test(size=SIZE) as pilot:
+        # --- mission picker: the broken file comes first and shows its error
+        await wait_until(pilot, lambda: isinstance(app.screen, MissionPickerScreen), 10, "picker")
+        picker = app.screen
+        detail = picker.query_one("#mission-detail")
+        await pilot.pause(0.2)
+        assert "INVALID MISSION" in text_of(detail)
+        assert "safety_radius" in text_of(detail)
+        await pilot.press("enter")  # an invalid mission cannot be flown
+        await pilot.pause(0.2)
+        assert isinstance(app.screen, MissionPickerScreen) and app.mission is None
+        await pilot.press("down")
+        await wait_until(pilot, lambda: "Theorem 1" in text_of(detail), 10, "mission summary")
+        assert "paper_obstacle" in text_of(detail)
+        await pilot.press("enter")
+        await wait_until(pilot, lambda: isinstance(app.screen, FlightScreen), 10, "flight screen")
+        assert app.mission is not None and app.mission.name == "paper_obstacle"
+
+        # --- nothing can be armed before a preflight
+        await pilot.press("a")
+        await pilot.pause(0.2)
+        assert not isinstance(app.screen, ConfirmScreen)
+        assert app.session is None and not app.view.armed
+
+        # --- connect: starts the bundled mock, connects, preflight (incl. Theorem 1)
+        await pilot.press("c")
+        await wait_until(pilot, lambda: isinstance(app.screen, PreflightScreen), 120, "preflight")
+        assert app.preflight is not None and app.preflight.ok, app.preflight
+        assert any("Theorem 1" in line for line in app.preflight.lines)
+        await pilot.press("enter")
+        await wait_until(pilot, lambda: isinstance(app.screen, FlightScreen), 5, "preflight closed")
+        status = app.screen.query_one(StatusPanel)
+        await wait_until(pilot, lambda: "CONNECTED" in text_of(status), 10, "link shown")
+        t0 = app.view.vehicle_time_s
+        await wait_until(pilot, lambda: (app.view.vehicle_time_s or 0) > (t0 or 0), 10, "time")
+
+        # --- arm (confirmation: No first, then Yes)
+        await pilot.press("a")
+        await wait_until(pilot, lambda: isinstance(app.screen, ConfirmScreen), 5, "arm confirm")
+        await pilot.press("n")
+        await pilot.pause(0.3)
+        assert not app.view.armed
+        await pilot.press("a")
+        await wait_until(pilot, lambda: isinstance(app.screen, ConfirmScreen), 5, "arm confirm")
+        await pilot.press("y")
+        await wait_until(pilot, lambda: app.view.armed, 30, "armed")
+        await wait_until(pilot, lambda: "ARMED" in text_of(status), 5, "ARMED shown")
+
+        # --- take off to the mission's altitude
+        alt = app.mission.vehicle.takeoff_altitude
+        await pilot.press("t")
+        await wait_until(pilot, lambda: isinstance(app.screen, ConfirmScreen), 5, "confirm")
+        await pilot.press("y")
+        await wait_until(pilot, lambda: app.view.phase == "ready", 60, "take-off done")
+        assert abs(app.view.position[2] - alt) < 0.2
+        assert app.view.landed == "IN_AIR"
+
+        # --- start the mission: OFFBOARD, the vehicle moves, the bars and log react
+        log = app.screen.query_one(EventLog)
+        bars = app.screen.query_one(InputBars)
+        n_lines = len(log.lines)
+        await pilot.press("s")
+        await wait_until(pilot, lambda: isinstance(app.screen, ConfirmScreen), 5, "confirm")
+        await pilot.press("y")
+        await wait_until(
+            pilot, lambda: app.view.phase == "tracking" and app.view.steps > 5, 60, "tracking"
+        )
+        await wait_until(pilot, lambda: app.view.mode == "OFFBOARD", 10, "OFFBOARD mode")
+        await wait_until(pilot, lambda: "OFFBOARD" in text_of(status), 5, "mode shown")
+        p0 = app.view.position.copy()
+        await wait_until(
+            pilot,
+            lambda: float(((app.view.position - p0) ** 2).sum()) ** 0.5 > 0.2,
+            30,
+            "position to change",
+        )
+        assert app.view.u is not None and app.view.predicted is not None
+        cfg = app.mission.controller
+        horizon = getattr(cfg, "N", None) or cfg.horizon
+        assert app.view.predicted.shape == (horizon + 1, 8)
+        bar_text = text_of(bars)
+        shown = [line for line in bar_text.splitlines() if line.strip().startswith("u_")]
+        assert len(shown) == 4 and any("█" in line for line in shown), bar_text
+        assert "-  /" not in bar_text  # every axis shows a number once u is known
+        assert len(log.lines) > n_lines
+        assert "OFFBOARD" in log_text(log)  # the mode change is logged
+
+        # --- pause: Hold, and the mission clock stops; resume: OFFBOARD, clock runs
+        await pilot.press("p")
+        await wait_until(pilot, lambda: app.view.phase == "paused", 30, "paused")
+        await wait_until(pilot, lambda: app.view.mode == "AUTO.LOITER", 10, "Hold mode")
+        e1 = app.view.elapsed_s
+        vt1 = app.view.vehicle_time_s
+        await wait_until(pilot, lambda: app.view.vehicle_time_s > vt1 + 1.0, 10, "time passes")
+        assert app.view.elapsed_s == e1
+        await pilot.press("p")
+        await wait_until(pilot, lambda: app.view.phase == "tracking", 30, "resumed")
+        await wait_until(pilot, lambda: app.view.elapsed_s > e1 + 0.2, 30, "clock runs again")
+        assert "paused" in log_text(log) and "resumed" in log_text(log)
+
+        # --- land with the key (interrupts tracking): on the ground, disarmed
+        await pilot.press("l")
+        await wait_until(
+            pilot,
+            lambda: app.view.landed == "ON_GROUND" and not app.view.armed,
+            90,
+            "landed and disarmed",
+        )
+        assert app.view.position[2] < 0.2
+
+        # --- second take-off, then quit while flying: cancel first, then "land"
+        await pilot.press("a")
+        await wait_until(pilot, lambda: isinstance(app.screen, ConfirmScreen), 5, "confirm")
+        await pilot.press("y")
+        await wait_until(pilot, lambda: app.view.armed and not app.busy, 30, "armed again")
+        await pilot.press("t")
+        await wait_until(pilot, lambda: isinstance(app.screen, ConfirmScreen), 5, "confirm")
+        await pilot.press("y")
+        await wait_until(pilot, lambda: app.view.position[2] > 0.5, 60, "airborne again")
+        await pilot.press("q")
+        await wait_until(pilot, lambda: isinstance(app.screen, QuitScreen), 5, "quit dialog")
+        await pilot.press("c")  # cancel: still running, still flying
+        await pilot.pause(0.3)
+        assert app.is_running and app.view.flying
+        assert not isinstance(app.screen, QuitScreen)
+        await pilot.press("q")
+        await wait_until(pilot, lambda: isinstance(app.screen, QuitScreen), 5, "quit dialog")
+        await pilot.press("l")
+        await wait_until(pilot, lambda: not app.is_running, 90, "app to exit after landing")
+    assert app.view.landed == "ON_GROUND" and not app.view.armed
+    assert (run_dir / "control.csv").is_file()
+    assert (run_dir / "events.jsonl").is_file()
