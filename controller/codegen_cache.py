@@ -54,42 +54,67 @@ def library_path(name: str, key: str) -> Path:
     return cache_dir() / f"{name}_{key}.so"
 
 
-def compiled(fns: Sequence[ca.Function], key: str, name: str) -> list[ca.Function] | None:
-    """The functions ``fns`` compiled into one shared library ``name``, loaded from the cache
-    when present; None if it cannot be built (no compiler, compile error).
+def build_library(
+    name: str,
+    key: str,
+    fns: Sequence[ca.Function] = (),
+    extra_sources: dict[str, str] | None = None,
+    include_dirs: Sequence[str] = (),
+    lib_dirs: Sequence[str] = (),
+    libs: Sequence[str] = (),
+    ldflags: Sequence[str] = (),
+) -> Path | None:
+    """Path of the shared library ``name``/``key`` in the cache, building it if needed from the
+    C code CasADi generates for ``fns`` (file ``<name>_casadi.c``) plus ``extra_sources``
+    (file name -> C text; they may ``#include "<name>_casadi.c"``). None if it cannot be built.
 
-    ``key`` must change whenever anything that changes the functions changes (see
-    ``structure_key``)."""
+    ``key`` must change whenever anything that goes into the library changes."""
     lib = library_path(name, key)
     if lib.exists():
-        try:
-            return [ca.external(f.name(), str(lib)) for f in fns]
-        except RuntimeError as exc:  # corrupt or incompatible file: rebuild it
-            log.warning("cached library %s could not be loaded (%s); rebuilding", lib, exc)
+        return lib
     compiler = find_compiler()
     if compiler is None:
-        log.warning("no C compiler (gcc/cc) found: using the uncompiled CasADi function %s", name)
+        log.warning("no C compiler (gcc/cc) found: %s is not compiled", name)
         return None
     try:
         lib.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
-            c_file = f"{name}.c"
-            gen = ca.CodeGenerator(c_file, {"with_header": False, "casadi_real": "double"})
-            for f in fns:
-                gen.add(f)
-            gen.generate(tmp + os.sep)
+            sources: list[str] = []
+            if fns:
+                c_file = f"{name}_casadi.c"
+                gen = ca.CodeGenerator(c_file, {"with_header": False, "casadi_real": "double"})
+                for f in fns:
+                    gen.add(f)
+                gen.generate(tmp + os.sep)
+            for fname, text in (extra_sources or {}).items():
+                (Path(tmp) / fname).write_text(text)
+                sources.append(str(Path(tmp) / fname))
+            if not extra_sources:
+                sources.append(str(Path(tmp) / f"{name}_casadi.c"))
             tmp_lib = Path(tmp) / f"{name}.so"
-            cmd = [compiler, *CFLAGS, str(Path(tmp) / c_file), "-o", str(tmp_lib), "-lm"]
+            cmd = [compiler, *CFLAGS, *sources, "-o", str(tmp_lib)]
+            cmd += [f"-I{d}" for d in (tmp, *include_dirs)]
+            cmd += [f"-L{d}" for d in lib_dirs] + [f"-Wl,-rpath,{d}" for d in lib_dirs]
+            cmd += [f"-l{x}" for x in libs] + list(ldflags) + ["-lm"]
             log.info("compiling %s (%s) into %s", name, key, lib)
             subprocess.run(cmd, check=True, capture_output=True, timeout=COMPILE_TIMEOUT_S)
             os.replace(tmp_lib, lib)  # atomic: concurrent processes never see half a file
-        return [ca.external(f.name(), str(lib)) for f in fns]
-    except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
+        return lib
+    except (OSError, subprocess.SubprocessError) as exc:
         detail = getattr(exc, "stderr", b"") or b""
-        log.warning(
-            "compiling %s failed (%s %s): using the uncompiled CasADi functions",
-            name,
-            exc,
-            detail.decode(errors="replace")[:500],
-        )
+        log.warning("compiling %s failed (%s %s)", name, exc, detail.decode(errors="replace")[:800])
+        return None
+
+
+def compiled(fns: Sequence[ca.Function], key: str, name: str) -> list[ca.Function] | None:
+    """The CasADi functions ``fns`` compiled into one shared library and loaded back with
+    ``casadi.external``; None if that is not possible (the caller keeps the uncompiled ones)."""
+    lib = build_library(name, key, fns)
+    if lib is None:
+        log.warning("using the uncompiled CasADi functions for %s", name)
+        return None
+    try:
+        return [ca.external(f.name(), str(lib)) for f in fns]
+    except RuntimeError as exc:  # corrupt or incompatible file
+        log.warning("library %s could not be loaded (%s): using uncompiled functions", lib, exc)
         return None

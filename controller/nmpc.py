@@ -9,7 +9,13 @@ says why in ``fallback_reason``.
 
 The problem is built once (``controller.ocp``); the back-end (``controller.solvers``) is chosen
 by ``NmpcConfig.solver``: ``"ipopt"`` (exact NLP, converged) or ``"fast"`` (real-time iteration,
-Gauss-Newton QP, HPIPM, compiled QP data).
+Gauss-Newton QP, HPIPM, generated and compiled C, cached on disk by
+``controller.codegen_cache``). A step never rebuilds: the state, the reference over the
+horizon, the obstacle slots and the stability-constraint data are parameters.
+
+Warm start: the first step (and the step after a failed solve) starts from the auxiliary law
+rolled out through the model (u_k = saturate(h(x_k)) along the horizon); later steps shift the
+previous solution by the elapsed number of periods and repeat its last block.
 
 Choices (documented here because the paper is silent):
 * Yaw error: the reference yaw over the horizon (continuous, unwrapped) is shifted by the
@@ -18,10 +24,11 @@ Choices (documented here because the paper is silent):
 * Cost quadrature: stage terms times delta (rectangle rule on the sampling grid), terminal
   term ``|x_N - x_r,N|^2_Qf`` not scaled (acados convention).
 * RK4 sub-steps: default 1. With delta = 0.05 s and the fastest model pole at 5 1/s
-  (yaw-rate loop, |lambda| delta = 0.25) one RK4 step has a local error ~ (0.25)^5 / 120 ~ 1e-5
-  relative, far below the model mismatch of any real vehicle; 2 sub-steps double the
-  QP-data cost for no visible change in the closed loop (checked in the tests against a
-  16-sub-step integration).
+  (yaw-rate loop, |lambda| delta = 0.25) one RK4 step has a local error ~ (0.25)^5 / 120 ~ 2e-5
+  relative, far below the model mismatch of any real vehicle (the tests check the predicted
+  trajectory against a 16-sub-step integration to 1e-4). Measured on the benchmark loop,
+  2 sub-steps change the closed-loop cost by 0.004 % (2230.84 -> 2230.93) and cost ~15 %
+  more QP-data time; they only buy accuracy nobody can use.
 * A non-finite measured state gives the zero command (hold still) flagged ``non-finite state``:
   h(x) is not defined there.
 """
@@ -56,7 +63,9 @@ DEFAULT_R = (0.1, 0.1, 0.1, 0.1)
 SOLVERS = ("fast", "ipopt")
 
 
-def _diag(value: float | Sequence[float] | None, n: int, name: str, strict: bool) -> tuple[float, ...]:
+def _diag(
+    value: float | Sequence[float] | None, n: int, name: str, strict: bool
+) -> tuple[float, ...]:
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
@@ -65,7 +74,9 @@ def _diag(value: float | Sequence[float] | None, n: int, name: str, strict: bool
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} has non-finite entries: {arr.tolist()}")
     if strict and np.any(arr <= 0):
-        raise ValueError(f"{name} must be positive definite (all diagonal entries > 0): {arr.tolist()}")
+        raise ValueError(
+            f"{name} must be positive definite (all diagonal entries > 0): {arr.tolist()}"
+        )
     if np.any(arr < 0):
         raise ValueError(f"{name} must be positive semidefinite (entries >= 0): {arr.tolist()}")
     return tuple(float(v) for v in arr)
@@ -79,7 +90,9 @@ class NmpcConfig:
     Q) the terminal error; ``obstacle_lambda``/``obstacle_k`` are the sigmoid's lambda and k
     (1/m^2); ``max_obstacles`` fixed parameter slots; ``deadline_s`` per-step solve budget (None:
     no budget). Fast-path knobs: ``sqp_iterations`` (1 = real-time iteration),
-    ``hessian_mode`` (PSD treatment of the obstacle Hessian), ``hpipm_mode``, ``compile``.
+    ``hessian_mode`` (PSD treatment of the obstacle Hessian), ``hpipm_mode``, ``compile``
+    (generate and compile C), ``native_driver`` (call HPIPM from C directly; False: through
+    ``casadi.conic``).
     ``bound_tol``: an input overshoot up to this is clipped, more is a violation;
     ``margin_tol``: relative tolerance on the stability margin.
     """
@@ -102,6 +115,7 @@ class NmpcConfig:
     hessian_mode: str = "project"
     hpipm_mode: str = "speed"
     compile: bool = True
+    native_driver: bool = True
     bound_tol: float = 1e-7
     margin_tol: float = 1e-6
 
@@ -130,9 +144,13 @@ class NmpcConfig:
         if not (isinstance(self.sqp_iterations, int) and self.sqp_iterations >= 1):
             raise ValueError(f"sqp_iterations must be an integer >= 1, got {self.sqp_iterations!r}")
         if self.hessian_mode not in HESSIAN_MODES:
-            raise ValueError(f"hessian_mode must be one of {HESSIAN_MODES}, got {self.hessian_mode!r}")
+            raise ValueError(
+                f"hessian_mode must be one of {HESSIAN_MODES}, got {self.hessian_mode!r}"
+            )
         if self.hpipm_mode not in ("speed_abs", "speed", "balance", "robust"):
-            raise ValueError(f"hpipm_mode must be speed_abs|speed|balance|robust, got {self.hpipm_mode!r}")
+            raise ValueError(
+                f"hpipm_mode must be speed_abs|speed|balance|robust, got {self.hpipm_mode!r}"
+            )
         if not self.bound_tol >= 0 or not self.margin_tol >= 0:
             raise ValueError("bound_tol and margin_tol must be >= 0")
 
@@ -211,6 +229,7 @@ class NmpcController:
                 RtiOptions(
                     sqp_iterations=config.sqp_iterations, hessian_mode=config.hessian_mode,
                     hpipm_mode=config.hpipm_mode, compile=config.compile,
+                    native=config.native_driver,
                 ),
             )
         self.build_s = time.perf_counter() - t0
@@ -218,6 +237,7 @@ class NmpcController:
         self._obstacle_block = np.zeros(0)
         self.set_obstacles(obstacles)
         self.fallback_count = 0
+        self.last_solve: SolveResult | None = None
         self.reset()
 
     # ---------------------------------------------------------------- public API
@@ -260,11 +280,8 @@ class NmpcController:
         p = self.ocp.pack_params(x, x_ref, self._obstacle_block, g, g_h)
         res: SolveResult = self.backend.solve(w0, p)
 
+        self.last_solve = res
         reason = self._check(res, g, g_h, u_max)
-        states, inputs = (None, None)
-        if not reason:
-            states, inputs = spec.split(res.w)
-            inputs = np.clip(inputs, -u_max, u_max)  # remove overshoots <= bound_tol
         if reason:
             self.fallback_count += 1
             u = h_sat
@@ -275,9 +292,12 @@ class NmpcController:
             self._t_prev = t if keep else None
             cost = self.backend.cost(spec.join(pred_x[1:], pred_u), p)
         else:
-            u = inputs[0].copy()
-            pred_x = np.vstack([x[None, :], states])
-            pred_u = inputs
+            body = res.w.reshape(N, NU + NX)
+            pred_u = np.clip(body[:, :NU], -u_max, u_max)  # remove overshoots <= bound_tol
+            pred_x = np.empty((N + 1, NX))
+            pred_x[0] = x
+            pred_x[1:] = body[:, NU:]
+            u = pred_u[0].copy()
             self._w_prev = res.w.copy()
             self._t_prev = t
             cost = res.cost
@@ -299,7 +319,7 @@ class NmpcController:
             return f"solver failed ({res.status})"
         if not np.all(np.isfinite(res.w)):
             return "non-finite solution"
-        _, inputs = self.spec.split(res.w)
+        inputs = res.w.reshape(cfg.N, NU + NX)[:, :NU]
         excess = float(np.max(np.abs(inputs) - u_max))
         if excess > cfg.bound_tol:
             return f"input bound violated by {excess:.3g}"
@@ -317,14 +337,14 @@ class NmpcController:
         if self._w_prev is not None and self._t_prev is not None:
             shift = int(round((t - self._t_prev) / cfg.delta))
             if 0 <= shift <= cfg.N:
-                states, inputs = spec.split(self._w_prev)
-                if shift > 0:
-                    states = np.vstack([states[shift:], np.repeat(states[-1:], shift, axis=0)])
-                    inputs = np.vstack([inputs[shift:], np.repeat(inputs[-1:], shift, axis=0)])
-                # keep the guessed yaw on the measured branch
-                turns = np.round((x[3] - states[0, 3]) / (2 * np.pi))
-                states[:, 3] += 2 * np.pi * turns
-                return spec.join(states, inputs)
+                # blocks [u_k, x_{k+1}]: drop the first ``shift``, repeat the last
+                body = self._w_prev.reshape(cfg.N, NU + NX)
+                body = np.concatenate([body[shift:], np.repeat(body[-1:], shift, axis=0)])
+                # keep the guessed yaw on the measured branch (psi is column NU + 3)
+                turns = round((x[3] - body[0, NU + 3]) / (2 * np.pi))
+                if turns:
+                    body[:, NU + 3] += 2 * np.pi * turns
+                return body.ravel()
         pred_x, pred_u = lbsc_rollout(
             x, t, reference, self.model, cfg.gains, cfg.N, cfg.delta, cfg.rk4_substeps
         )

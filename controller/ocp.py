@@ -207,7 +207,8 @@ class Ocp:
         x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
         xr = ca.SX.sym("xr", NX)
         obs = ca.SX.sym("obs", spec.max_obstacles * OBSTACLE_SLOT)
-        slots = [obs[j * OBSTACLE_SLOT : (j + 1) * OBSTACLE_SLOT] for j in range(spec.max_obstacles)]
+        m = OBSTACLE_SLOT
+        slots = [obs[j * m : (j + 1) * m] for j in range(spec.max_obstacles)]
         self.f_disc = ca.Function(
             "f_disc", [x, u], [rk4_casadi(x, u, d, S, F, spec.rk4_substeps)]
         )
@@ -228,9 +229,10 @@ class Ocp:
 
             -2 lambda k s' D + 4 lambda k^2 s'' o o',  o = D (p - p_o), s' = s(1-s), s'' = s'(1-2s)
 
-        with eigenvalue -2 lambda k s' (< 0) across ``o`` and -2 lambda k s' + 4 lambda k^2 s'' |o|^2
-        along it. ``project`` clips the negative eigenvalues to 0, ``mirror`` flips their sign,
-        ``gauss_newton`` keeps max(0, 4 lambda k^2 s'') o o' (the convex-outer-function GN term).
+        with eigenvalue -2 lambda k s' (< 0) across ``o`` and
+        -2 lambda k s' + 4 lambda k^2 s'' |o|^2 along it. ``project`` clips the negative
+        eigenvalues to 0, ``mirror`` flips their sign, ``gauss_newton`` keeps
+        max(0, 4 lambda k^2 s'') o o' (the convex-outer-function GN term).
         """
         if mode not in HESSIAN_MODES:
             raise ValueError(f"obstacle Hessian mode must be one of {HESSIAN_MODES}, got {mode!r}")
@@ -279,9 +281,48 @@ class Ocp:
             [ca.densify(A), ca.densify(B), xn - x_next, Hxx, qx, qu, l_stage],
         )
 
+    def stage_arrays_function(self, hessian_mode: str) -> ca.Function:
+        """(w, p) -> dense per-stage QP blocks for a direct HPIPM driver, column-major,
+        stage k at offset k * block size (stage 0's A, Q, q are unused: x_0 is a parameter):
+
+            A (8 x 8N), B (8 x 4N), b (8 x N) = F(x_k, u_k) - x_{k+1},
+            Q (8 x 8N) Gauss-Newton state Hessian, q (8 x N), r (4 x N) gradients,
+            QN (8 x 8), qN (8) terminal Hessian and gradient, J the cost at w.
+
+        HPIPM's stage model is dx_{k+1} = A_k dx_k + B_k du_k + b_k with the cost
+        1/2 [du; dx]' [R 0; 0 Q] [du; dx] + r' du + q' dx, R = 2 delta diag(R)."""
+        spec = self.spec
+        N = spec.N
+        stage = self._stage_qp_function(hessian_mode).map(N, "serial")
+        w = ca.MX.sym("w", spec.nw)
+        p = ca.MX.sym("p", spec.np_)
+        x_meas, xr, obs, _, _ = self.split_params(p)
+        body = ca.reshape(w, NU + NX, N)
+        U, Xn = body[0:NU, :], body[NU:, :]
+        X = ca.horzcat(x_meas, Xn[:, 0 : N - 1])
+        A_all, B_all, gap, Hxx_all, qx, qu, l_all = stage(X, U, Xn, xr[:, 0:N], obs)
+        Qf = ca.DM(np.array(spec.Q_terminal))
+        eN = Xn[:, N - 1] - xr[:, N]
+        QN = ca.DM(np.diag(2 * np.array(spec.Q_terminal)))
+        J = ca.sum2(l_all) + ca.dot(Qf * eN, eN)
+        return ca.Function(
+            "nmpc_rti_data", [w, p],
+            [A_all, B_all, gap, ca.densify(Hxx_all), qx, qu, ca.densify(ca.MX(QN)),
+             2 * Qf * eN, J],
+            ["w", "p"], ["A", "B", "b", "Q", "q", "r", "QN", "qN", "J"],
+        )
+
+    def param_offsets(self) -> dict[str, int]:
+        """Offsets of the blocks inside p."""
+        spec = self.spec
+        off_obs = NX + (spec.N + 1) * NX
+        off_g = off_obs + spec.max_obstacles * OBSTACLE_SLOT
+        return {"x": 0, "x_ref": NX, "obstacles": off_obs, "g": off_g, "rhs": off_g + NU}
+
     # ------------------------------------------------------------------ numeric helpers
     def pack_params(
-        self, x: np.ndarray, x_ref: np.ndarray, obstacle_block: np.ndarray, g: np.ndarray, rhs: float
+        self, x: np.ndarray, x_ref: np.ndarray, obstacle_block: np.ndarray, g: np.ndarray,
+        rhs: float,
     ) -> np.ndarray:
         """p from the measured state (8,), reference rows (N+1, 8), the obstacle block,
         the stability-constraint gradient g (4,) and right-hand side g'h."""

@@ -1,14 +1,28 @@
 """Solver back-ends for P(x): swappable without touching the formulation in ``controller.ocp``.
 
-* ``IpoptBackend``: CasADi ``nlpsol('ipopt')`` on the exact problem, IPOPT's default options
-  (print level off), warm-started with the caller's primal guess.
-* ``RtiBackend`` (the ``fast`` path): real-time iteration (one SQP iteration per step by
-  default, full step, no globalisation). The QP data (Gauss-Newton Hessian with a PSD treatment
-  of the sigmoid obstacle term, gradient, dynamics Jacobians, shifted bounds) come from one
-  CasADi SX function that is generated to C and compiled once (``controller.codegen_cache``);
-  the QP is solved by HPIPM (Riccati-based interior point, linear in N) through
-  ``casadi.conic('hpipm')`` with the OCP structure given (nx = [0, 8, ..., 8], nu = [4, ..., 4, 0],
-  ng = [1, 0, ..., 0]).
+* ``IpoptBackend``: CasADi ``nlpsol('ipopt')`` on the exact NLP (SX graph, exact Hessian),
+  IPOPT's default options (print level off; ``max_cpu_time`` = the deadline if one is set),
+  warm-started with the caller's primal guess (the shifted previous solution).
+* ``RtiBackend`` (the ``fast`` path): real-time iteration - one Gauss-Newton SQP iteration
+  per step by default, full step, no globalisation (the acados SQP-RTI scheme). The QP has
+  the exact Hessian of the quadratic terms, a PSD approximation of the sigmoid obstacle term
+  (``Ocp.obstacle_hessian_block``; its exact Hessian is indefinite) and no multiplier terms
+  of the dynamics (Gauss-Newton). Two implementations of the same iteration:
+
+  - native (default): ``controller.rti_native`` - the QP blocks come from CasADi-generated C
+    (one stage function mapped over the horizon, so code size and compile time do not grow
+    with N) and HPIPM's OCP interior point solver is called directly from C with persistent
+    workspace, no state bounds and a one-sided stage-0 constraint; one ctypes call per step;
+  - conic (fallback when the native driver cannot be built): the same QP through
+    ``casadi.conic('hpipm')`` with the OCP structure given (nx = [0, 8, ..., 8],
+    nu = [4, ..., 4, 0], ng = [1, 0, ..., 0]); that interface bounds every state at +-``inf``
+    (1e3 here) and re-allocates HPIPM's memory on every call, so it is ~2x slower.
+
+  Why this design (measured on the benchmark scenario, N = 20, 2-core EPYC VM): RTI matches
+  IPOPT's closed-loop cost (within ~0.1 %) at a fraction of its time; of a native step
+  (~0.25 ms) the QP solve is ~85 %, the generated QP data ~6 %; the casadi.conic path took
+  ~0.55 ms and passing numpy arrays into CasADi functions costs ~25 us per array, which is why
+  the native driver keeps everything in C.
 
 Both return a ``SolveResult``; the controller decides what to do with failures.
 """
@@ -26,6 +40,7 @@ import numpy as np
 from controller import codegen_cache
 from controller.model import NU, NX
 from controller.ocp import Ocp
+from controller.rti_native import NativeRti, hpipm_available
 
 log = logging.getLogger("controller.nmpc")
 
@@ -44,6 +59,7 @@ class SolveResult:
     iterations: int
     solve_s: float
     cost: float
+    profile: dict[str, float] | None = None
 
 
 class IpoptBackend:
@@ -97,7 +113,9 @@ class RtiOptions:
     hpipm_mode: str = "speed"
     hpipm_iter_max: int = 50
     hpipm_inf: float = 1e3
+    hpipm_tol: tuple[float, float, float, float] = (1e-6, 1e-8, 1e-8, 1e-6)
     compile: bool = True
+    native: bool = True
 
 
 class RtiBackend:
@@ -108,6 +126,24 @@ class RtiBackend:
     def __init__(self, ocp: Ocp, options: RtiOptions | None = None) -> None:
         self.ocp = ocp
         self.options = options or RtiOptions()
+        self.native: NativeRti | None = None
+        if self.options.compile and self.options.native and hpipm_available():
+            try:
+                self.native = NativeRti(
+                    ocp, self.options.hessian_mode, self.options.hpipm_mode,
+                    self.options.hpipm_iter_max, self.options.hpipm_tol,
+                )
+            except (RuntimeError, OSError) as exc:
+                log.warning("native RTI driver unavailable (%s): using casadi.conic('hpipm')", exc)
+        if self.native is not None:
+            self.compiled = True
+            self.cache_key = self.native.cache_key
+            self._cost_uncompiled = ocp.mapped_cost_function()
+            return
+        self._init_conic()
+
+    def _init_conic(self) -> None:
+        ocp = self.ocp
         spec = ocp.spec
         qp_fn = ocp.qp_function(self.options.hessian_mode)
         cost_fn = ocp.mapped_cost_function()
@@ -141,60 +177,59 @@ class RtiBackend:
             "hpipm": {"mode": self.options.hpipm_mode, "iter_max": self.options.hpipm_iter_max},
         }
         self.qp = ca.conic("nmpc_hpipm", "hpipm", {"h": H.sparsity(), "a": A.sparsity()}, qp_opts)
-        self._bind_buffers(H.nnz(), A.nnz(), spec.nw, spec.np_, ocp.lbg.size)
-
-    def _bind_buffers(self, nnz_h: int, nnz_a: int, nw: int, np_: int, na: int) -> None:
-        """Zero-copy evaluation (casadi FunctionBuffer): the QP-data function writes straight
-        into the arrays HPIPM reads, so a step converts no numpy array to a DM (each such
-        conversion costs ~25 us, more than the QP data themselves)."""
-        self._w = np.zeros(nw)
-        self._p = np.zeros(np_)
-        self._qp_arrays = {
-            "H": np.zeros(nnz_h), "q": np.zeros(nw), "A": np.zeros(nnz_a), "lba": np.zeros(na),
-            "uba": np.zeros(na), "lbx": np.zeros(nw), "ubx": np.zeros(nw), "J": np.zeros(1),
-        }
-        self._dw = np.zeros(nw)
-        self._cost = np.zeros(1)
-        self._qp_buf, self._qp_eval = self.qp_data.buffer()
-        self._qp_buf.set_arg(0, memoryview(self._w))
-        self._qp_buf.set_arg(1, memoryview(self._p))
-        for i, name in enumerate(["H", "q", "A", "lba", "uba", "lbx", "ubx", "J"]):
-            self._qp_buf.set_res(i, memoryview(self._qp_arrays[name]))
-        self._conic_buf, self._conic_eval = self.qp.buffer()
-        for conic_name, name in [("h", "H"), ("g", "q"), ("a", "A"), ("lba", "lba"),
-                                 ("uba", "uba"), ("lbx", "lbx"), ("ubx", "ubx")]:
-            self._conic_buf.set_arg(self.qp.index_in(conic_name), memoryview(self._qp_arrays[name]))
-        self._conic_buf.set_res(self.qp.index_out("x"), memoryview(self._dw))
-        self._cost_buf, self._cost_eval = self.cost_fn.buffer()
-        self._cost_buf.set_arg(0, memoryview(self._w))
-        self._cost_buf.set_arg(1, memoryview(self._p))
-        self._cost_buf.set_res(0, memoryview(self._cost))
-
     def cost(self, w: np.ndarray, p: np.ndarray) -> float:
         """J(w, p)."""
+        if self.native is not None:
+            return float(self._cost_uncompiled(w, p))
         return float(self.cost_fn(w, p))
 
     def solve(self, w0: np.ndarray, p: np.ndarray) -> SolveResult:
+        if self.native is not None:
+            return self._solve_native(w0, p)
         t0 = time.perf_counter()
-        self._w[:] = w0
-        self._p[:] = p
+        w = np.array(w0, dtype=float)
+        p_dm = ca.DM(p)
         iters = 0
         status = "rti"
         success = True
         for _ in range(self.options.sqp_iterations):
-            self._qp_eval()
-            self._conic_eval()
-            st = self._conic_buf.stats()
+            H, q, A, lba, uba, lbx, ubx, _ = self.qp_data(w, p_dm)
+            try:
+                r = self.qp(h=H, g=q, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+            except RuntimeError as exc:
+                return SolveResult(np.full_like(w, np.nan), f"qp error: {exc}", False, iters,
+                                   time.perf_counter() - t0, float("nan"))
+            st = self.qp.stats()
             iters += int(st.get("iter_count", 0))
-            if self._qp_buf.ret() != 0 or self._conic_buf.ret() != 0 or not st.get("success"):
+            if not st.get("success", False):
                 success = False
                 status = f"hpipm status {st.get('return_status')}"
                 break
-            self._w += self._dw
-        if success:
-            self._cost_eval()
-            cost = float(self._cost[0])
-        else:
-            cost = float("nan")
-        return SolveResult(w=self._w.copy(), status=status, success=success, iterations=iters,
+            w = w + np.asarray(r["x"]).ravel()
+        cost = float(self.cost_fn(w, p_dm)) if success else float("nan")
+        return SolveResult(w=w, status=status, success=success, iterations=iters,
                            solve_s=time.perf_counter() - t0, cost=cost)
+
+    def _solve_native(self, w0: np.ndarray, p: np.ndarray) -> SolveResult:
+        t0 = time.perf_counter()
+        nat = self.native
+        assert nat is not None
+        nat.w[:] = w0
+        nat.p[:] = p
+        iters = 0
+        status = 0
+        for _ in range(self.options.sqp_iterations):
+            status = nat.step()
+            iters += int(nat.info[1])
+            if status != 0:
+                break
+        dt = time.perf_counter() - t0
+        info = nat.info
+        profile = {"qp_data_ms": info[7] * 1e3, "qp_load_ms": info[8] * 1e3,
+                   "qp_solve_ms": info[9] * 1e3, "cost_ms": info[10] * 1e3}
+        if status == 0:
+            return SolveResult(nat.w.copy(), "rti", True, iters, dt, float(info[2]), profile)
+        text = {1: "max iterations", 2: "min step", 3: "NaN", -1: "non-finite QP data",
+                -2: "generated function failed"}
+        return SolveResult(nat.w.copy(), f"hpipm status {status} ({text.get(status, '?')})",
+                           False, iters, dt, float("nan"), profile)

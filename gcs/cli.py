@@ -25,7 +25,9 @@ _COMMAND_MODULES: list[str] = [
     "gcs.check_cmd",
     "gcs.fly_cmd",
     "gcs.run_cmd",
+    "gcs.report",
     "gcs.reproduce",
+    "gcs.bench",
 ]
 
 for _name in _COMMAND_MODULES:

@@ -12,6 +12,7 @@ process's ``time.monotonic()`` at reception (s).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import os
@@ -39,12 +40,27 @@ GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
 
 # PX4 custom modes: custom_mode = (main << 16) | (sub << 24)
 PX4_MAIN_MODES = {
-    1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
-    7: "STABILIZED", 8: "RATTITUDE", 9: "AUTO",
+    1: "MANUAL",
+    2: "ALTCTL",
+    3: "POSCTL",
+    4: "AUTO",
+    5: "ACRO",
+    6: "OFFBOARD",
+    7: "STABILIZED",
+    8: "RATTITUDE",
+    9: "AUTO",
 }
 PX4_AUTO_SUB_MODES = {
-    1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND",
-    7: "RTGS", 8: "FOLLOW_TARGET", 9: "PRECLAND", 10: "VTOL_TAKEOFF",
+    1: "READY",
+    2: "TAKEOFF",
+    3: "LOITER",
+    4: "MISSION",
+    5: "RTL",
+    6: "LAND",
+    7: "RTGS",
+    8: "FOLLOW_TARGET",
+    9: "PRECLAND",
+    10: "VTOL_TAKEOFF",
 }
 #: (main, sub) for the modes the runner uses.
 MODE_OFFBOARD = (6, 0)
@@ -54,8 +70,13 @@ MODE_TAKEOFF = (4, 2)
 
 LANDED_STATE_NAMES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
 ACK_RESULT_NAMES = {
-    0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
-    5: "IN_PROGRESS", 6: "CANCELLED",
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
 }
 #: type_mask for velocity + yaw-rate setpoints (ignore position, acceleration, yaw).
 VELOCITY_YAWRATE_TYPE_MASK = 1479  # 0x05C7
@@ -66,10 +87,18 @@ SIGNING_ERROR_BAD_KEY = "vehicle frames fail our signature check: check --signin
 
 
 #: Message types the receive thread decodes into TelemetryState; the rest are only logged.
-_HANDLED_TYPES = frozenset({
-    "BAD_DATA", "HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "EXTENDED_SYS_STATE",
-    "SYS_STATUS", "COMMAND_ACK", "STATUSTEXT",
-})
+_HANDLED_TYPES = frozenset(
+    {
+        "BAD_DATA",
+        "HEARTBEAT",
+        "LOCAL_POSITION_NED",
+        "ATTITUDE",
+        "EXTENDED_SYS_STATE",
+        "SYS_STATUS",
+        "COMMAND_ACK",
+        "STATUSTEXT",
+    }
+)
 
 
 class LinkError(RuntimeError):
@@ -112,7 +141,9 @@ def load_signing_key(path: str | Path) -> bytes:
         raise LinkError(f"{p}: cannot read signing key file: {exc.strerror}") from exc
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     if len(lines) != 1:
-        raise LinkError(f"{p}: signing key file must hold exactly one non-empty line (a passphrase)")
+        raise LinkError(
+            f"{p}: signing key file must hold exactly one non-empty line (a passphrase)"
+        )
     return hashlib.sha256(lines[0].encode("utf-8")).digest()
 
 
@@ -158,7 +189,9 @@ class CommandResult:
 
     @property
     def result_name(self) -> str:
-        return "NO_ACK" if self.result is None else ACK_RESULT_NAMES.get(self.result, str(self.result))
+        return (
+            "NO_ACK" if self.result is None else ACK_RESULT_NAMES.get(self.result, str(self.result))
+        )
 
 
 @dataclass(frozen=True)
@@ -322,7 +355,10 @@ class VehicleLink:
         """Start the receive and heartbeat threads (idempotent)."""
         if self._threads:
             return
-        for target, name in ((self._recv_loop, "mav-recv"), (self._heartbeat_loop, "mav-heartbeat")):
+        for target, name in (
+            (self._recv_loop, "mav-recv"),
+            (self._heartbeat_loop, "mav-heartbeat"),
+        ):
             th = threading.Thread(target=target, name=name, daemon=True)
             th.start()
             self._threads.append(th)
@@ -333,20 +369,15 @@ class VehicleLink:
         for th in self._threads:
             th.join(timeout=2.0)
         self._threads.clear()
-        with self._send_lock:
-            try:
-                self.conn.close()
-            except Exception:
-                pass
+        with self._send_lock, contextlib.suppress(Exception):
+            self.conn.close()
         if self.tlog is not None:
             self.tlog.close()
 
     def _emit(self, kind: str, message: str, **data: Any) -> None:
         if self._on_event is not None:
-            try:
+            with contextlib.suppress(Exception):  # a UI callback must not kill this thread
                 self._on_event(kind, message, data)
-            except Exception:
-                pass
 
     def _on_sent(self, msg: Any) -> None:
         if self.tlog is not None:
@@ -450,7 +481,13 @@ class VehicleLink:
                 events.append(("connected", f"vehicle {src[0]}/{src[1]} found", {}))
             if st.link_lost:
                 upd["link_lost"] = False
-                events.append(("link_regained", "vehicle HEARTBEAT back", {}))
+                events.append(
+                    ("link_regained", "vehicle HEARTBEAT back: requesting streams again", {})
+                )
+                # not from this thread: the ACKs it waits for arrive through this thread
+                threading.Thread(
+                    target=self.reapply_streams, name="mav-restream", daemon=True
+                ).start()
             old_mode = px4_mode_name(st.custom_mode) if st.heartbeat_wall is not None else None
             new_mode = px4_mode_name(msg.custom_mode)
             if old_mode != new_mode:
@@ -458,21 +495,33 @@ class VehicleLink:
             was_armed = bool(st.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             if st.heartbeat_wall is not None and was_armed != armed:
-                events.append(("armed" if armed else "disarmed", "armed" if armed else "disarmed", {}))
+                events.append(
+                    ("armed" if armed else "disarmed", "armed" if armed else "disarmed", {})
+                )
             upd.update(
-                vehicle_type=msg.type, autopilot=msg.autopilot, base_mode=msg.base_mode,
-                custom_mode=msg.custom_mode, system_status=msg.system_status,
-                heartbeat_wall=now, heartbeats=st.heartbeats + 1,
+                vehicle_type=msg.type,
+                autopilot=msg.autopilot,
+                base_mode=msg.base_mode,
+                custom_mode=msg.custom_mode,
+                system_status=msg.system_status,
+                heartbeat_wall=now,
+                heartbeats=st.heartbeats + 1,
             )
         elif mtype == "LOCAL_POSITION_NED":
             upd.update(
-                pos_ned=(msg.x, msg.y, msg.z), vel_ned=(msg.vx, msg.vy, msg.vz),
-                lpn_time_ms=int(msg.time_boot_ms), lpn_wall=now,
+                pos_ned=(msg.x, msg.y, msg.z),
+                vel_ned=(msg.vx, msg.vy, msg.vz),
+                lpn_time_ms=int(msg.time_boot_ms),
+                lpn_wall=now,
             )
         elif mtype == "ATTITUDE":
             upd.update(
-                roll=msg.roll, pitch=msg.pitch, yaw_ned=msg.yaw, yawspeed_ned=msg.yawspeed,
-                att_time_ms=int(msg.time_boot_ms), att_wall=now,
+                roll=msg.roll,
+                pitch=msg.pitch,
+                yaw_ned=msg.yaw,
+                yawspeed_ned=msg.yawspeed,
+                att_time_ms=int(msg.time_boot_ms),
+                att_wall=now,
             )
         elif mtype == "EXTENDED_SYS_STATE":
             if msg.landed_state != st.landed_state:
@@ -485,14 +534,22 @@ class VehicleLink:
                 sensors_enabled=msg.onboard_control_sensors_enabled,
                 sensors_health=msg.onboard_control_sensors_health,
                 sys_status_wall=now,
-                battery_voltage_v=(msg.voltage_battery / 1000.0 if msg.voltage_battery != 65535 else None),
-                battery_remaining_pct=(msg.battery_remaining if msg.battery_remaining >= 0 else None),
+                battery_voltage_v=(
+                    msg.voltage_battery / 1000.0 if msg.voltage_battery != 65535 else None
+                ),
+                battery_remaining_pct=(
+                    msg.battery_remaining if msg.battery_remaining >= 0 else None
+                ),
             )
         elif mtype == "COMMAND_ACK":
             with self._cond:
                 self._acks.setdefault(int(msg.command), []).append((now, int(msg.result)))
         elif mtype == "STATUSTEXT":
-            text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
+            text = (
+                msg.text
+                if isinstance(msg.text, str)
+                else bytes(msg.text).decode("utf-8", "replace")
+            )
             events.append(("statustext", text.rstrip("\x00"), {"severity": int(msg.severity)}))
         with self._cond:
             self._state = replace(self._state, **upd)
@@ -559,11 +616,16 @@ class VehicleLink:
                 )
             )
             deadline = t_send + timeout_wall_s
+            hard_deadline = t_send + 5.0 * timeout_wall_s  # IN_PROGRESS extends up to this
+            n_this = 0
             with self._cond:
                 while True:
-                    acks = [r for (t, r) in self._acks.get(command, []) if t >= t_send]
-                    for r in acks[len(seen):]:
+                    acks = [r for (_t, r) in self._acks.get(command, [])]
+                    for r in acks[n_this:]:
                         seen.append(r)
+                        if r == mavlink.MAV_RESULT_IN_PROGRESS:
+                            deadline = min(time.monotonic() + timeout_wall_s, hard_deadline)
+                    n_this = len(acks)
                     final = [r for r in acks if r != mavlink.MAV_RESULT_IN_PROGRESS]
                     if final:
                         return CommandResult(command, final[0], tuple(seen), attempt + 1)
@@ -573,8 +635,10 @@ class VehicleLink:
                     if left <= 0:
                         break
                     self._cond.wait(min(left, 0.05))
-            if seen:  # IN_PROGRESS seen: keep waiting instead of re-sending
-                continue
+            if n_this:  # the vehicle is working on it: do not send it again
+                return CommandResult(
+                    command, mavlink.MAV_RESULT_IN_PROGRESS, tuple(seen), attempt + 1
+                )
         st = self._state
         if not seen and st.connected and not st.link_lost:
             if st.frames_signed and self._signing_key is None:
@@ -593,17 +657,25 @@ class VehicleLink:
             lambda mav: mav.command_long_send(st.vehicle_sysid, st.vehicle_compid, command, 0, *p)
         )
 
-    def set_message_interval(self, msg_id: int, rate_hz: float, timeout_wall_s: float = 1.0) -> CommandResult:
+    def set_message_interval(
+        self, msg_id: int, rate_hz: float, timeout_wall_s: float = 1.0
+    ) -> CommandResult:
         """MAV_CMD_SET_MESSAGE_INTERVAL (rate in vehicle time)."""
         self._intervals[msg_id] = rate_hz
         interval_us = 1.0e6 / rate_hz if rate_hz > 0 else -1.0
         return self.command_long(
-            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), interval_us), timeout_wall_s=timeout_wall_s
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            (float(msg_id), interval_us),
+            timeout_wall_s=timeout_wall_s,
         )
 
-    def request_streams(self, rates_hz: dict[int, float], timeout_wall_s: float = 1.0) -> dict[int, CommandResult]:
+    def request_streams(
+        self, rates_hz: dict[int, float], timeout_wall_s: float = 1.0
+    ) -> dict[int, CommandResult]:
         """SET_MESSAGE_INTERVAL for each message id -> rate (Hz)."""
-        return {mid: self.set_message_interval(mid, hz, timeout_wall_s) for mid, hz in rates_hz.items()}
+        return {
+            mid: self.set_message_interval(mid, hz, timeout_wall_s) for mid, hz in rates_hz.items()
+        }
 
     def reapply_streams(self, timeout_wall_s: float = 1.0) -> None:
         """Send the last requested intervals again (after a reconnection)."""
@@ -632,7 +704,9 @@ class VehicleLink:
         )
         return st is not None, res
 
-    def arm(self, arm: bool = True, *, force: bool = False, timeout_wall_s: float = 3.0) -> tuple[bool, CommandResult]:
+    def arm(
+        self, arm: bool = True, *, force: bool = False, timeout_wall_s: float = 3.0
+    ) -> tuple[bool, CommandResult]:
         """MAV_CMD_COMPONENT_ARM_DISARM, confirmed from HEARTBEAT base_mode."""
         res = self.command_long(
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0, 21196.0 if force else 0.0)
@@ -651,8 +725,22 @@ class VehicleLink:
         t_ms = int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
         ok = self._send(
             lambda mav: mav.set_position_target_local_ned_send(
-                t_ms, st.vehicle_sysid, st.vehicle_compid, MAV_FRAME_BODY_NED,
-                VELOCITY_YAWRATE_TYPE_MASK, 0.0, 0.0, 0.0, vx, vy, vz, 0.0, 0.0, 0.0, 0.0, yaw_rate,
+                t_ms,
+                st.vehicle_sysid,
+                st.vehicle_compid,
+                MAV_FRAME_BODY_NED,
+                VELOCITY_YAWRATE_TYPE_MASK,
+                0.0,
+                0.0,
+                0.0,
+                vx,
+                vy,
+                vz,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                yaw_rate,
             )
         )
         if ok:
@@ -665,11 +753,24 @@ class VehicleLink:
         st = self._state
         if st.vehicle_time_ms is None or st.vehicle_time_wall is None:
             return None
-        return st.vehicle_time_ms + (time.monotonic() - st.vehicle_time_wall) * 1000.0 * self.time_scale
+        return (
+            st.vehicle_time_ms
+            + (time.monotonic() - st.vehicle_time_wall) * 1000.0 * self.time_scale
+        )
 
 
 __all__ = [
-    "DEFAULT_URL", "MODE_HOLD", "MODE_LAND", "MODE_OFFBOARD", "MODE_TAKEOFF", "CommandResult",
-    "LinkError", "TelemetryState", "TlogWriter", "VehicleLink", "load_signing_key",
-    "px4_custom_mode", "px4_mode_name",
+    "DEFAULT_URL",
+    "MODE_HOLD",
+    "MODE_LAND",
+    "MODE_OFFBOARD",
+    "MODE_TAKEOFF",
+    "CommandResult",
+    "LinkError",
+    "TelemetryState",
+    "TlogWriter",
+    "VehicleLink",
+    "load_signing_key",
+    "px4_custom_mode",
+    "px4_mode_name",
 ]

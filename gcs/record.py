@@ -28,8 +28,19 @@ from controller.frames import wrap_angle
 STATE_NAMES = ("x", "y", "z", "psi", "u", "v", "w", "r")
 INPUT_NAMES = ("u_x", "u_y", "u_z", "u_psi")
 SUMMARY_KEYS = (
-    "result", "reason", "rmse_m", "max_err_m", "yaw_rmse_rad", "min_clearance_m", "max_abs_u",
-    "u_max", "u_max_violations", "fallbacks", "solve_ms_median", "solve_ms_p99", "duration_s",
+    "result",
+    "reason",
+    "rmse_m",
+    "max_err_m",
+    "yaw_rmse_rad",
+    "min_clearance_m",
+    "max_abs_u",
+    "u_max",
+    "u_max_violations",
+    "fallbacks",
+    "solve_ms_median",
+    "solve_ms_p99",
+    "duration_s",
 )
 
 
@@ -49,8 +60,20 @@ def control_columns(obstacle_names: Sequence[str]) -> list[str]:
     cols += [f"sent_{n}" for n in INPUT_NAMES]
     cols += [f"nmpc_{n}" for n in INPUT_NAMES]
     cols += [f"h_{n}" for n in INPUT_NAMES]
-    cols += ["V", "margin", "solve_ms", "iterations", "status", "fallback", "fallback_reason",
-             "deadline_missed", "sent", "safety_action", "age_vehicle_s", "age_wall_s"]
+    cols += [
+        "V",
+        "margin",
+        "solve_ms",
+        "iterations",
+        "status",
+        "fallback",
+        "fallback_reason",
+        "deadline_missed",
+        "sent",
+        "safety_action",
+        "age_vehicle_s",
+        "age_wall_s",
+    ]
     cols += [f"clearance_{n}_m" for n in obstacle_names]
     return cols
 
@@ -148,9 +171,20 @@ class FlightRecord:
         values += [err, yaw_err]
         values += list(u_sent) + list(np.asarray(row.u_nmpc, dtype=float))
         values += list(np.asarray(row.h, dtype=float))
-        values += [row.V, row.margin, row.solve_ms, row.iterations, row.status, row.fallback,
-                   row.fallback_reason, row.deadline_missed, sent, row.safety_action,
-                   row.age_vehicle_s, row.age_wall_s]
+        values += [
+            row.V,
+            row.margin,
+            row.solve_ms,
+            row.iterations,
+            row.status,
+            row.fallback,
+            row.fallback_reason,
+            row.deadline_missed,
+            sent,
+            row.safety_action,
+            row.age_vehicle_s,
+            row.age_wall_s,
+        ]
         values += clear
         with self._lock:
             if self._closed:
@@ -175,10 +209,16 @@ class FlightRecord:
                 self._t_first = row.t_ref_s
             self._t_last = row.t_ref_s
 
-    def log_event(self, kind: str, message: str, t_vehicle_s: float | None = None, **data: Any) -> dict[str, Any]:
+    def log_event(
+        self, kind: str, message: str, t_vehicle_s: float | None = None, **data: Any
+    ) -> dict[str, Any]:
         """Append one events.jsonl line (flushed); returns the event dict."""
-        ev = {"wall_utc": datetime.now(UTC).isoformat(timespec="milliseconds"),
-              "t_vehicle_s": t_vehicle_s, "kind": kind, "message": message}
+        ev = {
+            "wall_utc": datetime.now(UTC).isoformat(timespec="milliseconds"),
+            "t_vehicle_s": t_vehicle_s,
+            "kind": kind,
+            "message": message,
+        }
         ev.update({k: _jsonable(v) for k, v in data.items()})
         with self._lock:
             if not self._closed:
@@ -202,8 +242,11 @@ class FlightRecord:
                 "fallbacks": int(self.fallbacks),
                 "solve_ms_median": float(np.median(solve)) if solve else None,
                 "solve_ms_p99": float(np.percentile(solve, 99)) if solve else None,
-                "duration_s": (float(self._t_last - self._t_first)
-                               if self._t_first is not None and self._t_last is not None else 0.0),
+                "duration_s": (
+                    float(self._t_last - self._t_first)
+                    if self._t_first is not None and self._t_last is not None
+                    else 0.0
+                ),
                 "steps": int(self.rows),
             }
 
@@ -286,4 +329,3 @@ def read_events(path: str | Path) -> list[dict[str, Any]]:
 
 def utc_now_iso() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
-

@@ -1,8 +1,9 @@
 """`gcs reproduce [--out DIR] [--quick] [--solver ipopt|fast]`: the seed paper's study, offline.
 
 Every run is a closed loop of ``controller.simulate`` (plant = the controller's model, no
-wind) with the paper's model S = diag(-2, -2, -3, -5), F = diag(2, 2, 3, 5) (1/s),
-u_max = 1 (m/s, m/s, m/s, rad/s), LBSC gains alpha1 = alpha2 = 1, delta = 0.05 s.
+wind, except in the robustness case) with the paper's model S = diag(-2, -2, -3, -5),
+F = diag(2, 2, 3, 5) (1/s), u_max = 1 (m/s, m/s, m/s, rad/s), LBSC gains
+alpha1 = alpha2 = 1, delta = 0.05 s.
 
 Cases
 -----
@@ -17,6 +18,9 @@ Cases
 * ``short_horizon_myopic``: as ``short_horizon`` with R = 10 I and no terminal cost.
 * ``short_horizon_velocity``: as ``short_horizon`` with velocity weights 10 (Q =
   diag(10, 10, 10, 1, 10, 10, 10, 10)) and no terminal cost.
+* ``robustness``: the obstacle case's circle and start without the obstacle, under a constant
+  wind (0.3, 0.2, 0) m/s ENU plus seeded OU gusts (sigma (0.3, 0.3, 0.1) m/s, tau 1 s) and a
+  plant whose S and F are 0.7x the model's (slower velocity loops); N = 20.
 
 The two variants are there because with the paper's weights the unconstrained NMPC converges
 at every horizon tried; the variants are the settings in which it does not (see results.md).
@@ -74,6 +78,10 @@ class Case:
     runs: tuple[Run, ...]
     weights: dict[str, tuple[float, ...]] = field(default_factory=dict)
     weights_label: str = "paper weights"
+    wind: tuple[float, float, float] | None = None
+    gust: Any = None  # controller.simulate.GustModel
+    mismatch: float | None = None
+    seed: int = 0
 
 
 def study_model():
@@ -92,6 +100,7 @@ def build_cases(quick: bool = False) -> list[Case]:
     """The study's cases (``quick``: a shorter obstacle pass and one short-horizon variant with
     N = 3 only, for the test)."""
     from controller.obstacles import Obstacle
+    from controller.simulate import GustModel
     from controller.trajectories import Circle, Trajectory, YawTangent
 
     circle = Trajectory(Circle((0.0, 0.0, 1.5), 2.0, 20.0, phase=-math.pi / 2), YawTangent())
@@ -131,6 +140,16 @@ def build_cases(quick: bool = False) -> list[Case]:
             "Q_v = 10, Q_terminal = 0",
         ),
     ]
+    cases.append(
+        Case(
+            "robustness",
+            "Circle under wind, gusts and a slower vehicle than modelled (N = 20)",
+            circle, x0_obstacle, (), 20.0,
+            (Run("lbsc", None), Run("nmpc", 20), Run("lmpc", 20)),
+            wind=(0.3, 0.2, 0.0), gust=GustModel(sigma=(0.3, 0.3, 0.1), tau_s=1.0),
+            mismatch=0.7, seed=1,
+        )
+    )
     if quick:
         cases = [c for c in cases if c.name in ("obstacle", "short_horizon_myopic")]
     return cases
@@ -170,13 +189,13 @@ def constraint_stats(res: Any, reference: Any, model: Any, controller: str) -> d
     """Per run, from the flown states and inputs: steps where (1d) cannot be met inside
     |u| <= u_max (max over the box of g'u, sum |g_i| u_max_i, is below g'h); steps where the
     flown u_0 violates (1d) (g'(u_0 - h) < -tol); for ``lmpc`` the steps where it is active
-    (|g'(u_0 - h)| <= tol); steps after which V grew; and the largest factor by which V rose
-    above its running minimum (1 = V never rose)."""
+    (|g'(u_0 - h)| <= tol); steps after which V grew; and the largest rise of V above its
+    running minimum as a fraction of V(t_0) (0 = V never rose)."""
     from controller.lyapunov import auxiliary_law, constraint_gradient
 
     gains = study_gains()
     batch = reference.sample_many(res.t)
-    infeasible = violated = active = 0
+    infeasible = violated = active = fallback_infeasible = 0
     for k in range(len(res.t)):
         ref_k = batch[k]
         g = constraint_gradient(res.x[k], ref_k, model, gains)
@@ -186,6 +205,7 @@ def constraint_stats(res: Any, reference: Any, model: Any, controller: str) -> d
         margin = float(g @ (res.u[k] - h))
         if box_max < float(g @ h) - tol:
             infeasible += 1
+            fallback_infeasible += int(bool(res.fallback[k]))
         if margin < -tol:
             violated += 1
         elif abs(margin) <= tol:
@@ -193,14 +213,22 @@ def constraint_stats(res: Any, reference: Any, model: Any, controller: str) -> d
     V = res.V
     dv = np.diff(V)
     v_up = int(np.count_nonzero(dv > 1e-9 * np.maximum(1.0, V[:-1])))
-    run_min = np.minimum.accumulate(np.maximum(V, 1e-300))
-    rise = float(np.max(V / run_min)) if len(V) else float("nan")
+    run_min = np.minimum.accumulate(V)
+    if len(V) and V[0] > 0:
+        i = int(np.argmax(V - run_min))
+        rise, rise_from, rise_to = float((V[i] - run_min[i]) / V[0]), float(run_min[i]), float(V[i])
+    else:
+        rise = rise_from = rise_to = float("nan")
     return {
         "infeasible_1d_steps": infeasible,
+        "fallbacks_on_infeasible_1d": fallback_infeasible,
         "violated_1d_steps": violated,
         "active_1d_steps": active if controller == "lmpc" else None,
         "v_increase_steps": v_up,
-        "v_rise_factor": rise,
+        "v_initial": float(V[0]) if len(V) else float("nan"),
+        "v_rise": rise,
+        "v_rise_from": rise_from,
+        "v_rise_to": rise_to,
     }
 
 
@@ -218,13 +246,16 @@ def make_row(case: Case, run: Run, res: Any, solver: str, model: Any) -> dict[st
             "steps": int(len(res.t)),
             "diverge_reason": res.diverge_reason,
             "min_center_distance_m": [
-                float(c + ob.radius) for c, ob in zip(m["min_clearance_m"], case.obstacles)
+                float(c + ob.radius)
+                for c, ob in zip(m["min_clearance_m"], case.obstacles, strict=True)
             ],
             "entered_safety_radius": [
                 bool(c + ob.radius < ob.safety_radius)
-                for c, ob in zip(m["min_clearance_m"], case.obstacles)
+                for c, ob in zip(m["min_clearance_m"], case.obstacles, strict=True)
             ],
             "fallback_reasons": reasons,
+            "input_variation": float(np.mean(np.sum(np.abs(np.diff(res.u, axis=0)), axis=1)))
+            if len(res.u) > 1 else 0.0,
             **constraint_stats(res, case.reference, model, run.controller),
         }
     )
@@ -288,7 +319,8 @@ def run_study(
             ctrl = make_controller(run, case, model, solver)
             res = simulate(
                 ctrl, case.reference, None, case.x0, case.duration_s, STUDY_DELTA,
-                obstacles=case.obstacles, progress=on_step,
+                obstacles=case.obstacles, wind=case.wind, gust=case.gust,
+                mismatch=case.mismatch, seed=case.seed, progress=on_step,
             )
             sims[case.name].append((run, res))
             rows.append(make_row(case, run, res, solver, model))
@@ -316,6 +348,12 @@ def run_study(
                         np.linalg.norm(c.reference.sample(0.0).eta[:3] - c.x0[:3])
                     ),
                     "weights": c.weights_label,
+                    "wind_enu_m_s": None if c.wind is None else list(c.wind),
+                    "gust": None if c.gust is None else {
+                        "sigma_m_s": [float(v) for v in c.gust.sigma_vec],
+                        "tau_s": c.gust.tau_s, "seed": c.seed,
+                    },
+                    "plant_mismatch_scale": c.mismatch,
                     "obstacles": [
                         {"center": list(o.center), "radius": o.radius,
                          "safety_radius": o.safety_radius}
@@ -458,6 +496,15 @@ def _f(v: Any, nd: int = 3) -> str:
     return str(v)
 
 
+def _g(v: float | None) -> str:
+    return "–" if v is None else f"{v:.2g}"
+
+
+def _span(values: list[float]) -> str:
+    lo, hi = min(values), max(values)
+    return f"{lo:.3f}" if f"{lo:.3f}" == f"{hi:.3f}" else f"{lo:.3f}–{hi:.3f}"
+
+
 def _rows_of(payload: dict[str, Any], case: str) -> list[dict[str, Any]]:
     return [r for r in payload["rows"] if r["case"] == case]
 
@@ -481,7 +528,8 @@ def render_markdown(payload: dict[str, Any], figures: list[str]) -> str:
     out.append(
         "Generated by `gcs reproduce`"
         + (" --quick (shortened runs: not the study's numbers)" if payload["quick"] else "")
-        + f". NMPC solver: **{payload['solver']}**. Plant = the controllers' model, no wind. "
+        + f". NMPC solver: **{payload['solver']}**. Plant = the controllers' model without wind "
+        "(except in the robustness case). "
         f"Model S = diag{tuple(s['S'])}, F = diag{tuple(s['F'])} (1/s), u_max = {s['u_max']} "
         f"(m/s, rad/s) on every axis; LBSC alpha1 = {s['alpha1']}, alpha2 = {s['alpha2']}; "
         f"delta = {s['delta_s']} s; paper weights Q = diag{tuple(s['Q'])}, R = "
@@ -496,10 +544,21 @@ def render_markdown(payload: dict[str, Any], figures: list[str]) -> str:
             f"sphere at {tuple(o['center'])} r = {o['radius']} m, r_s = {o['safety_radius']} m"
             for o in c["obstacles"]
         ) or "no obstacle"
+        dist = ""
+        if c.get("wind_enu_m_s") is not None or c.get("plant_mismatch_scale") is not None:
+            g = c.get("gust")
+            dist = (
+                f"; constant wind {tuple(c['wind_enu_m_s'] or (0, 0, 0))} m/s ENU"
+                + (f" plus OU gusts sigma {tuple(g['sigma_m_s'])} m/s, tau {g['tau_s']} s, "
+                   f"seed {g['seed']}" if g else "")
+                + (f"; plant S and F scaled by {c['plant_mismatch_scale']} (slower velocity "
+                   "loops than the controllers' model)" if c.get("plant_mismatch_scale") else "")
+            )
         out.append(
             f"- **{name}** — {c['title']}: {c['duration_s']:.0f} s, start "
             f"{c['start_error_m']:.2f} m off the reference (x0 = "
-            f"[{', '.join(f'{v:.2f}' for v in c['x0'][:4])}], at rest), {obs}; {c['weights']}."
+            f"[{', '.join(f'{v:.2f}' for v in c['x0'][:4])}], at rest), {obs}; {c['weights']}"
+            f"{dist}."
         )
     out.append(
         "\nReference for every case: a 2 m circle about (0, 0, 1.5) m, period 20 s, CCW, "
@@ -508,8 +567,8 @@ def render_markdown(payload: dict[str, Any], figures: list[str]) -> str:
     out.append("## Results\n")
     out.append(
         "| case | controller | N | RMSE m | max err m | final err m | yaw RMSE rad | "
-        "min clearance m | max abs u | u_max viol. | fallbacks | (1d) infeasible / active | "
-        "V rises | solve ms median / p99 | diverged |"
+        "min clearance m | max abs u | u_max viol. | fallbacks | (1d) infeas. / viol. / active "
+        "| V rise | solve ms median / p99 | diverged |"
     )
     out.append("|" + "---|" * 15)
     for r in payload["rows"]:
@@ -519,17 +578,22 @@ def render_markdown(payload: dict[str, Any], figures: list[str]) -> str:
             f"{_f(r['max_err_m'])} | {_f(r['final_err_m'])} | {_f(r['yaw_rmse_rad'])} | "
             f"{clear} | {', '.join(_f(v, 2) for v in r['max_abs_u'])} | "
             f"{r['u_max_violations']} | {r['fallbacks']} | "
-            f"{r['infeasible_1d_steps']} / {r['active_1d_steps']} | {r['v_increase_steps']} | "
+            f"{r['infeasible_1d_steps']} / {r['violated_1d_steps']} / "
+            f"{_f(r['active_1d_steps'])} | {_g(r['v_rise'])} | "
             f"{_f(r['solve_ms_median'], 2)} / {_f(r['solve_ms_p99'], 2)} | "
             f"{_f(r['diverged'])} |"
         )
+    n_steps = {r["case"]: r["steps"] for r in payload["rows"]}
     out.append(
-        "\n*min clearance*: least distance from the vehicle's centre to the obstacle's physical "
-        "surface over the fine plant trajectory (negative = inside). *(1d) infeasible*: steps at "
-        "which no input in the box |u_i| <= u_max satisfies the stability constraint "
-        "(sum |g_i| u_max < g'h); *active*: steps where the NMPC's u_0 sits on it (margin ~ 0). "
-        "*V rises*: control steps after which V(t_k+1) > V(t_k). Times are the solver's wall "
-        "time per step on this machine.\n"
+        f"\nSteps per run: {', '.join(f'{k} {v}' for k, v in n_steps.items())} (delta = "
+        f"{s['delta_s']} s). *min clearance*: least distance from the vehicle's centre to the "
+        "obstacle's physical surface over the fine plant trajectory (negative = inside). "
+        "*(1d) infeas.*: steps at which no input in the box |u_i| <= u_max satisfies the "
+        "stability constraint (sum_i |g_i| u_max < g'h); *viol.*: steps whose flown u_0 breaks "
+        "(1d) (for `lmpc` only possible on fallback steps); *active*: `lmpc` steps with u_0 on "
+        "the constraint (margin ~ 0). *V rise*: the largest rise of V(t_k) above its running "
+        "minimum, as a fraction of V(0) (0 = V never increased). Times: the solver's wall time per "
+        "step on this machine (LBSC: evaluating h).\n"
     )
     out.append(_theorem_section(payload))
     out.append(_discussion(payload))
@@ -555,138 +619,346 @@ def _theorem_section(payload: dict[str, Any]) -> str:
             f"{tm['two_sqrt2_l2']:.2f} | {tm['etabar1']:.3f} | {tm['etabar2']:.3f} | "
             f"{tm['l']:.2f} | {tm['m']:.2f} |"
         )
-    any_holds = any(t["satisfied"] or t["zero_error_satisfied"] for t in
-                    payload["theorem1"].values())
-    if not any_holds:
+    lines.append(
+        "\netabar1 = sup ||eta_r_dot||_inf and etabar2 = sup ||eta_r_ddot||_inf over the run "
+        "(see controller.theorem for this reading of Lemma 1)."
+    )
+    holds = [n for n, t in payload["theorem1"].items() if t["satisfied"]]
+    zero_fails = all(not t["zero_error_satisfied"] for t in payload["theorem1"].values())
+    if not holds:
         t0 = next(iter(payload["theorem1"].values()))
-        lines.append(
-            "\nCondition (2) fails in every case, and it fails even for a vehicle that starts "
-            f"exactly on the reference (lhs {t0['zero_error_lhs']:.2f} > u_max "
-            f"{t0['u_max']:.2f}): with sbar = ||S||_inf = {t0['terms']['sbar']:.0f} 1/s and "
-            f"fbar = ||F^-1||_inf = {t0['terms']['fbar']:.2f} s, the reference speed alone "
-            f"(etabar1 = {t0['terms']['etabar1']:.3f} m/s) gives sqrt2 fbar (sbar etabar1 + "
-            "etabar2 + 2 sqrt2 etabar1^2) > 1, whatever alpha1, alpha2. So Theorem 1 gives no "
-            "recursive-feasibility guarantee for the paper's own model and bound; the flights "
-            "below converge anyway, and (1d) is indeed infeasible at some steps (table), where "
-            "the MPC falls back to saturate(h).\n"
+        text = (
+            "\nCondition (2) fails in every case, so Theorem 1 gives no recursive-feasibility "
+            "guarantee for any of these flights."
         )
+        if zero_fails:
+            text += (
+                " It fails even for a vehicle that starts exactly on the reference (lhs "
+                f"{t0['zero_error_lhs']:.2f} > u_max {t0['u_max']:.2f}): with sbar = ||S||_inf = "
+                f"{t0['terms']['sbar']:.0f} 1/s and fbar = ||F^-1||_inf = {t0['terms']['fbar']:.2f}"
+                f" s, the reference speed alone (etabar1 = {t0['terms']['etabar1']:.3f} m/s) "
+                "makes sqrt2 fbar (sbar etabar1 + etabar2 + 2 sqrt2 etabar1^2) exceed u_max, "
+                "whatever alpha1 and alpha2 (at zero error l = etabar1 and m = 0 do not depend "
+                "on the gains). The theorem cannot certify the paper's own setting."
+            )
+        lines.append(text)
+    else:
+        lines.append(f"\nCondition (2) holds for: {', '.join(holds)}.")
     return "\n".join(lines) + "\n"
+
+
+def _obstacle_discussion(payload: dict[str, Any], not_reproduced: list[str]) -> list[str]:
+    out: list[str] = []
+    ob_rows = _rows_of(payload, "obstacle")
+    if not ob_rows:
+        return out
+    out.append("### Obstacle case\n")
+    ob = payload["settings"]["cases"]["obstacle"]["obstacles"][0]
+    for r in ob_rows:
+        dist = r["min_center_distance_m"][0]
+        where = (
+            "inside the physical radius" if dist < ob["radius"]
+            else "inside r_s" if dist < ob["safety_radius"] else "outside r_s"
+        )
+        active = (
+            f", (1d) active on {r['active_1d_steps']} of {r['steps']} steps"
+            if r["active_1d_steps"] is not None else ""
+        )
+        out.append(
+            f"- `{r['controller']}`: closest approach {dist:.2f} m from the obstacle centre "
+            f"(clearance {r['min_clearance_m'][0]:+.2f} m to the {ob['radius']} m surface, "
+            f"{where}); RMSE {r['rmse_m']:.3f} m, yaw RMSE {r['yaw_rmse_rad']:.3f} rad, "
+            f"{r['fallbacks']} fallbacks{active}; "
+            + ("V never rose; " if not r["v_rise"] else
+               f"largest climb of V {r['v_rise_from']:.3g} -> {r['v_rise_to']:.3g} (V(0) = "
+               f"{r['v_initial']:.3g}); ")
+            + f"mean input change per step {r['input_variation']:.3f}."
+        )
+    lb, nm, lm = (_find(ob_rows, "lbsc", None), _find(ob_rows, "nmpc", 20),
+                  _find(ob_rows, "lmpc", 20))
+    if not (lb and nm and lm):
+        return out + [""]
+    c_lb, c_nm, c_lm = (r["min_clearance_m"][0] for r in (lb, nm, lm))
+    out.append("")
+    if c_lm < c_nm - 0.05:
+        closer = (
+            "closer to LBSC alone, which ignores the obstacle, than to the unconstrained NMPC"
+            if (c_lm - c_lb) < 0.5 * (c_nm - c_lb) else "between LBSC alone and the NMPC"
+        )
+        out.append(
+            "**The stability constraint works against obstacle avoidance.** The unconstrained "
+            f"NMPC keeps {c_nm:+.2f} m of clearance, the proposed `lmpc` {c_lm:+.2f} m "
+            f"({closer}; LBSC {c_lb:+.2f} m). The reason is structural: (1d) requires "
+            "dV/dt under u_0 to be at most dV/dt under h(x), which is "
+            "-alpha1|z1|^2 - alpha2|z2|^2 <= 0, and V measures tracking error only. In "
+            "continuous time V could then never increase, so a vehicle that has converged to a "
+            "reference running through the obstacle could never leave it. What avoidance "
+            "`lmpc` does achieve comes from the sampled-data gap: (1d) is imposed at the "
+            "sampling instant only, inputs orthogonal to g = F'R'z2 change V only at second "
+            "order, and over the held step V can grow (here it climbed from "
+            f"{lm['v_rise_from']:.3g} to {lm['v_rise_to']:.3g}, against "
+            f"{nm['v_rise_from']:.3g} to {nm['v_rise_to']:.3g} for `nmpc`), at the price of "
+            "bang-bang chattering (mean input change per step "
+            f"{lm['input_variation']:.3f} vs {nm['input_variation']:.3f} for `nmpc`; see the "
+            "inputs figure)."
+        )
+        if c_lm < 0:
+            not_reproduced.append(
+                "Integrated tracking and obstacle avoidance with (1d): with lambda = 50, k = 5 "
+                "the proposed controller passed through the obstacle's physical radius "
+                f"(clearance {c_lm:+.2f} m); the unconstrained NMPC avoided it "
+                f"({c_nm:+.2f} m)."
+            )
+    else:
+        out.append(
+            f"`lmpc` keeps {c_lm:+.2f} m and `nmpc` {c_nm:+.2f} m of clearance: the "
+            "constraint did not prevent the avoidance in this run."
+        )
+    inside = [r["controller"] for r in ob_rows if r["min_clearance_m"][0] < 0]
+    entered = [r["controller"] for r in ob_rows if r["entered_safety_radius"][0]]
+    if entered:
+        out.append(
+            f"\nThe potential is soft: {', '.join(f'`{c}`' for c in entered)} entered the "
+            f"r_s = {ob['safety_radius']} m safety radius"
+            + (f", and {', '.join(f'`{c}`' for c in inside)} the physical radius itself"
+               if inside else "")
+            + ". Only clearance measured against the physical radius says whether a flight "
+            "was safe."
+            + (" With the paper's lambda and k the unconstrained NMPC did stay outside r_s."
+               if not nm["entered_safety_radius"][0] else "")
+        )
+        if "lmpc" in entered:
+            mpc_in = [c for c in entered if c != "lbsc"]
+            not_reproduced.append(
+                "Safety radius: the soft potential does not keep the vehicle outside r_s "
+                f"({', '.join(mpc_in)} entered it)."
+            )
+    if lm["rmse_m"] < nm["rmse_m"]:
+        out.append(
+            f"\nTracking error is lower with `lmpc` (RMSE {lm['rmse_m']:.3f} vs "
+            f"{nm['rmse_m']:.3f} m, yaw {lm['yaw_rmse_rad']:.3f} vs {nm['yaw_rmse_rad']:.3f} "
+            "rad) — because it leaves the reference less around the obstacle, not because it "
+            "tracks better in general (LBSC alone: RMSE "
+            f"{lb['rmse_m']:.3f} m)."
+        )
+    out.append("")
+    return out
+
+
+def _short_horizon_discussion(payload: dict[str, Any], not_reproduced: list[str]) -> list[str]:
+    out: list[str] = []
+    sh_cases = [c for c in payload["settings"]["cases"] if c.startswith("short_horizon")]
+    if not sh_cases:
+        return out
+    out.append("### Short horizons (what the stability constraint is for)\n")
+    paper_bad: list[int] | None = None
+    any_variant_effect = False
+    for cname in sh_cases:
+        cr = _rows_of(payload, cname)
+        weights = payload["settings"]["cases"][cname]["weights"]
+        horizons = sorted({r["horizon"] for r in cr if r["horizon"] is not None})
+        bad_nm = [n for n in horizons if (r := _find(cr, "nmpc", n)) and _bad(r)]
+        bad_lm = [n for n in horizons if (r := _find(cr, "lmpc", n)) and _bad(r)]
+        if cname == "short_horizon":
+            paper_bad = bad_nm
+        elif bad_nm and not bad_lm:
+            any_variant_effect = True
+        parts = []
+        for n in horizons:
+            a, b = _find(cr, "nmpc", n), _find(cr, "lmpc", n)
+            if a and b:
+                parts.append(
+                    f"N = {n}: nmpc final {a['final_err_m']:.2f} m (max {a['max_err_m']:.2f}), "
+                    f"lmpc final {b['final_err_m']:.2f} m (max {b['max_err_m']:.2f})"
+                )
+        if bad_nm:
+            verdict = (
+                f"the unconstrained NMPC performs badly (final error > {BAD_FINAL_ERR_M} m or "
+                f"diverged) at N = {', '.join(map(str, bad_nm))}; the constrained one "
+                + ("ends within that bound at every N" if not bad_lm
+                   else f"also fails at N = {', '.join(map(str, bad_lm))}")
+            )
+        else:
+            verdict = (
+                "the unconstrained NMPC ends within "
+                f"{BAD_FINAL_ERR_M} m at every N; (1d) makes no stability difference here"
+            )
+        lb = _find(cr, "lbsc", None)
+        lbtxt = f"; lbsc final {lb['final_err_m']:.2f} m" if lb else ""
+        out.append(f"- **{cname}** ({weights}): {verdict}. " + "; ".join(parts) + lbtxt + ".")
+    out.append("")
+    if paper_bad is not None and not paper_bad:
+        cr = _rows_of(payload, "short_horizon")
+        nm_r = [r["rmse_m"] for r in cr if r["controller"] == "nmpc"]
+        lm_r = [r["rmse_m"] for r in cr if r["controller"] == "lmpc"]
+        lb = _find(cr, "lbsc", None)
+        text = (
+            "With the paper's weights (terminal weight = Q) no instability appeared for (1d) to "
+            "cure, even at N = 3 (0.15 s of prediction) from 3.7 m and 2.5 rad off: the plant "
+            "is open-loop stable and the position weight dominates the short-horizon cost, so "
+            "the unconstrained NMPC converges."
+        )
+        if nm_r and lm_r and max(nm_r) < min(lm_r):
+            text += (
+                f" It even has the lower RMSE ({_span(nm_r)} m against {_span(lm_r)} m for "
+                "`lmpc`"
+                + (f"; LBSC {lb['rmse_m']:.3f} m" if lb else "")
+                + "): while h(x) is saturated, (1d) is infeasible on the steps counted under "
+                "*(1d) infeas.* and the constrained controller flies saturate(h(x)) there, "
+                "i.e. it *is* LBSC for the first part of the approach."
+            )
+        out.append(text)
+        not_reproduced.append(
+            "Short-horizon instability of the unconstrained NMPC: not seen with the paper's "
+            "weights (N = 3, 5, 10 all converge)."
+        )
+    if any_variant_effect:
+        out.append(
+            "\nThe effect the paper describes does show once the cost is myopic: a heavy "
+            "input weight (R = 10 I) or velocity weights as large as the position weights, "
+            "each without a terminal cost. The short-horizon NMPC then barely moves or chases "
+            "the reference velocity and lags by metres, while the constrained NMPC ends near "
+            "the reference at every N, because (1d) forces V down at least as fast as under h "
+            "at each step. Part of that is the fallback: while h(x) is saturated at the far "
+            "start, (1d) is infeasible inside the input box on the steps counted under "
+            "*(1d) infeas.*, and those steps fly saturate(h(x)), i.e. LBSC. These two "
+            "variants were chosen after the paper-weight runs had shown no effect; they are "
+            "reported alongside them, not instead of them."
+        )
+    out.append("")
+    return out
+
+
+def _robustness_discussion(payload: dict[str, Any], not_reproduced: list[str]) -> list[str]:
+    cr = _rows_of(payload, "robustness")
+    if not cr:
+        return []
+    out = ["### Robustness (wind, gusts, model mismatch)\n"]
+    for r in cr:
+        out.append(
+            f"- `{r['controller']}`: RMSE {r['rmse_m']:.3f} m, max {r['max_err_m']:.3f} m, "
+            f"final {r['final_err_m']:.3f} m, yaw RMSE {r['yaw_rmse_rad']:.3f} rad, "
+            f"{r['fallbacks']} fallbacks."
+        )
+    nm, lm = _find(cr, "nmpc", 20), _find(cr, "lmpc", 20)
+    if nm and lm:
+        better = lm["rmse_m"] < 0.95 * nm["rmse_m"]
+        worse = lm["rmse_m"] > 1.05 * nm["rmse_m"]
+        out.append(
+            "\nThe paper concludes that (1d) enhances robustness. Here, with the same "
+            "disturbance realisation for every controller, "
+            + (f"`lmpc` tracks better than `nmpc` (RMSE {lm['rmse_m']:.3f} vs "
+               f"{nm['rmse_m']:.3f} m)." if better else
+               f"`lmpc` tracks worse than `nmpc` (RMSE {lm['rmse_m']:.3f} vs "
+               f"{nm['rmse_m']:.3f} m)." if worse else
+               f"`lmpc` and `nmpc` track within 5 % of each other (RMSE {lm['rmse_m']:.3f} vs "
+               f"{nm['rmse_m']:.3f} m).")
+            + " Neither has integral action, so the constant wind leaves a steady offset in "
+            "both. One disturbance seed is a single sample, not a statistic."
+        )
+        if not better:
+            not_reproduced.append(
+                "Enhanced robustness from (1d): not seen under wind, gusts and a 0.7x slower "
+                f"plant (RMSE lmpc {lm['rmse_m']:.3f} m vs nmpc {nm['rmse_m']:.3f} m)."
+            )
+    out.append("")
+    return out
 
 
 def _discussion(payload: dict[str, Any]) -> str:
     out = ["## Discussion\n"]
     rows = payload["rows"]
-    ob_rows = _rows_of(payload, "obstacle")
-    if ob_rows:
-        out.append("### Obstacle case\n")
-        cases = payload["settings"]["cases"]["obstacle"]
-        ob = cases["obstacles"][0]
-        for r in ob_rows:
-            dist = r["min_center_distance_m"][0]
-            where = (
-                "inside the physical radius" if dist < ob["radius"]
-                else "inside r_s" if dist < ob["safety_radius"] else "outside r_s"
-            )
-            out.append(
-                f"- `{r['controller']}`: closest approach {dist:.2f} m from the obstacle centre "
-                f"(clearance {r['min_clearance_m'][0]:+.2f} m to the {ob['radius']} m surface, "
-                f"{where}); RMSE {r['rmse_m']:.3f} m, yaw RMSE {r['yaw_rmse_rad']:.3f} rad, "
-                f"{r['fallbacks']} fallbacks, (1d) active on {r['active_1d_steps']} steps."
-            )
-        lb = _find(ob_rows, "lbsc", None)
-        nm = _find(ob_rows, "nmpc", 20)
-        lm = _find(ob_rows, "lmpc", 20)
-        if lb and nm and lm:
-            c_nm, c_lm = nm["min_clearance_m"][0], lm["min_clearance_m"][0]
-            out.append("")
-            if c_lm < c_nm - 0.05:
-                out.append(
-                    "The stability constraint works *against* obstacle avoidance here. (1d) "
-                    "demands that V, a pure tracking measure, decrease at least as fast as under "
-                    "h(x) at every step; the reference runs through the obstacle, so any "
-                    "detour raises |z1| and |z2| and is cut short by the constraint, which is "
-                    f"active on {lm['active_1d_steps']} of {lm['steps']} steps. The unconstrained "
-                    f"NMPC keeps {c_nm:+.2f} m of clearance; the proposed `lmpc` "
-                    f"{c_lm:+.2f} m, barely better than LBSC alone "
-                    f"({lb['min_clearance_m'][0]:+.2f} m), which ignores the obstacle. The "
-                    "paper's claim that the potential-field cost plus (1d) gives integrated "
-                    "TT and OA did not reproduce with lambda = 50, k = 5: with (1d) the "
-                    "potential can only bend the trajectory within the half-space (1d) leaves."
-                )
-            else:
-                out.append(
-                    f"`lmpc` keeps {c_lm:+.2f} m and `nmpc` {c_nm:+.2f} m of clearance: the "
-                    "constraint did not prevent the avoidance in this run."
-                )
-            entered = [r["controller"] for r in ob_rows if r["entered_safety_radius"][0]]
-            if entered:
-                out.append(
-                    f"\nThe potential is soft: {', '.join(entered)} entered the r_s = "
-                    f"{ob['safety_radius']} m safety radius. Only clearance measured against the "
-                    "physical radius says whether a flight was safe."
-                )
-            if lm["rmse_m"] < nm["rmse_m"]:
-                out.append(
-                    f"\nTracking: `lmpc` tracks better (RMSE {lm['rmse_m']:.3f} vs "
-                    f"{nm['rmse_m']:.3f} m, yaw {lm['yaw_rmse_rad']:.3f} vs "
-                    f"{nm['yaw_rmse_rad']:.3f} rad) — because it does not leave the reference "
-                    "around the obstacle."
-                )
-        out.append("")
-    sh_cases = [c for c in payload["settings"]["cases"] if c.startswith("short_horizon")]
-    if sh_cases:
-        out.append("### Short horizons (the stability constraint's job)\n")
-        for cname in sh_cases:
-            cr = _rows_of(payload, cname)
-            weights = payload["settings"]["cases"][cname]["weights"]
-            horizons = sorted({r["horizon"] for r in cr if r["horizon"] is not None})
-            bad_nm = [n for n in horizons if (r := _find(cr, "nmpc", n)) and _bad(r)]
-            bad_lm = [n for n in horizons if (r := _find(cr, "lmpc", n)) and _bad(r)]
-            parts = []
-            for n in horizons:
-                a, b = _find(cr, "nmpc", n), _find(cr, "lmpc", n)
-                if a and b:
-                    parts.append(
-                        f"N = {n}: nmpc final {a['final_err_m']:.2f} m / max "
-                        f"{a['max_err_m']:.2f} m, lmpc final {b['final_err_m']:.2f} m / max "
-                        f"{b['max_err_m']:.2f} m"
-                    )
-            verdict = (
-                f"the unconstrained NMPC performs badly (final error > {BAD_FINAL_ERR_M} m or "
-                f"diverged) at N = {bad_nm} while the constrained one "
-                + ("converges at every N" if not bad_lm else f"also fails at N = {bad_lm}")
-                if bad_nm
-                else "no horizon makes the unconstrained NMPC fail; the constraint makes no "
-                "stability difference here"
-            )
-            out.append(f"- **{cname}** ({weights}): {verdict}. " + "; ".join(parts) + ".")
+    not_reproduced: list[str] = []
+    if any(not t["satisfied"] for t in payload["theorem1"].values()):
+        not_reproduced.append(
+            "Theorem 1: condition (2) is not met in any case (margins in the table above), "
+            "not even at zero initial error; (1d) is actually infeasible on some steps."
+        )
+    out += _obstacle_discussion(payload, not_reproduced)
+    out += _short_horizon_discussion(payload, not_reproduced)
+    out += _robustness_discussion(payload, not_reproduced)
+    lmpc_rows = [r for r in rows if r["controller"] == "lmpc"]
+    disturbed = {
+        name for name, c in payload["settings"]["cases"].items()
+        if c.get("wind_enu_m_s") is not None or c.get("plant_mismatch_scale") is not None
+    }
+    nominal = [r for r in lmpc_rows if r["case"] not in disturbed]
+    rising = [r for r in nominal if r["v_increase_steps"] > 0]
+    if rising:
+        worst = max(rising, key=lambda r: r["v_rise"])
+        ups = [r["v_increase_steps"] for r in rising]
+        lb_ups = [r["v_increase_steps"] for r in rows
+                  if r["controller"] == "lbsc" and r["case"] not in disturbed]
+        out.append("### V is not monotone under the constrained NMPC\n")
         out.append(
-            "\nWith the paper's weights (Q_terminal = Q) the unconstrained NMPC converged at "
-            "every horizon tried (N = 3, 5, 10, start 3.7 m off with a 2.5 rad yaw error): the "
-            "plant is open-loop stable and the position weight dominates even over 0.15 s, so "
-            "no instability appears for (1d) to cure. It appears once the cost is myopic "
-            "in a way the designer might plausibly choose — a heavy input weight without "
-            "terminal cost, or velocity weights as large as the position weights without "
-            "terminal cost: then the short-horizon NMPC lags the reference by metres, while "
-            "the constrained NMPC converges at every N, because (1d) forces V to fall at "
-            "least as fast as under h at each step. Part of that is the fallback: while h(x) "
-            "is saturated at the far start, (1d) is often infeasible inside the input box "
-            "(see *(1d) infeasible*), and those steps fly saturate(h(x)), i.e. LBSC. These "
-            "variants were chosen after seeing the paper-weight runs; they are reported "
-            "alongside them, not instead of them.\n"
+            f"In {len(rising)} of {len(nominal)} undisturbed `lmpc` runs V(t_k+1) > V(t_k) on "
+            f"{min(ups)}–{max(ups)} steps (saturated LBSC under the same zero-order hold: "
+            + (f"{max(lb_ups)} steps at most" if lb_ups and max(lb_ups) else "never")
+            + f"). The largest climb: {worst['case']}, "
+            f"N = {worst['horizon']}, from {worst['v_rise_from']:.3g} to "
+            f"{worst['v_rise_to']:.3g} (V(0) = {worst['v_initial']:.3g}). (1d) is a condition "
+            "on dV/dt at the sampling instant; with the input held for delta and an optimiser "
+            "free to use the directions in which dV/dt is flat (inputs orthogonal to g), the "
+            "sampled closed loop does not inherit the continuous-time decrease that Theorem "
+            "2's argument relies on."
+            + (f" In the other runs the climbs stay below {others:.1%} of V(0)."
+               if (others := max((r["v_rise_to"] / r["v_initial"] for r in rising
+                                  if r is not worst), default=None)) is not None else "")
+            + "\n"
+        )
+        not_reproduced.append(
+            "Monotone decrease of V under (1d): V rose in the sampled closed loop (on up to "
+            f"{max(ups)} of {worst['steps']} steps; {worst['case']}: from "
+            f"{worst['v_rise_from']:.3g} to {worst['v_rise_to']:.3g})."
+        )
+    chatter = []
+    for r in lmpc_rows:
+        twin = _find(_rows_of(payload, r["case"]), "nmpc", r["horizon"])
+        if twin and r["input_variation"] > 3.0 * max(twin["input_variation"], 1e-6):
+            chatter.append((r, twin))
+    if chatter:
+        worst_r, worst_t = max(chatter, key=lambda p: p[0]["input_variation"])
+        out.append("### Input chattering under (1d)\n")
+        out.append(
+            f"In {len(chatter)} of {len(lmpc_rows)} `lmpc` runs the mean input change per step "
+            "(sum over the four axes of |u_k+1 - u_k|) is more than three times that of the "
+            f"unconstrained NMPC with the same horizon (worst: {worst_r['case']}, N = "
+            f"{worst_r['horizon']}: {worst_r['input_variation']:.3f} against "
+            f"{worst_t['input_variation']:.3f}). The constraint is active on most steps, so "
+            "the optimum sits on the boundary of the half-space g'u_0 >= g'h, whose normal "
+            "g = F'R(psi)'z2 follows the direction of the velocity error z2; near the reference "
+            "z2 is small and its direction swings from step to step, and u_0 jumps with it "
+            "(see the inputs figures). A real velocity loop would see this as a bang-bang "
+            "setpoint; the paper does not mention it.\n"
+        )
+        not_reproduced.append(
+            "Smooth control: with (1d) the first input chatters (mean input change per step "
+            f"up to {worst_r['input_variation']:.2f} against {worst_t['input_variation']:.2f} "
+            "without it)."
         )
     mpc_rows = [r for r in rows if r["controller"] != "lbsc"]
     if mpc_rows:
         viol = sum(r["u_max_violations"] for r in mpc_rows)
         fb = sum(r["fallbacks"] for r in mpc_rows)
+        reasons = sorted({x for r in mpc_rows for x in r["fallback_reasons"]})
         med = [r["solve_ms_median"] for r in mpc_rows if r["solve_ms_median"] is not None]
+        p99 = [r["solve_ms_p99"] for r in mpc_rows if r["solve_ms_p99"] is not None]
+        fb_infeasible = sum(r["fallbacks_on_infeasible_1d"] for r in mpc_rows)
         out.append("### Constraints and computation\n")
         out.append(
-            f"Input-bound violations over all MPC runs: {viol}; fallbacks: {fb} "
-            f"(reasons: {sorted({x for r in mpc_rows for x in r['fallback_reasons']}) or 'none'})."
-            f" Solver `{payload['solver']}`: median step time "
-            f"{min(med):.2f}–{max(med):.2f} ms across runs.\n"
+            f"Input-bound violations over all MPC runs: {viol}. Fallbacks: {fb} "
+            f"(reasons: {'; '.join(reasons) if reasons else 'none'})"
+            + (", every one of them on a step where (1d) has no solution inside the input box"
+               if fb and fb_infeasible == fb else "")
+            + ". Solver "
+            f"`{payload['solver']}`: median step time {min(med):.2f}–{max(med):.2f} ms, p99 up "
+            f"to {max(p99):.2f} ms across runs (delta = {payload['settings']['delta_s'] * 1e3:.0f}"
+            " ms).\n"
         )
+    if not_reproduced:
+        out.append("### Where the paper's claims did not reproduce\n")
+        out += [f"{i}. {t}" for i, t in enumerate(not_reproduced, 1)]
+        out.append("")
     return "\n".join(out) + "\n"
 
 

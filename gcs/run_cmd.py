@@ -30,7 +30,7 @@ class BundledMock:
 
 
 def parse_mock_options(items: list[str]) -> dict[str, Any]:
-    """``["loss=0.2", "wind=1,0,0"]`` -> ``{"loss": "0.2", "wind": "1,0,0"}`` (sitl-mock options)."""
+    """``["loss=0.2", "wind=1,0,0"]`` -> ``{"loss": "0.2", "wind": "1,0,0"}`` (mock options)."""
     out: dict[str, Any] = {}
     for item in items:
         key, sep, value = item.partition("=")
@@ -47,12 +47,16 @@ def bundled_mock(
     signing_key: Path | None = None,
     log_dir: Path | None = None,
     options: dict[str, Any] | None = None,
+    max_wall_s: float | None = None,
 ) -> Iterator[BundledMock]:
     """Start the bundled sitl-mock on free loopback ports (``sitl_mock.testing.running_mock``)
-    flying the mission's vehicle; stop it on exit."""
+    flying the mission's vehicle; stop it on exit. ``max_wall_s``: the mock exits by itself
+    after that long (a safety net should this process be killed before it can stop it)."""
     from sitl_mock.testing import running_mock
 
     opts: dict[str, Any] = {"speed": f"{speed:g}", "mission": str(mission)}
+    if max_wall_s is not None:
+        opts["duration"] = f"{max_wall_s:.0f}"
     if signing_key is not None:
         opts["signing_key"] = str(signing_key)
     if log_dir is not None:
@@ -69,17 +73,31 @@ def register(app: typer.Typer) -> None:
         mission: Path = typer.Argument(..., help="Mission file (TOML)."),
         headless: bool = typer.Option(False, "--headless", help="No TUI: fly and exit."),
         connect: str | None = typer.Option(
-            None, "--connect", help="pymavlink connection (udpin:/udpout:/tcp:/serial); "
-            "default: start the bundled sitl-mock."),
-        out: Path | None = typer.Option(None, "--out", help="Run directory (default runs/<UTC>_<mission>)."),
-        speed: float = typer.Option(1.0, "--speed", min=0.01, help="Vehicle time / wall time "
-                                    "(passed to the bundled mock; with --connect, the vehicle's)."),
-        signing_key: Path | None = typer.Option(None, "--signing-key", help="MAVLink 2 signing "
-                                                "passphrase file (one line)."),
+            None,
+            "--connect",
+            help="pymavlink connection (udpin:/udpout:/tcp:/serial); "
+            "default: start the bundled sitl-mock.",
+        ),
+        out: Path | None = typer.Option(
+            None, "--out", help="Run directory (default runs/<UTC>_<mission>)."
+        ),
+        speed: float = typer.Option(
+            1.0,
+            "--speed",
+            min=0.01,
+            help="Vehicle time / wall time "
+            "(passed to the bundled mock; with --connect, the vehicle's).",
+        ),
+        signing_key: Path | None = typer.Option(
+            None, "--signing-key", help="MAVLink 2 signing passphrase file (one line)."
+        ),
         quiet: bool = typer.Option(False, "--quiet", help="No progress display."),
         mock_option: list[str] = typer.Option(
-            [], "--mock-option", help="Bundled mock only: KEY=VALUE sitl-mock option, e.g. "
-            "loss=0.2, latency_ms=50, wind=1,0,0, mismatch=0.2 (repeatable)."),
+            [],
+            "--mock-option",
+            help="Bundled mock only: KEY=VALUE sitl-mock option, e.g. "
+            "loss=0.2, latency_ms=50, wind=1,0,0, mismatch=0.2 (repeatable).",
+        ),
     ) -> None:
         """Fly MISSION (headless): exit 0 only when it completed within its limits."""
         from gcs.mission import MissionError, load_mission
@@ -115,9 +133,17 @@ def register(app: typer.Typer) -> None:
         raise typer.Exit(code)
 
 
-def _fly(m: Any, mission_path: Path, connect: str | None, run_dir: Path, speed: float,
-         key: bytes | None, key_path: Path | None, quiet: bool,
-         mock_opts: dict[str, Any] | None = None) -> int:
+def _fly(
+    m: Any,
+    mission_path: Path,
+    connect: str | None,
+    run_dir: Path,
+    speed: float,
+    key: bytes | None,
+    key_path: Path | None,
+    quiet: bool,
+    mock_opts: dict[str, Any] | None = None,
+) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -131,33 +157,58 @@ def _fly(m: Any, mission_path: Path, connect: str | None, run_dir: Path, speed: 
             return
         style = {"critical": "bold red", "warning": "yellow"}.get(ev.severity, "")
         t = f"{ev.t_vehicle_s:8.2f}" if ev.t_vehicle_s is not None else "       -"
-        console.print(f"[dim]{t}[/] {ev.kind}: {ev.message}", style=style, markup=True,
-                      highlight=False)
+        console.print(
+            f"[dim]{t}[/] {ev.kind}: {ev.message}", style=style, markup=True, highlight=False
+        )
 
     def fly(url: str) -> None:
         holder["result"] = run_mission(
-            m, url, run_dir, signing_key=key, time_scale=speed, on_event=on_event,
-            on_session=lambda s: holder.__setitem__("session", s))
+            m,
+            url,
+            run_dir,
+            signing_key=key,
+            time_scale=speed,
+            on_event=on_event,
+            on_session=lambda s: holder.__setitem__("session", s),
+        )
 
     with contextlib.ExitStack() as stack:
         if connect is None:
             try:
-                mock = stack.enter_context(bundled_mock(
-                    mission_path.resolve(), speed, key_path, run_dir / "mock", mock_opts))
+                # exits by itself well after the planned flight if we are killed
+                flight_s = m.plan.track_duration_s + m.plan.hold_s + 180.0
+                mock = stack.enter_context(
+                    bundled_mock(
+                        mission_path.resolve(),
+                        speed,
+                        key_path,
+                        run_dir / "mock",
+                        mock_opts,
+                        max_wall_s=max(300.0, 3.0 * flight_s / speed),
+                    )
+                )
             except RuntimeError as exc:
                 console.print(f"error: bundled sitl-mock did not start: {exc}", style="bold red")
                 print(run_dir)
                 return 1
             url = mock.gcs_url
-            console.print(f"bundled sitl-mock started (pid {mock.pid}, speed {speed:g}x), "
-                          f"GCS on {url}; observers: {mock.monitor_url}")
+            console.print(
+                f"bundled sitl-mock started (pid {mock.pid}, speed {speed:g}x), "
+                f"GCS on {url}; observers: {mock.monitor_url}"
+            )
         else:
             url = connect
         worker = threading.Thread(target=fly, args=(url,), name="gcs-run", daemon=True)
         worker.start()
-        progress = Progress(TextColumn("{task.description}"), BarColumn(),
-                            TextColumn("{task.percentage:>3.0f}%"), TimeRemainingColumn(),
-                            console=console, transient=True, disable=quiet)
+        progress = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            TextColumn("{task.percentage:>3.0f}%"),
+            TimeRemainingColumn(),
+            console=console,
+            transient=True,
+            disable=quiet,
+        )
         try:
             with progress:
                 task = progress.add_task("connecting", total=1.0)
@@ -189,6 +240,7 @@ def _fly(m: Any, mission_path: Path, connect: str | None, run_dir: Path, speed: 
             f"rmse {s['rmse_m']:.3f} m, max err {s['max_err_m']:.3f} m, yaw rmse "
             f"{s['yaw_rmse_rad']:.3f} rad, min clearance {s['min_clearance_m']}, "
             f"fallbacks {s['fallbacks']}, solve median {s['solve_ms_median']:.2f} ms "
-            f"p99 {s['solve_ms_p99']:.2f} ms")
+            f"p99 {s['solve_ms_p99']:.2f} ms"
+        )
     print(res.run_dir)  # type: ignore[attr-defined]
     return int(res.exit_code)  # type: ignore[attr-defined]

@@ -26,6 +26,7 @@ link calls them).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import queue
 import sys
@@ -58,7 +59,7 @@ from gcs.record import FlightRecord, StepRow, default_run_dir
 from gcs.safety import Limits, SafetyMonitor
 
 
-class Phase(str, Enum):
+class Phase(str, Enum):  # noqa: UP042 - str mixin: phase.value compares with plain strings
     """Mission phase as a UI shows it."""
 
     IDLE = "idle"
@@ -122,8 +123,10 @@ class PreflightReport:
     x0: list[float]
 
     def lines(self) -> list[str]:
-        out = [f"[{'ok' if c.ok else ('FAIL' if c.blocking else 'warn')}] {c.name}: {c.detail}"
-               for c in self.checks]
+        out = [
+            f"[{'ok' if c.ok else ('FAIL' if c.blocking else 'warn')}] {c.name}: {c.detail}"
+            for c in self.checks
+        ]
         out.append(self.theorem_note)
         return out
 
@@ -179,6 +182,11 @@ class RunResult:
     @property
     def exit_code(self) -> int:
         return 0 if self.result == "completed" and self.within_limits else 1
+
+
+def _unhealthy(st: TelemetryState) -> int:
+    """SYS_STATUS sensor bits present+enabled but not healthy."""
+    return (st.sensors_present & st.sensors_enabled) & ~st.sensors_health
 
 
 def _utc() -> str:
@@ -246,6 +254,7 @@ class FlightSession:
         self._tracking_done = False
         self._hover_target: np.ndarray | None = None  # [x, y, z, psi] for station keeping
         self._closed = False
+        self.theorem_at_start: Any = None  # Theorem1Result at the measured t = 0 state
         # The control thread shares the GIL with the receive thread: hand it over quickly.
         if sys.getswitchinterval() > 0.001:
             sys.setswitchinterval(0.001)
@@ -262,6 +271,8 @@ class FlightSession:
             if not fut.set_running_or_notify_cancel():
                 continue
             self._busy.set()
+            with self._lock:  # pause/resume aimed at an earlier job do not carry over
+                self._interrupts = [k for k in self._interrupts if k not in ("pause", "resume")]
             try:
                 fut.set_result(fn())
             except BaseException as exc:  # hand every failure to the caller
@@ -283,7 +294,9 @@ class FlightSession:
         try:
             return fut.result(timeout=timeout_s)
         except TimeoutError:
-            raise SessionError(f"{getattr(fn, '__name__', 'command')} timed out after {timeout_s} s") from None
+            raise SessionError(
+                f"{getattr(fn, '__name__', 'command')} timed out after {timeout_s} s"
+            ) from None
 
     def _emit(self, kind: str, message: str, severity: str = "info", **data: Any) -> None:
         t = self._vehicle_time_s()
@@ -291,10 +304,8 @@ class FlightSession:
         self.record.log_event(kind, message, t, severity=severity, **data)
         self.events.put(ev)
         if self._on_event is not None:
-            try:
+            with contextlib.suppress(Exception):  # a UI callback must not kill the loop
                 self._on_event(ev)
-            except Exception:
-                pass
 
     def _on_link_event(self, kind: str, message: str, data: dict[str, Any]) -> None:
         severity = "info"
@@ -338,8 +349,10 @@ class FlightSession:
     # ================================================================== commands
     def connect(self, timeout_s: float | None = None) -> TelemetryState:
         """Open the link, wait for the vehicle's HEARTBEAT, request the telemetry streams."""
-        return self._call(lambda: self._do_connect(timeout_s or self.connect_timeout_s),
-                          (timeout_s or self.connect_timeout_s) + 30.0)
+        return self._call(
+            lambda: self._do_connect(timeout_s or self.connect_timeout_s),
+            (timeout_s or self.connect_timeout_s) + 30.0,
+        )
 
     def preflight(self) -> PreflightReport:
         """Checks (mission, link, landed, disarmed, healthy), builds the NMPC, Theorem 1."""
@@ -359,8 +372,9 @@ class FlightSession:
         """Pre-stream, OFFBOARD, track the reference for the planned time, then Hold for
         ``hold_s``. Returns the result so far ('completed' when tracking ended normally)."""
         budget = self.mission.plan.track_duration_s + self.mission.plan.hold_s + 60.0
-        return self._call(self._guarded(self._do_mission, raise_after=False),
-                          self._wall(budget, 60.0) + 3600.0)
+        return self._call(
+            self._guarded(self._do_mission, raise_after=False), self._wall(budget, 60.0) + 3600.0
+        )
 
     def land(self) -> None:
         """AUTO.LAND and wait until landed and disarmed (interrupts a running mission)."""
@@ -370,17 +384,26 @@ class FlightSession:
         self._call(self._guarded(self._do_land), self._wall(120.0, 30.0))
 
     def pause(self) -> None:
-        """Hold now (AUTO.LOITER); the mission clock stops until :meth:`resume`."""
-        self._request("pause")
+        """Hold now (AUTO.LOITER). During a mission the mission clock stops until
+        :meth:`resume`; otherwise the vehicle is just put in Hold. Never waits."""
+        if self._busy.is_set():
+            self._request("pause")
+        else:
+            self.submit(self._guarded(self._do_hold))
 
     def resume(self) -> None:
         """Continue a paused mission (setpoints ~1 s, OFFBOARD, tracking from where it paused)."""
-        self._request("resume")
+        if self._busy.is_set():
+            self._request("resume")
+        else:
+            self._emit("resume", "nothing to resume: no mission is paused", "warning")
 
     def abort(self) -> None:
         """Immediate Hold, then land. Never waits."""
         self._emit("operator_abort", "operator abort: hold, then land", "critical")
-        self.safety.record_external("operator_abort", "critical", "operator abort", self._vehicle_time_s(), "hold")
+        self.safety.record_external(
+            "operator_abort", "critical", "operator abort", self._vehicle_time_s(), "hold"
+        )
         if self._busy.is_set():
             self._request("abort")
         else:
@@ -417,8 +440,9 @@ class FlightSession:
                 outcome = self._handle_interrupt(it.kind)
                 if raise_after:
                     raise SessionError(
-                        f"{getattr(fn, '__name__', 'command').lstrip('_do')} interrupted: "
-                        f"{self._reason or it.kind} ({outcome})") from None
+                        f"{getattr(fn, '__name__', 'command').removeprefix('_do_')} interrupted: "
+                        f"{self._reason or it.kind} ({outcome})"
+                    ) from None
                 return outcome
 
         run.__name__ = getattr(fn, "__name__", "command")
@@ -456,8 +480,11 @@ class FlightSession:
                 else:
                     self._mode(MODE_HOLD, "AUTO.LOITER (Hold)")
             except SessionError as exc:
-                self._emit("failsafe", f"cannot command the vehicle ({exc}); its own failsafe "
-                           "is in charge", "critical")
+                self._emit(
+                    "failsafe",
+                    f"cannot command the vehicle ({exc}); its own failsafe is in charge",
+                    "critical",
+                )
             return "aborted"
         return kind
 
@@ -479,7 +506,9 @@ class FlightSession:
         if st.has_state():
             x = st.state_enu()
             pos, vel, yaw, yaw_rate = x[0:3].tolist(), x[4:7].tolist(), float(x[3]), float(x[7])
-        link_status = "disconnected" if not st.connected else ("lost" if st.link_lost else "connected")
+        link_status = (
+            "disconnected" if not st.connected else ("lost" if st.link_lost else "connected")
+        )
         return SessionSnapshot(
             phase=phase,
             link_status=link_status,
@@ -546,14 +575,24 @@ class FlightSession:
         results = link.request_streams(rates, timeout_wall_s=max(0.5, 1.0 / self.time_scale))
         bad = [f"{mid}: {r.result_name}" for mid, r in results.items() if not r.accepted]
         if bad:
-            self._emit("streams", f"SET_MESSAGE_INTERVAL not accepted for {', '.join(bad)}", "warning")
-        st = link.wait_for(
-            lambda s: s.has_state() and s.ess_wall is not None and s.sys_status_wall is not None,
-            self._wall(3.0, 5.0),
-        ) or link.telemetry()
+            self._emit(
+                "streams", f"SET_MESSAGE_INTERVAL not accepted for {', '.join(bad)}", "warning"
+            )
+        st = (
+            link.wait_for(
+                lambda s: (
+                    s.has_state() and s.ess_wall is not None and s.sys_status_wall is not None
+                ),
+                self._wall(3.0, 5.0),
+            )
+            or link.telemetry()
+        )
         self._set_phase(Phase.CONNECTED)
-        self._emit("connected", f"connected to {st.autopilot_name} vehicle {st.vehicle_sysid}/"
-                   f"{st.vehicle_compid}, mode {st.mode_name}, {'armed' if st.armed else 'disarmed'}")
+        self._emit(
+            "connected",
+            f"connected to {st.autopilot_name} vehicle {st.vehicle_sysid}/"
+            f"{st.vehicle_compid}, mode {st.mode_name}, {'armed' if st.armed else 'disarmed'}",
+        )
         return st
 
     def _build_controller(self) -> Any:
@@ -563,7 +602,9 @@ class FlightSession:
             else:
                 from controller.nmpc import NmpcController
 
-                self.controller = NmpcController(self.model, self.config, list(self.mission.obstacles))
+                self.controller = NmpcController(
+                    self.model, self.config, list(self.mission.obstacles)
+                )
         return self.controller
 
     def _do_preflight(self) -> PreflightReport:
@@ -573,35 +614,72 @@ class FlightSession:
         link = self.link
         st = link.telemetry() if link is not None else TelemetryState()
         hb_fresh = st.connected and not st.link_lost
-        checks.append(PreflightCheck("link", hb_fresh, f"{st.autopilot_name}, mode {st.mode_name}"
-                                     if st.connected else "no vehicle heartbeat"))
-        checks.append(PreflightCheck(
-            "autopilot", st.autopilot == mavlink.MAV_AUTOPILOT_PX4,
-            f"{st.autopilot_name} (modes are PX4's)", blocking=False))
+        checks.append(
+            PreflightCheck(
+                "link",
+                hb_fresh,
+                f"{st.autopilot_name}, mode {st.mode_name}"
+                if st.connected
+                else "no vehicle heartbeat",
+            )
+        )
+        checks.append(
+            PreflightCheck(
+                "autopilot",
+                st.autopilot == mavlink.MAV_AUTOPILOT_PX4,
+                f"{st.autopilot_name} (modes are PX4's)",
+                blocking=False,
+            )
+        )
         age_v, age_w = st.state_age(time.monotonic())
         fresh = not self.safety.is_stale(age_v, age_w)
-        checks.append(PreflightCheck(
-            "telemetry", st.has_state() and fresh,
-            "LOCAL_POSITION_NED + ATTITUDE fresh" if st.has_state() and fresh
-            else f"state missing or stale (age {age_v:.2f} s vehicle, {age_w:.2f} s wall)"))
-        checks.append(PreflightCheck(
-            "landed", st.ess_wall is not None and st.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
-            f"landed state {st.landed_state_name}" if st.ess_wall is not None
-            else "no EXTENDED_SYS_STATE"))
-        checks.append(PreflightCheck("disarmed", not st.armed, "armed!" if st.armed else "disarmed"))
-        checks.append(PreflightCheck(
-            "health", st.sys_status_wall is not None and st.sensors_healthy,
-            "SYS_STATUS sensors healthy" if st.sys_status_wall is not None and st.sensors_healthy
-            else ("no SYS_STATUS" if st.sys_status_wall is None else
-                  f"unhealthy sensors 0x{(st.sensors_present & st.sensors_enabled) & ~st.sensors_health:x}")))
+        checks.append(
+            PreflightCheck(
+                "telemetry",
+                st.has_state() and fresh,
+                "LOCAL_POSITION_NED + ATTITUDE fresh"
+                if st.has_state() and fresh
+                else f"state missing or stale (age {age_v:.2f} s vehicle, {age_w:.2f} s wall)",
+            )
+        )
+        checks.append(
+            PreflightCheck(
+                "landed",
+                st.ess_wall is not None and st.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
+                f"landed state {st.landed_state_name}"
+                if st.ess_wall is not None
+                else "no EXTENDED_SYS_STATE",
+            )
+        )
+        checks.append(
+            PreflightCheck("disarmed", not st.armed, "armed!" if st.armed else "disarmed")
+        )
+        checks.append(
+            PreflightCheck(
+                "health",
+                st.sys_status_wall is not None and st.sensors_healthy,
+                "SYS_STATUS sensors healthy"
+                if st.sys_status_wall is not None and st.sensors_healthy
+                else (
+                    "no SYS_STATUS"
+                    if st.sys_status_wall is None
+                    else f"unhealthy sensors 0x{_unhealthy(st):x}"
+                ),
+            )
+        )
         if st.battery_remaining_pct is not None:
-            checks.append(PreflightCheck("battery", st.battery_remaining_pct >= 20,
-                                         f"{st.battery_remaining_pct} %"))
+            checks.append(
+                PreflightCheck(
+                    "battery", st.battery_remaining_pct >= 20, f"{st.battery_remaining_pct} %"
+                )
+            )
         # controller
         try:
             t0 = time.monotonic()
             self._build_controller()
-            checks.append(PreflightCheck("controller", True, f"NMPC ready ({time.monotonic() - t0:.1f} s)"))
+            checks.append(
+                PreflightCheck("controller", True, f"NMPC ready ({time.monotonic() - t0:.1f} s)")
+            )
         except Exception as exc:
             checks.append(PreflightCheck("controller", False, f"NMPC build failed: {exc}"))
         # Theorem 1 at the predicted OFFBOARD start state
@@ -614,36 +692,53 @@ class FlightSession:
 
             ref0 = self.mission.reference.sample(0.0)
             p = st.state_enu()[0:3] if st.has_state() else np.zeros(3)
-            x0 = np.array([p[0], p[1], self.mission.vehicle.takeoff_altitude, ref0.eta[3], 0, 0, 0, 0])
+            x0 = np.array(
+                [p[0], p[1], self.mission.vehicle.takeoff_altitude, ref0.eta[3], 0, 0, 0, 0]
+            )
             nums = mission_numbers(self.mission, x0)
             res = nums.theorem
             margin, satisfied, terms = float(res.margin), bool(res.satisfied), dict(res.terms)
             if satisfied:
                 note = f"Theorem 1 holds at the start state: margin {margin:+.3f}"
             else:
-                note = (f"Theorem 1 NOT met at the start state (margin {margin:+.3f}): the paper's "
-                        "recursive-feasibility guarantee does not hold for this flight; flying anyway")
+                note = (
+                    f"Theorem 1 NOT met at the start state (margin {margin:+.3f}): the paper's "
+                    "recursive-feasibility guarantee does not hold for this flight; flying anyway"
+                )
         except Exception as exc:
             note = f"Theorem 1 not evaluated: {exc}"
         ok = all(c.ok for c in checks if c.blocking)
         report = PreflightReport(ok, tuple(checks), margin, satisfied, terms, note, x0.tolist())
         self._preflight = report
-        self._emit("preflight", ("preflight passed" if ok else "preflight FAILED") + "; " + note,
-                   "info" if ok else "critical",
-                   checks=[c.__dict__ for c in checks], theorem_margin=margin,
-                   theorem_satisfied=satisfied, theorem_terms=terms)
+        self._emit(
+            "preflight",
+            ("preflight passed" if ok else "preflight FAILED") + "; " + note,
+            "info" if ok else "critical",
+            checks=[c.__dict__ for c in checks],
+            theorem_margin=margin,
+            theorem_satisfied=satisfied,
+            theorem_terms=terms,
+        )
         if ok:
             self._set_phase(Phase.PREFLIGHT_OK)
         return report
 
     def _mode(self, mode: tuple[int, int], name: str, timeout_vehicle_s: float = 3.0) -> None:
         link = self._require_link()
-        ok, res = link.set_mode(mode, timeout_wall_s=self._wall(timeout_vehicle_s),
-                                ack_timeout_wall_s=max(0.5, 1.0 / self.time_scale))
+        ok, res = link.set_mode(
+            mode,
+            timeout_wall_s=self._wall(timeout_vehicle_s),
+            ack_timeout_wall_s=max(0.5, 1.0 / self.time_scale),
+        )
         if not ok:
             st = link.telemetry()
-            raise SessionError(f"mode {name} not confirmed (ACK {res.result_name}, "
-                               f"vehicle reports {st.mode_name})")
+            raise SessionError(
+                f"mode {name} not confirmed (ACK {res.result_name}, vehicle reports {st.mode_name})"
+            )
+
+    def _do_hold(self) -> None:
+        self._mode(MODE_HOLD, "AUTO.LOITER (Hold)")
+        self._set_phase(Phase.HOLD)
 
     def _do_arm(self) -> None:
         link = self._require_link()
@@ -665,9 +760,13 @@ class FlightSession:
         timeout of ``telemetry_timeout_s`` (scaled)."""
         link = self._require_link()
         timeout = max(self.limits.telemetry_timeout_s / self.time_scale, 0.05)
-        return link.wait_for(lambda s: s.lpn_time_ms is not None and s.lpn_time_ms >= after_ms, timeout)
+        return link.wait_for(
+            lambda s: s.lpn_time_ms is not None and s.lpn_time_ms >= after_ms, timeout
+        )
 
-    def _station_keep_u(self, x: np.ndarray, target: np.ndarray, max_speed_z: float | None = None) -> np.ndarray:
+    def _station_keep_u(
+        self, x: np.ndarray, target: np.ndarray, max_speed_z: float | None = None
+    ) -> np.ndarray:
         """Position-hold law (paper frame): world P-control to ``target`` [x, y, z, psi],
         rotated to body FLU by yaw, yaw P-control; saturated to u_max (and the climb speed)."""
         kp, kpsi = 1.0, 1.5
@@ -678,11 +777,20 @@ class FlightSession:
         r = kpsi * float(frames.wrap_angle(target[3] - x[3]))
         return saturate(np.array([v_body[0], v_body[1], v_body[2], r]), self.u_max)
 
-    def _send_gated(self, u: np.ndarray, st: TelemetryState, x: np.ndarray, ref_eta: np.ndarray | None,
-                    t: float | None, **kw: Any):
+    def _send_gated(
+        self,
+        u: np.ndarray,
+        st: TelemetryState,
+        x: np.ndarray,
+        ref_eta: np.ndarray | None,
+        t: float | None,
+        **kw: Any,
+    ):
         link = self._require_link()
         age_v, age_w = st.state_age(time.monotonic())
-        dec = self.safety.gate(u, x=x, ref_eta=ref_eta, t=t, age_vehicle_s=age_v, age_wall_s=age_w, **kw)
+        dec = self.safety.gate(
+            u, x=x, ref_eta=ref_eta, t=t, age_vehicle_s=age_v, age_wall_s=age_w, **kw
+        )
         for ev in dec.events:
             self._emit("safety." + ev.kind, ev.message, ev.severity, action=ev.action)
         if dec.u is not None:
@@ -691,10 +799,18 @@ class FlightSession:
                 self._last_u_sent = np.asarray(dec.u, dtype=float)
         return dec, age_v, age_w
 
-    def _stream_simple(self, target_fn: Callable[[np.ndarray], np.ndarray], until: Callable[[TelemetryState, np.ndarray, float], bool],
-                       max_vehicle_s: float, what: str, max_speed_z: float | None = None) -> None:
+    def _stream_simple(
+        self,
+        target_fn: Callable[[np.ndarray], np.ndarray],
+        until: Callable[[TelemetryState, np.ndarray, float], bool],
+        max_vehicle_s: float,
+        what: str,
+        max_speed_z: float | None = None,
+        require_offboard: bool = False,
+    ) -> None:
         """Station-keeping stream (one setpoint per delta of vehicle time) until ``until``
-        holds or ``max_vehicle_s`` passes; each setpoint from that period's telemetry."""
+        holds or ``max_vehicle_s`` passes; each setpoint from that period's telemetry.
+        ``require_offboard``: stop (SessionError) if the vehicle leaves OFFBOARD."""
         link = self._require_link()
         st0 = link.telemetry()
         start_ms = float(st0.lpn_time_ms or 0)
@@ -709,10 +825,18 @@ class FlightSession:
                 raise SessionError(f"{what}: wall-clock guard expired")
             if st is None:
                 stale_since = stale_since or now
-                if (now - stale_since) * self.time_scale > max(1.0, 2 * self.limits.telemetry_timeout_s):
-                    raise SessionError(f"{what}: telemetry lost; the vehicle's failsafe is in charge")
+                if (now - stale_since) * self.time_scale > max(
+                    1.0, 2 * self.limits.telemetry_timeout_s
+                ):
+                    raise SessionError(
+                        f"{what}: telemetry lost; the vehicle's failsafe is in charge"
+                    )
                 continue
             stale_since = None
+            if require_offboard and (st.custom_mode & 0xFFFF0000) != px4_custom_mode(
+                *MODE_OFFBOARD
+            ):
+                raise SessionError(f"{what}: vehicle left OFFBOARD (now {st.mode_name})")
             x = st.state_enu()
             elapsed = (st.lpn_time_ms - start_ms) / 1000.0
             if until(st, x, elapsed):
@@ -723,7 +847,7 @@ class FlightSession:
             dec, _, _ = self._send_gated(u, st, x, None, st.lpn_time_ms / 1000.0)
             if dec.action != "continue":
                 raise _Interrupt("limit_" + dec.action)
-            next_ms = st.lpn_time_ms + self.delta * 1000.0
+            next_ms = st.lpn_time_ms + 0.75 * self.delta * 1000.0  # telemetry at >= 2/delta
 
     def _enter_offboard(self, target_fn: Callable[[np.ndarray], np.ndarray]) -> None:
         """Stream station-keeping setpoints for >= 1 s (vehicle time), then switch to OFFBOARD
@@ -735,16 +859,31 @@ class FlightSession:
         state = {"sent_at": -1e9, "tries": 0, "hb": link.telemetry().heartbeats}
 
         def offboard_confirmed(st: TelemetryState, x: np.ndarray, elapsed: float) -> bool:
-            if st.heartbeats > state["hb"] and (st.custom_mode & 0xFFFF0000) == target and state["tries"]:
+            if (
+                st.heartbeats > state["hb"]
+                and (st.custom_mode & 0xFFFF0000) == target
+                and state["tries"]
+            ):
                 return True
             if elapsed - state["sent_at"] >= 1.0:  # (re)send the mode command every 1 s
                 if state["tries"] >= 4:
-                    raise SessionError(f"OFFBOARD not confirmed after {state['tries']} requests "
-                                       f"(vehicle reports {st.mode_name})")
-                state["sent_at"], state["tries"], state["hb"] = elapsed, state["tries"] + 1, st.heartbeats
-                link.send_command_nowait(mavlink.MAV_CMD_DO_SET_MODE, (
-                    float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(MODE_OFFBOARD[0]),
-                    float(MODE_OFFBOARD[1])))
+                    raise SessionError(
+                        f"OFFBOARD not confirmed after {state['tries']} requests "
+                        f"(vehicle reports {st.mode_name})"
+                    )
+                state["sent_at"], state["tries"], state["hb"] = (
+                    elapsed,
+                    state["tries"] + 1,
+                    st.heartbeats,
+                )
+                link.send_command_nowait(
+                    mavlink.MAV_CMD_DO_SET_MODE,
+                    (
+                        float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                        float(MODE_OFFBOARD[0]),
+                        float(MODE_OFFBOARD[1]),
+                    ),
+                )
             return False
 
         self._stream_simple(target_fn, offboard_confirmed, 6.0, "OFFBOARD switch")
@@ -757,7 +896,11 @@ class FlightSession:
             raise SessionError("not armed: arm() first")
         x = st.state_enu()
         alt = float(self.mission.vehicle.takeoff_altitude)
-        target = np.array([x[0], x[1], alt, x[3]])
+        # climb straight up, turning to the reference's initial heading on the way, so the
+        # mission starts with no yaw error (the state Theorem 1 is checked at in preflight)
+        psi0 = float(self.mission.reference.sample(0.0).eta[3])
+        psi_t = float(x[3] + frames.wrap_angle(psi0 - x[3]))
+        target = np.array([x[0], x[1], alt, psi_t])
         self._hover_target = target
         ground = np.array([x[0], x[1], x[2], x[3]])
         self._set_phase(Phase.TAKEOFF)
@@ -768,9 +911,17 @@ class FlightSession:
         budget = alt / speed + 15.0
 
         def reached(s: TelemetryState, xx: np.ndarray, _e: float) -> bool:
-            return abs(xx[2] - alt) < 0.1 and abs(xx[6]) < 0.2
+            yaw_ok = abs(frames.wrap_angle(psi_t - xx[3])) < 0.05
+            return abs(xx[2] - alt) < 0.1 and abs(xx[6]) < 0.2 and yaw_ok
 
-        self._stream_simple(lambda _x: target, reached, budget, "take-off climb", max_speed_z=speed)
+        self._stream_simple(
+            lambda _x: target,
+            reached,
+            budget,
+            "take-off climb",
+            max_speed_z=speed,
+            require_offboard=True,
+        )
         self._mode(MODE_HOLD, "AUTO.LOITER (Hold)")
         self._set_phase(Phase.READY)
         self._emit("takeoff", f"take-off complete at {alt:.2f} m; holding")
@@ -797,18 +948,58 @@ class FlightSession:
         self._enter_offboard(lambda _x: hold_target)
         st = link.telemetry()
         self._t_offset_s = (st.lpn_time_ms or 0) / 1000.0
-        self._emit("tracking", f"tracking started (t = 0 at vehicle time {self._t_offset_s:.3f} s); "
-                   f"reference starts at {np.round(ref0.eta, 2).tolist()}")
+        self._theorem_at_start(st)
+        self._emit(
+            "tracking",
+            f"tracking started (t = 0 at vehicle time {self._t_offset_s:.3f} s); "
+            f"reference starts at {np.round(ref0.eta, 2).tolist()}",
+        )
         t_ref = self._track(duration)
         # tracking done: hold, then the caller lands
         self._mode(MODE_HOLD, "AUTO.LOITER (Hold)")
         self._set_phase(Phase.HOLD)
         with self._lock:
             self._tracking_done = True
-        self._emit("tracking_done", f"tracking finished at t = {t_ref:.2f} s; holding "
-                   f"{self.mission.plan.hold_s:.1f} s")
+        self._emit(
+            "tracking_done",
+            f"tracking finished at t = {t_ref:.2f} s; holding {self.mission.plan.hold_s:.1f} s",
+        )
         self._wait_vehicle(self.mission.plan.hold_s)
         return "completed"
+
+    def _theorem_at_start(self, st: TelemetryState) -> None:
+        """Theorem 1 evaluated at the measured state at t = 0 (reported, never blocking)."""
+        try:
+            from controller.theorem import theorem1_check
+
+            x0 = st.state_enu()
+            ref = self.mission.reference
+            res = theorem1_check(
+                self.model,
+                self.gains,
+                ref.bounds(0.0, self.mission.plan.track_duration_s),
+                x0,
+                ref.sample(0.0),
+            )
+        except Exception as exc:
+            self._emit("theorem1", f"Theorem 1 not evaluated at the start state: {exc}", "warning")
+            return
+        self.theorem_at_start = res
+        verdict = (
+            "holds"
+            if res.satisfied
+            else (
+                "NOT met: the paper's recursive-feasibility guarantee does not hold for this flight"
+            )
+        )
+        self._emit(
+            "theorem1",
+            f"Theorem 1 at the measured start state: margin {res.margin:+.3f}, {verdict}",
+            "info" if res.satisfied else "warning",
+            margin=float(res.margin),
+            satisfied=bool(res.satisfied),
+            terms=dict(res.terms),
+        )
 
     def _wait_vehicle(self, seconds: float) -> None:
         """Wait ``seconds`` of vehicle time (interruptible)."""
@@ -854,18 +1045,25 @@ class FlightSession:
                 stale_since = stale_since or now
                 lost_for = (now - stale_since) * self.time_scale
                 if lost_for > max(1.0, 2 * self.limits.telemetry_timeout_s):
-                    self._emit("telemetry_lost", "telemetry lost: no setpoints sent; the vehicle's "
-                               "offboard-loss failsafe is in charge", "critical")
+                    self._emit(
+                        "telemetry_lost",
+                        "telemetry lost: no setpoints sent; the vehicle's "
+                        "offboard-loss failsafe is in charge",
+                        "critical",
+                    )
                     raise _Interrupt("telemetry_lost")
                 continue
             stale_since = None
             st = st_new
             if (st.custom_mode & 0xFFFF0000) != offboard_mode:
-                self._reason = (f"vehicle left OFFBOARD (now {st.mode_name}): its failsafe or a "
-                                "pilot took over; mission stopped")
+                self._reason = (
+                    f"vehicle left OFFBOARD (now {st.mode_name}): its failsafe or a "
+                    "pilot took over; mission stopped"
+                )
                 self._emit("left_offboard", self._reason, "critical")
-                self.safety.record_external("left_offboard", "critical", self._reason,
-                                            (st.lpn_time_ms or 0) / 1000.0)
+                self.safety.record_external(
+                    "left_offboard", "critical", self._reason, (st.lpn_time_ms or 0) / 1000.0
+                )
                 raise _Interrupt("left_offboard")
             t_state_ms = float(st.lpn_time_ms)
             # next grid tick after this state; ticks skipped on the way are missed periods
@@ -898,7 +1096,9 @@ class FlightSession:
                 V, margin = lyapunov_value(x, r, self.gains), 0.0
             # deadline: this loop's own latency (state received -> setpoint ready), in vehicle
             # time, must stay within one period; transport latency is not the loop's fault
-            late_ms = (time.monotonic() - (st.lpn_wall or time.monotonic())) * 1000.0 * self.time_scale
+            late_ms = (
+                (time.monotonic() - (st.lpn_wall or time.monotonic())) * 1000.0 * self.time_scale
+            )
             deadline_missed = late_ms > delta_ms
             u_out = u_nmpc
             st_send, x_send = st, x
@@ -908,22 +1108,47 @@ class FlightSession:
                 t_send_ref = (st_send.lpn_time_ms or t_state_ms) / 1000.0 - self._t_offset_s
                 u_out = self._fallback_u(x_send, t_send_ref)
             dec, age_v, age_w = self._send_gated(
-                u_out, st_send, x_send, r.eta, t_state_ms / 1000.0, h_saturated=h_sat,
-                controller_fallback=fb, fallback_reason=fb_reason, deadline_missed=deadline_missed)
+                u_out,
+                st_send,
+                x_send,
+                r.eta,
+                t_state_ms / 1000.0,
+                h_saturated=h_sat,
+                controller_fallback=fb,
+                fallback_reason=fb_reason,
+                deadline_missed=deadline_missed,
+            )
             with self._lock:
                 self._steps += 1
                 self._t_ref = t_ref
                 self._last_step = rec
                 if math.isfinite(solve_ms):
                     self._solve_ms.append(solve_ms)
-            self.record.log_step(StepRow(
-                step=self._steps, t_vehicle_s=t_state_ms / 1000.0, t_ref_s=t_ref, phase="track",
-                x=x, ref_eta=r.eta, ref_eta_dot=r.eta_dot, u_sent=dec.u, u_nmpc=u_nmpc, h=h, V=V,
-                margin=margin, solve_ms=solve_ms, iterations=iters, status=status,
-                fallback=fb or deadline_missed, fallback_reason=("missed deadline" if deadline_missed
-                                                                 else fb_reason),
-                deadline_missed=deadline_missed, safety_action=dec.action,
-                age_vehicle_s=age_v, age_wall_s=age_w))
+            self.record.log_step(
+                StepRow(
+                    step=self._steps,
+                    t_vehicle_s=t_state_ms / 1000.0,
+                    t_ref_s=t_ref,
+                    phase="track",
+                    x=x,
+                    ref_eta=r.eta,
+                    ref_eta_dot=r.eta_dot,
+                    u_sent=dec.u,
+                    u_nmpc=u_nmpc,
+                    h=h,
+                    V=V,
+                    margin=margin,
+                    solve_ms=solve_ms,
+                    iterations=iters,
+                    status=status,
+                    fallback=fb or deadline_missed,
+                    fallback_reason=("missed deadline" if deadline_missed else fb_reason),
+                    deadline_missed=deadline_missed,
+                    safety_action=dec.action,
+                    age_vehicle_s=age_v,
+                    age_wall_s=age_w,
+                )
+            )
             if dec.action != "continue":
                 raise _Interrupt("limit_" + dec.action)
         return t_ref
@@ -958,8 +1183,9 @@ class FlightSession:
         st0 = link.telemetry()
         alt = st0.state_enu()[2] if st0.has_state() else 5.0
         budget = max(alt, 0.0) / max(self.mission.vehicle.land_speed, 0.1) + 20.0
-        st = link.wait_for(lambda s: s.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
-                           self._wall(budget, 10.0))
+        st = link.wait_for(
+            lambda s: s.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND, self._wall(budget, 10.0)
+        )
         if st is None:
             raise SessionError(f"not landed after {budget:.0f} s (vehicle time)")
         st = link.wait_for(lambda s: not s.armed, self._wall(5.0, 3.0))
@@ -994,15 +1220,23 @@ def run_mission(
     on_event: Callable[[SessionEvent], None] | None = None,
     on_session: Callable[[FlightSession], None] | None = None,
     connect_timeout_s: float = 15.0,
+    controller_factory: Callable[[Any], Any] | None = None,
 ) -> RunResult:
     """Fly ``mission`` end to end, headless: connect, preflight, arm, take off, track, hold,
     land, wait landed+disarmed; writes the run directory and returns the result.
 
     ``on_session`` receives the session right after it is created (progress displays poll its
     :meth:`FlightSession.snapshot`)."""
-    session = FlightSession(mission, connect_url, out_dir, signing_key=signing_key,
-                            time_scale=time_scale, on_event=on_event,
-                            connect_timeout_s=connect_timeout_s)
+    session = FlightSession(
+        mission,
+        connect_url,
+        out_dir,
+        signing_key=signing_key,
+        time_scale=time_scale,
+        on_event=on_event,
+        connect_timeout_s=connect_timeout_s,
+        controller_factory=controller_factory,
+    )
     if on_session is not None:
         on_session(session)
     result, reason = "failed", ""
@@ -1026,13 +1260,17 @@ def run_mission(
         else:
             trip = session.safety.tripped
             result = "aborted"
-            reason = session._reason or (trip.message if trip is not None else f"mission ended: {outcome}")
+            reason = session._reason or (
+                trip.message if trip is not None else f"mission ended: {outcome}"
+            )
             st = session.link.telemetry() if session.link is not None else TelemetryState()
             if st.armed and st.connected and not st.link_lost:
                 # headless: nobody to decide after a Hold, so land after plan.hold_s
                 session._emit("headless_land", "headless run: landing after the abort hold")
-                session._call(lambda: (session._wait_vehicle(mission.plan.hold_s), session._do_land()),
-                              session._wall(120.0, 30.0))
+                session._call(
+                    lambda: (session._wait_vehicle(mission.plan.hold_s), session._do_land()),
+                    session._wall(120.0, 30.0),
+                )
     except _Interrupt as it:  # pragma: no cover - handled inside jobs
         result, reason = "aborted", it.kind
     except (SessionError, LinkError) as exc:
@@ -1052,20 +1290,22 @@ def run_mission(
         session._emit("failed", reason + "\n" + traceback.format_exc(), "critical")
         st = session.link.telemetry() if session.link is not None else TelemetryState()
         if airborne and st.armed:
-            try:
+            with contextlib.suppress(Exception):
                 session._call(session._do_abort, session._wall(120.0, 30.0))
-            except Exception:
-                pass
     st = session.link.telemetry() if session.link is not None else TelemetryState()
     m = session.record.metrics()
     within = _within_limits(mission, m)
     if result == "completed" and not within:
-        result, reason = "aborted", "mission flown but outside its limits: " + _limit_breaches(mission, m)
+        result, reason = (
+            "aborted",
+            "mission flown but outside its limits: " + _limit_breaches(mission, m),
+        )
     with session._lock:
         session._result, session._reason = result, reason
     ended_landed = _landed_disarmed(st)
     summary = session.record.write_summary(
-        result, reason,
+        result,
+        reason,
         ended_landed_disarmed=ended_landed,
         safety_events=dict(session.safety.counts),
         missed_periods=session._missed_periods,
@@ -1073,6 +1313,9 @@ def run_mission(
         theorem1_margin=None if preflight is None else preflight.theorem_margin,
         theorem1_satisfied=None if preflight is None else preflight.theorem_satisfied,
         theorem1_terms={} if preflight is None else preflight.theorem_terms,
+        theorem1_margin_at_start=(
+            None if session.theorem_at_start is None else float(session.theorem_at_start.margin)
+        ),
         time_scale=time_scale,
         setpoints_sent=0 if session.link is None else session.link.sent_setpoints,
         max_tracking_error_limit=float(mission.safety.max_tracking_error),
@@ -1091,7 +1334,9 @@ def _limit_breaches(mission: Any, m: dict[str, Any]) -> str:
     if m["u_max_violations"]:
         out.append(f"{m['u_max_violations']} setpoints above u_max")
     if m["max_err_m"] is not None and m["max_err_m"] > mission.safety.max_tracking_error:
-        out.append(f"max tracking error {m['max_err_m']:.2f} m > {mission.safety.max_tracking_error} m")
+        out.append(
+            f"max tracking error {m['max_err_m']:.2f} m > {mission.safety.max_tracking_error} m"
+        )
     for name, c in zip([o.name for o in mission.obstacles], m["min_clearance_m"], strict=False):
         if c is not None and c < 0:
             out.append(f"obstacle {name} penetrated ({c:.2f} m)")

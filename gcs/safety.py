@@ -48,8 +48,12 @@ class SafetyEvent:
 
     def as_dict(self) -> dict[str, Any]:
         return {
-            "kind": self.kind, "severity": self.severity, "message": self.message, "t": self.t,
-            "action": self.action, **({"data": self.data} if self.data else {}),
+            "kind": self.kind,
+            "severity": self.severity,
+            "message": self.message,
+            "t": self.t,
+            "action": self.action,
+            **({"data": self.data} if self.data else {}),
         }
 
 
@@ -119,15 +123,29 @@ class SafetyMonitor:
         self.tripped: SafetyEvent | None = None  # first limit event that asked for hold/land
 
     # -------------------------------------------------------------- helpers
-    def _event(self, kind: str, severity: str, message: str, t: float | None,
-               action: str = "none", **data: Any) -> SafetyEvent:
+    def _event(
+        self,
+        kind: str,
+        severity: str,
+        message: str,
+        t: float | None,
+        action: str = "none",
+        **data: Any,
+    ) -> SafetyEvent:
         ev = SafetyEvent(kind, severity, message, t, action, data)
         self.counts[kind] += 1
         self.events.append(ev)
         return ev
 
-    def record_external(self, kind: str, severity: str, message: str, t: float | None = None,
-                        action: str = "none", **data: Any) -> SafetyEvent:
+    def record_external(
+        self,
+        kind: str,
+        severity: str,
+        message: str,
+        t: float | None = None,
+        action: str = "none",
+        **data: Any,
+    ) -> SafetyEvent:
         """Log and count an event found outside the gate (link loss, operator abort, ...)."""
         return self._event(kind, severity, message, t, action, **data)
 
@@ -136,7 +154,9 @@ class SafetyMonitor:
         lim = self.limits.telemetry_timeout_s
         return (not age_vehicle_s <= lim) or (not age_wall_s * self.time_scale <= lim)
 
-    def check_limits(self, x: np.ndarray, ref_eta: np.ndarray | None, t: float | None) -> list[SafetyEvent]:
+    def check_limits(
+        self, x: np.ndarray, ref_eta: np.ndarray | None, t: float | None
+    ) -> list[SafetyEvent]:
         """Geofence, altitude and tracking-error checks at state ``x`` (8,) against the
         reference position ``ref_eta`` (4,) or None (no tracking check)."""
         lim = self.limits
@@ -144,25 +164,46 @@ class SafetyMonitor:
         out: list[SafetyEvent] = []
         act = lim.abort_action
         if not np.all(np.isfinite(p)):
-            out.append(self._event("bad_state", "critical", "non-finite position in telemetry", t, act))
+            out.append(
+                self._event("bad_state", "critical", "non-finite position in telemetry", t, act)
+            )
             return out
         if np.any(p < lim.geofence_min) or np.any(p > lim.geofence_max):
-            out.append(self._event(
-                "geofence", "critical",
-                f"position {np.round(p, 2).tolist()} m outside geofence "
-                f"{lim.geofence_min.tolist()}..{lim.geofence_max.tolist()}: {act}", t, act,
-                position=p.tolist()))
+            out.append(
+                self._event(
+                    "geofence",
+                    "critical",
+                    f"position {np.round(p, 2).tolist()} m outside geofence "
+                    f"{lim.geofence_min.tolist()}..{lim.geofence_max.tolist()}: {act}",
+                    t,
+                    act,
+                    position=p.tolist(),
+                )
+            )
         if p[2] > lim.max_altitude:
-            out.append(self._event(
-                "altitude", "critical",
-                f"altitude {p[2]:.2f} m above max_altitude {lim.max_altitude} m: {act}", t, act))
+            out.append(
+                self._event(
+                    "altitude",
+                    "critical",
+                    f"altitude {p[2]:.2f} m above max_altitude {lim.max_altitude} m: {act}",
+                    t,
+                    act,
+                )
+            )
         if ref_eta is not None:
             err = float(np.linalg.norm(np.asarray(ref_eta, dtype=float)[0:3] - p))
             if not err <= lim.max_tracking_error:
-                out.append(self._event(
-                    "tracking_error", "critical",
-                    f"tracking error {err:.2f} m exceeds max_tracking_error "
-                    f"{lim.max_tracking_error} m: {act}", t, act, error_m=err))
+                out.append(
+                    self._event(
+                        "tracking_error",
+                        "critical",
+                        f"tracking error {err:.2f} m exceeds max_tracking_error "
+                        f"{lim.max_tracking_error} m: {act}",
+                        t,
+                        act,
+                        error_m=err,
+                    )
+                )
         return out
 
     # -------------------------------------------------------------- the gate
@@ -191,11 +232,18 @@ class SafetyMonitor:
         events: list[SafetyEvent] = []
         if self.is_stale(age_vehicle_s, age_wall_s):
             self.stale_steps += 1
-            events.append(self._event(
-                "stale_telemetry", "warning",
-                f"telemetry {max(age_vehicle_s, age_wall_s * self.time_scale):.2f} s old "
-                f"(limit {lim.telemetry_timeout_s} s): no setpoint sent", t, "block",
-                age_vehicle_s=age_vehicle_s, age_wall_s=age_wall_s))
+            events.append(
+                self._event(
+                    "stale_telemetry",
+                    "warning",
+                    f"telemetry {max(age_vehicle_s, age_wall_s * self.time_scale):.2f} s old "
+                    f"(limit {lim.telemetry_timeout_s} s): no setpoint sent",
+                    t,
+                    "block",
+                    age_vehicle_s=age_vehicle_s,
+                    age_wall_s=age_wall_s,
+                )
+            )
             return GateDecision(None, "continue", tuple(events))
 
         limit_events = self.check_limits(x, ref_eta, t)
@@ -211,15 +259,27 @@ class SafetyMonitor:
         if u_arr.shape != (4,) or not np.all(np.isfinite(u_arr)):
             h = None if h_saturated is None else np.asarray(h_saturated, dtype=float).reshape(-1)
             if h is not None and h.shape == (4,) and np.all(np.isfinite(h)):
-                events.append(self._event(
-                    "nonfinite_u", "critical",
-                    "controller output not finite: certified fallback h(x) sent", t, "fallback"))
+                events.append(
+                    self._event(
+                        "nonfinite_u",
+                        "critical",
+                        "controller output not finite: certified fallback h(x) sent",
+                        t,
+                        "fallback",
+                    )
+                )
                 u_arr, fallback = h, True
             else:
-                events.append(self._event(
-                    "nonfinite_u", "critical",
-                    f"controller output and fallback not finite: nothing sent; {lim.abort_action}",
-                    t, lim.abort_action))
+                events.append(
+                    self._event(
+                        "nonfinite_u",
+                        "critical",
+                        "controller output and fallback not finite: nothing sent; "
+                        f"{lim.abort_action}",
+                        t,
+                        lim.abort_action,
+                    )
+                )
                 if self.tripped is None:
                     self.tripped = events[-1]
                 return GateDecision(None, lim.abort_action, tuple(events), fallback=True)
@@ -228,10 +288,18 @@ class SafetyMonitor:
         if not within_u_max(u_arr, lim.u_max):
             self.u_max_violations += 1
             excess = float(np.max(np.abs(u_arr) - lim.u_max))
-            events.append(self._event(
-                "u_max_violation", "warning",
-                f"controller output {np.round(u_arr, 4).tolist()} exceeds u_max by {excess:.3g}: "
-                "clipped", t, "clip", excess=excess))
+            events.append(
+                self._event(
+                    "u_max_violation",
+                    "warning",
+                    f"controller output {np.round(u_arr, 4).tolist()} exceeds u_max by "
+                    f"{excess:.3g}: "
+                    "clipped",
+                    t,
+                    "clip",
+                    excess=excess,
+                )
+            )
             u_arr = np.clip(u_arr, -lim.u_max, lim.u_max)
             clipped = True
 
@@ -239,10 +307,19 @@ class SafetyMonitor:
             self.fallbacks += 1
             if deadline_missed:
                 self.missed_deadlines += 1
-            reason = "missed deadline" if deadline_missed else (fallback_reason or "solver fallback")
-            events.append(self._event(
-                "fallback", "info", f"certified fallback h(x) used: {reason}", t, "fallback",
-                reason=reason))
+            reason = (
+                "missed deadline" if deadline_missed else (fallback_reason or "solver fallback")
+            )
+            events.append(
+                self._event(
+                    "fallback",
+                    "info",
+                    f"certified fallback h(x) used: {reason}",
+                    t,
+                    "fallback",
+                    reason=reason,
+                )
+            )
         return GateDecision(u_arr, action, tuple(events), fallback=fallback, clipped=clipped)
 
 

@@ -150,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="random seed (noise, loss, gusts)")
     p.add_argument("--home", default="47.397742,8.545594,488.0", metavar="LAT,LON,ALT",
                    help="home (deg, deg, m AMSL); default PX4 SITL's")
+    p.add_argument("--heading", type=float, default=90.0, metavar="DEG",
+                   help="initial compass heading (NED yaw, deg; default 90 = east = ENU yaw 0)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at start-up (repeatable)")
     p.add_argument("--duration", type=float, help="exit after this many wall seconds")
@@ -192,6 +194,9 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
     if not (-90 <= home[0] <= 90 and -180 <= home[1] <= 180):
         raise CliError(f"--home: latitude/longitude out of range: {ns.home}")
 
+    heading = float(ns.heading)
+    if not math.isfinite(heading):
+        raise CliError(f"--heading: must be finite degrees, got {ns.heading}")
     model = QuadModel()
     extra: dict[str, float] = {}
     if ns.mission is not None:
@@ -232,7 +237,7 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
         land_speed=extra.get("land_speed"), signing_key=key, log_dir=ns.log, loss=ns.loss,
         latency_ms=ns.latency_ms, wind_enu=(wind[0], wind[1], wind[2]), gust=ns.gust,
         mismatch=ns.mismatch, noise=ns.noise, seed=ns.seed,
-        home=(home[0], home[1], home[2]), params=params,
+        home=(home[0], home[1], home[2]), params=params, heading_deg=heading,
     )
 
 

@@ -57,6 +57,8 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     ParamDef("MPC_XY_P", 0.95, "f", 0.0, 5.0, "hold/auto horizontal position gain (1/s)"),
     ParamDef("MPC_Z_P", 1.0, "f", 0.0, 5.0, "hold/auto vertical position gain (1/s)"),
     ParamDef("MPC_TKO_SPEED", 1.5, "f", 0.1, 5.0, "take-off climb speed (m/s)"),
+    ParamDef("MPC_TKO_RAMP_T", 3.0, "f", 0.0, 10.0,
+             "take-off ramp: climb command ramps up over this on lift-off (s); 0 off"),
     ParamDef("MPC_LAND_SPEED", 0.7, "f", 0.1, 5.0, "landing descent speed (m/s)"),
     ParamDef("MPC_YAWRAUTO_MAX", 45.0, "f", 1.0, 360.0, "max yaw rate in auto modes (deg/s)"),
     ParamDef("MIS_TAKEOFF_ALT", 2.5, "f", 0.1, 100.0, "take-off altitude above home (m)"),
@@ -77,6 +79,7 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     # --- identity -------------------------------------------------------------------------
     ParamDef("MAV_SYS_ID", 1, "i", 1, 250, "MAVLink system id (read at start-up)"),
     ParamDef("MAV_TYPE", 2, "i", 0, 50, "MAV_TYPE reported (2 = quadrotor)"),
+    ParamDef("SYS_HITL", 0, "i", 0, 2, "HITL mode (always 0 here)"),
     ParamDef("SYS_AUTOSTART", 10016, "i", 0, 9999999, "airframe (informational)"),
 )
 

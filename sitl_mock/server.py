@@ -131,6 +131,7 @@ class MockConfig:
     noise: float = 0.0
     seed: int | None = None
     home: tuple[float, float, float] = (47.397742, 8.545594, 488.0)
+    heading_deg: float = 90.0  # initial compass heading (NED yaw, deg); 90 = east = ENU yaw 0
     physics_hz: float = 250.0
     state_log_hz: float = 50.0
     params: dict[str, float] = field(default_factory=dict)
@@ -209,6 +210,8 @@ class MockServer:
             seed=cfg.seed,
         )
         self.vehicle = V.Vehicle(cfg.model, self.params, plant, physics_hz=cfg.physics_hz)
+        self.vehicle.x[3] = frames.yaw_ned_to_enu(math.radians(cfg.heading_deg))
+        self.vehicle.hold_yaw = float(self.vehicle.x[3])
         for name, value in (
             ("MIS_TAKEOFF_ALT", cfg.takeoff_alt),
             ("MPC_TKO_SPEED", cfg.takeoff_speed),
@@ -295,7 +298,9 @@ class MockServer:
     def summary(self) -> dict[str, Any]:
         v = self.vehicle
         c = v.counters
-        rejected = {k: n for k, n in sorted(self.stats.items())}
+        rejected = {k: n for k, n in sorted(self.stats.items()) if not k.startswith("ignored_")}
+        ignored = {k[len("ignored_"):]: n for k, n in sorted(self.stats.items())
+                   if k.startswith("ignored_")}
         sig = {k[len("signing_"):]: n for k, n in self.stats.items() if k.startswith("signing_")}
         cpu = os.times()
         return {
@@ -308,6 +313,7 @@ class MockServer:
             "rx_messages": self.rx_count,
             "tx_messages": self.tx_count,
             "rejected": rejected,
+            "ignored_messages": ignored,
             "signing_rejections": sig,
             "setpoints_accepted": c.setpoints_accepted,
             "setpoints_rejected": dict(c.setpoints_rejected),
@@ -384,12 +390,12 @@ class MockServer:
 
     def _attitude(self) -> tuple[float, float, float, float]:
         """(roll, pitch, yaw NED rad, yawspeed NED rad/s); tilt from body acceleration."""
-        v = self.vehicle
         g = 9.81
-        a_fwd, a_left = float(v.v_dot[0]), float(v.v_dot[1])
-        pitch = -math.atan2(a_fwd, g)
-        roll = math.atan2(-a_left, g)  # accelerating right (FRD +y) needs positive roll
-        return roll, pitch, frames.yaw_enu_to_ned(float(v.x[3])), -float(v.x[7])
+        a_fwd, a_right, _, _ = frames.body_flu_to_frd(self.vehicle.v_dot)
+        pitch = -math.atan2(float(a_fwd), g)  # nose down to accelerate forward
+        roll = math.atan2(float(a_right), g)  # right wing down to accelerate right
+        _, _, yaw_ned, yawrate_ned = frames.state_to_ned(self.vehicle.x)
+        return roll, pitch, yaw_ned, yawrate_ned
 
     def _global(self, pos_ned: np.ndarray) -> tuple[int, int, float]:
         lat0, lon0, alt0 = self.cfg.home

@@ -179,6 +179,7 @@ class Vehicle:
         self.rtl_phase = "climb"
         self.failsafe_hold_since: float | None = None
 
+        self.ramp_start: float | None = None  # take-off ramp start (s), None: not ramping
         self.setpoint: Setpoint | None = None
         self.setpoint_times: deque[float] = deque(maxlen=400)
         self.last_gcs_heartbeat: float | None = None
@@ -488,10 +489,9 @@ class Vehicle:
         return float(np.clip(YAW_P * err, -lim, lim))
 
     def _world_cmd(self, v_enu: np.ndarray, yaw_rate_enu: float) -> np.ndarray:
-        """World ENU velocity + CCW yaw rate -> body FLU command via controller.frames."""
-        return frames.local_ned_velocity_to_command(
-            frames.enu_to_ned(v_enu), -yaw_rate_enu, float(self.x[3])
-        )
+        """World ENU velocity + CCW yaw rate -> body FLU command (rotation: controller.frames)."""
+        v_b = frames.world_to_body_enu(v_enu, float(self.x[3]))
+        return np.array([v_b[0], v_b[1], v_b[2], yaw_rate_enu])
 
     def _mode_command(self) -> np.ndarray:
         """The plant input (FLU) the current mode produces."""
@@ -623,6 +623,24 @@ class Vehicle:
             else:
                 self.touchdown_time = None
 
+    def _takeoff_ramp(self, u: np.ndarray) -> np.ndarray:
+        """PX4's MPC_TKO_RAMP_T: lifting off, the climb command ramps up over that time (s)."""
+        ramp_t = float(self.params["MPC_TKO_RAMP_T"])
+        if not self.armed or u[2] <= 0.0 or ramp_t <= 0.0:
+            if self.on_ground:
+                self.ramp_start = None
+            return u
+        if self.ramp_start is None:
+            if not self.on_ground:
+                return u
+            self.ramp_start = self.t
+        frac = (self.t - self.ramp_start) / ramp_t
+        if frac >= 1.0:
+            return u
+        u = np.array(u, float)
+        u[2] *= max(frac, 0.0)
+        return u
+
     # ------------------------------------------------------------------ integration
     def _disturbance(self, dt: float) -> np.ndarray:
         """Body-frame acceleration (4,) making the steady velocity offset = wind + gust."""
@@ -640,7 +658,7 @@ class Vehicle:
     def step(self, dt: float | None = None) -> None:
         """Advance the simulation by ``dt`` s (default: one physics step)."""
         dt = self.physics_dt if dt is None else dt
-        u = self._mode_command()
+        u = self._takeoff_ramp(self._mode_command())
         if self.mode == MODE_TAKEOFF and self.armed and self.x[2] >= self.takeoff_alt - 0.1:
             self._set_mode(MODE_HOLD)
             self.hold_target = np.array([self.x[0], self.x[1], self.takeoff_alt])

@@ -33,7 +33,9 @@ from sitl_mock.testing import running_mock  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = sorted((ROOT / "missions").glob("*.toml"))
 PAPER = ROOT / "missions" / "paper_obstacle.toml"
-SPEED = 10.0
+#: Vehicle time / wall time for these runs. The NMPC step must fit in delta / SPEED of wall
+#: time on a 2-core machine shared with the mock, so this stays moderate.
+SPEED = float(os.environ.get("GCS_TEST_SPEED", "4"))
 RUN_TIMEOUT_S = 240.0
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -44,13 +46,16 @@ def gcs_cmd(*args: str) -> list[str]:
 
 
 def run_gcs(*args: str, timeout: float = RUN_TIMEOUT_S) -> subprocess.CompletedProcess:
-    return subprocess.run(gcs_cmd(*args), cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout, env=_env())
+    return subprocess.run(
+        gcs_cmd(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=_env()
+    )
 
 
 def _env() -> dict[str, str]:
     env = dict(os.environ)
-    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env["PYTHONPATH"] = str(ROOT) + (
+        os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else ""
+    )
     return env
 
 
@@ -78,8 +83,11 @@ def check_wire(tlog: Path, u_max: np.ndarray) -> tuple[list, list]:
     """Every outgoing setpoint is BODY_NED velocity+yaw-rate within u_max; returns
     (outgoing setpoints, vehicle messages)."""
     msgs = read_tlog(tlog)
-    sps = [m for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
-           and m.get_srcSystem() == 255]
+    sps = [
+        m
+        for m in msgs
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.get_srcSystem() == 255
+    ]
     assert sps, "no setpoints in the tlog"
     for m in sps:
         assert m.coordinate_frame == 8 and m.type_mask == 1479
@@ -141,25 +149,42 @@ def check_run(run_dir: Path, mission) -> dict:
 def test_bundled_mission_flies_to_completion(mission_path, tmp_path):
     mission = load_mission(mission_path)
     out = tmp_path / "run"
-    proc = run_gcs(str(mission_path), "--headless", "--speed", str(SPEED), "--out", str(out),
-                   "--quiet")
+    proc = run_gcs(
+        str(mission_path), "--headless", "--speed", str(SPEED), "--out", str(out), "--quiet"
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == str(out)
     summary = check_run(out, mission)
     assert summary["result"] == "completed"
     assert summary["u_max_violations"] == 0
-    assert all(a <= b * (1 + 1e-9) for a, b in zip(summary["max_abs_u"], summary["u_max"],
-                                                    strict=True))
+    assert all(
+        a <= b * (1 + 1e-9) for a, b in zip(summary["max_abs_u"], summary["u_max"], strict=True)
+    )
     assert (out / "mission.toml").read_text() == mission_path.read_text()
 
 
 def test_paper_mission_with_faults_completes_or_stops_safely(tmp_path):
     mission = load_mission(PAPER)
     out = tmp_path / "run"
-    proc = run_gcs(str(PAPER), "--headless", "--speed", str(SPEED), "--out", str(out), "--quiet",
-                   "--mock-option", "loss=0.2", "--mock-option", "latency_ms=50",
-                   "--mock-option", "wind=0.3,-0.2,0", "--mock-option", "mismatch=0.2",
-                   "--mock-option", "seed=7")
+    proc = run_gcs(
+        str(PAPER),
+        "--headless",
+        "--speed",
+        str(SPEED),
+        "--out",
+        str(out),
+        "--quiet",
+        "--mock-option",
+        "loss=0.2",
+        "--mock-option",
+        "latency_ms=50",
+        "--mock-option",
+        "wind=0.3,-0.2,0",
+        "--mock-option",
+        "mismatch=0.2",
+        "--mock-option",
+        "seed=7",
+    )
     summary = json.loads((out / "summary.json").read_text())
     if proc.returncode == 0:
         assert summary["result"] == "completed"
@@ -185,12 +210,25 @@ def _wait_rows(path: Path, n: int, proc: subprocess.Popen, timeout: float) -> No
 def test_killed_gcs_makes_the_vehicle_fail_safe(tmp_path):
     out = tmp_path / "run"
     log = tmp_path / "mock"
-    speed = 5.0
+    speed = SPEED
     with running_mock(speed=speed, mission=str(PAPER), log=str(log)) as mock:
         proc = subprocess.Popen(
-            gcs_cmd(str(PAPER), "--headless", "--connect", mock.api_url, "--speed", str(speed),
-                    "--out", str(out), "--quiet"),
-            cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            gcs_cmd(
+                str(PAPER),
+                "--headless",
+                "--connect",
+                mock.api_url,
+                "--speed",
+                str(speed),
+                "--out",
+                str(out),
+                "--quiet",
+            ),
+            cwd=ROOT,
+            env=_env(),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         try:
             _wait_rows(out / "control.csv", 40, proc, RUN_TIMEOUT_S)
             proc.send_signal(signal.SIGKILL)
@@ -230,16 +268,28 @@ def test_killed_gcs_makes_the_vehicle_fail_safe(tmp_path):
 
 BROKEN = {
     "bad_toml": (lambda t: t + "\n[vehicle\n", "invalid TOML"),
-    "unknown_key": (lambda t: t.replace("[vehicle]\n", "[vehicle]\ncolour = 3\n"), "vehicle.colour"),
+    "unknown_key": (
+        lambda t: t.replace("[vehicle]\n", "[vehicle]\ncolour = 3\n"),
+        "vehicle.colour",
+    ),
     "wrong_type": (lambda t: t.replace("horizon = 20", 'horizon = "twenty"'), "controller.horizon"),
-    "wrong_shape": (lambda t: t.replace("geofence_min = [-6.0, -4.0, -0.5]", "geofence_min = [-6.0, -4.0]"),
-                    "safety.geofence_min"),
-    "negative_radius": (lambda t: t.replace("radius = 0.3 ", "radius = -0.3 "), "obstacles[0].radius"),
-    "u_max_zero": (lambda t: t.replace("u_max = [1.0, 1.0, 1.0, 1.0]", "u_max = [1.0, 1.0, 0.0, 1.0]"),
-                   "vehicle.u_max"),
+    "wrong_shape": (
+        lambda t: t.replace("geofence_min = [-6.0, -4.0, -0.5]", "geofence_min = [-6.0, -4.0]"),
+        "safety.geofence_min",
+    ),
+    "negative_radius": (
+        lambda t: t.replace("radius = 0.3 ", "radius = -0.3 "),
+        "obstacles[0].radius",
+    ),
+    "u_max_zero": (
+        lambda t: t.replace("u_max = [1.0, 1.0, 1.0, 1.0]", "u_max = [1.0, 1.0, 0.0, 1.0]"),
+        "vehicle.u_max",
+    ),
     "r_not_pd": (lambda t: t.replace("R = 0.1", "R = [0.1, 0.1, -1.0, 0.1]"), "controller.R"),
-    "deadline_over_delta": (lambda t: t.replace("deadline_ms = 25.0", "deadline_ms = 80.0"),
-                            "controller"),
+    "deadline_over_delta": (
+        lambda t: t.replace("deadline_ms = 25.0", "deadline_ms = 80.0"),
+        "controller",
+    ),
 }
 
 
@@ -277,8 +327,17 @@ def test_signing_key_on_both_sides_flies(tmp_path):
     key.write_text("a shared passphrase\n")
     mission = load_mission(ROOT / "missions" / "hover.toml")
     out = tmp_path / "run"
-    proc = run_gcs(str(mission.path), "--headless", "--speed", str(SPEED), "--out", str(out),
-                   "--signing-key", str(key), "--quiet")
+    proc = run_gcs(
+        str(mission.path),
+        "--headless",
+        "--speed",
+        str(SPEED),
+        "--out",
+        str(out),
+        "--signing-key",
+        str(key),
+        "--quiet",
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     msgs = read_tlog(out / "telemetry.tlog")
     sps = [m for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
@@ -293,8 +352,17 @@ def test_signing_key_only_on_the_vehicle_gives_a_clear_error(tmp_path):
     log = tmp_path / "mock"
     out = tmp_path / "run"
     with running_mock(speed=10, log=str(log), signing_key=str(key)) as mock:
-        proc = run_gcs(str(PAPER), "--headless", "--connect", mock.api_url, "--speed", "10",
-                       "--out", str(out), timeout=120)
+        proc = run_gcs(
+            str(PAPER),
+            "--headless",
+            "--connect",
+            mock.api_url,
+            "--speed",
+            "10",
+            "--out",
+            str(out),
+            timeout=120,
+        )  # fails before arming: speed is moot
         time.sleep(0.5)
     assert proc.returncode == 1
     assert "vehicle rejects unsigned commands: check --signing-key" in proc.stderr
@@ -307,13 +375,171 @@ def test_summary_keys(tmp_path):
     """The summary of a short flight has every documented key with the documented shapes."""
     mission = load_mission(ROOT / "missions" / "hover.toml")
     out = tmp_path / "run"
-    proc = run_gcs(str(mission.path), "--headless", "--speed", "20", "--out", str(out), "--quiet")
+    proc = run_gcs(
+        str(mission.path), "--headless", "--speed", str(SPEED), "--out", str(out), "--quiet"
+    )
     assert proc.returncode == 0, proc.stderr
     s = json.loads((out / "summary.json").read_text())
-    for k in ("result", "reason", "rmse_m", "max_err_m", "yaw_rmse_rad", "min_clearance_m",
-              "max_abs_u", "u_max", "u_max_violations", "fallbacks", "solve_ms_median",
-              "solve_ms_p99", "duration_s"):
+    for k in (
+        "result",
+        "reason",
+        "rmse_m",
+        "max_err_m",
+        "yaw_rmse_rad",
+        "min_clearance_m",
+        "max_abs_u",
+        "u_max",
+        "u_max_violations",
+        "fallbacks",
+        "solve_ms_median",
+        "solve_ms_p99",
+        "duration_s",
+    ):
         assert k in s, k
     assert len(s["max_abs_u"]) == 4 and len(s["u_max"]) == 4
     assert len(s["min_clearance_m"]) == len(mission.obstacles)
     assert math.isclose(s["duration_s"], mission.plan.track_duration_s, abs_tol=0.2)
+
+
+def _wait_until(pred, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_flight_session_pause_resume_then_abort(tmp_path):
+    """The operator API the TUI uses: pause holds (the stream stops, the mission clock stops),
+    resume re-enters OFFBOARD and tracking goes on from where it paused, abort holds then
+    lands; the mock's own log shows the same sequence."""
+    import threading
+
+    from gcs.runner import FlightSession
+
+    mission = load_mission(ROOT / "missions" / "circle.toml")
+    log = tmp_path / "mock"
+    with running_mock(speed=SPEED, mission=str(mission.path), log=str(log)) as mock:
+        s = FlightSession(mission, mock.api_url, tmp_path / "run", time_scale=SPEED)
+        try:
+            s.connect()
+            assert s.preflight().ok
+            s.arm()
+            s.takeoff()
+            assert s.snapshot().mode == "AUTO.LOITER"
+            outcome: dict[str, str] = {}
+            th = threading.Thread(target=lambda: outcome.setdefault("r", s.start_mission()))
+            th.start()
+            _wait_until(lambda: s.snapshot().elapsed_s > 3.0, 60, "tracking to t = 3 s")
+            s.pause()
+            _wait_until(lambda: s.snapshot().phase == "paused", 30, "paused")
+            _wait_until(lambda: s.snapshot().mode == "AUTO.LOITER", 30, "Hold")
+            t_paused = s.snapshot().elapsed_s
+            time.sleep(2.0 / SPEED)  # 2 s of vehicle time in Hold
+            assert s.snapshot().elapsed_s == pytest.approx(t_paused)  # the clock stopped
+            s.resume()
+            _wait_until(lambda: s.snapshot().elapsed_s > t_paused + 2.0, 60, "tracking again")
+            assert s.snapshot().mode == "OFFBOARD"
+            s.abort()
+            th.join(timeout=120)
+            assert outcome["r"] == "aborted"
+            snap = s.snapshot()
+            assert snap.landed_state == "ON_GROUND" and not snap.armed
+            assert snap.safety_counts.get("operator_abort") == 1
+        finally:
+            s.close()
+    modes = [r["mode"] for r in read_csv(log / "state.csv")]
+    seq = [m for i, m in enumerate(modes) if i == 0 or m != modes[i - 1]]
+    # take-off OFFBOARD, Hold, mission OFFBOARD, pause Hold, resume OFFBOARD, abort Hold, LAND
+    assert (
+        seq[-6:]
+        == [
+            "OFFBOARD",
+            "AUTO.LOITER",
+            "OFFBOARD",
+            "AUTO.LOITER",
+            "OFFBOARD",
+            "AUTO.LOITER",
+            "AUTO.LAND",
+        ][-6:]
+    )
+    rows = read_csv(tmp_path / "run" / "control.csv")
+    t_ref = [float(r["t_ref_s"]) for r in rows]
+    assert all(b > a for a, b in zip(t_ref, t_ref[1:], strict=False))  # no jump back, no gap
+    assert max(b - a for a, b in zip(t_ref, t_ref[1:], strict=False)) < 1.0
+
+
+def test_stalled_vehicle_link_stops_the_stream_no_stale_resend(tmp_path):
+    """Freeze the mock (SIGSTOP) mid-tracking: while no telemetry arrives the GCS sends no
+    setpoint (nothing is re-sent from old data), says so, and the run ends aborted with the
+    vehicle landed."""
+    import threading
+
+    from gcs.runner import run_mission
+
+    mission = load_mission(PAPER)
+    out = tmp_path / "run"
+    result: dict[str, object] = {}
+    with running_mock(speed=SPEED, mission=str(PAPER), log=str(tmp_path / "mock")) as mock:
+        th = threading.Thread(
+            target=lambda: result.setdefault(
+                "r", run_mission(mission, mock.api_url, out, time_scale=SPEED)
+            )
+        )
+        th.start()
+        try:
+            _wait_until(
+                lambda: (
+                    (out / "control.csv").exists()
+                    and len((out / "control.csv").read_text().splitlines()) > 30
+                ),
+                120,
+                "tracking",
+            )
+            os.kill(mock.pid, signal.SIGSTOP)
+            time.sleep(1.0)
+        finally:
+            os.kill(mock.pid, signal.SIGCONT)
+        th.join(timeout=180)
+    res = result["r"]
+    assert res.result == "aborted" and "telemetry lost" in res.reason  # type: ignore[attr-defined]
+    msgs = read_tlog(out / "telemetry.tlog")
+    lpn_wall = [m._timestamp for m in msgs if m.get_type() == "LOCAL_POSITION_NED"]
+    gaps = np.diff(lpn_wall)
+    i = int(np.argmax(gaps))
+    gap_start, gap_end = lpn_wall[i], lpn_wall[i + 1]
+    assert gap_end - gap_start > 0.8  # the freeze
+    limit = mission.safety.telemetry_timeout_s / SPEED
+    late = [
+        m._timestamp
+        for m in msgs
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+        and gap_start + 2 * limit < m._timestamp < gap_end
+    ]
+    assert not late, f"{len(late)} setpoints sent without fresh telemetry"
+    events = [json.loads(ln) for ln in (out / "events.jsonl").read_text().splitlines()]
+    assert any(e["kind"] == "telemetry_lost" and "failsafe" in e["message"] for e in events)
+    check_ended_landed_disarmed([m for m in msgs if m.get_srcSystem() == 1])
+
+
+def test_wrong_signing_key_gives_a_clear_error(tmp_path):
+    (tmp_path / "vehicle.txt").write_text("the vehicle's passphrase\n")
+    (tmp_path / "gcs.txt").write_text("a different passphrase\n")
+    log = tmp_path / "mock"
+    with running_mock(speed=10, log=str(log), signing_key=str(tmp_path / "vehicle.txt")) as mock:
+        proc = run_gcs(
+            str(PAPER),
+            "--headless",
+            "--connect",
+            mock.api_url,
+            "--out",
+            str(tmp_path / "run"),
+            "--signing-key",
+            str(tmp_path / "gcs.txt"),
+            timeout=120,
+        )
+        time.sleep(0.5)
+    assert proc.returncode == 1
+    assert "check --signing-key" in proc.stderr
+    assert json.loads((log / "summary.json").read_text())["arms"] == 0

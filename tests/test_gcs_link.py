@@ -60,8 +60,10 @@ class FakeVehicle:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.t0 = time.monotonic()
-        self.threads = [threading.Thread(target=self._tx, daemon=True),
-                        threading.Thread(target=self._rx, daemon=True)]
+        self.threads = [
+            threading.Thread(target=self._tx, daemon=True),
+            threading.Thread(target=self._rx, daemon=True),
+        ]
         for t in self.threads:
             t.start()
 
@@ -75,13 +77,22 @@ class FakeVehicle:
                 if n % 5 == 0:
                     # a GCS-type heartbeat from another component must be ignored by the link
                     self.conn.mav.srcComponent = 190
-                    self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                    self.conn.mav.heartbeat_send(
+                        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+                    )
                     self.conn.mav.srcComponent = 1
                 if self.heartbeats_on and n % 5 == 0:
-                    self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                                                 self.base_mode, self.custom_mode, 3)
+                    self.conn.mav.heartbeat_send(
+                        mavlink.MAV_TYPE_QUADROTOR,
+                        mavlink.MAV_AUTOPILOT_PX4,
+                        self.base_mode,
+                        self.custom_mode,
+                        3,
+                    )
                 if self.heartbeats_on:
-                    self.conn.mav.local_position_ned_send(self.boot_ms(), 1.0, 2.0, -3.0, 0.1, 0.2, -0.3)
+                    self.conn.mav.local_position_ned_send(
+                        self.boot_ms(), 1.0, 2.0, -3.0, 0.1, 0.2, -0.3
+                    )
                     self.conn.mav.attitude_send(self.boot_ms(), 0, 0, 0.5, 0, 0, 0.1)
             n += 1
             time.sleep(0.02)
@@ -121,9 +132,12 @@ class FakeVehicle:
 def pair(tmp_path):
     port = free_port()
     events: list[tuple[str, str]] = []
-    link = VehicleLink(f"udpin:127.0.0.1:{port}", tlog_path=tmp_path / "t.tlog",
-                       heartbeat_timeout_s=0.6,
-                       on_event=lambda k, m, d: events.append((k, m)))
+    link = VehicleLink(
+        f"udpin:127.0.0.1:{port}",
+        tlog_path=tmp_path / "t.tlog",
+        heartbeat_timeout_s=0.6,
+        on_event=lambda k, m, d: events.append((k, m)),
+    )
     link.start()
     veh = FakeVehicle(port)
     link.wait_heartbeat(5.0)
@@ -183,7 +197,10 @@ def test_state_is_converted_to_enu_flu(pair):
 def test_several_acks_in_progress_then_accepted(pair):
     link, veh, _, _ = pair
     veh.ack_script[mavlink.MAV_CMD_SET_MESSAGE_INTERVAL] = [
-        mavlink.MAV_RESULT_IN_PROGRESS, mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_ACCEPTED]
+        mavlink.MAV_RESULT_IN_PROGRESS,
+        mavlink.MAV_RESULT_ACCEPTED,
+        mavlink.MAV_RESULT_ACCEPTED,
+    ]
     res = link.set_message_interval(mavlink.MAVLINK_MSG_ID_ATTITUDE, 50.0)
     assert res.accepted and res.acks[0] == mavlink.MAV_RESULT_IN_PROGRESS
     cmd = veh.of_type("COMMAND_LONG")[-1]
@@ -257,8 +274,9 @@ def test_signed_vehicle_without_our_key_gives_a_clear_error(tmp_path):
     try:
         link.wait_heartbeat(5.0)
         with pytest.raises(LinkError, match="check --signing-key") as exc:
-            link.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (30.0, 20000.0),
-                              timeout_wall_s=0.2, retries=1)
+            link.command_long(
+                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (30.0, 20000.0), timeout_wall_s=0.2, retries=1
+            )
         assert str(exc.value) == SIGNING_ERROR_NO_KEY
     finally:
         veh.close()
@@ -274,8 +292,9 @@ def test_signed_both_sides_commands_work(tmp_path):
     veh.reject_unsigned = True
     try:
         link.wait_heartbeat(5.0)
-        res = link.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (30.0, 20000.0),
-                                timeout_wall_s=0.5)
+        res = link.command_long(
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (30.0, 20000.0), timeout_wall_s=0.5
+        )
         assert res.accepted
     finally:
         veh.close()
@@ -290,3 +309,24 @@ def test_no_vehicle_gives_a_clear_error():
             link.wait_heartbeat(0.3)
     finally:
         link.close()
+
+
+def test_in_progress_only_is_not_resent(pair):
+    link, veh, _, _ = pair
+    veh.ack_script[mavlink.MAV_CMD_NAV_TAKEOFF] = [mavlink.MAV_RESULT_IN_PROGRESS]
+    n_before = len([m for m in veh.of_type("COMMAND_LONG") if m.command == 22])
+    res = link.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, timeout_wall_s=0.2, retries=3)
+    assert res.result == mavlink.MAV_RESULT_IN_PROGRESS and not res.accepted
+    time.sleep(0.2)
+    sent = [m for m in veh.of_type("COMMAND_LONG") if m.command == 22]
+    assert len(sent) - n_before == 1  # waited, did not send the command again
+
+
+def test_unanswered_command_is_retried_with_confirmation(pair):
+    link, veh, _, _ = pair
+    veh.ack_script[mavlink.MAV_CMD_NAV_LAND] = []  # never answered
+    res = link.command_long(mavlink.MAV_CMD_NAV_LAND, timeout_wall_s=0.1, retries=2)
+    assert res.result is None and res.attempts == 3
+    time.sleep(0.2)
+    conf = [m.confirmation for m in veh.of_type("COMMAND_LONG") if m.command == 21]
+    assert conf == [0, 1, 2]

@@ -31,8 +31,15 @@ REF_OK = np.array([0.2, 0.0, 1.5, 0.0])
 
 
 def gate(mon: SafetyMonitor, u, x=X_OK, ref=REF_OK, age_v=0.01, age_w=0.01, **kw):
-    return mon.gate(np.asarray(u, dtype=float), x=x, ref_eta=ref, t=1.0, age_vehicle_s=age_v,
-                    age_wall_s=age_w, **kw)
+    return mon.gate(
+        np.asarray(u, dtype=float),
+        x=x,
+        ref_eta=ref,
+        t=1.0,
+        age_vehicle_s=age_v,
+        age_wall_s=age_w,
+        **kw,
+    )
 
 
 def test_nominal_setpoint_passes_unchanged():
@@ -151,20 +158,31 @@ def test_limits_from_mission_rejects_unknown_action():
 
 
 finite_or_not = st.one_of(
-    st.floats(min_value=-1e6, max_value=1e6), st.just(math.nan), st.just(math.inf),
+    st.floats(min_value=-1e6, max_value=1e6),
+    st.just(math.nan),
+    st.just(math.inf),
     st.just(-math.inf),
 )
 
 
 @settings(max_examples=300, deadline=None)
-@given(u=st.lists(finite_or_not, min_size=4, max_size=4),
-       h=st.lists(finite_or_not, min_size=4, max_size=4),
-       age_v=st.floats(min_value=0, max_value=2), age_w=st.floats(min_value=0, max_value=2),
-       fb=st.booleans())
+@given(
+    u=st.lists(finite_or_not, min_size=4, max_size=4),
+    h=st.lists(finite_or_not, min_size=4, max_size=4),
+    age_v=st.floats(min_value=0, max_value=2),
+    age_w=st.floats(min_value=0, max_value=2),
+    fb=st.booleans(),
+)
 def test_nothing_leaves_outside_u_max_or_non_finite(u, h, age_v, age_w, fb):
     mon = SafetyMonitor(limits(), time_scale=3.0)
-    d = gate(mon, u, age_v=age_v, age_w=age_w, h_saturated=np.clip(h, -U_MAX, U_MAX),
-             controller_fallback=fb)
+    d = gate(
+        mon,
+        u,
+        age_v=age_v,
+        age_w=age_w,
+        h_saturated=np.clip(h, -U_MAX, U_MAX),
+        controller_fallback=fb,
+    )
     if d.u is not None:
         assert np.all(np.isfinite(d.u))
         assert np.all(np.abs(d.u) <= U_MAX)

@@ -59,9 +59,13 @@ def enter_offboard(c: MavClient, send, rate_hz: float = 50.0, pre_s: float = 0.5
     c.stream(pre_s, rate_hz, send)
     assert c.set_mode(*OFFBOARD).result == 0
     deadline = time.monotonic() + 3.0
+    retry = time.monotonic() + 0.5
     while c.mode() != OFFBOARD:
         assert time.monotonic() < deadline, "OFFBOARD not confirmed by HEARTBEAT"
         c.stream(0.05, rate_hz, send)
+        if time.monotonic() > retry:  # the ACK alone proves nothing (PX4): ask again
+            c.set_mode(*OFFBOARD)
+            retry = time.monotonic() + 0.5
 
 
 def record(c: MavClient, duration: float, rate_hz: float, send) -> list:
@@ -81,35 +85,34 @@ def lpn_only(msgs: list) -> list:
 
 
 def test_identity_autopilot_version_and_unknown_command():
-    with running_mock(speed=5, sysid=7) as mock:
-        with MavClient(mock.gcs_url, target_system=7) as c:
-            hb = c.wait_heartbeat(10)
-            assert hb.get_srcSystem() == 7 and hb.get_srcComponent() == 1
-            assert (hb.type, hb.autopilot, hb.base_mode, hb.system_status) == (2, 12, 0x1D, 3)
-            assert hb.custom_mode == 0x03040000  # Hold
-            assert hb.get_msgbuf()[0] == 0xFD  # MAVLink 2 frame
-            for cmd, params in ((512, (148,)), (520, (1,))):
-                ack = c.command(cmd, *params)
-                assert ack.result == 0
-                av = c.wait("AUTOPILOT_VERSION", timeout=3)
-                caps = av.capabilities
-                for bit in (2, 4, 8, 128, 8192):  # PARAM_FLOAT MISSION_INT COMMAND_INT SPT MAVLINK2
-                    assert caps & bit, f"capability bit {bit} missing"
-            assert c.command(31337).result == 3  # UNSUPPORTED
-            assert c.command(512, 99999).result == 3
-            ack = c.command(512, 242)  # HOME_POSITION on request
+    with running_mock(speed=5, sysid=7) as mock, MavClient(mock.gcs_url, target_system=7) as c:
+        hb = c.wait_heartbeat(10)
+        assert hb.get_srcSystem() == 7 and hb.get_srcComponent() == 1
+        assert (hb.type, hb.autopilot, hb.base_mode, hb.system_status) == (2, 12, 0x1D, 3)
+        assert hb.custom_mode == 0x03040000  # Hold
+        assert hb.get_msgbuf()[0] == 0xFD  # MAVLink 2 frame
+        for cmd, params in ((512, (148,)), (520, (1,))):
+            ack = c.command(cmd, *params)
             assert ack.result == 0
-            home = c.wait("HOME_POSITION", timeout=3)
-            assert home.latitude == pytest.approx(473977420, abs=2)
-            assert home.altitude == 488000
-            # GLOBAL_POSITION_INT from flat earth at home
-            gp = c.wait("GLOBAL_POSITION_INT", timeout=3)
-            assert gp.lat == pytest.approx(473977420, abs=2) and gp.relative_alt == 0
-            # SYS_STATUS: sensors present/enabled/healthy incl. pre-arm check
-            ss = c.wait("SYS_STATUS", timeout=3)
-            for f in ("onboard_control_sensors_present", "onboard_control_sensors_enabled",
-                      "onboard_control_sensors_health"):
-                assert getattr(ss, f) & 0x10000027 == 0x10000027
+            av = c.wait("AUTOPILOT_VERSION", timeout=3)
+            caps = av.capabilities
+            for bit in (2, 4, 8, 128, 8192):  # PARAM_FLOAT MISSION_INT COMMAND_INT SPT MAVLINK2
+                assert caps & bit, f"capability bit {bit} missing"
+        assert c.command(31337).result == 3  # UNSUPPORTED
+        assert c.command(512, 99999).result == 3
+        ack = c.command(512, 242)  # HOME_POSITION on request
+        assert ack.result == 0
+        home = c.wait("HOME_POSITION", timeout=3)
+        assert home.latitude == pytest.approx(473977420, abs=2)
+        assert home.altitude == 488000
+        # GLOBAL_POSITION_INT from flat earth at home
+        gp = c.wait("GLOBAL_POSITION_INT", timeout=3)
+        assert gp.lat == pytest.approx(473977420, abs=2) and gp.relative_alt == 0
+        # SYS_STATUS: sensors present/enabled/healthy incl. pre-arm check
+        ss = c.wait("SYS_STATUS", timeout=3)
+        for f in ("onboard_control_sensors_present", "onboard_control_sensors_enabled",
+                  "onboard_control_sensors_health"):
+            assert getattr(ss, f) & 0x10000027 == 0x10000027
 
 
 # ----------------------------------------------------------------------------- commands
@@ -216,9 +219,10 @@ def test_body_and_local_frames_move_the_right_way():
         c.received = []
         enter_offboard(c, fwd)
         msgs = lpn_only(c.received + record(c, 1.2, 50, fwd))  # ~6 s simulated
-        # first-order response: t0 from the sample crossing 0.5 m/s, then compare the rest
+        # first-order response: t0 from the first sample past 0.5 m/s (v = 1 - e^{-(t-t0)/tau}),
+        # then every other sample must follow the same curve
         half = next(m for m in msgs if m.vy >= 0.5)
-        t0 = half.time_boot_ms / 1000.0 - TAU_XY * math.log(2.0)
+        t0 = half.time_boot_ms / 1000.0 + TAU_XY * math.log(1.0 - half.vy)
         y0 = None
         for m in msgs:
             t = m.time_boot_ms / 1000.0 - t0
@@ -466,13 +470,39 @@ def test_parameter_protocol():
 # ----------------------------------------------------------------------------- speed, log
 
 
+def _stream_until(c: MavClient, t_sim: float, send, rate_hz: float = 100.0) -> list:
+    """Stream ``send`` until a LOCAL_POSITION_NED stamped >= ``t_sim`` (s) arrives; returns
+    the LOCAL_POSITION_NED received meanwhile. Phases are defined in simulated time, so a
+    stall of the test process only makes a phase longer in wall time."""
+    c.keep = {"LOCAL_POSITION_NED"}
+    c.received = []
+    deadline = time.monotonic() + 30.0
+    while c.latest["LOCAL_POSITION_NED"].time_boot_ms / 1000.0 < t_sim:
+        assert time.monotonic() < deadline, f"simulated time {t_sim} s not reached"
+        c.stream(0.02, rate_hz, send)
+    c.keep = set()
+    return list(c.received)
+
+
+def _steady(samples: list, after_s: float) -> list:
+    """Samples at least ``after_s`` simulated s after the first (the lag has died out)."""
+    t_first = samples[0].time_boot_ms / 1000.0
+    out = [m for m in samples if m.time_boot_ms / 1000.0 >= t_first + after_s]
+    assert len(out) >= 2, f"too few LOCAL_POSITION_NED samples in steady state: {len(out)}"
+    return out
+
+
 @pytest.mark.slow
 def test_speed20_sixty_second_flight(tmp_path):
-    """60 s of simulated flight at --speed 20: take off, 2 x 25 s of body-forward flight at
-    0.8 m/s with a 90 deg turn between, land. Position checked against the first-order model.
-    At 20x the client streams at 100 Hz wall (5 Hz simulated) and keeps streaming while it
-    waits, and the GCS link's telemetry is thinned so pymavlink keeps up."""
-    with running_mock(speed=20, log=str(tmp_path)) as mock, connect(mock, rate_lpn=10) as c:
+    """60 s of simulated flight at --speed 20: take off, 25 s body-forward at 0.8 m/s facing
+    east, turn to north (absolute yaw setpoint), 25 s body-forward again, land. In steady
+    state the displacement between two samples must be 0.8 m/s times their time difference.
+
+    The client streams at 100 Hz wall (5 Hz simulated), thins the GCS link's telemetry so
+    pymavlink keeps up, and sets COM_OF_LOSS_T = 10 s (0.5 s wall) so that a scheduling
+    hiccup of the test process is not an offboard loss."""
+    with running_mock(speed=20, log=str(tmp_path), param=["COM_OF_LOSS_T=10"]) as mock, \
+            connect(mock, rate_lpn=10) as c:
         for msg_id in (1, 2, 24, 30, 31, 33, 74, 141, 147, 242, 245):
             assert c.set_interval(msg_id, 0).result == 0
         assert c.set_interval(0, 2.0).result == 0
@@ -481,28 +511,31 @@ def test_speed20_sixty_second_flight(tmp_path):
         take_off(c, 2.0)
         fwd = lambda: c.send_velocity(8, 0.8, 0.0, 0.0)  # noqa: E731
         enter_offboard(c, fwd, rate_hz=100, pre_s=0.1)
-        c.stream(0.05, 100, fwd)
-        p0 = c.latest["LOCAL_POSITION_NED"]
-        c.stream(25 / 20, 100, fwd)
-        p1 = c.latest["LOCAL_POSITION_NED"]
-        t1 = (p1.time_boot_ms - p0.time_boot_ms) / 1000.0
-        # facing east: forward is +y; steady 0.8 m/s (p0 is already past the lag)
-        assert p1.vy == pytest.approx(0.8, abs=0.01)
-        assert p1.y - p0.y == pytest.approx(0.8 * t1, abs=0.5)
-        assert abs(p1.x - p0.x) < 0.05
+        now = lambda: c.latest["LOCAL_POSITION_NED"].time_boot_ms / 1000.0  # noqa: E731
+        east = _steady(_stream_until(c, now() + 25.0, fwd), 4.0)  # facing east: fwd is +y
+        a, b = east[0], east[-1]
+        dt = (b.time_boot_ms - a.time_boot_ms) / 1000.0
+        assert dt > 10.0
+        assert b.y - a.y == pytest.approx(0.8 * dt, abs=0.02)
+        assert abs(b.x - a.x) < 0.01 and all(m.vy == pytest.approx(0.8, abs=0.005) for m in east)
         turn = lambda: c.send_velocity(1, 0, 0, 0, type_mask=MASK_VEL_YAW, yaw=0.0)  # noqa: E731
-        c.stream(5 / 20, 100, turn)
-        c.stream(25 / 20, 100, fwd)  # now facing north: forward is +x
-        p2 = c.latest["LOCAL_POSITION_NED"]
-        assert p2.vx == pytest.approx(0.8, abs=0.01) and abs(p2.vy) < 0.01
-        assert p2.x - p1.x == pytest.approx(0.8 * 25, rel=0.08)
+        stopped = _stream_until(c, now() + 5.0, turn)[-1]
+        assert abs(stopped.vx) < 0.02 and abs(stopped.vy) < 0.02
+        north = _steady(_stream_until(c, now() + 25.0, fwd), 4.0)  # facing north: fwd is +x
+        a, b = north[0], north[-1]
+        dt = (b.time_boot_ms - a.time_boot_ms) / 1000.0
+        assert dt > 10.0
+        assert b.x - a.x == pytest.approx(0.8 * dt, abs=0.02)
+        assert abs(b.y - a.y) < 0.01 and all(m.vx == pytest.approx(0.8, abs=0.005) for m in north)
         assert c.mode() == OFFBOARD
         assert c.command(21).result == 0
         c.wait("HEARTBEAT", lambda m: not m.base_mode & 0x80, timeout=10)
         sim1 = c.wait("LOCAL_POSITION_NED", timeout=2).time_boot_ms / 1000.0
         wall = time.monotonic() - wall0
         assert sim1 - sim0 >= 60.0
-        assert (sim1 - sim0) / wall > 5.0, f"{sim1 - sim0:.1f} s simulated in {wall:.1f} s"
+        # loose on purpose (the machine may be shared): 20x nominal, > 4x required
+        assert (sim1 - sim0) / wall > 4.0, f"{sim1 - sim0:.1f} s simulated in {wall:.1f} s"
+        print(f"speed 20: {sim1 - sim0:.1f} s simulated in {wall:.2f} s wall")
         assert mock.stop() == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["speed"] == 20 and summary["umax"]["violations"] == 0

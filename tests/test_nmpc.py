@@ -45,6 +45,13 @@ def fast(model) -> NmpcController:
 
 
 @pytest.fixture(scope="module")
+def fast_conic(model) -> NmpcController:
+    """The fast path through casadi.conic('hpipm') (the fallback when the native driver
+    cannot be built)."""
+    return NmpcController(model, NmpcConfig(solver="fast", native_driver=False), [OBSTACLE])
+
+
+@pytest.fixture(scope="module")
 def ipopt(model) -> NmpcController:
     return NmpcController(model, NmpcConfig(solver="ipopt"), [OBSTACLE])
 
@@ -127,13 +134,16 @@ INSTANCES = [
 ]
 
 
+@pytest.mark.parametrize("driver", ["native", "conic"])
 @pytest.mark.parametrize("name, state, t", INSTANCES, ids=[i[0] for i in INSTANCES])
-def test_fast_fixed_point_is_the_ipopt_optimum(fast, ipopt, reference, name, state, t):
+def test_fast_fixed_point_is_the_ipopt_optimum(fast, fast_conic, ipopt, reference, name, state,
+                                                t, driver):
     """One real-time iteration is one Gauss-Newton SQP step, so a single fast step is not the
     converged optimum. Repeating the step at the same (x, t) (warm start = previous solution,
     no shift) iterates SQP to its fixed point, which must be the KKT point IPOPT converges to:
     this checks the QP data (gradient, Jacobians, bounds, constraint) of the fast path."""
     x = start_state(reference) if state is None else state
+    fast = fast if driver == "native" else fast_conic
     ipopt.reset()
     fast.reset()
     ref_rec = ipopt.step(x, t, reference)
@@ -248,7 +258,8 @@ def test_closed_loop_offset_start_with_obstacle(fast, ipopt, model, reference):
 
     # the converged solver flies the same loop at (almost) the same closed-loop cost
     rec_ip, states_ip, _ = fly(ipopt, reference, model, start_state(reference), n)
-    cost_fast = sum(stage_cost(states[k], u[k], k * DELTA, reference, fast.config) for k in range(n))
+    cost_fast = sum(stage_cost(states[k], u[k], k * DELTA, reference, fast.config)
+                    for k in range(n))
     cost_ip = sum(stage_cost(states_ip[k], rec_ip[k].u, k * DELTA, reference, ipopt.config)
                   for k in range(n))
     assert cost_fast == pytest.approx(cost_ip, rel=0.02)
@@ -270,17 +281,31 @@ def test_yaw_branch_does_not_matter(fast, reference):
     fast.reset()
 
 
-def test_obstacle_parameters_change_the_solution_without_rebuild(model, reference):
+def test_obstacle_parameters_change_the_solution_without_rebuild(model, reference, monkeypatch):
+    import controller.nmpc as nmpc_module
+
     ctrl = NmpcController(model, NmpcConfig(solver="fast"), [])
     x = np.array([1.9, -0.9, 1.5, math.pi / 2, 0.6, 0.0, 0.0, 0.3])
     t = 19.0  # reference at (1.9, -0.6): heading into the obstacle
-    qp_before = ctrl.backend.qp_data
     u_free = ctrl.step(x, t, reference).u
+
+    def no_rebuild(*a, **kw):
+        raise AssertionError("the problem was rebuilt")
+
+    monkeypatch.setattr(nmpc_module, "Ocp", no_rebuild)
+    monkeypatch.setattr(nmpc_module, "RtiBackend", no_rebuild)
     ctrl.reset()
     ctrl.set_obstacles([OBSTACLE])
     u_obs = ctrl.step(x, t, reference).u
-    assert ctrl.backend.qp_data is qp_before
     assert np.max(np.abs(u_free - u_obs)) > 1e-2
+    # and an obstacle 30 m away changes nothing (no overflow in the sigmoid, no NaN)
+    ctrl.reset()
+    ctrl.set_obstacles([Obstacle((30.0, -20.0, 1.5), 0.3, 0.8)])
+    rec = ctrl.step(x, t, reference)
+    assert not rec.fallback
+    ctrl.reset()
+    ctrl.set_obstacles([])
+    np.testing.assert_allclose(rec.u, ctrl.step(x, t, reference).u, atol=1e-9)
 
 
 # ---------------------------------------------------------------- fallback
@@ -363,8 +388,9 @@ def test_no_compiler_falls_back_to_uncompiled(model, reference, tmp_path, monkey
     built = NmpcController(model, NmpcConfig(N=3, solver="fast"))
     assert built.backend.compiled
     x = start_state(reference)
+    # both solve the same QP (HPIPM through casadi.conic vs the native driver), to QP tolerance
     np.testing.assert_allclose(plain.step(x, 0.0, reference).u, built.step(x, 0.0, reference).u,
-                               atol=1e-10)
+                               atol=1e-4)
 
 
 # ---------------------------------------------------------------- LBSC-only controller

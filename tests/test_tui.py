@@ -1,6 +1,7 @@
 """`gcs fly` (Textual) driven by Textual's Pilot against the real bundled sitl-mock process.
 
-One flight at --speed 5: pick a mission in the picker (an invalid one shows its error and
+One flight at --speed 2 (env GCS_TUI_TEST_SPEED; at 5 a loaded 2-core machine can starve the
+10 ms control period): pick a mission in the picker (an invalid one shows its error and
 cannot be flown), arming refused before preflight, connect + preflight (Theorem 1 shown), arm,
 take off, start, telemetry and mode update, u bars and event log react, pause (the mission
 clock stops, Hold), resume, land with the key; then a second take-off and quit mid-flight:
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import io
+import os
 import shutil
 import time
 from collections.abc import Callable
@@ -34,7 +36,7 @@ from gcs.tui.session import SessionAdapter  # noqa: E402
 from gcs.tui.widgets import EventLog, InputBars, StatusPanel  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-SPEED = 5.0
+SPEED = float(os.environ.get("GCS_TUI_TEST_SPEED", "2"))  # vehicle time / wall time
 SIZE = (140, 42)
 
 BROKEN_MISSION = """\
@@ -64,12 +66,17 @@ def log_text(log: EventLog) -> str:
 
 
 async def wait_until(pilot, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+    """Poll ``pred`` every 0.1 s; fail at once when an operator command reports a failure."""
+    app = pilot.app
+    seen = len(app.events)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if pred():
             return
+        failures = [e.text for e in app.events[seen:] if " failed: " in e.text]
+        if failures:
+            raise AssertionError(f"while waiting for {what}: {failures[0]}")
         await pilot.pause(0.1)
-    app = pilot.app
     raise AssertionError(
         f"timed out after {timeout_s} s waiting for {what}; phase {app.view.phase}, "
         f"mode {app.view.mode}, events: {[e.text for e in app.events[-12:]]}"
@@ -148,7 +155,8 @@ async def _fly(app: GroundStationApp, run_dir: Path) -> None:
         await wait_until(pilot, lambda: app.view.armed, 30, "armed")
         await wait_until(pilot, lambda: "ARMED" in text_of(status), 5, "ARMED shown")
 
-        # --- take off to the mission's altitude
+        # --- take off to the mission's altitude (it arms again if PX4 disarmed meanwhile:
+        # COM_DISARM_PRFLT is 10 s of vehicle time, 2 s of wall time at --speed 5)
         alt = app.mission.vehicle.takeoff_altitude
         await pilot.press("t")
         await wait_until(pilot, lambda: isinstance(app.screen, ConfirmScreen), 5, "confirm")
@@ -210,11 +218,9 @@ async def _fly(app: GroundStationApp, run_dir: Path) -> None:
         )
         assert app.view.position[2] < 0.2
 
-        # --- second take-off, then quit while flying: cancel first, then "land"
-        await pilot.press("a")
-        await wait_until(pilot, lambda: isinstance(app.screen, ConfirmScreen), 5, "confirm")
-        await pilot.press("y")
-        await wait_until(pilot, lambda: app.view.armed and not app.busy, 30, "armed again")
+        # --- second take-off (arm and take off in one), then quit while flying: cancel
+        # first, then "land"
+        await wait_until(pilot, lambda: app.busy is None, 30, "mission job to end")
         await pilot.press("t")
         await wait_until(pilot, lambda: isinstance(app.screen, ConfirmScreen), 5, "confirm")
         await pilot.press("y")

@@ -8,6 +8,9 @@ session's own thread, so rendering cannot delay setpoints.
 
 from __future__ import annotations
 
+import contextlib
+import sys
+import threading
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -39,6 +42,9 @@ from gcs.tui.widgets import (
 )
 
 SessionFactory = Callable[[Mission], Session]
+
+#: GIL switch interval while the app runs (s); Python's default is 0.005.
+CONTROL_FRIENDLY_SWITCH_INTERVAL_S = 0.0005
 
 #: Runner phases in which the vehicle is in the air.
 AIRBORNE_PHASES = ("takeoff", "ready", "prestream", "tracking", "paused", "hold", "landing")
@@ -134,6 +140,7 @@ class GroundStationApp(App[None]):
         self.quitting = False
         self.events: list[UiEvent] = []  # every event shown (tests read it)
         self._last_plot_key: Any = None
+        self._switch_interval = sys.getswitchinterval()
 
     # -- set-up -------------------------------------------------------------------------------
     def _default_session(self, mission: Mission) -> Session:
@@ -142,6 +149,10 @@ class GroundStationApp(App[None]):
         )
 
     def on_mount(self) -> None:
+        # The control loop is a thread of this process: make the UI thread hand over the GIL
+        # within 0.5 ms (default 5 ms) whenever the loop wakes up, so rendering cannot hold it.
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(CONTROL_FRIENDLY_SWITCH_INTERVAL_S)
         self.push_screen(FlightScreen())
         self.set_interval(1.0 / self.poll_hz, self._poll)
         initial: Path | None = None
@@ -174,7 +185,7 @@ class GroundStationApp(App[None]):
         self.mission = mission
         self.preflight = None
         self.history.clear()
-        self.ref_path = reference_path(mission.reference, mission.plan.track_duration_s)
+        self.ref_path = reference_path(mission.reference, mission.plan.track_duration_s, n=240)
         self._last_plot_key = None
         self.sub_title = mission.name
         self._log("operator", "info", f"mission {mission.name} loaded from {mission.path}")
@@ -260,11 +271,15 @@ class GroundStationApp(App[None]):
             try:
                 result = fn()
             except (CommandRefused, Exception) as exc:  # noqa: BLE001 - reported, not raised
-                self.call_from_thread(self._finished, label, exc, None, done, exclusive, on_error)
+                args = (label, exc, None, done, exclusive, on_error)
             else:
-                self.call_from_thread(self._finished, label, None, result, done, exclusive, None)
+                args = (label, None, result, done, exclusive, None)
+            with contextlib.suppress(RuntimeError):  # the app has already exited
+                self.call_from_thread(self._finished, *args)
 
-        self.run_worker(work, thread=True, group="commands", exit_on_error=False)
+        # A daemon thread, not a Textual worker: those run in the default executor, which the
+        # interpreter joins at exit, so a command still waiting on the vehicle would hang quit.
+        threading.Thread(target=work, name=f"gcs-ui {label}", daemon=True).start()
 
     def _finished(
         self,
@@ -343,17 +358,26 @@ class GroundStationApp(App[None]):
         s = self._need_session("take off")
         if s is None:
             return
-        if not self.view.armed:
-            self.notify("take off: arm first (a)", severity="warning")
-            return
         if self.view.landed == "IN_AIR" or self.view.phase in AIRBORNE_PHASES:
             self.notify("already airborne", severity="information")
             return
+        if not self.view.armed and (self.preflight is None or not self.preflight.ok):
+            self.notify("take off is blocked: preflight has not passed", severity="error")
+            return
         alt = self.mission.vehicle.takeoff_altitude
+
+        def arm_and_takeoff() -> None:
+            # PX4 disarms on its own if no take-off follows the arming (COM_DISARM_PRFLT),
+            # so take off arms first when needed, on the worker, right before climbing
+            if not s.view().armed:
+                s.arm()
+            s.takeoff()
+
+        what = "Take off" if self.view.armed else "Arm and take off"
         self._confirm(
-            "Take off?",
-            f"Take off to {alt:.1f} m above home (offboard climb, then Hold)?",
-            lambda: self._call("take off", s.takeoff),
+            f"{what}?",
+            f"{what} to {alt:.1f} m above home (offboard climb, then Hold)?",
+            lambda: self._call("take off", arm_and_takeoff),
         )
 
     def action_start_mission(self) -> None:
@@ -453,6 +477,7 @@ class GroundStationApp(App[None]):
         if self.session is not None:
             self.session.close()
             self.session = None
+        sys.setswitchinterval(self._switch_interval)
 
 
 def run_app(

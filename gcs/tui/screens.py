@@ -40,9 +40,10 @@ def mission_summary(mission: Mission) -> Table:
     )
     t.add_row("obstacles", obs or "none")
     c = mission.controller
+    horizon = getattr(c, "N", getattr(c, "horizon", "?"))
     t.add_row(
         "NMPC",
-        f"N={getattr(c, 'N', getattr(c, 'horizon', '?'))}, delta={1000 * c.delta:.0f} ms, solver {c.solver}, stability "
+        f"N={horizon}, delta={1000 * c.delta:.0f} ms, solver {c.solver}, stability "
         f"constraint {'on' if c.stability_constraint else 'off'}",
     )
     t.add_row("u_max", f"{np.round(mission.vehicle.model.u_max, 3).tolist()} (m/s x3, rad/s)")
@@ -261,10 +262,10 @@ HELP_TEXT = """\
 
 | key | action | notes |
 |---|---|---|
-| `c` | connect | starts the bundled mock unless `--connect URL` was given; runs preflight |
-| `a` | arm | only after a passed preflight; asks for confirmation |
-| `t` | take off | climbs to the mission's take-off altitude; asks for confirmation |
-| `s` | start mission | NMPC tracking of the reference; asks for confirmation |
+| `c` | connect | starts the bundled mock unless `--connect URL`; runs preflight |
+| `a` | arm | after a passed preflight; confirm. PX4 disarms if no take-off follows (10 s) |
+| `t` | take off | arms if needed, climbs to the take-off altitude, holds; confirm |
+| `s` | start mission | NMPC tracking of the reference, hold, land (plan); confirm |
 | `p` | pause / resume | pause holds position (Hold), resume continues the NMPC |
 | `l` | land | lands now |
 | `x` | ABORT | immediate hold, then land; no confirmation |

@@ -123,11 +123,11 @@ class SessionAdapter:
                                 self.run_dir / "mock",
                             )
                         )
-                    except RuntimeError as exc:
-                        raise CommandRefused(str(exc)) from None
+                    except Exception as exc:  # noqa: BLE001 - MockStartError, OSError, ...
+                        raise CommandRefused(f"bundled sitl-mock did not start: {exc}") from None
                     url = mock.gcs_url
-                    self._mock_pid = mock.proc.pid
-                    self.url = f"bundled sitl-mock pid {mock.proc.pid} ({url})"
+                    self._mock_pid = mock.pid
+                    self.url = f"bundled sitl-mock pid {mock.pid} ({url})"
                     self._early.append(
                         UiEvent(None, "info", "gcs", f"bundled sitl-mock started: {self.url}")
                     )

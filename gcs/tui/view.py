@@ -112,6 +112,19 @@ class FlightHistory:
         return len(self.t)
 
 
+def thin(values: list, max_points: int) -> list:
+    """Every k-th element (always keeping the last) so that at most ~``max_points`` remain:
+    bounds the plotting cost of long histories."""
+    n = len(values)
+    if n <= max_points:
+        return list(values)
+    k = -(-n // max_points)
+    out = list(values)[::k]
+    if (n - 1) % k:
+        out.append(values[-1])
+    return out
+
+
 def reference_path(reference, duration_s: float, n: int = 400) -> np.ndarray:
     """(n, 3) ENU positions of ``reference`` sampled uniformly over [0, duration_s]."""
     ts = np.linspace(0.0, max(float(duration_s), 1e-3), n)

@@ -23,6 +23,7 @@ from gcs.tui.view import (
     equal_aspect_limits,
     fmt,
     fmt_vec,
+    thin,
 )
 
 _LINK_STYLE = {
@@ -162,6 +163,8 @@ class TopDownPlot(PlotextPlot):
     """Top-down view (x east, y north, m): reference, flown path, NMPC predicted horizon,
     obstacles (radius solid, r_s dotted) and the vehicle."""
 
+    MAX_POINTS = 400  # flown-path points drawn (older ones thinned)
+
     def show(
         self,
         ref_path: np.ndarray | None,
@@ -194,8 +197,9 @@ class TopDownPlot(PlotextPlot):
             xs += sx
             ys += sy
         if len(history):
-            px = [p[0] for p in history.pos]
-            py = [p[1] for p in history.pos]
+            pts = thin(list(history.pos), self.MAX_POINTS)
+            px = [p[0] for p in pts]
+            py = [p[1] for p in pts]
             plt.plot(px, py, marker="braille", color="cyan", label="flown")
             xs += px
             ys += py
@@ -231,6 +235,8 @@ class TopDownPlot(PlotextPlot):
 class AltitudePlot(PlotextPlot):
     """Altitude z (m, up) over vehicle time (s): flown and reference."""
 
+    MAX_POINTS = 400
+
     def show(self, history: FlightHistory, window_s: float = 60.0) -> None:
         plt = self.plt
         plt.clear_data()
@@ -239,7 +245,7 @@ class AltitudePlot(PlotextPlot):
         if len(history):
             t = list(history.t)
             t_end = t[-1]
-            keep = [i for i, ti in enumerate(t) if ti >= t_end - window_s]
+            keep = thin([i for i, ti in enumerate(t) if ti >= t_end - window_s], self.MAX_POINTS)
             ts = [t[i] for i in keep]
             zs = [history.pos[i][2] for i in keep]
             rz = [(t[i], history.ref_z[i]) for i in keep if history.ref_z[i] is not None]

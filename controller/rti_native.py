@@ -1,0 +1,312 @@
+"""Native real-time iteration: CasADi-generated QP blocks + HPIPM called directly from C.
+
+One call per step does everything in C (no Python between the pieces, no array conversion):
+
+1. evaluate the generated ``nmpc_rti_data(w, p)`` (``Ocp.stage_arrays_function``): dynamics
+   Jacobians, gaps, Gauss-Newton Hessians, gradients per stage;
+2. load them into a persistent HPIPM OCP QP (nx = [0, 8, ..., 8], nu = [4, ..., 4, 0], input
+   boxes only, one one-sided general constraint at stage 0 for (1d), no state bounds);
+3. solve it with HPIPM's Riccati-based interior point method;
+4. take the full step w <- w + dw and evaluate the cost J(w).
+
+HPIPM and BLASFEO are the libraries shipped inside the CasADi wheel (headers in
+``casadi/include``), so nothing has to be installed. The library is built and cached through
+``controller.codegen_cache``; if that fails the caller uses ``controller.solvers.RtiBackend``'s
+CasADi-conic path instead.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import logging
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from controller import codegen_cache
+from controller.model import NU, NX
+from controller.ocp import Ocp
+
+log = logging.getLogger("controller.nmpc")
+
+#: Bump when the C driver changes.
+DRIVER_VERSION = 2
+
+HPIPM_MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
+
+_DRIVER_C = r"""
+#include "nmpc_rti_casadi.c"
+#include <stdlib.h>
+#include <string.h>
+#include <math.h>
+#include <time.h>
+#include "hpipm_d_ocp_qp_dim.h"
+#include "hpipm_d_ocp_qp.h"
+#include "hpipm_d_ocp_qp_sol.h"
+#include "hpipm_d_ocp_qp_ipm.h"
+
+#define NXS 8
+#define NUS 4
+
+typedef struct {
+  int N, ng0, off_g, nw, np;
+  double u_max[NUS];
+  struct d_ocp_qp_dim dim;
+  struct d_ocp_qp qp;
+  struct d_ocp_qp_sol sol;
+  struct d_ocp_qp_ipm_arg arg;
+  struct d_ocp_qp_ipm_ws ws;
+  void *mem_dim, *mem_qp, *mem_sol, *mem_arg, *mem_ws;
+  int *nx, *nu, *nbx, *nbu, *ng, *ns, *idxbu;
+  /* generated-function work */
+  const casadi_real **f_arg; casadi_real **f_res; casadi_int *f_iw; casadi_real *f_w;
+  const casadi_real **c_arg; casadi_real **c_res; casadi_int *c_iw; casadi_real *c_w;
+  /* QP blocks */
+  double *A, *B, *b, *Q, *q, *r, *QN, *qN, J, *Rk, *lbu, *ubu, *du, *dx;
+} rti_t;
+
+static void *xcalloc(size_t n) { void *p = calloc(1, n > 0 ? n : 1); return p; }
+
+static double now_s(void) {
+  struct timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+void nmpc_rti_free(rti_t *s) {
+  if (!s) return;
+  free(s->mem_dim); free(s->mem_qp); free(s->mem_sol); free(s->mem_arg); free(s->mem_ws);
+  free(s->nx); free(s->nu); free(s->nbx); free(s->nbu); free(s->ng); free(s->ns); free(s->idxbu);
+  free(s->f_arg); free(s->f_res); free(s->f_iw); free(s->f_w);
+  free(s->c_arg); free(s->c_res); free(s->c_iw); free(s->c_w);
+  free(s->A); free(s->B); free(s->b); free(s->Q); free(s->q); free(s->r); free(s->QN);
+  free(s->qN); free(s->Rk); free(s->lbu); free(s->ubu); free(s->du); free(s->dx);
+  free(s);
+}
+
+/* R2: 2 delta diag(R) (4); opts: mode, iter_max; tol: stat, eq, ineq, comp */
+rti_t *nmpc_rti_create(int N, int ng0, int off_g, const double *u_max, const double *R2,
+                       int mode, int iter_max, const double *tol) {
+  rti_t *s = (rti_t *)xcalloc(sizeof(rti_t));
+  int k, i;
+  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  if (!s) return NULL;
+  s->N = N; s->ng0 = ng0; s->off_g = off_g;
+  for (i = 0; i < NUS; ++i) s->u_max[i] = u_max[i];
+  s->nx = (int *)xcalloc((N + 1) * sizeof(int)); s->nu = (int *)xcalloc((N + 1) * sizeof(int));
+  s->nbx = (int *)xcalloc((N + 1) * sizeof(int)); s->nbu = (int *)xcalloc((N + 1) * sizeof(int));
+  s->ng = (int *)xcalloc((N + 1) * sizeof(int)); s->ns = (int *)xcalloc((N + 1) * sizeof(int));
+  s->idxbu = (int *)xcalloc(NUS * sizeof(int));
+  for (k = 0; k <= N; ++k) {
+    s->nx[k] = k == 0 ? 0 : NXS;
+    s->nu[k] = k < N ? NUS : 0;
+    s->nbx[k] = 0;
+    s->nbu[k] = k < N ? NUS : 0;
+    s->ng[k] = k == 0 ? ng0 : 0;
+    s->ns[k] = 0;
+  }
+  for (i = 0; i < NUS; ++i) s->idxbu[i] = i;
+  s->mem_dim = xcalloc(d_ocp_qp_dim_memsize(N));
+  d_ocp_qp_dim_create(N, &s->dim, s->mem_dim);
+  d_ocp_qp_dim_set_all(s->nx, s->nu, s->nbx, s->nbu, s->ng, s->ns, &s->dim);
+  s->mem_qp = xcalloc(d_ocp_qp_memsize(&s->dim));
+  d_ocp_qp_create(&s->dim, &s->qp, s->mem_qp);
+  s->mem_sol = xcalloc(d_ocp_qp_sol_memsize(&s->dim));
+  d_ocp_qp_sol_create(&s->dim, &s->sol, s->mem_sol);
+  s->mem_arg = xcalloc(d_ocp_qp_ipm_arg_memsize(&s->dim));
+  d_ocp_qp_ipm_arg_create(&s->dim, &s->arg, s->mem_arg);
+  d_ocp_qp_ipm_arg_set_default((enum hpipm_mode)mode, &s->arg);
+  d_ocp_qp_ipm_arg_set_iter_max(&iter_max, &s->arg);
+  d_ocp_qp_ipm_arg_set_tol_stat((double *)&tol[0], &s->arg);
+  d_ocp_qp_ipm_arg_set_tol_eq((double *)&tol[1], &s->arg);
+  d_ocp_qp_ipm_arg_set_tol_ineq((double *)&tol[2], &s->arg);
+  d_ocp_qp_ipm_arg_set_tol_comp((double *)&tol[3], &s->arg);
+  s->mem_ws = xcalloc(d_ocp_qp_ipm_ws_memsize(&s->dim, &s->arg));
+  d_ocp_qp_ipm_ws_create(&s->dim, &s->arg, &s->ws, s->mem_ws);
+
+  nmpc_rti_data_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  s->f_arg = (const casadi_real **)xcalloc(sz_arg * sizeof(casadi_real *));
+  s->f_res = (casadi_real **)xcalloc(sz_res * sizeof(casadi_real *));
+  s->f_iw = (casadi_int *)xcalloc(sz_iw * sizeof(casadi_int));
+  s->f_w = (casadi_real *)xcalloc(sz_w * sizeof(casadi_real));
+  nmpc_rti_cost_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  s->c_arg = (const casadi_real **)xcalloc(sz_arg * sizeof(casadi_real *));
+  s->c_res = (casadi_real **)xcalloc(sz_res * sizeof(casadi_real *));
+  s->c_iw = (casadi_int *)xcalloc(sz_iw * sizeof(casadi_int));
+  s->c_w = (casadi_real *)xcalloc(sz_w * sizeof(casadi_real));
+
+  s->A = (double *)xcalloc(NXS * NXS * N * sizeof(double));
+  s->B = (double *)xcalloc(NXS * NUS * N * sizeof(double));
+  s->b = (double *)xcalloc(NXS * N * sizeof(double));
+  s->Q = (double *)xcalloc(NXS * NXS * N * sizeof(double));
+  s->q = (double *)xcalloc(NXS * N * sizeof(double));
+  s->r = (double *)xcalloc(NUS * N * sizeof(double));
+  s->QN = (double *)xcalloc(NXS * NXS * sizeof(double));
+  s->qN = (double *)xcalloc(NXS * sizeof(double));
+  s->Rk = (double *)xcalloc(NUS * NUS * sizeof(double));
+  s->lbu = (double *)xcalloc(NUS * sizeof(double));
+  s->ubu = (double *)xcalloc(NUS * sizeof(double));
+  s->du = (double *)xcalloc(NUS * sizeof(double));
+  s->dx = (double *)xcalloc(NXS * sizeof(double));
+  for (i = 0; i < NUS; ++i) s->Rk[i * NUS + i] = R2[i];
+  d_ocp_qp_set_all_zero(&s->qp);
+  for (k = 0; k < N; ++k) {
+    d_ocp_qp_set_R(k, s->Rk, &s->qp);
+    d_ocp_qp_set_idxbu(k, s->idxbu, &s->qp);
+  }
+  if (ng0 > 0) {
+    double zero = 0.0;
+    d_ocp_qp_set_ug_mask(0, &zero, &s->qp);  /* one-sided: g'u0 >= g'h only */
+  }
+  return s;
+}
+
+/* One RTI: w (in/out, 12N), p (in). info: [status, iterations, cost, res_stat, res_eq,
+   res_ineq, res_comp, t_data, t_load, t_qp, t_cost] (times in s). Returns the HPIPM status
+   (0 = success), -1 if the QP data are not finite, -2 if a generated function failed. */
+int nmpc_rti_step(rti_t *s, double *w, const double *p, double *info) {
+  int N = s->N, k, i, status = 0, iter = 0;
+  double res[4], t0 = now_s(), t1, t2, t3;
+  for (i = 0; i < 11; ++i) info[i] = 0.0;
+  info[2] = NAN;
+  const int su = NUS + NXS;
+  s->f_arg[0] = w; s->f_arg[1] = p;
+  s->f_res[0] = s->A; s->f_res[1] = s->B; s->f_res[2] = s->b; s->f_res[3] = s->Q;
+  s->f_res[4] = s->q; s->f_res[5] = s->r; s->f_res[6] = s->QN; s->f_res[7] = s->qN;
+  s->f_res[8] = &s->J;
+  if (nmpc_rti_data(s->f_arg, s->f_res, s->f_iw, s->f_w, 0)) return -2;
+  for (i = 0; i < NXS * N; ++i) if (!isfinite(s->b[i]) || !isfinite(s->q[i])) return -1;
+  for (i = 0; i < NXS * NXS * N; ++i) if (!isfinite(s->A[i]) || !isfinite(s->Q[i])) return -1;
+  t1 = now_s();
+  info[7] = t1 - t0;
+  for (k = 0; k < N; ++k) {
+    const double *uk = w + k * su;
+    if (k > 0) {
+      d_ocp_qp_set_A(k, s->A + k * NXS * NXS, &s->qp);
+      d_ocp_qp_set_Q(k, s->Q + k * NXS * NXS, &s->qp);
+      d_ocp_qp_set_q(k, s->q + k * NXS, &s->qp);
+    }
+    d_ocp_qp_set_B(k, s->B + k * NXS * NUS, &s->qp);
+    d_ocp_qp_set_b(k, s->b + k * NXS, &s->qp);
+    d_ocp_qp_set_r(k, s->r + k * NUS, &s->qp);
+    for (i = 0; i < NUS; ++i) {
+      s->lbu[i] = -s->u_max[i] - uk[i];
+      s->ubu[i] = s->u_max[i] - uk[i];
+    }
+    d_ocp_qp_set_lbu(k, s->lbu, &s->qp);
+    d_ocp_qp_set_ubu(k, s->ubu, &s->qp);
+  }
+  d_ocp_qp_set_Q(N, s->QN, &s->qp);
+  d_ocp_qp_set_q(N, s->qN, &s->qp);
+  if (s->ng0 > 0) {
+    const double *g = p + s->off_g;
+    double lg = p[s->off_g + NUS], big = 1e10;
+    for (i = 0; i < NUS; ++i) lg -= g[i] * w[i];
+    d_ocp_qp_set_D(0, (double *)g, &s->qp);  /* 1 x 4, column-major = the vector g */
+    d_ocp_qp_set_lg(0, &lg, &s->qp);
+    d_ocp_qp_set_ug(0, &big, &s->qp);
+  }
+  t2 = now_s();
+  info[8] = t2 - t1;
+  d_ocp_qp_ipm_solve(&s->qp, &s->sol, &s->arg, &s->ws);
+  t3 = now_s();
+  info[9] = t3 - t2;
+  d_ocp_qp_ipm_get_status(&s->ws, &status);
+  d_ocp_qp_ipm_get_iter(&s->ws, &iter);
+  d_ocp_qp_ipm_get_max_res_stat(&s->ws, &res[0]);
+  d_ocp_qp_ipm_get_max_res_eq(&s->ws, &res[1]);
+  d_ocp_qp_ipm_get_max_res_ineq(&s->ws, &res[2]);
+  d_ocp_qp_ipm_get_max_res_comp(&s->ws, &res[3]);
+  info[0] = status; info[1] = iter;
+  for (i = 0; i < 4; ++i) info[3 + i] = res[i];
+  if (status != 0) return status;
+  for (k = 0; k < N; ++k) {
+    double *uk = w + k * su, *xk1 = w + k * su + NUS;
+    d_ocp_qp_sol_get_u(k, &s->sol, s->du);
+    d_ocp_qp_sol_get_x(k + 1, &s->sol, s->dx);
+    for (i = 0; i < NUS; ++i) uk[i] += s->du[i];
+    for (i = 0; i < NXS; ++i) xk1[i] += s->dx[i];
+  }
+  s->c_arg[0] = w; s->c_arg[1] = p; s->c_res[0] = &info[2];
+  if (nmpc_rti_cost(s->c_arg, s->c_res, s->c_iw, s->c_w, 0)) return -2;
+  info[10] = now_s() - t3;
+  return 0;
+}
+"""
+
+
+def _casadi_dir() -> Path:
+    return Path(ca.__file__).resolve().parent
+
+
+def hpipm_available() -> bool:
+    """True if the CasADi wheel ships HPIPM's headers and libraries."""
+    d = _casadi_dir()
+    return (d / "include" / "hpipm_d_ocp_qp_ipm.h").exists() and (d / "libhpipm.so").exists()
+
+
+class NativeRti:
+    """ctypes handle on the compiled driver. ``step(w, p)`` updates w in place."""
+
+    def __init__(self, ocp: Ocp, hessian_mode: str, hpipm_mode: str, iter_max: int,
+                 tol: tuple[float, float, float, float]) -> None:
+        spec = ocp.spec
+        data_fn = ocp.stage_arrays_function(hessian_mode)
+        cost_fn = ocp.mapped_cost_function()
+        cost_fn = ca.Function("nmpc_rti_cost", [*cost_fn.mx_in()], cost_fn.call(cost_fn.mx_in()))
+        graph = data_fn.serialize() + cost_fn.serialize()
+        graph_hash = hashlib.sha256(graph.encode()).hexdigest()
+        self.cache_key = codegen_cache.structure_key(
+            "rti-native", DRIVER_VERSION, _DRIVER_C, spec, hessian_mode, ca.__version__,
+            codegen_cache.CFLAGS, graph_hash,
+        )
+        d = _casadi_dir()
+        lib_path = codegen_cache.build_library(
+            "nmpc_rti", self.cache_key, [data_fn, cost_fn], {"nmpc_rti_driver.c": _DRIVER_C},
+            include_dirs=[str(d / "include")], lib_dirs=[str(d)], libs=["hpipm", "blasfeo"],
+            ldflags=["-Wl,-Bsymbolic"],  # bind the driver's calls inside this library
+        )
+        if lib_path is None:
+            raise RuntimeError("native RTI driver could not be built")
+        self.lib = ctypes.CDLL(str(lib_path))
+        dp = ctypes.POINTER(ctypes.c_double)
+        self.lib.nmpc_rti_create.restype = ctypes.c_void_p
+        self.lib.nmpc_rti_create.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp,
+                                             ctypes.c_int, ctypes.c_int, dp]
+        self.lib.nmpc_rti_step.restype = ctypes.c_int
+        self.lib.nmpc_rti_step.argtypes = [ctypes.c_void_p, dp, dp, dp]
+        self.lib.nmpc_rti_free.restype = None
+        self.lib.nmpc_rti_free.argtypes = [ctypes.c_void_p]
+        u_max = np.ascontiguousarray(spec.u_max, dtype=float)
+        R2 = np.ascontiguousarray(2 * spec.delta * np.array(spec.R), dtype=float)
+        tol_arr = np.ascontiguousarray(tol, dtype=float)
+        ng0 = 1 if spec.stability_constraint else 0
+        handle = self.lib.nmpc_rti_create(
+            spec.N, ng0, ocp.param_offsets()["g"], u_max.ctypes.data_as(dp),
+            R2.ctypes.data_as(dp), HPIPM_MODES[hpipm_mode], int(iter_max),
+            tol_arr.ctypes.data_as(dp),
+        )
+        if not handle:
+            raise RuntimeError("HPIPM workspace allocation failed")
+        self._handle = ctypes.c_void_p(handle)
+        self._step = self.lib.nmpc_rti_step
+        self._free = self.lib.nmpc_rti_free
+        self.w = np.zeros(spec.nw)
+        self.p = np.zeros(spec.np_)
+        self.info = np.zeros(11)
+        self._w_ptr = self.w.ctypes.data_as(dp)
+        self._p_ptr = self.p.ctypes.data_as(dp)
+        self._info_ptr = self.info.ctypes.data_as(dp)
+        assert NX == 8 and NU == 4  # the driver is written for the paper's model sizes
+
+    def step(self) -> int:
+        """One RTI on ``self.w`` / ``self.p`` (fill them first); returns the status."""
+        return int(self._step(self._handle, self._w_ptr, self._p_ptr, self._info_ptr))
+
+    def __del__(self) -> None:
+        handle = getattr(self, "_handle", None)
+        if handle is not None and handle.value:
+            self._free(handle)
+            self._handle = None

@@ -1,0 +1,445 @@
+"""`gcs bench [--json FILE] [--quick]`: the same NMPC problem solved three ways, side by side.
+
+Scenario (the paper's obstacle case, as in the solver anchors): model S = diag(-2,-2,-3,-5),
+F = diag(2,2,3,5), |u_i| <= 1; reference a 2 m circle about (0, 0, 1.5) m, period 20 s, phase 0,
+tangent yaw; sphere obstacle at (2, 0, 1.5) m (radius 0.3 m, safety radius 0.8 m) on the path,
+so the reference starts and ends a lap inside it; start at rest 0.87 m off the reference start,
+offset (0.5, -0.5, 0.5) m; N = 20, delta = 0.05 s; closed loop over one lap (400 steps) on the
+model (RK4, 10 sub-steps per period, ``controller.simulate``).
+
+Solvers, all on the identical OCP (``controller.ocp``: RK4 over delta, cost
+delta * sum (|x - x_r|_Q^2 + J_oa + |u|_R^2) + |x_N - x_r,N|_Qf^2, input boxes, constraint (1d)):
+
+* ``ipopt``  - ``NmpcController(solver="ipopt")``: CasADi nlpsol IPOPT, default options,
+  warm-started from the shifted previous solution;
+* ``do-mpc`` - the same OCP written with do-mpc 5.1 (discrete-time model with the same RK4
+  step, same lterm/mterm, same bounds; (1d) as a non-linear constraint on u_k with stage-wise
+  parameters g, g'h that are live at k = 0 and inactive (g = 0, rhs = -1) at k > 0), IPOPT
+  default options; the time is do-mpc's ``make_step`` wall time;
+* ``fast``   - ``NmpcController(solver="fast")``: real-time iteration, HPIPM.
+
+Per-step times are each back-end's solve time (``StepRecord.solve_ms``, do-mpc's make_step);
+``step_*`` adds the controller's Python work around the solve (reference sampling, h(x),
+checks). Closed-loop cost: sum over the flown steps of |x_k - x_r(t_k)|_Q^2 (yaw wrapped)
++ J_oa(p_k) + |u_k|_R^2, the same for all (not multiplied by delta).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import typer
+
+SOLVERS = ("ipopt", "do-mpc", "fast")
+HORIZONS = (10, 20, 40, 80)
+QUICK_HORIZONS = (10, 20)
+FULL_STEPS = 400
+QUICK_STEPS = 40
+PLANT_SUBSTEPS = 10
+OFFSET = (0.5, -0.5, 0.5)
+
+
+@dataclass
+class Scenario:
+    """The fixed benchmark scenario (see the module docstring)."""
+
+    N: int = 20
+    steps: int = FULL_STEPS
+    delta: float = 0.05
+    model: Any = None
+    reference: Any = None
+    obstacles: tuple = ()
+    x0: np.ndarray = field(default_factory=lambda: np.zeros(8))
+
+    @classmethod
+    def paper(cls, N: int = 20, steps: int = FULL_STEPS) -> Scenario:
+        from controller.model import QuadModel
+        from controller.obstacles import Obstacle
+        from controller.trajectories import Circle, Trajectory, YawTangent
+
+        model = QuadModel()  # tau = 0.5, 0.5, 1/3, 0.2 s, unit gains, u_max = 1
+        reference = Trajectory(Circle((0.0, 0.0, 1.5), 2.0, 20.0, phase=0.0), YawTangent())
+        r0 = reference.sample(0.0)
+        x0 = np.concatenate([r0.eta + np.r_[OFFSET, 0.0], np.zeros(4)])
+        obstacle = Obstacle((2.0, 0.0, 1.5), radius=0.3, safety_radius=0.8, name="sphere")
+        return cls(N, steps, 0.05, model, reference, (obstacle,), x0)
+
+
+class _Recorder:
+    """Wraps a controller: keeps iterations and the wall time of each whole step."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.model = inner.model
+        self.iterations: list[int] = []
+        self.step_ms: list[float] = []
+        self.profiles: list[dict[str, float]] = []
+
+    def reset(self) -> None:
+        self.iterations.clear()
+        self.step_ms.clear()
+        self.profiles.clear()
+        if hasattr(self.inner, "reset"):
+            self.inner.reset()
+
+    def step(self, x: np.ndarray, t: float, reference: Any) -> Any:
+        t0 = time.perf_counter()
+        rec = self.inner.step(x, t, reference)
+        self.step_ms.append((time.perf_counter() - t0) * 1e3)
+        self.iterations.append(int(getattr(rec, "iterations", 0)))
+        last = getattr(self.inner, "last_solve", None)
+        if last is not None and last.profile:
+            self.profiles.append({**last.profile, "solve_ms": rec.solve_ms,
+                                  "step_ms": self.step_ms[-1]})
+        return rec
+
+
+@dataclass
+class _DoMpcRecord:
+    u: np.ndarray
+    solve_ms: float
+    iterations: int
+    fallback: bool
+    status: str
+    fallback_reason: str = ""
+
+
+class DoMpcController:
+    """The benchmark OCP written with do-mpc (discrete-time model = the same RK4 step)."""
+
+    def __init__(self, scenario: Scenario, N: int) -> None:
+        import casadi as ca
+        import do_mpc
+
+        from controller.lyapunov import LbscGains
+        from controller.model import rk4_casadi
+        from controller.nmpc import NmpcConfig
+        from controller.ocp import sigmoid_potential
+
+        cfg = NmpcConfig(N=N)
+        self.cfg, self.model, self.N = cfg, scenario.model, N
+        self.gains = LbscGains()
+        m = do_mpc.model.Model("discrete", "SX")
+        x = m.set_variable("_x", "x", shape=(8, 1))
+        u = m.set_variable("_u", "u", shape=(4, 1))
+        xr = m.set_variable("_tvp", "xr", shape=(8, 1))
+        g = m.set_variable("_tvp", "g", shape=(4, 1))
+        rhs = m.set_variable("_tvp", "rhs")
+        m.set_rhs("x", rk4_casadi(x, u, cfg.delta, scenario.model.S, scenario.model.F,
+                                  cfg.rk4_substeps))
+        m.setup()
+        mpc = do_mpc.controller.MPC(m)
+        mpc.settings.n_horizon = N
+        mpc.settings.t_step = cfg.delta
+        mpc.settings.n_robust = 0
+        mpc.settings.store_full_solution = False
+        mpc.settings.nlpsol_opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": 0}
+        e = x - xr
+        oa = 0
+        for ob in scenario.obstacles:
+            zmask = 0.0 if ob.shape == "cylinder" else 1.0
+            slot = ca.DM([*ob.center, ob.safety_radius, cfg.obstacle_lambda, zmask])
+            oa += sigmoid_potential(x[0:3], slot, cfg.obstacle_k)
+        Q, R, Qf = (ca.DM(np.diag(v)) for v in (cfg.Q, cfg.R, cfg.Q_terminal))
+        mpc.set_objective(
+            lterm=cfg.delta * (ca.bilin(Q, e, e) + oa + ca.bilin(R, u, u)),
+            mterm=ca.bilin(Qf, e, e),
+        )
+        mpc.set_rterm(u=np.zeros(4))
+        u_max = scenario.model.u_max
+        mpc.bounds["lower", "_u", "u"] = -u_max
+        mpc.bounds["upper", "_u", "u"] = u_max
+        mpc.set_nl_cons("stability", rhs - ca.dot(g, u), ub=0.0)  # g'u >= g'h
+        self._tvp = mpc.get_tvp_template()
+        mpc.set_tvp_fun(lambda t_now: self._tvp)
+        mpc.setup()
+        self.mpc = mpc
+        self._first = True
+
+    def reset(self) -> None:
+        self._first = True
+
+    def step(self, x: np.ndarray, t: float, reference: Any) -> _DoMpcRecord:
+        from controller.lyapunov import auxiliary_law, constraint_gradient, saturate
+        from controller.ocp import shift_yaw_branch
+
+        cfg, N = self.cfg, self.N
+        batch = reference.sample_many(t + cfg.delta * np.arange(N + 1))
+        x_ref = shift_yaw_branch(batch.states(), x[3])
+        h = auxiliary_law(x, batch[0], self.model, cfg.gains)
+        g = constraint_gradient(x, batch[0], self.model, cfg.gains)
+        for k in range(N + 1):
+            self._tvp["_tvp", k, "xr"] = x_ref[k]
+            self._tvp["_tvp", k, "g"] = g if k == 0 else np.zeros(4)
+            self._tvp["_tvp", k, "rhs"] = float(g @ h) if k == 0 else -1.0
+        if self._first:
+            self.mpc.x0 = x
+            self.mpc.u0 = saturate(h, self.model.u_max)
+            self.mpc.set_initial_guess()
+            self._first = False
+        t0 = time.perf_counter()
+        u = np.asarray(self.mpc.make_step(x.reshape(8, 1))).ravel()
+        dt = (time.perf_counter() - t0) * 1e3
+        stats = self.mpc.solver_stats
+        ok = bool(stats.get("success", False))
+        u = np.clip(u, -self.model.u_max, self.model.u_max)
+        return _DoMpcRecord(u, dt, int(stats.get("iter_count", 0)), not ok,
+                            str(stats.get("return_status", "")),
+                            "" if ok else str(stats.get("return_status", "")))
+
+
+def make_controller(name: str, scenario: Scenario, N: int) -> Any:
+    """A controller for one of SOLVERS on the scenario."""
+    from controller.nmpc import NmpcConfig, NmpcController
+
+    if name == "do-mpc":
+        return DoMpcController(scenario, N)
+    return NmpcController(scenario.model, NmpcConfig(N=N, solver=name), scenario.obstacles)
+
+
+def closed_loop_cost(res: Any, scenario: Scenario) -> float:
+    """sum_k |x_k - x_r,k|_Q^2 (yaw wrapped) + J_oa(p_k) + |u_k|_R^2 over the flown loop."""
+    from controller.frames import wrap_angle
+    from controller.nmpc import NmpcConfig
+    from controller.obstacles import obstacle_cost
+
+    cfg = NmpcConfig()
+    e = res.x - res.x_ref
+    e[:, 3] = wrap_angle(e[:, 3])
+    total = float(np.sum(e**2 * np.array(cfg.Q)) + np.sum(res.u**2 * np.array(cfg.R)))
+    for p in res.x[:, 0:3]:
+        total += obstacle_cost(p, list(scenario.obstacles), cfg.obstacle_lambda, cfg.obstacle_k)
+    return total
+
+
+def _pct(a: np.ndarray, q: float) -> float:
+    return float(np.percentile(a, q)) if a.size else float("nan")
+
+
+def run_one(name: str, scenario: Scenario, N: int, progress=None) -> dict[str, Any]:
+    """Fly the scenario with one solver; the statistics as a JSON-able dict."""
+    from controller.simulate import simulate
+
+    t_build = time.perf_counter()
+    ctrl = _Recorder(make_controller(name, scenario, N))
+    build_s = time.perf_counter() - t_build
+    res = simulate(
+        ctrl, scenario.reference, None, scenario.x0, scenario.steps * scenario.delta,
+        scenario.delta, obstacles=scenario.obstacles, substeps=PLANT_SUBSTEPS, progress=progress,
+    )
+    solve = np.asarray(res.solve_ms, dtype=float)
+    step = np.asarray(ctrl.step_ms, dtype=float)
+    return {
+        "N": N,
+        "steps": int(len(res.t)),
+        "min_ms": float(np.min(solve)),
+        "median_ms": float(np.median(solve)),
+        "p90_ms": _pct(solve, 90),
+        "p99_ms": _pct(solve, 99),
+        "max_ms": float(np.max(solve)),
+        "step_median_ms": float(np.median(step)),
+        "step_p99_ms": _pct(step, 99),
+        "mean_iters": float(np.mean(ctrl.iterations)),
+        "closed_loop_cost": closed_loop_cost(res, scenario),
+        "rmse": float(res.rmse_m),
+        "min_clearance_m": float(min(res.min_clearance_m)),
+        "max_abs_u": float(np.max(res.max_abs_u)),
+        "u_max_violations": int(res.u_max_violations),
+        "fallbacks": int(res.fallbacks),
+        "diverged": bool(res.diverged),
+        "build_s": build_s,
+        "profile_median_ms": _profile(ctrl.profiles),
+    }
+
+
+def _profile(profiles: list[dict[str, float]]) -> dict[str, float] | None:
+    """Medians of where the fast path's step time goes (C timers inside the native driver):
+    QP-data evaluation (generated code), loading HPIPM, the HPIPM solve, the cost, the
+    ctypes call + result copy, and the controller's Python work around the solve."""
+    if not profiles:
+        return None
+    keys = ("qp_data_ms", "qp_load_ms", "qp_solve_ms", "cost_ms", "solve_ms", "step_ms")
+    med = {k: float(np.median([p[k] for p in profiles])) for k in keys}
+    inside = med["qp_data_ms"] + med["qp_load_ms"] + med["qp_solve_ms"] + med["cost_ms"]
+    med["call_overhead_ms"] = med["solve_ms"] - inside
+    med["python_around_solve_ms"] = med["step_ms"] - med["solve_ms"]
+    return med
+
+
+def machine_info() -> dict[str, Any]:
+    """CPU model, cores, Python, CasADi (and do-mpc, numpy) versions."""
+    import casadi
+
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    info: dict[str, Any] = {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "casadi": casadi.__version__,
+        "numpy": np.__version__,
+        "platform": platform.platform(),
+        "load_avg_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+    }
+    try:
+        import do_mpc
+
+        info["do_mpc"] = do_mpc.__version__
+    except Exception:  # noqa: BLE001 - optional extra
+        info["do_mpc"] = None
+    return info
+
+
+def run_bench(quick: bool = False, progress_factory=None) -> dict[str, Any]:
+    """The whole benchmark as a dict (see the module docstring for the JSON layout)."""
+    steps = QUICK_STEPS if quick else FULL_STEPS
+    horizons = QUICK_HORIZONS if quick else HORIZONS
+    scenario = Scenario.paper(N=20, steps=steps)
+    runs = [(name, 20) for name in SOLVERS] + [("fast", n) for n in horizons if n != 20]
+    out: dict[str, Any] = {
+        "scenario": {
+            "N": 20, "delta": scenario.delta, "steps": steps, "offset_m": list(OFFSET),
+            "reference": "circle r=2 m, z=1.5 m, period 20 s, phase 0, tangent yaw",
+            "obstacle": "sphere c=(2,0,1.5) r=0.3 r_s=0.8, lambda=50, k=5",
+            "plant": f"model, RK4 {PLANT_SUBSTEPS} sub-steps per period",
+        },
+        "solvers": {},
+        "horizon_scaling": {"fast": {}},
+    }
+    fast_by_n: dict[int, dict[str, Any]] = {}
+    for name, N in runs:
+        cb = progress_factory(f"{name} N={N}", steps) if progress_factory else None
+        stats = run_one(name, scenario if N == 20 else Scenario.paper(N=N, steps=steps), N, cb)
+        if N == 20:
+            out["solvers"][name] = stats
+        if name == "fast":
+            fast_by_n[N] = stats
+    for N in horizons:
+        out["horizon_scaling"]["fast"][str(N)] = fast_by_n[N]["median_ms"]
+    out["horizon_scaling"]["fast_step_median_ms"] = {
+        str(N): fast_by_n[N]["step_median_ms"] for N in horizons
+    }
+    s = out["solvers"]
+    out["speedup_median"] = {
+        "fast_vs_ipopt": s["ipopt"]["median_ms"] / s["fast"]["median_ms"],
+        "fast_vs_do_mpc": s["do-mpc"]["median_ms"] / s["fast"]["median_ms"],
+    }
+    out["machine"] = machine_info()
+    return out
+
+
+def _fmt(v: Any, digits: int = 3) -> str:
+    return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+
+
+def render(result: dict[str, Any]) -> None:
+    """Rich tables of a run_bench result to stdout."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    steps = result["scenario"]["steps"]
+    timing = Table(title=f"Per-step solve time (ms), paper obstacle scenario, N=20, {steps} steps")
+    for col in ("solver", "min", "median", "p90", "p99", "max", "step median", "iters"):
+        timing.add_column(col, justify="right")
+    for name, st in result["solvers"].items():
+        timing.add_row(name, *(_fmt(st[k]) for k in ("min_ms", "median_ms", "p90_ms", "p99_ms",
+                                                      "max_ms", "step_median_ms")),
+                       _fmt(st["mean_iters"], 1))
+    console.print(timing)
+    ip = result["solvers"]["ipopt"]
+    quality = Table(title="Closed loop (dcost, dRMSE: relative to ipopt; clearance to the "
+                          "physical surface)")
+    for col in ("solver", "cost", "dcost", "RMSE m", "dRMSE", "clearance m", "max |u|",
+                "fallbacks", "steps"):
+        quality.add_column(col, justify="right")
+    for name, st in result["solvers"].items():
+        dc = (st["closed_loop_cost"] / ip["closed_loop_cost"] - 1) * 100
+        dr = (st["rmse"] / ip["rmse"] - 1) * 100
+        quality.add_row(name, _fmt(st["closed_loop_cost"], 1), f"{dc:+.2f}%", _fmt(st["rmse"]),
+                        f"{dr:+.2f}%", _fmt(st["min_clearance_m"]), _fmt(st["max_abs_u"], 4),
+                        str(st["fallbacks"]), str(st["steps"]))
+    console.print(quality)
+    sp = result["speedup_median"]
+    console.print(f"speed-up of medians: fast vs ipopt {sp['fast_vs_ipopt']:.1f}x, "
+                  f"fast vs do-mpc {sp['fast_vs_do_mpc']:.1f}x")
+    hs = Table(title="fast path, horizon scaling")
+    for col in ("N", "median solve ms", "median step ms", "solve / N"):
+        hs.add_column(col, justify="right")
+    for n, ms in result["horizon_scaling"]["fast"].items():
+        step = result["horizon_scaling"]["fast_step_median_ms"][n]
+        hs.add_row(n, f"{ms:.3f}", f"{step:.3f}", f"{ms / int(n) * 1e3:.1f} us")
+    console.print(hs)
+    prof = result["solvers"]["fast"].get("profile_median_ms")
+    if prof:
+        pt = Table(title="fast path N=20: where a step's time goes (medians, ms)")
+        for col in ("QP data (C)", "HPIPM load", "HPIPM solve", "cost", "call", "Python"):
+            pt.add_column(col, justify="right")
+        pt.add_row(*(f"{prof[k]:.3f}" for k in ("qp_data_ms", "qp_load_ms", "qp_solve_ms",
+                                               "cost_ms", "call_overhead_ms",
+                                               "python_around_solve_ms")))
+        console.print(pt)
+    mach = result["machine"]
+    console.print(f"machine: {mach['cpu']}, {mach['cores']} cores, Python {mach['python']}, "
+                  f"CasADi {mach['casadi']}, do-mpc {mach.get('do_mpc')}, "
+                  f"1-min load {mach.get('load_avg_1min')}")
+
+
+def _finite_tree(obj: Any) -> bool:
+    if isinstance(obj, dict):
+        return all(_finite_tree(v) for v in obj.values())
+    if isinstance(obj, list | tuple):
+        return all(_finite_tree(v) for v in obj)
+    if isinstance(obj, float):
+        return math.isfinite(obj)
+    return True
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``bench`` sub-command to the gcs CLI."""
+
+    @app.command("bench")
+    def bench(
+        json_file: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
+        quick: bool = typer.Option(False, "--quick", help="Short run (40 steps, N = 10, 20)."),
+    ) -> None:
+        """Benchmark IPOPT, do-mpc and the fast path on the paper's obstacle scenario."""
+        import logging
+        import warnings
+
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+        logging.getLogger("do_mpc").setLevel(logging.ERROR)
+        # do-mpc's import chatter (optional PyTorch feature, numpy-mode notice) is not ours
+        warnings.filterwarnings("ignore", message=".*approximateMPC.*")
+        warnings.filterwarnings("ignore", category=FutureWarning, module="do_mpc.*")
+        warnings.filterwarnings("ignore", category=UserWarning, module="do_mpc.*")
+        warnings.filterwarnings("ignore", category=FutureWarning, module="casadi.*")
+        with Progress("[progress.description]{task.description}", BarColumn(),
+                      MofNCompleteColumn(), TimeElapsedColumn()) as bar:
+
+            def factory(label: str, total: int):
+                task = bar.add_task(label, total=total)
+                return lambda k, n: bar.update(task, completed=k)
+
+            result = run_bench(quick=quick, progress_factory=factory)
+        render(result)
+        if not _finite_tree(result):
+            typer.echo("warning: the results contain non-finite numbers", err=True)
+        if json_file is not None:
+            json_file.write_text(json.dumps(result, indent=2))
+            typer.echo(f"wrote {json_file}")
