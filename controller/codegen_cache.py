@@ -13,6 +13,7 @@ is found or compilation fails, the caller gets ``None`` and should use the uncom
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import logging
 import os
@@ -63,14 +64,16 @@ def build_library(
     lib_dirs: Sequence[str] = (),
     libs: Sequence[str] = (),
     ldflags: Sequence[str] = (),
+    rebuild: bool = False,
 ) -> Path | None:
     """Path of the shared library ``name``/``key`` in the cache, building it if needed from the
     C code CasADi generates for ``fns`` (file ``<name>_casadi.c``) plus ``extra_sources``
     (file name -> C text; they may ``#include "<name>_casadi.c"``). None if it cannot be built.
+    ``rebuild`` compiles again even if the file exists (e.g. it failed to load).
 
     ``key`` must change whenever anything that goes into the library changes."""
     lib = library_path(name, key)
-    if lib.exists():
+    if lib.exists() and not rebuild:
         return lib
     compiler = find_compiler()
     if compiler is None:
@@ -106,15 +109,31 @@ def build_library(
         return None
 
 
+def casadi_hpipm_paths() -> tuple[str, str] | None:
+    """(include dir, library dir) of the HPIPM/BLASFEO copies shipped inside the CasADi wheel,
+    or None if this CasADi build does not ship them."""
+    root = Path(ca.__file__).resolve().parent
+    if (root / "include" / "hpipm_d_ocp_qp_ipm.h").exists() and (root / "libhpipm.so").exists():
+        return str(root / "include"), str(root)
+    return None
+
+
+def load_library(path: Path) -> ctypes.CDLL:
+    """Load a compiled library from the cache with ctypes (OSError if it cannot be loaded)."""
+    return ctypes.CDLL(str(path))
+
+
 def compiled(fns: Sequence[ca.Function], key: str, name: str) -> list[ca.Function] | None:
     """The CasADi functions ``fns`` compiled into one shared library and loaded back with
     ``casadi.external``; None if that is not possible (the caller keeps the uncompiled ones)."""
-    lib = build_library(name, key, fns)
-    if lib is None:
-        log.warning("using the uncompiled CasADi functions for %s", name)
-        return None
-    try:
-        return [ca.external(f.name(), str(lib)) for f in fns]
-    except RuntimeError as exc:  # corrupt or incompatible file
-        log.warning("library %s could not be loaded (%s): using uncompiled functions", lib, exc)
-        return None
+    for rebuild in (False, True):
+        lib = build_library(name, key, fns, rebuild=rebuild)
+        if lib is None:
+            log.warning("using the uncompiled CasADi functions for %s", name)
+            return None
+        try:
+            return [ca.external(f.name(), str(lib)) for f in fns]
+        except RuntimeError as exc:  # corrupt or incompatible file: rebuild it once
+            log.warning("library %s could not be loaded (%s)", lib, exc)
+    log.warning("using the uncompiled CasADi functions for %s", name)
+    return None

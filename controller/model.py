@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -91,8 +92,9 @@ class QuadModel:
         gain_arr = np.asarray(gain, dtype=float)
         return cls(S=-np.diag(1.0 / tau_arr), F=np.diag(gain_arr / tau_arr), u_max=u_max)
 
-    @property
+    @cached_property
     def F_inv(self) -> np.ndarray:
+        """F^-1 (s), computed once (the auxiliary law needs it every step)."""
         return np.linalg.inv(self.F)
 
     def scaled(self, factor: float) -> QuadModel:

@@ -179,16 +179,6 @@ class StepRecord:
     predicted_inputs: np.ndarray
 
 
-def rollout(
-    x: np.ndarray, inputs: np.ndarray, delta: float, model: QuadModel, substeps: int = 1
-) -> np.ndarray:
-    """States x_0..x_N (N+1, 8) of the model under the held inputs (N, 4)."""
-    states = [np.asarray(x, dtype=float)]
-    for u in inputs:
-        states.append(rk4_step(states[-1], u, delta, model, substeps))
-    return np.array(states)
-
-
 def lbsc_rollout(
     x: np.ndarray, t: float, reference: Reference, model: QuadModel, gains: LbscGains,
     n_steps: int, delta: float, substeps: int = 1,

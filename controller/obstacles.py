@@ -4,6 +4,7 @@
 
 For a vertical cylinder the distance is horizontal only (an infinitely tall pole).
 The cost is soft: clearance to the *physical* radius is measured separately.
+The CasADi form used by the NMPC is ``controller.ocp.sigmoid_potential``.
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-import casadi as ca
 import numpy as np
 
 Shape = Literal["sphere", "cylinder"]
@@ -58,14 +58,5 @@ def obstacle_cost(p: np.ndarray, obstacles: list[Obstacle], lam: float, k: float
     total = 0.0
     for ob in obstacles:
         d = ob.safety_radius**2 - float(ob.distance_to_center(p)) ** 2
-        total += lam / (1.0 + np.exp(-k * d))
+        total += lam / (1.0 + np.exp(min(-k * d, 60.0)))  # clamp: no overflow far away
     return total
-
-
-def obstacle_cost_casadi(p, center, safety_radius, lam, k, cylinder: bool = False):
-    """One sigmoid potential as a CasADi expression; ``center``/``safety_radius`` may be
-    parameters so obstacles can move without rebuilding the problem."""
-    off = p[0:3] - center
-    sq = off[0] ** 2 + off[1] ** 2 + (0 if cylinder else off[2] ** 2)
-    d = safety_radius**2 - sq
-    return lam / (1.0 + ca.exp(-k * d))

@@ -20,7 +20,6 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import logging
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -237,14 +236,9 @@ int nmpc_rti_step(rti_t *s, double *w, const double *p, double *info) {
 """
 
 
-def _casadi_dir() -> Path:
-    return Path(ca.__file__).resolve().parent
-
-
 def hpipm_available() -> bool:
     """True if the CasADi wheel ships HPIPM's headers and libraries."""
-    d = _casadi_dir()
-    return (d / "include" / "hpipm_d_ocp_qp_ipm.h").exists() and (d / "libhpipm.so").exists()
+    return codegen_cache.casadi_hpipm_paths() is not None
 
 
 class NativeRti:
@@ -262,15 +256,27 @@ class NativeRti:
             "rti-native", DRIVER_VERSION, _DRIVER_C, spec, hessian_mode, ca.__version__,
             codegen_cache.CFLAGS, graph_hash,
         )
-        d = _casadi_dir()
-        lib_path = codegen_cache.build_library(
-            "nmpc_rti", self.cache_key, [data_fn, cost_fn], {"nmpc_rti_driver.c": _DRIVER_C},
-            include_dirs=[str(d / "include")], lib_dirs=[str(d)], libs=["hpipm", "blasfeo"],
-            ldflags=["-Wl,-Bsymbolic"],  # bind the driver's calls inside this library
-        )
-        if lib_path is None:
-            raise RuntimeError("native RTI driver could not be built")
-        self.lib = ctypes.CDLL(str(lib_path))
+        paths = codegen_cache.casadi_hpipm_paths()
+        if paths is None:
+            raise RuntimeError("this CasADi build ships no HPIPM headers/libraries")
+        include_dir, lib_dir = paths
+        self.lib: ctypes.CDLL | None = None
+        for rebuild in (False, True):  # a cached file that does not load is rebuilt once
+            lib_path = codegen_cache.build_library(
+                "nmpc_rti", self.cache_key, [data_fn, cost_fn], {"nmpc_rti_driver.c": _DRIVER_C},
+                include_dirs=[include_dir], lib_dirs=[lib_dir], libs=["hpipm", "blasfeo"],
+                ldflags=["-Wl,-Bsymbolic"],  # bind the driver's calls inside this library
+                rebuild=rebuild,
+            )
+            if lib_path is None:
+                raise RuntimeError("native RTI driver could not be built")
+            try:
+                self.lib = codegen_cache.load_library(lib_path)
+                break
+            except OSError as exc:
+                log.warning("cached %s does not load (%s)", lib_path, exc)
+        if self.lib is None:
+            raise RuntimeError("native RTI driver could not be loaded")
         dp = ctypes.POINTER(ctypes.c_double)
         self.lib.nmpc_rti_create.restype = ctypes.c_void_p
         self.lib.nmpc_rti_create.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp,

@@ -15,7 +15,8 @@ delta * sum (|x - x_r|_Q^2 + J_oa + |u|_R^2) + |x_N - x_r,N|_Qf^2, input boxes, 
 * ``do-mpc`` - the same OCP written with do-mpc 5.1 (discrete-time model with the same RK4
   step, same lterm/mterm, same bounds; (1d) as a non-linear constraint on u_k with stage-wise
   parameters g, g'h that are live at k = 0 and inactive (g = 0, rhs = -1) at k > 0), IPOPT
-  default options; the time is do-mpc's ``make_step`` wall time;
+  default options; the time is do-mpc's ``make_step`` wall time; its "fallbacks" count the
+  steps where IPOPT did not report success (do-mpc has no fallback; its u is applied, clipped);
 * ``fast``   - ``NmpcController(solver="fast")``: real-time iteration, HPIPM.
 
 Per-step times are each back-end's solve time (``StepRecord.solve_ms``, do-mpc's make_step);

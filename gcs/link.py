@@ -330,6 +330,8 @@ class VehicleLink:
         self._intervals: dict[int, float] = {}
         self.sent_setpoints = 0
         self._msg_count = 0
+        #: recent STATUSTEXTs from the vehicle: (monotonic wall s, severity, text), newest last
+        self.statustexts: list[tuple[float, int, str]] = []
         try:
             self.conn = mavutil.mavlink_connection(
                 url,
@@ -550,7 +552,9 @@ class VehicleLink:
                 if isinstance(msg.text, str)
                 else bytes(msg.text).decode("utf-8", "replace")
             )
-            events.append(("statustext", text.rstrip("\x00"), {"severity": int(msg.severity)}))
+            text = text.rstrip("\x00")
+            self.statustexts = [*self.statustexts[-49:], (now, int(msg.severity), text)]
+            events.append(("statustext", text, {"severity": int(msg.severity)}))
         with self._cond:
             self._state = replace(self._state, **upd)
             self._cond.notify_all()
@@ -746,6 +750,10 @@ class VehicleLink:
         if ok:
             self.sent_setpoints += 1
         return ok
+
+    def recent_statustext(self, since_wall: float) -> str:
+        """The vehicle's STATUSTEXTs since ``since_wall`` (monotonic s), joined by '; '."""
+        return "; ".join(t for (w, _s, t) in self.statustexts if w >= since_wall)
 
     def vehicle_now_ms(self) -> float | None:
         """Estimate of the vehicle's current time (ms): the latest time_boot_ms plus the wall

@@ -749,9 +749,13 @@ class FlightSession:
             self._set_phase(Phase.ARMED)
             return
         self._mode(MODE_HOLD, "AUTO.LOITER (Hold)")
+        t_cmd = time.monotonic()
         ok, res = link.arm(True, timeout_wall_s=self._wall(3.0))
         if not ok:
-            raise SessionError(f"arming refused (ACK {res.result_name})")
+            why = link.recent_statustext(t_cmd)
+            raise SessionError(
+                f"arming refused (ACK {res.result_name})" + (f": {why}" if why else "")
+            )
         self._set_phase(Phase.ARMED)
 
     # ------------------------------------------------------------------ control steps

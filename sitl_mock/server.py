@@ -369,10 +369,6 @@ class MockServer:
         self._delay_seq += 1
         heapq.heappush(self.delayed, (release, self._delay_seq, kind, link_index, payload))
 
-    def broadcast(self, msg_factory) -> None:
-        for link in self.links:
-            self._emit(link, msg_factory(link.mav))
-
     def send_statustexts(self) -> None:
         ev = self.vehicle.events
         while ev:
@@ -694,9 +690,12 @@ class MockServer:
             else:
                 result, reason = v.disarm(force)
         elif cmd == CMD_NAV_TAKEOFF:
+            # param7 / z: altitude AMSL (m), like PX4; COMMAND_INT in a *_RELATIVE_ALT frame
+            # (3, 6) gives it above home. NaN or too low: MIS_TAKEOFF_ALT.
             rel = None
+            relative = m.get_type() == "COMMAND_INT" and int(m.frame) in (3, 6)
             if math.isfinite(p[6]):
-                rel = p[6] - self.cfg.home[2]
+                rel = p[6] if relative else p[6] - self.cfg.home[2]
                 if rel <= 0.1:
                     rel = None
             result, reason = v.takeoff(rel)

@@ -593,7 +593,8 @@ class Vehicle:
             self.gcs_lost = True
             act = int(p["NAV_DLL_ACT"])
             if act == 0 or not self.armed:
-                self.say(SEV_WARNING, "Data link lost (NAV_DLL_ACT=0: no action)")
+                why = "NAV_DLL_ACT=0" if act == 0 else "disarmed"
+                self.say(SEV_WARNING, f"Data link lost ({why}: no action)")
             else:
                 action = {1: "hold", 2: "rtl", 3: "land", 5: "disarm", 6: "disarm"}.get(
                     act, "hold"
@@ -658,6 +659,14 @@ class Vehicle:
     def step(self, dt: float | None = None) -> None:
         """Advance the simulation by ``dt`` s (default: one physics step)."""
         dt = self.physics_dt if dt is None else dt
+        if not self.armed and self.x[2] <= 0.0 and not np.any(self.x[4:8]):
+            # parked: disarmed on the ground at rest, nothing to integrate
+            self.u_cmd = np.zeros(NU)
+            self.v_dot = np.zeros(NU)
+            self.t += dt
+            self.battery_remaining = max(0.0, self.battery_remaining - 0.00002 * dt)
+            self._check_failsafes()
+            return
         u = self._takeoff_ramp(self._mode_command())
         if self.mode == MODE_TAKEOFF and self.armed and self.x[2] >= self.takeoff_alt - 0.1:
             self._set_mode(MODE_HOLD)

@@ -399,6 +399,18 @@ def test_summary_keys(tmp_path):
     assert len(s["max_abs_u"]) == 4 and len(s["u_max"]) == 4
     assert len(s["min_clearance_m"]) == len(mission.obstacles)
     assert math.isclose(s["duration_s"], mission.plan.track_duration_s, abs_tol=0.2)
+    # and `gcs report` turns the real record into plots and a summary
+    rep = subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "report", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=_env(),
+    )
+    assert rep.returncode == 0, rep.stderr
+    md = (out / "report.md").read_text()
+    assert "**Result: completed**" in md and (out / "trajectory_xy.png").stat().st_size > 5000
 
 
 def _wait_until(pred, timeout: float, what: str) -> None:

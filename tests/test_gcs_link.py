@@ -241,12 +241,23 @@ def test_body_velocity_setpoint_on_the_wire(pair):
 
 def test_heartbeat_timeout_and_recovery(pair):
     link, veh, events, _ = pair
+    assert link.set_message_interval(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 40.0).accepted
+
+    def n_interval_cmds() -> int:
+        return len([m for m in veh.of_type("COMMAND_LONG") if m.command == 511])
+
+    n0 = n_interval_cmds()
     veh.heartbeats_on = False
     assert link.wait_for(lambda s: s.link_lost, 3.0) is not None
     veh.heartbeats_on = True
     assert link.wait_for(lambda s: not s.link_lost, 3.0) is not None
     kinds = [k for k, _ in events]
     assert kinds.index("link_lost") < kinds.index("link_regained")
+    # after the reconnection the telemetry streams are requested again
+    deadline = time.monotonic() + 3
+    while time.monotonic() < deadline and n_interval_cmds() == n0:
+        time.sleep(0.05)
+    assert n_interval_cmds() > n0
 
 
 def test_tlog_holds_both_directions(pair):

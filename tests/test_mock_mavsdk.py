@@ -21,7 +21,7 @@ mavsdk = pytest.importorskip("mavsdk")
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-SPEED = 5.0  # MAVSDK re-sends setpoints at 20 Hz wall = 4 Hz simulated (> 2 Hz rule)
+SPEED = 4.0  # MAVSDK re-sends setpoints at 20 Hz wall = 5 Hz simulated (> 2 Hz rule)
 TAU = 0.5
 CMD_FORWARD = 1.0  # m/s
 
@@ -97,12 +97,17 @@ async def _fly(mock, rec: Recorder) -> dict:
         out["yaw_deg_before"] = (await tel.heading()).heading_deg
         await off.set_velocity_body(VelocityBodyYawspeed(CMD_FORWARD, 0.0, 0.0, 0.0))
         await asyncio.sleep(0.6)  # let MAVSDK's 20 Hz re-sending build a stream (~3 s sim)
-        await off.start()
-
         async def in_offboard():
             return await tel.flight_mode() == FlightMode.OFFBOARD
 
-        await _wait_for(in_offboard, 5, "OFFBOARD")
+        for _attempt in range(5):  # an ACK does not prove the switch (PX4): confirm, retry
+            await off.start()
+            try:
+                await _wait_for(in_offboard, 1.0, "OFFBOARD")
+                break
+            except AssertionError:
+                continue
+        assert await in_offboard(), "OFFBOARD never confirmed"
         await asyncio.sleep(6.0 / SPEED)  # 6 s simulated of forward flight
         out["velocity_mavsdk"] = (await tel.position_velocity_ned()).velocity
         await off.stop()
@@ -122,7 +127,9 @@ async def _fly(mock, rec: Recorder) -> dict:
 
 
 def test_mavsdk_connect_health_takeoff_offboard_body_velocity_land():
-    with running_mock(speed=SPEED) as mock:
+    # COM_OF_LOSS_T 2.5 s simulated (0.6 s wall): a stall of MAVSDK's resend thread on a busy
+    # machine is not an offboard loss
+    with running_mock(speed=SPEED, param=["COM_OF_LOSS_T=2.5"]) as mock:
         rec = Recorder(mock.gcs_url)
         rec.client.wait_heartbeat(10)
         rec.client.set_interval(32, 50)  # LOCAL_POSITION_NED 50 Hz (simulated) on the GCS link

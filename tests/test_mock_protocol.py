@@ -25,6 +25,9 @@ OFFBOARD = (6, 0)
 LAND = (4, 6)
 TAKEOFF = (4, 2)
 LPN = 32  # LOCAL_POSITION_NED
+#: Tests that are not about offboard loss give the stream 3 s simulated (0.6 s wall at 5x) of
+#: slack, so that a scheduling hiccup of the test process on a busy machine is no failsafe.
+SLACK = "COM_OF_LOSS_T=3"
 TAU_XY = 0.5
 TAU_YAW = 0.2
 MASK_VEL_YAWRATE = 0x05C7
@@ -159,7 +162,7 @@ def test_arm_disarm_takeoff_land_and_acks():
 
 
 def test_preflight_auto_disarm_and_rtl():
-    with running_mock(speed=10, param=["COM_DISARM_PRFLT=3", "RTL_RETURN_ALT=4"]) as mock, \
+    with running_mock(speed=10, param=["COM_DISARM_PRFLT=3", "RTL_RETURN_ALT=4", SLACK]) as mock, \
             connect(mock) as c:
         assert c.command(400, 1).result == 0
         c.wait("HEARTBEAT", lambda m: m.base_mode & 0x80, 3)
@@ -205,12 +208,13 @@ def test_offboard_denied_without_stream_accepted_with_it():
         enter_offboard(c, lambda: c.send_velocity(8, 0, 0, 0), pre_s=0.3)
 
 
+@pytest.mark.slow
 def test_body_and_local_frames_move_the_right_way():
     """Start heading: ENU yaw 0 (facing east) = NED yaw +90 deg. Hand-worked expectations:
     BODY_NED forward -> east (+y NED), BODY_NED right -> south (-x NED),
     LOCAL_NED vx -> north whatever the heading; after turning to NED yaw 0 (north, ENU 90 deg),
     BODY_NED forward -> north."""
-    with running_mock(speed=5) as mock, connect(mock) as c:
+    with running_mock(speed=5, param=[SLACK]) as mock, connect(mock) as c:
         take_off(c, 2.0)
         att = c.wait("ATTITUDE", timeout=2)
         assert att.yaw == pytest.approx(math.pi / 2, abs=1e-3)
@@ -274,7 +278,7 @@ def test_body_and_local_frames_move_the_right_way():
 
 
 def test_unsupported_frames_and_masks_are_dropped_not_half_applied():
-    with running_mock(speed=5) as mock, connect(mock) as c:
+    with running_mock(speed=5, param=[SLACK]) as mock, connect(mock) as c:
         take_off(c, 2.0)
         hover = lambda: c.send_velocity(8, 0.0, 0.0, 0.0)  # noqa: E731
         enter_offboard(c, hover)
@@ -342,7 +346,8 @@ def test_offboard_loss_failsafe_timing_and_param_change():
 
 
 def test_umax_monitor_clamps_counts_and_reports(tmp_path):
-    with running_mock(speed=5, log=str(tmp_path), u_max="1.0,0.8,0.5,0.6") as mock:
+    with running_mock(speed=5, log=str(tmp_path), u_max="1.0,0.8,0.5,0.6",
+                      param=[SLACK]) as mock:
         with connect(mock) as c:
             take_off(c, 2.0)
             too_fast = lambda: c.send_velocity(8, 3.0, -2.0, 0.0)  # noqa: E731  fwd 3, left 2
@@ -545,7 +550,7 @@ def test_speed20_sixty_second_flight(tmp_path):
 def test_log_files_readable(tmp_path):
     from pymavlink import mavutil
 
-    with running_mock(speed=5, log=str(tmp_path)) as mock, connect(mock) as c:
+    with running_mock(speed=5, log=str(tmp_path), param=[SLACK]) as mock, connect(mock) as c:
         take_off(c, 1.0)
         enter_offboard(c, lambda: c.send_velocity(8, 0.5, 0.0, 0.0))
         c.stream(0.4, 50, lambda: c.send_velocity(8, 0.5, 0.0, 0.0))

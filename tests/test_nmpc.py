@@ -160,6 +160,26 @@ def test_fast_fixed_point_is_the_ipopt_optimum(fast, fast_conic, ipopt, referenc
     fast.reset()
 
 
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"stability_constraint": False}, {"obstacle_cost": False}, {"max_obstacles": 0}, {"N": 1}],
+    ids=["no-stability-constraint", "no-obstacle-cost", "zero-obstacle-slots", "N=1"],
+)
+def test_structural_variants_reach_the_ipopt_optimum(model, reference, kwargs):
+    """Each structural switch (no constraint row, no obstacle term, no slots, one stage) builds
+    a different problem and driver; the fast path's fixed point must still be IPOPT's."""
+    obstacles = [OBSTACLE] if kwargs.get("max_obstacles", 4) else []
+    fast_v = NmpcController(model, NmpcConfig(solver="fast", **kwargs), obstacles)
+    ipopt_v = NmpcController(model, NmpcConfig(solver="ipopt", **kwargs), obstacles)
+    x, t = INSTANCES[1][1], INSTANCES[1][2]
+    ref_rec = ipopt_v.step(x, t, reference)
+    for _ in range(25):
+        rec = fast_v.step(x, t, reference)
+    assert not rec.fallback and not ref_rec.fallback
+    np.testing.assert_allclose(rec.u, ref_rec.u, atol=2e-4)
+    assert rec.cost == pytest.approx(ref_rec.cost, rel=1e-5)
+
+
 def test_solutions_respect_bounds_and_constraint_on_random_states(fast, model, reference):
     rng = np.random.default_rng(7)
     vdot = vdot_function(model, fast.config.gains)
@@ -374,6 +394,18 @@ def test_cache_key_changes_with_structure_and_is_reused(model, tmp_path, monkeyp
     assert len(calls) == 3
     e = NmpcController(model.scaled(1.5), NmpcConfig(N=3, solver="fast"))
     assert e.backend.cache_key != a.backend.cache_key and len(calls) == 4
+
+
+def test_corrupt_cached_library_is_rebuilt(model, reference, tmp_path, monkeypatch):
+    monkeypatch.setenv("NMPC_GCS_CACHE", str(tmp_path))
+    first = NmpcController(model, NmpcConfig(N=3, solver="fast"))
+    lib = codegen_cache.library_path("nmpc_rti", first.backend.cache_key)
+    u_ok = first.step(start_state(reference), 0.0, reference).u
+    lib.unlink()  # a new file (the loaded one stays mapped), as a crash mid-copy would leave
+    lib.write_bytes(b"not an ELF file")
+    again = NmpcController(model, NmpcConfig(N=3, solver="fast"))
+    assert again.backend.native is not None  # rebuilt, not silently degraded
+    np.testing.assert_allclose(again.step(start_state(reference), 0.0, reference).u, u_ok)
 
 
 def test_no_compiler_falls_back_to_uncompiled(model, reference, tmp_path, monkeypatch, caplog):

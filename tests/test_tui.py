@@ -195,6 +195,12 @@ async def _fly(app: GroundStationApp, run_dir: Path) -> None:
         assert len(log.lines) > n_lines
         assert "OFFBOARD" in log_text(log)  # the mode change is logged
 
+        shot = os.environ.get("GCS_TUI_SCREENSHOT")  # e.g. docs/tui.svg for the README
+        if shot:
+            await wait_until(pilot, lambda: app.view.progress > 0.45, 60, "screenshot moment")
+            await pilot.pause(0.5)
+            app.save_screenshot(filename=Path(shot).name, path=str(Path(shot).parent))
+
         # --- pause: Hold, and the mission clock stops; resume: OFFBOARD, clock runs
         await pilot.press("p")
         await wait_until(pilot, lambda: app.view.phase == "paused", 30, "paused")

@@ -67,7 +67,14 @@ OPERATOR_COMMANDS: tuple[tuple[str, str, str, str], ...] = (
 
 
 class FlightScreen(Screen[None]):
-    """The main screen: all panels."""
+    """The main screen: all panels. Operator keys live here, so they are inactive (and not in
+    the footer) while the picker or a dialog is in front."""
+
+    HORIZONTAL_BREAKPOINTS = [(0, "-narrow"), (110, "-wide")]
+    BINDINGS = [
+        *[Binding(key, f"app.{action}", label) for action, key, label, _ in OPERATOR_COMMANDS],
+        Binding("m", "app.pick_mission", "Missions"),
+    ]
 
     def compose(self) -> ComposeResult:
         yield Header()
@@ -106,8 +113,6 @@ class GroundStationApp(App[None]):
     CSS_PATH = "app.tcss"
     TITLE = "gcs fly"
     BINDINGS = [
-        *[Binding(key, action, label) for action, key, label, _ in OPERATOR_COMMANDS],
-        Binding("m", "pick_mission", "Missions"),
         Binding("question_mark,f1", "help", "Help", key_display="?"),
         Binding("q", "quit", "Quit"),
     ]
@@ -265,7 +270,7 @@ class GroundStationApp(App[None]):
             return
         if exclusive:
             self.busy = label
-        self._log("operator", "info", f"{label} ...")
+        self._log("operator", "info", f"{label} ..." if exclusive else label)
 
         def work() -> None:
             try:
@@ -299,7 +304,8 @@ class GroundStationApp(App[None]):
             if on_error is not None:
                 on_error(exc)
         else:
-            self._log("operator", "info", f"{label}: done")
+            if exclusive:
+                self._log("operator", "info", f"{label}: done")
             if done is not None:
                 done(result)
         self._poll()
@@ -334,8 +340,7 @@ class GroundStationApp(App[None]):
         self._call("connect + preflight", connect_and_preflight, done=self._preflight_done)
 
     def _preflight_done(self, info: PreflightInfo) -> None:
-        self.preflight = info
-        self._log("preflight", "info" if info.ok else "warning", info.headline)
+        self.preflight = info  # the runner logs the verdict itself
         self.push_screen(PreflightScreen(info))
 
     def action_arm(self) -> None:

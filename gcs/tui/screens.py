@@ -50,7 +50,7 @@ def mission_summary(mission: Mission) -> Table:
     try:
         th = mission_numbers(mission).theorem
         style = "green" if th.satisfied else "yellow"
-        t.add_row("Theorem 1", Text(th.describe(), style=style))
+        t.add_row("Theorem 1", Text(th.describe().removeprefix("Theorem 1: "), style=style))
         if not th.satisfied:
             t.add_row(
                 "",
@@ -93,7 +93,7 @@ class MissionPickerScreen(Screen[Mission | None]):
         yield Header()
         with Horizontal(id="picker"):
             with Vertical(id="picker-left"):
-                yield Static("Missions  (Enter: fly, arrows: browse)", classes="hint")
+                yield Static("↑↓ browse · Enter fly", classes="hint")
                 yield OptionList(
                     *[Option(p.stem, id=str(i)) for i, p in enumerate(self.paths)],
                     id="mission-list",
@@ -131,7 +131,16 @@ class MissionPickerScreen(Screen[Mission | None]):
             msg.append("\n\nFix the file (see missions/README.md) or pick another.", style="dim")
             detail.update(msg)
         else:
-            detail.update(mission_summary(result))
+            from rich.console import Group
+            from rich.syntax import Syntax
+
+            detail.update(
+                Group(
+                    mission_summary(result),
+                    Text(f"\n{result.path}:", style="dim"),
+                    Syntax(result.text, "toml", theme="ansi_dark", background_color="default"),
+                )
+            )
 
     def on_option_list_option_highlighted(self, event: OptionList.OptionHighlighted) -> None:
         if event.option_index is not None:
@@ -143,6 +152,11 @@ class MissionPickerScreen(Screen[Mission | None]):
             self.notify(str(result), title="invalid mission", severity="error")
             return
         self.dismiss(result)
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        if action == "back":
+            return self.can_go_back
+        return True
 
     def action_back(self) -> None:
         if self.can_go_back:

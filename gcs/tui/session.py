@@ -127,9 +127,15 @@ class SessionAdapter:
                         raise CommandRefused(f"bundled sitl-mock did not start: {exc}") from None
                     url = mock.gcs_url
                     self._mock_pid = mock.pid
-                    self.url = f"bundled sitl-mock pid {mock.pid} ({url})"
+                    self.url = f"mock pid {mock.pid}"
                     self._early.append(
-                        UiEvent(None, "info", "gcs", f"bundled sitl-mock started: {self.url}")
+                        UiEvent(
+                            None,
+                            "info",
+                            "gcs",
+                            f"bundled sitl-mock started: pid {mock.pid}, "
+                            f"GCS link {url}, monitor link {mock.monitor_url}",
+                        )
                     )
                 session = FlightSession(
                     self.mission,
@@ -184,7 +190,7 @@ class SessionAdapter:
             headline = "FAILED: " + "; ".join(f"{c.name}: {c.detail}" for c in failed)
         if report.theorem_margin is not None:
             verdict = "holds" if report.theorem_satisfied else "NOT met"
-            headline += f"  (Theorem 1 {verdict}, margin {report.theorem_margin:+.3f})"
+            headline += f" (Theorem 1 {verdict}, margin {report.theorem_margin:+.3f})"
         return PreflightInfo(report.ok, headline, report.lines(), report.theorem_margin)
 
     def arm(self) -> None:
@@ -268,9 +274,24 @@ _QUIET_EVENTS = ("safety.fallback",)
 
 
 def _source(kind: str) -> str:
+    """Event-log source column (<= 9 characters) for a runner event kind."""
     if kind.startswith("safety."):
         return "safety"
-    return {"statustext": "vehicle", "mode": "mode", "phase": "phase"}.get(kind, kind)
+    named = {
+        "statustext": "vehicle",
+        "landed_state": "landed",
+        "offboard": "mode",
+        "left_offboard": "mode",
+        "link_lost": "link",
+        "link_regained": "link",
+        "connected": "link",
+        "vehicle_reboot": "link",
+        "armed": "arming",
+        "disarmed": "arming",
+        "operator_abort": "operator",
+        "telemetry_lost": "link",
+    }
+    return named.get(kind, kind)[:9]
 
 
 def _quietly(fn: Any) -> Any:
@@ -328,6 +349,7 @@ def view_from_snapshot(snap: Any, mission: Any, url: str) -> FlightView:
         remaining_s=snap.remaining_s,
         reference_position=ref_pos,
         u=None if snap.last_u_sent is None else np.asarray(snap.last_u_sent, float),
+        streaming=snap.phase in _STREAMING and snap.mode == "OFFBOARD",
         u_max=np.asarray(mission.vehicle.model.u_max, float),
         predicted=predicted,
         steps=snap.steps,

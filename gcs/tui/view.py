@@ -47,6 +47,7 @@ class FlightView:
     reference_position: np.ndarray | None = None  # (3,) ENU m, the reference now
     # controller
     u: np.ndarray | None = None  # (4,) last input sent
+    streaming: bool = False  # setpoints are flowing now (else u is the last one sent)
     u_max: np.ndarray | None = None  # (4,)
     predicted: np.ndarray | None = None  # (N+1, 8) predicted states of the last solve
     steps: int = 0

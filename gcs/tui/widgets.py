@@ -106,15 +106,20 @@ class InputBars(Static):
         t.add_column(no_wrap=True)
         t.add_column(no_wrap=True, justify="right")
         u_max = v.u_max if v.u_max is not None else np.ones(4)
+        stale = v.u is not None and not v.streaming
         for i, (label, unit) in enumerate(INPUT_AXES):
             ui = None if v.u is None else float(v.u[i])
             frac = 0.0 if ui is None else min(abs(ui) / float(u_max[i]), 1.0)
             n = int(round(frac * self.BAR_WIDTH))
             style = "red" if frac >= 0.98 else ("yellow" if frac >= 0.8 else "green")
+            if stale:
+                style = "dim " + style
             bar = Text("█" * n, style=style)
             bar.append("░" * (self.BAR_WIDTH - n), style="dim")
             val = "-" if ui is None else f"{ui:+.2f}"
             t.add_row(label, bar, f"{val:>6} / {float(u_max[i]):.2f} {unit}")
+        if stale:
+            t.add_row("", Text("last sent; no setpoints now", style="dim"), "")
         self.update(t)
 
 
@@ -213,18 +218,16 @@ class TopDownPlot(PlotextPlot):
                 label="horizon",
             )
         if view.position is not None:
-            plt.scatter(
-                [float(view.position[0])], [float(view.position[1])], marker="@", color="yellow"
-            )
-            if view.yaw_deg is not None:  # heading tick, 0.4 m
+            p = view.position
+            if view.yaw_deg is not None:  # heading tick, 0.4 m, under the marker
                 a = math.radians(view.yaw_deg)
-                p = view.position
                 plt.plot(
                     [float(p[0]), float(p[0]) + 0.4 * math.cos(a)],
                     [float(p[1]), float(p[1]) + 0.4 * math.sin(a)],
                     marker="braille",
                     color="yellow",
                 )
+            plt.scatter([float(p[0])], [float(p[1])], marker="@", color="yellow")
         w, h = max(self.size.width - 8, 10), max(self.size.height - 4, 5)
         (x0, x1), (y0, y1) = equal_aspect_limits(np.array(xs), np.array(ys), w, h)
         plt.xlim(x0, x1)
