@@ -13,6 +13,36 @@ Gauss-Newton QP, HPIPM, generated and compiled C, cached on disk by
 ``controller.codegen_cache``). A step never rebuilds: the state, the reference over the
 horizon, the obstacle slots and the stability-constraint data are parameters.
 
+Stability constraint (1d) options (``NmpcConfig``; the paper as written is
+``constraint_near_obstacles="enforce", infeasible_constraint="fallback"``):
+
+* ``constraint_near_obstacles="release"`` (default): V measures tracking error only, so (1d)
+  forbids leaving a reference that runs through an obstacle. While obstacle avoidance is
+  *active* the row is dropped for that step (parameters g = 0, rhs = -1: the row reads
+  0 >= -1, trivially and strictly satisfied - an interior-point QP needs a positive slack;
+  no rebuild). Active means: the sigmoid potential J_oa / lambda = 1 / (1 + exp(-k d)) of some
+  obstacle reaches ``release_potential`` at the measured position, at a position of the warm
+  start (the previous predicted trajectory, shifted; on a cold start the rolled-out auxiliary
+  law) or at a reference position over the horizon. Equivalently, one of those points lies
+  within the release radius sqrt(r_s^2 + ln(1 / release_potential - 1) / k) of the obstacle
+  (1.19 m for r_s = 0.8 m, k = 5, release_potential = 0.02). The test is numpy before the
+  solve and is re-evaluated every step, so (1d) re-engages on the first step at which the
+  obstacle term is inactive: exactly the OA -> TT switch the paper wants stabilised.
+* ``infeasible_constraint="relax"`` (default): when h(x) lies outside the input box and
+  g'h > c * sum_i |g_i| u_max_i (c = ``relax_fraction``; this includes every step on which no
+  input in the box meets (1d), because max over the box of g'u is sum_i |g_i| u_max_i), the
+  right-hand side g'h is replaced by c * sum_i |g_i| u_max_i: V must still decrease at
+  c times the fastest rate the bounds allow, the row stays strictly feasible (c < 1), and the
+  optimiser still runs (the obstacle cost stays in charge). The rule is continuous in g'h.
+  ``"fallback"`` keeps the paper's behaviour: on a step where (1d) is infeasible in the box
+  (g'h > sum_i |g_i| u_max_i beyond ``margin_tol``) the solve is skipped and the certified
+  fallback saturate(h(x)) is flown - which ignores the obstacles.
+
+``StepRecord.constraint`` says what the step imposed: ``"enforced"`` (1d) as in the paper,
+``"released"``, ``"relaxed"``, or ``"off"`` (``stability_constraint=False``, or no problem
+solved). ``StepRecord.margin`` is always g'(u - h) against the true h(x): it is negative on
+relaxed steps and may be on released ones. A relaxed step is not a fallback.
+
 Warm start: the first step (and the step after a failed solve) starts from the auxiliary law
 rolled out through the model (u_k = saturate(h(x_k)) along the horizon); later steps shift the
 previous solution by the elapsed number of periods and repeat its last block.
@@ -61,6 +91,10 @@ log = logging.getLogger("controller.nmpc")
 DEFAULT_Q = (10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 1.0, 1.0)
 DEFAULT_R = (0.1, 0.1, 0.1, 0.1)
 SOLVERS = ("fast", "ipopt")
+NEAR_OBSTACLE_MODES = ("enforce", "release")
+INFEASIBLE_MODES = ("fallback", "relax")
+#: The released row: 0' u0 >= -1 (strictly satisfied, so an interior point keeps a slack of 1).
+RELEASED_RHS = -1.0
 
 
 def _diag(
@@ -95,6 +129,16 @@ class NmpcConfig:
     ``casadi.conic``).
     ``bound_tol``: an input overshoot up to this is clipped, more is a violation;
     ``margin_tol``: relative tolerance on the stability margin.
+
+    Stability constraint (1d) (see the module docstring):
+    ``constraint_near_obstacles``: ``"release"`` (default) drops (1d) on steps where obstacle
+    avoidance is active (J_oa / lambda >= ``release_potential`` at the measured position, the
+    warm-start prediction or the reference over the horizon), ``"enforce"`` imposes it always
+    (the paper). ``release_potential`` in (0, 1), default 0.02.
+    ``infeasible_constraint``: ``"relax"`` (default) replaces g'h by ``relax_fraction`` *
+    sum_i |g_i| u_max_i when h(x) is outside the box and g'h exceeds that (so whenever (1d)
+    has no solution in the box), ``"fallback"`` flies saturate(h(x)) when (1d) is infeasible
+    (the paper). ``relax_fraction`` in (0, 1), default 0.9.
     """
 
     N: int = 20
@@ -118,6 +162,10 @@ class NmpcConfig:
     native_driver: bool = True
     bound_tol: float = 1e-7
     margin_tol: float = 1e-6
+    constraint_near_obstacles: str = "release"
+    release_potential: float = 0.02
+    infeasible_constraint: str = "relax"
+    relax_fraction: float = 0.9
 
     def __post_init__(self) -> None:
         if not isinstance(self.N, int | np.integer) or self.N < 1:
@@ -153,6 +201,26 @@ class NmpcConfig:
             )
         if not self.bound_tol >= 0 or not self.margin_tol >= 0:
             raise ValueError("bound_tol and margin_tol must be >= 0")
+        if self.constraint_near_obstacles not in NEAR_OBSTACLE_MODES:
+            raise ValueError(
+                f"constraint_near_obstacles must be one of {NEAR_OBSTACLE_MODES}, "
+                f"got {self.constraint_near_obstacles!r}"
+            )
+        if self.infeasible_constraint not in INFEASIBLE_MODES:
+            raise ValueError(
+                f"infeasible_constraint must be one of {INFEASIBLE_MODES}, "
+                f"got {self.infeasible_constraint!r}"
+            )
+        if not (0.0 < self.release_potential < 1.0):
+            raise ValueError(
+                f"release_potential must be in (0, 1) (a fraction of lambda), "
+                f"got {self.release_potential!r}"
+            )
+        if not (0.0 < self.relax_fraction < 1.0):
+            raise ValueError(
+                f"relax_fraction must be in (0, 1) (strictly below 1 keeps the relaxed row "
+                f"strictly feasible), got {self.relax_fraction!r}"
+            )
 
 
 @dataclass
@@ -161,7 +229,10 @@ class StepRecord:
     unsaturated auxiliary law; ``margin`` = z2' R F (u - h) (>= 0: constraint (1d) holds);
     ``V`` the Lyapunov value at the measured state; ``solve_ms`` the solver's wall time;
     ``iterations`` IPOPT iterations or, for the fast path, HPIPM interior-point iterations;
-    ``predicted_states`` (N+1, 8) starting at the measured state and ``predicted_inputs`` (N, 4)."""
+    ``predicted_states`` (N+1, 8) starting at the measured state and ``predicted_inputs`` (N, 4);
+    ``constraint`` what the step imposed of (1d): ``"enforced"``, ``"released"`` (obstacle
+    avoidance active), ``"relaxed"`` (right-hand side lowered to ``relax_fraction`` of the
+    box's best decrease; ``margin`` is then negative), ``"off"``."""
 
     t: float
     u: np.ndarray
@@ -177,6 +248,7 @@ class StepRecord:
     fallback_reason: str
     predicted_states: np.ndarray
     predicted_inputs: np.ndarray
+    constraint: str = "off"
 
 
 def lbsc_rollout(
@@ -237,9 +309,19 @@ class NmpcController:
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
         """Replace the obstacle set (at most ``max_obstacles``); no rebuild."""
-        lam = self.config.obstacle_lambda if self.config.obstacle_cost else 0.0
-        self._obstacle_block = obstacle_slots(list(obstacles), self.config.max_obstacles, lam)
+        cfg = self.config
+        lam = cfg.obstacle_lambda if cfg.obstacle_cost else 0.0
+        self._obstacle_block = obstacle_slots(list(obstacles), cfg.max_obstacles, lam)
         self._obstacles = tuple(obstacles)
+        # release test data: centres (M, 3), axis masks (M, 3) (z ignored for a cylinder) and
+        # squared release radii r_s^2 + ln(1/rp - 1)/k (J_oa/lambda >= rp inside them)
+        active = [ob for ob in obstacles if lam > 0]
+        self._release_centres = np.array([ob.center for ob in active], dtype=float).reshape(-1, 3)
+        self._release_masks = np.array(
+            [[1.0, 1.0, 0.0 if ob.shape == "cylinder" else 1.0] for ob in active]
+        ).reshape(-1, 3)
+        shift = math.log(1.0 / cfg.release_potential - 1.0) / cfg.obstacle_k
+        self._release_rho2 = np.array([ob.safety_radius**2 + shift for ob in active])
 
     def reset(self) -> None:
         """Forget the warm start (the next step starts from the rolled-out auxiliary law)."""
@@ -267,11 +349,18 @@ class NmpcController:
         h_sat = saturate(h, u_max)
 
         w0 = self._warm_start(x, t, reference)
-        p = self.ocp.pack_params(x, x_ref, self._obstacle_block, g, g_h)
-        res: SolveResult = self.backend.solve(w0, p)
+        mode, g_row, rhs_row = self._constraint_row(x, x_ref, w0, g, g_h, h, u_max)
+        p = self.ocp.pack_params(x, x_ref, self._obstacle_block, g_row, rhs_row)
+        if mode == "infeasible":  # "fallback": no input in the box meets (1d); do not solve
+            res = SolveResult(w0, "skipped: (1d) infeasible in the input box", False, 0, 0.0,
+                              float("nan"))
+            reason = "stability constraint infeasible in the input box"
+            mode = "enforced"
+        else:
+            res = self.backend.solve(w0, p)
+            reason = self._check(res, g_row, rhs_row, u_max)
 
         self.last_solve = res
-        reason = self._check(res, g, g_h, u_max)
         if reason:
             self.fallback_count += 1
             u = h_sat
@@ -296,12 +385,53 @@ class NmpcController:
             t=float(t), u=u, h=h, h_saturated=bool(np.any(np.abs(h) > u_max)),
             status=res.status, iterations=res.iterations, solve_ms=res.solve_s * 1e3,
             cost=cost, V=V, margin=margin, fallback=bool(reason), fallback_reason=reason,
-            predicted_states=pred_x, predicted_inputs=pred_u,
+            predicted_states=pred_x, predicted_inputs=pred_u, constraint=mode,
         )
 
+    def obstacle_avoidance_active(self, x: np.ndarray, x_ref: np.ndarray, w0: np.ndarray) -> bool:
+        """The release rule: True if some obstacle's J_oa / lambda reaches ``release_potential``
+        at the measured position x[:3], at a position of the warm start w0 (12 N,) or at a
+        reference position x_ref[:, :3] (rows over the horizon)."""
+        if not len(self._release_rho2):
+            return False
+        cfg = self.config
+        body = np.asarray(w0).reshape(cfg.N, NU + NX)
+        pts = np.vstack([x[None, 0:3], body[:, NU : NU + 3], x_ref[:, 0:3]])  # (2N + 2, 3)
+        for c, m, rho2 in zip(self._release_centres, self._release_masks, self._release_rho2,
+                              strict=True):
+            off = (pts - c) * m
+            if np.min(np.einsum("ij,ij->i", off, off)) <= rho2:
+                return True
+        return False
+
     # ---------------------------------------------------------------- internals
-    def _check(self, res: SolveResult, g: np.ndarray, g_h: float, u_max: np.ndarray) -> str:
-        """'' if the solution is usable, else the fallback reason."""
+    def _constraint_row(
+        self, x: np.ndarray, x_ref: np.ndarray, w0: np.ndarray, g: np.ndarray, g_h: float,
+        h: np.ndarray, u_max: np.ndarray,
+    ) -> tuple[str, np.ndarray, float]:
+        """(mode, g_row, rhs_row) of the row g_row' u0 >= rhs_row for this step; mode is
+        enforced | released | relaxed | off, or ``infeasible`` (fallback mode, (1d) has no
+        solution in the box: the caller skips the solve)."""
+        cfg = self.config
+        if not cfg.stability_constraint:
+            return "off", g, g_h
+        if cfg.constraint_near_obstacles == "release" and self.obstacle_avoidance_active(
+            x, x_ref, w0
+        ):
+            return "released", np.zeros(NU), RELEASED_RHS
+        box_best = float(np.abs(g) @ u_max)  # max over the box of g'u
+        if cfg.infeasible_constraint == "relax":
+            relaxed_rhs = cfg.relax_fraction * box_best
+            if g_h > relaxed_rhs and np.any(np.abs(h) > u_max):
+                return "relaxed", g, relaxed_rhs
+        elif g_h - box_best > cfg.margin_tol * max(1.0, abs(g_h), box_best):
+            return "infeasible", g, g_h
+        return "enforced", g, g_h
+
+    def _check(self, res: SolveResult, g_row: np.ndarray, rhs_row: float,
+               u_max: np.ndarray) -> str:
+        """'' if the solution is usable, else the fallback reason (the stability row is the
+        one the step imposed: g_row' u0 >= rhs_row)."""
         cfg = self.config
         if cfg.deadline_s is not None and res.solve_s > cfg.deadline_s:
             return "deadline"
@@ -315,8 +445,8 @@ class NmpcController:
             return f"input bound violated by {excess:.3g}"
         if cfg.stability_constraint:
             u0 = np.clip(inputs[0], -u_max, u_max)
-            margin = float(g @ u0) - g_h
-            tol = cfg.margin_tol * max(1.0, abs(g_h), float(np.abs(g) @ u_max))
+            margin = float(g_row @ u0) - rhs_row
+            tol = cfg.margin_tol * max(1.0, abs(rhs_row), float(np.abs(g_row) @ u_max))
             if margin < -tol:
                 return f"stability constraint violated (margin {margin:.3g})"
         return ""

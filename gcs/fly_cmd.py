@@ -45,4 +45,6 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2)
         from gcs.tui.app import run_app
 
-        run_app(mission, connect, signing_key, speed, missions_dir)
+        code = run_app(mission, connect, signing_key, speed, missions_dir)
+        if code:
+            raise typer.Exit(code)

@@ -581,8 +581,15 @@ class VehicleLink:
                 self._cond.wait(min(left, 0.1))
 
     def wait_heartbeat(self, timeout_wall_s: float) -> TelemetryState:
-        """Wait for the first vehicle HEARTBEAT; a clear error if none comes."""
-        st = self.wait_for(lambda s: s.connected, timeout_wall_s)
+        """Wait for the first vehicle HEARTBEAT; a clear error if none comes (early, after
+        2 s, when only frames failing our signature check arrive)."""
+        t0 = time.monotonic()
+        st = self.wait_for(
+            lambda s: s.connected or (s.bad_signatures >= 5 and time.monotonic() - t0 > 2.0),
+            timeout_wall_s,
+        )
+        if st is not None and not st.connected:
+            raise LinkError(SIGNING_ERROR_BAD_KEY)
         if st is None:
             st = self._state
             if st.bad_signatures:

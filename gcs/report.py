@@ -242,6 +242,7 @@ def _markdown(
                 else " (not met: the recursive-feasibility guarantee does not hold)"
             ),
         ),
+        ("within the mission's limits", str(s.get("within_limits", "–"))),
         ("ended landed and disarmed", str(s.get("ended_landed_disarmed", "–"))),
         ("speed factor", _f(s.get("time_scale"), "g")),
     ]

@@ -1300,10 +1300,9 @@ def run_mission(
     m = session.record.metrics()
     within = _within_limits(mission, m)
     if result == "completed" and not within:
-        result, reason = (
-            "aborted",
-            "mission flown but outside its limits: " + _limit_breaches(mission, m),
-        )
+        # flown to the end, but a limit was broken (e.g. an obstacle's physical radius
+        # entered): result stays "completed", within_limits is False, exit code 1
+        reason = "mission flown, but outside its limits: " + _limit_breaches(mission, m)
     with session._lock:
         session._result, session._reason = result, reason
     ended_landed = _landed_disarmed(st)
@@ -1323,8 +1322,10 @@ def run_mission(
         time_scale=time_scale,
         setpoints_sent=0 if session.link is None else session.link.sent_setpoints,
         max_tracking_error_limit=float(mission.safety.max_tracking_error),
+        within_limits=bool(within and result == "completed"),
     )
-    session._emit("result", f"{result}: {reason}", "info" if result == "completed" else "critical")
+    ok = result == "completed" and within
+    session._emit("result", f"{result}: {reason}", "info" if ok else "critical")
     session.close()
     return RunResult(result, reason, session.run_dir, summary, preflight, within)
 

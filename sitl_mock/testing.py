@@ -63,6 +63,18 @@ class MockHandle:
     sysid: int
     log_dir: Path | None
     args: list[str] = field(default_factory=list)
+    stderr_file: Any = None
+
+    def read_stderr(self) -> str:
+        """What the process wrote to stderr so far (start-up line, internal errors)."""
+        if self.stderr_file is None or self.stderr_file.closed:
+            return ""
+        self.stderr_file.flush()
+        pos = self.stderr_file.tell()
+        self.stderr_file.seek(0)
+        text = self.stderr_file.read().decode("utf-8", "replace")
+        self.stderr_file.seek(pos)
+        return text
 
     @property
     def pid(self) -> int:
@@ -176,10 +188,15 @@ def running_mock(
     env = dict(os.environ)
     root = str(Path(__file__).resolve().parent.parent)
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    stderr_file = tempfile.TemporaryFile()  # noqa: SIM115 - closed in the finally below
+    if log_dir is not None:  # keep the process's stderr next to its log
+        log_dir.mkdir(parents=True, exist_ok=True)
+        stderr_file = open(log_dir / "stderr.txt", "w+b")  # noqa: SIM115 - closed below
+    else:
+        stderr_file = tempfile.TemporaryFile()  # noqa: SIM115 - closed in the finally below
     proc = subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL,
                             stdout=subprocess.DEVNULL, stderr=stderr_file)
-    handle = MockHandle(proc, api_out, gcs_out, api_listen, gcs_listen, sysid, log_dir, args)
+    handle = MockHandle(proc, api_out, gcs_out, api_listen, gcs_listen, sysid, log_dir, args,
+                        stderr_file)
     try:
         try:
             _wait_heartbeat(gcs_out, proc, start_timeout, key)
@@ -293,8 +310,9 @@ class MavClient:
 
     def command_int(self, command: int, p1: float = 0, p2: float = 0, p3: float = 0,
                     p4: float = 0, x: int = 0, y: int = 0, z: float = 0,
-                    timeout: float = 3.0) -> Any:
-        self.mav.command_int_send(self.target, 1, 0, command, 0, 0, p1, p2, p3, p4, x, y, z)
+                    timeout: float = 3.0, frame: int = 0) -> Any:
+        """COMMAND_INT (``frame`` MAV_FRAME, default 0 GLOBAL); returns the COMMAND_ACK."""
+        self.mav.command_int_send(self.target, 1, frame, command, 0, 0, p1, p2, p3, p4, x, y, z)
         return self.wait("COMMAND_ACK", lambda m: m.command == command, timeout)
 
     def set_mode(self, main: int, sub: int = 0, timeout: float = 3.0) -> Any:

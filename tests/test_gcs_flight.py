@@ -155,7 +155,7 @@ def test_bundled_mission_flies_to_completion(mission_path, tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == str(out)
     summary = check_run(out, mission)
-    assert summary["result"] == "completed"
+    assert summary["result"] == "completed" and summary["within_limits"] is True
     assert summary["u_max_violations"] == 0
     assert all(
         a <= b * (1 + 1e-9) for a, b in zip(summary["max_abs_u"], summary["u_max"], strict=True)
@@ -190,8 +190,9 @@ def test_paper_mission_with_faults_completes_or_stops_safely(tmp_path):
         assert summary["result"] == "completed"
         check_run(out, mission)
     else:
-        # stopped safely: a stated reason, nothing above u_max, vehicle down and disarmed
-        assert summary["result"] in ("aborted", "failed") and summary["reason"]
+        # stopped safely (or flown, outside its limits): a stated reason, nothing above
+        # u_max, vehicle down and disarmed
+        assert summary["reason"] and not summary["within_limits"]
         check_wire(out / "telemetry.tlog", np.asarray(mission.vehicle.model.u_max))
         mock_summary = json.loads((out / "mock" / "summary.json").read_text())
         assert mock_summary["final"]["armed"] is False

@@ -119,8 +119,16 @@ def test_fuzz_survives_and_keeps_serving(tmp_path):
             c.drain(0.5)
             c.send_heartbeat()
             c.wait_heartbeat(5)
-            ack = c.command(512, 148, timeout=3)
-            assert ack.result == 0
+            # (the flood may still be queued in the mock's socket and cost the rate limiter's
+            # tokens: retry like a ground station does)
+            ack = None
+            for _attempt in range(5):
+                try:
+                    ack = c.command(512, 148, timeout=1.0)
+                    break
+                except AssertionError:
+                    continue
+            assert ack is not None and ack.result == 0
             c.wait("AUTOPILOT_VERSION", timeout=3)
             # nothing acted on: the bit-flipped force-disarm / OFFBOARD / foreign-system
             # disarm did not happen, and still armed in Hold

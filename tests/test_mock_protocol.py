@@ -470,6 +470,11 @@ def test_parameter_protocol():
         assert c.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan).result == 0
         c.wait_mode(*HOLD, timeout=10)
         assert c.wait("LOCAL_POSITION_NED", timeout=2).z == pytest.approx(-3.5, abs=0.1)
+        # COMMAND_INT in MAV_FRAME_GLOBAL_RELATIVE_ALT (3): z is metres above home
+        assert c.command_int(22, z=5.0, frame=3).result == 0
+        c.wait_mode(*TAKEOFF, timeout=3)
+        c.wait_mode(*HOLD, timeout=10)
+        assert c.wait("LOCAL_POSITION_NED", timeout=2).z == pytest.approx(-5.0, abs=0.1)
 
 
 # ----------------------------------------------------------------------------- speed, log
@@ -615,3 +620,15 @@ def test_cli_rejects_bad_options_with_a_clear_message(args, needle):
                        text=True, timeout=30)
     assert r.returncode == 2
     assert needle in r.stderr
+
+
+def test_handle_reports_endpoints_and_stderr(tmp_path):
+    with running_mock(speed=2, log=str(tmp_path / "run")) as mock:
+        assert mock.gcs_url == f"udpin:127.0.0.1:{mock.gcs_port}"
+        assert mock.mavsdk_url == f"udpin://127.0.0.1:{mock.api_port}"
+        assert mock.log_dir == tmp_path / "run"
+        line = mock.read_stderr()
+        assert f"127.0.0.1:{mock.gcs_listen_port}->127.0.0.1:{mock.gcs_port}" in line
+        assert mock.stop() == 0
+        assert not mock.alive()
+    assert (tmp_path / "run" / "stderr.txt").read_text().startswith("sitl-mock: sysid 1")

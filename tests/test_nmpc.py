@@ -63,17 +63,25 @@ def start_state(reference) -> np.ndarray:
 
 # ---------------------------------------------------------------- independent V(x, t) in CasADi
 _t = ca.SX.sym("t")
-_th = OMEGA * _t
-_eta_r = ca.vertcat(RADIUS * ca.cos(_th), RADIUS * ca.sin(_th), ALT, _th + math.pi / 2)
-_eta_r_dot = ca.jacobian(_eta_r, _t)
 
 
-def vdot_function(model: QuadModel, gains: LbscGains) -> ca.Function:
+def _circle_eta(phase: float):
+    """eta_r(t) and its time derivative for the test circle (tangent yaw) starting at phase."""
+    th = OMEGA * _t + phase
+    eta = ca.vertcat(RADIUS * ca.cos(th), RADIUS * ca.sin(th), ALT, th + math.pi / 2)
+    return eta, ca.jacobian(eta, _t)
+
+
+_eta_r, _eta_r_dot = _circle_eta(0.0)
+
+
+def vdot_function(model: QuadModel, gains: LbscGains, phase: float = 0.0) -> ca.Function:
     """(x, u, t) -> (dV/dt along f(x, u), V) by autodiff; yaw error wrapped with atan2."""
+    eta_r, eta_r_dot = _circle_eta(phase)
     x, u = ca.SX.sym("x", 8), ca.SX.sym("u", 4)
-    z1 = _eta_r - x[0:4]
+    z1 = eta_r - x[0:4]
     z1[3] = ca.atan2(ca.sin(z1[3]), ca.cos(z1[3]))
-    z2 = _eta_r_dot - rotation_casadi(x[3]) @ x[4:8] + gains.alpha1 * z1
+    z2 = eta_r_dot - rotation_casadi(x[3]) @ x[4:8] + gains.alpha1 * z1
     V = 0.5 * ca.dot(z1, z1) + 0.5 * ca.dot(z2, z2)
     f = ca.vertcat(rotation_casadi(x[3]) @ x[4:8], ca.DM(model.S) @ x[4:8] + ca.DM(model.F) @ u)
     vdot = ca.jacobian(V, x) @ f + ca.jacobian(V, _t)
@@ -104,6 +112,12 @@ def test_casadi_reference_is_the_library_reference(reference):
         ({"deadline_s": 0.0}, "deadline_s"),
         ({"rk4_substeps": 0}, "rk4_substeps"),
         ({"hessian_mode": "exact"}, "hessian_mode"),
+        ({"constraint_near_obstacles": "ignore"}, "constraint_near_obstacles"),
+        ({"infeasible_constraint": "skip"}, "infeasible_constraint"),
+        ({"release_potential": 0.0}, "release_potential"),
+        ({"release_potential": 1.0}, "release_potential"),
+        ({"relax_fraction": 1.0}, "relax_fraction"),
+        ({"relax_fraction": 0.0}, "relax_fraction"),
     ],
 )
 def test_config_rejects_bad_values(kwargs, word):
@@ -116,6 +130,8 @@ def test_config_defaults():
     assert cfg.N == 20 and cfg.delta == 0.05
     assert cfg.Q_terminal == cfg.Q == (10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 1.0, 1.0)
     assert cfg.R == (0.1,) * 4
+    assert cfg.constraint_near_obstacles == "release" and cfg.infeasible_constraint == "relax"
+    assert cfg.release_potential == 0.02 and cfg.relax_fraction == 0.9
 
 
 def test_too_many_obstacles_rejected(fast):
@@ -180,24 +196,56 @@ def test_structural_variants_reach_the_ipopt_optimum(model, reference, kwargs):
     assert rec.cost == pytest.approx(ref_rec.cost, rel=1e-5)
 
 
-def test_solutions_respect_bounds_and_constraint_on_random_states(fast, model, reference):
+def box_best(g: np.ndarray, u_max: np.ndarray) -> float:
+    """max over the box |u_i| <= u_max_i of g'u (attained at u_i = sign(g_i) u_max_i)."""
+    return float(np.abs(g) @ u_max)
+
+
+@pytest.mark.parametrize("formulation", ["paper", "default"])
+def test_solutions_respect_bounds_and_constraint_on_random_states(fast, model, reference,
+                                                                  formulation):
+    """Paper formulation: every non-fallback step meets (1d) (dV/dt(u0) <= dV/dt(h) by autodiff).
+    Default: enforced steps likewise; relaxed steps meet g'u0 >= c max_box g'u; released steps
+    only happen within the release radius of the obstacle."""
+    from controller.lyapunov import constraint_gradient
+
+    ctrl = fast if formulation == "default" else NmpcController(
+        model, NmpcConfig(constraint_near_obstacles="enforce", infeasible_constraint="fallback"),
+        [OBSTACLE])
+    cfg = ctrl.config
     rng = np.random.default_rng(7)
-    vdot = vdot_function(model, fast.config.gains)
+    vdot = vdot_function(model, cfg.gains)
+    seen = set()
     for _ in range(15):
         t = float(rng.uniform(0, 40))
         r = reference.sample(t)
         x = np.concatenate([r.eta + rng.normal(0, 0.3, 4), r.v_b + rng.normal(0, 0.3, 4)])
-        fast.reset()
-        rec = fast.step(x, t, reference)
+        ctrl.reset()
+        rec = ctrl.step(x, t, reference)
+        seen.add(rec.constraint)
         assert np.all(np.abs(rec.u) <= model.u_max)
         if rec.fallback:  # only allowed when the stability constraint cannot be met in the box
-            assert rec.h_saturated, rec.fallback_reason
+            assert formulation == "paper" and rec.h_saturated, rec.fallback_reason
             continue
-        assert rec.margin >= -1e-6
         vd_u, V = (float(v) for v in vdot(x, rec.u, t))
         vd_h, _ = (float(v) for v in vdot(x, rec.h, t))
-        assert vd_u <= vd_h + 1e-6 * max(1.0, abs(vd_h))
-    fast.reset()
+        if rec.constraint == "enforced":
+            assert rec.margin >= -1e-6
+            assert vd_u <= vd_h + 1e-6 * max(1.0, abs(vd_h))
+        elif rec.constraint == "relaxed":
+            g = constraint_gradient(x, r, model, cfg.gains)
+            assert rec.h_saturated
+            assert float(g @ rec.u) >= cfg.relax_fraction * box_best(g, model.u_max) - 1e-6
+        else:
+            assert rec.constraint == "released" and formulation == "default"
+            release_radius = math.sqrt(OBSTACLE.safety_radius**2 + math.log(
+                1 / cfg.release_potential - 1) / cfg.obstacle_k)
+            ref_pos = reference.sample_many(t + DELTA * np.arange(cfg.N + 1)).eta[:, :3]
+            near = min(np.min(OBSTACLE.distance_to_center(ref_pos)),
+                       np.min(OBSTACLE.distance_to_center(rec.predicted_states[:, :3])))
+            assert near < release_radius + 0.5  # (warm start vs solution: not the same points)
+    assert "enforced" in seen
+    ctrl.reset()
 
 
 def test_constraint_reduction_matches_autodiff(model, reference):
@@ -252,20 +300,24 @@ def stage_cost(x, u, t, reference, cfg: NmpcConfig):
 
 @pytest.mark.slow
 def test_closed_loop_offset_start_with_obstacle(fast, ipopt, model, reference):
-    """Paper scenario: 0.87 m off the reference start, obstacle on the path. The proposed NMPC
-    converges, respects u_max, keeps (1d) at every step (V decreases at least as fast as under h
-    at the first input), and stays outside the obstacle's physical radius."""
+    """Paper scenario: 0.87 m off the reference start, obstacle on the path (the reference
+    starts inside r_s). The NMPC (default: (1d) released near the obstacle) converges, respects
+    u_max, keeps (1d) at every enforced step (V decreases at least as fast as under h at the
+    first input), and stays outside the obstacle's physical radius."""
     n = 400  # one lap, 20 s; the reference reaches the obstacle again at t = 20 s
     records, states, fine = fly(fast, reference, model, start_state(reference), n)
     vdot = vdot_function(model, fast.config.gains)
     u = np.array([r.u for r in records])
     assert not any(r.fallback for r in records), [r.fallback_reason for r in records if r.fallback]
     assert np.all(np.abs(u) <= model.u_max)
-    assert min(r.margin for r in records) >= -1e-6
+    enforced = [r for r in records if r.constraint == "enforced"]
+    assert {r.constraint for r in records} <= {"enforced", "released", "relaxed"}
+    assert len(enforced) > n // 2 and any(r.constraint == "released" for r in records)
+    assert min(r.margin for r in enforced) >= -1e-6
     for k, rec in enumerate(records):
         vd, V = (float(v) for v in vdot(states[k], rec.u, k * DELTA))
         assert pytest.approx(rec.V, rel=1e-9, abs=1e-12) == V
-        if V > 1e-6:
+        if V > 1e-6 and rec.constraint == "enforced":
             assert vd < 0.0, (k, vd, V)
     clearance = np.min(OBSTACLE.clearance(fine))
     assert clearance > 0.0
@@ -283,6 +335,135 @@ def test_closed_loop_offset_start_with_obstacle(fast, ipopt, model, reference):
     cost_ip = sum(stage_cost(states_ip[k], rec_ip[k].u, k * DELTA, reference, ipopt.config)
                   for k in range(n))
     assert cost_fast == pytest.approx(cost_ip, rel=0.02)
+
+
+# ---------------------------------------------------------------- (1d) options: release / relax
+STUDY_PHASE = -math.pi / 2  # the study's circle starts at (0, -2, 1.5), heading +x
+X0_OBSTACLE = np.array([-0.5, -2.5, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # 0.87 m off, at rest
+X0_FAR = np.array([-2.5, -4.5, 0.5, 2.5, 0.0, 0.0, 0.0, 0.0])  # 3.67 m and 2.5 rad off
+#: On the path saturate(h(x)) flies from X0_FAR (passed at t ~ 2 s, while h(x) is saturated
+#: and (1d) has no solution in the input box).
+PATH_OBSTACLE = Obstacle((-0.84, -3.76, 1.44), radius=0.3, safety_radius=0.8, name="on path")
+PAPER = {"constraint_near_obstacles": "enforce", "infeasible_constraint": "fallback"}
+
+
+@pytest.fixture(scope="module")
+def study_reference() -> Trajectory:
+    return Trajectory(Circle((0.0, 0.0, ALT), RADIUS, PERIOD, phase=STUDY_PHASE), YawTangent())
+
+
+def position_errors(states: np.ndarray, reference) -> np.ndarray:
+    ts = np.arange(len(states)) * DELTA
+    return np.linalg.norm(states[:, :3] - reference.sample_many(ts).eta[:, :3], axis=1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("solver", ["fast", "ipopt"])
+def test_release_avoids_the_obstacle_that_enforce_enters(model, study_reference, solver):
+    """The study's obstacle case. With (1d) enforced at every step the vehicle cannot leave the
+    reference, which runs through the sphere: it enters the physical radius (IPOPT) or grazes
+    it. With (1d) released while the obstacle term is active it keeps clear, (1d) holds on every
+    enforced step, re-engages once the obstacle is behind, and the loop converges."""
+    n = 400
+    enforce = NmpcController(model, NmpcConfig(solver=solver, constraint_near_obstacles="enforce"),
+                             [OBSTACLE])
+    _, _, fine_e = fly(enforce, study_reference, model, X0_OBSTACLE, n)
+    release = NmpcController(model, NmpcConfig(solver=solver), [OBSTACLE])
+    records, states, fine_r = fly(release, study_reference, model, X0_OBSTACLE, n)
+    clear_enforce = float(np.min(OBSTACLE.clearance(fine_e)))
+    clear_release = float(np.min(OBSTACLE.clearance(fine_r)))
+    if solver == "ipopt":
+        assert clear_enforce < 0.0  # the paper's formulation enters the physical radius
+    assert clear_enforce < 0.05
+    assert clear_release > 0.5
+    modes = [r.constraint for r in records]
+    assert not any(r.fallback for r in records)
+    assert np.all(np.abs([r.u for r in records]) <= model.u_max)
+    released = [k for k, m in enumerate(modes) if m == "released"]
+    assert released, "the obstacle term never released (1d)"
+    # released only around the obstacle pass (the reference is at the sphere at t = 5 s) ...
+    assert 1.0 < released[0] * DELTA < 5.0 and 5.0 < released[-1] * DELTA < 9.0
+    # ... and enforced again right after: the OA -> TT switch runs under (1d)
+    after = modes[released[-1] + 1 :]
+    assert after and set(after) <= {"enforced", "relaxed"} and after.count("enforced") > 200
+    tol = 1e-6
+    for r in records:
+        if r.constraint == "enforced":
+            assert r.margin >= -tol * max(1.0, abs(float(r.h @ r.h))), r.margin
+    vdot = vdot_function(model, release.config.gains, phase=STUDY_PHASE)
+    for k in range(released[-1] + 1, n):
+        vd, V = (float(v) for v in vdot(states[k], records[k].u, k * DELTA))
+        if V > 1e-6:
+            assert vd < 0.0, (k, vd, V)
+    err = position_errors(states, study_reference)
+    assert err[-1] < 0.01 and np.max(err[-100:]) < 0.02
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("solver", ["fast", "ipopt"])
+def test_relax_far_start_never_falls_back_and_v_decreases(model, study_reference, solver):
+    """The study's far start (h(x) saturated, (1d) infeasible in the box), N = 5. The paper's
+    formulation falls back to saturate(h) for ~120 steps; "relax" optimises on every step,
+    stays in the box, gets within (1 - c) of the steepest decrease of V the box allows on the
+    relaxed steps (dV/dt by autodiff), has dV/dt < 0 at the first input on every step, V
+    (nearly) monotone while relaxed, and converges."""
+    n = 400
+    paper = NmpcController(model, NmpcConfig(N=5, solver=solver, **PAPER), [])
+    rec_p, _, _ = fly(paper, study_reference, model, X0_FAR, n)
+    assert sum(r.fallback for r in rec_p) > 50
+    ctrl = NmpcController(model, NmpcConfig(N=5, solver=solver), [])
+    records, states, _ = fly(ctrl, study_reference, model, X0_FAR, n)
+    c = ctrl.config.relax_fraction
+    assert not any(r.fallback for r in records), [r.fallback_reason for r in records if r.fallback]
+    assert np.all(np.abs([r.u for r in records]) <= model.u_max)
+    relaxed = [k for k, r in enumerate(records) if r.constraint == "relaxed"]
+    assert len(relaxed) > 50 and {r.constraint for r in records} <= {"relaxed", "enforced"}
+    vdot = vdot_function(model, ctrl.config.gains, phase=STUDY_PHASE)
+    V = np.array([r.V for r in records])
+    for k, rec in enumerate(records):
+        t = k * DELTA
+        vd, V_k = (float(v) for v in vdot(states[k], rec.u, t))
+        assert V_k == pytest.approx(V[k], rel=1e-9, abs=1e-12)
+        if V_k > 1e-6:
+            assert vd < 0.0, (k, vd, V_k)
+        if rec.constraint == "relaxed":
+            assert rec.h_saturated and rec.margin < 0
+            # dV/dt = a - g'u is affine in u: its minimum over the box is at a vertex
+            vd_zero = float(vdot(states[k], np.zeros(4), t)[0])
+            vertices = [np.array(s) * model.u_max for s in np.ndindex(2, 2, 2, 2)]
+            vd_best = min(float(vdot(states[k], 2 * v - model.u_max, t)[0]) for v in vertices)
+            assert vd <= vd_best + (1 - c) * (vd_zero - vd_best) + 1e-6 * abs(vd_best)
+            assert V[k + 1] <= V[k] * (1 + 1e-2)
+        else:
+            assert rec.margin >= -1e-6 * max(1.0, abs(vd))
+    assert V[-1] < 1e-4 * V[0]
+    assert position_errors(states, study_reference)[-1] < 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("solver", ["fast", "ipopt"])
+def test_relax_avoids_the_obstacle_that_the_fallback_flies_into(model, study_reference, solver):
+    """Far start with an obstacle on the way: the paper's fallback flies saturate(h(x)) while
+    (1d) is infeasible, which ignores the obstacle and enters it; "relax" keeps optimising (the
+    obstacle cost stays in charge) and passes outside the physical radius, with (1d) enforced
+    at every step and with the default release as well."""
+    n = 200
+    runs = {}
+    for name, kw in (("paper", PAPER), ("relax", {"constraint_near_obstacles": "enforce"}),
+                     ("default", {})):
+        ctrl = NmpcController(model, NmpcConfig(N=5, solver=solver, **kw), [PATH_OBSTACLE])
+        records, _, fine = fly(ctrl, study_reference, model, X0_FAR, n)
+        runs[name] = (records, float(np.min(PATH_OBSTACLE.clearance(fine))))
+    rec_paper, clear_paper = runs["paper"]
+    assert clear_paper < 0.0
+    assert sum(r.fallback for r in rec_paper) > 50
+    for name in ("relax", "default"):
+        records, clearance = runs[name]
+        assert clearance > 0.05, (name, clearance)
+        assert sum(r.fallback for r in records) <= 1, name
+        assert np.all(np.abs([r.u for r in records]) <= model.u_max)
+    assert not any(r.fallback for r in runs["relax"][0])
+    assert any(r.constraint == "relaxed" for r in runs["relax"][0])
 
 
 def test_yaw_branch_does_not_matter(fast, reference):
@@ -348,17 +529,99 @@ def test_ipopt_deadline_miss_returns_saturated_h(model, reference):
     np.testing.assert_allclose(rec.u, saturate(rec.h, model.u_max))
 
 
-def test_infeasible_stability_constraint_falls_back(fast, model, reference):
-    """Far from the reference h(x) is far outside the box and g'u0 >= g'h has no solution
-    with |u0| <= u_max: the step must return saturate(h), flagged."""
+def test_infeasible_stability_constraint_falls_back(model, reference):
+    """Paper formulation: far from the reference h(x) is far outside the box and g'u0 >= g'h
+    has no solution with |u0| <= u_max: the step must return saturate(h), flagged."""
+    from controller.lyapunov import constraint_gradient
+
+    ctrl = NmpcController(model, NmpcConfig(infeasible_constraint="fallback"), [OBSTACLE])
     x = np.array([9.0, -8.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    fast.reset()
-    rec = fast.step(x, 0.0, reference)
+    rec = ctrl.step(x, 0.0, reference)
+    g = constraint_gradient(x, reference.sample(0.0), model, ctrl.config.gains)
+    assert float(g @ rec.h) > box_best(g, model.u_max)  # (1d) infeasible in the box
     assert rec.h_saturated
-    assert rec.fallback
+    assert rec.fallback and rec.constraint == "enforced"
     np.testing.assert_allclose(rec.u, saturate(rec.h, model.u_max))
     assert rec.margin < 0  # the saturated law cannot meet (1d) either
-    fast.reset()
+
+
+@pytest.mark.parametrize("solver", ["fast", "ipopt"])
+def test_infeasible_stability_constraint_is_relaxed(fast, ipopt, model, reference, solver):
+    """Default: the same state gives an optimised input (no fallback) inside the box with
+    g'u0 >= c * max_box g'u, i.e. dV/dt(u0) within (1 - c) of the steepest decrease the box
+    allows (dV/dt = a(x, t) - g'u, checked by autodiff), and the record says 'relaxed'."""
+    from controller.lyapunov import constraint_gradient
+
+    ctrl = fast if solver == "fast" else ipopt
+    ctrl.reset()
+    x = np.array([9.0, -8.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    rec = ctrl.step(x, 0.0, reference)
+    g = constraint_gradient(x, reference.sample(0.0), model, ctrl.config.gains)
+    best = box_best(g, model.u_max)
+    assert not rec.fallback, rec.fallback_reason
+    assert rec.constraint == "relaxed"
+    assert np.all(np.abs(rec.u) <= model.u_max)
+    c = ctrl.config.relax_fraction
+    assert float(g @ rec.u) >= c * best - 1e-6 * best
+    assert rec.margin == pytest.approx(float(g @ (rec.u - rec.h)))
+    assert rec.margin < 0  # honest: measured against the true h
+    vdot = vdot_function(model, ctrl.config.gains)
+    u_best = np.sign(g) * model.u_max
+    vd_u, vd_best = float(vdot(x, rec.u, 0.0)[0]), float(vdot(x, u_best, 0.0)[0])
+    vd_zero = float(vdot(x, np.zeros(4), 0.0)[0])
+    assert vd_u <= vd_best + (1 - c) * (vd_zero - vd_best) + 1e-6 * abs(vd_best)
+    ctrl.reset()
+
+
+def test_release_rule_is_the_potential_threshold(model, reference):
+    """obstacle_avoidance_active: J_oa / lambda = 1 / (1 + exp(-k d)) >= release_potential at
+    the measured position, the warm start or the reference. Probe positions just inside and
+    outside the radius where the paper's sigmoid equals the threshold (solved here from the
+    formula), for a sphere and a vertical cylinder (z ignored)."""
+    cfg = NmpcConfig(release_potential=0.05)
+    sphere = Obstacle((5.0, 5.0, 2.0), 0.3, 0.8)
+    pole = Obstacle((5.0, 5.0, 0.0), 0.3, 0.8, shape="cylinder")
+    ctrl = NmpcController(model, cfg, [sphere])
+    N = cfg.N
+    far = np.array([-20.0, -20.0, 1.0])
+
+    def sigmoid(dist: float) -> float:
+        d = sphere.safety_radius**2 - dist**2
+        return 1.0 / (1.0 + math.exp(-cfg.obstacle_k * d))
+
+    lo, hi = 0.8, 3.0  # bisection on the potential itself
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if sigmoid(mid) > cfg.release_potential else (lo, mid)
+    radius = lo
+    assert sigmoid(radius) == pytest.approx(cfg.release_potential, rel=1e-6)
+
+    def probe(dist: float, where: str, dz: float = 0.0) -> bool:
+        p = np.array([5.0 + dist, 5.0, 2.0 + dz])
+        x = np.r_[far, np.zeros(5)]
+        x_ref = np.tile(np.r_[far, np.zeros(5)], (N + 1, 1))
+        w0 = np.tile(np.r_[np.zeros(4), far, np.zeros(5)], N)
+        if where == "measured":
+            x[0:3] = p
+        elif where == "warm start":
+            w0[(N - 1) * 12 + 4 : (N - 1) * 12 + 7] = p  # the last predicted state x_N
+        else:
+            x_ref[N, 0:3] = p
+        return ctrl.obstacle_avoidance_active(x, x_ref, w0)
+
+    for where in ("measured", "warm start", "reference"):
+        assert probe(radius - 1e-3, where), where
+        assert not probe(radius + 1e-3, where), where
+        assert not probe(radius - 1e-3, where, dz=0.5)  # sphere: 3-D distance
+    ctrl.set_obstacles([pole])
+    assert probe(radius - 1e-3, "measured", dz=7.0)  # cylinder: horizontal distance only
+    assert not probe(radius + 1e-3, "measured", dz=7.0)
+    ctrl.set_obstacles([])
+    assert not probe(0.0, "measured")
+    no_cost = NmpcController(model, NmpcConfig(solver="ipopt", obstacle_cost=False), [sphere])
+    x = np.r_[sphere.center, np.zeros(5)]
+    rec = no_cost.step(x, 0.0, reference)
+    assert rec.constraint != "released"  # no obstacle term, nothing to release for
 
 
 def test_nonfinite_state_gives_zero_command(fast, reference):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import io
+import json
 import os
 import shutil
 import time
@@ -244,3 +245,6 @@ async def _fly(app: GroundStationApp, run_dir: Path) -> None:
     assert app.view.landed == "ON_GROUND" and not app.view.armed
     assert (run_dir / "control.csv").is_file()
     assert (run_dir / "events.jsonl").is_file()
+    # the mission was cut short by the operator's land: the record says so
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["result"] == "aborted" and summary["ended_landed_disarmed"] is True

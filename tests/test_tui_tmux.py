@@ -53,8 +53,21 @@ class Terminal:
         return out.stdout
 
     def start(self, command: str) -> None:
-        self.tmux("-f", "/dev/null", "new-session", "-d", "-s", "gcs", "-x", str(COLS),
-                  "-y", str(ROWS), "-c", str(self.cwd), command)
+        self.tmux(
+            "-f",
+            "/dev/null",
+            "new-session",
+            "-d",
+            "-s",
+            "gcs",
+            "-x",
+            str(COLS),
+            "-y",
+            str(ROWS),
+            "-c",
+            str(self.cwd),
+            command,
+        )
         self.tmux("resize-window", "-t", "gcs", "-x", str(COLS), "-y", str(ROWS), check=False)
 
     def keys(self, *keys: str) -> None:
@@ -152,6 +165,26 @@ def test_gcs_fly_in_tmux(terminal: Terminal, tmp_path: Path) -> None:
     assert modes and modes[-1].endswith("AUTO.LOITER"), modes
     # and the bundled mock is gone
     deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and Path(f"/proc/{mock_pid}").exists():
+        time.sleep(0.1)
+    assert not Path(f"/proc/{mock_pid}").exists(), f"mock pid {mock_pid} still running"
+
+
+@pytest.mark.timeout(120)
+def test_closing_the_terminal_stops_the_mock(terminal: Terminal, tmp_path: Path) -> None:
+    """SIGHUP (the terminal goes away) must not leave the bundled mock running."""
+    gcs = Path(sys.executable).parent / "gcs"
+    mission = REPO / "missions" / "hover.toml"
+    terminal.start(f"{gcs} fly {mission} --speed {SPEED}")
+    terminal.wait_for(lambda s: "DISCONNECTED" in s, 30, "the flight screen")
+    terminal.keys("c")
+    screen = terminal.wait_for(lambda s: "Preflight:" in s, 90, "preflight result")
+    pid = re.search(r"mock pid (\d+)", screen)
+    assert pid, screen
+    mock_pid = int(pid.group(1))
+    assert Path(f"/proc/{mock_pid}").exists()
+    terminal.kill()  # the tmux server goes: SIGHUP to gcs fly
+    deadline = time.monotonic() + 20
     while time.monotonic() < deadline and Path(f"/proc/{mock_pid}").exists():
         time.sleep(0.1)
     assert not Path(f"/proc/{mock_pid}").exists(), f"mock pid {mock_pid} still running"

@@ -8,7 +8,9 @@ session's own thread, so rendering cannot delay setpoints.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import signal
 import sys
 import threading
 from collections.abc import Callable, Iterable
@@ -125,7 +127,7 @@ class GroundStationApp(App[None]):
         speed: float = 1.0,
         missions_dir: Path = Path("missions"),
         session_factory: SessionFactory | None = None,
-        poll_hz: float = 5.0,
+        poll_hz: float = 4.0,
     ) -> None:
         super().__init__()
         self.mission_path = mission_path
@@ -145,6 +147,8 @@ class GroundStationApp(App[None]):
         self.quitting = False
         self.events: list[UiEvent] = []  # every event shown (tests read it)
         self._last_plot_key: Any = None
+        self._polls = 0
+        self._plot_phase = ""
         self._switch_interval = sys.getswitchinterval()
 
     # -- set-up -------------------------------------------------------------------------------
@@ -158,6 +162,12 @@ class GroundStationApp(App[None]):
         # within 0.5 ms (default 5 ms) whenever the loop wakes up, so rendering cannot hold it.
         self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(CONTROL_FRIENDLY_SWITCH_INTERVAL_S)
+        # SIGTERM / SIGHUP (terminal closed): no one to ask, so exit at once; unmount still
+        # puts a flying vehicle in Hold and stops the bundled mock
+        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+            loop = asyncio.get_running_loop()
+            for sig in (signal.SIGTERM, signal.SIGHUP):
+                loop.add_signal_handler(sig, self._terminated, sig)
         self.push_screen(FlightScreen())
         self.set_interval(1.0 / self.poll_hz, self._poll)
         initial: Path | None = None
@@ -231,15 +241,50 @@ class GroundStationApp(App[None]):
         if self.busy:
             pf = f"{pf}   [{self.busy}...]"
         scr.query_one(StatusPanel).show(v)
-        scr.query_one(MissionPanel).show(v, name, pf, pf_ok)
+        scr.query_one(MissionPanel).show(v, name, pf, pf_ok, self.next_step_hint())
         scr.query_one(HealthPanel).show(v)
         scr.query_one(InputBars).show(v)
-        plot_key = (len(self.history), v.vehicle_time_s, v.steps)
-        if plot_key != self._last_plot_key:
+        self._polls += 1
+        plot_key = (len(self.history), v.steps, v.phase)
+        # plots (the costly part) at half the poll rate, and only when something changed
+        if plot_key != self._last_plot_key and (
+            self._polls % 2 == 0 or v.phase != self._plot_phase
+        ):
+            self._plot_phase = v.phase
             self._last_plot_key = plot_key
             obstacles = self.mission.obstacles if self.mission else []
             scr.query_one(TopDownPlot).show(self.ref_path, self.history, v, obstacles)
             scr.query_one(AltitudePlot).show(self.history)
+
+    def next_step_hint(self) -> str:
+        """What the operator can do now, in keys (shown in the Mission panel)."""
+        v = self.view
+        if self.busy and self.busy != "mission":
+            return f"wait: {self.busy} ..."
+        if self.mission is None:
+            return "m pick a mission"
+        if self.session is None or v.link == "disconnected":
+            return "c connect (runs preflight)"
+        if v.link == "lost":
+            return "link lost: the vehicle's failsafe is in charge"
+        if self.preflight is None:
+            return "wait: preflight ..."
+        if not self.preflight.ok:
+            return "preflight failed: fix it, m mission / q quit"
+        phase = v.phase
+        if phase in ("tracking", "prestream"):
+            return "p pause · l land · x abort"
+        if phase == "paused":
+            return "p resume · l land · x abort"
+        if phase == "takeoff":
+            return "wait: climbing · p hold · x abort"
+        if phase in ("ready", "hold"):
+            return "s start mission · l land · x abort"
+        if phase == "landing":
+            return "wait: landing · x abort"
+        if not v.armed:
+            return "t take off (arms first) · a arm · q quit"
+        return "t take off · l land"
 
     # -- event log ----------------------------------------------------------------------------
     def _log(self, source: str, severity: str, text: str) -> None:
@@ -478,6 +523,10 @@ class GroundStationApp(App[None]):
 
         self._call(label, fn, done=lambda _: self.exit(), exclusive=False, on_error=failed)
 
+    def _terminated(self, sig: signal.Signals) -> None:
+        self.quitting = True
+        self.exit(return_code=128 + int(sig), message=f"gcs fly: {signal.Signals(sig).name}")
+
     def on_unmount(self) -> None:
         if self.session is not None:
             self.session.close()
@@ -491,8 +540,8 @@ def run_app(
     signing_key: Path | None,
     speed: float,
     missions_dir: Path,
-) -> None:
-    """Run the ground station in this terminal until the operator quits."""
+) -> int:
+    """Run the ground station in this terminal until the operator quits; the exit code."""
     app = GroundStationApp(
         mission_path=mission_path,
         connect_url=connect_url,
@@ -501,3 +550,4 @@ def run_app(
         missions_dir=missions_dir,
     )
     app.run()
+    return int(app.return_code or 0)

@@ -71,6 +71,7 @@ class MissionPickerScreen(Screen[Mission | None]):
 
     BINDINGS = [
         Binding("escape", "back", "Back"),
+        Binding("r", "reload", "Re-validate"),
         Binding("q", "app.quit", "Quit"),
     ]
 
@@ -157,6 +158,14 @@ class MissionPickerScreen(Screen[Mission | None]):
         if action == "back":
             return self.can_go_back
         return True
+
+    def action_reload(self) -> None:
+        """Validate the files again (after editing them in another window)."""
+        self._cache.clear()
+        ol = self.query_one("#mission-list", OptionList)
+        if ol.highlighted is not None:
+            self._show(ol.highlighted)
+        self.notify("missions re-validated", timeout=2)
 
     def action_back(self) -> None:
         if self.can_go_back:

@@ -91,6 +91,8 @@ class SessionAdapter:
         self._closed = False
         self._early: list[UiEvent] = []
         self._mock_pid: int | None = None
+        self._report: Any = None  # the last PreflightReport
+        self._outcome: str | None = None  # the last start_mission outcome
 
     # -- life cycle ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -162,8 +164,44 @@ class SessionAdapter:
                     session.pause()  # Hold (AUTO.LOITER) before the setpoint stream stops
                     _wait(lambda: session.snapshot().mode == "AUTO.LOITER", 3.0)
             finally:
-                session.close()
+                try:
+                    self._write_summary(session)
+                finally:
+                    session.close()
         self._stack.close()
+
+    def _write_summary(self, session: Any) -> None:
+        """summary.json for the run directory, with the fields a headless run writes, if a
+        mission was started and nobody wrote one yet."""
+        record = session.record
+        if self._outcome is None or getattr(record, "summary_written", False):
+            return
+        snap = session.snapshot()
+        landed_disarmed = snap.landed_state == "ON_GROUND" and not snap.armed
+        if self._outcome == "completed":
+            result, reason = "completed", "mission flown (gcs fly)"
+        else:
+            result = "aborted"
+            reason = snap.reason or f"mission ended: {self._outcome} (gcs fly)"
+        pf = self._report
+        th = getattr(session, "theorem_at_start", None)
+        link = session.link
+        record.write_summary(
+            result,
+            reason,
+            ended_landed_disarmed=landed_disarmed,
+            safety_events=dict(session.safety.counts),
+            missed_periods=snap.missed_periods,
+            missed_deadlines=session.safety.missed_deadlines,
+            theorem1_margin=None if pf is None else pf.theorem_margin,
+            theorem1_satisfied=None if pf is None else pf.theorem_satisfied,
+            theorem1_terms={} if pf is None else pf.theorem_terms,
+            theorem1_margin_at_start=None if th is None else float(th.margin),
+            time_scale=session.time_scale,
+            setpoints_sent=0 if link is None else link.sent_setpoints,
+            max_tracking_error_limit=float(self.mission.safety.max_tracking_error),
+            ui="gcs fly",
+        )
 
     @staticmethod
     def _wrap(fn: Any) -> Any:
@@ -183,6 +221,7 @@ class SessionAdapter:
     # -- operator commands (blocking; call from a worker thread) ------------------------------
     def preflight(self) -> PreflightInfo:
         report = self._wrap(self._require().preflight)
+        self._report = report
         failed = [c for c in report.checks if c.blocking and not c.ok]
         if report.ok:
             headline = "PASSED"
@@ -201,7 +240,9 @@ class SessionAdapter:
 
     def start_mission(self) -> str:
         """Blocks for the whole mission; returns the runner's outcome ('completed', ...)."""
-        return str(self._wrap(self._require().start_mission))
+        self._outcome = "started"
+        self._outcome = str(self._wrap(self._require().start_mission))
+        return self._outcome
 
     def pause(self) -> None:
         self._wrap(self._require().pause)

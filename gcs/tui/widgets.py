@@ -9,9 +9,11 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from rich.console import RenderableType
 from rich.table import Table
 from rich.text import Text
-from textual.widgets import RichLog, Static
+from textual.widget import Widget
+from textual.widgets import RichLog
 from textual_plotext import PlotextPlot
 
 from gcs.tui.view import (
@@ -34,6 +36,33 @@ _LINK_STYLE = {
 }
 
 
+class Panel(Widget):
+    """A text panel whose content is replaced wholesale on each poll.
+
+    Unlike ``Static.update`` (which asks for a new layout of the whole screen every time),
+    :meth:`set` only repaints this widget: panel heights are fixed in app.tcss. This keeps the
+    UI thread's share of the GIL small (the control loop is a thread of the same process).
+    """
+
+    DEFAULT_CSS = "Panel { height: auto; }"
+
+    def __init__(self, *, id: str | None = None, classes: str | None = None) -> None:  # noqa: A002
+        super().__init__(id=id, classes=classes)
+        self._content: RenderableType = Text("")
+
+    @property
+    def content(self) -> RenderableType:
+        """What the panel shows now (a Rich renderable)."""
+        return self._content
+
+    def set(self, content: RenderableType) -> None:
+        self._content = content
+        self.refresh()
+
+    def render(self) -> RenderableType:
+        return self._content
+
+
 def _kv_table() -> Table:
     t = Table.grid(padding=(0, 1))
     t.add_column(style="dim", no_wrap=True, min_width=9)
@@ -41,7 +70,7 @@ def _kv_table() -> Table:
     return t
 
 
-class StatusPanel(Static):
+class StatusPanel(Panel):
     """Link and vehicle: link, heartbeat age, autopilot, mode, armed, landed, battery,
     position (ENU m), velocity (ENU m/s), yaw (deg CCW from east), vehicle time (s)."""
 
@@ -71,13 +100,15 @@ class StatusPanel(Static):
         t.add_row("vel ENU", f"{fmt_vec(v.velocity)} m/s")
         t.add_row("yaw", fmt(v.yaw_deg, "+.1f", "deg"))
         t.add_row("time", fmt(v.vehicle_time_s, ".1f", "s"))
-        self.update(t)
+        self.set(t)
 
 
-class MissionPanel(Static):
+class MissionPanel(Panel):
     """Mission name, phase, progress bar, elapsed/remaining time (s), preflight verdict."""
 
-    def show(self, v: FlightView, name: str, preflight: str, preflight_ok: bool | None) -> None:
+    def show(
+        self, v: FlightView, name: str, preflight: str, preflight_ok: bool | None, hint: str = ""
+    ) -> None:
         from rich.progress_bar import ProgressBar
 
         t = _kv_table()
@@ -92,10 +123,11 @@ class MissionPanel(Static):
         )
         style = {True: "green", False: "bold red", None: "dim"}[preflight_ok]
         t.add_row("preflight", Text(preflight, style=style))
-        self.update(t)
+        t.add_row("next", Text(hint, style="bold yellow"))
+        self.set(t)
 
 
-class InputBars(Static):
+class InputBars(Panel):
     """One bar per input axis: |u_i| against u_max_i (red when at the bound)."""
 
     BAR_WIDTH = 18
@@ -120,10 +152,10 @@ class InputBars(Static):
             t.add_row(label, bar, f"{val:>6} / {float(u_max[i]):.2f} {unit}")
         if stale:
             t.add_row("", Text("last sent; no setpoints now", style="dim"), "")
-        self.update(t)
+        self.set(t)
 
 
-class HealthPanel(Static):
+class HealthPanel(Panel):
     """Controller health: solve time median/p99 (ms), iterations, fallbacks, V, margin,
     missed control periods, safety event counts."""
 
@@ -148,7 +180,7 @@ class HealthPanel(Static):
             t.add_row("safety", Text(counts, style="yellow"))
         else:
             t.add_row("safety", Text("no events", style="dim"))
-        self.update(t)
+        self.set(t)
 
 
 class EventLog(RichLog):
