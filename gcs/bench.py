@@ -19,6 +19,11 @@ delta * sum (|x - x_r|_Q^2 + J_oa + |u|_R^2) + |x_N - x_r,N|_Qf^2, input boxes, 
   steps where IPOPT did not report success (do-mpc has no fallback; its u is applied, clipped);
 * ``fast``   - ``NmpcController(solver="fast")``: real-time iteration, HPIPM.
 
+The NMPC controllers run (1d) as the paper writes it (``constraint_near_obstacles="enforce"``,
+``infeasible_constraint="fallback"``), not the product's release / relax defaults, because the
+do-mpc formulation enforces (1d) on every step; the defaults only change parameter values
+(no structure, same generated code), so the timings hold for them too.
+
 Per-step times are each back-end's solve time (``StepRecord.solve_ms``, do-mpc's make_step);
 ``step_*`` adds the controller's Python work around the solve (reference sampling, h(x),
 checks). Closed-loop cost: sum over the flown steps of |x_k - x_r(t_k)|_Q^2 (yaw wrapped)
@@ -203,7 +208,11 @@ def make_controller(name: str, scenario: Scenario, N: int) -> Any:
 
     if name == "do-mpc":
         return DoMpcController(scenario, N)
-    return NmpcController(scenario.model, NmpcConfig(N=N, solver=name), scenario.obstacles)
+    # (1d) as the paper writes it (enforced every step, fallback when infeasible): the form
+    # do-mpc solves too, so all three solve the identical OCP
+    cfg = NmpcConfig(N=N, solver=name, constraint_near_obstacles="enforce",
+                     infeasible_constraint="fallback")
+    return NmpcController(scenario.model, cfg, scenario.obstacles)
 
 
 def closed_loop_cost(res: Any, scenario: Scenario) -> float:

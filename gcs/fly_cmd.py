@@ -27,16 +27,14 @@ def register(app: typer.Typer) -> None:
             "--speed",
             min=0.1,
             max=50.0,
-            help="Bundled mock only: simulated time runs K times faster than real time.",
+            help="Vehicle time / wall time: the bundled mock runs K times faster than real "
+            "time; with --connect, the vehicle's own speed factor (SITL lockstep).",
         ),
         missions_dir: Path = typer.Option(
             Path("missions"), "--missions-dir", help="Folder the mission picker lists."
         ),
     ) -> None:
         """Fly from the terminal: vehicle, mission and controller panels; keys for every command."""
-        if connect is not None and speed != 1.0:
-            typer.echo("--speed applies to the bundled mock only; drop it with --connect", err=True)
-            raise typer.Exit(2)
         if signing_key is not None and not signing_key.is_file():
             typer.echo(f"--signing-key: {signing_key}: no such file", err=True)
             raise typer.Exit(2)

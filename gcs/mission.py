@@ -224,6 +224,9 @@ class ControllerSection(_Strict):
     obstacle_k: PosFloat = 5.0
     solver: Literal["fast", "ipopt"] = "fast"
     stability_constraint: bool = True
+    # (1d) handling (controller.nmpc): "enforce" + "fallback" is the paper as written
+    constraint_near_obstacles: Literal["release", "enforce"] = "release"
+    infeasible_constraint: Literal["relax", "fallback"] = "relax"
     obstacle_cost: bool = True
     deadline_ms: PosFloat | None = None
     rk4_substeps: Annotated[int, Field(ge=1, le=20)] | None = None
@@ -272,6 +275,8 @@ class ControllerSection(_Strict):
             obstacle_lambda=self.obstacle_lambda,
             obstacle_k=self.obstacle_k,
             stability_constraint=self.stability_constraint,
+            constraint_near_obstacles=self.constraint_near_obstacles,
+            infeasible_constraint=self.infeasible_constraint,
             obstacle_cost=self.obstacle_cost,
             solver=self.solver,
             deadline_s=None if self.deadline_ms is None else self.deadline_ms / 1000.0,

@@ -25,6 +25,17 @@ Cases
 The two variants are there because with the paper's weights the unconstrained NMPC converges
 at every horizon tried; the variants are the settings in which it does not (see results.md).
 
+``lmpc`` rows are the paper's formulation of (1d): enforced at every step, and the certified
+fallback saturate(h(x)) when it has no solution inside the input box
+(``NmpcConfig(constraint_near_obstacles="enforce", infeasible_constraint="fallback")``).
+The product's default handling (``"release"``: (1d) dropped while the obstacle term is active;
+``"relax"``: right-hand side lowered to 0.9 of the best decrease the box allows when (1d) is
+infeasible; see ``controller.nmpc``) is flown as extra ``lmpc`` rows in variant cases named
+``<case>_release`` (obstacle) and ``<case>_relax`` (short horizons): same scenario, row field
+``variant`` = ``"default"`` (``"paper"`` on the paper rows, None for lbsc / nmpc). Their figures
+draw the base case's runs too. The robustness case gets no variant: (1d) is never infeasible
+there and it has no obstacle, so the default is the paper's formulation.
+
 Outputs in DIR: ``results.json`` (``{"solver", "quick", "settings", "theorem1", "rows"}``),
 ``results.md`` (table + discussion) and PNG figures per case: ``<case>_topdown.png``,
 ``<case>_errors.png``, ``<case>_lyapunov.png``, ``<case>_inputs.png``.
@@ -54,14 +65,23 @@ PAPER_R = (0.1, 0.1, 0.1, 0.1)
 BAD_FINAL_ERR_M = 0.5
 CONTROLLER_ORDER = ("lbsc", "nmpc", "lmpc")
 COLORS = {"lbsc": "tab:green", "nmpc": "tab:orange", "lmpc": "tab:blue"}
+#: Colour of the product-default lmpc (release + relax) in the figures.
+DEFAULT_VARIANT_COLOR = "tab:purple"
+#: (1d) handling per lmpc variant (NmpcConfig keywords).
+VARIANTS = {
+    "paper": {"constraint_near_obstacles": "enforce", "infeasible_constraint": "fallback"},
+    "default": {"constraint_near_obstacles": "release", "infeasible_constraint": "relax"},
+}
 
 
 @dataclass(frozen=True)
 class Run:
-    """One closed loop: controller kind (lbsc|nmpc|lmpc) and horizon N (None for lbsc)."""
+    """One closed loop: controller kind (lbsc|nmpc|lmpc), horizon N (None for lbsc) and, for
+    lmpc, the (1d) handling (a key of VARIANTS)."""
 
     controller: str
     horizon: int | None
+    variant: str = "paper"
 
 
 @dataclass
@@ -82,6 +102,19 @@ class Case:
     gust: Any = None  # controller.simulate.GustModel
     mismatch: float | None = None
     seed: int = 0
+    base: str | None = None  # a variant case: the case it repeats (its runs are drawn too)
+
+
+def variant_case(case: Case, suffix: str) -> Case:
+    """``case`` flown by the product-default lmpc only (rows named ``<case>_<suffix>``)."""
+    import dataclasses
+
+    runs = tuple(Run("lmpc", r.horizon, "default") for r in case.runs if r.controller == "lmpc")
+    return dataclasses.replace(
+        case, name=f"{case.name}_{suffix}", runs=runs, base=case.name,
+        title=f"{case.title}; lmpc with the default (1d) handling (release near obstacles, "
+        "relax when infeasible)",
+    )
 
 
 def study_model():
@@ -152,7 +185,12 @@ def build_cases(quick: bool = False) -> list[Case]:
     )
     if quick:
         cases = [c for c in cases if c.name in ("obstacle", "short_horizon_myopic")]
-    return cases
+    out: list[Case] = []
+    for c in cases:  # each variant right after its base case
+        out.append(c)
+        if c.name != "robustness":
+            out.append(variant_case(c, "release" if c.obstacles else "relax"))
+    return out
 
 
 def make_controller(run: Run, case: Case, model: Any, solver: str) -> Any:
@@ -166,12 +204,35 @@ def make_controller(run: Run, case: Case, model: Any, solver: str) -> Any:
 
     if run.controller not in ("nmpc", "lmpc") or run.horizon is None:
         raise ValueError(f"unknown run {run!r}: controller must be lbsc, nmpc or lmpc")
+    if run.variant not in VARIANTS:
+        raise ValueError(f"unknown (1d) variant {run.variant!r}: one of {tuple(VARIANTS)}")
     cfg = NmpcConfig(
         N=run.horizon, delta=STUDY_DELTA, gains=gains, obstacle_lambda=50.0, obstacle_k=5.0,
         stability_constraint=run.controller == "lmpc", obstacle_cost=bool(case.obstacles),
         solver=solver, max_obstacles=max(1, len(case.obstacles)), **case.weights,
+        **VARIANTS[run.variant],
     )
     return NmpcController(model, cfg, case.obstacles)
+
+
+class RecordingController:
+    """Forwards ``step`` to a controller and keeps each record's ``constraint`` field (what the
+    step imposed of (1d): enforced | released | relaxed | off)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.model = inner.model
+        self.constraints: list[str] = []
+
+    def reset(self) -> None:
+        self.constraints.clear()
+        if hasattr(self.inner, "reset"):
+            self.inner.reset()
+
+    def step(self, x: np.ndarray, t: float, reference: Any) -> Any:
+        rec = self.inner.step(x, t, reference)
+        self.constraints.append(str(getattr(rec, "constraint", "off")))
+        return rec
 
 
 # ----------------------------------------------------------------------------- per-run numbers
@@ -232,14 +293,20 @@ def constraint_stats(res: Any, reference: Any, model: Any, controller: str) -> d
     }
 
 
-def make_row(case: Case, run: Run, res: Any, solver: str, model: Any) -> dict[str, Any]:
-    """One results.json row (required keys first, then extra diagnostics)."""
+def make_row(case: Case, run: Run, res: Any, solver: str, model: Any,
+             constraints: list[str] | None = None) -> dict[str, Any]:
+    """One results.json row (required keys first, then extra diagnostics). ``constraints``:
+    the per-step (1d) mode the controller reported (see ``RecordingController``)."""
     m = res.metrics()
     row: dict[str, Any] = {"case": case.name, "controller": run.controller, "horizon": run.horizon}
     row.update(m)
     reasons = sorted({r for r in res.fallback_reason if r})
+    modes = constraints or []
     row.update(
         {
+            "variant": run.variant if run.controller == "lmpc" else None,
+            "released_1d_steps": modes.count("released") if run.controller == "lmpc" else None,
+            "relaxed_1d_steps": modes.count("relaxed") if run.controller == "lmpc" else None,
             "solver": None if run.controller == "lbsc" else solver,
             "weights": case.weights_label,
             "duration_s": float(len(res.t) * STUDY_DELTA),
@@ -316,15 +383,15 @@ def run_study(
             n_steps = int(round(case.duration_s / STUDY_DELTA))
             if on_run_start is not None:
                 on_run_start(label, n_steps)
-            ctrl = make_controller(run, case, model, solver)
+            ctrl = RecordingController(make_controller(run, case, model, solver))
             res = simulate(
                 ctrl, case.reference, None, case.x0, case.duration_s, STUDY_DELTA,
                 obstacles=case.obstacles, wind=case.wind, gust=case.gust,
                 mismatch=case.mismatch, seed=case.seed, progress=on_step,
             )
             sims[case.name].append((run, res))
-            rows.append(make_row(case, run, res, solver, model))
-    theorem = {case.name: theorem_report(case, model) for case in cases}
+            rows.append(make_row(case, run, res, solver, model, ctrl.constraints))
+    theorem = {case.name: theorem_report(case, model) for case in cases if case.base is None}
     payload = {
         "solver": solver,
         "quick": quick,
@@ -354,6 +421,7 @@ def run_study(
                         "tau_s": c.gust.tau_s, "seed": c.seed,
                     },
                     "plant_mismatch_scale": c.mismatch,
+                    "base": c.base,
                     "obstacles": [
                         {"center": list(o.center), "radius": o.radius,
                          "safety_radius": o.safety_radius}
@@ -375,8 +443,13 @@ def run_study(
 # ----------------------------------------------------------------------------- figures
 
 
+def _is_default(run: Run) -> bool:
+    return run.controller == "lmpc" and run.variant == "default"
+
+
 def _label(run: Run) -> str:
-    return run.controller + (f" N={run.horizon}" if run.horizon else "")
+    return (run.controller + (" default" if _is_default(run) else "")
+            + (f" N={run.horizon}" if run.horizon else ""))
 
 
 def _style(run: Run, horizons: list[int]) -> dict[str, Any]:
@@ -384,7 +457,8 @@ def _style(run: Run, horizons: list[int]) -> dict[str, Any]:
     ls = "-"
     if run.horizon is not None and len(horizons) > 1 and run.horizon in horizons:
         ls = styles[horizons.index(run.horizon) % len(styles)]
-    return {"color": COLORS[run.controller], "linestyle": ls, "linewidth": 1.3}
+    color = DEFAULT_VARIANT_COLOR if _is_default(run) else COLORS[run.controller]
+    return {"color": color, "linestyle": ls, "linewidth": 1.3}
 
 
 def write_figures(out_dir: Path, cases: list[Case], sims: dict[str, list]) -> list[str]:
@@ -396,7 +470,7 @@ def write_figures(out_dir: Path, cases: list[Case], sims: dict[str, list]) -> li
 
     names: list[str] = []
     for case in cases:
-        runs = sims[case.name]
+        runs = (list(sims.get(case.base, [])) if case.base else []) + list(sims[case.name])
         horizons = sorted({r.horizon for r, _ in runs if r.horizon is not None})
         t_ref = np.linspace(0.0, case.duration_s, 600)
         ref_p = case.reference.sample_many(t_ref).eta
@@ -430,7 +504,8 @@ def write_figures(out_dir: Path, cases: list[Case], sims: dict[str, list]) -> li
             for run, res in runs:
                 d = case.obstacles[0].clearance(res.x_fine[:, 0:3])
                 i = int(np.argmin(d))
-                a1.axvline(res.t_fine[i], color=COLORS[run.controller], alpha=0.25, lw=0.8)
+                a1.axvline(res.t_fine[i], color=_style(run, horizons)["color"], alpha=0.25,
+                           lw=0.8)
         a1.set_ylabel("|p_r - p| (m)")
         a2.set_ylabel("yaw error (rad)")
         a2.set_xlabel("t (s)")
@@ -535,11 +610,22 @@ def render_markdown(payload: dict[str, Any], figures: list[str]) -> str:
         f"delta = {s['delta_s']} s; paper weights Q = diag{tuple(s['Q'])}, R = "
         f"diag{tuple(s['R'])}, Q_terminal = Q; obstacle lambda = {s['obstacle_lambda']}, "
         f"k = {s['obstacle_k']}. `lbsc` = saturate(h(x)); `nmpc` = P(x) without (1d); `lmpc` = "
-        "P(x) with (1d) (the paper's proposal). Both MPCs fall back to saturate(h(x)) on any "
-        "solver failure (counted under *fallbacks*).\n"
+        "P(x) with (1d) (the paper's proposal: (1d) at every step, saturate(h(x)) when it has "
+        "no solution in the input box). Both MPCs fall back to saturate(h(x)) on any "
+        "solver failure (counted under *fallbacks*). The `lmpc` rows of the `*_release` / "
+        "`*_relax` cases are the product's default handling of (1d) on the same scenario: "
+        "released while the obstacle potential is active (J_oa >= 0.02 lambda at the vehicle, "
+        "its predicted or its reference positions), and, when (1d) is infeasible in the box, "
+        "relaxed to g'u_0 >= 0.9 sum_i |g_i| u_max_i instead of the fallback.\n"
     )
     out.append("## Cases\n")
     for name, c in s["cases"].items():
+        if c.get("base"):
+            out.append(
+                f"- **{name}** — the **{c['base']}** scenario flown by `lmpc` with the "
+                "default (1d) handling (release near obstacles, relax when infeasible)."
+            )
+            continue
         obs = "; ".join(
             f"sphere at {tuple(o['center'])} r = {o['radius']} m, r_s = {o['safety_radius']} m"
             for o in c["obstacles"]
@@ -568,9 +654,9 @@ def render_markdown(payload: dict[str, Any], figures: list[str]) -> str:
     out.append(
         "| case | controller | N | RMSE m | max err m | final err m | yaw RMSE rad | "
         "min clearance m | max abs u | u_max viol. | fallbacks | (1d) infeas. / viol. / active "
-        "| V rise | solve ms median / p99 | diverged |"
+        "| (1d) released / relaxed | V rise | solve ms median / p99 | diverged |"
     )
-    out.append("|" + "---|" * 15)
+    out.append("|" + "---|" * 16)
     for r in payload["rows"]:
         clear = ", ".join(_f(c, 2) for c in r["min_clearance_m"]) or "–"
         out.append(
@@ -579,7 +665,10 @@ def render_markdown(payload: dict[str, Any], figures: list[str]) -> str:
             f"{clear} | {', '.join(_f(v, 2) for v in r['max_abs_u'])} | "
             f"{r['u_max_violations']} | {r['fallbacks']} | "
             f"{r['infeasible_1d_steps']} / {r['violated_1d_steps']} / "
-            f"{_f(r['active_1d_steps'])} | {_g(r['v_rise'])} | "
+            f"{_f(r['active_1d_steps'])} | "
+            + (f"{r['released_1d_steps']} / {r['relaxed_1d_steps']}"
+               if r.get("released_1d_steps") is not None else "–")
+            + f" | {_g(r['v_rise'])} | "
             f"{_f(r['solve_ms_median'], 2)} / {_f(r['solve_ms_p99'], 2)} | "
             f"{_f(r['diverged'])} |"
         )
@@ -591,7 +680,10 @@ def render_markdown(payload: dict[str, Any], figures: list[str]) -> str:
         "*(1d) infeas.*: steps at which no input in the box |u_i| <= u_max satisfies the "
         "stability constraint (sum_i |g_i| u_max < g'h); *viol.*: steps whose flown u_0 breaks "
         "(1d) (for `lmpc` only possible on fallback steps); *active*: `lmpc` steps with u_0 on "
-        "the constraint (margin ~ 0). *V rise*: the largest rise of V(t_k) above its running "
+        "the constraint (margin ~ 0), all against the true h(x) (so released and relaxed steps "
+        "of the default variant can count as *viol.*). *(1d) released / relaxed*: `lmpc` steps "
+        "on which the controller dropped (1d) near the obstacle / lowered its right-hand side. "
+        "*V rise*: the largest rise of V(t_k) above its running "
         "minimum, as a fraction of V(0) (0 = V never increased). Times: the solver's wall time per "
         "step on this machine (LBSC: evaluating h).\n"
     )
@@ -747,7 +839,8 @@ def _obstacle_discussion(payload: dict[str, Any], not_reproduced: list[str]) -> 
 
 def _short_horizon_discussion(payload: dict[str, Any], not_reproduced: list[str]) -> list[str]:
     out: list[str] = []
-    sh_cases = [c for c in payload["settings"]["cases"] if c.startswith("short_horizon")]
+    sh_cases = [n for n, c in payload["settings"]["cases"].items()
+                if n.startswith("short_horizon") and not c.get("base")]
     if not sh_cases:
         return out
     out.append("### Short horizons (what the stability constraint is for)\n")
@@ -865,6 +958,122 @@ def _robustness_discussion(payload: dict[str, Any], not_reproduced: list[str]) -
     return out
 
 
+def _default_variant_discussion(payload: dict[str, Any]) -> list[str]:
+    """The product-default lmpc rows (variant cases) against the paper's lmpc and the NMPC."""
+    cases = payload["settings"]["cases"]
+    variants = [(n, c["base"]) for n, c in cases.items() if c.get("base")]
+    if not variants:
+        return []
+    out = ["### The default (1d) handling: release near obstacles, relax when infeasible\n"]
+    out.append(
+        "The product does not fly (1d) exactly as written. *Release*: while the obstacle "
+        "potential is active (J_oa >= 0.02 lambda, i.e. within 1.19 m of the sphere's centre "
+        "for r_s = 0.8 m, k = 5, at the vehicle, along its previous prediction or along the "
+        "reference over the horizon) the row is dropped; it re-engages on the first step the "
+        "obstacle term is inactive, which is the OA -> TT switch the paper says (1d) is there to "
+        "stabilise. *Relax*: when h(x) is outside the box and g'h > 0.9 sum_i |g_i| u_max_i "
+        "(always the case when (1d) has no solution in the box), the right-hand side becomes "
+        "0.9 sum_i |g_i| u_max_i: V must still fall at 90 % of the fastest rate the bounds "
+        "allow, and the optimiser (with its obstacle cost) keeps running instead of the "
+        "obstacle-blind saturate(h(x)). Per run, default vs the paper's `lmpc` (and `nmpc`) "
+        "on the same scenario:\n"
+    )
+    obstacle_notes: list[str] = []
+    fb_default = fb_paper = 0
+    chatter: list[tuple[float, float, str]] = []
+    bad_default: list[str] = []
+    for vname, base in variants:
+        brows = _rows_of(payload, base)
+        for r in _rows_of(payload, vname):
+            p = _find(brows, "lmpc", r["horizon"])
+            nm = _find(brows, "nmpc", r["horizon"])
+            if p is None:
+                continue
+            fb_default += r["fallbacks"]
+            fb_paper += p["fallbacks"]
+            chatter.append((r["input_variation"], p["input_variation"],
+                            f"{vname} N = {r['horizon']}"))
+            if _bad(r):
+                bad_default.append(f"{vname} N = {r['horizon']}")
+            clear = ""
+            if r["min_clearance_m"]:
+                c_d, c_p = r["min_clearance_m"][0], p["min_clearance_m"][0]
+                c_n = nm["min_clearance_m"][0] if nm else None
+                clear = (
+                    f"clearance {c_d:+.2f} m (paper {c_p:+.2f} m"
+                    + (f", nmpc {c_n:+.2f} m" if c_n is not None else "") + "); "
+                )
+                obstacle_notes.append(
+                    f"On the obstacle case the default keeps {c_d:+.2f} m of clearance to the "
+                    f"physical surface where the paper's formulation has {c_p:+.2f} m"
+                    + (f" and the unconstrained NMPC {c_n:+.2f} m" if c_n is not None else "")
+                    + f"; (1d) was released on {r['released_1d_steps']} of {r['steps']} steps "
+                    "and enforced on the others"
+                    + (f" (relaxed on {r['relaxed_1d_steps']})" if r["relaxed_1d_steps"] else "")
+                    + f", and the run ends {r['final_err_m']:.3f} m from the reference (paper "
+                    f"{p['final_err_m']:.3f} m)."
+                )
+            out.append(
+                f"- **{vname}**, N = {r['horizon']}: {clear}fallbacks {r['fallbacks']} "
+                f"(paper {p['fallbacks']}); released / relaxed {r['released_1d_steps']} / "
+                f"{r['relaxed_1d_steps']} steps; RMSE {r['rmse_m']:.3f} m (paper "
+                f"{p['rmse_m']:.3f}"
+                + (f", nmpc {nm['rmse_m']:.3f}" if nm else "")
+                + f"), final {r['final_err_m']:.3f} m (paper {p['final_err_m']:.3f}"
+                + (f", nmpc {nm['final_err_m']:.3f}" if nm else "")
+                + f"); mean input change per step {r['input_variation']:.3f} (paper "
+                f"{p['input_variation']:.3f}); V rise {_g(r['v_rise'])} (paper "
+                f"{_g(p['v_rise'])})."
+            )
+    out.append("")
+    out += obstacle_notes
+    text = (
+        f"\nFallbacks over the default rows: {fb_default} (paper rows of the same scenarios: "
+        f"{fb_paper})."
+    )
+    if bad_default:
+        text += (f" The default ends more than {BAD_FINAL_ERR_M} m off in "
+                 f"{', '.join(bad_default)}.")
+    else:
+        text += (f" Every default run ends within {BAD_FINAL_ERR_M} m of the reference, the "
+                 "myopic and velocity-weighted short-horizon variants included: the relaxed "
+                 "row still forces V down where the paper flies saturate(h(x)).")
+    if chatter:
+        worse = [n for d, p, n in chatter if d > 1.2 * p]
+        better = [n for d, p, n in chatter if d < p / 1.2]
+        text += (
+            " Input chattering (mean input change per step): more than 1.2x the paper's in "
+            f"{len(worse)} of {len(chatter)} runs"
+            + (f" ({', '.join(worse)})" if worse else "")
+            + f", less than 1/1.2 of it in {len(better)}"
+            + (f" ({', '.join(better)})" if better else "") + "."
+        )
+        if worse:
+            text += (
+                " Where it is higher, the relaxed row g'u_0 >= 0.9 max_box g'u leaves only a "
+                "small corner of the box near the vertex sign(g) u_max: the inputs with large "
+                "|g_i| sit on their bounds and those with small |g_i| share the remaining 10 % "
+                "and jump between steps (mostly u_z and u_psi), where the paper's fallback flew "
+                "the smooth saturate(h(x)). A smaller ``relax_fraction`` trades decrease rate "
+                "for smoothness."
+            )
+        if better:
+            text += (
+                " Where it is lower, the released steps are the ones on which the paper's "
+                "optimum rode the boundary of g'u_0 >= g'h (see the chattering section below)."
+            )
+    out.append(text)
+    out.append(
+        "\nWhat the options give up: on released steps there is no Lyapunov condition at all "
+        "(the run is then as stable as the unconstrained NMPC, which is what avoids the "
+        "obstacle); on relaxed steps dV/dt is bounded by 90 % of the best decrease the box "
+        "allows, not by dV/dt under h(x), so *viol.* counts them against the true h(x). The "
+        "paper's Theorem 1 does not hold in any of these cases anyway (table above). Released "
+        "and relaxed steps count as *viol.* in the table; they are not fallbacks.\n"
+    )
+    return out
+
+
 def _discussion(payload: dict[str, Any]) -> str:
     out = ["## Discussion\n"]
     rows = payload["rows"]
@@ -877,7 +1086,9 @@ def _discussion(payload: dict[str, Any]) -> str:
     out += _obstacle_discussion(payload, not_reproduced)
     out += _short_horizon_discussion(payload, not_reproduced)
     out += _robustness_discussion(payload, not_reproduced)
-    lmpc_rows = [r for r in rows if r["controller"] == "lmpc"]
+    out += _default_variant_discussion(payload)
+    # the sections below are about the paper's formulation of (1d)
+    lmpc_rows = [r for r in rows if r["controller"] == "lmpc" and r.get("variant") == "paper"]
     disturbed = {
         name for name, c in payload["settings"]["cases"].items()
         if c.get("wind_enu_m_s") is not None or c.get("plant_mismatch_scale") is not None
@@ -889,7 +1100,7 @@ def _discussion(payload: dict[str, Any]) -> str:
         ups = [r["v_increase_steps"] for r in rising]
         lb_ups = [r["v_increase_steps"] for r in rows
                   if r["controller"] == "lbsc" and r["case"] not in disturbed]
-        out.append("### V is not monotone under the constrained NMPC\n")
+        out.append("### V is not monotone under the constrained NMPC (paper formulation)\n")
         out.append(
             f"In {len(rising)} of {len(nominal)} undisturbed `lmpc` runs V(t_k+1) > V(t_k) on "
             f"{min(ups)}–{max(ups)} steps (saturated LBSC under the same zero-order hold: "
@@ -918,7 +1129,7 @@ def _discussion(payload: dict[str, Any]) -> str:
             chatter.append((r, twin))
     if chatter:
         worst_r, worst_t = max(chatter, key=lambda p: p[0]["input_variation"])
-        out.append("### Input chattering under (1d)\n")
+        out.append("### Input chattering under (1d) (paper formulation)\n")
         out.append(
             f"In {len(chatter)} of {len(lmpc_rows)} `lmpc` runs the mean input change per step "
             "(sum over the four axes of |u_k+1 - u_k|) is more than three times that of the "

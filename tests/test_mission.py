@@ -58,6 +58,14 @@ def test_defaults_and_conversion():
     np.testing.assert_allclose(np.diag(m.vehicle.model.S), [-2, -2, -3, -5])
     assert m.obstacles[0].safety_radius == pytest.approx(0.8)
     assert m.plan.track_duration_s == pytest.approx(20.0)  # one lap by default
+    assert m.controller.constraint_near_obstacles == "release"
+    assert m.controller.infeasible_constraint == "relax"
+    paper = parse_mission(
+        GOOD + '\n[controller]\nconstraint_near_obstacles = "enforce"\n'
+        'infeasible_constraint = "fallback"\n', "paper.toml",
+    )
+    assert paper.controller.constraint_near_obstacles == "enforce"
+    assert paper.controller.infeasible_constraint == "fallback"
 
 
 BROKEN = [
@@ -78,6 +86,10 @@ BROKEN = [
     (GOOD + "\n[controller]\nR = [1, 1, 0, 1]\n", "controller.R", "positive definite"),
     (GOOD + "\n[controller]\nR = 0\n", "controller.R", "positive"),
     (GOOD + "\n[controller]\nhorizon = 0\n", "controller.horizon", "greater than or equal to 1"),
+    (GOOD + '\n[controller]\ninfeasible_constraint = "skip"\n',
+     "controller.infeasible_constraint", "Input should be"),
+    (GOOD + '\n[controller]\nconstraint_near_obstacles = "off"\n',
+     "controller.constraint_near_obstacles", "Input should be"),
     (GOOD + "\n[controller]\ndelta = 0.05\ndeadline_ms = 80\n", "controller", "deadline_ms"),
     (GOOD + "\n[plan]\nduration = 0.01\n", "plan.duration", "shorter than delta"),
     (GOOD.replace('type = "circle"', 'type = "spiral"'), "trajectory.type", "Input should be"),

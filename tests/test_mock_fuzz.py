@@ -71,6 +71,21 @@ def _mutations(rng: random.Random, seeds: list[bytes], sender_other: mavlink.MAV
             yield kind, b"".join(rng.choice(seeds)[: rng.randrange(4, 30)] for _ in range(5))
 
 
+def round_trip(c: MavClient) -> None:
+    """REQUEST_MESSAGE(AUTOPILOT_VERSION) -> ACK + AUTOPILOT_VERSION, retried like a ground
+    station does (a backlog of fuzz/flood datagrams may still be queued in the mock's socket
+    and cost the rate limiter's tokens)."""
+    for _attempt in range(10):
+        try:
+            ack = c.command(512, 148, timeout=1.0)
+        except AssertionError:
+            continue
+        assert ack.result == 0
+        c.wait("AUTOPILOT_VERSION", timeout=3)
+        return
+    raise AssertionError("the mock answers no command any more")
+
+
 def test_fuzz_survives_and_keeps_serving(tmp_path):
     rng = random.Random(1234)
     with running_mock(speed=2, log=str(tmp_path), param=["COM_DISARM_PRFLT=-1"]) as mock:
@@ -99,9 +114,9 @@ def test_fuzz_survives_and_keeps_serving(tmp_path):
                     api_sock.sendto(data, api_addr)
                 counts[kind] = counts.get(kind, 0) + 1
                 sent += 1
-                if sent % 50 == 0:
+                if sent % 10 == 0:  # ~3000 datagrams/s: a hard but bounded input rate
                     c.drain(0.0)
-                    time.sleep(0.001)
+                    time.sleep(0.003)
                     while True:  # the API link answers the fuzzer: discard that
                         api_sock.setblocking(False)
                         try:
@@ -109,6 +124,8 @@ def test_fuzz_survives_and_keeps_serving(tmp_path):
                         except BlockingIOError:
                             break
             api_sock.close()
+            # a command round trip: the mock has worked through the fuzz backlog
+            round_trip(c)
             # command flood: 3000 valid commands (unsupported id) as fast as possible
             flood = sender.command_long_encode(1, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0)
             for _ in range(3000):
@@ -119,17 +136,7 @@ def test_fuzz_survives_and_keeps_serving(tmp_path):
             c.drain(0.5)
             c.send_heartbeat()
             c.wait_heartbeat(5)
-            # (the flood may still be queued in the mock's socket and cost the rate limiter's
-            # tokens: retry like a ground station does)
-            ack = None
-            for _attempt in range(5):
-                try:
-                    ack = c.command(512, 148, timeout=1.0)
-                    break
-                except AssertionError:
-                    continue
-            assert ack is not None and ack.result == 0
-            c.wait("AUTOPILOT_VERSION", timeout=3)
+            round_trip(c)
             # nothing acted on: the bit-flipped force-disarm / OFFBOARD / foreign-system
             # disarm did not happen, and still armed in Hold
             c.wait("HEARTBEAT", lambda m: m.autopilot == 12, 3)

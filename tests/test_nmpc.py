@@ -27,6 +27,8 @@ RADIUS, PERIOD, ALT = 2.0, 20.0, 1.5
 OMEGA = 2 * math.pi / PERIOD
 OBSTACLE = Obstacle((2.0, 0.0, 1.5), radius=0.3, safety_radius=0.8, name="sphere")
 OFFSET = np.array([0.5, -0.5, 0.5])  # |OFFSET| = 0.87 m
+#: The paper's formulation of (1d): enforced at every step, saturate(h) when infeasible.
+PAPER = {"constraint_near_obstacles": "enforce", "infeasible_constraint": "fallback"}
 
 
 @pytest.fixture(scope="module")
@@ -209,9 +211,8 @@ def test_solutions_respect_bounds_and_constraint_on_random_states(fast, model, r
     only happen within the release radius of the obstacle."""
     from controller.lyapunov import constraint_gradient
 
-    ctrl = fast if formulation == "default" else NmpcController(
-        model, NmpcConfig(constraint_near_obstacles="enforce", infeasible_constraint="fallback"),
-        [OBSTACLE])
+    ctrl = fast if formulation == "default" else NmpcController(model, NmpcConfig(**PAPER),
+                                                                [OBSTACLE])
     cfg = ctrl.config
     rng = np.random.default_rng(7)
     vdot = vdot_function(model, cfg.gains)
@@ -344,7 +345,6 @@ X0_FAR = np.array([-2.5, -4.5, 0.5, 2.5, 0.0, 0.0, 0.0, 0.0])  # 3.67 m and 2.5 
 #: On the path saturate(h(x)) flies from X0_FAR (passed at t ~ 2 s, while h(x) is saturated
 #: and (1d) has no solution in the input box).
 PATH_OBSTACLE = Obstacle((-0.84, -3.76, 1.44), radius=0.3, safety_radius=0.8, name="on path")
-PAPER = {"constraint_near_obstacles": "enforce", "infeasible_constraint": "fallback"}
 
 
 @pytest.fixture(scope="module")
@@ -534,10 +534,11 @@ def test_infeasible_stability_constraint_falls_back(model, reference):
     has no solution with |u0| <= u_max: the step must return saturate(h), flagged."""
     from controller.lyapunov import constraint_gradient
 
-    ctrl = NmpcController(model, NmpcConfig(infeasible_constraint="fallback"), [OBSTACLE])
+    ctrl = NmpcController(model, NmpcConfig(**PAPER), [OBSTACLE])
     x = np.array([9.0, -8.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    rec = ctrl.step(x, 0.0, reference)
-    g = constraint_gradient(x, reference.sample(0.0), model, ctrl.config.gains)
+    t = 10.0  # reference at (-2, 0, 1.5), far from the obstacle
+    rec = ctrl.step(x, t, reference)
+    g = constraint_gradient(x, reference.sample(t), model, ctrl.config.gains)
     assert float(g @ rec.h) > box_best(g, model.u_max)  # (1d) infeasible in the box
     assert rec.h_saturated
     assert rec.fallback and rec.constraint == "enforced"
@@ -555,8 +556,9 @@ def test_infeasible_stability_constraint_is_relaxed(fast, ipopt, model, referenc
     ctrl = fast if solver == "fast" else ipopt
     ctrl.reset()
     x = np.array([9.0, -8.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    rec = ctrl.step(x, 0.0, reference)
-    g = constraint_gradient(x, reference.sample(0.0), model, ctrl.config.gains)
+    t = 10.0  # reference at (-2, 0, 1.5): obstacle avoidance inactive, nothing released
+    rec = ctrl.step(x, t, reference)
+    g = constraint_gradient(x, reference.sample(t), model, ctrl.config.gains)
     best = box_best(g, model.u_max)
     assert not rec.fallback, rec.fallback_reason
     assert rec.constraint == "relaxed"
@@ -567,8 +569,8 @@ def test_infeasible_stability_constraint_is_relaxed(fast, ipopt, model, referenc
     assert rec.margin < 0  # honest: measured against the true h
     vdot = vdot_function(model, ctrl.config.gains)
     u_best = np.sign(g) * model.u_max
-    vd_u, vd_best = float(vdot(x, rec.u, 0.0)[0]), float(vdot(x, u_best, 0.0)[0])
-    vd_zero = float(vdot(x, np.zeros(4), 0.0)[0])
+    vd_u, vd_best = float(vdot(x, rec.u, t)[0]), float(vdot(x, u_best, t)[0])
+    vd_zero = float(vdot(x, np.zeros(4), t)[0])
     assert vd_u <= vd_best + (1 - c) * (vd_zero - vd_best) + 1e-6 * abs(vd_best)
     ctrl.reset()
 

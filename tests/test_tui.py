@@ -248,3 +248,41 @@ async def _fly(app: GroundStationApp, run_dir: Path) -> None:
     # the mission was cut short by the operator's land: the record says so
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["result"] == "aborted" and summary["ended_landed_disarmed"] is True
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(120)
+def test_connect_to_a_given_vehicle_and_quit_on_the_ground(tmp_path: Path) -> None:
+    """--connect URL: no mock of its own; preflight passes against the vehicle found there;
+    quitting on the ground needs no dialog and leaves the vehicle running, disarmed."""
+    from sitl_mock.testing import running_mock
+
+    mission = REPO / "missions" / "hover.toml"
+    with running_mock(speed=SPEED, mission=str(mission)) as vehicle:
+        url = vehicle.api_url
+        app = GroundStationApp(
+            mission_path=mission,
+            connect_url=url,
+            speed=SPEED,
+            session_factory=lambda m: SessionAdapter(
+                m, url=url, speed=SPEED, run_dir=tmp_path / "run"
+            ),
+        )
+        asyncio.run(_connect_and_quit(app, url))
+        assert vehicle.alive()  # the vehicle is not ours to stop
+
+
+async def _connect_and_quit(app: GroundStationApp, url: str) -> None:
+    async with app.run_test(size=SIZE) as pilot:
+        await wait_until(pilot, lambda: isinstance(app.screen, FlightScreen), 10, "screen")
+        assert app.mission is not None and app.mission.name == "hover"
+        await pilot.press("c")
+        await wait_until(pilot, lambda: isinstance(app.screen, PreflightScreen), 60, "preflight")
+        assert app.preflight.ok, app.preflight
+        assert not app.session.owns_vehicle
+        await pilot.press("enter")
+        status = app.screen.query_one(StatusPanel)
+        await wait_until(pilot, lambda: "CONNECTED" in text_of(status), 10, "link shown")
+        assert not app.view.flying
+        await pilot.press("q")  # on the ground: no quit dialog
+        await wait_until(pilot, lambda: not app.is_running, 20, "app to exit")

@@ -15,6 +15,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -170,21 +171,69 @@ def test_gcs_fly_in_tmux(terminal: Terminal, tmp_path: Path) -> None:
     assert not Path(f"/proc/{mock_pid}").exists(), f"mock pid {mock_pid} still running"
 
 
+def gcs_fly_pid(pane_pid: int) -> int:
+    """The ``gcs fly`` process: the pane's process itself or its child (sh -c)."""
+
+    def cmdline(pid: int) -> str:
+        try:
+            return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            return ""
+
+    if " fly " in cmdline(pane_pid):
+        return pane_pid
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        pid = int(stat.parent.name)
+        if int(fields[1]) == pane_pid and " fly " in cmdline(pid):
+            return pid
+    raise AssertionError(f"no gcs fly process under pane pid {pane_pid}")
+
+
 @pytest.mark.timeout(120)
-def test_closing_the_terminal_stops_the_mock(terminal: Terminal, tmp_path: Path) -> None:
-    """SIGHUP (the terminal goes away) must not leave the bundled mock running."""
+@pytest.mark.parametrize("how", ["SIGTERM", "SIGHUP"])
+def test_killing_gcs_fly_stops_the_mock(terminal: Terminal, how: str) -> None:
+    """SIGTERM to gcs fly, or the terminal going away (SIGHUP), must not leave the bundled
+    mock running (it would keep flying, unattended, on loopback)."""
     gcs = Path(sys.executable).parent / "gcs"
     mission = REPO / "missions" / "hover.toml"
     terminal.start(f"{gcs} fly {mission} --speed {SPEED}")
     terminal.wait_for(lambda s: "DISCONNECTED" in s, 30, "the flight screen")
     terminal.keys("c")
-    screen = terminal.wait_for(lambda s: "Preflight:" in s, 90, "preflight result")
+    terminal.wait_for(lambda s: "Preflight:" in s, 90, "preflight result")
+    terminal.keys("Enter")
+    screen = terminal.wait_for(lambda s: "mock pid" in s, 10, "the mock's pid")
     pid = re.search(r"mock pid (\d+)", screen)
     assert pid, screen
     mock_pid = int(pid.group(1))
-    assert Path(f"/proc/{mock_pid}").exists()
-    terminal.kill()  # the tmux server goes: SIGHUP to gcs fly
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and Path(f"/proc/{mock_pid}").exists():
+    assert _alive(mock_pid)
+    pane_pid = int(terminal.tmux("display-message", "-p", "-t", "gcs", "#{pane_pid}"))
+    fly_pid = gcs_fly_pid(pane_pid)
+    if how == "SIGTERM":
+        os.kill(fly_pid, signal.SIGTERM)
+    else:
+        terminal.kill()  # the tmux server goes: SIGHUP to gcs fly
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and (Path(f"/proc/{mock_pid}").exists() or _alive(fly_pid)):
         time.sleep(0.1)
-    assert not Path(f"/proc/{mock_pid}").exists(), f"mock pid {mock_pid} still running"
+    still = [
+        f"{name} pid {pid}"
+        for name, pid in (("mock", mock_pid), ("gcs fly", fly_pid))
+        if _alive(pid)
+    ]
+    for _name, pid in (("gcs fly", fly_pid),):  # never leave our own process behind
+        if _alive(pid):
+            os.kill(pid, signal.SIGKILL)
+    assert not still, f"still running: {still}"
+
+
+def _alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie counts as gone)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"

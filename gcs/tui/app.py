@@ -349,7 +349,7 @@ class GroundStationApp(App[None]):
             if on_error is not None:
                 on_error(exc)
         else:
-            if exclusive:
+            if exclusive and label != "mission":  # the mission logs its own outcome
                 self._log("operator", "info", f"{label}: done")
             if done is not None:
                 done(result)

@@ -310,8 +310,9 @@ HELP_TEXT = """\
 - **Altitude**: z over vehicle time, flown and reference.
 - **Events**: STATUSTEXT from the vehicle, safety events, mode changes, operator actions.
 
-The control loop runs in its own thread; the screen only polls it (5 Hz), so a slow terminal
-cannot delay setpoints. A non-zero *missed* count means the loop itself overran its period.
+The control loop runs in its own thread and never waits for the screen, which only polls it
+(4 Hz, plots 2 Hz). The two share one Python process, so the screen is kept light; the
+*missed* count shows whether the loop ever overran its control period.
 
 Press Escape to close.
 """

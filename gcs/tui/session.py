@@ -144,7 +144,7 @@ class SessionAdapter:
                     url,
                     self.run_dir,
                     signing_key=key,
-                    time_scale=self.speed if self.owns_vehicle else 1.0,
+                    time_scale=self.speed,
                 )
                 self._session = session
                 self._early.append(UiEvent(None, "info", "gcs", f"flight record: {self.run_dir}"))

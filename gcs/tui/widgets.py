@@ -150,8 +150,7 @@ class InputBars(Panel):
             bar.append("░" * (self.BAR_WIDTH - n), style="dim")
             val = "-" if ui is None else f"{ui:+.2f}"
             t.add_row(label, bar, f"{val:>6} / {float(u_max[i]):.2f} {unit}")
-        if stale:
-            t.add_row("", Text("last sent; no setpoints now", style="dim"), "")
+        self.border_subtitle = "last sent · not streaming" if stale else ""
         self.set(t)
 
 
