@@ -34,6 +34,12 @@ Stability constraint (1d) options (``NmpcConfig``; the paper as written is
   right-hand side g'h is replaced by c * sum_i |g_i| u_max_i: V must still decrease at
   c times the fastest rate the bounds allow, the row stays strictly feasible (c < 1), and the
   optimiser still runs (the obstacle cost stays in charge). The rule is continuous in g'h.
+  Default c = 0.5, measured on the study's far start (3.7 m, 2.5 rad off, h(x) saturated for
+  ~5 s, N = 3 and 10): V falls at the same rate for every c tried (V(2 s)/V(0) 0.29-0.32 for
+  c = 0.5 ... 0.9, both solvers), because the entries of u with large |g_i| saturate anyway;
+  what c changes is the chattering of the entries with small |g_i| (u_z, u_psi) inside the
+  shrinking corner of the box: mean |u_k+1 - u_k| summed over axes 0.06-0.10 (IPOPT) /
+  0.07-0.25 (fast) at c = 0.5, 0.68-0.79 / 0.62-0.85 at c = 0.9 (the paper's fallback 0.13).
   ``"fallback"`` keeps the paper's behaviour: on a step where (1d) is infeasible in the box
   (g'h > sum_i |g_i| u_max_i beyond ``margin_tol``) the solve is skipped and the certified
   fallback saturate(h(x)) is flown - which ignores the obstacles.
@@ -138,7 +144,7 @@ class NmpcConfig:
     ``infeasible_constraint``: ``"relax"`` (default) replaces g'h by ``relax_fraction`` *
     sum_i |g_i| u_max_i when h(x) is outside the box and g'h exceeds that (so whenever (1d)
     has no solution in the box), ``"fallback"`` flies saturate(h(x)) when (1d) is infeasible
-    (the paper). ``relax_fraction`` in (0, 1), default 0.9.
+    (the paper). ``relax_fraction`` in (0, 1), default 0.5 (why: module docstring).
     """
 
     N: int = 20
@@ -165,7 +171,7 @@ class NmpcConfig:
     constraint_near_obstacles: str = "release"
     release_potential: float = 0.02
     infeasible_constraint: str = "relax"
-    relax_fraction: float = 0.9
+    relax_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         if not isinstance(self.N, int | np.integer) or self.N < 1:

@@ -29,12 +29,13 @@ at every horizon tried; the variants are the settings in which it does not (see 
 fallback saturate(h(x)) when it has no solution inside the input box
 (``NmpcConfig(constraint_near_obstacles="enforce", infeasible_constraint="fallback")``).
 The product's default handling (``"release"``: (1d) dropped while the obstacle term is active;
-``"relax"``: right-hand side lowered to 0.9 of the best decrease the box allows when (1d) is
-infeasible; see ``controller.nmpc``) is flown as extra ``lmpc`` rows in variant cases named
-``<case>_release`` (obstacle) and ``<case>_relax`` (short horizons): same scenario, row field
-``variant`` = ``"default"`` (``"paper"`` on the paper rows, None for lbsc / nmpc). Their figures
-draw the base case's runs too. The robustness case gets no variant: (1d) is never infeasible
-there and it has no obstacle, so the default is the paper's formulation.
+``"relax"``: right-hand side lowered to ``relax_fraction`` of the best decrease the box allows
+when (1d) is infeasible; see ``controller.nmpc``) is flown as extra ``lmpc`` rows in variant
+cases named ``<case>_release`` (obstacle) and ``<case>_relax`` (short horizons): same
+scenario, row field ``variant`` = ``"default"`` (``"paper"`` on the paper rows, None for lbsc /
+nmpc). Their figures draw the base case's runs too. The robustness case gets no variant:
+(1d) is never infeasible there and it has no obstacle, so the default is the paper's
+formulation.
 
 Outputs in DIR: ``results.json`` (``{"solver", "quick", "settings", "theorem1", "rows"}``),
 ``results.md`` (table + discussion) and PNG figures per case: ``<case>_topdown.png``,
@@ -354,6 +355,19 @@ def theorem_report(case: Case, model: Any) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- the study
 
 
+def _default_1d_settings() -> dict[str, Any]:
+    """The product's default (1d) handling (NmpcConfig defaults) as JSON."""
+    from controller.nmpc import NmpcConfig
+
+    cfg = NmpcConfig()
+    return {
+        "constraint_near_obstacles": cfg.constraint_near_obstacles,
+        "release_potential": cfg.release_potential,
+        "infeasible_constraint": cfg.infeasible_constraint,
+        "relax_fraction": cfg.relax_fraction,
+    }
+
+
 def run_study(
     out_dir: Path,
     quick: bool = False,
@@ -406,6 +420,7 @@ def run_study(
             "R": list(PAPER_R),
             "obstacle_lambda": 50.0,
             "obstacle_k": 5.0,
+            "default_1d": _default_1d_settings(),
             "cases": {
                 c.name: {
                     "title": c.title,
@@ -614,9 +629,10 @@ def render_markdown(payload: dict[str, Any], figures: list[str]) -> str:
         "no solution in the input box). Both MPCs fall back to saturate(h(x)) on any "
         "solver failure (counted under *fallbacks*). The `lmpc` rows of the `*_release` / "
         "`*_relax` cases are the product's default handling of (1d) on the same scenario: "
-        "released while the obstacle potential is active (J_oa >= 0.02 lambda at the vehicle, "
-        "its predicted or its reference positions), and, when (1d) is infeasible in the box, "
-        "relaxed to g'u_0 >= 0.9 sum_i |g_i| u_max_i instead of the fallback.\n"
+        f"released while the obstacle potential is active (J_oa >= "
+        f"{s['default_1d']['release_potential']} lambda at the vehicle, its predicted or its "
+        "reference positions), and, when (1d) is infeasible in the box, relaxed to g'u_0 >= "
+        f"{s['default_1d']['relax_fraction']} sum_i |g_i| u_max_i instead of the fallback.\n"
     )
     out.append("## Cases\n")
     for name, c in s["cases"].items():
@@ -679,13 +695,13 @@ def render_markdown(payload: dict[str, Any], figures: list[str]) -> str:
         "obstacle's physical surface over the fine plant trajectory (negative = inside). "
         "*(1d) infeas.*: steps at which no input in the box |u_i| <= u_max satisfies the "
         "stability constraint (sum_i |g_i| u_max < g'h); *viol.*: steps whose flown u_0 breaks "
-        "(1d) (for `lmpc` only possible on fallback steps); *active*: `lmpc` steps with u_0 on "
-        "the constraint (margin ~ 0), all against the true h(x) (so released and relaxed steps "
-        "of the default variant can count as *viol.*). *(1d) released / relaxed*: `lmpc` steps "
-        "on which the controller dropped (1d) near the obstacle / lowered its right-hand side. "
-        "*V rise*: the largest rise of V(t_k) above its running "
-        "minimum, as a fraction of V(0) (0 = V never increased). Times: the solver's wall time per "
-        "step on this machine (LBSC: evaluating h).\n"
+        "(1d) (for the paper's `lmpc` only possible on fallback steps); *active*: `lmpc` steps "
+        "with u_0 on the constraint (margin ~ 0), all against the true h(x) (so released and "
+        "relaxed steps of the default variant can count as *viol.*). *(1d) released / "
+        "relaxed*: `lmpc` steps on which the controller dropped (1d) near the obstacle / "
+        "lowered its right-hand side. *V rise*: the largest rise of V(t_k) above its running "
+        "minimum, as a fraction of V(0) (0 = V never increased). Times: the solver's wall time "
+        "per step on this machine (LBSC: evaluating h).\n"
     )
     out.append(_theorem_section(payload))
     out.append(_discussion(payload))
@@ -964,19 +980,25 @@ def _default_variant_discussion(payload: dict[str, Any]) -> list[str]:
     variants = [(n, c["base"]) for n, c in cases.items() if c.get("base")]
     if not variants:
         return []
+    st = payload["settings"]
+    d1 = st["default_1d"]
+    rp, c = d1["release_potential"], d1["relax_fraction"]
+    obs = [o for cs in cases.values() for o in cs["obstacles"]]
+    r_s = obs[0]["safety_radius"] if obs else 0.8
+    release_radius = math.sqrt(r_s**2 + math.log(1.0 / rp - 1.0) / st["obstacle_k"])
     out = ["### The default (1d) handling: release near obstacles, relax when infeasible\n"]
     out.append(
         "The product does not fly (1d) exactly as written. *Release*: while the obstacle "
-        "potential is active (J_oa >= 0.02 lambda, i.e. within 1.19 m of the sphere's centre "
-        "for r_s = 0.8 m, k = 5, at the vehicle, along its previous prediction or along the "
-        "reference over the horizon) the row is dropped; it re-engages on the first step the "
-        "obstacle term is inactive, which is the OA -> TT switch the paper says (1d) is there to "
-        "stabilise. *Relax*: when h(x) is outside the box and g'h > 0.9 sum_i |g_i| u_max_i "
-        "(always the case when (1d) has no solution in the box), the right-hand side becomes "
-        "0.9 sum_i |g_i| u_max_i: V must still fall at 90 % of the fastest rate the bounds "
-        "allow, and the optimiser (with its obstacle cost) keeps running instead of the "
-        "obstacle-blind saturate(h(x)). Per run, default vs the paper's `lmpc` (and `nmpc`) "
-        "on the same scenario:\n"
+        f"potential is active (J_oa >= {rp} lambda, i.e. within {release_radius:.2f} m of the "
+        f"sphere's centre for r_s = {r_s} m, k = {st['obstacle_k']}, at the vehicle, along its "
+        "previous prediction or along the reference over the horizon) the row is dropped; it "
+        "re-engages on the first step the obstacle term is inactive, which is the OA -> TT "
+        "switch the paper says (1d) is there to stabilise. *Relax*: when h(x) is outside the "
+        f"box and g'h > {c} sum_i |g_i| u_max_i (always the case when (1d) has no solution in "
+        f"the box), the right-hand side becomes {c} sum_i |g_i| u_max_i: V must still fall at "
+        f"{c:.0%} of the fastest rate the bounds allow, and the optimiser (with its obstacle "
+        "cost) keeps running instead of the obstacle-blind saturate(h(x)). Per run, default vs "
+        "the paper's `lmpc` (and `nmpc`) on the same scenario:\n"
     )
     obstacle_notes: list[str] = []
     fb_default = fb_paper = 0
@@ -1050,12 +1072,13 @@ def _default_variant_discussion(payload: dict[str, Any]) -> list[str]:
         )
         if worse:
             text += (
-                " Where it is higher, the relaxed row g'u_0 >= 0.9 max_box g'u leaves only a "
-                "small corner of the box near the vertex sign(g) u_max: the inputs with large "
-                "|g_i| sit on their bounds and those with small |g_i| share the remaining 10 % "
-                "and jump between steps (mostly u_z and u_psi), where the paper's fallback flew "
-                "the smooth saturate(h(x)). A smaller ``relax_fraction`` trades decrease rate "
-                "for smoothness."
+                f" Where it is higher, the relaxed row g'u_0 >= {c} max_box g'u leaves a "
+                "corner of the box near the vertex sign(g) u_max: the inputs with large |g_i| "
+                "sit on their bounds and those with small |g_i| share the rest and can jump "
+                "between steps (mostly u_z and u_psi), where the paper's fallback flew the "
+                "smooth saturate(h(x)). The closer relax_fraction is to 1, the smaller that "
+                "corner and the stronger the chattering (see controller.nmpc for the "
+                "measurements behind the default)."
             )
         if better:
             text += (
@@ -1066,10 +1089,10 @@ def _default_variant_discussion(payload: dict[str, Any]) -> list[str]:
     out.append(
         "\nWhat the options give up: on released steps there is no Lyapunov condition at all "
         "(the run is then as stable as the unconstrained NMPC, which is what avoids the "
-        "obstacle); on relaxed steps dV/dt is bounded by 90 % of the best decrease the box "
+        f"obstacle); on relaxed steps dV/dt is bounded by {c:.0%} of the best decrease the box "
         "allows, not by dV/dt under h(x), so *viol.* counts them against the true h(x). The "
         "paper's Theorem 1 does not hold in any of these cases anyway (table above). Released "
-        "and relaxed steps count as *viol.* in the table; they are not fallbacks.\n"
+        "and relaxed steps are not fallbacks: the optimiser's input is flown.\n"
     )
     return out
 

@@ -133,7 +133,7 @@ def test_config_defaults():
     assert cfg.Q_terminal == cfg.Q == (10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 1.0, 1.0)
     assert cfg.R == (0.1,) * 4
     assert cfg.constraint_near_obstacles == "release" and cfg.infeasible_constraint == "relax"
-    assert cfg.release_potential == 0.02 and cfg.relax_fraction == 0.9
+    assert cfg.release_potential == 0.02 and cfg.relax_fraction == 0.5
 
 
 def test_too_many_obstacles_rejected(fast):

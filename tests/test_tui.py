@@ -286,3 +286,32 @@ async def _connect_and_quit(app: GroundStationApp, url: str) -> None:
         assert not app.view.flying
         await pilot.press("q")  # on the ground: no quit dialog
         await wait_until(pilot, lambda: not app.is_running, 20, "app to exit")
+
+
+def test_top_view_limits_keep_metres_equal_on_both_axes() -> None:
+    """A cell is about twice as tall as wide: the y span per row must be twice the x span per
+    column, and every point (plus the margin) must be inside."""
+    import numpy as np
+
+    from gcs.tui.view import equal_aspect_limits
+
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        xs, ys = rng.normal(0, rng.uniform(0.1, 20), 30), rng.normal(0, rng.uniform(0.1, 20), 30)
+        w, h = int(rng.integers(10, 200)), int(rng.integers(5, 60))
+        (x0, x1), (y0, y1) = equal_aspect_limits(xs, ys, w, h, pad=0.5)
+        assert (y1 - y0) / h == pytest.approx(2.0 * (x1 - x0) / w, rel=1e-9)
+        assert x0 <= xs.min() - 0.5 + 1e-9 and xs.max() + 0.5 <= x1 + 1e-9
+        assert y0 <= ys.min() - 0.5 + 1e-9 and ys.max() + 0.5 <= y1 + 1e-9
+
+
+def test_thinning_bounds_the_points_and_keeps_both_ends() -> None:
+    from gcs.tui.view import thin
+
+    for n in (0, 1, 5, 400, 401, 999, 3000):
+        values = list(range(n))
+        out = thin(values, 400)
+        assert len(out) <= 401
+        if n:
+            assert out[0] == 0 and out[-1] == n - 1
+            assert out == sorted(set(out))

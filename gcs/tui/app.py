@@ -1,18 +1,22 @@
 """`gcs fly` main application: panels, operator keys, confirmations, quit handling.
 
 The app never touches the link or the controller directly: operator commands go to a
-:class:`gcs.tui.session.Session` in worker threads (they block on ACKs), and the panels are
-refreshed from ``session.view()`` by a timer (``poll_hz``). The control loop lives in the
-session's own thread, so rendering cannot delay setpoints.
+:class:`gcs.tui.session.Session` in daemon threads (they block on ACKs and mode changes), and
+the panels are refreshed from ``session.view()`` by a timer (``poll_hz``; plots at half that).
+The control loop lives in the session's own thread and never waits for the screen; the screen
+shares the process (and the GIL) with it, so it is kept light: panels repaint without a
+re-layout, plots are thinned, and the GIL switch interval is shortened while the app runs.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -62,7 +66,7 @@ OPERATOR_COMMANDS: tuple[tuple[str, str, str, str], ...] = (
     ("arm", "a", "Arm", "Arm the vehicle (needs a passed preflight)"),
     ("takeoff", "t", "Take off", "Take off to the mission's take-off altitude"),
     ("start_mission", "s", "Start", "Start NMPC tracking of the mission"),
-    ("pause_resume", "p", "Pause/Resume", "Pause (hold position) or resume the mission"),
+    ("pause_resume", "p", "Pause", "Pause (hold position) or resume the mission"),
     ("land", "l", "Land", "Land now"),
     ("abort", "x", "ABORT", "Immediate hold, then land"),
 )
@@ -73,9 +77,10 @@ class FlightScreen(Screen[None]):
     the footer) while the picker or a dialog is in front."""
 
     HORIZONTAL_BREAKPOINTS = [(0, "-narrow"), (110, "-wide")]
+    VERTICAL_BREAKPOINTS = [(0, "-short"), (34, "-tall")]
     BINDINGS = [
         *[Binding(key, f"app.{action}", label) for action, key, label, _ in OPERATOR_COMMANDS],
-        Binding("m", "app.pick_mission", "Missions"),
+        Binding("m", "app.pick_mission", "Mission", show=False),  # in help and palette
     ]
 
     def compose(self) -> ComposeResult:
@@ -90,7 +95,7 @@ class FlightScreen(Screen[None]):
                 yield TopDownPlot(id="topdown", classes="plot")
                 yield AltitudePlot(id="altitude", classes="plot")
                 yield EventLog(id="events", classes="panel", wrap=True, markup=False, max_lines=500)
-        yield Footer()
+        yield Footer(compact=True, show_command_palette=False)  # ^p: listed in the help
 
     def on_mount(self) -> None:
         titles = {
@@ -400,7 +405,8 @@ class GroundStationApp(App[None]):
             return
         self._confirm(
             "Arm?",
-            f"Arm the vehicle for mission {self.mission.name}? Props spin.",
+            f"Arm the vehicle for mission {self.mission.name}? Props spin. Take off (t) "
+            "soon after: PX4 disarms again after 10 s on the ground.",
             lambda: self._call("arm", s.arm),
         )
 
@@ -469,11 +475,17 @@ class GroundStationApp(App[None]):
         s = self._need_session("land")
         if s is None:
             return
+        if not self.view.armed and self.view.landed == "ON_GROUND":
+            self.notify("already on the ground, disarmed", severity="information")
+            return
         self._call("land", s.land, exclusive=False)
 
     def action_abort(self) -> None:
         s = self._need_session("abort")
         if s is None:
+            return
+        if not self.view.armed and self.view.landed == "ON_GROUND":
+            self.notify("nothing to abort: on the ground, disarmed", severity="information")
             return
         self._call("ABORT (hold, then land)", s.abort, exclusive=False)
 
@@ -524,14 +536,35 @@ class GroundStationApp(App[None]):
         self._call(label, fn, done=lambda _: self.exit(), exclusive=False, on_error=failed)
 
     def _terminated(self, sig: signal.Signals) -> None:
+        """SIGTERM/SIGHUP: leave the vehicle safe first (Hold if setpoints were streaming,
+        bundled mock stopped), then exit. With the terminal gone (SIGHUP) Textual's own
+        shutdown can block on the dead tty, so a watchdog ends the process after a grace time
+        (everything that matters is done by then)."""
         self.quitting = True
-        self.exit(return_code=128 + int(sig), message=f"gcs fly: {signal.Signals(sig).name}")
+        code = 128 + int(sig)
+        self._close_session()
+        threading.Thread(
+            target=_exit_after, args=(EXIT_GRACE_S, code), name="gcs-exit-watchdog", daemon=True
+        ).start()
+        self.exit(return_code=code, message=f"gcs fly: {signal.Signals(sig).name}")
+
+    def _close_session(self) -> None:
+        if self.session is not None:
+            session, self.session = self.session, None
+            session.close()
 
     def on_unmount(self) -> None:
-        if self.session is not None:
-            self.session.close()
-            self.session = None
+        self._close_session()
         sys.setswitchinterval(self._switch_interval)
+
+
+#: After SIGTERM/SIGHUP and the vehicle-side clean-up, the process ends within this time (s).
+EXIT_GRACE_S = 5.0
+
+
+def _exit_after(seconds: float, code: int) -> None:
+    time.sleep(seconds)
+    os._exit(code)
 
 
 def run_app(
