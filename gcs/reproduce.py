@@ -1003,6 +1003,7 @@ def _default_variant_discussion(payload: dict[str, Any]) -> list[str]:
     obstacle_notes: list[str] = []
     fb_default = fb_paper = 0
     chatter: list[tuple[float, float, str]] = []
+    rmse_pairs: list[tuple[float, float, str]] = []
     bad_default: list[str] = []
     for vname, base in variants:
         brows = _rows_of(payload, base)
@@ -1015,6 +1016,7 @@ def _default_variant_discussion(payload: dict[str, Any]) -> list[str]:
             fb_paper += p["fallbacks"]
             chatter.append((r["input_variation"], p["input_variation"],
                             f"{vname} N = {r['horizon']}"))
+            rmse_pairs.append((r["rmse_m"], p["rmse_m"], f"{vname} N = {r['horizon']}"))
             if _bad(r):
                 bad_default.append(f"{vname} N = {r['horizon']}")
             clear = ""
@@ -1080,11 +1082,31 @@ def _default_variant_discussion(payload: dict[str, Any]) -> list[str]:
                 "corner and the stronger the chattering (see controller.nmpc for the "
                 "measurements behind the default)."
             )
-        if better:
+        better_release = [n for n in better if "_release" in n]
+        if better_release:
             text += (
-                " Where it is lower, the released steps are the ones on which the paper's "
-                "optimum rode the boundary of g'u_0 >= g'h (see the chattering section below)."
+                f" In {', '.join(better_release)} it is lower because the released steps are "
+                "the ones on which the paper's optimum rode the boundary of g'u_0 >= g'h (see "
+                "the chattering section below)."
             )
+        if len(better) > len(better_release):
+            text += (
+                " In the short-horizon runs where it is lower, the relaxed half-space leaves "
+                "the cost enough room to pick smooth inputs."
+            )
+    rmse = rmse_pairs
+    if rmse:
+        lower = [n for d, p, n in rmse if d < 0.98 * p]
+        higher = [n for d, p, n in rmse if d > 1.02 * p]
+        text += (
+            f" Position RMSE: lower than the paper's in {len(lower)} of {len(rmse)} runs"
+            + (f" ({', '.join(lower)})" if lower else "")
+            + f", higher in {len(higher)}" + (f" ({', '.join(higher)})" if higher else "")
+            + ". Wherever the paper flies saturate(h(x)) the default lets the cost decide "
+            "within the relaxed half-space, so the approach is only as good as the cost (the "
+            "myopic and velocity-weighted costs were chosen to be bad); on the obstacle case "
+            "a higher RMSE is the price of leaving the reference to go around the sphere."
+        )
     out.append(text)
     out.append(
         "\nWhat the options give up: on released steps there is no Lyapunov condition at all "

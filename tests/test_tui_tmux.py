@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import time
+import uuid
 from collections.abc import Callable
 from pathlib import Path
 
@@ -45,12 +46,10 @@ class Terminal:
 
     def tmux(self, *args: str, check: bool = True) -> str:
         out = subprocess.run(
-            [TMUX, "-L", self.socket, *args],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=check,
+            [TMUX, "-L", self.socket, *args], capture_output=True, text=True, timeout=10
         )
+        if check and out.returncode != 0:
+            raise AssertionError(f"tmux {' '.join(args)}: exit {out.returncode}: {out.stderr}")
         return out.stdout
 
     def start(self, command: str) -> None:
@@ -111,7 +110,7 @@ def altitude(screen: str) -> float | None:
 
 @pytest.fixture
 def terminal(tmp_path: Path):
-    term = Terminal(f"gcs-test-{os.getpid()}", tmp_path)
+    term = Terminal(f"gcs-test-{os.getpid()}-{uuid.uuid4().hex[:8]}", tmp_path)  # own server
     yield term
     term.kill()  # SIGHUP to gcs fly, whose exit stops the bundled mock
 
