@@ -56,6 +56,12 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from None
         nums = mission_numbers(m)
         cfg = m.controller
+        constraint = (
+            f"on ({cfg.constraint_near_obstacles} near obstacles, {cfg.infeasible_constraint} "
+            "when infeasible)"
+            if cfg.stability_constraint
+            else "off"
+        )
         console.print(f"[bold]{m.name}[/]: {m.description}")
         console.print(
             f"trajectory {m.trajectory_type}, tracking {m.plan.track_duration_s:.1f} s, "
@@ -64,7 +70,7 @@ def register(app: typer.Typer) -> None:
         console.print(
             f"NMPC: N={cfg.N}, delta={cfg.delta * 1000:.0f} ms "
             f"(horizon {cfg.N * cfg.delta:.2f} s), solver {cfg.solver}, "
-            f"stability constraint {'on' if cfg.stability_constraint else 'off'}, "
+            f"stability constraint {constraint}, "
             f"obstacle cost {'on' if cfg.obstacle_cost else 'off'}"
         )
         console.print(
