@@ -224,7 +224,7 @@ def _markdown(
         ("position RMSE (m)", _f(s.get("rmse_m"))),
         ("max position error (m)", _f(s.get("max_err_m"))),
         ("yaw RMSE (rad)", _f(s.get("yaw_rmse_rad"))),
-        ("max |u| (u_x, u_y, u_z, u_psi)", _f(s.get("max_abs_u"))),
+        ("max abs u (u_x, u_y, u_z, u_psi)", _f(s.get("max_abs_u"))),
         ("u_max", _f(s.get("u_max"))),
         ("u_max violations", str(s.get("u_max_violations", "–"))),
         ("fallbacks (certified h(x))", str(s.get("fallbacks", "–"))),
