@@ -10,6 +10,9 @@ MISSION ?= missions/paper_obstacle.toml
 venv: $(STAMP)
 
 $(STAMP): pyproject.toml constraints.txt
+	@# tmux drives the terminal-UI test in a real terminal (Debian package; root on CI machines)
+	command -v tmux >/dev/null || (apt-get update -qq && apt-get install -y -qq tmux) \
+		|| echo "warning: tmux missing and not installable: tests/test_tui_tmux.py will fail"
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev,bench]'
