@@ -20,7 +20,7 @@ import struct
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -290,6 +290,22 @@ class TelemetryState:
         return age_vehicle, age_wall
 
 
+_STATE_FIELDS = frozenset(f.name for f in fields(TelemetryState))
+
+
+def _updated(state: TelemetryState, changes: dict[str, Any]) -> TelemetryState:
+    """``dataclasses.replace(state, **changes)`` at a fraction of its cost (this runs for every
+    received frame, on the receive thread that shares the GIL with the control loop):
+    TelemetryState has no ``__post_init__`` and no derived fields, so a new instance holding a
+    copy of the old field dict updated with ``changes`` is exactly what ``replace`` builds."""
+    if not changes.keys() <= _STATE_FIELDS:
+        raise TypeError(f"not TelemetryState fields: {sorted(changes.keys() - _STATE_FIELDS)}")
+    new = object.__new__(TelemetryState)
+    new.__dict__.update(state.__dict__)
+    new.__dict__.update(changes)
+    return new
+
+
 EventCallback = Callable[[str, str, dict[str, Any]], None]
 
 
@@ -321,7 +337,12 @@ class VehicleLink:
         self._on_event = on_event
         self._signing_key = signing_key
         self._send_lock = threading.RLock()
-        self._cond = threading.Condition()
+        state_lock = threading.RLock()
+        #: notified on every state update (generic :meth:`wait_for`)
+        self._cond = threading.Condition(state_lock)
+        #: notified only when a LOCAL_POSITION_NED arrives (or the link is lost / closed), so
+        #: the control loop waiting for its next state is not woken by every other frame
+        self._pos_cond = threading.Condition(state_lock)
         self._state = TelemetryState()
         self._acks: dict[int, list[tuple[float, int]]] = {}
         self._stop = threading.Event()
@@ -368,6 +389,9 @@ class VehicleLink:
     def close(self) -> None:
         """Stop threads, close the socket and the tlog."""
         self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+            self._pos_cond.notify_all()
         for th in self._threads:
             th.join(timeout=2.0)
         self._threads.clear()
@@ -411,9 +435,15 @@ class VehicleLink:
 
     def _recv_loop(self) -> None:
         hb_timeout_wall = self.heartbeat_timeout_s / self.time_scale
+        # Parsing shares state with sending only through MAVLink 2 signing (the signing
+        # timestamp); without a key, receive without the send lock so a setpoint never waits
+        # behind a burst of incoming frames being decoded.
+        parse_lock: contextlib.AbstractContextManager[Any] = (
+            self._send_lock if self._signing_key is not None else contextlib.nullcontext()
+        )
         while not self._stop.is_set():
             try:
-                with self._send_lock:
+                with parse_lock:
                     msg = self.conn.recv_msg()
             except Exception:
                 msg = None
@@ -432,8 +462,9 @@ class VehicleLink:
             age = time.monotonic() - st.heartbeat_wall
             if age > timeout_wall:
                 with self._cond:
-                    self._state = replace(self._state, link_lost=True)
+                    self._state = _updated(self._state, {"link_lost": True})
                     self._cond.notify_all()
+                    self._pos_cond.notify_all()
                 self._emit(
                     "link_lost",
                     f"no vehicle HEARTBEAT for {age * self.time_scale:.1f} s (vehicle time); "
@@ -455,7 +486,7 @@ class VehicleLink:
             if "signature" in reason.lower():
                 upd["bad_signatures"] = st.bad_signatures + 1
             with self._cond:
-                self._state = replace(self._state, **upd)
+                self._state = _updated(self._state, upd)
             return
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if st.connected and src[0] != st.vehicle_sysid:
@@ -556,8 +587,10 @@ class VehicleLink:
             self.statustexts = [*self.statustexts[-49:], (now, int(msg.severity), text)]
             events.append(("statustext", text, {"severity": int(msg.severity)}))
         with self._cond:
-            self._state = replace(self._state, **upd)
-            self._cond.notify_all()
+            self._state = _updated(self._state, upd)
+            self._cond.notify_all()  # cheap when nobody waits
+            if mtype == "LOCAL_POSITION_NED":
+                self._pos_cond.notify_all()
         for kind, text, data in events:
             self._emit(kind, text, **data)
 
@@ -579,6 +612,22 @@ class VehicleLink:
                 if left <= 0 or self._stop.is_set():
                     return None
                 self._cond.wait(min(left, 0.1))
+
+    def wait_position(self, after_ms: float, timeout_wall_s: float) -> TelemetryState | None:
+        """Block until a LOCAL_POSITION_NED with ``time_boot_ms >= after_ms`` (vehicle ms) has
+        arrived (returns the telemetry then) or the wall timeout passes (None). Same result as
+        ``wait_for(lambda s: s.lpn_time_ms >= after_ms, ...)``, but woken only by position
+        frames: the control loop's wait, cheap at high telemetry rates."""
+        deadline = time.monotonic() + timeout_wall_s
+        with self._cond:
+            while True:
+                st = self._state
+                if st.lpn_time_ms is not None and st.lpn_time_ms >= after_ms:
+                    return st
+                left = deadline - time.monotonic()
+                if left <= 0 or self._stop.is_set():
+                    return None
+                self._pos_cond.wait(min(left, 0.1))
 
     def wait_heartbeat(self, timeout_wall_s: float) -> TelemetryState:
         """Wait for the first vehicle HEARTBEAT; a clear error if none comes (early, after

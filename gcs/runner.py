@@ -764,9 +764,7 @@ class FlightSession:
         timeout of ``telemetry_timeout_s`` (scaled)."""
         link = self._require_link()
         timeout = max(self.limits.telemetry_timeout_s / self.time_scale, 0.05)
-        return link.wait_for(
-            lambda s: s.lpn_time_ms is not None and s.lpn_time_ms >= after_ms, timeout
-        )
+        return link.wait_position(after_ms, timeout)
 
     def _station_keep_u(
         self, x: np.ndarray, target: np.ndarray, max_speed_z: float | None = None

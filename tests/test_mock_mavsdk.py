@@ -13,11 +13,10 @@ import asyncio
 import math
 import threading
 
+import mavsdk  # noqa: F401  (dev extra; a missing install fails loudly)
 import pytest
 
 from sitl_mock.testing import MavClient, running_mock
-
-mavsdk = pytest.importorskip("mavsdk")
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

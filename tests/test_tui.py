@@ -21,10 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-
-pytest.importorskip("textual")
-
-from rich.console import Console  # noqa: E402
+from rich.console import Console
 
 from gcs.tui.app import FlightScreen, GroundStationApp  # noqa: E402
 from gcs.tui.screens import (  # noqa: E402

@@ -26,14 +26,13 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-TMUX = shutil.which("tmux")
+TMUX = shutil.which("tmux") or "tmux"  # the Makefile installs it; a missing tmux fails loudly
 SPEED = os.environ.get("GCS_TUI_TEST_SPEED", "2")
 COLS, ROWS = 140, 42
 
 pytestmark = [
     pytest.mark.integration,
     pytest.mark.slow,
-    pytest.mark.skipif(TMUX is None, reason="tmux not installed (apt-get install tmux)"),
 ]
 
 
