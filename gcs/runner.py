@@ -58,6 +58,12 @@ from gcs.link import (
 from gcs.record import FlightRecord, StepRow, default_run_dir
 from gcs.safety import Limits, SafetyMonitor
 
+#: LOCAL_POSITION_NED / ATTITUDE samples requested per control period (rate = this / delta,
+#: vehicle time). 2, not 1: a lost or late sample is then covered by the next one within the
+#: same period instead of costing a whole period (measured: 1 would cut the GCS receive
+#: thread's CPU by ~40 % and the mock's by ~10 %, at that price).
+STATE_SAMPLES_PER_PERIOD = 2.0
+
 
 class Phase(str, Enum):  # noqa: UP042 - str mixin: phase.value compares with plain strings
     """Mission phase as a UI shows it."""
@@ -556,11 +562,14 @@ class FlightSession:
             self.link.start()
         link = self.link
         st = link.wait_heartbeat(timeout_s)
-        # Telemetry rates in vehicle time: the state at >= 2/delta, the rest slower.
-        fast = max(2.0 / self.delta, 20.0)
+        # Telemetry rates in vehicle time: the state at >= 2/delta, the rest slower. ATTITUDE
+        # is requested first: a vehicle that starts a stream's schedule when it is set (the
+        # mock does) then sends each ATTITUDE just before its LOCAL_POSITION_NED, so the state
+        # the loop wakes on is not paired with an attitude one sample older.
+        fast = max(STATE_SAMPLES_PER_PERIOD / self.delta, 20.0)
         rates = {
-            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: fast,
             mavlink.MAVLINK_MSG_ID_ATTITUDE: fast,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: fast,
             mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
             mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: 2.0,

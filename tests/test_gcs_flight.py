@@ -33,9 +33,11 @@ from sitl_mock.testing import running_mock  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = sorted((ROOT / "missions").glob("*.toml"))
 PAPER = ROOT / "missions" / "paper_obstacle.toml"
-#: Vehicle time / wall time for these runs. The NMPC step must fit in delta / SPEED of wall
-#: time on a 2-core machine shared with the mock, so this stays moderate.
-SPEED = float(os.environ.get("GCS_TEST_SPEED", "4"))
+#: Vehicle time / wall time for these runs. The loop's latency (state in -> setpoint out,
+#: ~1.5 ms wall) must fit in delta / SPEED of wall time on a 2-core machine shared with the
+#: mock (whose 250 Hz physics costs ~0.05 CPU-s per vehicle second); 10 passed repeatedly with
+#: one or both cores also kept busy by other processes.
+SPEED = float(os.environ.get("GCS_TEST_SPEED", "10"))
 RUN_TIMEOUT_S = 240.0
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

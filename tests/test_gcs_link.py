@@ -341,3 +341,45 @@ def test_unanswered_command_is_retried_with_confirmation(pair):
     time.sleep(0.2)
     conf = [m.confirmation for m in veh.of_type("COMMAND_LONG") if m.command == 21]
     assert conf == [0, 1, 2]
+
+
+def test_wait_position_returns_a_later_position_sample_or_times_out(pair):
+    link, _veh, _, _ = pair
+    st0 = link.wait_for(lambda s: s.has_state(), 3.0)
+    assert st0 is not None and st0.lpn_time_ms is not None
+    after = st0.lpn_time_ms + 100  # the peer's clock: 5 samples later
+    st = link.wait_position(after, 3.0)
+    assert st is not None and st.lpn_time_ms >= after
+    assert st.pos_ned == pytest.approx((1.0, 2.0, -3.0))
+    assert st.yaw_ned == pytest.approx(0.5)  # ATTITUDE is still part of the state
+    # a sample that will not come in time: None, not a stale state
+    assert link.wait_position(st.lpn_time_ms + 10**9, 0.2) is None
+
+
+def test_setpoints_sent_while_receiving_arrive_intact_and_in_sequence(pair):
+    """The receive thread decodes without the send lock (unsigned link): sends from two
+    threads at once while frames come in must still leave as valid frames, one sequence."""
+    link, veh, _, _ = pair
+    n_each = 50  # 100 datagrams: well within a loopback socket buffer
+    m0 = link.telemetry().messages
+
+    def burst() -> None:
+        for i in range(n_each):
+            link.send_body_velocity_setpoint(np.array([0.001 * i, 0.0, 0.0, 0.0]))
+
+    threads = [threading.Thread(target=burst) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=10)
+    deadline = time.monotonic() + 5
+    while (
+        time.monotonic() < deadline
+        and len(veh.of_type("SET_POSITION_TARGET_LOCAL_NED")) < 2 * n_each
+    ):
+        time.sleep(0.02)
+    assert len(veh.of_type("SET_POSITION_TARGET_LOCAL_NED")) == 2 * n_each
+    ours = [m for m in list(veh.received) if m.get_srcSystem() == 255]
+    seqs = [m.get_seq() for m in ours]
+    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False)), seqs
+    assert link.telemetry().messages > m0  # and the link kept receiving meanwhile
