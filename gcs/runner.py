@@ -1217,6 +1217,44 @@ class FlightSession:
             self._result = "aborted"
 
 
+    def write_summary(
+        self, result: str, reason: str, preflight: PreflightReport | None = None, **extra: Any
+    ) -> tuple[dict[str, Any], bool, str]:
+        """Write ``summary.json`` — the one place a run's summary is made, headless or TUI.
+
+        A mission flown to the end that broke a limit (setpoint above u_max, tracking error
+        above the mission's limit, an obstacle's physical radius entered) keeps ``result``
+        "completed" with ``within_limits`` False and the breaches in ``reason``.
+        Returns (summary, within_limits, reason)."""
+        mission = self.mission
+        st = self.link.telemetry() if self.link is not None else TelemetryState()
+        m = self.record.metrics()
+        within = _within_limits(mission, m)
+        if result == "completed" and not within:
+            reason = "mission flown, but outside its limits: " + _limit_breaches(mission, m)
+        with self._lock:
+            self._result, self._reason = result, reason
+        summary = self.record.write_summary(
+            result,
+            reason,
+            ended_landed_disarmed=_landed_disarmed(st),
+            safety_events=dict(self.safety.counts),
+            missed_periods=self._missed_periods,
+            missed_deadlines=self.safety.missed_deadlines,
+            theorem1_margin=None if preflight is None else preflight.theorem_margin,
+            theorem1_satisfied=None if preflight is None else preflight.theorem_satisfied,
+            theorem1_terms={} if preflight is None else preflight.theorem_terms,
+            theorem1_margin_at_start=(
+                None if self.theorem_at_start is None else float(self.theorem_at_start.margin)
+            ),
+            time_scale=self.time_scale,
+            setpoints_sent=0 if self.link is None else self.link.sent_setpoints,
+            max_tracking_error_limit=float(mission.safety.max_tracking_error),
+            within_limits=bool(within and result == "completed"),
+            **extra,
+        )
+        return summary, within, reason
+
 def _landed_disarmed(st: TelemetryState) -> bool:
     return st.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND and not st.armed
 
@@ -1303,34 +1341,7 @@ def run_mission(
         if airborne and st.armed:
             with contextlib.suppress(Exception):
                 session._call(session._do_abort, session._wall(120.0, 30.0))
-    st = session.link.telemetry() if session.link is not None else TelemetryState()
-    m = session.record.metrics()
-    within = _within_limits(mission, m)
-    if result == "completed" and not within:
-        # flown to the end, but a limit was broken (e.g. an obstacle's physical radius
-        # entered): result stays "completed", within_limits is False, exit code 1
-        reason = "mission flown, but outside its limits: " + _limit_breaches(mission, m)
-    with session._lock:
-        session._result, session._reason = result, reason
-    ended_landed = _landed_disarmed(st)
-    summary = session.record.write_summary(
-        result,
-        reason,
-        ended_landed_disarmed=ended_landed,
-        safety_events=dict(session.safety.counts),
-        missed_periods=session._missed_periods,
-        missed_deadlines=session.safety.missed_deadlines,
-        theorem1_margin=None if preflight is None else preflight.theorem_margin,
-        theorem1_satisfied=None if preflight is None else preflight.theorem_satisfied,
-        theorem1_terms={} if preflight is None else preflight.theorem_terms,
-        theorem1_margin_at_start=(
-            None if session.theorem_at_start is None else float(session.theorem_at_start.margin)
-        ),
-        time_scale=time_scale,
-        setpoints_sent=0 if session.link is None else session.link.sent_setpoints,
-        max_tracking_error_limit=float(mission.safety.max_tracking_error),
-        within_limits=bool(within and result == "completed"),
-    )
+    summary, within, reason = session.write_summary(result, reason, preflight)
     ok = result == "completed" and within
     session._emit("result", f"{result}: {reason}", "info" if ok else "critical")
     session.close()

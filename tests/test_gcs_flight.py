@@ -36,8 +36,9 @@ PAPER = ROOT / "missions" / "paper_obstacle.toml"
 #: Vehicle time / wall time for these runs. The loop's latency (state in -> setpoint out,
 #: ~1.5 ms wall) must fit in delta / SPEED of wall time on a 2-core machine shared with the
 #: mock (whose 250 Hz physics costs ~0.05 CPU-s per vehicle second); 10 passed repeatedly with
-#: one or both cores also kept busy by other processes.
-SPEED = float(os.environ.get("GCS_TEST_SPEED", "10"))
+#: one or both cores also kept busy, but one failure was seen at 10 right after the TUI tests, so
+#: 5 is the default: a 0.2 s wall stall of the GCS process is then still under COM_OF_LOSS_T.
+SPEED = float(os.environ.get("GCS_TEST_SPEED", "5"))
 RUN_TIMEOUT_S = 240.0
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

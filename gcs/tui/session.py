@@ -171,37 +171,18 @@ class SessionAdapter:
         self._stack.close()
 
     def _write_summary(self, session: Any) -> None:
-        """summary.json for the run directory, with the fields a headless run writes, if a
-        mission was started and nobody wrote one yet."""
-        record = session.record
-        if self._outcome is None or getattr(record, "summary_written", False):
+        """summary.json for the run directory through the runner's own summary (the same
+        fields and within-limits verdict as a headless run), if a mission was started and
+        nobody wrote one yet."""
+        if self._outcome is None or getattr(session.record, "summary_written", False):
             return
         snap = session.snapshot()
-        landed_disarmed = snap.landed_state == "ON_GROUND" and not snap.armed
         if self._outcome == "completed":
             result, reason = "completed", "mission flown (gcs fly)"
         else:
             result = "aborted"
             reason = snap.reason or f"mission ended: {self._outcome} (gcs fly)"
-        pf = self._report
-        th = getattr(session, "theorem_at_start", None)
-        link = session.link
-        record.write_summary(
-            result,
-            reason,
-            ended_landed_disarmed=landed_disarmed,
-            safety_events=dict(session.safety.counts),
-            missed_periods=snap.missed_periods,
-            missed_deadlines=session.safety.missed_deadlines,
-            theorem1_margin=None if pf is None else pf.theorem_margin,
-            theorem1_satisfied=None if pf is None else pf.theorem_satisfied,
-            theorem1_terms={} if pf is None else pf.theorem_terms,
-            theorem1_margin_at_start=None if th is None else float(th.margin),
-            time_scale=session.time_scale,
-            setpoints_sent=0 if link is None else link.sent_setpoints,
-            max_tracking_error_limit=float(self.mission.safety.max_tracking_error),
-            ui="gcs fly",
-        )
+        session.write_summary(result, reason, self._report, ui="gcs fly")
 
     @staticmethod
     def _wrap(fn: Any) -> Any:
