@@ -14,9 +14,14 @@ import numpy as np
 
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     """Wrap an angle (rad) to (-pi, pi]."""
+    if np.ndim(a) == 0:  # scalar fast path (called at every physics step of the mock)
+        w = math.fmod(float(a) + math.pi, 2.0 * math.pi)
+        if w < 0.0:
+            w += 2.0 * math.pi
+        w -= math.pi
+        return math.pi if w <= -math.pi else w
     w = np.mod(np.asarray(a, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
-    w = np.where(w == -np.pi, np.pi, w)
-    return float(w) if np.ndim(w) == 0 else w
+    return np.where(w == -np.pi, np.pi, w)
 
 
 def enu_to_ned(p_enu: np.ndarray) -> np.ndarray:

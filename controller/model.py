@@ -13,6 +13,7 @@ the SITL mock (numpy integration) both call it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -119,12 +120,18 @@ def rotation_dot(psi: float, r: float) -> np.ndarray:
 
 
 def dynamics(x: np.ndarray, u: np.ndarray, model: QuadModel) -> np.ndarray:
-    """x_dot = f(x, u) (numpy)."""
+    """x_dot = f(x, u) (numpy). Written out for speed: the mock calls it 1000 times per
+    simulated second."""
     x = np.asarray(x, dtype=float)
+    c, s = math.cos(x[3]), math.sin(x[3])
     v_b = x[4:8]
-    eta_dot = rotation(x[3]) @ v_b
-    v_dot = model.S @ v_b + model.F @ np.asarray(u, dtype=float)
-    return np.concatenate([eta_dot, v_dot])
+    out = np.empty(NX)
+    out[0] = c * v_b[0] - s * v_b[1]
+    out[1] = s * v_b[0] + c * v_b[1]
+    out[2] = v_b[2]
+    out[3] = v_b[3]
+    out[4:8] = model.S @ v_b + model.F @ np.asarray(u, dtype=float)
+    return out
 
 
 def rotation_casadi(psi: ca.SX | ca.MX) -> ca.SX | ca.MX:

@@ -95,3 +95,13 @@ def test_state_round_trip(vals, psi):
 def test_command_round_trip(u):
     sp = frames.command_to_body_ned_setpoint(np.array(u))
     np.testing.assert_allclose(frames.body_ned_setpoint_to_command(*sp), u)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(-1e4, 1e4, allow_nan=False))
+def test_wrap_angle_scalar_matches_array_path(a):
+    w = frames.wrap_angle(a)
+    arr = frames.wrap_angle(np.array([a]))[0]
+    assert -math.pi < w <= math.pi
+    assert abs(math.remainder(w - a, 2 * math.pi)) < 1e-9
+    assert abs(math.remainder(w - arr, 2 * math.pi)) < 1e-12
