@@ -3,9 +3,10 @@
 The app never touches the link or the controller directly: operator commands go to a
 :class:`gcs.tui.session.Session` in daemon threads (they block on ACKs and mode changes), and
 the panels are refreshed from ``session.view()`` by a timer (``poll_hz``; plots at half that).
-The control loop lives in the session's own thread and never waits for the screen; the screen
-shares the process (and the GIL) with it, so it is kept light: panels repaint without a
-re-layout, plots are thinned, and the GIL switch interval is shortened while the app runs.
+The control loop runs in the session's own process (:class:`gcs.tui.session.SessionAdapter`
+is a proxy to a child process), so rendering never holds the GIL it needs and a slow terminal
+or a busy redraw cannot delay setpoints; the screen is still kept light: panels repaint without
+a re-layout and plots are thinned.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import asyncio
 import contextlib
 import os
 import signal
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -48,9 +48,6 @@ from gcs.tui.widgets import (
 )
 
 SessionFactory = Callable[[Mission], Session]
-
-#: GIL switch interval while the app runs (s); Python's default is 0.005.
-CONTROL_FRIENDLY_SWITCH_INTERVAL_S = 0.0005
 
 #: Runner phases in which the vehicle is in the air.
 AIRBORNE_PHASES = ("takeoff", "ready", "prestream", "tracking", "paused", "hold", "landing")
@@ -154,7 +151,6 @@ class GroundStationApp(App[None]):
         self._last_plot_key: Any = None
         self._polls = 0
         self._plot_phase = ""
-        self._switch_interval = sys.getswitchinterval()
 
     # -- set-up -------------------------------------------------------------------------------
     def _default_session(self, mission: Mission) -> Session:
@@ -163,10 +159,6 @@ class GroundStationApp(App[None]):
         )
 
     def on_mount(self) -> None:
-        # The control loop is a thread of this process: make the UI thread hand over the GIL
-        # within 0.5 ms (default 5 ms) whenever the loop wakes up, so rendering cannot hold it.
-        self._switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(CONTROL_FRIENDLY_SWITCH_INTERVAL_S)
         # SIGTERM / SIGHUP (terminal closed): no one to ask, so exit at once; unmount still
         # puts a flying vehicle in Hold and stops the bundled mock
         with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
@@ -555,7 +547,6 @@ class GroundStationApp(App[None]):
 
     def on_unmount(self) -> None:
         self._close_session()
-        sys.setswitchinterval(self._switch_interval)
 
 
 #: After SIGTERM/SIGHUP and the vehicle-side clean-up, the process ends within this time (s).

@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import queue
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -59,8 +62,9 @@ class Session(Protocol):
     def close(self) -> None: ...
 
 
-class SessionAdapter:
-    """Bundled mock (optional) + :class:`gcs.runner.FlightSession` for one mission.
+class LocalSession:
+    """Bundled mock (optional) + :class:`gcs.runner.FlightSession` for one mission, in this
+    process. :class:`SessionAdapter` runs one of these in a child process.
 
     ``url`` None: start the bundled mock with the mission's vehicle, ``speed`` times real time,
     through :func:`gcs.run_cmd.bundled_mock` (the launcher ``gcs run`` uses) and connect to it;
@@ -384,3 +388,385 @@ def view_from_snapshot(snap: Any, mission: Any, url: str) -> FlightView:
         missed_periods=snap.missed_periods,
         safety_counts=dict(snap.safety_counts),
     )
+
+
+# ============================================================================ child process
+#: Snapshots the child pushes per second (the UI polls at 4 Hz; the parent keeps the latest).
+SNAPSHOT_HZ = 10.0
+#: Wall seconds the parent waits for the child to close (Hold, summary, mock stopped) and exit.
+CLOSE_TIMEOUT_S = 30.0
+
+
+class SessionAdapter:
+    """The TUI's session: a thin proxy to a :class:`LocalSession` (FlightSession + bundled
+    mock) in a child process, so that rendering in the UI process can never hold the GIL the
+    control loop needs ("a slow terminal or a busy redraw cannot delay setpoints").
+
+    The child (``python -m gcs.tui.child``, a socket pair speaking pickle through
+    :class:`multiprocessing.connection.Connection`) is started by :meth:`start`. Every operator
+    method is sent to it over a pipe and runs there on its own thread; the result, or the
+    exception (:class:`CommandRefused`), comes back. The child pushes its snapshot
+    ``SNAPSHOT_HZ`` times a second and its events as they come; :meth:`view` builds the view
+    from the latest snapshot. The child exits after :meth:`close`, on SIGTERM/SIGHUP, and
+    when this process dies (its pipe closes or its parent pid changes) — each time switching
+    a vehicle it streams setpoints to into Hold first and stopping the bundled mock.
+    Same arguments and public behaviour as :class:`LocalSession`.
+    """
+
+    def __init__(
+        self,
+        mission: Any,
+        url: str | None = None,
+        signing_key: Path | None = None,
+        speed: float = 1.0,
+        run_dir: Path | None = None,
+    ) -> None:
+        from gcs.record import default_run_dir
+
+        self.mission = mission
+        self.owns_vehicle = url is None
+        self._url = url
+        self.url = url or "bundled sitl-mock"
+        self.signing_key = signing_key
+        self.speed = float(speed)
+        self.run_dir = Path(run_dir) if run_dir is not None else default_run_dir(mission.name)
+        self._lock = threading.Lock()
+        self._send_lock = threading.Lock()
+        self._proc: Any = None
+        self._conn: Any = None
+        self._closed = False
+        self._child_gone = threading.Event()
+        self._snap: Any = None
+        self._events: list[UiEvent] = []
+        self._pending: dict[int, tuple[threading.Event, list[Any]]] = {}
+        self._next_id = 0
+
+    # -- child process ------------------------------------------------------------------------
+    def _ensure_child(self) -> None:
+        import json
+        import socket
+        from multiprocessing.connection import Connection
+
+        with self._lock:
+            if self._closed:
+                raise CommandRefused("session is closed")
+            if self._proc is not None:
+                if self._child_gone.is_set():
+                    raise CommandRefused("the flight session process has ended")
+                return
+            args = {
+                "mission_path": str(Path(self.mission.path).resolve()),
+                "url": self._url,
+                "signing_key": None if self.signing_key is None else str(self.signing_key),
+                "speed": self.speed,
+                "run_dir": str(Path(self.run_dir).resolve()),
+                "parent_pid": os.getpid(),
+            }
+            ours, theirs = socket.socketpair()
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            try:
+                # the terminal belongs to the UI: the child's output goes to the record
+                with open(self.run_dir / "session.log", "ab") as log:
+                    proc = subprocess.Popen(
+                        [
+                            sys.executable,
+                            "-m",
+                            "gcs.tui.child",
+                            str(theirs.fileno()),
+                            json.dumps(args),
+                        ],
+                        pass_fds=(theirs.fileno(),),
+                        stdin=subprocess.DEVNULL,
+                        stdout=log,
+                        stderr=log,
+                    )
+            except OSError as exc:
+                ours.close()
+                raise CommandRefused(f"flight session process did not start: {exc}") from None
+            finally:
+                theirs.close()  # ours closed: the child's exit is EOF here
+            self._proc, self._conn = proc, Connection(ours.detach())
+            threading.Thread(target=self._receive, name="gcs-session-rx", daemon=True).start()
+
+    def _receive(self) -> None:
+        conn = self._conn
+        try:
+            while True:
+                msg = conn.recv()
+                kind = msg[0]
+                if kind == "snap":
+                    self._snap, self.url = msg[1], msg[2]  # keep only the latest
+                elif kind == "events":
+                    with self._lock:
+                        self._events.extend(msg[1])
+                elif kind == "result":
+                    _, rid, ok, value = msg
+                    with self._lock:
+                        slot = self._pending.pop(rid, None)
+                    if slot is not None:
+                        slot[1].extend((ok, value))
+                        slot[0].set()
+        except (EOFError, OSError):
+            pass
+        except Exception as exc:  # noqa: BLE001 - an undecodable message: say so, stop
+            with self._lock:
+                self._events.append(UiEvent(None, "critical", "gcs", f"session pipe: {exc!r}"))
+        finally:
+            self._child_gone.set()
+            with self._lock:
+                pending, self._pending = self._pending, {}
+            for done, out in pending.values():
+                out.extend((False, CommandRefused("the flight session process has ended")))
+                done.set()
+
+    def _command(self, name: str, *args: Any, timeout_s: float | None = None) -> Any:
+        """Run ``LocalSession.<name>(*args)`` in the child; its result, or raise its error."""
+        self._ensure_child()
+        done, out = threading.Event(), []
+        with self._lock:
+            self._next_id += 1
+            rid = self._next_id
+            self._pending[rid] = (done, out)
+        try:
+            with self._send_lock:
+                self._conn.send(("call", rid, name, args))
+        except (OSError, EOFError, ValueError):
+            with self._lock:
+                self._pending.pop(rid, None)
+            raise CommandRefused("the flight session process has ended") from None
+        if not done.wait(timeout_s):
+            with self._lock:
+                self._pending.pop(rid, None)
+            raise CommandRefused(f"{name}: no answer from the flight session in {timeout_s} s")
+        ok, value = out
+        if ok:
+            return value
+        raise value
+
+    # -- life cycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        """Start the child (mock if needed, FlightSession) and connect (blocking)."""
+        self._command("start")
+
+    def close(self) -> None:
+        """Close the child's session (a streaming vehicle is put in Hold first, the summary
+        written, the mock stopped) and wait for the child to exit."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            proc = self._proc
+        if proc is None:
+            return
+        if not self._child_gone.is_set():
+            with contextlib.suppress(CommandRefused):
+                self._command_closed("close", CLOSE_TIMEOUT_S)
+        for stop in (None, proc.terminate, proc.kill):  # a hung child: SIGTERM cleans up too
+            if stop is not None:
+                with contextlib.suppress(OSError):
+                    stop()
+            try:
+                proc.wait(CLOSE_TIMEOUT_S if stop is None else 10.0)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+        with contextlib.suppress(OSError):
+            self._conn.close()
+
+    def _command_closed(self, name: str, timeout_s: float) -> None:
+        """:meth:`_command` for a closed adapter (no new child)."""
+        done, out = threading.Event(), []
+        with self._lock:
+            self._next_id += 1
+            rid = self._next_id
+            self._pending[rid] = (done, out)
+        try:
+            with self._send_lock:
+                self._conn.send(("call", rid, name, ()))
+        except (OSError, EOFError, ValueError):
+            return
+        done.wait(timeout_s)
+
+    # -- operator commands (blocking; call from a worker thread) ------------------------------
+    def preflight(self) -> PreflightInfo:
+        return self._command("preflight")
+
+    def arm(self) -> None:
+        self._command("arm")
+
+    def takeoff(self) -> None:
+        self._command("takeoff")
+
+    def start_mission(self) -> str:
+        """Blocks for the whole mission; returns the runner's outcome ('completed', ...)."""
+        return self._command("start_mission")
+
+    def pause(self) -> None:
+        self._command("pause")
+
+    def resume(self) -> None:
+        self._command("resume")
+
+    def land(self) -> None:
+        self._command("land")
+
+    def abort(self) -> None:
+        self._command("abort")
+
+    def hold_and_release(self) -> None:
+        """Hold (AUTO.LOITER) confirmed, so the ground station can go (CommandRefused if not)."""
+        self._command("hold_and_release")
+
+    def land_and_release(self, wait_landed_s: float) -> None:
+        """AUTO.LAND confirmed; with the bundled mock also landed and disarmed in time."""
+        self._command("land_and_release", wait_landed_s)
+
+    # -- polled from the UI thread ------------------------------------------------------------
+    def view(self) -> FlightView:
+        snap = self._snap
+        if snap is None:
+            return FlightView(
+                link="connecting" if not self._closed else "disconnected",
+                url=self.url,
+                u_max=np.asarray(self.mission.vehicle.model.u_max),
+            )
+        return view_from_snapshot(snap, self.mission, self.url)
+
+    def drain_events(self) -> list[UiEvent]:
+        with self._lock:
+            out, self._events = self._events, []
+        return out
+
+
+def serve_child(conn: Any, args: dict[str, Any]) -> None:
+    """The flight session process: one :class:`LocalSession`, driven over ``conn``."""
+    import signal
+
+    from gcs.mission import load_mission
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the UI's; we end with it
+    run_dir = Path(args["run_dir"])
+    send_lock = threading.Lock()
+    stop = threading.Event()
+
+    def send(msg: Any) -> None:
+        try:
+            with send_lock:
+                conn.send(msg)
+        except (OSError, EOFError, ValueError):  # the parent is gone: leave the vehicle safe
+            begin_shutdown()
+        except Exception as exc:  # noqa: BLE001 - unpicklable payload: say so instead
+            with contextlib.suppress(Exception), send_lock:
+                conn.send(("events", [UiEvent(None, "warning", "gcs", f"pipe: {exc!r}")]))
+
+    def send_snap() -> None:
+        """The session's snapshot now (taken under the send lock: never overtaken by an older
+        one)."""
+        s = local._session
+        if s is None:
+            return
+        try:
+            with send_lock:
+                conn.send(("snap", s.snapshot(), local.url))
+        except (OSError, EOFError, ValueError):
+            begin_shutdown()
+        except Exception:  # noqa: BLE001, S110 - a snapshot that cannot be made: skip it
+            pass
+
+    mission = load_mission(args["mission_path"])
+    key = args["signing_key"]
+    local = LocalSession(
+        mission,
+        url=args["url"],
+        signing_key=None if key is None else Path(key),
+        speed=args["speed"],
+        run_dir=run_dir,
+    )
+    closing = threading.Lock()
+
+    def shutdown() -> None:
+        """Hold if streaming, summary, session closed, mock stopped (once)."""
+        with closing:
+            with contextlib.suppress(Exception):
+                local.close()
+            stop.set()
+
+    shutting = threading.Event()
+
+    def begin_shutdown() -> None:
+        """:func:`shutdown` on a thread of its own (from a signal handler, a failed send)."""
+        if not shutting.is_set():
+            shutting.set()
+            threading.Thread(target=shutdown, name="gcs-shutdown", daemon=True).start()
+
+    def on_signal(signum: int, _frame: Any) -> None:  # SIGTERM / SIGHUP
+        begin_shutdown()
+
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, on_signal)
+
+    close_asked, close_answered = threading.Event(), threading.Event()
+
+    def run(rid: int, name: str, call_args: tuple[Any, ...]) -> None:
+        try:
+            if name == "close":
+                close_asked.set()
+                shutdown()
+                value: Any = None
+            else:
+                value = getattr(local, name)(*call_args)
+            reply: Any = ("result", rid, True, value)
+        except BaseException as exc:  # noqa: BLE001 - every failure goes to the caller
+            if not isinstance(exc, CommandRefused):
+                exc = CommandRefused(f"{name}: {type(exc).__name__}: {exc}")
+            reply = ("result", rid, False, exc)
+        send_snap()  # the caller sees the state the command left
+        send(reply)
+        if name == "close":
+            close_answered.set()
+
+    def pump() -> None:
+        """Latest snapshot at SNAPSHOT_HZ, events as they come; watches the parent pid."""
+        period = 1.0 / SNAPSHOT_HZ
+        while not stop.is_set():
+            t0 = time.monotonic()
+            if os.getppid() != args["parent_pid"]:
+                begin_shutdown()
+            events = local.drain_events()
+            if events:
+                send(("events", events))
+            send_snap()
+            stop.wait(max(0.0, period - (time.monotonic() - t0)))
+
+    def receive() -> None:
+        while not stop.is_set():
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):  # the parent died: leave the vehicle safe
+                shutdown()
+                return
+            if msg[0] == "call":
+                _, rid, name, call_args = msg
+                threading.Thread(
+                    target=run, args=(rid, name, call_args), name=f"gcs-cmd-{name}", daemon=True
+                ).start()
+
+    threading.Thread(target=receive, name="gcs-session-rx", daemon=True).start()
+    threading.Thread(target=pump, name="gcs-session-tx", daemon=True).start()
+    while not stop.wait(0.5):
+        pass
+    with closing:  # a close in progress finishes first
+        pass
+    if close_asked.is_set():
+        close_answered.wait(2.0)
+    # last events and snapshot, then go
+    with contextlib.suppress(Exception):
+        events = local.drain_events()
+        if events:
+            send(("events", events))
+        send_snap()
+    with contextlib.suppress(Exception):
+        conn.close()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
