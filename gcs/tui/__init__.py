@@ -1,7 +1,7 @@
 """Textual terminal ground station (`gcs fly`): panels, plots, operator keys.
 
-The UI never runs the control loop: it drives a :class:`gcs.runner.FlightSession` (its own
-control thread) through :class:`gcs.tui.session.SessionAdapter` and polls its snapshot.
+The UI never runs the control loop: it drives a :class:`gcs.runner.FlightSession` in a child
+process through :class:`gcs.tui.session.SessionAdapter` and polls its latest snapshot.
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
-"""The TUI's only door to the vehicle: :class:`SessionAdapter` wraps the runner's FlightSession
-(which owns the control thread, the flight record and the safety monitor — the same code path
-as headless ``gcs run``) and, without ``--connect``, the bundled sitl-mock process.
+"""The TUI's only door to the vehicle: :class:`SessionAdapter`, a thin proxy to a child process
+that runs :class:`LocalSession` — the runner's FlightSession (control thread, flight record,
+safety monitor: the same code path as headless ``gcs run``) and, without ``--connect``, the
+bundled sitl-mock process. The control loop thus never shares a GIL with the screen.
 
 Every operator method blocks (it waits for ACKs / mode confirmation) and is meant to be called
 from a worker thread, never from the UI thread. :meth:`SessionAdapter.view` and
