@@ -426,6 +426,22 @@ def _wait_until(pred, timeout: float, what: str) -> None:
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def _vehicle_heartbeat_modes(tlog: Path) -> list[str]:
+    """PX4 mode names of the vehicle's HEARTBEATs in a tlog, consecutive repeats removed."""
+    from pymavlink import mavutil
+
+    from gcs.link import px4_mode_name
+
+    conn = mavutil.mavlink_connection(str(tlog))
+    out: list[str] = []
+    while (m := conn.recv_match(type="HEARTBEAT")) is not None:
+        if m.get_srcSystem() == 1 and m.type != mavutil.mavlink.MAV_TYPE_GCS:
+            name = px4_mode_name(m.custom_mode)
+            if not out or out[-1] != name:
+                out.append(name)
+    return out
+
+
 def test_flight_session_pause_resume_then_abort(tmp_path):
     """The operator API the TUI uses: pause holds (the stream stops, the mission clock stops),
     resume re-enters OFFBOARD and tracking goes on from where it paused, abort holds then
@@ -467,19 +483,23 @@ def test_flight_session_pause_resume_then_abort(tmp_path):
             s.close()
     modes = [r["mode"] for r in read_csv(log / "state.csv")]
     seq = [m for i, m in enumerate(modes) if i == 0 or m != modes[i - 1]]
-    # take-off OFFBOARD, Hold, mission OFFBOARD, pause Hold, resume OFFBOARD, abort Hold, LAND
-    assert (
-        seq[-6:]
-        == [
-            "OFFBOARD",
-            "AUTO.LOITER",
-            "OFFBOARD",
-            "AUTO.LOITER",
-            "OFFBOARD",
-            "AUTO.LOITER",
-            "AUTO.LAND",
-        ][-6:]
-    )
+    # take-off OFFBOARD, Hold, mission OFFBOARD, pause Hold, resume OFFBOARD, abort Hold, LAND.
+    # The abort's Hold lasts only until the vehicle's next HEARTBEAT confirms it, which can be
+    # shorter than the 50 Hz state log's period; then the vehicle's own HEARTBEATs (in the
+    # GCS's tlog) must show it between the last OFFBOARD and LAND.
+    if seq[-2] != "AUTO.LOITER":
+        seq = [*seq[:-1], "AUTO.LOITER", seq[-1]]
+        hb_modes = _vehicle_heartbeat_modes(tmp_path / "run" / "telemetry.tlog")
+        last_offboard = max(i for i, m in enumerate(hb_modes) if m == "OFFBOARD")
+        assert "AUTO.LOITER" in hb_modes[last_offboard:], hb_modes[-8:]
+    assert seq[-6:] == [
+        "AUTO.LOITER",
+        "OFFBOARD",
+        "AUTO.LOITER",
+        "OFFBOARD",
+        "AUTO.LOITER",
+        "AUTO.LAND",
+    ]
     rows = read_csv(tmp_path / "run" / "control.csv")
     t_ref = [float(r["t_ref_s"]) for r in rows]
     assert all(b > a for a, b in zip(t_ref, t_ref[1:], strict=False))  # no jump back, no gap
