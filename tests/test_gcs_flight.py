@@ -34,11 +34,11 @@ ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = sorted((ROOT / "missions").glob("*.toml"))
 PAPER = ROOT / "missions" / "paper_obstacle.toml"
 #: Vehicle time / wall time for these runs. The loop's latency (state in -> setpoint out,
-#: ~1.5 ms wall) must fit in delta / SPEED of wall time on a 2-core machine shared with the
-#: mock (whose 250 Hz physics costs ~0.05 CPU-s per vehicle second); 10 passed repeatedly with
-#: one or both cores also kept busy, but one failure was seen at 10 right after the TUI tests, so
-#: 5 is the default: a 0.2 s wall stall of the GCS process is then still under COM_OF_LOSS_T.
-SPEED = float(os.environ.get("GCS_TEST_SPEED", "5"))
+#: ~1.5 ms wall) fits easily at 10, but the whole machine can stall: a fresh-clone CI run saw
+#: the mock starved of CPU for 0.39 s wall, which at speed 5 is ~2 s of vehicle time without
+#: telemetry (the GCS rightly declared telemetry lost and the vehicle its offboard loss). At 2
+#: such a stall stays under COM_OF_LOSS_T (1 s of vehicle time).
+SPEED = float(os.environ.get("GCS_TEST_SPEED", "2"))
 RUN_TIMEOUT_S = 240.0
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
