@@ -66,6 +66,7 @@ def _avoid(tr: Trajectory) -> list[float]:
     times = [0.0]
     if tr.duration is not None and tr.period is None:
         times.append(tr.duration)
+    times += list(getattr(tr.path, "knot_times", []))  # spline knots: C^3, snap jumps
     track = getattr(tr._yaw, "track", None)
     if track is not None and not track.constant:
         for ta, tb, _ in track.bridges:
@@ -90,6 +91,9 @@ def test_path_derivatives_match_finite_differences(name, fractions):
     path = PATHS[name]
     ts = _times_for(path, fractions)
     ends = [0.0] + ([path.duration] if path.duration and path.period is None else [])
+    # the stencil must not straddle a knot: the spline is C^3 there, its snap jumps, so the
+    # finite difference of the acceleration is off by ~H * jump (not the code's error)
+    ends += list(getattr(path, "knot_times", []))
     ts = ts[[min(abs(t - e) for e in ends) > 5 * H for t in ts]]
     if ts.size == 0:
         return
