@@ -13,16 +13,14 @@ process's ``time.monotonic()`` at reception (s).
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import math
 import os
-import struct
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 framing (needed for signing); before mavutil
 
@@ -30,6 +28,8 @@ import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 from controller import frames  # noqa: E402
+from mavcommon import signing  # noqa: E402
+from mavcommon.tlog import TlogWriter  # noqa: E402
 
 mavlink = mavutil.mavlink
 
@@ -38,35 +38,13 @@ DEFAULT_URL = "udpin:127.0.0.1:14540"
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
 
-# PX4 custom modes: custom_mode = (main << 16) | (sub << 24)
-PX4_MAIN_MODES = {
-    1: "MANUAL",
-    2: "ALTCTL",
-    3: "POSCTL",
-    4: "AUTO",
-    5: "ACRO",
-    6: "OFFBOARD",
-    7: "STABILIZED",
-    8: "RATTITUDE",
-    9: "AUTO",
-}
-PX4_AUTO_SUB_MODES = {
-    1: "READY",
-    2: "TAKEOFF",
-    3: "LOITER",
-    4: "MISSION",
-    5: "RTL",
-    6: "LAND",
-    7: "RTGS",
-    8: "FOLLOW_TARGET",
-    9: "PRECLAND",
-    10: "VTOL_TAKEOFF",
-}
-#: (main, sub) for the modes the runner uses.
-MODE_OFFBOARD = (6, 0)
-MODE_HOLD = (4, 3)  # AUTO.LOITER
-MODE_LAND = (4, 6)  # AUTO.LAND
-MODE_TAKEOFF = (4, 2)
+from mavcommon.px4 import (  # noqa: E402
+    MODE_HOLD,
+    MODE_LAND,
+    MODE_OFFBOARD,
+    px4_custom_mode,
+    px4_mode_name,
+)
 
 LANDED_STATE_NAMES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
 ACK_RESULT_NAMES = {
@@ -105,73 +83,13 @@ class LinkError(RuntimeError):
     """A link-level failure with a one-line operator-readable reason."""
 
 
-def px4_mode_name(custom_mode: int) -> str:
-    """PX4 mode name from HEARTBEAT.custom_mode, e.g. 'OFFBOARD', 'AUTO.LOITER'."""
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    name = PX4_MAIN_MODES.get(main, f"MODE{main}")
-    if main == 4:
-        return f"AUTO.{PX4_AUTO_SUB_MODES.get(sub, str(sub))}"
-    return name
-
-
-def px4_custom_mode(main: int, sub: int) -> int:
-    """HEARTBEAT.custom_mode value of a PX4 (main, sub) mode."""
-    return (main << 16) | (sub << 24)
-
-
 def load_signing_key(path: str | Path) -> bytes:
-    """MAVLink 2 secret key (32 bytes) = SHA-256 of the one-line passphrase in ``path``.
-
-    Uses the bundled mock's loader when it exists, so both sides derive the key the same way.
-    """
-    try:  # the mock's helper is the reference implementation, if present
-        from sitl_mock.signing import load_signing_key as mock_loader  # type: ignore
-    except (ImportError, AttributeError):
-        mock_loader = None
-    if mock_loader is not None:
-        try:
-            return bytes(mock_loader(path))
-        except ValueError as exc:  # SigningKeyError
-            raise LinkError(str(exc)) from None
-    p = Path(path)
+    """MAVLink 2 secret key (32 bytes) = SHA-256 of the one-line passphrase in ``path``
+    (:mod:`mavcommon.signing`, the one derivation both sides use); LinkError on a bad file."""
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise LinkError(f"{p}: cannot read signing key file: {exc.strerror}") from exc
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    if len(lines) != 1:
-        raise LinkError(
-            f"{p}: signing key file must hold exactly one non-empty line (a passphrase)"
-        )
-    return hashlib.sha256(lines[0].encode("utf-8")).digest()
-
-
-class TlogWriter:
-    """Thread-safe .tlog writer: each record is an 8-byte big-endian usec timestamp + one raw
-    MAVLink frame (the format of mavutil's ``setup_logfile``; readable by mavlogdump.py and
-    ``mavutil.mavlink_connection(path)``), one unbuffered write per record so a killed process
-    leaves every complete record on disk."""
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        self._file: BinaryIO = open(self.path, "ab", buffering=0)  # noqa: SIM115
-        self._lock = threading.Lock()
-
-    def write(self, data: bytes) -> None:
-        """Write one already-framed record (used by mavutil for incoming frames)."""
-        with self._lock:
-            if not self._file.closed:
-                self._file.write(bytes(data))
-
-    def write_frame(self, frame: bytes, wall_time: float | None = None) -> None:
-        """Write a timestamp (wall clock, us) and a raw frame."""
-        usec = int((time.time() if wall_time is None else wall_time) * 1.0e6) & ~3
-        self.write(struct.pack(">Q", usec) + bytes(frame))
-
-    def close(self) -> None:
-        with self._lock:
-            self._file.close()
+        return signing.load_signing_key(path)
+    except signing.SigningKeyError as exc:
+        raise LinkError(str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -828,7 +746,6 @@ __all__ = [
     "MODE_HOLD",
     "MODE_LAND",
     "MODE_OFFBOARD",
-    "MODE_TAKEOFF",
     "CommandResult",
     "LinkError",
     "TelemetryState",

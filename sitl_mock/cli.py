@@ -11,9 +11,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from controller.model import QuadModel
+from mavcommon.signing import SigningKeyError, load_signing_key
 
 from .server import LinkSpec, MockConfig, MockServer
-from .signing import SigningKeyError, load_signing_key
 
 DEFAULT_OUTS = [("127.0.0.1", 14540), ("127.0.0.1", 14550)]
 DEFAULT_LISTEN = [14580, 18570]

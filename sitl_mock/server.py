@@ -28,11 +28,11 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from controller import frames
 from controller.model import QuadModel
+from mavcommon.signing import allow_unsigned, signing_timestamp_now
 
 from . import vehicle as V
 from .log import FlightLog
 from .params import ParamError, ParamStore, decode_wire, encode_wire
-from .signing import allow_unsigned, signing_timestamp_now
 
 EARTH_RADIUS_M = 6378137.0
 

@@ -181,7 +181,7 @@ def running_mock(
     ] + _option_args(options)
     key = None
     if options.get("signing_key"):
-        from .signing import load_signing_key
+        from mavcommon.signing import load_signing_key
 
         key = load_signing_key(options["signing_key"])
     log_dir = Path(options["log"]) if options.get("log") else None

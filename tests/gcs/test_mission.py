@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 from gcs.cli import app
 from gcs.mission import MissionError, load_mission, load_vehicle, parse_mission
 
-MISSIONS = sorted(Path(__file__).resolve().parents[1].joinpath("missions").glob("*.toml"))
+MISSIONS = sorted(Path(__file__).resolve().parents[2].joinpath("missions").glob("*.toml"))
 
 GOOD = """
 name = "t"

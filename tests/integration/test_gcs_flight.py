@@ -30,7 +30,7 @@ from gcs.mission import load_mission  # noqa: E402
 from sitl_mock.params import PARAM_DEFS  # noqa: E402
 from sitl_mock.testing import running_mock  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 MISSIONS = sorted((ROOT / "missions").glob("*.toml"))
 PAPER = ROOT / "missions" / "paper_obstacle.toml"
 #: Vehicle time / wall time for these runs. The loop's latency (state in -> setpoint out,

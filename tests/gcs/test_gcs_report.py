@@ -17,7 +17,7 @@ from gcs.mission import load_mission
 from gcs.record import FlightRecord, StepRow, read_control_csv, read_events
 from gcs.report import PLOTS, make_report
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper_obstacle.toml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -33,7 +33,7 @@ from gcs.tui.screens import (  # noqa: E402
 from gcs.tui.session import SessionAdapter  # noqa: E402
 from gcs.tui.widgets import EventLog, InputBars, StatusPanel  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SPEED = float(os.environ.get("GCS_TUI_TEST_SPEED", "2"))  # vehicle time / wall time
 SIZE = (140, 42)
 

@@ -376,7 +376,7 @@ def test_umax_monitor_clamps_counts_and_reports(tmp_path):
 
 
 def test_signing(tmp_path):
-    from sitl_mock.signing import key_from_passphrase, load_signing_key
+    from mavcommon.signing import key_from_passphrase, load_signing_key
 
     key_file = tmp_path / "key.txt"
     key_file.write_text("correct horse battery staple\n")

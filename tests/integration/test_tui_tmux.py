@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 TMUX = shutil.which("tmux") or "tmux"  # the Makefile installs it; a missing tmux fails loudly
 SPEED = os.environ.get("GCS_TUI_TEST_SPEED", "2")
 COLS, ROWS = 140, 42

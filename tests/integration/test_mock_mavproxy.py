@@ -317,7 +317,7 @@ def test_mavproxy_signing_interop(tmp_path: Path) -> None:
     key_file = tmp_path / "signing.key"
     key_file.write_text(passphrase + "\n")
     mock_log = tmp_path / "mock"
-    from sitl_mock.signing import key_from_passphrase
+    from mavcommon.signing import key_from_passphrase
 
     with running_mock(speed=SPEED, log=str(mock_log), signing_key=str(key_file),
                       param=["COM_DISARM_PRFLT=60"]) as mock, \
