@@ -25,6 +25,7 @@ from controller.reference import Reference
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
 PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
@@ -303,13 +304,29 @@ class SafetySection(_Strict):
         return self
 
 
+#: Default ``[plan] clearance_margin`` (m): the whole-flight plan (``gcs.plan``) keeps every
+#: segment at least this far from every obstacle's physical surface.
+DEFAULT_CLEARANCE_MARGIN_M = 0.3
+
+
 class PlanSection(_Strict):
-    """[plan]: take off, track for ``duration`` s or ``laps`` laps, hold ``hold_s`` s, land."""
+    """[plan]: take off, track for ``duration`` s or ``laps`` laps, hold ``hold_s`` s, land
+    (at ``land_at`` = [x, y] ENU m if given, else below the hold point); every planned segment
+    keeps ``clearance_margin`` m from every obstacle's physical surface."""
 
     duration: PosFloat | None = None
     laps: PosFloat | None = None
     hold_s: NonNegFloat = 1.0
     land: bool = True
+    land_at: Vec2 | None = None
+    clearance_margin: NonNegFloat = DEFAULT_CLEARANCE_MARGIN_M
+
+    @field_validator("land_at")
+    @classmethod
+    def _land_at_finite(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None:
+            _finite(v, "land_at")
+        return v
 
     @model_validator(mode="after")
     def _one_length(self) -> PlanSection:
@@ -355,11 +372,14 @@ class SafetyLimits:
 
 @dataclass(frozen=True)
 class FlightPlan:
-    """Tracking length (s of reference time), hold time after tracking (s), land at the end."""
+    """Tracking length (s of reference time), hold time after tracking (s), land at the end,
+    where to land (``land_at`` [x, y] ENU m) and the planning clearance margin (m)."""
 
     track_duration_s: float
     hold_s: float
     land: bool
+    land_at: tuple[float, float] | None = None  # ENU m; None = below the hold point
+    clearance_margin: float = DEFAULT_CLEARANCE_MARGIN_M  # m, see gcs.plan
 
 
 @dataclass(frozen=True)
@@ -460,6 +480,17 @@ def parse_mission(text: str, path: str | Path = "<mission>") -> Mission:
     if track < doc.controller.delta:
         raise MissionError(path, "plan.duration", f"tracking time {track} s is shorter than delta")
     s = doc.safety
+    land_at = None if doc.plan.land_at is None else (doc.plan.land_at[0], doc.plan.land_at[1])
+    if land_at is not None and not all(
+        lo < v < hi
+        for v, lo, hi in zip(land_at, s.geofence_min[:2], s.geofence_max[:2], strict=True)
+    ):
+        raise MissionError(
+            path,
+            "plan.land_at",
+            f"{list(land_at)} is outside the geofence (x in [{s.geofence_min[0]:g}, "
+            f"{s.geofence_max[0]:g}], y in [{s.geofence_min[1]:g}, {s.geofence_max[1]:g}] m)",
+        )
     return Mission(
         name=doc.name,
         description=doc.description,
@@ -480,7 +511,9 @@ def parse_mission(text: str, path: str | Path = "<mission>") -> Mission:
             s.telemetry_timeout_s,
             s.abort_action,
         ),
-        plan=FlightPlan(track, doc.plan.hold_s, doc.plan.land),
+        plan=FlightPlan(
+            track, doc.plan.hold_s, doc.plan.land, land_at, doc.plan.clearance_margin
+        ),
     )
 
 
