@@ -39,12 +39,34 @@ def mission_numbers(mission: Mission, x0: np.ndarray | None = None) -> MissionNu
     return MissionNumbers(bounds, res, x0, err, h0)
 
 
+def print_plan_report(mission: Mission, strict: bool = False) -> bool:
+    """Print the whole-flight plan and the reference's feasibility (``gcs.plan.plan_report``),
+    one plain line each (no wrapping: every WARNING/ERROR is one line). Returns True if the
+    flight is refused (an error; or a warning under ``strict``), after printing the first
+    reason as ``mission refused: ...`` on stderr."""
+    from gcs.plan import plan_report
+
+    report = plan_report(mission)
+    for line in report.lines():
+        typer.echo(line)
+    if report.refused(strict):
+        tag = " (--strict: warnings are errors)" if strict and not report.errors else ""
+        typer.echo(f"mission refused{tag}: {report.reason(strict)}", err=True)
+        return True
+    return False
+
+
 def register(app: typer.Typer) -> None:
     @app.command("check")
     def check(
         mission: Path = typer.Argument(..., help="Mission file (TOML)."),
+        strict: bool = typer.Option(
+            False, "--strict", help="Treat every plan/feasibility WARNING as an error (exit 2)."
+        ),
     ) -> None:
-        """Validate MISSION and print preflight numbers (Theorem 1 margin); exit 2 if invalid."""
+        """Validate MISSION and print preflight numbers (Theorem 1 margin), the whole-flight
+        plan (clearance per phase) and the reference's feasibility; exit 2 if invalid or
+        refused (with --strict also on any warning)."""
         from rich.console import Console
         from rich.table import Table
 
@@ -101,4 +123,6 @@ def register(app: typer.Typer) -> None:
                 "[yellow]The recursive-feasibility guarantee does not hold for this mission; "
                 "the certified fallback h(x) may saturate. The flight may still be fine.[/]"
             )
+        if print_plan_report(m, strict):
+            raise typer.Exit(2)
         console.print("[green]mission valid[/]")

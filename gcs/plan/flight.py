@@ -341,8 +341,8 @@ def plan_transit(mission: Mission, space: Airspace, start: np.ndarray,
         ts, ps, err = simulate_transit(mission, x0)
         nominal = Segment(
             "transit",
-            f"NMPC convergence from the take-off point onto the moving reference "
-            f"(modelled under saturate(h(x)), {ts[-1]:.1f} s)",
+            "NMPC convergence from the take-off point onto the moving reference "
+            "(modelled under saturate(h(x)))",
             ts, ps,
         )
         res = PhaseResult(
@@ -565,10 +565,16 @@ def plan_abort(mission: Mission, space: Airspace, phases: list[PhaseResult]) -> 
     if pick.size > ABORT_MAX_SEARCHES:
         pick = blocked[np.linspace(0, blocked.size - 1, ABORT_MAX_SEARCHES).astype(int)]
     stranded = [i for i in pick if find_landing(pts[i], space, land_at) is None]
-    spans: dict[str, list[float]] = {}
+    runs: list[list[int]] = []
     for i in blocked:
-        spans.setdefault(samples[i][0], []).append(samples[i][1])
-    where = ", ".join(f"{k} t = {min(v):.2f}..{max(v):.2f} s" for k, v in spans.items())
+        if runs and runs[-1][-1] == i - 1 and samples[i - 1][0] == samples[i][0]:
+            runs[-1].append(int(i))
+        else:
+            runs.append([int(i)])
+    where = ", ".join(
+        f"{samples[r[0]][0]} t = {samples[r[0]][1]:.2f}..{samples[r[-1]][1]:.2f} s"
+        for r in runs
+    )
     res.note = (
         f"the straight landing is blocked from {blocked.size} of {len(samples)} sampled points "
         f"({where}); "

@@ -41,9 +41,10 @@ class PlanReport:
         return bool(self.errors or (strict and self.warnings))
 
     def reason(self, strict: bool = False) -> str:
-        """The first refusal as one line ('' if none)."""
-        lines = self.errors + (self.warnings if strict else [])
-        return lines[0] if lines else ""
+        """The first refusal as one line, ``phase: what`` ('' if none)."""
+        sev = ("error", "warning") if strict else ("error",)
+        first = next((f for f in self.findings if f.severity in sev), None)
+        return "" if first is None else f"{first.phase}: {first.text}"
 
     def phase(self, name: str) -> PhaseResult | None:
         """The result of phase ``name`` (takeoff|transit|tracking|hold|landing|abort)."""
@@ -99,6 +100,8 @@ def _phase_lines(ph: PhaseResult, margin: float) -> list[str]:
     verdict = "clear"
     if ph.blocked:
         verdict = "BLOCKED, rerouted" if ph.rerouted else "BLOCKED"
+    elif ph.rerouted:
+        verdict = "clear, but replaced (the take-off column is cut short)"
     elif worst is not None and worst.clearance_m < margin:
         verdict = "inside the margin (left to the NMPC's obstacle cost)"
     out = [f"{name}{seg.how}{dur}: {_hit_text(ph, False)}; {verdict}"]
