@@ -217,6 +217,8 @@ def find_landing(
     def via(xy: np.ndarray) -> np.ndarray | None:
         top = np.array([xy[0], xy[1], z])
         bottom = np.array([xy[0], xy[1], 0.0])
+        if space.clearance(bottom) < space.margin:
+            return None  # the touchdown point itself must keep the margin
         if float(np.hypot(*(top[:2] - p[:2]))) < 1e-9:
             down = np.stack([p, bottom])
             return down if space.path_clear(down) else None
