@@ -578,8 +578,12 @@ def plan_abort(mission: Mission, space: Airspace, phases: list[PhaseResult]) -> 
     res.note = (
         f"the straight landing is blocked from {blocked.size} of {len(samples)} sampled points "
         f"({where}); "
-        + ("a clear landing route was found from each" if not stranded else
-           f"no clear landing route from {len(stranded)} of {pick.size} searched")
+        + (
+            ("a clear landing route was found from each" if pick.size == blocked.size
+             else f"a clear landing route was found from each of {pick.size} searched")
+            if not stranded
+            else f"no clear landing route from {len(stranded)} of {pick.size} searched"
+        )
         + skip_note
     )
     for i in stranded[:3]:
