@@ -9,9 +9,8 @@ How the station flies a mission today (``gcs/runner.py``), and so the nominal se
   at ``takeoff_speed`` (turning to the reference's initial heading on the way), then Hold;
 * ``transit``: there is no separate transit: the NMPC starts tracking at t = 0 from the hover
   at the take-off point, so the vehicle converges onto the (moving) reference from there. The
-  plan models that convergence by the closed loop under the certified fallback
-  u = saturate(h(x)) (the auxiliary law the NMPC's constraint (1d) is measured against),
-  integrated on the mission's model until the position error falls below
+  plan predicts that path with :class:`ClosedLoop` (the mission's own NMPC, obstacle cost
+  included, on the mission's model) until the position error falls below
   :data:`TRANSIT_TOL_M`; none when the reference starts at the take-off point;
 * ``tracking``: the reference over the planned tracking time, sampled every
   :data:`TRACK_DT_S` s;
@@ -22,14 +21,16 @@ How the station flies a mission today (``gcs/runner.py``), and so the nominal se
 Each segment is tested against every obstacle's physical radius plus ``[plan]
 clearance_margin`` (:func:`check_segment`). Where take-off, transit or landing is blocked, a
 clear alternative from ``gcs.plan.route`` is planned (waypoints + nominal timing at
-:data:`ROUTE_SPEED_M_S`); tracking through an obstacle is left to the NMPC's obstacle cost when
-that is on and its r_s covers the margin (the paper's scenario), else refused. Aborts (Hold,
-then land where the vehicle stands) are analysed from points of the flight every
-:data:`ABORT_DT_S` s.
+:data:`ROUTE_SPEED_M_S`). Where the reference itself comes inside an obstacle's margin (the
+paper's scenario: the NMPC's obstacle cost is meant to fly around it), the tracking flight is
+predicted with :class:`ClosedLoop` and that prediction is judged; with the obstacle cost off,
+or r_s not covering the margin, it is refused. Aborts (Hold, then land where the vehicle
+stands) are analysed from points of the flight every :data:`ABORT_DT_S` s.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -49,7 +50,7 @@ from gcs.plan.route import (
 
 #: Sampling step (s) of the reference in the tracking segment.
 TRACK_DT_S = 0.01
-#: The modelled transit ends when the position error to the reference is below this (m).
+#: The predicted transit ends when the position error to the reference is below this (m).
 TRANSIT_TOL_M = 0.1
 #: Nominal horizontal speed (m/s) of planned detours and landing transits (capped by the
 #: vehicle's steady-state speed).
@@ -137,6 +138,8 @@ class PhaseResult:
     blocked: bool = False
     findings: list[Finding] = field(default_factory=list)
     note: str = ""
+    predicted: Segment | None = None  # tracking: the predicted flight, when it was needed
+    predicted_hits: list[Hit] = field(default_factory=list)
 
     @property
     def worst(self) -> Hit | None:
@@ -246,29 +249,60 @@ def _route_text(wp: np.ndarray) -> str:
     return " -> ".join(_fmt_p(p) for p in wp)
 
 
-def simulate_transit(mission: Mission, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """The modelled convergence from hover state ``x0`` onto the reference under
-    u = saturate(h(x)) (module docstring): (times (s), positions (n, 3) ENU m, final error m),
-    stopping when the error is below :data:`TRANSIT_TOL_M` or the tracking time is over."""
-    model = mission.vehicle.model
-    gains = mission.controller.gains
-    delta = float(mission.controller.delta)
-    ref = mission.reference
-    n = max(1, int(math.ceil(mission.plan.track_duration_s / delta)))
-    x = np.asarray(x0, dtype=float).copy()
-    ts, ps = [0.0], [x[0:3].copy()]
-    err = float(np.linalg.norm(ref.sample(0.0).eta[0:3] - x[0:3]))
-    for k in range(n):
-        t = k * delta
-        r = ref.sample(t)
-        u = saturate(auxiliary_law(x, r, model, gains), model.u_max)
-        x = rk4_step(x, u, delta, model, substeps=4)
-        ts.append(t + delta)
-        ps.append(x[0:3].copy())
-        err = float(np.linalg.norm(ref.sample(t + delta).eta[0:3] - x[0:3]))
-        if not np.all(np.isfinite(x)) or err < TRANSIT_TOL_M:
-            break
-    return np.asarray(ts), np.asarray(ps), err
+class ClosedLoop:
+    """The flight the plan predicts: the mission's own NMPC (as the engine builds it, obstacles
+    included; the per-step deadline off so the prediction is deterministic) on the mission's
+    model, zero-order hold over ``delta``, RK4 (4 sub-steps), exact state, no disturbance.
+    If the NMPC cannot be built here, the certified fallback u = saturate(h(x)) stands in and
+    ``note`` says so."""
+
+    def __init__(self, mission: Mission) -> None:
+        self.mission = mission
+        self.note = ""
+        self._ctrl: object | None = None
+
+    def _controller(self):  # noqa: ANN202 - an NmpcController or None (LBSC)
+        if self._ctrl is None and not self.note:
+            try:
+                from controller.nmpc import NmpcController
+
+                cfg = dataclasses.replace(self.mission.controller, deadline_s=None)
+                self._ctrl = NmpcController(
+                    self.mission.vehicle.model, cfg, list(self.mission.obstacles)
+                )
+            except Exception as exc:  # a missing compiler, a solver that will not build
+                self.note = f"predicted under saturate(h(x)): the NMPC could not be built ({exc})"
+        return self._ctrl
+
+    def run(
+        self, x0: np.ndarray, t_end: float, stop_tol: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Fly from state ``x0`` at reference time 0 until ``t_end`` (s), or until the position
+        error to the reference falls below ``stop_tol`` (m): (times (n,) s, states (n, 8))."""
+        m = self.mission
+        model, gains, ref = m.vehicle.model, m.controller.gains, m.reference
+        delta = float(m.controller.delta)
+        ctrl = self._controller()
+        if ctrl is not None and hasattr(ctrl, "reset"):
+            ctrl.reset()
+        x = np.asarray(x0, dtype=float).copy()
+        ts, xs = [0.0], [x.copy()]
+        for k in range(max(1, int(math.ceil(t_end / delta - 1e-9)))):
+            t = k * delta
+            if ctrl is not None:
+                u = np.asarray(ctrl.step(x.copy(), t, ref).u, dtype=float)
+            else:
+                u = saturate(auxiliary_law(x, ref.sample(t), model, gains), model.u_max)
+            x = rk4_step(x, u, delta, model, substeps=4)
+            ts.append(t + delta)
+            xs.append(x.copy())
+            if not np.all(np.isfinite(x)):
+                break
+            if stop_tol is not None:
+                err = float(np.linalg.norm(ref.sample(t + delta).eta[0:3] - x[0:3]))
+                if err < stop_tol:
+                    break
+        return np.asarray(ts), np.asarray(xs)
 
 
 # --------------------------------------------------------------------------- phases
@@ -324,7 +358,7 @@ def plan_takeoff(mission: Mission, space: Airspace) -> tuple[PhaseResult, np.nda
 
 
 def plan_transit(mission: Mission, space: Airspace, start: np.ndarray,
-                 column_complete: bool) -> PhaseResult:
+                 column_complete: bool, loop: ClosedLoop) -> PhaseResult:
     """From the take-off's end to the reference's start (module docstring)."""
     ref0 = mission.reference.sample(0.0)
     goal = np.asarray(ref0.eta[0:3], dtype=float)
@@ -338,11 +372,13 @@ def plan_transit(mission: Mission, space: Airspace, start: np.ndarray,
         res = PhaseResult("transit", nominal, [], [], nominal, note="none")
     else:
         x0 = np.array([0.0, 0.0, alt, ref0.eta[3], 0.0, 0.0, 0.0, 0.0])
-        ts, ps, err = simulate_transit(mission, x0)
+        ts, xs = loop.run(x0, float(mission.plan.track_duration_s), stop_tol=TRANSIT_TOL_M)
+        ps = xs[:, 0:3]
+        err = float(np.linalg.norm(mission.reference.sample(ts[-1]).eta[0:3] - ps[-1]))
         nominal = Segment(
             "transit",
-            "NMPC convergence from the take-off point onto the moving reference "
-            "(modelled under saturate(h(x)))",
+            "NMPC convergence from the take-off point onto the moving reference ("
+            + (loop.note or "predicted with the mission's NMPC") + ")",
             ts, ps,
         )
         res = PhaseResult(
@@ -353,7 +389,7 @@ def plan_transit(mission: Mission, space: Airspace, start: np.ndarray,
             res.findings.append(Finding(
                 "warning", "transit",
                 f"the vehicle does not reach the reference within the tracking time "
-                f"({err:.2f} m off at t = {ts[-1]:.1f} s, modelled under saturate(h(x)))",
+                f"({err:.2f} m off at t = {ts[-1]:.1f} s, predicted)",
             ))
     bad = _blocked(res.hits, space.margin)
     if column_complete and not bad:
@@ -388,9 +424,13 @@ def plan_transit(mission: Mission, space: Airspace, start: np.ndarray,
     return res
 
 
-def plan_tracking(mission: Mission, space: Airspace) -> PhaseResult:
-    """The reference over the tracking time; passes inside the margin are left to the NMPC's
-    obstacle cost when it is on and r_s >= radius + margin (warning), else refused."""
+def plan_tracking(
+    mission: Mission, space: Airspace, loop: ClosedLoop, x0: np.ndarray
+) -> PhaseResult:
+    """The reference over the tracking time. Where it comes inside an obstacle's margin:
+    refused if the obstacle cost is off or r_s < radius + margin; otherwise the flight from
+    state ``x0`` is predicted (:class:`ClosedLoop`) and judged: inside the physical radius
+    refused, inside the margin a warning, clear of the margin a note."""
     T = float(mission.plan.track_duration_s)
     n = max(2, int(math.ceil(T / TRACK_DT_S)) + 1)
     ts = np.linspace(0.0, T, n)
@@ -402,25 +442,39 @@ def plan_tracking(mission: Mission, space: Airspace) -> PhaseResult:
     res = PhaseResult("tracking", seg, check_segment(seg, space), check_fence(seg, space), seg)
     cost_on = bool(getattr(mission.controller, "obstacle_cost", True))
     by_name = {ob.name: ob for ob in space.obstacles}
+    flown: dict[str, Hit] = {}
     for h in _blocked(res.hits, space.margin):
         ob = by_name[h.obstacle]
-        covered = ob.safety_radius >= ob.radius + space.margin
-        if cost_on and covered:
-            res.findings.append(Finding(
-                "warning", "tracking",
-                f"the reference {describe_hit(h, space.margin)}; the NMPC's obstacle cost "
-                f"(r_s {ob.safety_radius:.2f} m) must steer around it (measured in flight)",
-            ))
-        else:
+        what = f"the reference {describe_hit(h, space.margin)}"
+        if not cost_on or ob.safety_radius < ob.radius + space.margin:
             why = (
                 "the obstacle cost is off" if not cost_on
                 else f"its r_s {ob.safety_radius:.2f} m < radius + margin "
                 f"{ob.radius + space.margin:.2f} m, so the obstacle cost cannot keep the margin"
             )
             res.blocked = True
-            res.findings.append(Finding(
-                "error", "tracking", f"the reference {describe_hit(h, space.margin)}; {why}",
-            ))
+            res.findings.append(Finding("error", "tracking", f"{what}; {why}"))
+            continue
+        if res.predicted is None:
+            pts, pxs = loop.run(x0, T)
+            res.predicted = Segment(
+                "tracking", "predicted flight (" + (loop.note or "the mission's NMPC on its "
+                "model") + ")", pts, pxs[:, 0:3],
+            )
+            res.predicted_hits = check_segment(res.predicted, space)
+            flown = {p.obstacle: p for p in res.predicted_hits}
+        f = flown[h.obstacle]
+        pred = f"the predicted flight {describe_hit(f, space.margin)}"
+        if f.clearance_m < 0:
+            res.blocked = True
+            res.findings.append(Finding("error", "tracking", f"{what}; {pred}"))
+        elif f.clearance_m < space.margin:
+            res.findings.append(Finding("warning", "tracking", f"{what}; {pred}"))
+        else:
+            res.note = (
+                f"the NMPC steers around: predicted min clearance {f.clearance_m:.2f} m to "
+                f"'{f.obstacle}' at {_fmt_p(f.point)}, t = {f.t:.2f} s"
+            )
     return res
 
 
@@ -604,11 +658,20 @@ def plan_flight(mission: Mission) -> list[PhaseResult]:
     """Every phase of the flight, checked, with clear alternatives where blocked (in order:
     takeoff, transit, tracking, hold, landing if ``[plan] land``, abort)."""
     space = airspace_of(mission)
+    loop = ClosedLoop(mission)
     takeoff, start, complete = plan_takeoff(mission, space)
     phases = [takeoff]
+    ref0 = mission.reference.sample(0.0)
+    alt = float(mission.vehicle.takeoff_altitude)
+    # the state tracking starts from: the take-off hover (the engine converges from there),
+    # or at rest on the reference's start after a planned transit
+    x0 = np.array([0.0, 0.0, alt, ref0.eta[3], 0.0, 0.0, 0.0, 0.0])
     if takeoff.planned is not None:
-        phases.append(plan_transit(mission, space, start, complete))
-    phases.append(plan_tracking(mission, space))
+        transit = plan_transit(mission, space, start, complete, loop)
+        phases.append(transit)
+        if transit.rerouted:
+            x0[0:3] = ref0.eta[0:3]
+    phases.append(plan_tracking(mission, space, loop, x0))
     hold = plan_hold(mission, space)
     phases.append(hold)
     if mission.plan.land:

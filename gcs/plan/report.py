@@ -103,8 +103,15 @@ def _phase_lines(ph: PhaseResult, margin: float) -> list[str]:
     elif ph.rerouted:
         verdict = "clear, but replaced (the take-off column is cut short)"
     elif worst is not None and worst.clearance_m < margin:
-        verdict = "inside the margin (left to the NMPC's obstacle cost)"
+        verdict = "the reference is inside the margin (the obstacle cost flies around it)"
     out = [f"{name}{seg.how}{dur}: {_hit_text(ph, False)}; {verdict}"]
+    if ph.predicted is not None:
+        best = min(ph.predicted_hits, key=lambda h: h.clearance_m)
+        out.append(
+            f"  {'':<9}-> {ph.predicted.how} ({ph.predicted.duration_s:.1f} s): min clearance "
+            f"{best.clearance_m:.2f} m to '{best.obstacle}' at {_fmt_p(best.point)}, "
+            f"t = {best.t:.2f} s"
+        )
     if ph.rerouted and ph.planned is not None:
         p = ph.planned
         out.append(

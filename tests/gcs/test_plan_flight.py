@@ -131,10 +131,7 @@ def test_clear_mission_with_obstacles_passes_with_hand_computed_clearance():
 def test_bundled_missions_plan_and_feasibility_have_no_error(path):
     rep = plan_report(load_mission(path))
     assert not rep.errors, rep.errors
-    # the only warning a bundled mission has: the paper's obstacle sits on the circle on
-    # purpose (the NMPC's obstacle cost flies around it)
-    for w in rep.warnings:
-        assert path.stem == "paper_obstacle" and w.startswith("WARNING: tracking:"), w
+    assert not rep.warnings, rep.warnings
 
 
 def test_look_at_on_the_path_is_refused():
@@ -190,15 +187,46 @@ safety_radius = 0.8
 """
 
 
-def test_reference_through_an_obstacle_needs_the_obstacle_cost():
+def test_reference_through_an_obstacle_is_judged_on_the_predicted_flight():
+    # the post 0.1 m off the line: the NMPC's obstacle cost flies around it; the prediction
+    # (sampled densely here) keeps the margin, so the plan passes
+    off_axis = parse_mission(THROUGH.replace("[2.0, 0.0, 1.5]", "[2.0, 0.1, 1.5]"))
+    rep = plan_report(off_axis)
+    assert not rep.errors and not rep.warnings
+    tr = rep.phase("tracking")
+    assert tr.worst.clearance_m < 0  # the reference itself goes through the post
+    post = off_axis.obstacles[0]
+    assert sampled_min(tr.predicted.p, post) >= 0.3
+    assert "steers around" in tr.note
+    # the post centred on the line: the potential field has no sideways gradient there and
+    # the predicted flight goes straight through: refused, naming phase, obstacle, distance
     rep = plan_report(parse_mission(THROUGH))
-    assert not rep.errors
-    assert any(w.startswith("WARNING: tracking:") and "'post'" in w for w in rep.warnings)
+    assert rep.refused()
+    r = rep.reason()
+    assert r.startswith("tracking:") and "'post'" in r and "the predicted flight passes" in r
+    pred = rep.phase("tracking").predicted
+    assert sampled_min(pred.p, post) < 0
+    # obstacle cost off, or r_s not covering the margin: refused without a prediction
     off = plan_report(parse_mission(THROUGH + "[controller]\nobstacle_cost = false\n"))
     assert off.refused() and off.reason().startswith("tracking:") and "cost is off" in off.reason()
     small = THROUGH.replace("safety_radius = 0.8", "safety_radius = 0.4")
     small = plan_report(parse_mission(small))
     assert small.refused() and "r_s 0.40 m" in small.reason()
+
+
+def test_paper_obstacle_with_the_constraint_as_written_is_refused(tmp_path):
+    # the study's finding: (1d) enforced near the obstacle fights the avoidance and the
+    # vehicle enters the obstacle; the defaults ("release") fly around it
+    text = (Path(__file__).parents[2] / "missions" / "paper_obstacle.toml").read_text()
+    ok = plan_report(parse_mission(text))
+    assert not ok.errors and not ok.warnings
+    m = parse_mission(text.replace(
+        "stability_constraint = true",
+        'stability_constraint = true\nconstraint_near_obstacles = "enforce"',
+    ))
+    rep = plan_report(m)
+    assert rep.refused() and rep.reason().startswith("tracking:") and "'pole-top'" in rep.reason()
+    assert sampled_min(rep.phase("tracking").predicted.p, m.obstacles[0]) < 0
 
 
 def test_hold_inside_an_obstacle_is_refused():
