@@ -325,13 +325,15 @@ def plan_takeoff(mission: Mission, space: Airspace) -> tuple[PhaseResult, np.nda
     if not bad:
         return res, top, True
     worst = bad[0]
-    z_free = min(column_clear_height(0.0, 0.0, alt, ob, space.margin) for ob in space.obstacles)
+    z_free, limiter = min(
+        (column_clear_height(0.0, 0.0, alt, ob, space.margin), ob.name) for ob in space.obstacles
+    )
     z_exit = z_free - TAKEOFF_EXIT_SLACK_M
     res.blocked = True
     if z_exit < MIN_LATERAL_ALT_M:
         res.planned = None
         where = (
-            "home itself is within the margin of it"
+            f"home itself is within the margin of '{limiter}'"
             if z_free == -math.inf
             else f"the column is clear only up to {z_free:.2f} m, below the "
             f"{MIN_LATERAL_ALT_M:.2f} m needed to leave it sideways"
