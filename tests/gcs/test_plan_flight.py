@@ -284,3 +284,20 @@ def test_abort_next_to_an_obstacle_lands_clear():
     assert r is not None and r.moved
     assert sampled_min(r.waypoints, ball) >= 0.2 - 1e-9
     assert ball.clearance(np.array([*r.spot, 0.0])) >= 0.3
+
+
+def test_prediction_falls_back_to_the_auxiliary_law_if_the_nmpc_cannot_be_built(monkeypatch):
+    import controller.nmpc
+
+    def broken(*_a, **_k):
+        raise RuntimeError("no compiler")
+
+    monkeypatch.setattr(controller.nmpc, "NmpcController", broken)
+    m = parse_mission(DETOUR.split("[[obstacles]]")[0])
+    rep = plan_report(m)
+    tr = rep.phase("transit")
+    assert "the NMPC could not be built (no compiler)" in tr.nominal.how
+    # saturate(h(x)) still converges: within the tolerance of the hover point, after at
+    # least the 4 m at u_max = 1 m/s it needs
+    assert np.linalg.norm(tr.nominal.p[-1] - [4.0, 0.0, 1.5]) < 0.1
+    assert tr.nominal.duration_s >= 4.0
