@@ -567,13 +567,15 @@ def _resample(seg: Segment, dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 def plan_abort(mission: Mission, space: Airspace, phases: list[PhaseResult]) -> PhaseResult:
     """Aborts: Hold, then land where the vehicle stands (or at land_at): the landing from
-    points of the planned flight every :data:`ABORT_DT_S` s. A blocked descent is a note when
+    points of the planned flight (the predicted one during tracking, where the reference was
+    inside a margin) every :data:`ABORT_DT_S` s. A blocked descent is a note when
     a clear landing route exists from there, a warning where none does (the engine would hold
     there and say so)."""
     land_at = mission.plan.land_at
     samples: list[tuple[str, float, np.ndarray]] = []
     for ph in phases:
-        seg = ph.planned
+        # where the vehicle will be: the planned segment, or the predicted tracking flight
+        seg = ph.predicted if ph.predicted is not None else ph.planned
         if seg is None or ph.phase == "landing":
             continue
         ts, ps = _resample(seg, ABORT_DT_S)
