@@ -1,0 +1,158 @@
+"""The MAVLink transport of one vehicle link: the pymavlink connection (optionally signed), a
+receive thread handing every parsed frame to a callback, a GCS heartbeat thread, one send
+lock for every outgoing frame, and the two-direction .tlog tee
+(:class:`mavcommon.tlog.TlogWriter`). Knows nothing of what the frames mean.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from gcs.link.errors import LinkError
+from gcs.link.wire import GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink, mavutil
+from mavcommon.tlog import TlogWriter
+
+#: receive-thread poll when no frame is waiting (wall s)
+_IDLE_POLL_S = 0.02
+
+
+class MavTransport:
+    """Connection + threads. ``on_message(msg, now)`` runs on the receive thread for every
+    parsed frame (``now``: monotonic s at reception; frames failing to parse arrive as
+    BAD_DATA); ``on_idle(now)`` runs there whenever no frame is waiting. The heartbeat thread
+    sends a GCS HEARTBEAT every ``heartbeat_period_wall_s``. A callback raising does not stop
+    the thread."""
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        on_message: Callable[[Any, float], None],
+        on_idle: Callable[[float], None],
+        heartbeat_period_wall_s: float,
+        signing_key: bytes | None = None,
+        tlog_path: str | Path | None = None,
+        source_system: int = GCS_SYSTEM_ID,
+        source_component: int = GCS_COMPONENT_ID,
+    ) -> None:
+        self.url = url
+        self._on_message = on_message
+        self._on_idle = on_idle
+        self._hb_period = heartbeat_period_wall_s
+        self._signed = signing_key is not None
+        self.send_lock = threading.RLock()
+        self.stop_event = threading.Event()
+        self._threads: list[threading.Thread] = []
+        #: frames whose ``on_message`` raised (a bug, counted so tests and records see it)
+        self.callback_errors = 0
+        self.last_callback_error = ""
+        try:
+            self.conn = mavutil.mavlink_connection(
+                url,
+                source_system=source_system,
+                source_component=source_component,
+                dialect="common",
+                autoreconnect=True,
+                robust_parsing=True,
+            )
+        except Exception as exc:  # pymavlink raises many types for a bad device string
+            raise LinkError(f"cannot open MAVLink connection {url!r}: {exc}") from exc
+        self.tlog: TlogWriter | None = None
+        if tlog_path is not None:
+            # incoming frames are written by the receive thread (mavutil's own logfile hook
+            # is skipped by its UDP classes), outgoing ones by the send callback
+            self.tlog = TlogWriter(tlog_path)
+        self.conn.mav.set_send_callback(self._on_sent)
+        if signing_key is not None:
+            self.conn.setup_signing(bytes(signing_key), sign_outgoing=True)
+
+    def start(self) -> None:
+        """Start the receive and heartbeat threads (idempotent)."""
+        if self._threads:
+            return
+        loops = ((self._recv_loop, "mav-recv"), (self._heartbeat_loop, "mav-heartbeat"))
+        for target, name in loops:
+            th = threading.Thread(target=target, name=name, daemon=True)
+            th.start()
+            self._threads.append(th)
+
+    def close(self) -> None:
+        """Stop the threads, close the socket and the tlog (idempotent)."""
+        self.stop_event.set()
+        for th in self._threads:
+            th.join(timeout=2.0)
+        self._threads.clear()
+        with self.send_lock, contextlib.suppress(Exception):
+            self.conn.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+    def set_target(self, system: int, component: int) -> None:
+        """Address the vehicle (mavutil's default target for its helpers)."""
+        self.conn.target_system, self.conn.target_component = system, component
+
+    def send(self, fn: Callable[[Any], None]) -> bool:
+        """Run ``fn(mav)`` under the send lock (one frame sequence for all threads); False when
+        closed or the socket refuses."""
+        with self.send_lock:
+            if self.stop_event.is_set():
+                return False
+            try:
+                fn(self.conn.mav)
+                return True
+            except OSError:
+                return False
+
+    def send_heartbeat(self) -> bool:
+        """One GCS HEARTBEAT (type GCS, autopilot INVALID)."""
+        return self.send(
+            lambda mav: mav.heartbeat_send(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE
+            )
+        )
+
+    # ------------------------------------------------------------------ threads
+    def _on_sent(self, msg: Any) -> None:
+        if self.tlog is not None:
+            self.tlog.write_frame(msg.get_msgbuf())
+
+    def _heartbeat_loop(self) -> None:
+        while not self.stop_event.is_set():
+            self.send_heartbeat()
+            self.stop_event.wait(self._hb_period)
+
+    def _recv_loop(self) -> None:
+        # Parsing shares state with sending only through MAVLink 2 signing (the signing
+        # timestamp); without a key, receive without the send lock so a setpoint never waits
+        # behind a burst of incoming frames being decoded.
+        parse_lock: contextlib.AbstractContextManager[Any] = (
+            self.send_lock if self._signed else contextlib.nullcontext()
+        )
+        while not self.stop_event.is_set():
+            try:
+                with parse_lock:
+                    msg = self.conn.recv_msg()
+            except Exception:  # pymavlink raises many types on a garbled frame
+                msg = None
+            if msg is None:
+                with contextlib.suppress(Exception):
+                    self._on_idle(time.monotonic())
+                try:
+                    self.conn.select(_IDLE_POLL_S)
+                except Exception:
+                    time.sleep(_IDLE_POLL_S)
+                continue
+            now = time.monotonic()
+            if self.tlog is not None and msg.get_type() != "BAD_DATA":
+                with contextlib.suppress(Exception):
+                    self.tlog.write_frame(msg.get_msgbuf())
+            try:
+                self._on_message(msg, now)
+            except Exception as exc:  # the receive thread must survive any frame
+                self.callback_errors += 1
+                self.last_callback_error = f"{msg.get_type()}: {type(exc).__name__}: {exc}"
