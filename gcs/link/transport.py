@@ -92,6 +92,11 @@ class MavTransport:
         if self.tlog is not None:
             self.tlog.close()
 
+    @property
+    def receiving(self) -> bool:
+        """The receive thread is running."""
+        return bool(self._threads) and self._threads[0].is_alive()
+
     def set_target(self, system: int, component: int) -> None:
         """Address the vehicle (mavutil's default target for its helpers)."""
         self.conn.target_system, self.conn.target_component = system, component

@@ -106,6 +106,11 @@ class VehicleLink:
         return self._transport.stop_event.is_set()
 
     @property
+    def receiving(self) -> bool:
+        """The receive thread is running (started and not stopped or dead)."""
+        return self._transport.receiving
+
+    @property
     def receive_errors(self) -> int:
         """Frames whose decoding raised (a bug; the receive thread survived them)."""
         return self._transport.callback_errors
