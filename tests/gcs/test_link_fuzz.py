@@ -174,9 +174,9 @@ def classify(frames: list[Any]) -> tuple[int, dict[str, Any]]:
         mtype = m.get_type()
         if m.get_srcSystem() != 1:
             continue
-        vehicle_hb = m.get_srcComponent() == 1 and m.type != 6 and m.autopilot != 8
-        if mtype == "HEARTBEAT" and vehicle_hb:  # not another GCS (6) or component (8)
-            armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        if mtype == "HEARTBEAT":
+            if m.get_srcComponent() == 1 and m.type != 6 and m.autopilot != 8:  # not a GCS
+                armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             continue
         if mtype not in BOUNDS:
             continue
