@@ -7,10 +7,10 @@
 - :mod:`gcs.link.errors`: :class:`LinkError`, signing-key loading.
 
 Autopilot specifics (mode tables, setpoint frame) live in :mod:`gcs.autopilot`. Frames are as
-on the wire (NED/FRD); conversion to ENU/FLU only in ``controller.frames``.
+on the wire (NED/FRD); conversion to ENU/FLU only in ``controller.frames``. Every module that
+needs pymavlink takes it from :mod:`gcs.link.wire` (MAVLink 2 is selected there, before
+``mavutil`` is first imported).
 """
-
-from gcs.link.wire import DEFAULT_URL, GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink  # noqa: I001
 
 from gcs.autopilot.px4 import MAV_FRAME_BODY_NED, VELOCITY_YAWRATE_TYPE_MASK
 from gcs.link.commands import ACK_RESULT_NAMES, AckBook, CommandResult
@@ -22,6 +22,7 @@ from gcs.link.errors import (
 )
 from gcs.link.telemetry import LANDED_STATE_NAMES, TelemetryState
 from gcs.link.vehicle import EventCallback, VehicleLink
+from gcs.link.wire import DEFAULT_URL, GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink
 from mavcommon.px4 import MODE_HOLD, MODE_LAND, MODE_OFFBOARD, px4_custom_mode, px4_mode_name
 from mavcommon.tlog import TlogWriter
 
