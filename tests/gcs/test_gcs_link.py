@@ -29,6 +29,7 @@ from gcs.link import (  # noqa: E402
     px4_custom_mode,
     px4_mode_name,
 )
+from gcs.safety import Limits, SafetyMonitor  # noqa: E402
 
 mavlink = mavutil.mavlink
 HOLD_MODE = 0x03040000  # PX4 facts note: Hold
@@ -57,6 +58,8 @@ class FakeVehicle:
         self.accept_modes = True
         self.heartbeats_on = True
         self.reject_unsigned = False
+        #: LOCAL_POSITION_NED x, y, z, vx, vy, vz to send (NED m, m/s)
+        self.lpn_values: tuple[float, ...] = (1.0, 2.0, -3.0, 0.1, 0.2, -0.3)
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.t0 = time.monotonic()
@@ -90,9 +93,7 @@ class FakeVehicle:
                         3,
                     )
                 if self.heartbeats_on:
-                    self.conn.mav.local_position_ned_send(
-                        self.boot_ms(), 1.0, 2.0, -3.0, 0.1, 0.2, -0.3
-                    )
+                    self.conn.mav.local_position_ned_send(self.boot_ms(), *self.lpn_values)
                     self.conn.mav.attitude_send(self.boot_ms(), 0, 0, 0.5, 0, 0, 0.1)
             n += 1
             time.sleep(0.02)
@@ -383,3 +384,36 @@ def test_setpoints_sent_while_receiving_arrive_intact_and_in_sequence(pair):
     seqs = [m.get_seq() for m in ours]
     assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False)), seqs
     assert link.telemetry().messages > m0  # and the link kept receiving meanwhile
+
+
+def test_hostile_position_is_not_applied_and_the_state_goes_stale(pair):
+    """NaN in LOCAL_POSITION_NED from a vehicle that otherwise looks healthy: the state keeps
+    its last valid values (finite), the messages are counted and reported, the state's age
+    grows past the safety monitor's telemetry timeout; valid telemetry then recovers it."""
+    link, veh, events, _ = pair
+    assert link.wait_for(lambda s: s.has_state(), 3.0) is not None
+    veh.lpn_values = (float("nan"), 2.0, -3.0, 0.1, 0.2, -0.3)
+    assert link.wait_for(lambda s: s.invalid_count >= 50, 8.0) is not None
+    st = link.telemetry()
+    assert st.invalid_reason == "LOCAL_POSITION_NED: x = nan"
+    assert st.pos_ned == pytest.approx((1.0, 2.0, -3.0))
+    assert np.all(np.isfinite(st.state_enu()))
+    age_v, age_w = st.state_age(time.monotonic())
+    assert age_v >= 0.6 and age_w >= 0.6  # ATTITUDE keeps coming: vehicle time moves on
+    limits = Limits(
+        u_max=np.ones(4),
+        geofence_min=-np.ones(3) * 100,
+        geofence_max=np.ones(3) * 100,
+        max_altitude=100.0,
+        max_tracking_error=10.0,
+        telemetry_timeout_s=0.5,
+    )
+    assert SafetyMonitor(limits, 1.0).is_stale(age_v, age_w)
+    reported = [m for k, m in events if k == "telemetry_invalid"]
+    assert 1 <= len(reported) <= 4 and "x = nan" in reported[0]  # rate-limited, not per frame
+    n_bad = st.invalid_count
+    veh.lpn_values = (4.0, 2.0, -3.0, 0.0, 0.0, 0.0)
+    st = link.wait_for(lambda s: s.pos_ned is not None and s.pos_ned[0] == 4.0, 3.0)
+    assert st is not None
+    assert not SafetyMonitor(limits, 1.0).is_stale(*st.state_age(time.monotonic()))
+    assert st.invalid_count <= n_bad + 3  # only frames already in flight
