@@ -23,7 +23,6 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from gcs.link.telemetry import Ack
 from gcs.link.wire import mavlink
 
 ACK_RESULT_NAMES = {
@@ -55,6 +54,17 @@ class CommandResult:
         return (
             "NO_ACK" if self.result is None else ACK_RESULT_NAMES.get(self.result, str(self.result))
         )
+
+
+@dataclass(frozen=True)
+class Ack:
+    """One COMMAND_ACK as received (``wall``: monotonic s at reception)."""
+
+    command: int
+    result: int
+    target_system: int
+    target_component: int
+    wall: float
 
 
 @dataclass(eq=False)

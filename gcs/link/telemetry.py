@@ -32,6 +32,7 @@ import numpy as np
 
 from controller import frames
 from gcs.autopilot import autopilot_for
+from gcs.link.commands import Ack
 from gcs.link.errors import LinkError
 from gcs.link.wire import mavlink
 
@@ -180,17 +181,6 @@ def mode_name_of(autopilot_id: int | None, custom_mode: int) -> str:
 
 #: (kind, one-line message, data) for the link's event callback
 LinkEvent = tuple[str, str, dict[str, Any]]
-
-
-@dataclass(frozen=True)
-class Ack:
-    """One COMMAND_ACK as received (``wall``: monotonic s at reception)."""
-
-    command: int
-    result: int
-    target_system: int
-    target_component: int
-    wall: float
 
 
 @dataclass

@@ -17,8 +17,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from gcs.link import AckBook, VehicleLink  # noqa: E402
-from gcs.link.telemetry import Ack  # noqa: E402
+from gcs.link import VehicleLink  # noqa: E402
+from gcs.link.commands import Ack, AckBook  # noqa: E402
 
 mavlink = mavutil.mavlink
 OURS = (255, 190)
@@ -166,9 +166,7 @@ def test_concurrent_callers_of_one_command_each_get_their_own_ack(link_port):
         results: dict[str, Any] = {}
 
         def call(name: str, msg_id: float) -> None:
-            results[name] = link.command_long(
-                CMD, (msg_id, 20000.0), timeout_wall_s=3.0, retries=0
-            )
+            results[name] = link.command_long(CMD, (msg_id, 20000.0), timeout_wall_s=3.0, retries=0)
 
         ta = threading.Thread(target=call, args=("attitude", 30.0))
         ta.start()

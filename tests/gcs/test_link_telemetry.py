@@ -148,9 +148,7 @@ def test_state_in_wire_frames_and_enu_conversion(flying):
 
 
 def test_sys_status_extended_state_statustext_and_ack(flying):
-    ss = wire(
-        mavlink.MAVLink_sys_status_message(7, 7, 5, 500, 12600, -1, 80, 0, 0, 0, 0, 0, 0)
-    )
+    ss = wire(mavlink.MAVLink_sys_status_message(7, 7, 5, 500, 12600, -1, 80, 0, 0, 0, 0, 0, 0))
     s = feed(flying, ss)
     assert s.battery_voltage_v == pytest.approx(12.6) and s.battery_remaining_pct == 80
     assert not s.sensors_healthy  # sensor 0x2 present and enabled, not healthy
