@@ -52,7 +52,7 @@ def bundled_mock(
     """Start the bundled sitl-mock on free loopback ports (``sitl_mock.testing.running_mock``)
     flying the mission's vehicle; stop it on exit. ``max_wall_s``: the mock exits by itself
     after that long (a safety net should this process be killed before it can stop it)."""
-    from sitl_mock.testing import running_mock
+    from sitl_mock.launcher import running_mock
 
     opts: dict[str, Any] = {"speed": f"{speed:g}", "mission": str(mission)}
     if max_wall_s is not None:

@@ -6,13 +6,13 @@ import argparse
 import ipaddress
 import math
 import sys
-import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 
 from controller.model import QuadModel
 from mavcommon.signing import SigningKeyError, load_signing_key
 
+from .mission_vehicle import VehicleFileError, read_mission_vehicle
 from .server import LinkSpec, MockConfig, MockServer
 
 DEFAULT_OUTS = [("127.0.0.1", 14540), ("127.0.0.1", 14550)]
@@ -64,49 +64,6 @@ def parse_listen(text: str, bind: str) -> tuple[str, int]:
     if not 0 <= port <= 65535:
         raise CliError(f"--listen: port must be 0..65535, got {port}")
     return host, port
-
-
-def _vehicle_table_model(path: Path) -> tuple[QuadModel, dict[str, float]]:
-    """Fallback reader of a mission file's ``[vehicle]`` table (tau/gain or S/F, u_max)."""
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise CliError(f"--mission: {path}: cannot read TOML: {exc}") from None
-    veh = data.get("vehicle", {})
-    if not isinstance(veh, dict):
-        raise CliError(f"--mission: {path}: [vehicle] must be a table")
-    try:
-        u_max = veh.get("u_max", 1.0)
-        if "S" in veh or "F" in veh:
-            if "S" not in veh or "F" not in veh:
-                raise ValueError("give both S and F")
-            model = QuadModel(S=veh["S"], F=veh["F"], u_max=u_max)
-        else:
-            model = QuadModel.from_time_constants(
-                veh.get("tau", (0.5, 0.5, 1 / 3, 0.2)), veh.get("gain", (1, 1, 1, 1)), u_max
-            )
-    except (ValueError, TypeError) as exc:
-        raise CliError(f"--mission: {path}: vehicle: {exc}") from None
-    extra = {k: float(veh[k]) for k in ("takeoff_altitude", "takeoff_speed", "land_speed")
-             if k in veh}
-    return model, extra
-
-
-def load_vehicle(path: Path) -> tuple[QuadModel, dict[str, float]]:
-    """The mission's vehicle model (via gcs.mission when available) + take-off/land values."""
-    try:
-        from gcs.mission import load_mission
-    except ImportError:
-        return _vehicle_table_model(path)
-    try:
-        spec = load_mission(path).vehicle
-    except ValueError as exc:  # MissionError is a ValueError with a one-line message
-        raise CliError(f"--mission: {exc}") from None
-    return spec.model, {
-        "takeoff_altitude": spec.takeoff_altitude,
-        "takeoff_speed": spec.takeoff_speed,
-        "land_speed": spec.land_speed,
-    }
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -200,7 +157,13 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
     model = QuadModel()
     extra: dict[str, float] = {}
     if ns.mission is not None:
-        model, extra = load_vehicle(ns.mission)
+        try:
+            mv = read_mission_vehicle(ns.mission)
+        except VehicleFileError as exc:
+            raise CliError(f"--mission: {exc}") from None
+        model = mv.model
+        extra = {"takeoff_altitude": mv.takeoff_altitude, "takeoff_speed": mv.takeoff_speed,
+                 "land_speed": mv.land_speed}
     if ns.tau or ns.gain or ns.u_max:
         tau = _floats(ns.tau, 4, "--tau") if ns.tau else [-1 / s for s in model.S.diagonal()]
         gain = (_floats(ns.gain, 4, "--gain") if ns.gain

@@ -138,10 +138,6 @@ class ParamStore:
             cb(name, stored)
         return stored
 
-    def set_default(self, name: str, value: float) -> None:
-        """Override a start-up value (from the CLI / mission) without range errors hidden."""
-        self.set(name, value)
-
 
 def encode_wire(d: ParamDef, value: float) -> tuple[float, int]:
     """(param_value float as sent, MAV_PARAM_TYPE) for PARAM_VALUE; INT32 bytewise like PX4."""

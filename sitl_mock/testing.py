@@ -1,214 +1,27 @@
-"""Run the real mock process from tests: :func:`running_mock` and the ``sitl_mock`` fixture.
+"""Test helpers around the real mock process: the ``sitl_mock`` fixture and :class:`MavClient`.
 
-    from sitl_mock.testing import running_mock
+    from sitl_mock.testing import MavClient, running_mock
 
-    with running_mock(speed=5, log="/tmp/run1") as mock:
-        conn = mavutil.mavlink_connection(mock.gcs_url)      # pymavlink, GCS link
-        # or: await sdk.add_any_connection(mock.mavsdk_url)   # MAVSDK, API link
+    with running_mock(speed=5) as mock, MavClient(mock.gcs_url) as c:
+        c.wait_heartbeat()
 
 In a conftest: ``from sitl_mock.testing import sitl_mock  # noqa: F401``; parametrize with
 ``@pytest.mark.parametrize("sitl_mock", [{"speed": 10}], indirect=True)`` for options.
+The launcher itself (:func:`running_mock`, :class:`MockHandle`) is product code in
+:mod:`sitl_mock.launcher`, re-exported here.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
-import signal
-import socket
-import subprocess
-import sys
-import tempfile
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
-from pymavlink.dialects.v20 import common as mavlink
+from .launcher import MockHandle, MockStartError, free_udp_ports, running_mock
 
-
-class MockStartError(RuntimeError):
-    """The mock process exited or sent no HEARTBEAT within the start timeout."""
-
-
-def free_udp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
-    """``n`` distinct UDP ports that were free a moment ago (bound to port 0, then closed)."""
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind((host, 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
-
-
-@dataclass
-class MockHandle:
-    """A running mock. URLs point at the ports where the mock *sends* (you listen there).
-
-    ``gcs_url``/``api_url``: pymavlink connection strings (``udpin:127.0.0.1:PORT``);
-    ``mavsdk_url``: MAVSDK (``udpin://127.0.0.1:PORT``, the API link like PX4's 14540);
-    ``*_listen_port``: where the mock listens (PX4's 18570 / 14580).
-    """
-
-    process: subprocess.Popen
-    api_port: int
-    gcs_port: int
-    api_listen_port: int
-    gcs_listen_port: int
-    sysid: int
-    log_dir: Path | None
-    args: list[str] = field(default_factory=list)
-    stderr_file: Any = None
-
-    def read_stderr(self) -> str:
-        """What the process wrote to stderr so far (start-up line, internal errors)."""
-        if self.stderr_file is None or self.stderr_file.closed:
-            return ""
-        self.stderr_file.flush()
-        pos = self.stderr_file.tell()
-        self.stderr_file.seek(0)
-        text = self.stderr_file.read().decode("utf-8", "replace")
-        self.stderr_file.seek(pos)
-        return text
-
-    @property
-    def pid(self) -> int:
-        return self.process.pid
-
-    @property
-    def gcs_url(self) -> str:
-        return f"udpin:127.0.0.1:{self.gcs_port}"
-
-    @property
-    def api_url(self) -> str:
-        return f"udpin:127.0.0.1:{self.api_port}"
-
-    @property
-    def mavsdk_url(self) -> str:
-        return f"udpin://127.0.0.1:{self.api_port}"
-
-    @property
-    def mavsdk_gcs_url(self) -> str:
-        return f"udpin://127.0.0.1:{self.gcs_port}"
-
-    def alive(self) -> bool:
-        return self.process.poll() is None
-
-    def stop(self, timeout: float = 5.0) -> int:
-        """SIGTERM, wait ``timeout`` s, then SIGKILL; returns the exit code."""
-        if self.process.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    self.process.kill()
-                self.process.wait(timeout=timeout)
-        return int(self.process.returncode)
-
-
-def _option_args(options: dict[str, Any]) -> list[str]:
-    """``{"latency_ms": 20, "wind": (1, 0, 0), "param": ["A=1"]}`` -> CLI flags."""
-    args: list[str] = []
-    for key, value in options.items():
-        flag = "--" + key.replace("_", "-")
-        if value is None or value is False:
-            continue
-        if value is True:
-            args.append(flag)
-        elif isinstance(value, list):
-            for item in value:
-                args += [flag, str(item)]
-        elif isinstance(value, tuple):
-            args += [flag, ",".join(str(v) for v in value)]
-        else:
-            args += [flag, str(value)]
-    return args
-
-
-def _wait_heartbeat(port: int, proc: subprocess.Popen, timeout: float, key: bytes | None) -> None:
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind(("127.0.0.1", port))
-        sock.settimeout(0.2)
-        parser = mavlink.MAVLink(None)
-        parser.robust_parsing = True
-        if key is not None:
-            parser.signing.secret_key = key
-            parser.signing.allow_unsigned_callback = lambda _m, _i: True
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if proc.poll() is not None:
-                raise MockStartError(f"sitl-mock exited with code {proc.returncode} at start-up")
-            try:
-                data, _ = sock.recvfrom(65535)
-            except TimeoutError:
-                continue
-            for m in parser.parse_buffer(data) or []:
-                if m.get_type() == "HEARTBEAT":
-                    return
-        raise MockStartError(f"no HEARTBEAT from sitl-mock on port {port} within {timeout} s")
-    finally:
-        sock.close()
-
-
-@contextlib.contextmanager
-def running_mock(
-    start_timeout: float = 15.0, stop_timeout: float = 5.0, **options: Any
-) -> Iterator[MockHandle]:
-    """Start ``python -m sitl_mock`` on free loopback ports, wait for its first HEARTBEAT,
-    yield a :class:`MockHandle`, stop it (SIGTERM then SIGKILL) on exit.
-
-    ``options`` are CLI options with underscores (``speed=10``, ``latency_ms=20``,
-    ``wind=(1, 0, 0)``, ``param=["COM_OF_LOSS_T=2"]``, ``log="DIR"``, ``signing_key="FILE"``).
-    ``out``/``listen`` are chosen here and must not be given.
-    """
-    for bad in ("out", "listen"):
-        if bad in options:
-            raise ValueError(f"running_mock picks the ports itself; do not pass {bad!r}")
-    api_out, gcs_out, api_listen, gcs_listen = free_udp_ports(4)
-    sysid = int(options.get("sysid", 1))
-    args = [
-        sys.executable, "-m", "sitl_mock",
-        "--out", f"udp:127.0.0.1:{api_out}", "--out", f"udp:127.0.0.1:{gcs_out}",
-        "--listen", str(api_listen), "--listen", str(gcs_listen),
-    ] + _option_args(options)
-    key = None
-    if options.get("signing_key"):
-        from mavcommon.signing import load_signing_key
-
-        key = load_signing_key(options["signing_key"])
-    log_dir = Path(options["log"]) if options.get("log") else None
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parent.parent)
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    if log_dir is not None:  # keep the process's stderr next to its log
-        log_dir.mkdir(parents=True, exist_ok=True)
-        stderr_file = open(log_dir / "stderr.txt", "w+b")  # noqa: SIM115 - closed below
-    else:
-        stderr_file = tempfile.TemporaryFile()  # noqa: SIM115 - closed in the finally below
-    proc = subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL, stderr=stderr_file)
-    handle = MockHandle(proc, api_out, gcs_out, api_listen, gcs_listen, sysid, log_dir, args,
-                        stderr_file)
-    try:
-        try:
-            _wait_heartbeat(gcs_out, proc, start_timeout, key)
-        except MockStartError as exc:
-            handle.stop(stop_timeout)
-            stderr_file.seek(0)
-            err = stderr_file.read().decode("utf-8", "replace")[-2000:]
-            raise MockStartError(f"{exc}\n--- sitl-mock stderr ---\n{err}") from None
-        yield handle
-    finally:
-        handle.stop(stop_timeout)
-        stderr_file.close()
+__all__ = ["MavClient", "MockHandle", "MockStartError", "free_udp_ports", "running_mock",
+           "sitl_mock"]
 
 
 try:

@@ -693,12 +693,3 @@ class Vehicle:
         drain = (0.0008 if self.armed else 0.00002) * dt  # fraction per s
         self.battery_remaining = max(0.0, self.battery_remaining - drain)
         self._check_failsafes()
-
-    def advance_to(self, t_target: float) -> int:
-        """Run physics steps until :attr:`t` reaches ``t_target`` (s); returns steps taken."""
-        n = 0
-        dt = self.physics_dt
-        while self.t + dt <= t_target + 1e-12:
-            self.step(dt)
-            n += 1
-        return n
