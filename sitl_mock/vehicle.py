@@ -58,9 +58,6 @@ FORCE_MAGIC = 21196
 #: Ground-contact tolerance (m) and "airborne" height used for the landed state.
 GROUND_EPS = 0.02
 AIRBORNE_HEIGHT = 0.15
-#: Offboard stream rule: more than this many setpoints within STREAM_WINDOW_S.
-STREAM_MIN_COUNT = 2
-STREAM_WINDOW_S = 1.0
 #: Yaw-hold gain (1/s) in auto modes and for absolute-yaw offboard setpoints.
 YAW_P = 2.0
 #: A disarmed vehicle in the air (forced disarm) is driven down at this speed (m/s).
@@ -181,7 +178,7 @@ class Vehicle:
 
         self.ramp_start: float | None = None  # take-off ramp start (s), None: not ramping
         self.setpoint: Setpoint | None = None
-        self.setpoint_times: deque[float] = deque(maxlen=400)
+        self.last_setpoint_t: float | None = None  # simulated s of the last accepted setpoint
         self.last_gcs_heartbeat: float | None = None
         self.gcs_lost = False
         self.offboard_lost = False
@@ -284,7 +281,7 @@ class Vehicle:
             return DENIED, "Arming denied: not in a mode that allows it (Land)"
         if self.mode == MODE_RTL and not force:
             return DENIED, "Arming denied: not in a mode that allows it (RTL)"
-        if self.mode == MODE_OFFBOARD and not self.stream_ok() and not force:
+        if self.mode == MODE_OFFBOARD and not self.setpoint_fresh() and not force:
             return DENIED, "Arming denied: no offboard setpoints"
         self.armed = True
         self.arm_time = self.t
@@ -311,7 +308,7 @@ class Vehicle:
         mode = (int(main), int(sub) if int(main) == MAIN_AUTO else 0)
         if mode not in SUPPORTED_MODES:
             return UNSUPPORTED, f"Mode {mode_name(mode)} not supported by the mock", False
-        if mode == MODE_OFFBOARD and not self.stream_ok():
+        if mode == MODE_OFFBOARD and not self.setpoint_fresh():
             return DENIED, "Switching to Offboard is currently not available", False
         if mode == MODE_TAKEOFF:
             self.takeoff_alt = float(self.params["MIS_TAKEOFF_ALT"])
@@ -356,14 +353,14 @@ class Vehicle:
             self.say(SEV_INFO, "Data link regained")
 
     # ------------------------------------------------------------------ setpoints
-    def stream_ok(self) -> bool:
-        """PX4's offboard rule: setpoints arriving at > 2 Hz over the last ~1 s."""
-        if not self.setpoint_times:
+    def setpoint_fresh(self) -> bool:
+        """PX4's offboard availability: the last accepted setpoint is at most COM_OF_LOSS_T
+        (simulated s) old. PX4's commander checks only this age (offboardCheck.cpp,
+        ``data_is_recent``), so one fresh setpoint is enough to enter OFFBOARD (or arm in it);
+        the same test, failing, is the offboard-loss failsafe."""
+        if self.last_setpoint_t is None:
             return False
-        t0 = self.t - STREAM_WINDOW_S
-        n = sum(1 for ts in self.setpoint_times if ts >= t0)
-        loss_t = float(self.params["COM_OF_LOSS_T"])
-        return n > STREAM_MIN_COUNT and (self.t - self.setpoint_times[-1]) <= max(loss_t, 0.0)
+        return self.t - self.last_setpoint_t <= max(float(self.params["COM_OF_LOSS_T"]), 0.0)
 
     def offer_setpoint(
         self,
@@ -432,7 +429,7 @@ class Vehicle:
                 self._umax_unreported = 0
         sp.u_flu = np.clip(u, -umax, umax) if kind == "vel" else u
         self.setpoint = sp
-        self.setpoint_times.append(self.t)
+        self.last_setpoint_t = self.t
         self.counters.setpoints_accepted += 1
         return sp, ""
 
@@ -571,19 +568,17 @@ class Vehicle:
     def _check_failsafes(self) -> None:
         p = self.params
         # offboard setpoint loss
-        if self.mode == MODE_OFFBOARD and not self.offboard_lost:
-            last = self.setpoint_times[-1] if self.setpoint_times else -1e9
-            if self.t - last > float(p["COM_OF_LOSS_T"]):
-                self.offboard_lost = True
-                act = int(p["COM_OBL_RC_ACT"])
-                action = {3: "rtl", 4: "land", 6: "disarm", 7: "disarm"}.get(act, "hold")
-                if not self.armed:
-                    self.counters.failsafes.append(
-                        {"t": round(self.t, 3), "why": "offboard lost", "action": "hold"}
-                    )
-                    self._set_mode(MODE_HOLD, "offboard lost")
-                else:
-                    self._failsafe(action, "offboard lost")
+        if self.mode == MODE_OFFBOARD and not self.offboard_lost and not self.setpoint_fresh():
+            self.offboard_lost = True
+            act = int(p["COM_OBL_RC_ACT"])
+            action = {3: "rtl", 4: "land", 6: "disarm", 7: "disarm"}.get(act, "hold")
+            if not self.armed:
+                self.counters.failsafes.append(
+                    {"t": round(self.t, 3), "why": "offboard lost", "action": "hold"}
+                )
+                self._set_mode(MODE_HOLD, "offboard lost")
+            else:
+                self._failsafe(action, "offboard lost")
         # GCS heartbeat loss (only once a GCS was seen; only acted on with NAV_DLL_ACT != 0)
         if (
             self.last_gcs_heartbeat is not None

@@ -20,7 +20,7 @@ from sitl_mock.testing import MavClient, running_mock
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-SPEED = 4.0  # MAVSDK re-sends setpoints at 20 Hz wall = 5 Hz simulated (> 2 Hz rule)
+SPEED = 4.0  # MAVSDK re-sends setpoints at 20 Hz wall = 5 Hz simulated
 TAU = 0.5
 CMD_FORWARD = 1.0  # m/s
 
@@ -172,3 +172,58 @@ def test_mavsdk_connect_health_takeoff_offboard_body_velocity_land():
     t4 = (p_4.time_boot_ms - p_start.time_boot_ms) / 1000.0
     expect = CMD_FORWARD * (t4 - TAU * (1 - math.exp(-t4 / TAU)))
     assert p_4.y - p_start.y == pytest.approx(expect, abs=0.1)
+
+
+async def _mavsdk_example(mock) -> dict:
+    """MAVSDK's own offboard example: ONE ``set_velocity_body`` then ``offboard.start()`` at
+    once, no retry (PX4 SITL flies it: its commander checks only the setpoint's age)."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityBodyYawspeed
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+
+    out: dict = {}
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as sdk:
+        await sdk.add_any_connection(mock.mavsdk_url)
+        system = await sdk.first_autopilot(timeout_s=15)
+        assert system is not None, "MAVSDK found no autopilot"
+        tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+        await _wait_for(tel.health_all_ok, 15, "health_all_ok")
+        await act.set_takeoff_altitude(2.0)
+        await act.arm()
+        await act.takeoff()
+
+        async def hovering():
+            pv = await tel.position_velocity_ned()
+            mode = await tel.flight_mode()
+            return mode == FlightMode.HOLD and abs(pv.position.down_m + 2.0) < 0.15
+
+        await _wait_for(hovering, 15, "Hold at 2 m after take-off")
+        await off.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
+        await off.start()
+
+        async def in_offboard():
+            return await tel.flight_mode() == FlightMode.OFFBOARD
+
+        await _wait_for(in_offboard, 3.0, "OFFBOARD after one setpoint + offboard.start()")
+        await asyncio.sleep(2.0 / SPEED)  # 2 s simulated of hovering on MAVSDK's re-sends
+        out["mode_after"] = await tel.flight_mode()
+        out["down_m"] = (await tel.position_velocity_ned()).position.down_m
+        await off.stop()
+        await act.land()
+
+        async def disarmed():
+            return not await tel.armed()
+
+        await _wait_for(disarmed, 20, "auto-disarm after landing")
+    return out
+
+
+def test_mavsdk_example_one_setpoint_then_offboard_start():
+    with running_mock(speed=SPEED, param=["COM_OF_LOSS_T=2.5"]) as mock:
+        out = asyncio.run(asyncio.wait_for(_mavsdk_example(mock), 60))
+    from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+    assert out["mode_after"] == FlightMode.OFFBOARD
+    assert out["down_m"] == pytest.approx(-2.0, abs=0.15)  # zero velocity: it hovers

@@ -184,7 +184,9 @@ def test_preflight_auto_disarm_and_rtl():
 # ----------------------------------------------------------------------------- offboard
 
 
-def test_offboard_denied_without_stream_accepted_with_it():
+def test_offboard_needs_a_fresh_setpoint_not_a_stream():
+    """PX4's commander (offboardCheck.cpp) allows OFFBOARD iff the last setpoint is younger than
+    COM_OF_LOSS_T (1 s): none, or one 2.5 s old, is refused; ONE fresh setpoint is enough."""
     with running_mock(speed=5) as mock, connect(mock) as c:
         take_off(c, 2.0)
         ack = c.set_mode(*OFFBOARD)
@@ -194,18 +196,20 @@ def test_offboard_denied_without_stream_accepted_with_it():
         c.drain(0.3)
         assert c.mode() == HOLD
         c.wait_mode(*HOLD, timeout=2)
-        # a single setpoint is not a stream
-        c.send_velocity(8, 0, 0, 0)
-        c.set_mode(*OFFBOARD)
-        c.drain(0.3)
-        assert c.mode() == HOLD
         # with MOCK_ACK_QUIRK = 0 the refusal is an honest DENIED
         c.mav.param_set_send(1, 1, b"MOCK_ACK_QUIRK", 0.0, 6)
         c.wait("PARAM_VALUE", lambda m: m.param_id == "MOCK_ACK_QUIRK", 3)
-        c.drain(1.2)
+        # a single setpoint, then 0.5 s wall = 2.5 s simulated > COM_OF_LOSS_T: stale, refused
+        c.send_velocity(8, 0, 0, 0)
+        c.drain(0.5)
         assert c.set_mode(*OFFBOARD).result == 2
-        # streaming at > 2 Hz for ~1 s: accepted and confirmed by HEARTBEAT
-        enter_offboard(c, lambda: c.send_velocity(8, 0, 0, 0), pre_s=0.3)
+        c.drain(0.2)
+        assert c.mode() == HOLD
+        # one fresh setpoint, switch at once (MAVSDK's sequence): accepted
+        c.send_velocity(8, 0, 0, 0)
+        assert c.set_mode(*OFFBOARD).result == 0
+        c.stream(0.2, 50, lambda: c.send_velocity(8, 0, 0, 0))
+        c.wait_mode(*OFFBOARD, timeout=2)
 
 
 @pytest.mark.slow
