@@ -7,9 +7,8 @@ Files (all flushed periodically so a killed process leaves data):
   plant input ``ux,uy,uz,upsi`` (FLU m/s, rad/s), ``mode``, ``armed``, ``landed_state``.
 - ``setpoints.csv``: every accepted SET_POSITION_TARGET_LOCAL_NED: raw NED/FRD fields as sent
   plus the FLU command ``u_*`` after the u_max monitor and ``clamped`` (0/1).
-- ``traffic.tlog``: every frame received (valid) and sent, each as an 8-byte big-endian
-  timestamp (us: start wall-clock epoch + simulated time) followed by the raw MAVLink frame,
-  the format mavutil's tlog reader expects.
+- ``traffic.tlog``: every frame received (valid) and sent, in :mod:`mavcommon.tlog`'s format
+  (the ground station's too), time-stamped with start wall-clock epoch + simulated time.
 - ``summary.json``: counters (u_max violations, rejected messages by reason, failsafes,
   signing rejections, ...), rewritten periodically and at exit.
 """
@@ -19,9 +18,10 @@ from __future__ import annotations
 import csv
 import json
 import os
-import struct
 from pathlib import Path
 from typing import Any
+
+from mavcommon.tlog import TlogWriter
 
 STATE_FIELDS = [
     "t", "x", "y", "z", "psi", "u", "v", "w", "r",
@@ -42,7 +42,8 @@ class FlightLog:
         self.epoch_start_s = epoch_start_s
         self._state_f = open(self.dir / "state.csv", "w", newline="", encoding="utf-8")  # noqa: SIM115
         self._sp_f = open(self.dir / "setpoints.csv", "w", newline="", encoding="utf-8")  # noqa: SIM115
-        self._tlog = open(self.dir / "traffic.tlog", "wb")  # noqa: SIM115
+        (self.dir / "traffic.tlog").write_bytes(b"")  # a fresh log per run
+        self._tlog = TlogWriter(self.dir / "traffic.tlog")
         self._state = csv.writer(self._state_f)
         self._sp = csv.writer(self._sp_f)
         self._state.writerow(STATE_FIELDS)
@@ -59,13 +60,12 @@ class FlightLog:
 
     def frame(self, t_sim: float, raw: bytes) -> None:
         """Append one raw frame to the tlog at simulated time ``t_sim`` (s)."""
-        usec = int((self.epoch_start_s + t_sim) * 1e6)
-        self._tlog.write(struct.pack(">Q", usec) + bytes(raw))
+        self._tlog.write_frame(raw, self.epoch_start_s + t_sim)
 
     def flush(self) -> None:
         if self.closed:
             return
-        for f in (self._state_f, self._sp_f, self._tlog):
+        for f in (self._state_f, self._sp_f):
             f.flush()
 
     def write_summary(self, summary: dict[str, Any]) -> None:
@@ -79,6 +79,7 @@ class FlightLog:
         if self.closed:
             return
         self.flush()
-        for f in (self._state_f, self._sp_f, self._tlog):
+        for f in (self._state_f, self._sp_f):
             f.close()
+        self._tlog.close()
         self.closed = True

@@ -18,6 +18,7 @@ import numpy as np
 
 from controller import frames
 from controller.model import NU, NX, QuadModel, rk4_step
+from mavcommon.px4 import px4_custom_mode, px4_mode_name
 
 from .params import ParamStore
 
@@ -35,12 +36,8 @@ MODE_LAND = (MAIN_AUTO, SUB_LAND)
 MODE_RTL = (MAIN_AUTO, SUB_RTL)
 
 MODE_NAMES: dict[tuple[int, int], str] = {
-    MODE_POSCTL: "POSCTL",
-    MODE_OFFBOARD: "OFFBOARD",
-    MODE_HOLD: "AUTO.LOITER",
-    MODE_TAKEOFF: "AUTO.TAKEOFF",
-    MODE_LAND: "AUTO.LAND",
-    MODE_RTL: "AUTO.RTL",
+    m: px4_mode_name(px4_custom_mode(*m))
+    for m in (MODE_POSCTL, MODE_OFFBOARD, MODE_HOLD, MODE_TAKEOFF, MODE_LAND, MODE_RTL)
 }
 SUPPORTED_MODES = frozenset(MODE_NAMES)
 

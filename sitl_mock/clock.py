@@ -1,0 +1,80 @@
+"""The mock's simulated clock: ``speed`` simulated seconds per wall second, and it never jumps.
+
+Each loop iteration (a "wall tick") may advance simulated time by at most
+:data:`MAX_TICK_SIM_S`. When a tick arrives late (the process was stopped, starved of CPU or
+swapped out), the excess wall time is dropped: the wall reference slips and the world freezes
+for that long, as a lockstep SITL does when its simulator stalls. Everything time-based in the
+vehicle (failsafe timers, auto-disarm, stream schedules, --latency-ms queues) runs on simulated
+time, so it freezes too, and the ``time_boot_ms`` of consecutive messages of one stream never
+differ by more than ``MAX_TICK_SIM_S`` + that stream's period.
+
+Choice of the bound: 50 ms of simulated time (12.5 physics steps at 250 Hz) is 2.5 ms of wall
+time per tick at ``--speed 20``: an iteration of the loop on an idle machine takes well under
+that (measurements in docs/design.md), so it keeps up; and it is small against every timer a
+ground station can trip (COM_OF_LOSS_T = 1 s, a 50 Hz stream period of 20 ms + 50 ms).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+#: Most simulated time (s) one loop iteration may advance; the rest of a late tick is dropped.
+MAX_TICK_SIM_S = 0.05
+
+
+class SimClock:
+    """Simulated time (s) from a monotonic wall clock (``now``, s), bounded per tick.
+
+    :meth:`begin_tick` opens a loop iteration at the current simulated time ``t_sim``;
+    :meth:`target` is the simulated time to integrate to now, never more than
+    ``max_tick_s`` past the tick's start. ``slips`` counts late ticks (more than ``min_slip_s``
+    dropped), ``slipped_s`` sums the simulated time dropped.
+    """
+
+    def __init__(self, speed: float, max_tick_s: float = MAX_TICK_SIM_S,
+                 now: Callable[[], float] = time.monotonic, min_slip_s: float = 1e-3) -> None:
+        if not speed > 0:
+            raise ValueError(f"speed must be > 0, got {speed}")
+        if not max_tick_s > 0:
+            raise ValueError(f"max_tick_s must be > 0, got {max_tick_s}")
+        self.speed = float(speed)
+        self.max_tick_s = float(max_tick_s)
+        self.min_slip_s = float(min_slip_s)
+        self._now = now
+        self.wall_start = now()
+        self._wall0 = self.wall_start  # wall time at which simulated time was 0 (slips)
+        self._limit = 0.0 + self.max_tick_s
+        self.slips = 0
+        self.slipped_s = 0.0
+
+    def start(self, t_sim: float = 0.0) -> None:
+        """(Re)start: simulated ``t_sim`` is now."""
+        self.wall_start = self._now()
+        self._wall0 = self.wall_start - t_sim / self.speed
+        self._limit = t_sim + self.max_tick_s
+
+    def wall_elapsed(self) -> float:
+        """Wall seconds since :meth:`start` (stalls included)."""
+        return self._now() - self.wall_start
+
+    def begin_tick(self, t_sim: float) -> None:
+        """A loop iteration starts with the vehicle at simulated ``t_sim`` (s)."""
+        self._limit = t_sim + self.max_tick_s
+
+    def target(self) -> float:
+        """Simulated time (s) to integrate to now, capped at the tick's bound (the wall
+        reference slips by the excess, so the next ticks do not try to catch up)."""
+        target = (self._now() - self._wall0) * self.speed
+        excess = target - self._limit
+        if excess > 0.0:
+            self._wall0 += excess / self.speed
+            if excess > self.min_slip_s:
+                self.slips += 1
+            self.slipped_s += excess
+            target = self._limit
+        return target
+
+    def wall_until(self, t_sim: float) -> float:
+        """Wall seconds until simulated time reaches ``t_sim`` (0 if already past)."""
+        return max((t_sim / self.speed + self._wall0) - self._now(), 0.0)
