@@ -19,8 +19,16 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-#: Most simulated time (s) one loop iteration may advance; the rest of a late tick is dropped.
-MAX_TICK_SIM_S = 0.05
+#: One loop iteration may advance simulated time by the simulated equivalent of this much wall
+#: time (s), within [MIN_TICK_SIM_S, MAX_TICK_SIM_S]; the rest of a late tick is dropped.
+MAX_TICK_WALL_S = 0.02
+MIN_TICK_SIM_S = 0.02
+MAX_TICK_SIM_S = 0.25
+
+
+def tick_bound(speed: float) -> float:
+    """Most simulated time (s) one loop iteration may advance at ``speed``."""
+    return min(max(speed * MAX_TICK_WALL_S, MIN_TICK_SIM_S), MAX_TICK_SIM_S)
 
 
 class SimClock:
@@ -32,10 +40,12 @@ class SimClock:
     dropped), ``slipped_s`` sums the simulated time dropped.
     """
 
-    def __init__(self, speed: float, max_tick_s: float = MAX_TICK_SIM_S,
+    def __init__(self, speed: float, max_tick_s: float | None = None,
                  now: Callable[[], float] = time.monotonic, min_slip_s: float = 1e-3) -> None:
         if not speed > 0:
             raise ValueError(f"speed must be > 0, got {speed}")
+        if max_tick_s is None:
+            max_tick_s = tick_bound(speed)
         if not max_tick_s > 0:
             raise ValueError(f"max_tick_s must be > 0, got {max_tick_s}")
         self.speed = float(speed)

@@ -29,7 +29,7 @@ from controller import frames
 from controller.model import QuadModel
 
 from . import vehicle as V
-from .clock import MAX_TICK_SIM_S, SimClock
+from .clock import SimClock
 from .commands import Commands
 from .links import Link, LinkSet, LinkSpec
 from .log import FlightLog
@@ -68,8 +68,8 @@ class MockConfig:
     physics_hz: float = 250.0
     state_log_hz: float = 50.0
     params: dict[str, float] = field(default_factory=dict)
-    #: most simulated time (s) one loop iteration may advance (see sitl_mock.clock)
-    max_tick_sim_s: float = MAX_TICK_SIM_S
+    #: most simulated time (s) one loop iteration may advance; None: sitl_mock.clock.tick_bound
+    max_tick_sim_s: float | None = None
 
 
 class MockServer:
