@@ -327,11 +327,14 @@ class MockServer:
         t_end = None if duration_s is None else time.monotonic() + duration_s
         try:
             while not self.stopping:
-                self.clock.begin_tick(self.vehicle.t)
                 self.sync_physics()
                 self._release_delayed()
                 self.send_statustexts()
                 self.send_due_telemetry()
+                # the next stretch of simulated time (this iteration's input, the next one's
+                # physics) starts at the time just reported: no two telemetry points are more
+                # than one tick's bound apart
+                self.clock.begin_tick(self.vehicle.t)
                 self._housekeeping()
                 if t_end is not None and time.monotonic() >= t_end:
                     break
