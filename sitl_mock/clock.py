@@ -1,17 +1,19 @@
 """The mock's simulated clock: ``speed`` simulated seconds per wall second, and it never jumps.
 
-Each loop iteration (a "wall tick") may advance simulated time by at most
-:data:`MAX_TICK_SIM_S`. When a tick arrives late (the process was stopped, starved of CPU or
-swapped out), the excess wall time is dropped: the wall reference slips and the world freezes
-for that long, as a lockstep SITL does when its simulator stalls. Everything time-based in the
-vehicle (failsafe timers, auto-disarm, stream schedules, --latency-ms queues) runs on simulated
-time, so it freezes too, and the ``time_boot_ms`` of consecutive messages of one stream never
-differ by more than ``MAX_TICK_SIM_S`` + that stream's period.
+Each loop iteration (a "wall tick") may advance simulated time by at most :func:`tick_bound`:
+``speed`` x :data:`MAX_TICK_WALL_S` (the wall time one iteration may take before it counts as
+late), clipped to [:data:`MIN_TICK_SIM_S`, :data:`MAX_TICK_SIM_S`]. When a tick arrives later
+than that (the process was stopped, starved of CPU or swapped out), the excess wall time is
+dropped: the wall reference slips and the world freezes for that long, as a lockstep SITL does
+when its simulator stalls. Everything time-based in the vehicle (failsafe timers, auto-disarm,
+stream schedules, --latency-ms queues) runs on simulated time, so it freezes too; the server
+starts each tick at the time it last reported, so the ``time_boot_ms`` of consecutive messages
+of one stream never differ by more than the bound + that stream's period.
 
-Choice of the bound: 50 ms of simulated time (12.5 physics steps at 250 Hz) is 2.5 ms of wall
-time per tick at ``--speed 20``: an iteration of the loop on an idle machine takes well under
-that (measurements in docs/design.md), so it keeps up; and it is small against every timer a
-ground station can trip (COM_OF_LOSS_T = 1 s, a 50 Hz stream period of 20 ms + 50 ms).
+Choice of the bound: 20 ms of wall time is far more than one iteration takes (see
+docs/mock-clock.md), so the clock keeps up on an idle machine; the 250 ms cap keeps any single
+advance well under the ground station's telemetry timeout (0.5 s of vehicle time) and PX4's
+COM_OF_LOSS_T (1 s).
 """
 
 from __future__ import annotations
