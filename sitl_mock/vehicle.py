@@ -175,6 +175,7 @@ class Vehicle:
 
         self.ramp_start: float | None = None  # take-off ramp start (s), None: not ramping
         self.setpoint: Setpoint | None = None
+        self._reject_texts: dict[str, int] = {}
         self.last_setpoint_t: float | None = None  # simulated s of the last accepted setpoint
         self.last_gcs_heartbeat: float | None = None
         self.gcs_lost = False
@@ -432,8 +433,9 @@ class Vehicle:
 
     def _reject(self, key: str, text: str) -> tuple[None, str]:
         rej = self.counters.setpoints_rejected
-        n = rej.get(key, 0)
-        rej[key] = n + 1
+        rej[key] = rej.get(key, 0) + 1
+        n = self._reject_texts.get(text, 0)  # each distinct reason: said once, then every 100th
+        self._reject_texts[text] = n + 1
         if n == 0 or (n + 1) % 100 == 0:
             self.say(SEV_WARNING, text if n == 0 else f"{text} (x{n + 1})")
         return None, text
