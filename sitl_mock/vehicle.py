@@ -18,6 +18,9 @@ import numpy as np
 
 from controller import frames
 from controller.model import NU, NX, QuadModel, rk4_step
+from mavcommon.px4 import MODE_HOLD as PX4_MODE_HOLD
+from mavcommon.px4 import MODE_LAND as PX4_MODE_LAND
+from mavcommon.px4 import MODE_OFFBOARD as PX4_MODE_OFFBOARD
 from mavcommon.px4 import px4_custom_mode, px4_mode_name
 
 from .params import ParamStore
@@ -29,10 +32,10 @@ MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN
 SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
 
 MODE_POSCTL = (MAIN_POSCTL, 0)
-MODE_OFFBOARD = (MAIN_OFFBOARD, 0)
-MODE_HOLD = (MAIN_AUTO, SUB_LOITER)
+MODE_OFFBOARD = PX4_MODE_OFFBOARD  # the modes the ground station uses: mavcommon's definition
+MODE_HOLD = PX4_MODE_HOLD
 MODE_TAKEOFF = (MAIN_AUTO, SUB_TAKEOFF)
-MODE_LAND = (MAIN_AUTO, SUB_LAND)
+MODE_LAND = PX4_MODE_LAND
 MODE_RTL = (MAIN_AUTO, SUB_RTL)
 
 MODE_NAMES: dict[tuple[int, int], str] = {
