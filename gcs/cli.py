@@ -26,8 +26,9 @@ _COMMAND_MODULES: list[str] = [
     "gcs.fly_cmd",
     "gcs.run_cmd",
     "gcs.report",
-    "gcs.reproduce",
-    "gcs.bench",
+    # the offline study (its own package; gcs -> study, never the reverse)
+    "study.reproduce",
+    "study.bench",
 ]
 
 for _name in _COMMAND_MODULES:

@@ -1,11 +1,10 @@
 """`gcs bench [--json FILE] [--quick]`: the same NMPC problem solved three ways, side by side.
 
-Scenario (the paper's obstacle case, as in the solver anchors): model S = diag(-2,-2,-3,-5),
-F = diag(2,2,3,5), |u_i| <= 1; reference a 2 m circle about (0, 0, 1.5) m, period 20 s, phase 0,
-tangent yaw; sphere obstacle at (2, 0, 1.5) m (radius 0.3 m, safety radius 0.8 m) on the path,
-so the reference starts and ends a lap inside it; start at rest 0.87 m off the reference start,
-offset (0.5, -0.5, 0.5) m; N = 20, delta = 0.05 s; closed loop over one lap (400 steps) on the
-model (RK4, 10 sub-steps per period, ``controller.simulate``).
+Scenario: the paper's obstacle case as defined once in ``study.scenario`` (the solver anchors'
+problem): 2 m circle about (0, 0, 1.5) m, period 20 s, phase 0, tangent yaw; sphere obstacle
+at (2, 0, 1.5) m on the path; start at rest 0.87 m off the reference start; N = 20,
+delta = 0.05 s; closed loop over one lap (400 steps) on the model (RK4, 10 sub-steps per
+period, ``controller.simulate``).
 
 Solvers, all on the identical OCP (``controller.ocp``: RK4 over delta, cost
 delta * sum (|x - x_r|_Q^2 + J_oa + |u|_R^2) + |x_N - x_r,N|_Qf^2, input boxes, constraint (1d)):
@@ -44,13 +43,25 @@ from typing import Any
 import numpy as np
 import typer
 
+from study.scenario import (
+    OBSTACLE_K,
+    OBSTACLE_LAMBDA,
+    PAPER_DELTA_S,
+    REFERENCE_TEXT,
+    START_OFFSET_M,
+    paper_model,
+    paper_obstacle,
+    paper_reference,
+    start_state,
+)
+
 SOLVERS = ("ipopt", "do-mpc", "fast")
 HORIZONS = (10, 20, 40, 80)
 QUICK_HORIZONS = (10, 20)
 FULL_STEPS = 400
 QUICK_STEPS = 40
 PLANT_SUBSTEPS = 10
-OFFSET = (0.5, -0.5, 0.5)
+OFFSET = START_OFFSET_M
 
 
 @dataclass
@@ -67,16 +78,10 @@ class Scenario:
 
     @classmethod
     def paper(cls, N: int = 20, steps: int = FULL_STEPS) -> Scenario:
-        from controller.model import QuadModel
-        from controller.obstacles import Obstacle
-        from controller.trajectories import Circle, Trajectory, YawTangent
-
-        model = QuadModel()  # tau = 0.5, 0.5, 1/3, 0.2 s, unit gains, u_max = 1
-        reference = Trajectory(Circle((0.0, 0.0, 1.5), 2.0, 20.0, phase=0.0), YawTangent())
-        r0 = reference.sample(0.0)
-        x0 = np.concatenate([r0.eta + np.r_[OFFSET, 0.0], np.zeros(4)])
-        obstacle = Obstacle((2.0, 0.0, 1.5), radius=0.3, safety_radius=0.8, name="sphere")
-        return cls(N, steps, 0.05, model, reference, (obstacle,), x0)
+        """The paper's scenario (``study.scenario``) with horizon N over ``steps`` periods."""
+        reference = paper_reference()
+        return cls(N, steps, PAPER_DELTA_S, paper_model(), reference, (paper_obstacle(),),
+                   start_state(reference))
 
 
 class _Recorder:
@@ -319,12 +324,14 @@ def run_bench(quick: bool = False, progress_factory=None) -> dict[str, Any]:
     steps = QUICK_STEPS if quick else FULL_STEPS
     horizons = QUICK_HORIZONS if quick else HORIZONS
     scenario = Scenario.paper(N=20, steps=steps)
+    ob = scenario.obstacles[0]
     runs = [(name, 20) for name in SOLVERS] + [("fast", n) for n in horizons if n != 20]
     out: dict[str, Any] = {
         "scenario": {
             "N": 20, "delta": scenario.delta, "steps": steps, "offset_m": list(OFFSET),
-            "reference": "circle r=2 m, z=1.5 m, period 20 s, phase 0, tangent yaw",
-            "obstacle": "sphere c=(2,0,1.5) r=0.3 r_s=0.8, lambda=50, k=5",
+            "reference": REFERENCE_TEXT,
+            "obstacle": (f"sphere c={tuple(ob.center)} r={ob.radius} r_s={ob.safety_radius}, "
+                         f"lambda={OBSTACLE_LAMBDA:g}, k={OBSTACLE_K:g}"),
             "plant": f"model, RK4 {PLANT_SUBSTEPS} sub-steps per period",
         },
         "solvers": {},
