@@ -5,7 +5,8 @@ that the telemetry on screen (vehicle time, altitude, mode) is shown and changes
 mid-flight through the quit dialog choosing Hold, and checks the process exited, the vehicle
 was left in Hold (from the flight record) and the bundled mock is gone.
 
-Needs tmux (Debian package ``tmux``); skipped with the reason if it is not installed.
+Needs tmux (Debian package ``tmux``, installed by ``make venv``); it is not skipped without
+tmux: a missing tmux fails the test loudly.
 Uses a private tmux server (-L) so it never touches another tmux session.
 """
 
