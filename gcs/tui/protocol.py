@@ -59,14 +59,21 @@ def command_table(commands: Iterable[Command]) -> dict[str, Command]:
 
 
 def proxy_method(spec: Command) -> Callable[..., Any]:
-    """A method ``self.<spec.name>(*args)`` that forwards to ``self._command(name, *args)``
-    and returns its value if ``spec.returns`` (else None)."""
+    """A method ``self.<spec.name>(*args, **kwargs)`` (arguments by position or by the names in
+    ``spec.params``) that forwards to ``self._command(name, *args)`` in ``params`` order and
+    returns its value if ``spec.returns`` (else None)."""
 
-    def method(self: Any, *args: Any) -> Any:
-        if len(args) != len(spec.params):
+    def method(self: Any, *args: Any, **kwargs: Any) -> Any:
+        values = list(args)
+        for name in spec.params[len(args):]:
+            if name in kwargs:
+                values.append(kwargs.pop(name))
+        if kwargs or len(values) != len(spec.params):
+            extra = f" (unexpected {', '.join(sorted(kwargs))})" if kwargs else ""
             raise TypeError(f"{spec.name}() takes {len(spec.params)} argument(s) "
-                            f"({', '.join(spec.params) or 'none'}), got {len(args)}")
-        value = self._command(spec.name, *args)
+                            f"({', '.join(spec.params) or 'none'}){extra}, "
+                            f"got {len(args) + len(kwargs)}")
+        value = self._command(spec.name, *values)
         return value if spec.returns else None
 
     method.__name__ = method.__qualname__ = spec.name
@@ -85,6 +92,18 @@ def add_proxies(commands: Iterable[Command]) -> Callable[[type], type]:
         return cls
 
     return decorate
+
+
+def close_connection(conn: Any) -> None:
+    """Shut the socket under ``conn`` down, then close it: the peer sees EOF and a thread of
+    ours blocked in ``recv`` wakes up (a plain close of the descriptor does neither while that
+    thread holds it)."""
+    with contextlib.suppress(OSError, ValueError):
+        fd = os.dup(conn.fileno())
+        with socket.socket(fileno=fd) as sock:
+            sock.shutdown(socket.SHUT_RDWR)
+    with contextlib.suppress(OSError):
+        conn.close()
 
 
 class RpcClient:
@@ -168,14 +187,8 @@ class RpcClient:
         raise value
 
     def close(self) -> None:
-        """Close this end: the server sees EOF, the receive thread ends (a plain close of the
-        descriptor would neither wake it nor send the FIN while it is blocked in recv)."""
-        with contextlib.suppress(OSError, ValueError):
-            fd = os.dup(self._conn.fileno())
-            with socket.socket(fileno=fd) as sock:
-                sock.shutdown(socket.SHUT_RDWR)
-        with contextlib.suppress(OSError):
-            self._conn.close()
+        """Close this end: the server sees EOF, the receive thread ends."""
+        close_connection(self._conn)
 
 
 class RpcServer:
@@ -225,6 +238,10 @@ class RpcServer:
         except (OSError, EOFError, ValueError):
             self._on_peer_closed()
             return False
+
+    def close(self) -> None:
+        """Close this end: the client sees EOF (its pending calls fail), :meth:`serve` ends."""
+        close_connection(self._conn)
 
     def serve(self, stop: threading.Event | None = None) -> None:
         """Read requests until EOF (then ``on_peer_closed``) or ``stop`` is set."""

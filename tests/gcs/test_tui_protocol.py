@@ -80,18 +80,29 @@ def pair() -> Iterator[Pair]:
     target = Target()
     pushes: list[tuple[Any, ...]] = []
     peer_closed = threading.Event()
+    blocked_replied = threading.Event()
     stop = threading.Event()
-    server = RpcServer(server_conn, TABLE, target, on_peer_closed=peer_closed.set,
-                       before_reply=lambda: server.send(("snap", "state after the command")))
-    threading.Thread(target=server.serve, args=(stop,), daemon=True).start()
+    server = RpcServer(
+        server_conn, TABLE, target, on_peer_closed=peer_closed.set,
+        before_reply=lambda: server.send(("snap", "state after the command")),
+        after_reply=lambda name: blocked_replied.set() if name == "blocked" else None,
+    )
+    serving = threading.Thread(target=server.serve, args=(stop,), daemon=True)
+    serving.start()
     client = RpcClient(client_conn, TABLE, on_push=pushes.append)
     client.start()
     yield Pair(client=client, server=server, target=target, pushes=pushes,
                peer_closed=peer_closed, server_conn=server_conn, client_conn=client_conn)
+    # every thread of this pair is done with its descriptors before the next test reuses them
     target.release.set()
+    if target.entered.is_set():
+        assert blocked_replied.wait(WAIT_S)
     stop.set()
     client.close()
-    server_conn.close()
+    assert client.gone.wait(WAIT_S)
+    serving.join(WAIT_S)
+    assert not serving.is_alive()
+    server.close()
 
 
 def test_request_reply_round_trip(pair: Pair) -> None:
@@ -172,7 +183,7 @@ def test_a_closed_server_fails_pending_and_later_calls(pair: Pair) -> None:
     t = threading.Thread(target=pending)
     t.start()
     assert pair.target.entered.wait(WAIT_S)
-    pair.server_conn.close()
+    pair.server.close()  # as when the child process exits
     assert pair.client.gone.wait(WAIT_S)
     t.join(WAIT_S)
     assert [str(e) for e in errors] == [PEER_GONE]
@@ -208,8 +219,13 @@ def test_generated_proxies_call_through_the_table(pair: Pair) -> None:
     assert Proxy.echo.__doc__ == "value back"
     with pytest.raises(CommandRefused, match="fail: ValueError: boom"):
         p.fail()
+    assert p.echo(value="by name") == "by name"  # the app passes some arguments by keyword
     with pytest.raises(TypeError, match=r"echo\(\) takes 1 argument"):
         p.echo()
+    with pytest.raises(TypeError, match=r"unexpected valu"):
+        p.echo(valu=1)
+    with pytest.raises(TypeError, match=r"echo\(\) takes 1 argument"):
+        p.echo(1, value=2)
 
 
 def test_command_table_rejects_duplicates() -> None:
