@@ -154,6 +154,10 @@ class _SessionBase:
         self.signing_key = self.config.signing_key
         self.speed = self.config.speed
         self.run_dir = self.config.run_dir
+        self._init_state()
+
+    def _init_state(self) -> None:
+        """Each side's own state (called at the end of the shared constructor)."""
 
 
 class Session(Protocol):
@@ -187,15 +191,7 @@ class LocalSession(_SessionBase):
     ``gcs run`` uses) and the session connects to it.
     """
 
-    def __init__(
-        self,
-        mission: Any,
-        url: str | None = None,
-        signing_key: Path | None = None,
-        speed: float = 1.0,
-        run_dir: Path | None = None,
-    ) -> None:
-        super().__init__(mission, url, signing_key, speed, run_dir)
+    def _init_state(self) -> None:
         self._session: Any = None
         self._stack = contextlib.ExitStack()
         self._lock = threading.Lock()
@@ -512,15 +508,7 @@ class SessionAdapter(_SessionBase):
     Same arguments and public behaviour as :class:`LocalSession`.
     """
 
-    def __init__(
-        self,
-        mission: Any,
-        url: str | None = None,
-        signing_key: Path | None = None,
-        speed: float = 1.0,
-        run_dir: Path | None = None,
-    ) -> None:
-        super().__init__(mission, url, signing_key, speed, run_dir)
+    def _init_state(self) -> None:
         self._lock = threading.Lock()
         self._proc: Any = None
         self._rpc: RpcClient | None = None
