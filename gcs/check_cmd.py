@@ -8,7 +8,7 @@ import numpy as np
 import typer
 
 from gcs.checks import MissionNumbers, mission_numbers
-from gcs.mission import MissionError, load_mission
+from gcs.mission import Mission, MissionError, load_mission
 
 __all__ = ["MissionNumbers", "mission_numbers", "register"]  # re-exported for the runner
 
