@@ -19,11 +19,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
 from controller.frames import wrap_angle
+
+if TYPE_CHECKING:
+    from gcs.mission import Mission
 
 STATE_NAMES = ("x", "y", "z", "psi", "u", "v", "w", "r")
 INPUT_NAMES = ("u_x", "u_y", "u_z", "u_psi")
@@ -119,7 +122,7 @@ class StepRow:
 class FlightRecord:
     """Writes one run directory. Thread-safe (events may come from any thread)."""
 
-    def __init__(self, out_dir: str | Path, mission: Any) -> None:
+    def __init__(self, out_dir: str | Path, mission: Mission) -> None:
         self.dir = Path(out_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.mission = mission
@@ -325,7 +328,3 @@ def read_events(path: str | Path) -> list[dict[str, Any]]:
         except json.JSONDecodeError:
             continue
     return out
-
-
-def utc_now_iso() -> str:
-    return datetime.now(UTC).isoformat(timespec="seconds")

@@ -1,15 +1,21 @@
 """Safety monitor: the last gate between the controller and the link.
 
-Pure logic (no I/O, no threads): the runner feeds it each control step's numbers and sends
-only what :meth:`SafetyMonitor.gate` lets through. Paper frame throughout (ENU m, rad;
-inputs u = [u_x, u_y, u_z, u_psi] in m/s, m/s, m/s, rad/s). Times are vehicle time (s).
+Pure logic (no I/O): the flight engine (:mod:`gcs.engine`) feeds it each control step's
+numbers and sends only what :meth:`SafetyMonitor.gate` lets through. Paper frame throughout
+(ENU m, rad; inputs u = [u_x, u_y, u_z, u_psi] in m/s, m/s, m/s, rad/s). Times are vehicle
+time (s). Thread-safe: the control thread gates, the link's receive thread and operator
+threads record external events; one lock guards the counters and the event list.
+
+Clock rule (vehicle time is authoritative): telemetry is stale when its *vehicle-time* age
+exceeds ``telemetry_timeout_s``, or when the link is dead in wall time: nothing new for more
+than :func:`link_dead_wall_s` (``max(telemetry_timeout_s, 1.0)`` s, NOT scaled by the speed
+factor). A vehicle whose clock stops (a stalled SITL or mock freezes its world) is not stale
+while it is stopped: its state is as old, in its own time, as when it stopped.
 
 Rules, in order of evaluation:
 
-1. Stale telemetry (state older than ``telemetry_timeout_s`` in vehicle time *or* wall time,
-   wall time scaled by the vehicle's speed factor): no setpoint leaves. The stream stops, so
-   the vehicle's own offboard-loss failsafe takes over if it lasts; the runner also asks for
-   ``abort_action``.
+1. Stale telemetry (the clock rule above): no setpoint leaves. The stream stops, so the
+   vehicle's own offboard-loss failsafe takes over if it lasts.
 2. Geofence box, maximum altitude, position tracking error: ``abort_action`` (hold or land).
 3. Non-finite controller output: the certified fallback (saturated h(x)) is sent if it is
    finite, else nothing and ``abort_action``.
@@ -22,7 +28,7 @@ Every event is returned as a :class:`SafetyEvent` and counted in :attr:`SafetyMo
 
 from __future__ import annotations
 
-import math
+import threading
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -32,6 +38,22 @@ import numpy as np
 Action = Literal["continue", "hold", "land"]
 #: u_max tolerance: an output counts as violating only beyond this relative excess.
 U_MAX_RTOL = 1e-9
+#: Floor (wall s, unscaled) of the dead-link bound: a machine-wide stall shorter than this
+#: never counts as a lost link, whatever the vehicle's speed factor.
+LINK_DEAD_FLOOR_S = 1.0
+
+
+def link_dead_wall_s(telemetry_timeout_s: float) -> float:
+    """Wall seconds (unscaled) without new telemetry after which the link counts as dead."""
+    return max(float(telemetry_timeout_s), LINK_DEAD_FLOOR_S)
+
+
+def is_stale(age_vehicle_s: float, age_wall_s: float, telemetry_timeout_s: float) -> bool:
+    """The stale rule: vehicle-time age above ``telemetry_timeout_s``, or wall age (unscaled)
+    above :func:`link_dead_wall_s`. NaN/inf ages are stale."""
+    return (not age_vehicle_s <= telemetry_timeout_s) or (
+        not age_wall_s <= link_dead_wall_s(telemetry_timeout_s)
+    )
 
 
 @dataclass(frozen=True)
@@ -109,11 +131,16 @@ def within_u_max(u: np.ndarray, u_max: np.ndarray) -> bool:
 
 
 class SafetyMonitor:
-    """Stateful gate; one instance per flight. Not thread-safe: call from the control loop."""
+    """Stateful gate; one instance per flight. Thread-safe (one re-entrant lock): read the
+    counters through :meth:`counts_copy` / :meth:`events_copy` from other threads.
+
+    ``time_scale`` (the vehicle's speed factor) is kept for callers' information only: the
+    stale rule does not scale wall time (see the module docstring)."""
 
     def __init__(self, limits: Limits, time_scale: float = 1.0) -> None:
         self.limits = limits
         self.time_scale = max(float(time_scale), 1e-3)
+        self._lock = threading.RLock()
         self.counts: Counter[str] = Counter()
         self.events: list[SafetyEvent] = []
         self.u_max_violations = 0
@@ -133,9 +160,25 @@ class SafetyMonitor:
         **data: Any,
     ) -> SafetyEvent:
         ev = SafetyEvent(kind, severity, message, t, action, data)
-        self.counts[kind] += 1
-        self.events.append(ev)
+        with self._lock:
+            self.counts[kind] += 1
+            self.events.append(ev)
         return ev
+
+    def _trip(self, ev: SafetyEvent) -> None:
+        with self._lock:
+            if self.tripped is None:
+                self.tripped = ev
+
+    def counts_copy(self) -> dict[str, int]:
+        """A consistent copy of the event counts."""
+        with self._lock:
+            return dict(self.counts)
+
+    def events_copy(self) -> list[SafetyEvent]:
+        """A consistent copy of the events so far."""
+        with self._lock:
+            return list(self.events)
 
     def record_external(
         self,
@@ -150,9 +193,9 @@ class SafetyMonitor:
         return self._event(kind, severity, message, t, action, **data)
 
     def is_stale(self, age_vehicle_s: float, age_wall_s: float) -> bool:
-        """Telemetry older than the timeout in vehicle time or in (scaled) wall time."""
-        lim = self.limits.telemetry_timeout_s
-        return (not age_vehicle_s <= lim) or (not age_wall_s * self.time_scale <= lim)
+        """Stale: vehicle-time age above ``telemetry_timeout_s``, or wall age (unscaled) above
+        :func:`link_dead_wall_s` (the link is dead). NaN/inf ages are stale."""
+        return is_stale(age_vehicle_s, age_wall_s, self.limits.telemetry_timeout_s)
 
     def check_limits(
         self, x: np.ndarray, ref_eta: np.ndarray | None, t: float | None
@@ -225,9 +268,37 @@ class SafetyMonitor:
 
         ``u`` is the controller's output (4,); ``h_saturated`` the certified fallback at the
         same state; ``controller_fallback``/``fallback_reason`` the StepRecord's flag;
-        ``deadline_missed`` True when the step finished after its period (the runner then
+        ``deadline_missed`` True when the step finished after its period (the engine then
         passes the fallback as ``u`` and sets this).
         """
+        with self._lock:
+            return self._gate(
+                u,
+                x=x,
+                ref_eta=ref_eta,
+                t=t,
+                age_vehicle_s=age_vehicle_s,
+                age_wall_s=age_wall_s,
+                h_saturated=h_saturated,
+                controller_fallback=controller_fallback,
+                fallback_reason=fallback_reason,
+                deadline_missed=deadline_missed,
+            )
+
+    def _gate(
+        self,
+        u: np.ndarray,
+        *,
+        x: np.ndarray,
+        ref_eta: np.ndarray | None,
+        t: float | None,
+        age_vehicle_s: float,
+        age_wall_s: float,
+        h_saturated: np.ndarray | None,
+        controller_fallback: bool,
+        fallback_reason: str,
+        deadline_missed: bool,
+    ) -> GateDecision:
         lim = self.limits
         events: list[SafetyEvent] = []
         if self.is_stale(age_vehicle_s, age_wall_s):
@@ -236,8 +307,10 @@ class SafetyMonitor:
                 self._event(
                     "stale_telemetry",
                     "warning",
-                    f"telemetry {max(age_vehicle_s, age_wall_s * self.time_scale):.2f} s old "
-                    f"(limit {lim.telemetry_timeout_s} s): no setpoint sent",
+                    f"telemetry {age_vehicle_s:.2f} s old in vehicle time, {age_wall_s:.2f} s "
+                    f"in wall time (limits {lim.telemetry_timeout_s} s vehicle, "
+                    f"{link_dead_wall_s(lim.telemetry_timeout_s):.2f} s wall): "
+                    "no setpoint sent",
                     t,
                     "block",
                     age_vehicle_s=age_vehicle_s,
@@ -251,8 +324,7 @@ class SafetyMonitor:
         action: Action = "continue"
         if limit_events:
             action = lim.abort_action
-            if self.tripped is None:
-                self.tripped = limit_events[0]
+            self._trip(limit_events[0])
 
         u_arr = np.asarray(u, dtype=float).reshape(-1)
         fallback = bool(controller_fallback or deadline_missed)
@@ -280,8 +352,7 @@ class SafetyMonitor:
                         lim.abort_action,
                     )
                 )
-                if self.tripped is None:
-                    self.tripped = events[-1]
+                self._trip(events[-1])
                 return GateDecision(None, lim.abort_action, tuple(events), fallback=True)
 
         clipped = False
@@ -321,13 +392,3 @@ class SafetyMonitor:
                 )
             )
         return GateDecision(u_arr, action, tuple(events), fallback=fallback, clipped=clipped)
-
-
-def format_counts(counts: Counter[str]) -> str:
-    """'kind: n, ...' for a status line."""
-    return ", ".join(f"{k}: {v}" for k, v in sorted(counts.items())) or "none"
-
-
-def finite_or_none(v: float) -> float | None:
-    """JSON-friendly float."""
-    return float(v) if v is not None and math.isfinite(v) else None

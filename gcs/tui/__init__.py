@@ -1,6 +1,6 @@
 """Textual terminal ground station (`gcs fly`): panels, plots, operator keys.
 
-The UI never runs the control loop: it drives a :class:`gcs.runner.FlightSession` in a child
+The UI never runs the control loop: it drives a :class:`gcs.engine.FlightSession` in a child
 process through :class:`gcs.tui.session.SessionAdapter` and polls its latest snapshot.
 """
 

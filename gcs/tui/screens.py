@@ -20,7 +20,7 @@ from gcs.tui.session import PreflightInfo
 
 def mission_summary(mission: Mission) -> Table:
     """What the picker shows for a valid mission: plan, NMPC, u_max, Theorem 1 margin."""
-    from gcs.check_cmd import mission_numbers
+    from gcs.engine.preflight import mission_numbers
 
     t = Table.grid(padding=(0, 1))
     t.add_column(style="dim", no_wrap=True)

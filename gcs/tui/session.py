@@ -64,7 +64,7 @@ class Session(Protocol):
 
 
 class LocalSession:
-    """Bundled mock (optional) + :class:`gcs.runner.FlightSession` for one mission, in this
+    """Bundled mock (optional) + :class:`gcs.engine.FlightSession` for one mission, in this
     process. :class:`SessionAdapter` runs one of these in a child process.
 
     ``url`` None: start the bundled mock with the mission's vehicle, ``speed`` times real time,
@@ -102,8 +102,8 @@ class LocalSession:
     # -- life cycle ---------------------------------------------------------------------------
     def start(self) -> None:
         """Start the mock if needed, create the FlightSession and connect (blocking)."""
+        from gcs.engine import FlightSession
         from gcs.link import LinkError, load_signing_key
-        from gcs.runner import FlightSession
 
         with self._lock:
             if self._closed:
@@ -191,8 +191,8 @@ class LocalSession:
 
     @staticmethod
     def _wrap(fn: Any) -> Any:
+        from gcs.engine import SessionError
         from gcs.link import LinkError
-        from gcs.runner import SessionError
 
         try:
             return fn()
@@ -343,7 +343,7 @@ def _wait(pred: Any, timeout_s: float, poll_s: float = 0.05) -> bool:
 
 
 def view_from_snapshot(snap: Any, mission: Any, url: str) -> FlightView:
-    """Runner :class:`gcs.runner.SessionSnapshot` -> :class:`FlightView` (ENU, deg, s)."""
+    """Runner :class:`gcs.engine.SessionSnapshot` -> :class:`FlightView` (ENU, deg, s)."""
     from controller import frames
 
     pos = None if snap.position_enu is None else np.asarray(snap.position_enu, float)

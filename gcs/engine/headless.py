@@ -1,0 +1,112 @@
+"""The headless driver: :func:`run_mission` flies a mission end to end through the public
+API of :class:`gcs.engine.session.FlightSession` (what ``gcs run --headless`` runs)."""
+
+from __future__ import annotations
+
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+
+from controller.simulate import Controller
+from gcs.engine.session import FlightSession, LinkFactory
+from gcs.engine.types import (
+    Outcome,
+    PreflightReport,
+    Result,
+    RunResult,
+    SessionError,
+    SessionEvent,
+)
+from gcs.link import LinkError
+from gcs.mission import Mission
+
+#: Wall seconds to wait for an abort landing's job (it is itself bounded by vehicle time).
+ABORT_WAIT_S = 600.0
+
+
+def _can_command(session: FlightSession) -> bool:
+    snap = session.snapshot()
+    return snap.armed and snap.link_status == "connected"
+
+
+def run_mission(
+    mission: Mission,
+    connect_url: str,
+    out_dir: str | Path | None = None,
+    *,
+    signing_key: bytes | None = None,
+    time_scale: float = 1.0,
+    on_event: Callable[[SessionEvent], None] | None = None,
+    on_session: Callable[[FlightSession], None] | None = None,
+    connect_timeout_s: float = 15.0,
+    controller_factory: Callable[[Mission], Controller] | None = None,
+    link_factory: LinkFactory | None = None,
+) -> RunResult:
+    """Fly ``mission`` end to end, headless: connect, preflight, arm, take off, track, hold,
+    land, wait landed+disarmed; writes the run directory and returns the result.
+
+    After an abort (a limit, the vehicle leaving OFFBOARD) the vehicle holds for
+    ``plan.hold_s`` (vehicle time), then lands: nobody is there to decide. After a failed
+    command while airborne: abort (Hold, then land). ``on_session`` receives the session
+    right after it is created (progress displays poll its :meth:`FlightSession.snapshot`)."""
+    session = FlightSession(
+        mission,
+        connect_url,
+        out_dir,
+        signing_key=signing_key,
+        time_scale=time_scale,
+        on_event=on_event,
+        connect_timeout_s=connect_timeout_s,
+        controller_factory=controller_factory,
+        link_factory=link_factory,
+    )
+    if on_session is not None:
+        on_session(session)
+    result, reason = Result.FAILED, ""
+    preflight: PreflightReport | None = None
+    airborne = False
+    try:
+        session.connect()
+        preflight = session.preflight()
+        if not preflight.ok:
+            reason = "preflight failed: " + preflight.failures()
+            raise SessionError(reason)
+        session.arm()
+        airborne = True
+        session.takeoff()
+        outcome = session.start_mission()
+        if outcome == Outcome.COMPLETED:
+            if mission.plan.land:
+                session.land()
+            result, reason = Result.COMPLETED, "mission flown"
+        else:
+            snap = session.snapshot()
+            result = Result.ABORTED
+            reason = snap.reason or snap.tripped or f"mission ended: {outcome}"
+            if _can_command(session):
+                session.note("headless_land", "headless run: landing after the abort hold")
+                session.land(after_s=mission.plan.hold_s)
+    except (SessionError, LinkError) as exc:
+        reason = reason or str(exc)
+        result = Result.FAILED
+        session.note("failed", f"run failed: {exc}", "critical")
+        if airborne:
+            result = Result.ABORTED
+            if _can_command(session):
+                try:
+                    session.abort(reason=str(exc)).result(timeout=ABORT_WAIT_S)
+                except Exception as exc2:
+                    reason += f"; abort landing failed: {exc2}"
+    except Exception as exc:  # unexpected: record it, try to land
+        result, reason = Result.FAILED, f"internal error: {exc!r}"
+        session.note("failed", reason + "\n" + traceback.format_exc(), "critical")
+        if airborne and session.snapshot().armed:
+            try:
+                session.abort(reason=reason).result(timeout=ABORT_WAIT_S)
+            except Exception as exc2:
+                reason += f"; abort landing failed: {exc2}"
+    summary, within, reason = session.write_summary(result, reason, preflight)
+    ok = result == Result.COMPLETED and within
+    session.note("result", f"{result}: {reason}", "info" if ok else "critical")
+    session.close()
+    return RunResult(result, reason, session.run_dir, summary, preflight, within)

@@ -1,0 +1,163 @@
+"""Preflight: a pure function of (telemetry, mission, controller readiness) -> report, and the
+mission's own numbers (Lemma 1 bounds, Theorem 1 at the start state) that need no vehicle.
+
+Nothing here does I/O or reads a clock: the caller passes the telemetry snapshot and the
+wall time it was taken at. Paper frame (ENU m, rad); ages in s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gcs.engine.types import PreflightCheck, PreflightReport
+from gcs.link import TelemetryState, mavlink
+from gcs.mission import Mission
+from gcs.safety import is_stale
+
+#: Lowest battery charge (%) preflight accepts.
+MIN_BATTERY_PCT = 20
+
+
+@dataclass(frozen=True)
+class MissionNumbers:
+    """Preflight figures that need no vehicle: Lemma 1 bounds and Theorem 1 at the start state."""
+
+    bounds: Any  # controller.reference.LemmaBounds
+    theorem: Any  # controller.theorem.Theorem1Result
+    start_state: np.ndarray  # (8,) assumed state at OFFBOARD start (hover at take-off point)
+    start_error_m: float
+    h0: np.ndarray  # h(x0) (4,), unsaturated
+
+
+def mission_numbers(mission: Mission, x0: np.ndarray | None = None) -> MissionNumbers:
+    """Theorem 1 at ``x0`` (default: hovering above home at the take-off altitude, facing the
+    reference's initial heading) against the reference over the planned tracking time."""
+    from controller.lyapunov import auxiliary_law
+    from controller.theorem import theorem1_check
+
+    ref0 = mission.reference.sample(0.0)
+    if x0 is None:
+        x0 = np.array([0.0, 0.0, mission.vehicle.takeoff_altitude, ref0.eta[3], 0, 0, 0, 0])
+    bounds = mission.reference.bounds(0.0, mission.plan.track_duration_s)
+    gains = mission.controller.gains
+    res = theorem1_check(mission.vehicle.model, gains, bounds, x0, ref0)
+    h0 = auxiliary_law(x0, ref0, mission.vehicle.model, gains)
+    err = float(np.linalg.norm(ref0.eta[:3] - x0[:3]))
+    return MissionNumbers(bounds, res, x0, err, h0)
+
+
+def start_state(mission: Mission, st: TelemetryState) -> np.ndarray:
+    """The predicted OFFBOARD start state: above the vehicle's position at the take-off
+    altitude, facing the reference's initial heading, at rest (8,)."""
+    ref0 = mission.reference.sample(0.0)
+    p = st.state_enu()[0:3] if st.has_state() else np.zeros(3)
+    return np.array([p[0], p[1], mission.vehicle.takeoff_altitude, ref0.eta[3], 0, 0, 0, 0])
+
+
+def _unhealthy(st: TelemetryState) -> int:
+    """SYS_STATUS sensor bits present+enabled but not healthy."""
+    return (st.sensors_present & st.sensors_enabled) & ~st.sensors_health
+
+
+def vehicle_checks(
+    st: TelemetryState, now_wall: float, telemetry_timeout_s: float
+) -> list[PreflightCheck]:
+    """The checks on the vehicle's telemetry ``st`` taken at wall time ``now_wall``."""
+    checks: list[PreflightCheck] = []
+    checks.append(
+        PreflightCheck(
+            "link",
+            st.connected and not st.link_lost,
+            f"{st.autopilot_name}, mode {st.mode_name}" if st.connected else "no vehicle heartbeat",
+        )
+    )
+    checks.append(
+        PreflightCheck(
+            "autopilot",
+            st.autopilot == mavlink.MAV_AUTOPILOT_PX4,
+            f"{st.autopilot_name} (modes are PX4's)",
+            blocking=False,
+        )
+    )
+    age_v, age_w = st.state_age(now_wall)
+    fresh = st.has_state() and not is_stale(age_v, age_w, telemetry_timeout_s)
+    checks.append(
+        PreflightCheck(
+            "telemetry",
+            fresh,
+            "LOCAL_POSITION_NED + ATTITUDE fresh"
+            if fresh
+            else f"state missing or stale (age {age_v:.2f} s vehicle, {age_w:.2f} s wall)",
+        )
+    )
+    checks.append(
+        PreflightCheck(
+            "landed",
+            st.ess_wall is not None and st.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
+            f"landed state {st.landed_state_name}"
+            if st.ess_wall is not None
+            else "no EXTENDED_SYS_STATE",
+        )
+    )
+    checks.append(PreflightCheck("disarmed", not st.armed, "armed!" if st.armed else "disarmed"))
+    healthy = st.sys_status_wall is not None and st.sensors_healthy
+    checks.append(
+        PreflightCheck(
+            "health",
+            healthy,
+            "SYS_STATUS sensors healthy"
+            if healthy
+            else (
+                "no SYS_STATUS"
+                if st.sys_status_wall is None
+                else f"unhealthy sensors 0x{_unhealthy(st):x}"
+            ),
+        )
+    )
+    if st.battery_remaining_pct is not None:
+        checks.append(
+            PreflightCheck(
+                "battery",
+                st.battery_remaining_pct >= MIN_BATTERY_PCT,
+                f"{st.battery_remaining_pct} %",
+            )
+        )
+    return checks
+
+
+def preflight_report(
+    st: TelemetryState,
+    mission: Mission,
+    controller_check: PreflightCheck,
+    *,
+    now_wall: float,
+) -> PreflightReport:
+    """The preflight report for ``mission`` given the vehicle's telemetry ``st`` (taken at
+    monotonic wall time ``now_wall``) and the controller's readiness ``controller_check``.
+    ``ok`` when every blocking check passed; Theorem 1 is evaluated at the predicted start
+    state and reported, never blocking."""
+    checks = [PreflightCheck("mission", True, f"{mission.name} valid ({mission.path})")]
+    checks += vehicle_checks(st, now_wall, mission.safety.telemetry_timeout_s)
+    checks.append(controller_check)
+    margin: float | None = None
+    satisfied: bool | None = None
+    terms: dict[str, float] = {}
+    x0 = np.zeros(8)
+    try:
+        x0 = start_state(mission, st)
+        res = mission_numbers(mission, x0).theorem
+        margin, satisfied, terms = float(res.margin), bool(res.satisfied), dict(res.terms)
+        if satisfied:
+            note = f"Theorem 1 holds at the start state: margin {margin:+.3f}"
+        else:
+            note = (
+                f"Theorem 1 NOT met at the start state (margin {margin:+.3f}): the paper's "
+                "recursive-feasibility guarantee does not hold for this flight; flying anyway"
+            )
+    except Exception as exc:
+        note = f"Theorem 1 not evaluated: {exc}"
+    ok = all(c.ok for c in checks if c.blocking)
+    return PreflightReport(ok, tuple(checks), margin, satisfied, terms, note, x0.tolist())

@@ -1,0 +1,424 @@
+"""Flight procedures the session runs on its control thread: mode changes, arming, the
+station-keeping stream, OFFBOARD entry, take-off, hold, land, abort.
+
+Setpoints come only from a stream loop, one per control period, each computed from that
+period's fresh telemetry and passed through the safety gate (:mod:`gcs.safety`). Nothing
+ever re-sends an old setpoint: if a loop stalls, dies or its telemetry goes stale, the stream
+stops and the vehicle's own offboard-loss failsafe (PX4: COM_OF_LOSS_T, then COM_OBL_RC_ACT)
+takes over.
+
+Take-off is an offboard climb (Hold -> arm -> ~1 s of setpoints -> OFFBOARD -> climb on
+LOCAL_POSITION_NED altitude -> Hold), the sequence that works on PX4 from the ground.
+
+Waits are in vehicle time (:mod:`gcs.engine.clock`): a vehicle whose clock stops does not
+fail a procedure by the stop alone. Paper frame (ENU/FLU); MAVLink conversions only via
+``controller.frames`` (the link calls them).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from controller import frames
+from controller.lyapunov import auxiliary_law, saturate
+from gcs.engine.clock import wait_verdict
+from gcs.engine.types import (
+    Interrupt,
+    InterruptBox,
+    Interrupted,
+    Phase,
+    PreflightReport,
+    SessionError,
+)
+from gcs.link import (
+    MODE_HOLD,
+    MODE_LAND,
+    MODE_OFFBOARD,
+    TelemetryState,
+    VehicleLink,
+    mavlink,
+    px4_custom_mode,
+)
+from gcs.mission import Mission
+from gcs.record import FlightRecord
+from gcs.safety import GateDecision, Limits, SafetyMonitor
+
+HOLD_NAME = "AUTO.LOITER (Hold)"
+#: Interrupts a stream or a wait takes by default.
+STOPS = (Interrupt.ABORT, Interrupt.LAND, Interrupt.PAUSE)
+OFFBOARD_MODE = px4_custom_mode(*MODE_OFFBOARD)
+
+EmitFn = Callable[..., None]
+
+
+def in_offboard(st: TelemetryState) -> bool:
+    """The vehicle's HEARTBEAT reports PX4 OFFBOARD."""
+    return (st.custom_mode & 0xFFFF0000) == OFFBOARD_MODE
+
+
+def landed_disarmed(st: TelemetryState) -> bool:
+    return st.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND and not st.armed
+
+
+class FlightState:
+    """The flight's mutable figures, shared between the control thread (writes) and any
+    reader (snapshots). Hold :attr:`lock` to read or write several consistently."""
+
+    def __init__(self) -> None:
+        self.lock = threading.RLock()
+        self.phase = Phase.IDLE
+        self.steps = 0
+        self.missed_periods = 0
+        self.t_ref = 0.0  # reference time reached (s)
+        self.t_offset_s = 0.0  # vehicle time (s) of reference t = 0 (moves on pause)
+        self.last_step: Any = None  # controller.nmpc.StepRecord
+        self.last_u_sent: np.ndarray | None = None
+        self.solve_ms: list[float] = []
+        self.result: str | None = None
+        self.reason = ""
+        self.beat_wall = time.monotonic()  # last sign of life of the control thread
+
+    def beat(self) -> None:
+        """The control thread made progress (a period, a wait tick)."""
+        self.beat_wall = time.monotonic()
+
+    def set_reason(self, reason: str) -> None:
+        """Keep the first reason given."""
+        with self.lock:
+            self.reason = self.reason or reason
+
+
+class Procedures:
+    """The procedures of one flight. Run only on the session's control thread.
+
+    ``link_of`` returns the session's link (None before connect); ``emit(kind, message,
+    severity="info", **data)`` logs and publishes an event."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        limits: Limits,
+        safety: SafetyMonitor,
+        record: FlightRecord,
+        state: FlightState,
+        interrupts: InterruptBox,
+        emit: EmitFn,
+        link_of: Callable[[], VehicleLink | None],
+        time_scale: float,
+    ) -> None:
+        self.mission = mission
+        self.limits = limits
+        self.safety = safety
+        self.record = record
+        self.state = state
+        self.interrupts = interrupts
+        self.emit = emit
+        self._link_of = link_of
+        self.time_scale = max(float(time_scale), 1e-3)
+        self.model = mission.vehicle.model
+        self.delta = float(mission.controller.delta)
+        self.gains = mission.controller.gains
+        self.u_max = np.asarray(self.model.u_max, dtype=float)
+
+    # ------------------------------------------------------------------ basics
+    def link(self) -> VehicleLink:
+        link = self._link_of()
+        if link is None or not link.telemetry().connected:
+            raise SessionError("not connected to a vehicle: connect() first")
+        return link
+
+    def wall(self, vehicle_s: float, slack_s: float = 2.0) -> float:
+        """Wall timeout for a link call expected to take ``vehicle_s`` s of vehicle time."""
+        return vehicle_s / self.time_scale + slack_s
+
+    def check(self, allowed: tuple[Interrupt, ...] = STOPS) -> None:
+        """Take a pending interrupt (CLOSE always; ``allowed`` ones) by raising it."""
+        self.state.beat()
+        self.interrupts.raise_pending(allowed)
+
+    def set_phase(self, phase: Phase) -> None:
+        with self.state.lock:
+            changed = phase != self.state.phase
+            self.state.phase = phase
+        if changed:
+            self.emit("phase", f"phase: {phase.value}", phase=phase.value)
+
+    def mode(self, mode: tuple[int, int], name: str, timeout_vehicle_s: float = 3.0) -> None:
+        """Request a PX4 mode and confirm it from HEARTBEAT; SessionError if not confirmed."""
+        link = self.link()
+        ok, res = link.set_mode(
+            mode,
+            timeout_wall_s=self.wall(timeout_vehicle_s),
+            ack_timeout_wall_s=max(0.5, 1.0 / self.time_scale),
+        )
+        if not ok:
+            st = link.telemetry()
+            raise SessionError(
+                f"mode {name} not confirmed (ACK {res.result_name}, vehicle reports {st.mode_name})"
+            )
+
+    def hold(self) -> None:
+        """Hold (AUTO.LOITER), confirmed; phase HOLD."""
+        self.mode(MODE_HOLD, HOLD_NAME)
+        self.set_phase(Phase.HOLD)
+        self.emit("hold", "holding (AUTO.LOITER confirmed)")
+
+    def wait_until(
+        self,
+        pred: Callable[[TelemetryState], bool],
+        budget_s: float,
+        allowed: tuple[Interrupt, ...] | None = None,
+    ) -> TelemetryState | None:
+        """Wait until ``pred(telemetry)`` holds (returns it) or ``budget_s`` of vehicle time
+        passes or the link dies (None). ``allowed``: interrupts taken while waiting (None:
+        none, not even CLOSE)."""
+        link = self.link()
+        st0 = link.telemetry()
+        start_ms = float(st0.vehicle_time_ms or 0)
+        start_wall = time.monotonic()
+        while True:
+            if allowed is not None:
+                self.check(allowed)
+            else:
+                self.state.beat()
+            st = link.wait_for(pred, 0.05)
+            if st is not None:
+                return st
+            st = link.telemetry()
+            v = wait_verdict(
+                start_vehicle_ms=start_ms,
+                budget_s=budget_s,
+                vehicle_ms=st.vehicle_time_ms,
+                last_rx_wall=st.vehicle_time_wall,
+                start_wall=start_wall,
+                now_wall=time.monotonic(),
+                telemetry_timeout_s=self.limits.telemetry_timeout_s,
+                time_scale=self.time_scale,
+            )
+            if v.expired:
+                return None
+
+    def wait_vehicle(self, seconds: float) -> None:
+        """Wait ``seconds`` of vehicle time (interruptible by CLOSE, ABORT, LAND, PAUSE)."""
+        start = float(self.link().telemetry().vehicle_time_ms or 0)
+        self.wait_until(
+            lambda s: (s.vehicle_time_ms or 0) >= start + seconds * 1000.0, seconds + 5.0, STOPS
+        )
+
+    def arm(self, preflight: PreflightReport | None) -> None:
+        """Hold, then arm (confirmed from HEARTBEAT). Needs a passed preflight."""
+        link = self.link()
+        if preflight is None or not preflight.ok:
+            raise SessionError("preflight has not passed: not arming")
+        if link.telemetry().armed:
+            self.set_phase(Phase.ARMED)
+            return
+        self.mode(MODE_HOLD, HOLD_NAME)
+        t_cmd = time.monotonic()
+        ok, res = link.arm(True, timeout_wall_s=self.wall(3.0))
+        if not ok:
+            why = link.recent_statustext(t_cmd)
+            raise SessionError(
+                f"arming refused (ACK {res.result_name})" + (f": {why}" if why else "")
+            )
+        self.set_phase(Phase.ARMED)
+
+    # ------------------------------------------------------------------ setpoint streams
+    def wait_state(self, after_ms: float) -> TelemetryState | None:
+        """LOCAL_POSITION_NED at or after vehicle time ``after_ms``; None after a short wall
+        wait (``telemetry_timeout_s`` scaled: the caller decides, by vehicle time, if lost)."""
+        timeout = max(self.limits.telemetry_timeout_s / self.time_scale, 0.05)
+        return self.link().wait_position(after_ms, timeout)
+
+    def station_keep_u(
+        self, x: np.ndarray, target: np.ndarray, max_speed_z: float | None = None
+    ) -> np.ndarray:
+        """Position-hold law (paper frame): world P-control to ``target`` [x, y, z, psi],
+        rotated to body FLU by yaw, yaw P-control; saturated to u_max (and the climb speed)."""
+        kp, kpsi = 1.0, 1.5
+        v_world = kp * (target[0:3] - x[0:3])
+        if max_speed_z is not None:
+            v_world[2] = float(np.clip(v_world[2], -max_speed_z, max_speed_z))
+        v_body = frames.world_to_body_enu(v_world, float(x[3]))
+        r = kpsi * float(frames.wrap_angle(target[3] - x[3]))
+        return saturate(np.array([v_body[0], v_body[1], v_body[2], r]), self.u_max)
+
+    def fallback_u(self, x: np.ndarray, t_ref: float) -> np.ndarray:
+        """The certified fallback: saturated h(x) against the reference at ``t_ref``."""
+        ref = self.mission.reference.sample(t_ref)
+        return saturate(auxiliary_law(x, ref, self.model, self.gains), self.u_max)
+
+    def send_gated(
+        self,
+        u: np.ndarray,
+        st: TelemetryState,
+        x: np.ndarray,
+        ref_eta: np.ndarray | None,
+        t: float | None,
+        **kw: Any,
+    ) -> tuple[GateDecision, float, float]:
+        """Gate ``u`` at state ``x`` and send what passes; returns (decision, vehicle-time
+        age, wall age) of the state."""
+        link = self.link()
+        age_v, age_w = st.state_age(time.monotonic())
+        dec = self.safety.gate(
+            u, x=x, ref_eta=ref_eta, t=t, age_vehicle_s=age_v, age_wall_s=age_w, **kw
+        )
+        for ev in dec.events:
+            self.emit("safety." + ev.kind, ev.message, ev.severity, action=ev.action)
+        if dec.u is not None:
+            link.send_body_velocity_setpoint(dec.u)
+            with self.state.lock:
+                self.state.last_u_sent = np.asarray(dec.u, dtype=float)
+        return dec, age_v, age_w
+
+    def stream_simple(
+        self,
+        target_fn: Callable[[np.ndarray], np.ndarray],
+        until: Callable[[TelemetryState, np.ndarray, float], bool],
+        max_vehicle_s: float,
+        what: str,
+        max_speed_z: float | None = None,
+        require_offboard: bool = False,
+    ) -> None:
+        """Station-keeping stream (one setpoint per delta of vehicle time) until ``until``
+        holds or ``max_vehicle_s`` of vehicle time passes; each setpoint from that period's
+        telemetry. ``require_offboard``: stop (SessionError) if the vehicle leaves OFFBOARD.
+        Telemetry lost (:mod:`gcs.engine.clock` rule): SessionError, the stream stops."""
+        link = self.link()
+        st0 = link.telemetry()
+        start_ms = float(st0.lpn_time_ms or 0)
+        next_ms = start_ms
+        start_wall = time.monotonic()
+        while True:
+            self.check()
+            st = self.wait_state(next_ms)
+            if st is None:
+                cur = link.telemetry()
+                v = wait_verdict(
+                    start_vehicle_ms=start_ms,
+                    budget_s=max_vehicle_s + 1.0,
+                    vehicle_ms=cur.vehicle_time_ms,
+                    last_rx_wall=cur.vehicle_time_wall,
+                    start_wall=start_wall,
+                    now_wall=time.monotonic(),
+                    telemetry_timeout_s=self.limits.telemetry_timeout_s,
+                    time_scale=self.time_scale,
+                )
+                if v.expired:
+                    raise SessionError(
+                        f"{what}: telemetry lost ({v.why}); the vehicle's failsafe is in charge"
+                    )
+                continue
+            if require_offboard and not in_offboard(st):
+                raise SessionError(f"{what}: vehicle left OFFBOARD (now {st.mode_name})")
+            x = st.state_enu()
+            elapsed = (st.lpn_time_ms - start_ms) / 1000.0
+            if until(st, x, elapsed):
+                return
+            if elapsed > max_vehicle_s:
+                raise SessionError(f"{what}: not done after {max_vehicle_s:.0f} s (vehicle time)")
+            u = self.station_keep_u(x, target_fn(x), max_speed_z)
+            dec, _, _ = self.send_gated(u, st, x, None, st.lpn_time_ms / 1000.0)
+            if dec.action != "continue":
+                raise Interrupted(Interrupt.for_limit(dec.action))
+            next_ms = st.lpn_time_ms + 0.75 * self.delta * 1000.0  # telemetry at >= 2/delta
+
+    def enter_offboard(self, target_fn: Callable[[np.ndarray], np.ndarray]) -> None:
+        """Stream station-keeping setpoints for >= 1 s (vehicle time), then switch to OFFBOARD
+        while streaming and confirm it from HEARTBEAT."""
+        link = self.link()
+        self.set_phase(Phase.PRESTREAM)
+        self.stream_simple(target_fn, lambda s, x, e: e >= 1.0, 5.0, "pre-stream")
+        tries = {"sent_at": -1e9, "n": 0, "hb": link.telemetry().heartbeats}
+
+        def offboard_confirmed(st: TelemetryState, x: np.ndarray, elapsed: float) -> bool:
+            if st.heartbeats > tries["hb"] and in_offboard(st) and tries["n"]:
+                return True
+            if elapsed - tries["sent_at"] >= 1.0:  # (re)send the mode command every 1 s
+                if tries["n"] >= 4:
+                    raise SessionError(
+                        f"OFFBOARD not confirmed after {tries['n']} requests "
+                        f"(vehicle reports {st.mode_name})"
+                    )
+                tries.update(sent_at=elapsed, n=tries["n"] + 1, hb=st.heartbeats)
+                link.send_command_nowait(
+                    mavlink.MAV_CMD_DO_SET_MODE,
+                    (
+                        float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                        float(MODE_OFFBOARD[0]),
+                        float(MODE_OFFBOARD[1]),
+                    ),
+                )
+            return False
+
+        self.stream_simple(target_fn, offboard_confirmed, 6.0, "OFFBOARD switch")
+        self.emit("offboard", "OFFBOARD confirmed from HEARTBEAT")
+
+    # ------------------------------------------------------------------ procedures
+    def takeoff(self) -> None:
+        """Offboard climb to the mission's take-off altitude, turning to the reference's
+        initial heading (the state Theorem 1 is checked at in preflight), then Hold."""
+        st = self.link().telemetry()
+        if not st.armed:
+            raise SessionError("not armed: arm() first")
+        x = st.state_enu()
+        alt = float(self.mission.vehicle.takeoff_altitude)
+        psi0 = float(self.mission.reference.sample(0.0).eta[3])
+        psi_t = float(x[3] + frames.wrap_angle(psi0 - x[3]))
+        target = np.array([x[0], x[1], alt, psi_t])
+        ground = np.array([x[0], x[1], x[2], x[3]])
+        self.set_phase(Phase.TAKEOFF)
+        # on the ground: hold still (zero-ish commands) for the pre-stream, then climb
+        self.enter_offboard(lambda _x: ground)
+        self.set_phase(Phase.TAKEOFF)
+        speed = float(self.mission.vehicle.takeoff_speed)
+        budget = alt / speed + 15.0
+
+        def reached(s: TelemetryState, xx: np.ndarray, _e: float) -> bool:
+            yaw_ok = abs(frames.wrap_angle(psi_t - xx[3])) < 0.05
+            return abs(xx[2] - alt) < 0.1 and abs(xx[6]) < 0.2 and yaw_ok
+
+        self.stream_simple(
+            lambda _x: target, reached, budget, "take-off climb", speed, require_offboard=True
+        )
+        self.mode(MODE_HOLD, HOLD_NAME)
+        self.set_phase(Phase.READY)
+        self.emit("takeoff", f"take-off complete at {alt:.2f} m; holding")
+
+    def land(self) -> None:
+        """AUTO.LAND, wait (vehicle time) until on the ground, then disarmed (asks if PX4's
+        COM_DISARM_LAND did not). Already landed and disarmed: nothing to do."""
+        link = self.link()
+        if landed_disarmed(link.telemetry()):
+            self.set_phase(Phase.LANDED)
+            return
+        self.set_phase(Phase.LANDING)
+        self.mode(MODE_LAND, "AUTO.LAND")
+        st0 = link.telemetry()
+        alt = st0.state_enu()[2] if st0.has_state() else 5.0
+        budget = max(alt, 0.0) / max(self.mission.vehicle.land_speed, 0.1) + 20.0
+        st = self.wait_until(lambda s: s.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND, budget)
+        if st is None:
+            raise SessionError(f"not landed after {budget:.0f} s (vehicle time)")
+        if self.wait_until(lambda s: not s.armed, 5.0) is None:
+            ok, res = link.arm(False, timeout_wall_s=self.wall(3.0))
+            if not ok:
+                raise SessionError(f"landed but still armed (disarm ACK {res.result_name})")
+        self.set_phase(Phase.LANDED)
+        self.emit("landed", "landed and disarmed")
+
+    def abort(self) -> None:
+        """Hold at once (2 s of vehicle time to confirm), then land."""
+        try:
+            self.mode(MODE_HOLD, HOLD_NAME, timeout_vehicle_s=2.0)
+        except SessionError as exc:
+            self.emit("abort", f"Hold not confirmed ({exc}); landing anyway", "warning")
+        self.land()
+        with self.state.lock:
+            self.state.result = "aborted"

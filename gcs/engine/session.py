@@ -1,0 +1,597 @@
+"""The flight session: one flight of one mission over one MAVLink connection, as an actor.
+
+Threads, not asyncio: the link has a receive thread and a heartbeat thread; the session has
+one control thread that runs every operator command as a job, in order, and inside
+``start_mission`` the NMPC loop (:mod:`gcs.engine.tracking`). A UI calls the methods from its
+own threads and reads :meth:`FlightSession.snapshot` and :attr:`FlightSession.events`.
+
+Interrupts: :meth:`pause`, :meth:`resume`, :meth:`land`, :meth:`abort` and :meth:`close` stop
+what the control thread runs within one control period. Land and abort are urgent jobs: they
+run next, ahead of (and cancelling) queued commands. Every job's outcome is observable: a job
+that fails emits a ``command_failed`` event (events.jsonl) and a log line, whether or not a
+caller waits for its Future.
+
+Waits: commands that fly (take-off, mission, land) are bounded by progress, not a constant:
+the caller gives up only when the control thread shows no sign of life for
+``stall_timeout_s`` wall seconds, so a pause may last as long as the operator wants.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import logging
+import queue
+import sys
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controller.simulate import Controller
+from gcs.engine.preflight import preflight_report
+from gcs.engine.procedures import FlightState, Procedures, landed_disarmed
+from gcs.engine.summary import verdict
+from gcs.engine.tracking import Tracker
+from gcs.engine.types import (
+    Interrupt,
+    InterruptBox,
+    Interrupted,
+    Outcome,
+    Phase,
+    PreflightCheck,
+    PreflightReport,
+    SessionError,
+    SessionEvent,
+    SessionSnapshot,
+)
+from gcs.link import TelemetryState, VehicleLink, mavlink
+from gcs.mission import Mission
+from gcs.record import FlightRecord, default_run_dir
+from gcs.safety import Limits, SafetyMonitor
+
+log = logging.getLogger("gcs.engine")
+
+#: LOCAL_POSITION_NED / ATTITUDE samples requested per control period (rate = this / delta,
+#: vehicle time). 2, not 1: a lost or late sample is then covered by the next one within the
+#: same period instead of costing a whole period.
+STATE_SAMPLES_PER_PERIOD = 2.0
+_URGENT, _NORMAL = 0, 1
+LinkFactory = Callable[..., VehicleLink]
+
+
+def _utc() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+class FlightSession:
+    """One flight of one mission over one MAVLink connection (see the module docstring).
+
+    Waiting commands: :meth:`connect`, :meth:`preflight`, :meth:`arm`, :meth:`takeoff`,
+    :meth:`start_mission`, :meth:`land`. Never waiting: :meth:`pause`, :meth:`resume`,
+    :meth:`abort`. ``time_scale`` is the vehicle's speed factor (``--speed K``); waits are in
+    vehicle time (:mod:`gcs.engine.clock`). ``link_factory`` builds the link (default
+    :class:`gcs.link.VehicleLink`; tests pass a fake with the same public API)."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        connect_url: str,
+        out_dir: str | Path | None = None,
+        *,
+        signing_key: bytes | None = None,
+        time_scale: float = 1.0,
+        on_event: Callable[[SessionEvent], None] | None = None,
+        controller_factory: Callable[[Mission], Controller] | None = None,
+        connect_timeout_s: float = 15.0,
+        link_factory: LinkFactory | None = None,
+        stall_timeout_s: float = 120.0,
+    ) -> None:
+        self.mission = mission
+        self.connect_url = connect_url
+        self.time_scale = max(float(time_scale), 1e-3)
+        self.run_dir = Path(out_dir) if out_dir is not None else default_run_dir(mission.name)
+        self.record = FlightRecord(self.run_dir, mission)
+        self.connect_timeout_s = connect_timeout_s
+        self.stall_timeout_s = float(stall_timeout_s)
+        self.events: queue.Queue[SessionEvent] = queue.Queue()
+        self.model = mission.vehicle.model
+        self.config = mission.controller
+        self.delta = float(self.config.delta)
+        self.u_max = np.asarray(self.model.u_max, dtype=float)
+        self.limits = Limits.from_mission(mission.safety, self.u_max)
+        self.safety = SafetyMonitor(self.limits, self.time_scale)
+        self.link: VehicleLink | None = None
+        self.controller: Controller | None = None
+        self.theorem_at_start: Any = None  # controller.theorem.Theorem1Result at t = 0
+        self._signing_key = signing_key
+        self._on_event = on_event
+        self._controller_factory = controller_factory
+        self._link_factory: LinkFactory = link_factory or VehicleLink
+        self._state = FlightState()
+        self._interrupts = InterruptBox()
+        self._proc = Procedures(
+            mission,
+            self.limits,
+            self.safety,
+            self.record,
+            self._state,
+            self._interrupts,
+            self._emit,
+            lambda: self.link,
+            self.time_scale,
+        )
+        self._preflight: PreflightReport | None = None
+        self._jobs: queue.PriorityQueue[tuple[int, int, Any, Future | None]] = queue.PriorityQueue()
+        self._seq = itertools.count()
+        self._jobs_lock = threading.Lock()
+        self._busy = threading.Event()
+        self._closed = False
+        # The control thread shares the GIL with the receive thread: hand it over quickly.
+        if sys.getswitchinterval() > 0.001:
+            sys.setswitchinterval(0.001)
+        self._thread = threading.Thread(target=self._control_loop, name="gcs-control", daemon=True)
+        self._thread.start()
+
+    # ================================================================== actor plumbing
+    def _control_loop(self) -> None:
+        while True:
+            prio, _seq, fn, fut = self._jobs.get()
+            if fn is None:
+                return
+            if not fut.set_running_or_notify_cancel():
+                continue
+            self._busy.set()
+            self._state.beat()
+            # interrupts aimed at an earlier job do not carry over; an urgent job serves them
+            stale = [Interrupt.PAUSE, Interrupt.RESUME]
+            if prio == _URGENT:
+                stale += [Interrupt.ABORT, Interrupt.LAND]
+            self._interrupts.discard(*stale)
+            name = getattr(fn, "__name__", "command")
+            try:
+                fut.set_result(fn())
+            except BaseException as exc:  # hand every failure to the caller, and log it
+                self._emit("command_failed", f"{name} failed: {exc}", "critical", command=name)
+                log.warning("%s failed: %s", name, exc)
+                fut.set_exception(exc)
+            finally:
+                self._busy.clear()
+
+    def submit(self, fn: Callable[[], Any], *, urgent: bool = False) -> Future:
+        """Run ``fn`` on the control thread; returns its Future. ``urgent``: ahead of every
+        queued job (which are cancelled). A failure is also emitted as ``command_failed``."""
+        fut: Future = Future()
+        if self._closed:
+            fut.set_exception(SessionError("session is closed"))
+            return fut
+        with self._jobs_lock:
+            if urgent:
+                self._cancel_queued(f"cancelled: {getattr(fn, '__name__', 'command')} first")
+            self._jobs.put((_URGENT if urgent else _NORMAL, next(self._seq), fn, fut))
+        return fut
+
+    def _cancel_queued(self, why: str) -> None:
+        """Cancel every queued (not running) normal job; their Futures get SessionError."""
+        keep = []
+        while True:
+            try:
+                item = self._jobs.get_nowait()
+            except queue.Empty:
+                break
+            prio, _seq, fn, fut = item
+            if prio == _NORMAL and fut is not None and fut.set_running_or_notify_cancel():
+                fut.set_exception(SessionError(why))
+                self._emit("command_cancelled", f"{getattr(fn, '__name__', 'command')} {why}")
+            else:
+                keep.append(item)
+        for item in keep:
+            self._jobs.put(item)
+
+    def _call(self, fn: Callable[[], Any], timeout_s: float) -> Any:
+        """Submit and wait at most ``timeout_s`` wall seconds."""
+        fut = self.submit(fn)
+        try:
+            return fut.result(timeout=timeout_s)
+        except TimeoutError:
+            raise SessionError(
+                f"{getattr(fn, '__name__', 'command')} timed out after {timeout_s} s"
+            ) from None
+
+    def _await(self, fut: Future, what: str) -> Any:
+        """Wait for ``fut`` while the control thread shows progress (a beat at least every
+        ``stall_timeout_s`` wall seconds once the job runs)."""
+        while True:
+            try:
+                return fut.result(timeout=0.25)
+            except TimeoutError:
+                if self._busy.is_set() and time.monotonic() - self._state.beat_wall > (
+                    self.stall_timeout_s
+                ):
+                    raise SessionError(
+                        f"{what}: no progress for {self.stall_timeout_s:.0f} s (control thread "
+                        "stuck); the vehicle's failsafe is in charge if it was streaming"
+                    ) from None
+
+    def _emit(self, kind: str, message: str, severity: str = "info", **data: Any) -> None:
+        t = self._vehicle_time_s()
+        ev = SessionEvent(kind, message, severity, t, _utc(), data)
+        self.record.log_event(kind, message, t, severity=severity, **data)
+        self.events.put(ev)
+        if self._on_event is not None:
+            with contextlib.suppress(Exception):  # a UI callback must not kill the loop
+                self._on_event(ev)
+
+    def _on_link_event(self, kind: str, message: str, data: dict[str, Any]) -> None:
+        severity = "info"
+        if kind == "link_lost":
+            severity = "critical"
+            self.safety.record_external("link_lost", "critical", message, self._vehicle_time_s())
+        elif kind == "statustext":
+            sev = int(data.get("severity", 6))
+            severity = "critical" if sev <= 2 else ("warning" if sev <= 4 else "info")
+        self._emit(kind, message, severity, **data)
+
+    def _vehicle_time_s(self) -> float | None:
+        if self.link is None:
+            return None
+        st = self.link.telemetry()
+        return None if st.vehicle_time_ms is None else st.vehicle_time_ms / 1000.0
+
+    def _guarded(self, fn: Callable[[], Any], raise_after: bool = True) -> Callable[[], Any]:
+        """Run ``fn``; an interrupt inside it is handled here. Then, with ``raise_after``, a
+        SessionError tells the caller the command did not complete; otherwise the
+        :class:`Outcome` is returned."""
+
+        def run() -> Any:
+            try:
+                return fn()
+            except Interrupted as it:
+                outcome = self._handle_interrupt(it.kind)
+                if raise_after:
+                    raise SessionError(
+                        f"{getattr(fn, '__name__', 'command')} interrupted: "
+                        f"{self._state.reason or it.kind} ({outcome})"
+                    ) from None
+                return outcome
+
+        run.__name__ = getattr(fn, "__name__", "command")
+        return run
+
+    def _handle_interrupt(self, kind: Interrupt) -> Outcome:
+        """Carry out an interrupt taken inside a job. Operator LAND/ABORT only stop the job:
+        their urgent job (queued by :meth:`land` / :meth:`abort`) runs next and acts."""
+        proc, state = self._proc, self._state
+        trip = self.safety.tripped
+        if trip is not None:
+            state.set_reason(trip.message)
+        if kind == Interrupt.CLOSE:
+            self._emit("closed", "session closed: setpoint stream stopped", "warning")
+            return Outcome.CLOSED
+        if kind == Interrupt.ABORT:
+            state.set_reason("operator abort")
+            return Outcome.ABORTED
+        if kind == Interrupt.LAND:
+            state.set_reason("operator land")
+            return Outcome.ABORTED
+        if kind == Interrupt.LIMIT_LAND:
+            proc.land()
+            return Outcome.ABORTED
+        if kind in (Interrupt.PAUSE, Interrupt.LIMIT_HOLD):
+            proc.hold()
+            return Outcome.PAUSED if kind == Interrupt.PAUSE else Outcome.ABORTED
+        if kind == Interrupt.LEFT_OFFBOARD:
+            proc.set_phase(Phase.HOLD)
+            return Outcome.ABORTED
+        # TELEMETRY_LOST
+        state.set_reason("telemetry lost: the vehicle's failsafe took over")
+        try:
+            if self.limits.abort_action == "land":
+                proc.land()
+            else:
+                proc.hold()
+        except SessionError as exc:
+            self._emit(
+                "failsafe",
+                f"cannot command the vehicle ({exc}); its own failsafe is in charge",
+                "critical",
+            )
+        return Outcome.ABORTED
+
+    # ================================================================== commands
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` was called."""
+        return self._closed
+
+    def connect(self, timeout_s: float | None = None) -> TelemetryState:
+        """Open the link, wait for the vehicle's HEARTBEAT, request the telemetry streams."""
+        t = timeout_s or self.connect_timeout_s
+        return self._call(lambda: self._do_connect(t), t + 30.0)
+
+    def preflight(self) -> PreflightReport:
+        """Checks (mission, link, landed, disarmed, healthy), builds the NMPC, Theorem 1."""
+        return self._call(self._do_preflight, 600.0)
+
+    def arm(self) -> None:
+        """Hold mode, then arm (confirmed from HEARTBEAT). Needs a passed preflight."""
+        self._call(self._guarded(lambda: self._proc.arm(self._preflight)), 30.0)
+
+    def takeoff(self) -> None:
+        """Offboard climb to the mission's take-off altitude, then Hold."""
+        self._await(self.submit(self._guarded(self._proc.takeoff)), "takeoff")
+
+    def start_mission(self) -> Outcome:
+        """Pre-stream, OFFBOARD, track the reference for the planned time, then Hold for
+        ``hold_s``. Returns :attr:`Outcome.COMPLETED` when tracking ended normally, else how
+        it was interrupted. Waits as long as the flight makes progress (pauses included)."""
+        return self._await(
+            self.submit(self._guarded(self._do_mission, raise_after=False)), "start_mission"
+        )
+
+    def land(self, *, after_s: float = 0.0) -> None:
+        """AUTO.LAND now (after ``after_s`` s of vehicle time in Hold) and wait until landed
+        and disarmed. Interrupts what runs and goes ahead of queued commands."""
+        if self._busy.is_set():
+            self._interrupts.post(Interrupt.LAND)
+
+        def land() -> None:
+            if after_s > 0:
+                self._proc.hold()
+                self._proc.wait_vehicle(after_s)
+            self._proc.land()
+
+        self._await(self.submit(self._guarded(land), urgent=True), "land")
+
+    def pause(self) -> Future | None:
+        """Hold now (AUTO.LOITER). During a mission the mission clock stops until
+        :meth:`resume`; otherwise the vehicle is just put in Hold (returns that job's Future;
+        its outcome is also an event). Never waits."""
+        if self._busy.is_set():
+            self._interrupts.post(Interrupt.PAUSE)
+            return None
+        return self.submit(self._guarded(self._proc.hold))
+
+    def resume(self) -> None:
+        """Continue a paused mission (setpoints ~1 s, OFFBOARD, tracking from where it paused)."""
+        if self._busy.is_set():
+            self._interrupts.post(Interrupt.RESUME)
+        else:
+            self._emit("resume", "nothing to resume: no mission is paused", "warning")
+
+    def abort(self, *, reason: str | None = None) -> Future:
+        """Immediate Hold, then land: interrupts what runs, goes ahead of queued commands.
+        Never waits; returns the abort job's Future (its outcome is also an event).
+        ``reason`` None: an operator abort (counted as a safety event); else the engine's."""
+        if reason is None:
+            self._emit("operator_abort", "operator abort: hold, then land", "critical")
+            self.safety.record_external(
+                "operator_abort", "critical", "operator abort", self._vehicle_time_s(), "hold"
+            )
+        else:
+            self._emit("abort", f"abort ({reason}): hold, then land", "critical")
+        if self._busy.is_set():
+            self._interrupts.post(Interrupt.ABORT)
+        return self.submit(self._guarded(self._proc.abort), urgent=True)
+
+    def note(self, kind: str, message: str, severity: str = "info") -> None:
+        """Add an event of the caller's to the session's events and events.jsonl."""
+        self._emit(kind, message, severity)
+
+    def close(self) -> None:
+        """Stop the control thread and the link; closes the record (summary kept as written)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._interrupts.post(Interrupt.CLOSE)  # a running job stops; so does its stream
+        with self._jobs_lock:
+            self._cancel_queued("cancelled: session closed")
+            self._jobs.put((-1, next(self._seq), None, None))
+        self._thread.join(timeout=5.0)
+        if self.link is not None:
+            self.link.close()
+        self.record.close()
+        with self._state.lock:
+            self._state.phase = Phase.CLOSED
+
+    # ================================================================== snapshot
+    def snapshot(self) -> SessionSnapshot:
+        """A consistent view for a UI (cheap; call it at any rate from any thread)."""
+        st = self.link.telemetry() if self.link is not None else TelemetryState()
+        now = time.monotonic()
+        s = self._state
+        with s.lock:
+            solve = list(s.solve_ms)
+            step = s.last_step
+            t_ref = s.t_ref
+            phase, result, reason = s.phase, s.result, s.reason
+            u_sent = None if s.last_u_sent is None else s.last_u_sent.tolist()
+            steps, missed = s.steps, s.missed_periods
+        dur = float(self.mission.plan.track_duration_s)
+        pos = vel = None
+        yaw = yaw_rate = None
+        if st.has_state():
+            x = st.state_enu()
+            pos, vel, yaw, yaw_rate = x[0:3].tolist(), x[4:7].tolist(), float(x[3]), float(x[7])
+        link_status = (
+            "disconnected" if not st.connected else ("lost" if st.link_lost else "connected")
+        )
+        trip = self.safety.tripped
+        return SessionSnapshot(
+            phase=phase,
+            link_status=link_status,
+            heartbeat_age_s=None if st.heartbeat_wall is None else now - st.heartbeat_wall,
+            autopilot=st.autopilot_name,
+            mode=st.mode_name,
+            armed=st.armed,
+            landed_state=st.landed_state_name,
+            battery_voltage_v=st.battery_voltage_v,
+            battery_remaining_pct=st.battery_remaining_pct,
+            position_enu=pos,
+            velocity_body=vel,
+            yaw_rad=yaw,
+            yaw_rate_rad_s=yaw_rate,
+            vehicle_time_s=None if st.vehicle_time_ms is None else st.vehicle_time_ms / 1000.0,
+            progress=min(1.0, max(0.0, t_ref / dur)) if dur > 0 else 0.0,
+            elapsed_s=t_ref,
+            remaining_s=max(0.0, dur - t_ref),
+            last_step=step,
+            last_u_sent=u_sent,
+            solve_ms_median=float(np.median(solve)) if solve else None,
+            solve_ms_p99=float(np.percentile(solve, 99)) if solve else None,
+            fallbacks=self.safety.fallbacks,
+            V=None if step is None else float(step.V),
+            margin=None if step is None else float(step.margin),
+            safety_counts=self.safety.counts_copy(),
+            missed_periods=missed,
+            steps=steps,
+            setpoints_sent=0 if self.link is None else self.link.sent_setpoints,
+            run_dir=str(self.run_dir),
+            result=result,
+            reason=reason,
+            tripped="" if trip is None else trip.message,
+        )
+
+    # ================================================================== jobs
+    def _do_connect(self, timeout_s: float) -> TelemetryState:
+        if self.link is None:
+            self.link = self._link_factory(
+                self.connect_url,
+                signing_key=self._signing_key,
+                tlog_path=self.record.tlog_path,
+                time_scale=self.time_scale,
+                on_event=self._on_link_event,
+            )
+            self.link.start()
+        link = self.link
+        link.wait_heartbeat(timeout_s)
+        # Telemetry rates in vehicle time: the state at >= 2/delta, the rest slower. ATTITUDE
+        # is requested first: a vehicle that starts a stream's schedule when it is set (the
+        # mock does) then sends each ATTITUDE just before its LOCAL_POSITION_NED, so the state
+        # the loop wakes on is not paired with an attitude one sample older.
+        fast = max(STATE_SAMPLES_PER_PERIOD / self.delta, 20.0)
+        rates = {
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: fast,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: fast,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+            mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: 2.0,
+            # high-rate streams this GCS does not use (PX4's onboard link sends them at 50 Hz):
+            # slowed down so the receive thread stays cheap
+            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0,
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 2.0,
+            mavlink.MAVLINK_MSG_ID_VFR_HUD: 1.0,
+            mavlink.MAVLINK_MSG_ID_ALTITUDE: 1.0,
+            mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+        }
+        results = link.request_streams(rates, timeout_wall_s=max(0.5, 1.0 / self.time_scale))
+        bad = [f"{mid}: {r.result_name}" for mid, r in results.items() if not r.accepted]
+        if bad:
+            self._emit(
+                "streams", f"SET_MESSAGE_INTERVAL not accepted for {', '.join(bad)}", "warning"
+            )
+        st = (
+            link.wait_for(
+                lambda s: (
+                    s.has_state() and s.ess_wall is not None and s.sys_status_wall is not None
+                ),
+                self._proc.wall(3.0, 5.0),
+            )
+            or link.telemetry()
+        )
+        self._proc.set_phase(Phase.CONNECTED)
+        self._emit(
+            "connected",
+            f"connected to {st.autopilot_name} vehicle {st.vehicle_sysid}/"
+            f"{st.vehicle_compid}, mode {st.mode_name}, {'armed' if st.armed else 'disarmed'}",
+        )
+        return st
+
+    def _build_controller(self) -> Controller:
+        if self.controller is None:
+            if self._controller_factory is not None:
+                self.controller = self._controller_factory(self.mission)
+            else:
+                from controller.nmpc import NmpcController
+
+                self.controller = NmpcController(
+                    self.model, self.config, list(self.mission.obstacles)
+                )
+        return self.controller
+
+    def _do_preflight(self) -> PreflightReport:
+        try:
+            t0 = time.monotonic()
+            self._build_controller()
+            ctrl = PreflightCheck("controller", True, f"NMPC ready ({time.monotonic() - t0:.1f} s)")
+        except Exception as exc:
+            ctrl = PreflightCheck("controller", False, f"NMPC build failed: {exc}")
+        st = self.link.telemetry() if self.link is not None else TelemetryState()
+        report = preflight_report(st, self.mission, ctrl, now_wall=time.monotonic())
+        self._preflight = report
+        self._emit(
+            "preflight",
+            ("preflight passed" if report.ok else "preflight FAILED") + "; " + report.theorem_note,
+            "info" if report.ok else "critical",
+            checks=[c.__dict__ for c in report.checks],
+            theorem_margin=report.theorem_margin,
+            theorem_satisfied=report.theorem_satisfied,
+            theorem_terms=report.theorem_terms,
+        )
+        if report.ok:
+            self._proc.set_phase(Phase.PREFLIGHT_OK)
+        return report
+
+    def _do_mission(self) -> Outcome:
+        tracker = Tracker(self._proc, self._build_controller())
+        try:
+            return tracker.fly()
+        finally:
+            if tracker.theorem_at_start is not None:
+                self.theorem_at_start = tracker.theorem_at_start
+
+    # ================================================================== summary
+    def write_summary(
+        self,
+        result: str,
+        reason: str,
+        preflight: PreflightReport | None = None,
+        **extra: Any,
+    ) -> tuple[dict[str, Any], bool, str]:
+        """Write ``summary.json`` — the one place a run's summary is made, headless or TUI.
+
+        A mission flown to the end that broke a limit (setpoint above u_max, tracking error
+        above the mission's limit, an obstacle's physical radius entered) keeps ``result``
+        "completed" with ``within_limits`` False and the breaches in ``reason``.
+        Returns (summary, within_limits, reason)."""
+        mission = self.mission
+        st = self.link.telemetry() if self.link is not None else TelemetryState()
+        within, reason = verdict(mission, str(result), reason, self.record.metrics())
+        with self._state.lock:
+            self._state.result, self._state.reason = str(result), reason
+            missed = self._state.missed_periods
+        summary = self.record.write_summary(
+            str(result),
+            reason,
+            ended_landed_disarmed=landed_disarmed(st),
+            safety_events=self.safety.counts_copy(),
+            missed_periods=missed,
+            missed_deadlines=self.safety.missed_deadlines,
+            theorem1_margin=None if preflight is None else preflight.theorem_margin,
+            theorem1_satisfied=None if preflight is None else preflight.theorem_satisfied,
+            theorem1_terms={} if preflight is None else preflight.theorem_terms,
+            theorem1_margin_at_start=(
+                None if self.theorem_at_start is None else float(self.theorem_at_start.margin)
+            ),
+            time_scale=self.time_scale,
+            setpoints_sent=0 if self.link is None else self.link.sent_setpoints,
+            max_tracking_error_limit=float(mission.safety.max_tracking_error),
+            within_limits=bool(within and result == "completed"),
+            **extra,
+        )
+        return summary, within, reason
