@@ -33,9 +33,9 @@ from gcs.record import StepRow
 
 @dataclass(frozen=True)
 class Tick:
-    """Where a state falls on the control grid: the grid tick it is answered at
-    (``tick_ms``), the earliest vehicle time the next state may have (``next_ms``) and the
-    periods skipped since the previous tick (``missed``)."""
+    """A state placed on the control grid: the next grid tick to wait for (``tick_ms``), the
+    earliest vehicle time the state for it may have (``next_ms``) and the grid ticks passed
+    without a step (``missed``)."""
 
     tick_ms: float
     next_ms: float
@@ -45,10 +45,12 @@ class Tick:
 def next_tick(
     tick_ms: float, t_state_ms: float, delta_ms: float, tol_ms: float, first: bool
 ) -> Tick:
-    """The next grid tick after a state at vehicle time ``t_state_ms`` (ms), given the
-    previous tick ``tick_ms``, the period ``delta_ms`` and the tolerance ``tol_ms`` (a state
-    up to this early counts for its tick). ``first``: nothing counts as missed before the
-    first step. Missed periods are grid ticks passed without a step (vehicle time)."""
+    """Place a state at vehicle time ``t_state_ms`` (ms) on the grid ``t0 + k delta_ms``.
+
+    ``tick_ms`` is the grid tick being waited for; a state up to ``tol_ms`` early counts for
+    its tick. The state answers the last tick at or before ``t_state_ms + tol_ms``; the ticks
+    from ``tick_ms`` up to that one are missed periods (``first``: none counted before the
+    first step). Returns the tick after the answered one."""
     k = max(1, math.floor((t_state_ms + tol_ms - tick_ms) / delta_ms) + 1)
     new_tick = tick_ms + k * delta_ms
     return Tick(new_tick, new_tick - tol_ms, 0 if first else k - 1)

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import math
+import threading
+import time
+from collections import Counter
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.safety import Limits, SafetyMonitor, within_u_max
+from gcs.safety import Limits, SafetyMonitor, is_stale, link_dead_wall_s, within_u_max
 
 U_MAX = np.array([1.0, 0.8, 0.5, 1.2])
 
@@ -57,13 +60,65 @@ def test_stale_in_vehicle_time_blocks_the_setpoint():
     assert mon.counts["stale_telemetry"] == 1
 
 
-def test_stale_in_wall_time_is_scaled_by_the_speed_factor():
-    # at --speed 10, 0.06 s of wall time is 0.6 s of vehicle time: stale for a 0.5 s limit
+def test_wall_stall_at_speed_is_not_stale_vehicle_time_rules():
+    # a 0.5 s wall stall at --speed 10 froze the vehicle's clock too: its state is fresh in
+    # vehicle time, and 0.5 s of wall time is below the (unscaled) dead-link bound of 1 s
     mon = SafetyMonitor(limits(timeout=0.5), time_scale=10.0)
-    assert gate(mon, [0, 0, 0, 0], age_v=0.0, age_w=0.06).u is None
-    # at real time the same wall age is fresh
-    mon1 = SafetyMonitor(limits(timeout=0.5), time_scale=1.0)
-    assert gate(mon1, [0, 0, 0, 0], age_v=0.0, age_w=0.06).send
+    assert gate(mon, [0, 0, 0, 0], age_v=0.05, age_w=0.5).send
+    assert mon.counts["stale_telemetry"] == 0
+
+
+def test_dead_link_bound_is_unscaled_wall_time():
+    # timeout 0.5 s -> dead-link bound max(0.5, 1.0) = 1.0 s of wall time at any speed
+    assert link_dead_wall_s(0.5) == 1.0
+    assert link_dead_wall_s(2.5) == 2.5
+    for speed in (1.0, 10.0):
+        mon = SafetyMonitor(limits(timeout=0.5), time_scale=speed)
+        assert not mon.is_stale(0.0, 0.99)
+        assert mon.is_stale(0.0, 1.01)
+        assert mon.is_stale(0.51, 0.0)
+    assert is_stale(math.nan, 0.0, 0.5) and is_stale(0.0, math.nan, 0.5)
+
+
+def test_concurrent_callers_lose_no_counts():
+    """The link thread (link_lost), operator threads (operator_abort) and the control thread
+    (gate) call the monitor at once: every event is counted, once. A Counter whose increment
+    yields the GIL between read and write makes an unlocked read-modify-write lose updates."""
+
+    class SlowCounter(Counter):
+        def __getitem__(self, key: str) -> int:
+            v = super().__getitem__(key)
+            time.sleep(0)  # let another thread run between the read and the write
+            return v
+
+        def __missing__(self, key: str) -> int:
+            return 0
+
+    mon = SafetyMonitor(limits())
+    mon.counts = SlowCounter()
+    n_threads, n_each = 6, 300
+    start = threading.Barrier(n_threads)
+
+    def external(i: int) -> None:
+        start.wait()
+        for _ in range(n_each):
+            mon.record_external("operator_abort", "critical", f"thread {i}")
+
+    def gating() -> None:
+        start.wait()
+        for _ in range(n_each):
+            gate(mon, [2.0, 0, 0, 0])  # above u_max: one u_max_violation each
+
+    threads = [threading.Thread(target=external, args=(i,)) for i in range(n_threads - 1)]
+    threads.append(threading.Thread(target=gating))
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30.0)
+    assert mon.counts_copy()["operator_abort"] == (n_threads - 1) * n_each
+    assert mon.counts_copy()["u_max_violation"] == n_each
+    assert len(mon.events_copy()) == n_threads * n_each
+    assert mon.u_max_violations == n_each
 
 
 def test_infinite_age_is_stale():

@@ -448,7 +448,7 @@ def test_flight_session_pause_resume_then_abort(tmp_path):
     lands; the mock's own log shows the same sequence."""
     import threading
 
-    from gcs.runner import FlightSession
+    from gcs.engine import FlightSession
 
     mission = load_mission(ROOT / "missions" / "circle.toml")
     log = tmp_path / "mock"
@@ -473,9 +473,10 @@ def test_flight_session_pause_resume_then_abort(tmp_path):
             s.resume()
             _wait_until(lambda: s.snapshot().elapsed_s > t_paused + 2.0, 60, "tracking again")
             assert s.snapshot().mode == "OFFBOARD"
-            s.abort()
+            landing = s.abort()  # the abort job: Hold, then land; it runs next, at once
             th.join(timeout=120)
             assert outcome["r"] == "aborted"
+            landing.result(timeout=120)
             snap = s.snapshot()
             assert snap.landed_state == "ON_GROUND" and not snap.armed
             assert snap.safety_counts.get("operator_abort") == 1
@@ -507,12 +508,14 @@ def test_flight_session_pause_resume_then_abort(tmp_path):
 
 
 def test_stalled_vehicle_link_stops_the_stream_no_stale_resend(tmp_path):
-    """Freeze the mock (SIGSTOP) mid-tracking: while no telemetry arrives the GCS sends no
-    setpoint (nothing is re-sent from old data), says so, and the run ends aborted with the
-    vehicle landed."""
+    """Freeze the mock (SIGSTOP) mid-tracking for longer than the dead-link wall bound
+    (``max(telemetry_timeout_s, 1 s)``, unscaled): while no telemetry arrives the GCS sends no
+    setpoint (nothing is re-sent from old data), declares the telemetry lost, and the run
+    ends aborted with the vehicle landed."""
     import threading
 
-    from gcs.runner import run_mission
+    from gcs.engine import run_mission
+    from gcs.safety import link_dead_wall_s
 
     mission = load_mission(PAPER)
     out = tmp_path / "run"
@@ -534,7 +537,7 @@ def test_stalled_vehicle_link_stops_the_stream_no_stale_resend(tmp_path):
                 "tracking",
             )
             os.kill(mock.pid, signal.SIGSTOP)
-            time.sleep(1.0)
+            time.sleep(link_dead_wall_s(mission.safety.telemetry_timeout_s) + 1.5)
         finally:
             os.kill(mock.pid, signal.SIGCONT)
         th.join(timeout=180)
