@@ -3,7 +3,6 @@ the limit verdict. Numbers only: no threads, no sockets."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 from pathlib import Path
 
