@@ -1,10 +1,37 @@
-"""`gcs fly [MISSION]`: the Textual terminal ground station (see gcs/tui/)."""
+"""`gcs fly [MISSION]`: the Textual terminal ground station (see gcs/tui/). `gcs run MISSION`
+without ``--headless`` opens the same station on that mission (:func:`open_station`)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import typer
+
+#: --speed range the station accepts (the bundled mock's factor, or SITL's lockstep one).
+SPEED_MIN, SPEED_MAX = 0.1, 50.0
+
+
+def open_station(
+    mission: Path | None,
+    connect: str | None,
+    signing_key: Path | None,
+    speed: float,
+    missions_dir: Path = Path("missions"),
+) -> int:
+    """Check the arguments (one-line error, exit 2), then run the station until the operator
+    quits; returns its exit code."""
+    if signing_key is not None and not signing_key.is_file():
+        typer.echo(f"--signing-key: {signing_key}: no such file", err=True)
+        return 2
+    if mission is not None and not mission.is_file():
+        typer.echo(f"MISSION: {mission}: no such file", err=True)
+        return 2
+    if not SPEED_MIN <= speed <= SPEED_MAX:
+        typer.echo(f"--speed: {speed:g} outside {SPEED_MIN:g}..{SPEED_MAX:g}", err=True)
+        return 2
+    from gcs.tui.app import run_app
+
+    return int(run_app(mission, connect, signing_key, speed, missions_dir) or 0)
 
 
 def register(app: typer.Typer) -> None:
@@ -25,8 +52,8 @@ def register(app: typer.Typer) -> None:
         speed: float = typer.Option(
             1.0,
             "--speed",
-            min=0.1,
-            max=50.0,
+            min=SPEED_MIN,
+            max=SPEED_MAX,
             help="Vehicle time / wall time: the bundled mock runs K times faster than real "
             "time; with --connect, the vehicle's own speed factor (SITL lockstep).",
         ),
@@ -35,14 +62,6 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Fly from the terminal: vehicle, mission and controller panels; keys for every command."""
-        if signing_key is not None and not signing_key.is_file():
-            typer.echo(f"--signing-key: {signing_key}: no such file", err=True)
-            raise typer.Exit(2)
-        if mission is not None and not mission.is_file():
-            typer.echo(f"MISSION: {mission}: no such file", err=True)
-            raise typer.Exit(2)
-        from gcs.tui.app import run_app
-
-        code = run_app(mission, connect, signing_key, speed, missions_dir)
+        code = open_station(mission, connect, signing_key, speed, missions_dir)
         if code:
             raise typer.Exit(code)

@@ -1,4 +1,8 @@
 """`gcs run MISSION --headless`: fly a mission end to end and write its run directory.
+`gcs run MISSION` (no ``--headless``) opens the terminal station on that mission instead
+(:func:`gcs.fly_cmd.open_station`, the `gcs fly` machinery) with the same ``--connect``,
+``--speed`` and ``--signing-key``; ``--mock-option``, ``--out`` and ``--quiet`` are
+headless-only (exit 2 otherwise).
 
 Without ``--connect`` the bundled ``sitl-mock`` is started on a free loopback port with the
 mission's vehicle (``--mission FILE``) and stopped afterwards. Exit codes: 0 the mission
@@ -16,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import typer
+
+from gcs.mission import Mission
 
 
 @dataclass
@@ -71,7 +77,9 @@ def register(app: typer.Typer) -> None:
     @app.command("run")
     def run(
         mission: Path = typer.Argument(..., help="Mission file (TOML)."),
-        headless: bool = typer.Option(False, "--headless", help="No TUI: fly and exit."),
+        headless: bool = typer.Option(
+            False, "--headless", help="No TUI: fly and exit. Without it the TUI opens."
+        ),
         connect: str | None = typer.Option(
             None,
             "--connect",
@@ -99,7 +107,8 @@ def register(app: typer.Typer) -> None:
             "loss=0.2, latency_ms=50, wind=1,0,0, mismatch=0.2 (repeatable).",
         ),
     ) -> None:
-        """Fly MISSION (headless): exit 0 only when it completed within its limits."""
+        """Fly MISSION: with --headless exit 0 only when it completed within its limits;
+        without, open the terminal station (`gcs fly`) on MISSION."""
         from gcs.mission import MissionError, load_mission
 
         try:
@@ -108,7 +117,25 @@ def register(app: typer.Typer) -> None:
             typer.echo(str(exc), err=True)
             raise typer.Exit(2) from None
         if not headless:
-            typer.echo("note: the TUI is not wired to `gcs run` yet; running headless", err=True)
+            only = [
+                name
+                for name, given in (
+                    ("--mock-option", bool(mock_option)),
+                    ("--out", out is not None),
+                    ("--quiet", quiet),
+                )
+                if given
+            ]
+            if only:
+                typer.echo(
+                    f"error: {', '.join(only)} applies to --headless only (the TUI opens "
+                    "without it)",
+                    err=True,
+                )
+                raise typer.Exit(2)
+            from gcs.fly_cmd import open_station
+
+            raise typer.Exit(open_station(mission, connect, signing_key, speed))
         key = None
         if signing_key is not None:
             from gcs.link import LinkError, load_signing_key
@@ -134,7 +161,7 @@ def register(app: typer.Typer) -> None:
 
 
 def _fly(
-    m: Any,
+    m: Mission,
     mission_path: Path,
     connect: str | None,
     run_dir: Path,
@@ -147,7 +174,7 @@ def _fly(
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from gcs.runner import FlightSession, SessionEvent, run_mission
+    from gcs.engine import FlightSession, RunResult, SessionEvent, run_mission
 
     console = Console(stderr=True, quiet=quiet)
     holder: dict[str, object] = {}
@@ -215,7 +242,7 @@ def _fly(
                 while worker.is_alive():
                     worker.join(0.2)
                     sess = holder.get("session")
-                    if isinstance(sess, FlightSession) and not sess._closed:
+                    if isinstance(sess, FlightSession) and not sess.closed:
                         snap = sess.snapshot()
                         desc = f"{snap.phase:<10} {snap.mode:<12} t={snap.elapsed_s:6.1f}s"
                         if snap.solve_ms_median is not None:
@@ -228,13 +255,13 @@ def _fly(
                 sess.abort()
                 worker.join(180.0 / max(speed, 1.0) + 30.0)
     res = holder.get("result")
-    if res is None:
+    if not isinstance(res, RunResult):
         console.print("run ended without a result", style="bold red")
         print(run_dir)
         return 1
-    s = res.summary  # type: ignore[attr-defined]
-    style = "bold green" if res.exit_code == 0 else "bold red"  # type: ignore[attr-defined]
-    console.print(f"{res.result}: {res.reason}", style=style)  # type: ignore[attr-defined]
+    s = res.summary
+    style = "bold green" if res.exit_code == 0 else "bold red"
+    console.print(f"{res.result}: {res.reason}", style=style)
     if s.get("rmse_m") is not None:
         console.print(
             f"rmse {s['rmse_m']:.3f} m, max err {s['max_err_m']:.3f} m, yaw rmse "
@@ -242,5 +269,5 @@ def _fly(
             f"fallbacks {s['fallbacks']}, solve median {s['solve_ms_median']:.2f} ms "
             f"p99 {s['solve_ms_p99']:.2f} ms"
         )
-    print(res.run_dir)  # type: ignore[attr-defined]
-    return int(res.exit_code)  # type: ignore[attr-defined]
+    print(res.run_dir)
+    return int(res.exit_code)
