@@ -52,6 +52,10 @@ HOLD_NAME = "AUTO.LOITER (Hold)"
 #: Interrupts a stream or a wait takes by default.
 STOPS = (Interrupt.ABORT, Interrupt.LAND, Interrupt.PAUSE)
 OFFBOARD_MODE = px4_custom_mode(*MODE_OFFBOARD)
+#: LOCAL_POSITION_NED / ATTITUDE samples requested per control period (rate = this / delta,
+#: vehicle time). 2, not 1: a lost or late sample is then covered by the next one within the
+#: same period instead of costing a whole period.
+STATE_SAMPLES_PER_PERIOD = 2.0
 
 EmitFn = Callable[..., None]
 
@@ -126,6 +130,52 @@ class Procedures:
         self.u_max = np.asarray(self.model.u_max, dtype=float)
 
     # ------------------------------------------------------------------ basics
+    def connect(self, link: VehicleLink, timeout_s: float) -> TelemetryState:
+        """Wait for the vehicle's HEARTBEAT on ``link`` (started), request the telemetry
+        streams (rates in vehicle time), wait for a first full state; phase CONNECTED."""
+        link.wait_heartbeat(timeout_s)
+        # Telemetry rates in vehicle time: the state at >= 2/delta, the rest slower. ATTITUDE
+        # is requested first: a vehicle that starts a stream's schedule when it is set (the
+        # mock does) then sends each ATTITUDE just before its LOCAL_POSITION_NED, so the state
+        # the loop wakes on is not paired with an attitude one sample older.
+        fast = max(STATE_SAMPLES_PER_PERIOD / self.delta, 20.0)
+        rates = {
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: fast,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: fast,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+            mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: 2.0,
+            # high-rate streams this GCS does not use (PX4's onboard link sends them at 50 Hz):
+            # slowed down so the receive thread stays cheap
+            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0,
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 2.0,
+            mavlink.MAVLINK_MSG_ID_VFR_HUD: 1.0,
+            mavlink.MAVLINK_MSG_ID_ALTITUDE: 1.0,
+            mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+        }
+        results = link.request_streams(rates, timeout_wall_s=max(0.5, 1.0 / self.time_scale))
+        bad = [f"{mid}: {r.result_name}" for mid, r in results.items() if not r.accepted]
+        if bad:
+            self.emit(
+                "streams", f"SET_MESSAGE_INTERVAL not accepted for {', '.join(bad)}", "warning"
+            )
+        st = (
+            link.wait_for(
+                lambda s: (
+                    s.has_state() and s.ess_wall is not None and s.sys_status_wall is not None
+                ),
+                self.wall(3.0, 5.0),
+            )
+            or link.telemetry()
+        )
+        self.set_phase(Phase.CONNECTED)
+        self.emit(
+            "connected",
+            f"connected to {st.autopilot_name} vehicle {st.vehicle_sysid}/"
+            f"{st.vehicle_compid}, mode {st.mode_name}, {'armed' if st.armed else 'disarmed'}",
+        )
+        return st
+
     def link(self) -> VehicleLink:
         link = self._link_of()
         if link is None or not link.telemetry().connected:

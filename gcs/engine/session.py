@@ -35,8 +35,8 @@ import numpy as np
 
 from controller.simulate import Controller
 from gcs.engine.preflight import preflight_report
-from gcs.engine.procedures import FlightState, Procedures, landed_disarmed
-from gcs.engine.summary import verdict
+from gcs.engine.procedures import FlightState, Procedures
+from gcs.engine.summary import write_run_summary
 from gcs.engine.tracking import Tracker
 from gcs.engine.types import (
     Interrupt,
@@ -50,17 +50,13 @@ from gcs.engine.types import (
     SessionEvent,
     SessionSnapshot,
 )
-from gcs.link import TelemetryState, VehicleLink, mavlink
+from gcs.link import TelemetryState, VehicleLink
 from gcs.mission import Mission
 from gcs.record import FlightRecord, default_run_dir
 from gcs.safety import Limits, SafetyMonitor
 
 log = logging.getLogger("gcs.engine")
 
-#: LOCAL_POSITION_NED / ATTITUDE samples requested per control period (rate = this / delta,
-#: vehicle time). 2, not 1: a lost or late sample is then covered by the next one within the
-#: same period instead of costing a whole period.
-STATE_SAMPLES_PER_PERIOD = 2.0
 _URGENT, _NORMAL = 0, 1
 LinkFactory = Callable[..., VehicleLink]
 
@@ -468,49 +464,7 @@ class FlightSession:
                 on_event=self._on_link_event,
             )
             self.link.start()
-        link = self.link
-        link.wait_heartbeat(timeout_s)
-        # Telemetry rates in vehicle time: the state at >= 2/delta, the rest slower. ATTITUDE
-        # is requested first: a vehicle that starts a stream's schedule when it is set (the
-        # mock does) then sends each ATTITUDE just before its LOCAL_POSITION_NED, so the state
-        # the loop wakes on is not paired with an attitude one sample older.
-        fast = max(STATE_SAMPLES_PER_PERIOD / self.delta, 20.0)
-        rates = {
-            mavlink.MAVLINK_MSG_ID_ATTITUDE: fast,
-            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: fast,
-            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
-            mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
-            mavlink.MAVLINK_MSG_ID_HEARTBEAT: 2.0,
-            # high-rate streams this GCS does not use (PX4's onboard link sends them at 50 Hz):
-            # slowed down so the receive thread stays cheap
-            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0,
-            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 2.0,
-            mavlink.MAVLINK_MSG_ID_VFR_HUD: 1.0,
-            mavlink.MAVLINK_MSG_ID_ALTITUDE: 1.0,
-            mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
-        }
-        results = link.request_streams(rates, timeout_wall_s=max(0.5, 1.0 / self.time_scale))
-        bad = [f"{mid}: {r.result_name}" for mid, r in results.items() if not r.accepted]
-        if bad:
-            self._emit(
-                "streams", f"SET_MESSAGE_INTERVAL not accepted for {', '.join(bad)}", "warning"
-            )
-        st = (
-            link.wait_for(
-                lambda s: (
-                    s.has_state() and s.ess_wall is not None and s.sys_status_wall is not None
-                ),
-                self._proc.wall(3.0, 5.0),
-            )
-            or link.telemetry()
-        )
-        self._proc.set_phase(Phase.CONNECTED)
-        self._emit(
-            "connected",
-            f"connected to {st.autopilot_name} vehicle {st.vehicle_sysid}/"
-            f"{st.vehicle_compid}, mode {st.mode_name}, {'armed' if st.armed else 'disarmed'}",
-        )
-        return st
+        return self._proc.connect(self.link, timeout_s)
 
     def _build_controller(self) -> Controller:
         if self.controller is None:
@@ -569,29 +523,23 @@ class FlightSession:
         above the mission's limit, an obstacle's physical radius entered) keeps ``result``
         "completed" with ``within_limits`` False and the breaches in ``reason``.
         Returns (summary, within_limits, reason)."""
-        mission = self.mission
         st = self.link.telemetry() if self.link is not None else TelemetryState()
-        within, reason = verdict(mission, str(result), reason, self.record.metrics())
         with self._state.lock:
-            self._state.result, self._state.reason = str(result), reason
             missed = self._state.missed_periods
-        summary = self.record.write_summary(
+        summary, within, reason = write_run_summary(
+            self.record,
+            self.mission,
+            self.safety,
+            st,
             str(result),
             reason,
-            ended_landed_disarmed=landed_disarmed(st),
-            safety_events=self.safety.counts_copy(),
+            preflight,
             missed_periods=missed,
-            missed_deadlines=self.safety.missed_deadlines,
-            theorem1_margin=None if preflight is None else preflight.theorem_margin,
-            theorem1_satisfied=None if preflight is None else preflight.theorem_satisfied,
-            theorem1_terms={} if preflight is None else preflight.theorem_terms,
-            theorem1_margin_at_start=(
-                None if self.theorem_at_start is None else float(self.theorem_at_start.margin)
-            ),
+            theorem_at_start=self.theorem_at_start,
             time_scale=self.time_scale,
             setpoints_sent=0 if self.link is None else self.link.sent_setpoints,
-            max_tracking_error_limit=float(mission.safety.max_tracking_error),
-            within_limits=bool(within and result == "completed"),
             **extra,
         )
+        with self._state.lock:
+            self._state.result, self._state.reason = str(result), reason
         return summary, within, reason

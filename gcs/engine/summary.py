@@ -5,7 +5,12 @@ from __future__ import annotations
 
 from typing import Any
 
+from gcs.engine.procedures import landed_disarmed
+from gcs.engine.types import PreflightReport
+from gcs.link import TelemetryState
 from gcs.mission import Mission
+from gcs.record import FlightRecord
+from gcs.safety import SafetyMonitor
 
 
 def limit_breaches(mission: Mission, metrics: dict[str, Any]) -> str:
@@ -39,3 +44,44 @@ def verdict(
     if result == "completed" and not within:
         reason = "mission flown, but outside its limits: " + limit_breaches(mission, metrics)
     return within, reason
+
+
+def write_run_summary(
+    record: FlightRecord,
+    mission: Mission,
+    safety: SafetyMonitor,
+    st: TelemetryState,
+    result: str,
+    reason: str,
+    preflight: PreflightReport | None,
+    *,
+    missed_periods: int,
+    theorem_at_start: Any,
+    time_scale: float,
+    setpoints_sent: int,
+    **extra: Any,
+) -> tuple[dict[str, Any], bool, str]:
+    """Write summary.json through ``record``: its metrics, the limit :func:`verdict`, how the
+    vehicle ended (``st``), the safety counts, Theorem 1 (preflight and at the measured start
+    state ``theorem_at_start``, None if not evaluated). Returns (summary, within, reason)."""
+    within, reason = verdict(mission, result, reason, record.metrics())
+    summary = record.write_summary(
+        result,
+        reason,
+        ended_landed_disarmed=landed_disarmed(st),
+        safety_events=safety.counts_copy(),
+        missed_periods=missed_periods,
+        missed_deadlines=safety.missed_deadlines,
+        theorem1_margin=None if preflight is None else preflight.theorem_margin,
+        theorem1_satisfied=None if preflight is None else preflight.theorem_satisfied,
+        theorem1_terms={} if preflight is None else preflight.theorem_terms,
+        theorem1_margin_at_start=(
+            None if theorem_at_start is None else float(theorem_at_start.margin)
+        ),
+        time_scale=time_scale,
+        setpoints_sent=setpoints_sent,
+        max_tracking_error_limit=float(mission.safety.max_tracking_error),
+        within_limits=bool(within and result == "completed"),
+        **extra,
+    )
+    return summary, within, reason

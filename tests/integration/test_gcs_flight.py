@@ -189,16 +189,37 @@ def test_paper_mission_with_faults_completes_or_stops_safely(tmp_path):
         "seed=7",
     )
     summary = json.loads((out / "summary.json").read_text())
-    if proc.returncode == 0:
-        assert summary["result"] == "completed"
-        check_run(out, mission)
+    u_max = np.asarray(mission.vehicle.model.u_max)
+    _, vehicle = check_wire(out / "telemetry.tlog", u_max)  # nothing above u_max, ever
+    rows = read_csv(out / "control.csv")
+    t_ref = [float(r["t_ref_s"]) for r in rows]
+    mock_summary = json.loads((out / "mock" / "summary.json").read_text())
+    assert mock_summary["umax"]["violations"] == 0
+    # whichever way it ended, the vehicle is down and disarmed (its HEARTBEATs say so)
+    check_ended_landed_disarmed(vehicle)
+    assert mock_summary["final"]["armed"] is False
+    if summary["result"] == "completed":
+        # flown to the end: the reference was tracked for the planned time
+        assert t_ref and t_ref[-1] >= mission.plan.track_duration_s - 2 * mission.controller.delta
+        if proc.returncode == 0:
+            assert summary["within_limits"] is True
+            check_run(out, mission)
+        else:  # flown, but a limit was broken: the summary names it
+            assert summary["within_limits"] is False
+            assert summary["reason"].startswith("mission flown, but outside its limits: ")
     else:
-        # stopped safely (or flown, outside its limits): a stated reason, nothing above
-        # u_max, vehicle down and disarmed
-        assert summary["reason"] and not summary["within_limits"]
-        check_wire(out / "telemetry.tlog", np.asarray(mission.vehicle.model.u_max))
-        mock_summary = json.loads((out / "mock" / "summary.json").read_text())
-        assert mock_summary["final"]["armed"] is False
+        # stopped safely: aborted (never "failed") for a named safety reason, after some
+        # tracking, with the vehicle taken out of OFFBOARD into Hold and/or Land
+        assert summary["result"] == "aborted" and proc.returncode == 1, summary["reason"]
+        reason = summary["reason"]
+        named = ("tracking error", "geofence", "altitude", "left OFFBOARD", "telemetry lost")
+        assert any(n in reason for n in named), reason
+        assert len(rows) >= 10 and 0.0 < t_ref[-1] < mission.plan.track_duration_s
+        modes = _vehicle_heartbeat_modes(out / "telemetry.tlog")
+        last_offboard = max(i for i, m in enumerate(modes) if m == "OFFBOARD")
+        after = modes[last_offboard + 1 :]
+        assert after and after[0] in ("AUTO.LOITER", "AUTO.LAND"), modes[-6:]
+        assert "AUTO.LAND" in after, modes[-6:]
 
 
 def _wait_rows(path: Path, n: int, proc: subprocess.Popen, timeout: float) -> None:
