@@ -19,7 +19,6 @@ the caller gives up only when the control thread shows no sign of life for
 from __future__ import annotations
 
 import contextlib
-import itertools
 import logging
 import queue
 import sys
@@ -34,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from controller.simulate import Controller
+from gcs.engine.actor import JobQueue, job_name
 from gcs.engine.preflight import preflight_report
 from gcs.engine.procedures import FlightState, Procedures
 from gcs.engine.summary import write_run_summary
@@ -57,7 +57,6 @@ from gcs.safety import Limits, SafetyMonitor
 
 log = logging.getLogger("gcs.engine")
 
-_URGENT, _NORMAL = 0, 1
 LinkFactory = Callable[..., VehicleLink]
 
 
@@ -123,10 +122,10 @@ class FlightSession:
             self.time_scale,
         )
         self._preflight: PreflightReport | None = None
-        self._jobs: queue.PriorityQueue[tuple[int, int, Any, Future | None]] = queue.PriorityQueue()
-        self._seq = itertools.count()
-        self._jobs_lock = threading.Lock()
-        self._busy = threading.Event()
+        self._jobs = JobQueue(
+            lambda name, why: self._emit("command_cancelled", f"{name} {why}", "warning")
+        )
+        self._busy = self._jobs.busy
         self._closed = False
         # The control thread shares the GIL with the receive thread: hand it over quickly.
         if sys.getswitchinterval() > 0.001:
@@ -136,20 +135,18 @@ class FlightSession:
 
     # ================================================================== actor plumbing
     def _control_loop(self) -> None:
-        while True:
-            prio, _seq, fn, fut = self._jobs.get()
-            if fn is None:
-                return
+        while (item := self._jobs.take()) is not None:
+            urgent, fn, fut = item
             if not fut.set_running_or_notify_cancel():
                 continue
             self._busy.set()
             self._state.beat()
             # interrupts aimed at an earlier job do not carry over; an urgent job serves them
             stale = [Interrupt.PAUSE, Interrupt.RESUME]
-            if prio == _URGENT:
+            if urgent:
                 stale += [Interrupt.ABORT, Interrupt.LAND]
             self._interrupts.discard(*stale)
-            name = getattr(fn, "__name__", "command")
+            name = job_name(fn)
             try:
                 fut.set_result(fn())
             except BaseException as exc:  # hand every failure to the caller, and log it
@@ -165,29 +162,9 @@ class FlightSession:
         fut: Future = Future()
         if self._closed:
             fut.set_exception(SessionError("session is closed"))
-            return fut
-        with self._jobs_lock:
-            if urgent:
-                self._cancel_queued(f"cancelled: {getattr(fn, '__name__', 'command')} first")
-            self._jobs.put((_URGENT if urgent else _NORMAL, next(self._seq), fn, fut))
+        else:
+            self._jobs.put(fn, fut, urgent=urgent)
         return fut
-
-    def _cancel_queued(self, why: str) -> None:
-        """Cancel every queued (not running) normal job; their Futures get SessionError."""
-        keep = []
-        while True:
-            try:
-                item = self._jobs.get_nowait()
-            except queue.Empty:
-                break
-            prio, _seq, fn, fut = item
-            if prio == _NORMAL and fut is not None and fut.set_running_or_notify_cancel():
-                fut.set_exception(SessionError(why))
-                self._emit("command_cancelled", f"{getattr(fn, '__name__', 'command')} {why}")
-            else:
-                keep.append(item)
-        for item in keep:
-            self._jobs.put(item)
 
     def _call(self, fn: Callable[[], Any], timeout_s: float) -> Any:
         """Submit and wait at most ``timeout_s`` wall seconds."""
@@ -385,9 +362,7 @@ class FlightSession:
             return
         self._closed = True
         self._interrupts.post(Interrupt.CLOSE)  # a running job stops; so does its stream
-        with self._jobs_lock:
-            self._cancel_queued("cancelled: session closed")
-            self._jobs.put((-1, next(self._seq), None, None))
+        self._jobs.stop("cancelled: session closed")
         self._thread.join(timeout=5.0)
         if self.link is not None:
             self.link.close()
