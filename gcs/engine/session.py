@@ -35,7 +35,7 @@ import numpy as np
 from controller.simulate import Controller
 from gcs.engine.actor import JobQueue, job_name
 from gcs.engine.preflight import preflight_report
-from gcs.engine.procedures import FlightState, Procedures
+from gcs.engine.procedures import FlightState, Procedures, landed_disarmed
 from gcs.engine.summary import write_run_summary
 from gcs.engine.tracking import Tracker
 from gcs.engine.types import (
@@ -314,7 +314,7 @@ class FlightSession:
             self._interrupts.post(Interrupt.LAND)
 
         def land() -> None:
-            if after_s > 0:
+            if after_s > 0 and not landed_disarmed(self._proc.link().telemetry()):
                 self._proc.hold()
                 self._proc.wait_vehicle(after_s)
             self._proc.land()

@@ -242,3 +242,33 @@ def _catch(fn: Any) -> Any:
         return fn()
     except Exception as exc:  # noqa: BLE001 - the test inspects it
         return exc
+
+
+def test_headless_operator_abort_lands_once_and_reports_it(hover, tmp_path):
+    """What Ctrl-C in `gcs run --headless` does: abort() mid-mission. The run ends aborted
+    for the operator's reason, landed and disarmed, and no command failed on the way."""
+    holder: dict[str, Any] = {}
+    th = threading.Thread(
+        target=lambda: holder.setdefault(
+            "res",
+            run_mission(
+                hover,
+                "fake:",
+                tmp_path / "run",
+                time_scale=SPEED,
+                controller_factory=LawController,
+                link_factory=FakeLink,
+                on_session=lambda s: holder.setdefault("s", s),
+            ),
+        )
+    )
+    th.start()
+    wait_until(lambda: "s" in holder and holder["s"].snapshot().elapsed_s > 2.0, 30, "tracking")
+    holder["s"].abort()
+    th.join(60)
+    res = holder["res"]
+    assert res.result == Result.ABORTED and res.reason == "operator abort"
+    assert res.summary["ended_landed_disarmed"] is True
+    assert res.summary["safety_events"] == {"operator_abort": 1}
+    log = (tmp_path / "run" / "events.jsonl").read_text()
+    assert '"command_failed"' not in log
