@@ -31,9 +31,12 @@ from __future__ import annotations
 import threading
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from gcs.mission import SafetyLimits
 
 Action = Literal["continue", "hold", "land"]
 #: u_max tolerance: an output counts as violating only beyond this relative excess.
@@ -108,7 +111,7 @@ class Limits:
     abort_action: Literal["hold", "land"] = "land"
 
     @classmethod
-    def from_mission(cls, safety: Any, u_max: np.ndarray) -> Limits:
+    def from_mission(cls, safety: SafetyLimits, u_max: np.ndarray) -> Limits:
         """From ``Mission.safety`` (SafetyLimits) and the vehicle's u_max (4,)."""
         action = safety.abort_action
         if action not in ("hold", "land"):

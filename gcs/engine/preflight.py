@@ -8,10 +8,11 @@ wall time it was taken at. Paper frame (ENU m, rad); ages in s.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from controller.reference import LemmaBounds
+from controller.theorem import Theorem1Result
 from gcs.engine.types import PreflightCheck, PreflightReport
 from gcs.link import TelemetryState, mavlink
 from gcs.mission import Mission
@@ -25,8 +26,8 @@ MIN_BATTERY_PCT = 20
 class MissionNumbers:
     """Preflight figures that need no vehicle: Lemma 1 bounds and Theorem 1 at the start state."""
 
-    bounds: Any  # controller.reference.LemmaBounds
-    theorem: Any  # controller.theorem.Theorem1Result
+    bounds: LemmaBounds
+    theorem: Theorem1Result
     start_state: np.ndarray  # (8,) assumed state at OFFBOARD start (hover at take-off point)
     start_error_m: float
     h0: np.ndarray  # h(x0) (4,), unsaturated

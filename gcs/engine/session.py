@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from controller.simulate import Controller
+from controller.theorem import Theorem1Result
 from gcs.engine.actor import JobQueue, job_name
 from gcs.engine.preflight import preflight_report
 from gcs.engine.procedures import FlightState, Procedures, landed_disarmed
@@ -103,7 +104,7 @@ class FlightSession:
         self.safety = SafetyMonitor(self.limits, self.time_scale)
         self.link: VehicleLink | None = None
         self.controller: Controller | None = None
-        self.theorem_at_start: Any = None  # controller.theorem.Theorem1Result at t = 0
+        self.theorem_at_start: Theorem1Result | None = None  # at the measured t = 0 state
         self._signing_key = signing_key
         self._on_event = on_event
         self._controller_factory = controller_factory

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from controller.theorem import Theorem1Result
 from gcs.engine.procedures import landed_disarmed
 from gcs.engine.types import PreflightReport
 from gcs.link import TelemetryState
@@ -56,7 +57,7 @@ def write_run_summary(
     preflight: PreflightReport | None,
     *,
     missed_periods: int,
-    theorem_at_start: Any,
+    theorem_at_start: Theorem1Result | None,
     time_scale: float,
     setpoints_sent: int,
     **extra: Any,

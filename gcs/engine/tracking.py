@@ -24,6 +24,7 @@ import numpy as np
 from controller.lyapunov import auxiliary_law, lyapunov_value, saturate
 from controller.reference import Reference
 from controller.simulate import Controller
+from controller.theorem import Theorem1Result
 from gcs.engine.clock import telemetry_lost
 from gcs.engine.procedures import HOLD_NAME, Procedures, in_offboard
 from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionError
@@ -56,7 +57,7 @@ def next_tick(
     return Tick(new_tick, new_tick - tol_ms, 0 if first else k - 1)
 
 
-def theorem_at_start(proc: Procedures, x0: np.ndarray) -> object | None:
+def theorem_at_start(proc: Procedures, x0: np.ndarray) -> Theorem1Result | None:
     """Theorem 1 at the measured state at t = 0 (reported, never blocking); the result."""
     try:
         from controller.theorem import theorem1_check
@@ -94,7 +95,7 @@ class Tracker:
     def __init__(self, proc: Procedures, controller: Controller) -> None:
         self.proc = proc
         self.controller = controller
-        self.theorem_at_start: object | None = None
+        self.theorem_at_start: Theorem1Result | None = None
 
     def fly(self) -> Outcome:
         """Pre-stream, OFFBOARD, track for the planned time, Hold for ``plan.hold_s``."""

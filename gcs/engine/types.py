@@ -34,10 +34,6 @@ class Phase(StrEnum):
     CLOSED = "closed"
 
 
-#: Phases in which the session streams setpoints.
-STREAMING_PHASES = frozenset({Phase.TAKEOFF, Phase.PRESTREAM, Phase.TRACKING})
-
-
 class Result(StrEnum):
     """A run's result, as written to summary.json."""
 
@@ -117,10 +113,6 @@ class InterruptBox:
         for kind in (Interrupt.CLOSE, *allowed):
             if self.take(kind):
                 raise Interrupted(kind)
-
-    def pending(self) -> tuple[Interrupt, ...]:
-        with self._lock:
-            return tuple(self._pending)
 
 
 @dataclass(frozen=True)
