@@ -21,7 +21,8 @@ Job = Callable[[], Any]
 
 
 def job_name(fn: Job | None) -> str:
-    return getattr(fn, "__name__", "command")
+    """The command a job runs, for messages ('mission' for ``_do_mission``)."""
+    return str(getattr(fn, "__name__", "command")).removeprefix("_do_")
 
 
 class JobQueue:

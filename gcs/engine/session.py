@@ -173,9 +173,7 @@ class FlightSession:
         try:
             return fut.result(timeout=timeout_s)
         except TimeoutError:
-            raise SessionError(
-                f"{getattr(fn, '__name__', 'command')} timed out after {timeout_s} s"
-            ) from None
+            raise SessionError(f"{job_name(fn)} timed out after {timeout_s} s") from None
 
     def _await(self, fut: Future, what: str) -> Any:
         """Wait for ``fut`` while the control thread shows progress (a beat at least every
@@ -229,8 +227,7 @@ class FlightSession:
                 outcome = self._handle_interrupt(it.kind)
                 if raise_after:
                     raise SessionError(
-                        f"{getattr(fn, '__name__', 'command')} interrupted: "
-                        f"{self._state.reason or it.kind} ({outcome})"
+                        f"{job_name(fn)} interrupted: {self._state.reason or it.kind} ({outcome})"
                     ) from None
                 return outcome
 
@@ -286,7 +283,11 @@ class FlightSession:
     def connect(self, timeout_s: float | None = None) -> TelemetryState:
         """Open the link, wait for the vehicle's HEARTBEAT, request the telemetry streams."""
         t = timeout_s or self.connect_timeout_s
-        return self._call(lambda: self._do_connect(t), t + 30.0)
+
+        def connect() -> TelemetryState:
+            return self._do_connect(t)
+
+        return self._call(connect, t + 30.0)
 
     def preflight(self) -> PreflightReport:
         """Checks (mission, link, landed, disarmed, healthy), builds the NMPC, Theorem 1."""
@@ -294,7 +295,11 @@ class FlightSession:
 
     def arm(self) -> None:
         """Hold mode, then arm (confirmed from HEARTBEAT). Needs a passed preflight."""
-        self._call(self._guarded(lambda: self._proc.arm(self._preflight)), 30.0)
+
+        def arm() -> None:
+            self._proc.arm(self._preflight)
+
+        self._call(self._guarded(arm), 30.0)
 
     def takeoff(self) -> None:
         """Offboard climb to the mission's take-off altitude, then Hold."""
