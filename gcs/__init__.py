@@ -1,1 +1,1 @@
-"""Ground station: missions, MAVLink link, offboard NMPC runner, safety, records, CLI, TUI."""
+"""Ground station: missions, MAVLink link, flight engine, safety, records, plan, CLI, TUI."""

@@ -3,7 +3,7 @@
 Frames and units: ENU metres from home (the take-off point, on the ground at z = 0), seconds.
 Each segment's times are from the start of its phase (tracking: the reference time).
 
-How the station flies a mission today (``gcs/runner.py``), and so the nominal segments:
+How the station flies a mission today (``gcs/engine/``), and so the nominal segments:
 
 * ``takeoff``: the vertical column above home from the ground to ``[vehicle] takeoff_altitude``
   at ``takeoff_speed`` (turning to the reference's initial heading on the way), then Hold;

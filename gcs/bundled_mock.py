@@ -1,0 +1,61 @@
+"""The bundled sitl-mock as the ground station starts it: a real mock process on free loopback
+ports flying the mission's ``[vehicle]``, stopped on exit. Used by ``gcs run``, ``gcs fly`` and
+the TUI's flight session (product code: no CLI module and no test helper is imported here).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+
+@dataclass
+class BundledMock:
+    """A running bundled mock: ``gcs_url`` is where this GCS listens (the mock's API/offboard
+    link, like PX4's 14540), ``monitor_url`` its second (GCS) link, free for observers."""
+
+    gcs_url: str
+    monitor_url: str
+    pid: int
+    log_dir: Path | None
+
+
+def parse_mock_options(items: list[str]) -> dict[str, Any]:
+    """``["loss=0.2", "wind=1,0,0"]`` -> ``{"loss": "0.2", "wind": "1,0,0"}`` (mock options)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--mock-option wants KEY=VALUE, got {item!r}")
+        out[key.strip().lstrip("-").replace("-", "_")] = value.strip()
+    return out
+
+
+@contextlib.contextmanager
+def bundled_mock(
+    mission: Path,
+    speed: float,
+    signing_key: Path | None = None,
+    log_dir: Path | None = None,
+    options: dict[str, Any] | None = None,
+    max_wall_s: float | None = None,
+) -> Iterator[BundledMock]:
+    """Start the bundled sitl-mock on free loopback ports (``sitl_mock.launcher.running_mock``)
+    flying the mission's vehicle; stop it on exit. ``max_wall_s``: the mock exits by itself
+    after that long (a safety net should this process be killed before it can stop it)."""
+    from sitl_mock.launcher import running_mock
+
+    opts: dict[str, Any] = {"speed": f"{speed:g}", "mission": str(mission)}
+    if max_wall_s is not None:
+        opts["duration"] = f"{max_wall_s:.0f}"
+    if signing_key is not None:
+        opts["signing_key"] = str(signing_key)
+    if log_dir is not None:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        opts["log"] = str(log_dir)
+    opts.update(options or {})
+    with running_mock(**opts) as handle:
+        yield BundledMock(handle.api_url, handle.gcs_url, handle.pid, log_dir)
