@@ -1,0 +1,122 @@
+"""The import rules of the README's architecture section, parsed from the source (a lazy import
+inside a function counts as much as one at the top), so a change that runs against the grain
+fails here instead of in a reviewer's head.
+
+Layers, low to high: ``controller`` and ``mavcommon`` (nothing of the repo) <- ``sitl_mock``
+(controller, mavcommon) and ``study`` (controller) <- ``gcs`` (controller, mavcommon, the mock's
+product launcher ``sitl_mock.launcher``; the study only from the CLI) <- ``campaign``. Inside
+``gcs``: the link and autopilot modules know nothing of the engine, the engine nothing of the UI,
+and no module but the CLI imports a sub-command module. Only ``tests/`` and
+``sitl_mock/testing.py`` use the test helpers in ``sitl_mock.testing``.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TOP = ("controller", "mavcommon", "sitl_mock", "study", "gcs", "campaign")
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Every absolute module name ``path`` imports (``from a.b import c`` gives a.b and a.b.c);
+    relative imports are resolved against the file's package."""
+    rel = path.relative_to(ROOT).with_suffix("")
+    package = list(rel.parts[:-1])
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[: len(package) - node.level + 1]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            found.add(mod)
+            found |= {f"{mod}.{a.name}" for a in node.names}
+    return found
+
+
+def product_files() -> list[Path]:
+    return sorted(p for pkg in TOP if (ROOT / pkg).is_dir() for p in (ROOT / pkg).rglob("*.py"))
+
+
+def _module(path: Path) -> str:
+    return ".".join(path.relative_to(ROOT).with_suffix("").parts)
+
+
+def _is_cli(mod: str) -> bool:
+    return mod == "gcs.cli" or (mod.startswith("gcs.") and mod.split(".")[-1].endswith("_cmd"))
+
+
+def violations(path: Path) -> list[str]:
+    """The rules broken by the imports of one product file (empty: none)."""
+    me = _module(path)
+    top = me.split(".")[0]
+    out = []
+    for mod in imported_modules(path):
+        head = mod.split(".")[0]
+        if mod == "sitl_mock.testing" or mod.startswith("sitl_mock.testing."):
+            if me != "sitl_mock.testing":
+                out.append(f"{me} imports the test helper {mod}")
+            continue
+        if head not in TOP or head == top and top != "gcs":
+            continue
+        allowed = {
+            "controller": set(),
+            "mavcommon": set(),
+            "sitl_mock": {"controller", "mavcommon"},
+            "study": {"controller"},
+            "gcs": {"controller", "mavcommon", "gcs", "sitl_mock", "study"},
+            "campaign": {"controller", "mavcommon", "gcs", "study"},
+        }[top]
+        if head not in allowed:
+            out.append(f"{me} imports {mod}")
+        elif top == "gcs":
+            if head == "sitl_mock" and not mod.startswith("sitl_mock.launcher"):
+                out.append(f"{me} imports {mod} (only sitl_mock.launcher is product API)")
+            if head == "study" and me != "gcs.cli":
+                out.append(f"{me} imports the study {mod} (only the CLI registers it)")
+            if _is_cli(mod) and not _is_cli(me):
+                out.append(f"{me} imports the sub-command module {mod}")
+            if me.startswith(("gcs.link", "gcs.autopilot")) and mod.startswith(
+                ("gcs.engine", "gcs.tui", "gcs.plan", "gcs.record")
+            ):
+                out.append(f"{me} (link layer) imports {mod}")
+            if me.startswith("gcs.engine") and mod.startswith("gcs.tui"):
+                out.append(f"{me} (engine) imports the UI {mod}")
+    return out
+
+
+@pytest.mark.parametrize("path", product_files(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_imports_follow_the_layers(path: Path):
+    assert violations(path) == []
+
+
+def test_the_checker_catches_each_kind_of_violation(tmp_path: Path, monkeypatch):
+    """Each rule, broken on purpose in a scratch tree, is reported (lazy imports included)."""
+    monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
+    cases = {
+        "controller/a.py": "def f():\n    from gcs.mission import load_mission\n",
+        "mavcommon/b.py": "import controller.model\n",
+        "sitl_mock/c.py": "from gcs import mission\n",
+        "study/d.py": "import gcs.engine\n",
+        "gcs/engine/e.py": "from gcs.tui import app\nfrom gcs.check_cmd import register\n",
+        "gcs/link/f.py": "from gcs.engine import FlightSession\n",
+        "gcs/g.py": "from sitl_mock.testing import running_mock\nimport sitl_mock.server\n",
+        "gcs/h.py": "from study import bench\n",
+        "sitl_mock/i.py": "from .testing import MavClient\n",
+    }
+    for rel, text in cases.items():
+        p = tmp_path / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+        assert violations(p), rel
+    ok = tmp_path / "gcs" / "engine" / "ok.py"
+    ok.write_text("from controller import frames\nfrom gcs.link import VehicleLink\n"
+                  "from sitl_mock.launcher import running_mock\n")
+    assert violations(ok) == []
