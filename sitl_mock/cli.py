@@ -13,6 +13,7 @@ from pathlib import Path
 from controller.model import QuadModel
 from mavcommon.signing import SigningKeyError, load_signing_key
 
+from .plant import PLANT_NAMES, PlantError, resolve_plant
 from .server import LinkSpec, MockConfig, MockServer
 
 DEFAULT_OUTS = [("127.0.0.1", 14540), ("127.0.0.1", 14550)]
@@ -155,6 +156,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at start-up (repeatable)")
     p.add_argument("--duration", type=float, help="exit after this many wall seconds")
+    p.add_argument("--plant", default="model", metavar="NAME|FILE.toml",
+                   help=f"the true plant: {', '.join(PLANT_NAMES)} or a TOML file of plant "
+                   "parameters (default model = the paper's first-order model)")
+    p.add_argument("--plant-param", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a velocity-loop plant parameter, e.g. delay=0.1 or wn_x=4 "
+                   "(repeatable; comma-separated pairs allowed)")
     return p
 
 
@@ -231,8 +238,14 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
             params[name.strip()] = float(val)
         except ValueError:
             raise CliError(f"--param: {name}: not a number: {val!r}") from None
+    try:
+        plant = resolve_plant(ns.plant, ns.plant_param)
+    except PlantError as exc:
+        raise CliError(str(exc)) from None
+    if plant is not None and ns.mismatch:
+        raise CliError("--mismatch: applies to --plant model only")
     return MockConfig(
-        links=links, sysid=ns.sysid, speed=ns.speed, model=model,
+        plant=plant, links=links, sysid=ns.sysid, speed=ns.speed, model=model,
         takeoff_alt=extra.get("takeoff_altitude"), takeoff_speed=extra.get("takeoff_speed"),
         land_speed=extra.get("land_speed"), signing_key=key, log_dir=ns.log, loss=ns.loss,
         latency_ms=ns.latency_ms, wind_enu=(wind[0], wind[1], wind[2]), gust=ns.gust,

@@ -33,6 +33,7 @@ from mavcommon.signing import allow_unsigned, signing_timestamp_now
 from . import vehicle as V
 from .log import FlightLog
 from .params import ParamError, ParamStore, decode_wire, encode_wire
+from .plant import PlantParams
 
 EARTH_RADIUS_M = 6378137.0
 
@@ -135,6 +136,8 @@ class MockConfig:
     physics_hz: float = 250.0
     state_log_hz: float = 50.0
     params: dict[str, float] = field(default_factory=dict)
+    #: ``--plant``: velocity-loop plant parameters (sitl_mock.plant); None = the model
+    plant: PlantParams | None = None
 
 
 class _Capture:
@@ -208,6 +211,7 @@ class MockServer:
             gust_sigma=float(cfg.gust),
             mismatch=float(cfg.mismatch),
             seed=cfg.seed,
+            loop=cfg.plant,
         )
         self.vehicle = V.Vehicle(cfg.model, self.params, plant, physics_hz=cfg.physics_hz)
         self.vehicle.x[3] = frames.yaw_ned_to_enu(math.radians(cfg.heading_deg))

@@ -20,6 +20,7 @@ from controller import frames
 from controller.model import NU, NX, QuadModel, rk4_step
 
 from .params import ParamStore
+from .plant import PlantParams, VelocityLoopPlant
 
 # PX4 main modes and AUTO sub modes
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = (
@@ -100,6 +101,8 @@ class PlantOptions:
     gust_tau: float = 2.0
     mismatch: float = 0.0
     seed: int | None = None
+    #: ``--plant``: a vehicle-like velocity loop (sitl_mock.plant) instead of the model
+    loop: PlantParams | None = None
 
 
 @dataclass
@@ -151,6 +154,8 @@ class Vehicle:
         self.params = params
         self.plant_opts = plant or PlantOptions()
         self.rng = np.random.default_rng(self.plant_opts.seed)
+        lp = self.plant_opts.loop
+        self.loop_plant = VelocityLoopPlant(lp) if lp is not None else None
         self.physics_dt = 1.0 / physics_hz
         self.nominal = nominal
         self.true_model = nominal
@@ -675,7 +680,12 @@ class Vehicle:
         grounded = self.on_ground and u[2] <= 0.0
         d = None if grounded else self._disturbance(dt)
         x_prev = self.x
-        x_new = rk4_step(self.x, u, dt, self.true_model, 1, d)
+        if self.loop_plant is None:
+            x_new = rk4_step(self.x, u, dt, self.true_model, 1, d)
+        else:  # --plant: vehicle-like velocity loop; wind + gust = velocity offset
+            w = None if grounded else self.plant_opts.wind_enu + self.gust
+            x_new = self.loop_plant.step(self.x, u, dt, w)
+        x_stepped = x_new.copy()
         if x_new[2] <= 0.0:  # ground contact: no sinking
             x_new[2] = 0.0
             x_new[6] = max(x_new[6], 0.0)
@@ -683,6 +693,8 @@ class Vehicle:
             x_new[0:2] = x_prev[0:2]  # friction: a grounded vehicle does not slide or yaw
             x_new[3] = x_prev[3]
             x_new[4] = x_new[5] = x_new[7] = 0.0
+        if self.loop_plant is not None:
+            self.loop_plant.sync(x_new, x_stepped)
         x_new[3] = frames.wrap_angle(x_new[3])
         self.v_dot = (x_new[4:8] - x_prev[4:8]) / dt
         self.x = x_new
