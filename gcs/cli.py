@@ -28,6 +28,7 @@ _COMMAND_MODULES: list[str] = [
     "gcs.report",
     "gcs.reproduce",
     "gcs.bench",
+    "gcs.identify.cmd",
 ]
 
 for _name in _COMMAND_MODULES:

@@ -60,6 +60,8 @@ class VehicleSection(_Strict):
     takeoff_altitude: PosFloat = 1.5
     takeoff_speed: PosFloat = 1.0
     land_speed: PosFloat = 0.7
+    #: transport delay of the velocity loop (s), as `gcs identify --delay` fits it
+    delay: Annotated[float, Field(ge=0.0, le=2.0, allow_inf_nan=False)] = 0.0
 
     @field_validator("u_max")
     @classmethod
@@ -339,6 +341,7 @@ class VehicleSpec:
     takeoff_altitude: float  # m above home
     takeoff_speed: float  # m/s
     land_speed: float  # m/s
+    delay: float = 0.0  # s, velocity-loop transport delay ([vehicle] delay)
 
 
 @dataclass(frozen=True)
@@ -466,7 +469,8 @@ def parse_mission(text: str, path: str | Path = "<mission>") -> Mission:
         path=path,
         text=text,
         vehicle=VehicleSpec(
-            model, doc.vehicle.takeoff_altitude, doc.vehicle.takeoff_speed, doc.vehicle.land_speed
+            model, doc.vehicle.takeoff_altitude, doc.vehicle.takeoff_speed,
+            doc.vehicle.land_speed, doc.vehicle.delay,
         ),
         reference=reference,
         trajectory_type=doc.trajectory.type,
@@ -503,7 +507,9 @@ def load_vehicle(path: str | Path) -> VehicleSpec:
         raise MissionError(path, "", f"cannot read mission: {exc}") from None
     try:
         v = VehicleSection.model_validate(data.get("vehicle", {}))
-        return VehicleSpec(v.to_model(), v.takeoff_altitude, v.takeoff_speed, v.land_speed)
+        return VehicleSpec(
+            v.to_model(), v.takeoff_altitude, v.takeoff_speed, v.land_speed, v.delay
+        )
     except ValidationError as exc:
         err = _first_error(path, exc)
         raise MissionError(

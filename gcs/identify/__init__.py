@@ -1,0 +1,6 @@
+"""System identification of the vehicle's velocity loop from flight logs (`gcs identify`).
+
+``data`` reads tlogs into commands + body velocities, ``fit`` fits the paper's first-order
+model per axis (optionally with a delay), ``write`` updates a mission's [vehicle] table,
+``excitation`` builds bounded excitation inputs, ``cmd`` is the CLI.
+"""

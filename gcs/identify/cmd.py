@@ -1,0 +1,113 @@
+"""`gcs identify RUN_DIR_OR_TLOG...`: fit the first-order model per axis from recorded flights.
+
+Exit codes: 0 when at least one requested axis was fitted (refused axes are reported with
+their reason), 1 when every requested axis was refused, 2 for bad input (unreadable tlog,
+nothing to identify from, bad ``--axes``, a mission that cannot be updated).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import typer
+
+from .data import IdentifyDataError, read_flight
+from .fit import AXES, AXIS_UNITS, AxisFit, AxisRefused, fit_flights
+from .write import WriteError, write_mission
+
+
+def parse_axes(text: str) -> list[str]:
+    """``"x,y,yaw"`` -> ["x", "y", "yaw"]; ValueError naming a bad axis."""
+    axes = [a.strip() for a in text.split(",") if a.strip()]
+    bad = [a for a in axes if a not in AXES]
+    if bad or not axes:
+        raise ValueError(f"--axes: unknown axis {bad[0] if bad else text!r} "
+                         f"(choose from {', '.join(AXES)})")
+    return list(dict.fromkeys(axes))
+
+
+def results_json(results: dict[str, AxisFit | AxisRefused]) -> dict:
+    """``{"axes": {ax: {tau_s, gain, delay_s, nrmse, r2}}, "refused": {ax: reason}}``."""
+    def num(v: float) -> float | None:
+        return v if math.isfinite(v) else None
+
+    return {
+        "axes": {ax: {k: num(v) for k, v in r.as_json().items()}
+                 for ax, r in results.items() if isinstance(r, AxisFit)},
+        "refused": {ax: r.reason for ax, r in results.items() if isinstance(r, AxisRefused)},
+    }
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("identify")
+    def identify(
+        sources: list[Path] = typer.Argument(
+            ..., metavar="RUN_DIR_OR_TLOG...",
+            help="Run directories (their telemetry.tlog) or .tlog files, from any GCS."),
+        axes: str = typer.Option("x,y,z,yaw", "--axes", help="Axes to fit (x,y,z,yaw)."),
+        delay: bool = typer.Option(False, "--delay", help="Also fit a transport delay."),
+        max_delay: float = typer.Option(0.5, "--max-delay", help="Largest delay tried (s)."),
+        write: Path | None = typer.Option(
+            None, "--write", metavar="MISSION",
+            help="Update MISSION's [vehicle] tau/gain (S/F) [and delay] on fitted axes."),
+        json_out: Path | None = typer.Option(None, "--json", metavar="FILE",
+                                             help="Write the fit as JSON."),
+    ) -> None:
+        """Fit tau*v' = -v + gain*u(t - delay) per axis to the setpoints sent and the body
+        velocities reported; quality by simulation on a held-out part of the data."""
+        from rich.console import Console
+        from rich.table import Table
+
+        try:
+            ax_list = parse_axes(axes)
+        except ValueError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
+        if not (math.isfinite(max_delay) and 0 < max_delay <= 2.0):
+            typer.echo(f"error: --max-delay: must be in (0, 2] s, got {max_delay}", err=True)
+            raise typer.Exit(2)
+        try:
+            flights = [read_flight(p) for p in sources]
+        except IdentifyDataError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
+        results = fit_flights(flights, ax_list, delay, max_delay)
+
+        console = Console()
+        for fd in flights:
+            console.print(f"{fd.source}: {fd.n_setpoints} setpoints, "
+                          f"{fd.duration_s:.1f} s usable in {len(fd.segments)} segment(s)")
+        table = Table(title="first-order fit per axis (quality on held-out data, simulated)")
+        for col in ("axis", "tau s", "gain", "delay s", "NRMSE", "R²", "train/test"):
+            table.add_column(col)
+        for ax, r in results.items():
+            if isinstance(r, AxisFit):
+                table.add_row(ax, f"{r.tau_s:.4f}", f"{r.gain:.4f}",
+                              f"{r.delay_s:.3f}" if delay else "-", f"{r.nrmse:.4f}",
+                              f"{r.r2:.4f}", f"{r.n_train}/{r.n_test}")
+            else:
+                table.add_row(ax, "refused", "-", "-", "-", "-", "-")
+        console.print(table)
+        for ax, r in results.items():
+            if isinstance(r, AxisRefused):
+                console.print(f"{ax} refused: {r.reason}", highlight=False)
+        fitted = {ax: r for ax, r in results.items() if isinstance(r, AxisFit)}
+        if fitted:
+            units = ", ".join(f"{ax} {AXIS_UNITS[AXES.index(ax)]}" for ax in fitted)
+            console.print(f"(inputs/outputs: {units})")
+        if json_out is not None:
+            json_out.write_text(json.dumps(results_json(results), indent=2) + "\n",
+                                encoding="utf-8")
+        if write is not None:
+            if not fitted:
+                typer.echo(f"error: --write: no fitted axis; {write} left unchanged", err=True)
+                raise typer.Exit(1)
+            try:
+                write_mission(write, fitted, delay)
+            except WriteError as exc:
+                typer.echo(f"error: --write: {exc}", err=True)
+                raise typer.Exit(2) from None
+            console.print(f"updated [vehicle] of {write}: axes {', '.join(fitted)}")
+        raise typer.Exit(0 if fitted else 1)

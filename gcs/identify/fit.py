@@ -1,0 +1,235 @@
+"""Per-axis fit of the paper's first-order model to flight data. Pure (numpy + scipy).
+
+Model, per body axis i (forward, left, up, yaw rate), with an optional transport delay d:
+
+    tau v'(t) = -v(t) + gain u(t - d)        i.e. S_ii = -1/tau, F_ii = gain/tau
+
+Discretised exactly for an input held over each grid interval [t_n, t_n+1] (the mean of the
+piecewise-constant command over the delayed interval is the regressor):
+
+    v[n+1] = a v[n] + (1 - a) gain ubar_d[n],   a = exp(-dt/tau)
+
+Method: for each delay of a grid (0 .. ``max_delay`` in dt/2 steps; only 0 without ``delay``),
+linear least squares of (a, b) on the training part; the best start is then refined by
+nonlinear least squares (scipy.optimize.least_squares) on the *simulation* error (output error:
+the model run from each piece's first measured velocity, driven by the input alone), which is
+unbiased under measurement noise, where the one-step fit is not.
+
+Quality is measured on the held-out part (the last ``1 - train_fraction`` of the samples in
+time order), by simulation, never by one-step prediction: ``nrmse`` = RMSE / (max - min) of
+the measured held-out velocity, ``r2`` = 1 - SSE / SST.
+
+An axis is refused (with the reason) when the data cannot determine it: fewer than
+:data:`MIN_SAMPLES` usable samples, or a command standard deviation below
+:data:`MIN_INPUT_STD` on the training or the held-out part, or a fit that is not a stable
+positive-gain first-order lag.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.signal import lfilter
+
+from .data import FlightData
+
+AXES = ("x", "y", "z", "yaw")
+AXIS_UNITS = ("m/s", "m/s", "m/s", "rad/s")
+#: At least this many usable samples (grid steps) per axis (5 s at 50 Hz).
+MIN_SAMPLES = 250
+#: Command standard deviation below this (m/s or rad/s) does not excite an axis.
+MIN_INPUT_STD = 0.05
+#: A piece shorter than this many samples is not simulated (too short to say anything).
+MIN_PIECE = 25
+#: Physical range of a fitted time constant (s).
+TAU_RANGE = (0.005, 30.0)
+
+
+@dataclass(frozen=True)
+class AxisFit:
+    """A fitted axis: time constant (s), gain (-), delay (s), held-out quality."""
+
+    axis: str
+    tau_s: float
+    gain: float
+    delay_s: float
+    nrmse: float
+    r2: float
+    n_train: int
+    n_test: int
+
+    def as_json(self) -> dict[str, float]:
+        return {"tau_s": self.tau_s, "gain": self.gain, "delay_s": self.delay_s,
+                "nrmse": self.nrmse, "r2": self.r2}
+
+
+@dataclass(frozen=True)
+class AxisRefused:
+    """An axis the data does not determine, and why."""
+
+    axis: str
+    reason: str
+
+
+@dataclass
+class _Piece:
+    t: np.ndarray  # grid times (n,)
+    v: np.ndarray  # measured velocity on this axis (n,)
+    inp: object  # InputSignal
+
+
+def _pieces(flights: list[FlightData], axis: int, max_delay: float) -> list[_Piece]:
+    """Contiguous pieces whose input is known over [t - max_delay, t] for every interval."""
+    out: list[_Piece] = []
+    for fd in flights:
+        for seg in fd.segments:
+            if len(seg.t) < 2:
+                continue
+            ok = seg.inp.known(seg.t[:-1] - max_delay, seg.t[1:])
+            ok = np.r_[ok, ok[-1]]  # last sample: closes the previous interval
+            n = 0
+            while n < len(ok):
+                if not ok[n]:
+                    n += 1
+                    continue
+                m = n
+                while m < len(ok) and ok[m]:
+                    m += 1
+                if m - n >= 2:
+                    out.append(_Piece(seg.t[n:m], seg.v[n:m, axis], seg.inp))
+                n = m
+    return out
+
+
+def _split(pieces: list[_Piece], train_fraction: float) -> tuple[list[_Piece], list[_Piece]]:
+    """First ``train_fraction`` of the samples (in order) for training, the rest held out."""
+    total = sum(len(p.t) for p in pieces)
+    cut = int(round(total * train_fraction))
+    train: list[_Piece] = []
+    test: list[_Piece] = []
+    seen = 0
+    for p in pieces:
+        n = len(p.t)
+        if seen + n <= cut:
+            train.append(p)
+        elif seen >= cut:
+            test.append(p)
+        else:
+            k = cut - seen
+            train.append(_Piece(p.t[:k], p.v[:k], p.inp))
+            test.append(_Piece(p.t[k:], p.v[k:], p.inp))
+        seen += n
+    keep = lambda ps: [p for p in ps if len(p.t) >= MIN_PIECE]  # noqa: E731
+    return keep(train), keep(test)
+
+
+def _ubar(p: _Piece, axis: int, delay: float) -> np.ndarray:
+    """Mean command over each delayed interval [t_n - d, t_n+1 - d] (n-1,)."""
+    return p.inp.mean(p.t[:-1] - delay, p.t[1:] - delay)[:, axis]  # type: ignore[attr-defined]
+
+
+def simulate(v0: float, ubar: np.ndarray, a: float, b: float) -> np.ndarray:
+    """v[0] = v0, v[n+1] = a v[n] + b ubar[n]; returns (len(ubar) + 1,)."""
+    if len(ubar) == 0:
+        return np.array([v0])
+    rest = lfilter([b], [1.0, -a], ubar, zi=np.array([a * v0]))[0]
+    return np.r_[v0, rest]
+
+
+def _params_ab(tau: float, gain: float, dt: float) -> tuple[float, float]:
+    a = math.exp(-dt / tau)
+    return a, (1.0 - a) * gain
+
+
+def _sim_residuals(pieces: list[_Piece], axis: int, tau: float, gain: float, delay: float,
+                   dt: float) -> np.ndarray:
+    a, b = _params_ab(tau, gain, dt)
+    res = [simulate(float(p.v[0]), _ubar(p, axis, delay), a, b)[1:] - p.v[1:] for p in pieces]
+    return np.concatenate(res) if res else np.zeros(0)
+
+
+def _arx(pieces: list[_Piece], axis: int, delay: float) -> tuple[float, float, float]:
+    """One-step least squares of v[n+1] = a v[n] + b ubar[n]: (a, b, SSE)."""
+    X, y = [], []
+    for p in pieces:
+        X.append(np.column_stack([p.v[:-1], _ubar(p, axis, delay)]))
+        y.append(p.v[1:])
+    Xa, ya = np.vstack(X), np.concatenate(y)
+    coef, *_ = np.linalg.lstsq(Xa, ya, rcond=None)
+    sse = float(np.sum((Xa @ coef - ya) ** 2))
+    return float(coef[0]), float(coef[1]), sse
+
+
+def _input_std(pieces: list[_Piece], axis: int) -> float:
+    u = np.concatenate([_ubar(p, axis, 0.0) for p in pieces]) if pieces else np.zeros(0)
+    return float(np.std(u)) if len(u) else 0.0
+
+
+def fit_axis(flights: list[FlightData], axis: str, fit_delay: bool = False,
+             max_delay: float = 0.5, train_fraction: float = 0.7) -> AxisFit | AxisRefused:
+    """Fit one axis (``x``, ``y``, ``z`` or ``yaw``) over all flights' usable data."""
+    i = AXES.index(axis)
+    dt = flights[0].dt if flights else 0.02
+    md = max_delay if fit_delay else 0.0
+    pieces = _pieces(flights, i, md)
+    n_all = sum(len(p.t) for p in pieces)
+    if n_all < MIN_SAMPLES:
+        return AxisRefused(axis, f"too few usable samples: {n_all} < {MIN_SAMPLES} "
+                           f"({MIN_SAMPLES * dt:.0f} s of offboard flight with known setpoints)")
+    train, test = _split(pieces, train_fraction)
+    unit = AXIS_UNITS[i]
+    for name, part in (("training", train), ("held-out", test)):
+        s = _input_std(part, i)
+        if s < MIN_INPUT_STD:
+            return AxisRefused(axis, f"the data does not excite {axis}: command std on the "
+                               f"{name} part {s:.3g} {unit} < {MIN_INPUT_STD} {unit}")
+    # delay grid + linear least squares, then output-error refinement
+    delays = np.arange(0.0, md + 1e-9, dt / 2) if fit_delay else np.array([0.0])
+    best: tuple[float, float, float] | None = None
+    best_cost = math.inf
+    for d in delays:
+        a, b, _ = _arx(train, i, float(d))
+        if not (0.0 < a < 1.0) or b <= 0:
+            continue
+        tau0, gain0 = -dt / math.log(a), b / (1.0 - a)
+        tau0 = float(np.clip(tau0, *TAU_RANGE))
+        cost = float(np.sum(_sim_residuals(train, i, tau0, gain0, float(d), dt) ** 2))
+        if cost < best_cost:
+            best, best_cost = (tau0, gain0, float(d)), cost
+    if best is None:
+        return AxisRefused(axis, "no stable positive-gain first-order lag fits the data "
+                           "(the velocity does not follow the command)")
+    tau0, gain0, d0 = best
+    if fit_delay:
+        x0 = np.array([math.log(tau0), gain0, min(max(d0, 1e-4), md - 1e-4)])
+        lb, ub = [math.log(TAU_RANGE[0]), 1e-3, 0.0], [math.log(TAU_RANGE[1]), 100.0, md]
+        fun = lambda p: _sim_residuals(train, i, math.exp(p[0]), p[1], p[2], dt)  # noqa: E731
+    else:
+        x0 = np.array([math.log(tau0), gain0])
+        lb, ub = [math.log(TAU_RANGE[0]), 1e-3], [math.log(TAU_RANGE[1]), 100.0]
+        fun = lambda p: _sim_residuals(train, i, math.exp(p[0]), p[1], 0.0, dt)  # noqa: E731
+    sol = least_squares(fun, x0, bounds=(lb, ub), x_scale="jac", xtol=1e-10, ftol=1e-12)
+    tau, gain = math.exp(sol.x[0]), float(sol.x[1])
+    delay = float(sol.x[2]) if fit_delay else 0.0
+    if not (TAU_RANGE[0] * 1.01 < tau < TAU_RANGE[1] * 0.99):
+        return AxisRefused(axis, f"fitted time constant {tau:.3g} s is at the edge of "
+                           f"{TAU_RANGE}: not a first-order lag")
+    # held-out quality by simulation
+    res = _sim_residuals(test, i, tau, gain, delay, dt)
+    meas = np.concatenate([p.v[1:] for p in test])
+    sse = float(np.sum(res ** 2))
+    sst = float(np.sum((meas - meas.mean()) ** 2))
+    span = float(meas.max() - meas.min())
+    nrmse = math.sqrt(sse / len(res)) / span if span > 0 else math.inf
+    r2 = 1.0 - sse / sst if sst > 0 else -math.inf
+    return AxisFit(axis, tau, gain, delay, nrmse, r2,
+                   sum(len(p.t) for p in train), sum(len(p.t) for p in test))
+
+
+def fit_flights(flights: list[FlightData], axes: list[str], fit_delay: bool = False,
+                max_delay: float = 0.5) -> dict[str, AxisFit | AxisRefused]:
+    """:func:`fit_axis` for each of ``axes``."""
+    return {ax: fit_axis(flights, ax, fit_delay, max_delay) for ax in axes}
