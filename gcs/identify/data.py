@@ -16,7 +16,8 @@ as part of the fitted delay, as it does for the controller.
 
 Samples count only while the vehicle tracks offboard setpoints: PX4 in OFFBOARD (custom main
 mode 6) or ArduPilot Copter in GUIDED (custom mode 4), the last setpoint younger than
-:data:`MAX_SETPOINT_AGE_S`, and above :data:`MIN_HEIGHT_M` (ground contact is not the model).
+:data:`MAX_SETPOINT_AGE_S`, above :data:`MIN_HEIGHT_M` (ground contact is not the model) and not in the first
+:data:`TAKEOFF_SKIP_S` after lifting off (PX4 ramps the climb command over MPC_TKO_RAMP_T).
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ MAV_FRAME_BODY_NED = 8
 MAX_SETPOINT_AGE_S = 0.5
 #: ... and the vehicle is at least this high above its home (m): no ground contact.
 MIN_HEIGHT_M = 0.3
+#: ... and not within this long after lifting off (PX4's take-off ramp, MPC_TKO_RAMP_T) (s).
+TAKEOFF_SKIP_S = 3.0
 #: A longer gap between LOCAL_POSITION_NED samples (vehicle s) breaks a segment.
 MAX_TELEMETRY_GAP_S = 0.1
 #: Resampling period of the identification grid (s).
@@ -271,7 +274,13 @@ def read_flight(path: Path, dt: float = GRID_DT) -> FlightData:
         offboard = np.ones(len(t), bool)
     last_sp = np.searchsorted(np.sort(sp_t), t, side="right") - 1
     age = np.where(last_sp >= 0, t - np.sort(sp_t)[np.clip(last_sp, 0, None)], np.inf)
-    valid = offboard & (age <= MAX_SETPOINT_AGE_S) & (height >= MIN_HEIGHT_M) & ~gap
+    # lift-off: PX4 ramps the climb command over MPC_TKO_RAMP_T (3 s) after leaving the ground
+    airborne = height >= MIN_HEIGHT_M
+    lift = np.flatnonzero(airborne & ~np.r_[False, airborne[:-1]])
+    after_liftoff = np.zeros(len(t), bool)
+    for k in lift:
+        after_liftoff |= (t >= t[k]) & (t < t[k] + TAKEOFF_SKIP_S)
+    valid = offboard & (age <= MAX_SETPOINT_AGE_S) & airborne & ~after_liftoff & ~gap
     segments: list[Segment] = []
     n = 0
     while n < len(t):

@@ -15,8 +15,8 @@ nonlinear least squares (scipy.optimize.least_squares) on the *simulation* error
 the model run from each piece's first measured velocity, driven by the input alone), which is
 unbiased under measurement noise, where the one-step fit is not.
 
-Quality is measured on the held-out part (the last ``1 - train_fraction`` of the samples in
-time order), by simulation, never by one-step prediction: ``nrmse`` = RMSE / (max - min) of
+Quality is measured on the held-out part (the samples after ``train_fraction`` of the axis's
+input total variation, in time order), by simulation, never by one-step prediction: ``nrmse`` = RMSE / (max - min) of
 the measured held-out velocity, ``r2`` = 1 - SSE / SST.
 
 An axis is refused (with the reason) when the data cannot determine it: fewer than
@@ -104,24 +104,33 @@ def _pieces(flights: list[FlightData], axis: int, max_delay: float) -> list[_Pie
     return out
 
 
-def _split(pieces: list[_Piece], train_fraction: float) -> tuple[list[_Piece], list[_Piece]]:
-    """First ``train_fraction`` of the samples (in order) for training, the rest held out."""
-    total = sum(len(p.t) for p in pieces)
-    cut = int(round(total * train_fraction))
+def _split(pieces: list[_Piece], axis: int,
+           train_fraction: float) -> tuple[list[_Piece], list[_Piece]]:
+    """Training part: the samples (in time order) until ``train_fraction`` of the axis's input
+    total variation sum |u[n+1] - u[n]| has been seen; the rest is held out. Cutting by the
+    input's variation, not by sample count, keeps part of every axis's excitation in both
+    parts when a flight excites the axes one after the other, and a long steady stretch
+    (constant command) does not count as data (no variation at all: by sample count)."""
+    w = [np.r_[0.0, np.abs(np.diff(np.nan_to_num(_ubar(p, axis, 0.0)))), 0.0] for p in pieces]
+    total = float(sum(x.sum() for x in w))
+    if total <= 0.0:
+        w = [np.ones(len(p.t)) for p in pieces]
+        total = float(sum(len(p.t) for p in pieces))
+    cut = train_fraction * total
     train: list[_Piece] = []
     test: list[_Piece] = []
-    seen = 0
-    for p in pieces:
-        n = len(p.t)
-        if seen + n <= cut:
+    seen = 0.0
+    for p, wp in zip(pieces, w, strict=True):
+        c = seen + np.cumsum(wp)
+        if c[-1] <= cut:
             train.append(p)
         elif seen >= cut:
             test.append(p)
         else:
-            k = cut - seen
+            k = int(np.searchsorted(c, cut, side="right")) + 1
             train.append(_Piece(p.t[:k], p.v[:k], p.inp))
             test.append(_Piece(p.t[k:], p.v[k:], p.inp))
-        seen += n
+        seen = float(c[-1])
     keep = lambda ps: [p for p in ps if len(p.t) >= MIN_PIECE]  # noqa: E731
     return keep(train), keep(test)
 
@@ -179,7 +188,7 @@ def fit_axis(flights: list[FlightData], axis: str, fit_delay: bool = False,
     if n_all < MIN_SAMPLES:
         return AxisRefused(axis, f"too few usable samples: {n_all} < {MIN_SAMPLES} "
                            f"({MIN_SAMPLES * dt:.0f} s of offboard flight with known setpoints)")
-    train, test = _split(pieces, train_fraction)
+    train, test = _split(pieces, i, train_fraction)
     unit = AXIS_UNITS[i]
     for name, part in (("training", train), ("held-out", test)):
         s = _input_std(part, i)
