@@ -16,8 +16,9 @@ as part of the fitted delay, as it does for the controller.
 
 Samples count only while the vehicle tracks offboard setpoints: PX4 in OFFBOARD (custom main
 mode 6) or ArduPilot Copter in GUIDED (custom mode 4), the last setpoint younger than
-:data:`MAX_SETPOINT_AGE_S`, above :data:`MIN_HEIGHT_M` (ground contact is not the model) and not in the first
-:data:`TAKEOFF_SKIP_S` after lifting off (PX4 ramps the climb command over MPC_TKO_RAMP_T).
+:data:`MAX_SETPOINT_AGE_S`, above :data:`MIN_HEIGHT_M` (ground contact is not the model)
+and not in the first :data:`TAKEOFF_SKIP_S` after lifting off (PX4 ramps the climb command
+over MPC_TKO_RAMP_T).
 """
 
 from __future__ import annotations

@@ -16,8 +16,8 @@ the model run from each piece's first measured velocity, driven by the input alo
 unbiased under measurement noise, where the one-step fit is not.
 
 Quality is measured on the held-out part (the samples after ``train_fraction`` of the axis's
-input total variation, in time order), by simulation, never by one-step prediction: ``nrmse`` = RMSE / (max - min) of
-the measured held-out velocity, ``r2`` = 1 - SSE / SST.
+input total variation, in time order), by simulation, never by one-step prediction:
+``nrmse`` = RMSE / (max - min) of the measured held-out velocity, ``r2`` = 1 - SSE / SST.
 
 An axis is refused (with the reason) when the data cannot determine it: fewer than
 :data:`MIN_SAMPLES` usable samples, or a command standard deviation below
