@@ -30,6 +30,13 @@ axis, added to the constant wind, sampled exactly on the fine grid:
 starting from g_0 = 0; ``sigma`` (m/s, per axis) is the stationary standard deviation and
 ``tau_s`` (s) the correlation time (bandwidth 1 / (2 pi tau) Hz).
 
+Disturbance estimate (``disturbance_estimate=True``): a
+``controller.disturbance.DisturbanceObserver`` on the controller's model (time constant
+``observer_time_constant_s``) is fed the state at every control instant and the input held
+since the previous one; its wind estimate (ENU m/s) goes to ``controller.step(x, t, reference,
+wind_enu=w_hat)`` and is kept in ``extra["wind_estimate"]`` (n, 3). The controller must accept
+``wind_enu`` (ValueError otherwise).
+
 Errors: position error |p_r - p| (m, 3-D) and yaw error wrap(psi_r - psi) (rad) at the control
 instants. ``diverged`` is True when the state becomes non-finite or the position error exceeds
 ``diverge_m``; the run stops there and the arrays hold the steps done.
@@ -37,6 +44,7 @@ instants. ``diverged`` is True when the state becomes non-finite or the position
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -234,6 +242,8 @@ def simulate(
     substeps: int = DEFAULT_SUBSTEPS,
     diverge_m: float = DEFAULT_DIVERGE_M,
     progress: Callable[[int, int], None] | None = None,
+    disturbance_estimate: bool = False,
+    observer_time_constant_s: float = 1.5,
 ) -> SimResult:
     """Fly ``controller`` on the plant for ``duration_s`` seconds (see the module docstring).
 
@@ -262,6 +272,14 @@ def simulate(
     if wind_const.shape != (3,) or not np.all(np.isfinite(wind_const)):
         raise ValueError(f"wind must be a finite ENU 3-vector (m/s), got {wind!r}")
     obstacles = tuple(obstacles)
+    observer = None
+    if disturbance_estimate:
+        if "wind_enu" not in inspect.signature(controller.step).parameters:
+            raise ValueError("disturbance_estimate needs a controller whose step() takes "
+                             "wind_enu (ENU m/s)")
+        from controller.disturbance import DisturbanceObserver
+
+        observer = DisturbanceObserver(ctrl_model, time_constant_s=observer_time_constant_s)
 
     n = max(1, int(round(duration_s / delta)))
     dt_fine = delta / substeps
@@ -283,6 +301,7 @@ def simulate(
     margins = np.full(n, np.nan)
     solve = np.full(n, np.nan)
     fb = np.zeros(n, dtype=bool)
+    w_est = np.full((n, 3), np.nan)
     status: list[str] = []
     reasons: list[str] = []
     x_fine = np.full((m, NX), np.nan)
@@ -299,7 +318,12 @@ def simulate(
             diverged, reason = True, f"position error {err:.1f} m > {diverge_m} m at t={t:.2f} s"
             break
         t_start = time.perf_counter()
-        rec = controller.step(x.copy(), t, reference)
+        if observer is not None:
+            w_hat = observer.update(t, x, us[k - 1] if k > 0 else np.zeros(NU))
+            w_est[k] = w_hat
+            rec = controller.step(x.copy(), t, reference, wind_enu=w_hat)
+        else:
+            rec = controller.step(x.copy(), t, reference)
         step_ms = (time.perf_counter() - t_start) * 1e3
         u = np.asarray(rec.u, dtype=float).reshape(NU)
         xs[k], us[k] = x, u
@@ -345,5 +369,6 @@ def simulate(
         delta=float(delta),
         diverged=diverged,
         diverge_reason=reason,
-        extra={"plant": plant, "substeps": substeps, "seed": seed},
+        extra={"plant": plant, "substeps": substeps, "seed": seed,
+               **({"wind_estimate": w_est[:done]} if observer is not None else {})},
     )

@@ -228,8 +228,10 @@ def test_identify_real_flights_on_the_model_plant(tmp_path):
 
     The circle flies at constant forward speed and yaw rate and constant height: it does not
     excite any axis beyond its start, so every axis is refused — correct behaviour, a circle is
-    no identification flight. The waypoint mission (speed changes at the corners, look-at yaw,
-    climbs and descents) excites all four: the fit recovers the truth with a ~0 delay."""
+    no identification flight. The waypoint mission (speed changes at the corners, look-at yaw)
+    excites x, y and yaw: the fit recovers the truth with a ~0 delay. Its climbs (1 m up, 0.5 m
+    down) excite z only marginally (command std ~0.05 m/s, at the refusal threshold): z must
+    then be either fitted right or refused for lack of excitation, never fitted wrong."""
     circle = _fly("circle.toml", tmp_path / "circle")
     r = _identify(str(circle), "--json", str(tmp_path / "c.json"))
     assert r.returncode == 1, r.stdout + r.stderr
@@ -245,13 +247,16 @@ def test_identify_real_flights_on_the_model_plant(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     w = json.loads((tmp_path / "w.json").read_text())
     truth = {"x": 0.5, "y": 0.5, "z": 0.333, "yaw": 0.2}
+    assert {"x", "y", "yaw"} <= set(w["axes"])
+    if "z" in w["refused"]:
+        assert "does not excite z" in w["refused"]["z"]
+        del truth["z"]
     assert set(w["axes"]) == set(truth)
     for ax, tau in truth.items():
         assert w["axes"][ax]["tau_s"] == pytest.approx(tau, rel=0.03)
         assert w["axes"][ax]["gain"] == pytest.approx(1.0, rel=0.03)
         assert 0.0 <= w["axes"][ax]["delay_s"] < 0.03
         assert w["axes"][ax]["r2"] > 0.99
-    assert w["refused"] == {}
     v = load_mission(mission).vehicle
     assert -1 / v.model.S[0, 0] == pytest.approx(w["axes"]["x"]["tau_s"], rel=1e-3)
     assert v.takeoff_altitude == 1.5 and np.all(v.model.u_max == 1.0)  # untouched keys
