@@ -51,7 +51,8 @@ def register(app: typer.Typer) -> None:
         max_delay: float = typer.Option(0.5, "--max-delay", help="Largest delay tried (s)."),
         write: Path | None = typer.Option(
             None, "--write", metavar="MISSION",
-            help="Update MISSION's [vehicle] tau/gain (S/F) [and delay] on fitted axes."),
+            help="Update MISSION's vehicle table on the fitted axes: tau/gain (or S/F), "
+            "and delay with --delay."),
         json_out: Path | None = typer.Option(None, "--json", metavar="FILE",
                                              help="Write the fit as JSON."),
     ) -> None:
