@@ -160,10 +160,11 @@ def read_flight(path: Path, dt: float = GRID_DT) -> FlightData:
         conn = mavutil.mavlink_connection(str(tlog), dialect="common", robust_parsing=True)
     except Exception as exc:  # pymavlink raises assorted errors on unreadable files
         raise IdentifyDataError(f"{tlog}: cannot open as a tlog: {exc}") from None
-    lpn: list[tuple[float, float, float, float, float, float, float]] = []
-    att: list[tuple[float, float, float]] = []
+    lpn: list[tuple[float, ...]] = []  # (wall, boot s, x, y, z, vx, vy, vz) NED
+    att: list[tuple[float, float, float]] = []  # (boot s, yaw, yawspeed) NED
     modes: list[tuple[float, bool]] = []  # (wall, offboard)
-    sps: list[tuple[float, int, int, tuple[float, float, float, float]]] = []
+    # (wall, frame, type_mask, target_system, (vx, vy, vz, yaw_rate))
+    sps: list[tuple[float, int, int, int, tuple[float, float, float, float]]] = []
     vehicle: int | None = None
     try:
         while True:
@@ -181,13 +182,13 @@ def read_flight(path: Path, dt: float = GRID_DT) -> FlightData:
                         vehicle = src
                     if src == vehicle:
                         modes.append((ts, _offboard(m.autopilot, m.custom_mode)))
-            elif kind == "LOCAL_POSITION_NED" and src == (vehicle or src):
-                lpn.append((ts, m.time_boot_ms / 1000.0, m.x, m.y, m.z, m.vx, m.vy) + (m.vz,))
-            elif kind == "ATTITUDE" and src == (vehicle or src):
+            elif kind == "LOCAL_POSITION_NED" and (vehicle is None or src == vehicle):
+                lpn.append((ts, m.time_boot_ms / 1000.0, m.x, m.y, m.z, m.vx, m.vy, m.vz))
+            elif kind == "ATTITUDE" and (vehicle is None or src == vehicle):
                 att.append((m.time_boot_ms / 1000.0, m.yaw, m.yawspeed))
             elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-                sps.append((ts, int(m.coordinate_frame), int(m.type_mask), m.target_system,
-                            (m.vx, m.vy, m.vz, m.yaw_rate)))  # type: ignore[arg-type]
+                sps.append((ts, int(m.coordinate_frame), int(m.type_mask), int(m.target_system),
+                            (float(m.vx), float(m.vy), float(m.vz), float(m.yaw_rate))))
     except Exception as exc:
         raise IdentifyDataError(f"{tlog}: unreadable tlog: {exc}") from None
     finally:

@@ -263,3 +263,70 @@ def test_identify_real_flights_on_the_model_plant(tmp_path):
     assert mission.read_text().startswith((ROOT / "missions" / "waypoints.toml")
                                           .read_text().splitlines()[0])
     assert math.isfinite(v.delay)
+
+
+# ------------------------------------------------------------ the tlog reader on a written tlog
+
+
+def _write_tlog(path: Path, speed: float = 4.0) -> None:
+    """A PX4-like vehicle (sysid 1) in OFFBOARD at 2 m facing north (ENU yaw 90 deg), 50 Hz
+    telemetry, a GCS (255) sending 20 Hz LOCAL_NED velocity setpoints north 0.8 m/s for 3 s,
+    then a position setpoint (input unknown from then on), then BODY_NED forward 0.5 m/s.
+    Wall stamps run 1/speed of vehicle time; the vehicle's velocity = the command (so the
+    command and the measured body velocity can be compared directly)."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from mavcommon.tlog import TlogWriter
+
+    veh = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    gcs = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    w = TlogWriter(path)
+    wall0 = 1.7e9
+    for k in range(0, 600):  # 12 s of vehicle time at 50 Hz
+        t = k * 0.02
+        wall = wall0 + t / speed
+        if k % 10 == 0:
+            hb = veh.heartbeat_encode(2, 12, 0x9D, 0x00060000, 4)
+            w.write_frame(hb.pack(veh), wall)
+        v_north = 0.8 if t < 6.0 else 0.0
+        v_east = 0.5 if t >= 8.0 else 0.0  # facing north, east is body right
+        lpn = veh.local_position_ned_encode(int(t * 1000), 0, 0, -2.0, v_north, v_east, 0.0)
+        w.write_frame(lpn.pack(veh), wall + 0.001)
+        att = veh.attitude_encode(int(t * 1000), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # NED yaw 0
+        w.write_frame(att.pack(veh), wall + 0.002)
+        if k % 2 == 0:  # 25 Hz setpoints
+            if t < 6.0:
+                sp = gcs.set_position_target_local_ned_encode(
+                    0, 1, 1, 1, 0x05C7, 0, 0, 0, 0.8, 0.0, 0.0, 0, 0, 0, 0, 0.0)
+            elif t < 8.0:
+                sp = gcs.set_position_target_local_ned_encode(
+                    0, 1, 1, 1, 0x0DF8, 1.0, 2.0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0)
+            else:  # BODY_NED forward 0 / right 0.5 while facing north -> east 0.5
+                sp = gcs.set_position_target_local_ned_encode(
+                    0, 1, 1, 8, 0x05C7, 0, 0, 0, 0.0, 0.5, 0.0, 0, 0, 0, 0, 0.0)
+            w.write_frame(sp.pack(gcs), wall + 0.003)
+    w.close()
+
+
+def test_tlog_reader_frames_time_mapping_and_unknown_inputs(tmp_path):
+    from gcs.identify.data import read_flight
+
+    p = tmp_path / "t.tlog"
+    _write_tlog(p)
+    fd = read_flight(p)
+    assert fd.n_setpoints == 300
+    seg = fd.segments[0]
+    # facing north (NED yaw 0 = ENU 90 deg): north 0.8 m/s is body forward (FLU x)
+    sel = (seg.t > 1.0) & (seg.t < 5.0)
+    assert np.allclose(seg.v[sel, 0], 0.8) and np.allclose(seg.v[sel, 1], 0.0)
+    u = seg.inp.mean(seg.t[sel] - 0.01, seg.t[sel] + 0.01)
+    assert np.allclose(u[:, 0], 0.8) and np.allclose(u[:, 1:], 0.0)
+    # the position setpoint from 6 s makes the input unknown until the BODY_NED ones resume
+    assert np.all(np.isnan(seg.inp.mean(np.array([6.5]), np.array([7.5]))))
+    # BODY_NED right 0.5 (FRD) = FLU y -0.5; measured: east 0.5 while facing north = right
+    late = (seg.t > 9.0) & (seg.t < 11.0)
+    assert np.allclose(seg.inp.mean(seg.t[late], seg.t[late] + 0.02)[:, 1], -0.5)
+    assert np.allclose(seg.v[late, 1], -0.5)
+    # wall stamps at 1/4 of vehicle time: setpoints mapped to vehicle time (within a sample)
+    assert seg.inp.t[0] == pytest.approx(0.0, abs=0.03)
+    assert seg.inp.t[-1] == pytest.approx(11.96, abs=0.03)
