@@ -20,7 +20,8 @@ with ``fast = 1`` there is no slow mode. Units: s, rad/s, m/s, m/s^2 (yaw: rad/s
 
 Presets (:data:`PRESETS`): ``px4`` reproduces the PX4 SITL (SIH) figures of a 1 m/s body-forward
 step (about 0.63 m/s after 1 s, 0.84 m/s after 5 s: a fast mode reaching 0.57 and a 5 s creep;
-delay 0.06 s; 30 deg/s of yaw-rate command for 3 s turns about 85 deg); ``racer`` is a fast,
+delay 0.1 s, within the 0.05-0.2 s fitted on PX4 SITL flights; 30 deg/s of yaw-rate command
+for 3 s turns about 85 deg); ``racer`` is a fast,
 well-damped quad with a small delay. The up axis and the limits of ``px4`` are not measured
 figures: they are PX4's default limits (MPC_ACC_HOR 3 m/s^2, MPC_ACC_UP/DOWN 3-4 m/s^2) and a
 vertical loop assumed similar to the horizontal one.
@@ -95,11 +96,11 @@ PRESETS: dict[str, PlantParams] = {
     "px4": PlantParams(
         gain=(1.0, 1.0, 1.0, 1.0),
         fast=(0.57, 0.57, 0.7, 1.0),
-        wn=(6.0, 6.0, 6.0, 15.0),
+        wn=(6.0, 6.0, 6.0, 20.0),
         zeta=(0.8, 0.8, 0.8, 0.7),
         slow_tau=(5.0, 5.0, 3.0, 1.0),
         acc_max=(3.0, 3.0, 3.0, 6.0),
-        delay=0.06,
+        delay=0.1,
         yaw_rate_max=math.radians(60.0),
     ),
     # a fast racing quad: well damped, quick, nearly no delay, generous limits
