@@ -212,6 +212,12 @@ class VelocityLoopPlant:
         self._slow_tau = np.asarray(self.p.slow_tau, float)
         self._acc_max = np.asarray(self.p.acc_max, float)
 
+    def reset(self) -> None:
+        """At rest (parked on the ground): forget the loop's motion and queued commands."""
+        self._st = _LoopState()
+        self._queue.clear()
+        self._u_delayed = np.zeros(4)
+
     @property
     def acceleration(self) -> np.ndarray:
         """Body acceleration (4,) of the last step (m/s^2, yaw rad/s^2), after the limit."""

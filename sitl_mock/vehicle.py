@@ -666,6 +666,8 @@ class Vehicle:
         dt = self.physics_dt if dt is None else dt
         if not self.armed and self.x[2] <= 0.0 and not np.any(self.x[4:8]):
             # parked: disarmed on the ground at rest, nothing to integrate
+            if self.loop_plant is not None:
+                self.loop_plant.reset()
             self.u_cmd = np.zeros(NU)
             self.v_dot = np.zeros(NU)
             self.t += dt

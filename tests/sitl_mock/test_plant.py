@@ -153,3 +153,18 @@ def test_px4_plant_through_the_mock_process():
         # vehicle at most a few tens of simulated ms later (slope ~0.15 m/s/s at 1 s)
         assert vy_at(1.0) == pytest.approx(0.63, abs=0.05)
         assert vy_at(5.0) == pytest.approx(0.84, abs=0.03)
+
+
+def test_vehicle_hook_parks_and_resets_the_loop():
+    """Through sitl_mock.vehicle: a loop that has seen commands is cleared while the vehicle is
+    parked (disarmed at rest), so a new flight starts from rest with an empty delay line."""
+    from controller.model import QuadModel
+    from sitl_mock.params import ParamStore
+    from sitl_mock.vehicle import PlantOptions, Vehicle
+
+    veh = Vehicle(QuadModel(), ParamStore(), PlantOptions(loop=PRESETS["px4"]))
+    assert veh.loop_plant is not None
+    veh.loop_plant.step(np.zeros(8), np.ones(4), DT)
+    assert len(veh.loop_plant._queue) > 0
+    veh.step()  # disarmed, on the ground, at rest: parked
+    assert len(veh.loop_plant._queue) == 0 and not np.any(veh.loop_plant.acceleration)
