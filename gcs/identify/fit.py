@@ -191,6 +191,9 @@ def fit_axis(flights: list[FlightData], axis: str, fit_delay: bool = False,
     train, test = _split(pieces, i, train_fraction)
     unit = AXIS_UNITS[i]
     for name, part in (("training", train), ("held-out", test)):
+        if not part:
+            return AxisRefused(axis, f"no {name} data: every piece is shorter than "
+                               f"{MIN_PIECE} samples or the input varies in one place only")
         s = _input_std(part, i)
         if s < MIN_INPUT_STD:
             return AxisRefused(axis, f"the data does not excite {axis}: command std on the "
