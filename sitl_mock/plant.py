@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import tomllib
 from collections import deque
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -285,14 +285,3 @@ class VelocityLoopPlant:
         changed = np.asarray(x[4:8]) != np.asarray(x_stepped[4:8])
         self._st.a = np.where(changed, 0.0, self._st.a)
 
-
-def plant_param_table() -> list[tuple[str, str]]:
-    """(key, meaning) rows for help texts."""
-    doc = {
-        "gain": "steady-state gain u -> v (-)", "fast": "fraction of the gain in the fast mode",
-        "wn": "fast-mode natural frequency (rad/s)", "zeta": "fast-mode damping (-)",
-        "slow_tau": "slow-mode (creep) time constant (s)",
-        "acc_max": "acceleration limit (m/s^2; yaw rad/s^2)",
-        "delay": "transport delay on the command (s)", "yaw_rate_max": "yaw-rate limit (rad/s)",
-    }
-    return [(f.name, doc[f.name]) for f in fields(PlantParams)]
