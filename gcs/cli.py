@@ -29,6 +29,7 @@ _COMMAND_MODULES: list[str] = [
     # the offline study (its own package; gcs -> study, never the reverse)
     "study.reproduce",
     "study.bench",
+    "gcs.identify.cmd",
 ]
 
 for _name in _COMMAND_MODULES:
