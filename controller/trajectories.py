@@ -229,12 +229,6 @@ class Line(Path):
         self.period = None
         self._s = _poly_derivs(_SEPTIC, 3)
 
-    @property
-    def peak_speed(self) -> float:
-        """Peak speed along the line (m/s)."""
-        assert self.duration is not None
-        return _SEPTIC_PEAK_RATE * self.length / self.duration
-
     def evaluate(self, ts: np.ndarray) -> PathSample:
         ts = _times(ts)
         T = float(self.duration)  # type: ignore[arg-type]

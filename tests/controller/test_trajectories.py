@@ -95,8 +95,7 @@ def test_path_derivatives_match_finite_differences(name, fractions):
     # finite difference of the acceleration is off by ~H * jump (not the code's error)
     ends += list(getattr(path, "knot_times", []))
     ts = ts[[min(abs(t - e) for e in ends) > 5 * H for t in ts]]
-    if ts.size == 0:
-        return
+    assume(ts.size > 0)
     s = path.evaluate(ts)
     for value, deriv in (("p", "v"), ("v", "a"), ("a", "j")):
         num = fd(lambda t, value=value: getattr(path.evaluate(t), value), ts)
@@ -117,8 +116,7 @@ def test_reference_derivatives_match_finite_differences(path_name, yaw_name, fra
     ts = _times_for(tr, fractions)
     avoid = _avoid(tr)
     ts = ts[[min(abs(t - a) for a in avoid) > 5 * H for t in ts]]
-    if ts.size == 0:
-        return
+    assume(ts.size > 0)
     b = tr.sample_many(ts)
     d_eta = fd(lambda t: tr.sample_many(t).eta, ts)
     d_eta_dot = fd(lambda t: tr.sample_many(t).eta_dot, ts)

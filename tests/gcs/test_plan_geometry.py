@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from controller.clearance import column_clear_height, polyline_clearance, segments_clearance
@@ -143,8 +143,8 @@ def test_any_route_found_is_clear(centres, radii, shapes, a, b):
     ]
     sp = space(obs, margin=0.3)
     a, b = np.array(a), np.array(b)
-    if min(sp.clearance(a), sp.clearance(b)) < 0.3:
-        return  # an end inside the margin is a different contract (tested elsewhere)
+    # an end inside the margin is a different contract (tested elsewhere)
+    assume(min(sp.clearance(a), sp.clearance(b)) >= 0.3)
     wp = clear_route(a, b, sp)
     if wp is None:
         return
