@@ -28,6 +28,7 @@ _COMMAND_MODULES: list[str] = [
     "gcs.report",
     "gcs.reproduce",
     "gcs.bench",
+    "campaign.cli",
 ]
 
 for _name in _COMMAND_MODULES:

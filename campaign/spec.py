@@ -1,0 +1,402 @@
+"""Campaign spec files (TOML): schema, validation, and the per-trial mission variant.
+
+A spec names one or more mission files (paths relative to the spec file), the mode (``sim``:
+``controller.simulate`` offline; ``mock``: ``gcs run`` against the bundled sitl-mock), the
+factors and how to sample them (``grid`` over listed values, or ``random`` draws from lists and
+ranges with a seed). Schema and units: campaigns/README.md.
+
+Every error is a :class:`SpecError` whose text is one line: ``FILE: key.path: what is wrong``;
+the CLI exits 2 on it.
+
+Factors (all optional; absent = no disturbance):
+
+* ``wind`` [vx, vy, vz] ENU m/s, a constant wind on the plant;
+* ``gust`` sigma m/s per ENU axis, Ornstein-Uhlenbeck gusts with 2 s correlation time (the
+  mock's model);
+* ``mismatch`` fraction F > -1: the true plant's S and F are the model's x (1 + F);
+* ``noise`` sigma (m, m/s) of Gaussian noise on the measured position and velocity;
+* ``loss`` fraction in [0, 1) of lost messages;
+* ``latency_ms`` one-way delay (ms, vehicle time);
+* ``start_offset`` [dx, dy, dz] ENU m: the vehicle starts this far from the reference's start
+  (see :func:`mission_variant`);
+* ``controller.<key>``: override of a mission ``[controller]`` key (``horizon``, ``solver``,
+  ``constraint_near_obstacles``, ...), listed values only.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+#: Scalar factors: name -> (lower bound, inclusive?, upper bound or None, unit).
+SCALAR_FACTORS: dict[str, tuple[float, bool, float | None, str]] = {
+    "gust": (0.0, True, None, "m/s"),
+    "mismatch": (-1.0, False, None, "fraction"),
+    "noise": (0.0, True, None, "m, m/s"),
+    "loss": (0.0, True, 1.0, "fraction"),
+    "latency_ms": (0.0, True, None, "ms"),
+}
+#: 3-vector factors (ENU).
+VECTOR_FACTORS: dict[str, str] = {"wind": "m/s", "start_offset": "m"}
+FACTOR_NAMES = tuple(VECTOR_FACTORS) + tuple(SCALAR_FACTORS)
+#: Value of a factor that the spec does not list.
+FACTOR_DEFAULTS: dict[str, Any] = {
+    "wind": [0.0, 0.0, 0.0],
+    "start_offset": [0.0, 0.0, 0.0],
+    "gust": 0.0,
+    "mismatch": 0.0,
+    "noise": 0.0,
+    "loss": 0.0,
+    "latency_ms": 0.0,
+}
+
+
+class SpecError(ValueError):
+    """A campaign spec is unreadable or invalid; ``str()`` is one line naming file and key."""
+
+    def __init__(self, path: str | Path, key: str, message: str) -> None:
+        self.path = str(path)
+        self.key = key
+        self.message = message
+        super().__init__(f"{self.path}: {key}: {message}" if key else f"{self.path}: {message}")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Factor(_Strict):
+    """One factor: ``values`` (a list of levels) or ``min`` and ``max`` (uniform draws, random
+    sampling only). Element types are checked per factor by :func:`_check_factor`."""
+
+    values: Annotated[list[Any], Field(min_length=1)] | None = None
+    min: float | list[float] | None = None
+    max: float | list[float] | None = None
+
+    @model_validator(mode="after")
+    def _one_form(self) -> Factor:
+        has_range = self.min is not None or self.max is not None
+        if self.values is not None and has_range:
+            raise ValueError("give values, or min and max, not both")
+        if self.values is None and not has_range:
+            raise ValueError("give values = [...] or min and max")
+        if has_range and (self.min is None or self.max is None):
+            raise ValueError("a range needs both min and max")
+        return self
+
+
+class SamplingSection(_Strict):
+    """[sampling]: ``grid`` = every combination of the listed values (x ``repeats`` seeds);
+    ``random`` = ``trials`` draws per mission."""
+
+    method: Literal["grid", "random"] = "grid"
+    trials: Annotated[int, Field(ge=1, le=1_000_000)] | None = None
+    repeats: Annotated[int, Field(ge=1, le=10_000)] = 1
+
+    @model_validator(mode="after")
+    def _trials_for_random(self) -> SamplingSection:
+        if self.method == "random" and self.trials is None:
+            raise ValueError("method 'random' needs trials (draws per mission)")
+        if self.method == "grid" and self.trials is not None:
+            raise ValueError("trials applies to method 'random'; grid size = product of values")
+        return self
+
+
+class MockSection(_Strict):
+    """[mock]: mock-mode settings."""
+
+    speed: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 4.0
+
+
+class SpecFile(_Strict):
+    """The whole TOML document."""
+
+    name: Annotated[str, Field(min_length=1, max_length=80, pattern=r"^[A-Za-z0-9_.-]+$")]
+    description: str = ""
+    mode: Literal["sim", "mock"]
+    missions: Annotated[list[str], Field(min_length=1)]
+    seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
+    timeout_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 600.0
+    max_retries: Annotated[int, Field(ge=0, le=10)] = 1
+    keep_worst: Annotated[int, Field(ge=0, le=1000)] = 5
+    sampling: SamplingSection = SamplingSection()
+    mock: MockSection = MockSection()
+    factors: dict[str, Any] = {}
+
+
+@dataclass(frozen=True)
+class FactorSpec:
+    """A validated factor: ``values`` (levels) or ``low``/``high`` (uniform range)."""
+
+    name: str  # "wind", "gust", ..., or "controller.horizon"
+    values: tuple[Any, ...] | None
+    low: Any = None
+    high: Any = None
+
+    @property
+    def is_range(self) -> bool:
+        return self.values is None
+
+
+@dataclass(frozen=True)
+class MissionSource:
+    """A mission named by the spec: its path (as resolved) and text."""
+
+    key: str  # spec key, e.g. "missions[0]"
+    path: Path
+    text: str
+    name: str
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """A validated campaign spec."""
+
+    path: Path
+    text: str
+    name: str
+    description: str
+    mode: str
+    missions: tuple[MissionSource, ...]
+    seed: int
+    timeout_s: float
+    max_retries: int
+    keep_worst: int
+    method: str
+    trials: int | None
+    repeats: int
+    speed: float
+    factors: tuple[FactorSpec, ...] = field(default_factory=tuple)
+
+    @property
+    def sha(self) -> str:
+        """SHA-256 of the spec text and every mission text: a results table belongs to it."""
+        h = hashlib.sha256(self.text.encode())
+        for m in self.missions:
+            h.update(m.text.encode())
+        return h.hexdigest()
+
+    @property
+    def controller_keys(self) -> tuple[str, ...]:
+        return tuple(f.name.split(".", 1)[1] for f in self.factors if f.name.startswith("ctrl."))
+
+
+def _key_path(loc: tuple[Any, ...]) -> str:
+    parts: list[str] = []
+    for p in loc:
+        if isinstance(p, int):
+            if parts:
+                parts[-1] = f"{parts[-1]}[{p}]"
+        elif isinstance(p, str) and ("[" in p or "function" in p or p in ("float", "int", "bool")):
+            continue
+        else:
+            parts.append(str(p))
+    return ".".join(parts)
+
+
+def _first_error(path: Path, exc: ValidationError, prefix: str = "") -> SpecError:
+    errs = exc.errors(include_url=False)
+    err = min(errs, key=lambda e: len([p for p in e["loc"] if isinstance(p, str) and "[" in p]))
+    key = _key_path(tuple(err["loc"]))
+    if prefix:
+        key = f"{prefix}.{key}" if key else prefix
+    msg = err["msg"]
+    if err["type"] == "extra_forbidden":
+        msg = "unknown key (not in the campaign schema; see campaigns/README.md)"
+    elif msg.startswith("Value error, "):
+        msg = msg[len("Value error, ") :]
+    inp = err.get("input")
+    if err["type"] not in ("extra_forbidden", "missing", "value_error") and not isinstance(
+        inp, dict
+    ):
+        msg = f"{msg} (got {inp!r})"
+    return SpecError(path, key, msg)
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_scalar(name: str, v: Any) -> str | None:
+    lo, lo_incl, hi, unit = SCALAR_FACTORS[name]
+    if not _number(v):
+        return f"must be a finite number ({unit}), got {v!r}"
+    if (v < lo) or (v == lo and not lo_incl):
+        return f"must be {'>=' if lo_incl else '>'} {lo:g} ({unit}), got {v!r}"
+    if hi is not None and v >= hi:
+        return f"must be < {hi:g} ({unit}), got {v!r}"
+    return None
+
+
+def _check_vector(v: Any) -> str | None:
+    if not (isinstance(v, list) and len(v) == 3 and all(_number(a) for a in v)):
+        return f"must be 3 finite numbers [x, y, z] (ENU), got {v!r}"
+    return None
+
+
+def _check_factor(path: Path, name: str, raw: Any, method: str) -> FactorSpec:
+    key = f"factors.{name}"
+    if not isinstance(raw, dict):
+        raise SpecError(path, key, "must be a table: { values = [...] } or { min = .., max = .. }")
+    try:
+        f = Factor.model_validate(raw)
+    except ValidationError as exc:
+        raise _first_error(path, exc, key) from None
+    check = _check_vector if name in VECTOR_FACTORS else (lambda v: _check_scalar(name, v))
+    if f.values is not None:
+        for i, v in enumerate(f.values):
+            err = check(v)
+            if err:
+                raise SpecError(path, f"{key}.values[{i}]", err)
+        vals = tuple([float(a) for a in v] if isinstance(v, list) else float(v) for v in f.values)
+        return FactorSpec(name, vals)
+    if method == "grid":
+        raise SpecError(path, f"{key}.min", "grid sampling needs values = [...], not a range")
+    for bound, v in (("min", f.min), ("max", f.max)):
+        err = check(v)
+        if err:
+            raise SpecError(path, f"{key}.{bound}", err)
+    lo, hi = f.min, f.max
+    lo_l = lo if isinstance(lo, list) else [lo]
+    hi_l = hi if isinstance(hi, list) else [hi]
+    if any(a > b for a, b in zip(lo_l, hi_l, strict=True)):
+        raise SpecError(path, f"{key}.max", f"must be >= min on every component ({lo} > {hi})")
+    if name == "loss" and hi is not None and float(hi) >= 1.0:  # pragma: no cover - checked
+        raise SpecError(path, f"{key}.max", "must be < 1")
+    conv = (lambda v: [float(a) for a in v]) if name in VECTOR_FACTORS else float
+    return FactorSpec(name, None, conv(lo), conv(hi))
+
+
+def _check_controller_factor(path: Path, name: str, raw: Any) -> FactorSpec:
+    key = f"factors.controller.{name}"
+    if not isinstance(raw, dict) or set(raw) != {"values"}:
+        raise SpecError(path, key, "controller variants take a list: { values = [...] }")
+    vals = raw["values"]
+    if not isinstance(vals, list) or not vals:
+        raise SpecError(path, f"{key}.values", "must be a non-empty list")
+    return FactorSpec(f"ctrl.{name}", tuple(vals))
+
+
+def mission_variant(base_text: str, params: dict[str, Any]) -> str:
+    """The mission TOML a trial flies: ``base_text`` with the trial's controller overrides
+    (``params["controller"]``: [controller] keys) and its start offset applied.
+
+    A start offset [dx, dy, dz] (ENU m) puts the vehicle there relative to the reference's
+    start: dx, dy shift the whole scene — trajectory positions (``position``, ``start``,
+    ``end``, ``center``, ``points``, ``yaw.point``), obstacle centres and the geofence — by
+    (-dx, -dy), so the reference, obstacles and limits keep their relation to each other while
+    the vehicle, which takes off at home, starts (dx, dy) off; dz raises the take-off altitude
+    (``vehicle.takeoff_altitude``, the height the mission starts from) by dz."""
+    doc = tomllib.loads(base_text)
+    ctrl = params.get("controller") or {}
+    if ctrl:
+        doc.setdefault("controller", {}).update(ctrl)
+    dx, dy, dz = (float(a) for a in params.get("start_offset", (0.0, 0.0, 0.0)))
+    if dx or dy:
+        def shift(p: Any) -> Any:
+            return [float(p[0]) - dx, float(p[1]) - dy, *p[2:]]
+
+        tr = doc.get("trajectory", {})
+        for k in ("position", "start", "end", "center"):
+            if isinstance(tr.get(k), list) and len(tr[k]) == 3:
+                tr[k] = shift(tr[k])
+        if isinstance(tr.get("points"), list):
+            tr["points"] = [shift(p) if isinstance(p, list) else p for p in tr["points"]]
+        yaw = tr.get("yaw")
+        if isinstance(yaw, dict) and isinstance(yaw.get("point"), list):
+            yaw["point"] = shift(yaw["point"])
+        for ob in doc.get("obstacles", []):
+            if isinstance(ob, dict) and isinstance(ob.get("center"), list):
+                ob["center"] = shift(ob["center"])
+        safety = doc.setdefault("safety", {})
+        safety["geofence_min"] = shift(safety.get("geofence_min", [-20.0, -20.0, -0.5]))
+        safety["geofence_max"] = shift(safety.get("geofence_max", [20.0, 20.0, 10.0]))
+    if dz:
+        veh = doc.setdefault("vehicle", {})
+        veh["takeoff_altitude"] = float(veh.get("takeoff_altitude", 1.5)) + dz
+    if not ctrl and not (dx or dy or dz):
+        return base_text
+    return tomli_w.dumps(doc)
+
+
+def parse_spec(text: str, path: str | Path = "<spec>") -> CampaignSpec:
+    """Validate spec TOML text (missions resolved relative to ``path``); raises SpecError."""
+    from gcs.mission import MissionError, parse_mission
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(path, "", f"invalid TOML: {exc}") from None
+    try:
+        doc = SpecFile.model_validate(data)
+    except ValidationError as exc:
+        raise _first_error(path, exc) from None
+    factors: list[FactorSpec] = []
+    for name, raw in doc.factors.items():
+        if name == "controller":
+            if not isinstance(raw, dict) or not raw:
+                raise SpecError(path, "factors.controller", "must be a table of [controller] keys")
+            for cname, craw in raw.items():
+                factors.append(_check_controller_factor(path, cname, craw))
+        elif name in FACTOR_NAMES:
+            factors.append(_check_factor(path, name, raw, doc.sampling.method))
+        else:
+            raise SpecError(
+                path, f"factors.{name}",
+                f"unknown factor (one of {', '.join(FACTOR_NAMES)}, controller.<key>)",
+            )
+    missions: list[MissionSource] = []
+    for i, rel in enumerate(doc.missions):
+        mpath = Path(rel) if Path(rel).is_absolute() else path.parent / rel
+        key = f"missions[{i}]"
+        try:
+            mtext = mpath.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise SpecError(path, key, f"cannot read mission {rel!r}: {exc}") from None
+        try:
+            mission = parse_mission(mtext, mpath)
+        except MissionError as exc:
+            raise SpecError(path, key, f"invalid mission: {exc}") from None
+        missions.append(MissionSource(key, mpath, mtext, mission.name))
+        # every controller variant level must make a valid mission
+        for f in factors:
+            if not f.name.startswith("ctrl."):
+                continue
+            cname = f.name.split(".", 1)[1]
+            for j, v in enumerate(f.values or ()):
+                try:
+                    parse_mission(mission_variant(mtext, {"controller": {cname: v}}), mpath)
+                except (MissionError, TypeError, ValueError) as exc:
+                    msg = exc.message if isinstance(exc, MissionError) else str(exc)
+                    raise SpecError(
+                        path, f"factors.controller.{cname}.values[{j}]",
+                        f"invalid for {rel}: {msg}",
+                    ) from None
+    names = [m.name for m in missions]
+    if len(set(names)) != len(names):
+        raise SpecError(path, "missions", f"mission names must be distinct, got {names}")
+    return CampaignSpec(
+        path=path, text=text, name=doc.name, description=doc.description, mode=doc.mode,
+        missions=tuple(missions), seed=doc.seed, timeout_s=doc.timeout_s,
+        max_retries=doc.max_retries, keep_worst=doc.keep_worst, method=doc.sampling.method,
+        trials=doc.sampling.trials, repeats=doc.sampling.repeats, speed=doc.mock.speed,
+        factors=tuple(factors),
+    )
+
+
+def load_spec(path: str | Path) -> CampaignSpec:
+    """Read and validate a spec file; raises SpecError (one line: file, key, problem)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpecError(path, "", f"cannot read: {exc}") from None
+    return parse_spec(text, path)
