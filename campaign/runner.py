@@ -264,8 +264,9 @@ def run_campaign(
                 ray.cancel(ref, force=True)
         inflight.clear()
         if isinstance(exc, KeyboardInterrupt):
-            console.print("interrupted: trials in flight were cancelled; the table holds the "
-                          "finished ones (--resume runs the rest)", style="bold red")
+            Console(stderr=True).print(
+                "interrupted: trials in flight were cancelled; the table holds the finished "
+                "ones (--resume runs the rest)", style="bold red")
     finally:
         wall = time.monotonic() - t_start
         if old_term is not None:

@@ -24,9 +24,12 @@ round trip 2 x ``latency_ms`` becomes a measurement delay rounded to whole contr
 many periods old). The station's limits are evaluated like the safety monitor's: a tracking
 error above ``max_tracking_error``, leaving the geofence or exceeding ``max_altitude`` makes the
 result "aborted" (reason names the first breach and its time); the metrics cover the whole
-simulated run. ``missed_periods`` is None (an offline loop cannot miss one);
-``missed_deadlines`` counts steps whose controller computation exceeded delta (or the
-mission's ``deadline_ms``).
+simulated run. The mission's ``deadline_ms`` does not trigger the fallback offline: a sim
+trial's flight must not depend on how loaded the machine running it is (the workers share
+it), so the same seed always gives the same flight. ``missed_deadlines`` counts the steps
+whose solve took longer than ``deadline_ms`` (or delta) — the steps that would have missed
+it at real time on this machine — and ``missed_periods`` is None (an offline loop cannot
+miss one).
 
 **mock**: ``python -m gcs.cli run MISSION --headless --speed K --mock-option ... --out DIR``
 as a subprocess (the full station against the bundled mock), and its ``summary.json``; plus
@@ -247,14 +250,18 @@ _CONTROLLERS: OrderedDict[str, Any] = OrderedDict()
 
 def _controller_for(mission: Any, text: str) -> Any:
     """NmpcController for a mission variant, reused across trials in this worker (LRU of 8;
-    ``simulate`` resets it before each run)."""
+    ``simulate`` resets it before each run). The mission's ``deadline_ms`` is not applied
+    offline (see the module docstring)."""
+    import dataclasses
+
     from controller.nmpc import NmpcController
 
     key = mission_sha(text)
     if key in _CONTROLLERS:
         _CONTROLLERS.move_to_end(key)
         return _CONTROLLERS[key]
-    ctrl = NmpcController(mission.vehicle.model, mission.controller, list(mission.obstacles))
+    cfg = dataclasses.replace(mission.controller, deadline_s=None)
+    ctrl = NmpcController(mission.vehicle.model, cfg, list(mission.obstacles))
     _CONTROLLERS[key] = ctrl
     while len(_CONTROLLERS) > 8:
         _CONTROLLERS.popitem(last=False)
