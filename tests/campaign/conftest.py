@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -73,7 +74,12 @@ def local_ray() -> Iterator[None]:
         yield
     finally:
         ray.shutdown()
+        ray_stop_force()
+
+
+RAY_BIN = str(Path(sys.executable).parent / "ray")
 
 
 def ray_stop_force() -> None:
-    subprocess.run(["ray", "stop", "--force"], capture_output=True, timeout=60, check=False)
+    """``ray stop --force``: no Ray process of a test outlives it."""
+    subprocess.run([RAY_BIN, "stop", "--force"], capture_output=True, timeout=60, check=False)
