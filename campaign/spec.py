@@ -366,6 +366,18 @@ def parse_spec(text: str, path: str | Path = "<spec>") -> CampaignSpec:
         except MissionError as exc:
             raise SpecError(path, key, f"invalid mission: {exc}") from None
         missions.append(MissionSource(key, mpath, mtext, mission.name))
+        # every start offset level (or range end) must make a valid mission
+        for f in factors:
+            if f.name != "start_offset":
+                continue
+            cands = ([(f"values[{j}]", v) for j, v in enumerate(f.values)] if f.values
+                     else [("min", f.low), ("max", f.high)])
+            for sub, v in cands:
+                try:
+                    parse_mission(mission_variant(mtext, {"start_offset": v}), mpath)
+                except MissionError as exc:
+                    raise SpecError(path, f"factors.start_offset.{sub}",
+                                    f"invalid for {rel}: {exc.key}: {exc.message}") from None
         # every controller variant level must make a valid mission
         for f in factors:
             if not f.name.startswith("ctrl."):
@@ -375,7 +387,7 @@ def parse_spec(text: str, path: str | Path = "<spec>") -> CampaignSpec:
                 try:
                     parse_mission(mission_variant(mtext, {"controller": {cname: v}}), mpath)
                 except (MissionError, TypeError, ValueError) as exc:
-                    msg = exc.message if isinstance(exc, MissionError) else str(exc)
+                    msg = f"{exc.key}: {exc.message}" if isinstance(exc, MissionError) else str(exc)
                     raise SpecError(
                         path, f"factors.controller.{cname}.values[{j}]",
                         f"invalid for {rel}: {msg}",

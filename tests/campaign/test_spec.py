@@ -38,6 +38,8 @@ RND = '[sampling]\nmethod = "random"\ntrials = 2\n'
         (HEAD + "[factors.controller]\nsolver = { values = [\"fast\", \"magic\"] }\n",
          "factors.controller.solver.values[1]", "fast"),
         (HEAD + "[sampling]\nmethod = \"random\"\n", "sampling", "needs trials"),
+        (HEAD + "[factors]\nstart_offset = { values = [[0, 0, 0], [0, 0, -1.6]] }\n",
+         "factors.start_offset.values[1]", "takeoff_altitude"),
         (HEAD + "timeout_s = -1\n", "timeout_s", "greater than 0"),
         (HEAD + "colour = 1\n", "colour", "unknown key"),
         ('name = "t"\nmode = "fly"\nmissions = ["mission.toml"]\n', "mode", "'sim' or 'mock'"),
