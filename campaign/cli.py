@@ -35,6 +35,10 @@ def register(app: typer.Typer) -> None:
             None, "--json", help="Write the campaign summary (JSON) to this file."
         ),
         quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+        only: list[str] = typer.Option(
+            [], "--only", help="Run just this trial id (repeatable), e.g. to reproduce a row; "
+            "its run directory is kept.",
+        ),
     ) -> None:
         """Fly SPEC's trials (sim or mock mode) on Ray; write results.sqlite and report.md."""
         from campaign.spec import SpecError, load_spec
@@ -50,8 +54,8 @@ def register(app: typer.Typer) -> None:
         out_dir = out if out is not None else Path("runs") / "campaigns" / s.name
         try:
             res = run_campaign(s, out_dir, workers=workers, address=address, resume=resume,
-                               show_progress=not quiet)
-        except StoreError as exc:
+                               show_progress=not quiet, only=set(only) if only else None)
+        except (StoreError, ValueError) as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
         if json_out is not None:

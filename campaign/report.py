@@ -253,6 +253,9 @@ def write_report(out_dir: str | Path, spec: Any, rows: list[dict[str, Any]]) -> 
                   f"  - reason: {r['reason'] or r['error'] or '–'}",
                   f"  - raw run directory: {r['run_dir'] or '(not kept)'}",
                   f"  - `{r['command']}`"]
+        if mode == "sim" and spec is not None:
+            lines.append(f"  - this row exactly (sim): `gcs campaign {spec.path} --only "
+                         f"{r['trial_id']} --out {out / 'repro' / r['trial_id']}`")
     errs = [r for r in rows if r["status"] != "ok"]
     if errs:
         lines += ["", "## Errored trials", ""]

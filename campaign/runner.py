@@ -127,12 +127,15 @@ def run_campaign(
     trial_fn: Callable[[TrialTask], dict[str, Any]] = run_trial,
     write_report: bool = True,
     stop_after: int | None = None,
+    only: set[str] | None = None,
 ) -> CampaignResult:
     """Run (or resume) ``spec`` into ``out_dir`` (see the module docstring) and return its
     summary. ``trial_fn`` is the Ray task body (default :func:`campaign.trial.run_trial`);
     ``stop_after`` stops cleanly after that many results of this invocation (as Ctrl-C
-    would). Raises ``campaign.store.StoreError`` if the table belongs to another spec or
-    exists without ``resume``."""
+    would); ``only`` runs just these trial ids (same parameters and seeds as in the full
+    campaign, so a sim trial's row is reproduced exactly) and keeps all their run
+    directories. Raises ``campaign.store.StoreError`` if the table belongs to another spec or
+    exists without ``resume``, ``ValueError`` for an unknown id in ``only``."""
     import ray
     from rich.console import Console
     from rich.progress import (
@@ -145,9 +148,16 @@ def run_campaign(
     )
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    store = ResultsStore(out / RESULTS_NAME, spec, resume, spec.controller_keys)
     trials = expand(spec)
+    keep_worst = spec.keep_worst
+    if only is not None:
+        unknown = sorted(set(only) - {t.trial_id for t in trials})
+        if unknown:
+            raise ValueError(f"unknown trial id(s) {', '.join(unknown)} (ids look like "
+                             f"{trials[0].trial_id if trials else '<mission>-00000'})")
+        trials = [t for t in trials if t.trial_id in only]
+        keep_worst = len(trials)
+    store = ResultsStore(out / RESULTS_NAME, spec, resume, spec.controller_keys)
     done_ids = store.finished_ids()
     tasks: dict[str, TrialTask] = {}
     commands: dict[str, tuple[str, str, str]] = {}
@@ -222,7 +232,7 @@ def run_campaign(
         if flat["success"] and rel is not None:
             kept_ok.append(flat)
             kept_ok.sort(key=_worst_key, reverse=True)
-            while len(kept_ok) > spec.keep_worst:
+            while len(kept_ok) > keep_worst:
                 gone = kept_ok.pop()
                 shutil.rmtree(out / "runs" / gone["trial_id"], ignore_errors=True)
                 store.set_run_dir(gone["trial_id"], None)

@@ -63,6 +63,13 @@ def test_same_seed_same_table(tmp_path: Path, local_ray: None) -> None:
     assert sorted(p.name for p in (tmp_path / "a" / "runs").iterdir()) == sorted(
         r["trial_id"] for r in kept)
     assert (tmp_path / "a" / "report.md").exists()
+    # one row reproduced on its own (--only) is the same row, and its directory is kept
+    tid = ta[2]["trial_id"]
+    one = run_campaign(spec, tmp_path / "one", workers=1, show_progress=False, only={tid})
+    rows = read_rows(Path(one.results))
+    assert _table(Path(one.results)) == [ta[2]] and rows[0]["run_dir"] == f"runs/{tid}"
+    with pytest.raises(ValueError, match="unknown trial id"):
+        run_campaign(spec, tmp_path / "bad", show_progress=False, only={"nope-1"})
 
 
 def test_crash_hang_and_invalid_trials_are_recorded(
