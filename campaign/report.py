@@ -148,7 +148,8 @@ def _figures(out: Path, rows: list[dict[str, Any]], factors: list[str]) -> list[
         nrows = math.ceil(n / cols)
         fig, axes = plt.subplots(nrows, cols, figsize=(4 * cols, 3 * nrows), squeeze=False)
         for ax, c in zip(axes.flat, num, strict=False):
-            for good, color, label in ((True, "tab:blue", "success"), (False, "tab:red", "not")):
+            for good, color, label in ((True, "tab:blue", "success"),
+                                       (False, "tab:red", "not within limits")):
                 sel = [r for r in ok if bool(r["success"]) == good and r["rmse_m"] is not None]
                 ax.scatter([r[c] for r in sel], [r["rmse_m"] for r in sel], s=10, color=color,
                            label=label)
