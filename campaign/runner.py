@@ -108,10 +108,6 @@ def summarize(rows: list[dict[str, Any]], total: int) -> dict[str, Any]:
     }
 
 
-class _Stop(Exception):
-    pass
-
-
 def _worst_key(row: dict[str, Any]) -> float:
     v = row.get("rmse_m")
     return float(v) if v is not None else math.inf
@@ -126,13 +122,11 @@ def run_campaign(
     show_progress: bool = True,
     trial_fn: Callable[[TrialTask], dict[str, Any]] = run_trial,
     write_report: bool = True,
-    stop_after: int | None = None,
     only: set[str] | None = None,
 ) -> CampaignResult:
     """Run (or resume) ``spec`` into ``out_dir`` (see the module docstring) and return its
     summary. ``trial_fn`` is the Ray task body (default :func:`campaign.trial.run_trial`);
-    ``stop_after`` stops cleanly after that many results of this invocation (as Ctrl-C
-    would); ``only`` runs just these trial ids (same parameters and seeds as in the full
+    ``only`` runs just these trial ids (same parameters and seeds as in the full
     campaign, so a sim trial's row is reproduced exactly) and keeps all their run
     directories. Raises ``campaign.store.StoreError`` if the table belongs to another spec or
     exists without ``resume``, ``ValueError`` for an unknown id in ``only``."""
@@ -265,18 +259,15 @@ def run_campaign(
                                     "(cancelled, worker killed)"})
                 progress.update(bar, completed=len(trials) - len(todo) - len(inflight),
                                 **nonlocal_counts)
-                if stop_after is not None and ran >= stop_after:
-                    raise _Stop
-    except (KeyboardInterrupt, _Stop) as exc:
+    except KeyboardInterrupt:
         interrupted = True
         for ref in list(inflight):
             with contextlib.suppress(Exception):
                 ray.cancel(ref, force=True)
         inflight.clear()
-        if isinstance(exc, KeyboardInterrupt):
-            Console(stderr=True).print(
-                "interrupted: trials in flight were cancelled; the table holds the finished "
-                "ones (--resume runs the rest)", style="bold red")
+        Console(stderr=True).print(
+            "interrupted: trials in flight were cancelled; the table holds the finished "
+            "ones (--resume runs the rest)", style="bold red")
     finally:
         wall = time.monotonic() - t_start
         if old_term is not None:
