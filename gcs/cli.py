@@ -30,6 +30,7 @@ _COMMAND_MODULES: list[str] = [
     "study.reproduce",
     "study.bench",
     "gcs.identify.cmd",
+    "campaign.cli",
 ]
 
 for _name in _COMMAND_MODULES:
