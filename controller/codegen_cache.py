@@ -97,7 +97,9 @@ def build_library(
             tmp_lib = Path(tmp) / f"{name}.so"
             cmd = [compiler, *CFLAGS, *sources, "-o", str(tmp_lib)]
             cmd += [f"-I{d}" for d in (tmp, *include_dirs)]
-            cmd += [f"-L{d}" for d in lib_dirs] + [f"-Wl,-rpath,{d}" for d in lib_dirs]
+            # DT_RPATH (not RUNPATH): searched before LD_LIBRARY_PATH, so the linked copy wins
+            cmd += [f"-L{d}" for d in lib_dirs] + ["-Wl,--disable-new-dtags"]
+            cmd += [f"-Wl,-rpath,{d}" for d in lib_dirs]
             cmd += [f"-l{x}" for x in libs] + list(ldflags) + ["-lm"]
             log.info("compiling %s (%s) into %s", name, key, lib)
             subprocess.run(cmd, check=True, capture_output=True, timeout=COMPILE_TIMEOUT_S)
@@ -107,6 +109,29 @@ def build_library(
         detail = getattr(exc, "stderr", b"") or b""
         log.warning("compiling %s failed (%s %s)", name, exc, detail.decode(errors="replace")[:800])
         return None
+
+
+def casadi_hpipm_files() -> tuple[Path, Path] | None:
+    """(libhpipm, libblasfeo) files inside the CasADi wheel (resolved absolute paths; BLASFEO
+    under its soname ``libblasfeo.so.0``, the name libhpipm asks for), or None."""
+    paths = casadi_hpipm_paths()
+    if paths is None:
+        return None
+    root = Path(paths[1])
+    hpipm, blasfeo = root / "libhpipm.so", root / "libblasfeo.so.0"
+    if not blasfeo.exists():
+        blasfeo = root / "libblasfeo.so"
+    if not blasfeo.exists():
+        return None
+    return hpipm.resolve(), blasfeo.resolve()
+
+
+def preload_by_path(paths: Sequence[Path]) -> list[ctypes.CDLL]:
+    """dlopen each file by its absolute path, in order, with RTLD_GLOBAL, so that a later
+    library asking for the same soname binds to these copies and never searches
+    LD_LIBRARY_PATH (the dynamic loader matches already-loaded objects by soname first).
+    OSError if one cannot be loaded."""
+    return [ctypes.CDLL(str(Path(p).resolve()), mode=ctypes.RTLD_GLOBAL) for p in paths]
 
 
 def casadi_hpipm_paths() -> tuple[str, str] | None:

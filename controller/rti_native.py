@@ -20,6 +20,8 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import logging
+import os
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -31,11 +33,13 @@ from controller.ocp import Ocp
 log = logging.getLogger("controller.nmpc")
 
 #: Bump when the C driver changes.
-DRIVER_VERSION = 2
+DRIVER_VERSION = 3
 
 HPIPM_MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
 
 _DRIVER_C = r"""
+#define _GNU_SOURCE
+#include <dlfcn.h>
 #include "nmpc_rti_casadi.c"
 #include <stdlib.h>
 #include <string.h>
@@ -65,6 +69,27 @@ typedef struct {
   /* QP blocks */
   double *A, *B, *b, *Q, *q, *r, *QN, *qN, J, *Rk, *lbu, *ubu, *du, *dx;
 } rti_t;
+
+/* Identity of the HPIPM/BLASFEO actually bound to this library: the files (dladdr of one
+   symbol of each) and the struct sizes HPIPM was built with against the ones of the headers
+   this driver was compiled with. Returns 0 if the sizes agree, else the number of mismatches. */
+extern int blasfeo_memsize_dmat(int m, int n);
+int nmpc_rti_identity(char *hpipm_file, char *blasfeo_file, int n) {
+  Dl_info info;
+  int bad = 0;
+  hpipm_file[0] = blasfeo_file[0] = 0;
+  if (dladdr((void *)&d_ocp_qp_ipm_solve, &info) && info.dli_fname)
+    strncpy(hpipm_file, info.dli_fname, n - 1);
+  if (dladdr((void *)&blasfeo_memsize_dmat, &info) && info.dli_fname)
+    strncpy(blasfeo_file, info.dli_fname, n - 1);
+  hpipm_file[n - 1] = blasfeo_file[n - 1] = 0;
+  bad += d_ocp_qp_dim_strsize() != sizeof(struct d_ocp_qp_dim);
+  bad += d_ocp_qp_strsize() != sizeof(struct d_ocp_qp);
+  bad += d_ocp_qp_sol_strsize() != sizeof(struct d_ocp_qp_sol);
+  bad += d_ocp_qp_ipm_arg_strsize() != sizeof(struct d_ocp_qp_ipm_arg);
+  bad += d_ocp_qp_ipm_ws_strsize() != sizeof(struct d_ocp_qp_ipm_ws);
+  return bad;
+}
 
 static void *xcalloc(size_t n) { void *p = calloc(1, n > 0 ? n : 1); return p; }
 
@@ -241,6 +266,29 @@ def hpipm_available() -> bool:
     return codegen_cache.casadi_hpipm_paths() is not None
 
 
+def check_identity(lib: ctypes.CDLL, intended: tuple[Path, Path]) -> tuple[str, str]:
+    """The (HPIPM, BLASFEO) files the loaded driver is bound to, checked against the intended
+    ones (the CasADi wheel's) and against the struct sizes of the headers it was compiled with.
+    RuntimeError naming the foreign file if another copy got bound (e.g. from LD_LIBRARY_PATH:
+    a build with another struct layout writes past our memory)."""
+    n = 4096
+    hp, bf = ctypes.create_string_buffer(n), ctypes.create_string_buffer(n)
+    lib.nmpc_rti_identity.restype = ctypes.c_int
+    lib.nmpc_rti_identity.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_int]
+    bad = int(lib.nmpc_rti_identity(hp, bf, n))
+    got = (hp.value.decode(errors="replace"), bf.value.decode(errors="replace"))
+    for what, file, want in zip(("HPIPM", "BLASFEO"), got, intended, strict=True):
+        if not file or os.path.realpath(file) != os.path.realpath(want):
+            raise RuntimeError(
+                f"the RTI driver is bound to {what} {file or '(unknown file)'}, not {want}"
+            )
+    if bad:
+        raise RuntimeError(
+            f"HPIPM {got[0]} disagrees with its headers on {bad} struct size(s)"
+        )
+    return got
+
+
 class NativeRti:
     """ctypes handle on the compiled driver. ``step(w, p)`` updates w in place."""
 
@@ -260,11 +308,17 @@ class NativeRti:
         if paths is None:
             raise RuntimeError("this CasADi build ships no HPIPM headers/libraries")
         include_dir, lib_dir = paths
+        files = codegen_cache.casadi_hpipm_files()
+        if files is None:
+            raise RuntimeError("this CasADi build ships no BLASFEO library next to HPIPM")
+        # bind HPIPM/BLASFEO to the wheel's copies by absolute path before the driver loads
+        # (its DT_NEEDED entries then match these objects; LD_LIBRARY_PATH is never searched)
+        self._pinned = codegen_cache.preload_by_path([files[1], files[0]])
         self.lib: ctypes.CDLL | None = None
         for rebuild in (False, True):  # a cached file that does not load is rebuilt once
             lib_path = codegen_cache.build_library(
                 "nmpc_rti", self.cache_key, [data_fn, cost_fn], {"nmpc_rti_driver.c": _DRIVER_C},
-                include_dirs=[include_dir], lib_dirs=[lib_dir], libs=["hpipm", "blasfeo"],
+                include_dirs=[include_dir], lib_dirs=[lib_dir], libs=["hpipm", "blasfeo", "dl"],
                 ldflags=["-Wl,-Bsymbolic"],  # bind the driver's calls inside this library
                 rebuild=rebuild,
             )
@@ -277,6 +331,7 @@ class NativeRti:
                 log.warning("cached %s does not load (%s)", lib_path, exc)
         if self.lib is None:
             raise RuntimeError("native RTI driver could not be loaded")
+        self.hpipm_file, self.blasfeo_file = check_identity(self.lib, files)
         dp = ctypes.POINTER(ctypes.c_double)
         self.lib.nmpc_rti_create.restype = ctypes.c_void_p
         self.lib.nmpc_rti_create.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp,
