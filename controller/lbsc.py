@@ -19,8 +19,8 @@ from controller.lyapunov import (
     saturate,
 )
 from controller.model import NU, NX, QuadModel
-from controller.nmpc import StepRecord, lbsc_rollout
 from controller.reference import Reference
+from controller.step import StepRecord, lbsc_rollout
 
 
 class LbscController:

@@ -79,18 +79,25 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.lyapunov import (
-    LbscGains,
-    auxiliary_law,
-    constraint_gradient,
-    lyapunov_value,
-    saturate,
-)
-from controller.model import NU, NX, QuadModel, rk4_step
+from controller.lyapunov import LbscGains, saturate
+from controller.model import NU, NX, QuadModel
 from controller.obstacles import Obstacle
-from controller.ocp import HESSIAN_MODES, Ocp, make_spec, obstacle_slots, shift_yaw_branch
-from controller.reference import Reference, RefSample
+from controller.ocp import HESSIAN_MODES, NWIND, Ocp, make_spec, obstacle_slots
+from controller.reference import RefBatch, Reference
 from controller.solvers import IpoptBackend, RtiBackend, RtiOptions, SolveResult
+from controller.step import LawConstants, StepRecord, auxiliary_terms, lbsc_rollout
+
+__all__ = ["NmpcConfig", "NmpcController", "StepRecord", "lbsc_rollout"]
+
+
+def _wind_vector(wind_enu: np.ndarray | Sequence[float] | None) -> np.ndarray | None:
+    """The wind as a finite (3,) array, or None for calm (None or all zeros)."""
+    if wind_enu is None:
+        return None
+    w = np.asarray(wind_enu, dtype=float).reshape(-1)
+    if w.shape != (NWIND,) or not np.all(np.isfinite(w)):
+        raise ValueError(f"wind_enu must be 3 finite numbers (ENU m/s), got {wind_enu!r}")
+    return w if np.any(w) else None
 
 log = logging.getLogger("controller.nmpc")
 
@@ -229,49 +236,6 @@ class NmpcConfig:
             )
 
 
-@dataclass
-class StepRecord:
-    """One controller step. ``u`` (4,) is what to send (|u_i| <= u_max_i always); ``h`` the
-    unsaturated auxiliary law; ``margin`` = z2' R F (u - h) (>= 0: constraint (1d) holds);
-    ``V`` the Lyapunov value at the measured state; ``solve_ms`` the solver's wall time;
-    ``iterations`` IPOPT iterations or, for the fast path, HPIPM interior-point iterations;
-    ``predicted_states`` (N+1, 8) starting at the measured state and ``predicted_inputs`` (N, 4);
-    ``constraint`` what the step imposed of (1d): ``"enforced"``, ``"released"`` (obstacle
-    avoidance active), ``"relaxed"`` (right-hand side lowered to ``relax_fraction`` of the
-    box's best decrease; ``margin`` is then negative), ``"off"``."""
-
-    t: float
-    u: np.ndarray
-    h: np.ndarray
-    h_saturated: bool
-    status: str
-    iterations: int
-    solve_ms: float
-    cost: float
-    V: float
-    margin: float
-    fallback: bool
-    fallback_reason: str
-    predicted_states: np.ndarray
-    predicted_inputs: np.ndarray
-    constraint: str = "off"
-
-
-def lbsc_rollout(
-    x: np.ndarray, t: float, reference: Reference, model: QuadModel, gains: LbscGains,
-    n_steps: int, delta: float, substeps: int = 1,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Closed-loop prediction under saturate(h): (states (n+1, 8), inputs (n, 4))."""
-    batch = reference.sample_many(t + delta * np.arange(n_steps))
-    states = [np.asarray(x, dtype=float)]
-    inputs = []
-    for k in range(n_steps):
-        u = saturate(auxiliary_law(states[-1], batch[k], model, gains), model.u_max)
-        inputs.append(u)
-        states.append(rk4_step(states[-1], u, delta, model, substeps))
-    return np.array(states), np.array(inputs)
-
-
 class NmpcController:
     """The paper's NMPC. Build once (compiles on the first use of a structure), then ``step``."""
 
@@ -302,6 +266,14 @@ class NmpcController:
             )
         self.build_s = time.perf_counter() - t0
         log.info("NMPC (%s, N=%d) built in %.2f s", config.solver, config.N, self.build_s)
+        offsets = self.ocp.param_offsets()
+        self._off_wind, self._off_g = offsets["wind"], offsets["g"]
+        self._off_obs = offsets["obstacles"]
+        #: the parameter vector p, filled in place every step (layout: ``controller.ocp``)
+        self._p = np.zeros(self.spec.np_)
+        self._p_xref = self._p[NX : NX + (config.N + 1) * NX].reshape(config.N + 1, NX)
+        self._ref_offsets = config.delta * np.arange(config.N + 1)
+        self._law = LawConstants.of(model, config.gains)
         self._obstacle_block = np.zeros(0)
         self.set_obstacles(obstacles)
         self.fallback_count = 0
@@ -318,6 +290,7 @@ class NmpcController:
         cfg = self.config
         lam = cfg.obstacle_lambda if cfg.obstacle_cost else 0.0
         self._obstacle_block = obstacle_slots(list(obstacles), cfg.max_obstacles, lam)
+        self._p[self._off_obs : self._off_obs + self._obstacle_block.size] = self._obstacle_block
         self._obstacles = tuple(obstacles)
         # release test data: centres (M, 3), axis masks (M, 3) (z ignored for a cylinder) and
         # squared release radii r_s^2 + ln(1/rp - 1)/k (J_oa/lambda >= rp inside them)
@@ -334,29 +307,45 @@ class NmpcController:
         self._w_prev: np.ndarray | None = None
         self._t_prev: float | None = None
 
-    def step(self, x: np.ndarray, t: float, reference: Reference) -> StepRecord:
-        """Solve P(x) at the measured state x (8,) and time t (s); see the module docstring."""
+    def step(
+        self, x: np.ndarray, t: float, reference: Reference, ref_batch: RefBatch | None = None,
+        wind_enu: np.ndarray | Sequence[float] | None = None,
+    ) -> StepRecord:
+        """Solve P(x) at the measured state x (8,) and time t (s); see the module docstring.
+
+        ``ref_batch`` (optional): the reference the caller already sampled at
+        ``t + delta * arange(N + 1)`` (``reference.sample_many`` of exactly those times; checked);
+        when given, ``reference`` is only used for a cold warm start or a fallback prediction.
+        ``wind_enu`` (optional, (3,) ENU m/s, None = calm): a known wind; the prediction model
+        becomes v_b_dot = S (v_b - R(psi)' [w, 0]) + F u and h(x) compensates it
+        (``controller.step.auxiliary_terms``)."""
         cfg, spec, model = self.config, self.spec, self.model
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (NX,):
             raise ValueError(f"state must have 8 entries [x, y, z, psi, u, v, w, r], got {x.shape}")
-        N, d = cfg.N, cfg.delta
+        N = cfg.N
+        wind = _wind_vector(wind_enu)
         if not (np.all(np.isfinite(x)) and math.isfinite(t)):
             return self._nonfinite_record(x, t)
 
-        batch = reference.sample_many(t + d * np.arange(N + 1))
-        ref0: RefSample = batch[0]
-        x_ref = shift_yaw_branch(batch.states(), x[3])
-        h = auxiliary_law(x, ref0, model, cfg.gains)
-        g = constraint_gradient(x, ref0, model, cfg.gains)
+        if ref_batch is None:
+            batch = reference.sample_many(t + self._ref_offsets)
+        else:
+            batch = self._checked_batch(ref_batch, t)
+        p = self._p
+        x_ref = self._fill_reference(batch, x)
+        h, g, V = auxiliary_terms(x, batch.eta[0], batch.eta_dot[0], batch.eta_ddot[0],
+                                  self._law, wind)
         g_h = float(g @ h)
-        V = lyapunov_value(x, ref0, cfg.gains)
         u_max = model.u_max
         h_sat = saturate(h, u_max)
 
-        w0 = self._warm_start(x, t, reference)
+        w0 = self._warm_start(x, t, reference, wind)
         mode, g_row, rhs_row = self._constraint_row(x, x_ref, w0, g, g_h, h, u_max)
-        p = self.ocp.pack_params(x, x_ref, self._obstacle_block, g_row, rhs_row)
+        p[0:NX] = x
+        p[self._off_wind : self._off_wind + NWIND] = 0.0 if wind is None else wind
+        p[self._off_g : self._off_g + NU] = g_row
+        p[self._off_g + NU] = rhs_row
         if mode == "infeasible":  # "fallback": no input in the box meets (1d); do not solve
             res = SolveResult(w0, "skipped: (1d) infeasible in the input box", False, 0, 0.0,
                               float("nan"))
@@ -370,7 +359,7 @@ class NmpcController:
         if reason:
             self.fallback_count += 1
             u = h_sat
-            pred_x, pred_u = self._fallback_prediction(x, t, reference, h_sat)
+            pred_x, pred_u = self._fallback_prediction(x, t, reference, h_sat, wind)
             # a late but valid solution still makes a good warm start; a failed one does not
             keep = reason == "deadline" and np.all(np.isfinite(res.w))
             self._w_prev = res.w.copy() if keep else None
@@ -394,6 +383,37 @@ class NmpcController:
             predicted_states=pred_x, predicted_inputs=pred_u, constraint=mode,
         )
 
+    def _checked_batch(self, batch: RefBatch, t: float) -> RefBatch:
+        """The caller's batch, if it is the reference at t + delta * arange(N + 1)."""
+        ts = np.asarray(batch.t, dtype=float).reshape(-1)
+        want = t + self._ref_offsets
+        if ts.shape != want.shape or np.shape(batch.eta) != (want.size, 4):
+            raise ValueError(
+                f"ref_batch must hold the reference at the N + 1 = {want.size} times "
+                f"t + delta * k, got {ts.size} rows"
+            )
+        if not np.allclose(ts, want, rtol=0.0, atol=1e-9 * max(1.0, abs(t))):
+            raise ValueError(
+                f"ref_batch times {ts[0]:.6f}..{ts[-1]:.6f} s are not t + delta * k for "
+                f"t = {t:.6f} s, delta = {self.config.delta} s"
+            )
+        return batch
+
+    def _fill_reference(self, batch: RefBatch, x: np.ndarray) -> np.ndarray:
+        """Write the reference rows [eta_r, R(psi_r)' eta_r_dot] (N+1, 8) into p, the yaw moved
+        to the measured branch (as ``controller.ocp.shift_yaw_branch``); returns that view."""
+        xr = self._p_xref
+        eta, ed = batch.eta, batch.eta_dot
+        psi = eta[:, 3]
+        c, s = np.cos(psi), np.sin(psi)
+        xr[:, 0:4] = eta
+        xr[:, 4] = c * ed[:, 0] + s * ed[:, 1]
+        xr[:, 5] = -s * ed[:, 0] + c * ed[:, 1]
+        xr[:, 6:8] = ed[:, 2:4]
+        turns = np.round((x[3] - xr[0, 3]) / (2.0 * np.pi))
+        xr[:, 3] += 2.0 * np.pi * turns
+        return xr
+
     def obstacle_avoidance_active(self, x: np.ndarray, x_ref: np.ndarray, w0: np.ndarray) -> bool:
         """The release rule: True if some obstacle's J_oa / lambda reaches ``release_potential``
         at the measured position x[:3], at a position of the warm start w0 (12 N,) or at a
@@ -403,12 +423,9 @@ class NmpcController:
         cfg = self.config
         body = np.asarray(w0).reshape(cfg.N, NU + NX)
         pts = np.vstack([x[None, 0:3], body[:, NU : NU + 3], x_ref[:, 0:3]])  # (2N + 2, 3)
-        for c, m, rho2 in zip(self._release_centres, self._release_masks, self._release_rho2,
-                              strict=True):
-            off = (pts - c) * m
-            if np.min(np.einsum("ij,ij->i", off, off)) <= rho2:
-                return True
-        return False
+        off = (pts[None, :, :] - self._release_centres[:, None, :]) * self._release_masks[:, None]
+        d2 = np.einsum("mij,mij->mi", off, off)  # (M, 2N + 2) squared masked distances
+        return bool(np.any(d2.min(axis=1) <= self._release_rho2))
 
     # ---------------------------------------------------------------- internals
     def _constraint_row(
@@ -443,7 +460,8 @@ class NmpcController:
             return "deadline"
         if not res.success:
             return f"solver failed ({res.status})"
-        if not np.all(np.isfinite(res.w)):
+        # a finite sum proves every entry finite; only otherwise look entry by entry
+        if not math.isfinite(float(np.sum(res.w))) and not np.all(np.isfinite(res.w)):
             return "non-finite solution"
         inputs = res.w.reshape(cfg.N, NU + NX)[:, :NU]
         excess = float(np.max(np.abs(inputs) - u_max))
@@ -457,7 +475,8 @@ class NmpcController:
                 return f"stability constraint violated (margin {margin:.3g})"
         return ""
 
-    def _warm_start(self, x: np.ndarray, t: float, reference: Reference) -> np.ndarray:
+    def _warm_start(self, x: np.ndarray, t: float, reference: Reference,
+                    wind: np.ndarray | None = None) -> np.ndarray:
         """Shifted previous solution, or the rolled-out auxiliary law on the first step."""
         cfg, spec = self.config, self.spec
         if self._w_prev is not None and self._t_prev is not None:
@@ -472,16 +491,17 @@ class NmpcController:
                     body[:, NU + 3] += 2 * np.pi * turns
                 return body.ravel()
         pred_x, pred_u = lbsc_rollout(
-            x, t, reference, self.model, cfg.gains, cfg.N, cfg.delta, cfg.rk4_substeps
+            x, t, reference, self.model, cfg.gains, cfg.N, cfg.delta, cfg.rk4_substeps, wind
         )
         return spec.join(pred_x[1:], pred_u)
 
     def _fallback_prediction(
-        self, x: np.ndarray, t: float, reference: Reference, u0: np.ndarray
+        self, x: np.ndarray, t: float, reference: Reference, u0: np.ndarray,
+        wind: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.config
         pred_x, pred_u = lbsc_rollout(
-            x, t, reference, self.model, cfg.gains, cfg.N, cfg.delta, cfg.rk4_substeps
+            x, t, reference, self.model, cfg.gains, cfg.N, cfg.delta, cfg.rk4_substeps, wind
         )
         pred_u[0] = u0
         return pred_x, pred_u

@@ -28,10 +28,19 @@ flattening of large errors).
 
 Parameters (so a step never rebuilds anything)::
 
-    p = [x (8), x_r,0..N ((N+1) * 8), obstacle slots (M * 6), g (4), g'h (1)]
+    p = [x (8), x_r,0..N ((N+1) * 8), obstacle slots (M * 6), wind (3), g (4), g'h (1)]
 
 one obstacle slot = [cx, cy, cz, r_s, lambda, zmask] with zmask 1 for a sphere and 0 for a
 vertical cylinder; an unused slot has lambda = 0.
+
+Prediction model with a known wind ``w`` (ENU m/s, the ``wind`` parameter, zeros = the
+paper's model): the velocity loop regulates the air-relative velocity, as in
+``controller.simulate``'s plant,
+
+    eta_dot = R(psi) v_b,    v_b_dot = S (v_b - R(psi)' [w, 0]) + F u,
+
+evaluated inside every RK4 stage with that stage's psi. With w = 0 every wind term is an exact
+zero, so the numbers equal those of the undisturbed model.
 """
 
 from __future__ import annotations
@@ -42,11 +51,13 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from controller.model import NU, NX, QuadModel, rk4_casadi
+from controller.model import NU, NX, QuadModel, rotation_casadi
 from controller.obstacles import Obstacle
 
 #: Numbers per obstacle parameter slot: centre (3), safety radius, lambda, zmask.
 OBSTACLE_SLOT = 6
+#: Numbers of the wind parameter block (ENU m/s).
+NWIND = 3
 #: How the indefinite Hessian of the sigmoid obstacle term is convexified in the fast path.
 HESSIAN_MODES = ("project", "gauss_newton", "mirror")
 
@@ -79,7 +90,7 @@ class OcpSpec:
 
     @property
     def np_(self) -> int:
-        return NX + (self.N + 1) * NX + self.max_obstacles * OBSTACLE_SLOT + NU + 1
+        return NX + (self.N + 1) * NX + self.max_obstacles * OBSTACLE_SLOT + NWIND + NU + 1
 
     def x_index(self, k: int) -> slice:
         """Indices of x_k in w (1 <= k <= N)."""
@@ -147,10 +158,34 @@ EXP_CLAMP = 60.0
 def sigmoid_potential(pos, slot, k: float):
     """The paper's J_oa = lambda / (1 + exp(-k d)), d = r_s^2 - |D (p - p_o)|^2, for one
     parameter slot [cx, cy, cz, r_s, lambda, zmask] (D = diag(1, 1, zmask)). Same formula as
-    ``controller.obstacles.obstacle_cost_casadi`` with the exponent clamped (``EXP_CLAMP``)."""
+    ``controller.obstacles.obstacle_cost`` (numpy) with the exponent clamped (``EXP_CLAMP``)."""
     off = ca.vertcat(pos[0] - slot[0], pos[1] - slot[1], slot[5] * (pos[2] - slot[2]))
     d = slot[3] ** 2 - ca.dot(off, off)
     return slot[4] / (1.0 + ca.exp(ca.fmin(-k * d, EXP_CLAMP)))
+
+
+def dynamics_wind_casadi(x, u, wind, S: np.ndarray, F: np.ndarray):
+    """x_dot under a known wind (3,) ENU m/s: eta_dot = R v_b, v_b_dot = S (v_b - R' [w, 0]) + F u
+    (CasADi; S, F numeric 4x4). The same disturbance as ``controller.simulate``'s plant."""
+    v_b = x[4:8]
+    R = rotation_casadi(x[3])
+    w4 = ca.vertcat(wind[0], wind[1], wind[2], 0)
+    eta_dot = R @ v_b
+    v_dot = ca.DM(S) @ (v_b - R.T @ w4) + ca.DM(F) @ u
+    return ca.vertcat(eta_dot, v_dot)
+
+
+def rk4_wind_casadi(x, u, wind, dt: float, S: np.ndarray, F: np.ndarray, substeps: int = 1):
+    """RK4 of ``dynamics_wind_casadi`` over dt (s) with held u and wind; the wind term is
+    re-evaluated at every RK4 stage with that stage's psi."""
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = dynamics_wind_casadi(x, u, wind, S, F)
+        k2 = dynamics_wind_casadi(x + 0.5 * h * k1, u, wind, S, F)
+        k3 = dynamics_wind_casadi(x + 0.5 * h * k2, u, wind, S, F)
+        k4 = dynamics_wind_casadi(x + h * k3, u, wind, S, F)
+        x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
 
 
 class Ocp:
@@ -166,14 +201,14 @@ class Ocp:
         w = ca.SX.sym("w", spec.nw)
         p = ca.SX.sym("p", spec.np_)
         self.w, self.p = w, p
-        x_meas, xr, obs, g_stab, rhs_stab = self.split_params(p)
+        x_meas, xr, obs, wind, g_stab, rhs_stab = self.split_params(p)
         xs = [x_meas] + [w[spec.x_index(k)] for k in range(1, N + 1)]
         us = [w[spec.u_index(k)] for k in range(N)]
         cost = 0
         rows, lbg, ubg = [], [], []
         for k in range(N):
             cost += self.stage_cost(xs[k], us[k], xr[:, k], obs)
-            rows.append(self.f_disc(xs[k], us[k]) - xs[k + 1])
+            rows.append(self.f_disc(xs[k], us[k], wind) - xs[k + 1])
             lbg += [0.0] * NX
             ubg += [0.0] * NX
             if k == 0 and spec.stability_constraint:
@@ -188,7 +223,7 @@ class Ocp:
 
     # ------------------------------------------------------------------ building blocks
     def split_params(self, p):
-        """(x (8,), x_r (8, N+1), obstacle block (6 M,), g (4,), g'h) views of p."""
+        """(x (8,), x_r (8, N+1), obstacle block (6 M,), wind (3,), g (4,), g'h) views of p."""
         spec = self.spec
         N = spec.N
         off = NX
@@ -196,7 +231,9 @@ class Ocp:
         off += (N + 1) * NX
         obs = p[off : off + spec.max_obstacles * OBSTACLE_SLOT]
         off += spec.max_obstacles * OBSTACLE_SLOT
-        return p[0:NX], xr, obs, p[off : off + NU], p[off + NU]
+        wind = p[off : off + NWIND]
+        off += NWIND
+        return p[0:NX], xr, obs, wind, p[off : off + NU], p[off + NU]
 
     def _build_stage_functions(self) -> None:
         spec = self.spec
@@ -205,12 +242,13 @@ class Ocp:
         F = np.array(spec.F).reshape(NU, NU)
         Q, R, Qf = (ca.DM(np.diag(v)) for v in (spec.Q, spec.R, spec.Q_terminal))
         x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+        wind = ca.SX.sym("wind", NWIND)
         xr = ca.SX.sym("xr", NX)
         obs = ca.SX.sym("obs", spec.max_obstacles * OBSTACLE_SLOT)
         m = OBSTACLE_SLOT
         slots = [obs[j * m : (j + 1) * m] for j in range(spec.max_obstacles)]
         self.f_disc = ca.Function(
-            "f_disc", [x, u], [rk4_casadi(x, u, d, S, F, spec.rk4_substeps)]
+            "f_disc", [x, u, wind], [rk4_wind_casadi(x, u, wind, d, S, F, spec.rk4_substeps)]
         )
         oa = 0
         if spec.obstacle_cost:
@@ -222,6 +260,7 @@ class Ocp:
         eN = x - xr
         self.terminal_cost = ca.Function("terminal_cost", [x, xr], [ca.bilin(Qf, eN, eN)])
         self._sym = (x, u, xr, obs, slots, l_stage, e)
+        self._wind_sym = wind
 
     def obstacle_hessian_block(self, mode: str) -> ca.Function:
         """(x, obs) -> 3x3 PSD approximation of the Hessian of the obstacle terms w.r.t. the
@@ -263,11 +302,12 @@ class Ocp:
         return ca.Function("oa_hess", [x, obs], [spec.delta * blk])
 
     def _stage_qp_function(self, mode: str) -> ca.Function:
-        """(x_k, u_k, x_{k+1}, x_r,k, obs) -> (A_k, B_k, gap_k, Hxx_k, q_x, q_u, l_k)."""
+        """(x_k, u_k, x_{k+1}, x_r,k, obs, wind) -> (A_k, B_k, gap_k, Hxx_k, q_x, q_u, l_k)."""
         spec = self.spec
         x, u, xr, obs, _, l_stage, _ = self._sym
+        wind = self._wind_sym
         x_next = ca.SX.sym("x_next", NX)
-        xn = self.f_disc(x, u)
+        xn = self.f_disc(x, u, wind)
         A = ca.jacobian(xn, x)
         B = ca.jacobian(xn, u)
         Hxx = ca.SX(NX, NX)
@@ -277,7 +317,7 @@ class Ocp:
         qx = ca.gradient(l_stage, x)
         qu = ca.gradient(l_stage, u)
         return ca.Function(
-            "stage_qp", [x, u, x_next, xr, obs],
+            "stage_qp", [x, u, x_next, xr, obs, wind],
             [ca.densify(A), ca.densify(B), xn - x_next, Hxx, qx, qu, l_stage],
         )
 
@@ -296,11 +336,11 @@ class Ocp:
         stage = self._stage_qp_function(hessian_mode).map(N, "serial")
         w = ca.MX.sym("w", spec.nw)
         p = ca.MX.sym("p", spec.np_)
-        x_meas, xr, obs, _, _ = self.split_params(p)
+        x_meas, xr, obs, wind, _, _ = self.split_params(p)
         body = ca.reshape(w, NU + NX, N)
         U, Xn = body[0:NU, :], body[NU:, :]
         X = ca.horzcat(x_meas, Xn[:, 0 : N - 1])
-        A_all, B_all, gap, Hxx_all, qx, qu, l_all = stage(X, U, Xn, xr[:, 0:N], obs)
+        A_all, B_all, gap, Hxx_all, qx, qu, l_all = stage(X, U, Xn, xr[:, 0:N], obs, wind)
         Qf = ca.DM(np.array(spec.Q_terminal))
         eN = Xn[:, N - 1] - xr[:, N]
         QN = ca.DM(np.diag(2 * np.array(spec.Q_terminal)))
@@ -316,17 +356,21 @@ class Ocp:
         """Offsets of the blocks inside p."""
         spec = self.spec
         off_obs = NX + (spec.N + 1) * NX
-        off_g = off_obs + spec.max_obstacles * OBSTACLE_SLOT
-        return {"x": 0, "x_ref": NX, "obstacles": off_obs, "g": off_g, "rhs": off_g + NU}
+        off_wind = off_obs + spec.max_obstacles * OBSTACLE_SLOT
+        off_g = off_wind + NWIND
+        return {"x": 0, "x_ref": NX, "obstacles": off_obs, "wind": off_wind, "g": off_g,
+                "rhs": off_g + NU}
 
     # ------------------------------------------------------------------ numeric helpers
     def pack_params(
         self, x: np.ndarray, x_ref: np.ndarray, obstacle_block: np.ndarray, g: np.ndarray,
-        rhs: float,
+        rhs: float, wind: np.ndarray | None = None,
     ) -> np.ndarray:
         """p from the measured state (8,), reference rows (N+1, 8), the obstacle block,
-        the stability-constraint gradient g (4,) and right-hand side g'h."""
-        return np.concatenate([x, np.asarray(x_ref).ravel(), obstacle_block, g, [rhs]])
+        the stability-constraint gradient g (4,), right-hand side g'h and the wind (3,) ENU m/s
+        (None: zeros)."""
+        w = np.zeros(NWIND) if wind is None else np.asarray(wind, dtype=float).reshape(NWIND)
+        return np.concatenate([x, np.asarray(x_ref).ravel(), obstacle_block, w, g, [rhs]])
 
     def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(lbw, ubw): |u| <= u_max, states free."""
@@ -350,7 +394,7 @@ class Ocp:
         N = spec.N
         w = ca.MX.sym("w", spec.nw)
         p = ca.MX.sym("p", spec.np_)
-        x_meas, xr, obs, _, _ = self.split_params(p)
+        x_meas, xr, obs, _, _, _ = self.split_params(p)
         body = ca.reshape(w, NU + NX, N)
         U, Xn = body[0:NU, :], body[NU:, :]
         X = ca.horzcat(x_meas, Xn[:, 0 : N - 1])
@@ -369,12 +413,12 @@ class Ocp:
         stage = self._stage_qp_function(hessian_mode).map(N, "serial")
         w = ca.MX.sym("w", spec.nw)
         p = ca.MX.sym("p", spec.np_)
-        x_meas, xr, obs, g_stab, rhs_stab = self.split_params(p)
+        x_meas, xr, obs, wind, g_stab, rhs_stab = self.split_params(p)
         body = ca.reshape(w, NU + NX, N)  # column k = [u_k; x_{k+1}]
         U = body[0:NU, :]
         Xn = body[NU:, :]
         X = ca.horzcat(x_meas, Xn[:, 0 : N - 1])
-        A_all, B_all, gap, Hxx_all, qx, qu, l_all = stage(X, U, Xn, xr[:, 0:N], obs)
+        A_all, B_all, gap, Hxx_all, qx, qu, l_all = stage(X, U, Xn, xr[:, 0:N], obs, wind)
         A_k = ca.horzsplit(A_all, NX)
         B_k = ca.horzsplit(B_all, NU)
         Hxx = ca.horzsplit(Hxx_all, NX)

@@ -49,6 +49,7 @@ _DRIVER_C = r"""
 #include "hpipm_d_ocp_qp.h"
 #include "hpipm_d_ocp_qp_sol.h"
 #include "hpipm_d_ocp_qp_ipm.h"
+#include "hpipm_d_part_cond.h"
 
 #define NXS 8
 #define NUS 4
@@ -62,6 +63,14 @@ typedef struct {
   struct d_ocp_qp_ipm_arg arg;
   struct d_ocp_qp_ipm_ws ws;
   void *mem_dim, *mem_qp, *mem_sol, *mem_arg, *mem_ws;
+  /* optional partial condensing into N2 < N stages (N2 = 0: off) */
+  int N2, *block_size;
+  struct d_ocp_qp_dim dim2;
+  struct d_ocp_qp qp2;
+  struct d_ocp_qp_sol sol2;
+  struct d_part_cond_qp_arg carg;
+  struct d_part_cond_qp_ws cws;
+  void *mem_dim2, *mem_qp2, *mem_sol2, *mem_carg, *mem_cws;
   int *nx, *nu, *nbx, *nbu, *ng, *ns, *idxbu;
   /* generated-function work */
   const casadi_real **f_arg; casadi_real **f_res; casadi_int *f_iw; casadi_real *f_w;
@@ -102,6 +111,8 @@ static double now_s(void) {
 void nmpc_rti_free(rti_t *s) {
   if (!s) return;
   free(s->mem_dim); free(s->mem_qp); free(s->mem_sol); free(s->mem_arg); free(s->mem_ws);
+  free(s->block_size); free(s->mem_dim2); free(s->mem_qp2); free(s->mem_sol2);
+  free(s->mem_carg); free(s->mem_cws);
   free(s->nx); free(s->nu); free(s->nbx); free(s->nbu); free(s->ng); free(s->ns); free(s->idxbu);
   free(s->f_arg); free(s->f_res); free(s->f_iw); free(s->f_w);
   free(s->c_arg); free(s->c_res); free(s->c_iw); free(s->c_w);
@@ -110,9 +121,11 @@ void nmpc_rti_free(rti_t *s) {
   free(s);
 }
 
-/* R2: 2 delta diag(R) (4); opts: mode, iter_max; tol: stat, eq, ineq, comp */
+/* R2: 2 delta diag(R) (4); opts: mode, iter_max; tol: stat, eq, ineq, comp; N2: partial
+   condensing into N2 stages (0 or >= N: solve the stage-wise QP as it is) */
 rti_t *nmpc_rti_create(int N, int ng0, int off_g, const double *u_max, const double *R2,
-                       int mode, int iter_max, const double *tol) {
+                       int mode, int iter_max, const double *tol, int N2) {
+  struct d_ocp_qp_dim *sdim;
   rti_t *s = (rti_t *)xcalloc(sizeof(rti_t));
   int k, i;
   casadi_int sz_arg, sz_res, sz_iw, sz_w;
@@ -139,16 +152,35 @@ rti_t *nmpc_rti_create(int N, int ng0, int off_g, const double *u_max, const dou
   d_ocp_qp_create(&s->dim, &s->qp, s->mem_qp);
   s->mem_sol = xcalloc(d_ocp_qp_sol_memsize(&s->dim));
   d_ocp_qp_sol_create(&s->dim, &s->sol, s->mem_sol);
-  s->mem_arg = xcalloc(d_ocp_qp_ipm_arg_memsize(&s->dim));
-  d_ocp_qp_ipm_arg_create(&s->dim, &s->arg, s->mem_arg);
+  sdim = &s->dim;
+  s->N2 = (N2 > 0 && N2 < N) ? N2 : 0;
+  if (s->N2) {
+    s->block_size = (int *)xcalloc((s->N2 + 1) * sizeof(int));
+    d_part_cond_qp_compute_block_size(N, s->N2, s->block_size);
+    s->mem_dim2 = xcalloc(d_ocp_qp_dim_memsize(s->N2));
+    d_ocp_qp_dim_create(s->N2, &s->dim2, s->mem_dim2);
+    d_part_cond_qp_compute_dim(&s->dim, s->block_size, &s->dim2);
+    s->mem_carg = xcalloc(d_part_cond_qp_arg_memsize(s->N2));
+    d_part_cond_qp_arg_create(s->N2, &s->carg, s->mem_carg);
+    d_part_cond_qp_arg_set_default(&s->carg);
+    s->mem_cws = xcalloc(d_part_cond_qp_ws_memsize(&s->dim, s->block_size, &s->dim2, &s->carg));
+    d_part_cond_qp_ws_create(&s->dim, s->block_size, &s->dim2, &s->carg, &s->cws, s->mem_cws);
+    s->mem_qp2 = xcalloc(d_ocp_qp_memsize(&s->dim2));
+    d_ocp_qp_create(&s->dim2, &s->qp2, s->mem_qp2);
+    s->mem_sol2 = xcalloc(d_ocp_qp_sol_memsize(&s->dim2));
+    d_ocp_qp_sol_create(&s->dim2, &s->sol2, s->mem_sol2);
+    sdim = &s->dim2;
+  }
+  s->mem_arg = xcalloc(d_ocp_qp_ipm_arg_memsize(sdim));
+  d_ocp_qp_ipm_arg_create(sdim, &s->arg, s->mem_arg);
   d_ocp_qp_ipm_arg_set_default((enum hpipm_mode)mode, &s->arg);
   d_ocp_qp_ipm_arg_set_iter_max(&iter_max, &s->arg);
   d_ocp_qp_ipm_arg_set_tol_stat((double *)&tol[0], &s->arg);
   d_ocp_qp_ipm_arg_set_tol_eq((double *)&tol[1], &s->arg);
   d_ocp_qp_ipm_arg_set_tol_ineq((double *)&tol[2], &s->arg);
   d_ocp_qp_ipm_arg_set_tol_comp((double *)&tol[3], &s->arg);
-  s->mem_ws = xcalloc(d_ocp_qp_ipm_ws_memsize(&s->dim, &s->arg));
-  d_ocp_qp_ipm_ws_create(&s->dim, &s->arg, &s->ws, s->mem_ws);
+  s->mem_ws = xcalloc(d_ocp_qp_ipm_ws_memsize(sdim, &s->arg));
+  d_ocp_qp_ipm_ws_create(sdim, &s->arg, &s->ws, s->mem_ws);
 
   nmpc_rti_data_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
   s->f_arg = (const casadi_real **)xcalloc(sz_arg * sizeof(casadi_real *));
@@ -234,7 +266,12 @@ int nmpc_rti_step(rti_t *s, double *w, const double *p, double *info) {
   }
   t2 = now_s();
   info[8] = t2 - t1;
-  d_ocp_qp_ipm_solve(&s->qp, &s->sol, &s->arg, &s->ws);
+  if (s->N2) {
+    d_part_cond_qp_cond(&s->qp, &s->qp2, &s->carg, &s->cws);
+    d_ocp_qp_ipm_solve(&s->qp2, &s->sol2, &s->arg, &s->ws);
+  } else {
+    d_ocp_qp_ipm_solve(&s->qp, &s->sol, &s->arg, &s->ws);
+  }
   t3 = now_s();
   info[9] = t3 - t2;
   d_ocp_qp_ipm_get_status(&s->ws, &status);
@@ -246,6 +283,7 @@ int nmpc_rti_step(rti_t *s, double *w, const double *p, double *info) {
   info[0] = status; info[1] = iter;
   for (i = 0; i < 4; ++i) info[3 + i] = res[i];
   if (status != 0) return status;
+  if (s->N2) d_part_cond_qp_expand_sol(&s->qp, &s->sol2, &s->sol, &s->carg, &s->cws);
   for (k = 0; k < N; ++k) {
     double *uk = w + k * su, *xk1 = w + k * su + NUS;
     d_ocp_qp_sol_get_u(k, &s->sol, s->du);
@@ -293,7 +331,7 @@ class NativeRti:
     """ctypes handle on the compiled driver. ``step(w, p)`` updates w in place."""
 
     def __init__(self, ocp: Ocp, hessian_mode: str, hpipm_mode: str, iter_max: int,
-                 tol: tuple[float, float, float, float]) -> None:
+                 tol: tuple[float, float, float, float], cond_stages: int = 0) -> None:
         spec = ocp.spec
         data_fn = ocp.stage_arrays_function(hessian_mode)
         cost_fn = ocp.mapped_cost_function()
@@ -335,7 +373,7 @@ class NativeRti:
         dp = ctypes.POINTER(ctypes.c_double)
         self.lib.nmpc_rti_create.restype = ctypes.c_void_p
         self.lib.nmpc_rti_create.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp,
-                                             ctypes.c_int, ctypes.c_int, dp]
+                                             ctypes.c_int, ctypes.c_int, dp, ctypes.c_int]
         self.lib.nmpc_rti_step.restype = ctypes.c_int
         self.lib.nmpc_rti_step.argtypes = [ctypes.c_void_p, dp, dp, dp]
         self.lib.nmpc_rti_free.restype = None
@@ -347,7 +385,7 @@ class NativeRti:
         handle = self.lib.nmpc_rti_create(
             spec.N, ng0, ocp.param_offsets()["g"], u_max.ctypes.data_as(dp),
             R2.ctypes.data_as(dp), HPIPM_MODES[hpipm_mode], int(iter_max),
-            tol_arr.ctypes.data_as(dp),
+            tol_arr.ctypes.data_as(dp), int(cond_stages),
         )
         if not handle:
             raise RuntimeError("HPIPM workspace allocation failed")

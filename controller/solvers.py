@@ -114,6 +114,7 @@ class RtiOptions:
     hpipm_iter_max: int = 50
     hpipm_inf: float = 1e3
     hpipm_tol: tuple[float, float, float, float] = (1e-6, 1e-8, 1e-8, 1e-6)
+    hpipm_cond_stages: int = 0
     compile: bool = True
     native: bool = True
 
@@ -132,6 +133,7 @@ class RtiBackend:
                 self.native = NativeRti(
                     ocp, self.options.hessian_mode, self.options.hpipm_mode,
                     self.options.hpipm_iter_max, self.options.hpipm_tol,
+                    self.options.hpipm_cond_stages,
                 )
             except (RuntimeError, OSError) as exc:
                 log.warning("native RTI driver unavailable (%s): using casadi.conic('hpipm')", exc)
