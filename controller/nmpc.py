@@ -137,7 +137,9 @@ class NmpcConfig:
     Q) the terminal error; ``obstacle_lambda``/``obstacle_k`` are the sigmoid's lambda and k
     (1/m^2); ``max_obstacles`` fixed parameter slots; ``deadline_s`` per-step solve budget (None:
     no budget). Fast-path knobs: ``sqp_iterations`` (1 = real-time iteration),
-    ``hessian_mode`` (PSD treatment of the obstacle Hessian), ``hpipm_mode``, ``compile``
+    ``hessian_mode`` (PSD treatment of the obstacle Hessian), ``hpipm_mode``,
+    ``hpipm_cond_stages`` (HPIPM partial condensing of the N stages into this many, native
+    driver only; 0 = off), ``compile``
     (generate and compile C), ``native_driver`` (call HPIPM from C directly; False: through
     ``casadi.conic``).
     ``bound_tol``: an input overshoot up to this is clipped, more is a violation;
@@ -171,6 +173,7 @@ class NmpcConfig:
     sqp_iterations: int = 1
     hessian_mode: str = "project"
     hpipm_mode: str = "speed"
+    hpipm_cond_stages: int = 0
     compile: bool = True
     native_driver: bool = True
     bound_tol: float = 1e-7
@@ -211,6 +214,11 @@ class NmpcConfig:
         if self.hpipm_mode not in ("speed_abs", "speed", "balance", "robust"):
             raise ValueError(
                 f"hpipm_mode must be speed_abs|speed|balance|robust, got {self.hpipm_mode!r}"
+            )
+        if not (isinstance(self.hpipm_cond_stages, int) and self.hpipm_cond_stages >= 0):
+            raise ValueError(
+                f"hpipm_cond_stages must be an integer >= 0 (0: no partial condensing), "
+                f"got {self.hpipm_cond_stages!r}"
             )
         if not self.bound_tol >= 0 or not self.margin_tol >= 0:
             raise ValueError("bound_tol and margin_tol must be >= 0")
@@ -261,7 +269,7 @@ class NmpcController:
                 RtiOptions(
                     sqp_iterations=config.sqp_iterations, hessian_mode=config.hessian_mode,
                     hpipm_mode=config.hpipm_mode, compile=config.compile,
-                    native=config.native_driver,
+                    native=config.native_driver, hpipm_cond_stages=config.hpipm_cond_stages,
                 ),
             )
         self.build_s = time.perf_counter() - t0

@@ -33,6 +33,18 @@ RUNS = {
 FAR_OFFSET = (3.0, -2.0, 1.0, 2.5)
 
 
+class _Spy:
+    """Keeps the (1d) mode of every step."""
+
+    def __init__(self, ctrl: NmpcController, modes: list[str]) -> None:
+        self.ctrl, self.model, self.modes = ctrl, ctrl.model, modes
+
+    def step(self, x: np.ndarray, t: float, reference: Trajectory) -> object:
+        rec = self.ctrl.step(x, t, reference)
+        self.modes.append(rec.constraint)
+        return rec
+
+
 def main() -> None:
     model = QuadModel()
     ref = Trajectory(Circle((0.0, 0.0, 1.5), 2.0, 20.0, phase=0.0), YawTangent())
@@ -48,15 +60,8 @@ def main() -> None:
         ctrl = NmpcController(model, NmpcConfig(N=20, solver="fast", **kw), (obstacle,))
         modes: list[str] = []
 
-        class Spy:
-            model = ctrl.model
-
-            def step(self, x, t, reference):  # noqa: ANN001, ANN201
-                rec = ctrl.step(x, t, reference)
-                modes.append(rec.constraint)
-                return rec
-
-        res = simulate(Spy(), ref, None, start, 20.0, 0.05, obstacles=(obstacle,), substeps=10)
+        res = simulate(_Spy(ctrl, modes), ref, None, start, 20.0, 0.05, obstacles=(obstacle,),
+                       substeps=10)
         out[f"{name}_x"] = res.x
         out[f"{name}_t"] = res.t
         out[f"{name}_u"] = res.u
