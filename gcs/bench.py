@@ -25,9 +25,11 @@ do-mpc formulation enforces (1d) on every step; the defaults only change paramet
 (no structure, same generated code), so the timings hold for them too.
 
 Per-step times are each back-end's solve time (``StepRecord.solve_ms``, do-mpc's make_step);
-``step_*`` adds the controller's Python work around the solve (reference sampling, h(x),
-checks). Closed-loop cost: sum over the flown steps of |x_k - x_r(t_k)|_Q^2 (yaw wrapped)
-+ J_oa(p_k) + |u_k|_R^2, the same for all (not multiplied by delta).
+``step_*`` is everything the runner calls per period: sampling the reference over the horizon
+once (passed to ``NmpcController.step`` as ``ref_batch``), the controller step (h(x), the (1d)
+row, the solve, the checks, the record) and saturating h. Closed-loop cost: sum over the flown
+steps of |x_k - x_r(t_k)|_Q^2 (yaw wrapped) + J_oa(p_k) + |u_k|_R^2, the same for all (not
+multiplied by delta).
 """
 
 from __future__ import annotations
@@ -97,8 +99,16 @@ class _Recorder:
             self.inner.reset()
 
     def step(self, x: np.ndarray, t: float, reference: Any) -> Any:
+        # what the runner does per period: sample the reference over the horizon once, hand
+        # it to the controller (NmpcController's ref_batch), take u and the saturated h
         t0 = time.perf_counter()
-        rec = self.inner.step(x, t, reference)
+        offsets = getattr(self.inner, "_ref_offsets", None)
+        if offsets is not None:
+            rec = self.inner.step(x, t, reference, ref_batch=reference.sample_many(t + offsets))
+        else:
+            rec = self.inner.step(x, t, reference)
+        if getattr(rec, "h", None) is not None:
+            np.clip(rec.h, -self.model.u_max, self.model.u_max)
         self.step_ms.append((time.perf_counter() - t0) * 1e3)
         self.iterations.append(int(getattr(rec, "iterations", 0)))
         last = getattr(self.inner, "last_solve", None)
@@ -256,6 +266,7 @@ def run_one(name: str, scenario: Scenario, N: int, progress=None) -> dict[str, A
         "p99_ms": _pct(solve, 99),
         "max_ms": float(np.max(solve)),
         "step_median_ms": float(np.median(step)),
+        "step_p90_ms": _pct(step, 90),
         "step_p99_ms": _pct(step, 99),
         "mean_iters": float(np.mean(ctrl.iterations)),
         "closed_loop_cost": closed_loop_cost(res, scenario),
@@ -343,6 +354,10 @@ def run_bench(quick: bool = False, progress_factory=None) -> dict[str, Any]:
     out["horizon_scaling"]["fast_step_median_ms"] = {
         str(N): fast_by_n[N]["step_median_ms"] for N in horizons
     }
+    out["horizon_scaling"]["fast_p99_ms"] = {str(N): fast_by_n[N]["p99_ms"] for N in horizons}
+    out["horizon_scaling"]["fast_step_p99_ms"] = {
+        str(N): fast_by_n[N]["step_p99_ms"] for N in horizons
+    }
     s = out["solvers"]
     out["speedup_median"] = {
         "fast_vs_ipopt": s["ipopt"]["median_ms"] / s["fast"]["median_ms"],
@@ -364,11 +379,13 @@ def render(result: dict[str, Any]) -> None:
     console = Console()
     steps = result["scenario"]["steps"]
     timing = Table(title=f"Per-step solve time (ms), paper obstacle scenario, N=20, {steps} steps")
-    for col in ("solver", "min", "median", "p90", "p99", "max", "step median", "iters"):
+    for col in ("solver", "min", "median", "p90", "p99", "max", "step median", "step p99",
+                "iters"):
         timing.add_column(col, justify="right")
     for name, st in result["solvers"].items():
         timing.add_row(name, *(_fmt(st[k]) for k in ("min_ms", "median_ms", "p90_ms", "p99_ms",
-                                                      "max_ms", "step_median_ms")),
+                                                      "max_ms", "step_median_ms",
+                                                      "step_p99_ms")),
                        _fmt(st["mean_iters"], 1))
     console.print(timing)
     ip = result["solvers"]["ipopt"]
@@ -388,11 +405,13 @@ def render(result: dict[str, Any]) -> None:
     console.print(f"speed-up of medians: fast vs ipopt {sp['fast_vs_ipopt']:.1f}x, "
                   f"fast vs do-mpc {sp['fast_vs_do_mpc']:.1f}x")
     hs = Table(title="fast path, horizon scaling")
-    for col in ("N", "median solve ms", "median step ms", "solve / N"):
+    for col in ("N", "median solve ms", "p99 solve", "median step ms", "p99 step", "solve / N"):
         hs.add_column(col, justify="right")
-    for n, ms in result["horizon_scaling"]["fast"].items():
-        step = result["horizon_scaling"]["fast_step_median_ms"][n]
-        hs.add_row(n, f"{ms:.3f}", f"{step:.3f}", f"{ms / int(n) * 1e3:.1f} us")
+    hsc = result["horizon_scaling"]
+    for n, ms in hsc["fast"].items():
+        hs.add_row(n, f"{ms:.3f}", f"{hsc['fast_p99_ms'][n]:.3f}",
+                   f"{hsc['fast_step_median_ms'][n]:.3f}", f"{hsc['fast_step_p99_ms'][n]:.3f}",
+                   f"{ms / int(n) * 1e3:.1f} us")
     console.print(hs)
     prof = result["solvers"]["fast"].get("profile_median_ms")
     if prof:
