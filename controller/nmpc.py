@@ -79,7 +79,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.lyapunov import LbscGains, saturate
+from controller.lyapunov import LbscGains
 from controller.model import NU, NX, QuadModel
 from controller.obstacles import Obstacle
 from controller.ocp import HESSIAN_MODES, NWIND, Ocp, make_spec, obstacle_slots
@@ -282,6 +282,7 @@ class NmpcController:
         self._p_xref = self._p[NX : NX + (config.N + 1) * NX].reshape(config.N + 1, NX)
         self._ref_offsets = config.delta * np.arange(config.N + 1)
         self._law = LawConstants.of(model, config.gains)
+        self._neg_u_max = -model.u_max
         self._obstacle_block = np.zeros(0)
         self.set_obstacles(obstacles)
         self.fallback_count = 0
@@ -346,7 +347,7 @@ class NmpcController:
                                   self._law, wind)
         g_h = float(g @ h)
         u_max = model.u_max
-        h_sat = saturate(h, u_max)
+        h_sat = np.minimum(np.maximum(h, self._neg_u_max), u_max)  # = saturate(h, u_max)
 
         w0 = self._warm_start(x, t, reference, wind)
         mode, g_row, rhs_row = self._constraint_row(x, x_ref, w0, g, g_h, h, u_max)
@@ -375,7 +376,8 @@ class NmpcController:
             cost = self.backend.cost(spec.join(pred_x[1:], pred_u), p)
         else:
             body = res.w.reshape(N, NU + NX)
-            pred_u = np.clip(body[:, :NU], -u_max, u_max)  # remove overshoots <= bound_tol
+            # remove overshoots <= bound_tol (np.clip's result, without its call overhead)
+            pred_u = np.minimum(np.maximum(body[:, :NU], self._neg_u_max), u_max)
             pred_x = np.empty((N + 1, NX))
             pred_x[0] = x
             pred_x[1:] = body[:, NU:]
@@ -472,11 +474,11 @@ class NmpcController:
         if not math.isfinite(float(np.sum(res.w))) and not np.all(np.isfinite(res.w)):
             return "non-finite solution"
         inputs = res.w.reshape(cfg.N, NU + NX)[:, :NU]
-        excess = float(np.max(np.abs(inputs) - u_max))
+        excess = float((np.abs(inputs) - u_max).max())
         if excess > cfg.bound_tol:
             return f"input bound violated by {excess:.3g}"
         if cfg.stability_constraint:
-            u0 = np.clip(inputs[0], -u_max, u_max)
+            u0 = np.minimum(np.maximum(inputs[0], -u_max), u_max)
             margin = float(g_row @ u0) - rhs_row
             tol = cfg.margin_tol * max(1.0, abs(rhs_row), float(np.abs(g_row) @ u_max))
             if margin < -tol:

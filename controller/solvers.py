@@ -115,6 +115,7 @@ class RtiOptions:
     hpipm_inf: float = 1e3
     hpipm_tol: tuple[float, float, float, float] = (1e-6, 1e-8, 1e-8, 1e-6)
     hpipm_cond_stages: int = 0
+    hpipm_ric_alg: int = -1
     compile: bool = True
     native: bool = True
 
@@ -133,7 +134,7 @@ class RtiBackend:
                 self.native = NativeRti(
                     ocp, self.options.hessian_mode, self.options.hpipm_mode,
                     self.options.hpipm_iter_max, self.options.hpipm_tol,
-                    self.options.hpipm_cond_stages,
+                    self.options.hpipm_cond_stages, self.options.hpipm_ric_alg,
                 )
             except (RuntimeError, OSError) as exc:
                 log.warning("native RTI driver unavailable (%s): using casadi.conic('hpipm')", exc)
