@@ -334,7 +334,9 @@ class NmpcController:
             raise ValueError(f"state must have 8 entries [x, y, z, psi, u, v, w, r], got {x.shape}")
         N = cfg.N
         wind = _wind_vector(wind_enu)
-        if not (np.all(np.isfinite(x)) and math.isfinite(t)):
+        # a finite sum proves every entry finite; only otherwise look entry by entry
+        finite = math.isfinite(float(x.sum())) or bool(np.isfinite(x).all())
+        if not (finite and math.isfinite(t)):
             return self._nonfinite_record(x, t)
 
         if ref_batch is None:
@@ -387,7 +389,7 @@ class NmpcController:
             cost = res.cost
         margin = float(g @ (u - h))
         return StepRecord(
-            t=float(t), u=u, h=h, h_saturated=bool(np.any(np.abs(h) > u_max)),
+            t=float(t), u=u, h=h, h_saturated=bool((np.abs(h) > u_max).any()),
             status=res.status, iterations=res.iterations, solve_ms=res.solve_s * 1e3,
             cost=cost, V=V, margin=margin, fallback=bool(reason), fallback_reason=reason,
             predicted_states=pred_x, predicted_inputs=pred_u, constraint=mode,
@@ -402,7 +404,7 @@ class NmpcController:
                 f"ref_batch must hold the reference at the N + 1 = {want.size} times "
                 f"t + delta * k, got {ts.size} rows"
             )
-        if not np.allclose(ts, want, rtol=0.0, atol=1e-9 * max(1.0, abs(t))):
+        if not float(np.abs(ts - want).max()) <= 1e-9 * max(1.0, abs(t)):
             raise ValueError(
                 f"ref_batch times {ts[0]:.6f}..{ts[-1]:.6f} s are not t + delta * k for "
                 f"t = {t:.6f} s, delta = {self.config.delta} s"
@@ -435,7 +437,7 @@ class NmpcController:
         pts = np.vstack([x[None, 0:3], body[:, NU : NU + 3], x_ref[:, 0:3]])  # (2N + 2, 3)
         off = (pts[None, :, :] - self._release_centres[:, None, :]) * self._release_masks[:, None]
         d2 = np.einsum("mij,mij->mi", off, off)  # (M, 2N + 2) squared masked distances
-        return bool(np.any(d2.min(axis=1) <= self._release_rho2))
+        return bool((d2.min(axis=1) <= self._release_rho2).any())
 
     # ---------------------------------------------------------------- internals
     def _constraint_row(
@@ -455,7 +457,7 @@ class NmpcController:
         box_best = float(np.abs(g) @ u_max)  # max over the box of g'u
         if cfg.infeasible_constraint == "relax":
             relaxed_rhs = cfg.relax_fraction * box_best
-            if g_h > relaxed_rhs and np.any(np.abs(h) > u_max):
+            if g_h > relaxed_rhs and (np.abs(h) > u_max).any():
                 return "relaxed", g, relaxed_rhs
         elif g_h - box_best > cfg.margin_tol * max(1.0, abs(g_h), box_best):
             return "infeasible", g, g_h
