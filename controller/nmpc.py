@@ -139,7 +139,10 @@ class NmpcConfig:
     no budget). Fast-path knobs: ``sqp_iterations`` (1 = real-time iteration),
     ``hessian_mode`` (PSD treatment of the obstacle Hessian), ``hpipm_mode``,
     ``hpipm_cond_stages`` (HPIPM partial condensing of the N stages into this many, native
-    driver only; 0 = off), ``compile``
+    driver only; 0 = off), ``hpipm_mu0`` (HPIPM's initial barrier parameter; default 1e-2,
+    chosen by measurement: 4.1 instead of 6.2 interior-point iterations per step on the bench
+    loop and u closer to the exact QP solution, see docs/design.md; 0 = the mode's default),
+    ``compile``
     (generate and compile C), ``native_driver`` (call HPIPM from C directly; False: through
     ``casadi.conic``).
     ``bound_tol``: an input overshoot up to this is clipped, more is a violation;
@@ -174,6 +177,7 @@ class NmpcConfig:
     hessian_mode: str = "project"
     hpipm_mode: str = "speed"
     hpipm_cond_stages: int = 0
+    hpipm_mu0: float = 1e-2
     compile: bool = True
     native_driver: bool = True
     bound_tol: float = 1e-7
@@ -219,6 +223,10 @@ class NmpcConfig:
             raise ValueError(
                 f"hpipm_cond_stages must be an integer >= 0 (0: no partial condensing), "
                 f"got {self.hpipm_cond_stages!r}"
+            )
+        if not (math.isfinite(self.hpipm_mu0) and self.hpipm_mu0 >= 0):
+            raise ValueError(
+                f"hpipm_mu0 must be >= 0 (0: HPIPM's default for the mode), got {self.hpipm_mu0!r}"
             )
         if not self.bound_tol >= 0 or not self.margin_tol >= 0:
             raise ValueError("bound_tol and margin_tol must be >= 0")
@@ -270,6 +278,7 @@ class NmpcController:
                     sqp_iterations=config.sqp_iterations, hessian_mode=config.hessian_mode,
                     hpipm_mode=config.hpipm_mode, compile=config.compile,
                     native=config.native_driver, hpipm_cond_stages=config.hpipm_cond_stages,
+                    hpipm_mu0=config.hpipm_mu0,
                 ),
             )
         self.build_s = time.perf_counter() - t0

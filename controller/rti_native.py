@@ -123,9 +123,11 @@ void nmpc_rti_free(rti_t *s) {
 
 /* R2: 2 delta diag(R) (4); opts: mode, iter_max; tol: stat, eq, ineq, comp; N2: partial
    condensing into N2 stages (0 or >= N: solve the stage-wise QP as it is); ric_alg: HPIPM's
-   Riccati variant (0 classical, 1 square-root; < 0: the mode's default) */
+   Riccati variant (0 classical, 1 square-root; < 0: the mode's default); mu0: initial barrier
+   parameter (<= 0: the mode's default) */
 rti_t *nmpc_rti_create(int N, int ng0, int off_g, const double *u_max, const double *R2,
-                       int mode, int iter_max, const double *tol, int N2, int ric_alg) {
+                       int mode, int iter_max, const double *tol, int N2, int ric_alg,
+                       double mu0) {
   struct d_ocp_qp_dim *sdim;
   rti_t *s = (rti_t *)xcalloc(sizeof(rti_t));
   int k, i;
@@ -181,6 +183,7 @@ rti_t *nmpc_rti_create(int N, int ng0, int off_g, const double *u_max, const dou
   d_ocp_qp_ipm_arg_set_tol_ineq((double *)&tol[2], &s->arg);
   d_ocp_qp_ipm_arg_set_tol_comp((double *)&tol[3], &s->arg);
   if (ric_alg >= 0) d_ocp_qp_ipm_arg_set_ric_alg(&ric_alg, &s->arg);
+  if (mu0 > 0) d_ocp_qp_ipm_arg_set_mu0(&mu0, &s->arg);
   s->mem_ws = xcalloc(d_ocp_qp_ipm_ws_memsize(sdim, &s->arg));
   d_ocp_qp_ipm_ws_create(sdim, &s->arg, &s->ws, s->mem_ws);
 
@@ -334,7 +337,7 @@ class NativeRti:
 
     def __init__(self, ocp: Ocp, hessian_mode: str, hpipm_mode: str, iter_max: int,
                  tol: tuple[float, float, float, float], cond_stages: int = 0,
-                 ric_alg: int = -1) -> None:
+                 ric_alg: int = -1, mu0: float = 0.0) -> None:
         spec = ocp.spec
         data_fn = ocp.stage_arrays_function(hessian_mode)
         cost_fn = ocp.mapped_cost_function()
@@ -377,7 +380,7 @@ class NativeRti:
         self.lib.nmpc_rti_create.restype = ctypes.c_void_p
         self.lib.nmpc_rti_create.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp,
                                              ctypes.c_int, ctypes.c_int, dp, ctypes.c_int,
-                                             ctypes.c_int]
+                                             ctypes.c_int, ctypes.c_double]
         self.lib.nmpc_rti_step.restype = ctypes.c_int
         self.lib.nmpc_rti_step.argtypes = [ctypes.c_void_p, dp, dp, dp]
         self.lib.nmpc_rti_free.restype = None
@@ -389,7 +392,7 @@ class NativeRti:
         handle = self.lib.nmpc_rti_create(
             spec.N, ng0, ocp.param_offsets()["g"], u_max.ctypes.data_as(dp),
             R2.ctypes.data_as(dp), HPIPM_MODES[hpipm_mode], int(iter_max),
-            tol_arr.ctypes.data_as(dp), int(cond_stages), int(ric_alg),
+            tol_arr.ctypes.data_as(dp), int(cond_stages), int(ric_alg), float(mu0),
         )
         if not handle:
             raise RuntimeError("HPIPM workspace allocation failed")

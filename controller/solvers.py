@@ -106,7 +106,9 @@ class IpoptBackend:
 class RtiOptions:
     """Options of the fast path: SQP iterations per step, obstacle-Hessian treatment,
     HPIPM mode / iteration limit, the bound used for 'no bound' inside HPIPM, and whether to
-    compile the QP-data function to C."""
+    compile the QP-data function to C. Native driver only: ``hpipm_cond_stages`` (partial
+    condensing into this many stages, 0 = off), ``hpipm_ric_alg`` (Riccati variant, -1 = the
+    mode's), ``hpipm_mu0`` (initial barrier parameter, 0 = the mode's)."""
 
     sqp_iterations: int = 1
     hessian_mode: str = "project"
@@ -116,6 +118,7 @@ class RtiOptions:
     hpipm_tol: tuple[float, float, float, float] = (1e-6, 1e-8, 1e-8, 1e-6)
     hpipm_cond_stages: int = 0
     hpipm_ric_alg: int = -1
+    hpipm_mu0: float = 1e-2
     compile: bool = True
     native: bool = True
 
@@ -135,6 +138,7 @@ class RtiBackend:
                     ocp, self.options.hessian_mode, self.options.hpipm_mode,
                     self.options.hpipm_iter_max, self.options.hpipm_tol,
                     self.options.hpipm_cond_stages, self.options.hpipm_ric_alg,
+                    self.options.hpipm_mu0,
                 )
             except (RuntimeError, OSError) as exc:
                 log.warning("native RTI driver unavailable (%s): using casadi.conic('hpipm')", exc)
@@ -179,6 +183,8 @@ class RtiBackend:
             "error_on_fail": False,
             "hpipm": {"mode": self.options.hpipm_mode, "iter_max": self.options.hpipm_iter_max},
         }
+        if self.options.hpipm_mu0 > 0:
+            qp_opts["hpipm"]["mu0"] = self.options.hpipm_mu0
         self.qp = ca.conic("nmpc_hpipm", "hpipm", {"h": H.sparsity(), "a": A.sparsity()}, qp_opts)
     def cost(self, w: np.ndarray, p: np.ndarray) -> float:
         """J(w, p)."""

@@ -2,10 +2,17 @@
 
 ``data/fast_path_recorded.npz`` holds four closed loops flown with the fast path as it was
 before issue 14 (see ``data/record_fast_path.py``). Replaying the recorded states in order
-(each step warm-started from the previous one, as in flight) must give the same u_k and the
-same (1d) mode on every step, and every u_k must satisfy |u| <= u_max and, where (1d) is
-enforced, g'(u_0 - h) >= 0 - against the physics of ``controller.lyapunov``, not against the
-controller's own report.
+(each step warm-started from the previous one, as in flight) with the pre-issue-14 HPIPM
+settings (``hpipm_mu0=0``: the mode's default barrier) must give the same u_k and the same
+(1d) mode on every step: the reworked Python around the solve and the wind-extended OCP (zero
+wind) change no number. Every u_k must satisfy |u| <= u_max and, where (1d) is enforced,
+g'(u_0 - h) >= 0 - against the physics of ``controller.lyapunov``, not the controller's report.
+
+The new default barrier start (``hpipm_mu0=1e-2``) legitimately changes u: HPIPM stops at its
+tolerances (1e-6), and with the input Hessian 2 delta R = 0.01 that leaves u_0 up to ~6e-3 from
+the exact QP solution for either setting. So the default is checked against the exact solution
+of the same QPs (solved to 1e-11): its median, p90 and max distance must be no larger than the
+old setting's.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ from controller.nmpc import NmpcConfig, NmpcController
 from controller.obstacles import Obstacle
 from controller.reference import RefSample
 from controller.simulate import simulate
+from controller.solvers import RtiBackend, RtiOptions
 from controller.step import LawConstants, auxiliary_terms
 from controller.trajectories import Circle, Hover, Trajectory, YawFixed, YawTangent
 
@@ -53,7 +61,7 @@ def scene() -> tuple[QuadModel, Trajectory, Obstacle]:
 @pytest.mark.parametrize("pass_batch", [False, True])
 def test_replay_matches_recorded_inputs(recorded, scene, name, pass_batch):
     model, ref, ob = scene
-    cfg = NmpcConfig(N=20, solver="fast", **RUNS[name])
+    cfg = NmpcConfig(N=20, solver="fast", hpipm_mu0=0.0, **RUNS[name])
     ctrl = NmpcController(model, cfg, (ob,))
     gains = LbscGains()
     offsets = cfg.delta * np.arange(cfg.N + 1)
@@ -73,6 +81,53 @@ def test_replay_matches_recorded_inputs(recorded, scene, name, pass_batch):
         if rec.constraint == "enforced" and not rec.fallback:
             tol = cfg.margin_tol * max(1.0, abs(float(g @ h)), float(np.abs(g) @ model.u_max))
             assert float(g @ (rec.u - h)) >= -tol, (name, k)
+
+
+@pytest.mark.parametrize("name", ["paper", "far_relax"])
+def test_default_barrier_start_is_at_least_as_accurate_on_the_recorded_qps(recorded, scene,
+                                                                           name):
+    model, ref, ob = scene
+    ctrl = NmpcController(model, NmpcConfig(N=20, solver="fast", **RUNS[name]), (ob,))
+    assert ctrl.config.hpipm_mu0 == 1e-2
+    qps: list[tuple[np.ndarray, np.ndarray]] = []
+    inner = ctrl.backend.solve
+
+    def spy(w0, p):  # noqa: ANN001, ANN202
+        qps.append((w0.copy(), p.copy()))
+        return inner(w0, p)
+
+    ctrl.backend.solve = spy
+    gains = LbscGains()
+    for x, t in zip(recorded[f"{name}_x"], recorded[f"{name}_t"], strict=True):
+        rec = ctrl.step(x, t, ref)
+        assert not rec.fallback
+        assert np.all(np.abs(rec.u) <= model.u_max)
+        if rec.constraint == "enforced":
+            r0 = ref.sample(t)
+            h, g = auxiliary_law(x, r0, model, gains), constraint_gradient(x, r0, model, gains)
+            tol = 1e-6 * max(1.0, abs(float(g @ h)), float(np.abs(g) @ model.u_max))
+            assert float(g @ (rec.u - h)) >= -tol
+    solvers = {
+        "exact": RtiOptions(hpipm_tol=(1e-11,) * 4, hpipm_iter_max=200, hpipm_mode="robust"),
+        "old": RtiOptions(hpipm_mu0=0.0),
+        "new": RtiOptions(hpipm_mu0=1e-2),
+    }
+    u0 = {}
+    for key, opts in solvers.items():
+        nat = RtiBackend(ctrl.ocp, opts).native
+        assert nat is not None
+        rows = []
+        for w0, p in qps:
+            nat.w[:] = w0
+            nat.p[:] = p
+            assert nat.step() == 0, key
+            rows.append(nat.w[:4].copy())
+        u0[key] = np.array(rows)
+    err = {k: np.max(np.abs(u0[k] - u0["exact"]), axis=1) for k in ("old", "new")}
+    # measured: old median 1.3e-4 / 6.6e-5, p90 8.7e-4 / 1.2e-3, max 3.8e-3 / 5.9e-3 (paper /
+    # far_relax); new median 5.6e-6 / 4.6e-6, p90 6.0e-4 / 6.2e-4, max 3.2e-3 / 5.0e-3
+    for stat in (np.median, lambda v: np.percentile(v, 90), np.max):
+        assert float(stat(err["new"])) <= float(stat(err["old"]))
 
 
 def test_auxiliary_terms_are_the_lyapunov_functions():
@@ -142,7 +197,7 @@ def test_hover_in_constant_wind_has_no_steady_state_error_with_known_wind(solver
 
 def test_zero_wind_is_the_calm_problem(scene, recorded):
     model, ref, ob = scene
-    cfg = NmpcConfig(N=20, solver="fast", **RUNS["paper"])
+    cfg = NmpcConfig(N=20, solver="fast", hpipm_mu0=0.0, **RUNS["paper"])
     a, b = NmpcController(model, cfg, (ob,)), NmpcController(model, cfg, (ob,))
     for x, t in zip(recorded["paper_x"][:60], recorded["paper_t"][:60], strict=True):
         ra = a.step(x, t, ref)
