@@ -9,6 +9,7 @@ the other.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,20 +50,29 @@ class StepRecord:
 
 @dataclass(frozen=True)
 class LawConstants:
-    """Matrices of the auxiliary law computed once per controller (same operations, so the
-    same numbers, as ``controller.lyapunov``): -F^-1 S, F^-1, F^-1 S, F', gains."""
+    """Matrices of the auxiliary law computed once per controller, as nested tuples of floats
+    (row-major) for scalar arithmetic: -F^-1 S, F^-1, F^-1 S, F', and the gains."""
 
-    neg_finv_s: np.ndarray
-    finv: np.ndarray
-    finv_s: np.ndarray
-    f_t: np.ndarray
+    neg_finv_s: tuple[tuple[float, ...], ...]
+    finv: tuple[tuple[float, ...], ...]
+    finv_s: tuple[tuple[float, ...], ...]
+    f_t: tuple[tuple[float, ...], ...]
     alpha1: float
     alpha2: float
 
     @classmethod
     def of(cls, model: QuadModel, gains: LbscGains) -> LawConstants:
         finv = model.F_inv
-        return cls(-finv @ model.S, finv, finv @ model.S, model.F.T, gains.alpha1, gains.alpha2)
+
+        def rows(m: np.ndarray) -> tuple[tuple[float, ...], ...]:
+            return tuple(tuple(float(v) for v in row) for row in np.asarray(m, dtype=float))
+
+        return cls(rows(-finv @ model.S), rows(finv), rows(finv @ model.S), rows(model.F.T),
+                   float(gains.alpha1), float(gains.alpha2))
+
+
+def _matvec(m: tuple[tuple[float, ...], ...], v: list[float]) -> list[float]:
+    return [r[0] * v[0] + r[1] * v[1] + r[2] * v[2] + r[3] * v[3] for r in m]
 
 
 def auxiliary_terms(
@@ -70,12 +80,12 @@ def auxiliary_terms(
     law: LawConstants, wind_enu: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """(h(x) (4,), g (4,), V) at the measured state x (8,) against the reference sample
-    (eta_r, its first and second derivatives, (4,) each), in one pass.
+    (eta_r, its first and second derivatives, (4,) each), in one pass of scalar arithmetic.
 
     Without wind these are ``controller.lyapunov``'s ``auxiliary_law``, ``constraint_gradient``
-    and ``lyapunov_value`` (the same floating-point operations: z1, z2 and R(psi) are computed
-    once instead of three times). With a known wind ``wind_enu`` (3,) ENU m/s the model is
-    v_b_dot = S (v_b - R' w4) + F u, w4 = [w, 0], and h compensates the disturbance:
+    and ``lyapunov_value`` (same formulas; z1, z2 and R(psi) computed once instead of three
+    times; equal to rounding, ~1e-15 relative). With a known wind ``wind_enu`` (3,) ENU m/s the
+    model is v_b_dot = S (v_b - R' w4) + F u, w4 = [w, 0], and h compensates the disturbance:
 
         h_w = h + F^-1 S R(psi)' w4,
 
@@ -84,25 +94,32 @@ def auxiliary_terms(
     designed decrease). g does not depend on the wind (the disturbance does not multiply u),
     so (1d), g'(u_0 - h_w) >= 0, keeps its meaning: V decreases at least as fast as under
     h_w."""
-    psi = x[3]
-    v_b = x[4:8]
-    c, s = np.cos(psi), np.sin(psi)
-    R = np.array([[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
-    z1 = eta_r - x[0:4]
-    z1[3] = wrap_angle(z1[3])
-    a1, a2 = law.alpha1, law.alpha2
-    z2 = eta_r_dot - R @ v_b + a1 * z1
-    Rd = v_b[3] * np.array(
-        [[-s, -c, 0.0, 0.0], [c, -s, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]]
-    )
-    mu = eta_r_ddot - Rd @ v_b + (a1 + a2) * z2 + (1.0 - a1**2) * z1
-    h = law.neg_finv_s @ v_b + law.finv @ R.T @ mu
+    px, py, pz, psi, v0, v1, v2, v3 = x.tolist()
+    e0, e1, e2, e3 = eta_r.tolist()
+    d0, d1, d2, d3 = eta_r_dot.tolist()
+    a0, a1_, a2_, a3 = eta_r_ddot.tolist()
+    c, s = math.cos(psi), math.sin(psi)
+    al1, al2 = law.alpha1, law.alpha2
+    z1 = [e0 - px, e1 - py, e2 - pz, float(wrap_angle(e3 - psi))]
+    z2 = [d0 - (c * v0 - s * v1) + al1 * z1[0], d1 - (s * v0 + c * v1) + al1 * z1[1],
+          d2 - v2 + al1 * z1[2], d3 - v3 + al1 * z1[3]]
+    k2, k1 = al1 + al2, 1.0 - al1 * al1
+    mu = [a0 - v3 * (-s * v0 - c * v1) + k2 * z2[0] + k1 * z1[0],
+          a1_ - v3 * (c * v0 - s * v1) + k2 * z2[1] + k1 * z1[1],
+          a2_ + k2 * z2[2] + k1 * z1[2],
+          a3 + k2 * z2[3] + k1 * z1[3]]
+    rt_mu = [c * mu[0] + s * mu[1], -s * mu[0] + c * mu[1], mu[2], mu[3]]
+    v = [v0, v1, v2, v3]
+    h = [p + q for p, q in zip(_matvec(law.neg_finv_s, v), _matvec(law.finv, rt_mu),
+                               strict=True)]
     if wind_enu is not None:
-        w4 = np.array([wind_enu[0], wind_enu[1], wind_enu[2], 0.0])
-        h = h + law.finv_s @ (R.T @ w4)
-    g = law.f_t @ R.T @ z2
-    V = 0.5 * float(z1 @ z1 + z2 @ z2)
-    return h, g, V
+        w0, w1, w2 = (float(wind_enu[0]), float(wind_enu[1]), float(wind_enu[2]))
+        comp = _matvec(law.finv_s, [c * w0 + s * w1, -s * w0 + c * w1, w2, 0.0])
+        h = [p + q for p, q in zip(h, comp, strict=True)]
+    rt_z2 = [c * z2[0] + s * z2[1], -s * z2[0] + c * z2[1], z2[2], z2[3]]
+    g = _matvec(law.f_t, rt_z2)
+    V = 0.5 * (sum(z * z for z in z1) + sum(z * z for z in z2))
+    return np.array(h), np.array(g), V
 
 
 def _rk4_wind(x: np.ndarray, u: np.ndarray, dt: float, model: QuadModel, substeps: int,

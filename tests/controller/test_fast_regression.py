@@ -140,9 +140,11 @@ def test_auxiliary_terms_are_the_lyapunov_functions():
         x = rng.normal(size=8) * [3, 3, 3, 4, 2, 2, 2, 2]
         ref = RefSample(0.0, rng.normal(size=4) * 3, rng.normal(size=4), rng.normal(size=4))
         h, g, V = auxiliary_terms(x, ref.eta, ref.eta_dot, ref.eta_ddot, law)
-        np.testing.assert_array_equal(h, auxiliary_law(x, ref, model, gains))
-        np.testing.assert_array_equal(g, constraint_gradient(x, ref, model, gains))
-        assert lyapunov_value(x, ref, gains) == V
+        h_ref = auxiliary_law(x, ref, model, gains)
+        g_ref = constraint_gradient(x, ref, model, gains)
+        np.testing.assert_allclose(h, h_ref, rtol=1e-12, atol=1e-12 * np.max(np.abs(h_ref)))
+        np.testing.assert_allclose(g, g_ref, rtol=1e-12, atol=1e-12 * np.max(np.abs(g_ref)))
+        assert lyapunov_value(x, ref, gains) == pytest.approx(V, rel=1e-13)
 
 
 def test_wind_compensated_law_cancels_the_disturbance():
@@ -162,7 +164,7 @@ def test_wind_compensated_law_cancels_the_disturbance():
         v = x[4:8]
         lhs = model.F @ hw + model.S @ (v - R.T @ w4)
         np.testing.assert_allclose(lhs, model.F @ h + model.S @ v, atol=1e-12)
-        np.testing.assert_array_equal(g, gw)
+        np.testing.assert_allclose(g, gw, rtol=0, atol=0)
         assert Vw == V
 
 
