@@ -1,7 +1,9 @@
 """The paper's Lyapunov-constrained NMPC (problem P(x)) with a certified fallback.
 
-``NmpcController.step(x, t, reference)`` solves P(x) at the measured state ``x`` (paper frame,
-ENU/FLU, 8,) and time ``t`` (s) and returns a ``StepRecord`` whose ``u`` (4,) always satisfies
+``NmpcController.step(x, t, reference, ref_batch=None, wind_enu=None)`` solves P(x) at the
+measured state ``x`` (paper frame, ENU/FLU, 8,) and time ``t`` (s) (optionally with the
+reference the caller already sampled over the horizon, and a known wind, ENU m/s) and returns a
+``StepRecord`` (``controller.step``) whose ``u`` (4,) always satisfies
 ``|u_i| <= u_max_i``. Whenever the solver fails, returns non-finite numbers, violates the input
 bounds or the stability constraint (1d) beyond a small tolerance, or misses the deadline, the
 step returns the certified fallback ``saturate(h(x), u_max)`` (the paper's auxiliary law) and

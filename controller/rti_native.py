@@ -13,6 +13,17 @@ HPIPM and BLASFEO are the libraries shipped inside the CasADi wheel (headers in
 ``casadi/include``), so nothing has to be installed. The library is built and cached through
 ``controller.codegen_cache``; if that fails the caller uses ``controller.solvers.RtiBackend``'s
 CasADi-conic path instead.
+
+Only the wheel's copies can be bound: they are ``dlopen``ed by absolute path (RTLD_GLOBAL)
+before the driver, whose DT_NEEDED entries then match them (the loader never searches
+``LD_LIBRARY_PATH`` for a soname already loaded), and the driver carries DT_RPATH, not RUNPATH.
+``check_identity`` then asks the loaded driver which files its HPIPM and BLASFEO symbols come
+from (``dladdr``) and compares HPIPM's struct sizes (``*_strsize``) with the headers it was
+compiled against; a mismatch raises RuntimeError (a foreign HPIPM with another struct layout
+writes past the driver's memory).
+
+Optional HPIPM settings (``NativeRti`` arguments): partial condensing of the N stages into
+``cond_stages`` (0 = off), the Riccati variant ``ric_alg`` and the initial barrier ``mu0``.
 """
 
 from __future__ import annotations

@@ -18,11 +18,12 @@
     nu = [4, ..., 4, 0], ng = [1, 0, ..., 0]); that interface bounds every state at +-``inf``
     (1e3 here) and re-allocates HPIPM's memory on every call, so it is ~2x slower.
 
-  Why this design (measured on the benchmark scenario, N = 20, 2-core EPYC VM): RTI matches
-  IPOPT's closed-loop cost (within ~0.1 %) at a fraction of its time; of a native step
-  (~0.25 ms) the QP solve is ~85 %, the generated QP data ~6 %; the casadi.conic path took
-  ~0.55 ms and passing numpy arrays into CasADi functions costs ~25 us per array, which is why
-  the native driver keeps everything in C.
+  Why this design (measured on the benchmark scenario, N = 20, 2-core VM): RTI matches
+  IPOPT's closed-loop cost (within ~0.2 %) at a fraction of its time; of a native solve
+  (~0.15 ms with ``hpipm_mu0 = 1e-2``, 4.1 interior-point iterations) the HPIPM iterations are
+  ~85 %, the generated QP data ~6 %; the casadi.conic path took ~0.55 ms and passing numpy
+  arrays into CasADi functions costs ~25 us per array, which is why the native driver keeps
+  everything in C. Measurements and rejected alternatives: docs/design.md.
 
 Both return a ``SolveResult``; the controller decides what to do with failures.
 """
