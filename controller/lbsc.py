@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -19,8 +20,8 @@ from controller.lyapunov import (
     saturate,
 )
 from controller.model import NU, NX, QuadModel
-from controller.reference import Reference
-from controller.step import StepRecord, lbsc_rollout
+from controller.reference import RefBatch, Reference
+from controller.step import LawConstants, StepRecord, auxiliary_terms, lbsc_rollout
 
 
 class LbscController:
@@ -43,8 +44,14 @@ class LbscController:
     def reset(self) -> None:
         """Stateless: nothing to forget."""
 
-    def step(self, x: np.ndarray, t: float, reference: Reference) -> StepRecord:
-        """u = saturate(h(x)) at the measured state x (8,) and time t (s)."""
+    def step(
+        self, x: np.ndarray, t: float, reference: Reference, ref_batch: RefBatch | None = None,
+        wind_enu: np.ndarray | Sequence[float] | None = None,
+    ) -> StepRecord:
+        """u = saturate(h(x)) at the measured state x (8,) and time t (s). Same optional
+        parameters as ``NmpcController.step``: ``ref_batch`` (the reference sampled by the
+        caller at t, t + delta, ...; only its first row is used) and ``wind_enu`` ((3,) ENU
+        m/s, a known wind: h compensates it, ``controller.step.auxiliary_terms``)."""
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (NX,):
             raise ValueError(f"state must have 8 entries [x, y, z, psi, u, v, w, r], got {x.shape}")
@@ -57,13 +64,28 @@ class LbscController:
                 fallback=True, fallback_reason="non-finite state",
                 predicted_states=np.full((n + 1, NX), nan), predicted_inputs=np.zeros((n, NU)),
             )
+        wind = None if wind_enu is None else np.asarray(wind_enu, dtype=float).reshape(-1)
+        if wind is not None and (wind.shape != (3,) or not np.all(np.isfinite(wind))):
+            raise ValueError(f"wind_enu must be 3 finite numbers (ENU m/s), got {wind_enu!r}")
+        if wind is not None and not np.any(wind):
+            wind = None
         t0 = time.perf_counter()
-        ref = reference.sample(t)
-        h = auxiliary_law(x, ref, self.model, self.gains)
+        if ref_batch is not None:
+            if abs(float(ref_batch.t[0]) - t) > 1e-9 * max(1.0, abs(t)):
+                raise ValueError(f"ref_batch starts at {float(ref_batch.t[0]):.6f} s, not t = {t}")
+            ref = ref_batch[0]
+        else:
+            ref = reference.sample(t)
+        if wind is None:
+            h = auxiliary_law(x, ref, self.model, self.gains)
+        else:
+            h, _, _ = auxiliary_terms(x, ref.eta, ref.eta_dot, ref.eta_ddot,
+                                      LawConstants.of(self.model, self.gains), wind)
         u = saturate(h, self.model.u_max)
         solve_ms = (time.perf_counter() - t0) * 1e3
         g = constraint_gradient(x, ref, self.model, self.gains)
-        states, inputs = lbsc_rollout(x, t, reference, self.model, self.gains, n, self.delta)
+        states, inputs = lbsc_rollout(x, t, reference, self.model, self.gains, n, self.delta,
+                                      wind_enu=wind)
         return StepRecord(
             t=float(t), u=u, h=h, h_saturated=bool(np.any(np.abs(h) > self.model.u_max)),
             status="lbsc", iterations=0, solve_ms=solve_ms, cost=float("nan"),

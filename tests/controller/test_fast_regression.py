@@ -231,3 +231,31 @@ def test_lbsc_does_not_import_the_nmpc():
                          timeout=120, cwd=Path(__file__).resolve().parents[2])
     assert out.stdout.split() == ["False", "False"], out.stderr
     assert LbscController  # the import above is the module under test
+
+
+def test_lbsc_takes_the_same_optional_parameters():
+    model = QuadModel()
+    ref = Trajectory(Hover((0.0, 0.0, 1.5)), YawFixed(0.3))
+    ctrl = LbscController(model)
+    x = np.r_[0.3, -0.2, 1.2, 0.1, 0.2, 0.0, 0.1, 0.0]
+    plain = ctrl.step(x, 0.0, ref)
+    batched = ctrl.step(x, 0.0, ref, ref_batch=ref.sample_many(0.05 * np.arange(21)))
+    np.testing.assert_array_equal(plain.u, batched.u)
+    wind = np.array([0.6, -0.4, 0.2])
+    windy = ctrl.step(x, 0.0, ref, wind_enu=wind)
+    law = LawConstants.of(model, LbscGains())
+    r0 = ref.sample(0.0)
+    hw, _, _ = auxiliary_terms(x, r0.eta, r0.eta_dot, r0.eta_ddot, law, wind)
+    np.testing.assert_allclose(windy.h, hw, rtol=0, atol=0)
+    # the hover holds against the wind it is told about (the law alone, no optimiser)
+    res = simulate(_LbscWind(ctrl, wind), ref, None, np.r_[r0.eta, np.zeros(4)], 10.0, 0.05,
+                   wind=wind, substeps=10)
+    assert float(np.max(res.pos_err[-40:])) < 1e-3
+
+
+class _LbscWind:
+    def __init__(self, inner: LbscController, wind: np.ndarray) -> None:
+        self.inner, self.model, self.wind = inner, inner.model, wind
+
+    def step(self, x, t, reference):  # noqa: ANN001, ANN201
+        return self.inner.step(x, t, reference, wind_enu=self.wind)
