@@ -305,6 +305,12 @@ class NmpcController:
     def obstacles(self) -> tuple[Obstacle, ...]:
         return self._obstacles
 
+    @property
+    def reference_offsets(self) -> np.ndarray:
+        """Times (s, (N+1,)) after t at which ``step`` needs the reference: delta * arange(N+1).
+        ``ref_batch = reference.sample_many(t + ctrl.reference_offsets)``."""
+        return self._ref_offsets.copy()
+
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
         """Replace the obstacle set (at most ``max_obstacles``); no rebuild."""
         cfg = self.config

@@ -90,6 +90,7 @@ class _Recorder:
         self.iterations: list[int] = []
         self.step_ms: list[float] = []
         self.profiles: list[dict[str, float]] = []
+        self._offsets = getattr(inner, "reference_offsets", None)  # NmpcController only
 
     def reset(self) -> None:
         self.iterations.clear()
@@ -102,7 +103,7 @@ class _Recorder:
         # what the runner does per period: sample the reference over the horizon once, hand
         # it to the controller (NmpcController's ref_batch), take u and the saturated h
         t0 = time.perf_counter()
-        offsets = getattr(self.inner, "_ref_offsets", None)
+        offsets = self._offsets
         if offsets is not None:
             rec = self.inner.step(x, t, reference, ref_batch=reference.sample_many(t + offsets))
         else:
