@@ -51,6 +51,13 @@ Stability constraint (1d) options (``NmpcConfig``; the paper as written is
 solved). ``StepRecord.margin`` is always g'(u - h) against the true h(x): it is negative on
 relaxed steps and may be on released ones. A relaxed step is not a fallback.
 
+Known wind (``wind_enu``, ENU m/s, e.g. from an estimator): the prediction model is
+v_b_dot = S (v_b - R(psi)' [w, 0]) + F u (``controller.ocp``), the auxiliary law becomes the
+wind-compensated h_w = h + F^-1 S R(psi)' [w, 0] (``controller.step.auxiliary_terms``), and h_w
+is used everywhere h is: (1d)'s right-hand side g'h_w, the relax rule, the certified fallback
+saturate(h_w), the rolled-out warm start and the margin. g is unchanged (the wind does not
+multiply u). None or zeros: exactly the calm problem.
+
 Warm start: the first step (and the step after a failed solve) starts from the auxiliary law
 rolled out through the model (u_k = saturate(h(x_k)) along the horizon); later steps shift the
 previous solution by the elapsed number of periods and repeat its last block.
