@@ -1,7 +1,9 @@
 """The paper's Lyapunov-constrained NMPC (problem P(x)) with a certified fallback.
 
-``NmpcController.step(x, t, reference)`` solves P(x) at the measured state ``x`` (paper frame,
-ENU/FLU, 8,) and time ``t`` (s) and returns a ``StepRecord`` whose ``u`` (4,) always satisfies
+``NmpcController.step(x, t, reference, ref_batch=None, wind_enu=None)`` solves P(x) at the
+measured state ``x`` (paper frame, ENU/FLU, 8,) and time ``t`` (s) (optionally with the
+reference the caller already sampled over the horizon, and a known wind, ENU m/s) and returns a
+``StepRecord`` (``controller.step``) whose ``u`` (4,) always satisfies
 ``|u_i| <= u_max_i``. Whenever the solver fails, returns non-finite numbers, violates the input
 bounds or the stability constraint (1d) beyond a small tolerance, or misses the deadline, the
 step returns the certified fallback ``saturate(h(x), u_max)`` (the paper's auxiliary law) and
@@ -49,6 +51,13 @@ Stability constraint (1d) options (``NmpcConfig``; the paper as written is
 solved). ``StepRecord.margin`` is always g'(u - h) against the true h(x): it is negative on
 relaxed steps and may be on released ones. A relaxed step is not a fallback.
 
+Known wind (``wind_enu``, ENU m/s, e.g. from an estimator): the prediction model is
+v_b_dot = S (v_b - R(psi)' [w, 0]) + F u (``controller.ocp``), the auxiliary law becomes the
+wind-compensated h_w = h + F^-1 S R(psi)' [w, 0] (``controller.step.auxiliary_terms``), and h_w
+is used everywhere h is: (1d)'s right-hand side g'h_w, the relax rule, the certified fallback
+saturate(h_w), the rolled-out warm start and the margin. g is unchanged (the wind does not
+multiply u). None or zeros: exactly the calm problem.
+
 Warm start: the first step (and the step after a failed solve) starts from the auxiliary law
 rolled out through the model (u_k = saturate(h(x_k)) along the horizon); later steps shift the
 previous solution by the elapsed number of periods and repeat its last block.
@@ -79,18 +88,25 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.lyapunov import (
-    LbscGains,
-    auxiliary_law,
-    constraint_gradient,
-    lyapunov_value,
-    saturate,
-)
-from controller.model import NU, NX, QuadModel, rk4_step
+from controller.lyapunov import LbscGains
+from controller.model import NU, NX, QuadModel
 from controller.obstacles import Obstacle
-from controller.ocp import HESSIAN_MODES, Ocp, make_spec, obstacle_slots, shift_yaw_branch
-from controller.reference import Reference, RefSample
+from controller.ocp import HESSIAN_MODES, NWIND, Ocp, make_spec, obstacle_slots
+from controller.reference import RefBatch, Reference
 from controller.solvers import IpoptBackend, RtiBackend, RtiOptions, SolveResult
+from controller.step import LawConstants, StepRecord, auxiliary_terms, lbsc_rollout
+
+__all__ = ["NmpcConfig", "NmpcController", "StepRecord", "lbsc_rollout"]
+
+
+def _wind_vector(wind_enu: np.ndarray | Sequence[float] | None) -> np.ndarray | None:
+    """The wind as a finite (3,) array, or None for calm (None or all zeros)."""
+    if wind_enu is None:
+        return None
+    w = np.asarray(wind_enu, dtype=float).reshape(-1)
+    if w.shape != (NWIND,) or not np.all(np.isfinite(w)):
+        raise ValueError(f"wind_enu must be 3 finite numbers (ENU m/s), got {wind_enu!r}")
+    return w if np.any(w) else None
 
 log = logging.getLogger("controller.nmpc")
 
@@ -130,7 +146,12 @@ class NmpcConfig:
     Q) the terminal error; ``obstacle_lambda``/``obstacle_k`` are the sigmoid's lambda and k
     (1/m^2); ``max_obstacles`` fixed parameter slots; ``deadline_s`` per-step solve budget (None:
     no budget). Fast-path knobs: ``sqp_iterations`` (1 = real-time iteration),
-    ``hessian_mode`` (PSD treatment of the obstacle Hessian), ``hpipm_mode``, ``compile``
+    ``hessian_mode`` (PSD treatment of the obstacle Hessian), ``hpipm_mode``,
+    ``hpipm_cond_stages`` (HPIPM partial condensing of the N stages into this many, native
+    driver only; 0 = off), ``hpipm_mu0`` (HPIPM's initial barrier parameter; default 1e-2,
+    chosen by measurement: 4.1 instead of 6.2 interior-point iterations per step on the bench
+    loop and u closer to the exact QP solution, see docs/design.md; 0 = the mode's default),
+    ``compile``
     (generate and compile C), ``native_driver`` (call HPIPM from C directly; False: through
     ``casadi.conic``).
     ``bound_tol``: an input overshoot up to this is clipped, more is a violation;
@@ -164,6 +185,8 @@ class NmpcConfig:
     sqp_iterations: int = 1
     hessian_mode: str = "project"
     hpipm_mode: str = "speed"
+    hpipm_cond_stages: int = 0
+    hpipm_mu0: float = 1e-2
     compile: bool = True
     native_driver: bool = True
     bound_tol: float = 1e-7
@@ -205,6 +228,15 @@ class NmpcConfig:
             raise ValueError(
                 f"hpipm_mode must be speed_abs|speed|balance|robust, got {self.hpipm_mode!r}"
             )
+        if not (isinstance(self.hpipm_cond_stages, int) and self.hpipm_cond_stages >= 0):
+            raise ValueError(
+                f"hpipm_cond_stages must be an integer >= 0 (0: no partial condensing), "
+                f"got {self.hpipm_cond_stages!r}"
+            )
+        if not (math.isfinite(self.hpipm_mu0) and self.hpipm_mu0 >= 0):
+            raise ValueError(
+                f"hpipm_mu0 must be >= 0 (0: HPIPM's default for the mode), got {self.hpipm_mu0!r}"
+            )
         if not self.bound_tol >= 0 or not self.margin_tol >= 0:
             raise ValueError("bound_tol and margin_tol must be >= 0")
         if self.constraint_near_obstacles not in NEAR_OBSTACLE_MODES:
@@ -227,49 +259,6 @@ class NmpcConfig:
                 f"relax_fraction must be in (0, 1) (strictly below 1 keeps the relaxed row "
                 f"strictly feasible), got {self.relax_fraction!r}"
             )
-
-
-@dataclass
-class StepRecord:
-    """One controller step. ``u`` (4,) is what to send (|u_i| <= u_max_i always); ``h`` the
-    unsaturated auxiliary law; ``margin`` = z2' R F (u - h) (>= 0: constraint (1d) holds);
-    ``V`` the Lyapunov value at the measured state; ``solve_ms`` the solver's wall time;
-    ``iterations`` IPOPT iterations or, for the fast path, HPIPM interior-point iterations;
-    ``predicted_states`` (N+1, 8) starting at the measured state and ``predicted_inputs`` (N, 4);
-    ``constraint`` what the step imposed of (1d): ``"enforced"``, ``"released"`` (obstacle
-    avoidance active), ``"relaxed"`` (right-hand side lowered to ``relax_fraction`` of the
-    box's best decrease; ``margin`` is then negative), ``"off"``."""
-
-    t: float
-    u: np.ndarray
-    h: np.ndarray
-    h_saturated: bool
-    status: str
-    iterations: int
-    solve_ms: float
-    cost: float
-    V: float
-    margin: float
-    fallback: bool
-    fallback_reason: str
-    predicted_states: np.ndarray
-    predicted_inputs: np.ndarray
-    constraint: str = "off"
-
-
-def lbsc_rollout(
-    x: np.ndarray, t: float, reference: Reference, model: QuadModel, gains: LbscGains,
-    n_steps: int, delta: float, substeps: int = 1,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Closed-loop prediction under saturate(h): (states (n+1, 8), inputs (n, 4))."""
-    batch = reference.sample_many(t + delta * np.arange(n_steps))
-    states = [np.asarray(x, dtype=float)]
-    inputs = []
-    for k in range(n_steps):
-        u = saturate(auxiliary_law(states[-1], batch[k], model, gains), model.u_max)
-        inputs.append(u)
-        states.append(rk4_step(states[-1], u, delta, model, substeps))
-    return np.array(states), np.array(inputs)
 
 
 class NmpcController:
@@ -297,11 +286,21 @@ class NmpcController:
                 RtiOptions(
                     sqp_iterations=config.sqp_iterations, hessian_mode=config.hessian_mode,
                     hpipm_mode=config.hpipm_mode, compile=config.compile,
-                    native=config.native_driver,
+                    native=config.native_driver, hpipm_cond_stages=config.hpipm_cond_stages,
+                    hpipm_mu0=config.hpipm_mu0,
                 ),
             )
         self.build_s = time.perf_counter() - t0
         log.info("NMPC (%s, N=%d) built in %.2f s", config.solver, config.N, self.build_s)
+        offsets = self.ocp.param_offsets()
+        self._off_wind, self._off_g = offsets["wind"], offsets["g"]
+        self._off_obs = offsets["obstacles"]
+        #: the parameter vector p, filled in place every step (layout: ``controller.ocp``)
+        self._p = np.zeros(self.spec.np_)
+        self._p_xref = self._p[NX : NX + (config.N + 1) * NX].reshape(config.N + 1, NX)
+        self._ref_offsets = config.delta * np.arange(config.N + 1)
+        self._law = LawConstants.of(model, config.gains)
+        self._neg_u_max = -model.u_max
         self._obstacle_block = np.zeros(0)
         self.set_obstacles(obstacles)
         self.fallback_count = 0
@@ -313,11 +312,18 @@ class NmpcController:
     def obstacles(self) -> tuple[Obstacle, ...]:
         return self._obstacles
 
+    @property
+    def reference_offsets(self) -> np.ndarray:
+        """Times (s, (N+1,)) after t at which ``step`` needs the reference: delta * arange(N+1).
+        ``ref_batch = reference.sample_many(t + ctrl.reference_offsets)``."""
+        return self._ref_offsets.copy()
+
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
         """Replace the obstacle set (at most ``max_obstacles``); no rebuild."""
         cfg = self.config
         lam = cfg.obstacle_lambda if cfg.obstacle_cost else 0.0
         self._obstacle_block = obstacle_slots(list(obstacles), cfg.max_obstacles, lam)
+        self._p[self._off_obs : self._off_obs + self._obstacle_block.size] = self._obstacle_block
         self._obstacles = tuple(obstacles)
         # release test data: centres (M, 3), axis masks (M, 3) (z ignored for a cylinder) and
         # squared release radii r_s^2 + ln(1/rp - 1)/k (J_oa/lambda >= rp inside them)
@@ -334,29 +340,47 @@ class NmpcController:
         self._w_prev: np.ndarray | None = None
         self._t_prev: float | None = None
 
-    def step(self, x: np.ndarray, t: float, reference: Reference) -> StepRecord:
-        """Solve P(x) at the measured state x (8,) and time t (s); see the module docstring."""
+    def step(
+        self, x: np.ndarray, t: float, reference: Reference, ref_batch: RefBatch | None = None,
+        wind_enu: np.ndarray | Sequence[float] | None = None,
+    ) -> StepRecord:
+        """Solve P(x) at the measured state x (8,) and time t (s); see the module docstring.
+
+        ``ref_batch`` (optional): the reference the caller already sampled at
+        ``t + delta * arange(N + 1)`` (``reference.sample_many`` of exactly those times; checked);
+        when given, ``reference`` is only used for a cold warm start or a fallback prediction.
+        ``wind_enu`` (optional, (3,) ENU m/s, None = calm): a known wind; the prediction model
+        becomes v_b_dot = S (v_b - R(psi)' [w, 0]) + F u and h(x) compensates it
+        (``controller.step.auxiliary_terms``)."""
         cfg, spec, model = self.config, self.spec, self.model
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (NX,):
             raise ValueError(f"state must have 8 entries [x, y, z, psi, u, v, w, r], got {x.shape}")
-        N, d = cfg.N, cfg.delta
-        if not (np.all(np.isfinite(x)) and math.isfinite(t)):
+        N = cfg.N
+        wind = _wind_vector(wind_enu)
+        # a finite sum proves every entry finite; only otherwise look entry by entry
+        finite = math.isfinite(float(x.sum())) or bool(np.isfinite(x).all())
+        if not (finite and math.isfinite(t)):
             return self._nonfinite_record(x, t)
 
-        batch = reference.sample_many(t + d * np.arange(N + 1))
-        ref0: RefSample = batch[0]
-        x_ref = shift_yaw_branch(batch.states(), x[3])
-        h = auxiliary_law(x, ref0, model, cfg.gains)
-        g = constraint_gradient(x, ref0, model, cfg.gains)
+        if ref_batch is None:
+            batch = reference.sample_many(t + self._ref_offsets)
+        else:
+            batch = self._checked_batch(ref_batch, t)
+        p = self._p
+        x_ref = self._fill_reference(batch, x)
+        h, g, V = auxiliary_terms(x, batch.eta[0], batch.eta_dot[0], batch.eta_ddot[0],
+                                  self._law, wind)
         g_h = float(g @ h)
-        V = lyapunov_value(x, ref0, cfg.gains)
         u_max = model.u_max
-        h_sat = saturate(h, u_max)
+        h_sat = np.minimum(np.maximum(h, self._neg_u_max), u_max)  # = saturate(h, u_max)
 
-        w0 = self._warm_start(x, t, reference)
+        w0 = self._warm_start(x, t, reference, wind)
         mode, g_row, rhs_row = self._constraint_row(x, x_ref, w0, g, g_h, h, u_max)
-        p = self.ocp.pack_params(x, x_ref, self._obstacle_block, g_row, rhs_row)
+        p[0:NX] = x
+        p[self._off_wind : self._off_wind + NWIND] = 0.0 if wind is None else wind
+        p[self._off_g : self._off_g + NU] = g_row
+        p[self._off_g + NU] = rhs_row
         if mode == "infeasible":  # "fallback": no input in the box meets (1d); do not solve
             res = SolveResult(w0, "skipped: (1d) infeasible in the input box", False, 0, 0.0,
                               float("nan"))
@@ -370,7 +394,7 @@ class NmpcController:
         if reason:
             self.fallback_count += 1
             u = h_sat
-            pred_x, pred_u = self._fallback_prediction(x, t, reference, h_sat)
+            pred_x, pred_u = self._fallback_prediction(x, t, reference, h_sat, wind)
             # a late but valid solution still makes a good warm start; a failed one does not
             keep = reason == "deadline" and np.all(np.isfinite(res.w))
             self._w_prev = res.w.copy() if keep else None
@@ -378,7 +402,8 @@ class NmpcController:
             cost = self.backend.cost(spec.join(pred_x[1:], pred_u), p)
         else:
             body = res.w.reshape(N, NU + NX)
-            pred_u = np.clip(body[:, :NU], -u_max, u_max)  # remove overshoots <= bound_tol
+            # remove overshoots <= bound_tol (np.clip's result, without its call overhead)
+            pred_u = np.minimum(np.maximum(body[:, :NU], self._neg_u_max), u_max)
             pred_x = np.empty((N + 1, NX))
             pred_x[0] = x
             pred_x[1:] = body[:, NU:]
@@ -388,11 +413,42 @@ class NmpcController:
             cost = res.cost
         margin = float(g @ (u - h))
         return StepRecord(
-            t=float(t), u=u, h=h, h_saturated=bool(np.any(np.abs(h) > u_max)),
+            t=float(t), u=u, h=h, h_saturated=bool((np.abs(h) > u_max).any()),
             status=res.status, iterations=res.iterations, solve_ms=res.solve_s * 1e3,
             cost=cost, V=V, margin=margin, fallback=bool(reason), fallback_reason=reason,
             predicted_states=pred_x, predicted_inputs=pred_u, constraint=mode,
         )
+
+    def _checked_batch(self, batch: RefBatch, t: float) -> RefBatch:
+        """The caller's batch, if it is the reference at t + delta * arange(N + 1)."""
+        ts = np.asarray(batch.t, dtype=float).reshape(-1)
+        want = t + self._ref_offsets
+        if ts.shape != want.shape or np.shape(batch.eta) != (want.size, 4):
+            raise ValueError(
+                f"ref_batch must hold the reference at the N + 1 = {want.size} times "
+                f"t + delta * k, got {ts.size} rows"
+            )
+        if not float(np.abs(ts - want).max()) <= 1e-9 * max(1.0, abs(t)):
+            raise ValueError(
+                f"ref_batch times {ts[0]:.6f}..{ts[-1]:.6f} s are not t + delta * k for "
+                f"t = {t:.6f} s, delta = {self.config.delta} s"
+            )
+        return batch
+
+    def _fill_reference(self, batch: RefBatch, x: np.ndarray) -> np.ndarray:
+        """Write the reference rows [eta_r, R(psi_r)' eta_r_dot] (N+1, 8) into p, the yaw moved
+        to the measured branch (as ``controller.ocp.shift_yaw_branch``); returns that view."""
+        xr = self._p_xref
+        eta, ed = batch.eta, batch.eta_dot
+        psi = eta[:, 3]
+        c, s = np.cos(psi), np.sin(psi)
+        xr[:, 0:4] = eta
+        xr[:, 4] = c * ed[:, 0] + s * ed[:, 1]
+        xr[:, 5] = -s * ed[:, 0] + c * ed[:, 1]
+        xr[:, 6:8] = ed[:, 2:4]
+        turns = np.round((x[3] - xr[0, 3]) / (2.0 * np.pi))
+        xr[:, 3] += 2.0 * np.pi * turns
+        return xr
 
     def obstacle_avoidance_active(self, x: np.ndarray, x_ref: np.ndarray, w0: np.ndarray) -> bool:
         """The release rule: True if some obstacle's J_oa / lambda reaches ``release_potential``
@@ -403,12 +459,9 @@ class NmpcController:
         cfg = self.config
         body = np.asarray(w0).reshape(cfg.N, NU + NX)
         pts = np.vstack([x[None, 0:3], body[:, NU : NU + 3], x_ref[:, 0:3]])  # (2N + 2, 3)
-        for c, m, rho2 in zip(self._release_centres, self._release_masks, self._release_rho2,
-                              strict=True):
-            off = (pts - c) * m
-            if np.min(np.einsum("ij,ij->i", off, off)) <= rho2:
-                return True
-        return False
+        off = (pts[None, :, :] - self._release_centres[:, None, :]) * self._release_masks[:, None]
+        d2 = np.einsum("mij,mij->mi", off, off)  # (M, 2N + 2) squared masked distances
+        return bool((d2.min(axis=1) <= self._release_rho2).any())
 
     # ---------------------------------------------------------------- internals
     def _constraint_row(
@@ -428,7 +481,7 @@ class NmpcController:
         box_best = float(np.abs(g) @ u_max)  # max over the box of g'u
         if cfg.infeasible_constraint == "relax":
             relaxed_rhs = cfg.relax_fraction * box_best
-            if g_h > relaxed_rhs and np.any(np.abs(h) > u_max):
+            if g_h > relaxed_rhs and (np.abs(h) > u_max).any():
                 return "relaxed", g, relaxed_rhs
         elif g_h - box_best > cfg.margin_tol * max(1.0, abs(g_h), box_best):
             return "infeasible", g, g_h
@@ -443,21 +496,23 @@ class NmpcController:
             return "deadline"
         if not res.success:
             return f"solver failed ({res.status})"
-        if not np.all(np.isfinite(res.w)):
+        # a finite sum proves every entry finite; only otherwise look entry by entry
+        if not math.isfinite(float(np.sum(res.w))) and not np.all(np.isfinite(res.w)):
             return "non-finite solution"
         inputs = res.w.reshape(cfg.N, NU + NX)[:, :NU]
-        excess = float(np.max(np.abs(inputs) - u_max))
+        excess = float((np.abs(inputs) - u_max).max())
         if excess > cfg.bound_tol:
             return f"input bound violated by {excess:.3g}"
         if cfg.stability_constraint:
-            u0 = np.clip(inputs[0], -u_max, u_max)
+            u0 = np.minimum(np.maximum(inputs[0], -u_max), u_max)
             margin = float(g_row @ u0) - rhs_row
             tol = cfg.margin_tol * max(1.0, abs(rhs_row), float(np.abs(g_row) @ u_max))
             if margin < -tol:
                 return f"stability constraint violated (margin {margin:.3g})"
         return ""
 
-    def _warm_start(self, x: np.ndarray, t: float, reference: Reference) -> np.ndarray:
+    def _warm_start(self, x: np.ndarray, t: float, reference: Reference,
+                    wind: np.ndarray | None = None) -> np.ndarray:
         """Shifted previous solution, or the rolled-out auxiliary law on the first step."""
         cfg, spec = self.config, self.spec
         if self._w_prev is not None and self._t_prev is not None:
@@ -472,16 +527,17 @@ class NmpcController:
                     body[:, NU + 3] += 2 * np.pi * turns
                 return body.ravel()
         pred_x, pred_u = lbsc_rollout(
-            x, t, reference, self.model, cfg.gains, cfg.N, cfg.delta, cfg.rk4_substeps
+            x, t, reference, self.model, cfg.gains, cfg.N, cfg.delta, cfg.rk4_substeps, wind
         )
         return spec.join(pred_x[1:], pred_u)
 
     def _fallback_prediction(
-        self, x: np.ndarray, t: float, reference: Reference, u0: np.ndarray
+        self, x: np.ndarray, t: float, reference: Reference, u0: np.ndarray,
+        wind: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.config
         pred_x, pred_u = lbsc_rollout(
-            x, t, reference, self.model, cfg.gains, cfg.N, cfg.delta, cfg.rk4_substeps
+            x, t, reference, self.model, cfg.gains, cfg.N, cfg.delta, cfg.rk4_substeps, wind
         )
         pred_u[0] = u0
         return pred_x, pred_u
