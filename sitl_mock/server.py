@@ -215,7 +215,13 @@ class MockServer:
         except Exception as exc:  # a bug in a builder must not kill the loop
             self._report_error(f"pack {msg.get_type()}: {exc}")
             return
-        self.linkset.emit(link, buf, self.vehicle.t)
+        self.linkset.emit(link, buf, self.now_sim())
+
+    def now_sim(self) -> float:
+        """Simulated time of this instant (s): the physics runs on a fixed grid, up to one
+        step behind; latency queues and the traffic log are stamped with the instant itself,
+        so a --latency-ms delay is never served short by that lag."""
+        return max(self.vehicle.t, self.clock.target())
 
     def send_statustexts(self) -> None:
         ev = self.vehicle.events
@@ -244,7 +250,7 @@ class MockServer:
     # ------------------------------------------------------------------ receiving
     def on_datagram(self, link: Link, data: bytes, addr: tuple[str, int]) -> None:
         """A UDP datagram arrived on ``link`` (applies --loss and --latency-ms)."""
-        if self.linkset.accept(link, data, addr, self.vehicle.t):
+        if self.linkset.accept(link, data, addr, self.now_sim()):
             self.process_datagram(link, data, addr)
 
     def process_datagram(self, link: Link, data: bytes, addr: tuple[str, int]) -> None:
@@ -294,11 +300,6 @@ class MockServer:
             self.count("bad_incompat_flags")
         else:
             self.count("bad_other")
-
-    def _report_error(self, text: str) -> None:
-        if self._errors_printed < 20:
-            self._errors_printed += 1
-            print(f"sitl-mock: internal error {text}", file=sys.stderr, flush=True)
 
     def _report_error(self, text: str) -> None:
         if self._errors_printed < 20:
