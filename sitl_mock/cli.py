@@ -12,7 +12,9 @@ from pathlib import Path
 from controller.model import QuadModel
 from mavcommon.signing import SigningKeyError, load_signing_key
 
+from .ardupilot import ArduPilotDialect
 from .mission_vehicle import VehicleFileError, read_mission_vehicle
+from .px4 import Dialect, Px4Dialect
 from .server import LinkSpec, MockConfig, MockServer
 
 DEFAULT_OUTS = [("127.0.0.1", 14540), ("127.0.0.1", 14550)]
@@ -69,7 +71,8 @@ def parse_listen(text: str, bind: str) -> tuple[str, int]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sitl-mock",
-        description="PX4-like MAVLink 2 quadrotor over UDP, flying the paper's model "
+        description="PX4-like (or, with --autopilot ardupilot, ArduCopter-like) MAVLink 2 "
+        "quadrotor over UDP, flying the paper's model "
         "(controller.model). Link i listens on --listen[i] and sends to --out[i] until "
         "someone talks to it, then replies to the last sender. Link 0 is the API/offboard "
         "link (fast telemetry), others are GCS links.",
@@ -112,7 +115,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at start-up (repeatable)")
     p.add_argument("--duration", type=float, help="exit after this many wall seconds")
+    p.add_argument("--autopilot", choices=AUTOPILOTS, default="px4",
+                   help="autopilot dialect on the wire: px4 (default) or ardupilot "
+                   "(ArduCopter: GUIDED, Copter mode numbers, ArduPilot parameters)")
+    p.add_argument("--prearm-s", dest="prearm_s", type=float, default=None, metavar="S",
+                   help="ardupilot: simulated s after start until the EKF has GPS (no "
+                   "LOCAL_POSITION_NED, arming refused before; default 3, a real SITL ~30)")
     return p
+
+
+AUTOPILOTS = ("px4", "ardupilot")
+#: Default --prearm-s (simulated s): short so tests stay fast.
+DEFAULT_PREARM_S = 3.0
+
+
+def dialect_from_args(ns: argparse.Namespace) -> Dialect:
+    """The autopilot dialect the options ask for; raises CliError naming the bad option."""
+    if ns.autopilot == "px4":
+        if ns.prearm_s is not None:
+            raise CliError("--prearm-s: only with --autopilot ardupilot")
+        return Px4Dialect()
+    prearm = DEFAULT_PREARM_S if ns.prearm_s is None else float(ns.prearm_s)
+    if not (math.isfinite(prearm) and 0 <= prearm <= 3600):
+        raise CliError(f"--prearm-s: must be 0..3600 simulated s, got {ns.prearm_s}")
+    return ArduPilotDialect(prearm_s=prearm)
 
 
 def config_from_args(ns: argparse.Namespace) -> MockConfig:
@@ -210,7 +236,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ns = parser.parse_args(argv)
     try:
         cfg = config_from_args(ns)
-        server = MockServer(cfg)
+        server = MockServer(cfg, dialect_from_args(ns))
     except CliError as exc:
         parser.error(str(exc))
     except ValueError as exc:  # e.g. a --param out of range / unknown
@@ -222,7 +248,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{link.spec.kind} {link.spec.listen_host}:{link.local_port}->"
         f"{link.target[0]}:{link.target[1]}" for link in server.links
     )
-    print(f"sitl-mock: sysid {cfg.sysid}, speed {cfg.speed:g}x, links: {ports}",
+    extra = "" if server.dialect.name == "px4" else f", autopilot {server.dialect.name}"
+    print(f"sitl-mock: sysid {cfg.sysid}, speed {cfg.speed:g}x, links: {ports}{extra}",
           file=sys.stderr, flush=True)
     server.run(duration_s=ns.duration)
     return 0

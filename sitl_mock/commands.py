@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from . import vehicle as V
 from .links import Link
-from .params import ParamError, decode_wire, encode_wire
+from .params import ParamError
 from .telemetry import AUTOPILOT_VERSION, HOME_POSITION, set_interval
 
 if TYPE_CHECKING:
@@ -91,6 +91,11 @@ class Commands:
                 self.srv.dialect.set_mode_message(
                     self.srv.vehicle, int(m.base_mode), int(m.custom_mode))
             return
+        if mtype == "REQUEST_DATA_STREAM" and self.srv.dialect.data_streams:
+            if self._for_us(m):
+                self.srv.dialect.request_data_stream(
+                    link, int(m.req_stream_id), float(m.req_message_rate), bool(m.start_stop))
+            return
         if mtype == "TIMESYNC":
             if int(m.tc1) == 0:
                 t_ns = int(self.srv.vehicle.t * 1e9)
@@ -119,7 +124,7 @@ class Commands:
                 [f"{v.t:.4f}", link.index, int(m.coordinate_frame), int(m.type_mask)]
                 + [f"{float(a):.5f}" for a in (m.x, m.y, m.z, m.vx, m.vy, m.vz, m.yaw, m.yaw_rate)]
                 + [f"{a:.5f}" for a in sp.u_flu]
-                + [int(sp.clamped), V.mode_name(v.mode)]
+                + [int(sp.clamped), self.srv.dialect.mode_name(v)]
             )
 
     def _ack(self, link: Link, m: Any, command: int, result: int, param2: int = 0) -> None:
@@ -139,21 +144,17 @@ class Commands:
         follow: list[int] = []
         result = V.UNSUPPORTED
         if cmd == CMD_ARM_DISARM:
-            force = int(round(p[1])) == V.FORCE_MAGIC if math.isfinite(p[1]) else False
-            if p[0] >= 0.5:
+            arming = p[0] >= 0.5
+            magic = self.srv.dialect.force_magic if arming else V.FORCE_MAGIC
+            force = int(round(p[1])) == magic if math.isfinite(p[1]) else False
+            if arming:
                 result, reason = v.arm(force)
             else:
                 result, reason = v.disarm(force)
         elif cmd == CMD_NAV_TAKEOFF:
-            # param7 / z: altitude AMSL (m), like PX4; COMMAND_INT in a *_RELATIVE_ALT frame
-            # (3, 6) gives it above home. NaN or too low: MIS_TAKEOFF_ALT.
-            rel = None
-            relative = m.get_type() == "COMMAND_INT" and int(m.frame) in (3, 6)
-            if math.isfinite(p[6]):
-                rel = p[6] if relative else p[6] - self.srv.cfg.home[2]
-                if rel <= 0.1:
-                    rel = None
-            result, reason = v.takeoff(rel)
+            frame = int(m.frame) if m.get_type() == "COMMAND_INT" else None
+            result, reason = self.srv.dialect.handle_takeoff(v, frame, p[6],
+                                                             self.srv.cfg.home[2])
         elif cmd == CMD_NAV_LAND:
             result, reason = v.land()
         elif cmd == CMD_NAV_RTL:
@@ -199,11 +200,12 @@ class Commands:
         if msg_id == AUTOPILOT_VERSION or self.srv.telemetry.build(link.mav, msg_id) is None:
             return V.DENIED, f"SET_MESSAGE_INTERVAL: message {msg_id} not streamable"
         set_interval(link, msg_id, interval_us, self.srv.vehicle.t)
+        self.srv.dialect.interval_set(link, msg_id, interval_us)
         return V.ACCEPTED, ""
 
     def _param_value(self, mav: mavlink.MAVLink, index: int) -> Any:
         d = self.srv.params.definition(index)
-        value, ptype = encode_wire(d, self.srv.params[d.name])
+        value, ptype = self.srv.dialect.encode_param(d, self.srv.params[d.name])
         return mav.param_value_encode(d.name.encode(), value, ptype, len(self.srv.params), index)
 
     def handle_param_read(self, link: Link, m: Any) -> None:
@@ -225,7 +227,8 @@ class Commands:
             self.srv.notice(f"param:{name}", V.SEV_WARNING, f"Param set: {exc}", 1.0)
             return
         try:
-            self.srv.params.set(name, decode_wire(d, float(m.param_value), int(m.param_type)))
+            self.srv.params.set(name, self.srv.dialect.decode_param(
+                d, float(m.param_value), int(m.param_type)))
         except ParamError as exc:
             self.srv.count("param_rejected")
             self.srv.vehicle.say(V.SEV_WARNING, f"Param set: {exc}")

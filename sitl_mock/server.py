@@ -35,7 +35,7 @@ from .links import Link, LinkSet, LinkSpec
 from .log import FlightLog
 from .params import ParamStore
 from .px4 import Dialect, Px4Dialect
-from .telemetry import Telemetry, default_rates, due_messages, next_due
+from .telemetry import Telemetry, due_messages, next_due
 
 __all__ = ["LinkSpec", "MockConfig", "MockServer"]
 
@@ -82,24 +82,20 @@ class MockServer:
         self.sysid = cfg.sysid
         self.speed = float(cfg.speed)
         self.dialect: Dialect = dialect or Px4Dialect()
-        self.params = ParamStore()
-        self.params.set("MAV_SYS_ID", cfg.sysid)
+        self.params = ParamStore(self.dialect.param_defs)
         plant = V.PlantOptions(
             wind_enu=np.array(cfg.wind_enu, float),
             gust_sigma=float(cfg.gust),
             mismatch=float(cfg.mismatch),
             seed=cfg.seed,
         )
-        self.vehicle = V.Vehicle(cfg.model, self.params, plant, physics_hz=cfg.physics_hz)
+        self.params.set(self.dialect.sysid_param, cfg.sysid)
+        self.vehicle = self.dialect.make_vehicle(cfg.model, self.params, plant, cfg.physics_hz)
         self.vehicle.x[3] = frames.yaw_ned_to_enu(math.radians(cfg.heading_deg))
         self.vehicle.hold_yaw = float(self.vehicle.x[3])
-        for name, value in (
-            ("MIS_TAKEOFF_ALT", cfg.takeoff_alt),
-            ("MPC_TKO_SPEED", cfg.takeoff_speed),
-            ("MPC_LAND_SPEED", cfg.land_speed),
-        ):
-            if value is not None:
-                self.params.set(name, value)
+        startup = self.dialect.startup_params(cfg.takeoff_alt, cfg.takeoff_speed, cfg.land_speed)
+        for name, value in startup.items():
+            self.params.set(name, value)
         for name, value in cfg.params.items():
             self.params.set(name, value)
         self.rng = np.random.default_rng(cfg.seed)  # telemetry noise + link loss
@@ -108,11 +104,12 @@ class MockServer:
         self.stats: dict[str, int] = {}
         self.rx_count = 0
         self.linkset = LinkSet(
-            cfg.links, cfg.sysid, default_rates, self.count, self.rng, loss=cfg.loss,
+            cfg.links, cfg.sysid, self.dialect.default_rates, self.count, self.rng, loss=cfg.loss,
             latency_s=cfg.latency_ms / 1000.0, signing_key=cfg.signing_key,
             on_frame=self.log.frame if self.log is not None else None,
         )
         self.links: list[Link] = self.linkset.links
+        self.dialect.setup_links(self.links, self.params)
         self.telemetry = Telemetry(self.vehicle, self.dialect, cfg.sysid, cfg.home, cfg.noise,
                                    self.rng, self.epoch_start)
         self.commands = Commands(self)
@@ -201,6 +198,7 @@ class MockServer:
                 "armed": v.armed,
                 "state_enu_flu": [round(float(a), 5) for a in v.x],
             },
+            **self.dialect.summary_extra(v),
         }
 
     # ------------------------------------------------------------------ sending
@@ -224,6 +222,8 @@ class MockServer:
         t = self.vehicle.t
         for link in self.links:
             for msg_id in due_messages(link, t):
+                if not self.dialect.message_available(self.vehicle, msg_id):
+                    continue
                 msg = self.telemetry.build(link.mav, msg_id)
                 if msg is not None:
                     self.emit(link, msg)
@@ -290,11 +290,6 @@ class MockServer:
             self.count("bad_incompat_flags")
         else:
             self.count("bad_other")
-
-    def _report_error(self, text: str) -> None:
-        if self._errors_printed < 20:
-            self._errors_printed += 1
-            print(f"sitl-mock: internal error {text}", file=sys.stderr, flush=True)
 
     def _report_error(self, text: str) -> None:
         if self._errors_printed < 20:

@@ -61,17 +61,6 @@ SENSOR_BITS = (
     | mavlink.MAV_SYS_STATUS_PREARM_CHECK
 )
 
-CAPABILITIES = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-)
-
-
 def default_rates(kind: str) -> dict[int, float]:
     """Default stream rates (Hz, simulated) of an 'api' or a 'gcs' link."""
     return dict(DEFAULT_RATES_API if kind == "api" else DEFAULT_RATES_GCS)
@@ -204,7 +193,8 @@ class Telemetry:
         if msg_id == AUTOPILOT_VERSION:
             uid2 = [0] * 18
             return mav.autopilot_version_encode(
-                CAPABILITIES, self.dialect.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                self.dialect.capabilities, self.dialect.flight_sw_version, 0, 0, 0,
+                [0] * 8, [0] * 8, [0] * 8,
                 0x26AC, 0x0011, 0x4D4F434B00000000 + self.sysid, uid2,
             )
         return None

@@ -162,7 +162,7 @@ class Vehicle:
         self.v_dot = np.zeros(NU)  # body acceleration, last step (for attitude tilt)
         self.gust = np.zeros(3)
         self.armed = False
-        self.mode: tuple[int, int] = MODE_HOLD
+        self.mode: tuple[int, int] = MODE_HOLD  # a dialect's subclass may use its own type
         self.events: deque[tuple[int, str]] = deque(maxlen=200)
         self.counters = Counters()
 
@@ -172,7 +172,7 @@ class Vehicle:
         self.ground_time_in_air_mode: float | None = None
         self.hold_target: np.ndarray = np.zeros(3)  # ENU m
         self.hold_yaw = 0.0  # ENU rad
-        self.takeoff_alt = float(params["MIS_TAKEOFF_ALT"])
+        self.takeoff_alt = self._default_takeoff_alt()
         self.rtl_phase = "climb"
         self.failsafe_hold_since: float | None = None
 
@@ -224,6 +224,10 @@ class Vehicle:
         return np.array(
             [p["MOCK_UMAX_X"], p["MOCK_UMAX_Y"], p["MOCK_UMAX_Z"], p["MOCK_UMAX_YAW"]], float
         )
+
+    def _default_takeoff_alt(self) -> float:
+        """Take-off height (m above home) when a command gives none: PX4's MIS_TAKEOFF_ALT."""
+        return float(self.params["MIS_TAKEOFF_ALT"])
 
     # ------------------------------------------------------------------ helpers
     def say(self, severity: int, text: str) -> None:
@@ -407,6 +411,13 @@ class Vehicle:
             yaw=float(yaw) if yaw_used else None,
             yaw_rate=float(yaw_rate) if rate_used and not yaw_used else None,
         )
+        return self._accept_setpoint(sp)
+
+    def _accept_setpoint(self, sp: Setpoint) -> tuple[Setpoint, str]:
+        """Store a valid setpoint as the current one, after the u_max monitor: the FLU command
+        it gives at the current state is checked against :attr:`u_max`; over-limit axes of a
+        velocity setpoint are clamped, counted and reported (STATUSTEXT at most once a s)."""
+        kind = sp.kind
         u = self._setpoint_command(sp)
         umax = self.u_max
         over = np.abs(u) > umax * (1.0 + 1e-6) + 1e-9
@@ -639,6 +650,13 @@ class Vehicle:
         u[2] *= max(frac, 0.0)
         return u
 
+    def _mode_transitions(self) -> None:
+        """Mode changes the vehicle makes by itself each step (PX4: take-off done -> Hold)."""
+        if self.mode == MODE_TAKEOFF and self.armed and self.x[2] >= self.takeoff_alt - 0.1:
+            self._set_mode(MODE_HOLD)
+            self.hold_target = np.array([self.x[0], self.x[1], self.takeoff_alt])
+            self.say(SEV_INFO, "Takeoff complete")
+
     # ------------------------------------------------------------------ integration
     def _disturbance(self, dt: float) -> np.ndarray:
         """Body-frame acceleration (4,) making the steady velocity offset = wind + gust."""
@@ -665,10 +683,7 @@ class Vehicle:
             self._check_failsafes()
             return
         u = self._takeoff_ramp(self._mode_command())
-        if self.mode == MODE_TAKEOFF and self.armed and self.x[2] >= self.takeoff_alt - 0.1:
-            self._set_mode(MODE_HOLD)
-            self.hold_target = np.array([self.x[0], self.x[1], self.takeoff_alt])
-            self.say(SEV_INFO, "Takeoff complete")
+        self._mode_transitions()
         grounded = self.on_ground and u[2] <= 0.0
         d = None if grounded else self._disturbance(dt)
         x_prev = self.x
