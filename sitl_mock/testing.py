@@ -107,8 +107,9 @@ class MavClient:
                 return m
         raise AssertionError(f"no {mtype} (matching) within {timeout} s")
 
-    def wait_heartbeat(self, timeout: float = 10.0) -> Any:
-        return self.wait("HEARTBEAT", lambda m: m.autopilot == 12, timeout)
+    def wait_heartbeat(self, timeout: float = 10.0, autopilot: int = 12) -> Any:
+        """Next HEARTBEAT from a vehicle with MAV_AUTOPILOT ``autopilot`` (12 PX4, 3 ArduPilot)."""
+        return self.wait("HEARTBEAT", lambda m: m.autopilot == autopilot, timeout)
 
     def send_heartbeat(self) -> None:
         self.mav.heartbeat_send(6, 8, 0, 0, 4)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
