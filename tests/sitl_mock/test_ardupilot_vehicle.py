@@ -304,3 +304,22 @@ def test_dialect_wire_identity() -> None:
     dd = params.definition("DISARM_DELAY")
     assert d.encode_param(dd, 10) == (10.0, 4)
     assert d.decode_param(dd, 4.0, 4) == 4.0
+
+
+def test_rtl_climbs_returns_home_and_lands() -> None:
+    v = make()
+    v.params.set("RTL_ALT", 300.0)  # cm
+    airborne(v, 2.0)
+    v.offer_setpoint(ap.FRAME_LOCAL_OFFSET_NED, MASK_POS, (4.0, 3.0, 0.0), (0, 0, 0), 0, 0)
+    run(v, 10.0)
+    assert math.hypot(v.x[0], v.x[1]) == pytest.approx(5.0, abs=0.1)
+    assert v.set_copter_mode(ap.RTL)[0] == V.ACCEPTED
+    peak = 0.0
+    for _ in range(int(40 / 0.1)):
+        run(v, 0.1)
+        peak = max(peak, v.height)
+        if not v.armed:
+            break
+    assert not v.armed and v.height == 0.0
+    assert peak == pytest.approx(3.0, abs=0.1)  # climbed to RTL_ALT first
+    assert math.hypot(v.x[0], v.x[1]) < 0.5  # and landed at home
