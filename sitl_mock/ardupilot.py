@@ -733,6 +733,10 @@ class ArduPilotDialect:
             return bool(getattr(v, "ekf_ready", True))
         return True
 
+    def gps_ok(self, v: V.Vehicle) -> bool:
+        """No fix (and pre-arm checks failing) until the EKF has GPS."""
+        return bool(getattr(v, "ekf_ready", True))
+
     def summary_extra(self, v: V.Vehicle) -> dict[str, Any]:
         assert isinstance(v, CopterVehicle)
         return {

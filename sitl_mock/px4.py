@@ -114,6 +114,10 @@ class Dialect(Protocol):
         """Dialect-specific entries merged into summary.json (empty for PX4)."""
         ...
 
+    def gps_ok(self, v: V.Vehicle) -> bool:
+        """Whether GPS_RAW_INT reports a 3D fix and SYS_STATUS a healthy GPS and pre-arm."""
+        ...
+
     def heartbeat(self, v: V.Vehicle) -> tuple[int, int, int]:
         """(base_mode, custom_mode, system_status) of the vehicle's HEARTBEAT."""
         ...
@@ -194,6 +198,9 @@ class Px4Dialect:
 
     def summary_extra(self, v: V.Vehicle) -> dict[str, Any]:
         return {}
+
+    def gps_ok(self, v: V.Vehicle) -> bool:
+        return True
 
     def heartbeat(self, v: V.Vehicle) -> tuple[int, int, int]:
         main, sub = v.mode

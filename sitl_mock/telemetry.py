@@ -121,7 +121,7 @@ class Telemetry:
         if msg_id == SYS_STATUS:
             volt, cur, rem = self._battery()
             return mav.sys_status_encode(
-                SENSOR_BITS, SENSOR_BITS, SENSOR_BITS, 150, int(volt * 1000), int(cur * 100),
+                SENSOR_BITS, SENSOR_BITS, self._health(), 150, int(volt * 1000), int(cur * 100),
                 rem, 0, 0, 0, 0, 0, 0,
             )
         if msg_id == SYSTEM_TIME:
@@ -155,8 +155,9 @@ class Telemetry:
             lat, lon, alt = self._global(pos)
             gs = math.hypot(vel[0], vel[1])
             cog = int(round(math.degrees(math.atan2(vel[1], vel[0])) * 100)) % 36000
+            fix, sats = (3, 12) if self.dialect.gps_ok(v) else (1, 0)  # 3D fix / no fix
             return mav.gps_raw_int_encode(
-                self._usec(), 3, lat, lon, int(alt * 1000), 80, 120, int(gs * 100), cog, 12,
+                self._usec(), fix, lat, lon, int(alt * 1000), 80, 120, int(gs * 100), cog, sats,
             )
         if msg_id == VFR_HUD:
             pos, vel, yaw, _ = self._measured_ned()
@@ -198,6 +199,14 @@ class Telemetry:
                 0x26AC, 0x0011, 0x4D4F434B00000000 + self.sysid, uid2,
             )
         return None
+
+    def _health(self) -> int:
+        """SYS_STATUS onboard_control_sensors_health: all healthy, but GPS and the pre-arm
+        check only once the dialect says the GPS is usable."""
+        if self.dialect.gps_ok(self.vehicle):
+            return SENSOR_BITS
+        return SENSOR_BITS & ~(mavlink.MAV_SYS_STATUS_SENSOR_GPS
+                               | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
 
     def _battery(self) -> tuple[float, float, int]:
         v = self.vehicle

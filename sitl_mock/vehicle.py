@@ -1,5 +1,11 @@
 """The simulated vehicle: plant (``controller.model``), PX4-like flight modes and rules. Pure.
 
+:class:`Vehicle` is the plant (integration, ground contact, disturbances, the u_max monitor of
+accepted setpoints) with PX4's mode, arming and failsafe rules; another autopilot's rules
+override the rule methods in a subclass (:class:`sitl_mock.ardupilot.CopterVehicle`):
+``arm``/``disarm``/``set_mode``/``takeoff``/``land``/``rtl``, ``offer_setpoint``,
+``_mode_command``, ``_mode_transitions``, ``_check_failsafes``, ``landed_state``.
+
 No sockets, no files, no wall clock: the server calls :meth:`Vehicle.step` with simulated time
 steps and calls the command/setpoint methods; the vehicle answers with result codes and queues
 STATUSTEXT-style events in :attr:`Vehicle.events`.

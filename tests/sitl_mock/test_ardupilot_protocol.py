@@ -24,6 +24,7 @@ SPEED = 10.0
 CMD_NAV_TAKEOFF, CMD_DO_SET_MODE, CMD_ARM, CMD_SET_INTERVAL = 22, 176, 400, 511
 LOCAL_POSITION_NED, EXTENDED_SYS_STATE = 32, 245
 FAILED = 4
+PREARM_BIT = 0x10000000  # MAV_SYS_STATUS_PREARM_CHECK
 
 
 def _hb(c: MavClient, cond=None, timeout: float = 5.0):  # noqa: ANN001, ANN202 - test helper
@@ -66,8 +67,12 @@ def test_prearm_window_identity_modes_and_takeoff(tmp_path: Path) -> None:
         assert c.set_interval(LOCAL_POSITION_NED, 20).result == 0  # accepted, just not sent
         c.drain(0.5)
         assert "LOCAL_POSITION_NED" not in c.latest
+        assert c.wait("GPS_RAW_INT", timeout=3).fix_type == 1  # no fix yet
+        assert not c.wait("SYS_STATUS", timeout=3).onboard_control_sensors_health & PREARM_BIT
         # the EKF gets GPS at 40 s of vehicle time
         c.wait("STATUSTEXT", lambda m: "is using GPS" in m.text, timeout=15)
+        assert c.wait("GPS_RAW_INT", timeout=3).fix_type == 3
+        assert c.wait("SYS_STATUS", timeout=3).onboard_control_sensors_health & PREARM_BIT
         lp = c.wait("LOCAL_POSITION_NED", timeout=3)
         assert lp.time_boot_ms >= 40000
         assert c.command(CMD_DO_SET_MODE, 1, ap.GUIDED).result == 0
