@@ -539,6 +539,7 @@ class CopterVehicle(V.Vehicle):
             for text in self._prearm_failures():
                 self.say(V.SEV_CRITICAL, text)
         if not self.armed:
+            self.land_complete = self.on_ground  # disarmed: landed exactly when on the ground
             return
         # land detector
         if not self.land_complete and not self.taking_off:

@@ -323,3 +323,18 @@ def test_rtl_climbs_returns_home_and_lands() -> None:
     assert not v.armed and v.height == 0.0
     assert peak == pytest.approx(3.0, abs=0.1)  # climbed to RTL_ALT first
     assert math.hypot(v.x[0], v.x[1]) < 0.5  # and landed at home
+
+
+def test_umax_witness_clamps_and_counts_as_on_px4() -> None:
+    v = make()
+    airborne(v)
+    for _ in range(30):  # 2 m/s forward asked, u_max 1 m/s
+        sp, _ = v.offer_setpoint(ap.FRAME_BODY_NED, MASK_VEL_YAWRATE, (0, 0, 0), (2.0, 0, 0),
+                                 0, 0)
+        assert sp is not None and sp.clamped
+        run(v, 0.1)
+    assert v.counters.umax_violations == 30
+    assert v.counters.umax_violations_axis == [30, 0, 0, 0]
+    assert v.counters.umax_worst_excess[0] == pytest.approx(1.0, abs=1e-6)
+    assert speed(v) == pytest.approx(1.0, abs=0.01)  # the plant flew the clamped command
+    assert any("u_max exceeded" in t for t in texts(v))
