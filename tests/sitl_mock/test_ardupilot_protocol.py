@@ -44,8 +44,11 @@ def _boot_ms_of(c: MavClient, mtype: str, wall_s: float) -> list[int]:
 
 
 def _rate_hz(stamps_ms: list[int]) -> float:
+    """Stream rate from the median spacing of consecutive ``time_boot_ms`` (a message the
+    loop could not send on time under CPU starvation does not bias it)."""
     assert len(stamps_ms) >= 3, stamps_ms
-    return (len(stamps_ms) - 1) / ((stamps_ms[-1] - stamps_ms[0]) / 1000.0)
+    gaps = sorted(b - a for a, b in zip(stamps_ms, stamps_ms[1:], strict=False))
+    return 1000.0 / gaps[len(gaps) // 2]
 
 
 def test_prearm_window_identity_modes_and_takeoff(tmp_path: Path) -> None:
@@ -101,21 +104,21 @@ def test_streams_start_slow_and_follow_requests() -> None:
         _hb(c, timeout=10)
         c.drain(0.5)
         # defaults: SR1_POSITION 2 Hz; EXTENDED_SYS_STATE only on request
-        assert _rate_hz(_boot_ms_of(c, "LOCAL_POSITION_NED", 2.0)) == pytest.approx(2.0, 0.1)
+        assert _rate_hz(_boot_ms_of(c, "LOCAL_POSITION_NED", 2.0)) == pytest.approx(2.0, abs=0.1)
         assert "EXTENDED_SYS_STATE" not in c.latest
         # SET_MESSAGE_INTERVAL: one message at 50 Hz
         assert c.set_interval(LOCAL_POSITION_NED, 25).result == 0
         c.drain(0.2)
-        assert _rate_hz(_boot_ms_of(c, "LOCAL_POSITION_NED", 1.0)) == pytest.approx(25, 0.1)
+        assert _rate_hz(_boot_ms_of(c, "LOCAL_POSITION_NED", 1.0)) == pytest.approx(25, abs=1)
         assert c.set_interval(EXTENDED_SYS_STATE, 5).result == 0
         ess = c.wait("EXTENDED_SYS_STATE", timeout=2)
         assert ess.landed_state == 1  # ON_GROUND
         # REQUEST_DATA_STREAM (MAVProxy's way): POSITION group to 10 Hz sets SR1_POSITION
         c.mav.request_data_stream_send(1, 1, 6, 10, 1)
         c.drain(0.2)
-        assert _rate_hz(_boot_ms_of(c, "GLOBAL_POSITION_INT", 1.0)) == pytest.approx(10, 0.1)
+        assert _rate_hz(_boot_ms_of(c, "GLOBAL_POSITION_INT", 1.0)) == pytest.approx(10, abs=0.5)
         # ... but LOCAL_POSITION_NED keeps its explicit 25 Hz
-        assert _rate_hz(_boot_ms_of(c, "LOCAL_POSITION_NED", 1.0)) == pytest.approx(25, 0.1)
+        assert _rate_hz(_boot_ms_of(c, "LOCAL_POSITION_NED", 1.0)) == pytest.approx(25, abs=1)
         c.mav.param_request_read_send(1, 1, b"SR1_POSITION", -1)
         pv = c.wait("PARAM_VALUE", lambda m: m.param_id == "SR1_POSITION", timeout=3)
         assert pv.param_value == 10.0
