@@ -200,9 +200,6 @@ class CopterVehicle(V.Vehicle):
         """A cm or cm/s parameter in m or m/s."""
         return float(self.params[name]) / 100.0
 
-    def mode_label(self) -> str:
-        return ap.copter_mode_name(self.mode)
-
     def landed_state(self) -> int:
         """MAV_LANDED_STATE as ArduCopter reports it (land detector, then mode)."""
         if self.land_complete:
