@@ -189,6 +189,8 @@ class Commands:
         if reason:
             v.say(V.SEV_CRITICAL if result != V.ACCEPTED else V.SEV_WARNING, reason)
         for msg_id in follow:
+            if not self.srv.dialect.message_available(v, msg_id):
+                continue  # accepted, but nothing to send yet (e.g. no position before GPS)
             msg = self.srv.telemetry.build(link.mav, msg_id)
             if msg is not None:
                 self.srv.emit(link, msg)

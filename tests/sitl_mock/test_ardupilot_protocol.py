@@ -68,6 +68,8 @@ def test_prearm_window_identity_modes_and_takeoff(tmp_path: Path) -> None:
         assert "Mode change to GUIDED failed: requires position" in c.statustexts
         assert "LOCAL_POSITION_NED" not in c.latest
         assert c.set_interval(LOCAL_POSITION_NED, 20).result == 0  # accepted, just not sent
+        assert c.command(512, LOCAL_POSITION_NED).result == 0  # REQUEST_MESSAGE: likewise
+        assert c.command(410).result == 0  # GET_HOME_POSITION: no home before GPS
         c.drain(0.5)
         assert "LOCAL_POSITION_NED" not in c.latest
         assert c.wait("GPS_RAW_INT", timeout=3).fix_type == 1  # no fix yet
@@ -76,8 +78,11 @@ def test_prearm_window_identity_modes_and_takeoff(tmp_path: Path) -> None:
         c.wait("STATUSTEXT", lambda m: "is using GPS" in m.text, timeout=15)
         assert c.wait("GPS_RAW_INT", timeout=3).fix_type == 3
         assert c.wait("SYS_STATUS", timeout=3).onboard_control_sensors_health & PREARM_BIT
+        assert "HOME_POSITION" not in c.latest
         lp = c.wait("LOCAL_POSITION_NED", timeout=3)
         assert lp.time_boot_ms >= 40000
+        assert c.command(410).result == 0
+        c.wait("HOME_POSITION", timeout=3)
         assert c.command(CMD_DO_SET_MODE, 1, ap.GUIDED).result == 0
         _hb(c, lambda m: m.custom_mode == ap.GUIDED and m.base_mode == 0x59)
         assert c.command(CMD_ARM, 1).result == 0
