@@ -1,37 +1,153 @@
-"""The operations the link needs from an autopilot, and the registry that picks one from a
-HEARTBEAT's ``autopilot`` field (MAV_AUTOPILOT enum: 12 PX4, 3 ArduPilot).
+"""The operations the link and the flight engine need from an autopilot, and the registry that
+picks one from a HEARTBEAT's ``autopilot`` field (MAV_AUTOPILOT enum: 12 PX4, 3 ArduPilot).
 
 A mode is identified by a :data:`ModeId`, a tuple of small ints whose meaning belongs to the
-autopilot (PX4: ``(main, sub)``; an ArduPilot module would use ``(mode_number,)``).
+autopilot (PX4: ``(main, sub)``; ArduPilot: ``(mode_number,)``).
+
+Two levels:
+
+- link-level facts (mode encoding, DO_SET_MODE parameters, telemetry rates, the velocity
+  setpoint's frame and mask), used by :class:`gcs.link.VehicleLink`;
+- flight sequences (:meth:`Autopilot.prepare`, :meth:`~Autopilot.await_state`,
+  :meth:`~Autopilot.arm`, :meth:`~Autopilot.lift_off`, :meth:`~Autopilot.enter_external`),
+  which the engine calls on every autopilot alike. They act only through :class:`FlightOps`,
+  the small set of services the engine offers them (mode change confirmed, a station-keeping
+  setpoint stream, vehicle-time waits, events), so this package imports nothing of the engine.
+
+Times are vehicle time (s) unless named ``wall``; targets are paper frame (ENU m, rad).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, NoReturn, Protocol
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from gcs.link.telemetry import TelemetryState
+    from gcs.link.vehicle import VehicleLink
 
 ModeId = tuple[int, ...]
 
 _REGISTRY: dict[int, Autopilot] = {}
 
+#: ``target_fn(x) -> [x, y, z, psi]``: where a station-keeping stream holds the vehicle
+TargetFn = Callable[[np.ndarray], np.ndarray]
+#: ``until(telemetry, x, elapsed_vehicle_s) -> done``: when a stream may stop
+UntilFn = Callable[["TelemetryState", np.ndarray, float], bool]
+
+
+class FlightOps(Protocol):
+    """What the engine offers an autopilot's sequences (implemented by
+    :class:`gcs.engine.procedures.Procedures`). Every call may raise the engine's interrupt or
+    error exceptions (an operator abort, telemetry lost); sequences let them through."""
+
+    time_scale: float
+
+    def link(self) -> VehicleLink:
+        """The connected link (raises if none)."""
+        ...
+
+    def set_mode(self, mode: ModeId, name: str, timeout_vehicle_s: float = 3.0) -> None:
+        """Request ``mode`` and confirm it from HEARTBEAT; raises if not confirmed."""
+        ...
+
+    def stream(
+        self,
+        target_fn: TargetFn,
+        until: UntilFn,
+        max_vehicle_s: float,
+        what: str,
+        max_speed_z: float | None = None,
+        require_external: bool = False,
+    ) -> None:
+        """Station-keeping setpoints (one per control period, each from that period's fresh
+        telemetry, through the safety gate) until ``until`` holds; raises after
+        ``max_vehicle_s`` or when telemetry is lost (or, with ``require_external``, when the
+        vehicle leaves the external-control mode)."""
+        ...
+
+    def wait_for_state(
+        self, pred: Callable[[TelemetryState], bool], budget_s: float, interruptible: bool = True
+    ) -> TelemetryState | None:
+        """Wait until ``pred(telemetry)`` (returns it) or ``budget_s`` of vehicle time passes
+        (None); ``interruptible``: operator abort/land/pause are taken while waiting."""
+        ...
+
+    def wall(self, vehicle_s: float, slack_s: float = 2.0) -> float:
+        """Wall timeout for a link call expected to take ``vehicle_s`` of vehicle time."""
+        ...
+
+    def emit(self, kind: str, message: str, severity: str = "info", **data: object) -> None:
+        """An event (events.jsonl, the UI, the headless console)."""
+        ...
+
+    def fail(self, message: str) -> NoReturn:
+        """Raise the engine's error: the operation could not be carried out (one line)."""
+        ...
+
+
+@dataclass(frozen=True)
+class Check:
+    """One autopilot-specific preflight check (a failed ``blocking`` one stops arming)."""
+
+    name: str
+    ok: bool
+    detail: str
+    blocking: bool = True
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """What :meth:`Autopilot.prepare` did: its checks, and the parameters it changed with
+    their previous values (name -> value) for the engine to restore at the end."""
+
+    checks: tuple[Check, ...] = ()
+    changed_params: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TakeoffPlan:
+    """The take-off the engine asks for: climb above ``ground`` = [x, y, z, psi] (where the
+    vehicle stands) to ``altitude`` (m, ENU z) at ``speed`` (m/s); the engine then finishes the
+    climb and the turn to the reference's heading with its own station-keeping stream."""
+
+    ground: np.ndarray
+    altitude: float
+    speed: float
+
 
 class Autopilot(ABC):
-    """Link-level facts of one autopilot family. Instances are stateless singletons."""
+    """One autopilot family. Instances are stateless singletons (per-flight state, such as
+    parameters to restore, is returned to the engine, which keeps it)."""
 
-    #: display name ("PX4")
+    #: display name ("PX4", "ArduPilot")
     name: str
     #: HEARTBEAT.autopilot value (MAV_AUTOPILOT)
     mav_autopilot: int
-    #: the mode the station flies its velocity setpoints in (PX4 OFFBOARD)
+    #: the mode the station flies its velocity setpoints in (PX4 OFFBOARD, ArduPilot GUIDED)
     external_mode: ModeId
-    #: the hover-in-place mode (PX4 AUTO.LOITER)
+    #: the hover-in-place mode (PX4 AUTO.LOITER, ArduPilot BRAKE)
     hold_mode: ModeId
-    #: land where it stands (PX4 AUTO.LAND)
+    #: land where it stands (PX4 AUTO.LAND, ArduPilot LAND)
     land_mode: ModeId
     #: MAV_FRAME of the SET_POSITION_TARGET_LOCAL_NED velocity setpoint
     setpoint_frame: int
     #: type_mask of that setpoint (velocity + yaw rate; position, acceleration, yaw ignored)
     setpoint_type_mask: int
+    #: True when the vehicle itself leaves the external mode once setpoints stop (PX4's
+    #: offboard-loss failsafe); False when it keeps flying the last one for a while and the
+    #: station must command the hold itself on a stall (ArduPilot GUIDED)
+    vehicle_stream_failsafe: bool
+    #: the vehicle parameter bounding how long a stale setpoint is flown (s)
+    stream_timeout_param: str
+    #: one line each: what a user must know about flying this autopilot (``gcs check``)
+    notes: tuple[str, ...] = ()
 
+    # ------------------------------------------------------------------ link level
     @abstractmethod
     def mode_name(self, custom_mode: int) -> str:
         """Operator-readable name of ``HEARTBEAT.custom_mode`` (e.g. 'AUTO.LOITER')."""
@@ -54,11 +170,72 @@ class Autopilot(ABC):
         state (position and attitude) at ``state_rate_hz``, the rest slower. Ordered: the
         attitude is requested before the position (see the engine's connect)."""
 
+    def name_of(self, mode: ModeId) -> str:
+        """Name of ``mode`` as :meth:`mode_name` shows it."""
+        return self.mode_name(self.custom_mode(mode))
+
+    @property
+    def external_name(self) -> str:
+        return self.name_of(self.external_mode)
+
+    @property
+    def hold_name(self) -> str:
+        return self.name_of(self.hold_mode)
+
+    @property
+    def land_name(self) -> str:
+        return self.name_of(self.land_mode)
+
+    def in_external(self, custom_mode: int) -> bool:
+        """The HEARTBEAT's ``custom_mode`` is the external-control mode."""
+        return self.in_mode(custom_mode, self.external_mode)
+
+    def vehicle_checks(self, st: TelemetryState) -> list[Check]:
+        """Checks on the telemetry alone (no I/O): none by default."""
+        return []
+
+    # ------------------------------------------------------------------ sequences
+    def state_wait_s(self) -> float:
+        """How long (vehicle s) :meth:`await_state` waits for a first full state."""
+        return 3.0
+
+    def await_state(
+        self, ops: FlightOps, ready: Callable[[TelemetryState], bool]
+    ) -> TelemetryState | None:
+        """After the streams are requested: wait (bounded by :meth:`state_wait_s`) until
+        ``ready(telemetry)``; None if it did not happen (preflight then says what is missing)."""
+        link = ops.link()
+        return link.wait_for(ready, ops.wall(self.state_wait_s(), 5.0))
+
+    def prepare(self, ops: FlightOps) -> Prepared:
+        """Preflight I/O (parameters the station relies on): nothing by default."""
+        return Prepared()
+
+    @abstractmethod
+    def arm(self, ops: FlightOps) -> None:
+        """Arm from the ground, confirmed from HEARTBEAT (``ops.fail`` with the vehicle's
+        reason if refused)."""
+
+    @abstractmethod
+    def lift_off(self, ops: FlightOps, plan: TakeoffPlan) -> None:
+        """From armed on the ground to airborne in the external-control mode, streaming or
+        ready to stream (the engine's climb stream follows at once)."""
+
+    @abstractmethod
+    def enter_external(self, ops: FlightOps, target_fn: TargetFn) -> None:
+        """Switch to the external-control mode (confirmed from HEARTBEAT), holding
+        ``target_fn`` with station-keeping setpoints where the autopilot needs a stream first."""
+
 
 def register(autopilot: Autopilot) -> Autopilot:
     """Make ``autopilot`` the one :func:`autopilot_for` returns for its MAV_AUTOPILOT id."""
     _REGISTRY[autopilot.mav_autopilot] = autopilot
     return autopilot
+
+
+def registered() -> list[Autopilot]:
+    """Every registered autopilot, by MAV_AUTOPILOT id."""
+    return [_REGISTRY[k] for k in sorted(_REGISTRY)]
 
 
 def autopilot_for(heartbeat_autopilot_id: int | None) -> Autopilot | None:

@@ -13,6 +13,7 @@ import numpy as np
 
 from controller.reference import LemmaBounds
 from controller.theorem import Theorem1Result
+from gcs.autopilot import autopilot_for
 from gcs.engine.types import PreflightCheck, PreflightReport
 from gcs.link import TelemetryState, mavlink
 from gcs.mission import Mission
@@ -75,14 +76,29 @@ def vehicle_checks(
             f"{st.autopilot_name}, mode {st.mode_name}" if st.connected else "no vehicle heartbeat",
         )
     )
-    checks.append(
-        PreflightCheck(
-            "autopilot",
-            st.autopilot == mavlink.MAV_AUTOPILOT_PX4,
-            f"{st.autopilot_name} (modes are PX4's)",
-            blocking=False,
+    ap = autopilot_for(st.autopilot)
+    if ap is None:
+        checks.append(
+            PreflightCheck(
+                "autopilot",
+                False,
+                f"{st.autopilot_name}: no autopilot module (PX4 and ArduPilot are known); "
+                "flown with PX4's modes",
+                blocking=False,
+            )
         )
-    )
+    else:
+        checks.append(
+            PreflightCheck(
+                "autopilot",
+                True,
+                f"{ap.name}: setpoints in {ap.external_name}, Hold {ap.hold_name}, "
+                f"land {ap.land_name}",
+            )
+        )
+        checks += [
+            PreflightCheck(c.name, c.ok, c.detail, c.blocking) for c in ap.vehicle_checks(st)
+        ]
     age_v, age_w = st.state_age(now_wall)
     fresh = st.has_state() and not is_stale(age_v, age_w, telemetry_timeout_s)
     checks.append(
@@ -135,13 +151,16 @@ def preflight_report(
     controller_check: PreflightCheck,
     *,
     now_wall: float,
+    autopilot_checks: tuple[PreflightCheck, ...] = (),
 ) -> PreflightReport:
     """The preflight report for ``mission`` given the vehicle's telemetry ``st`` (taken at
-    monotonic wall time ``now_wall``) and the controller's readiness ``controller_check``.
+    monotonic wall time ``now_wall``), the controller's readiness ``controller_check`` and the
+    checks of the autopilot's preflight I/O ``autopilot_checks`` (ArduPilot: GUID_TIMEOUT).
     ``ok`` when every blocking check passed; Theorem 1 is evaluated at the predicted start
     state and reported, never blocking."""
     checks = [PreflightCheck("mission", True, f"{mission.name} valid ({mission.path})")]
     checks += vehicle_checks(st, now_wall, mission.safety.telemetry_timeout_s)
+    checks += list(autopilot_checks)
     checks.append(controller_check)
     margin: float | None = None
     satisfied: bool | None = None

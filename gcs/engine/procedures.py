@@ -1,14 +1,23 @@
 """Flight procedures the session runs on its control thread: mode changes, arming, the
-station-keeping stream, OFFBOARD entry, take-off, hold, land, abort.
+station-keeping stream, external-control (PX4 OFFBOARD, ArduPilot GUIDED) entry, take-off,
+hold, land, abort.
+
+Everything that differs between autopilots is in the vehicle's autopilot module
+(:mod:`gcs.autopilot`, picked from its HEARTBEAT): its modes, telemetry rates, and the arm,
+lift-off and external-mode-entry sequences, which it runs through this class's
+:class:`gcs.autopilot.FlightOps` services (:meth:`Procedures.set_mode`, :meth:`~.stream`,
+:meth:`~.wait_for_state`, :meth:`~.fail`, ``emit``). Nothing here tests which autopilot it is.
 
 Setpoints come only from a stream loop, one per control period, each computed from that
 period's fresh telemetry and passed through the safety gate (:mod:`gcs.safety`). Nothing
 ever re-sends an old setpoint: if a loop stalls, dies or its telemetry goes stale, the stream
-stops and the vehicle's own offboard-loss failsafe (PX4: COM_OF_LOSS_T, then COM_OBL_RC_ACT)
-takes over.
+stops; then the vehicle's own offboard-loss failsafe (PX4: COM_OF_LOSS_T, then COM_OBL_RC_ACT)
+takes over, or, for an autopilot without one (ArduPilot GUIDED), the engine commands its Hold
+(:mod:`gcs.engine.watchdog`, and the Hold every stop of a stream ends in).
 
-Take-off is an offboard climb (Hold -> arm -> ~1 s of setpoints -> OFFBOARD -> climb on
-LOCAL_POSITION_NED altitude -> Hold), the sequence that works on PX4 from the ground.
+Take-off: the autopilot's lift-off (PX4: ~1 s of setpoints on the ground -> OFFBOARD;
+ArduPilot: MAV_CMD_NAV_TAKEOFF in GUIDED), then a station-keeping climb and turn to the
+reference's start heading on LOCAL_POSITION_NED, then Hold.
 
 Waits are in vehicle time (:mod:`gcs.engine.clock`): a vehicle whose clock stops does not
 fail a procedure by the stop alone. Paper frame (ENU/FLU); MAVLink conversions only via
@@ -20,12 +29,13 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
 from controller import frames
 from controller.lyapunov import auxiliary_law, saturate
+from gcs.autopilot import Autopilot, ModeId, Prepared, TakeoffPlan
 from gcs.engine.clock import wait_verdict
 from gcs.engine.types import (
     Interrupt,
@@ -35,34 +45,19 @@ from gcs.engine.types import (
     PreflightReport,
     SessionError,
 )
-from gcs.link import (
-    MODE_HOLD,
-    MODE_LAND,
-    MODE_OFFBOARD,
-    TelemetryState,
-    VehicleLink,
-    mavlink,
-    px4_custom_mode,
-)
+from gcs.link import TelemetryState, VehicleLink, mavlink
 from gcs.mission import Mission
 from gcs.record import FlightRecord
 from gcs.safety import GateDecision, Limits, SafetyMonitor
 
-HOLD_NAME = "AUTO.LOITER (Hold)"
 #: Interrupts a stream or a wait takes by default.
 STOPS = (Interrupt.ABORT, Interrupt.LAND, Interrupt.PAUSE)
-OFFBOARD_MODE = px4_custom_mode(*MODE_OFFBOARD)
 #: LOCAL_POSITION_NED / ATTITUDE samples requested per control period (rate = this / delta,
 #: vehicle time). 2, not 1: a lost or late sample is then covered by the next one within the
 #: same period instead of costing a whole period.
 STATE_SAMPLES_PER_PERIOD = 2.0
 
 EmitFn = Callable[..., None]
-
-
-def in_offboard(st: TelemetryState) -> bool:
-    """The vehicle's HEARTBEAT reports PX4 OFFBOARD."""
-    return (st.custom_mode & 0xFFFF0000) == OFFBOARD_MODE
 
 
 def landed_disarmed(st: TelemetryState) -> bool:
@@ -83,6 +78,9 @@ class FlightState:
         self.last_step: Any = None  # controller.nmpc.StepRecord
         self.last_u_sent: np.ndarray | None = None
         self.solve_ms: list[float] = []
+        #: monotonic wall s of the last setpoint sent while a stream runs (None: no stream
+        #: running); the watchdog reads it
+        self.stream_send_wall: float | None = None
         self.result: str | None = None
         self.reason = ""
         self.beat_wall = time.monotonic()  # last sign of life of the control thread
@@ -134,25 +132,11 @@ class Procedures:
         """Wait for the vehicle's HEARTBEAT on ``link`` (started), request the telemetry
         streams (rates in vehicle time), wait for a first full state; phase CONNECTED."""
         link.wait_heartbeat(timeout_s)
-        # Telemetry rates in vehicle time: the state at >= 2/delta, the rest slower. ATTITUDE
-        # is requested first: a vehicle that starts a stream's schedule when it is set (the
-        # mock does) then sends each ATTITUDE just before its LOCAL_POSITION_NED, so the state
-        # the loop wakes on is not paired with an attitude one sample older.
+        # Telemetry rates in vehicle time: the state at >= 2/delta, the rest slower (the
+        # autopilot's table: ATTITUDE before LOCAL_POSITION_NED, so that a vehicle that starts
+        # a stream's schedule when it is set sends each ATTITUDE just before its position).
         fast = max(STATE_SAMPLES_PER_PERIOD / self.delta, 20.0)
-        rates = {
-            mavlink.MAVLINK_MSG_ID_ATTITUDE: fast,
-            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: fast,
-            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
-            mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
-            mavlink.MAVLINK_MSG_ID_HEARTBEAT: 2.0,
-            # high-rate streams this GCS does not use (PX4's onboard link sends them at 50 Hz):
-            # slowed down so the receive thread stays cheap
-            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1.0,
-            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 2.0,
-            mavlink.MAVLINK_MSG_ID_VFR_HUD: 1.0,
-            mavlink.MAVLINK_MSG_ID_ALTITUDE: 1.0,
-            mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
-        }
+        rates = link.autopilot.telemetry_rates(fast)
         results = link.request_streams(rates, timeout_wall_s=max(0.5, 1.0 / self.time_scale))
         bad = [f"{mid}: {r.result_name}" for mid, r in results.items() if not r.accepted]
         if bad:
@@ -160,11 +144,11 @@ class Procedures:
                 "streams", f"SET_MESSAGE_INTERVAL not accepted for {', '.join(bad)}", "warning"
             )
         st = (
-            link.wait_for(
+            link.autopilot.await_state(
+                self,
                 lambda s: (
                     s.has_state() and s.ess_wall is not None and s.sys_status_wall is not None
                 ),
-                self.wall(3.0, 5.0),
             )
             or link.telemetry()
         )
@@ -198,8 +182,23 @@ class Procedures:
         if changed:
             self.emit("phase", f"phase: {phase.value}", phase=phase.value)
 
-    def mode(self, mode: tuple[int, int], name: str, timeout_vehicle_s: float = 3.0) -> None:
-        """Request a PX4 mode and confirm it from HEARTBEAT; SessionError if not confirmed."""
+    @property
+    def autopilot(self) -> Autopilot:
+        """The vehicle's autopilot module (from its HEARTBEAT)."""
+        return self.link().autopilot
+
+    def in_external(self, st: TelemetryState) -> bool:
+        """The vehicle's HEARTBEAT reports the external-control mode (OFFBOARD / GUIDED)."""
+        return self.autopilot.in_external(st.custom_mode)
+
+    def fail(self, message: str) -> NoReturn:
+        """FlightOps: the operation could not be carried out."""
+        raise SessionError(message)
+
+    def mode(self, mode: ModeId, name: str, timeout_vehicle_s: float = 3.0) -> None:
+        """Request an autopilot mode and confirm it from HEARTBEAT; SessionError if not
+        confirmed. Ends any setpoint stream (the watchdog stops watching)."""
+        self.end_stream()
         link = self.link()
         ok, res = link.set_mode(
             mode,
@@ -212,11 +211,48 @@ class Procedures:
                 f"mode {name} not confirmed (ACK {res.result_name}, vehicle reports {st.mode_name})"
             )
 
+    set_mode = mode  # FlightOps
+
+    def end_stream(self) -> None:
+        """A setpoint stream ended (the watchdog stops watching it)."""
+        with self.state.lock:
+            self.state.stream_send_wall = None
+
+    def stream_stopped(self, why: str) -> bool:
+        """For an autopilot without a stream-loss failsafe of its own (ArduPilot GUIDED keeps
+        flying the last setpoint for GUID_TIMEOUT): command its Hold now, without waiting, if
+        the vehicle is armed and still in the external-control mode; an event says so. Any
+        thread. Returns whether the Hold was sent (PX4: never, its failsafe acts)."""
+        link = self._link_of()
+        if link is None:
+            return False
+        ap = link.autopilot
+        st = link.telemetry()
+        if ap.vehicle_stream_failsafe or not st.armed or not ap.in_external(st.custom_mode):
+            return False
+        link.send_command_nowait(mavlink.MAV_CMD_DO_SET_MODE, ap.set_mode_params(ap.hold_mode))
+        self.emit(
+            "failsafe",
+            f"{why}: the station commanded {ap.hold_name} ({ap.name} would fly the last setpoint "
+            f"for {ap.stream_timeout_param}, then hover in {ap.external_name})",
+            "critical",
+        )
+        return True
+
+    def hold_mode(self, timeout_vehicle_s: float = 3.0) -> None:
+        """The autopilot's Hold (PX4 AUTO.LOITER, ArduPilot BRAKE), confirmed."""
+        ap = self.autopilot
+        self.mode(ap.hold_mode, f"{ap.hold_name} (Hold)", timeout_vehicle_s)
+
     def hold(self) -> None:
-        """Hold (AUTO.LOITER), confirmed; phase HOLD."""
-        self.mode(MODE_HOLD, HOLD_NAME)
+        """Hold, confirmed; phase HOLD."""
+        self.hold_mode()
         self.set_phase(Phase.HOLD)
-        self.emit("hold", "holding (AUTO.LOITER confirmed)")
+        self.emit("hold", f"holding ({self.autopilot.hold_name} confirmed)")
+
+    def prepare(self) -> Prepared:
+        """The autopilot's preflight I/O (ArduPilot: GUID_TIMEOUT), with its checks."""
+        return self.autopilot.prepare(self)
 
     def wait_until(
         self,
@@ -253,6 +289,12 @@ class Procedures:
             if v.expired:
                 return None
 
+    def wait_for_state(
+        self, pred: Callable[[TelemetryState], bool], budget_s: float, interruptible: bool = True
+    ) -> TelemetryState | None:
+        """FlightOps: :meth:`wait_until`, taking CLOSE/ABORT/LAND/PAUSE if ``interruptible``."""
+        return self.wait_until(pred, budget_s, STOPS if interruptible else None)
+
     def wait_vehicle(self, seconds: float) -> None:
         """Wait ``seconds`` of vehicle time (interruptible by CLOSE, ABORT, LAND, PAUSE)."""
         start = float(self.link().telemetry().vehicle_time_ms or 0)
@@ -261,21 +303,15 @@ class Procedures:
         )
 
     def arm(self, preflight: PreflightReport | None) -> None:
-        """Hold, then arm (confirmed from HEARTBEAT). Needs a passed preflight."""
+        """The autopilot's arming (PX4: in Hold; ArduPilot: in GUIDED, retried while PreArm
+        checks fail), confirmed from HEARTBEAT. Needs a passed preflight."""
         link = self.link()
         if preflight is None or not preflight.ok:
             raise SessionError("preflight has not passed: not arming")
         if link.telemetry().armed:
             self.set_phase(Phase.ARMED)
             return
-        self.mode(MODE_HOLD, HOLD_NAME)
-        t_cmd = time.monotonic()
-        ok, res = link.arm(True, timeout_wall_s=self.wall(3.0))
-        if not ok:
-            why = link.recent_statustext(t_cmd)
-            raise SessionError(
-                f"arming refused (ACK {res.result_name})" + (f": {why}" if why else "")
-            )
+        link.autopilot.arm(self)
         self.set_phase(Phase.ARMED)
 
     # ------------------------------------------------------------------ setpoint streams
@@ -325,6 +361,7 @@ class Procedures:
             link.send_body_velocity_setpoint(dec.u)
             with self.state.lock:
                 self.state.last_u_sent = np.asarray(dec.u, dtype=float)
+                self.state.stream_send_wall = time.monotonic()
         return dec, age_v, age_w
 
     def stream_simple(
@@ -338,8 +375,37 @@ class Procedures:
     ) -> None:
         """Station-keeping stream (one setpoint per delta of vehicle time) until ``until``
         holds or ``max_vehicle_s`` of vehicle time passes; each setpoint from that period's
-        telemetry. ``require_offboard``: stop (SessionError) if the vehicle leaves OFFBOARD.
-        Telemetry lost (:mod:`gcs.engine.clock` rule): SessionError, the stream stops."""
+        telemetry. ``require_offboard``: stop (SessionError) if the vehicle leaves the
+        external-control mode. Telemetry lost (:mod:`gcs.engine.clock` rule): SessionError,
+        the stream stops. The stream ends with this call (the watchdog stops watching)."""
+        try:
+            self._stream_simple(
+                target_fn, until, max_vehicle_s, what, max_speed_z, require_offboard
+            )
+        finally:
+            self.end_stream()
+
+    def stream(
+        self,
+        target_fn: Callable[[np.ndarray], np.ndarray],
+        until: Callable[[TelemetryState, np.ndarray, float], bool],
+        max_vehicle_s: float,
+        what: str,
+        max_speed_z: float | None = None,
+        require_external: bool = False,
+    ) -> None:
+        """FlightOps: :meth:`stream_simple`."""
+        self.stream_simple(target_fn, until, max_vehicle_s, what, max_speed_z, require_external)
+
+    def _stream_simple(
+        self,
+        target_fn: Callable[[np.ndarray], np.ndarray],
+        until: Callable[[TelemetryState, np.ndarray, float], bool],
+        max_vehicle_s: float,
+        what: str,
+        max_speed_z: float | None,
+        require_offboard: bool,
+    ) -> None:
         link = self.link()
         st0 = link.telemetry()
         start_ms = float(st0.lpn_time_ms or 0)
@@ -365,8 +431,10 @@ class Procedures:
                         f"{what}: telemetry lost ({v.why}); the vehicle's failsafe is in charge"
                     )
                 continue
-            if require_offboard and not in_offboard(st):
-                raise SessionError(f"{what}: vehicle left OFFBOARD (now {st.mode_name})")
+            if require_offboard and not self.in_external(st):
+                raise SessionError(
+                    f"{what}: vehicle left {self.autopilot.external_name} (now {st.mode_name})"
+                )
             x = st.state_enu()
             elapsed = (st.lpn_time_ms - start_ms) / 1000.0
             if until(st, x, elapsed):
@@ -380,40 +448,16 @@ class Procedures:
             next_ms = st.lpn_time_ms + 0.75 * self.delta * 1000.0  # telemetry at >= 2/delta
 
     def enter_offboard(self, target_fn: Callable[[np.ndarray], np.ndarray]) -> None:
-        """Stream station-keeping setpoints for >= 1 s (vehicle time), then switch to OFFBOARD
-        while streaming and confirm it from HEARTBEAT."""
-        link = self.link()
+        """The autopilot's external-control entry (PX4: >= 1 s of station-keeping setpoints,
+        then OFFBOARD while streaming; ArduPilot: GUIDED), confirmed from HEARTBEAT."""
         self.set_phase(Phase.PRESTREAM)
-        self.stream_simple(target_fn, lambda s, x, e: e >= 1.0, 5.0, "pre-stream")
-        tries = {"sent_at": -1e9, "n": 0, "hb": link.telemetry().heartbeats}
-
-        def offboard_confirmed(st: TelemetryState, x: np.ndarray, elapsed: float) -> bool:
-            if st.heartbeats > tries["hb"] and in_offboard(st) and tries["n"]:
-                return True
-            if elapsed - tries["sent_at"] >= 1.0:  # (re)send the mode command every 1 s
-                if tries["n"] >= 4:
-                    raise SessionError(
-                        f"OFFBOARD not confirmed after {tries['n']} requests "
-                        f"(vehicle reports {st.mode_name})"
-                    )
-                tries.update(sent_at=elapsed, n=tries["n"] + 1, hb=st.heartbeats)
-                link.send_command_nowait(
-                    mavlink.MAV_CMD_DO_SET_MODE,
-                    (
-                        float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
-                        float(MODE_OFFBOARD[0]),
-                        float(MODE_OFFBOARD[1]),
-                    ),
-                )
-            return False
-
-        self.stream_simple(target_fn, offboard_confirmed, 6.0, "OFFBOARD switch")
-        self.emit("offboard", "OFFBOARD confirmed from HEARTBEAT")
+        self.autopilot.enter_external(self, target_fn)
 
     # ------------------------------------------------------------------ procedures
     def takeoff(self) -> None:
-        """Offboard climb to the mission's take-off altitude, turning to the reference's
-        initial heading (the state Theorem 1 is checked at in preflight), then Hold."""
+        """The autopilot's lift-off, then a station-keeping climb to the mission's take-off
+        altitude, turning to the reference's initial heading (the state Theorem 1 is checked
+        at in preflight), then Hold."""
         st = self.link().telemetry()
         if not st.armed:
             raise SessionError("not armed: arm() first")
@@ -424,10 +468,10 @@ class Procedures:
         target = np.array([x[0], x[1], alt, psi_t])
         ground = np.array([x[0], x[1], x[2], x[3]])
         self.set_phase(Phase.TAKEOFF)
-        # on the ground: hold still (zero-ish commands) for the pre-stream, then climb
-        self.enter_offboard(lambda _x: ground)
-        self.set_phase(Phase.TAKEOFF)
         speed = float(self.mission.vehicle.takeoff_speed)
+        # on the ground: PX4 enters OFFBOARD holding still; ArduPilot takes off by command
+        self.autopilot.lift_off(self, TakeoffPlan(ground, alt, speed))
+        self.set_phase(Phase.TAKEOFF)
         budget = alt / speed + 15.0
 
         def reached(s: TelemetryState, xx: np.ndarray, _e: float) -> bool:
@@ -437,19 +481,22 @@ class Procedures:
         self.stream_simple(
             lambda _x: target, reached, budget, "take-off climb", speed, require_offboard=True
         )
-        self.mode(MODE_HOLD, HOLD_NAME)
+        self.hold_mode()
         self.set_phase(Phase.READY)
         self.emit("takeoff", f"take-off complete at {alt:.2f} m; holding")
 
     def land(self) -> None:
-        """AUTO.LAND, wait (vehicle time) until on the ground, then disarmed (asks if PX4's
-        COM_DISARM_LAND did not). Already landed and disarmed: nothing to do."""
+        """The autopilot's land mode (PX4 AUTO.LAND, ArduPilot LAND), wait (vehicle time) until
+        on the ground (EXTENDED_SYS_STATE), then disarmed (asks if the vehicle did not disarm
+        itself: PX4 COM_DISARM_LAND, ArduPilot DISARM_DELAY). Already landed and disarmed:
+        nothing to do."""
         link = self.link()
         if landed_disarmed(link.telemetry()):
             self.set_phase(Phase.LANDED)
             return
         self.set_phase(Phase.LANDING)
-        self.mode(MODE_LAND, "AUTO.LAND")
+        ap = self.autopilot
+        self.mode(ap.land_mode, ap.land_name)
         st0 = link.telemetry()
         alt = st0.state_enu()[2] if st0.has_state() else 5.0
         budget = max(alt, 0.0) / max(self.mission.vehicle.land_speed, 0.1) + 20.0
@@ -466,7 +513,7 @@ class Procedures:
     def abort(self) -> None:
         """Hold at once (2 s of vehicle time to confirm), then land."""
         try:
-            self.mode(MODE_HOLD, HOLD_NAME, timeout_vehicle_s=2.0)
+            self.hold_mode(timeout_vehicle_s=2.0)
         except SessionError as exc:
             self.emit("abort", f"Hold not confirmed ({exc}); landing anyway", "warning")
         self.land()

@@ -34,6 +34,7 @@ import numpy as np
 
 from controller.simulate import Controller
 from controller.theorem import Theorem1Result
+from gcs.autopilot import PX4, autopilot_for
 from gcs.engine.actor import JobQueue, job_name
 from gcs.engine.preflight import preflight_report
 from gcs.engine.procedures import FlightState, Procedures, landed_disarmed
@@ -51,6 +52,7 @@ from gcs.engine.types import (
     SessionEvent,
     SessionSnapshot,
 )
+from gcs.engine.watchdog import StreamWatchdog
 from gcs.link import TelemetryState, VehicleLink
 from gcs.mission import Mission
 from gcs.record import FlightRecord, default_run_dir
@@ -72,7 +74,9 @@ class FlightSession:
     :meth:`start_mission`, :meth:`land`. Never waiting: :meth:`pause`, :meth:`resume`,
     :meth:`abort`. ``time_scale`` is the vehicle's speed factor (``--speed K``); waits are in
     vehicle time (:mod:`gcs.engine.clock`). ``link_factory`` builds the link (default
-    :class:`gcs.link.VehicleLink`; tests pass a fake with the same public API)."""
+    :class:`gcs.link.VehicleLink`; tests pass a fake with the same public API).
+    ``restore_params``: parameters the autopilot's preflight changed (ArduPilot's
+    GUID_TIMEOUT) are set back to their old values at :meth:`close` (False: left as set)."""
 
     def __init__(
         self,
@@ -87,6 +91,7 @@ class FlightSession:
         connect_timeout_s: float = 15.0,
         link_factory: LinkFactory | None = None,
         stall_timeout_s: float = 120.0,
+        restore_params: bool = True,
     ) -> None:
         self.mission = mission
         self.connect_url = connect_url
@@ -123,6 +128,11 @@ class FlightSession:
             self.time_scale,
         )
         self._preflight: PreflightReport | None = None
+        self._restore_params = bool(restore_params)
+        #: parameters the autopilot's preflight changed: name -> value before the first change
+        self.changed_params: dict[str, float] = {}
+        self._watchdog = StreamWatchdog(self._state, self._proc, self.time_scale)
+        self._watchdog.start()
         self._jobs = JobQueue(
             lambda name, why: self._emit("command_cancelled", f"{name} {why}", "warning")
         )
@@ -243,6 +253,7 @@ class FlightSession:
             state.set_reason(trip.message)
         if kind == Interrupt.CLOSE:
             self._emit("closed", "session closed: setpoint stream stopped", "warning")
+            proc.stream_stopped("session closed")  # no-op where the vehicle's failsafe acts
             return Outcome.CLOSED
         if kind == Interrupt.ABORT:
             state.set_reason("operator abort")
@@ -370,11 +381,33 @@ class FlightSession:
         self._interrupts.post(Interrupt.CLOSE)  # a running job stops; so does its stream
         self._jobs.stop("cancelled: session closed")
         self._thread.join(timeout=5.0)
+        self._watchdog.stop()
         if self.link is not None:
+            self._restore()
             self.link.close()
         self.record.close()
         with self._state.lock:
             self._state.phase = Phase.CLOSED
+
+    def _restore(self) -> None:
+        """Set the parameters the autopilot's preflight changed back (unless told not to)."""
+        link = self.link
+        if link is None or not self.changed_params:
+            return
+        if not self._restore_params:
+            self._emit(
+                "param",
+                "left as set: " + ", ".join(
+                    f"{k} (was {v:g})" for k, v in self.changed_params.items()
+                ),
+            )
+            return
+        for name, value in self.changed_params.items():
+            got = link.set_param(name, value, timeout_wall_s=max(0.5, 1.0 / self.time_scale))
+            if got is not None and abs(got - value) < 1e-3:
+                self._emit("param", f"{name} restored to {value:g}")
+            else:
+                self._emit("param", f"{name} NOT restored to {value:g} (reports {got})", "warning")
 
     # ================================================================== snapshot
     def snapshot(self) -> SessionSnapshot:
@@ -399,12 +432,16 @@ class FlightSession:
             "disconnected" if not st.connected else ("lost" if st.link_lost else "connected")
         )
         trip = self.safety.tripped
+        ap = autopilot_for(st.autopilot) or PX4
         return SessionSnapshot(
             phase=phase,
             link_status=link_status,
             heartbeat_age_s=None if st.heartbeat_wall is None else now - st.heartbeat_wall,
             autopilot=st.autopilot_name,
             mode=st.mode_name,
+            hold_mode=ap.hold_name,
+            land_mode=ap.land_name,
+            external_mode=ap.external_name,
             armed=st.armed,
             landed_state=st.landed_state_name,
             battery_voltage_v=st.battery_voltage_v,
@@ -466,8 +503,18 @@ class FlightSession:
             ctrl = PreflightCheck("controller", True, f"NMPC ready ({time.monotonic() - t0:.1f} s)")
         except Exception as exc:
             ctrl = PreflightCheck("controller", False, f"NMPC build failed: {exc}")
+        ap_checks: list[PreflightCheck] = []
+        if self.link is not None and self.link.telemetry().connected:
+            prepared = self._proc.prepare()
+            for name, old in prepared.changed_params.items():
+                self.changed_params.setdefault(name, old)
+            ap_checks = [
+                PreflightCheck(c.name, c.ok, c.detail, c.blocking) for c in prepared.checks
+            ]
         st = self.link.telemetry() if self.link is not None else TelemetryState()
-        report = preflight_report(st, self.mission, ctrl, now_wall=time.monotonic())
+        report = preflight_report(
+            st, self.mission, ctrl, now_wall=time.monotonic(), autopilot_checks=tuple(ap_checks)
+        )
         self._preflight = report
         self._emit(
             "preflight",
@@ -519,6 +566,8 @@ class FlightSession:
             theorem_at_start=self.theorem_at_start,
             time_scale=self.time_scale,
             setpoints_sent=0 if self.link is None else self.link.sent_setpoints,
+            changed_params=dict(self.changed_params),
+            params_restored=self._restore_params,
             **extra,
         )
         with self._state.lock:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from controller.theorem import Theorem1Result
+from gcs.autopilot import autopilot_for
 from gcs.engine.procedures import landed_disarmed
 from gcs.engine.types import PreflightReport
 from gcs.link import TelemetryState
@@ -60,11 +61,16 @@ def write_run_summary(
     theorem_at_start: Theorem1Result | None,
     time_scale: float,
     setpoints_sent: int,
+    changed_params: dict[str, float] | None = None,
+    params_restored: bool = True,
     **extra: Any,
 ) -> tuple[dict[str, Any], bool, str]:
     """Write summary.json through ``record``: its metrics, the limit :func:`verdict`, how the
     vehicle ended (``st``), the safety counts, Theorem 1 (preflight and at the measured start
-    state ``theorem_at_start``, None if not evaluated). Returns (summary, within, reason)."""
+    state ``theorem_at_start``, None if not evaluated), the autopilot and its mode names, the
+    parameters its preflight changed (``changed_params``: name -> old value; restored at the
+    end unless ``params_restored`` is False). Returns (summary, within, reason)."""
+    ap = autopilot_for(st.autopilot)
     within, reason = verdict(mission, result, reason, record.metrics())
     summary = record.write_summary(
         result,
@@ -83,6 +89,16 @@ def write_run_summary(
         setpoints_sent=setpoints_sent,
         max_tracking_error_limit=float(mission.safety.max_tracking_error),
         within_limits=bool(within and result == "completed"),
+        autopilot=st.autopilot_name,
+        autopilot_modes=(
+            {}
+            if ap is None
+            else {"external": ap.external_name, "hold": ap.hold_name, "land": ap.land_name}
+        ),
+        autopilot_params={
+            name: {"before": old, "restored": bool(params_restored)}
+            for name, old in (changed_params or {}).items()
+        },
         **extra,
     )
     return summary, within, reason

@@ -26,9 +26,9 @@ from controller.reference import Reference
 from controller.simulate import Controller
 from controller.theorem import Theorem1Result
 from gcs.engine.clock import telemetry_lost
-from gcs.engine.procedures import HOLD_NAME, Procedures, in_offboard
+from gcs.engine.procedures import Procedures
 from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionError
-from gcs.link import MODE_HOLD, TelemetryState
+from gcs.link import TelemetryState
 from gcs.record import StepRow
 
 
@@ -121,8 +121,11 @@ class Tracker:
             f"tracking started (t = 0 at vehicle time {proc.state.t_offset_s:.3f} s); "
             f"reference starts at {np.round(ref0.eta, 2).tolist()}",
         )
-        t_ref = self.track(duration)
-        proc.mode(MODE_HOLD, HOLD_NAME)
+        try:
+            t_ref = self.track(duration)
+        finally:
+            proc.end_stream()
+        proc.hold_mode()
         proc.set_phase(Phase.HOLD)
         proc.emit(
             "tracking_done",
@@ -136,7 +139,7 @@ class Tracker:
         the current position and shift the reference origin by the paused vehicle time."""
         proc = self.proc
         link = proc.link()
-        proc.mode(MODE_HOLD, HOLD_NAME)
+        proc.hold_mode()
         proc.set_phase(Phase.PAUSED)
         paused_at = (link.telemetry().lpn_time_ms or 0) / 1000.0
         proc.emit("paused", f"paused at t = {proc.state.t_ref:.2f} s (Hold)")
@@ -198,10 +201,10 @@ class Tracker:
                     raise Interrupted(Interrupt.TELEMETRY_LOST)
                 continue
             st = st_new
-            if not in_offboard(st):
+            if not proc.in_external(st):
                 reason = (
-                    f"vehicle left OFFBOARD (now {st.mode_name}): its failsafe or a "
-                    "pilot took over; mission stopped"
+                    f"vehicle left {proc.autopilot.external_name} (now {st.mode_name}): its "
+                    "failsafe or a pilot took over; mission stopped"
                 )
                 state.set_reason(reason)
                 proc.emit("left_offboard", reason, "critical")

@@ -199,6 +199,10 @@ class SessionSnapshot:
     result: str | None
     reason: str
     tripped: str = ""  # message of the first safety limit that asked for hold/land
+    #: the autopilot's mode names (PX4 until a HEARTBEAT names another autopilot)
+    hold_mode: str = "AUTO.LOITER"
+    land_mode: str = "AUTO.LAND"
+    external_mode: str = "OFFBOARD"
 
 
 @dataclass(frozen=True)

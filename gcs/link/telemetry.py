@@ -137,8 +137,6 @@ class TelemetryState:
     def autopilot_name(self) -> str:
         if self.autopilot is None:
             return "none"
-        if self.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
-            return "ArduPilot"
         ap = autopilot_for(self.autopilot)
         return ap.name if ap is not None else f"autopilot {self.autopilot}"
 
@@ -199,6 +197,9 @@ class Decoded:
     connected_to: tuple[int, int] | None = None
     link_regained: bool = False
     statustext: tuple[int, str] | None = None
+    #: a PARAM_VALUE: (name, value as sent: a float, C-cast for integer types as ArduPilot
+    #: sends them)
+    param: tuple[str, float] | None = None
 
 
 Handler = Callable[[Any, TelemetryState, float], "Decoded | None"]
@@ -360,6 +361,15 @@ def _on_statustext(msg: Any, _st: TelemetryState, _now: float) -> Decoded:
     )
 
 
+def _on_param_value(msg: Any, _st: TelemetryState, _now: float) -> Decoded | None:
+    raw = msg.param_id
+    name = raw if isinstance(raw, str) else bytes(raw).decode("ascii", "replace")
+    value = float(msg.param_value)
+    if not math.isfinite(value):
+        return None
+    return Decoded(param=(name.rstrip("\x00"), value))
+
+
 #: message type -> handler; the rest is only logged (keeps the receive thread cheap)
 HANDLERS: dict[str, Handler] = {
     "BAD_DATA": _on_bad_data,
@@ -370,6 +380,7 @@ HANDLERS: dict[str, Handler] = {
     "SYS_STATUS": _on_sys_status,
     "COMMAND_ACK": _on_command_ack,
     "STATUSTEXT": _on_statustext,
+    "PARAM_VALUE": _on_param_value,
 }
 
 

@@ -75,6 +75,8 @@ class VehicleLink:
         self.sent_setpoints = 0
         #: recent STATUSTEXTs from the vehicle: (monotonic wall s, severity, text), newest last
         self.statustexts: list[tuple[float, int, str]] = []
+        #: PARAM_VALUEs received: name -> (value, monotonic wall s of reception)
+        self._params: dict[str, tuple[float, float]] = {}
         self._transport = MavTransport(
             url,
             on_message=self._handle,
@@ -158,6 +160,9 @@ class VehicleLink:
         if dec.statustext is not None:
             sev, text = dec.statustext
             self.statustexts = [*self.statustexts[-49:], (now, sev, text)]
+        if dec.param is not None:
+            with self._cond:
+                self._params[dec.param[0]] = (dec.param[1], now)
         dec.changes["messages"] = self._msg_count
         # events first: whoever waits for the state change then also finds its event
         for kind, text, data in dec.events:
@@ -409,6 +414,62 @@ class VehicleLink:
         if ok:
             self.sent_setpoints += 1
         return ok
+
+    # ------------------------------------------------------------------ parameters
+    def _wait_param(self, name: str, after_wall: float, timeout_wall_s: float) -> float | None:
+        deadline = time.monotonic() + timeout_wall_s
+        with self._cond:
+            while True:
+                got = self._params.get(name)
+                if got is not None and got[1] >= after_wall:
+                    return got[0]
+                left = deadline - time.monotonic()
+                if left <= 0 or self._stopped:
+                    return None
+                self._cond.wait(min(left, 0.05))
+
+    def get_param(
+        self, name: str, *, timeout_wall_s: float = 1.0, retries: int = 2
+    ) -> float | None:
+        """Read a vehicle parameter: PARAM_REQUEST_READ by name, answered by PARAM_VALUE
+        (value as sent, a float). None when no answer came after ``retries`` re-sends."""
+        st = self._state
+        pid = name.encode("ascii")
+        for _ in range(retries + 1):
+            t_send = time.monotonic()
+            self._transport.send(
+                lambda mav: mav.param_request_read_send(
+                    st.vehicle_sysid, st.vehicle_compid, pid, -1
+                )
+            )
+            value = self._wait_param(name, t_send, timeout_wall_s)
+            if value is not None:
+                return value
+        return None
+
+    def set_param(
+        self, name: str, value: float, *, timeout_wall_s: float = 1.0, retries: int = 2
+    ) -> float | None:
+        """Set a REAL32 vehicle parameter with PARAM_SET; returns the value the vehicle's
+        PARAM_VALUE then reports (compare it: a vehicle may clamp or refuse), None when no
+        PARAM_VALUE came after ``retries`` re-sends."""
+        st = self._state
+        pid = name.encode("ascii")
+        for _ in range(retries + 1):
+            t_send = time.monotonic()
+            self._transport.send(
+                lambda mav: mav.param_set_send(
+                    st.vehicle_sysid,
+                    st.vehicle_compid,
+                    pid,
+                    float(value),
+                    mavlink.MAV_PARAM_TYPE_REAL32,
+                )
+            )
+            got = self._wait_param(name, t_send, timeout_wall_s)
+            if got is not None:
+                return got
+        return None
 
     def recent_statustext(self, since_wall: float) -> str:
         """The vehicle's STATUSTEXTs since ``since_wall`` (monotonic s), joined by '; '."""

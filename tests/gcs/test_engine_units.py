@@ -181,10 +181,30 @@ def test_preflight_stale_rule_is_vehicle_time_and_unscaled_wall(hover):
     assert "telemetry" in failed(preflight_report(ready_vehicle(), hover, CTRL_OK, now_wall=51.1))
 
 
-def test_preflight_non_px4_autopilot_warns_only(hover):
-    st = replace(ready_vehicle(), autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
+def test_preflight_unknown_autopilot_warns_only(hover):
+    st = replace(ready_vehicle(), autopilot=mavlink.MAV_AUTOPILOT_OPENPILOT)
     r = preflight_report(st, hover, CTRL_OK, now_wall=50.1)
     assert r.ok and any(c.name == "autopilot" and not c.ok and not c.blocking for c in r.checks)
+
+
+def test_preflight_names_ardupilot_modes_and_refuses_a_non_copter(hover):
+    copter = replace(
+        ready_vehicle(),
+        autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        vehicle_type=mavlink.MAV_TYPE_QUADROTOR,
+        custom_mode=0,  # STABILIZE
+    )
+    r = preflight_report(copter, hover, CTRL_OK, now_wall=50.1)
+    ap = next(c for c in r.checks if c.name == "autopilot")
+    assert r.ok and ap.ok and "ArduPilot" in ap.detail
+    assert "GUIDED" in ap.detail and "BRAKE" in ap.detail and "LAND" in ap.detail
+    # a Plane (MAV_TYPE_FIXED_WING) numbers its modes differently: not flown
+    plane = replace(copter, vehicle_type=mavlink.MAV_TYPE_FIXED_WING)
+    assert "vehicle type" in failed(preflight_report(plane, hover, CTRL_OK, now_wall=50.1))
+    # the autopilot's preflight I/O checks block like any other
+    bad = PreflightCheck("failsafe", False, "GUID_TIMEOUT not read (no PARAM_VALUE)")
+    r2 = preflight_report(copter, hover, CTRL_OK, now_wall=50.1, autopilot_checks=(bad,))
+    assert not r2.ok and "GUID_TIMEOUT not read" in r2.failures()
 
 
 def test_preflight_controller_failure_blocks(hover):

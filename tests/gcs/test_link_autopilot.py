@@ -1,5 +1,5 @@
-"""gcs.autopilot: the registry and PX4's link-level facts, checked against PX4's custom-mode
-encoding (px4_custom_mode.h: main mode in bits 16-23, sub mode in bits 24-31) and the
+"""gcs.autopilot: the registry and PX4's link-level facts (ArduPilot's are in
+test_autopilot_ardupilot.py), checked against PX4's custom-mode encoding (px4_custom_mode.h: main mode in bits 16-23, sub mode in bits 24-31) and the
 MAVLink POSITION_TARGET_TYPEMASK / MAV_FRAME enums."""
 
 from __future__ import annotations
@@ -11,13 +11,15 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from gcs.autopilot import PX4, Autopilot, autopilot_for  # noqa: E402
+from gcs.autopilot import ARDUPILOT, PX4, Autopilot, autopilot_for, registered  # noqa: E402
 
 
 def test_registry_detects_from_heartbeat_autopilot():
     assert autopilot_for(mavlink.MAV_AUTOPILOT_PX4) is PX4
-    assert autopilot_for(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA) is None  # not implemented yet
+    assert autopilot_for(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA) is ARDUPILOT
+    assert autopilot_for(mavlink.MAV_AUTOPILOT_OPENPILOT) is None
     assert autopilot_for(None) is None
+    assert registered() == [ARDUPILOT, PX4]  # by MAV_AUTOPILOT id: 3, 12
     with pytest.raises(TypeError):
         Autopilot()  # type: ignore[abstract]
 

@@ -90,6 +90,7 @@ def test_table_covers_the_decoded_types():
         "SYS_STATUS",
         "COMMAND_ACK",
         "STATUSTEXT",
+        "PARAM_VALUE",
     }
     # other types are only logged
     vfr = wire(mavlink.MAVLink_vfr_hud_message(1.0, 2.0, 90, 50, 3.0, 0.5))
@@ -112,11 +113,24 @@ def test_heartbeat_connects_and_names_the_px4_mode():
 
 
 def test_mode_name_goes_through_the_autopilot_registry():
-    # ArduPilot (autopilot 3) has no module yet: its custom_mode is the mode number, and it
-    # must not be named with PX4's table (4 is GUIDED there, not a PX4 mode)
+    # ArduPilot (autopilot 3): its custom_mode is the Copter mode number (ArduCopter mode.h:
+    # 4 GUIDED, 17 BRAKE), never named with PX4's table
     s = feed(TelemetryState(), heartbeat(custom_mode=4, autopilot=3))
-    assert s.autopilot_name == "ArduPilot" and s.mode_name == "custom 4"
+    assert s.autopilot_name == "ArduPilot" and s.mode_name == "GUIDED"
+    s = feed(s, heartbeat(custom_mode=17, autopilot=3))
+    assert s.mode_name == "BRAKE"
+    # an autopilot without a module: the raw number
+    s = feed(TelemetryState(), heartbeat(custom_mode=4, autopilot=4))
+    assert s.mode_name == "custom 4"
     assert TelemetryState().mode_name == "UNKNOWN"
+
+
+def test_param_value_is_decoded_by_name():
+    msg = wire(mavlink.MAVLink_param_value_message(b"GUID_TIMEOUT", 1.0, 9, 1200, 17))
+    dec = decode(msg, TelemetryState(), 1.0)
+    assert dec is not None and dec.param == ("GUID_TIMEOUT", 1.0)
+    bad = wire(mavlink.MAVLink_param_value_message(b"X", float("nan"), 9, 1, 0))
+    assert decode(bad, TelemetryState(), 1.0) is None
 
 
 def test_other_ground_stations_and_systems_are_ignored(flying):
