@@ -1,6 +1,7 @@
 """gcs.autopilot: the registry and PX4's link-level facts (ArduPilot's are in
-test_autopilot_ardupilot.py), checked against PX4's custom-mode encoding (px4_custom_mode.h: main mode in bits 16-23, sub mode in bits 24-31) and the
-MAVLink POSITION_TARGET_TYPEMASK / MAV_FRAME enums."""
+test_autopilot_ardupilot.py), checked against PX4's custom-mode encoding (px4_custom_mode.h:
+main mode in bits 16-23, sub mode in bits 24-31) and the MAVLink POSITION_TARGET_TYPEMASK /
+MAV_FRAME enums."""
 
 from __future__ import annotations
 
