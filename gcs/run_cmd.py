@@ -1,7 +1,8 @@
 """`gcs run MISSION --headless`: fly a mission end to end and write its run directory.
 `gcs run MISSION` (no ``--headless``) opens the terminal station on that mission instead
 (:func:`gcs.fly_cmd.open_station`, the `gcs fly` machinery) with the same ``--connect``,
-``--speed`` and ``--signing-key``; ``--mock-option``, ``--out`` and ``--quiet`` are
+``--speed`` and ``--signing-key``; ``--mock-option``, ``--out``, ``--quiet`` and
+``--keep-guid-timeout`` are
 headless-only (exit 2 otherwise).
 
 Without ``--connect`` the bundled ``sitl-mock`` is started on a free loopback port with the
@@ -54,7 +55,14 @@ def register(app: typer.Typer) -> None:
             [],
             "--mock-option",
             help="Bundled mock only: KEY=VALUE sitl-mock option, e.g. "
-            "loss=0.2, latency_ms=50, wind=1,0,0, mismatch=0.2 (repeatable).",
+            "loss=0.2, latency_ms=50, wind=1,0,0, mismatch=0.2, autopilot=ardupilot, "
+            "prearm_s=2 (repeatable).",
+        ),
+        keep_guid_timeout: bool = typer.Option(
+            False,
+            "--keep-guid-timeout",
+            help="ArduPilot: leave GUID_TIMEOUT at the 1 s the preflight sets (default: set "
+            "the old value back at the end).",
         ),
     ) -> None:
         """Fly MISSION: with --headless exit 0 only when it completed within its limits;
@@ -73,6 +81,7 @@ def register(app: typer.Typer) -> None:
                     ("--mock-option", bool(mock_option)),
                     ("--out", out is not None),
                     ("--quiet", quiet),
+                    ("--keep-guid-timeout", keep_guid_timeout),
                 )
                 if given
             ]
@@ -106,7 +115,18 @@ def register(app: typer.Typer) -> None:
             typer.echo("error: --mock-option applies to the bundled mock only", err=True)
             raise typer.Exit(2)
         run_dir = out if out is not None else default_run_dir(m.name)
-        code = _fly(m, mission, connect, run_dir, speed, key, signing_key, quiet, mock_opts)
+        code = _fly(
+            m,
+            mission,
+            connect,
+            run_dir,
+            speed,
+            key,
+            signing_key,
+            quiet,
+            mock_opts,
+            restore_params=not keep_guid_timeout,
+        )
         raise typer.Exit(code)
 
 
@@ -120,6 +140,7 @@ def _fly(
     key_path: Path | None,
     quiet: bool,
     mock_opts: dict[str, Any] | None = None,
+    restore_params: bool = True,
 ) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -147,6 +168,7 @@ def _fly(
             time_scale=speed,
             on_event=on_event,
             on_session=lambda s: holder.__setitem__("session", s),
+            restore_params=restore_params,
         )
 
     with contextlib.ExitStack() as stack:

@@ -3,6 +3,7 @@ API of :class:`gcs.engine.session.FlightSession` (what ``gcs run --headless`` ru
 
 from __future__ import annotations
 
+import contextlib
 import traceback
 from collections.abc import Callable
 from pathlib import Path
@@ -41,6 +42,7 @@ def run_mission(
     connect_timeout_s: float = 15.0,
     controller_factory: Callable[[Mission], Controller] | None = None,
     link_factory: LinkFactory | None = None,
+    restore_params: bool = True,
 ) -> RunResult:
     """Fly ``mission`` end to end, headless: connect, preflight, arm, take off, track, hold,
     land, wait landed+disarmed; writes the run directory and returns the result.
@@ -48,7 +50,9 @@ def run_mission(
     After an abort (a limit, the vehicle leaving OFFBOARD) the vehicle holds for
     ``plan.hold_s`` (vehicle time), then lands: nobody is there to decide. After a failed
     command while airborne: abort (Hold, then land). ``on_session`` receives the session
-    right after it is created (progress displays poll its :meth:`FlightSession.snapshot`)."""
+    right after it is created (progress displays poll its :meth:`FlightSession.snapshot`).
+    ``restore_params``: set the parameters the autopilot's preflight changed (ArduPilot's
+    GUID_TIMEOUT) back before the summary is written (False: leave them)."""
     session = FlightSession(
         mission,
         connect_url,
@@ -59,6 +63,7 @@ def run_mission(
         connect_timeout_s=connect_timeout_s,
         controller_factory=controller_factory,
         link_factory=link_factory,
+        restore_params=restore_params,
     )
     if on_session is not None:
         on_session(session)
@@ -105,6 +110,8 @@ def run_mission(
                 session.abort(reason=reason).result(timeout=ABORT_WAIT_S)
             except Exception as exc2:
                 reason += f"; abort landing failed: {exc2}"
+    with contextlib.suppress(Exception):  # a dead link must not lose the summary
+        session.restore_params()
     summary, within, reason = session.write_summary(result, reason, preflight)
     ok = result == Result.COMPLETED and within
     session.note("result", f"{result}: {reason}", "info" if ok else "critical")

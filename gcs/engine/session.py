@@ -131,6 +131,8 @@ class FlightSession:
         self._restore_params = bool(restore_params)
         #: parameters the autopilot's preflight changed: name -> value before the first change
         self.changed_params: dict[str, float] = {}
+        #: name -> True once set back to its old value (confirmed), False if that failed
+        self.restored_params: dict[str, bool] = {}
         self._watchdog = StreamWatchdog(self._state, self._proc, self.time_scale)
         self._watchdog.start()
         self._jobs = JobQueue(
@@ -383,28 +385,30 @@ class FlightSession:
         self._thread.join(timeout=5.0)
         self._watchdog.stop()
         if self.link is not None:
-            self._restore()
+            self.restore_params()
             self.link.close()
         self.record.close()
         with self._state.lock:
             self._state.phase = Phase.CLOSED
 
-    def _restore(self) -> None:
-        """Set the parameters the autopilot's preflight changed back (unless told not to)."""
+    def restore_params(self) -> None:
+        """Set the parameters the autopilot's preflight changed back to their old values
+        (PARAM_SET confirmed by PARAM_VALUE), once; with ``restore_params=False`` leave them
+        as set (an event says so). Call it once the vehicle is down; :meth:`close` does."""
         link = self.link
-        if link is None or not self.changed_params:
+        todo = {k: v for k, v in self.changed_params.items() if k not in self.restored_params}
+        if link is None or not todo:
             return
         if not self._restore_params:
-            self._emit(
-                "param",
-                "left as set: " + ", ".join(
-                    f"{k} (was {v:g})" for k, v in self.changed_params.items()
-                ),
-            )
+            for name, value in todo.items():
+                self.restored_params[name] = False
+                self._emit("param", f"{name} left as set (was {value:g}): --keep-guid-timeout")
             return
-        for name, value in self.changed_params.items():
+        for name, value in todo.items():
             got = link.set_param(name, value, timeout_wall_s=max(0.5, 1.0 / self.time_scale))
-            if got is not None and abs(got - value) < 1e-3:
+            ok = got is not None and abs(got - value) < 1e-3
+            self.restored_params[name] = ok
+            if ok:
                 self._emit("param", f"{name} restored to {value:g}")
             else:
                 self._emit("param", f"{name} NOT restored to {value:g} (reports {got})", "warning")
@@ -567,7 +571,7 @@ class FlightSession:
             time_scale=self.time_scale,
             setpoints_sent=0 if self.link is None else self.link.sent_setpoints,
             changed_params=dict(self.changed_params),
-            params_restored=self._restore_params,
+            restored_params=dict(self.restored_params),
             **extra,
         )
         with self._state.lock:

@@ -62,14 +62,14 @@ def write_run_summary(
     time_scale: float,
     setpoints_sent: int,
     changed_params: dict[str, float] | None = None,
-    params_restored: bool = True,
+    restored_params: dict[str, bool] | None = None,
     **extra: Any,
 ) -> tuple[dict[str, Any], bool, str]:
     """Write summary.json through ``record``: its metrics, the limit :func:`verdict`, how the
     vehicle ended (``st``), the safety counts, Theorem 1 (preflight and at the measured start
     state ``theorem_at_start``, None if not evaluated), the autopilot and its mode names, the
-    parameters its preflight changed (``changed_params``: name -> old value; restored at the
-    end unless ``params_restored`` is False). Returns (summary, within, reason)."""
+    parameters its preflight changed (``changed_params``: name -> old value) and whether each
+    was set back (``restored_params``; absent: not yet). Returns (summary, within, reason)."""
     ap = autopilot_for(st.autopilot)
     within, reason = verdict(mission, result, reason, record.metrics())
     summary = record.write_summary(
@@ -96,7 +96,7 @@ def write_run_summary(
             else {"external": ap.external_name, "hold": ap.hold_name, "land": ap.land_name}
         ),
         autopilot_params={
-            name: {"before": old, "restored": bool(params_restored)}
+            name: {"before": old, "restored": bool((restored_params or {}).get(name, False))}
             for name, old in (changed_params or {}).items()
         },
         **extra,
