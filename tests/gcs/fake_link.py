@@ -78,6 +78,8 @@ class FakeLink:
         #: (vehicle ms, command) of every COMMAND_LONG / mode request (ArduPilot dialect)
         self.commands: list[tuple[float, int]] = []
         self._takeoff_alt: float | None = None
+        #: vehicle ms of the first velocity setpoint received (None: none yet)
+        self.first_setpoint_ms: float | None = None
         self.time_scale = float(time_scale)
         self.on_event = on_event
         self.step_s = step_s
@@ -433,6 +435,8 @@ class FakeLink:
         with self._cond:
             self._u = frames.body_ned_setpoint_to_command(vx, vy, vz, yr)
             self._u_vehicle_ms = self._t_ms
+            if self.first_setpoint_ms is None:
+                self.first_setpoint_ms = self._t_ms
             if self.ardupilot and self._mode == AP_GUIDED and self._x[2] > 0.05:
                 self._takeoff_alt = None  # a velocity target replaces the take-off climb
         self.sent_setpoints += 1
