@@ -78,9 +78,9 @@ class FlightState:
         self.last_step: Any = None  # controller.nmpc.StepRecord
         self.last_u_sent: np.ndarray | None = None
         self.solve_ms: list[float] = []
-        #: monotonic wall s of the last setpoint sent while a stream runs (None: no stream
-        #: running); the watchdog reads it
-        self.stream_send_wall: float | None = None
+        #: vehicle time (ms, the latest telemetry's) of the last setpoint sent while a stream
+        #: runs (None: no stream running); the watchdog reads it
+        self.stream_send_vehicle_ms: float | None = None
         self.result: str | None = None
         self.reason = ""
         self.beat_wall = time.monotonic()  # last sign of life of the control thread
@@ -216,7 +216,13 @@ class Procedures:
     def end_stream(self) -> None:
         """A setpoint stream ended (the watchdog stops watching it)."""
         with self.state.lock:
-            self.state.stream_send_wall = None
+            self.state.stream_send_vehicle_ms = None
+
+    def vehicle_time_ms(self) -> float | None:
+        """The vehicle's clock (ms, latest telemetry); None before any. Any thread."""
+        link = self._link_of()
+        st = None if link is None else link.telemetry()
+        return None if st is None or st.vehicle_time_ms is None else float(st.vehicle_time_ms)
 
     def stream_stopped(self, why: str) -> bool:
         """For an autopilot without a stream-loss failsafe of its own (ArduPilot GUIDED keeps
@@ -361,7 +367,9 @@ class Procedures:
             link.send_body_velocity_setpoint(dec.u)
             with self.state.lock:
                 self.state.last_u_sent = np.asarray(dec.u, dtype=float)
-                self.state.stream_send_wall = time.monotonic()
+                self.state.stream_send_vehicle_ms = float(
+                    link.telemetry().vehicle_time_ms or st.lpn_time_ms or 0
+                )
         return dec, age_v, age_w
 
     def stream_simple(

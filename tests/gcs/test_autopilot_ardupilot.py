@@ -30,7 +30,7 @@ from gcs.engine.watchdog import StreamWatchdog  # noqa: E402
 from gcs.mission import Mission, load_mission  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEED = 10.0
+SPEED = 5.0
 
 
 @pytest.fixture()
@@ -248,22 +248,20 @@ def test_a_stalled_loop_on_px4_is_left_to_the_vehicles_failsafe(hover, tmp_path)
 
 
 def test_watchdog_fires_once_per_stall_and_only_while_streaming():
+    """Judged on the vehicle's clock (ms): 1 s of vehicle time without a setpoint."""
     state = FlightState()
     calls: list[str] = []
 
     class Proc:
-        time_scale = 2.0
-
         def stream_stopped(self, why: str) -> bool:
             calls.append(why)
             return True
 
-    wd = StreamWatchdog(state, Proc(), time_scale=2.0)  # type: ignore[arg-type]
-    assert wd.limit_wall_s == pytest.approx(0.5)  # 1 s of vehicle time
-    assert not wd.check(100.0)  # no stream running
-    state.stream_send_wall = 100.0
-    assert not wd.check(100.4)
-    assert wd.check(100.6) and len(calls) == 1 and "1.20 s" in calls[0]
-    assert not wd.check(101.0)  # once per stall
-    state.stream_send_wall = 101.0
-    assert wd.check(102.0) and wd.fired == 2
+    wd = StreamWatchdog(state, Proc())  # type: ignore[arg-type]
+    assert not wd.check(100_000.0)  # no stream running
+    state.stream_send_vehicle_ms = 100_000.0
+    assert not wd.check(None) and not wd.check(100_900.0)
+    assert wd.check(101_200.0) and len(calls) == 1 and "1.20 s" in calls[0]
+    assert not wd.check(102_000.0)  # once per stall
+    state.stream_send_vehicle_ms = 102_000.0
+    assert wd.check(103_500.0) and wd.fired == 2
