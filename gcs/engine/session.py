@@ -133,7 +133,7 @@ class FlightSession:
         self.changed_params: dict[str, float] = {}
         #: name -> True once set back to its old value (confirmed), False if that failed
         self.restored_params: dict[str, bool] = {}
-        self._watchdog = StreamWatchdog(self._state, self._proc)
+        self._watchdog = StreamWatchdog(self._state, self._proc, self.time_scale)
         self._watchdog.start()
         self._jobs = JobQueue(
             lambda name, why: self._emit("command_cancelled", f"{name} {why}", "warning")

@@ -3,21 +3,28 @@
 PX4 leaves OFFBOARD by itself once setpoints stop (COM_OF_LOSS_T). ArduPilot GUIDED keeps
 flying the last velocity for GUID_TIMEOUT, then hovers in GUIDED without telling anyone. So
 while a setpoint stream runs (:attr:`FlightState.stream_send_vehicle_ms`, set by each send,
-cleared when the stream ends or a mode is commanded), a thread of its own checks that a
-setpoint went out within :data:`STALL_LIMIT_S` of the vehicle's clock (the latest telemetry's
-``time_boot_ms``: what the vehicle lived through, so a vehicle that freezes, or a vehicle
-running ``--speed K``, is judged in its own time); if not (the control loop is stuck: a solve
-that never returns, a starved thread, the process resumed after a stop), it commands the
-autopilot's Hold through :meth:`Procedures.stream_stopped` (which does nothing on PX4), once
-per stall. The control loop then finds the vehicle out of GUIDED and stops the mission as for
-any failsafe. A process stopped as a whole (SIGSTOP, a debugger) stops this thread too: until
-it runs again only the vehicle's GUID_TIMEOUT, which the station sets to 1 s at preflight,
-bounds the stale command.
+cleared when the stream ends or a mode is commanded), a thread of its own looks every
+:data:`CHECK_PERIOD_S` and calls it a stall when
+
+- no setpoint went out within :data:`STALL_LIMIT_S` of the vehicle's clock (the latest
+  telemetry's ``time_boot_ms``, so a vehicle that freezes, or runs ``--speed K``, is judged
+  in its own time): the control loop is stuck (a solve that never returns, a starved thread);
+- or the watchdog itself did not run for :data:`STALL_LIMIT_S` of vehicle time (wall time
+  scaled, at least :data:`MIN_GAP_WALL_S`): the whole station was stopped (SIGSTOP, a
+  debugger, the machine starved it). Its telemetry then arrives as a backlog that hides the
+  gap from the first rule, but the vehicle flew without setpoints all that time.
+
+On a stall it commands the autopilot's Hold through :meth:`Procedures.stream_stopped` (which
+does nothing on PX4), once per stall; the control loop then finds the vehicle out of GUIDED
+and stops the mission as for any failsafe. While the station is stopped as a whole, only the
+vehicle's GUID_TIMEOUT, which the station sets to 1 s at preflight, bounds the stale command.
 """
 
 from __future__ import annotations
 
+import contextlib
 import threading
+import time
 
 from gcs.engine.procedures import FlightState, Procedures
 
@@ -25,15 +32,20 @@ from gcs.engine.procedures import FlightState, Procedures
 STALL_LIMIT_S = 1.0
 #: how often the watchdog looks (wall s)
 CHECK_PERIOD_S = 0.02
+#: the watchdog's own gap counts as a station stall only above this (wall s): a busy machine
+#: delays a thread by a few tens of ms without the station being stopped
+MIN_GAP_WALL_S = 0.3
 
 
 class StreamWatchdog:
     """Watches one session's setpoint stream (see the module docstring); a daemon thread."""
 
-    def __init__(self, state: FlightState, proc: Procedures) -> None:
+    def __init__(self, state: FlightState, proc: Procedures, time_scale: float) -> None:
         self._state = state
         self._proc = proc
         self.limit_ms = STALL_LIMIT_S * 1000.0
+        self.time_scale = max(float(time_scale), 1e-3)
+        self.limit_gap_wall_s = max(STALL_LIMIT_S / self.time_scale, MIN_GAP_WALL_S)
         self.fired = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="gcs-watchdog", daemon=True)
@@ -46,26 +58,34 @@ class StreamWatchdog:
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
 
-    def check(self, now_vehicle_ms: float | None) -> bool:
-        """One look at the vehicle's clock ``now_vehicle_ms``; True if it commanded the Hold."""
-        if now_vehicle_ms is None:
-            return False
+    def check(self, now_vehicle_ms: float | None, own_gap_wall_s: float = 0.0) -> bool:
+        """One look: the vehicle's clock ``now_vehicle_ms`` and the wall time since this
+        watchdog's previous look ``own_gap_wall_s``; True if it commanded the Hold."""
+        why = ""
         with self._state.lock:
             last = self._state.stream_send_vehicle_ms
-            stalled = last is not None and now_vehicle_ms - last > self.limit_ms
-            if stalled:
+            if last is None:
+                return False
+            if now_vehicle_ms is not None and now_vehicle_ms - last > self.limit_ms:
+                why = f"no setpoint for {(now_vehicle_ms - last) / 1000.0:.2f} s (station stalled)"
+            elif own_gap_wall_s > self.limit_gap_wall_s:
+                why = (
+                    f"station stopped for {own_gap_wall_s * self.time_scale:.2f} s of vehicle "
+                    "time (no setpoints meanwhile)"
+                )
+            if why:
                 self._state.stream_send_vehicle_ms = None  # once per stall
-        if not stalled:
+        if not why:
             return False
-        assert last is not None
-        gap_s = (now_vehicle_ms - last) / 1000.0
-        sent = self._proc.stream_stopped(f"no setpoint for {gap_s:.2f} s (station stalled)")
+        sent = self._proc.stream_stopped(why)
         self.fired += int(sent)
         return sent
 
     def _run(self) -> None:
+        prev = time.monotonic()
         while not self._stop.wait(CHECK_PERIOD_S):
-            try:
-                self.check(self._proc.vehicle_time_ms())
-            except Exception:  # the link may be closing under us: never kill the thread
-                continue
+            now = time.monotonic()
+            # the link may be closing under us: never kill the thread
+            with contextlib.suppress(Exception):
+                self.check(self._proc.vehicle_time_ms(), now - prev)
+            prev = now

@@ -248,7 +248,8 @@ def test_a_stalled_loop_on_px4_is_left_to_the_vehicles_failsafe(hover, tmp_path)
 
 
 def test_watchdog_fires_once_per_stall_and_only_while_streaming():
-    """Judged on the vehicle's clock (ms): 1 s of vehicle time without a setpoint."""
+    """A stall is 1 s of vehicle time without a setpoint on the vehicle's clock (ms), or the
+    watchdog itself not running for 1 s of vehicle time (wall x speed, >= 0.3 s wall)."""
     state = FlightState()
     calls: list[str] = []
 
@@ -257,11 +258,16 @@ def test_watchdog_fires_once_per_stall_and_only_while_streaming():
             calls.append(why)
             return True
 
-    wd = StreamWatchdog(state, Proc())  # type: ignore[arg-type]
-    assert not wd.check(100_000.0)  # no stream running
+    wd = StreamWatchdog(state, Proc(), time_scale=2.0)  # type: ignore[arg-type]
+    assert wd.limit_gap_wall_s == pytest.approx(0.5)
+    assert not wd.check(100_000.0, own_gap_wall_s=5.0)  # no stream running
     state.stream_send_vehicle_ms = 100_000.0
-    assert not wd.check(None) and not wd.check(100_900.0)
+    assert not wd.check(None) and not wd.check(100_900.0, own_gap_wall_s=0.4)
     assert wd.check(101_200.0) and len(calls) == 1 and "1.20 s" in calls[0]
     assert not wd.check(102_000.0)  # once per stall
+    # the station stopped as a whole: its telemetry backlog hides the gap, its own does not
     state.stream_send_vehicle_ms = 102_000.0
-    assert wd.check(103_500.0) and wd.fired == 2
+    assert wd.check(102_020.0, own_gap_wall_s=1.5) and "3.00 s" in calls[-1]
+    assert wd.fired == 2
+    # fast vehicles: the own-gap rule never goes below 0.3 s wall (scheduling jitter)
+    assert StreamWatchdog(state, Proc(), time_scale=10.0).limit_gap_wall_s == 0.3  # type: ignore[arg-type]
