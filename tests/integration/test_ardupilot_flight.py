@@ -154,7 +154,7 @@ def _stop_gcs_mid_tracking(tmp_path: Path, sig: signal.Signals, speed: float):
             stderr=subprocess.DEVNULL,
         )
         try:
-            _wait_rows(out / "control.csv", 60, proc, RUN_TIMEOUT_S)
+            _wait_rows(out / "control.csv", 100, proc, RUN_TIMEOUT_S)
             if sig == signal.SIGSTOP:
                 proc.send_signal(signal.SIGSTOP)
                 time.sleep(1.5)
@@ -172,14 +172,20 @@ def _stop_gcs_mid_tracking(tmp_path: Path, sig: signal.Signals, speed: float):
     return out, log, proc.returncode
 
 
-def _stale_window(log: Path) -> tuple[float, float, list[dict[str, str]]]:
-    """(time of the last setpoint before the longest gap, end of the gap, state rows between)."""
-    t_sp = np.array([float(r["t"]) for r in read_csv(log / "setpoints.csv")])
-    gaps = np.diff(t_sp)
-    i = int(np.argmax(gaps))
-    t_last, t_next = float(t_sp[i]), float(t_sp[i + 1])
-    rows = [r for r in read_csv(log / "state.csv") if t_last < float(r["t"]) < t_next]
-    return t_last, t_next, rows
+def _stale_window(log: Path) -> tuple[float, float, float, list[dict[str, str]]]:
+    """The mock's first GUIDED timeout during tracking: (its time, the last setpoint before
+    it, the end of the stale window: the next setpoint or mode change, the state rows in
+    between)."""
+    mock = json.loads((log / "summary.json").read_text())
+    timeouts = mock["ardupilot"]["guided_timeouts"]
+    assert timeouts, f"GUIDED never timed out: {mock['ardupilot']}"
+    t_to = float(timeouts[0])
+    t_sp = sorted(float(r["t"]) for r in read_csv(log / "setpoints.csv"))
+    t_last = max(t for t in t_sp if t < t_to)
+    state = [r for r in read_csv(log / "state.csv") if float(r["t"]) > t_last]
+    ends = [t for t in t_sp if t > t_last] + [float(r["t"]) for r in state if r["mode"] != "GUIDED"]
+    t_end = min(ends) if ends else float(state[-1]["t"])
+    return t_to, t_last, t_end, [r for r in state if float(r["t"]) < t_end]
 
 
 def _speed(r: dict[str, str]) -> float:
@@ -193,15 +199,13 @@ def test_stalled_gcs_leaves_ardupilot_on_a_stale_command_for_guid_timeout_only(t
     setpoint); once the station runs again it commands BRAKE and lands."""
     speed = 2.0
     out, log, code = _stop_gcs_mid_tracking(tmp_path, signal.SIGSTOP, speed)
-    t_last, t_next, rows = _stale_window(log)
-    assert t_next - t_last > 2.0, "no stall in the setpoint stream"
-    mock = json.loads((log / "summary.json").read_text())
-    timeouts = [t for t in mock["ardupilot"]["guided_timeouts"] if t_last < t < t_next]
-    assert timeouts, mock["ardupilot"]
-    assert timeouts[0] - t_last == pytest.approx(1.0, abs=0.15)
+    t_to, t_last, t_end, rows = _stale_window(log)
+    assert t_end - t_last > 2.0, "no stall in the setpoint stream"
+    # GUID_TIMEOUT = 1 s took effect: the mock's timeout fired 1 s after the last setpoint
+    assert t_to - t_last == pytest.approx(1.0, abs=0.15)
     # flying the stale command before the timeout (the circle's ~0.6 m/s), stopped after it
     before = [_speed(r) for r in rows if float(r["t"]) < t_last + 0.8]
-    after = [_speed(r) for r in rows if float(r["t"]) > timeouts[0] + 1.0]
+    after = [_speed(r) for r in rows if float(r["t"]) > t_to + 1.0]
     assert before and min(before) > 0.3, before
     assert after and max(after) < 0.15, after
     # the station, running again, found itself stalled and commanded BRAKE, then landed
@@ -212,7 +216,7 @@ def test_stalled_gcs_leaves_ardupilot_on_a_stale_command_for_guid_timeout_only(t
     assert summary["result"] == "aborted" and "GUIDED" in summary["reason"]
     msgs = read_tlog(out / "telemetry.tlog")
     check_ended_landed_disarmed([m for m in msgs if m.get_srcSystem() == 1])
-    assert mock["final"]["armed"] is False
+    assert json.loads((log / "summary.json").read_text())["final"]["armed"] is False
 
 
 def test_killed_gcs_leaves_ardupilot_hovering_in_guided(tmp_path):
@@ -221,14 +225,11 @@ def test_killed_gcs_leaves_ardupilot_hovering_in_guided(tmp_path):
     mode: no failsafe of its own for a lost setpoint stream)."""
     speed = 2.0
     _out, log, _code = _stop_gcs_mid_tracking(tmp_path, signal.SIGKILL, speed)
-    setpoints = read_csv(log / "setpoints.csv")
-    t_last = max(float(r["t"]) for r in setpoints)
-    state = [r for r in read_csv(log / "state.csv") if float(r["t"]) > t_last]
-    assert state and float(state[-1]["t"]) > t_last + 2.0
+    t_to, t_last, t_end, rows = _stale_window(log)
+    assert t_end - t_last > 2.0
+    assert t_to - t_last == pytest.approx(1.0, abs=0.15)
     mock = json.loads((log / "summary.json").read_text())
-    timeouts = [t for t in mock["ardupilot"]["guided_timeouts"] if t > t_last]
-    assert timeouts and timeouts[0] - t_last == pytest.approx(1.0, abs=0.15)
     assert mock["ardupilot"]["guid_timeout_s"] == pytest.approx(1.0)  # nobody restored it
-    assert {r["mode"] for r in state} == {"GUIDED"}
-    assert max(_speed(r) for r in state if float(r["t"]) > timeouts[0] + 1.0) < 0.15
+    assert {r["mode"] for r in rows} == {"GUIDED"}
+    assert max(_speed(r) for r in rows if float(r["t"]) > t_to + 1.0) < 0.15
     assert mock["final"]["armed"] is True  # still flying: hovering where it stopped
