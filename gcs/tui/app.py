@@ -398,7 +398,7 @@ class GroundStationApp(App[None]):
         self._confirm(
             "Arm?",
             f"Arm the vehicle for mission {self.mission.name}? Props spin. Take off (t) "
-            "soon after: PX4 disarms again after 10 s on the ground.",
+            "soon after: PX4 and ArduPilot disarm again after ~10 s on the ground.",
             lambda: self._call("arm", s.arm),
         )
 
@@ -415,7 +415,7 @@ class GroundStationApp(App[None]):
         alt = self.mission.vehicle.takeoff_altitude
 
         def arm_and_takeoff() -> None:
-            # PX4 disarms on its own if no take-off follows the arming (COM_DISARM_PRFLT),
+            # PX4 (COM_DISARM_PRFLT) and ArduPilot disarm on their own if no take-off follows,
             # so take off arms first when needed, on the worker, right before climbing
             if not s.view().armed:
                 s.arm()

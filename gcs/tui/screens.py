@@ -219,9 +219,10 @@ class QuitScreen(ModalScreen[str]):
     def compose(self) -> ComposeResult:
         note = (
             "The vehicle is flying. Choose what it does before the ground station exits:\n"
-            "  Land: switch to AUTO.LAND"
+            "  Land: switch to the land mode (PX4 AUTO.LAND, ArduPilot LAND)"
             + (" and wait until it is on the ground" if self.owns_vehicle else "")
-            + "\n  Hold: switch to Hold (AUTO.LOITER), the vehicle's own position hold\n"
+            + "\n  Hold: switch to Hold (PX4 AUTO.LOITER, ArduPilot BRAKE), the vehicle's own "
+            "position hold\n"
             "  Cancel: keep flying under the NMPC"
         )
         if self.owns_vehicle:
@@ -286,7 +287,7 @@ HELP_TEXT = """\
 | key | action | notes |
 |---|---|---|
 | `c` | connect | starts the bundled mock unless `--connect URL`; runs preflight |
-| `a` | arm | after a passed preflight; confirm. PX4 disarms if no take-off follows (10 s) |
+| `a` | arm | after a passed preflight; confirm. The vehicle disarms if no take-off follows |
 | `t` | take off | arms if needed, climbs to the take-off altitude, holds; confirm |
 | `s` | start mission | NMPC tracking of the reference, hold, land (plan); confirm |
 | `p` | pause / resume | pause holds position (Hold), resume continues the NMPC |

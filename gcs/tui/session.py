@@ -66,14 +66,15 @@ COMMANDS: tuple[Command, ...] = (
     Command("takeoff", "Arm if needed and climb to the mission's take-off altitude."),
     Command("start_mission", "Blocks for the whole mission; returns the runner's outcome "
             "('completed', ...).", returns=True),
-    Command("pause", "Hold (AUTO.LOITER) in place; the mission clock stops."),
+    Command("pause", "Hold (PX4 AUTO.LOITER, ArduPilot BRAKE) in place; the mission clock stops."),
     Command("resume", "Resume the paused mission from where it stopped."),
-    Command("land", "Land (AUTO.LAND) now, interrupting a running job."),
+    Command("land", "Land (PX4 AUTO.LAND, ArduPilot LAND) now, interrupting a running job."),
     Command("abort", "Abort: Hold, then land."),
-    Command("hold_and_release", "Hold (AUTO.LOITER) confirmed, so the ground station can go "
-            "(CommandRefused if not)."),
-    Command("land_and_release", "AUTO.LAND confirmed; with the bundled mock also landed and "
-            "disarmed within wait_landed_s wall seconds.", params=("wait_landed_s",)),
+    Command("hold_and_release", "Hold (AUTO.LOITER / BRAKE) confirmed, so the ground station "
+            "can go (CommandRefused if not)."),
+    Command("land_and_release", "Land (AUTO.LAND / LAND) confirmed; with the bundled mock "
+            "also landed and disarmed within wait_landed_s wall seconds.",
+            params=("wait_landed_s",)),
     Command("close", "Stop the session (a streaming vehicle is put in Hold first, the "
             "summary written), then the mock."),
 )
@@ -268,8 +269,9 @@ class LocalSession(_SessionBase):
             try:
                 snap = session.snapshot()
                 if snap.armed and snap.landed_state != "ON_GROUND" and snap.phase in _STREAMING:
-                    session.pause()  # Hold (AUTO.LOITER) before the setpoint stream stops
-                    _wait(lambda: session.snapshot().mode == "AUTO.LOITER", 3.0)
+                    session.pause()  # Hold (PX4 AUTO.LOITER, ArduPilot BRAKE) before the stream
+                    hold = snap.hold_mode  # stops
+                    _wait(lambda: session.snapshot().mode == hold, 3.0)
             finally:
                 try:
                     self._write_summary(session)
@@ -345,25 +347,28 @@ class LocalSession(_SessionBase):
         self._wrap(self._require().abort)
 
     def hold_and_release(self) -> None:
-        """Put the vehicle in Hold (AUTO.LOITER, its own position hold), confirmed from its
-        HEARTBEAT, so the ground station can go; raises CommandRefused if not confirmed."""
+        """Put the vehicle in Hold (its autopilot's own position hold: PX4 AUTO.LOITER,
+        ArduPilot BRAKE), confirmed from its HEARTBEAT, so the ground station can go; raises
+        CommandRefused if not confirmed."""
         s = self._require()
         snap = s.snapshot()
-        if snap.mode not in ("AUTO.LOITER", "AUTO.LAND"):
+        if snap.mode not in (snap.hold_mode, snap.land_mode):
             s.pause()
-            if not _wait(lambda: s.snapshot().mode == "AUTO.LOITER", 5.0):
+            if not _wait(lambda: s.snapshot().mode == snap.hold_mode, 5.0):
                 raise CommandRefused(f"Hold not confirmed (vehicle reports {s.snapshot().mode})")
 
     def land_and_release(self, wait_landed_s: float) -> None:
-        """Land (AUTO.LAND, confirmed). With the bundled mock (which stops with us) also wait
-        until it is on the ground and disarmed, at most ``wait_landed_s`` wall seconds."""
+        """Land (the autopilot's land mode: PX4 AUTO.LAND, ArduPilot LAND, confirmed). With the
+        bundled mock (which stops with us) also wait until it is on the ground and disarmed, at
+        most ``wait_landed_s`` wall seconds."""
         s = self._require()
-        if s.snapshot().mode != "AUTO.LAND":
+        land = s.snapshot().land_mode
+        if s.snapshot().mode != land:
             # land() interrupts a running job at once, else it waits for the touchdown: run it
             # aside and confirm the mode here
             threading.Thread(target=_quietly(s.land), name="gcs-quit-land", daemon=True).start()
-        if not _wait(lambda: s.snapshot().mode == "AUTO.LAND", 10.0):
-            raise CommandRefused(f"AUTO.LAND not confirmed (vehicle reports {s.snapshot().mode})")
+        if not _wait(lambda: s.snapshot().mode == land, 10.0):
+            raise CommandRefused(f"{land} not confirmed (vehicle reports {s.snapshot().mode})")
         if self.owns_vehicle and not _wait(
             lambda: (snap := s.snapshot()).landed_state == "ON_GROUND" and not snap.armed,
             wait_landed_s,
@@ -468,7 +473,7 @@ def view_from_snapshot(snap: Any, mission: Any, url: str) -> FlightView:
         remaining_s=snap.remaining_s,
         reference_position=ref_pos,
         u=None if snap.last_u_sent is None else np.asarray(snap.last_u_sent, float),
-        streaming=snap.phase in _STREAMING and snap.mode == "OFFBOARD",
+        streaming=snap.phase in _STREAMING and snap.mode == snap.external_mode,
         u_max=np.asarray(mission.vehicle.model.u_max, float),
         predicted=predicted,
         steps=snap.steps,
