@@ -28,6 +28,17 @@ def print_plan_report(mission: Mission, strict: bool = False) -> bool:
     return False
 
 
+def print_autopilot_notes() -> None:
+    """What a user must know about each autopilot the station flies (from its module), one
+    plain line each: ports, modes, take-off, what happens when the station is killed."""
+    from gcs.autopilot import registered
+
+    typer.echo("autopilots (detected from HEARTBEAT; the mission file is the same for all):")
+    for ap in registered():
+        for note in ap.notes:
+            typer.echo(f"  {ap.name}: {note}")
+
+
 def register(app: typer.Typer) -> None:
     @app.command("check")
     def check(
@@ -95,6 +106,7 @@ def register(app: typer.Typer) -> None:
                 "[yellow]The recursive-feasibility guarantee does not hold for this mission; "
                 "the certified fallback h(x) may saturate. The flight may still be fine.[/]"
             )
+        print_autopilot_notes()
         if print_plan_report(m, strict):
             raise typer.Exit(2)
         console.print("[green]mission valid[/]")

@@ -97,7 +97,7 @@ class ArduPilotAutopilot(Autopilot):
         "once its EKF has GPS (~30 s after a SITL start), and retries arming while PreArm "
         "checks fail (up to 60 s).",
         "Take-off: MAV_CMD_NAV_TAKEOFF to the mission's take-off altitude (ArduCopter's own "
-        "climb speed, not take_off.speed), then the station turns to the start heading.",
+        "climb speed, not takeoff_speed), then the station turns to the start heading.",
         "Preflight sets GUID_TIMEOUT to 1 s (3 s default; restored at the end unless "
         "--keep-guid-timeout): killed, the station leaves the vehicle flying its last velocity "
         "for 1 s, then hovering in GUIDED; stalled, the station commands BRAKE itself.",

@@ -67,7 +67,7 @@ class PX4Autopilot(Autopilot):
         "the GCS link to 14550.",
         "Hold is AUTO.LOITER, land AUTO.LAND; setpoints fly in OFFBOARD, which PX4 grants only "
         "while setpoints stream (the station streams >= 1 s before asking).",
-        "Take-off: an offboard climb from the ground at the mission's take_off speed.",
+        "Take-off: an offboard climb from the ground at the mission's takeoff_speed.",
         "Station killed or stalled: PX4 leaves OFFBOARD after COM_OF_LOSS_T (1 s) and does "
         "COM_OBL_RC_ACT (Hold by default); the station changes no parameter.",
     )

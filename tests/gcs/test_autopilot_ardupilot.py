@@ -271,3 +271,20 @@ def test_watchdog_fires_once_per_stall_and_only_while_streaming():
     assert wd.fired == 2
     # fast vehicles: the own-gap rule never goes below 0.3 s wall (scheduling jitter)
     assert StreamWatchdog(state, Proc(), time_scale=10.0).limit_gap_wall_s == 0.3  # type: ignore[arg-type]
+
+
+def test_gcs_check_lists_what_differs_per_autopilot():
+    from typer.testing import CliRunner
+
+    from gcs.cli import app
+
+    res = CliRunner().invoke(app, ["check", str(ROOT / "missions" / "hover.toml")])
+    assert res.exit_code == 0, res.output
+    lines = res.output.splitlines()
+    ardu = [ln for ln in lines if ln.strip().startswith("ArduPilot:")]
+    px4 = [ln for ln in lines if ln.strip().startswith("PX4:")]
+    assert ardu and px4
+    text = "\n".join(ardu)
+    for fact in ("tcp:127.0.0.1:5760", "udpin:0.0.0.0:14550", "GUIDED", "BRAKE", "GUID_TIMEOUT"):
+        assert fact in text, fact
+    assert "14540" in "\n".join(px4) and "COM_OF_LOSS_T" in "\n".join(px4)
