@@ -120,3 +120,122 @@ def test_the_checker_catches_each_kind_of_violation(tmp_path: Path, monkeypatch)
     ok.write_text("from controller import frames\nfrom gcs.link import VehicleLink\n"
                   "from sitl_mock.launcher import running_mock\n")
     assert violations(ok) == []
+
+
+# ------------------------------------------------------------------ autopilot-agnostic engine
+#: names that belong to one autopilot's module, never to the engine
+AUTOPILOT_NAMES = (
+    "MODE_OFFBOARD",
+    "MODE_HOLD",
+    "MODE_LAND",
+    "px4_custom_mode",
+    "px4_mode_name",
+    "copter_mode_name",
+    "COPTER_MODES",
+    "MAV_AUTOPILOT_PX4",
+    "MAV_AUTOPILOT_ARDUPILOTMEGA",
+    "PX4",
+    "ARDUPILOT",
+)
+
+
+def _mode_names() -> set[str]:
+    """Every mode name of every registered autopilot (PX4's main/sub modes, Copter's)."""
+    from gcs.autopilot import registered
+    from mavcommon import ardupilot, px4
+
+    names = set(ardupilot.COPTER_MODES.values()) | set(px4.PX4_MAIN_MODES.values())
+    names |= {f"AUTO.{s}" for s in px4.PX4_AUTO_SUB_MODES.values()}
+    for ap in registered():
+        names |= {ap.external_name, ap.hold_name, ap.land_name}
+    return names
+
+
+def autopilot_specifics(path: Path) -> list[str]:
+    """What in one engine file tests or names a particular autopilot (empty: nothing):
+    imports of an autopilot's own module or mode table, its constants, comparisons involving
+    an autopilot id or ``custom_mode``, masks of ``custom_mode``, and string literals (outside
+    docstrings) that are an autopilot's mode name."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    out: list[str] = []
+    for mod in imported_modules(path):
+        if mod.startswith(
+            ("mavcommon.px4", "mavcommon.ardupilot", "gcs.autopilot.px4", "gcs.autopilot.ardupilot")
+        ):
+            out.append(f"imports {mod}")
+    docstrings = {
+        id(n.body[0].value)
+        for n in ast.walk(tree)
+        if isinstance(n, (ast.Module, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
+        and n.body
+        and isinstance(n.body[0], ast.Expr)
+        and isinstance(n.body[0].value, ast.Constant)
+    }
+    modes = _mode_names()
+
+    def mentions(node: ast.AST, words: tuple[str, ...]) -> bool:
+        for n in ast.walk(node):
+            name = getattr(n, "id", None) or getattr(n, "attr", None) or ""
+            if any(w in name for w in words):
+                return True
+        return False
+
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Name, ast.Attribute)):
+            name = node.id if isinstance(node, ast.Name) else node.attr
+            if name in AUTOPILOT_NAMES:
+                out.append(f"line {node.lineno}: {name}")
+        elif isinstance(node, ast.alias) and node.name in AUTOPILOT_NAMES:
+            out.append(f"imports {node.name}")
+        elif isinstance(node, ast.Compare) and mentions(
+            node, ("autopilot", "MAV_AUTOPILOT", "custom_mode")
+        ):
+            out.append(f"line {node.lineno}: compares an autopilot id or custom_mode")
+        elif (
+            isinstance(node, ast.BinOp)
+            and isinstance(node.op, ast.BitAnd)
+            and mentions(node, ("custom_mode",))
+        ):
+            out.append(f"line {node.lineno}: masks custom_mode")
+        elif (
+            isinstance(node, ast.Constant)
+            and isinstance(node.value, str)
+            and id(node) not in docstrings
+            and node.value in modes
+        ):
+            out.append(f"line {node.lineno}: mode name {node.value!r}")
+    return out
+
+
+ENGINE_FILES = sorted((ROOT / "gcs" / "engine").glob("*.py"))
+
+
+@pytest.mark.parametrize("path", ENGINE_FILES, ids=lambda p: p.name)
+def test_the_engine_names_no_autopilot(path: Path):
+    """Everything that differs between autopilots lives in gcs/autopilot/: the engine calls
+    the same operations on all of them and tests none (issue 11)."""
+    assert autopilot_specifics(path) == []
+
+
+def test_the_autopilot_checker_catches_each_kind(tmp_path: Path, monkeypatch):
+    monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
+    cases = {
+        "a.py": "from mavcommon.px4 import MODE_HOLD\n",
+        "b.py": "def f(st):\n    return st.autopilot == 3\n",
+        "c.py": "def f(st):\n    return st.custom_mode & 0xFFFF0000\n",
+        "d.py": "def f(link):\n    link.mode_name = 'AUTO.LOITER'\n",
+        "e.py": "from gcs.autopilot import PX4\n",
+        "f.py": "import gcs.autopilot.ardupilot\n",
+        "g.py": "def f(s):\n    return s.mode == 'BRAKE'\n",
+    }
+    for rel, text in cases.items():
+        p = tmp_path / "gcs" / "engine" / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+        assert autopilot_specifics(p), rel
+    ok = tmp_path / "gcs" / "engine" / "ok.py"
+    ok.write_text(
+        '"""Docstrings may say AUTO.LOITER."""\nfrom gcs.autopilot import autopilot_for\n\n'
+        "def f(link, st):\n    ap = link.autopilot\n    return ap.in_external(st.custom_mode)\n"
+    )
+    assert autopilot_specifics(ok) == []

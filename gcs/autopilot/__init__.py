@@ -15,6 +15,7 @@ from gcs.autopilot.base import (
     Prepared,
     TakeoffPlan,
     autopilot_for,
+    autopilot_or_default,
     register,
     registered,
 )
@@ -30,6 +31,7 @@ __all__ = [
     "Prepared",
     "TakeoffPlan",
     "autopilot_for",
+    "autopilot_or_default",
     "register",
     "registered",
 ]

@@ -33,6 +33,8 @@ if TYPE_CHECKING:
 ModeId = tuple[int, ...]
 
 _REGISTRY: dict[int, Autopilot] = {}
+#: MAV_AUTOPILOT id of the default autopilot (PX4)
+_DEFAULT = 12
 
 #: ``target_fn(x) -> [x, y, z, psi]``: where a station-keeping stream holds the vehicle
 TargetFn = Callable[[np.ndarray], np.ndarray]
@@ -236,6 +238,15 @@ def register(autopilot: Autopilot) -> Autopilot:
 def registered() -> list[Autopilot]:
     """Every registered autopilot, by MAV_AUTOPILOT id."""
     return [_REGISTRY[k] for k in sorted(_REGISTRY)]
+
+
+def autopilot_or_default(heartbeat_autopilot_id: int | None) -> Autopilot:
+    """:func:`autopilot_for`, or PX4 for an autopilot without a module (or none heard yet):
+    the station flies an unknown autopilot with PX4's modes, and preflight warns of it."""
+    ap = autopilot_for(heartbeat_autopilot_id)
+    if ap is not None:
+        return ap
+    return _REGISTRY[_DEFAULT]
 
 
 def autopilot_for(heartbeat_autopilot_id: int | None) -> Autopilot | None:

@@ -13,7 +13,7 @@ import numpy as np
 
 from controller.reference import LemmaBounds
 from controller.theorem import Theorem1Result
-from gcs.autopilot import autopilot_for
+from gcs.autopilot import autopilot_for, autopilot_or_default, registered
 from gcs.engine.types import PreflightCheck, PreflightReport
 from gcs.link import TelemetryState, mavlink
 from gcs.mission import Mission
@@ -82,8 +82,9 @@ def vehicle_checks(
             PreflightCheck(
                 "autopilot",
                 False,
-                f"{st.autopilot_name}: no autopilot module (PX4 and ArduPilot are known); "
-                "flown with PX4's modes",
+                f"{st.autopilot_name}: no autopilot module (known: "
+                f"{', '.join(a.name for a in registered())}); flown with "
+                f"{autopilot_or_default(None).name}'s modes",
                 blocking=False,
             )
         )

@@ -34,7 +34,7 @@ import numpy as np
 
 from controller.simulate import Controller
 from controller.theorem import Theorem1Result
-from gcs.autopilot import PX4, autopilot_for
+from gcs.autopilot import autopilot_or_default
 from gcs.engine.actor import JobQueue, job_name
 from gcs.engine.preflight import preflight_report
 from gcs.engine.procedures import FlightState, Procedures, landed_disarmed
@@ -436,7 +436,7 @@ class FlightSession:
             "disconnected" if not st.connected else ("lost" if st.link_lost else "connected")
         )
         trip = self.safety.tripped
-        ap = autopilot_for(st.autopilot) or PX4
+        ap = autopilot_or_default(st.autopilot)
         return SessionSnapshot(
             phase=phase,
             link_status=link_status,

@@ -199,10 +199,10 @@ class SessionSnapshot:
     result: str | None
     reason: str
     tripped: str = ""  # message of the first safety limit that asked for hold/land
-    #: the autopilot's mode names (PX4 until a HEARTBEAT names another autopilot)
-    hold_mode: str = "AUTO.LOITER"
-    land_mode: str = "AUTO.LAND"
-    external_mode: str = "OFFBOARD"
+    #: the vehicle's autopilot's mode names: Hold, land, external control (setpoints)
+    hold_mode: str = ""
+    land_mode: str = ""
+    external_mode: str = ""
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from controller import frames
-from gcs.autopilot import PX4, Autopilot, ModeId, autopilot_for
+from gcs.autopilot import Autopilot, ModeId, autopilot_or_default
 from gcs.link import telemetry
 from gcs.link.commands import AckBook, CommandResult
 from gcs.link.errors import SIGNING_ERROR_BAD_KEY, SIGNING_ERROR_NO_KEY, LinkError
@@ -120,7 +120,7 @@ class VehicleLink:
     @property
     def autopilot(self) -> Autopilot:
         """The vehicle's autopilot module (PX4 until a HEARTBEAT names another one)."""
-        return autopilot_for(self._state.autopilot) or PX4
+        return autopilot_or_default(self._state.autopilot)
 
     def _emit(self, kind: str, message: str, **data: Any) -> None:
         if self._on_event is not None:
