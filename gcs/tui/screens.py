@@ -300,7 +300,7 @@ HELP_TEXT = """\
 
 # Panels
 
-- **Vehicle**: link, heartbeat age, autopilot, mode, armed, landed state, battery,
+- **Vehicle**: link, heartbeat age, autopilot and its modes, mode, armed, landed state, battery,
   position / velocity (ENU: x east, y north, z up; m, m/s), yaw (deg CCW from east), vehicle time.
 - **Mission**: name, phase, progress, elapsed / remaining, preflight verdict.
 - **Controller**: NMPC solve time median / p99 (ms), iterations, fallbacks, Lyapunov V,

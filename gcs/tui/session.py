@@ -458,6 +458,11 @@ def view_from_snapshot(snap: Any, mission: Any, url: str) -> FlightView:
         url=url,
         heartbeat_age_s=snap.heartbeat_age_s,
         autopilot=snap.autopilot,
+        modes=(
+            f"{snap.external_mode}, hold {snap.hold_mode}, land {snap.land_mode}"
+            if snap.external_mode and snap.link_status != "disconnected"
+            else "-"
+        ),
         mode=snap.mode,
         armed=snap.armed,
         landed=snap.landed_state,

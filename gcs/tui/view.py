@@ -30,6 +30,8 @@ class FlightView:
     url: str = ""
     heartbeat_age_s: float | None = None
     autopilot: str = "-"
+    #: the autopilot's modes: external control (setpoints), Hold, land ("-": not known)
+    modes: str = "-"
     mode: str = "-"
     armed: bool = False
     landed: str = "-"

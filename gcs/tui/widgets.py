@@ -71,7 +71,8 @@ def _kv_table() -> Table:
 
 
 class StatusPanel(Panel):
-    """Link and vehicle: link, heartbeat age, autopilot, mode, armed, landed, battery,
+    """Link and vehicle: link, heartbeat age, autopilot and its modes (external control,
+    Hold, land), mode, armed, landed, battery,
     position (ENU m), velocity (ENU m/s), yaw (deg CCW from east), vehicle time (s)."""
 
     def show(self, v: FlightView) -> None:
@@ -83,7 +84,10 @@ class StatusPanel(Panel):
         hb = fmt(v.heartbeat_age_s, ".1f", "s")
         hb_style = "red" if (v.heartbeat_age_s or 0.0) > 1.5 else ""
         t.add_row("heartbeat", Text(f"{hb} ago" if hb != "-" else "-", style=hb_style))
-        t.add_row("autopilot", v.autopilot)
+        ap = Text(v.autopilot)
+        if v.modes != "-":
+            ap.append(f"  {v.modes}", style="dim")
+        t.add_row("autopilot", ap)
         t.add_row("mode", Text(v.mode, style="bold cyan"))
         t.add_row(
             "armed",

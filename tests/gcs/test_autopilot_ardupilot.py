@@ -7,6 +7,7 @@ BRAKE, LAND + DISARM_DELAY)."""
 from __future__ import annotations
 
 import functools
+import json
 import os
 import threading
 import time
@@ -288,3 +289,75 @@ def test_gcs_check_lists_what_differs_per_autopilot():
     for fact in ("tcp:127.0.0.1:5760", "udpin:0.0.0.0:14550", "GUIDED", "BRAKE", "GUID_TIMEOUT"):
         assert fact in text, fact
     assert "14540" in "\n".join(px4) and "COM_OF_LOSS_T" in "\n".join(px4)
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_the_tui_flies_an_ardupilot_mock(tmp_path):
+    """`gcs fly --connect` on the ArduPilot mock: the Vehicle panel names the autopilot and
+    its modes; take-off, start (GUIDED), pause (BRAKE), resume, land (LAND) from the keys."""
+    import asyncio
+
+    from test_tui import SIZE, text_of
+    from test_tui import wait_until as tui_wait
+
+    from gcs.tui.app import FlightScreen, GroundStationApp
+    from gcs.tui.screens import ConfirmScreen, PreflightScreen
+    from gcs.tui.session import SessionAdapter
+    from gcs.tui.widgets import StatusPanel
+    from sitl_mock.testing import running_mock
+
+    speed = 2.0
+    mission = ROOT / "missions" / "hover.toml"
+
+    async def fly_it(app: GroundStationApp) -> None:
+        async with app.run_test(size=SIZE) as pilot:
+            await tui_wait(pilot, lambda: isinstance(app.screen, FlightScreen), 10, "screen")
+            await pilot.press("c")
+            await tui_wait(pilot, lambda: isinstance(app.screen, PreflightScreen), 90, "preflight")
+            assert app.preflight.ok, app.preflight
+            await pilot.press("enter")
+            status = app.screen.query_one(StatusPanel)
+            await tui_wait(
+                pilot, lambda: "GUIDED, hold BRAKE, land LAND" in text_of(status), 10, "modes"
+            )
+            assert "ArduPilot" in text_of(status)
+            for key, until, what in (
+                ("t", lambda: app.view.phase == "ready" and app.view.mode == "BRAKE", "take-off"),
+                ("s", lambda: app.view.mode == "GUIDED" and app.view.elapsed_s > 1.0, "tracking"),
+            ):
+                await pilot.press(key)
+                await tui_wait(pilot, lambda: isinstance(app.screen, ConfirmScreen), 5, "confirm")
+                await pilot.press("y")
+                await tui_wait(pilot, until, 90, what)
+            await pilot.press("p")
+            await tui_wait(pilot, lambda: app.view.mode == "BRAKE", 20, "Hold (BRAKE)")
+            await pilot.press("p")
+            await tui_wait(pilot, lambda: app.view.mode == "GUIDED", 20, "resumed in GUIDED")
+            await pilot.press("l")
+            await tui_wait(
+                pilot,
+                lambda: app.view.landed == "ON_GROUND" and not app.view.armed,
+                90,
+                "landed and disarmed",
+            )
+            assert app.view.mode == "LAND"
+            await pilot.press("q")
+            await tui_wait(pilot, lambda: not app.is_running, 20, "app to exit")
+
+    with running_mock(
+        speed=speed, mission=str(mission), autopilot="ardupilot", prearm_s=2
+    ) as vehicle:
+        url = vehicle.api_url
+        app = GroundStationApp(
+            mission_path=mission,
+            connect_url=url,
+            speed=speed,
+            session_factory=lambda m: SessionAdapter(
+                m, url=url, speed=speed, run_dir=tmp_path / "run"
+            ),
+        )
+        asyncio.run(fly_it(app))
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["autopilot"] == "ArduPilot"
