@@ -192,10 +192,17 @@ class Tracker:
                     now_wall=time.monotonic(),
                     telemetry_timeout_s=proc.limits.telemetry_timeout_s,
                 ):
+                    ap = proc.autopilot
                     proc.emit(
                         "telemetry_lost",
-                        "telemetry lost: no setpoints sent; the vehicle's "
-                        "offboard-loss failsafe is in charge",
+                        "telemetry lost: no setpoints sent; "
+                        + (
+                            "the vehicle's offboard-loss failsafe is in charge"
+                            if ap.vehicle_stream_failsafe
+                            else f"{ap.name} flies the last setpoint for "
+                            f"{ap.stream_timeout_param}, then hovers: commanding "
+                            f"{ap.hold_name} (failsafe of the station)"
+                        ),
                         "critical",
                     )
                     raise Interrupted(Interrupt.TELEMETRY_LOST)
