@@ -4,9 +4,11 @@ and the headless :func:`run_mission` driver built on its public API.
 Modules, by responsibility: :mod:`~gcs.engine.types` (phases, outcomes, interrupts, events,
 reports), :mod:`~gcs.engine.session` (the actor: operator commands, interrupts, snapshots),
 :mod:`~gcs.engine.preflight` (a pure function of telemetry + mission),
-:mod:`~gcs.engine.procedures` (take-off, OFFBOARD entry, hold, land, abort),
+:mod:`~gcs.engine.procedures` (take-off, OFFBOARD/GUIDED entry, hold, land, abort, through
+the vehicle's :mod:`gcs.autopilot` module),
 :mod:`~gcs.engine.tracking` (the NMPC loop and its grid arithmetic),
-:mod:`~gcs.engine.clock` (vehicle-time waits), :mod:`~gcs.engine.summary` (limit verdict),
+:mod:`~gcs.engine.clock` (vehicle-time waits), :mod:`~gcs.engine.watchdog` (the stall
+watchdog for autopilots without a stream-loss failsafe), :mod:`~gcs.engine.summary` (limit verdict),
 :mod:`~gcs.engine.headless` (:func:`run_mission`).
 """
 

@@ -361,3 +361,24 @@ def test_the_tui_flies_an_ardupilot_mock(tmp_path):
         asyncio.run(fly_it(app))
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["autopilot"] == "ArduPilot"
+
+
+@pytest.mark.integration
+def test_link_reads_and_sets_parameters_on_the_ardupilot_mock():
+    """VehicleLink.get_param / set_param over UDP against the mock's PARAM protocol:
+    PARAM_REQUEST_READ and PARAM_SET each answered by a PARAM_VALUE."""
+    from gcs.link import VehicleLink
+    from sitl_mock.testing import running_mock
+
+    with running_mock(speed=1, autopilot="ardupilot", prearm_s=0) as mock:
+        link = VehicleLink(mock.api_url)
+        link.start()
+        try:
+            link.wait_heartbeat(10.0)
+            assert link.autopilot is ARDUPILOT
+            assert link.get_param("GUID_TIMEOUT") == pytest.approx(3.0)
+            assert link.set_param("GUID_TIMEOUT", 1.0) == pytest.approx(1.0)
+            assert link.get_param("GUID_TIMEOUT") == pytest.approx(1.0)
+            assert link.get_param("NO_SUCH_PARAM", timeout_wall_s=0.3, retries=0) is None
+        finally:
+            link.close()
