@@ -84,8 +84,8 @@ class StatusPanel(Panel):
         hb = fmt(v.heartbeat_age_s, ".1f", "s")
         hb_style = "red" if (v.heartbeat_age_s or 0.0) > 1.5 else ""
         t.add_row("heartbeat", Text(f"{hb} ago" if hb != "-" else "-", style=hb_style))
-        ap = Text(v.autopilot)
-        if v.modes != "-":
+        ap = Text(v.autopilot, no_wrap=True, overflow="ellipsis")  # one line: the panel
+        if v.modes != "-":  # has a fixed height
             ap.append(f"  {v.modes}", style="dim")
         t.add_row("autopilot", ap)
         t.add_row("mode", Text(v.mode, style="bold cyan"))
