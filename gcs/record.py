@@ -1,6 +1,11 @@
 """Flight record: ``runs/<UTC time>_<mission>/`` with telemetry.tlog (both directions, written
-by :class:`gcs.link.TlogWriter`), control.csv (one row per control step), events.jsonl,
-summary.json and a copy of the mission (mission.toml).
+by :class:`gcs.link.TlogWriter`), control.csv (one row per control step: ``phase`` ``track``
+for the mission's reference, ``transit``/``landing``/``abort`` for a planned route's steps),
+events.jsonl, summary.json, flight.csv (the whole flight from arming to disarm as the vehicle
+reported it, written with the summary) and a copy of the mission (mission.toml).
+
+Tracking metrics (rmse, max error, solve times, u_max, fallbacks) are over the ``track``
+steps; ``min_clearance_m`` over every step (the engine replaces it by the whole flight's).
 
 Every file is written continually (each row/line flushed) so a killed GCS leaves a readable
 record up to the kill. Paper frame (ENU m, rad, FLU m/s) in control.csv; times are vehicle
@@ -146,6 +151,7 @@ class FlightRecord:
         self._t_first: float | None = None
         self._t_last: float | None = None
         self.rows = 0
+        self.route_rows = 0  # control steps of planned routes (phase != "track")
         self.fallbacks = 0
         self.u_max_violations = 0
         self._closed = False
@@ -194,12 +200,15 @@ class FlightRecord:
                 return
             self._csv.writerow([_fmt(v) for v in values])
             self._csv_file.flush()
+            for i, c in enumerate(clear):
+                self._min_clear[i] = min(self._min_clear[i], c)
+            if row.phase != "track":  # a route's step: not part of the tracking metrics
+                self.route_rows += 1
+                return
             self.rows += 1
             self._sq_err.append(err * err)
             self._yaw_sq.append(yaw_err * yaw_err)
             self._max_err = max(self._max_err, err)
-            for i, c in enumerate(clear):
-                self._min_clear[i] = min(self._min_clear[i], c)
             if sent:
                 self._max_abs_u = np.maximum(self._max_abs_u, np.abs(u_sent))
                 if np.any(np.abs(u_sent) > self.u_max * (1 + 1e-9)):
@@ -228,6 +237,22 @@ class FlightRecord:
                 self._events_file.write(json.dumps(ev) + "\n")
                 self._events_file.flush()
         return ev
+
+    def write_flight_csv(
+        self, series: Sequence[tuple[float, str, float, float, float, float]]
+    ) -> Path:
+        """Write flight.csv: the whole flight as measured from the tlog, one row per state
+        the vehicle reported between arming and disarm: ``t_vehicle_s``, ``phase``, ``x``,
+        ``y``, ``z`` (ENU m) and ``min_clearance_m`` (to the nearest obstacle's physical
+        surface; empty without obstacles)."""
+        path = self.dir / "flight.csv"
+        with open(path, "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(["t_vehicle_s", "phase", "x", "y", "z", "min_clearance_m"])
+            for t, ph, x, y, z, c in series:
+                w.writerow([_fmt(t), ph, _fmt(x), _fmt(y), _fmt(z),
+                            "" if math.isinf(c) else _fmt(c)])
+        return path
 
     # ------------------------------------------------------------------ summary
     def metrics(self) -> dict[str, Any]:

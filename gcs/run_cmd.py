@@ -5,22 +5,31 @@
 headless-only (exit 2 otherwise).
 
 Without ``--connect`` the bundled ``sitl-mock`` is started on a free loopback port with the
-mission's vehicle (``--mission FILE``) and stopped afterwards. Exit codes: 0 the mission
-completed within its limits; 1 it was aborted or failed (reason printed); 2 the mission file
-is invalid (nothing was started or armed).
+mission's vehicle (``--mission FILE``) and stopped afterwards. Before anything is started the
+whole-flight plan (``gcs.plan.plan_report``, what ``gcs check`` prints) is made: a refused plan
+(``--strict``: any plan/feasibility warning too) prints ``mission refused: <phase>: <why>`` and
+exits 2; the engine's preflight checks the same plan again before arming and flies its routes.
+SIGTERM and Ctrl-C abort: Hold, then the clear landing from where the vehicle is.
+Exit codes: 0 the mission completed within its limits (over the whole flight); 1 it was
+aborted or failed (reason printed); 2 the mission file is invalid or its plan refused
+(nothing was started or armed).
 """
 
 from __future__ import annotations
 
 import contextlib
+import signal
 import threading
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from gcs.bundled_mock import bundled_mock, parse_mock_options
 from gcs.mission import Mission
+
+if TYPE_CHECKING:
+    from gcs.plan import PlanReport
 
 
 def register(app: typer.Typer) -> None:
@@ -50,6 +59,11 @@ def register(app: typer.Typer) -> None:
             None, "--signing-key", help="MAVLink 2 signing passphrase file (one line)."
         ),
         quiet: bool = typer.Option(False, "--quiet", help="No progress display."),
+        strict: bool = typer.Option(
+            False,
+            "--strict",
+            help="Refuse to fly on any plan/feasibility WARNING too (as `gcs check --strict`).",
+        ),
         mock_option: list[str] = typer.Option(
             [],
             "--mock-option",
@@ -83,6 +97,11 @@ def register(app: typer.Typer) -> None:
                     err=True,
                 )
                 raise typer.Exit(2)
+            if strict:
+                from gcs.check_cmd import print_plan_report
+
+                if print_plan_report(m, strict=True):
+                    raise typer.Exit(2)
             from gcs.fly_cmd import open_station
 
             raise typer.Exit(open_station(mission, connect, signing_key, speed))
@@ -105,9 +124,42 @@ def register(app: typer.Typer) -> None:
         if connect is not None and mock_opts:
             typer.echo("error: --mock-option applies to the bundled mock only", err=True)
             raise typer.Exit(2)
+        from gcs.plan import plan_report
+
+        plan = plan_report(m)
+        for line in plan.warnings:
+            typer.echo(line, err=True)
+        if plan.refused(strict):
+            tag = " (--strict: warnings are errors)" if strict and not plan.errors else ""
+            typer.echo(f"mission refused{tag}: {plan.reason(strict)}", err=True)
+            raise typer.Exit(2)
         run_dir = out if out is not None else default_run_dir(m.name)
-        code = _fly(m, mission, connect, run_dir, speed, key, signing_key, quiet, mock_opts)
+        code = _fly(
+            m, mission, connect, run_dir, speed, key, signing_key, quiet, mock_opts,
+            strict=strict, plan=plan,
+        )
         raise typer.Exit(code)
+
+
+class _Terminated(Exception):  # noqa: N818 - a signal, not an error
+    """SIGTERM arrived while flying."""
+
+
+def _abort_on_sigterm() -> Any:
+    """Make SIGTERM raise :class:`_Terminated` in the main thread; returns the old handler
+    (None when not in the main thread, where signals cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(_sig: int, _frame: Any) -> None:
+        raise _Terminated()
+
+    return signal.signal(signal.SIGTERM, handler)
+
+
+def _restore_sigterm(old: Any) -> None:
+    if old is not None:
+        signal.signal(signal.SIGTERM, old)
 
 
 def _fly(
@@ -120,6 +172,9 @@ def _fly(
     key_path: Path | None,
     quiet: bool,
     mock_opts: dict[str, Any] | None = None,
+    *,
+    strict: bool = False,
+    plan: PlanReport | None = None,
 ) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -147,6 +202,8 @@ def _fly(
             time_scale=speed,
             on_event=on_event,
             on_session=lambda s: holder.__setitem__("session", s),
+            strict=strict,
+            plan=plan,
         )
 
     with contextlib.ExitStack() as stack:
@@ -186,6 +243,7 @@ def _fly(
             transient=True,
             disable=quiet,
         )
+        old_term = _abort_on_sigterm()
         try:
             with progress:
                 task = progress.add_task("connecting", total=1.0)
@@ -198,12 +256,17 @@ def _fly(
                         if snap.solve_ms_median is not None:
                             desc += f" solve {snap.solve_ms_median:.1f}ms"
                         progress.update(task, completed=snap.progress, description=desc)
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, _Terminated) as exc:
             sess = holder.get("session")
             if isinstance(sess, FlightSession):
-                console.print("interrupted: abort (hold, then land)", style="bold red")
+                why = "SIGTERM" if isinstance(exc, _Terminated) else "interrupted"
+                console.print(
+                    f"{why}: abort (hold, then the clear landing)", style="bold red"
+                )
                 sess.abort()
                 worker.join(180.0 / max(speed, 1.0) + 30.0)
+        finally:
+            _restore_sigterm(old_term)
     res = holder.get("result")
     if not isinstance(res, RunResult):
         console.print("run ended without a result", style="bold red")

@@ -19,6 +19,7 @@ from gcs.engine.types import (
 )
 from gcs.link import LinkError
 from gcs.mission import Mission
+from gcs.plan import PlanReport
 
 #: Wall seconds to wait for an abort landing's job (it is itself bounded by vehicle time).
 ABORT_WAIT_S = 600.0
@@ -41,6 +42,8 @@ def run_mission(
     connect_timeout_s: float = 15.0,
     controller_factory: Callable[[Mission], Controller] | None = None,
     link_factory: LinkFactory | None = None,
+    strict: bool = False,
+    plan: PlanReport | None = None,
 ) -> RunResult:
     """Fly ``mission`` end to end, headless: connect, preflight, arm, take off, track, hold,
     land, wait landed+disarmed; writes the run directory and returns the result.
@@ -48,7 +51,9 @@ def run_mission(
     After an abort (a limit, the vehicle leaving OFFBOARD) the vehicle holds for
     ``plan.hold_s`` (vehicle time), then lands: nobody is there to decide. After a failed
     command while airborne: abort (Hold, then land). ``on_session`` receives the session
-    right after it is created (progress displays poll its :meth:`FlightSession.snapshot`)."""
+    right after it is created (progress displays poll its :meth:`FlightSession.snapshot`).
+    ``plan``: the whole-flight plan (``gcs.plan.plan_report``; computed in preflight if None);
+    a refused plan (``strict``: any warning too) fails the preflight, before arming."""
     session = FlightSession(
         mission,
         connect_url,
@@ -59,6 +64,8 @@ def run_mission(
         connect_timeout_s=connect_timeout_s,
         controller_factory=controller_factory,
         link_factory=link_factory,
+        strict=strict,
+        plan=plan,
     )
     if on_session is not None:
         on_session(session)

@@ -20,6 +20,9 @@ from gcs.safety import is_stale
 
 #: Lowest battery charge (%) preflight accepts.
 MIN_BATTERY_PCT = 20
+#: Invalid state telemetry (non-finite, absurd, time going backwards) within this many wall
+#: seconds before preflight blocks arming: the estimator is not to be trusted yet.
+INVALID_QUIET_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -94,6 +97,22 @@ def vehicle_checks(
             else f"state missing or stale (age {age_v:.2f} s vehicle, {age_w:.2f} s wall)",
         )
     )
+    recent_invalid = st.invalid_wall is not None and not (
+        now_wall - st.invalid_wall > INVALID_QUIET_S
+    )
+    checks.append(
+        PreflightCheck(
+            "telemetry valid",
+            not recent_invalid,
+            f"{st.invalid_count} invalid state message(s) refused, the last "
+            f"{now_wall - st.invalid_wall:.1f} s ago: {st.invalid_reason}"
+            if recent_invalid and st.invalid_wall is not None
+            else (
+                f"no invalid state message in the last {INVALID_QUIET_S:g} s "
+                f"({st.invalid_count} refused in all)"
+            ),
+        )
+    )
     checks.append(
         PreflightCheck(
             "landed",
@@ -135,12 +154,16 @@ def preflight_report(
     controller_check: PreflightCheck,
     *,
     now_wall: float,
+    plan_check: PreflightCheck | None = None,
 ) -> PreflightReport:
     """The preflight report for ``mission`` given the vehicle's telemetry ``st`` (taken at
     monotonic wall time ``now_wall``) and the controller's readiness ``controller_check``.
     ``ok`` when every blocking check passed; Theorem 1 is evaluated at the predicted start
-    state and reported, never blocking."""
+    state and reported, never blocking. ``plan_check``: the whole-flight plan's verdict
+    (``gcs.plan.plan_report``; blocking when it refuses the mission)."""
     checks = [PreflightCheck("mission", True, f"{mission.name} valid ({mission.path})")]
+    if plan_check is not None:
+        checks.append(plan_check)
     checks += vehicle_checks(st, now_wall, mission.safety.telemetry_timeout_s)
     checks.append(controller_check)
     margin: float | None = None

@@ -411,14 +411,15 @@ class Procedures:
         self.emit("offboard", "OFFBOARD confirmed from HEARTBEAT")
 
     # ------------------------------------------------------------------ procedures
-    def takeoff(self) -> None:
-        """Offboard climb to the mission's take-off altitude, turning to the reference's
+    def takeoff(self, altitude: float | None = None) -> None:
+        """Offboard climb to the mission's take-off altitude (or ``altitude`` m: where the
+        whole-flight plan leaves a blocked column sideways), turning to the reference's
         initial heading (the state Theorem 1 is checked at in preflight), then Hold."""
         st = self.link().telemetry()
         if not st.armed:
             raise SessionError("not armed: arm() first")
         x = st.state_enu()
-        alt = float(self.mission.vehicle.takeoff_altitude)
+        alt = float(self.mission.vehicle.takeoff_altitude if altitude is None else altitude)
         psi0 = float(self.mission.reference.sample(0.0).eta[3])
         psi_t = float(x[3] + frames.wrap_angle(psi0 - x[3]))
         target = np.array([x[0], x[1], alt, psi_t])

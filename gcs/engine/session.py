@@ -35,8 +35,10 @@ import numpy as np
 from controller.simulate import Controller
 from controller.theorem import Theorem1Result
 from gcs.engine.actor import JobQueue, job_name
+from gcs.engine.measure import PhaseTimeline, measure_flight
+from gcs.engine.paths import PathFlier
 from gcs.engine.preflight import preflight_report
-from gcs.engine.procedures import FlightState, Procedures, landed_disarmed
+from gcs.engine.procedures import HOLD_NAME, FlightState, Procedures, landed_disarmed
 from gcs.engine.summary import write_run_summary
 from gcs.engine.tracking import Tracker
 from gcs.engine.types import (
@@ -51,8 +53,10 @@ from gcs.engine.types import (
     SessionEvent,
     SessionSnapshot,
 )
-from gcs.link import TelemetryState, VehicleLink
+from gcs.link import MODE_HOLD, TelemetryState, VehicleLink
 from gcs.mission import Mission
+from gcs.plan import PlanReport
+from gcs.plan.flight import TRANSIT_TOL_M
 from gcs.record import FlightRecord, default_run_dir
 from gcs.safety import Limits, SafetyMonitor
 
@@ -87,6 +91,8 @@ class FlightSession:
         connect_timeout_s: float = 15.0,
         link_factory: LinkFactory | None = None,
         stall_timeout_s: float = 120.0,
+        strict: bool = False,
+        plan: PlanReport | None = None,
     ) -> None:
         self.mission = mission
         self.connect_url = connect_url
@@ -123,6 +129,14 @@ class FlightSession:
             self.time_scale,
         )
         self._preflight: PreflightReport | None = None
+        #: the whole-flight plan (``gcs.plan.plan_report``), computed in preflight if not given
+        self.plan: PlanReport | None = plan
+        self.strict = bool(strict)
+        #: when each flight phase began (whole-flight measurement, :mod:`gcs.engine.measure`)
+        self.timeline = PhaseTimeline()
+        self.paths = PathFlier(
+            self._proc, self._build_controller, lambda: self.timeline.current, self.timeline.pin
+        )
         self._jobs = JobQueue(
             lambda name, why: self._emit("command_cancelled", f"{name} {why}", "warning")
         )
@@ -192,6 +206,10 @@ class FlightSession:
 
     def _emit(self, kind: str, message: str, severity: str = "info", **data: Any) -> None:
         t = self._vehicle_time_s()
+        if kind == "phase":
+            self.timeline.engine_phase(str(data.get("phase", "")), t)
+        elif kind == "flight_phase":
+            self.timeline.enter(str(data.get("phase", "")), t)
         ev = SessionEvent(kind, message, severity, t, _utc(), data)
         self.record.log_event(kind, message, t, severity=severity, **data)
         self.events.put(ev)
@@ -234,6 +252,25 @@ class FlightSession:
         run.__name__ = getattr(fn, "__name__", "command")
         return run
 
+    def _enter_abort(self) -> None:
+        """The measured flight enters (sticky) phase ``abort``."""
+        self.timeline.enter("abort", self._vehicle_time_s())
+
+    def _do_abort(self) -> None:
+        """Hold at once (2 s of vehicle time to confirm), then the clear landing from where
+        the vehicle is (:meth:`gcs.engine.paths.PathFlier.land_clear`): never a descent into
+        an obstacle; with no clear way down it holds and says so (SessionError)."""
+        self._enter_abort()
+        try:
+            self._proc.mode(MODE_HOLD, HOLD_NAME, timeout_vehicle_s=2.0)
+        except SessionError as exc:
+            self._emit("abort", f"Hold not confirmed ({exc}); landing anyway", "warning")
+        try:
+            self.paths.land_clear()
+        finally:
+            with self._state.lock:
+                self._state.result = "aborted"
+
     def _handle_interrupt(self, kind: Interrupt) -> Outcome:
         """Carry out an interrupt taken inside a job. Operator LAND/ABORT only stop the job:
         their urgent job (queued by :meth:`land` / :meth:`abort`) runs next and acts."""
@@ -250,8 +287,14 @@ class FlightSession:
         if kind == Interrupt.LAND:
             state.set_reason("operator land")
             return Outcome.ABORTED
+        if kind != Interrupt.PAUSE:  # from here on every remaining case is an abort
+            self._enter_abort()
         if kind == Interrupt.LIMIT_LAND:
-            proc.land()
+            try:
+                proc.hold()
+            except SessionError as exc:
+                self._emit("abort", f"Hold not confirmed ({exc}); landing anyway", "warning")
+            self.paths.land_clear()
             return Outcome.ABORTED
         if kind in (Interrupt.PAUSE, Interrupt.LIMIT_HOLD):
             proc.hold()
@@ -263,7 +306,7 @@ class FlightSession:
         state.set_reason("telemetry lost: the vehicle's failsafe took over")
         try:
             if self.limits.abort_action == "land":
-                proc.land()
+                self.paths.land_clear(fly=False)  # no state to steer a route by
             else:
                 proc.hold()
         except SessionError as exc:
@@ -302,8 +345,19 @@ class FlightSession:
         self._call(self._guarded(arm), 30.0)
 
     def takeoff(self) -> None:
-        """Offboard climb to the mission's take-off altitude, then Hold."""
-        self._await(self.submit(self._guarded(self._proc.takeoff)), "takeoff")
+        """Offboard climb to the mission's take-off altitude (or, where the plan found the
+        column above home blocked, to the height where it leaves it), then Hold."""
+
+        def takeoff() -> None:
+            self._proc.takeoff(altitude=self._takeoff_altitude())
+
+        self._await(self.submit(self._guarded(takeoff)), "takeoff")
+
+    def _takeoff_altitude(self) -> float | None:
+        ph = None if self.plan is None else self.plan.phase("takeoff")
+        if ph is None or not ph.rerouted or ph.planned is None:
+            return None
+        return float(ph.planned.p[-1][2])
 
     def start_mission(self) -> Outcome:
         """Pre-stream, OFFBOARD, track the reference for the planned time, then Hold for
@@ -323,7 +377,7 @@ class FlightSession:
             if after_s > 0 and not landed_disarmed(self._proc.link().telemetry()):
                 self._proc.hold()
                 self._proc.wait_vehicle(after_s)
-            self._proc.land()
+            self.paths.land_clear()
 
         self._await(self.submit(self._guarded(land), urgent=True), "land")
 
@@ -356,7 +410,7 @@ class FlightSession:
             self._emit("abort", f"abort ({reason}): hold, then land", "critical")
         if self._busy.is_set():
             self._interrupts.post(Interrupt.ABORT)
-        return self.submit(self._guarded(self._proc.abort), urgent=True)
+        return self.submit(self._guarded(self._do_abort), urgent=True)
 
     def note(self, kind: str, message: str, severity: str = "info") -> None:
         """Add an event of the caller's to the session's events and events.jsonl."""
@@ -467,7 +521,9 @@ class FlightSession:
         except Exception as exc:
             ctrl = PreflightCheck("controller", False, f"NMPC build failed: {exc}")
         st = self.link.telemetry() if self.link is not None else TelemetryState()
-        report = preflight_report(st, self.mission, ctrl, now_wall=time.monotonic())
+        report = preflight_report(
+            st, self.mission, ctrl, now_wall=time.monotonic(), plan_check=self._plan_check()
+        )
         self._preflight = report
         self._emit(
             "preflight",
@@ -482,8 +538,37 @@ class FlightSession:
             self._proc.set_phase(Phase.PREFLIGHT_OK)
         return report
 
+    def _plan_check(self) -> PreflightCheck:
+        """The whole-flight plan as a preflight check (blocking when refused)."""
+        try:
+            if self.plan is None:
+                from gcs.plan import plan_report
+
+                self.plan = plan_report(self.mission)
+        except Exception as exc:
+            return PreflightCheck("plan", False, f"the whole-flight plan failed: {exc}")
+        rep = self.plan
+        if rep.refused(self.strict):
+            tag = " (strict: warnings are errors)" if self.strict and not rep.errors else ""
+            return PreflightCheck("plan", False, f"mission refused{tag}: {rep.reason(self.strict)}")
+        rerouted = [p.phase for p in rep.phases if p.rerouted]
+        detail = f"whole flight clear of every obstacle (margin {rep.margin_m:.2f} m)"
+        if rerouted:
+            detail += "; planned routes for " + ", ".join(rerouted)
+        if rep.warnings:
+            detail += f"; {len(rep.warnings)} warning(s): {rep.warnings[0]}"
+        return PreflightCheck("plan", True, detail)
+
     def _do_mission(self) -> Outcome:
         tracker = Tracker(self._proc, self._build_controller())
+        transit = None if self.plan is None else self.plan.phase("transit")
+        if transit is not None and transit.rerouted and transit.planned is not None:
+            goal = np.asarray(self.mission.reference.sample(0.0).eta[0:3], dtype=float)
+            x = self._proc.link().telemetry().state_enu()
+            if float(np.linalg.norm(goal - x[0:3])) > TRANSIT_TOL_M:
+                self.paths.fly_route(
+                    transit.planned.p, "transit", "planned transit to the reference's start"
+                )
         try:
             return tracker.fly()
         finally:
@@ -507,6 +592,34 @@ class FlightSession:
         st = self.link.telemetry() if self.link is not None else TelemetryState()
         with self._state.lock:
             missed = self._state.missed_periods
+        try:
+            figures = measure_flight(self.record.tlog_path, self.mission, self.timeline)
+        except Exception as exc:  # a broken tlog must not cost the summary
+            figures = measure_flight(self.run_dir / "missing.tlog", self.mission, PhaseTimeline())
+            figures.note = f"whole-flight measurement failed: {exc}"
+        if figures.series:
+            self.record.write_flight_csv(figures.series)
+        link_in = {
+            "telemetry_invalid": int(st.invalid_count),
+            "telemetry_invalid_reason": st.invalid_reason,
+            "messages_received": int(getattr(st, "messages", 0) or 0),
+            "receive_errors": int(getattr(self.link, "receive_errors", 0) or 0),
+        }
+        plan = self.plan
+        extra.setdefault("phase_timeline", self.timeline.as_list())
+        extra.setdefault("no_clear_landing", self.paths.no_clear_landing or None)
+        extra.setdefault("link", link_in)
+        if plan is not None:
+            extra.setdefault(
+                "plan",
+                {
+                    "refused": plan.refused(self.strict),
+                    "reason": plan.reason(self.strict),
+                    "rerouted": [ph.phase for ph in plan.phases if ph.rerouted],
+                    "warnings": plan.warnings,
+                    "errors": plan.errors,
+                },
+            )
         summary, within, reason = write_run_summary(
             self.record,
             self.mission,
@@ -519,6 +632,7 @@ class FlightSession:
             theorem_at_start=self.theorem_at_start,
             time_scale=self.time_scale,
             setpoints_sent=0 if self.link is None else self.link.sent_setpoints,
+            figures=figures,
             **extra,
         )
         with self._state.lock:

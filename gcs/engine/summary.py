@@ -1,11 +1,18 @@
 """Run summary: the limit verdict of a flown mission and the summary.json fields the engine
-adds to the record's metrics (:meth:`gcs.record.FlightRecord.write_summary`)."""
+adds to the record's metrics (:meth:`gcs.record.FlightRecord.write_summary`).
+
+The verdict covers the whole flight when it was measured (:mod:`gcs.engine.measure`: every
+state the vehicle reported and every setpoint sent, from arming to disarm, per phase):
+``min_clearance_m`` is then the whole flight's, per obstacle, and entering an obstacle,
+leaving the geofence, exceeding max_altitude or a setpoint above u_max in any phase is a
+breach. Tracking figures (rmse, max error) stay the tracking steps'."""
 
 from __future__ import annotations
 
 from typing import Any
 
 from controller.theorem import Theorem1Result
+from gcs.engine.measure import FlightFigures
 from gcs.engine.procedures import landed_disarmed
 from gcs.engine.types import PreflightReport
 from gcs.link import TelemetryState
@@ -14,16 +21,23 @@ from gcs.record import FlightRecord
 from gcs.safety import SafetyMonitor
 
 
-def limit_breaches(mission: Mission, metrics: dict[str, Any]) -> str:
-    """'; '-joined breaches of the mission's limits in the record's ``metrics`` ('' if none):
-    setpoints above u_max, tracking error above ``safety.max_tracking_error``, an obstacle's
-    physical radius entered (negative clearance)."""
+def limit_breaches(
+    mission: Mission, metrics: dict[str, Any], figures: FlightFigures | None = None
+) -> str:
+    """'; '-joined breaches of the mission's limits ('' if none): tracking error above
+    ``safety.max_tracking_error`` (tracking steps); with the whole flight measured
+    (``figures``), an obstacle's physical radius entered, the geofence left, max_altitude
+    exceeded or a setpoint above u_max in any phase (from the tlog); otherwise setpoints above
+    u_max and obstacles entered at the control steps (the record's ``metrics``)."""
     out = []
-    if metrics["u_max_violations"]:
-        out.append(f"{metrics['u_max_violations']} setpoints above u_max")
     max_err = metrics["max_err_m"]
     if max_err is not None and max_err > mission.safety.max_tracking_error:
         out.append(f"max tracking error {max_err:.2f} m > {mission.safety.max_tracking_error} m")
+    if figures is not None and figures.measured:
+        out.extend(figures.breaches())
+        return "; ".join(out)
+    if metrics["u_max_violations"]:
+        out.append(f"{metrics['u_max_violations']} setpoints above u_max")
     names = [o.name for o in mission.obstacles]
     for name, c in zip(names, metrics["min_clearance_m"], strict=False):
         if c is not None and c < 0:
@@ -31,20 +45,29 @@ def limit_breaches(mission: Mission, metrics: dict[str, Any]) -> str:
     return "; ".join(out)
 
 
-def within_limits(mission: Mission, metrics: dict[str, Any]) -> bool:
+def within_limits(
+    mission: Mission, metrics: dict[str, Any], figures: FlightFigures | None = None
+) -> bool:
     """No breach of the mission's limits (see :func:`limit_breaches`)."""
-    return not limit_breaches(mission, metrics)
+    return not limit_breaches(mission, metrics, figures)
 
 
 def verdict(
-    mission: Mission, result: str, reason: str, metrics: dict[str, Any]
+    mission: Mission,
+    result: str,
+    reason: str,
+    metrics: dict[str, Any],
+    figures: FlightFigures | None = None,
 ) -> tuple[bool, str]:
     """(within limits, reason): a mission flown to the end that broke a limit keeps result
-    'completed' but its reason names the breaches."""
-    within = within_limits(mission, metrics)
-    if result == "completed" and not within:
-        reason = "mission flown, but outside its limits: " + limit_breaches(mission, metrics)
-    return within, reason
+    'completed' but its reason names the breaches; an aborted or failed run's reason gets
+    them appended."""
+    breaches = limit_breaches(mission, metrics, figures)
+    if result == "completed" and breaches:
+        reason = "mission flown, but outside its limits: " + breaches
+    elif breaches:
+        reason = f"{reason}; outside its limits: {breaches}"
+    return not breaches, reason
 
 
 def write_run_summary(
@@ -60,12 +83,20 @@ def write_run_summary(
     theorem_at_start: Theorem1Result | None,
     time_scale: float,
     setpoints_sent: int,
+    figures: FlightFigures | None = None,
     **extra: Any,
 ) -> tuple[dict[str, Any], bool, str]:
     """Write summary.json through ``record``: its metrics, the limit :func:`verdict`, how the
     vehicle ended (``st``), the safety counts, Theorem 1 (preflight and at the measured start
-    state ``theorem_at_start``, None if not evaluated). Returns (summary, within, reason)."""
-    within, reason = verdict(mission, result, reason, record.metrics())
+    state ``theorem_at_start``, None if not evaluated), the whole-flight ``figures``.
+    Returns (summary, within, reason)."""
+    metrics = record.metrics()
+    whole: dict[str, Any] = {}
+    if figures is not None:
+        whole = figures.summary_fields()
+        if figures.measured:
+            metrics["min_clearance_m"] = figures.overall.min_clearance_by_obstacle_m
+    within, reason = verdict(mission, result, reason, metrics, figures)
     summary = record.write_summary(
         result,
         reason,
@@ -83,6 +114,8 @@ def write_run_summary(
         setpoints_sent=setpoints_sent,
         max_tracking_error_limit=float(mission.safety.max_tracking_error),
         within_limits=bool(within and result == "completed"),
+        **whole,
         **extra,
+        **({"min_clearance_m": metrics["min_clearance_m"]} if figures is not None else {}),
     )
     return summary, within, reason

@@ -29,6 +29,7 @@ from gcs.engine.clock import telemetry_lost
 from gcs.engine.procedures import HOLD_NAME, Procedures, in_offboard
 from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionError
 from gcs.link import MODE_HOLD, TelemetryState
+from gcs.plan.flight import TRANSIT_TOL_M
 from gcs.record import StepRow
 
 
@@ -96,6 +97,7 @@ class Tracker:
         self.proc = proc
         self.controller = controller
         self.theorem_at_start: Theorem1Result | None = None
+        self._converged = True
 
     def fly(self) -> Outcome:
         """Pre-stream, OFFBOARD, track for the planned time, Hold for ``plan.hold_s``."""
@@ -155,11 +157,20 @@ class Tracker:
         proc.set_phase(Phase.TRACKING)
         proc.emit("resumed", f"resumed at t = {proc.state.t_ref:.2f} s")
 
-    def track(self, duration: float) -> float:
-        """The NMPC loop; returns the reference time reached."""
+    def track(
+        self,
+        duration: float,
+        ref: Reference | None = None,
+        step_phase: str = "track",
+        progress: bool = True,
+    ) -> float:
+        """The NMPC loop over ``ref`` (default: the mission's reference) for ``duration`` s of
+        reference time from ``state.t_offset_s``; returns the reference time reached.
+        ``step_phase`` is control.csv's ``phase`` (``track``, or a route's flight phase);
+        ``progress``: the mission clock (snapshot progress) follows this loop."""
         proc, state = self.proc, self.proc.state
         link = proc.link()
-        ref = proc.mission.reference
+        ref = proc.mission.reference if ref is None else ref
         delta_ms = proc.delta * 1000.0
         tol_ms = delta_ms / 4.0  # telemetry comes at >= 2/delta: accept a sample this early
         st = link.telemetry()
@@ -167,6 +178,13 @@ class Tracker:
         next_ms = tick_ms - tol_ms
         last_state_ms = tick_ms
         proc.set_phase(Phase.TRACKING)
+        if progress:
+            self._converged = bool(
+                np.linalg.norm(ref.sample(0.0).eta[0:3] - st.state_enu()[0:3]) < TRANSIT_TOL_M
+            )
+            if not self._converged:
+                proc.emit("flight_phase", "transit: converging onto the reference",
+                          phase="transit")
         t_ref = 0.0
         while True:
             try:
@@ -219,7 +237,7 @@ class Tracker:
             t_ref = t_state_ms / 1000.0 - state.t_offset_s
             if t_ref >= duration:
                 break
-            self._step(st, t_state_ms, t_ref, ref, delta_ms)
+            self._step(st, t_state_ms, t_ref, ref, delta_ms, step_phase, progress)
         return t_ref
 
     def _step(
@@ -229,12 +247,20 @@ class Tracker:
         t_ref: float,
         ref: Reference,
         delta_ms: float,
+        step_phase: str = "track",
+        progress: bool = True,
     ) -> None:
         """One control period: solve, gate, send, log."""
         proc, state = self.proc, self.proc.state
         link = proc.link()
         x = st.state_enu()
         r = ref.sample(t_ref)
+        if progress and not self._converged and np.linalg.norm(r.eta[0:3] - x[0:3]) < (
+            TRANSIT_TOL_M
+        ):
+            self._converged = True
+            proc.emit("flight_phase", f"on the reference at t = {t_ref:.2f} s: tracking",
+                      phase="tracking")
         t_solve0 = time.monotonic()
         try:
             rec = self.controller.step(x, t_ref, ref)
@@ -260,7 +286,9 @@ class Tracker:
             st_send = link.telemetry()
             x_send = st_send.state_enu()
             t_send_ref = (st_send.lpn_time_ms or t_state_ms) / 1000.0 - state.t_offset_s
-            u_out = proc.fallback_u(x_send, t_send_ref)
+            u_out = saturate(
+                auxiliary_law(x_send, ref.sample(t_send_ref), proc.model, proc.gains), proc.u_max
+            )
         dec, age_v, age_w = proc.send_gated(
             u_out,
             st_send,
@@ -274,7 +302,8 @@ class Tracker:
         )
         with state.lock:
             state.steps += 1
-            state.t_ref = t_ref
+            if progress:
+                state.t_ref = t_ref
             state.last_step = rec
             if math.isfinite(solve_ms):
                 state.solve_ms.append(solve_ms)
@@ -284,7 +313,7 @@ class Tracker:
                 step=steps,
                 t_vehicle_s=t_state_ms / 1000.0,
                 t_ref_s=t_ref,
-                phase="track",
+                phase=step_phase,
                 x=x,
                 ref_eta=r.eta,
                 ref_eta_dot=r.eta_dot,
