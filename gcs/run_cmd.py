@@ -282,5 +282,13 @@ def _fly(
             f"fallbacks {s['fallbacks']}, solve median {s['solve_ms_median']:.2f} ms "
             f"p99 {s['solve_ms_p99']:.2f} ms"
         )
+    by_phase = s.get("min_clearance_by_phase_m") or {}
+    if by_phase:
+        console.print(
+            "min clearance over the whole flight: "
+            + ", ".join(
+                f"{ph} {'-' if c is None else f'{c:.2f} m'}" for ph, c in by_phase.items()
+            )
+        )
     print(res.run_dir)
     return int(res.exit_code)

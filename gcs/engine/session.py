@@ -135,7 +135,10 @@ class FlightSession:
         #: when each flight phase began (whole-flight measurement, :mod:`gcs.engine.measure`)
         self.timeline = PhaseTimeline()
         self.paths = PathFlier(
-            self._proc, self._build_controller, lambda: self.timeline.current, self.timeline.pin
+            self._proc,
+            self._build_controller,
+            lambda: self.timeline.current,
+            lambda phase: self.timeline.pin(phase, self._vehicle_time_s()),
         )
         self._jobs = JobQueue(
             lambda name, why: self._emit("command_cancelled", f"{name} {why}", "warning")
