@@ -279,11 +279,20 @@ class LocalSession(_SessionBase):
 
     def _write_summary(self, session: Any) -> None:
         """summary.json for the run directory through the runner's own summary (the same
-        fields and within-limits verdict as a headless run), if a mission was started and
-        nobody wrote one yet."""
-        if self._outcome is None or getattr(session.record, "summary_written", False):
+        fields and within-limits verdict as a headless run), if nobody wrote one yet; with
+        no mission flown, result ``failed`` and why (the preflight's failures)."""
+        if getattr(session.record, "summary_written", False):
             return
         snap = session.snapshot()
+        if self._outcome is None:  # no mission flown: still say what happened and came in
+            rep = self._report
+            why = (
+                "preflight failed: " + rep.failures()
+                if rep is not None and not rep.ok
+                else "no mission flown"
+            )
+            session.write_summary("failed", f"{why} (gcs fly)", rep, ui="gcs fly")
+            return
         if self._outcome == "completed":
             result, reason = "completed", "mission flown (gcs fly)"
         else:

@@ -1,0 +1,96 @@
+"""Read a flight back from a ground station's telemetry.tlog (test helper): the vehicle's own
+LOCAL_POSITION_NED between its arming and its disarming, judged only by what the vehicle sent
+(its HEARTBEAT armed flag, its positions), never by the station's summary.
+
+Positions are converted NED -> ENU here by hand (x_enu = y_ned, y_enu = x_ned, z_enu =
+-z_ned), independently of ``controller.frames``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
+
+ARMED = mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+GCS_SYSID = 255
+
+
+@dataclass
+class ArmedFlight:
+    """The vehicle's reported positions while it reported itself armed: ``t`` (vehicle s),
+    ``wall`` (tlog s), ``p`` ((n, 3) ENU m); ``arm_wall``/``disarm_wall`` (None: never /
+    still armed at the end); ``armed_ever``."""
+
+    t: np.ndarray
+    wall: np.ndarray
+    p: np.ndarray
+    arm_wall: float | None
+    disarm_wall: float | None
+    station_arm_commands: int
+
+    @property
+    def armed_ever(self) -> bool:
+        return self.arm_wall is not None
+
+
+def armed_flight(tlog: Path) -> ArmedFlight:
+    """Every finite LOCAL_POSITION_NED of the vehicle (sysid != 255) received while its last
+    HEARTBEAT said armed."""
+    log = mavutil.mavlink_connection(str(tlog), dialect="common")
+    armed = False
+    arm_wall = disarm_wall = None
+    ts, walls, ps = [], [], []
+    arm_cmds = 0
+    while True:
+        try:
+            m = log.recv_match()
+        except Exception:  # a torn last record
+            break
+        if m is None:
+            break
+        kind = m.get_type()
+        src = m.get_srcSystem()
+        if kind == "COMMAND_LONG" and src == GCS_SYSID:
+            if m.command == mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM and m.param1 == 1:
+                arm_cmds += 1
+            continue
+        if src == GCS_SYSID:
+            continue
+        if kind == "HEARTBEAT" and m.type != mavutil.mavlink.MAV_TYPE_GCS:
+            now = bool(m.base_mode & ARMED)
+            if now and not armed and arm_wall is None:
+                arm_wall = m._timestamp
+            if armed and not now:
+                disarm_wall = m._timestamp
+            armed = now
+        elif kind == "LOCAL_POSITION_NED" and armed:
+            v = (m.x, m.y, m.z)
+            if all(math.isfinite(c) and abs(c) < 1e5 for c in v):
+                ts.append(m.time_boot_ms / 1000.0)
+                walls.append(m._timestamp)
+                ps.append((m.y, m.x, -m.z))
+    log.close()
+    return ArmedFlight(
+        np.asarray(ts), np.asarray(walls), np.asarray(ps).reshape(-1, 3), arm_wall,
+        disarm_wall, arm_cmds,
+    )
+
+
+def sphere_or_cylinder_clearance(p: np.ndarray, ob) -> np.ndarray:  # noqa: ANN001
+    """Distance (m) from each row of ``p`` to the physical surface of ``ob`` (negative
+    inside), computed here from the obstacle's centre, radius and kind."""
+    c = np.asarray(ob.center, dtype=float)
+    kind = getattr(ob, "kind", None) or getattr(ob, "shape", None) or "sphere"
+    if str(kind).startswith("cyl"):
+        d = np.hypot(p[:, 0] - c[0], p[:, 1] - c[1])
+    else:
+        d = np.linalg.norm(p - c, axis=1)
+    return d - float(ob.radius)
