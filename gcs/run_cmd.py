@@ -151,8 +151,12 @@ def _abort_on_sigterm() -> Any:
     if threading.current_thread() is not threading.main_thread():
         return None
 
+    fired = []
+
     def handler(_sig: int, _frame: Any) -> None:
-        raise _Terminated()
+        if not fired:  # once: a second SIGTERM must not break the abort under way
+            fired.append(True)
+            raise _Terminated()
 
     return signal.signal(signal.SIGTERM, handler)
 
@@ -193,7 +197,15 @@ def _fly(
             f"[dim]{t}[/] {ev.kind}: {ev.message}", style=style, markup=True, highlight=False
         )
 
+    done = threading.Event()
+
     def fly(url: str) -> None:
+        try:
+            _run(url)
+        finally:
+            done.set()
+
+    def _run(url: str) -> None:
         holder["result"] = run_mission(
             m,
             url,
@@ -247,8 +259,9 @@ def _fly(
         try:
             with progress:
                 task = progress.add_task("connecting", total=1.0)
-                while worker.is_alive():
-                    worker.join(0.2)
+                # an Event, not Thread.join: a signal raised inside join() can leave the
+                # thread looking finished (CPython < 3.13), and the abort would not be awaited
+                while not done.wait(0.2):
                     sess = holder.get("session")
                     if isinstance(sess, FlightSession) and not sess.closed:
                         snap = sess.snapshot()
@@ -264,7 +277,7 @@ def _fly(
                     f"{why}: abort (hold, then the clear landing)", style="bold red"
                 )
                 sess.abort()
-                worker.join(180.0 / max(speed, 1.0) + 30.0)
+                done.wait(180.0 / max(speed, 1.0) + 30.0)
         finally:
             _restore_sigterm(old_term)
     res = holder.get("result")
