@@ -90,7 +90,12 @@ def run_mission(
             snap = session.snapshot()
             result = Result.ABORTED
             reason = snap.reason or snap.tripped or f"mission ended: {outcome}"
-            if _can_command(session):
+            if session.abort_job is not None:  # an abort is landing it: wait for that
+                try:
+                    session.abort_job.result(timeout=ABORT_WAIT_S)
+                except Exception as exc2:
+                    reason += f"; abort landing failed: {exc2}"
+            elif _can_command(session):
                 session.note("headless_land", "headless run: landing after the abort hold")
                 session.land(after_s=mission.plan.hold_s)
     except (SessionError, LinkError) as exc:

@@ -129,6 +129,8 @@ class FlightSession:
             self.time_scale,
         )
         self._preflight: PreflightReport | None = None
+        #: the Future of the last :meth:`abort` (None: no abort asked)
+        self.abort_job: Future | None = None
         #: the whole-flight plan (``gcs.plan.plan_report``), computed in preflight if not given
         self.plan: PlanReport | None = plan
         self.strict = bool(strict)
@@ -413,7 +415,9 @@ class FlightSession:
             self._emit("abort", f"abort ({reason}): hold, then land", "critical")
         if self._busy.is_set():
             self._interrupts.post(Interrupt.ABORT)
-        return self.submit(self._guarded(self._do_abort), urgent=True)
+        fut = self.submit(self._guarded(self._do_abort), urgent=True)
+        self.abort_job = fut
+        return fut
 
     def note(self, kind: str, message: str, severity: str = "info") -> None:
         """Add an event of the caller's to the session's events and events.jsonl."""
