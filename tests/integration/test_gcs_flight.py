@@ -139,6 +139,14 @@ def check_run(run_dir: Path, mission) -> dict:
         col = f"clearance_{ob.name}_m"
         assert min(float(r[col]) for r in rows) > 0.0, f"GCS saw {ob.name} penetrated"
         assert summary["min_clearance_m"][i] > 0.0
+    # the whole flight, arming to disarm, from the vehicle's own LOCAL_POSITION_NED
+    from tlog_flight import armed_flight, sphere_or_cylinder_clearance
+
+    fl = armed_flight(run_dir / "telemetry.tlog")
+    assert fl.armed_ever and fl.disarm_wall is not None and fl.p.shape[0] > 50
+    for ob in mission.obstacles:
+        c = float(np.min(sphere_or_cylinder_clearance(fl.p, ob)))
+        assert c > 0.0, f"between arming and disarm the vehicle entered {ob.name} ({c:.3f} m)"
     err_true, clear_true = true_track_errors(run_dir, mission)
     assert np.max(err_true) <= lim
     assert all(c > 0.0 for c in clear_true), f"true plant hit an obstacle: {clear_true}"
