@@ -1,9 +1,12 @@
 """`gcs report RUN_DIR`: PNG plots and a Markdown summary (report.md) of one flight record.
 
-Reads only the run directory (control.csv, summary.json, events.jsonl, mission.toml). Plots
-(matplotlib, Agg backend): top-down trajectory against the reference with obstacles and their
-r_s circles, altitude, position/yaw errors, inputs against u_max, V(t), solve times.
-Paper frame throughout (ENU m, rad, FLU m/s); times are reference time t (s, 0 at OFFBOARD).
+Reads only the run directory (control.csv, summary.json, events.jsonl, mission.toml,
+flight.csv). Plots (matplotlib, Agg backend): top-down trajectory against the reference with
+obstacles and their r_s circles (and the whole flight's path), altitude, position/yaw errors,
+inputs against u_max, V(t), solve times, and the whole flight (flight.csv: altitude and
+clearance to the nearest obstacle's physical surface from arming to disarm, phases shaded).
+Paper frame throughout (ENU m, rad, FLU m/s); times are reference time t (s, 0 at OFFBOARD),
+vehicle time in the whole-flight plot.
 """
 
 from __future__ import annotations
@@ -25,7 +28,17 @@ PLOTS = (
     "inputs.png",
     "lyapunov.png",
     "solve_times.png",
+    "whole_flight.png",
 )
+#: Shading colour of each flight phase in the whole-flight plot.
+PHASE_COLOURS = {
+    "takeoff": "C0",
+    "transit": "C4",
+    "tracking": "C2",
+    "hold": "C7",
+    "landing": "C1",
+    "abort": "C3",
+}
 
 
 class ReportError(RuntimeError):
@@ -77,6 +90,9 @@ def make_report(run_dir: str | Path) -> Path:
 
     # trajectory, top-down
     fig, ax = plt.subplots(figsize=(6.5, 6))
+    flight = _read_flight(run / "flight.csv")
+    if flight is not None:
+        ax.plot(flight["x"], flight["y"], color="0.75", lw=0.8, label="whole flight")
     if n:
         ax.plot(cols["ref_x"], cols["ref_y"], "--", color="0.5", label="reference")
         ax.plot(cols["x"], cols["y"], color="C0", label="flown")
@@ -187,9 +203,68 @@ def make_report(run_dir: str | Path) -> Path:
         a.grid(True, alpha=0.3)
     save(fig, "solve_times.png")
 
+    # the whole flight: altitude and clearance, phases shaded
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    if flight is not None and flight["t"].size:
+        ft, phases = flight["t"], flight["phase"]
+        a1.plot(ft, flight["z"], color="k", lw=1.0, label="z (vehicle)")
+        if np.any(np.isfinite(flight["clear"])):
+            a2.plot(ft, flight["clear"], color="k", lw=1.0, label="nearest obstacle")
+        a2.axhline(0.0, color="C3", lw=1.0, label="physical surface")
+        seen: set[str] = set()
+        for ph, t0, t1 in _phase_spans(ft, phases):
+            colour = PHASE_COLOURS.get(ph, "0.9")
+            for a in (a1, a2):
+                a.axvspan(t0, t1, color=colour, alpha=0.15, lw=0,
+                          label=None if ph in seen or a is a2 else ph)
+            seen.add(ph)
+    else:
+        a1.text(0.5, 0.5, "no flight.csv (not armed, or an older record)",
+                transform=a1.transAxes, ha="center")
+    if mission is not None:
+        a1.axhline(mission.safety.max_altitude, color="C3", ls=":", label="max_altitude")
+    a1.set_ylabel("z up (m)")
+    a2.set_ylabel("clearance (m)")
+    a2.set_xlabel("vehicle time (s)")
+    a1.set_title("Whole flight, arming to disarm (phases shaded)")
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=7, loc="upper right", ncol=2)
+    save(fig, "whole_flight.png")
+
     md = _markdown(run, summary, cols, n, events, obstacles, mission)
     out = run / "report.md"
     out.write_text(md, encoding="utf-8")
+    return out
+
+
+def _read_flight(path: Path) -> dict[str, np.ndarray] | None:
+    """flight.csv as arrays t, phase, x, y, z, clear (None if absent or unreadable)."""
+    if not path.exists():
+        return None
+    try:
+        c = read_control_csv(path)
+    except ValueError:
+        return None
+    return {
+        "t": np.asarray(c["t_vehicle_s"], dtype=float),
+        "phase": np.asarray(c["phase"], dtype=object).astype(str),
+        "x": np.asarray(c["x"], dtype=float),
+        "y": np.asarray(c["y"], dtype=float),
+        "z": np.asarray(c["z"], dtype=float),
+        "clear": np.asarray(c["min_clearance_m"], dtype=float),
+    }
+
+
+def _phase_spans(t: np.ndarray, phases: np.ndarray) -> list[tuple[str, float, float]]:
+    """Consecutive runs of one phase as (phase, t_start, t_end)."""
+    out: list[tuple[str, float, float]] = []
+    start = 0
+    for i in range(1, len(phases) + 1):
+        if i == len(phases) or phases[i] != phases[start]:
+            end = t[i] if i < len(phases) else t[-1]
+            out.append((str(phases[start]), float(t[start]), float(end)))
+            start = i
     return out
 
 
@@ -261,6 +336,33 @@ def _markdown(
         lines.append("")
         lines.append("Clearance is measured to the physical surface (negative: inside).")
         lines.append("")
+    per_phase = s.get("phases") or {}
+    if per_phase:
+        lines += [
+            "## Whole flight (arming to disarm, from telemetry.tlog)",
+            "",
+            "| phase | states | setpoints | min clearance (m) | max altitude (m) | "
+            "geofence / altitude / u_max breaches |",
+            "|---|---|---|---|---|---|",
+        ]
+        for ph, f in per_phase.items():
+            lines.append(
+                f"| {ph} | {f.get('samples')} | {f.get('setpoints')} | "
+                f"{_f(f.get('min_clearance_m'))} | {_f(f.get('max_altitude_m'), '.2f')} | "
+                f"{f.get('geofence_breaches')} / {f.get('altitude_breaches')} / "
+                f"{f.get('u_max_violations')} |"
+            )
+        lines.append("")
+        timeline = s.get("phase_timeline") or []
+        if timeline:
+            lines.append(
+                "Phases: "
+                + " → ".join(f"{e['phase']} ({_f(e.get('t_vehicle_s'), '.2f')} s)"
+                             for e in timeline)
+            )
+            lines.append("")
+        if s.get("no_clear_landing"):
+            lines += [f"**No clear landing:** {s['no_clear_landing']}", ""]
     counts = s.get("safety_events") or {}
     if counts:
         lines += ["## Safety events", ""]
@@ -287,6 +389,7 @@ def _markdown(
         "Inputs against u_max",
         "Lyapunov function",
         "Solve times",
+        "Whole flight",
     )
     for title, png in zip(titles, PLOTS, strict=True):
         lines.append(f"### {title}")
