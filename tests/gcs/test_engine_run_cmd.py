@@ -61,3 +61,34 @@ def test_run_with_an_invalid_mission_opens_nothing(station, tmp_path):
     bad.write_text("name = 3\n")
     res = CliRunner().invoke(app, ["run", str(bad)])
     assert res.exit_code == 2 and station == []
+
+
+DATA = ROOT / "tests" / "gcs" / "data"
+
+
+@pytest.mark.parametrize("headless", [True, False], ids=["headless", "station"])
+def test_run_strict_refuses_a_plan_with_warnings_before_starting_anything(
+    station, tmp_path, headless
+):
+    """helix_over_sphere plans a rerouted landing (a WARNING): flown normally, refused with
+    --strict like `gcs check --strict`, with nothing started (no run directory, no TUI)."""
+    out = tmp_path / "run"
+    args = ["run", str(DATA / "helix_over_sphere.toml"), "--strict"]
+    if headless:
+        args += ["--headless", "--out", str(out), "--connect", "udpin:127.0.0.1:14999"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 2, res.output
+    assert "mission refused (--strict: warnings are errors): landing:" in res.output
+    assert not out.exists() and station == []
+
+
+def test_run_refuses_an_unfollowable_reference_before_starting_anything(tmp_path):
+    out = tmp_path / "run"
+    res = CliRunner().invoke(
+        app,
+        ["run", str(DATA / "look_at_on_path.toml"), "--headless", "--out", str(out),
+         "--connect", "udpin:127.0.0.1:14999"],
+    )
+    assert res.exit_code == 2, res.output
+    assert "mission refused: feasibility:" in res.output and "cannot be followed" in res.output
+    assert not out.exists()
