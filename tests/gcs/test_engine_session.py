@@ -272,3 +272,52 @@ def test_headless_operator_abort_lands_once_and_reports_it(hover, tmp_path):
     assert res.summary["safety_events"] == {"operator_abort": 1}
     log = (tmp_path / "run" / "events.jsonl").read_text()
     assert '"command_failed"' not in log
+
+
+def _with_plan(mission: Mission, tmp_path: Path, extra: str) -> Mission:
+    """``mission`` with lines added to its [plan] section (written next to the run)."""
+    text = mission.text.replace("[plan]\n", "[plan]\n" + extra + "\n", 1)
+    assert text != mission.text
+    path = tmp_path / f"{mission.name}_plan.toml"
+    path.write_text(text)
+    return load_mission(path)
+
+
+def test_landing_at_land_at_flies_there_then_descends(hover, tmp_path):
+    """[plan] land_at: after the hold the vehicle flies (route reference, the mission's
+    controller) to above land_at and lands there, not below the hold point."""
+    m = _with_plan(hover, tmp_path, "land_at = [-1.5, 2.0]")
+    res = run_mission(
+        m, "fake:", tmp_path / "run", time_scale=SPEED, controller_factory=LawController,
+        link_factory=FakeLink,
+    )
+    assert res.result == Result.COMPLETED, res.reason
+    x = FakeLink.last._x  # the fake vehicle's own state
+    assert np.hypot(x[0] + 1.5, x[1] - 2.0) < 0.15 and x[2] == 0.0
+    hold = m.reference.sample(m.plan.track_duration_s).eta[0:3]
+    assert np.hypot(x[0] - hold[0], x[1] - hold[1]) > 1.0
+    rows = (tmp_path / "run" / "control.csv").read_text().splitlines()
+    assert any(",landing," in r for r in rows)  # the route's control steps
+    assert res.summary["steps"] < len(rows) - 1  # ... not counted as tracking steps
+    assert res.summary["phase_timeline"][-1]["phase"] == "end"
+
+
+def test_no_clear_landing_holds_and_says_so(hover, tmp_path, monkeypatch):
+    """When no clear way down exists the station holds (never descends) and says so: event,
+    summary key, the run aborted with the reason; the vehicle is still airborne in Hold."""
+    import gcs.engine.paths
+
+    monkeypatch.setattr(gcs.engine.paths, "landing_route", lambda mission, p: None)
+    res = run_mission(
+        hover, "fake:", tmp_path / "run", time_scale=SPEED, controller_factory=LawController,
+        link_factory=FakeLink,
+    )
+    fake = FakeLink.last
+    assert res.result == Result.ABORTED
+    assert "no clear landing route" in res.reason
+    assert res.summary["no_clear_landing"].startswith("no clear landing route from (")
+    assert res.summary["ended_landed_disarmed"] is False
+    assert fake._armed and fake._x[2] > 0.5 and fake._mode == MODE_HOLD
+    assert MODE_LAND not in fake.mode_requests
+    log = (tmp_path / "run" / "events.jsonl").read_text()
+    assert '"no_clear_landing"' in log
