@@ -23,6 +23,7 @@ by kind and the commands received.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -210,3 +211,88 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+class CorruptingProxy:
+    """A UDP relay between a vehicle and a ground station that turns the vehicle hostile on
+    demand: every datagram from the vehicle (sent to ``vehicle_out_port``) goes on to the
+    station at ``gcs_port``, every datagram from the station back to the vehicle's
+    ``vehicle_listen_port``. After :meth:`corrupt` each LOCAL_POSITION_NED and ATTITUDE of the
+    vehicle is re-packed (same sequence number and ids, valid CRC) with NaN, +-inf or 1e30 in
+    one field; everything else (heartbeats, health, acks) passes unchanged. ``corrupted``
+    counts the frames changed. Run in threads of the test process; :meth:`close` stops it."""
+
+    def __init__(self, vehicle_out_port: int, vehicle_listen_port: int, gcs_port: int,
+                 seed: int = 5) -> None:
+        import socket
+        import threading
+
+        self._vehicle_in = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._vehicle_in.bind(("127.0.0.1", vehicle_out_port))
+        self._vehicle_in.settimeout(0.1)
+        self._gcs_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._gcs_side.settimeout(0.1)
+        self._gcs_addr = ("127.0.0.1", gcs_port)
+        self._vehicle_addr = ("127.0.0.1", vehicle_listen_port)
+        self._rng = random.Random(seed)
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._packer = mavlink.MAVLink(None)
+        self._stop = threading.Event()
+        self._bad = threading.Event()
+        self.corrupted = 0
+        self.forwarded = 0
+        self._threads = [
+            threading.Thread(target=self._up, daemon=True),
+            threading.Thread(target=self._down, daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
+
+    def corrupt(self) -> None:
+        """From now on the vehicle's state messages carry garbage."""
+        self._bad.set()
+
+    def _rewrite(self, data: bytes) -> bytes:
+        try:
+            msgs = self._parser.parse_buffer(data) or []
+        except Exception:  # not ours to judge: pass it on
+            return data
+        if len(msgs) != 1 or msgs[0].get_type() not in ("LOCAL_POSITION_NED", "ATTITUDE"):
+            return data
+        m = msgs[0]
+        names = LPN_FIELDS if m.get_type() == "LOCAL_POSITION_NED" else ATT_FIELDS
+        setattr(m, self._rng.choice(names), self._rng.choice(BAD_VALUES))
+        self._packer.seq = m.get_seq()
+        self._packer.srcSystem = m.get_srcSystem()
+        self._packer.srcComponent = m.get_srcComponent()
+        self.corrupted += 1
+        return bytes(m.pack(self._packer))
+
+    def _up(self) -> None:  # vehicle -> station
+        while not self._stop.is_set():
+            try:
+                data, _ = self._vehicle_in.recvfrom(65536)
+            except OSError:
+                continue
+            if self._bad.is_set():
+                data = self._rewrite(data)
+            self.forwarded += 1
+            with contextlib.suppress(OSError):
+                self._gcs_side.sendto(data, self._gcs_addr)
+
+    def _down(self) -> None:  # station -> vehicle
+        while not self._stop.is_set():
+            try:
+                data, _ = self._gcs_side.recvfrom(65536)
+            except OSError:
+                continue
+            with contextlib.suppress(OSError):
+                self._vehicle_in.sendto(data, self._vehicle_addr)
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self._vehicle_in.close()
+        self._gcs_side.close()

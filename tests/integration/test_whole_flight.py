@@ -278,3 +278,49 @@ def test_tui_session_against_a_hostile_vehicle(tmp_path):
     assert s["link"]["messages_received"] >= 10_000
     fl = armed_flight(run_dir / "telemetry.tlog")
     assert not fl.armed_ever and fl.station_arm_commands == 0
+
+
+def test_vehicle_turning_hostile_in_flight(tmp_path):
+    """Mid-tracking every LOCAL_POSITION_NED/ATTITUDE turns to NaN/inf/1e30 (a diverged
+    estimator; heartbeats and health stay valid): the station refuses them, treats the state
+    as lost like stale telemetry (no setpoint from it), aborts and lands; no crash, exit 1,
+    summary.json with the link's counts, and the vehicle ends on the ground disarmed."""
+    from hostile_vehicle import CorruptingProxy
+
+    hover = ROOT / "missions" / "hover.toml"
+    (gcs_port,) = free_udp_ports(1)
+    out = tmp_path / "run"
+    with running_mock(speed=SPEED, mission=str(hover), log=str(tmp_path / "mock")) as mock:
+        proxy = CorruptingProxy(mock.gcs_port, mock.gcs_listen_port, gcs_port)
+        proc = subprocess.Popen(
+            gcs_cmd(str(hover), "--headless", "--connect", f"udpin:127.0.0.1:{gcs_port}",
+                    "--speed", str(SPEED), "--out", str(out), "--quiet"),
+            cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        try:
+            _wait_above_sphere(out / "control.csv", 2.0, proc, RUN_TIMEOUT_S)
+            proxy.corrupt()
+            stdout, stderr = proc.communicate(timeout=RUN_TIMEOUT_S)
+            n_corrupted = proxy.corrupted  # while the station was there
+            # the station commanded AUTO.LAND; the vehicle disarms COM_DISARM_LAND (2 s) after
+            # touching down, in its own time: give it that before it is stopped
+            time.sleep(8.0 / SPEED + 1.0)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=10)
+            proxy.close()
+    assert proc.returncode == 1, stdout + stderr
+    assert "Traceback" not in stdout + stderr
+    assert n_corrupted > 20
+    s = json.loads((out / "summary.json").read_text())
+    assert s["result"] == "aborted" and "telemetry lost" in s["reason"]
+    assert s["link"]["telemetry_invalid"] >= min(100, n_corrupted // 2)
+    assert s["link"]["receive_errors"] == 0
+    # no setpoint was computed from garbage: none sent once the state stopped coming
+    rows = read_csv(out / "control.csv")
+    assert all(np.isfinite(float(r[k])) for r in rows for k in ("x", "y", "z", "psi"))
+    mock_summary = json.loads((tmp_path / "mock" / "summary.json").read_text())
+    assert mock_summary["final"]["mode"] == "AUTO.LAND"  # what the station commanded
+    assert mock_summary["final"]["armed"] is False
+    assert mock_summary["final"]["state_enu_flu"][2] < 0.05
