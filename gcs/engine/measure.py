@@ -56,6 +56,9 @@ ENGINE_TO_FLIGHT: dict[str, str | None] = {
 WIRE_RTOL = 1e-6
 #: The station's MAVLink system id (frames from it are setpoints, not telemetry).
 GCS_SYSID = 255
+#: The ground (z = 0 +- this, m) is inside the geofence for the measurement even where the
+#: geofence floor is at 0: a vehicle standing on it reports a little estimator noise.
+GROUND_TOL_M = 0.1
 
 
 @dataclass
@@ -308,6 +311,7 @@ def measure_flight(
 
     s = mission.safety
     lo, hi = np.asarray(s.geofence_min, float), np.asarray(s.geofence_max, float)
+    lo[2] = min(lo[2], -GROUND_TOL_M)
     u_max = np.asarray(mission.vehicle.model.u_max, dtype=float)
     obstacles = list(mission.obstacles)
     accs: dict[str, _Acc] = {}
