@@ -111,6 +111,8 @@ class PathFlier:
         self._pin = pin
         #: set when a landing was refused for want of a clear way down (summary key)
         self.no_clear_landing = ""
+        #: the phase of the route being flown now (None: none)
+        self.flying_route: str | None = None
 
     def fly_route(self, waypoints: np.ndarray, phase: str, what: str) -> None:
         """Fly ``waypoints`` (ENU m; the first is replaced by where the vehicle is) with the
@@ -131,6 +133,7 @@ class PathFlier:
         ref = RouteReference(np.stack(wp), float(x[3]), sh, sv)
         text = " -> ".join(f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})" for p in wp)
         self._pin(phase)
+        self.flying_route = phase
         try:
             proc.emit(
                 "route",
@@ -159,6 +162,7 @@ class PathFlier:
             proc.mode(MODE_HOLD, HOLD_NAME)
             proc.emit("route_done", f"{what}: done; holding", phase=phase)
         finally:
+            self.flying_route = None
             self._pin(None)
 
     def land_clear(self, fly: bool = True) -> None:

@@ -371,7 +371,12 @@ class LocalSession(_SessionBase):
             # land() interrupts a running job at once, else it waits for the touchdown: run it
             # aside and confirm the mode here
             threading.Thread(target=_quietly(s.land), name="gcs-quit-land", daemon=True).start()
-        if not _wait(lambda: s.snapshot().mode == "AUTO.LAND", 10.0):
+        # a landing that is not straight down first flies its route to a free column
+        routing = lambda: getattr(s.paths, "flying_route", None) is not None  # noqa: E731
+        _wait(lambda: s.snapshot().mode == "AUTO.LAND" or routing(), 10.0)
+        if routing():
+            _wait(lambda: s.snapshot().mode == "AUTO.LAND", wait_landed_s)
+        if s.snapshot().mode != "AUTO.LAND":
             raise CommandRefused(f"AUTO.LAND not confirmed (vehicle reports {s.snapshot().mode})")
         if self.owns_vehicle and not _wait(
             lambda: (snap := s.snapshot()).landed_state == "ON_GROUND" and not snap.armed,
