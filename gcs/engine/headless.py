@@ -20,6 +20,7 @@ from gcs.engine.types import (
 )
 from gcs.link import LinkError
 from gcs.mission import Mission
+from gcs.plan import PlanReport
 
 #: Wall seconds to wait for an abort landing's job (it is itself bounded by vehicle time).
 ABORT_WAIT_S = 600.0
@@ -43,6 +44,8 @@ def run_mission(
     controller_factory: Callable[[Mission], Controller] | None = None,
     link_factory: LinkFactory | None = None,
     restore_params: bool = True,
+    strict: bool = False,
+    plan: PlanReport | None = None,
 ) -> RunResult:
     """Fly ``mission`` end to end, headless: connect, preflight, arm, take off, track, hold,
     land, wait landed+disarmed; writes the run directory and returns the result.
@@ -52,7 +55,9 @@ def run_mission(
     command while airborne: abort (Hold, then land). ``on_session`` receives the session
     right after it is created (progress displays poll its :meth:`FlightSession.snapshot`).
     ``restore_params``: set the parameters the autopilot's preflight changed (ArduPilot's
-    GUID_TIMEOUT) back before the summary is written (False: leave them)."""
+    GUID_TIMEOUT) back before the summary is written (False: leave them).
+    ``plan``: the whole-flight plan (``gcs.plan.plan_report``; computed in preflight if None);
+    a refused plan (``strict``: any warning too) fails the preflight, before arming."""
     session = FlightSession(
         mission,
         connect_url,
@@ -64,6 +69,8 @@ def run_mission(
         controller_factory=controller_factory,
         link_factory=link_factory,
         restore_params=restore_params,
+        strict=strict,
+        plan=plan,
     )
     if on_session is not None:
         on_session(session)
@@ -88,7 +95,12 @@ def run_mission(
             snap = session.snapshot()
             result = Result.ABORTED
             reason = snap.reason or snap.tripped or f"mission ended: {outcome}"
-            if _can_command(session):
+            if session.abort_job is not None:  # an abort is landing it: wait for that
+                try:
+                    session.abort_job.result(timeout=ABORT_WAIT_S)
+                except Exception as exc2:
+                    reason += f"; abort landing failed: {exc2}"
+            elif _can_command(session):
                 session.note("headless_land", "headless run: landing after the abort hold")
                 session.land(after_s=mission.plan.hold_s)
     except (SessionError, LinkError) as exc:

@@ -281,11 +281,20 @@ class LocalSession(_SessionBase):
 
     def _write_summary(self, session: Any) -> None:
         """summary.json for the run directory through the runner's own summary (the same
-        fields and within-limits verdict as a headless run), if a mission was started and
-        nobody wrote one yet."""
-        if self._outcome is None or getattr(session.record, "summary_written", False):
+        fields and within-limits verdict as a headless run), if nobody wrote one yet; with
+        no mission flown, result ``failed`` and why (the preflight's failures)."""
+        if getattr(session.record, "summary_written", False):
             return
         snap = session.snapshot()
+        if self._outcome is None:  # no mission flown: still say what happened and came in
+            rep = self._report
+            why = (
+                "preflight failed: " + rep.failures()
+                if rep is not None and not rep.ok
+                else "no mission flown"
+            )
+            session.write_summary("failed", f"{why} (gcs fly)", rep, ui="gcs fly")
+            return
         if self._outcome == "completed":
             result, reason = "completed", "mission flown (gcs fly)"
         else:
@@ -367,7 +376,12 @@ class LocalSession(_SessionBase):
             # land() interrupts a running job at once, else it waits for the touchdown: run it
             # aside and confirm the mode here
             threading.Thread(target=_quietly(s.land), name="gcs-quit-land", daemon=True).start()
-        if not _wait(lambda: s.snapshot().mode == land, 10.0):
+        # a landing that is not straight down first flies its route to a free column
+        routing = lambda: getattr(s.paths, "flying_route", None) is not None  # noqa: E731
+        _wait(lambda: s.snapshot().mode == land or routing(), 10.0)
+        if routing():
+            _wait(lambda: s.snapshot().mode == land, wait_landed_s)
+        if s.snapshot().mode != land:
             raise CommandRefused(f"{land} not confirmed (vehicle reports {s.snapshot().mode})")
         if self.owns_vehicle and not _wait(
             lambda: (snap := s.snapshot()).landed_state == "ON_GROUND" and not snap.armed,
