@@ -233,6 +233,10 @@ class ControllerSection(_Strict):
     obstacle_cost: bool = True
     deadline_ms: PosFloat | None = None
     rk4_substeps: Annotated[int, Field(ge=1, le=20)] | None = None
+    # station-side estimation in the tracking loop (gcs.engine.tracking), not NmpcConfig keys
+    disturbance_estimate: bool = True  # wind observer -> NmpcController.step(wind_enu=)
+    disturbance_time_constant: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 1.5
+    delay_compensation: bool | None = None  # None: on when [vehicle] delay > 0
 
     @field_validator("Q")
     @classmethod
@@ -362,6 +366,17 @@ class VehicleSpec:
 
 
 @dataclass(frozen=True)
+class EstimationSpec:
+    """What the tracking loop does around the NMPC ([controller] keys): the wind observer
+    (``controller.disturbance``, time constant ``disturbance_time_constant_s`` s) and the
+    prediction of the measured state over ``delay_s`` (``controller.delay``; 0 = off)."""
+
+    disturbance_estimate: bool = True
+    disturbance_time_constant_s: float = 1.5
+    delay_s: float = 0.0  # s the measured state is predicted forward (0: no compensation)
+
+
+@dataclass(frozen=True)
 class SafetyLimits:
     """GCS safety limits: geofence box (ENU m), altitude (m), tracking error (m), staleness (s)."""
 
@@ -400,6 +415,7 @@ class Mission:
     controller: Any  # controller.nmpc.NmpcConfig
     safety: SafetyLimits
     plan: FlightPlan
+    estimation: EstimationSpec = EstimationSpec()
 
 
 def _key_path(loc: tuple[Any, ...]) -> str:
@@ -518,7 +534,21 @@ def parse_mission(text: str, path: str | Path = "<mission>") -> Mission:
         plan=FlightPlan(
             track, doc.plan.hold_s, doc.plan.land, land_at, doc.plan.clearance_margin
         ),
+        estimation=_estimation(doc, path),
     )
+
+
+def _estimation(doc: MissionFile, path: Path) -> EstimationSpec:
+    """[controller] disturbance_estimate / disturbance_time_constant / delay_compensation."""
+    c, delay = doc.controller, float(doc.vehicle.delay)
+    comp = delay > 0 if c.delay_compensation is None else bool(c.delay_compensation)
+    if comp and delay <= 0:
+        raise MissionError(
+            path, "controller.delay_compensation",
+            "true needs a transport delay: set [vehicle] delay > 0 s (gcs identify --delay)",
+        )
+    return EstimationSpec(c.disturbance_estimate, float(c.disturbance_time_constant),
+                          delay if comp else 0.0)
 
 
 def load_mission(path: str | Path) -> Mission:

@@ -5,7 +5,9 @@ summary.json and a copy of the mission (mission.toml).
 Every file is written continually (each row/line flushed) so a killed GCS leaves a readable
 record up to the kill. Paper frame (ENU m, rad, FLU m/s) in control.csv; times are vehicle
 time in s (``t_vehicle_s`` = time_boot_ms / 1000 of the state, ``t_ref_s`` = reference time,
-0 at the OFFBOARD start).
+0 at the OFFBOARD start). ``constraint`` is what the step imposed of (1d) (enforced, released,
+relaxed, off); ``wind_est_x/y/z`` the disturbance observer's wind estimate (ENU m/s) given to
+the NMPC (nan when the estimate is off).
 """
 
 from __future__ import annotations
@@ -76,7 +78,9 @@ def control_columns(obstacle_names: Sequence[str]) -> list[str]:
         "safety_action",
         "age_vehicle_s",
         "age_wall_s",
+        "constraint",
     ]
+    cols += [f"wind_est_{a}" for a in ("x", "y", "z")]
     cols += [f"clearance_{n}_m" for n in obstacle_names]
     return cols
 
@@ -117,6 +121,10 @@ class StepRow:
     safety_action: str
     age_vehicle_s: float
     age_wall_s: float
+    #: what the step imposed of (1d): enforced / released / relaxed / off ("" if no solve)
+    constraint: str = ""
+    #: the disturbance observer's wind estimate (3,) ENU m/s fed to the NMPC; None: off
+    wind_estimate: np.ndarray | None = None
 
 
 class FlightRecord:
@@ -187,7 +195,10 @@ class FlightRecord:
             row.safety_action,
             row.age_vehicle_s,
             row.age_wall_s,
+            row.constraint,
         ]
+        w = row.wind_estimate
+        values += [math.nan] * 3 if w is None else list(np.asarray(w, dtype=float).reshape(3))
         values += clear
         with self._lock:
             if self._closed:

@@ -82,6 +82,7 @@ class FlightState:
         self.t_offset_s = 0.0  # vehicle time (s) of reference t = 0 (moves on pause)
         self.last_step: Any = None  # controller.nmpc.StepRecord
         self.last_u_sent: np.ndarray | None = None
+        self.wind_estimate: np.ndarray | None = None  # tracking loop's observer, ENU m/s
         self.solve_ms: list[float] = []
         self.result: str | None = None
         self.reason = ""

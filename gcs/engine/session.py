@@ -313,6 +313,17 @@ class FlightSession:
             self.submit(self._guarded(self._do_mission, raise_after=False)), "start_mission"
         )
 
+    def run_procedure(self, fn: Callable[[Procedures], Outcome], name: str) -> Outcome:
+        """Run a flight procedure of the caller's (e.g. :mod:`gcs.engine.excitation`) on the
+        control thread with this session's procedures, interrupts handled as for a mission;
+        returns its :class:`Outcome`. Waits as long as it makes progress."""
+
+        def job() -> Outcome:
+            return fn(self._proc)
+
+        job.__name__ = name
+        return self._await(self.submit(self._guarded(job, raise_after=False)), name)
+
     def land(self, *, after_s: float = 0.0) -> None:
         """AUTO.LAND now (after ``after_s`` s of vehicle time in Hold) and wait until landed
         and disarmed. Interrupts what runs and goes ahead of queued commands."""
@@ -389,6 +400,7 @@ class FlightSession:
             phase, result, reason = s.phase, s.result, s.reason
             u_sent = None if s.last_u_sent is None else s.last_u_sent.tolist()
             steps, missed = s.steps, s.missed_periods
+            wind = None if s.wind_estimate is None else [float(w) for w in s.wind_estimate]
         dur = float(self.mission.plan.track_duration_s)
         pos = vel = None
         yaw = yaw_rate = None
@@ -432,6 +444,7 @@ class FlightSession:
             result=result,
             reason=reason,
             tripped="" if trip is None else trip.message,
+            wind_estimate=wind,
         )
 
     # ================================================================== jobs

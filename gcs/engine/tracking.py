@@ -11,17 +11,31 @@ A controller exception gives the certified fallback (saturated h(x)), flagged; a
 own latency (state received -> setpoint ready, vehicle time) exceeds one period sends the
 fallback at the newest state instead. Telemetry lost (:func:`gcs.engine.clock.telemetry_lost`)
 stops the stream: the vehicle's offboard-loss failsafe is then in charge.
+
+Around the controller (:class:`LoopEstimator`, the mission's ``[controller]`` keys): a wind
+observer (``controller.disturbance``, on by default, time constant
+``disturbance_time_constant``) is fed every measured state and the input the vehicle applied
+since the previous one; its estimate goes to the NMPC as ``wind_enu`` (offset-free tracking
+under a steady wind) and to control.csv. With ``delay_compensation`` (default: on when
+``[vehicle] delay`` > 0) the measured state is predicted over the delay d with the commands
+already sent (``controller.delay``) and the NMPC solves from it at reference time t + d: the
+command computed now acts from t + d on. The record keeps the measured state and the reference
+at t (the tracking error is the real one).
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from controller.delay import DelayCompensator, InputHistory
+from controller.disturbance import DisturbanceObserver
 from controller.lyapunov import auxiliary_law, lyapunov_value, saturate
+from controller.model import QuadModel
 from controller.reference import Reference
 from controller.simulate import Controller
 from controller.theorem import Theorem1Result
@@ -29,6 +43,7 @@ from gcs.engine.clock import telemetry_lost
 from gcs.engine.procedures import HOLD_NAME, Procedures, in_offboard
 from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionError
 from gcs.link import MODE_HOLD, TelemetryState
+from gcs.mission import EstimationSpec
 from gcs.record import StepRow
 
 
@@ -89,6 +104,73 @@ def theorem_at_start(proc: Procedures, x0: np.ndarray) -> Theorem1Result | None:
     return res
 
 
+# ---------------------------------------------------------------- estimation around the NMPC
+def takes_wind(controller: Controller) -> bool:
+    """``controller.step`` accepts ``wind_enu=`` (the NMPC does; a test controller may not)."""
+    try:
+        return "wind_enu" in inspect.signature(controller.step).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+class LoopEstimator:
+    """Wind observer and delay compensation of one tracking loop (see the module docstring).
+
+    Times are vehicle seconds, states the paper's (8,) ENU/FLU, inputs body FLU (4,). Call
+    :meth:`seed` once with the input in force when tracking starts, then per step
+    :meth:`observe` (the new measured state), :meth:`predict` (the state to solve from) and,
+    after the gate, :meth:`sent` (what left for the vehicle)."""
+
+    def __init__(self, spec: EstimationSpec, model: QuadModel, wind_capable: bool) -> None:
+        self.observer: DisturbanceObserver | None = None
+        if spec.disturbance_estimate and wind_capable:
+            self.observer = DisturbanceObserver(model, spec.disturbance_time_constant_s)
+        self.delay_s = float(spec.delay_s)
+        self.comp = DelayCompensator(model, self.delay_s) if self.delay_s > 0 else None
+        self.history = self.comp.history if self.comp is not None else InputHistory()
+        self._t_prev: float | None = None
+        self._t_sent: float | None = None
+
+    @property
+    def wind(self) -> np.ndarray | None:
+        """The current wind estimate (3,) ENU m/s, or None when the observer is off."""
+        return None if self.observer is None else self.observer.estimate
+
+    def seed(self, t: float, u: np.ndarray | None) -> None:
+        """The input in force at ``t`` (the station-keeping stream's last setpoint)."""
+        if u is not None:
+            self.sent(t, u)
+
+    def observe(self, t: float, x: np.ndarray) -> np.ndarray | None:
+        """Update the observer with the state ``x`` measured at ``t``; the estimate (or None).
+        The input over the interval is the one the vehicle applied at its middle: the command
+        sent ``delay_s`` earlier (the delay the loop knows; 0 without compensation)."""
+        if self.observer is None:
+            return None
+        t_prev, self._t_prev = self._t_prev, float(t)
+        t_mid = float(t) if t_prev is None else 0.5 * (t_prev + float(t))
+        return self.observer.update(float(t), x, self.history.at(t_mid - self.delay_s))
+
+    def predict(self, t: float, x: np.ndarray) -> np.ndarray:
+        """The state the next command meets: ``x`` predicted over the delay (else ``x``)."""
+        if self.comp is None:
+            return x
+        return self.comp.predict(x, float(t), wind_enu=self.wind)
+
+    def sent(self, t: float, u: np.ndarray) -> None:
+        """The command ``u`` left for the vehicle at vehicle time ``t`` (s)."""
+        u = np.asarray(u, dtype=float)
+        if np.all(np.isfinite(u)) and (self._t_sent is None or t >= self._t_sent):
+            self.history.record(float(t), u)
+            self._t_sent = float(t)
+
+    def paused(self) -> None:
+        """A pause: forget the interval (the estimate is kept)."""
+        if self.observer is not None:
+            self.observer.reset(self.observer.estimate)
+        self._t_prev = None
+
+
 class Tracker:
     """Runs one mission's tracking on the control thread (see the module docstring)."""
 
@@ -96,6 +178,10 @@ class Tracker:
         self.proc = proc
         self.controller = controller
         self.theorem_at_start: Theorem1Result | None = None
+        self._wind_kw = takes_wind(controller)
+        self.estimator = LoopEstimator(
+            proc.mission.estimation, proc.model, self._wind_kw
+        )
 
     def fly(self) -> Outcome:
         """Pre-stream, OFFBOARD, track for the planned time, Hold for ``plan.hold_s``."""
@@ -166,6 +252,7 @@ class Tracker:
         tick_ms = float(st.lpn_time_ms or 0)
         next_ms = tick_ms - tol_ms
         last_state_ms = tick_ms
+        self.estimator.seed(tick_ms / 1000.0, state.last_u_sent)
         proc.set_phase(Phase.TRACKING)
         t_ref = 0.0
         while True:
@@ -175,6 +262,7 @@ class Tracker:
                 if it.kind != Interrupt.PAUSE:
                     raise
                 self.pause()
+                self.estimator.paused()
                 st = link.telemetry()
                 tick_ms = last_state_ms = float(st.lpn_time_ms or 0)
                 next_ms = tick_ms - tol_ms
@@ -236,8 +324,16 @@ class Tracker:
         x = st.state_enu()
         r = ref.sample(t_ref)
         t_solve0 = time.monotonic()
+        est = self.estimator
+        t_meas = t_state_ms / 1000.0
         try:
-            rec = self.controller.step(x, t_ref, ref)
+            wind = est.observe(t_meas, x)
+            x_solve = est.predict(t_meas, x)
+            t_solve = t_ref + est.delay_s if est.comp is not None else t_ref
+            if self._wind_kw and wind is not None:
+                rec = self.controller.step(x_solve, t_solve, ref, wind_enu=wind)
+            else:
+                rec = self.controller.step(x_solve, t_solve, ref)
             u_nmpc = np.asarray(rec.u, dtype=float)
             h = np.asarray(rec.h, dtype=float)
             h_sat = saturate(h, proc.u_max)  # rec.h_saturated is a flag
@@ -272,10 +368,13 @@ class Tracker:
             fallback_reason=fb_reason,
             deadline_missed=deadline_missed,
         )
+        if dec.u is not None:
+            est.sent(t_meas, dec.u)
         with state.lock:
             state.steps += 1
             state.t_ref = t_ref
             state.last_step = rec
+            state.wind_estimate = est.wind
             if math.isfinite(solve_ms):
                 state.solve_ms.append(solve_ms)
             steps = state.steps
@@ -302,6 +401,8 @@ class Tracker:
                 safety_action=dec.action,
                 age_vehicle_s=age_v,
                 age_wall_s=age_w,
+                constraint="" if rec is None else str(getattr(rec, "constraint", "")),
+                wind_estimate=est.wind,
             )
         )
         if dec.action != "continue":

@@ -199,6 +199,7 @@ class SessionSnapshot:
     result: str | None
     reason: str
     tripped: str = ""  # message of the first safety limit that asked for hold/land
+    wind_estimate: list[float] | None = None  # disturbance observer, ENU m/s (None: off)
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,13 @@
 """`gcs identify RUN_DIR_OR_TLOG...`: fit the first-order model per axis from recorded flights.
+`gcs identify --fly MISSION`: fly the excitation (:mod:`gcs.engine.excitation`) first — on the
+bundled sitl-mock flying the mission's vehicle (``--mock-option plant=px4`` etc.) or, with
+``--connect``, on a real vehicle — then fit that flight's run directory.
 
 Exit codes: 0 when at least one requested axis was fitted (refused axes are reported with
-their reason), 1 when every requested axis was refused, 2 for bad input (unreadable tlog,
-nothing to identify from, bad ``--axes``, a mission that cannot be updated).
+their reason), 1 when every requested axis was refused or the excitation flight did not
+complete, 2 for bad input (unreadable tlog, nothing to identify from, bad ``--axes``, an
+invalid mission or option, a mission that cannot be updated, an excitation that does not fit
+the mission's limits is exit 1 with the reason).
 """
 
 from __future__ import annotations
@@ -44,8 +49,22 @@ def register(app: typer.Typer) -> None:
     @app.command("identify")
     def identify(
         sources: list[Path] = typer.Argument(
-            ..., metavar="RUN_DIR_OR_TLOG...",
+            None, metavar="[RUN_DIR_OR_TLOG...]",
             help="Run directories (their telemetry.tlog) or .tlog files, from any GCS."),
+        fly: Path | None = typer.Option(
+            None, "--fly", metavar="MISSION",
+            help="Fly the excitation first (the mission's vehicle, limits, geofence and "
+            "take-off altitude as the hover height), then fit that flight."),
+        connect: str | None = typer.Option(
+            None, "--connect", help="With --fly: pymavlink connection to the vehicle; "
+            "default: the bundled sitl-mock."),
+        speed: float = typer.Option(1.0, "--speed", min=0.01,
+                                    help="With --fly: vehicle time / wall time."),
+        mock_option: list[str] = typer.Option(
+            [], "--mock-option", help="With --fly, bundled mock only: KEY=VALUE sitl-mock "
+            "option, e.g. plant=px4, wind=0.5,0.3,0 (repeatable)."),
+        out: Path | None = typer.Option(
+            None, "--out", help="With --fly: run directory (default runs/<UTC>_<mission>)."),
         axes: str = typer.Option("x,y,z,yaw", "--axes", help="Axes to fit (x,y,z,yaw)."),
         delay: bool = typer.Option(False, "--delay", help="Also fit a transport delay."),
         max_delay: float = typer.Option(0.5, "--max-delay", help="Largest delay tried (s)."),
@@ -69,6 +88,23 @@ def register(app: typer.Typer) -> None:
         if not (math.isfinite(max_delay) and 0 < max_delay <= 2.0):
             typer.echo(f"error: --max-delay: must be in (0, 2] s, got {max_delay}", err=True)
             raise typer.Exit(2)
+        if fly is None and not sources:
+            typer.echo("error: give RUN_DIR_OR_TLOG... or --fly MISSION", err=True)
+            raise typer.Exit(2)
+        if fly is not None and sources:
+            typer.echo("error: --fly flies and fits its own flight: give no RUN_DIR_OR_TLOG",
+                       err=True)
+            raise typer.Exit(2)
+        if fly is None and (connect is not None or mock_option or out is not None):
+            typer.echo("error: --connect, --mock-option and --out apply to --fly only", err=True)
+            raise typer.Exit(2)
+        if fly is not None:
+            from .flight import fly_identification
+
+            code, run_dir = fly_identification(fly, connect, speed, mock_option, out)
+            if run_dir is None:
+                raise typer.Exit(code)
+            sources = [run_dir]
         try:
             flights = [read_flight(p) for p in sources]
         except IdentifyDataError as exc:

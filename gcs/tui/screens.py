@@ -302,8 +302,9 @@ HELP_TEXT = """\
 - **Vehicle**: link, heartbeat age, autopilot, mode, armed, landed state, battery,
   position / velocity (ENU: x east, y north, z up; m, m/s), yaw (deg CCW from east), vehicle time.
 - **Mission**: name, phase, progress, elapsed / remaining, preflight verdict.
-- **Controller**: NMPC solve time median / p99 (ms), iterations, fallbacks, Lyapunov V,
-  stability-constraint margin, missed control periods, safety-event counts.
+- **Controller**: NMPC solve time median / p99 (ms), iterations, fallbacks, Lyapunov V (and
+  the disturbance estimate: wind ENU m/s fed to the NMPC), stability-constraint margin,
+  missed control periods, safety-event counts.
 - **Inputs**: one bar per axis, |u_i| against u_max_i (yellow >= 80 %, red at the bound).
 - **Top view**: reference (grey), flown path (cyan), NMPC predicted horizon (magenta),
   obstacles (red) with their safety radius r_s (orange dots), vehicle (@) and heading.

@@ -478,6 +478,8 @@ def view_from_snapshot(snap: Any, mission: Any, url: str) -> FlightView:
         fallbacks=snap.fallbacks,
         lyapunov_v=snap.V,
         margin=snap.margin,
+        wind_estimate=(None if getattr(snap, "wind_estimate", None) is None
+                       else np.asarray(snap.wind_estimate, float)),
         missed_periods=snap.missed_periods,
         safety_counts=dict(snap.safety_counts),
     )

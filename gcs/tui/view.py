@@ -57,6 +57,7 @@ class FlightView:
     fallbacks: int = 0
     lyapunov_v: float | None = None
     margin: float | None = None  # stability-constraint margin of the last step
+    wind_estimate: np.ndarray | None = None  # (3,) ENU m/s, the NMPC's disturbance estimate
     missed_periods: int = 0
     safety_counts: dict[str, int] = field(default_factory=dict)
 

@@ -155,8 +155,9 @@ class InputBars(Panel):
 
 
 class HealthPanel(Panel):
-    """Controller health: solve time median/p99 (ms), iterations, fallbacks, V, margin,
-    missed control periods, safety event counts."""
+    """Controller health: solve time median/p99 (ms), iterations, fallbacks, V (and the
+    disturbance observer's wind estimate, ENU m/s, when it is on), margin, missed control
+    periods, safety event counts."""
 
     def show(self, v: FlightView) -> None:
         t = _kv_table()
@@ -167,7 +168,10 @@ class HealthPanel(Panel):
             "steps", f"{v.steps}   iterations {v.iterations if v.iterations is not None else '-'}"
         )
         t.add_row("fallbacks", Text(str(v.fallbacks), style="bold red" if v.fallbacks else ""))
-        t.add_row("V", fmt(v.lyapunov_v, ".4f"))
+        vrow = fmt(v.lyapunov_v, ".4f")
+        if v.wind_estimate is not None:  # the disturbance observer's estimate (ENU m/s)
+            vrow += f"   wind est {fmt_vec(v.wind_estimate, '+.2f')} m/s"
+        t.add_row("V", vrow)
         margin_style = "" if v.margin is None or v.margin >= -1e-9 else "bold red"
         t.add_row("margin", Text(fmt(v.margin, "+.4f"), style=margin_style))
         missed = Text(str(v.missed_periods), style="bold red reverse" if v.missed_periods else "")

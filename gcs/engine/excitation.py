@@ -1,0 +1,314 @@
+"""The identification flight (``gcs identify --fly``): a bounded excitation around a hover point.
+
+After the take-off (the mission's ``takeoff_altitude``, its reference's first heading) the
+vehicle holds that point; :class:`ExcitationFlight` enters OFFBOARD holding it, then streams one
+setpoint per control period (vehicle time) of the schedule of
+:func:`gcs.identify.excitation.build_excitation`: one axis at a time, the excited axis gets the
+excitation command open loop, every other axis (and every axis during the schedule's holds) the
+position-hold law :meth:`gcs.engine.procedures.Procedures.station_keep_u` towards the hover
+point. Every setpoint passes the safety gate (u_max, geofence, altitude, tracking error
+measured against the hover point, stale telemetry) and is logged in control.csv (phase
+``excite``, status ``excite:<piece>``); the tlog records it like any flight. At the end: Hold.
+
+Bounds, checked before anything is flown (:func:`plan_excitation`): the excitation's commanded
+excursion (:meth:`Excitation.peak_displacement`) times :data:`EXCURSION_FACTOR` (the vehicle's
+gain is unknown: the model's could be off by that much, and a loop can overshoot) must keep the
+hover point's neighbourhood inside the geofence, below the altitude limit, above
+:data:`MIN_HOLD_HEIGHT_M` and within the mission's tracking-error limit; otherwise the
+amplitude is lowered until it does, and if that takes it below :data:`MIN_AMPLITUDE` of u_max
+(too little to identify from) the flight is refused (:class:`ExcitationError`).
+
+Paper frame: ENU world, FLU body, yaw CCW; commands [forward, left, up m/s, yaw rate rad/s].
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gcs.engine.clock import telemetry_lost
+from gcs.engine.headless import ABORT_WAIT_S
+from gcs.engine.procedures import HOLD_NAME, Procedures, in_offboard
+from gcs.engine.session import FlightSession, LinkFactory
+from gcs.engine.types import (
+    Interrupt,
+    Interrupted,
+    Outcome,
+    Phase,
+    PreflightReport,
+    Result,
+    RunResult,
+    SessionError,
+    SessionEvent,
+)
+from gcs.identify.excitation import AXES, Excitation, build_excitation
+from gcs.link import MODE_HOLD, LinkError
+from gcs.mission import Mission
+from gcs.record import StepRow
+
+#: The planned excursion is the commanded one times this (unknown gain, overshoot).
+EXCURSION_FACTOR = 2.0
+#: The hover point minus the vertical excursion must stay this high above home (m).
+MIN_HOLD_HEIGHT_M = 0.5
+#: Lowest amplitude (fraction of u_max) worth flying: below it the fit would refuse the axis.
+MIN_AMPLITUDE = 0.15
+#: Default amplitude (fraction of u_max).
+DEFAULT_AMPLITUDE = 0.5
+
+
+class ExcitationError(ValueError):
+    """The excitation cannot be flown within the mission's limits (message says why)."""
+
+
+@dataclass(frozen=True)
+class ExcitationPlan:
+    """An excitation that fits the mission around ``hover`` [x, y, z, psi] (ENU m, rad):
+    ``amplitude`` (fraction of u_max) and the planned excursion (m, m, m, rad) per axis."""
+
+    excitation: Excitation
+    hover: np.ndarray
+    amplitude: float
+    excursion: np.ndarray
+
+
+def plan_excitation(
+    mission: Mission,
+    hover: Sequence[float],
+    axes: Sequence[str] = AXES,
+    amplitude: float = DEFAULT_AMPLITUDE,
+    step_s: float = 1.0,
+    chirp_s: float = 6.0,
+    hold_s: float = 2.0,
+) -> ExcitationPlan:
+    """The excitation for ``axes`` around ``hover``, its amplitude lowered (if needed) until
+    the planned excursion fits the mission's limits (module docstring); ExcitationError if it
+    cannot at :data:`MIN_AMPLITUDE` or more."""
+    hv = np.asarray(hover, dtype=float).reshape(4)
+    um = np.asarray(mission.vehicle.model.u_max, dtype=float)
+    s = mission.safety
+    try:
+        unit = build_excitation(um, axes, amplitude, step_s=step_s, chirp_s=chirp_s,
+                                hold_s=hold_s)
+    except ValueError as exc:
+        raise ExcitationError(f"excitation: {exc}") from None
+    peak = unit.peak_displacement() * EXCURSION_FACTOR  # at ``amplitude``
+    # room around the hover point, per axis (horizontal: either body axis may point anywhere)
+    lo, hi = np.asarray(s.geofence_min, float), np.asarray(s.geofence_max, float)
+    room_h = min(hv[0] - lo[0], hi[0] - hv[0], hv[1] - lo[1], hi[1] - hv[1])
+    room_up = min(hi[2], s.max_altitude) - hv[2]
+    room_down = hv[2] - max(lo[2], MIN_HOLD_HEIGHT_M)
+    limits = {
+        "horizontal (geofence)": (max(peak[0], peak[1]), room_h),
+        "up (geofence/altitude)": (peak[2], room_up),
+        "down (geofence/min height)": (peak[2], room_down),
+        "tracking-error limit": (float(np.max(peak[0:3])), s.max_tracking_error * 0.8),
+    }
+    scale = 1.0
+    for name, (need, room) in limits.items():
+        if need <= 0:
+            continue
+        if room <= 0:
+            raise ExcitationError(
+                f"excitation: the hover point {np.round(hv[:3], 2).tolist()} has no room "
+                f"{name}: it is at or beyond the limit")
+        scale = min(scale, room / need)
+    amp = amplitude * scale
+    if amp < MIN_AMPLITUDE:
+        raise ExcitationError(
+            f"excitation: only {amp:.2f} x u_max fits around the hover point "
+            f"{np.round(hv[:3], 2).tolist()} (needs >= {MIN_AMPLITUDE}): widen the geofence, "
+            "raise the tracking-error limit or the take-off altitude")
+    exc = unit if scale >= 1.0 else build_excitation(
+        um, axes, amp, step_s=step_s, chirp_s=chirp_s, hold_s=hold_s)
+    return ExcitationPlan(exc, hv, float(amp), exc.peak_displacement() * EXCURSION_FACTOR)
+
+
+class ExcitationFlight:
+    """Flies one :class:`ExcitationPlan` on a session's procedures (module docstring)."""
+
+    def __init__(self, plan_fn: Callable[[np.ndarray], ExcitationPlan]) -> None:
+        self._plan_fn = plan_fn
+        self.plan: ExcitationPlan | None = None
+
+    def __call__(self, proc: Procedures) -> Outcome:
+        link = proc.link()
+        st = link.telemetry()
+        if not st.armed:
+            raise SessionError("not armed/airborne: arm() and takeoff() first")
+        x0 = st.state_enu()
+        plan = self.plan = self._plan_fn(np.array([x0[0], x0[1], x0[2], x0[3]]))
+        hover = plan.hover
+        proc.emit(
+            "excitation",
+            f"excitation planned: {plan.excitation.duration:.1f} s at {plan.amplitude:.2f} x "
+            f"u_max around {np.round(hover[:3], 2).tolist()} (planned excursion "
+            f"{np.round(plan.excursion[:3], 2).tolist()} m)",
+            amplitude=plan.amplitude,
+            duration_s=plan.excitation.duration,
+            excursion=plan.excursion.tolist(),
+        )
+        proc.enter_offboard(lambda _x: hover)
+        self._stream(proc, plan)
+        proc.mode(MODE_HOLD, HOLD_NAME)
+        proc.set_phase(Phase.HOLD)
+        proc.emit("excitation_done", "excitation finished; holding")
+        proc.wait_vehicle(proc.mission.plan.hold_s)
+        return Outcome.COMPLETED
+
+    def _stream(self, proc: Procedures, plan: ExcitationPlan) -> None:
+        state, link = proc.state, proc.link()
+        exc, hover = plan.excitation, plan.hover
+        delta_ms = proc.delta * 1000.0
+        st0 = link.telemetry()
+        t0_ms = float(st0.lpn_time_ms or 0)
+        next_ms = t0_ms
+        last_ms = t0_ms
+        proc.set_phase(Phase.TRACKING)
+        zero4 = np.zeros(4)
+        while True:
+            proc.check()
+            st = proc.wait_state(next_ms)
+            if st is None:
+                cur = link.telemetry()
+                if telemetry_lost(
+                    last_state_ms=last_ms,
+                    vehicle_ms=cur.vehicle_time_ms,
+                    last_rx_wall=cur.vehicle_time_wall,
+                    now_wall=time.monotonic(),
+                    telemetry_timeout_s=proc.limits.telemetry_timeout_s,
+                ):
+                    proc.emit("telemetry_lost", "telemetry lost during the excitation: no "
+                              "setpoints sent; the vehicle's failsafe is in charge", "critical")
+                    raise Interrupted(Interrupt.TELEMETRY_LOST)
+                continue
+            if not in_offboard(st):
+                reason = f"vehicle left OFFBOARD during the excitation (now {st.mode_name})"
+                state.set_reason(reason)
+                proc.emit("left_offboard", reason, "critical")
+                raise Interrupted(Interrupt.LEFT_OFFBOARD)
+            t_ms = float(st.lpn_time_ms)
+            last_ms = t_ms
+            t = (t_ms - t0_ms) / 1000.0
+            if t >= exc.duration:
+                return
+            x = st.state_enu()
+            u = proc.station_keep_u(x, hover)
+            kind = "hold"
+            for p in exc.pieces:
+                if p.t0 <= t < p.t1:
+                    kind = p.kind
+                    if kind != "hold":
+                        u[p.axis] = exc(t)[p.axis]
+                        kind = f"{p.kind}:{AXES[p.axis]}"
+                    break
+            dec, age_v, age_w = proc.send_gated(u, st, x, hover, t_ms / 1000.0)
+            with state.lock:
+                state.steps += 1
+                state.t_ref = t
+                steps = state.steps
+            proc.record.log_step(
+                StepRow(
+                    step=steps, t_vehicle_s=t_ms / 1000.0, t_ref_s=t, phase="excite", x=x,
+                    ref_eta=hover, ref_eta_dot=zero4, u_sent=dec.u, u_nmpc=u,
+                    h=np.full(4, math.nan), V=math.nan, margin=math.nan, solve_ms=math.nan,
+                    iterations=0, status=f"excite:{kind}", fallback=False, fallback_reason="",
+                    deadline_missed=False, safety_action=dec.action, age_vehicle_s=age_v,
+                    age_wall_s=age_w,
+                )
+            )
+            if dec.action != "continue":
+                raise Interrupted(Interrupt.for_limit(dec.action))
+            next_ms = t_ms + 0.75 * delta_ms  # telemetry at >= 2/delta
+
+
+def fly_excitation(
+    mission: Mission,
+    connect_url: str,
+    out_dir: str | Path | None = None,
+    *,
+    plan_fn: Callable[[np.ndarray], ExcitationPlan] | None = None,
+    signing_key: bytes | None = None,
+    time_scale: float = 1.0,
+    on_event: Callable[[SessionEvent], None] | None = None,
+    on_session: Callable[[FlightSession], None] | None = None,
+    connect_timeout_s: float = 15.0,
+    link_factory: LinkFactory | None = None,
+) -> RunResult:
+    """Fly the identification flight end to end, headless, as :func:`gcs.engine.run_mission`
+    flies a mission: connect, preflight, arm, take off, excitation (``plan_fn(hover)``, default
+    :func:`plan_excitation` with its defaults), hold, land; writes the run directory (tlog,
+    control.csv, events, summary.json with the excitation's amplitude and duration)."""
+    plan_fn = plan_fn or (lambda hv: plan_excitation(mission, hv))
+    flight = ExcitationFlight(plan_fn)
+    session = FlightSession(
+        mission, connect_url, out_dir, signing_key=signing_key, time_scale=time_scale,
+        on_event=on_event, connect_timeout_s=connect_timeout_s, link_factory=link_factory,
+    )
+    if on_session is not None:
+        on_session(session)
+    result, reason = Result.FAILED, ""
+    preflight: PreflightReport | None = None
+    airborne = False
+
+    def can_command() -> bool:
+        snap = session.snapshot()
+        return snap.armed and snap.link_status == "connected"
+
+    try:
+        session.connect()
+        preflight = session.preflight()
+        if not preflight.ok:
+            reason = "preflight failed: " + preflight.failures()
+            raise SessionError(reason)
+        session.arm()
+        airborne = True
+        session.takeoff()
+        outcome = session.run_procedure(flight, "excitation")
+        if outcome == Outcome.COMPLETED:
+            session.land()
+            result, reason = Result.COMPLETED, "excitation flown"
+        else:
+            snap = session.snapshot()
+            result = Result.ABORTED
+            reason = snap.reason or snap.tripped or f"excitation ended: {outcome}"
+            if can_command():
+                session.land(after_s=mission.plan.hold_s)
+    except ExcitationError as exc:
+        reason, result = str(exc), Result.ABORTED
+        session.note("failed", reason, "critical")
+        if can_command():
+            session.land()
+    except (SessionError, LinkError) as exc:
+        reason = reason or str(exc)
+        result = Result.ABORTED if airborne else Result.FAILED
+        session.note("failed", f"identification flight failed: {exc}", "critical")
+        if airborne and can_command():
+            try:
+                session.abort(reason=str(exc)).result(timeout=ABORT_WAIT_S)
+            except Exception as exc2:
+                reason += f"; abort landing failed: {exc2}"
+    except Exception as exc:  # unexpected: record it, try to land
+        result, reason = Result.FAILED, f"internal error: {exc!r}"
+        session.note("failed", reason + "\n" + traceback.format_exc(), "critical")
+        if airborne and session.snapshot().armed:
+            try:
+                session.abort(reason=reason).result(timeout=ABORT_WAIT_S)
+            except Exception as exc2:
+                reason += f"; abort landing failed: {exc2}"
+    extra = {}
+    if flight.plan is not None:
+        extra = {"excitation": {"amplitude": flight.plan.amplitude,
+                                "duration_s": flight.plan.excitation.duration,
+                                "hover_enu": flight.plan.hover.tolist(),
+                                "excursion": flight.plan.excursion.tolist()}}
+    summary, within, reason = session.write_summary(result, reason, preflight, **extra)
+    ok = result == Result.COMPLETED and within
+    session.note("result", f"{result}: {reason}", "info" if ok else "critical")
+    session.close()
+    return RunResult(result, reason, session.run_dir, summary, preflight, within)
