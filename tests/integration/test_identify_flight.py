@@ -1,0 +1,96 @@
+"""`gcs identify --fly` against the real bundled sitl-mock (a subprocess over 127.0.0.1).
+
+The truth is the mock's plant: with ``--plant model`` (the default) it integrates the mission's
+own [vehicle] model, so the fitted tau and gain must recover the mission's values. The flight's
+bounds are checked on what the mock says its true plant did (its state.csv) and on the
+setpoints it accepted (setpoints.csv), not on the station's own opinion.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.mission import load_mission
+
+ROOT = Path(__file__).resolve().parents[2]
+CIRCLE = ROOT / "missions" / "circle.toml"
+SPEED = float(os.environ.get("GCS_TEST_SPEED", "5"))
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"]
+                                     if env.get("PYTHONPATH") else "")
+    return env
+
+
+def _identify(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "gcs.cli", "identify", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout, env=_env())
+
+
+def _csv(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_excitation_flight_on_the_model_plant_recovers_the_model(tmp_path: Path) -> None:
+    out, js = tmp_path / "run", tmp_path / "fit.json"
+    p = _identify("--fly", str(CIRCLE), "--speed", f"{SPEED:g}", "--delay", "--out", str(out),
+                  "--json", str(js))
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    mission = load_mission(CIRCLE)
+    model = mission.vehicle.model
+    tau_true = -1.0 / np.diag(model.S)
+    gain_true = np.diag(model.F) * tau_true
+    fit = json.loads(js.read_text())["axes"]
+    for i, ax in enumerate(("x", "y", "z", "yaw")):
+        assert ax in fit, f"{ax} refused: {json.loads(js.read_text())['refused']}"
+        assert abs(fit[ax]["tau_s"] / tau_true[i] - 1) < 0.05, (ax, fit[ax], tau_true[i])
+        assert abs(fit[ax]["gain"] / gain_true[i] - 1) < 0.05, (ax, fit[ax], gain_true[i])
+        assert fit[ax]["r2"] > 0.9, (ax, fit[ax])
+    # bounds, from the mock's own records: every accepted setpoint within u_max, the true
+    # plant inside the geofence and near the hover point while in OFFBOARD
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["result"] == "completed", summary["reason"]
+    exc = summary["excitation"]
+    sps = _csv(out / "mock" / "setpoints.csv")
+    assert len(sps) > 1000
+    state = _csv(out / "mock" / "state.csv")
+    u_max = np.asarray(model.u_max, float)
+    u = np.array([[float(r[k]) for k in ("ux", "uy", "uz", "upsi")] for r in state])
+    assert np.all(np.abs(u) <= u_max + 1e-6), np.abs(u).max(axis=0)
+    pos = np.array([[float(r[k]) for k in ("x", "y", "z")] for r in state])
+    lo, hi = mission.safety.geofence_min, mission.safety.geofence_max
+    assert np.all(pos >= lo - 1e-9) and np.all(pos <= hi + 1e-9)
+    off = np.array([r["mode"] == "OFFBOARD" and float(r["z"]) > 1.0 for r in state])
+    hover = np.asarray(exc["hover_enu"][:3], float)
+    excursion = np.abs(pos[off] - hover).max(axis=0)
+    assert np.all(excursion <= np.asarray(exc["excursion"][:3], float) + 0.05), excursion
+    assert excursion.max() > 0.2  # it did move: an excitation, not a hover
+
+
+def test_identify_fly_refuses_an_excitation_the_limits_cannot_hold(tmp_path: Path) -> None:
+    """A 0.2 m tracking-error limit leaves no room for an excitation worth fitting: refused
+    with the reason after the take-off, nothing excited, landed."""
+    text = CIRCLE.read_text().replace("[plan]", "[safety]\nmax_tracking_error = 0.2\n\n[plan]")
+    mission = tmp_path / "tight.toml"
+    mission.write_text(text)
+    p = _identify("--fly", str(mission), "--speed", f"{SPEED:g}", "--out",
+                  str(tmp_path / "run"))
+    assert p.returncode == 1, p.stdout[-2000:] + p.stderr[-2000:]
+    assert "fits around the hover point" in (p.stdout + p.stderr)
+    rows = _csv(tmp_path / "run" / "control.csv")
+    assert not [r for r in rows if r["phase"] == "excite"]
+    state = _csv(tmp_path / "run" / "mock" / "state.csv")
+    assert state[-1]["armed"] == "0" and float(state[-1]["z"]) < 0.05  # it landed
