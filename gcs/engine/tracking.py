@@ -28,6 +28,7 @@ from __future__ import annotations
 import inspect
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,6 +46,12 @@ from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionErro
 from gcs.link import MODE_HOLD, TelemetryState
 from gcs.mission import EstimationSpec
 from gcs.record import StepRow
+
+#: The pre-stream holds the reference's start instead of the current position when the
+#: vehicle is within this distance of it on every axis (m).
+PRESTREAM_TO_START_M = 1.5
+#: Position gain of :meth:`gcs.engine.procedures.Procedures.station_keep_u` (1/s).
+STATION_KEEP_KP = 1.0
 
 
 @dataclass(frozen=True)
@@ -151,6 +158,13 @@ class LoopEstimator:
         t_mid = float(t) if t_prev is None else 0.5 * (t_prev + float(t))
         return self.observer.update(float(t), x, self.history.at(t_mid - self.delay_s))
 
+    def observe_applied(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """As :meth:`observe`, with the input applied since the last state given (the
+        station-keeping stream's, which is not in the history)."""
+        assert self.observer is not None
+        self._t_prev = float(t)
+        return self.observer.update(float(t), x, np.asarray(u, dtype=float))
+
     def predict(self, t: float, x: np.ndarray) -> np.ndarray:
         """The state the next command meets: ``x`` predicted over the delay (else ``x``)."""
         if self.comp is None:
@@ -197,7 +211,10 @@ class Tracker:
         ref0 = ref.sample(0.0)
         x_now = st.state_enu()
         hold_target = np.array([x_now[0], x_now[1], x_now[2], x_now[3]])
-        proc.enter_offboard(lambda _x: hold_target)
+        if np.all(np.abs(ref0.eta[0:3] - x_now[0:3]) <= PRESTREAM_TO_START_M):
+            # close to the reference's start: hold that (the wind may have moved us off it)
+            hold_target[0:3] = ref0.eta[0:3]
+        proc.enter_offboard(self._prestream_target(hold_target))
         st = link.telemetry()
         with proc.state.lock:
             proc.state.t_offset_s = (st.lpn_time_ms or 0) / 1000.0
@@ -216,6 +233,26 @@ class Tracker:
         )
         proc.wait_vehicle(proc.mission.plan.hold_s)
         return Outcome.COMPLETED
+
+    def _prestream_target(self, hold: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """The pre-stream's station-keeping target: ``hold``, shifted by w_hat / kp when the
+        observer runs (it is fed here too), so that the position-hold law
+        kp (target - p) = kp (hold - p) + w_hat flies against the estimated wind."""
+        est, link, state = self.estimator, self.proc.link(), self.proc.state
+
+        def target(x: np.ndarray) -> np.ndarray:
+            if est.observer is None:
+                return hold
+            st = link.telemetry()
+            u = state.last_u_sent
+            if st.lpn_time_ms is None or u is None:
+                return hold
+            w = est.observe_applied(st.lpn_time_ms / 1000.0, x, u)
+            out = hold.copy()
+            out[0:3] += w / STATION_KEEP_KP
+            return out
+
+        return target
 
     def pause(self) -> None:
         """Hold until RESUME (ABORT/LAND/CLOSE still taken), then re-enter OFFBOARD holding

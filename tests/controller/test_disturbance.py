@@ -180,22 +180,64 @@ def _nmpc_has_wind_enu() -> bool:
     return "wind_enu" in inspect.signature(NmpcController.step).parameters
 
 
+WIND = (0.5, 0.3, 0.0)
+
+
+def _required_air_speed(ref: Reference, t: np.ndarray) -> np.ndarray:
+    """|p_ref_dot - w| (m/s): the air-relative speed the vehicle needs to follow the circle
+    in the wind; with tangent yaw it is all body-forward command (gain 1)."""
+    v = np.array([ref.sample(float(ti)).eta_dot[0:3] for ti in t])
+    return np.linalg.norm(v - np.asarray(WIND), axis=1)
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not _nmpc_has_wind_enu(),
                     reason="POST-MERGE TEST: needs NmpcController.step(..., wind_enu=...) from "
                     "helper 'speed'; the coordinator runs it after merging both branches")
 def test_nmpc_circle_steady_wind_error_halves_with_the_estimate():
     """Issue item 5: the circle under a steady (0.5, 0.3, 0) m/s wind loses more than half of
-    its steady tracking error with the disturbance estimate on."""
+    its tracking error with the disturbance estimate on, on a vehicle with the authority to
+    fly it: on the upwind leg the circle (0.63 m/s) needs 1.21 m/s of air speed, so the test
+    vehicle has u_max = 1.5 m/s (the next test covers u_max = 1)."""
+    from controller.nmpc import NmpcConfig, NmpcController
+
+    model = QuadModel.from_time_constants((0.5, 0.5, 1 / 3, 0.2), (1, 1, 1, 1), 1.5)
+    ref = _circle()
+    x0 = ref.sample(0.0).state.copy()
+    ctrl = NmpcController(model, NmpcConfig())
+    off = simulate(ctrl, ref, None, x0, 30.0, 0.05, wind=WIND)
+    on = simulate(ctrl, ref, None, x0, 30.0, 0.05, disturbance_estimate=True, wind=WIND)
+    assert _required_air_speed(ref, off.t).max() < 1.5
+    late = slice(int(5 / 0.05), None)  # the estimate's own settling: 3 T = 4.5 s
+    e_off = float(np.sqrt(np.mean(off.pos_err[late] ** 2)))
+    e_on = float(np.sqrt(np.mean(on.pos_err[late] ** 2)))
+    assert e_on < 0.5 * e_off, (e_on, e_off)
+    assert e_on < 0.02 and e_off > 0.04, (e_on, e_off)  # a steady error, and none left
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _nmpc_has_wind_enu(), reason="needs NmpcController.step(wind_enu=)")
+def test_nmpc_circle_wind_beyond_u_max_estimate_removes_only_the_steady_part():
+    """With u_max = 1 m/s the upwind leg needs more air speed than the input bound allows
+    (1.21 m/s): there the error is the bound's, whatever the model knows. Away from that leg
+    (and 3 s of recovery after it) the estimate removes more than half the steady error, and
+    the whole run is not worse with it."""
     from controller.nmpc import NmpcConfig, NmpcController
 
     ref = _circle()
     x0 = ref.sample(0.0).state.copy()
     ctrl = NmpcController(MODEL, NmpcConfig())
-    kw = {"wind": (0.5, 0.3, 0.0)}
-    off = simulate(ctrl, ref, None, x0, 30.0, 0.05, **kw)
-    on = simulate(ctrl, ref, None, x0, 30.0, 0.05, disturbance_estimate=True, **kw)
-    late = slice(int(15 / 0.05), None)
-    e_off = float(np.sqrt(np.mean(off.pos_err[late] ** 2)))
-    e_on = float(np.sqrt(np.mean(on.pos_err[late] ** 2)))
-    assert e_on < 0.5 * e_off, (e_on, e_off)
+    off = simulate(ctrl, ref, None, x0, 30.0, 0.05, wind=WIND)
+    on = simulate(ctrl, ref, None, x0, 30.0, 0.05, disturbance_estimate=True, wind=WIND)
+    need = _required_air_speed(ref, off.t)
+    sat = need > 1.0
+    assert sat.any()
+    free = np.ones_like(sat)
+    for k in np.flatnonzero(sat):
+        free[k: k + int(3.0 / 0.05) + 1] = False
+    free &= ~sat & (off.t >= 5.0)
+    assert free.sum() > 100
+    rms = lambda e, m: float(np.sqrt(np.mean(e[m] ** 2)))  # noqa: E731
+    assert rms(on.pos_err, free) < 0.5 * rms(off.pos_err, free)
+    allm = off.t >= 5.0
+    assert rms(on.pos_err, allm) <= rms(off.pos_err, allm)
