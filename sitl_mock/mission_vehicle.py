@@ -7,7 +7,9 @@ agree on every bundled mission. Other tables of the mission file are not looked 
 Keys (all optional): ``tau`` (4 time constants, s, > 0) and ``gain`` (4 gains, -) or ``S`` and
 ``F`` (4 diagonal values or a 4x4 matrix, 1/s; not together with tau/gain); ``u_max`` (one
 value or 4, m/s, m/s, m/s, rad/s, > 0); ``takeoff_altitude`` (m above home, default 1.5),
-``takeoff_speed`` (m/s, default 1.0), ``land_speed`` (m/s, default 0.7), all > 0.
+``takeoff_speed`` (m/s, default 1.0), ``land_speed`` (m/s, default 0.7), all > 0;
+``delay`` (s, 0..2: the station's model of the vehicle's transport delay, validated and not
+flown: the mock's own delay comes from ``--plant``).
 """
 
 from __future__ import annotations
@@ -30,7 +32,8 @@ DEFAULT_TAKEOFF_SPEED = 1.0
 DEFAULT_LAND_SPEED = 0.7
 
 KNOWN_KEYS = frozenset(
-    {"tau", "gain", "S", "F", "u_max", "takeoff_altitude", "takeoff_speed", "land_speed"}
+    {"tau", "gain", "S", "F", "u_max", "takeoff_altitude", "takeoff_speed", "land_speed",
+     "delay"}
 )
 
 
@@ -106,6 +109,8 @@ def parse_vehicle_table(table: Any, path: str | Path = "<mission>") -> MissionVe
                                "give both S and F, or neither (then tau/gain are used)")
     if has_s and ("tau" in table or "gain" in table):
         raise VehicleFileError(p, "S", "give either S and F, or tau (and gain), not both")
+    if "delay" in table and not 0.0 <= _number(p, "delay", table["delay"]) <= 2.0:
+        raise VehicleFileError(p, "delay", f"must be in [0, 2] s, got {table['delay']!r}")
     u_raw = table.get("u_max", DEFAULT_U_MAX)
     u_max: float | list[float]
     if isinstance(u_raw, list):
