@@ -133,7 +133,9 @@ class LoopEstimator:
         if spec.disturbance_estimate and wind_capable:
             self.observer = DisturbanceObserver(model, spec.disturbance_time_constant_s)
         self.delay_s = float(spec.delay_s)
-        self.comp = DelayCompensator(model, self.delay_s) if self.delay_s > 0 else None
+        # RK4 steps of <= 20 ms over the delay: ~2e-4 m from 10 ms steps, half the time
+        self.comp = (DelayCompensator(model, self.delay_s, max_step_s=0.02)
+                     if self.delay_s > 0 else None)
         self.history = self.comp.history if self.comp is not None else InputHistory()
         self._t_prev: float | None = None
         self._t_sent: float | None = None
