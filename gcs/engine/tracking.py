@@ -21,6 +21,12 @@ under a steady wind) and to control.csv. With ``delay_compensation`` (default: o
 already sent (``controller.delay``) and the NMPC solves from it at reference time t + d: the
 command computed now acts from t + d on. The record keeps the measured state and the reference
 at t (the tracking error is the real one).
+
+Before t = 0, when the vehicle is near the reference's start (within
+:data:`PRESTREAM_TO_START_M`), the pre-stream holds that start rather than where the take-off
+left it, with the observer's wind fed forward (target shifted by w_hat / kp), and, with the
+estimate on, keeps station there until settled (:meth:`Tracker._settle`): a steady wind
+otherwise leaves a position-hold law w / kp downwind of its target.
 """
 
 from __future__ import annotations
@@ -50,6 +56,11 @@ from gcs.record import StepRow
 #: The pre-stream holds the reference's start instead of the current position when the
 #: vehicle is within this distance of it on every axis (m).
 PRESTREAM_TO_START_M = 1.5
+#: Settling at the reference start before t = 0 (disturbance estimate on only): within this
+#: distance (m), slower than this (m/s), at most this long (s of vehicle time).
+SETTLE_TOL_M = 0.1
+SETTLE_SPEED = 0.15
+SETTLE_MAX_S = 6.0
 #: Position gain of :meth:`gcs.engine.procedures.Procedures.station_keep_u` (1/s).
 STATION_KEEP_KP = 1.0
 
@@ -216,7 +227,10 @@ class Tracker:
         if np.all(np.abs(ref0.eta[0:3] - x_now[0:3]) <= PRESTREAM_TO_START_M):
             # close to the reference's start: hold that (the wind may have moved us off it)
             hold_target[0:3] = ref0.eta[0:3]
-        proc.enter_offboard(self._prestream_target(hold_target))
+        target_fn = self._prestream_target(hold_target)
+        proc.enter_offboard(target_fn)
+        if hold_target[0] == ref0.eta[0] and self.estimator.observer is not None:
+            self._settle(target_fn, ref0.eta[0:3])
         st = link.telemetry()
         with proc.state.lock:
             proc.state.t_offset_s = (st.lpn_time_ms or 0) / 1000.0
@@ -235,6 +249,28 @@ class Tracker:
         )
         proc.wait_vehicle(proc.mission.plan.hold_s)
         return Outcome.COMPLETED
+
+    def _settle(self, target_fn: Callable[[np.ndarray], np.ndarray], start: np.ndarray) -> None:
+        """In OFFBOARD, keep station at the reference's start (wind fed forward) until the
+        vehicle is within :data:`SETTLE_TOL_M` of it and slower than :data:`SETTLE_SPEED`, at
+        most :data:`SETTLE_MAX_S` of vehicle time: in a steady wind the position-hold law
+        alone leaves the vehicle w / kp downwind, and the estimate needs a few T to settle."""
+        proc = self.proc
+        t_end: dict[str, float] = {}
+
+        def settled(_st: TelemetryState, x: np.ndarray, elapsed: float) -> bool:
+            if float(np.linalg.norm(x[0:3] - start)) <= SETTLE_TOL_M and float(
+                np.linalg.norm(x[4:7])
+            ) <= SETTLE_SPEED:
+                t_end["t"] = elapsed
+                return True
+            return elapsed >= SETTLE_MAX_S
+
+        proc.stream_simple(target_fn, settled, SETTLE_MAX_S + 1.0, "settle at the start",
+                           require_offboard=True)
+        if "t" not in t_end:
+            proc.emit("settle", f"not within {SETTLE_TOL_M} m of the reference start after "
+                      f"{SETTLE_MAX_S:.0f} s: tracking starts anyway", "warning")
 
     def _prestream_target(self, hold: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
         """The pre-stream's station-keeping target: ``hold``, shifted by w_hat / kp when the
