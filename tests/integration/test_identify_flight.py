@@ -94,3 +94,62 @@ def test_identify_fly_refuses_an_excitation_the_limits_cannot_hold(tmp_path: Pat
     assert not [r for r in rows if r["phase"] == "excite"]
     state = _csv(tmp_path / "run" / "mock" / "state.csv")
     assert state[-1]["armed"] == "0" and float(state[-1]["z"]) < 0.05  # it landed
+
+
+def _sim_rms(fd, i: int, tau: float, gain: float, delay: float) -> float:  # noqa: ANN001
+    """Open-loop simulation error (RMS) of tau v' = -v + gain u(t - delay) on axis ``i`` over
+    every piece of the flight where the input is known 0.5 s back (the same samples for any
+    delay up to that)."""
+    from gcs.identify.fit import simulate
+
+    a = float(np.exp(-fd.dt / tau))
+    b = (1.0 - a) * gain
+    sq, n_all = 0.0, 0
+    for seg in fd.segments:
+        t = seg.t
+        if len(t) < 3:
+            continue
+        ok = seg.inp.known(t[:-1] - 0.5, t[1:])
+        n = 0
+        while n < len(ok):
+            if not ok[n]:
+                n += 1
+                continue
+            m = n
+            while m < len(ok) and ok[m]:
+                m += 1
+            if m - n >= 25:
+                ub = seg.inp.mean(t[n:m] - delay, t[n + 1:m + 1] - delay)[:, i]
+                v = simulate(float(seg.v[n, i]), ub, a, b)
+                e = v - seg.v[n:m + 1, i]
+                sq += float(np.sum(e ** 2))
+                n_all += len(e)
+            n = m
+    return float(np.sqrt(sq / n_all))
+
+
+def test_excitation_flight_on_the_px4_plant_fits_it_better_than_the_default_model(
+    tmp_path: Path,
+) -> None:
+    """On the vehicle-like plant (second order + 5 s creep + 0.1 s delay, not the model) the
+    fit cannot be exact, but it must describe that flight far better than the default model
+    does, and find at least the plant's 0.1 s transport delay on the horizontal axes."""
+    from gcs.identify.data import read_flight
+
+    out, js = tmp_path / "run", tmp_path / "fit.json"
+    p = _identify("--fly", str(CIRCLE), "--speed", f"{SPEED:g}", "--delay", "--out", str(out),
+                  "--json", str(js), "--mock-option", "plant=px4")
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    fit = json.loads(js.read_text())["axes"]
+    model = load_mission(CIRCLE).vehicle.model
+    tau0 = -1.0 / np.diag(model.S)
+    gain0 = np.diag(model.F) * tau0
+    fd = read_flight(out)
+    for i, ax in enumerate(("x", "y", "z", "yaw")):
+        f = fit[ax]
+        e_fit = _sim_rms(fd, i, f["tau_s"], f["gain"], f["delay_s"])
+        e_def = _sim_rms(fd, i, float(tau0[i]), float(gain0[i]), 0.0)
+        assert e_fit < 0.6 * e_def, (ax, e_fit, e_def, f)
+    for ax in ("x", "y"):
+        assert 0.09 <= fit[ax]["delay_s"] <= 0.35, fit[ax]
+        assert fit[ax]["gain"] < 0.9  # the fast part: 57 % + what the creep adds in ~1 s
