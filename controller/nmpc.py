@@ -1,7 +1,9 @@
 """The paper's Lyapunov-constrained NMPC (problem P(x)) with a certified fallback.
 
-``NmpcController.step(x, t, reference)`` solves P(x) at the measured state ``x`` (paper frame,
-ENU/FLU, 8,) and time ``t`` (s) and returns a ``StepRecord`` whose ``u`` (4,) always satisfies
+``NmpcController.step(x, t, reference, ref_batch=None, wind_enu=None)`` solves P(x) at the
+measured state ``x`` (paper frame, ENU/FLU, 8,) and time ``t`` (s) (optionally with the
+reference the caller already sampled over the horizon, and a known wind, ENU m/s) and returns a
+``StepRecord`` (``controller.step``) whose ``u`` (4,) always satisfies
 ``|u_i| <= u_max_i``. Whenever the solver fails, returns non-finite numbers, violates the input
 bounds or the stability constraint (1d) beyond a small tolerance, or misses the deadline, the
 step returns the certified fallback ``saturate(h(x), u_max)`` (the paper's auxiliary law) and
@@ -48,6 +50,13 @@ Stability constraint (1d) options (``NmpcConfig``; the paper as written is
 ``"released"``, ``"relaxed"``, or ``"off"`` (``stability_constraint=False``, or no problem
 solved). ``StepRecord.margin`` is always g'(u - h) against the true h(x): it is negative on
 relaxed steps and may be on released ones. A relaxed step is not a fallback.
+
+Known wind (``wind_enu``, ENU m/s, e.g. from an estimator): the prediction model is
+v_b_dot = S (v_b - R(psi)' [w, 0]) + F u (``controller.ocp``), the auxiliary law becomes the
+wind-compensated h_w = h + F^-1 S R(psi)' [w, 0] (``controller.step.auxiliary_terms``), and h_w
+is used everywhere h is: (1d)'s right-hand side g'h_w, the relax rule, the certified fallback
+saturate(h_w), the rolled-out warm start and the margin. g is unchanged (the wind does not
+multiply u). None or zeros: exactly the calm problem.
 
 Warm start: the first step (and the step after a failed solve) starts from the auxiliary law
 rolled out through the model (u_k = saturate(h(x_k)) along the horizon); later steps shift the
@@ -302,6 +311,12 @@ class NmpcController:
     @property
     def obstacles(self) -> tuple[Obstacle, ...]:
         return self._obstacles
+
+    @property
+    def reference_offsets(self) -> np.ndarray:
+        """Times (s, (N+1,)) after t at which ``step`` needs the reference: delta * arange(N+1).
+        ``ref_batch = reference.sample_many(t + ctrl.reference_offsets)``."""
+        return self._ref_offsets.copy()
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
         """Replace the obstacle set (at most ``max_obstacles``); no rebuild."""
