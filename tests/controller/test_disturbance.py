@@ -170,8 +170,17 @@ def test_simulate_with_disturbance_estimate_removes_steady_wind_error():
 def test_simulate_refuses_the_estimate_for_a_controller_without_wind_enu():
     ref = _circle()
     x0 = ref.sample(0.0).state.copy()
+    class CalmLbsc:  # a controller whose step() has no wind_enu (LbscController now has it)
+        model = MODEL
+
+        def __init__(self) -> None:
+            self._c = LbscController(MODEL)
+
+        def step(self, x, t, reference):  # noqa: ANN001, ANN201
+            return self._c.step(x, t, reference)
+
     with pytest.raises(ValueError, match="wind_enu"):
-        simulate(LbscController(MODEL), ref, None, x0, 1.0, 0.05, disturbance_estimate=True)
+        simulate(CalmLbsc(), ref, None, x0, 1.0, 0.05, disturbance_estimate=True)
 
 
 def _nmpc_has_wind_enu() -> bool:
