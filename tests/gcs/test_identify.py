@@ -330,3 +330,20 @@ def test_tlog_reader_frames_time_mapping_and_unknown_inputs(tmp_path):
     # wall stamps at 1/4 of vehicle time: setpoints mapped to vehicle time (within a sample)
     assert seg.inp.t[0] == pytest.approx(0.0, abs=0.03)
     assert seg.inp.t[-1] == pytest.approx(11.96, abs=0.03)
+
+
+@pytest.mark.parametrize("args,words", [
+    ([], "give RUN_DIR_OR_TLOG... or --fly MISSION"),
+    (["x.tlog", "--fly", "missions/circle.toml"], "give no RUN_DIR_OR_TLOG"),
+    (["x.tlog", "--connect", "udpin:127.0.0.1:1"], "apply to --fly only"),
+    (["--fly", "missions/circle.toml", "--mock-option", "plant"], "KEY=VALUE"),
+    (["--fly", "missions/nonexistent.toml"], "cannot read"),
+])
+def test_identify_fly_bad_invocations_exit_2_before_flying(args: list[str], words: str) -> None:
+    from gcs.cli import app
+
+    root = Path(__file__).resolve().parents[2]
+    args = [str(root / a) if a.startswith("missions/") else a for a in args]
+    res = CliRunner().invoke(app, ["identify", *args])
+    assert res.exit_code == 2, res.output
+    assert words in res.output, res.output
