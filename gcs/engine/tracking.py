@@ -157,9 +157,10 @@ class LoopEstimator:
         return None if self.observer is None else self.observer.estimate
 
     def seed(self, t: float, u: np.ndarray | None) -> None:
-        """The input in force at ``t`` (the station-keeping stream's last setpoint)."""
+        """The input in force at ``t`` (the station-keeping stream's last setpoint), and
+        since the last state the observer saw before tracking."""
         if u is not None:
-            self.sent(t, u)
+            self.sent(t if self._t_prev is None else min(t, self._t_prev), u)
 
     def observe(self, t: float, x: np.ndarray) -> np.ndarray | None:
         """Update the observer with the state ``x`` measured at ``t``; the estimate (or None).
@@ -224,12 +225,13 @@ class Tracker:
         ref0 = ref.sample(0.0)
         x_now = st.state_enu()
         hold_target = np.array([x_now[0], x_now[1], x_now[2], x_now[3]])
-        if np.all(np.abs(ref0.eta[0:3] - x_now[0:3]) <= PRESTREAM_TO_START_M):
+        at_start = bool(np.all(np.abs(ref0.eta[0:3] - x_now[0:3]) <= PRESTREAM_TO_START_M))
+        if at_start:
             # close to the reference's start: hold that (the wind may have moved us off it)
             hold_target[0:3] = ref0.eta[0:3]
         target_fn = self._prestream_target(hold_target)
         proc.enter_offboard(target_fn)
-        if hold_target[0] == ref0.eta[0] and self.estimator.observer is not None:
+        if at_start and self.estimator.observer is not None:
             self._settle(target_fn, ref0.eta[0:3])
         st = link.telemetry()
         with proc.state.lock:
