@@ -5,7 +5,8 @@ Modules, by responsibility: :mod:`~gcs.engine.types` (phases, outcomes, interrup
 reports), :mod:`~gcs.engine.session` (the actor: operator commands, interrupts, snapshots),
 :mod:`~gcs.engine.preflight` (a pure function of telemetry + mission),
 :mod:`~gcs.engine.procedures` (take-off, OFFBOARD entry, hold, land, abort),
-:mod:`~gcs.engine.tracking` (the NMPC loop and its grid arithmetic),
+:mod:`~gcs.engine.tracking` (the NMPC loop and its grid arithmetic, estimation around it),
+:mod:`~gcs.engine.excitation` (the identification flight),
 :mod:`~gcs.engine.clock` (vehicle-time waits), :mod:`~gcs.engine.summary` (limit verdict),
 :mod:`~gcs.engine.headless` (:func:`run_mission`).
 """
