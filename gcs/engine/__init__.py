@@ -6,7 +6,8 @@ reports), :mod:`~gcs.engine.session` (the actor: operator commands, interrupts, 
 :mod:`~gcs.engine.preflight` (a pure function of telemetry + mission),
 :mod:`~gcs.engine.procedures` (take-off, OFFBOARD/GUIDED entry, hold, land, abort, through
 the vehicle's :mod:`gcs.autopilot` module),
-:mod:`~gcs.engine.tracking` (the NMPC loop and its grid arithmetic),
+:mod:`~gcs.engine.tracking` (the NMPC loop and its grid arithmetic, estimation around it),
+:mod:`~gcs.engine.excitation` (the identification flight),
 :mod:`~gcs.engine.clock` (vehicle-time waits), :mod:`~gcs.engine.watchdog` (the stall
 watchdog for autopilots without a stream-loss failsafe), :mod:`~gcs.engine.summary` (limit verdict),
 :mod:`~gcs.engine.headless` (:func:`run_mission`).

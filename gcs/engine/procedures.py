@@ -77,6 +77,7 @@ class FlightState:
         self.t_offset_s = 0.0  # vehicle time (s) of reference t = 0 (moves on pause)
         self.last_step: Any = None  # controller.nmpc.StepRecord
         self.last_u_sent: np.ndarray | None = None
+        self.wind_estimate: np.ndarray | None = None  # tracking loop's observer, ENU m/s
         self.solve_ms: list[float] = []
         #: vehicle time (ms, the latest telemetry's) of the last setpoint sent while a stream
         #: runs (None: no stream running); the watchdog reads it

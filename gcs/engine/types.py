@@ -203,6 +203,7 @@ class SessionSnapshot:
     hold_mode: str = ""
     land_mode: str = ""
     external_mode: str = ""
+    wind_estimate: list[float] | None = None  # disturbance observer, ENU m/s (None: off)
 
 
 @dataclass(frozen=True)
