@@ -17,6 +17,7 @@ import ctypes
 import hashlib
 import logging
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -45,6 +46,28 @@ def structure_key(*parts: object) -> str:
     return digest[:16]
 
 
+#: Flags for size-specialised hand-written kernels: vectorised for this machine's CPU.
+NATIVE_CFLAGS = ("-O3", "-march=native", "-fno-math-errno", "-fPIC", "-shared")
+
+
+def cpu_id() -> str:
+    """What ``-march=native`` code depends on: the machine type and the CPU's model name and
+    feature flags (from /proc/cpuinfo where it exists), so a cache shared between machines
+    never loads code built for another CPU."""
+    parts = [platform.machine(), platform.processor()]
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+            for line in fh:
+                key = line.split(":", 1)[0].strip()
+                if key in ("model name", "flags", "Features", "CPU part") and line not in parts:
+                    parts.append(line.strip())
+                if line.strip() == "":
+                    break  # the first processor describes them all
+    except OSError:
+        pass
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
+
+
 def find_compiler() -> str | None:
     """Path of gcc or cc, or None."""
     return shutil.which("gcc") or shutil.which("cc")
@@ -65,11 +88,14 @@ def build_library(
     libs: Sequence[str] = (),
     ldflags: Sequence[str] = (),
     rebuild: bool = False,
+    cflags: Sequence[str] = CFLAGS,
 ) -> Path | None:
     """Path of the shared library ``name``/``key`` in the cache, building it if needed from the
     C code CasADi generates for ``fns`` (file ``<name>_casadi.c``) plus ``extra_sources``
     (file name -> C text; they may ``#include "<name>_casadi.c"``). None if it cannot be built.
-    ``rebuild`` compiles again even if the file exists (e.g. it failed to load).
+    ``rebuild`` compiles again even if the file exists (e.g. it failed to load). ``cflags``
+    replaces the default compiler flags (they must include ``-fPIC -shared``; a caller using
+    ``-march=native`` must put ``cpu_id()`` into its key).
 
     ``key`` must change whenever anything that goes into the library changes."""
     lib = library_path(name, key)
@@ -95,7 +121,7 @@ def build_library(
             if not extra_sources:
                 sources.append(str(Path(tmp) / f"{name}_casadi.c"))
             tmp_lib = Path(tmp) / f"{name}.so"
-            cmd = [compiler, *CFLAGS, *sources, "-o", str(tmp_lib)]
+            cmd = [compiler, *cflags, *sources, "-o", str(tmp_lib)]
             cmd += [f"-I{d}" for d in (tmp, *include_dirs)]
             # DT_RPATH (not RUNPATH): searched before LD_LIBRARY_PATH, so the linked copy wins
             cmd += [f"-L{d}" for d in lib_dirs] + ["-Wl,--disable-new-dtags"]

@@ -42,11 +42,14 @@ from controller import codegen_cache
 from controller.model import NU, NX
 from controller.ocp import Ocp
 from controller.rti_native import NativeRti, hpipm_available
+from controller.rti_riccati import NativeRiccati
 
 log = logging.getLogger("controller.nmpc")
 
 #: Version tag of the generated code: bump when the generated functions change meaning.
 CODEGEN_VERSION = 2
+#: QP solvers of the native fast path.
+QP_SOLVERS = ("hpipm", "riccati")
 
 
 @dataclass
@@ -109,7 +112,10 @@ class RtiOptions:
     HPIPM mode / iteration limit, the bound used for 'no bound' inside HPIPM, and whether to
     compile the QP-data function to C. Native driver only: ``hpipm_cond_stages`` (partial
     condensing into this many stages, 0 = off), ``hpipm_ric_alg`` (Riccati variant, -1 = the
-    mode's), ``hpipm_mu0`` (initial barrier parameter, 0 = the mode's)."""
+    mode's), ``hpipm_mu0`` (initial barrier parameter, 0 = the mode's). ``qp_solver``:
+    ``"hpipm"`` (HPIPM from the CasADi wheel) or ``"riccati"`` (``controller.rti_riccati``'s
+    size-specialised interior point solver with the same iteration limit, tolerances, mu0 and
+    status codes; if it cannot be built, HPIPM is used)."""
 
     sqp_iterations: int = 1
     hessian_mode: str = "project"
@@ -122,6 +128,7 @@ class RtiOptions:
     hpipm_mu0: float = 1e-2
     compile: bool = True
     native: bool = True
+    qp_solver: str = "hpipm"
 
 
 class RtiBackend:
@@ -132,8 +139,21 @@ class RtiBackend:
     def __init__(self, ocp: Ocp, options: RtiOptions | None = None) -> None:
         self.ocp = ocp
         self.options = options or RtiOptions()
-        self.native: NativeRti | None = None
-        if self.options.compile and self.options.native and hpipm_available():
+        if self.options.qp_solver not in QP_SOLVERS:
+            raise ValueError(
+                f"qp_solver must be one of {QP_SOLVERS}, got {self.options.qp_solver!r}"
+            )
+        self.native: NativeRti | NativeRiccati | None = None
+        if self.options.compile and self.options.native and self.options.qp_solver == "riccati":
+            try:
+                self.native = NativeRiccati(
+                    ocp, self.options.hessian_mode, self.options.hpipm_iter_max,
+                    self.options.hpipm_tol, self.options.hpipm_mu0,
+                )
+            except (RuntimeError, OSError) as exc:
+                log.warning("Riccati RTI driver unavailable (%s): using HPIPM", exc)
+        if self.native is None and self.options.compile and self.options.native \
+                and hpipm_available():
             try:
                 self.native = NativeRti(
                     ocp, self.options.hessian_mode, self.options.hpipm_mode,
@@ -143,6 +163,7 @@ class RtiBackend:
                 )
             except (RuntimeError, OSError) as exc:
                 log.warning("native RTI driver unavailable (%s): using casadi.conic('hpipm')", exc)
+        self.qp_name = "riccati" if isinstance(self.native, NativeRiccati) else "hpipm"
         if self.native is not None:
             self.compiled = True
             self.cache_key = self.native.cache_key
@@ -241,5 +262,6 @@ class RtiBackend:
             return SolveResult(nat.w.copy(), "rti", True, iters, dt, float(info[2]), profile)
         text = {1: "max iterations", 2: "min step", 3: "NaN", -1: "non-finite QP data",
                 -2: "generated function failed"}
-        return SolveResult(nat.w.copy(), f"hpipm status {status} ({text.get(status, '?')})",
+        why = f"{self.qp_name} status {status} ({text.get(status, '?')})"
+        return SolveResult(nat.w.copy(), why,
                            False, iters, dt, float("nan"), profile)
