@@ -93,7 +93,7 @@ from controller.model import NU, NX, QuadModel
 from controller.obstacles import Obstacle
 from controller.ocp import HESSIAN_MODES, NWIND, Ocp, make_spec, obstacle_slots
 from controller.reference import RefBatch, Reference
-from controller.solvers import IpoptBackend, RtiBackend, RtiOptions, SolveResult
+from controller.solvers import QP_SOLVERS, IpoptBackend, RtiBackend, RtiOptions, SolveResult
 from controller.step import LawConstants, StepRecord, auxiliary_terms, lbsc_rollout
 
 __all__ = ["NmpcConfig", "NmpcController", "StepRecord", "lbsc_rollout"]
@@ -151,9 +151,11 @@ class NmpcConfig:
     driver only; 0 = off), ``hpipm_mu0`` (HPIPM's initial barrier parameter; default 1e-2,
     chosen by measurement: 4.1 instead of 6.2 interior-point iterations per step on the bench
     loop and u closer to the exact QP solution, see docs/design.md; 0 = the mode's default),
-    ``compile``
-    (generate and compile C), ``native_driver`` (call HPIPM from C directly; False: through
-    ``casadi.conic``).
+    ``qp_solver`` (native driver: ``"hpipm"``, the default, the CasADi wheel's HPIPM, or
+    ``"riccati"``, the size-specialised Riccati interior point solver of
+    ``controller.rti_riccati``, ~2x faster per solve; both use the ``hpipm_*`` iteration limit, tolerances and ``hpipm_mu0``), ``compile``
+    (generate and compile C), ``native_driver`` (call the QP solver from C directly; False:
+    HPIPM through ``casadi.conic``).
     ``bound_tol``: an input overshoot up to this is clipped, more is a violation;
     ``margin_tol``: relative tolerance on the stability margin.
 
@@ -187,6 +189,7 @@ class NmpcConfig:
     hpipm_mode: str = "speed"
     hpipm_cond_stages: int = 0
     hpipm_mu0: float = 1e-2
+    qp_solver: str = "hpipm"
     compile: bool = True
     native_driver: bool = True
     bound_tol: float = 1e-7
@@ -233,6 +236,8 @@ class NmpcConfig:
                 f"hpipm_cond_stages must be an integer >= 0 (0: no partial condensing), "
                 f"got {self.hpipm_cond_stages!r}"
             )
+        if self.qp_solver not in QP_SOLVERS:
+            raise ValueError(f"qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
         if not (math.isfinite(self.hpipm_mu0) and self.hpipm_mu0 >= 0):
             raise ValueError(
                 f"hpipm_mu0 must be >= 0 (0: HPIPM's default for the mode), got {self.hpipm_mu0!r}"
@@ -287,7 +292,7 @@ class NmpcController:
                     sqp_iterations=config.sqp_iterations, hessian_mode=config.hessian_mode,
                     hpipm_mode=config.hpipm_mode, compile=config.compile,
                     native=config.native_driver, hpipm_cond_stages=config.hpipm_cond_stages,
-                    hpipm_mu0=config.hpipm_mu0,
+                    hpipm_mu0=config.hpipm_mu0, qp_solver=config.qp_solver,
                 ),
             )
         self.build_s = time.perf_counter() - t0

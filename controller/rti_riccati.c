@@ -35,7 +35,12 @@
 #define NB (2 * NUS) /* box rows per stage: lower then upper */
 #define THR0 1e-1
 #define ALPHA_MIN 1e-12
-#define STEP_FRAC 0.995
+/* fraction of the step to the boundary (when < 1): 0.9995 measured closest to the exact QP
+   solutions of the recorded closed loops (0.99 ... 0.99995 tried; docs/design.md) */
+#define STEP_FRAC 0.9995
+#ifndef SPLIT_STEP
+#define SPLIT_STEP 1 /* separate primal and dual step lengths (as HPIPM's speed mode) */
+#endif
 
 typedef struct {
   double u_max[NUS], R2[NUS];
@@ -319,20 +324,24 @@ static void lq_solve(ric_t *s, const double (*rc)[NB], double rcg) {
   }
 }
 
-/* largest alpha in (0, 1] keeping t + alpha dt >= 0 and lam + alpha dlam >= 0 */
-static double max_step(const ric_t *s) {
+/* largest step lengths in (0, 1] keeping t + ap dt >= 0 (primal) and lam + ad dlam >= 0 (dual) */
+static void max_step(const ric_t *s, double *ap, double *ad) {
   int k, j;
-  double a = 1.0;
+  double a = 1.0, b = 1.0;
   for (k = 0; k < NH; ++k)
     for (j = 0; j < NB; ++j) {
       if (s->dt[k][j] < 0.0) a = fmin(a, -s->t[k][j] / s->dt[k][j]);
-      if (s->dlam[k][j] < 0.0) a = fmin(a, -s->lam[k][j] / s->dlam[k][j]);
+      if (s->dlam[k][j] < 0.0) b = fmin(b, -s->lam[k][j] / s->dlam[k][j]);
     }
   if (s->ng0) {
     if (s->dtg < 0.0) a = fmin(a, -s->tg / s->dtg);
-    if (s->dlamg < 0.0) a = fmin(a, -s->lamg / s->dlamg);
+    if (s->dlamg < 0.0) b = fmin(b, -s->lamg / s->dlamg);
   }
-  return a;
+#if !SPLIT_STEP
+  a = b = fmin(a, b);
+#endif
+  *ap = a;
+  *ad = b;
 }
 
 static void init_iterate(ric_t *s) {
@@ -375,7 +384,7 @@ static int ipm_solve(ric_t *s, int *iter, double *res) {
   double rc[NH][NB], rcg = 0.0;
   init_iterate(s);
   for (it = 0;; ++it) {
-    double mu, alpha, mu_aff, sigma;
+    double mu, ap, ad, mu_aff, sigma;
     residuals(s, res);
     *iter = it;
     if (!(isfinite(res[0]) && isfinite(res[1]) && isfinite(res[2]) && isfinite(res[3])))
@@ -396,12 +405,12 @@ static int ipm_solve(ric_t *s, int *iter, double *res) {
     if (s->ng0) rcg = s->lamg * s->tg;
     lq_gradients(s, (const double(*)[NB])rc, rcg);
     lq_solve(s, (const double(*)[NB])rc, rcg);
-    alpha = max_step(s);
+    max_step(s, &ap, &ad);
     mu_aff = 0.0;
     for (k = 0; k < NH; ++k)
       for (j = 0; j < NB; ++j)
-        mu_aff += (s->lam[k][j] + alpha * s->dlam[k][j]) * (s->t[k][j] + alpha * s->dt[k][j]);
-    if (s->ng0) mu_aff += (s->lamg + alpha * s->dlamg) * (s->tg + alpha * s->dtg);
+        mu_aff += (s->lam[k][j] + ad * s->dlam[k][j]) * (s->t[k][j] + ap * s->dt[k][j]);
+    if (s->ng0) mu_aff += (s->lamg + ad * s->dlamg) * (s->tg + ap * s->dtg);
     mu_aff /= nineq;
     sigma = mu > 0.0 ? mu_aff / mu : 0.0;
     sigma = sigma * sigma * sigma;
@@ -413,27 +422,28 @@ static int ipm_solve(ric_t *s, int *iter, double *res) {
     if (s->ng0) rcg = s->lamg * s->tg + s->dlamg * s->dtg - sigma * mu;
     lq_gradients(s, (const double(*)[NB])rc, rcg);
     lq_solve(s, (const double(*)[NB])rc, rcg);
-    alpha = max_step(s);
-    if (alpha < 1.0) alpha *= STEP_FRAC;
-    if (!isfinite(alpha)) return 3;
-    if (alpha < ALPHA_MIN) {
+    max_step(s, &ap, &ad);
+    if (ap < 1.0) ap *= STEP_FRAC;
+    if (ad < 1.0) ad *= STEP_FRAC;
+    if (!(isfinite(ap) && isfinite(ad))) return 3;
+    if (ap < ALPHA_MIN || ad < ALPHA_MIN) {
       *iter = it + 1;
       return 2;
     }
     for (k = 0; k < NH; ++k) {
-      for (j = 0; j < NUS; ++j) s->u[k][j] += alpha * s->du[k][j];
+      for (j = 0; j < NUS; ++j) s->u[k][j] += ap * s->du[k][j];
       for (j = 0; j < NXS; ++j) {
-        s->x[k + 1][j] += alpha * s->dx[k + 1][j];
-        s->pi[k][j] += alpha * s->dpi[k][j];
+        s->x[k + 1][j] += ap * s->dx[k + 1][j];
+        s->pi[k][j] += ad * s->dpi[k][j];
       }
       for (j = 0; j < NB; ++j) {
-        s->t[k][j] += alpha * s->dt[k][j];
-        s->lam[k][j] += alpha * s->dlam[k][j];
+        s->t[k][j] += ap * s->dt[k][j];
+        s->lam[k][j] += ad * s->dlam[k][j];
       }
     }
     if (s->ng0) {
-      s->tg += alpha * s->dtg;
-      s->lamg += alpha * s->dlamg;
+      s->tg += ap * s->dtg;
+      s->lamg += ad * s->dlamg;
     }
   }
 }
