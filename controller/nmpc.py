@@ -153,7 +153,8 @@ class NmpcConfig:
     loop and u closer to the exact QP solution, see docs/design.md; 0 = the mode's default),
     ``qp_solver`` (native driver: ``"hpipm"``, the default, the CasADi wheel's HPIPM, or
     ``"riccati"``, the size-specialised Riccati interior point solver of
-    ``controller.rti_riccati``, ~2x faster per solve; both use the ``hpipm_*`` iteration limit, tolerances and ``hpipm_mu0``), ``compile``
+    ``controller.rti_riccati``, ~2x faster per solve; both use the ``hpipm_*`` iteration
+    limit, tolerances and ``hpipm_mu0``), ``compile``
     (generate and compile C), ``native_driver`` (call the QP solver from C directly; False:
     HPIPM through ``casadi.conic``).
     ``bound_tol``: an input overshoot up to this is clipped, more is a violation;

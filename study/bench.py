@@ -16,7 +16,9 @@ delta * sum (|x - x_r|_Q^2 + J_oa + |u|_R^2) + |x_N - x_r,N|_Qf^2, input boxes, 
   parameters g, g'h that are live at k = 0 and inactive (g = 0, rhs = -1) at k > 0), IPOPT
   default options; the time is do-mpc's ``make_step`` wall time; its "fallbacks" count the
   steps where IPOPT did not report success (do-mpc has no fallback; its u is applied, clipped);
-* ``fast``   - ``NmpcController(solver="fast")``: real-time iteration, HPIPM.
+* ``fast``   - ``NmpcController(solver="fast")``: real-time iteration, QP solved by HPIPM
+  (default) or, with ``--qp-solver riccati``, by the size-specialised Riccati interior point
+  solver (``controller.rti_riccati``); the JSON's ``scenario.qp_solver`` says which.
 
 The NMPC controllers run (1d) as the paper writes it (``constraint_near_obstacles="enforce"``,
 ``infeasible_constraint="fallback"``), not the product's release / relax defaults, because the
@@ -218,8 +220,8 @@ class DoMpcController:
                             "" if ok else str(stats.get("return_status", "")))
 
 
-def make_controller(name: str, scenario: Scenario, N: int) -> Any:
-    """A controller for one of SOLVERS on the scenario."""
+def make_controller(name: str, scenario: Scenario, N: int, qp_solver: str = "hpipm") -> Any:
+    """A controller for one of SOLVERS on the scenario (``qp_solver``: the fast path's)."""
     from controller.nmpc import NmpcConfig, NmpcController
 
     if name == "do-mpc":
@@ -227,7 +229,7 @@ def make_controller(name: str, scenario: Scenario, N: int) -> Any:
     # (1d) as the paper writes it (enforced every step, fallback when infeasible): the form
     # do-mpc solves too, so all three solve the identical OCP
     cfg = NmpcConfig(N=N, solver=name, constraint_near_obstacles="enforce",
-                     infeasible_constraint="fallback")
+                     infeasible_constraint="fallback", qp_solver=qp_solver)
     return NmpcController(scenario.model, cfg, scenario.obstacles)
 
 
@@ -250,12 +252,13 @@ def _pct(a: np.ndarray, q: float) -> float:
     return float(np.percentile(a, q)) if a.size else float("nan")
 
 
-def run_one(name: str, scenario: Scenario, N: int, progress=None) -> dict[str, Any]:
+def run_one(name: str, scenario: Scenario, N: int, progress=None,
+            qp_solver: str = "hpipm") -> dict[str, Any]:
     """Fly the scenario with one solver; the statistics as a JSON-able dict."""
     from controller.simulate import simulate
 
     t_build = time.perf_counter()
-    ctrl = _Recorder(make_controller(name, scenario, N))
+    ctrl = _Recorder(make_controller(name, scenario, N, qp_solver))
     build_s = time.perf_counter() - t_build
     res = simulate(
         ctrl, scenario.reference, None, scenario.x0, scenario.steps * scenario.delta,
@@ -331,8 +334,10 @@ def machine_info() -> dict[str, Any]:
     return info
 
 
-def run_bench(quick: bool = False, progress_factory=None) -> dict[str, Any]:
-    """The whole benchmark as a dict (see the module docstring for the JSON layout)."""
+def run_bench(quick: bool = False, progress_factory=None,
+              qp_solver: str = "hpipm") -> dict[str, Any]:
+    """The whole benchmark as a dict (see the module docstring for the JSON layout);
+    ``qp_solver`` is the fast path's QP solver (``controller.solvers.QP_SOLVERS``)."""
     steps = QUICK_STEPS if quick else FULL_STEPS
     horizons = QUICK_HORIZONS if quick else HORIZONS
     scenario = Scenario.paper(N=20, steps=steps)
@@ -345,6 +350,7 @@ def run_bench(quick: bool = False, progress_factory=None) -> dict[str, Any]:
             "obstacle": (f"sphere c={tuple(ob.center)} r={ob.radius} r_s={ob.safety_radius}, "
                          f"lambda={OBSTACLE_LAMBDA:g}, k={OBSTACLE_K:g}"),
             "plant": f"model, RK4 {PLANT_SUBSTEPS} sub-steps per period",
+            "qp_solver": qp_solver,
         },
         "solvers": {},
         "horizon_scaling": {"fast": {}},
@@ -352,7 +358,8 @@ def run_bench(quick: bool = False, progress_factory=None) -> dict[str, Any]:
     fast_by_n: dict[int, dict[str, Any]] = {}
     for name, N in runs:
         cb = progress_factory(f"{name} N={N}", steps) if progress_factory else None
-        stats = run_one(name, scenario if N == 20 else Scenario.paper(N=N, steps=steps), N, cb)
+        stats = run_one(name, scenario if N == 20 else Scenario.paper(N=N, steps=steps), N, cb,
+                        qp_solver)
         if N == 20:
             out["solvers"][name] = stats
         if name == "fast":
@@ -424,7 +431,8 @@ def render(result: dict[str, Any]) -> None:
     prof = result["solvers"]["fast"].get("profile_median_ms")
     if prof:
         pt = Table(title="fast path N=20: where a step's time goes (medians, ms)")
-        for col in ("QP data (C)", "HPIPM load", "HPIPM solve", "cost", "call", "Python"):
+        qp = result["scenario"].get("qp_solver", "hpipm")
+        for col in ("QP data (C)", f"{qp} load", f"{qp} solve", "cost", "call", "Python"):
             pt.add_column(col, justify="right")
         pt.add_row(*(f"{prof[k]:.3f}" for k in ("qp_data_ms", "qp_load_ms", "qp_solve_ms",
                                                "cost_ms", "call_overhead_ms",
@@ -453,11 +461,20 @@ def register(app: typer.Typer) -> None:
     def bench(
         json_file: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
         quick: bool = typer.Option(False, "--quick", help="Short run (40 steps, N = 10, 20)."),
+        qp_solver: str = typer.Option(
+            "hpipm", "--qp-solver", help="The fast path's QP solver: hpipm | riccati."
+        ),
     ) -> None:
         """Benchmark IPOPT, do-mpc and the fast path on the paper's obstacle scenario."""
         import logging
         import warnings
 
+        from controller.solvers import QP_SOLVERS
+
+        if qp_solver not in QP_SOLVERS:
+            typer.echo(f"error: --qp-solver must be one of {', '.join(QP_SOLVERS)}, "
+                       f"got {qp_solver!r}", err=True)
+            raise typer.Exit(2)
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
         logging.getLogger("do_mpc").setLevel(logging.ERROR)
@@ -473,7 +490,7 @@ def register(app: typer.Typer) -> None:
                 task = bar.add_task(label, total=total)
                 return lambda k, n: bar.update(task, completed=k)
 
-            result = run_bench(quick=quick, progress_factory=factory)
+            result = run_bench(quick=quick, progress_factory=factory, qp_solver=qp_solver)
         render(result)
         if not _finite_tree(result):
             typer.echo("warning: the results contain non-finite numbers", err=True)
