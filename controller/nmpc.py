@@ -414,7 +414,7 @@ class NmpcController:
             pred_x[0] = x
             pred_x[1:] = body[:, NU:]
             u = pred_u[0].copy()
-            self._w_prev = res.w.copy()
+            self._w_prev = res.w  # the back-end's own array (never written again)
             self._t_prev = t
             cost = res.cost
         margin = float(g @ (u - h))
@@ -524,14 +524,18 @@ class NmpcController:
         if self._w_prev is not None and self._t_prev is not None:
             shift = int(round((t - self._t_prev) / cfg.delta))
             if 0 <= shift <= cfg.N:
-                # blocks [u_k, x_{k+1}]: drop the first ``shift``, repeat the last
-                body = self._w_prev.reshape(cfg.N, NU + NX)
-                body = np.concatenate([body[shift:], np.repeat(body[-1:], shift, axis=0)])
+                # blocks [u_k, x_{k+1}]: drop the first ``shift``, repeat the last (into a
+                # fresh array: the previous step's record may still hold the old one)
+                prev = self._w_prev.reshape(cfg.N, NU + NX)
+                body = np.empty_like(prev)
+                keep = cfg.N - shift
+                body[:keep] = prev[shift:]
+                body[keep:] = prev[-1]
                 # keep the guessed yaw on the measured branch (psi is column NU + 3)
-                turns = round((x[3] - body[0, NU + 3]) / (2 * np.pi))
+                turns = round((float(x[3]) - float(body[0, NU + 3])) / (2 * math.pi))
                 if turns:
-                    body[:, NU + 3] += 2 * np.pi * turns
-                return body.ravel()
+                    body[:, NU + 3] += 2 * math.pi * turns
+                return body.reshape(-1)
         pred_x, pred_u = lbsc_rollout(
             x, t, reference, self.model, cfg.gains, cfg.N, cfg.delta, cfg.rk4_substeps, wind
         )

@@ -55,7 +55,8 @@ QP_SOLVERS = ("hpipm", "riccati")
 @dataclass
 class SolveResult:
     """What a back-end returns: the new primal vector w, a status string, success flag,
-    iteration count, the wall time of the solve (s) and the cost J at w."""
+    iteration count, the wall time of the solve (s) and the cost J at w. ``timers``: the
+    native driver's C timers (s) [QP data, QP load, QP solve, cost], read as ``profile``."""
 
     w: np.ndarray
     status: str
@@ -63,7 +64,15 @@ class SolveResult:
     iterations: int
     solve_s: float
     cost: float
-    profile: dict[str, float] | None = None
+    timers: tuple[float, float, float, float] | None = None
+
+    @property
+    def profile(self) -> dict[str, float] | None:
+        """Where the native solve's time went (ms), built on demand (off the hot path)."""
+        if self.timers is None:
+            return None
+        keys = ("qp_data_ms", "qp_load_ms", "qp_solve_ms", "cost_ms")
+        return {k: v * 1e3 for k, v in zip(keys, self.timers, strict=True)}
 
 
 class IpoptBackend:
@@ -249,19 +258,17 @@ class RtiBackend:
         nat.p[:] = p
         iters = 0
         status = 0
+        info = nat.info
         for _ in range(self.options.sqp_iterations):
             status = nat.step()
-            iters += int(nat.info[1])
+            iters += int(info[1])
             if status != 0:
                 break
         dt = time.perf_counter() - t0
-        info = nat.info
-        profile = {"qp_data_ms": info[7] * 1e3, "qp_load_ms": info[8] * 1e3,
-                   "qp_solve_ms": info[9] * 1e3, "cost_ms": info[10] * 1e3}
+        timers = (float(info[7]), float(info[8]), float(info[9]), float(info[10]))
         if status == 0:
-            return SolveResult(nat.w.copy(), "rti", True, iters, dt, float(info[2]), profile)
+            return SolveResult(nat.w.copy(), "rti", True, iters, dt, float(info[2]), timers)
         text = {1: "max iterations", 2: "min step", 3: "NaN", -1: "non-finite QP data",
                 -2: "generated function failed"}
         why = f"{self.qp_name} status {status} ({text.get(status, '?')})"
-        return SolveResult(nat.w.copy(), why,
-                           False, iters, dt, float("nan"), profile)
+        return SolveResult(nat.w.copy(), why, False, iters, dt, float("nan"), timers)

@@ -298,6 +298,40 @@ class Circle(Path):
         j = np.stack([sg * r * w**3 * s, -sg * r * w**3 * c, jz], axis=1)
         return PathSample(ts, p, v, a, j)
 
+    def _vertical_into(self, ts: np.ndarray, z: np.ndarray, vz: np.ndarray,
+                       az: np.ndarray) -> None:
+        z[:] = self.center[2]
+        vz[:] = 0.0
+        az[:] = 0.0
+
+    def reference_rows(
+        self, ts: np.ndarray, fixed_yaw: float | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(eta, eta_dot, eta_ddot) rows (n, 4) at times ``ts`` (1-D float array) with the
+        tangent yaw (``fixed_yaw`` None) or a constant one: the numbers of ``evaluate`` +
+        ``tangent_heading`` (same expressions, bit-identical) written straight into three
+        arrays (the per-step reference sampling of ``Trajectory.sample_many``)."""
+        r, w, sg = self.radius, self.omega, self.sign
+        n = ts.shape[0]
+        th = self.phase + sg * w * ts
+        c, s = np.cos(th), np.sin(th)
+        eta, ed, edd = np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 4))
+        eta[:, 0] = self.center[0] + r * c
+        eta[:, 1] = self.center[1] + r * s
+        ed[:, 0] = -sg * r * w * s
+        ed[:, 1] = sg * r * w * c
+        edd[:, 0] = -r * w**2 * c
+        edd[:, 1] = -r * w**2 * s
+        self._vertical_into(ts, eta[:, 2], ed[:, 2], edd[:, 2])
+        if fixed_yaw is None:
+            eta[:, 3] = th + sg * math.pi / 2.0
+            ed[:, 3] = sg * self.omega
+        else:
+            eta[:, 3] = fixed_yaw
+            ed[:, 3] = 0.0
+        edd[:, 3] = 0.0
+        return eta, ed, edd
+
     def tangent_heading(self, ts: np.ndarray) -> tuple[np.ndarray, ...]:
         ts = _times(ts)
         sg = self.sign
@@ -330,6 +364,12 @@ class Helix(Circle):
         n = ts.shape[0]
         z = self.center[2] + self.climb_rate * ts
         return z, np.full(n, self.climb_rate), np.zeros(n), np.zeros(n)
+
+    def _vertical_into(self, ts: np.ndarray, z: np.ndarray, vz: np.ndarray,
+                       az: np.ndarray) -> None:
+        z[:] = self.center[2] + self.climb_rate * ts
+        vz[:] = self.climb_rate
+        az[:] = 0.0
 
 
 class FigureEight(Path):
@@ -947,9 +987,20 @@ class Trajectory(Reference):
         self.duration = path.duration
         self.period = path.period
         self._yaw = yaw.bind(path)
+        # circles/helices with the tangent or a fixed yaw: rows written in one pass (the
+        # common flight references; same numbers as the general evaluation below)
+        self._one_pass = isinstance(path, Circle) and isinstance(
+            self._yaw, _BoundAnalytic | _BoundFixed
+        )
+        self._fixed_yaw = float(self._yaw.yaw) if isinstance(self._yaw, _BoundFixed) else None
 
     def sample_many(self, ts: np.ndarray) -> RefBatch:
         ts = _times(ts)
+        if self._one_pass:
+            path = self.path
+            assert isinstance(path, Circle)
+            eta, ed, edd = path.reference_rows(ts, self._fixed_yaw)
+            return RefBatch(t=ts, eta=eta, eta_dot=ed, eta_ddot=edd)
         s = self.path.evaluate(ts)
         psi, dpsi, ddpsi = self._yaw.evaluate(s)
         return RefBatch(
