@@ -38,6 +38,8 @@
 /* fraction of the step to the boundary (when < 1): 0.9995 measured closest to the exact QP
    solutions of the recorded closed loops (0.99 ... 0.99995 tried; docs/design.md) */
 #define STEP_FRAC 0.9995
+#define MAXD(a, b) ((b) > (a) ? (b) : (a))
+#define MIND(a, b) ((b) < (a) ? (b) : (a))
 #ifndef SPLIT_STEP
 #define SPLIT_STEP 1 /* separate primal and dual step lengths (as HPIPM's speed mode) */
 #endif
@@ -61,6 +63,7 @@ typedef struct {
   /* Riccati factorisation: P_k (k = 1..NH), chol(Rb_k) (lower, col-major), K_k (4 x 8) */
   double P[NH + 1][NXS * NXS], L[NH][NUS * NUS], K[NH][NUS * NXS];
   double hd[NH][NUS]; /* barrier diagonal lam/t per input */
+  double ti[NH][NB];  /* 1 / t of the current iterate */
   double hg;          /* lam_g / t_g */
   /* Riccati vectors and the step */
   double p[NH + 1][NXS], gu[NH][NUS], gx[NH + 1][NXS];
@@ -96,7 +99,7 @@ static int chol4(const double *a, double *l) {
 }
 
 /* v <- (L L')^{-1} v for a 4-vector */
-static void cholsolve4(const double *l, double *v) {
+static inline void cholsolve4(const double *l, double *v) {
   int i, k;
   for (i = 0; i < NUS; ++i) {
     double s = v[i];
@@ -115,7 +118,7 @@ static void cholsolve4(const double *l, double *v) {
 /* residuals at the current iterate; returns max norms in res[4] */
 static void residuals(ric_t *s, double *res) {
   int k, i, j;
-  double ms = 0.0, me = 0.0, mi = 0.0, mc = 0.0;
+  double ms = 0.0, me = 0.0, mi = 0.0, mc = 0.0, sum = 0.0;
   for (k = 0; k < NH; ++k) {
     const double *B = s->B[k], *A = s->A[k];
     double *ru = s->ru[k];
@@ -140,11 +143,13 @@ static void residuals(ric_t *s, double *res) {
       s->rt[k][j] = s->u[k][j] - s->lb[k][j] - s->t[k][j];
       s->rt[k][NUS + j] = s->ub[k][j] - s->u[k][j] - s->t[k][NUS + j];
     }
-    for (j = 0; j < NUS; ++j) ms = fmax(ms, fabs(ru[j]));
-    for (i = 0; i < NXS; ++i) me = fmax(me, fabs(s->re[k][i]));
+    for (j = 0; j < NUS; ++j) { ms = MAXD(ms, fabs(ru[j])); sum += ru[j]; }
+    for (i = 0; i < NXS; ++i) { me = MAXD(me, fabs(s->re[k][i])); sum += s->re[k][i]; }
     for (j = 0; j < NB; ++j) {
-      mi = fmax(mi, fabs(s->rt[k][j]));
-      mc = fmax(mc, s->lam[k][j] * s->t[k][j]);
+      const double c = s->lam[k][j] * s->t[k][j];
+      mi = MAXD(mi, fabs(s->rt[k][j]));
+      mc = MAXD(mc, c);
+      sum += s->rt[k][j] + c;
     }
   }
   /* res_stat_x_k = Q_k x_k + q_k + A_k' pi_k - pi_{k-1}, k = 1..NH (A_NH' pi_NH absent) */
@@ -157,16 +162,20 @@ static void residuals(ric_t *s, double *res) {
       if (k < NH)
         for (j = 0; j < NXS; ++j) v += s->A[k][i * NXS + j] * s->pi[k][j];
       rx[i] = v;
-      ms = fmax(ms, fabs(v));
+      ms = MAXD(ms, fabs(v));
+      sum += v;
     }
   }
   if (s->ng0) {
     double c = -s->lg;
     for (j = 0; j < NUS; ++j) c += s->g[j] * s->u[0][j];
     s->rtg = c - s->tg;
-    mi = fmax(mi, fabs(s->rtg));
-    mc = fmax(mc, s->lamg * s->tg);
+    mi = MAXD(mi, fabs(s->rtg));
+    mc = MAXD(mc, s->lamg * s->tg);
+    sum += s->rtg + s->lamg * s->tg;
   }
+  /* the maxima skip NaN; the plain sum of every residual carries any NaN/Inf */
+  if (!isfinite(sum)) ms = NAN;
   res[0] = ms; res[1] = me; res[2] = mi; res[3] = mc;
 }
 
@@ -174,9 +183,11 @@ static void residuals(ric_t *s, double *res) {
 static int factorize(ric_t *s) {
   int k, i, j, m;
   double PB[NXS * NUS], PA[NXS * NXS], Rb[NUS * NUS], Sb[NUS * NXS];
-  for (k = 0; k < NH; ++k)
+  for (k = 0; k < NH; ++k) {
+    for (j = 0; j < NB; ++j) s->ti[k][j] = 1.0 / s->t[k][j];
     for (j = 0; j < NUS; ++j)
-      s->hd[k][j] = s->lam[k][j] / s->t[k][j] + s->lam[k][NUS + j] / s->t[k][NUS + j];
+      s->hd[k][j] = s->lam[k][j] * s->ti[k][j] + s->lam[k][NUS + j] * s->ti[k][NUS + j];
+  }
   s->hg = s->ng0 ? s->lamg / s->tg : 0.0;
   memcpy(s->P[NH], s->QN, sizeof(s->QN));
   for (k = NH - 1; k >= 0; --k) {
@@ -245,8 +256,8 @@ static void lq_gradients(ric_t *s, const double (*rc)[NB], double rcg) {
   for (k = 0; k < NH; ++k)
     for (j = 0; j < NUS; ++j) {
       const int l = j, u = NUS + j;
-      s->gu[k][j] = s->ru[k][j] + (rc[k][l] + s->lam[k][l] * s->rt[k][l]) / s->t[k][l]
-                    - (rc[k][u] + s->lam[k][u] * s->rt[k][u]) / s->t[k][u];
+      s->gu[k][j] = s->ru[k][j] + (rc[k][l] + s->lam[k][l] * s->rt[k][l]) * s->ti[k][l]
+                    - (rc[k][u] + s->lam[k][u] * s->rt[k][u]) * s->ti[k][u];
     }
   if (s->ng0) {
     double c = (rcg + s->lamg * s->rtg) / s->tg;
@@ -257,7 +268,7 @@ static void lq_gradients(ric_t *s, const double (*rc)[NB], double rcg) {
 
 /* back-substitution and forward pass: the Newton step (du, dx, dpi, dt, dlam) for the
    gradients in gu/gx, the dynamics residual and rc (see lq_gradients) */
-static void lq_solve(ric_t *s, const double (*rc)[NB], double rcg) {
+static void lq_solve(ric_t *s, const double (*rc)[NB], double rcg, int with_dual) {
   int k, i, j;
   double kff[NH][NUS];
   memcpy(s->p[NH], s->gx[NH], sizeof(s->p[NH]));
@@ -302,18 +313,19 @@ static void lq_solve(ric_t *s, const double (*rc)[NB], double rcg) {
         for (j = 0; j < NXS; ++j) v += A[j * NXS + i] * s->dx[k][j];
       s->dx[k + 1][i] = v;
     }
-    for (i = 0; i < NXS; ++i) {
-      double v = s->p[k + 1][i];
-      for (j = 0; j < NXS; ++j) v += P[j * NXS + i] * s->dx[k + 1][j];
-      s->dpi[k][i] = v;
-    }
+    if (with_dual)
+      for (i = 0; i < NXS; ++i) {
+        double v = s->p[k + 1][i];
+        for (j = 0; j < NXS; ++j) v += P[j * NXS + i] * s->dx[k + 1][j];
+        s->dpi[k][i] = v;
+      }
     /* dt = d' du + res_ineq;  dlam = -(rc + lam dt) / t */
     for (j = 0; j < NUS; ++j) {
       const int l = j, u = NUS + j;
       s->dt[k][l] = s->du[k][j] + s->rt[k][l];
       s->dt[k][u] = -s->du[k][j] + s->rt[k][u];
-      s->dlam[k][l] = -(rc[k][l] + s->lam[k][l] * s->dt[k][l]) / s->t[k][l];
-      s->dlam[k][u] = -(rc[k][u] + s->lam[k][u] * s->dt[k][u]) / s->t[k][u];
+      s->dlam[k][l] = -(rc[k][l] + s->lam[k][l] * s->dt[k][l]) * s->ti[k][l];
+      s->dlam[k][u] = -(rc[k][u] + s->lam[k][u] * s->dt[k][u]) * s->ti[k][u];
     }
   }
   if (s->ng0) {
@@ -330,12 +342,14 @@ static void max_step(const ric_t *s, double *ap, double *ad) {
   double a = 1.0, b = 1.0;
   for (k = 0; k < NH; ++k)
     for (j = 0; j < NB; ++j) {
-      if (s->dt[k][j] < 0.0) a = fmin(a, -s->t[k][j] / s->dt[k][j]);
-      if (s->dlam[k][j] < 0.0) b = fmin(b, -s->lam[k][j] / s->dlam[k][j]);
+      const double ra = s->dt[k][j] < 0.0 ? -s->t[k][j] / s->dt[k][j] : 1.0;
+      const double rb = s->dlam[k][j] < 0.0 ? -s->lam[k][j] / s->dlam[k][j] : 1.0;
+      a = MIND(a, ra);
+      b = MIND(b, rb);
     }
   if (s->ng0) {
-    if (s->dtg < 0.0) a = fmin(a, -s->tg / s->dtg);
-    if (s->dlamg < 0.0) b = fmin(b, -s->lamg / s->dlamg);
+    if (s->dtg < 0.0) a = MIND(a, -s->tg / s->dtg);
+    if (s->dlamg < 0.0) b = MIND(b, -s->lamg / s->dlamg);
   }
 #if !SPLIT_STEP
   a = b = fmin(a, b);
@@ -404,7 +418,7 @@ static int ipm_solve(ric_t *s, int *iter, double *res) {
       for (j = 0; j < NB; ++j) rc[k][j] = s->lam[k][j] * s->t[k][j];
     if (s->ng0) rcg = s->lamg * s->tg;
     lq_gradients(s, (const double(*)[NB])rc, rcg);
-    lq_solve(s, (const double(*)[NB])rc, rcg);
+    lq_solve(s, (const double(*)[NB])rc, rcg, 0);
     max_step(s, &ap, &ad);
     mu_aff = 0.0;
     for (k = 0; k < NH; ++k)
@@ -421,7 +435,7 @@ static int ipm_solve(ric_t *s, int *iter, double *res) {
         rc[k][j] = s->lam[k][j] * s->t[k][j] + s->dlam[k][j] * s->dt[k][j] - sigma * mu;
     if (s->ng0) rcg = s->lamg * s->tg + s->dlamg * s->dtg - sigma * mu;
     lq_gradients(s, (const double(*)[NB])rc, rcg);
-    lq_solve(s, (const double(*)[NB])rc, rcg);
+    lq_solve(s, (const double(*)[NB])rc, rcg, 1);
     max_step(s, &ap, &ad);
     if (ap < 1.0) ap *= STEP_FRAC;
     if (ad < 1.0) ad *= STEP_FRAC;
