@@ -61,7 +61,7 @@ typedef struct {
   /* residuals */
   double ru[NH][NUS], rx[NH + 1][NXS], re[NH][NXS], rt[NH][NB], rtg;
   /* Riccati factorisation: P_k (k = 1..NH), chol(Rb_k) (lower, col-major), K_k (4 x 8) */
-  double P[NH + 1][NXS * NXS], L[NH][NUS * NUS], K[NH][NUS * NXS];
+  double P[NH + 1][NXS * NXS], L[NH][NUS * NUS], Li[NH][NUS], K[NH][NUS * NXS];
   double hd[NH][NUS]; /* barrier diagonal lam/t per input */
   double ti[NH][NB];  /* 1 / t of the current iterate */
   double hg;          /* lam_g / t_g */
@@ -79,8 +79,9 @@ static double now_s(void) {
 
 /* ------------------------------------------------------------- small fixed-size kernels */
 
-/* lower Cholesky of the 4 x 4 SPD matrix a (col-major) into l; 0 on success */
-static int chol4(const double *a, double *l) {
+/* lower Cholesky of the 4 x 4 SPD matrix a (col-major) into l, the inverse diagonal into li;
+   0 on success */
+static int chol4(const double *a, double *l, double *li) {
   int i, j, k;
   for (j = 0; j < NUS; ++j) {
     double d = a[j * NUS + j];
@@ -88,28 +89,29 @@ static int chol4(const double *a, double *l) {
     if (!(d > 0.0)) return 1;
     d = sqrt(d);
     l[j * NUS + j] = d;
+    li[j] = 1.0 / d;
     for (i = j + 1; i < NUS; ++i) {
       double s = a[j * NUS + i];
       for (k = 0; k < j; ++k) s -= l[k * NUS + i] * l[k * NUS + j];
-      l[j * NUS + i] = s / d;
+      l[j * NUS + i] = s * li[j];
     }
     for (i = 0; i < j; ++i) l[j * NUS + i] = 0.0;
   }
   return 0;
 }
 
-/* v <- (L L')^{-1} v for a 4-vector */
-static inline void cholsolve4(const double *l, double *v) {
+/* v <- (L L')^{-1} v for a 4-vector (li: the inverse diagonal of L) */
+static inline void cholsolve4(const double *l, const double *li, double *v) {
   int i, k;
   for (i = 0; i < NUS; ++i) {
     double s = v[i];
     for (k = 0; k < i; ++k) s -= l[k * NUS + i] * v[k];
-    v[i] = s / l[i * NUS + i];
+    v[i] = s * li[i];
   }
   for (i = NUS - 1; i >= 0; --i) {
     double s = v[i];
     for (k = i + 1; k < NUS; ++k) s -= l[i * NUS + k] * v[k];
-    v[i] = s / l[i * NUS + i];
+    v[i] = s * li[i];
   }
 }
 
@@ -210,7 +212,7 @@ static int factorize(ric_t *s) {
     if (k == 0 && s->ng0)
       for (j = 0; j < NUS; ++j)
         for (i = 0; i < NUS; ++i) Rb[j * NUS + i] += s->hg * s->g[i] * s->g[j];
-    if (chol4(Rb, s->L[k])) return 1;
+    if (chol4(Rb, s->L[k], s->Li[k])) return 1;
     if (k == 0) break; /* x_0 is fixed: no feedback, no P_0 */
     /* PA = P A, Sb = B' P A = PB' A (4 x 8) */
     for (j = 0; j < NXS; ++j)
@@ -229,7 +231,7 @@ static int factorize(ric_t *s) {
     for (j = 0; j < NXS; ++j) {
       double col[NUS];
       for (i = 0; i < NUS; ++i) col[i] = Sb[j * NUS + i];
-      cholsolve4(s->L[k], col);
+      cholsolve4(s->L[k], s->Li[k], col);
       for (i = 0; i < NUS; ++i) s->K[k][j * NUS + i] = -col[i];
     }
     /* P_k = Q_k + A' P A + Sb' K (symmetric: lower triangle computed, then mirrored) */
@@ -287,7 +289,7 @@ static void lq_solve(ric_t *s, const double (*rc)[NB], double rcg, int with_dual
       rb[j] = v;
     }
     for (j = 0; j < NUS; ++j) kff[k][j] = -rb[j];
-    cholsolve4(s->L[k], kff[k]);
+    cholsolve4(s->L[k], s->Li[k], kff[k]);
     if (k == 0) break;
     /* p_k = g~x_k + A' pb + K' rb */
     for (i = 0; i < NXS; ++i) {
