@@ -11,7 +11,8 @@ says why in ``fallback_reason``.
 
 The problem is built once (``controller.ocp``); the back-end (``controller.solvers``) is chosen
 by ``NmpcConfig.solver``: ``"ipopt"`` (exact NLP, converged) or ``"fast"`` (real-time iteration,
-Gauss-Newton QP, HPIPM, generated and compiled C, cached on disk by
+Gauss-Newton QP, the Riccati interior point solver of ``controller.rti_riccati`` or HPIPM,
+generated and compiled C, cached on disk by
 ``controller.codegen_cache``). A step never rebuilds: the state, the reference over the
 horizon, the obstacle slots and the stability-constraint data are parameters.
 
@@ -151,9 +152,9 @@ class NmpcConfig:
     driver only; 0 = off), ``hpipm_mu0`` (HPIPM's initial barrier parameter; default 1e-2,
     chosen by measurement: 4.1 instead of 6.2 interior-point iterations per step on the bench
     loop and u closer to the exact QP solution, see docs/design.md; 0 = the mode's default),
-    ``qp_solver`` (native driver: ``"hpipm"``, the default, the CasADi wheel's HPIPM, or
-    ``"riccati"``, the size-specialised Riccati interior point solver of
-    ``controller.rti_riccati``, ~2x faster per solve; both use the ``hpipm_*`` iteration
+    ``qp_solver`` (native driver: ``"riccati"``, the default, the size-specialised Riccati
+    interior point solver of ``controller.rti_riccati``, ~2x faster per solve than
+    ``"hpipm"``, the CasADi wheel's HPIPM; both use the ``hpipm_*`` iteration
     limit, tolerances and ``hpipm_mu0``), ``compile``
     (generate and compile C), ``native_driver`` (call the QP solver from C directly; False:
     HPIPM through ``casadi.conic``).
@@ -190,7 +191,7 @@ class NmpcConfig:
     hpipm_mode: str = "speed"
     hpipm_cond_stages: int = 0
     hpipm_mu0: float = 1e-2
-    qp_solver: str = "hpipm"
+    qp_solver: str = "riccati"
     compile: bool = True
     native_driver: bool = True
     bound_tol: float = 1e-7

@@ -35,9 +35,9 @@
 #define NB (2 * NUS) /* box rows per stage: lower then upper */
 #define THR0 1e-1
 #define ALPHA_MIN 1e-12
-/* fraction of the step to the boundary (when < 1): 0.9995 measured closest to the exact QP
-   solutions of the recorded closed loops (0.99 ... 0.99995 tried; docs/design.md) */
-#define STEP_FRAC 0.9995
+/* fraction of the step to the boundary (when < 1): 0.999, chosen on the QPs of the recorded
+   closed loops against their exact solutions (0.99 ... 0.99995 tried; docs/design.md) */
+#define STEP_FRAC 0.999
 #define MAXD(a, b) ((b) > (a) ? (b) : (a))
 #define MIND(a, b) ((b) < (a) ? (b) : (a))
 #ifndef SPLIT_STEP
@@ -338,14 +338,16 @@ static void lq_solve(ric_t *s, const double (*rc)[NB], double rcg, int with_dual
   }
 }
 
-/* largest step lengths in (0, 1] keeping t + ap dt >= 0 (primal) and lam + ad dlam >= 0 (dual) */
+/* largest step lengths keeping t + ap dt >= 0 (primal) and lam + ad dlam >= 0 (dual), capped
+   at NOT_BLOCKED (> 1) when no variable reaches its bound before that */
+#define NOT_BLOCKED 2.0
 static void max_step(const ric_t *s, double *ap, double *ad) {
   int k, j;
-  double a = 1.0, b = 1.0;
+  double a = NOT_BLOCKED, b = NOT_BLOCKED;
   for (k = 0; k < NH; ++k)
     for (j = 0; j < NB; ++j) {
-      const double ra = s->dt[k][j] < 0.0 ? -s->t[k][j] / s->dt[k][j] : 1.0;
-      const double rb = s->dlam[k][j] < 0.0 ? -s->lam[k][j] / s->dlam[k][j] : 1.0;
+      const double ra = s->dt[k][j] < 0.0 ? -s->t[k][j] / s->dt[k][j] : NOT_BLOCKED;
+      const double rb = s->dlam[k][j] < 0.0 ? -s->lam[k][j] / s->dlam[k][j] : NOT_BLOCKED;
       a = MIND(a, ra);
       b = MIND(b, rb);
     }
@@ -422,6 +424,8 @@ static int ipm_solve(ric_t *s, int *iter, double *res) {
     lq_gradients(s, (const double(*)[NB])rc, rcg);
     lq_solve(s, (const double(*)[NB])rc, rcg, 0);
     max_step(s, &ap, &ad);
+    ap = MIND(ap, 1.0);
+    ad = MIND(ad, 1.0);
     mu_aff = 0.0;
     for (k = 0; k < NH; ++k)
       for (j = 0; j < NB; ++j)
@@ -439,8 +443,10 @@ static int ipm_solve(ric_t *s, int *iter, double *res) {
     lq_gradients(s, (const double(*)[NB])rc, rcg);
     lq_solve(s, (const double(*)[NB])rc, rcg, 1);
     max_step(s, &ap, &ad);
-    if (ap < 1.0) ap *= STEP_FRAC;
-    if (ad < 1.0) ad *= STEP_FRAC;
+    /* a step that reaches a bound (ratio <= 1, also exactly 1: e.g. a (1d) row with g = 0,
+       whose slack the full step would zero) stops short of it */
+    ap = ap <= 1.0 ? STEP_FRAC * ap : 1.0;
+    ad = ad <= 1.0 ? STEP_FRAC * ad : 1.0;
     if (!(isfinite(ap) && isfinite(ad))) return 3;
     if (ap < ALPHA_MIN || ad < ALPHA_MIN) {
       *iter = it + 1;

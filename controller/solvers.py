@@ -137,7 +137,7 @@ class RtiOptions:
     hpipm_mu0: float = 1e-2
     compile: bool = True
     native: bool = True
-    qp_solver: str = "hpipm"
+    qp_solver: str = "riccati"
 
 
 class RtiBackend:

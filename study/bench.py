@@ -16,9 +16,9 @@ delta * sum (|x - x_r|_Q^2 + J_oa + |u|_R^2) + |x_N - x_r,N|_Qf^2, input boxes, 
   parameters g, g'h that are live at k = 0 and inactive (g = 0, rhs = -1) at k > 0), IPOPT
   default options; the time is do-mpc's ``make_step`` wall time; its "fallbacks" count the
   steps where IPOPT did not report success (do-mpc has no fallback; its u is applied, clipped);
-* ``fast``   - ``NmpcController(solver="fast")``: real-time iteration, QP solved by HPIPM
-  (default) or, with ``--qp-solver riccati``, by the size-specialised Riccati interior point
-  solver (``controller.rti_riccati``); the JSON's ``scenario.qp_solver`` says which.
+* ``fast``   - ``NmpcController(solver="fast")``: real-time iteration, QP solved by the
+  size-specialised Riccati interior point solver (``controller.rti_riccati``, default) or, with
+  ``--qp-solver hpipm``, by HPIPM; the JSON's ``scenario.qp_solver`` says which.
 
 The NMPC controllers run (1d) as the paper writes it (``constraint_near_obstacles="enforce"``,
 ``infeasible_constraint="fallback"``), not the product's release / relax defaults, because the
@@ -220,7 +220,7 @@ class DoMpcController:
                             "" if ok else str(stats.get("return_status", "")))
 
 
-def make_controller(name: str, scenario: Scenario, N: int, qp_solver: str = "hpipm") -> Any:
+def make_controller(name: str, scenario: Scenario, N: int, qp_solver: str = "riccati") -> Any:
     """A controller for one of SOLVERS on the scenario (``qp_solver``: the fast path's)."""
     from controller.nmpc import NmpcConfig, NmpcController
 
@@ -253,7 +253,7 @@ def _pct(a: np.ndarray, q: float) -> float:
 
 
 def run_one(name: str, scenario: Scenario, N: int, progress=None,
-            qp_solver: str = "hpipm") -> dict[str, Any]:
+            qp_solver: str = "riccati") -> dict[str, Any]:
     """Fly the scenario with one solver; the statistics as a JSON-able dict."""
     from controller.simulate import simulate
 
@@ -335,7 +335,7 @@ def machine_info() -> dict[str, Any]:
 
 
 def run_bench(quick: bool = False, progress_factory=None,
-              qp_solver: str = "hpipm") -> dict[str, Any]:
+              qp_solver: str = "riccati") -> dict[str, Any]:
     """The whole benchmark as a dict (see the module docstring for the JSON layout);
     ``qp_solver`` is the fast path's QP solver (``controller.solvers.QP_SOLVERS``)."""
     steps = QUICK_STEPS if quick else FULL_STEPS
@@ -431,7 +431,7 @@ def render(result: dict[str, Any]) -> None:
     prof = result["solvers"]["fast"].get("profile_median_ms")
     if prof:
         pt = Table(title="fast path N=20: where a step's time goes (medians, ms)")
-        qp = result["scenario"].get("qp_solver", "hpipm")
+        qp = result["scenario"].get("qp_solver", "riccati")
         for col in ("QP data (C)", f"{qp} load", f"{qp} solve", "cost", "call", "Python"):
             pt.add_column(col, justify="right")
         pt.add_row(*(f"{prof[k]:.3f}" for k in ("qp_data_ms", "qp_load_ms", "qp_solve_ms",
@@ -462,7 +462,7 @@ def register(app: typer.Typer) -> None:
         json_file: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
         quick: bool = typer.Option(False, "--quick", help="Short run (40 steps, N = 10, 20)."),
         qp_solver: str = typer.Option(
-            "hpipm", "--qp-solver", help="The fast path's QP solver: hpipm | riccati."
+            "riccati", "--qp-solver", help="The fast path's QP solver: riccati | hpipm."
         ),
     ) -> None:
         """Benchmark IPOPT, do-mpc and the fast path on the paper's obstacle scenario."""

@@ -61,7 +61,7 @@ def scene() -> tuple[QuadModel, Trajectory, Obstacle]:
 @pytest.mark.parametrize("pass_batch", [False, True])
 def test_replay_matches_recorded_inputs(recorded, scene, name, pass_batch):
     model, ref, ob = scene
-    cfg = NmpcConfig(N=20, solver="fast", hpipm_mu0=0.0, **RUNS[name])
+    cfg = NmpcConfig(N=20, solver="fast", hpipm_mu0=0.0, qp_solver="hpipm", **RUNS[name])
     ctrl = NmpcController(model, cfg, (ob,))
     gains = LbscGains()
     offsets = cfg.delta * np.arange(cfg.N + 1)
@@ -87,7 +87,8 @@ def test_replay_matches_recorded_inputs(recorded, scene, name, pass_batch):
 def test_default_barrier_start_is_at_least_as_accurate_on_the_recorded_qps(recorded, scene,
                                                                            name):
     model, ref, ob = scene
-    ctrl = NmpcController(model, NmpcConfig(N=20, solver="fast", **RUNS[name]), (ob,))
+    ctrl = NmpcController(model, NmpcConfig(N=20, solver="fast", qp_solver="hpipm",
+                                            **RUNS[name]), (ob,))
     assert ctrl.config.hpipm_mu0 == 1e-2
     qps: list[tuple[np.ndarray, np.ndarray]] = []
     inner = ctrl.backend.solve
@@ -108,9 +109,10 @@ def test_default_barrier_start_is_at_least_as_accurate_on_the_recorded_qps(recor
             tol = 1e-6 * max(1.0, abs(float(g @ h)), float(np.abs(g) @ model.u_max))
             assert float(g @ (rec.u - h)) >= -tol
     solvers = {
-        "exact": RtiOptions(hpipm_tol=(1e-11,) * 4, hpipm_iter_max=200, hpipm_mode="robust"),
-        "old": RtiOptions(hpipm_mu0=0.0),
-        "new": RtiOptions(hpipm_mu0=1e-2),
+        "exact": RtiOptions(hpipm_tol=(1e-11,) * 4, hpipm_iter_max=200, hpipm_mode="robust",
+                            qp_solver="hpipm"),
+        "old": RtiOptions(hpipm_mu0=0.0, qp_solver="hpipm"),
+        "new": RtiOptions(hpipm_mu0=1e-2, qp_solver="hpipm"),
     }
     u0 = {}
     for key, opts in solvers.items():
