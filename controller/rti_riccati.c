@@ -35,14 +35,11 @@
 #define NB (2 * NUS) /* box rows per stage: lower then upper */
 #define THR0 1e-1
 #define ALPHA_MIN 1e-12
-/* fraction of the step to the boundary (when < 1): 0.999, chosen on the QPs of the recorded
-   closed loops against their exact solutions (0.99 ... 0.99995 tried; docs/design.md) */
-#define STEP_FRAC 0.999
+/* step-length fraction for near-full steps: the adaptive rule 0.99 (1 - a) + STEP_FRAC a of
+   HPIPM (0.9999999); 0.995 / 0.999 / 0.9995 fixed fractions measured worse (docs/design.md) */
+#define STEP_FRAC 0.9999999
 #define MAXD(a, b) ((b) > (a) ? (b) : (a))
 #define MIND(a, b) ((b) < (a) ? (b) : (a))
-#ifndef SPLIT_STEP
-#define SPLIT_STEP 1 /* separate primal and dual step lengths (as HPIPM's speed mode) */
-#endif
 
 typedef struct {
   double u_max[NUS], R2[NUS];
@@ -355,9 +352,6 @@ static void max_step(const ric_t *s, double *ap, double *ad) {
     if (s->dtg < 0.0) a = MIND(a, -s->tg / s->dtg);
     if (s->dlamg < 0.0) b = MIND(b, -s->lamg / s->dlamg);
   }
-#if !SPLIT_STEP
-  a = b = fmin(a, b);
-#endif
   *ap = a;
   *ad = b;
 }
@@ -443,10 +437,19 @@ static int ipm_solve(ric_t *s, int *iter, double *res) {
     lq_gradients(s, (const double(*)[NB])rc, rcg);
     lq_solve(s, (const double(*)[NB])rc, rcg, 1);
     max_step(s, &ap, &ad);
-    /* a step that reaches a bound (ratio <= 1, also exactly 1: e.g. a (1d) row with g = 0,
-       whose slack the full step would zero) stops short of it */
-    ap = ap <= 1.0 ? STEP_FRAC * ap : 1.0;
-    ad = ad <= 1.0 ? STEP_FRAC * ad : 1.0;
+    /* separate primal and dual step lengths (as HPIPM's speed mode); when one is blocked
+       (<= 1, also exactly 1: e.g. a (1d) row with g = 0, whose slack the full step would
+       zero) both stop short of the boundary by HPIPM's adaptive fraction
+       0.99 (1 - a) + STEP_FRAC a: short steps keep well inside, near-full steps nearly
+       full */
+    if (ap <= 1.0 || ad <= 1.0) {
+      ap = MIND(ap, 1.0);
+      ad = MIND(ad, 1.0);
+      ap *= 0.99 * (1.0 - ap) + STEP_FRAC * ap;
+      ad *= 0.99 * (1.0 - ad) + STEP_FRAC * ad;
+    } else {
+      ap = ad = 1.0;
+    }
     if (!(isfinite(ap) && isfinite(ad))) return 3;
     if (ap < ALPHA_MIN || ad < ALPHA_MIN) {
       *iter = it + 1;

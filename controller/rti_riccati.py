@@ -28,7 +28,7 @@ from controller.model import NU, NX
 from controller.ocp import Ocp
 
 #: Bump when the C driver changes.
-DRIVER_VERSION = 6
+DRIVER_VERSION = 7
 
 _SOURCE = Path(__file__).with_name("rti_riccati.c")
 

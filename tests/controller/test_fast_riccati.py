@@ -86,13 +86,13 @@ def test_riccati_is_as_close_to_the_exact_qp_solutions_as_hpipm(recorded, scene,
     err = {k: np.max(np.abs(w[k][:, 0:4] - w["exact"][:, 0:4]), axis=1)
            for k in ("hpipm", "riccati")}
     # measured (paper / far_relax): hpipm median 5.6e-6 / 4.6e-6, p90 6.0e-4 / 6.2e-4,
-    # max 3.23e-3 / 5.01e-3; riccati median 3.5e-6 / 1.5e-6, p90 1.9e-4 / 3.9e-4,
-    # max 3.26e-3 / 5.09e-3. The maxima come from the same QPs for both solvers (both stop at
+    # max 3.23e-3 / 5.01e-3; riccati median 4.8e-6 / 3.9e-6, p90 4.8e-4 / 6.2e-4,
+    # max 3.23e-3 / 4.76e-3. The maxima come from the same QPs for both solvers (both stop at
     # tol_comp = 1e-6 on a weakly active row: the exact distance there is set by where the
-    # last iterate lands inside the tolerance), so the max is compared with 2 % room.
+    # last iterate lands inside the tolerance), so the max is compared with 1 % room.
     assert float(np.median(err["riccati"])) <= float(np.median(err["hpipm"]))
     assert float(np.percentile(err["riccati"], 90)) <= float(np.percentile(err["hpipm"], 90))
-    assert float(np.max(err["riccati"])) <= 1.02 * float(np.max(err["hpipm"]))
+    assert float(np.max(err["riccati"])) <= 1.01 * float(np.max(err["hpipm"]))
     # the whole predicted trajectory, not only u_0: typical distance no larger
     full = {k: np.median(np.max(np.abs(w[k] - w["exact"]), axis=1)) for k in ("hpipm", "riccati")}
     assert full["riccati"] <= full["hpipm"]
