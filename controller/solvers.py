@@ -124,7 +124,8 @@ class RtiOptions:
     mode's), ``hpipm_mu0`` (initial barrier parameter, 0 = the mode's). ``qp_solver``:
     ``"hpipm"`` (HPIPM from the CasADi wheel) or ``"riccati"`` (``controller.rti_riccati``'s
     size-specialised interior point solver with the same iteration limit, tolerances, mu0 and
-    status codes; if it cannot be built, HPIPM is used)."""
+    status codes; ``hpipm_mode``, ``hpipm_cond_stages`` and ``hpipm_ric_alg`` do not apply to
+    it; if it cannot be built, HPIPM is used)."""
 
     sqp_iterations: int = 1
     hessian_mode: str = "project"
