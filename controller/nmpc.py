@@ -11,7 +11,8 @@ says why in ``fallback_reason``.
 
 The problem is built once (``controller.ocp``); the back-end (``controller.solvers``) is chosen
 by ``NmpcConfig.solver``: ``"ipopt"`` (exact NLP, converged) or ``"fast"`` (real-time iteration,
-Gauss-Newton QP, HPIPM, generated and compiled C, cached on disk by
+Gauss-Newton QP, the Riccati interior point solver of ``controller.rti_riccati`` or HPIPM,
+generated and compiled C, cached on disk by
 ``controller.codegen_cache``). A step never rebuilds: the state, the reference over the
 horizon, the obstacle slots and the stability-constraint data are parameters.
 
@@ -93,7 +94,7 @@ from controller.model import NU, NX, QuadModel
 from controller.obstacles import Obstacle
 from controller.ocp import HESSIAN_MODES, NWIND, Ocp, make_spec, obstacle_slots
 from controller.reference import RefBatch, Reference
-from controller.solvers import IpoptBackend, RtiBackend, RtiOptions, SolveResult
+from controller.solvers import QP_SOLVERS, IpoptBackend, RtiBackend, RtiOptions, SolveResult
 from controller.step import LawConstants, StepRecord, auxiliary_terms, lbsc_rollout
 
 __all__ = ["NmpcConfig", "NmpcController", "StepRecord", "lbsc_rollout"]
@@ -151,9 +152,12 @@ class NmpcConfig:
     driver only; 0 = off), ``hpipm_mu0`` (HPIPM's initial barrier parameter; default 1e-2,
     chosen by measurement: 4.1 instead of 6.2 interior-point iterations per step on the bench
     loop and u closer to the exact QP solution, see docs/design.md; 0 = the mode's default),
-    ``compile``
-    (generate and compile C), ``native_driver`` (call HPIPM from C directly; False: through
-    ``casadi.conic``).
+    ``qp_solver`` (native driver: ``"riccati"``, the default, the size-specialised Riccati
+    interior point solver of ``controller.rti_riccati``, ~2x faster per solve than
+    ``"hpipm"``, the CasADi wheel's HPIPM; both use the ``hpipm_*`` iteration
+    limit, tolerances and ``hpipm_mu0``), ``compile``
+    (generate and compile C), ``native_driver`` (call the QP solver from C directly; False:
+    HPIPM through ``casadi.conic``).
     ``bound_tol``: an input overshoot up to this is clipped, more is a violation;
     ``margin_tol``: relative tolerance on the stability margin.
 
@@ -187,6 +191,7 @@ class NmpcConfig:
     hpipm_mode: str = "speed"
     hpipm_cond_stages: int = 0
     hpipm_mu0: float = 1e-2
+    qp_solver: str = "riccati"
     compile: bool = True
     native_driver: bool = True
     bound_tol: float = 1e-7
@@ -233,6 +238,8 @@ class NmpcConfig:
                 f"hpipm_cond_stages must be an integer >= 0 (0: no partial condensing), "
                 f"got {self.hpipm_cond_stages!r}"
             )
+        if self.qp_solver not in QP_SOLVERS:
+            raise ValueError(f"qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
         if not (math.isfinite(self.hpipm_mu0) and self.hpipm_mu0 >= 0):
             raise ValueError(
                 f"hpipm_mu0 must be >= 0 (0: HPIPM's default for the mode), got {self.hpipm_mu0!r}"
@@ -287,7 +294,7 @@ class NmpcController:
                     sqp_iterations=config.sqp_iterations, hessian_mode=config.hessian_mode,
                     hpipm_mode=config.hpipm_mode, compile=config.compile,
                     native=config.native_driver, hpipm_cond_stages=config.hpipm_cond_stages,
-                    hpipm_mu0=config.hpipm_mu0,
+                    hpipm_mu0=config.hpipm_mu0, qp_solver=config.qp_solver,
                 ),
             )
         self.build_s = time.perf_counter() - t0
@@ -408,7 +415,7 @@ class NmpcController:
             pred_x[0] = x
             pred_x[1:] = body[:, NU:]
             u = pred_u[0].copy()
-            self._w_prev = res.w.copy()
+            self._w_prev = res.w  # the back-end's own array (never written again)
             self._t_prev = t
             cost = res.cost
         margin = float(g @ (u - h))
@@ -518,14 +525,18 @@ class NmpcController:
         if self._w_prev is not None and self._t_prev is not None:
             shift = int(round((t - self._t_prev) / cfg.delta))
             if 0 <= shift <= cfg.N:
-                # blocks [u_k, x_{k+1}]: drop the first ``shift``, repeat the last
-                body = self._w_prev.reshape(cfg.N, NU + NX)
-                body = np.concatenate([body[shift:], np.repeat(body[-1:], shift, axis=0)])
+                # blocks [u_k, x_{k+1}]: drop the first ``shift``, repeat the last (into a
+                # fresh array: the previous step's record may still hold the old one)
+                prev = self._w_prev.reshape(cfg.N, NU + NX)
+                body = np.empty_like(prev)
+                keep = cfg.N - shift
+                body[:keep] = prev[shift:]
+                body[keep:] = prev[-1]
                 # keep the guessed yaw on the measured branch (psi is column NU + 3)
-                turns = round((x[3] - body[0, NU + 3]) / (2 * np.pi))
+                turns = round((float(x[3]) - float(body[0, NU + 3])) / (2 * math.pi))
                 if turns:
-                    body[:, NU + 3] += 2 * np.pi * turns
-                return body.ravel()
+                    body[:, NU + 3] += 2 * math.pi * turns
+                return body.reshape(-1)
         pred_x, pred_u = lbsc_rollout(
             x, t, reference, self.model, cfg.gains, cfg.N, cfg.delta, cfg.rk4_substeps, wind
         )

@@ -42,17 +42,21 @@ from controller import codegen_cache
 from controller.model import NU, NX
 from controller.ocp import Ocp
 from controller.rti_native import NativeRti, hpipm_available
+from controller.rti_riccati import NativeRiccati
 
 log = logging.getLogger("controller.nmpc")
 
 #: Version tag of the generated code: bump when the generated functions change meaning.
 CODEGEN_VERSION = 2
+#: QP solvers of the native fast path.
+QP_SOLVERS = ("hpipm", "riccati")
 
 
 @dataclass
 class SolveResult:
     """What a back-end returns: the new primal vector w, a status string, success flag,
-    iteration count, the wall time of the solve (s) and the cost J at w."""
+    iteration count, the wall time of the solve (s) and the cost J at w. ``timers``: the
+    native driver's C timers (s) [QP data, QP load, QP solve, cost], read as ``profile``."""
 
     w: np.ndarray
     status: str
@@ -60,7 +64,15 @@ class SolveResult:
     iterations: int
     solve_s: float
     cost: float
-    profile: dict[str, float] | None = None
+    timers: tuple[float, float, float, float] | None = None
+
+    @property
+    def profile(self) -> dict[str, float] | None:
+        """Where the native solve's time went (ms), built on demand (off the hot path)."""
+        if self.timers is None:
+            return None
+        keys = ("qp_data_ms", "qp_load_ms", "qp_solve_ms", "cost_ms")
+        return {k: v * 1e3 for k, v in zip(keys, self.timers, strict=True)}
 
 
 class IpoptBackend:
@@ -109,7 +121,11 @@ class RtiOptions:
     HPIPM mode / iteration limit, the bound used for 'no bound' inside HPIPM, and whether to
     compile the QP-data function to C. Native driver only: ``hpipm_cond_stages`` (partial
     condensing into this many stages, 0 = off), ``hpipm_ric_alg`` (Riccati variant, -1 = the
-    mode's), ``hpipm_mu0`` (initial barrier parameter, 0 = the mode's)."""
+    mode's), ``hpipm_mu0`` (initial barrier parameter, 0 = the mode's). ``qp_solver``:
+    ``"hpipm"`` (HPIPM from the CasADi wheel) or ``"riccati"`` (``controller.rti_riccati``'s
+    size-specialised interior point solver with the same iteration limit, tolerances, mu0 and
+    status codes; ``hpipm_mode``, ``hpipm_cond_stages`` and ``hpipm_ric_alg`` do not apply to
+    it; if it cannot be built, HPIPM is used)."""
 
     sqp_iterations: int = 1
     hessian_mode: str = "project"
@@ -122,6 +138,7 @@ class RtiOptions:
     hpipm_mu0: float = 1e-2
     compile: bool = True
     native: bool = True
+    qp_solver: str = "riccati"
 
 
 class RtiBackend:
@@ -132,8 +149,21 @@ class RtiBackend:
     def __init__(self, ocp: Ocp, options: RtiOptions | None = None) -> None:
         self.ocp = ocp
         self.options = options or RtiOptions()
-        self.native: NativeRti | None = None
-        if self.options.compile and self.options.native and hpipm_available():
+        if self.options.qp_solver not in QP_SOLVERS:
+            raise ValueError(
+                f"qp_solver must be one of {QP_SOLVERS}, got {self.options.qp_solver!r}"
+            )
+        self.native: NativeRti | NativeRiccati | None = None
+        if self.options.compile and self.options.native and self.options.qp_solver == "riccati":
+            try:
+                self.native = NativeRiccati(
+                    ocp, self.options.hessian_mode, self.options.hpipm_iter_max,
+                    self.options.hpipm_tol, self.options.hpipm_mu0,
+                )
+            except (RuntimeError, OSError) as exc:
+                log.warning("Riccati RTI driver unavailable (%s): using HPIPM", exc)
+        if self.native is None and self.options.compile and self.options.native \
+                and hpipm_available():
             try:
                 self.native = NativeRti(
                     ocp, self.options.hessian_mode, self.options.hpipm_mode,
@@ -143,6 +173,7 @@ class RtiBackend:
                 )
             except (RuntimeError, OSError) as exc:
                 log.warning("native RTI driver unavailable (%s): using casadi.conic('hpipm')", exc)
+        self.qp_name = "riccati" if isinstance(self.native, NativeRiccati) else "hpipm"
         if self.native is not None:
             self.compiled = True
             self.cache_key = self.native.cache_key
@@ -228,18 +259,17 @@ class RtiBackend:
         nat.p[:] = p
         iters = 0
         status = 0
+        info = nat.info
         for _ in range(self.options.sqp_iterations):
             status = nat.step()
-            iters += int(nat.info[1])
+            iters += int(info[1])
             if status != 0:
                 break
         dt = time.perf_counter() - t0
-        info = nat.info
-        profile = {"qp_data_ms": info[7] * 1e3, "qp_load_ms": info[8] * 1e3,
-                   "qp_solve_ms": info[9] * 1e3, "cost_ms": info[10] * 1e3}
+        timers = (float(info[7]), float(info[8]), float(info[9]), float(info[10]))
         if status == 0:
-            return SolveResult(nat.w.copy(), "rti", True, iters, dt, float(info[2]), profile)
+            return SolveResult(nat.w.copy(), "rti", True, iters, dt, float(info[2]), timers)
         text = {1: "max iterations", 2: "min step", 3: "NaN", -1: "non-finite QP data",
                 -2: "generated function failed"}
-        return SolveResult(nat.w.copy(), f"hpipm status {status} ({text.get(status, '?')})",
-                           False, iters, dt, float("nan"), profile)
+        why = f"{self.qp_name} status {status} ({text.get(status, '?')})"
+        return SolveResult(nat.w.copy(), why, False, iters, dt, float("nan"), timers)
