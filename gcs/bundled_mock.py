@@ -24,14 +24,51 @@ class BundledMock:
 
 
 def parse_mock_options(items: list[str]) -> dict[str, Any]:
-    """``["loss=0.2", "wind=1,0,0"]`` -> ``{"loss": "0.2", "wind": "1,0,0"}`` (mock options)."""
+    """``["loss=0.2", "wind=1,0,0"]`` -> ``{"loss": "0.2", "wind": "1,0,0"}`` (mock options;
+    ``prearm-s`` and ``prearm_s`` are the same key). A key given twice collects its values in
+    a list (for the mock's repeatable options: ``param=A=1``, ``plant_param=wn_x=4``)."""
     out: dict[str, Any] = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise ValueError(f"--mock-option wants KEY=VALUE, got {item!r}")
-        out[key.strip().lstrip("-").replace("-", "_")] = value.strip()
+        name = key.strip().lstrip("-").replace("-", "_")
+        if name in out:
+            prev = out[name]
+            out[name] = [*prev, value.strip()] if isinstance(prev, list) else [prev, value.strip()]
+        else:
+            out[name] = value.strip()
     return out
+
+
+#: sitl-mock options the ground station sets itself (``--mock-option`` may not override them).
+STATION_OPTIONS: dict[str, str] = {
+    "speed": "--speed",
+    "mission": "the MISSION argument",
+    "signing_key": "--signing-key",
+    "log": "the run directory",
+    "duration": "the station",
+    "out": "the station (free loopback ports)",
+    "listen": "the station (free loopback ports)",
+}
+
+
+def mock_options(items: list[str]) -> dict[str, Any]:
+    """``--mock-option`` values -> checked sitl-mock options (:func:`parse_mock_options`, then
+    validated as the mock process will, without starting it). ValueError with one line
+    naming the option and the reason (bad syntax, an unknown option, a bad value, an option
+    the station sets itself)."""
+    opts = parse_mock_options(items)
+    for key in opts:
+        if key in STATION_OPTIONS:
+            raise ValueError(f"--mock-option {key}: set by {STATION_OPTIONS[key]}, not here")
+    from sitl_mock.launcher import check_options
+
+    try:
+        check_options(**opts)
+    except ValueError as exc:
+        raise ValueError(f"--mock-option: {exc}") from None
+    return opts
 
 
 @contextlib.contextmanager

@@ -17,9 +17,13 @@ def open_station(
     signing_key: Path | None,
     speed: float,
     missions_dir: Path = Path("missions"),
+    mock_option: list[str] | None = None,
 ) -> int:
     """Check the arguments (one-line error, exit 2), then run the station until the operator
-    quits; returns its exit code."""
+    quits; returns its exit code. ``mock_option``: ``--mock-option KEY=VALUE`` items for the
+    bundled mock (refused with ``connect``)."""
+    from gcs.bundled_mock import mock_options
+
     if signing_key is not None and not signing_key.is_file():
         typer.echo(f"--signing-key: {signing_key}: no such file", err=True)
         return 2
@@ -29,9 +33,18 @@ def open_station(
     if not SPEED_MIN <= speed <= SPEED_MAX:
         typer.echo(f"--speed: {speed:g} outside {SPEED_MIN:g}..{SPEED_MAX:g}", err=True)
         return 2
+    if connect is not None and mock_option:
+        typer.echo("--mock-option: applies to the bundled mock only, not with --connect",
+                   err=True)
+        return 2
+    try:
+        opts = mock_options(list(mock_option or []))
+    except ValueError as exc:
+        typer.echo(str(exc), err=True)
+        return 2
     from gcs.tui.app import run_app
 
-    return int(run_app(mission, connect, signing_key, speed, missions_dir) or 0)
+    return int(run_app(mission, connect, signing_key, speed, missions_dir, opts) or 0)
 
 
 def register(app: typer.Typer) -> None:
@@ -60,8 +73,14 @@ def register(app: typer.Typer) -> None:
         missions_dir: Path = typer.Option(
             Path("missions"), "--missions-dir", help="Folder the mission picker lists."
         ),
+        mock_option: list[str] = typer.Option(
+            [],
+            "--mock-option",
+            help="Bundled mock only: KEY=VALUE sitl-mock option, e.g. autopilot=ardupilot, "
+            "prearm_s=2, plant=px4, wind=1,0,0, loss=0.2 (repeatable).",
+        ),
     ) -> None:
         """Fly from the terminal: vehicle, mission and controller panels; keys for every command."""
-        code = open_station(mission, connect, signing_key, speed, missions_dir)
+        code = open_station(mission, connect, signing_key, speed, missions_dir, mock_option)
         if code:
             raise typer.Exit(code)

@@ -1,9 +1,8 @@
 """`gcs run MISSION --headless`: fly a mission end to end and write its run directory.
 `gcs run MISSION` (no ``--headless``) opens the terminal station on that mission instead
 (:func:`gcs.fly_cmd.open_station`, the `gcs fly` machinery) with the same ``--connect``,
-``--speed`` and ``--signing-key``; ``--mock-option``, ``--out``, ``--quiet`` and
-``--keep-guid-timeout`` are
-headless-only (exit 2 otherwise).
+``--speed``, ``--signing-key`` and ``--mock-option``; ``--out``, ``--quiet`` and
+``--keep-guid-timeout`` are headless-only (exit 2 otherwise).
 
 Without ``--connect`` the bundled ``sitl-mock`` is started on a free loopback port with the
 mission's vehicle (``--mission FILE``) and stopped afterwards. Exit codes: 0 the mission
@@ -20,7 +19,7 @@ from typing import Any
 
 import typer
 
-from gcs.bundled_mock import bundled_mock, parse_mock_options
+from gcs.bundled_mock import bundled_mock, mock_options
 from gcs.mission import Mission
 
 
@@ -78,7 +77,6 @@ def register(app: typer.Typer) -> None:
             only = [
                 name
                 for name, given in (
-                    ("--mock-option", bool(mock_option)),
                     ("--out", out is not None),
                     ("--quiet", quiet),
                     ("--keep-guid-timeout", keep_guid_timeout),
@@ -94,7 +92,9 @@ def register(app: typer.Typer) -> None:
                 raise typer.Exit(2)
             from gcs.fly_cmd import open_station
 
-            raise typer.Exit(open_station(mission, connect, signing_key, speed))
+            raise typer.Exit(
+                open_station(mission, connect, signing_key, speed, mock_option=mock_option)
+            )
         key = None
         if signing_key is not None:
             from gcs.link import LinkError, load_signing_key
@@ -107,7 +107,7 @@ def register(app: typer.Typer) -> None:
         from gcs.record import default_run_dir
 
         try:
-            mock_opts = parse_mock_options(mock_option)
+            mock_opts = mock_options(mock_option)
         except ValueError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None

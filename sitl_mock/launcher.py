@@ -28,7 +28,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["MockHandle", "MockStartError", "free_udp_ports", "running_mock"]
+__all__ = ["MockHandle", "MockStartError", "check_options", "free_udp_ports", "running_mock"]
 
 
 class MockStartError(RuntimeError):
@@ -155,6 +155,26 @@ def _wait_heartbeat(port: int, proc: subprocess.Popen, timeout: float, key: byte
         raise MockStartError(f"no HEARTBEAT from sitl-mock on port {port} within {timeout} s")
     finally:
         sock.close()
+
+
+def check_options(**options: Any) -> None:
+    """Validate ``options`` (as :func:`running_mock` takes them) the way the mock process will,
+    without starting it: ValueError with one line naming the option and the reason (an
+    unknown option, a bad value), e.g. ``--autopilot: invalid choice: 'apm' ...``."""
+    import argparse
+
+    from .cli import build_parser, config_from_args, dialect_from_args
+
+    class _Parser(argparse.ArgumentParser):
+        def error(self, message: str) -> Any:  # raise instead of printing usage and exiting
+            raise ValueError(message)
+
+    parser = build_parser()
+    parser.__class__ = _Parser
+    argv = ["--out", "udp:127.0.0.1:9", "--listen", "0"] + _option_args(options)
+    ns = parser.parse_args(argv)
+    dialect_from_args(ns)  # CliError is a ValueError naming the option
+    config_from_args(ns)
 
 
 @contextlib.contextmanager

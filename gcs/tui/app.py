@@ -130,12 +130,14 @@ class GroundStationApp(App[None]):
         missions_dir: Path = Path("missions"),
         session_factory: SessionFactory | None = None,
         poll_hz: float = 4.0,
+        mock_options: dict[str, str] | None = None,
     ) -> None:
         super().__init__()
         self.mission_path = mission_path
         self.connect_url = connect_url
         self.signing_key = signing_key
         self.speed = speed
+        self.mock_options = dict(mock_options or {})  # bundled mock only (sitl-mock options)
         self.missions_dir = missions_dir
         self.session_factory = session_factory or self._default_session
         self.poll_hz = poll_hz
@@ -155,7 +157,11 @@ class GroundStationApp(App[None]):
     # -- set-up -------------------------------------------------------------------------------
     def _default_session(self, mission: Mission) -> Session:
         return SessionAdapter(
-            mission, url=self.connect_url, signing_key=self.signing_key, speed=self.speed
+            mission,
+            url=self.connect_url,
+            signing_key=self.signing_key,
+            speed=self.speed,
+            mock_options=self.mock_options,
         )
 
     def on_mount(self) -> None:
@@ -564,14 +570,17 @@ def run_app(
     signing_key: Path | None,
     speed: float,
     missions_dir: Path,
+    mock_options: dict[str, str] | None = None,
 ) -> int:
-    """Run the ground station in this terminal until the operator quits; the exit code."""
+    """Run the ground station in this terminal until the operator quits; the exit code.
+    ``mock_options``: sitl-mock options for the bundled mock (none with ``connect_url``)."""
     app = GroundStationApp(
         mission_path=mission_path,
         connect_url=connect_url,
         signing_key=signing_key,
         speed=speed,
         missions_dir=missions_dir,
+        mock_options=mock_options,
     )
     app.run()
     return int(app.return_code or 0)

@@ -84,14 +84,18 @@ COMMANDS: tuple[Command, ...] = (
 class SessionConfig:
     """What one session flies and how: the mission file, ``url`` (None: the bundled sitl-mock
     started with the mission's vehicle at ``speed`` times real time; else PX4 SITL or a real
-    vehicle), the MAVLink 2 signing key file, and the flight-record directory ``run_dir``
-    (default ``runs/<UTC>_<mission>``, the mock's log in ``run_dir/mock``)."""
+    vehicle), the MAVLink 2 signing key file, the flight-record directory ``run_dir``
+    (default ``runs/<UTC>_<mission>``, the mock's log in ``run_dir/mock``) and
+    ``mock_options``: extra sitl-mock options for the bundled mock as ``(key, value)`` pairs
+    (``gcs fly --mock-option KEY=VALUE``, e.g. ``("autopilot", "ardupilot")``; bundled mock
+    only, so empty when ``url`` is given)."""
 
     mission_path: Path
     url: str | None = None
     signing_key: Path | None = None
     speed: float = 1.0
     run_dir: Path = Path("runs")
+    mock_options: tuple[tuple[str, str], ...] = ()
 
     @classmethod
     def create(
@@ -101,10 +105,14 @@ class SessionConfig:
         signing_key: Path | None = None,
         speed: float = 1.0,
         run_dir: Path | None = None,
+        mock_options: dict[str, Any] | None = None,
     ) -> SessionConfig:
-        """The config of ``mission`` (a loaded :class:`gcs.mission.Mission`); paths absolute."""
+        """The config of ``mission`` (a loaded :class:`gcs.mission.Mission`); paths absolute.
+        ``mock_options`` with a ``url``: ValueError (they configure the bundled mock only)."""
         from gcs.record import default_run_dir
 
+        if url is not None and mock_options:
+            raise ValueError("mock options apply to the bundled mock only (not with a URL)")
         rd = Path(run_dir) if run_dir is not None else default_run_dir(mission.name)
         return cls(
             Path(mission.path).resolve(),
@@ -112,6 +120,7 @@ class SessionConfig:
             None if signing_key is None else Path(signing_key),
             float(speed),
             rd.resolve(),
+            tuple((str(k), str(v)) for k, v in (mock_options or {}).items()),
         )
 
     @property
@@ -126,13 +135,15 @@ class SessionConfig:
             "signing_key": None if self.signing_key is None else str(self.signing_key),
             "speed": self.speed,
             "run_dir": str(self.run_dir),
+            "mock_options": [list(kv) for kv in self.mock_options],
         }
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> SessionConfig:
         key = data["signing_key"]
+        opts = tuple((str(k), str(v)) for k, v in data.get("mock_options", []))
         return cls(Path(data["mission_path"]), data["url"], None if key is None else Path(key),
-                   float(data["speed"]), Path(data["run_dir"]))
+                   float(data["speed"]), Path(data["run_dir"]), opts)
 
 
 class _SessionBase:
@@ -147,9 +158,12 @@ class _SessionBase:
         signing_key: Path | None = None,
         speed: float = 1.0,
         run_dir: Path | None = None,
+        mock_options: dict[str, Any] | None = None,
     ) -> None:
         self.mission = mission
-        self.config = SessionConfig.create(mission, url, signing_key, speed, run_dir)
+        self.config = SessionConfig.create(
+            mission, url, signing_key, speed, run_dir, mock_options
+        )
         self.owns_vehicle = self.config.owns_vehicle
         self.url = url or "bundled sitl-mock"
         self.signing_key = self.config.signing_key
@@ -231,6 +245,7 @@ class LocalSession(_SessionBase):
                                 self.speed,
                                 self.signing_key,
                                 self.run_dir / "mock",
+                                dict(self.config.mock_options),
                             )
                         )
                     except Exception as exc:  # noqa: BLE001 - MockStartError, OSError, ...
@@ -244,7 +259,8 @@ class LocalSession(_SessionBase):
                             "info",
                             "gcs",
                             f"bundled sitl-mock started: pid {mock.pid}, "
-                            f"GCS link {url}, monitor link {mock.monitor_url}",
+                            f"GCS link {url}, monitor link {mock.monitor_url}"
+                            + "".join(f", {k}={v}" for k, v in self.config.mock_options),
                         )
                     )
                 session = FlightSession(
@@ -636,7 +652,8 @@ def serve_child(conn: Any, args: dict[str, Any]) -> None:
     config = SessionConfig.from_json(args)
     stop = threading.Event()
     mission = load_mission(config.mission_path)
-    local = LocalSession(mission, config.url, config.signing_key, config.speed, config.run_dir)
+    local = LocalSession(mission, config.url, config.signing_key, config.speed, config.run_dir,
+                         dict(config.mock_options))
     closing = threading.Lock()
 
     def shutdown() -> None:

@@ -312,3 +312,68 @@ def test_thinning_bounds_the_points_and_keeps_both_ends() -> None:
         if n:
             assert out[0] == 0 and out[-1] == n - 1
             assert out == sorted(set(out))
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_fly_the_bundled_mock_as_an_arducopter(tmp_path: Path, monkeypatch) -> None:
+    """`gcs fly --mock-option autopilot=ardupilot --mock-option prearm_s=2`: the app's own
+    session (no factory) hands the options to the bundled mock, which then is an ArduCopter:
+    the preflight waits out its PreArm window, the mission flies in GUIDED (hold BRAKE, land
+    LAND), the record says ArduPilot."""
+    monkeypatch.chdir(tmp_path)  # the default run directory runs/<UTC>_<mission> lands here
+    mission = REPO / "missions" / "hover.toml"
+    app = GroundStationApp(
+        mission_path=mission,
+        speed=4.0,
+        mock_options={"autopilot": "ardupilot", "prearm_s": "2"},
+    )
+    asyncio.run(_fly_arducopter(app))
+    runs = list((tmp_path / "runs").iterdir())
+    assert len(runs) == 1, runs
+    summary = json.loads((runs[0] / "summary.json").read_text())
+    assert summary["autopilot_modes"] == {"external": "GUIDED", "hold": "BRAKE", "land": "LAND"}
+    assert summary["ended_landed_disarmed"] is True
+    # the mock ran with the options: its start-up line names the autopilot
+    assert "autopilot ardupilot" in (runs[0] / "mock" / "stderr.txt").read_text()
+
+
+async def _fly_arducopter(app: GroundStationApp) -> None:
+    async with app.run_test(size=SIZE) as pilot:
+        await wait_until(pilot, lambda: isinstance(app.screen, FlightScreen), 10, "screen")
+        await pilot.press("c")
+        await wait_until(pilot, lambda: isinstance(app.screen, PreflightScreen), 120, "preflight")
+        assert app.preflight is not None and app.preflight.ok, app.preflight
+        assert app.session is not None and app.session.owns_vehicle
+        await pilot.press("enter")
+        status = app.screen.query_one(StatusPanel)
+        await wait_until(pilot, lambda: "ArduPilot" in text_of(status), 10, "autopilot shown")
+        assert app.view.modes.startswith("GUIDED, hold BRAKE, land LAND"), app.view.modes
+
+        alt = app.mission.vehicle.takeoff_altitude
+        await pilot.press("t")
+        await wait_until(pilot, lambda: isinstance(app.screen, ConfirmScreen), 5, "confirm")
+        await pilot.press("y")
+        await wait_until(pilot, lambda: app.view.phase == "ready", 90, "take-off done")
+        assert abs(app.view.position[2] - alt) < 0.2
+
+        await pilot.press("s")
+        await wait_until(pilot, lambda: isinstance(app.screen, ConfirmScreen), 5, "confirm")
+        await pilot.press("y")
+        await wait_until(
+            pilot, lambda: app.view.phase == "tracking" and app.view.steps > 5, 60, "tracking"
+        )
+        await wait_until(pilot, lambda: app.view.mode == "GUIDED", 10, "GUIDED mode")
+
+        await pilot.press("l")
+        await wait_until(
+            pilot,
+            lambda: app.view.landed == "ON_GROUND" and not app.view.armed,
+            120,
+            "landed and disarmed",
+        )
+        assert app.view.position[2] < 0.2
+        await wait_until(pilot, lambda: app.busy is None, 30, "mission job to end")
+        await pilot.press("q")  # on the ground: no dialog
+        await wait_until(pilot, lambda: not app.is_running, 30, "app to exit")
