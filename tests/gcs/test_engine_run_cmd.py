@@ -1,5 +1,5 @@
 """`gcs run` without --headless opens the terminal station (the `gcs fly` machinery) on the
-mission, with the same --connect/--speed/--signing-key; headless-only options are refused."""
+mission, with the same --connect/--speed/--signing-key/--mock-option; headless-only options are refused."""
 
 from __future__ import annotations
 
@@ -37,14 +37,13 @@ def test_run_without_headless_opens_the_station_on_the_mission(station, tmp_path
         app, ["run", str(HOVER), "--connect", url, "--speed", "4", "--signing-key", str(key)]
     )
     assert res.exit_code == 0, res.output
-    assert station == [(HOVER, url, key, 4.0, Path("missions"))]
+    assert station == [(HOVER, url, key, 4.0, Path("missions"), {})]
     assert "running headless" not in res.output
 
 
 @pytest.mark.parametrize(
     ("args", "named"),
     [
-        (["--mock-option", "loss=0.1"], "--mock-option"),
         (["--out", "somewhere"], "--out"),
         (["--quiet"], "--quiet"),
         (["--speed", "100"], "--speed"),
