@@ -14,7 +14,9 @@ import typer
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("campaign")
+    @app.command(
+        "campaign", short_help="Fly a campaign's trials (sim or mock mode) on Ray; report them."
+    )
     def campaign(
         spec: Path = typer.Argument(..., help="Campaign spec (TOML; see campaigns/README.md)."),
         workers: int | None = typer.Option(

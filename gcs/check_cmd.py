@@ -40,7 +40,9 @@ def print_autopilot_notes() -> None:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("check")
+    @app.command(
+        "check", short_help="Validate a mission: preflight, whole-flight plan, feasibility."
+    )
     def check(
         mission: Path = typer.Argument(..., help="Mission file (TOML)."),
         strict: bool = typer.Option(

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib
+import inspect
+import re
 
 import typer
 
@@ -33,8 +35,33 @@ _COMMAND_MODULES: list[str] = [
     "campaign.cli",
 ]
 
+#: Widest one-line summary in `gcs --help` (fits the Commands panel of an 80-column terminal).
+SUMMARY_MAX = 65
+
+
+def reflow_help(text: str) -> str:
+    """A docstring as help: each paragraph (blank-line separated) one line, so the terminal
+    wraps it at its own width instead of at the source's line breaks. Paragraphs that start
+    with ``\b`` (click's "keep as is" marker) are left alone."""
+    paragraphs = inspect.cleandoc(text).split("\n\n")
+    return "\n\n".join(
+        p if p.startswith("\b") else re.sub(r"\s*\n\s*", " ", p.strip()) for p in paragraphs
+    )
+
+
+def _tidy_help(typer_app: typer.Typer) -> None:
+    """Every sub-command's help reflowed (:func:`reflow_help`) and, where the command gives no
+    ``short_help``, its first paragraph as the `gcs --help` summary."""
+    for info in typer_app.registered_commands:
+        text = info.help or inspect.getdoc(info.callback) or ""
+        info.help = reflow_help(text)
+        if not info.short_help:
+            info.short_help = info.help.split("\n\n")[0]
+
+
 for _name in _COMMAND_MODULES:
     importlib.import_module(_name).register(app)
+_tidy_help(app)
 
 
 def main() -> None:

@@ -48,7 +48,9 @@ def open_station(
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("fly")
+    @app.command(
+        "fly", short_help="Fly from the terminal (TUI): live panels, keys for each command."
+    )
     def fly(
         mission: Path | None = typer.Argument(
             None, help="Mission file (TOML); without it a picker over --missions-dir opens."
@@ -76,6 +78,7 @@ def register(app: typer.Typer) -> None:
         mock_option: list[str] = typer.Option(
             [],
             "--mock-option",
+            metavar="KEY=VALUE",
             help="Bundled mock only: KEY=VALUE sitl-mock option, e.g. autopilot=ardupilot, "
             "prearm_s=2, plant=px4, wind=1,0,0, loss=0.2 (repeatable).",
         ),

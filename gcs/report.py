@@ -297,7 +297,7 @@ def _markdown(
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("report")
+    @app.command("report", short_help="Plots (PNG) and report.md for a run directory.")
     def report(
         run_dir: Path = typer.Argument(..., help="Run directory written by `gcs run`."),
     ) -> None:

@@ -24,7 +24,9 @@ from gcs.mission import Mission
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("run")
+    @app.command(
+        "run", short_help="Fly a mission headless (exit code, run directory) or in the TUI."
+    )
     def run(
         mission: Path = typer.Argument(..., help="Mission file (TOML)."),
         headless: bool = typer.Option(
@@ -53,6 +55,7 @@ def register(app: typer.Typer) -> None:
         mock_option: list[str] = typer.Option(
             [],
             "--mock-option",
+            metavar="KEY=VALUE",
             help="Bundled mock only: KEY=VALUE sitl-mock option, e.g. "
             "loss=0.2, latency_ms=50, wind=1,0,0, mismatch=0.2, autopilot=ardupilot, "
             "prearm_s=2 (repeatable).",

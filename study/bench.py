@@ -449,7 +449,7 @@ def _finite_tree(obj: Any) -> bool:
 def register(app: typer.Typer) -> None:
     """Add the ``bench`` sub-command to the gcs CLI."""
 
-    @app.command("bench")
+    @app.command("bench", short_help="Benchmark the NMPC solvers on the paper's obstacle scenario.")
     def bench(
         json_file: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
         quick: bool = typer.Option(False, "--quick", help="Short run (40 steps, N = 10, 20)."),

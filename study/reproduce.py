@@ -454,7 +454,9 @@ def run_study(
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("reproduce")
+    @app.command(
+        "reproduce", short_help="Reproduce the paper's study offline (obstacle case) into OUT."
+    )
     def reproduce(
         out: Path = typer.Option(Path("results"), "--out", help="Output directory."),
         quick: bool = typer.Option(False, "--quick", help="Much shorter runs (for tests)."),

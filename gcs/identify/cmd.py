@@ -41,7 +41,9 @@ def results_json(results: dict[str, AxisFit | AxisRefused]) -> dict:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("identify")
+    @app.command(
+        "identify", short_help="Fit the vehicle model (tau, gain, delay per axis) to flight logs."
+    )
     def identify(
         sources: list[Path] = typer.Argument(
             ..., metavar="RUN_DIR_OR_TLOG...",

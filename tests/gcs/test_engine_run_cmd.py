@@ -1,5 +1,6 @@
 """`gcs run` without --headless opens the terminal station (the `gcs fly` machinery) on the
-mission, with the same --connect/--speed/--signing-key/--mock-option; headless-only options are refused."""
+mission, with the same --connect/--speed/--signing-key/--mock-option; headless-only options
+are refused."""
 
 from __future__ import annotations
 
