@@ -230,7 +230,8 @@ def _on_heartbeat(msg: Any, st: TelemetryState, now: float) -> Decoded | None:
     old_mode = st.mode_name if st.heartbeat_wall is not None else None
     new_mode = mode_name_of(msg.autopilot, msg.custom_mode)
     if old_mode != new_mode:
-        out.events.append(("mode", f"mode {old_mode} -> {new_mode}", {"mode": new_mode}))
+        text = f"mode {new_mode}" if old_mode is None else f"mode {old_mode} -> {new_mode}"
+        out.events.append(("mode", text, {"mode": new_mode}))
     armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
     if st.heartbeat_wall is not None and st.armed != armed:
         kind = "armed" if armed else "disarmed"

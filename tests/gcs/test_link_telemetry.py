@@ -105,6 +105,7 @@ def test_heartbeat_connects_and_names_the_px4_mode():
     assert s.armed and s.mode_name == "AUTO.LOITER" and s.autopilot_name == "PX4"
     assert s.heartbeat_wall == 5.0 and s.heartbeats == 1
     assert [k for k, _m, _d in dec.events] == ["connected", "mode"]
+    assert dec.events[1][1] == "mode AUTO.LOITER"  # the first mode: no "None ->"
     # mode and arming changes are events
     dec2 = decode(heartbeat(base_mode=0, custom_mode=0x00060000), s, 6.0)
     assert dec2 is not None
