@@ -286,7 +286,7 @@ class GroundStationApp(App[None]):
         if phase == "landing":
             return "wait: landing · x abort"
         if not v.armed:
-            return "t take off (arms first) · a arm · q quit"
+            return "t take off · a arm · q quit"  # (t arms first: see help)
         return "t take off · l land"
 
     # -- event log ----------------------------------------------------------------------------
