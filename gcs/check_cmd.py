@@ -55,7 +55,7 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.table import Table
 
-        console = Console()
+        console = Console(soft_wrap=True)  # no hard breaks: the terminal wraps
         try:
             m = load_mission(mission)
         except MissionError as exc:

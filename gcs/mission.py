@@ -527,8 +527,21 @@ def load_mission(path: str | Path) -> Mission:
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        raise MissionError(path, "", f"cannot read: {exc}") from None
+        raise MissionError(path, "", f"cannot read: {_read_error(exc)}") from None
     return parse_mission(text, path)
+
+
+def _read_error(exc: OSError | UnicodeDecodeError) -> str:
+    """Why a mission file could not be read, in words (no errno, no repeated path)."""
+    if isinstance(exc, UnicodeDecodeError):
+        return f"not a UTF-8 text file (byte 0x{exc.object[exc.start]:02x} at offset {exc.start})"
+    if isinstance(exc, FileNotFoundError):
+        return "no such file"
+    if isinstance(exc, IsADirectoryError):
+        return "is a directory, not a mission file"
+    if isinstance(exc, PermissionError):
+        return "permission denied"
+    return exc.strerror or str(exc)
 
 
 def load_vehicle(path: str | Path) -> VehicleSpec:
@@ -536,8 +549,10 @@ def load_vehicle(path: str | Path) -> VehicleSpec:
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise MissionError(path, "", f"cannot read mission: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MissionError(path, "", f"cannot read mission: {_read_error(exc)}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise MissionError(path, "", f"cannot read mission: invalid TOML: {exc}") from None
     try:
         v = VehicleSection.model_validate(data.get("vehicle", {}))
         return VehicleSpec(

@@ -141,3 +141,26 @@ def test_gcs_check_cli(tmp_path):
     res = runner.invoke(app, ["check", str(bad)])
     assert res.exit_code == 2
     assert "obstacles[0].radius" in res.output
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "says"),
+    [
+        ("missing.toml", None, "no such file"),
+        ("binary.toml", b"\x7fELF\x02\x01\x01\x00\xd0\xff", "not a UTF-8 text file"),
+        ("notoml.toml", b'name = "x"\n[trajectory\n', "invalid TOML"),
+        ("adir", "dir", "is a directory"),
+    ],
+)
+def test_gcs_check_unreadable_files_are_one_line_exit_2(tmp_path, name, content, says):
+    path = tmp_path / name
+    if content == "dir":
+        path.mkdir()
+    elif content is not None:
+        path.write_bytes(content)
+    res = CliRunner().invoke(app, ["check", str(path)])
+    assert res.exit_code == 2
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, res.stderr
+    assert str(path) in lines[0] and says in lines[0], lines[0]
+    assert "Errno" not in lines[0]
