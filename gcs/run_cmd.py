@@ -150,7 +150,7 @@ def _fly(
 
     from gcs.engine import FlightSession, RunResult, SessionEvent, run_mission
 
-    console = Console(stderr=True, quiet=quiet)
+    console = Console(stderr=True, quiet=quiet, soft_wrap=True)  # the terminal wraps
     holder: dict[str, object] = {}
 
     def on_event(ev: SessionEvent) -> None:
@@ -240,9 +240,18 @@ def _fly(
     if s.get("rmse_m") is not None:
         console.print(
             f"rmse {s['rmse_m']:.3f} m, max err {s['max_err_m']:.3f} m, yaw rmse "
-            f"{s['yaw_rmse_rad']:.3f} rad, min clearance {s['min_clearance_m']}, "
+            f"{s['yaw_rmse_rad']:.3f} rad, min clearance {_clearances(s)}, "
             f"fallbacks {s['fallbacks']}, solve median {s['solve_ms_median']:.2f} ms "
             f"p99 {s['solve_ms_p99']:.2f} ms"
         )
     print(res.run_dir)
     return int(res.exit_code)
+
+
+def _clearances(summary: dict[str, Any]) -> str:
+    """``min_clearance_m`` for the console: ``none (no obstacles)`` or ``0.41 m`` per obstacle
+    (``-`` for one never measured)."""
+    values = summary.get("min_clearance_m") or []
+    if not values:
+        return "none (no obstacles)"
+    return ", ".join("-" if c is None else f"{c:.2f} m" for c in values)
