@@ -20,7 +20,7 @@ import numpy as np
 
 #: Parameter columns considered as factors (plus ctrl_* and mission).
 PARAM_COLUMNS = ("wind_x", "wind_y", "wind_z", "start_dx", "start_dy", "start_dz", "gust",
-                 "mismatch", "noise", "loss", "latency_ms")
+                 "mismatch", "noise", "loss", "latency_ms", "plant")
 QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
 #: A numeric factor with more distinct values than this is binned into quartiles.
 MAX_LEVELS = 6
@@ -95,6 +95,9 @@ def _params_text(r: dict[str, Any]) -> str:
         elif isinstance(v, list):
             if any(v):
                 parts.append(f"{k}=[{', '.join(f'{a:.3g}' for a in v)}]")
+        elif isinstance(v, str):  # a named level (plant); the default "model" is no news
+            if v != "model":
+                parts.append(f"{k}={v}")
         elif v:
             parts.append(f"{k}={v:.3g}")
     return ", ".join(parts) or "(no disturbance)"

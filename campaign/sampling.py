@@ -50,6 +50,8 @@ def _params(assign: dict[str, Any]) -> dict[str, Any]:
     for name, v in assign.items():
         if name.startswith("ctrl."):
             ctrl[name.split(".", 1)[1]] = v
+        elif isinstance(v, str):  # a named level (plant)
+            p[name] = v
         else:
             p[name] = list(v) if isinstance(v, list | tuple) else float(v)
     p["controller"] = ctrl

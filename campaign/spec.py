@@ -20,7 +20,10 @@ Factors (all optional; absent = no disturbance):
 * ``start_offset`` [dx, dy, dz] ENU m: the vehicle starts this far from the reference's start
   (see :func:`mission_variant`);
 * ``controller.<key>``: override of a mission ``[controller]`` key (``horizon``, ``solver``,
-  ``constraint_near_obstacles``, ...), listed values only.
+  ``constraint_near_obstacles``, ...), listed values only;
+* ``plant`` (mock mode only): the bundled mock's vehicle plant, listed preset names
+  (``model``, ``px4``, ``racer``: ``sitl-mock --plant``, passed as ``--mock-option plant=``);
+  ``mismatch`` applies to ``model`` only.
 """
 
 from __future__ import annotations
@@ -45,7 +48,9 @@ SCALAR_FACTORS: dict[str, tuple[float, bool, float | None, str]] = {
 }
 #: 3-vector factors (ENU).
 VECTOR_FACTORS: dict[str, str] = {"wind": "m/s", "start_offset": "m"}
-FACTOR_NAMES = tuple(VECTOR_FACTORS) + tuple(SCALAR_FACTORS)
+#: Named-level factors (strings; listed values only) and the mode that can fly them.
+CHOICE_FACTORS: dict[str, str] = {"plant": "mock"}
+FACTOR_NAMES = tuple(VECTOR_FACTORS) + tuple(SCALAR_FACTORS) + tuple(CHOICE_FACTORS)
 #: Value of a factor that the spec does not list.
 FACTOR_DEFAULTS: dict[str, Any] = {
     "wind": [0.0, 0.0, 0.0],
@@ -274,6 +279,37 @@ def _check_factor(path: Path, name: str, raw: Any, method: str) -> FactorSpec:
     return FactorSpec(name, None, conv(lo), conv(hi))
 
 
+def _check_plant_factor(path: Path, raw: Any, mode: str) -> FactorSpec:
+    """``plant = { values = ["model", "px4", ...] }``: mock mode only; each level a plant
+    preset name as ``sitl-mock --plant`` takes it (checked by the product launcher)."""
+    key = "factors.plant"
+    if mode != CHOICE_FACTORS["plant"]:
+        raise SpecError(
+            path, key,
+            f"applies to mode \"mock\" only (the bundled sitl-mock's --plant); mode {mode!r} "
+            "flies the mission's own first-order model",
+        )
+    if not isinstance(raw, dict) or set(raw) != {"values"}:
+        raise SpecError(path, key, 'plants take a list of names: { values = ["model", "px4"] }')
+    vals = raw["values"]
+    if not isinstance(vals, list) or not vals:
+        raise SpecError(path, f"{key}.values", "must be a non-empty list of plant names")
+    from sitl_mock.launcher import check_options
+
+    for i, v in enumerate(vals):
+        where = f"{key}.values[{i}]"
+        if not isinstance(v, str) or not v.strip():
+            raise SpecError(path, where, f"must be a plant name (string), got {v!r}")
+        if v.endswith(".toml"):
+            raise SpecError(path, where, f"plant files are not supported here, got {v!r}; "
+                            "give a preset name")
+        try:
+            check_options(plant=v)
+        except ValueError as exc:
+            raise SpecError(path, where, str(exc).removeprefix("--plant: ")) from None
+    return FactorSpec("plant", tuple(vals))
+
+
 def _check_controller_factor(path: Path, name: str, raw: Any) -> FactorSpec:
     key = f"factors.controller.{name}"
     if not isinstance(raw, dict) or set(raw) != {"values"}:
@@ -326,6 +362,22 @@ def mission_variant(base_text: str, params: dict[str, Any]) -> str:
     return tomli_w.dumps(doc)
 
 
+def _check_plant_mismatch(path: Path, factors: list[FactorSpec]) -> None:
+    """The mock's --mismatch scales the paper's model: it cannot combine with another plant."""
+    by = {f.name: f for f in factors}
+    plant, mismatch = by.get("plant"), by.get("mismatch")
+    if plant is None or mismatch is None:
+        return
+    others = [v for v in plant.values or () if v != "model"]
+    nonzero = mismatch.is_range or any(float(v) != 0.0 for v in mismatch.values or ())
+    if others and nonzero:
+        raise SpecError(
+            path, "factors.mismatch",
+            f"applies to plant \"model\" only (sitl-mock --mismatch), but factors.plant "
+            f"lists {others[0]!r}; vary the plant's own parameters instead",
+        )
+
+
 def parse_spec(text: str, path: str | Path = "<spec>") -> CampaignSpec:
     """Validate spec TOML text (missions resolved relative to ``path``); raises SpecError."""
     from gcs.mission import MissionError, parse_mission
@@ -346,6 +398,8 @@ def parse_spec(text: str, path: str | Path = "<spec>") -> CampaignSpec:
                 raise SpecError(path, "factors.controller", "must be a table of [controller] keys")
             for cname, craw in raw.items():
                 factors.append(_check_controller_factor(path, cname, craw))
+        elif name in CHOICE_FACTORS:
+            factors.append(_check_plant_factor(path, raw, doc.mode))
         elif name in FACTOR_NAMES:
             factors.append(_check_factor(path, name, raw, doc.sampling.method))
         else:
@@ -353,6 +407,7 @@ def parse_spec(text: str, path: str | Path = "<spec>") -> CampaignSpec:
                 path, f"factors.{name}",
                 f"unknown factor (one of {', '.join(FACTOR_NAMES)}, controller.<key>)",
             )
+    _check_plant_mismatch(path, factors)
     missions: list[MissionSource] = []
     for i, rel in enumerate(doc.missions):
         mpath = Path(rel) if Path(rel).is_absolute() else path.parent / rel

@@ -11,7 +11,8 @@ Tables:
 * ``trials``: ``trial_id`` (primary key), ``idx``, ``mission``, ``seed``, ``status`` (ok |
   errored | timeout), ``error``; the parameters (``wind_x``.. ``wind_z`` m/s ENU,
   ``start_dx``.. ``start_dz`` m, ``gust`` m/s, ``mismatch``, ``noise``, ``loss``,
-  ``latency_ms``, ``ctrl_<key>`` per controller factor, all of them in ``params_json``); the
+  ``latency_ms``, ``plant`` (mock plant name, ``model`` by default), ``ctrl_<key>`` per
+  controller factor, all of them in ``params_json``); the
   metrics of ``summary.json`` (``result``, ``reason``, ``within_limits``, ``success``,
   ``rmse_m``, ``max_err_m``, ``yaw_rmse_rad``, ``min_clearance_m`` = least over the obstacles,
   per obstacle in ``min_clearance_json``, ``min_clearance_flight_m``, ``max_abs_ux`` ..
@@ -40,7 +41,7 @@ BASE_COLUMNS: tuple[tuple[str, str], ...] = (
     ("wind_x", "REAL"), ("wind_y", "REAL"), ("wind_z", "REAL"),
     ("start_dx", "REAL"), ("start_dy", "REAL"), ("start_dz", "REAL"),
     ("gust", "REAL"), ("mismatch", "REAL"), ("noise", "REAL"), ("loss", "REAL"),
-    ("latency_ms", "REAL"), ("params_json", "TEXT"),
+    ("latency_ms", "REAL"), ("plant", "TEXT"), ("params_json", "TEXT"),
     ("result", "TEXT"), ("reason", "TEXT"), ("within_limits", "INTEGER"), ("success", "INTEGER"),
     ("rmse_m", "REAL"), ("max_err_m", "REAL"), ("yaw_rmse_rad", "REAL"),
     ("min_clearance_m", "REAL"), ("min_clearance_json", "TEXT"),
@@ -78,6 +79,7 @@ def flatten_row(
         "trial_id": trial.trial_id, "idx": trial.index, "mission": trial.mission,
         "seed": trial.seed, "wind_x": w[0], "wind_y": w[1], "wind_z": w[2],
         "start_dx": s[0], "start_dy": s[1], "start_dz": s[2],
+        "plant": str(p.get("plant", "model")),
         "params_json": json.dumps(p, sort_keys=True),
     }
     for k in ("gust", "mismatch", "noise", "loss", "latency_ms"):
@@ -130,6 +132,11 @@ class ResultsStore:
         with self.conn:
             self.conn.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
             self.conn.execute(f"CREATE TABLE IF NOT EXISTS trials ({cols})")
+            # a table written by an older version (resumed): add the columns it lacks
+            have = {r[1] for r in self.conn.execute("PRAGMA table_info(trials)")}
+            for c in self.columns:
+                if c not in have:
+                    self.conn.execute(f'ALTER TABLE trials ADD COLUMN "{c}"')
             self.conn.execute(
                 "CREATE TABLE IF NOT EXISTS missions (sha TEXT PRIMARY KEY, name TEXT, text TEXT)"
             )

@@ -98,6 +98,9 @@ def mock_options(params: dict[str, Any], seed: int) -> list[str]:
         v = float(params.get(key, 0.0))
         if v:
             out.append(f"{key}={v:.6g}")
+    plant = params.get("plant", "model")
+    if plant != "model":
+        out.append(f"plant={plant}")
     out.append(f"seed={int(seed)}")
     return out
 

@@ -144,3 +144,44 @@ wind = { values = [[0.0, 0.0, 0.0], [0.3, -0.2, 0.0]] }
                                   .read_text())
         assert mock_summary["umax"]["violations"] == 0
         assert f"seed={r['seed']}" in r["command"]
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_mock_campaign_flies_each_plant(tmp_path: Path, local_ray: None) -> None:
+    """plant = ["model", "px4"]: the same seed and mission flown by two different plants: both
+    complete, the table names the plant, and the mock's true state differs between them (the
+    px4 preset's second-order loop and 0.1 s delay vs the first-order model)."""
+    import numpy as np
+
+    body = """
+name = "plants"
+mode = "mock"
+missions = ["mission.toml"]
+seed = 5
+timeout_s = 240
+keep_worst = 2
+[mock]
+speed = 4
+[factors]
+plant = { values = ["model", "px4"] }
+"""
+    spec = load_spec(write_spec(tmp_path, body, mission=HOVER_MISSION))
+    res = run_campaign(spec, tmp_path / "o", workers=1, show_progress=False)
+    rows = read_rows(Path(res.results))
+    assert [r["plant"] for r in rows] == ["model", "px4"] and res.errored == 0
+    assert all(r["result"] == "completed" for r in rows), [r["reason"] for r in rows]
+    assert "plant=" not in rows[0]["command"] and "--mock-option plant=px4" in rows[1]["command"]
+    import csv
+
+    z = []
+    for r in rows:
+        with open(tmp_path / "o" / r["run_dir"] / "mock" / "state.csv", newline="") as f:
+            st = [(float(x["t"]), float(x["z"])) for x in csv.DictReader(f)]
+        t, h = np.array(st).T
+        t0 = t[np.argmax(h > 0.02)]  # lift-off
+        z.append(np.interp(t0 + np.arange(0.0, 3.0, 0.02), t, h))
+    # both climb to the take-off altitude, along different profiles: two flights of one plant
+    # differ by ~0.01 m (station timing), model vs px4 by ~0.1 m (measured on this machine)
+    assert z[0].max() > 1.0 and z[1].max() > 1.0
+    assert float(np.max(np.abs(z[0] - z[1]))) > 0.05

@@ -18,6 +18,7 @@ from gcs.mission import parse_mission
 
 HEAD = 'name = "t"\nmode = "sim"\nmissions = ["mission.toml"]\nseed = 3\n'
 RND = '[sampling]\nmethod = "random"\ntrials = 2\n'
+MOCK = 'name = "t"\nmode = "mock"\nmissions = ["mission.toml"]\nseed = 3\n'
 
 
 @pytest.mark.parametrize(
@@ -44,6 +45,17 @@ RND = '[sampling]\nmethod = "random"\ntrials = 2\n'
         (HEAD + "colour = 1\n", "colour", "unknown key"),
         ('name = "t"\nmode = "fly"\nmissions = ["mission.toml"]\n', "mode", "'sim' or 'mock'"),
         ('name = "t"\nmode = "sim"\nmissions = ["nope.toml"]\n', "missions[0]", "cannot read"),
+        # plant: mock mode only, named presets, not with mismatch
+        (HEAD + '[factors]\nplant = { values = ["px4"] }\n', "factors.plant", 'mode "mock" only'),
+        (MOCK + '[factors]\nplant = { values = ["model", "pX4"] }\n', "factors.plant.values[1]",
+         "unknown plant 'pX4'"),
+        (MOCK + '[factors]\nplant = { values = [4] }\n', "factors.plant.values[0]",
+         "plant name"),
+        (MOCK + '[factors]\nplant = { values = ["my.toml"] }\n', "factors.plant.values[0]",
+         "preset name"),
+        (MOCK + '[factors]\nplant = { min = 0, max = 1 }\n', "factors.plant", "list of names"),
+        (MOCK + '[factors]\nplant = { values = ["model", "racer"] }\n'
+         "mismatch = { values = [0.0, 0.2] }\n", "factors.mismatch", 'plant "model" only'),
     ],
 )
 def test_invalid_specs_name_the_key(tmp_path: Path, body: str, key: str, fragment: str) -> None:
@@ -173,3 +185,26 @@ def test_wilson_interval_known_values() -> None:
     lo, hi = wilson_interval(0, 20)
     assert lo == 0.0 and hi == pytest.approx(0.1611, abs=1e-4)
     assert math.isclose(sum(wilson_interval(50, 100)), 1.0)
+
+
+def test_plant_factor_reaches_the_mock_command_line(tmp_path: Path) -> None:
+    from campaign.store import flatten_row
+    from campaign.trial import gcs_run_args
+
+    body = MOCK + '[factors]\nplant = { values = ["model", "px4", "racer"] }\n'
+    body += "mismatch = { values = [0.0] }\n"  # zero mismatch goes with any plant
+    trials = expand(load_spec(write_spec(tmp_path, body)))
+    assert [t.params["plant"] for t in trials] == ["model", "px4", "racer"]
+    for t in trials:
+        args = gcs_run_args("m.toml", 4.0, t.params, t.seed, "out")
+        opts = [args[i + 1] for i, a in enumerate(args) if a == "--mock-option"]
+        # the default plant adds no option (the command lines of older campaigns stay as they
+        # were); the others are passed as sitl-mock's --plant
+        want = [] if t.params["plant"] == "model" else [f"plant={t.params['plant']}"]
+        assert [o for o in opts if o.startswith("plant=")] == want
+        assert flatten_row(t, {}, (), {})["plant"] == t.params["plant"]
+    # every option line is one the mock accepts
+    from gcs.bundled_mock import mock_options
+
+    args = gcs_run_args("m.toml", 4.0, trials[1].params, trials[1].seed, "out")
+    mock_options([args[i + 1] for i, a in enumerate(args) if a == "--mock-option"])
