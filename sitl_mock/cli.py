@@ -8,6 +8,7 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from controller.model import QuadModel
 from mavcommon.signing import SigningKeyError, load_signing_key
@@ -69,8 +70,20 @@ def parse_listen(text: str, bind: str) -> tuple[str, int]:
     return host, port
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``sitl-mock: error: WHAT (see sitl-mock --help)`` on
+    stderr, exit 2 (no usage block in front of it)."""
+
+    def error(self, message: str) -> Any:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def build_parser(
+    parser_class: type[argparse.ArgumentParser] = OneLineParser,
+) -> argparse.ArgumentParser:
+    """The option parser; ``parser_class`` decides what a bad option does (default: one line
+    on stderr, exit 2)."""
+    p = parser_class(
         prog="sitl-mock",
         description="PX4-like (or, with --autopilot ardupilot, ArduCopter-like) MAVLink 2 "
         "quadrotor over UDP, flying the paper's model "

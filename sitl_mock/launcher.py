@@ -169,8 +169,7 @@ def check_options(**options: Any) -> None:
         def error(self, message: str) -> Any:  # raise instead of printing usage and exiting
             raise ValueError(message)
 
-    parser = build_parser()
-    parser.__class__ = _Parser
+    parser = build_parser(_Parser)
     argv = ["--out", "udp:127.0.0.1:9", "--listen", "0"] + _option_args(options)
     ns = parser.parse_args(argv)
     dialect_from_args(ns)  # CliError is a ValueError naming the option
