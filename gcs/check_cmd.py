@@ -40,7 +40,9 @@ def print_autopilot_notes() -> None:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("check")
+    @app.command(
+        "check", short_help="Validate a mission: preflight, whole-flight plan, feasibility."
+    )
     def check(
         mission: Path = typer.Argument(..., help="Mission file (TOML)."),
         strict: bool = typer.Option(
@@ -53,7 +55,7 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.table import Table
 
-        console = Console()
+        console = Console(soft_wrap=True)  # no hard breaks: the terminal wraps
         try:
             m = load_mission(mission)
         except MissionError as exc:

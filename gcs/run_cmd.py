@@ -1,9 +1,8 @@
 """`gcs run MISSION --headless`: fly a mission end to end and write its run directory.
 `gcs run MISSION` (no ``--headless``) opens the terminal station on that mission instead
 (:func:`gcs.fly_cmd.open_station`, the `gcs fly` machinery) with the same ``--connect``,
-``--speed`` and ``--signing-key``; ``--mock-option``, ``--out``, ``--quiet`` and
-``--keep-guid-timeout`` are
-headless-only (exit 2 otherwise).
+``--speed``, ``--signing-key`` and ``--mock-option``; ``--out``, ``--quiet`` and
+``--keep-guid-timeout`` are headless-only (exit 2 otherwise).
 
 Without ``--connect`` the bundled ``sitl-mock`` is started on a free loopback port with the
 mission's vehicle (``--mission FILE``) and stopped afterwards. Before anything is started the
@@ -26,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 
-from gcs.bundled_mock import bundled_mock, parse_mock_options
+from gcs.bundled_mock import bundled_mock, mock_options
 from gcs.mission import Mission
 
 if TYPE_CHECKING:
@@ -34,7 +33,9 @@ if TYPE_CHECKING:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("run")
+    @app.command(
+        "run", short_help="Fly a mission headless (exit code, run directory) or in the TUI."
+    )
     def run(
         mission: Path = typer.Argument(..., help="Mission file (TOML)."),
         headless: bool = typer.Option(
@@ -68,6 +69,7 @@ def register(app: typer.Typer) -> None:
         mock_option: list[str] = typer.Option(
             [],
             "--mock-option",
+            metavar="KEY=VALUE",
             help="Bundled mock only: KEY=VALUE sitl-mock option, e.g. "
             "loss=0.2, latency_ms=50, wind=1,0,0, mismatch=0.2, autopilot=ardupilot, "
             "prearm_s=2 (repeatable).",
@@ -92,7 +94,6 @@ def register(app: typer.Typer) -> None:
             only = [
                 name
                 for name, given in (
-                    ("--mock-option", bool(mock_option)),
                     ("--out", out is not None),
                     ("--quiet", quiet),
                     ("--keep-guid-timeout", keep_guid_timeout),
@@ -113,7 +114,9 @@ def register(app: typer.Typer) -> None:
                     raise typer.Exit(2)
             from gcs.fly_cmd import open_station
 
-            raise typer.Exit(open_station(mission, connect, signing_key, speed))
+            raise typer.Exit(
+                open_station(mission, connect, signing_key, speed, mock_option=mock_option)
+            )
         key = None
         if signing_key is not None:
             from gcs.link import LinkError, load_signing_key
@@ -126,7 +129,7 @@ def register(app: typer.Typer) -> None:
         from gcs.record import default_run_dir
 
         try:
-            mock_opts = parse_mock_options(mock_option)
+            mock_opts = mock_options(mock_option)
         except ValueError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
@@ -195,7 +198,7 @@ def _fly(
 
     from gcs.engine import FlightSession, RunResult, SessionEvent, run_mission
 
-    console = Console(stderr=True, quiet=quiet)
+    console = Console(stderr=True, quiet=quiet, soft_wrap=True)  # the terminal wraps
     holder: dict[str, object] = {}
 
     def on_event(ev: SessionEvent) -> None:
@@ -302,7 +305,7 @@ def _fly(
     if s.get("rmse_m") is not None:
         console.print(
             f"rmse {s['rmse_m']:.3f} m, max err {s['max_err_m']:.3f} m, yaw rmse "
-            f"{s['yaw_rmse_rad']:.3f} rad, min clearance {s['min_clearance_m']}, "
+            f"{s['yaw_rmse_rad']:.3f} rad, min clearance {_clearances(s)}, "
             f"fallbacks {s['fallbacks']}, solve median {s['solve_ms_median']:.2f} ms "
             f"p99 {s['solve_ms_p99']:.2f} ms"
         )
@@ -316,3 +319,12 @@ def _fly(
         )
     print(res.run_dir)
     return int(res.exit_code)
+
+
+def _clearances(summary: dict[str, Any]) -> str:
+    """``min_clearance_m`` for the console: ``none (no obstacles)`` or ``0.41 m`` per obstacle
+    (``-`` for one never measured)."""
+    values = summary.get("min_clearance_m") or []
+    if not values:
+        return "none (no obstacles)"
+    return ", ".join("-" if c is None else f"{c:.2f} m" for c in values)
