@@ -81,6 +81,7 @@ Choices (documented here because the paper is silent):
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import math
 import time
@@ -94,6 +95,7 @@ from controller.model import NU, NX, QuadModel
 from controller.obstacles import Obstacle
 from controller.ocp import HESSIAN_MODES, NWIND, Ocp, make_spec, obstacle_slots
 from controller.reference import RefBatch, Reference
+from controller.rti_riccati import NativeRiccati
 from controller.solvers import QP_SOLVERS, IpoptBackend, RtiBackend, RtiOptions, SolveResult
 from controller.step import LawConstants, StepRecord, auxiliary_terms, lbsc_rollout
 
@@ -308,6 +310,13 @@ class NmpcController:
         self._ref_offsets = config.delta * np.arange(config.N + 1)
         self._law = LawConstants.of(model, config.gains)
         self._neg_u_max = -model.u_max
+        # the Riccati driver also does the per-step arithmetic around the solve (reference
+        # rows, h, g, V, the fallback checks' data); other back-ends use the numpy path
+        native = getattr(self.backend, "native", None)
+        self._nat: NativeRiccati | None = native if isinstance(native, NativeRiccati) else None
+        if self._nat is not None:
+            self._nat.set_aux(self._law.flat())
+            self._p_ptr = self._p.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         self._obstacle_block = np.zeros(0)
         self.set_obstacles(obstacles)
         self.fallback_count = 0
@@ -375,17 +384,33 @@ class NmpcController:
         else:
             batch = self._checked_batch(ref_batch, t)
         p = self._p
-        x_ref = self._fill_reference(batch, x)
-        h, g, V = auxiliary_terms(x, batch.eta[0], batch.eta_dot[0], batch.eta_ddot[0],
-                                  self._law, wind)
-        g_h = float(g @ h)
+        nat = self._nat
+        if nat is not None:  # one C call: p's x, reference rows and wind; h, g, V, ...
+            ai = nat.aux_in
+            ai[0:NX] = x
+            ai[NX : NX + NWIND] = 0.0 if wind is None else wind
+            ai[NX + NWIND :] = batch.eta_ddot[0]
+            np.copyto(nat.eta, batch.eta)
+            np.copyto(nat.eta_dot, batch.eta_dot)
+            nat.prepare(self._p_ptr)
+            out = nat.aux_out
+            h, g = out[0:NU].copy(), out[NU : 2 * NU].copy()
+            V, g_h, box_best, h_out = out[2 * NU :].tolist()
+            h_saturated = h_out != 0.0
+            x_ref = self._p_xref
+        else:
+            x_ref = self._fill_reference(batch, x)
+            h, g, V = auxiliary_terms(x, batch.eta[0], batch.eta_dot[0], batch.eta_ddot[0],
+                                      self._law, wind)
+            g_h = float(g @ h)
+            box_best = float(np.abs(g) @ model.u_max)  # max over the box of g'u
+            h_saturated = bool((np.abs(h) > model.u_max).any())
+            p[0:NX] = x
+            p[self._off_wind : self._off_wind + NWIND] = 0.0 if wind is None else wind
         u_max = model.u_max
-        h_sat = np.minimum(np.maximum(h, self._neg_u_max), u_max)  # = saturate(h, u_max)
 
         w0 = self._warm_start(x, t, reference, wind)
-        mode, g_row, rhs_row = self._constraint_row(x, x_ref, w0, g, g_h, h, u_max)
-        p[0:NX] = x
-        p[self._off_wind : self._off_wind + NWIND] = 0.0 if wind is None else wind
+        mode, g_row, rhs_row = self._constraint_row(x, x_ref, w0, g, g_h, h_saturated, box_best)
         p[self._off_g : self._off_g + NU] = g_row
         p[self._off_g + NU] = rhs_row
         if mode == "infeasible":  # "fallback": no input in the box meets (1d); do not solve
@@ -400,6 +425,7 @@ class NmpcController:
         self.last_solve = res
         if reason:
             self.fallback_count += 1
+            h_sat = np.minimum(np.maximum(h, self._neg_u_max), u_max)  # = saturate(h, u_max)
             u = h_sat
             pred_x, pred_u = self._fallback_prediction(x, t, reference, h_sat, wind)
             # a late but valid solution still makes a good warm start; a failed one does not
@@ -420,7 +446,7 @@ class NmpcController:
             cost = res.cost
         margin = float(g @ (u - h))
         return StepRecord(
-            t=float(t), u=u, h=h, h_saturated=bool((np.abs(h) > u_max).any()),
+            t=float(t), u=u, h=h, h_saturated=h_saturated,
             status=res.status, iterations=res.iterations, solve_ms=res.solve_s * 1e3,
             cost=cost, V=V, margin=margin, fallback=bool(reason), fallback_reason=reason,
             predicted_states=pred_x, predicted_inputs=pred_u, constraint=mode,
@@ -473,11 +499,12 @@ class NmpcController:
     # ---------------------------------------------------------------- internals
     def _constraint_row(
         self, x: np.ndarray, x_ref: np.ndarray, w0: np.ndarray, g: np.ndarray, g_h: float,
-        h: np.ndarray, u_max: np.ndarray,
+        h_saturated: bool, box_best: float,
     ) -> tuple[str, np.ndarray, float]:
         """(mode, g_row, rhs_row) of the row g_row' u0 >= rhs_row for this step; mode is
         enforced | released | relaxed | off, or ``infeasible`` (fallback mode, (1d) has no
-        solution in the box: the caller skips the solve)."""
+        solution in the box: the caller skips the solve). ``h_saturated``: some |h_i| >
+        u_max_i; ``box_best``: sum_i |g_i| u_max_i, the maximum over the box of g'u."""
         cfg = self.config
         if not cfg.stability_constraint:
             return "off", g, g_h
@@ -485,10 +512,9 @@ class NmpcController:
             x, x_ref, w0
         ):
             return "released", np.zeros(NU), RELEASED_RHS
-        box_best = float(np.abs(g) @ u_max)  # max over the box of g'u
         if cfg.infeasible_constraint == "relax":
             relaxed_rhs = cfg.relax_fraction * box_best
-            if g_h > relaxed_rhs and (np.abs(h) > u_max).any():
+            if g_h > relaxed_rhs and h_saturated:
                 return "relaxed", g, relaxed_rhs
         elif g_h - box_best > cfg.margin_tol * max(1.0, abs(g_h), box_best):
             return "infeasible", g, g_h
@@ -503,6 +529,18 @@ class NmpcController:
             return "deadline"
         if not res.success:
             return f"solver failed ({res.status})"
+        if self._nat is not None and self.backend.native is self._nat:
+            # the same checks on the driver's copy of w and p, computed in C
+            finite, excess, margin, box = self._nat.checks().tolist()
+            if not finite:
+                return "non-finite solution"
+            if excess > cfg.bound_tol:
+                return f"input bound violated by {excess:.3g}"
+            if cfg.stability_constraint:
+                tol = cfg.margin_tol * max(1.0, abs(rhs_row), box)
+                if margin < -tol:
+                    return f"stability constraint violated (margin {margin:.3g})"
+            return ""
         # a finite sum proves every entry finite; only otherwise look entry by entry
         if not math.isfinite(float(np.sum(res.w))) and not np.all(np.isfinite(res.w)):
             return "non-finite solution"

@@ -30,6 +30,9 @@
 #include <time.h>
 #include "nmpc_rti_casadi.c"
 
+#ifndef M_PI
+#define M_PI 3.14159265358979323846
+#endif
 #define NXS 8
 #define NUS 4
 #define NB (2 * NUS) /* box rows per stage: lower then upper */
@@ -66,6 +69,9 @@ typedef struct {
   double p[NH + 1][NXS], gu[NH][NUS], gx[NH + 1][NXS];
   double du[NH][NUS], dx[NH + 1][NXS], dpi[NH][NXS], dt[NH][NB], dlam[NH][NB], dtg, dlamg;
   double dt_aff[NH][NB], dlam_aff[NH][NB], dtg_aff, dlamg_aff;
+  /* auxiliary law (nmpc_ric_set_aux): -F^-1 S, F^-1, F^-1 S, F' (row-major), alpha1, alpha2 */
+  double nfs[NUS * NUS], fi[NUS * NUS], fs[NUS * NUS], ft[NUS * NUS], al1, al2;
+  int off_wind, has_aux;
 } ric_t;
 
 static double now_s(void) {
@@ -568,4 +574,123 @@ int nmpc_ric_step(ric_t *s, double *w, const double *p, double *info) {
   if (nmpc_rti_cost(s->c_arg, s->c_res, s->c_iw, s->c_w, 0)) return -2;
   info[10] = now_s() - t3;
   return 0;
+}
+
+/* Auxiliary-law data for nmpc_ric_prepare. law (66): -F^-1 S, F^-1, F^-1 S, F' (4 x 4 each,
+   row-major), alpha1, alpha2; off_wind: offset of the wind (3) in p. */
+void nmpc_ric_set_aux(ric_t *s, int off_wind, const double *law) {
+  int i;
+  for (i = 0; i < NUS * NUS; ++i) {
+    s->nfs[i] = law[i]; s->fi[i] = law[16 + i]; s->fs[i] = law[32 + i]; s->ft[i] = law[48 + i];
+  }
+  s->al1 = law[64]; s->al2 = law[65]; s->off_wind = off_wind; s->has_aux = 1;
+}
+
+/* h, g, V without fused multiply-adds: the same roundings as the scalar Python of
+   controller.step.auxiliary_terms (so the certified fallback is the same number) */
+#if defined(__GNUC__) && !defined(__clang__)
+#define NO_FMA __attribute__((optimize("fp-contract=off")))
+#else
+#define NO_FMA
+#endif
+
+/* (-pi, pi], as controller.frames.wrap_angle */
+NO_FMA static double wrap_pi(double a) {
+  double w = fmod(a + M_PI, 2.0 * M_PI);
+  if (w < 0.0) w += 2.0 * M_PI;
+  w -= M_PI;
+  return w <= -M_PI ? M_PI : w;
+}
+
+NO_FMA static void mv4(const double *m, const double *v, double *out) {
+  int i;
+  for (i = 0; i < NUS; ++i)
+    out[i] = m[4 * i] * v[0] + m[4 * i + 1] * v[1] + m[4 * i + 2] * v[2] + m[4 * i + 3] * v[3];
+}
+
+/* The per-step work before the solve, in the paper frame (ENU world, FLU body, SI units).
+   in (15): x (8), wind ENU m/s (3, zeros = calm), eta_r_ddot at t (4); eta, eta_dot:
+   (NH + 1) x 4 row-major, the reference and its derivative at t + delta k.
+   Writes p[0:8] = x, the reference rows p[8 + 8 k : 16 + 8 k] = [eta_r, R(psi_r)' eta_r_dot]
+   with the yaw moved to the measured branch (turns = round-half-even((psi - psi_r(t)) / 2 pi),
+   as controller.nmpc), and p[off_wind : off_wind + 3] = wind; and
+   out (12): h_w (4) (the wind-compensated auxiliary law, controller.step.auxiliary_terms),
+   g = F' R(psi)' z2 (4), V, g' h_w, sum_i |g_i| u_max_i, 1 if some |h_w,i| > u_max_i else 0.
+   Returns -1 without set_aux, 0 otherwise. */
+NO_FMA int nmpc_ric_prepare(ric_t *s, const double *in, const double *eta, const double *eta_dot,
+                     double *p, double *out) {
+  const double *x = in, *wind = in + NXS, *dd = in + NXS + 3;
+  double c, sn, z1[4], z2[4], mu[4], rmu[4], v[4], a[4], b[4], rz[4], w4[4], h[4], gg[4];
+  double turns, k1, k2, gh = 0.0, box = 0.0, V, hsat = 0.0;
+  int k, i;
+  if (!s->has_aux) return -1;
+  for (i = 0; i < NXS; ++i) p[i] = x[i];
+  turns = 2.0 * M_PI * nearbyint((x[3] - eta[3]) / (2.0 * M_PI));
+  for (k = 0; k <= NH; ++k) {
+    const double *e = eta + 4 * k, *ed = eta_dot + 4 * k;
+    double *xr = p + NXS + NXS * k;
+    const double cr = cos(e[3]), sr = sin(e[3]);
+    xr[0] = e[0]; xr[1] = e[1]; xr[2] = e[2]; xr[3] = e[3] + turns;
+    xr[4] = cr * ed[0] + sr * ed[1];
+    xr[5] = -sr * ed[0] + cr * ed[1];
+    xr[6] = ed[2]; xr[7] = ed[3];
+  }
+  for (i = 0; i < 3; ++i) p[s->off_wind + i] = wind[i];
+  c = cos(x[3]); sn = sin(x[3]);
+  z1[0] = eta[0] - x[0]; z1[1] = eta[1] - x[1]; z1[2] = eta[2] - x[2];
+  z1[3] = wrap_pi(eta[3] - x[3]);
+  z2[0] = eta_dot[0] - (c * x[4] - sn * x[5]) + s->al1 * z1[0];
+  z2[1] = eta_dot[1] - (sn * x[4] + c * x[5]) + s->al1 * z1[1];
+  z2[2] = eta_dot[2] - x[6] + s->al1 * z1[2];
+  z2[3] = eta_dot[3] - x[7] + s->al1 * z1[3];
+  k2 = s->al1 + s->al2; k1 = 1.0 - s->al1 * s->al1;
+  mu[0] = dd[0] - x[7] * (-sn * x[4] - c * x[5]) + k2 * z2[0] + k1 * z1[0];
+  mu[1] = dd[1] - x[7] * (c * x[4] - sn * x[5]) + k2 * z2[1] + k1 * z1[1];
+  mu[2] = dd[2] + k2 * z2[2] + k1 * z1[2];
+  mu[3] = dd[3] + k2 * z2[3] + k1 * z1[3];
+  rmu[0] = c * mu[0] + sn * mu[1]; rmu[1] = -sn * mu[0] + c * mu[1];
+  rmu[2] = mu[2]; rmu[3] = mu[3];
+  v[0] = x[4]; v[1] = x[5]; v[2] = x[6]; v[3] = x[7];
+  mv4(s->nfs, v, a); mv4(s->fi, rmu, b);
+  w4[0] = c * wind[0] + sn * wind[1]; w4[1] = -sn * wind[0] + c * wind[1];
+  w4[2] = wind[2]; w4[3] = 0.0;
+  mv4(s->fs, w4, rz);
+  for (i = 0; i < NUS; ++i) h[i] = (a[i] + b[i]) + rz[i];
+  rz[0] = c * z2[0] + sn * z2[1]; rz[1] = -sn * z2[0] + c * z2[1]; rz[2] = z2[2]; rz[3] = z2[3];
+  mv4(s->ft, rz, gg);
+  V = 0.5 * ((z1[0] * z1[0] + z1[1] * z1[1] + z1[2] * z1[2] + z1[3] * z1[3])
+             + (z2[0] * z2[0] + z2[1] * z2[1] + z2[2] * z2[2] + z2[3] * z2[3]));
+  for (i = 0; i < NUS; ++i) {
+    out[i] = h[i]; out[4 + i] = gg[i];
+    gh += gg[i] * h[i];
+    box += fabs(gg[i]) * s->u_max[i];
+    if (fabs(h[i]) > s->u_max[i]) hsat = 1.0;
+  }
+  out[8] = V; out[9] = gh; out[10] = box; out[11] = hsat;
+  return 0;
+}
+
+/* The fallback checks' data on the solution w (12 NH) of a successful step, for the row the
+   step imposed (g' u_0 >= rhs in p): chk (4) = [1 if every entry of w is finite else 0,
+   max_{k,i} |u_k,i| - u_max_i, g' clip(u_0) - rhs (0 without the row), sum_i |g_i| u_max_i]. */
+void nmpc_ric_checks(const ric_t *s, const double *w, const double *p, double *chk) {
+  const int su = NUS + NXS;
+  int i, k, finite = 1;
+  double excess = -INFINITY, margin = 0.0, box = 0.0;
+  for (i = 0; i < NH * su; ++i) if (!isfinite(w[i])) { finite = 0; break; }
+  for (k = 0; k < NH; ++k)
+    for (i = 0; i < NUS; ++i) {
+      const double e = fabs(w[k * su + i]) - s->u_max[i];
+      if (e > excess) excess = e; /* w is finite when this is read (the caller checks chk[0]) */
+    }
+  if (s->ng0) {
+    const double *g = p + s->off_g;
+    margin = -p[s->off_g + NUS];
+    for (i = 0; i < NUS; ++i) {
+      const double u = MIND(MAXD(w[i], -s->u_max[i]), s->u_max[i]);
+      margin += g[i] * u;
+      box += fabs(g[i]) * s->u_max[i];
+    }
+  }
+  chk[0] = finite; chk[1] = excess; chk[2] = margin; chk[3] = box;
 }

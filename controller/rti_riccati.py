@@ -12,6 +12,12 @@ same four absolute residual tolerances and returns HPIPM's status codes (0 succe
 1 iteration limit, 2 minimum step, 3 NaN; -1/-2 as the HPIPM driver), so
 ``controller.solvers.RtiBackend`` and the fallback checks treat both drivers identically.
 No external library is linked (only libm).
+
+The same library also does the controller's per-step work around the solve
+(``NativeRiccati.prepare``: the state, reference rows and wind into p, and h(x), g, V, g'h and
+the box's best g'u of ``controller.step.auxiliary_terms``; ``NativeRiccati.checks``: the data
+of the fallback checks on the solution), so ``controller.nmpc`` needs no numpy arithmetic on
+the hot path.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from controller.model import NU, NX
 from controller.ocp import Ocp
 
 #: Bump when the C driver changes.
-DRIVER_VERSION = 7
+DRIVER_VERSION = 8
 
 _SOURCE = Path(__file__).with_name("rti_riccati.c")
 
@@ -79,6 +85,12 @@ class NativeRiccati:
         self.lib.nmpc_ric_step.argtypes = [ctypes.c_void_p, dp, dp, dp]
         self.lib.nmpc_ric_free.restype = None
         self.lib.nmpc_ric_free.argtypes = [ctypes.c_void_p]
+        self.lib.nmpc_ric_set_aux.restype = None
+        self.lib.nmpc_ric_set_aux.argtypes = [ctypes.c_void_p, ctypes.c_int, dp]
+        self.lib.nmpc_ric_prepare.restype = ctypes.c_int
+        self.lib.nmpc_ric_prepare.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
+        self.lib.nmpc_ric_checks.restype = None
+        self.lib.nmpc_ric_checks.argtypes = [ctypes.c_void_p, dp, dp, dp]
         u_max = np.ascontiguousarray(spec.u_max, dtype=float)
         R2 = np.ascontiguousarray(2 * spec.delta * np.array(spec.R), dtype=float)
         tol_arr = np.ascontiguousarray(tol, dtype=float)
@@ -98,6 +110,45 @@ class NativeRiccati:
         self._w_ptr = self.w.ctypes.data_as(dp)
         self._p_ptr = self.p.ctypes.data_as(dp)
         self._info_ptr = self.info.ctypes.data_as(dp)
+        self._off_wind = ocp.param_offsets()["wind"]
+        #: prepare's inputs: [x (8), wind ENU (3), eta_r_ddot(t) (4)], eta and eta_dot
+        #: (N+1, 4) at t + delta k; outputs: [h (4), g (4), V, g'h, box best, h saturated]
+        self.aux_in = np.zeros(15)
+        self.eta = np.zeros((spec.N + 1, 4))
+        self.eta_dot = np.zeros((spec.N + 1, 4))
+        self.aux_out = np.zeros(12)
+        #: checks' output: [w finite, max input excess, (1d) margin of clip(u0), box best]
+        self.chk = np.zeros(4)
+        self._aux_ptrs = (self.aux_in.ctypes.data_as(dp), self.eta.ctypes.data_as(dp),
+                          self.eta_dot.ctypes.data_as(dp))
+        self._aux_out_ptr = self.aux_out.ctypes.data_as(dp)
+        self._chk_ptr = self.chk.ctypes.data_as(dp)
+        self._prepare = self.lib.nmpc_ric_prepare
+        self._checks = self.lib.nmpc_ric_checks
+        self._has_aux = False
+
+    def set_aux(self, law: np.ndarray) -> None:
+        """Give the driver the auxiliary law's constants (66: -F^-1 S, F^-1, F^-1 S, F', each
+        4 x 4 row-major, alpha1, alpha2; ``controller.step.LawConstants.flat``)."""
+        arr = np.ascontiguousarray(law, dtype=float).reshape(-1)
+        if arr.shape != (66,):
+            raise ValueError(f"auxiliary-law constants must have 66 entries, got {arr.shape}")
+        dp = ctypes.POINTER(ctypes.c_double)
+        self.lib.nmpc_ric_set_aux(self._handle, self._off_wind, arr.ctypes.data_as(dp))
+        self._has_aux = True
+
+    def prepare(self, p_ptr: ctypes._Pointer) -> None:  # type: ignore[type-arg]
+        """Fill ``aux_in``, ``eta`` and ``eta_dot`` first; writes x, the reference rows and the
+        wind into the parameter vector at ``p_ptr`` (a c_double pointer) and ``aux_out``."""
+        if not self._has_aux or self._prepare(self._handle, *self._aux_ptrs, p_ptr,
+                                              self._aux_out_ptr):
+            raise RuntimeError("Riccati driver: prepare called before set_aux")
+
+    def checks(self) -> np.ndarray:
+        """The fallback checks' data on ``w`` after a successful ``step`` against ``p``
+        (the row the step imposed): ``chk``."""
+        self._checks(self._handle, self._w_ptr, self._p_ptr, self._chk_ptr)
+        return self.chk
 
     def step(self) -> int:
         """One RTI on ``self.w`` / ``self.p`` (fill them first); returns the status."""

@@ -70,6 +70,12 @@ class LawConstants:
         return cls(rows(-finv @ model.S), rows(finv), rows(finv @ model.S), rows(model.F.T),
                    float(gains.alpha1), float(gains.alpha2))
 
+    def flat(self) -> np.ndarray:
+        """(66,): -F^-1 S, F^-1, F^-1 S, F' (row-major, 16 each), alpha1, alpha2 (the layout
+        of ``controller.rti_riccati.NativeRiccati.set_aux``)."""
+        mats = (self.neg_finv_s, self.finv, self.finv_s, self.f_t)
+        return np.array([v for m in mats for row in m for v in row] + [self.alpha1, self.alpha2])
+
 
 def _matvec(m: tuple[tuple[float, ...], ...], v: list[float]) -> list[float]:
     return [r[0] * v[0] + r[1] * v[1] + r[2] * v[2] + r[3] * v[3] for r in m]
