@@ -308,6 +308,7 @@ class NmpcController:
         self._p = np.zeros(self.spec.np_)
         self._p_xref = self._p[NX : NX + (config.N + 1) * NX].reshape(config.N + 1, NX)
         self._ref_offsets = config.delta * np.arange(config.N + 1)
+        self._t_buf, self._t_dev = np.empty(config.N + 1), np.empty(config.N + 1)
         self._law = LawConstants.of(model, config.gains)
         self._neg_u_max = -model.u_max
         # the Riccati driver also does the per-step arithmetic around the solve (reference
@@ -454,14 +455,17 @@ class NmpcController:
 
     def _checked_batch(self, batch: RefBatch, t: float) -> RefBatch:
         """The caller's batch, if it is the reference at t + delta * arange(N + 1)."""
-        ts = np.asarray(batch.t, dtype=float).reshape(-1)
-        want = t + self._ref_offsets
+        ts = batch.t
+        if type(ts) is not np.ndarray or ts.dtype != np.float64 or ts.ndim != 1:
+            ts = np.asarray(ts, dtype=float).reshape(-1)
+        want = np.add(self._ref_offsets, t, out=self._t_buf)  # t + delta k, in place
         if ts.shape != want.shape or np.shape(batch.eta) != (want.size, 4):
             raise ValueError(
                 f"ref_batch must hold the reference at the N + 1 = {want.size} times "
                 f"t + delta * k, got {ts.size} rows"
             )
-        if not float(np.abs(ts - want).max()) <= 1e-9 * max(1.0, abs(t)):
+        dev = np.abs(np.subtract(ts, want, out=self._t_dev), out=self._t_dev)
+        if not float(dev.max()) <= 1e-9 * max(1.0, abs(t)):
             raise ValueError(
                 f"ref_batch times {ts[0]:.6f}..{ts[-1]:.6f} s are not t + delta * k for "
                 f"t = {t:.6f} s, delta = {self.config.delta} s"

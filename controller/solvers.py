@@ -255,8 +255,8 @@ class RtiBackend:
         t0 = time.perf_counter()
         nat = self.native
         assert nat is not None
-        nat.w[:] = w0
-        nat.p[:] = p
+        np.copyto(nat.w, w0)
+        np.copyto(nat.p, p)
         iters = 0
         status = 0
         info = nat.info
@@ -266,7 +266,8 @@ class RtiBackend:
             if status != 0:
                 break
         dt = time.perf_counter() - t0
-        timers = (float(info[7]), float(info[8]), float(info[9]), float(info[10]))
+        t_data, t_load, t_qp, t_cost = info[7:11].tolist()
+        timers = (t_data, t_load, t_qp, t_cost)
         if status == 0:
             return SolveResult(nat.w.copy(), "rti", True, iters, dt, float(info[2]), timers)
         text = {1: "max iterations", 2: "min step", 3: "NaN", -1: "non-finite QP data",
