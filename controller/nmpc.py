@@ -13,7 +13,11 @@ The problem is built once (``controller.ocp``); the back-end (``controller.solve
 by ``NmpcConfig.solver``: ``"ipopt"`` (exact NLP, converged) or ``"fast"`` (real-time iteration,
 Gauss-Newton QP, the Riccati interior point solver of ``controller.rti_riccati`` or HPIPM,
 generated and compiled C, cached on disk by
-``controller.codegen_cache``). A step never rebuilds: the state, the reference over the
+``controller.codegen_cache``). With the Riccati driver the arithmetic around the solve is in the
+same compiled library (``NativeRiccati.prepare``: x, the reference rows and the wind into p;
+h(x), g, V, g'h and the box's best g'u; ``NativeRiccati.checks``: the fallback checks' data on
+the solution), compared here with the same tolerances; other back-ends use the equivalent
+numpy path. A step never rebuilds: the state, the reference over the
 horizon, the obstacle slots and the stability-constraint data are parameters.
 
 Stability constraint (1d) options (``NmpcConfig``; the paper as written is
