@@ -34,6 +34,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from controller import frames
+from controller.disturbance import DisturbanceObserver
 from controller.lyapunov import auxiliary_law, saturate
 from gcs.autopilot import Autopilot, ModeId, Prepared, TakeoffPlan
 from gcs.engine.clock import wait_verdict
@@ -56,6 +57,8 @@ STOPS = (Interrupt.ABORT, Interrupt.LAND, Interrupt.PAUSE)
 #: vehicle time). 2, not 1: a lost or late sample is then covered by the next one within the
 #: same period instead of costing a whole period.
 STATE_SAMPLES_PER_PERIOD = 2.0
+#: Position gain of :meth:`Procedures.station_keep_u` (1/s).
+STATION_KEEP_KP = 1.0
 
 EmitFn = Callable[..., None]
 
@@ -127,6 +130,16 @@ class Procedures:
         self.delta = float(mission.controller.delta)
         self.gains = mission.controller.gains
         self.u_max = np.asarray(self.model.u_max, dtype=float)
+        est = mission.estimation
+        #: the session's wind observer (None: ``disturbance_estimate = false``): fed by every
+        #: station-keeping stream from take-off on and by the tracking loop
+        #: (:class:`gcs.engine.tracking.LoopEstimator` shares it); its horizontal estimate is
+        #: fed forward by the station-keeping law
+        self.observer: DisturbanceObserver | None = (
+            DisturbanceObserver(self.model, est.disturbance_time_constant_s)
+            if est.disturbance_estimate
+            else None
+        )
 
     # ------------------------------------------------------------------ basics
     def connect(self, link: VehicleLink, timeout_s: float) -> TelemetryState:
@@ -329,12 +342,21 @@ class Procedures:
         return self.link().wait_position(after_ms, timeout)
 
     def station_keep_u(
-        self, x: np.ndarray, target: np.ndarray, max_speed_z: float | None = None
+        self,
+        x: np.ndarray,
+        target: np.ndarray,
+        max_speed_z: float | None = None,
+        wind: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Position-hold law (paper frame): world P-control to ``target`` [x, y, z, psi],
-        rotated to body FLU by yaw, yaw P-control; saturated to u_max (and the climb speed)."""
-        kp, kpsi = 1.0, 1.5
+        """Position-hold law (paper frame): world P-control to ``target`` [x, y, z, psi]
+        (kp = :data:`STATION_KEEP_KP` 1/s) plus the horizontal part of ``wind`` (ENU m/s, the
+        observer's estimate: the velocity loop regulates air-relative velocity, so without it
+        a steady wind w leaves the vehicle w / kp downwind), rotated to body FLU by yaw, yaw
+        P-control; saturated to u_max (and the climb speed)."""
+        kp, kpsi = STATION_KEEP_KP, 1.5
         v_world = kp * (target[0:3] - x[0:3])
+        if wind is not None:
+            v_world[0:2] += np.asarray(wind, dtype=float)[0:2]
         if max_speed_z is not None:
             v_world[2] = float(np.clip(v_world[2], -max_speed_z, max_speed_z))
         v_body = frames.world_to_body_enu(v_world, float(x[3]))
@@ -386,7 +408,11 @@ class Procedures:
         holds or ``max_vehicle_s`` of vehicle time passes; each setpoint from that period's
         telemetry. ``require_offboard``: stop (SessionError) if the vehicle leaves the
         external-control mode. Telemetry lost (:mod:`gcs.engine.clock` rule): SessionError,
-        the stream stops. The stream ends with this call (the watchdog stops watching)."""
+        the stream stops. The stream ends with this call (the watchdog stops watching).
+
+        The session's :attr:`observer` (if on) is fed each state with the setpoint sent at the
+        previous one (the interval before the stream's first state is unknown: not used) and
+        its horizontal estimate is fed forward (:meth:`station_keep_u`)."""
         try:
             self._stream_simple(
                 target_fn, until, max_vehicle_s, what, max_speed_z, require_offboard
@@ -420,6 +446,10 @@ class Procedures:
         start_ms = float(st0.lpn_time_ms or 0)
         next_ms = start_ms
         start_wall = time.monotonic()
+        obs = self.observer
+        if obs is not None:
+            obs.reset(obs.estimate)  # keep the estimate, forget the interval (e.g. a Hold)
+        u_prev = np.zeros(4)
         while True:
             self.check()
             st = self.wait_state(next_ms)
@@ -445,15 +475,22 @@ class Procedures:
                     f"{what}: vehicle left {self.autopilot.external_name} (now {st.mode_name})"
                 )
             x = st.state_enu()
+            wind = None
+            if obs is not None:
+                wind = obs.update(st.lpn_time_ms / 1000.0, x, u_prev)
+                with self.state.lock:
+                    self.state.wind_estimate = wind
             elapsed = (st.lpn_time_ms - start_ms) / 1000.0
             if until(st, x, elapsed):
                 return
             if elapsed > max_vehicle_s:
                 raise SessionError(f"{what}: not done after {max_vehicle_s:.0f} s (vehicle time)")
-            u = self.station_keep_u(x, target_fn(x), max_speed_z)
+            u = self.station_keep_u(x, target_fn(x), max_speed_z, wind)
             dec, _, _ = self.send_gated(u, st, x, None, st.lpn_time_ms / 1000.0)
             if dec.action != "continue":
                 raise Interrupted(Interrupt.for_limit(dec.action))
+            if dec.u is not None:
+                u_prev = np.asarray(dec.u, dtype=float)
             next_ms = st.lpn_time_ms + 0.75 * self.delta * 1000.0  # telemetry at >= 2/delta
 
     def enter_offboard(self, target_fn: Callable[[np.ndarray], np.ndarray]) -> None:

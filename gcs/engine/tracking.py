@@ -24,8 +24,8 @@ at t (the tracking error is the real one).
 
 Before t = 0, when the vehicle is near the reference's start (within
 :data:`PRESTREAM_TO_START_M`), the pre-stream holds that start rather than where the take-off
-left it, with the observer's wind fed forward (target shifted by w_hat / kp), and, with the
-estimate on, keeps station there until settled (:meth:`Tracker._settle`): a steady wind
+left it, with the observer's wind fed forward (the station-keeping law adds w_hat), and, with
+the estimate on, keeps station there until settled (:meth:`Tracker._settle`): a steady wind
 otherwise leaves a position-hold law w / kp downwind of its target.
 """
 
@@ -62,10 +62,6 @@ PRESTREAM_TO_START_M = 1.5
 SETTLE_TOL_M = 0.1
 SETTLE_SPEED = 0.15
 SETTLE_MAX_S = 6.0
-#: Position gain of :meth:`gcs.engine.procedures.Procedures.station_keep_u` (1/s).
-STATION_KEEP_KP = 1.0
-
-
 @dataclass(frozen=True)
 class Tick:
     """A state placed on the control grid: the next grid tick to wait for (``tick_ms``), the
@@ -140,10 +136,20 @@ class LoopEstimator:
     :meth:`observe` (the new measured state), :meth:`predict` (the state to solve from) and,
     after the gate, :meth:`sent` (what left for the vehicle)."""
 
-    def __init__(self, spec: EstimationSpec, model: QuadModel, wind_capable: bool) -> None:
+    def __init__(
+        self,
+        spec: EstimationSpec,
+        model: QuadModel,
+        wind_capable: bool,
+        observer: DisturbanceObserver | None = None,
+    ) -> None:
+        """``observer``: the session's (:attr:`gcs.engine.procedures.Procedures.observer`,
+        fed since take-off) to continue from; None: a new one (if the spec asks for it)."""
         self.observer: DisturbanceObserver | None = None
         if spec.disturbance_estimate and wind_capable:
-            self.observer = DisturbanceObserver(model, spec.disturbance_time_constant_s)
+            self.observer = observer or DisturbanceObserver(
+                model, spec.disturbance_time_constant_s
+            )
         self.delay_s = float(spec.delay_s)
         # RK4 steps of <= 20 ms over the delay: ~2e-4 m from 10 ms steps, half the time
         self.comp = (DelayCompensator(model, self.delay_s, max_step_s=0.02)
@@ -172,13 +178,6 @@ class LoopEstimator:
         t_prev, self._t_prev = self._t_prev, float(t)
         t_mid = float(t) if t_prev is None else 0.5 * (t_prev + float(t))
         return self.observer.update(float(t), x, self.history.at(t_mid - self.delay_s))
-
-    def observe_applied(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """As :meth:`observe`, with the input applied since the last state given (the
-        station-keeping stream's, which is not in the history)."""
-        assert self.observer is not None
-        self._t_prev = float(t)
-        return self.observer.update(float(t), x, np.asarray(u, dtype=float))
 
     def predict(self, t: float, x: np.ndarray) -> np.ndarray:
         """The state the next command meets: ``x`` predicted over the delay (else ``x``)."""
@@ -210,7 +209,7 @@ class Tracker:
         self._converged = True
         self._wind_kw = takes_wind(controller)
         self.estimator = LoopEstimator(
-            proc.mission.estimation, proc.model, self._wind_kw
+            proc.mission.estimation, proc.model, self._wind_kw, proc.observer
         )
 
     def fly(self) -> Outcome:
@@ -280,24 +279,9 @@ class Tracker:
                       f"{SETTLE_MAX_S:.0f} s: tracking starts anyway", "warning")
 
     def _prestream_target(self, hold: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-        """The pre-stream's station-keeping target: ``hold``, shifted by w_hat / kp when the
-        observer runs (it is fed here too), so that the position-hold law
-        kp (target - p) = kp (hold - p) + w_hat flies against the estimated wind."""
-        est, link, state = self.estimator, self.proc.link(), self.proc.state
-
-        def target(x: np.ndarray) -> np.ndarray:
-            if est.observer is None:
-                return hold
-            st = link.telemetry()
-            u = state.last_u_sent
-            if st.lpn_time_ms is None or u is None:
-                return hold
-            w = est.observe_applied(st.lpn_time_ms / 1000.0, x, u)
-            out = hold.copy()
-            out[0:3] += w / STATION_KEEP_KP
-            return out
-
-        return target
+        """The pre-stream's station-keeping target: ``hold`` (the stream feeds the session's
+        observer and flies against its estimated wind, :meth:`Procedures.stream_simple`)."""
+        return lambda _x: hold
 
     def pause(self) -> None:
         """Hold until RESUME (ABORT/LAND/CLOSE still taken), then re-enter OFFBOARD holding
