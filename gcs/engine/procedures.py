@@ -349,14 +349,16 @@ class Procedures:
         wind: np.ndarray | None = None,
     ) -> np.ndarray:
         """Position-hold law (paper frame): world P-control to ``target`` [x, y, z, psi]
-        (kp = :data:`STATION_KEEP_KP` 1/s) plus the horizontal part of ``wind`` (ENU m/s, the
-        observer's estimate: the velocity loop regulates air-relative velocity, so without it
-        a steady wind w leaves the vehicle w / kp downwind), rotated to body FLU by yaw, yaw
+        (kp = :data:`STATION_KEEP_KP` 1/s) minus the horizontal part of ``wind`` (ENU m/s, the
+        observer's estimate: the velocity loop regulates air-relative velocity, ground velocity
+        = command + wind, so without it a steady wind w leaves the vehicle w / kp downwind),
+        rotated to body FLU by yaw, yaw
         P-control; saturated to u_max (and the climb speed)."""
         kp, kpsi = STATION_KEEP_KP, 1.5
         v_world = kp * (target[0:3] - x[0:3])
         if wind is not None:
-            v_world[0:2] += np.asarray(wind, dtype=float)[0:2]
+            # the loop flies air-relative: ground velocity = command + wind; so command - wind
+            v_world[0:2] -= np.asarray(wind, dtype=float)[0:2]
         if max_speed_z is not None:
             v_world[2] = float(np.clip(v_world[2], -max_speed_z, max_speed_z))
         v_body = frames.world_to_body_enu(v_world, float(x[3]))
@@ -411,8 +413,9 @@ class Procedures:
         the stream stops. The stream ends with this call (the watchdog stops watching).
 
         The session's :attr:`observer` (if on) is fed each state with the setpoint sent at the
-        previous one (the interval before the stream's first state is unknown: not used) and
-        its horizontal estimate is fed forward (:meth:`station_keep_u`)."""
+        previous one while the vehicle flies them (external-control mode; the interval before
+        the stream's first such state is unknown: not used) and its horizontal estimate is fed
+        forward (:meth:`station_keep_u`)."""
         try:
             self._stream_simple(
                 target_fn, until, max_vehicle_s, what, max_speed_z, require_offboard
@@ -477,7 +480,11 @@ class Procedures:
             x = st.state_enu()
             wind = None
             if obs is not None:
-                wind = obs.update(st.lpn_time_ms / 1000.0, x, u_prev)
+                if self.in_external(st):
+                    wind = obs.update(st.lpn_time_ms / 1000.0, x, u_prev)
+                else:  # setpoints not flown (e.g. PX4's pre-stream in Hold): nothing to learn
+                    obs.reset(obs.estimate)
+                    wind = obs.estimate
                 with self.state.lock:
                     self.state.wind_estimate = wind
             elapsed = (st.lpn_time_ms - start_ms) / 1000.0
@@ -528,6 +535,10 @@ class Procedures:
         self.stream_simple(
             lambda _x: target, reached, budget, "take-off climb", speed, require_offboard=True
         )
+        if self.observer is not None:
+            # the climb is shaped by the autopilot (PX4 MPC_TKO_RAMP_T ramps the climb command),
+            # which the model does not know: the vertical part learnt there is not wind
+            self.observer.reset(self.observer.estimate * np.array([1.0, 1.0, 0.0]))
         self.hold_mode()
         self.set_phase(Phase.READY)
         self.emit("takeoff", f"take-off complete at {alt:.2f} m; holding")
