@@ -14,9 +14,10 @@ stops the stream: the vehicle's offboard-loss failsafe is then in charge.
 
 Around the controller (:class:`LoopEstimator`, the mission's ``[controller]`` keys): a wind
 observer (``controller.disturbance``, on by default, time constant
-``disturbance_time_constant``) is fed every measured state and the input the vehicle applied
-since the previous one; its estimate goes to the NMPC as ``wind_enu`` (offset-free tracking
-under a steady wind) and to control.csv. With ``delay_compensation`` (default: on when
+``disturbance_time_constant``; the session's, :attr:`Procedures.observer`, fed since the take-
+off by the station-keeping streams) is fed every measured state and the input the vehicle
+applied since the previous one; its estimate goes to the NMPC as ``wind_enu`` (offset-free
+tracking under a steady wind) and to control.csv. With ``delay_compensation`` (default: on when
 ``[vehicle] delay`` > 0) the measured state is predicted over the delay d with the commands
 already sent (``controller.delay``) and the NMPC solves from it at reference time t + d: the
 command computed now acts from t + d on. The record keeps the measured state and the reference
@@ -24,9 +25,10 @@ at t (the tracking error is the real one).
 
 Before t = 0, when the vehicle is near the reference's start (within
 :data:`PRESTREAM_TO_START_M`), the pre-stream holds that start rather than where the take-off
-left it, with the observer's wind fed forward (the station-keeping law adds w_hat), and, with
-the estimate on, keeps station there until settled (:meth:`Tracker._settle`): a steady wind
-otherwise leaves a position-hold law w / kp downwind of its target.
+left it, with the observer's wind fed forward (the station-keeping law flies
+kp (target - p) - w_hat), and, with the estimate on, keeps station there until settled
+(:meth:`Tracker._settle`): a steady wind otherwise leaves a position-hold law w / kp downwind
+of its target.
 """
 
 from __future__ import annotations
