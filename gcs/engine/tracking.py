@@ -14,8 +14,8 @@ stops the stream: the vehicle's offboard-loss failsafe is then in charge.
 
 Around the controller (:class:`LoopEstimator`, the mission's ``[controller]`` keys): a wind
 observer (``controller.disturbance``, on by default, time constant
-``disturbance_time_constant``; the session's, :attr:`Procedures.observer`, fed since the take-
-off by the station-keeping streams) is fed every measured state and the input the vehicle
+``disturbance_time_constant``; the session's, :attr:`Procedures.observer`, fed since the
+take-off by the station-keeping streams) is fed every measured state and the input the vehicle
 applied since the previous one; its estimate goes to the NMPC as ``wind_enu`` (offset-free
 tracking under a steady wind) and to control.csv. With ``delay_compensation`` (default: on when
 ``[vehicle] delay`` > 0) the measured state is predicted over the delay d with the commands
