@@ -320,8 +320,15 @@ class FlightSession:
         if kind == Interrupt.LEFT_OFFBOARD:
             proc.set_phase(Phase.HOLD)
             return Outcome.ABORTED
-        # TELEMETRY_LOST
-        state.set_reason("telemetry lost: the vehicle's failsafe took over")
+        # TELEMETRY_LOST: who stops the vehicle depends on the autopilot (PX4 leaves OFFBOARD
+        # by itself; ArduPilot GUIDED does not, the station's watchdog commands its Hold)
+        ap = proc.autopilot
+        state.set_reason(
+            "telemetry lost: the vehicle's failsafe took over"
+            if ap.vehicle_stream_failsafe
+            else f"telemetry lost: stream stalled in {ap.external_name}; the station commanded "
+            f"{ap.hold_name}"
+        )
         try:
             if self.limits.abort_action == "land":
                 self.paths.land_clear(fly=False)  # no state to steer a route by
