@@ -59,7 +59,7 @@ def print_plan_report(mission: Mission, strict: bool = False) -> bool:
 def register(app: typer.Typer) -> None:
     @app.command("check")
     def check(
-        mission: Path = typer.Argument(..., help="Mission file (TOML)."),
+        mission: Path = typer.Argument(..., help="Mission or fleet file (TOML)."),
         strict: bool = typer.Option(
             False, "--strict", help="Treat every plan/feasibility WARNING as an error (exit 2)."
         ),
@@ -70,6 +70,10 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.table import Table
 
+        from gcs.fleet import check_fleet, is_fleet_document
+
+        if is_fleet_document(mission):  # a fleet file (top-level [fleet] / [[vehicles]])
+            raise typer.Exit(check_fleet(mission, strict))
         console = Console()
         try:
             m = load_mission(mission)

@@ -1,0 +1,416 @@
+"""Fleet files (TOML): several vehicles, each flying its own mission, in one shared ENU frame.
+
+Schema: ``fleets/README.md``. Frames: the fleet's shared frame is ENU metres (x east, y north,
+z up) with an arbitrary origin; every vehicle has a ``home`` in it (where it stands on the
+ground). Each vehicle reports LOCAL_POSITION_NED relative to its own home (as PX4
+multi-vehicle SITL does) and each vehicle's :class:`~gcs.mission.Mission` is built in that
+vehicle's *local* frame (ENU from its home), so one :class:`FlightSession` per vehicle flies
+it unchanged; ``local = shared - home``.
+
+* An inline vehicle (``[vehicles.trajectory]``, optional ``[vehicles.vehicle]``,
+  ``[vehicles.controller]``, ``[vehicles.plan]``, ``[vehicles.safety]``) gives its positions
+  (trajectory, geofence, ``plan.land_at``) in the shared frame.
+* A vehicle with ``mission = "FILE"`` flies that mission file as written, i.e. relative to the
+  vehicle's home (a mission file's positions are always from home).
+* The fleet's ``[[obstacles]]`` are in the shared frame and are added to every vehicle's
+  mission (translated to its local frame).
+
+Every error is a :class:`~gcs.mission.MissionError` with one line ``FILE: key.path: reason``;
+the key path is the fleet file's (e.g. ``vehicles[1].trajectory.radius``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import tomli_w
+from pydantic import Field, ValidationError, field_validator, model_validator
+
+from controller.obstacles import Obstacle
+from gcs.mission import (
+    ControllerSection,
+    Mission,
+    MissionError,
+    ObstacleSection,
+    PlanSection,
+    PosFloat,
+    SafetySection,
+    TrajectorySection,
+    Vec3,
+    VehicleSection,
+    _first_error,
+    _Strict,
+    parse_mission,
+)
+
+#: ``connection`` value that means "start the bundled sitl-mock for this vehicle".
+BUNDLED_MOCK = "mock"
+#: What to do on a separation breach (every vehicle is commanded the same).
+SEPARATION_ACTIONS = ("hold_all", "land_all")
+#: Top-level keys that make a TOML document a fleet file rather than a mission file.
+FLEET_KEYS = ("vehicles", "fleet")
+
+Name = Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[A-Za-z0-9_.]+$")]
+
+
+class FleetSection(_Strict):
+    """[fleet]: pairwise separation (m between vehicle centres), the r_s of the potential-field
+    sphere each vehicle puts around every other vehicle's predicted positions, the action on a
+    breach and the cross-vehicle term's switch."""
+
+    min_separation: PosFloat = 1.0
+    safety_radius: PosFloat | None = None  # default: 1.5 x min_separation
+    on_separation_loss: Literal["hold_all", "land_all"] = "hold_all"
+    avoidance: bool = True  # the other vehicles' predictions as moving obstacles in each cost
+
+    @model_validator(mode="after")
+    def _rs_covers_separation(self) -> FleetSection:
+        if self.safety_radius is not None and self.safety_radius < self.min_separation:
+            raise ValueError(
+                f"safety_radius ({self.safety_radius} m) must be >= min_separation "
+                f"({self.min_separation} m)"
+            )
+        return self
+
+    @property
+    def separation_radius(self) -> float:
+        """r_s (m) of the moving sphere around each neighbour's prediction."""
+        return self.safety_radius if self.safety_radius is not None else 1.5 * self.min_separation
+
+
+class FleetVehicleSection(_Strict):
+    """[[vehicles]]: one vehicle; either ``mission`` (a file, positions from its home) or an
+    inline ``trajectory`` (positions in the shared frame) with optional model/controller/plan/
+    safety sections."""
+
+    name: Name
+    connection: str = BUNDLED_MOCK
+    sysid: Annotated[int, Field(ge=1, le=254)] | None = None
+    home: Vec3
+    mission: str | None = None
+    vehicle: VehicleSection | None = None
+    trajectory: TrajectorySection | None = None
+    controller: ControllerSection | None = None
+    plan: PlanSection | None = None
+    safety: SafetySection | None = None
+
+    @field_validator("home")
+    @classmethod
+    def _home_finite(cls, v: list[float]) -> list[float]:
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError(f"home must be finite numbers (ENU m), got {v}")
+        return v
+
+    @field_validator("connection")
+    @classmethod
+    def _connection_form(cls, v: str) -> str:
+        v = v.strip()
+        if v != BUNDLED_MOCK and ":" not in v and not v.startswith("/dev/"):
+            raise ValueError(
+                f"'{BUNDLED_MOCK}' (the bundled sitl-mock) or a pymavlink connection string "
+                f"(udpin:IP:PORT, udpout:IP:PORT, tcp:IP:PORT, /dev/...), got {v!r}"
+            )
+        return v
+
+    @model_validator(mode="after")
+    def _one_source(self) -> FleetVehicleSection:
+        inline = [
+            k
+            for k in ("vehicle", "trajectory", "controller", "plan", "safety")
+            if getattr(self, k) is not None
+        ]
+        if self.mission is not None and inline:
+            raise ValueError(
+                f"give either mission = FILE or inline sections, not both (found {inline})"
+            )
+        if self.mission is None and self.trajectory is None:
+            raise ValueError("needs mission = FILE or an inline [vehicles.trajectory]")
+        return self
+
+
+class FleetFile(_Strict):
+    """The whole fleet TOML document."""
+
+    name: Annotated[str, Field(min_length=1, max_length=60, pattern=r"^[A-Za-z0-9_.-]+$")]
+    description: str = ""
+    fleet: FleetSection = FleetSection()
+    vehicles: Annotated[list[FleetVehicleSection], Field(min_length=1, max_length=16)]
+    obstacles: list[ObstacleSection] = []
+
+
+@dataclass(frozen=True)
+class FleetVehicle:
+    """One vehicle of a validated fleet: its mission is in its local frame (from ``home``)."""
+
+    index: int  # position in the file; also the bundled mock's --instance
+    name: str
+    connection: str  # BUNDLED_MOCK or a pymavlink connection string
+    sysid: int
+    home: np.ndarray  # (3,) ENU m in the shared frame
+    mission: Mission  # local frame: positions = shared - home
+    source: str  # "inline" or the mission file's path
+
+    @property
+    def bundled(self) -> bool:
+        return self.connection == BUNDLED_MOCK
+
+    def to_shared(self, p_local: np.ndarray) -> np.ndarray:
+        """Local ENU (from this vehicle's home) -> shared ENU; any (..., >=3) array."""
+        p = np.array(p_local, dtype=float, copy=True)
+        p[..., 0:3] += self.home
+        return p
+
+    def to_local(self, p_shared: np.ndarray) -> np.ndarray:
+        """Shared ENU -> this vehicle's local ENU; any (..., >=3) array."""
+        p = np.array(p_shared, dtype=float, copy=True)
+        p[..., 0:3] -= self.home
+        return p
+
+    def reference_positions(self, ts: np.ndarray) -> np.ndarray:
+        """Reference positions (n, 3), shared frame, at fleet reference times ``ts`` (s; t = 0
+        is the common start of tracking). Before 0 the reference's start, after this vehicle's
+        tracking time its end (where it holds)."""
+        t = np.clip(np.asarray(ts, dtype=float), 0.0, self.mission.plan.track_duration_s)
+        return self.mission.reference.sample_many(t).eta[:, 0:3] + self.home
+
+
+@dataclass(frozen=True)
+class Fleet:
+    """A validated fleet file."""
+
+    name: str
+    description: str
+    path: Path
+    text: str
+    vehicles: list[FleetVehicle]
+    obstacles: list[Obstacle]  # shared frame
+    min_separation: float  # m, the pairwise limit between vehicle centres
+    separation_radius: float  # m, r_s of the moving sphere around each neighbour's prediction
+    on_separation_loss: str  # "hold_all" | "land_all"
+    avoidance: bool  # the cross-vehicle potential term on/off
+
+    def vehicle(self, name: str) -> FleetVehicle:
+        for v in self.vehicles:
+            if v.name == name:
+                return v
+        raise KeyError(name)
+
+    @property
+    def pairs(self) -> list[tuple[FleetVehicle, FleetVehicle]]:
+        """Every unordered pair, in file order; the pair key is ``"a-b"``."""
+        return list(itertools.combinations(self.vehicles, 2))
+
+    @property
+    def track_duration_s(self) -> float:
+        """Longest tracking time of any vehicle (s)."""
+        return max(v.mission.plan.track_duration_s for v in self.vehicles)
+
+
+def pair_key(a: str, b: str) -> str:
+    """The ``pairs`` key of two vehicle names, ``"a-b"`` in file order."""
+    return f"{a}-{b}"
+
+
+def is_fleet_document(path: str | Path) -> bool:
+    """True if ``path`` is TOML with a fleet's top-level keys (``vehicles`` or ``fleet``).
+    Unreadable or invalid TOML is not a fleet (the mission loader reports the error)."""
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False
+    return any(k in data for k in FLEET_KEYS)
+
+
+def _shift(p: list[float], off: np.ndarray) -> list[float]:
+    return [float(a + b) for a, b in zip(p, off, strict=False)]
+
+
+def _shift_trajectory(t: TrajectorySection, off: np.ndarray) -> TrajectorySection:
+    """The same reference translated by ``off`` (3,) m: every positional key moves."""
+    upd: dict[str, Any] = {}
+    for key in ("position", "start", "end", "center"):
+        val = getattr(t, key)
+        if val is not None:
+            upd[key] = _shift(val, off)
+    if t.points is not None:
+        upd["points"] = [_shift(p, off) for p in t.points]
+    if t.yaw.point is not None:
+        upd["yaw"] = t.yaw.model_copy(update={"point": _shift(t.yaw.point, off)})
+    return t.model_copy(update=upd)
+
+
+def _shift_obstacle(o: ObstacleSection, off: np.ndarray) -> dict[str, Any]:
+    d = o.model_dump()
+    d["center"] = _shift(o.center, off)
+    return d
+
+
+def _dump(section: Any) -> dict[str, Any]:
+    return section.model_dump(exclude_none=True)
+
+
+def _inline_mission_doc(
+    fleet_name: str, v: FleetVehicleSection, shared_obstacles: list[ObstacleSection]
+) -> dict[str, Any]:
+    """The vehicle's mission in its local frame, as a mission-file document."""
+    off = -np.asarray(v.home, dtype=float)
+    assert v.trajectory is not None
+    doc: dict[str, Any] = {
+        "name": f"{fleet_name}.{v.name}",
+        "description": f"vehicle {v.name} of fleet {fleet_name} (local frame: home at "
+        f"{[float(x) for x in v.home]} in the fleet's frame)",
+        "trajectory": _dump(_shift_trajectory(v.trajectory, off)),
+        "obstacles": [_shift_obstacle(o, off) for o in shared_obstacles],
+    }
+    if v.vehicle is not None:
+        doc["vehicle"] = _dump(v.vehicle)
+    if v.controller is not None:
+        doc["controller"] = _dump(v.controller)
+    safety = v.safety or SafetySection()
+    sd = _dump(safety)
+    sd["geofence_min"] = _shift(safety.geofence_min, off)
+    sd["geofence_max"] = _shift(safety.geofence_max, off)
+    doc["safety"] = sd
+    if v.plan is not None:
+        pd = _dump(v.plan)
+        if v.plan.land_at is not None:
+            pd["land_at"] = _shift(v.plan.land_at, off[:2])
+        doc["plan"] = pd
+    return doc
+
+
+def _file_mission_doc(
+    fleet_path: Path,
+    index: int,
+    fleet_name: str,
+    v: FleetVehicleSection,
+    shared_obstacles: list[ObstacleSection],
+) -> tuple[dict[str, Any], Path]:
+    """The referenced mission file (already local to the vehicle's home) plus the fleet's
+    obstacles translated into that frame."""
+    assert v.mission is not None
+    mpath = Path(v.mission)
+    if not mpath.is_absolute():
+        mpath = fleet_path.parent / mpath
+    key = f"vehicles[{index}].mission"
+    from gcs.mission import load_mission
+
+    try:
+        load_mission(mpath)  # the file's own errors, named by that file
+    except MissionError as exc:
+        raise MissionError(fleet_path, key, str(exc)) from None
+    doc = tomllib.loads(mpath.read_text(encoding="utf-8"))
+    off = -np.asarray(v.home, dtype=float)
+    doc["name"] = f"{fleet_name}.{v.name}"
+    doc["obstacles"] = list(doc.get("obstacles", [])) + [
+        _shift_obstacle(o, off) for o in shared_obstacles
+    ]
+    return doc, mpath
+
+
+def parse_fleet(text: str, path: str | Path = "<fleet>") -> Fleet:
+    """Validate fleet TOML text and build every vehicle's local-frame mission; raises
+    MissionError (one line naming the fleet file and key path)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise MissionError(path, "", f"invalid TOML: {exc}") from None
+    try:
+        doc = FleetFile.model_validate(data)
+    except ValidationError as exc:
+        err = _first_error(path, exc)
+        if err.message.startswith("unknown key (not in the mission schema"):
+            err = MissionError(
+                path, err.key, "unknown key (not in the fleet schema; see fleets/README.md)"
+            )
+        raise err from None
+    vehicles: list[FleetVehicle] = []
+    seen_names: dict[str, int] = {}
+    seen_sysids: dict[int, int] = {}
+    for i, v in enumerate(doc.vehicles):
+        if v.name in seen_names:
+            raise MissionError(
+                path, f"vehicles[{i}].name", f"{v.name!r} is already vehicles[{seen_names[v.name]}]"
+            )
+        seen_names[v.name] = i
+        sysid = v.sysid if v.sysid is not None else i + 1
+        if sysid in seen_sysids:
+            raise MissionError(
+                path,
+                f"vehicles[{i}].sysid",
+                f"system id {sysid} is already used by vehicles[{seen_sysids[sysid]}]"
+                + (" (the default is index + 1)" if v.sysid is None else ""),
+            )
+        seen_sysids[sysid] = i
+        if v.mission is not None:
+            mdoc, source_path = _file_mission_doc(path, i, doc.name, v, doc.obstacles)
+            source = str(source_path)
+            n_own = len(mdoc["obstacles"]) - len(doc.obstacles)
+        else:
+            mdoc = _inline_mission_doc(doc.name, v, doc.obstacles)
+            source, n_own = "inline", 0
+        mtext = tomli_w.dumps(mdoc)
+        try:
+            mission = parse_mission(mtext, path)
+        except MissionError as exc:
+            key = exc.key
+            if key.startswith("obstacles[") and n_own == 0:
+                pass  # the shared obstacles keep their own key path
+            else:
+                key = f"vehicles[{i}]." + key if key else f"vehicles[{i}]"
+            raise MissionError(path, key, exc.message) from None
+        vehicles.append(
+            FleetVehicle(
+                i,
+                v.name,
+                v.connection,
+                sysid,
+                np.asarray(v.home, dtype=float),
+                mission,
+                source,
+            )
+        )
+    fs = doc.fleet
+    for a, b in itertools.combinations(vehicles, 2):
+        d = float(np.linalg.norm(a.home[:2] - b.home[:2]))
+        if d < fs.separation_radius:
+            raise MissionError(
+                path,
+                f"vehicles[{b.index}].home",
+                f"{b.name}'s home is {d:.2f} m (horizontally) from {a.name}'s: take-off and "
+                f"landing columns must be at least the separation radius "
+                f"{fs.separation_radius:g} m apart",
+            )
+    obstacles = [
+        Obstacle(tuple(o.center), o.radius, o.safety_radius, o.shape, o.name or f"obstacle{i}")
+        for i, o in enumerate(doc.obstacles)
+    ]
+    return Fleet(
+        name=doc.name,
+        description=doc.description,
+        path=path,
+        text=text,
+        vehicles=vehicles,
+        obstacles=obstacles,
+        min_separation=fs.min_separation,
+        separation_radius=fs.separation_radius,
+        on_separation_loss=fs.on_separation_loss,
+        avoidance=fs.avoidance,
+    )
+
+
+def load_fleet(path: str | Path) -> Fleet:
+    """Read and validate a fleet file; raises MissionError (one line: file, key, problem)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MissionError(path, "", f"cannot read: {exc}") from None
+    return parse_fleet(text, path)
