@@ -18,6 +18,10 @@ import numpy as np
 
 from controller import frames
 from controller.model import NU, NX, QuadModel, rk4_step
+from mavcommon.px4 import MODE_HOLD as PX4_MODE_HOLD
+from mavcommon.px4 import MODE_LAND as PX4_MODE_LAND
+from mavcommon.px4 import MODE_OFFBOARD as PX4_MODE_OFFBOARD
+from mavcommon.px4 import px4_custom_mode, px4_mode_name
 
 from .params import ParamStore
 
@@ -28,19 +32,15 @@ MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN
 SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
 
 MODE_POSCTL = (MAIN_POSCTL, 0)
-MODE_OFFBOARD = (MAIN_OFFBOARD, 0)
-MODE_HOLD = (MAIN_AUTO, SUB_LOITER)
+MODE_OFFBOARD = PX4_MODE_OFFBOARD  # the modes the ground station uses: mavcommon's definition
+MODE_HOLD = PX4_MODE_HOLD
 MODE_TAKEOFF = (MAIN_AUTO, SUB_TAKEOFF)
-MODE_LAND = (MAIN_AUTO, SUB_LAND)
+MODE_LAND = PX4_MODE_LAND
 MODE_RTL = (MAIN_AUTO, SUB_RTL)
 
 MODE_NAMES: dict[tuple[int, int], str] = {
-    MODE_POSCTL: "POSCTL",
-    MODE_OFFBOARD: "OFFBOARD",
-    MODE_HOLD: "AUTO.LOITER",
-    MODE_TAKEOFF: "AUTO.TAKEOFF",
-    MODE_LAND: "AUTO.LAND",
-    MODE_RTL: "AUTO.RTL",
+    m: px4_mode_name(px4_custom_mode(*m))
+    for m in (MODE_POSCTL, MODE_OFFBOARD, MODE_HOLD, MODE_TAKEOFF, MODE_LAND, MODE_RTL)
 }
 SUPPORTED_MODES = frozenset(MODE_NAMES)
 
@@ -58,9 +58,6 @@ FORCE_MAGIC = 21196
 #: Ground-contact tolerance (m) and "airborne" height used for the landed state.
 GROUND_EPS = 0.02
 AIRBORNE_HEIGHT = 0.15
-#: Offboard stream rule: more than this many setpoints within STREAM_WINDOW_S.
-STREAM_MIN_COUNT = 2
-STREAM_WINDOW_S = 1.0
 #: Yaw-hold gain (1/s) in auto modes and for absolute-yaw offboard setpoints.
 YAW_P = 2.0
 #: A disarmed vehicle in the air (forced disarm) is driven down at this speed (m/s).
@@ -181,7 +178,8 @@ class Vehicle:
 
         self.ramp_start: float | None = None  # take-off ramp start (s), None: not ramping
         self.setpoint: Setpoint | None = None
-        self.setpoint_times: deque[float] = deque(maxlen=400)
+        self._reject_texts: dict[str, int] = {}
+        self.last_setpoint_t: float | None = None  # simulated s of the last accepted setpoint
         self.last_gcs_heartbeat: float | None = None
         self.gcs_lost = False
         self.offboard_lost = False
@@ -284,7 +282,7 @@ class Vehicle:
             return DENIED, "Arming denied: not in a mode that allows it (Land)"
         if self.mode == MODE_RTL and not force:
             return DENIED, "Arming denied: not in a mode that allows it (RTL)"
-        if self.mode == MODE_OFFBOARD and not self.stream_ok() and not force:
+        if self.mode == MODE_OFFBOARD and not self.setpoint_fresh() and not force:
             return DENIED, "Arming denied: no offboard setpoints"
         self.armed = True
         self.arm_time = self.t
@@ -311,7 +309,7 @@ class Vehicle:
         mode = (int(main), int(sub) if int(main) == MAIN_AUTO else 0)
         if mode not in SUPPORTED_MODES:
             return UNSUPPORTED, f"Mode {mode_name(mode)} not supported by the mock", False
-        if mode == MODE_OFFBOARD and not self.stream_ok():
+        if mode == MODE_OFFBOARD and not self.setpoint_fresh():
             return DENIED, "Switching to Offboard is currently not available", False
         if mode == MODE_TAKEOFF:
             self.takeoff_alt = float(self.params["MIS_TAKEOFF_ALT"])
@@ -356,14 +354,14 @@ class Vehicle:
             self.say(SEV_INFO, "Data link regained")
 
     # ------------------------------------------------------------------ setpoints
-    def stream_ok(self) -> bool:
-        """PX4's offboard rule: setpoints arriving at > 2 Hz over the last ~1 s."""
-        if not self.setpoint_times:
+    def setpoint_fresh(self) -> bool:
+        """PX4's offboard availability: the last accepted setpoint is at most COM_OF_LOSS_T
+        (simulated s) old. PX4's commander checks only this age (offboardCheck.cpp,
+        ``data_is_recent``), so one fresh setpoint is enough to enter OFFBOARD (or arm in it);
+        the same test, failing, is the offboard-loss failsafe."""
+        if self.last_setpoint_t is None:
             return False
-        t0 = self.t - STREAM_WINDOW_S
-        n = sum(1 for ts in self.setpoint_times if ts >= t0)
-        loss_t = float(self.params["COM_OF_LOSS_T"])
-        return n > STREAM_MIN_COUNT and (self.t - self.setpoint_times[-1]) <= max(loss_t, 0.0)
+        return self.t - self.last_setpoint_t <= max(float(self.params["COM_OF_LOSS_T"]), 0.0)
 
     def offer_setpoint(
         self,
@@ -432,14 +430,15 @@ class Vehicle:
                 self._umax_unreported = 0
         sp.u_flu = np.clip(u, -umax, umax) if kind == "vel" else u
         self.setpoint = sp
-        self.setpoint_times.append(self.t)
+        self.last_setpoint_t = self.t
         self.counters.setpoints_accepted += 1
         return sp, ""
 
     def _reject(self, key: str, text: str) -> tuple[None, str]:
         rej = self.counters.setpoints_rejected
-        n = rej.get(key, 0)
-        rej[key] = n + 1
+        rej[key] = rej.get(key, 0) + 1
+        n = self._reject_texts.get(text, 0)  # each distinct reason: said once, then every 100th
+        self._reject_texts[text] = n + 1
         if n == 0 or (n + 1) % 100 == 0:
             self.say(SEV_WARNING, text if n == 0 else f"{text} (x{n + 1})")
         return None, text
@@ -571,19 +570,17 @@ class Vehicle:
     def _check_failsafes(self) -> None:
         p = self.params
         # offboard setpoint loss
-        if self.mode == MODE_OFFBOARD and not self.offboard_lost:
-            last = self.setpoint_times[-1] if self.setpoint_times else -1e9
-            if self.t - last > float(p["COM_OF_LOSS_T"]):
-                self.offboard_lost = True
-                act = int(p["COM_OBL_RC_ACT"])
-                action = {3: "rtl", 4: "land", 6: "disarm", 7: "disarm"}.get(act, "hold")
-                if not self.armed:
-                    self.counters.failsafes.append(
-                        {"t": round(self.t, 3), "why": "offboard lost", "action": "hold"}
-                    )
-                    self._set_mode(MODE_HOLD, "offboard lost")
-                else:
-                    self._failsafe(action, "offboard lost")
+        if self.mode == MODE_OFFBOARD and not self.offboard_lost and not self.setpoint_fresh():
+            self.offboard_lost = True
+            act = int(p["COM_OBL_RC_ACT"])
+            action = {3: "rtl", 4: "land", 6: "disarm", 7: "disarm"}.get(act, "hold")
+            if not self.armed:
+                self.counters.failsafes.append(
+                    {"t": round(self.t, 3), "why": "offboard lost", "action": "hold"}
+                )
+                self._set_mode(MODE_HOLD, "offboard lost")
+            else:
+                self._failsafe(action, "offboard lost")
         # GCS heartbeat loss (only once a GCS was seen; only acted on with NAV_DLL_ACT != 0)
         if (
             self.last_gcs_heartbeat is not None
@@ -693,12 +690,3 @@ class Vehicle:
         drain = (0.0008 if self.armed else 0.00002) * dt  # fraction per s
         self.battery_remaining = max(0.0, self.battery_remaining - drain)
         self._check_failsafes()
-
-    def advance_to(self, t_target: float) -> int:
-        """Run physics steps until :attr:`t` reaches ``t_target`` (s); returns steps taken."""
-        n = 0
-        dt = self.physics_dt
-        while self.t + dt <= t_target + 1e-12:
-            self.step(dt)
-            n += 1
-        return n
