@@ -14,6 +14,7 @@ from mavcommon.signing import SigningKeyError, load_signing_key
 
 from .mission_vehicle import VehicleFileError, read_mission_vehicle
 from .server import LinkSpec, MockConfig, MockServer
+from .telemetry import EARTH_RADIUS_M
 
 DEFAULT_OUTS = [("127.0.0.1", 14540), ("127.0.0.1", 14550)]
 DEFAULT_LISTEN = [14580, 18570]
@@ -81,7 +82,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="port link i binds (repeatable; default 14580, 18570; 0 = free port)")
     p.add_argument("--bind", default="127.0.0.1",
                    help="address the links bind to (default 127.0.0.1; 0.0.0.0 only if asked)")
-    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    p.add_argument("--sysid", type=int, default=None,
+                   help="MAVLink system id (default 1, or instance + 1)")
+    p.add_argument("--instance", type=int, default=0, metavar="I",
+                   help="PX4 SITL multi-vehicle instance (as px4 -i I): sysid I+1, API link "
+                   "listens on 14580+I and sends to 14540+I (14549 from I = 10), GCS link "
+                   "listens on 18570+I and sends to 14550; explicit --sysid/--out/--listen win")
+    p.add_argument("--home-offset", default="0,0,0", metavar="E,N,U",
+                   help="this vehicle's home, ENU m from --home (a fleet's shared origin): "
+                   "GLOBAL_POSITION_INT/HOME_POSITION move, LOCAL_POSITION_NED stays from home")
     p.add_argument("--speed", type=float, default=1.0,
                    help="simulated seconds per wall second (default 1 = real time)")
     p.add_argument("--mission", type=Path, help="mission TOML; its [vehicle] table sets the model")
@@ -115,9 +124,33 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def instance_ports(instance: int) -> tuple[list[tuple[str, int]], list[int]]:
+    """PX4 SITL's ports for ``px4 -i instance`` (ROMFS init.d-posix/px4-rc.mavlink): the
+    offboard/API link sends to 14540+i (14549 for i > 9) from local 14580+i, the GCS link
+    sends to 14550 (every instance: QGroundControl tells them apart by system id) from local
+    18570+i. Returns (outs, listen ports), link 0 first."""
+    api_remote = 14540 + instance if instance <= 9 else 14549
+    return [("127.0.0.1", api_remote), ("127.0.0.1", 14550)], [14580 + instance, 18570 + instance]
+
+
+def offset_home(
+    home: tuple[float, float, float], enu: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """Geodetic home moved by ``enu`` (m east, north, up), with the same flat-earth
+    conversion the telemetry uses for GLOBAL_POSITION_INT (exact at the metre scale of a
+    fleet)."""
+    lat0, lon0, alt0 = home
+    lat = lat0 + math.degrees(enu[1] / EARTH_RADIUS_M)
+    lon = lon0 + math.degrees(enu[0] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+    return lat, lon, alt0 + enu[2]
+
+
 def config_from_args(ns: argparse.Namespace) -> MockConfig:
     """Validate parsed options; raises CliError naming the bad option."""
-    outs = [parse_out(o) for o in ns.out] if ns.out else list(DEFAULT_OUTS)
+    if not 0 <= ns.instance <= 249:
+        raise CliError(f"--instance: must be 0..249, got {ns.instance}")
+    inst_outs, inst_listen = instance_ports(ns.instance)
+    outs = [parse_out(o) for o in ns.out] if ns.out else inst_outs
     listens = [parse_listen(s, ns.bind) for s in ns.listen] if ns.listen else []
     try:
         ipaddress.ip_address(ns.bind)
@@ -128,12 +161,13 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
         if i < len(listens):
             lhost, lport = listens[i]
         else:
-            lhost, lport = ns.bind, DEFAULT_LISTEN[i] if i < len(DEFAULT_LISTEN) else 0
+            lhost, lport = ns.bind, inst_listen[i] if i < len(inst_listen) else 0
         links.append(LinkSpec(lhost, lport, host, port, "api" if i == 0 else "gcs"))
     if len(listens) > len(outs):
         raise CliError(f"--listen given {len(listens)} times but only {len(outs)} --out links")
-    if not 1 <= ns.sysid <= 250:
-        raise CliError(f"--sysid: must be 1..250, got {ns.sysid}")
+    sysid = ns.instance + 1 if ns.sysid is None else ns.sysid
+    if not 1 <= sysid <= 250:
+        raise CliError(f"--sysid: must be 1..250, got {sysid}")
     if not (math.isfinite(ns.speed) and 0.01 <= ns.speed <= 1000):
         raise CliError(f"--speed: must be in 0.01..1000, got {ns.speed}")
     if not 0.0 <= ns.loss < 1.0:
@@ -150,6 +184,10 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
     home = _floats(ns.home, 3, "--home")
     if not (-90 <= home[0] <= 90 and -180 <= home[1] <= 180):
         raise CliError(f"--home: latitude/longitude out of range: {ns.home}")
+    off = _floats(ns.home_offset, 3, "--home-offset")
+    if max(abs(v) for v in off) > 10000.0:
+        raise CliError(f"--home-offset: more than 10 km from --home: {ns.home_offset}")
+    home = list(offset_home((home[0], home[1], home[2]), (off[0], off[1], off[2])))
 
     heading = float(ns.heading)
     if not math.isfinite(heading):
@@ -195,7 +233,7 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
         except ValueError:
             raise CliError(f"--param: {name}: not a number: {val!r}") from None
     return MockConfig(
-        links=links, sysid=ns.sysid, speed=ns.speed, model=model,
+        links=links, sysid=sysid, speed=ns.speed, model=model,
         takeoff_alt=extra.get("takeoff_altitude"), takeoff_speed=extra.get("takeoff_speed"),
         land_speed=extra.get("land_speed"), signing_key=key, log_dir=ns.log, loss=ns.loss,
         latency_ms=ns.latency_ms, wind_enu=(wind[0], wind[1], wind[2]), gust=ns.gust,

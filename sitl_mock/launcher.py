@@ -124,10 +124,10 @@ def _option_args(options: dict[str, Any]) -> list[str]:
         elif isinstance(value, list):
             for item in value:
                 args += [flag, str(item)]
-        elif isinstance(value, tuple):
-            args += [flag, ",".join(str(v) for v in value)]
         else:
-            args += [flag, str(value)]
+            text = ",".join(str(v) for v in value) if isinstance(value, tuple) else str(value)
+            # "--wind=-1,0,0": a value starting with "-" would read as an option
+            args += [f"{flag}={text}"] if text.startswith("-") else [flag, text]
     return args
 
 
@@ -172,7 +172,7 @@ def running_mock(
         if bad in options:
             raise ValueError(f"running_mock picks the ports itself; do not pass {bad!r}")
     api_out, gcs_out, api_listen, gcs_listen = free_udp_ports(4)
-    sysid = int(options.get("sysid", 1))
+    sysid = int(options.get("sysid", int(options.get("instance", 0)) + 1))  # as --instance
     args = [
         sys.executable, "-m", "sitl_mock",
         "--out", f"udp:127.0.0.1:{api_out}", "--out", f"udp:127.0.0.1:{gcs_out}",
