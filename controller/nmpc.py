@@ -74,7 +74,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -88,7 +88,14 @@ from controller.lyapunov import (
 )
 from controller.model import NU, NX, QuadModel, rk4_step
 from controller.obstacles import Obstacle
-from controller.ocp import HESSIAN_MODES, Ocp, make_spec, obstacle_slots, shift_yaw_branch
+from controller.ocp import (
+    HESSIAN_MODES,
+    Ocp,
+    make_spec,
+    neighbour_slots,
+    obstacle_slots,
+    shift_yaw_branch,
+)
 from controller.reference import Reference, RefSample
 from controller.solvers import IpoptBackend, RtiBackend, RtiOptions, SolveResult
 
@@ -160,6 +167,7 @@ class NmpcConfig:
     solver: str = "fast"
     rk4_substeps: int = 1
     max_obstacles: int = 4
+    max_neighbours: int = 0
     deadline_s: float | None = None
     sqp_iterations: int = 1
     hessian_mode: str = "project"
@@ -193,6 +201,10 @@ class NmpcConfig:
             raise ValueError(f"rk4_substeps must be an integer >= 1, got {self.rk4_substeps!r}")
         if not (isinstance(self.max_obstacles, int) and self.max_obstacles >= 0):
             raise ValueError(f"max_obstacles must be an integer >= 0, got {self.max_obstacles!r}")
+        if not (isinstance(self.max_neighbours, int) and self.max_neighbours >= 0):
+            raise ValueError(
+                f"max_neighbours must be an integer >= 0, got {self.max_neighbours!r}"
+            )
         if self.deadline_s is not None and not self.deadline_s > 0:
             raise ValueError(f"deadline_s must be > 0 s or None, got {self.deadline_s!r}")
         if not (isinstance(self.sqp_iterations, int) and self.sqp_iterations >= 1):
@@ -272,6 +284,10 @@ def lbsc_rollout(
     return np.array(states), np.array(inputs)
 
 
+#: Where the neighbours are over a step's horizon: stage times (N,) s -> centres (n, N, 3) m.
+NeighbourSource = Callable[[np.ndarray], np.ndarray] | np.ndarray
+
+
 class NmpcController:
     """The paper's NMPC. Build once (compiles on the first use of a structure), then ``step``."""
 
@@ -286,6 +302,7 @@ class NmpcController:
             Q_terminal=config.Q_terminal, rk4_substeps=config.rk4_substeps,
             max_obstacles=config.max_obstacles, obstacle_k=config.obstacle_k,
             stability_constraint=config.stability_constraint, obstacle_cost=config.obstacle_cost,
+            max_neighbours=config.max_neighbours,
         )
         t0 = time.perf_counter()
         self.ocp = Ocp(self.spec)
@@ -304,6 +321,9 @@ class NmpcController:
         log.info("NMPC (%s, N=%d) built in %.2f s", config.solver, config.N, self.build_s)
         self._obstacle_block = np.zeros(0)
         self.set_obstacles(obstacles)
+        self._neighbour_source: NeighbourSource | None = None
+        self._neighbour_radius = 1.0
+        self._neighbour_positions: np.ndarray | None = None
         self.fallback_count = 0
         self.last_solve: SolveResult | None = None
         self.reset()
@@ -328,6 +348,40 @@ class NmpcController:
         ).reshape(-1, 3)
         shift = math.log(1.0 / cfg.release_potential - 1.0) / cfg.obstacle_k
         self._release_rho2 = np.array([ob.safety_radius**2 + shift for ob in active])
+
+    def set_neighbours(self, source: NeighbourSource | None, radius: float = 1.0) -> None:
+        """Moving obstacles (the other vehicles of a fleet), at most ``max_neighbours``: each
+        step calls ``source(ts)`` with its stage times ts = t + k delta (s, (N,)) and gets
+        (n, N, 3) ENU m centres (this controller's frame; a non-finite row = unknown at that
+        stage: inactive), each a sphere of safety radius ``radius`` (m) with the obstacles'
+        lambda and k. ``source`` may also be a fixed (n, N, 3) array. None: no neighbours."""
+        if source is not None and self.config.max_neighbours == 0:
+            raise ValueError("this controller has max_neighbours=0 (no neighbour slots)")
+        if not (math.isfinite(radius) and radius > 0):
+            raise ValueError(f"neighbour radius must be > 0 m, got {radius!r}")
+        self._neighbour_source = source
+        self._neighbour_radius = float(radius)
+
+    @property
+    def neighbour_positions(self) -> np.ndarray | None:
+        """The neighbour centres (n, N, 3) the last step used, or None."""
+        return self._neighbour_positions
+
+    def _neighbour_block(self, t: float) -> np.ndarray | None:
+        cfg = self.config
+        src = self._neighbour_source
+        if cfg.max_neighbours == 0:
+            return None
+        pos = None
+        if src is not None:
+            ts = t + cfg.delta * np.arange(cfg.N)
+            pos = src(ts) if callable(src) else src
+            pos = None if pos is None else np.asarray(pos, dtype=float).reshape(-1, cfg.N, 3)
+            if pos is not None and pos.shape[0] == 0:
+                pos = None
+        self._neighbour_positions = pos
+        lam = cfg.obstacle_lambda if cfg.obstacle_cost else 0.0
+        return neighbour_slots(pos, cfg.max_neighbours, cfg.N, self._neighbour_radius, lam)
 
     def reset(self) -> None:
         """Forget the warm start (the next step starts from the rolled-out auxiliary law)."""
@@ -355,8 +409,9 @@ class NmpcController:
         h_sat = saturate(h, u_max)
 
         w0 = self._warm_start(x, t, reference)
+        nbr_block = self._neighbour_block(t)
         mode, g_row, rhs_row = self._constraint_row(x, x_ref, w0, g, g_h, h, u_max)
-        p = self.ocp.pack_params(x, x_ref, self._obstacle_block, g_row, rhs_row)
+        p = self.ocp.pack_params(x, x_ref, self._obstacle_block, g_row, rhs_row, nbr_block)
         if mode == "infeasible":  # "fallback": no input in the box meets (1d); do not solve
             res = SolveResult(w0, "skipped: (1d) infeasible in the input box", False, 0, 0.0,
                               float("nan"))
@@ -397,11 +452,23 @@ class NmpcController:
     def obstacle_avoidance_active(self, x: np.ndarray, x_ref: np.ndarray, w0: np.ndarray) -> bool:
         """The release rule: True if some obstacle's J_oa / lambda reaches ``release_potential``
         at the measured position x[:3], at a position of the warm start w0 (12 N,) or at a
-        reference position x_ref[:, :3] (rows over the horizon)."""
-        if not len(self._release_rho2):
-            return False
+        reference position x_ref[:, :3] (rows over the horizon); or if a neighbour's sphere
+        (``set_neighbours``) does so at the warm start's or the reference's position of the
+        same stage."""
         cfg = self.config
         body = np.asarray(w0).reshape(cfg.N, NU + NX)
+        nbr = self._neighbour_positions
+        if nbr is not None and cfg.obstacle_cost and cfg.obstacle_lambda > 0:
+            shift = math.log(1.0 / cfg.release_potential - 1.0) / cfg.obstacle_k
+            rho2 = self._neighbour_radius**2 + shift
+            own = np.vstack([x[None, 0:3], body[: cfg.N - 1, NU : NU + 3]])  # stage 0..N-1
+            for pts in (own, x_ref[: cfg.N, 0:3]):
+                off = nbr - pts[None, :, :]
+                d2 = np.einsum("jki,jki->jk", off, off)
+                if np.any(np.isfinite(d2)) and np.nanmin(d2) <= rho2:
+                    return True
+        if not len(self._release_rho2):
+            return False
         pts = np.vstack([x[None, 0:3], body[:, NU : NU + 3], x_ref[:, 0:3]])  # (2N + 2, 3)
         for c, m, rho2 in zip(self._release_centres, self._release_masks, self._release_rho2,
                               strict=True):

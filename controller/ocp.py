@@ -28,10 +28,18 @@ flattening of large errors).
 
 Parameters (so a step never rebuilds anything)::
 
-    p = [x (8), x_r,0..N ((N+1) * 8), obstacle slots (M * 6), g (4), g'h (1)]
+    p = [x (8), x_r,0..N ((N+1) * 8), obstacle slots (M * 6), g (4), g'h (1),
+         neighbour slots (N * M_n * 6)]
 
 one obstacle slot = [cx, cy, cz, r_s, lambda, zmask] with zmask 1 for a sphere and 0 for a
 vertical cylinder; an unused slot has lambda = 0.
+
+Moving obstacles ("neighbours", e.g. the other vehicles of a fleet): ``max_neighbours`` = M_n
+extra slots *per stage*, stage-major (stage k's M_n slots, then stage k + 1's), in the same
+6-number format, so stage k's cost sees the static slots plus stage k's neighbour slots. A
+neighbour's slot at stage k holds where it will be at this problem's stage time t + k delta.
+With M_n = 0 (the default) the block is empty and P(x) is exactly the problem without it; an
+inactive neighbour slot has lambda = 0 and sits far away (``neighbour_slots``).
 """
 
 from __future__ import annotations
@@ -68,6 +76,12 @@ class OcpSpec:
     obstacle_k: float
     stability_constraint: bool
     obstacle_cost: bool
+    max_neighbours: int = 0
+
+    @property
+    def n_slots(self) -> int:
+        """Obstacle slots each stage's cost sees: static + neighbour."""
+        return self.max_obstacles + self.max_neighbours
 
     @property
     def nw(self) -> int:
@@ -79,7 +93,10 @@ class OcpSpec:
 
     @property
     def np_(self) -> int:
-        return NX + (self.N + 1) * NX + self.max_obstacles * OBSTACLE_SLOT + NU + 1
+        return (
+            NX + (self.N + 1) * NX + self.max_obstacles * OBSTACLE_SLOT + NU + 1
+            + self.N * self.max_neighbours * OBSTACLE_SLOT
+        )
 
     def x_index(self, k: int) -> slice:
         """Indices of x_k in w (1 <= k <= N)."""
@@ -129,6 +146,40 @@ def obstacle_slots(obstacles: Sequence[Obstacle], max_obstacles: int, lam: float
     return slots.ravel()
 
 
+#: Where an inactive neighbour slot sits (ENU m): far below, with lambda = 0 as well.
+INACTIVE_NEIGHBOUR_Z = -1000.0
+
+
+def neighbour_slots(
+    positions: np.ndarray | None, max_neighbours: int, N: int, radius: float, lam: float
+) -> np.ndarray:
+    """The neighbour parameter block (N * max_neighbours * 6,), stage-major.
+
+    ``positions`` (n, N, 3) ENU m: neighbour j's centre at stage k (this problem's time
+    t + k delta), or None for none; a non-finite row (position unknown at that stage) leaves
+    that slot inactive. Every active slot is a sphere of safety radius ``radius`` (m) with
+    weight ``lam``; inactive slots have lambda 0 and sit at z = ``INACTIVE_NEIGHBOUR_Z``."""
+    slots = np.zeros((N, max_neighbours, OBSTACLE_SLOT))
+    slots[:, :, 2] = INACTIVE_NEIGHBOUR_Z
+    slots[:, :, 3] = 1.0
+    slots[:, :, 5] = 1.0
+    if positions is not None and max_neighbours > 0:
+        pos = np.asarray(positions, dtype=float)
+        if pos.ndim != 3 or pos.shape[1] != N or pos.shape[2] != 3:
+            raise ValueError(f"neighbour positions must have shape (n, N={N}, 3), got {pos.shape}")
+        if pos.shape[0] > max_neighbours:
+            raise ValueError(
+                f"{pos.shape[0]} neighbours given but the problem has max_neighbours="
+                f"{max_neighbours} slots (raise NmpcConfig.max_neighbours)"
+            )
+        for j in range(pos.shape[0]):
+            ok = np.all(np.isfinite(pos[j]), axis=1)
+            slots[ok, j, 0:3] = pos[j][ok]
+            slots[ok, j, 3] = radius
+            slots[ok, j, 4] = lam
+    return slots.ravel()
+
+
 def shift_yaw_branch(x_ref: np.ndarray, psi_measured: float) -> np.ndarray:
     """Reference rows (n, 8) with the yaw column moved by the multiple of 2 pi that brings its
     first entry nearest ``psi_measured`` (rad); the reference stays continuous along the rows."""
@@ -167,12 +218,14 @@ class Ocp:
         p = ca.SX.sym("p", spec.np_)
         self.w, self.p = w, p
         x_meas, xr, obs, g_stab, rhs_stab = self.split_params(p)
+        obs_all = self.stage_obstacles(obs, p)
+        obs_k = [obs_all if spec.max_neighbours == 0 else obs_all[:, k] for k in range(N)]
         xs = [x_meas] + [w[spec.x_index(k)] for k in range(1, N + 1)]
         us = [w[spec.u_index(k)] for k in range(N)]
         cost = 0
         rows, lbg, ubg = [], [], []
         for k in range(N):
-            cost += self.stage_cost(xs[k], us[k], xr[:, k], obs)
+            cost += self.stage_cost(xs[k], us[k], xr[:, k], obs_k[k])
             rows.append(self.f_disc(xs[k], us[k]) - xs[k + 1])
             lbg += [0.0] * NX
             ubg += [0.0] * NX
@@ -198,6 +251,18 @@ class Ocp:
         off += spec.max_obstacles * OBSTACLE_SLOT
         return p[0:NX], xr, obs, p[off : off + NU], p[off + NU]
 
+    def stage_obstacles(self, obs, p):
+        """The obstacle argument of the stage functions: ``obs`` itself (one column, the same
+        for every stage) without neighbour slots, else a (n_slots * 6, N) matrix whose column k
+        is [static slots; stage k's neighbour slots]."""
+        spec = self.spec
+        if spec.max_neighbours == 0:
+            return obs
+        n = spec.max_neighbours * OBSTACLE_SLOT
+        off = self.param_offsets()["neighbours"]
+        nbr = ca.reshape(p[off : off + spec.N * n], n, spec.N)
+        return ca.vertcat(ca.repmat(obs, 1, spec.N), nbr)
+
     def _build_stage_functions(self) -> None:
         spec = self.spec
         d = spec.delta
@@ -206,9 +271,9 @@ class Ocp:
         Q, R, Qf = (ca.DM(np.diag(v)) for v in (spec.Q, spec.R, spec.Q_terminal))
         x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
         xr = ca.SX.sym("xr", NX)
-        obs = ca.SX.sym("obs", spec.max_obstacles * OBSTACLE_SLOT)
+        obs = ca.SX.sym("obs", spec.n_slots * OBSTACLE_SLOT)
         m = OBSTACLE_SLOT
-        slots = [obs[j * m : (j + 1) * m] for j in range(spec.max_obstacles)]
+        slots = [obs[j * m : (j + 1) * m] for j in range(spec.n_slots)]
         self.f_disc = ca.Function(
             "f_disc", [x, u], [rk4_casadi(x, u, d, S, F, spec.rk4_substeps)]
         )
@@ -297,6 +362,7 @@ class Ocp:
         w = ca.MX.sym("w", spec.nw)
         p = ca.MX.sym("p", spec.np_)
         x_meas, xr, obs, _, _ = self.split_params(p)
+        obs = self.stage_obstacles(obs, p)
         body = ca.reshape(w, NU + NX, N)
         U, Xn = body[0:NU, :], body[NU:, :]
         X = ca.horzcat(x_meas, Xn[:, 0 : N - 1])
@@ -317,16 +383,23 @@ class Ocp:
         spec = self.spec
         off_obs = NX + (spec.N + 1) * NX
         off_g = off_obs + spec.max_obstacles * OBSTACLE_SLOT
-        return {"x": 0, "x_ref": NX, "obstacles": off_obs, "g": off_g, "rhs": off_g + NU}
+        return {"x": 0, "x_ref": NX, "obstacles": off_obs, "g": off_g, "rhs": off_g + NU,
+                "neighbours": off_g + NU + 1}
 
     # ------------------------------------------------------------------ numeric helpers
     def pack_params(
         self, x: np.ndarray, x_ref: np.ndarray, obstacle_block: np.ndarray, g: np.ndarray,
-        rhs: float,
+        rhs: float, neighbour_block: np.ndarray | None = None,
     ) -> np.ndarray:
         """p from the measured state (8,), reference rows (N+1, 8), the obstacle block,
-        the stability-constraint gradient g (4,) and right-hand side g'h."""
-        return np.concatenate([x, np.asarray(x_ref).ravel(), obstacle_block, g, [rhs]])
+        the stability-constraint gradient g (4,) and right-hand side g'h, and the neighbour
+        block (``neighbour_slots``; None: every neighbour slot inactive)."""
+        spec = self.spec
+        if neighbour_block is None:
+            neighbour_block = neighbour_slots(None, spec.max_neighbours, spec.N, 1.0, 0.0)
+        return np.concatenate(
+            [x, np.asarray(x_ref).ravel(), obstacle_block, g, [rhs], neighbour_block]
+        )
 
     def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(lbw, ubw): |u| <= u_max, states free."""
@@ -351,6 +424,7 @@ class Ocp:
         w = ca.MX.sym("w", spec.nw)
         p = ca.MX.sym("p", spec.np_)
         x_meas, xr, obs, _, _ = self.split_params(p)
+        obs = self.stage_obstacles(obs, p)
         body = ca.reshape(w, NU + NX, N)
         U, Xn = body[0:NU, :], body[NU:, :]
         X = ca.horzcat(x_meas, Xn[:, 0 : N - 1])
@@ -370,6 +444,7 @@ class Ocp:
         w = ca.MX.sym("w", spec.nw)
         p = ca.MX.sym("p", spec.np_)
         x_meas, xr, obs, g_stab, rhs_stab = self.split_params(p)
+        obs = self.stage_obstacles(obs, p)
         body = ca.reshape(w, NU + NX, N)  # column k = [u_k; x_{k+1}]
         U = body[0:NU, :]
         Xn = body[NU:, :]
