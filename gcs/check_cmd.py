@@ -7,11 +7,8 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from gcs.checks import MissionNumbers, mission_numbers
+from gcs.engine.preflight import mission_numbers
 from gcs.mission import Mission, MissionError, load_mission
-
-__all__ = ["MissionNumbers", "mission_numbers", "register"]  # re-exported for the runner
-
 
 
 def print_plan_report(mission: Mission, strict: bool = False) -> bool:

@@ -183,7 +183,7 @@ class Session(Protocol):
 
 
 class LocalSession(_SessionBase):
-    """Bundled mock (optional) + :class:`gcs.runner.FlightSession` for one mission, in this
+    """Bundled mock (optional) + :class:`gcs.engine.FlightSession` for one mission, in this
     process (see :class:`SessionConfig` for the arguments). :class:`SessionAdapter` runs one of
     these in a child process; it implements every command of :data:`COMMANDS`.
 
@@ -204,8 +204,8 @@ class LocalSession(_SessionBase):
     # -- life cycle ---------------------------------------------------------------------------
     def start(self) -> None:
         """Start the mock if needed, create the FlightSession and connect (blocking)."""
+        from gcs.engine import FlightSession
         from gcs.link import LinkError, load_signing_key
-        from gcs.runner import FlightSession
 
         with self._lock:
             if self._closed:
@@ -221,8 +221,7 @@ class LocalSession(_SessionBase):
                         raise CommandRefused(str(exc)) from None
                 url = self.config.url
                 if url is None:
-                    # the bundled-mock launcher (moving to sitl_mock/launcher.py: repoint here)
-                    from gcs.run_cmd import bundled_mock
+                    from gcs.bundled_mock import bundled_mock
 
                     try:
                         mock = self._stack.enter_context(
@@ -294,8 +293,8 @@ class LocalSession(_SessionBase):
 
     @staticmethod
     def _wrap(fn: Any) -> Any:
+        from gcs.engine import SessionError
         from gcs.link import LinkError
-        from gcs.runner import SessionError
 
         try:
             return fn()
@@ -436,7 +435,7 @@ def _wait(pred: Any, timeout_s: float, poll_s: float = 0.05) -> bool:
 
 
 def view_from_snapshot(snap: Any, mission: Any, url: str) -> FlightView:
-    """Runner :class:`gcs.runner.SessionSnapshot` -> :class:`FlightView` (ENU, deg, s)."""
+    """Runner :class:`gcs.engine.SessionSnapshot` -> :class:`FlightView` (ENU, deg, s)."""
     from controller import frames
 
     pos = None if snap.position_enu is None else np.asarray(snap.position_enu, float)

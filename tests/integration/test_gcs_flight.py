@@ -189,16 +189,37 @@ def test_paper_mission_with_faults_completes_or_stops_safely(tmp_path):
         "seed=7",
     )
     summary = json.loads((out / "summary.json").read_text())
-    if proc.returncode == 0:
-        assert summary["result"] == "completed"
-        check_run(out, mission)
+    u_max = np.asarray(mission.vehicle.model.u_max)
+    _, vehicle = check_wire(out / "telemetry.tlog", u_max)  # nothing above u_max, ever
+    rows = read_csv(out / "control.csv")
+    t_ref = [float(r["t_ref_s"]) for r in rows]
+    mock_summary = json.loads((out / "mock" / "summary.json").read_text())
+    assert mock_summary["umax"]["violations"] == 0
+    # whichever way it ended, the vehicle is down and disarmed (its HEARTBEATs say so)
+    check_ended_landed_disarmed(vehicle)
+    assert mock_summary["final"]["armed"] is False
+    if summary["result"] == "completed":
+        # flown to the end: the reference was tracked for the planned time
+        assert t_ref and t_ref[-1] >= mission.plan.track_duration_s - 2 * mission.controller.delta
+        if proc.returncode == 0:
+            assert summary["within_limits"] is True
+            check_run(out, mission)
+        else:  # flown, but a limit was broken: the summary names it
+            assert summary["within_limits"] is False
+            assert summary["reason"].startswith("mission flown, but outside its limits: ")
     else:
-        # stopped safely (or flown, outside its limits): a stated reason, nothing above
-        # u_max, vehicle down and disarmed
-        assert summary["reason"] and not summary["within_limits"]
-        check_wire(out / "telemetry.tlog", np.asarray(mission.vehicle.model.u_max))
-        mock_summary = json.loads((out / "mock" / "summary.json").read_text())
-        assert mock_summary["final"]["armed"] is False
+        # stopped safely: aborted (never "failed") for a named safety reason, after some
+        # tracking, with the vehicle taken out of OFFBOARD into Hold and/or Land
+        assert summary["result"] == "aborted" and proc.returncode == 1, summary["reason"]
+        reason = summary["reason"]
+        named = ("tracking error", "geofence", "altitude", "left OFFBOARD", "telemetry lost")
+        assert any(n in reason for n in named), reason
+        assert len(rows) >= 10 and 0.0 < t_ref[-1] < mission.plan.track_duration_s
+        modes = _vehicle_heartbeat_modes(out / "telemetry.tlog")
+        last_offboard = max(i for i, m in enumerate(modes) if m == "OFFBOARD")
+        after = modes[last_offboard + 1 :]
+        assert after and after[0] in ("AUTO.LOITER", "AUTO.LAND"), modes[-6:]
+        assert "AUTO.LAND" in after, modes[-6:]
 
 
 def _wait_rows(path: Path, n: int, proc: subprocess.Popen, timeout: float) -> None:
@@ -448,7 +469,7 @@ def test_flight_session_pause_resume_then_abort(tmp_path):
     lands; the mock's own log shows the same sequence."""
     import threading
 
-    from gcs.runner import FlightSession
+    from gcs.engine import FlightSession
 
     mission = load_mission(ROOT / "missions" / "circle.toml")
     log = tmp_path / "mock"
@@ -473,9 +494,10 @@ def test_flight_session_pause_resume_then_abort(tmp_path):
             s.resume()
             _wait_until(lambda: s.snapshot().elapsed_s > t_paused + 2.0, 60, "tracking again")
             assert s.snapshot().mode == "OFFBOARD"
-            s.abort()
+            landing = s.abort()  # the abort job: Hold, then land; it runs next, at once
             th.join(timeout=120)
             assert outcome["r"] == "aborted"
+            landing.result(timeout=120)
             snap = s.snapshot()
             assert snap.landed_state == "ON_GROUND" and not snap.armed
             assert snap.safety_counts.get("operator_abort") == 1
@@ -507,12 +529,14 @@ def test_flight_session_pause_resume_then_abort(tmp_path):
 
 
 def test_stalled_vehicle_link_stops_the_stream_no_stale_resend(tmp_path):
-    """Freeze the mock (SIGSTOP) mid-tracking: while no telemetry arrives the GCS sends no
-    setpoint (nothing is re-sent from old data), says so, and the run ends aborted with the
-    vehicle landed."""
+    """Freeze the mock (SIGSTOP) mid-tracking for longer than the dead-link wall bound
+    (``max(telemetry_timeout_s, 1 s)``, unscaled): while no telemetry arrives the GCS sends no
+    setpoint (nothing is re-sent from old data), declares the telemetry lost, and the run
+    ends aborted with the vehicle landed."""
     import threading
 
-    from gcs.runner import run_mission
+    from gcs.engine import run_mission
+    from gcs.safety import link_dead_wall_s
 
     mission = load_mission(PAPER)
     out = tmp_path / "run"
@@ -534,7 +558,7 @@ def test_stalled_vehicle_link_stops_the_stream_no_stale_resend(tmp_path):
                 "tracking",
             )
             os.kill(mock.pid, signal.SIGSTOP)
-            time.sleep(1.0)
+            time.sleep(link_dead_wall_s(mission.safety.telemetry_timeout_s) + 1.5)
         finally:
             os.kill(mock.pid, signal.SIGCONT)
         th.join(timeout=180)

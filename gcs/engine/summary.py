@@ -1,0 +1,88 @@
+"""Run summary: the limit verdict of a flown mission and the summary.json fields the engine
+adds to the record's metrics (:meth:`gcs.record.FlightRecord.write_summary`)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from controller.theorem import Theorem1Result
+from gcs.engine.procedures import landed_disarmed
+from gcs.engine.types import PreflightReport
+from gcs.link import TelemetryState
+from gcs.mission import Mission
+from gcs.record import FlightRecord
+from gcs.safety import SafetyMonitor
+
+
+def limit_breaches(mission: Mission, metrics: dict[str, Any]) -> str:
+    """'; '-joined breaches of the mission's limits in the record's ``metrics`` ('' if none):
+    setpoints above u_max, tracking error above ``safety.max_tracking_error``, an obstacle's
+    physical radius entered (negative clearance)."""
+    out = []
+    if metrics["u_max_violations"]:
+        out.append(f"{metrics['u_max_violations']} setpoints above u_max")
+    max_err = metrics["max_err_m"]
+    if max_err is not None and max_err > mission.safety.max_tracking_error:
+        out.append(f"max tracking error {max_err:.2f} m > {mission.safety.max_tracking_error} m")
+    names = [o.name for o in mission.obstacles]
+    for name, c in zip(names, metrics["min_clearance_m"], strict=False):
+        if c is not None and c < 0:
+            out.append(f"obstacle {name} penetrated ({c:.2f} m)")
+    return "; ".join(out)
+
+
+def within_limits(mission: Mission, metrics: dict[str, Any]) -> bool:
+    """No breach of the mission's limits (see :func:`limit_breaches`)."""
+    return not limit_breaches(mission, metrics)
+
+
+def verdict(
+    mission: Mission, result: str, reason: str, metrics: dict[str, Any]
+) -> tuple[bool, str]:
+    """(within limits, reason): a mission flown to the end that broke a limit keeps result
+    'completed' but its reason names the breaches."""
+    within = within_limits(mission, metrics)
+    if result == "completed" and not within:
+        reason = "mission flown, but outside its limits: " + limit_breaches(mission, metrics)
+    return within, reason
+
+
+def write_run_summary(
+    record: FlightRecord,
+    mission: Mission,
+    safety: SafetyMonitor,
+    st: TelemetryState,
+    result: str,
+    reason: str,
+    preflight: PreflightReport | None,
+    *,
+    missed_periods: int,
+    theorem_at_start: Theorem1Result | None,
+    time_scale: float,
+    setpoints_sent: int,
+    **extra: Any,
+) -> tuple[dict[str, Any], bool, str]:
+    """Write summary.json through ``record``: its metrics, the limit :func:`verdict`, how the
+    vehicle ended (``st``), the safety counts, Theorem 1 (preflight and at the measured start
+    state ``theorem_at_start``, None if not evaluated). Returns (summary, within, reason)."""
+    within, reason = verdict(mission, result, reason, record.metrics())
+    summary = record.write_summary(
+        result,
+        reason,
+        ended_landed_disarmed=landed_disarmed(st),
+        safety_events=safety.counts_copy(),
+        missed_periods=missed_periods,
+        missed_deadlines=safety.missed_deadlines,
+        theorem1_margin=None if preflight is None else preflight.theorem_margin,
+        theorem1_satisfied=None if preflight is None else preflight.theorem_satisfied,
+        theorem1_terms={} if preflight is None else preflight.theorem_terms,
+        theorem1_margin_at_start=(
+            None if theorem_at_start is None else float(theorem_at_start.margin)
+        ),
+        time_scale=time_scale,
+        setpoints_sent=setpoints_sent,
+        max_tracking_error_limit=float(mission.safety.max_tracking_error),
+        within_limits=bool(within and result == "completed"),
+        **extra,
+    )
+    return summary, within, reason
