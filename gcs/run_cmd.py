@@ -26,7 +26,7 @@ from gcs.mission import Mission
 def register(app: typer.Typer) -> None:
     @app.command("run")
     def run(
-        mission: Path = typer.Argument(..., help="Mission file (TOML)."),
+        mission: Path = typer.Argument(..., help="Mission or fleet file (TOML)."),
         headless: bool = typer.Option(
             False, "--headless", help="No TUI: fly and exit. Without it the TUI opens."
         ),
@@ -59,8 +59,23 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Fly MISSION: with --headless exit 0 only when it completed within its limits;
         without, open the terminal station (`gcs fly`) on MISSION."""
+        from gcs.fleet import is_fleet_document
         from gcs.mission import MissionError, load_mission
 
+        if is_fleet_document(mission):  # a fleet file: one session per vehicle
+            from gcs.fleet.cli import run_fleet_command
+
+            try:
+                fleet_opts = parse_mock_options(mock_option)
+            except ValueError as exc:
+                typer.echo(f"error: {exc}", err=True)
+                raise typer.Exit(2) from None
+            raise typer.Exit(
+                run_fleet_command(
+                    mission, headless=headless, connect=connect, out=out, speed=speed,
+                    signing_key=signing_key, quiet=quiet, mock_options=fleet_opts,
+                )
+            )
         try:
             m = load_mission(mission)
         except MissionError as exc:

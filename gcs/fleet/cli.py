@@ -1,0 +1,90 @@
+"""`gcs run FLEET --headless`: the command-line side of :func:`gcs.fleet.run.run_fleet`."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from gcs.fleet.schema import MissionError, load_fleet
+
+
+def run_fleet_command(
+    path: Path,
+    *,
+    headless: bool,
+    connect: str | None,
+    out: Path | None,
+    speed: float,
+    signing_key: Path | None,
+    quiet: bool,
+    mock_options: dict[str, Any],
+) -> int:
+    """Validate, fly and report a fleet; returns the exit code (0 every vehicle completed
+    within its limits and no separation breach, 1 otherwise, 2 invalid file or options)."""
+    from rich.console import Console
+
+    from gcs.engine.types import SessionEvent
+    from gcs.fleet.run import run_fleet
+    from gcs.record import default_run_dir
+
+    try:
+        fleet = load_fleet(path)
+    except MissionError as exc:
+        typer.echo(f"invalid fleet: {exc}", err=True)
+        return 2
+    bad = [
+        name
+        for name, given in (
+            ("--connect (connections are per vehicle in the fleet file)", connect is not None),
+            ("--signing-key", signing_key is not None),
+        )
+        if given
+    ]
+    if bad:
+        typer.echo(f"error: {', '.join(bad)}: not available for a fleet", err=True)
+        return 2
+    if not headless:
+        typer.echo("error: a fleet flies with --headless (the fleet TUI is not built)", err=True)
+        return 2
+    console = Console(stderr=True, quiet=quiet)
+    t0 = time.monotonic()
+
+    def on_event(name: str, ev: SessionEvent) -> None:
+        if ev.kind in ("safety.fallback",) or (ev.kind == "phase" and ev.severity == "info"):
+            if ev.kind == "phase":
+                console.print(f"[dim]{time.monotonic() - t0:7.1f}[/] {name}: {ev.message}",
+                              highlight=False)
+            return
+        style = {"critical": "bold red", "warning": "yellow"}.get(ev.severity, "")
+        console.print(
+            f"[dim]{time.monotonic() - t0:7.1f}[/] {name}: {ev.kind}: {ev.message}",
+            style=style, highlight=False,
+        )
+
+    run_dir = out if out is not None else default_run_dir(fleet.name)
+    console.print(
+        f"fleet {fleet.name}: {len(fleet.vehicles)} vehicles, min separation "
+        f"{fleet.min_separation:g} m, cross-vehicle term {'on' if fleet.avoidance else 'OFF'}"
+    )
+    res = run_fleet(fleet, run_dir, time_scale=speed, mock_options=mock_options,
+                    on_event=on_event)
+    s = res.summary
+    style = "bold green" if res.exit_code == 0 else "bold red"
+    console.print(f"{s['result']}: {s['reason']}", style=style)
+    for name, vs in s["vehicles"].items():
+        rmse = vs.get("rmse_m")
+        console.print(
+            f"  {name}: {vs.get('result')}, rmse "
+            f"{'-' if rmse is None else f'{rmse:.3f}'} m, solve median "
+            f"{vs.get('solve_ms_median') or 0:.2f} ms p99 {vs.get('solve_ms_p99') or 0:.2f} ms, "
+            f"missed periods {vs.get('missed_periods')}"
+        )
+    console.print(
+        f"min separation {s['min_separation_m']} m (limit {s['separation_limit_m']:g} m); "
+        f"pairs {s['pairs']}; breaches {len(s['breaches'])}"
+    )
+    print(res.run_dir)
+    return res.exit_code
