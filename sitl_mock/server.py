@@ -34,6 +34,7 @@ from .commands import Commands
 from .links import Link, LinkSet, LinkSpec
 from .log import FlightLog
 from .params import ParamStore
+from .plant import PlantParams
 from .px4 import Dialect, Px4Dialect
 from .telemetry import Telemetry, default_rates, due_messages, next_due
 
@@ -70,6 +71,8 @@ class MockConfig:
     params: dict[str, float] = field(default_factory=dict)
     #: most simulated time (s) one loop iteration may advance; None: sitl_mock.clock.tick_bound
     max_tick_sim_s: float | None = None
+    #: ``--plant``: velocity-loop plant parameters (sitl_mock.plant); None = the model
+    plant: PlantParams | None = None
 
 
 class MockServer:
@@ -89,6 +92,7 @@ class MockServer:
             gust_sigma=float(cfg.gust),
             mismatch=float(cfg.mismatch),
             seed=cfg.seed,
+            loop=cfg.plant,
         )
         self.vehicle = V.Vehicle(cfg.model, self.params, plant, physics_hz=cfg.physics_hz)
         self.vehicle.x[3] = frames.yaw_ned_to_enu(math.radians(cfg.heading_deg))

@@ -105,6 +105,9 @@ class TelemetryState:
     battery_voltage_v: float | None = None
     battery_remaining_pct: int | None = None
     vehicle_time_ms: int | None = None  # latest time_boot_ms applied (state messages)
+    #: this process's time.monotonic() (s) when vehicle_time_ms last advanced (the engine's
+    #: dead-link rule measures unscaled wall time since then)
+    vehicle_time_wall: float | None = None
     frames_signed: bool = False  # the vehicle's frames carry a signature block
     bad_signatures: int = 0
     messages: int = 0
@@ -254,7 +257,9 @@ def field_problem(msg: Any) -> str | None:
     return None
 
 
-def _state_time(msg: Any, st: TelemetryState, last_ms: int | None) -> tuple[str | None, Decoded]:
+def _state_time(
+    msg: Any, st: TelemetryState, last_ms: int | None, now: float
+) -> tuple[str | None, Decoded]:
     """Time rule for a state message: (reason it is refused or None, the time changes and
     reboot event to apply with it)."""
     t = int(msg.time_boot_ms)
@@ -265,8 +270,10 @@ def _state_time(msg: Any, st: TelemetryState, last_ms: int | None) -> tuple[str 
     vt = st.vehicle_time_ms
     if vt is None or t >= vt:
         out.changes["vehicle_time_ms"] = t
+        out.changes["vehicle_time_wall"] = now
     elif t + REBOOT_BACKSTEP_MS < vt and not st.armed:
         out.changes["vehicle_time_ms"] = t
+        out.changes["vehicle_time_wall"] = now
         out.events.append(("vehicle_reboot", "vehicle time went backwards: vehicle rebooted?", {}))
     return None, out
 
@@ -275,7 +282,7 @@ def _on_local_position(msg: Any, st: TelemetryState, now: float) -> Decoded:
     problem = field_problem(msg)
     if problem is not None:
         return Decoded(invalid=f"LOCAL_POSITION_NED: {problem}")
-    problem, out = _state_time(msg, st, st.lpn_time_ms)
+    problem, out = _state_time(msg, st, st.lpn_time_ms, now)
     if problem is not None:
         return Decoded(invalid=f"LOCAL_POSITION_NED: {problem}")
     out.changes.update(
@@ -291,7 +298,7 @@ def _on_attitude(msg: Any, st: TelemetryState, now: float) -> Decoded:
     problem = field_problem(msg)
     if problem is not None:
         return Decoded(invalid=f"ATTITUDE: {problem}")
-    problem, out = _state_time(msg, st, st.att_time_ms)
+    problem, out = _state_time(msg, st, st.att_time_ms, now)
     if problem is not None:
         return Decoded(invalid=f"ATTITUDE: {problem}")
     out.changes.update(
