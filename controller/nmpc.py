@@ -323,6 +323,7 @@ class NmpcController:
         self.set_obstacles(obstacles)
         self._neighbour_source: NeighbourSource | None = None
         self._neighbour_radius = 1.0
+        self._neighbour_shape = "sphere"
         self._neighbour_positions: np.ndarray | None = None
         self.fallback_count = 0
         self.last_solve: SolveResult | None = None
@@ -349,16 +350,22 @@ class NmpcController:
         shift = math.log(1.0 / cfg.release_potential - 1.0) / cfg.obstacle_k
         self._release_rho2 = np.array([ob.safety_radius**2 + shift for ob in active])
 
-    def set_neighbours(self, source: NeighbourSource | None, radius: float = 1.0) -> None:
+    def set_neighbours(
+        self, source: NeighbourSource | None, radius: float = 1.0, shape: str = "sphere"
+    ) -> None:
         """Moving obstacles (the other vehicles of a fleet), at most ``max_neighbours``: each
         step calls ``source(ts)`` with its stage times ts = t + k delta (s, (N,)) and gets
         (n, N, 3) ENU m centres (this controller's frame; a non-finite row = unknown at that
-        stage: inactive), each a sphere of safety radius ``radius`` (m) with the obstacles'
-        lambda and k. ``source`` may also be a fixed (n, N, 3) array. None: no neighbours."""
+        stage: inactive), each a ``shape`` ("sphere"; "cylinder": vertical, horizontal
+        distance only) of safety radius ``radius`` (m) with the obstacles' lambda and k.
+        ``source`` may also be a fixed (n, N, 3) array. None: no neighbours."""
         if source is not None and self.config.max_neighbours == 0:
             raise ValueError("this controller has max_neighbours=0 (no neighbour slots)")
         if not (math.isfinite(radius) and radius > 0):
             raise ValueError(f"neighbour radius must be > 0 m, got {radius!r}")
+        if shape not in ("sphere", "cylinder"):
+            raise ValueError(f"neighbour shape must be 'sphere' or 'cylinder', got {shape!r}")
+        self._neighbour_shape = shape
         self._neighbour_source = source
         self._neighbour_radius = float(radius)
 
@@ -381,7 +388,9 @@ class NmpcController:
                 pos = None
         self._neighbour_positions = pos
         lam = cfg.obstacle_lambda if cfg.obstacle_cost else 0.0
-        return neighbour_slots(pos, cfg.max_neighbours, cfg.N, self._neighbour_radius, lam)
+        return neighbour_slots(
+            pos, cfg.max_neighbours, cfg.N, self._neighbour_radius, lam, self._neighbour_shape
+        )
 
     def reset(self) -> None:
         """Forget the warm start (the next step starts from the rolled-out auxiliary law)."""
@@ -462,8 +471,9 @@ class NmpcController:
             shift = math.log(1.0 / cfg.release_potential - 1.0) / cfg.obstacle_k
             rho2 = self._neighbour_radius**2 + shift
             own = np.vstack([x[None, 0:3], body[: cfg.N - 1, NU : NU + 3]])  # stage 0..N-1
+            mask = np.array([1.0, 1.0, 0.0 if self._neighbour_shape == "cylinder" else 1.0])
             for pts in (own, x_ref[: cfg.N, 0:3]):
-                off = nbr - pts[None, :, :]
+                off = (nbr - pts[None, :, :]) * mask
                 d2 = np.einsum("jki,jki->jk", off, off)
                 if np.any(np.isfinite(d2)) and np.nanmin(d2) <= rho2:
                     return True

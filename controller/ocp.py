@@ -151,14 +151,18 @@ INACTIVE_NEIGHBOUR_Z = -1000.0
 
 
 def neighbour_slots(
-    positions: np.ndarray | None, max_neighbours: int, N: int, radius: float, lam: float
+    positions: np.ndarray | None, max_neighbours: int, N: int, radius: float, lam: float,
+    shape: str = "sphere",
 ) -> np.ndarray:
     """The neighbour parameter block (N * max_neighbours * 6,), stage-major.
 
     ``positions`` (n, N, 3) ENU m: neighbour j's centre at stage k (this problem's time
     t + k delta), or None for none; a non-finite row (position unknown at that stage) leaves
-    that slot inactive. Every active slot is a sphere of safety radius ``radius`` (m) with
-    weight ``lam``; inactive slots have lambda 0 and sit at z = ``INACTIVE_NEIGHBOUR_Z``."""
+    that slot inactive. Every active slot is a ``shape`` ("sphere", or "cylinder": vertical,
+    horizontal distance only) of safety radius ``radius`` (m) with weight ``lam``; inactive
+    slots are spheres with lambda 0 at z = ``INACTIVE_NEIGHBOUR_Z``."""
+    if shape not in ("sphere", "cylinder"):
+        raise ValueError(f"neighbour shape must be 'sphere' or 'cylinder', got {shape!r}")
     slots = np.zeros((N, max_neighbours, OBSTACLE_SLOT))
     slots[:, :, 2] = INACTIVE_NEIGHBOUR_Z
     slots[:, :, 3] = 1.0
@@ -177,6 +181,7 @@ def neighbour_slots(
             slots[ok, j, 0:3] = pos[j][ok]
             slots[ok, j, 3] = radius
             slots[ok, j, 4] = lam
+            slots[ok, j, 5] = 0.0 if shape == "cylinder" else 1.0
     return slots.ravel()
 
 

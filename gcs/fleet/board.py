@@ -116,6 +116,7 @@ class FleetController:
         home: np.ndarray,
         radius: float,
         avoidance: bool,
+        shape: str = "sphere",
     ) -> None:
         self.inner = inner
         self.model = inner.model
@@ -126,7 +127,7 @@ class FleetController:
         self._tau = 0.0
         self._t = 0.0
         if avoidance:
-            inner.set_neighbours(self._source, radius)
+            inner.set_neighbours(self._source, radius, shape)
 
     def _source(self, ts: np.ndarray) -> np.ndarray:
         taus = self._tau + (np.asarray(ts, dtype=float) - self._t)

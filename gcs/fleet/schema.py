@@ -68,6 +68,7 @@ class FleetSection(_Strict):
     safety_radius: PosFloat | None = None  # default: 1.5 x min_separation
     on_separation_loss: Literal["hold_all", "land_all"] = "hold_all"
     avoidance: bool = True  # the other vehicles' predictions as moving obstacles in each cost
+    neighbour_shape: Literal["sphere", "cylinder"] = "sphere"
 
     @model_validator(mode="after")
     def _rs_covers_separation(self) -> FleetSection:
@@ -194,6 +195,7 @@ class Fleet:
     separation_radius: float  # m, r_s of the moving sphere around each neighbour's prediction
     on_separation_loss: str  # "hold_all" | "land_all"
     avoidance: bool  # the cross-vehicle potential term on/off
+    neighbour_shape: str = "sphere"  # "cylinder": horizontal distance only (no stacking)
 
     def vehicle(self, name: str) -> FleetVehicle:
         for v in self.vehicles:
@@ -403,6 +405,7 @@ def parse_fleet(text: str, path: str | Path = "<fleet>") -> Fleet:
         separation_radius=fs.separation_radius,
         on_separation_loss=fs.on_separation_loss,
         avoidance=fs.avoidance,
+        neighbour_shape=fs.neighbour_shape,
     )
 
 
