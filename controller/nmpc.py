@@ -324,6 +324,7 @@ class NmpcController:
         self._neighbour_source: NeighbourSource | None = None
         self._neighbour_radius = 1.0
         self._neighbour_shape = "sphere"
+        self._neighbour_lambda: float | None = None
         self._neighbour_positions: np.ndarray | None = None
         self.fallback_count = 0
         self.last_solve: SolveResult | None = None
@@ -351,21 +352,26 @@ class NmpcController:
         self._release_rho2 = np.array([ob.safety_radius**2 + shift for ob in active])
 
     def set_neighbours(
-        self, source: NeighbourSource | None, radius: float = 1.0, shape: str = "sphere"
+        self, source: NeighbourSource | None, radius: float = 1.0, shape: str = "sphere",
+        lam: float | None = None,
     ) -> None:
         """Moving obstacles (the other vehicles of a fleet), at most ``max_neighbours``: each
         step calls ``source(ts)`` with its stage times ts = t + k delta (s, (N,)) and gets
         (n, N, 3) ENU m centres (this controller's frame; a non-finite row = unknown at that
         stage: inactive), each a ``shape`` ("sphere"; "cylinder": vertical, horizontal
-        distance only) of safety radius ``radius`` (m) with the obstacles' lambda and k.
-        ``source`` may also be a fixed (n, N, 3) array. None: no neighbours."""
+        distance only) of safety radius ``radius`` (m) with weight ``lam`` (None: the
+        obstacles' lambda) and the obstacles' k. ``source`` may also be a fixed (n, N, 3)
+        array. None: no neighbours."""
         if source is not None and self.config.max_neighbours == 0:
             raise ValueError("this controller has max_neighbours=0 (no neighbour slots)")
         if not (math.isfinite(radius) and radius > 0):
             raise ValueError(f"neighbour radius must be > 0 m, got {radius!r}")
         if shape not in ("sphere", "cylinder"):
             raise ValueError(f"neighbour shape must be 'sphere' or 'cylinder', got {shape!r}")
+        if lam is not None and not (math.isfinite(lam) and lam >= 0):
+            raise ValueError(f"neighbour lambda must be >= 0, got {lam!r}")
         self._neighbour_shape = shape
+        self._neighbour_lambda = lam
         self._neighbour_source = source
         self._neighbour_radius = float(radius)
 
@@ -387,7 +393,8 @@ class NmpcController:
             if pos is not None and pos.shape[0] == 0:
                 pos = None
         self._neighbour_positions = pos
-        lam = cfg.obstacle_lambda if cfg.obstacle_cost else 0.0
+        lam = self._neighbour_lambda if self._neighbour_lambda is not None else cfg.obstacle_lambda
+        lam = lam if cfg.obstacle_cost else 0.0
         return neighbour_slots(
             pos, cfg.max_neighbours, cfg.N, self._neighbour_radius, lam, self._neighbour_shape
         )
@@ -467,7 +474,10 @@ class NmpcController:
         cfg = self.config
         body = np.asarray(w0).reshape(cfg.N, NU + NX)
         nbr = self._neighbour_positions
-        if nbr is not None and cfg.obstacle_cost and cfg.obstacle_lambda > 0:
+        nbr_lam = (
+            self._neighbour_lambda if self._neighbour_lambda is not None else cfg.obstacle_lambda
+        )
+        if nbr is not None and cfg.obstacle_cost and nbr_lam > 0:
             shift = math.log(1.0 / cfg.release_potential - 1.0) / cfg.obstacle_k
             rho2 = self._neighbour_radius**2 + shift
             own = np.vstack([x[None, 0:3], body[: cfg.N - 1, NU : NU + 3]])  # stage 0..N-1

@@ -50,8 +50,10 @@ class HorizonBoard:
         time_scale: float,
         position_of: Callable[[str], np.ndarray | None],
         ttl_s: float = 0.3,
+        priority: bool = False,
     ) -> None:
         self.names = list(names)
+        self.priority = bool(priority)
         self.time_scale = float(time_scale)
         self.ttl_s = float(ttl_s)
         self._position_of = position_of
@@ -80,15 +82,21 @@ class HorizonBoard:
 
     def neighbours(self, me: str, taus: np.ndarray) -> np.ndarray:
         """Every other vehicle's position (n - 1, len(taus), 3), shared ENU m, at fleet times
-        ``taus``; NaN rows where it is unknown."""
+        ``taus``; NaN rows where it is unknown. With ``priority`` only the vehicles before
+        ``me`` in the fleet's order are given (the rest of the rows are NaN): each vehicle
+        yields to those listed before it, and they do not react to it."""
         taus = np.asarray(taus, dtype=float)
         now = self.now()
         out = np.full((len(self.names) - 1, len(taus), 3), np.nan)
         with self._lock:
             horizons = dict(self._horizons)
         j = 0
-        for name in self.names:
+        mine = self.names.index(me)
+        for i, name in enumerate(self.names):
             if name == me:
+                continue
+            if self.priority and i > mine:
+                j += 1
                 continue
             hz = horizons.get(name)
             if hz is not None and now - hz.tau0 <= self.ttl_s:
@@ -117,6 +125,7 @@ class FleetController:
         radius: float,
         avoidance: bool,
         shape: str = "sphere",
+        lam: float | None = None,
     ) -> None:
         self.inner = inner
         self.model = inner.model
@@ -127,7 +136,7 @@ class FleetController:
         self._tau = 0.0
         self._t = 0.0
         if avoidance:
-            inner.set_neighbours(self._source, radius, shape)
+            inner.set_neighbours(self._source, radius, shape, lam)
 
     def _source(self, ts: np.ndarray) -> np.ndarray:
         taus = self._tau + (np.asarray(ts, dtype=float) - self._t)

@@ -184,7 +184,10 @@ def run_fleet(
             return None
         return st.state_enu()[0:3] + fleet.vehicle(name).home
 
-    board = HorizonBoard([v.name for v in fleet.vehicles], time_scale, position_of)
+    board = HorizonBoard(
+        [v.name for v in fleet.vehicles], time_scale, position_of,
+        priority=fleet.yielding == "priority",
+    )
 
     def factory_for(v: FleetVehicle) -> Callable[[Mission], Any]:
         def build(mission: Mission) -> Any:
@@ -197,7 +200,7 @@ def run_fleet(
             inner = NmpcController(mission.vehicle.model, cfg, list(mission.obstacles))
             return FleetController(
                 inner, board, v.name, v.home, fleet.separation_radius, fleet.avoidance,
-                fleet.neighbour_shape,
+                fleet.neighbour_shape, fleet.neighbour_lambda,
             )
 
         return build

@@ -69,6 +69,8 @@ class FleetSection(_Strict):
     on_separation_loss: Literal["hold_all", "land_all"] = "hold_all"
     avoidance: bool = True  # the other vehicles' predictions as moving obstacles in each cost
     neighbour_shape: Literal["sphere", "cylinder"] = "sphere"
+    yielding: Literal["mutual", "priority"] = "mutual"
+    neighbour_lambda: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
 
     @model_validator(mode="after")
     def _rs_covers_separation(self) -> FleetSection:
@@ -196,6 +198,8 @@ class Fleet:
     on_separation_loss: str  # "hold_all" | "land_all"
     avoidance: bool  # the cross-vehicle potential term on/off
     neighbour_shape: str = "sphere"  # "cylinder": horizontal distance only (no stacking)
+    yielding: str = "mutual"  # "priority": each vehicle avoids only those listed before it
+    neighbour_lambda: float | None = None  # potential weight of a neighbour (None: obstacles')
 
     def vehicle(self, name: str) -> FleetVehicle:
         for v in self.vehicles:
@@ -254,7 +258,8 @@ def _shift_obstacle(o: ObstacleSection, off: np.ndarray) -> dict[str, Any]:
 
 
 def _dump(section: Any) -> dict[str, Any]:
-    return section.model_dump(exclude_none=True)
+    """The keys the file gave (and those moved by a shift), as the mission schema spells them."""
+    return section.model_dump(exclude_none=True, exclude_unset=True)
 
 
 def _inline_mission_doc(
@@ -406,6 +411,8 @@ def parse_fleet(text: str, path: str | Path = "<fleet>") -> Fleet:
         on_separation_loss=fs.on_separation_loss,
         avoidance=fs.avoidance,
         neighbour_shape=fs.neighbour_shape,
+        yielding=fs.yielding,
+        neighbour_lambda=fs.neighbour_lambda,
     )
 
 
