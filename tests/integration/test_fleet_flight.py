@@ -1,0 +1,102 @@
+"""Fleets flown on the bundled mock (one real sitl-mock process per vehicle, --instance i,
+--home-offset home), the separation judged from the tlogs: every vehicle's
+LOCAL_POSITION_NED, read here with pymavlink, converted NED -> ENU and moved by its home into
+the fleet's frame, compared on the tlogs' common wall clock.
+
+With the cross-vehicle term on, every bundled fleet keeps the limit although its references
+collide; with it off ([fleet] avoidance = false), the same fleets lose it, the monitor records
+the breach and holds every vehicle, and the separation lost is the term's doing."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from gcs.fleet import load_fleet, reference_separation
+from gcs.fleet.run import run_fleet
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[2]
+SPEED = 2.0
+
+
+def _track(tlog: Path, sysid: int, home: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    conn = mavutil.mavlink_connection(str(tlog))
+    t, p = [], []
+    while (m := conn.recv_match(type="LOCAL_POSITION_NED")) is not None:
+        if m.get_srcSystem() == sysid:
+            t.append(m._timestamp)
+            p.append([m.y + home[0], m.x + home[1], -m.z + home[2]])  # NED -> ENU, + home
+    conn.close()
+    return np.array(t), np.array(p)
+
+
+def _min_separation(run_dir: Path, fleet) -> dict[str, float]:
+    tracks = {
+        v.name: _track(run_dir / v.name / "telemetry.tlog", v.sysid, v.home.tolist())
+        for v in fleet.vehicles
+    }
+    out = {}
+    for a, b in fleet.pairs:
+        ta, pa = tracks[a.name]
+        tb, pb = tracks[b.name]
+        assert len(ta) > 100 and len(tb) > 100
+        keep = (ta >= tb[0]) & (ta <= tb[-1])
+        pbi = np.stack([np.interp(ta[keep], tb, pb[:, i]) for i in range(3)], axis=1)
+        out[f"{a.name}-{b.name}"] = float(np.min(np.linalg.norm(pa[keep] - pbi, axis=1)))
+    return out
+
+
+def _fly(tmp_path: Path, name: str, avoidance: bool):
+    text = (ROOT / "fleets" / f"{name}.toml").read_text()
+    if not avoidance:
+        text = text.replace("[fleet]\n", "[fleet]\navoidance = false\n", 1)
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    fleet = load_fleet(path)
+    res = run_fleet(fleet, tmp_path / "run", time_scale=SPEED)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    return fleet, res, summary, _min_separation(tmp_path / "run", fleet)
+
+
+def _check_summary(summary: dict, fleet, seps: dict[str, float]) -> None:
+    assert set(summary["vehicles"]) == {v.name for v in fleet.vehicles}
+    assert summary["separation_limit_m"] == fleet.min_separation
+    for key, d in seps.items():
+        assert summary["pairs"][key] == pytest.approx(d, abs=2e-3)
+    assert summary["min_separation_m"] == pytest.approx(min(seps.values()), abs=2e-3)
+
+
+@pytest.mark.parametrize("name", ["swap", "four_cross", "shared_obstacle"])
+def test_fleet_keeps_its_separation(tmp_path: Path, name: str) -> None:
+    fleet, res, summary, seps = _fly(tmp_path, name, avoidance=True)
+    # the references themselves collide: only the cross-vehicle term separates the vehicles
+    assert min(ap.min_m for ap in reference_separation(fleet)) < fleet.min_separation
+    _check_summary(summary, fleet, seps)
+    assert min(seps.values()) >= fleet.min_separation, seps
+    assert summary["breaches"] == []
+    for v in fleet.vehicles:
+        vs = summary["vehicles"][v.name]
+        assert vs["result"] == "completed", (v.name, vs["reason"])
+        assert (tmp_path / "run" / v.name / "control.csv").exists()
+    assert res.exit_code == 0, summary["reason"]
+
+
+@pytest.mark.parametrize("name", ["swap", "four_cross"])
+def test_without_the_cross_vehicle_term_the_separation_is_lost(tmp_path: Path, name) -> None:
+    fleet, res, summary, seps = _fly(tmp_path, name, avoidance=False)
+    _check_summary(summary, fleet, seps)
+    assert min(seps.values()) < fleet.min_separation, seps
+    assert summary["breaches"], "the monitor must record the breach"
+    first = summary["breaches"][0]
+    assert first["action"] == "hold_all" and first["distance_m"] < fleet.min_separation
+    assert res.exit_code == 1
+    for v in fleet.vehicles:  # every vehicle was stopped, and told why
+        assert summary["vehicles"][v.name]["result"] == "aborted"
+        events = (tmp_path / "run" / v.name / "events.jsonl").read_text()
+        assert "separation_breach" in events
