@@ -301,9 +301,11 @@ def register(app: typer.Typer) -> None:
     def report(
         run_dir: Path = typer.Argument(..., help="Run directory written by `gcs run`."),
     ) -> None:
-        """Plots (PNG) and report.md for a run directory."""
+        """Plots (PNG) and report.md for a run directory (a fleet's: one top view of all)."""
+        from gcs.fleet.report import is_fleet_run, make_fleet_report
+
         try:
-            out = make_report(run_dir)
+            out = make_fleet_report(run_dir) if is_fleet_run(run_dir) else make_report(run_dir)
         except ReportError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None

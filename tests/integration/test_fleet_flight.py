@@ -85,6 +85,13 @@ def test_fleet_keeps_its_separation(tmp_path: Path, name: str) -> None:
         assert vs["result"] == "completed", (v.name, vs["reason"])
         assert (tmp_path / "run" / v.name / "control.csv").exists()
     assert res.exit_code == 0, summary["reason"]
+    if name == "swap":  # gcs report draws the fleet on one top view
+        from gcs.fleet.report import make_fleet_report
+
+        md = make_fleet_report(tmp_path / "run").read_text()
+        assert (tmp_path / "run" / "fleet_top_view.png").stat().st_size > 10_000
+        assert f"| a-b | {seps['a-b']:.3f} | ok |" in md
+        assert (tmp_path / "run" / "a" / "report.md").exists()
 
 
 @pytest.mark.parametrize("name", ["swap", "four_cross"])
