@@ -51,19 +51,21 @@ class HorizonBoard:
         position_of: Callable[[str], np.ndarray | None],
         ttl_s: float = 0.3,
         priority: bool = False,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.names = list(names)
+        self._clock = clock
         self.priority = bool(priority)
         self.time_scale = float(time_scale)
         self.ttl_s = float(ttl_s)
         self._position_of = position_of
         self._lock = threading.Lock()
         self._horizons: dict[str, Horizon] = {}
-        self._t0 = time.monotonic()
+        self._t0 = clock()
 
     def now(self) -> float:
-        """Fleet time (vehicle s)."""
-        return (time.monotonic() - self._t0) * self.time_scale
+        """Fleet time (vehicle s): wall seconds since the board was made, times time_scale."""
+        return (self._clock() - self._t0) * self.time_scale
 
     def publish(self, name: str, tau0: float, positions: np.ndarray, dt: float) -> None:
         """Store ``name``'s prediction: ``positions`` (K, 3) shared ENU m at tau0 + k dt."""
