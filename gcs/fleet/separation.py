@@ -49,11 +49,12 @@ def reference_separation(fleet: Fleet, dt: float = REFERENCE_DT_S) -> list[PairA
 
 
 def pairwise_min(
-    tracks: dict[str, tuple[np.ndarray, np.ndarray]], tolerance_s: float = 0.05
+    tracks: dict[str, tuple[np.ndarray, np.ndarray]], tolerance_s: float = 0.1
 ) -> dict[str, tuple[float, float]]:
     """Minimum pairwise distance of flown tracks: ``tracks[name] = (t (n,) s, p (n, 3) shared
-    ENU m)``, on a common clock. Each pair is compared at the samples of its first track, with
-    the other's nearest sample in time (only where one is within ``tolerance_s``). Returns
+    ENU m)``, on a common clock. Each pair is compared at the samples of its first track, the
+    other's position linearly interpolated there (only inside its time span and where its
+    nearest sample is within ``tolerance_s``: no bridging of gaps). Returns
     ``{"a-b": (min m, t s)}`` in insertion order of ``tracks``; a pair with no common time is
     ``(inf, nan)``."""
     names = list(tracks)
@@ -62,22 +63,19 @@ def pairwise_min(
         for b in names[i + 1 :]:
             ta, pa = tracks[a]
             tb, pb = tracks[b]
-            if len(ta) == 0 or len(tb) == 0:
+            if len(ta) == 0 or len(tb) < 2:
                 out[pair_key(a, b)] = (float("inf"), float("nan"))
                 continue
             order = np.argsort(tb)
             tb, pb = tb[order], pb[order]
-            j = np.clip(np.searchsorted(tb, ta), 1, len(tb) - 1) if len(tb) > 1 else None
-            if j is None:
-                nearest = np.zeros(len(ta), dtype=int)
-            else:
-                left_closer = np.abs(ta - tb[j - 1]) <= np.abs(tb[j] - ta)
-                nearest = np.where(left_closer, j - 1, j)
-            ok = np.abs(tb[nearest] - ta) <= tolerance_s
+            j = np.clip(np.searchsorted(tb, ta), 1, len(tb) - 1)
+            gap = np.minimum(np.abs(ta - tb[j - 1]), np.abs(tb[j] - ta))
+            ok = (ta >= tb[0]) & (ta <= tb[-1]) & (gap <= tolerance_s)
             if not np.any(ok):
                 out[pair_key(a, b)] = (float("inf"), float("nan"))
                 continue
-            d = np.linalg.norm(pa[ok] - pb[nearest[ok]], axis=1)
+            pbi = np.stack([np.interp(ta[ok], tb, pb[:, c]) for c in range(3)], axis=1)
+            d = np.linalg.norm(pa[ok] - pbi, axis=1)
             k = int(np.argmin(d))
             out[pair_key(a, b)] = (float(d[k]), float(ta[ok][k]))
     return out
