@@ -199,7 +199,7 @@ def run_fleet(
             cfg = replace(mission.controller, max_neighbours=n_nbr)
             inner = NmpcController(mission.vehicle.model, cfg, list(mission.obstacles))
             return FleetController(
-                inner, board, v.name, v.home, fleet.separation_radius, fleet.avoidance,
+                inner, board, v.name, v.home, fleet.separation_radius, n_nbr > 0,
                 fleet.neighbour_shape, fleet.neighbour_lambda,
             )
 
