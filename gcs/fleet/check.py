@@ -61,8 +61,10 @@ def check_fleet(path: Path, strict: bool) -> int:
     echo(
         f"{len(fleet.vehicles)} vehicles, min separation {fleet.min_separation:g} m, "
         f"separation radius r_s {fleet.separation_radius:g} m, on separation loss "
-        f"{fleet.on_separation_loss}, cross-vehicle term {'on' if fleet.avoidance else 'OFF'}; "
-        f"{len(fleet.obstacles)} shared obstacle(s)"
+        f"{fleet.on_separation_loss}, cross-vehicle term {'on' if fleet.avoidance else 'OFF'}"
+        f" ({fleet.neighbour_shape}s, lambda "
+        f"{'= obstacles' if fleet.neighbour_lambda is None else f'{fleet.neighbour_lambda:g}'}, "
+        f"{fleet.yielding}); {len(fleet.obstacles)} shared obstacle(s)"
     )
     errors: list[str] = []
     warnings: list[str] = []
