@@ -23,7 +23,8 @@ TOP = ("controller", "mavcommon", "sitl_mock", "study", "gcs", "campaign")
 
 def imported_modules(path: Path) -> set[str]:
     """Every absolute module name ``path`` imports (``from a.b import c`` gives a.b and a.b.c);
-    relative imports are resolved against the file's package."""
+    relative imports are resolved against the file's package; a module-level list named
+    ``_COMMAND_MODULES`` (gcs/cli.py's importlib registrations) counts as imports too."""
     rel = path.relative_to(ROOT).with_suffix("")
     package = list(rel.parts[:-1])
     found: set[str] = set()
@@ -38,6 +39,11 @@ def imported_modules(path: Path) -> set[str]:
                 mod = node.module or ""
             found.add(mod)
             found |= {f"{mod}.{a.name}" for a in node.names}
+        elif isinstance(node, ast.AnnAssign | ast.Assign):
+            targets = [node.target] if isinstance(node, ast.AnnAssign) else node.targets
+            names = {t.id for t in targets if isinstance(t, ast.Name)}
+            if "_COMMAND_MODULES" in names and isinstance(node.value, ast.List):
+                found |= {e.value for e in node.value.elts if isinstance(e, ast.Constant)}
     return found
 
 
@@ -71,7 +77,7 @@ def violations(path: Path) -> list[str]:
             "mavcommon": set(),
             "sitl_mock": {"controller", "mavcommon"},
             "study": {"controller"},
-            "gcs": {"controller", "mavcommon", "gcs", "sitl_mock", "study"},
+            "gcs": {"controller", "mavcommon", "gcs", "sitl_mock", "study", "campaign"},
             "campaign": {"controller", "mavcommon", "gcs", "study"},
         }[top]
         if head not in allowed:
@@ -79,8 +85,8 @@ def violations(path: Path) -> list[str]:
         elif top == "gcs":
             if head == "sitl_mock" and not mod.startswith("sitl_mock.launcher"):
                 out.append(f"{me} imports {mod} (only sitl_mock.launcher is product API)")
-            if head == "study" and me != "gcs.cli":
-                out.append(f"{me} imports the study {mod} (only the CLI registers it)")
+            if head in ("study", "campaign") and me != "gcs.cli":
+                out.append(f"{me} imports {mod} (only the CLI registers that command)")
             if _is_cli(mod) and not _is_cli(me):
                 out.append(f"{me} imports the sub-command module {mod}")
             if me.startswith(("gcs.link", "gcs.autopilot")) and mod.startswith(
@@ -109,6 +115,7 @@ def test_the_checker_catches_each_kind_of_violation(tmp_path: Path, monkeypatch)
         "gcs/link/f.py": "from gcs.engine import FlightSession\n",
         "gcs/g.py": "from sitl_mock.testing import running_mock\nimport sitl_mock.server\n",
         "gcs/h.py": "from study import bench\n",
+        "gcs/j.py": "_COMMAND_MODULES: list[str] = ['campaign.cli']\n",
         "sitl_mock/i.py": "from .testing import MavClient\n",
     }
     for rel, text in cases.items():

@@ -72,7 +72,9 @@ def test_cost_sees_each_stages_neighbour(model) -> None:
     ob = obstacle_slots([], 1, 50.0)
     centres = rng.normal(size=(1, 5, 3)) * 0.5
     p0 = ocp.pack_params(x, xr, ob, np.zeros(4), 0.0)
-    p1 = ocp.pack_params(x, xr, ob, np.zeros(4), 0.0, neighbour_slots(centres, 1, 5, RS, 50.0))
+    p1 = ocp.pack_params(
+        x, xr, ob, np.zeros(4), 0.0, neighbour_block=neighbour_slots(centres, 1, 5, RS, 50.0)
+    )
     J = ocp.cost_function()
     Jm = ocp.mapped_cost_function()
     states = np.vstack([x, ocp.spec.split(w)[0]])  # x_0..x_N
