@@ -48,7 +48,7 @@ def _fmt(p: np.ndarray) -> str:
 def check_fleet(path: Path, strict: bool) -> int:
     """Print the check of the fleet at ``path``; returns the exit code (0 valid, 2 invalid or
     refused: any vehicle's plan ERROR, or with ``strict`` any WARNING)."""
-    from gcs.check_cmd import mission_numbers
+    from gcs.engine import mission_numbers
     from gcs.plan import plan_report
 
     try:
