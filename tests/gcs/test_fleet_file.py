@@ -223,3 +223,17 @@ def test_gcs_check_invalid_fleet_exit_2(tmp_path) -> None:
     assert res.returncode == 2
     assert res.stderr.strip().startswith("invalid fleet: ")
     assert "obstacles[0].radius" in res.stderr
+
+
+def test_gcs_run_fleet_refuses_bad_options_before_flying(tmp_path) -> None:
+    res = _gcs("run", str(FLEETS / "swap.toml"), "--headless", "--connect", "udpin:127.0.0.1:1")
+    assert res.returncode == 2 and "not available for a fleet" in res.stderr
+    res = _gcs("run", str(FLEETS / "swap.toml"))
+    assert res.returncode == 2 and "--headless" in res.stderr
+    (tmp_path / "f.toml").write_text(TWO.replace("home = [3.0, -1.0, 0.0]", "home = [3.0, 0.0]"))
+    res = _gcs("run", str(tmp_path / "f.toml"), "--headless")
+    assert res.returncode == 2
+    assert res.stderr.startswith("invalid fleet: ") and "vehicles[1].home" in res.stderr
+    assert not (ROOT / "runs").exists() or not any(
+        p.name.endswith("_two") for p in (ROOT / "runs").iterdir()
+    )

@@ -107,3 +107,22 @@ def test_without_the_cross_vehicle_term_the_separation_is_lost(tmp_path: Path, n
         assert summary["vehicles"][v.name]["result"] == "aborted"
         events = (tmp_path / "run" / v.name / "events.jsonl").read_text()
         assert "separation_breach" in events
+
+
+def test_land_all_lands_every_vehicle_on_a_breach(tmp_path: Path) -> None:
+    text = (ROOT / "fleets" / "swap.toml").read_text()
+    text = text.replace('on_separation_loss = "hold_all"', 'on_separation_loss = "land_all"')
+    text = text.replace("[fleet]\n", "[fleet]\navoidance = false\n", 1)
+    path = tmp_path / "swap_land.toml"
+    path.write_text(text)
+    fleet = load_fleet(path)
+    res = run_fleet(fleet, tmp_path / "run", time_scale=SPEED)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert res.exit_code == 1
+    assert summary["breaches"][0]["action"] == "land_all"
+    for v in fleet.vehicles:
+        vs = summary["vehicles"][v.name]
+        assert vs["result"] == "aborted" and vs["ended_landed_disarmed"] is True
+        # the vehicle itself switched to AUTO.LAND (its own log of accepted modes)
+        events = (tmp_path / "run" / v.name / "events.jsonl").read_text()
+        assert "AUTO.LAND" in events
