@@ -1,5 +1,6 @@
-"""`gcs run FLEET --headless`: fly a fleet end to end, one FlightSession per vehicle in this
-process (threads), and write one run directory with a subdirectory per vehicle.
+"""`gcs run FLEET --headless`: fly a fleet end to end through a
+:class:`~gcs.fleet.flight.FleetFlight` (one FlightSession per vehicle in this process, threads),
+and write one run directory with a subdirectory per vehicle; the separation monitor.
 
 Sequence (no two vehicles ever share a take-off or landing column at once, and homes are at
 least the separation radius apart, see ``gcs.fleet.schema``): start one bundled mock per
@@ -32,18 +33,14 @@ from typing import Any
 
 import numpy as np
 
-from gcs.engine import FlightSession, Outcome, PreflightReport, Result, SessionError
+from gcs.engine import Outcome, Result, SessionError
 from gcs.engine.types import SessionEvent
-from gcs.fleet.board import FleetController, HorizonBoard
-from gcs.fleet.schema import Fleet, FleetVehicle, pair_key
+from gcs.fleet.schema import Fleet, pair_key
 from gcs.fleet.tracks import tlog_separation
 from gcs.link import LinkError
-from gcs.mission import Mission
 
 #: Wall period of the separation monitor (s).
 MONITOR_PERIOD_S = 0.02
-#: Telemetry older than this (wall s) is not used by the monitor or the board.
-POSITION_MAX_AGE_S = 0.5
 #: Wall seconds to wait for a landing job (itself bounded by vehicle time).
 LAND_WAIT_S = 600.0
 
@@ -138,14 +135,6 @@ class SeparationMonitor:
                 self.check()
 
 
-def _write_local_mission(v: FleetVehicle, run_dir: Path) -> Path:
-    """The vehicle's local-frame mission as a file (what its bundled mock reads)."""
-    path = run_dir / v.name / "mock" / "mission.toml"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(v.mission.text, encoding="utf-8")
-    return path
-
-
 def run_fleet(
     fleet: Fleet,
     run_dir: Path,
@@ -153,215 +142,92 @@ def run_fleet(
     time_scale: float = 1.0,
     mock_options: dict[str, Any] | None = None,
     on_event: Callable[[str, SessionEvent], None] | None = None,
-    on_sessions: Callable[[dict[str, FlightSession]], None] | None = None,
+    on_flight: Callable[[Any], None] | None = None,
 ) -> FleetRun:
-    """Fly ``fleet`` (see the module docstring); returns the fleet's result and writes
+    """Fly ``fleet`` headless (see the module docstring) through a
+    :class:`~gcs.fleet.flight.FleetFlight`; returns the fleet's result and writes
     ``run_dir/<vehicle>/`` (tlog, control.csv, events, summary, mock/) and
     ``run_dir/summary.json``."""
-    from sitl_mock.launcher import running_mock
+    from gcs.fleet.flight import FleetFlight
 
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "fleet.toml").write_text(fleet.text, encoding="utf-8")
-    sessions: dict[str, FlightSession] = {}
-    reports: dict[str, PreflightReport] = {}
-    results: dict[str, tuple[str, str]] = {v.name: (Result.FAILED, "not started") for v in
-                                           fleet.vehicles}
-    airborne: set[str] = set()
-    fleet_reason = ""
-    breach_event = threading.Event()
-    mission_threads: list[threading.Thread] = []
-    outcomes: dict[str, Any] = {}
-
-    def position_of(name: str) -> np.ndarray | None:
-        s = sessions.get(name)
-        if s is None or s.link is None:
-            return None
-        st = s.link.telemetry()
-        if not st.has_state() or st.lpn_wall is None:
-            return None
-        if time.monotonic() - st.lpn_wall > POSITION_MAX_AGE_S:
-            return None
-        return st.state_enu()[0:3] + fleet.vehicle(name).home
-
-    board = HorizonBoard(
-        [v.name for v in fleet.vehicles], time_scale, position_of,
-        priority=fleet.yielding == "priority",
-    )
-
-    def factory_for(v: FleetVehicle) -> Callable[[Mission], Any]:
-        def build(mission: Mission) -> Any:
-            from dataclasses import replace
-
-            from controller.nmpc import NmpcController
-
-            n_nbr = len(fleet.vehicles) - 1 if fleet.avoidance else 0
-            cfg = replace(mission.controller, max_neighbours=n_nbr)
-            inner = NmpcController(mission.vehicle.model, cfg, list(mission.obstacles))
-            return FleetController(
-                inner, board, v.name, v.home, fleet.separation_radius, n_nbr > 0,
-                fleet.neighbour_shape, fleet.neighbour_lambda,
-            )
-
-        return build
-
-    def on_breach(br: Breach) -> None:
-        nonlocal fleet_reason
-        msg = (
-            f"separation lost: {br.pair} {br.distance_m:.2f} m < {fleet.min_separation:g} m; "
-            f"{fleet.on_separation_loss}"
-        )
-        if not fleet_reason:
-            fleet_reason = msg
-        first = not breach_event.is_set()
-        breach_event.set()
-        for s in sessions.values():
-            s.note("separation_breach", msg, "critical")
-        if not first:
-            return
-        for name, s in sessions.items():
-            if name not in airborne:
+    flight = FleetFlight(fleet, run_dir, time_scale=time_scale, mock_options=mock_options,
+                         on_event=on_event)
+    if on_flight is not None:
+        on_flight(flight)
+    results: dict[str, tuple[str, str]] = {
+        v.name: (Result.FAILED, "not started") for v in fleet.vehicles
+    }
+    hold_all = fleet.on_separation_loss == "hold_all"
+    try:
+        flight.open()
+        flight.takeoff()
+        flight.start_missions()
+        flight.wait_missions(stop=lambda: flight.breach.is_set() and hold_all)
+        if flight.breach.is_set() and hold_all:
+            # paused missions wait for a resume nobody gives: hold, then land one by one
+            time.sleep(max(v.mission.plan.hold_s for v in fleet.vehicles) / time_scale)
+        for v in fleet.vehicles:
+            if v.name not in flight.airborne:
                 continue
-            if fleet.on_separation_loss == "land_all":
-                s.abort(reason=msg)
+            out = flight.outcomes.get(v.name)
+            if out == Outcome.COMPLETED and not flight.breach.is_set():
+                results[v.name] = (Result.COMPLETED, "mission flown")
             else:
-                s.pause()
+                snap = flight.sessions[v.name].snapshot()
+                why = flight.reason or snap.reason or snap.tripped or f"mission ended: {out}"
+                results[v.name] = (Result.ABORTED, why)
+        if flight.breach.is_set() and not hold_all:
+            flight.wait_landed(LAND_WAIT_S)  # land_all: every abort lands by itself
+        else:
+            landing = [
+                v.name for v in fleet.vehicles
+                if v.mission.plan.land or results[v.name][0] != Result.COMPLETED
+            ]
+            flight.land(landing)
+        flight.wait_missions()
+    except (SessionError, LinkError, RuntimeError) as exc:
+        flight.reason = flight.reason or str(exc)
+        for name, s in flight.sessions.items():
+            s.note("failed", f"fleet run failed: {exc}", "critical")
+            results[name] = (
+                Result.ABORTED if name in flight.airborne else Result.FAILED, str(exc)
+            )
+        flight.abort(reason=str(exc))
+        flight.wait_landed(LAND_WAIT_S)
+    except Exception as exc:
+        flight.reason = f"internal error: {exc!r}"
+        for name, s in flight.sessions.items():
+            s.note("failed", flight.reason + "\n" + traceback.format_exc(), "critical")
+            results[name] = (Result.FAILED, flight.reason)
+        flight.abort(reason=flight.reason)
+        flight.wait_landed(LAND_WAIT_S)
+    return finish_fleet(flight, results)
 
-    monitor = SeparationMonitor(fleet, position_of, board.now, on_breach)
 
-    def fly_mission(name: str) -> None:
-        try:
-            outcomes[name] = sessions[name].start_mission()
-        except Exception as exc:  # recorded in its events; the fleet lands it below
-            outcomes[name] = exc
-
-    with contextlib.ExitStack() as stack:
-        try:
-            urls: dict[str, str] = {}
-            flight_s = max(
-                v.mission.plan.track_duration_s + v.mission.plan.hold_s for v in fleet.vehicles
-            ) + 60.0 * len(fleet.vehicles)
-            for v in fleet.vehicles:
-                if not v.bundled:
-                    urls[v.name] = v.connection
-                    continue
-                opts: dict[str, Any] = {
-                    "speed": f"{time_scale:g}",
-                    "mission": str(_write_local_mission(v, run_dir)),
-                    "instance": v.index,
-                    "sysid": v.sysid,
-                    "home_offset": ",".join(f"{c:g}" for c in v.home),
-                    "log": str(run_dir / v.name / "mock"),
-                    "duration": f"{max(300.0, 3.0 * flight_s / time_scale):.0f}",
-                }
-                opts.update(mock_options or {})
-                mock = stack.enter_context(running_mock(**opts))
-                urls[v.name] = mock.api_url
-            for v in fleet.vehicles:
-
-                def ev(e: SessionEvent, name: str = v.name) -> None:
-                    if on_event is not None:
-                        on_event(name, e)
-
-                sessions[v.name] = FlightSession(
-                    v.mission,
-                    urls[v.name],
-                    run_dir / v.name,
-                    time_scale=time_scale,
-                    on_event=ev,
-                    controller_factory=factory_for(v),
-                )
-            if on_sessions is not None:
-                on_sessions(dict(sessions))
-            for s in sessions.values():
-                s.connect()
-            for name, s in sessions.items():
-                reports[name] = s.preflight()
-                if not reports[name].ok:
-                    raise SessionError(f"{name}: preflight failed: {reports[name].failures()}")
-            monitor.start()
-            for name, s in sessions.items():  # one column at a time
-                if breach_event.is_set():
-                    break
-                s.arm()
-                airborne.add(name)
-                s.takeoff()
-            if not breach_event.is_set():
-                for name in sessions:
-                    th = threading.Thread(target=fly_mission, args=(name,), daemon=True,
-                                          name=f"fleet-mission-{name}")
-                    mission_threads.append(th)
-                    th.start()
-                while any(th.is_alive() for th in mission_threads):
-                    for th in mission_threads:
-                        th.join(0.1)
-                    if breach_event.is_set() and fleet.on_separation_loss == "hold_all":
-                        # paused missions wait for a resume nobody gives: land them (below)
-                        break
-            if breach_event.is_set() and fleet.on_separation_loss == "hold_all":
-                hold = max(v.mission.plan.hold_s for v in fleet.vehicles)
-                time.sleep(hold / time_scale)
-            for v in fleet.vehicles:  # one column at a time
-                s = sessions[v.name]
-                if v.name not in airborne:
-                    continue
-                out = outcomes.get(v.name)
-                if out == Outcome.COMPLETED and not breach_event.is_set():
-                    results[v.name] = (Result.COMPLETED, "mission flown")
-                else:
-                    snap = s.snapshot()
-                    why = fleet_reason or snap.reason or snap.tripped or f"mission ended: {out}"
-                    results[v.name] = (Result.ABORTED, why)
-                if v.mission.plan.land or results[v.name][0] != Result.COMPLETED:
-                    _land(s, fleet.on_separation_loss == "land_all" and breach_event.is_set())
-            for th in mission_threads:
-                th.join(5.0)
-        except (SessionError, LinkError, RuntimeError) as exc:
-            fleet_reason = fleet_reason or str(exc)
-            for name, s in sessions.items():
-                s.note("failed", f"fleet run failed: {exc}", "critical")
-                results[name] = (Result.ABORTED if name in airborne else Result.FAILED, str(exc))
-                if name in airborne:
-                    with contextlib.suppress(Exception):
-                        s.abort(reason=str(exc)).result(timeout=LAND_WAIT_S)
-        except Exception as exc:
-            fleet_reason = f"internal error: {exc!r}"
-            for name, s in sessions.items():
-                s.note("failed", fleet_reason + "\n" + traceback.format_exc(), "critical")
-                results[name] = (Result.FAILED, fleet_reason)
-                if name in airborne:
-                    with contextlib.suppress(Exception):
-                        s.abort(reason=fleet_reason).result(timeout=LAND_WAIT_S)
-        finally:
-            monitor.stop()
-            vehicle_summaries: dict[str, dict[str, Any]] = {}
-            within_all = True
-            for name, s in sessions.items():
-                res, why = results[name]
-                summary, within, why = s.write_summary(res, why, reports.get(name))
-                vehicle_summaries[name] = summary
-                within_all = within_all and within and res == Result.COMPLETED
-                results[name] = (res, why)
-                s.close()
-    summary = fleet_summary(fleet, run_dir, vehicle_summaries, monitor, fleet_reason)
-    ok = within_all and not monitor.breaches and len(vehicle_summaries) == len(fleet.vehicles)
-    summary["result"] = "completed" if ok else ("aborted" if airborne else "failed")
-    summary["reason"] = fleet_reason or ("fleet flown" if ok else "a vehicle did not complete")
+def finish_fleet(flight: Any, results: dict[str, tuple[str, str]]) -> FleetRun:
+    """Write every vehicle's summary and the fleet's ``summary.json``, close everything."""
+    fleet, run_dir = flight.fleet, flight.run_dir
+    flight.monitor.stop()
+    vehicle_summaries: dict[str, dict[str, Any]] = {}
+    within_all = True
+    for name, s in flight.sessions.items():
+        res, why = results.get(name, (Result.FAILED, "not flown"))
+        summary, within, why = s.write_summary(res, why, flight.reports.get(name))
+        vehicle_summaries[name] = summary
+        within_all = within_all and within and res == Result.COMPLETED
+        results[name] = (res, why)
+    flight.close()
+    summary = fleet_summary(fleet, run_dir, vehicle_summaries, flight.monitor, flight.reason)
+    ok = (
+        within_all and not flight.monitor.breaches
+        and len(vehicle_summaries) == len(fleet.vehicles)
+    )
+    flew = any(r[0] != Result.FAILED for r in results.values())
+    summary["result"] = "completed" if ok else ("aborted" if flew else "failed")
+    summary["reason"] = flight.reason or ("fleet flown" if ok else "a vehicle did not complete")
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return FleetRun(run_dir, summary, 0 if ok else 1, results)
-
-
-def _land(s: FlightSession, concurrent: bool) -> None:
-    """Land one vehicle and wait for landed+disarmed (an abort's own landing is awaited)."""
-    snap = s.snapshot()
-    if not snap.armed:
-        return
-    if concurrent:  # land_all: its abort job lands it; wait until it is down
-        deadline = time.monotonic() + LAND_WAIT_S
-        while time.monotonic() < deadline and s.snapshot().armed:
-            time.sleep(0.1)
-        return
-    s.land()
 
 
 def fleet_summary(
