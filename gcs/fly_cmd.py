@@ -29,6 +29,15 @@ def open_station(
     if not SPEED_MIN <= speed <= SPEED_MAX:
         typer.echo(f"--speed: {speed:g} outside {SPEED_MIN:g}..{SPEED_MAX:g}", err=True)
         return 2
+    from gcs.fleet import is_fleet_document
+
+    if mission is not None and is_fleet_document(mission):  # a fleet: gcs.fleet.tui
+        from gcs.fleet.cli import run_fleet_command
+
+        return run_fleet_command(
+            mission, headless=False, connect=connect, out=None, speed=speed,
+            signing_key=signing_key, quiet=False, mock_options={},
+        )
     from gcs.tui.app import run_app
 
     return int(run_app(mission, connect, signing_key, speed, missions_dir) or 0)

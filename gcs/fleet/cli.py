@@ -47,8 +47,16 @@ def run_fleet_command(
         typer.echo(f"error: {', '.join(bad)}: not available for a fleet", err=True)
         return 2
     if not headless:
-        typer.echo("error: a fleet flies with --headless (the fleet TUI is not built)", err=True)
-        return 2
+        bad_tui = [n for n, given in (("--mock-option", bool(mock_options)),
+                                      ("--quiet", quiet)) if given]
+        if bad_tui:
+            typer.echo(f"error: {', '.join(bad_tui)} applies to --headless only", err=True)
+            return 2
+        from gcs.fleet.tui import run_fleet_app
+        from gcs.record import default_run_dir
+
+        return run_fleet_app(fleet, out if out is not None else default_run_dir(fleet.name),
+                             speed)
     console = Console(stderr=True, quiet=quiet)
     t0 = time.monotonic()
 

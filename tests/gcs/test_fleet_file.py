@@ -228,8 +228,8 @@ def test_gcs_check_invalid_fleet_exit_2(tmp_path) -> None:
 def test_gcs_run_fleet_refuses_bad_options_before_flying(tmp_path) -> None:
     res = _gcs("run", str(FLEETS / "swap.toml"), "--headless", "--connect", "udpin:127.0.0.1:1")
     assert res.returncode == 2 and "not available for a fleet" in res.stderr
-    res = _gcs("run", str(FLEETS / "swap.toml"))
-    assert res.returncode == 2 and "--headless" in res.stderr
+    res = _gcs("run", str(FLEETS / "swap.toml"), "--quiet")  # the TUI has no --quiet
+    assert res.returncode == 2 and "--headless only" in res.stderr
     (tmp_path / "f.toml").write_text(TWO.replace("home = [3.0, -1.0, 0.0]", "home = [3.0, 0.0]"))
     res = _gcs("run", str(tmp_path / "f.toml"), "--headless")
     assert res.returncode == 2
