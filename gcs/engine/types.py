@@ -199,6 +199,10 @@ class SessionSnapshot:
     result: str | None
     reason: str
     tripped: str = ""  # message of the first safety limit that asked for hold/land
+    #: the vehicle's autopilot's mode names: Hold, land, external control (setpoints)
+    hold_mode: str = ""
+    land_mode: str = ""
+    external_mode: str = ""
 
 
 @dataclass(frozen=True)
