@@ -156,6 +156,8 @@ class FleetFlight:
                 "log": str(run_dir / v.name / "mock"),
                 "duration": f"{max(300.0, 3.0 * flight_s / self.time_scale):.0f}",
             }
+            if v.autopilot != "px4":
+                opts["autopilot"] = v.autopilot
             opts.update(self.mock_options)
             try:
                 mock = self._stack.enter_context(running_mock(**opts))

@@ -95,6 +95,7 @@ class FleetVehicleSection(_Strict):
     name: Name
     connection: str = BUNDLED_MOCK
     sysid: Annotated[int, Field(ge=1, le=254)] | None = None
+    autopilot: Literal["px4", "ardupilot"] | None = None  # the bundled mock's dialect
     home: Vec3
     mission: str | None = None
     vehicle: VehicleSection | None = None
@@ -120,6 +121,15 @@ class FleetVehicleSection(_Strict):
                 f"(udpin:IP:PORT, udpout:IP:PORT, tcp:IP:PORT, /dev/...), got {v!r}"
             )
         return v
+
+    @model_validator(mode="after")
+    def _autopilot_for_mock(self) -> FleetVehicleSection:
+        if self.autopilot is not None and self.connection != BUNDLED_MOCK:
+            raise ValueError(
+                "autopilot chooses the bundled mock's dialect; a connected vehicle's autopilot "
+                "is read from its HEARTBEAT"
+            )
+        return self
 
     @model_validator(mode="after")
     def _one_source(self) -> FleetVehicleSection:
@@ -158,6 +168,7 @@ class FleetVehicle:
     home: np.ndarray  # (3,) ENU m in the shared frame
     mission: Mission  # local frame: positions = shared - home
     source: str  # "inline" or the mission file's path
+    autopilot: str = "px4"  # the bundled mock's dialect ("px4" | "ardupilot")
 
     @property
     def bundled(self) -> bool:
@@ -382,6 +393,7 @@ def parse_fleet(text: str, path: str | Path = "<fleet>") -> Fleet:
                 np.asarray(v.home, dtype=float),
                 mission,
                 source,
+                v.autopilot or "px4",
             )
         )
     fs = doc.fleet

@@ -127,6 +127,9 @@ safety_radius = 0.8
             "f.toml: vehicles[1].sysid: system id 1 is already used by vehicles[0]",
         ),
         (('name = "b"', 'name = "b"\nconnection = "px4"'), "f.toml: vehicles[1].connection:"),
+        (('name = "b"', 'name = "b"\nconnection = "udpin:127.0.0.1:14541"\nautopilot = "px4"'),
+         "f.toml: vehicles[1]: autopilot chooses the bundled mock's dialect"),
+        (('name = "b"', 'name = "b"\nautopilot = "inav"'), "f.toml: vehicles[1].autopilot:"),
         (
             ('name = "b"', 'name = "b"\nspeed = 3'),
             "f.toml: vehicles[1].speed: unknown key (not in the fleet schema",

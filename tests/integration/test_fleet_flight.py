@@ -126,3 +126,28 @@ def test_land_all_lands_every_vehicle_on_a_breach(tmp_path: Path) -> None:
         # the vehicle itself switched to AUTO.LAND (its own log of accepted modes)
         events = (tmp_path / "run" / v.name / "events.jsonl").read_text()
         assert "AUTO.LAND" in events
+
+
+def test_a_px4_and_an_ardupilot_vehicle_fly_one_fleet(tmp_path: Path) -> None:
+    """swap with b as the ArduCopter-like mock (--autopilot ardupilot): both dialects in one
+    fleet, the separation kept; b's HEARTBEAT says ArduPilot, a's PX4."""
+    text = (ROOT / "fleets" / "swap.toml").read_text()
+    text = text.replace('name = "b"\n', 'name = "b"\nautopilot = "ardupilot"\n', 1)
+    path = tmp_path / "mixed.toml"
+    path.write_text(text)
+    fleet = load_fleet(path)
+    res = run_fleet(fleet, tmp_path / "run", time_scale=SPEED)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert res.exit_code == 0, summary["reason"]
+    seps = _min_separation(tmp_path / "run", fleet)
+    assert seps["a-b"] >= fleet.min_separation
+    autopilots = {}
+    for v in fleet.vehicles:
+        conn = mavutil.mavlink_connection(str(tmp_path / "run" / v.name / "telemetry.tlog"))
+        while (m := conn.recv_match(type="HEARTBEAT")) is not None:
+            if m.get_srcSystem() == v.sysid:
+                autopilots[v.name] = m.autopilot
+                break
+        conn.close()
+    assert autopilots == {"a": mavutil.mavlink.MAV_AUTOPILOT_PX4,
+                          "b": mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA}
