@@ -6,22 +6,31 @@
 headless-only (exit 2 otherwise).
 
 Without ``--connect`` the bundled ``sitl-mock`` is started on a free loopback port with the
-mission's vehicle (``--mission FILE``) and stopped afterwards. Exit codes: 0 the mission
-completed within its limits; 1 it was aborted or failed (reason printed); 2 the mission file
-is invalid (nothing was started or armed).
+mission's vehicle (``--mission FILE``) and stopped afterwards. Before anything is started the
+whole-flight plan (``gcs.plan.plan_report``, what ``gcs check`` prints) is made: a refused plan
+(``--strict``: any plan/feasibility warning too) prints ``mission refused: <phase>: <why>`` and
+exits 2; the engine's preflight checks the same plan again before arming and flies its routes.
+SIGTERM and Ctrl-C abort: Hold, then the clear landing from where the vehicle is.
+Exit codes: 0 the mission completed within its limits (over the whole flight); 1 it was
+aborted or failed (reason printed); 2 the mission file is invalid or its plan refused
+(nothing was started or armed).
 """
 
 from __future__ import annotations
 
 import contextlib
+import signal
 import threading
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from gcs.bundled_mock import bundled_mock, parse_mock_options
 from gcs.mission import Mission
+
+if TYPE_CHECKING:
+    from gcs.plan import PlanReport
 
 
 def register(app: typer.Typer) -> None:
@@ -51,6 +60,11 @@ def register(app: typer.Typer) -> None:
             None, "--signing-key", help="MAVLink 2 signing passphrase file (one line)."
         ),
         quiet: bool = typer.Option(False, "--quiet", help="No progress display."),
+        strict: bool = typer.Option(
+            False,
+            "--strict",
+            help="Refuse to fly on any plan/feasibility WARNING too (as `gcs check --strict`).",
+        ),
         mock_option: list[str] = typer.Option(
             [],
             "--mock-option",
@@ -107,6 +121,11 @@ def register(app: typer.Typer) -> None:
                     err=True,
                 )
                 raise typer.Exit(2)
+            if strict:
+                from gcs.check_cmd import print_plan_report
+
+                if print_plan_report(m, strict=True):
+                    raise typer.Exit(2)
             from gcs.fly_cmd import open_station
 
             raise typer.Exit(open_station(mission, connect, signing_key, speed))
@@ -129,20 +148,46 @@ def register(app: typer.Typer) -> None:
         if connect is not None and mock_opts:
             typer.echo("error: --mock-option applies to the bundled mock only", err=True)
             raise typer.Exit(2)
+        from gcs.plan import plan_report
+
+        plan = plan_report(m)
+        for line in plan.warnings:
+            typer.echo(line, err=True)
+        if plan.refused(strict):
+            tag = " (--strict: warnings are errors)" if strict and not plan.errors else ""
+            typer.echo(f"mission refused{tag}: {plan.reason(strict)}", err=True)
+            raise typer.Exit(2)
         run_dir = out if out is not None else default_run_dir(m.name)
         code = _fly(
-            m,
-            mission,
-            connect,
-            run_dir,
-            speed,
-            key,
-            signing_key,
-            quiet,
-            mock_opts,
-            restore_params=not keep_guid_timeout,
+            m, mission, connect, run_dir, speed, key, signing_key, quiet, mock_opts,
+            restore_params=not keep_guid_timeout, strict=strict, plan=plan,
         )
         raise typer.Exit(code)
+
+
+class _Terminated(Exception):  # noqa: N818 - a signal, not an error
+    """SIGTERM arrived while flying."""
+
+
+def _abort_on_sigterm() -> Any:
+    """Make SIGTERM raise :class:`_Terminated` in the main thread; returns the old handler
+    (None when not in the main thread, where signals cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    fired = []
+
+    def handler(_sig: int, _frame: Any) -> None:
+        if not fired:  # once: a second SIGTERM must not break the abort under way
+            fired.append(True)
+            raise _Terminated()
+
+    return signal.signal(signal.SIGTERM, handler)
+
+
+def _restore_sigterm(old: Any) -> None:
+    if old is not None:
+        signal.signal(signal.SIGTERM, old)
 
 
 def _fly(
@@ -155,7 +200,10 @@ def _fly(
     key_path: Path | None,
     quiet: bool,
     mock_opts: dict[str, Any] | None = None,
+    *,
     restore_params: bool = True,
+    strict: bool = False,
+    plan: PlanReport | None = None,
 ) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -174,7 +222,15 @@ def _fly(
             f"[dim]{t}[/] {ev.kind}: {ev.message}", style=style, markup=True, highlight=False
         )
 
+    done = threading.Event()
+
     def fly(url: str) -> None:
+        try:
+            _run(url)
+        finally:
+            done.set()
+
+    def _run(url: str) -> None:
         holder["result"] = run_mission(
             m,
             url,
@@ -184,6 +240,8 @@ def _fly(
             on_event=on_event,
             on_session=lambda s: holder.__setitem__("session", s),
             restore_params=restore_params,
+            strict=strict,
+            plan=plan,
         )
 
     with contextlib.ExitStack() as stack:
@@ -223,11 +281,13 @@ def _fly(
             transient=True,
             disable=quiet,
         )
+        old_term = _abort_on_sigterm()
         try:
             with progress:
                 task = progress.add_task("connecting", total=1.0)
-                while worker.is_alive():
-                    worker.join(0.2)
+                # an Event, not Thread.join: a signal raised inside join() can leave the
+                # thread looking finished (CPython < 3.13), and the abort would not be awaited
+                while not done.wait(0.2):
                     sess = holder.get("session")
                     if isinstance(sess, FlightSession) and not sess.closed:
                         snap = sess.snapshot()
@@ -235,12 +295,17 @@ def _fly(
                         if snap.solve_ms_median is not None:
                             desc += f" solve {snap.solve_ms_median:.1f}ms"
                         progress.update(task, completed=snap.progress, description=desc)
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, _Terminated) as exc:
             sess = holder.get("session")
             if isinstance(sess, FlightSession):
-                console.print("interrupted: abort (hold, then land)", style="bold red")
+                why = "SIGTERM" if isinstance(exc, _Terminated) else "interrupted"
+                console.print(
+                    f"{why}: abort (hold, then the clear landing)", style="bold red"
+                )
                 sess.abort()
-                worker.join(180.0 / max(speed, 1.0) + 30.0)
+                done.wait(180.0 / max(speed, 1.0) + 30.0)
+        finally:
+            _restore_sigterm(old_term)
     res = holder.get("result")
     if not isinstance(res, RunResult):
         console.print("run ended without a result", style="bold red")
@@ -255,6 +320,14 @@ def _fly(
             f"{s['yaw_rmse_rad']:.3f} rad, min clearance {s['min_clearance_m']}, "
             f"fallbacks {s['fallbacks']}, solve median {s['solve_ms_median']:.2f} ms "
             f"p99 {s['solve_ms_p99']:.2f} ms"
+        )
+    by_phase = s.get("min_clearance_by_phase_m") or {}
+    if by_phase:
+        console.print(
+            "min clearance over the whole flight: "
+            + ", ".join(
+                f"{ph} {'-' if c is None else f'{c:.2f} m'}" for ph, c in by_phase.items()
+            )
         )
     print(res.run_dir)
     return int(res.exit_code)

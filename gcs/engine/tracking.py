@@ -11,17 +11,38 @@ A controller exception gives the certified fallback (saturated h(x)), flagged; a
 own latency (state received -> setpoint ready, vehicle time) exceeds one period sends the
 fallback at the newest state instead. Telemetry lost (:func:`gcs.engine.clock.telemetry_lost`)
 stops the stream: the vehicle's offboard-loss failsafe is then in charge.
+
+Around the controller (:class:`LoopEstimator`, the mission's ``[controller]`` keys): a wind
+observer (``controller.disturbance``, on by default, time constant
+``disturbance_time_constant``) is fed every measured state and the input the vehicle applied
+since the previous one; its estimate goes to the NMPC as ``wind_enu`` (offset-free tracking
+under a steady wind) and to control.csv. With ``delay_compensation`` (default: on when
+``[vehicle] delay`` > 0) the measured state is predicted over the delay d with the commands
+already sent (``controller.delay``) and the NMPC solves from it at reference time t + d: the
+command computed now acts from t + d on. The record keeps the measured state and the reference
+at t (the tracking error is the real one).
+
+Before t = 0, when the vehicle is near the reference's start (within
+:data:`PRESTREAM_TO_START_M`), the pre-stream holds that start rather than where the take-off
+left it, with the observer's wind fed forward (target shifted by w_hat / kp), and, with the
+estimate on, keeps station there until settled (:meth:`Tracker._settle`): a steady wind
+otherwise leaves a position-hold law w / kp downwind of its target.
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from controller.delay import DelayCompensator, InputHistory
+from controller.disturbance import DisturbanceObserver
 from controller.lyapunov import auxiliary_law, lyapunov_value, saturate
+from controller.model import QuadModel
 from controller.reference import Reference
 from controller.simulate import Controller
 from controller.theorem import Theorem1Result
@@ -29,7 +50,20 @@ from gcs.engine.clock import telemetry_lost
 from gcs.engine.procedures import Procedures
 from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionError
 from gcs.link import TelemetryState
+from gcs.mission import EstimationSpec
+from gcs.plan.flight import TRANSIT_TOL_M
 from gcs.record import StepRow
+
+#: The pre-stream holds the reference's start instead of the current position when the
+#: vehicle is within this distance of it on every axis (m).
+PRESTREAM_TO_START_M = 1.5
+#: Settling at the reference start before t = 0 (disturbance estimate on only): within this
+#: distance (m), slower than this (m/s), at most this long (s of vehicle time).
+SETTLE_TOL_M = 0.1
+SETTLE_SPEED = 0.15
+SETTLE_MAX_S = 6.0
+#: Position gain of :meth:`gcs.engine.procedures.Procedures.station_keep_u` (1/s).
+STATION_KEEP_KP = 1.0
 
 
 @dataclass(frozen=True)
@@ -89,6 +123,83 @@ def theorem_at_start(proc: Procedures, x0: np.ndarray) -> Theorem1Result | None:
     return res
 
 
+# ---------------------------------------------------------------- estimation around the NMPC
+def takes_wind(controller: Controller) -> bool:
+    """``controller.step`` accepts ``wind_enu=`` (the NMPC does; a test controller may not)."""
+    try:
+        return "wind_enu" in inspect.signature(controller.step).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+class LoopEstimator:
+    """Wind observer and delay compensation of one tracking loop (see the module docstring).
+
+    Times are vehicle seconds, states the paper's (8,) ENU/FLU, inputs body FLU (4,). Call
+    :meth:`seed` once with the input in force when tracking starts, then per step
+    :meth:`observe` (the new measured state), :meth:`predict` (the state to solve from) and,
+    after the gate, :meth:`sent` (what left for the vehicle)."""
+
+    def __init__(self, spec: EstimationSpec, model: QuadModel, wind_capable: bool) -> None:
+        self.observer: DisturbanceObserver | None = None
+        if spec.disturbance_estimate and wind_capable:
+            self.observer = DisturbanceObserver(model, spec.disturbance_time_constant_s)
+        self.delay_s = float(spec.delay_s)
+        # RK4 steps of <= 20 ms over the delay: ~2e-4 m from 10 ms steps, half the time
+        self.comp = (DelayCompensator(model, self.delay_s, max_step_s=0.02)
+                     if self.delay_s > 0 else None)
+        self.history = self.comp.history if self.comp is not None else InputHistory()
+        self._t_prev: float | None = None
+        self._t_sent: float | None = None
+
+    @property
+    def wind(self) -> np.ndarray | None:
+        """The current wind estimate (3,) ENU m/s, or None when the observer is off."""
+        return None if self.observer is None else self.observer.estimate
+
+    def seed(self, t: float, u: np.ndarray | None) -> None:
+        """The input in force at ``t`` (the station-keeping stream's last setpoint), and
+        since the last state the observer saw before tracking."""
+        if u is not None:
+            self.sent(t if self._t_prev is None else min(t, self._t_prev), u)
+
+    def observe(self, t: float, x: np.ndarray) -> np.ndarray | None:
+        """Update the observer with the state ``x`` measured at ``t``; the estimate (or None).
+        The input over the interval is the one the vehicle applied at its middle: the command
+        sent ``delay_s`` earlier (the delay the loop knows; 0 without compensation)."""
+        if self.observer is None:
+            return None
+        t_prev, self._t_prev = self._t_prev, float(t)
+        t_mid = float(t) if t_prev is None else 0.5 * (t_prev + float(t))
+        return self.observer.update(float(t), x, self.history.at(t_mid - self.delay_s))
+
+    def observe_applied(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """As :meth:`observe`, with the input applied since the last state given (the
+        station-keeping stream's, which is not in the history)."""
+        assert self.observer is not None
+        self._t_prev = float(t)
+        return self.observer.update(float(t), x, np.asarray(u, dtype=float))
+
+    def predict(self, t: float, x: np.ndarray) -> np.ndarray:
+        """The state the next command meets: ``x`` predicted over the delay (else ``x``)."""
+        if self.comp is None:
+            return x
+        return self.comp.predict(x, float(t), wind_enu=self.wind)
+
+    def sent(self, t: float, u: np.ndarray) -> None:
+        """The command ``u`` left for the vehicle at vehicle time ``t`` (s)."""
+        u = np.asarray(u, dtype=float)
+        if np.all(np.isfinite(u)) and (self._t_sent is None or t >= self._t_sent):
+            self.history.record(float(t), u)
+            self._t_sent = float(t)
+
+    def paused(self) -> None:
+        """A pause: forget the interval (the estimate is kept)."""
+        if self.observer is not None:
+            self.observer.reset(self.observer.estimate)
+        self._t_prev = None
+
+
 class Tracker:
     """Runs one mission's tracking on the control thread (see the module docstring)."""
 
@@ -96,6 +207,11 @@ class Tracker:
         self.proc = proc
         self.controller = controller
         self.theorem_at_start: Theorem1Result | None = None
+        self._converged = True
+        self._wind_kw = takes_wind(controller)
+        self.estimator = LoopEstimator(
+            proc.mission.estimation, proc.model, self._wind_kw
+        )
 
     def fly(self) -> Outcome:
         """Pre-stream, OFFBOARD, track for the planned time, Hold for ``plan.hold_s``."""
@@ -111,7 +227,14 @@ class Tracker:
         ref0 = ref.sample(0.0)
         x_now = st.state_enu()
         hold_target = np.array([x_now[0], x_now[1], x_now[2], x_now[3]])
-        proc.enter_offboard(lambda _x: hold_target)
+        at_start = bool(np.all(np.abs(ref0.eta[0:3] - x_now[0:3]) <= PRESTREAM_TO_START_M))
+        if at_start:
+            # close to the reference's start: hold that (the wind may have moved us off it)
+            hold_target[0:3] = ref0.eta[0:3]
+        target_fn = self._prestream_target(hold_target)
+        proc.enter_offboard(target_fn)
+        if at_start and self.estimator.observer is not None:
+            self._settle(target_fn, ref0.eta[0:3])
         st = link.telemetry()
         with proc.state.lock:
             proc.state.t_offset_s = (st.lpn_time_ms or 0) / 1000.0
@@ -133,6 +256,48 @@ class Tracker:
         )
         proc.wait_vehicle(proc.mission.plan.hold_s)
         return Outcome.COMPLETED
+
+    def _settle(self, target_fn: Callable[[np.ndarray], np.ndarray], start: np.ndarray) -> None:
+        """In OFFBOARD, keep station at the reference's start (wind fed forward) until the
+        vehicle is within :data:`SETTLE_TOL_M` of it and slower than :data:`SETTLE_SPEED`, at
+        most :data:`SETTLE_MAX_S` of vehicle time: in a steady wind the position-hold law
+        alone leaves the vehicle w / kp downwind, and the estimate needs a few T to settle."""
+        proc = self.proc
+        t_end: dict[str, float] = {}
+
+        def settled(_st: TelemetryState, x: np.ndarray, elapsed: float) -> bool:
+            if float(np.linalg.norm(x[0:3] - start)) <= SETTLE_TOL_M and float(
+                np.linalg.norm(x[4:7])
+            ) <= SETTLE_SPEED:
+                t_end["t"] = elapsed
+                return True
+            return elapsed >= SETTLE_MAX_S
+
+        proc.stream_simple(target_fn, settled, SETTLE_MAX_S + 1.0, "settle at the start",
+                           require_offboard=True)
+        if "t" not in t_end:
+            proc.emit("settle", f"not within {SETTLE_TOL_M} m of the reference start after "
+                      f"{SETTLE_MAX_S:.0f} s: tracking starts anyway", "warning")
+
+    def _prestream_target(self, hold: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """The pre-stream's station-keeping target: ``hold``, shifted by w_hat / kp when the
+        observer runs (it is fed here too), so that the position-hold law
+        kp (target - p) = kp (hold - p) + w_hat flies against the estimated wind."""
+        est, link, state = self.estimator, self.proc.link(), self.proc.state
+
+        def target(x: np.ndarray) -> np.ndarray:
+            if est.observer is None:
+                return hold
+            st = link.telemetry()
+            u = state.last_u_sent
+            if st.lpn_time_ms is None or u is None:
+                return hold
+            w = est.observe_applied(st.lpn_time_ms / 1000.0, x, u)
+            out = hold.copy()
+            out[0:3] += w / STATION_KEEP_KP
+            return out
+
+        return target
 
     def pause(self) -> None:
         """Hold until RESUME (ABORT/LAND/CLOSE still taken), then re-enter OFFBOARD holding
@@ -158,18 +323,35 @@ class Tracker:
         proc.set_phase(Phase.TRACKING)
         proc.emit("resumed", f"resumed at t = {proc.state.t_ref:.2f} s")
 
-    def track(self, duration: float) -> float:
-        """The NMPC loop; returns the reference time reached."""
+    def track(
+        self,
+        duration: float,
+        ref: Reference | None = None,
+        step_phase: str = "track",
+        progress: bool = True,
+    ) -> float:
+        """The NMPC loop over ``ref`` (default: the mission's reference) for ``duration`` s of
+        reference time from ``state.t_offset_s``; returns the reference time reached.
+        ``step_phase`` is control.csv's ``phase`` (``track``, or a route's flight phase);
+        ``progress``: the mission clock (snapshot progress) follows this loop."""
         proc, state = self.proc, self.proc.state
         link = proc.link()
-        ref = proc.mission.reference
+        ref = proc.mission.reference if ref is None else ref
         delta_ms = proc.delta * 1000.0
         tol_ms = delta_ms / 4.0  # telemetry comes at >= 2/delta: accept a sample this early
         st = link.telemetry()
         tick_ms = float(st.lpn_time_ms or 0)
         next_ms = tick_ms - tol_ms
         last_state_ms = tick_ms
+        self.estimator.seed(tick_ms / 1000.0, state.last_u_sent)
         proc.set_phase(Phase.TRACKING)
+        if progress:
+            self._converged = bool(
+                np.linalg.norm(ref.sample(0.0).eta[0:3] - st.state_enu()[0:3]) < TRANSIT_TOL_M
+            )
+            if not self._converged:
+                proc.emit("flight_phase", "transit: converging onto the reference",
+                          phase="transit")
         t_ref = 0.0
         while True:
             try:
@@ -178,6 +360,7 @@ class Tracker:
                 if it.kind != Interrupt.PAUSE:
                     raise
                 self.pause()
+                self.estimator.paused()
                 st = link.telemetry()
                 tick_ms = last_state_ms = float(st.lpn_time_ms or 0)
                 next_ms = tick_ms - tol_ms
@@ -229,7 +412,7 @@ class Tracker:
             t_ref = t_state_ms / 1000.0 - state.t_offset_s
             if t_ref >= duration:
                 break
-            self._step(st, t_state_ms, t_ref, ref, delta_ms)
+            self._step(st, t_state_ms, t_ref, ref, delta_ms, step_phase, progress)
         return t_ref
 
     def _step(
@@ -239,15 +422,31 @@ class Tracker:
         t_ref: float,
         ref: Reference,
         delta_ms: float,
+        step_phase: str = "track",
+        progress: bool = True,
     ) -> None:
         """One control period: solve, gate, send, log."""
         proc, state = self.proc, self.proc.state
         link = proc.link()
         x = st.state_enu()
         r = ref.sample(t_ref)
+        if progress and not self._converged and np.linalg.norm(r.eta[0:3] - x[0:3]) < (
+            TRANSIT_TOL_M
+        ):
+            self._converged = True
+            proc.emit("flight_phase", f"on the reference at t = {t_ref:.2f} s: tracking",
+                      phase="tracking")
         t_solve0 = time.monotonic()
+        est = self.estimator
+        t_meas = t_state_ms / 1000.0
         try:
-            rec = self.controller.step(x, t_ref, ref)
+            wind = est.observe(t_meas, x)
+            x_solve = est.predict(t_meas, x)
+            t_solve = t_ref + est.delay_s if est.comp is not None else t_ref
+            if self._wind_kw and wind is not None:
+                rec = self.controller.step(x_solve, t_solve, ref, wind_enu=wind)
+            else:
+                rec = self.controller.step(x_solve, t_solve, ref)
             u_nmpc = np.asarray(rec.u, dtype=float)
             h = np.asarray(rec.h, dtype=float)
             h_sat = saturate(h, proc.u_max)  # rec.h_saturated is a flag
@@ -270,7 +469,9 @@ class Tracker:
             st_send = link.telemetry()
             x_send = st_send.state_enu()
             t_send_ref = (st_send.lpn_time_ms or t_state_ms) / 1000.0 - state.t_offset_s
-            u_out = proc.fallback_u(x_send, t_send_ref)
+            u_out = saturate(
+                auxiliary_law(x_send, ref.sample(t_send_ref), proc.model, proc.gains), proc.u_max
+            )
         dec, age_v, age_w = proc.send_gated(
             u_out,
             st_send,
@@ -282,10 +483,14 @@ class Tracker:
             fallback_reason=fb_reason,
             deadline_missed=deadline_missed,
         )
+        if dec.u is not None:
+            est.sent(t_meas, dec.u)
         with state.lock:
             state.steps += 1
-            state.t_ref = t_ref
+            if progress:
+                state.t_ref = t_ref
             state.last_step = rec
+            state.wind_estimate = est.wind
             if math.isfinite(solve_ms):
                 state.solve_ms.append(solve_ms)
             steps = state.steps
@@ -294,7 +499,7 @@ class Tracker:
                 step=steps,
                 t_vehicle_s=t_state_ms / 1000.0,
                 t_ref_s=t_ref,
-                phase="track",
+                phase=step_phase,
                 x=x,
                 ref_eta=r.eta,
                 ref_eta_dot=r.eta_dot,
@@ -312,6 +517,8 @@ class Tracker:
                 safety_action=dec.action,
                 age_vehicle_s=age_v,
                 age_wall_s=age_w,
+                constraint="" if rec is None else str(getattr(rec, "constraint", "")),
+                wind_estimate=est.wind,
             )
         )
         if dec.action != "continue":
