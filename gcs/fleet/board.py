@@ -144,11 +144,15 @@ class FleetController:
         taus = self._tau + (np.asarray(ts, dtype=float) - self._t)
         return self.board.neighbours(self.name, taus) - self.home
 
-    def step(self, x: np.ndarray, t: float, reference: Reference) -> Any:
-        """One NMPC step at the local state ``x`` and reference time ``t`` (s)."""
+    def step(
+        self, x: np.ndarray, t: float, reference: Reference, ref_batch: Any = None,
+        wind_enu: Any = None,
+    ) -> Any:
+        """One NMPC step at the local state ``x`` and reference time ``t`` (s); ``ref_batch``
+        and ``wind_enu`` go to the NMPC as given (``NmpcController.step``)."""
         self._tau = self.board.now()
         self._t = float(t)
-        rec = self.inner.step(x, t, reference)
+        rec = self.inner.step(x, t, reference, ref_batch=ref_batch, wind_enu=wind_enu)
         pred = np.asarray(rec.predicted_states, dtype=float)[:, 0:3]
         if np.all(np.isfinite(pred)):
             self.board.publish(self.name, self._tau, pred + self.home, self.delta)

@@ -61,7 +61,8 @@ def test_fleet_controller_shifts_times_and_frames() -> None:
         def set_neighbours(self, source, radius, shape, lam) -> None:
             calls["source"], calls["radius"] = source, radius
 
-        def step(self, x, t, reference):
+        def step(self, x, t, reference, ref_batch=None, wind_enu=None):
+            calls["wind"] = wind_enu
             src = calls["source"]
             calls["nbr"] = src(t + 0.1 * np.arange(3))  # the NMPC asks at its stage times
             pred = np.zeros((4, 8))
@@ -73,7 +74,8 @@ def test_fleet_controller_shifts_times_and_frames() -> None:
     board.publish("b", 0.4, np.tile([2.0, 1.0, 1.5], (30, 1)), 0.1)
     fc = FleetController(Inner(), board, "a", home_a, 1.5, True)
     assert calls["radius"] == 1.5 and fc.model == "model"
-    fc.step(np.zeros(8), 7.0, None)  # reference time 7 s <-> fleet time 0.5 s
+    fc.step(np.zeros(8), 7.0, None, wind_enu=[1.0, 0.0, 0.0])  # ref time 7 s <-> fleet 0.5 s
+    assert calls["wind"] == [1.0, 0.0, 0.0]  # a known wind reaches the NMPC
     np.testing.assert_allclose(calls["nbr"], np.tile([5.0, 0.0, 1.5], (1, 3, 1)))  # local
     hz = board.horizon("a")
     assert hz is not None and hz.tau0 == pytest.approx(0.5) and hz.dt == 0.1
