@@ -40,7 +40,9 @@ def print_autopilot_notes() -> None:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("check")
+    @app.command(
+        "check", short_help="Validate a mission: preflight, whole-flight plan, feasibility."
+    )
     def check(
         mission: Path = typer.Argument(..., help="Mission or fleet file (TOML)."),
         strict: bool = typer.Option(
@@ -57,7 +59,7 @@ def register(app: typer.Typer) -> None:
 
         if is_fleet_document(mission):  # a fleet file (top-level [fleet] / [[vehicles]])
             raise typer.Exit(check_fleet(mission, strict))
-        console = Console()
+        console = Console(soft_wrap=True)  # no hard breaks: the terminal wraps
         try:
             m = load_mission(mission)
         except MissionError as exc:

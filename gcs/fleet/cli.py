@@ -10,6 +10,9 @@ import typer
 
 from gcs.fleet.schema import MissionError, load_fleet
 
+#: sitl-mock options a fleet sets for each vehicle itself (not via --mock-option).
+PER_VEHICLE_MOCK_OPTIONS = ("instance", "sysid", "home_offset", "autopilot")
+
 
 def run_fleet_command(
     path: Path,
@@ -46,17 +49,22 @@ def run_fleet_command(
     if bad:
         typer.echo(f"error: {', '.join(bad)}: not available for a fleet", err=True)
         return 2
+    per_vehicle = sorted(set(mock_options) & set(PER_VEHICLE_MOCK_OPTIONS))
+    if per_vehicle:
+        typer.echo(
+            f"error: --mock-option {', '.join(per_vehicle)}: set per vehicle by the fleet "
+            "(instance = index, sysid, home_offset = home, autopilot)", err=True,
+        )
+        return 2
     if not headless:
-        bad_tui = [n for n, given in (("--mock-option", bool(mock_options)),
-                                      ("--quiet", quiet)) if given]
-        if bad_tui:
-            typer.echo(f"error: {', '.join(bad_tui)} applies to --headless only", err=True)
+        if quiet:
+            typer.echo("error: --quiet applies to --headless only", err=True)
             return 2
         from gcs.fleet.tui import run_fleet_app
         from gcs.record import default_run_dir
 
         return run_fleet_app(fleet, out if out is not None else default_run_dir(fleet.name),
-                             speed)
+                             speed, mock_options)
     console = Console(stderr=True, quiet=quiet)
     t0 = time.monotonic()
 

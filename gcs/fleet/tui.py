@@ -102,10 +102,14 @@ class FleetApp(App[int]):
     ]
     POLL_HZ = 4.0
 
-    def __init__(self, fleet: Fleet, run_dir: Path, time_scale: float = 1.0) -> None:
+    def __init__(
+        self, fleet: Fleet, run_dir: Path, time_scale: float = 1.0,
+        mock_options: dict[str, Any] | None = None,
+    ) -> None:
         super().__init__()
         self.fleet = fleet
-        self.flight = FleetFlight(fleet, run_dir, time_scale=time_scale, on_event=self._event)
+        self.flight = FleetFlight(fleet, run_dir, time_scale=time_scale,
+                                  mock_options=mock_options, on_event=self._event)
         self.all_selected = True
         self._events: queue.Queue[tuple[str, SessionEvent | str]] = queue.Queue()
         self._jobs: queue.Queue[tuple[str, Callable[[], Any]] | None] = queue.Queue()
@@ -275,6 +279,8 @@ class FleetApp(App[int]):
         return [v.name for v in self.fleet.vehicles].index(name)
 
 
-def run_fleet_app(fleet: Fleet, run_dir: Path, time_scale: float) -> int:
+def run_fleet_app(
+    fleet: Fleet, run_dir: Path, time_scale: float, mock_options: dict[str, Any] | None = None
+) -> int:
     """Run the fleet station until the operator quits; returns its exit code."""
-    return int(FleetApp(fleet, run_dir, time_scale).run() or 0)
+    return int(FleetApp(fleet, run_dir, time_scale, mock_options).run() or 0)
