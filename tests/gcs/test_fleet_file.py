@@ -235,7 +235,7 @@ def test_gcs_run_fleet_refuses_bad_options_before_flying(tmp_path) -> None:
     assert res.returncode == 2 and "--headless only" in res.stderr
     res = _gcs("run", str(FLEETS / "swap.toml"), "--headless", "--mock-option", "sysid=7")
     assert res.returncode == 2 and "set per vehicle by the fleet" in res.stderr
-    res = _gcs("run", str(FLEETS / "swap.toml"), "--headless", "--mock-option", "los=0.1")
+    res = _gcs("run", str(FLEETS / "swap.toml"), "--headless", "--mock-option", "nosuch=1")
     assert res.returncode == 2 and "--mock-option" in res.stderr
     (tmp_path / "f.toml").write_text(TWO.replace("home = [3.0, -1.0, 0.0]", "home = [3.0, 0.0]"))
     res = _gcs("run", str(tmp_path / "f.toml"), "--headless")
