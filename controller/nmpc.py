@@ -89,7 +89,7 @@ import ctypes
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,7 +97,7 @@ import numpy as np
 from controller.lyapunov import LbscGains
 from controller.model import NU, NX, QuadModel
 from controller.obstacles import Obstacle
-from controller.ocp import HESSIAN_MODES, NWIND, Ocp, make_spec, obstacle_slots
+from controller.ocp import HESSIAN_MODES, NWIND, Ocp, make_spec, neighbour_slots, obstacle_slots
 from controller.reference import RefBatch, Reference
 from controller.rti_riccati import NativeRiccati
 from controller.solvers import QP_SOLVERS, IpoptBackend, RtiBackend, RtiOptions, SolveResult
@@ -151,7 +151,8 @@ class NmpcConfig:
 
     ``Q`` (8 diag) weights the state error, ``R`` (4 diag) the input, ``Q_terminal`` (default
     Q) the terminal error; ``obstacle_lambda``/``obstacle_k`` are the sigmoid's lambda and k
-    (1/m^2); ``max_obstacles`` fixed parameter slots; ``deadline_s`` per-step solve budget (None:
+    (1/m^2); ``max_obstacles`` fixed parameter slots; ``max_neighbours`` per-stage moving-obstacle
+    slots (:meth:`NmpcController.set_neighbours`); ``deadline_s`` per-step solve budget (None:
     no budget). Fast-path knobs: ``sqp_iterations`` (1 = real-time iteration),
     ``hessian_mode`` (PSD treatment of the obstacle Hessian), ``hpipm_mode``,
     ``hpipm_cond_stages`` (HPIPM partial condensing of the N stages into this many, native
@@ -191,6 +192,7 @@ class NmpcConfig:
     solver: str = "fast"
     rk4_substeps: int = 1
     max_obstacles: int = 4
+    max_neighbours: int = 0
     deadline_s: float | None = None
     sqp_iterations: int = 1
     hessian_mode: str = "project"
@@ -227,6 +229,10 @@ class NmpcConfig:
             raise ValueError(f"rk4_substeps must be an integer >= 1, got {self.rk4_substeps!r}")
         if not (isinstance(self.max_obstacles, int) and self.max_obstacles >= 0):
             raise ValueError(f"max_obstacles must be an integer >= 0, got {self.max_obstacles!r}")
+        if not (isinstance(self.max_neighbours, int) and self.max_neighbours >= 0):
+            raise ValueError(
+                f"max_neighbours must be an integer >= 0, got {self.max_neighbours!r}"
+            )
         if self.deadline_s is not None and not self.deadline_s > 0:
             raise ValueError(f"deadline_s must be > 0 s or None, got {self.deadline_s!r}")
         if not (isinstance(self.sqp_iterations, int) and self.sqp_iterations >= 1):
@@ -274,6 +280,10 @@ class NmpcConfig:
             )
 
 
+#: Where the neighbours are over a step's horizon: stage times (N,) s -> centres (n, N, 3) m.
+NeighbourSource = Callable[[np.ndarray], np.ndarray] | np.ndarray
+
+
 class NmpcController:
     """The paper's NMPC. Build once (compiles on the first use of a structure), then ``step``."""
 
@@ -288,6 +298,7 @@ class NmpcController:
             Q_terminal=config.Q_terminal, rk4_substeps=config.rk4_substeps,
             max_obstacles=config.max_obstacles, obstacle_k=config.obstacle_k,
             stability_constraint=config.stability_constraint, obstacle_cost=config.obstacle_cost,
+            max_neighbours=config.max_neighbours,
         )
         t0 = time.perf_counter()
         self.ocp = Ocp(self.spec)
@@ -308,6 +319,7 @@ class NmpcController:
         offsets = self.ocp.param_offsets()
         self._off_wind, self._off_g = offsets["wind"], offsets["g"]
         self._off_obs = offsets["obstacles"]
+        self._off_nbr = offsets["neighbours"]
         #: the parameter vector p, filled in place every step (layout: ``controller.ocp``)
         self._p = np.zeros(self.spec.np_)
         self._p_xref = self._p[NX : NX + (config.N + 1) * NX].reshape(config.N + 1, NX)
@@ -324,6 +336,12 @@ class NmpcController:
             self._p_ptr = self._p.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         self._obstacle_block = np.zeros(0)
         self.set_obstacles(obstacles)
+        self._neighbour_source: NeighbourSource | None = None
+        self._neighbour_radius = 1.0
+        self._neighbour_shape = "sphere"
+        self._neighbour_lambda: float | None = None
+        self._neighbour_positions: np.ndarray | None = None
+        self._p[self._off_nbr :] = neighbour_slots(None, config.max_neighbours, config.N, 1.0, 0.0)
         self.fallback_count = 0
         self.last_solve: SolveResult | None = None
         self.reset()
@@ -355,6 +373,59 @@ class NmpcController:
         ).reshape(-1, 3)
         shift = math.log(1.0 / cfg.release_potential - 1.0) / cfg.obstacle_k
         self._release_rho2 = np.array([ob.safety_radius**2 + shift for ob in active])
+
+    def set_neighbours(
+        self, source: NeighbourSource | None, radius: float = 1.0, shape: str = "sphere",
+        lam: float | None = None,
+    ) -> None:
+        """Moving obstacles (the other vehicles of a fleet), at most ``max_neighbours``: each
+        step calls ``source(ts)`` with its stage times ts = t + k delta (s, (N,)) and gets
+        (n, N, 3) ENU m centres (this controller's frame; a non-finite row = unknown at that
+        stage: inactive), each a ``shape`` ("sphere"; "cylinder": vertical, horizontal
+        distance only) of safety radius ``radius`` (m) with weight ``lam`` (None: the
+        obstacles' lambda) and the obstacles' k. ``source`` may also be a fixed (n, N, 3)
+        array. None: no neighbours."""
+        if source is not None and self.config.max_neighbours == 0:
+            raise ValueError("this controller has max_neighbours=0 (no neighbour slots)")
+        if not (math.isfinite(radius) and radius > 0):
+            raise ValueError(f"neighbour radius must be > 0 m, got {radius!r}")
+        if shape not in ("sphere", "cylinder"):
+            raise ValueError(f"neighbour shape must be 'sphere' or 'cylinder', got {shape!r}")
+        if lam is not None and not (math.isfinite(lam) and lam >= 0):
+            raise ValueError(f"neighbour lambda must be >= 0, got {lam!r}")
+        self._neighbour_shape = shape
+        self._neighbour_lambda = lam
+        self._neighbour_source = source
+        self._neighbour_radius = float(radius)
+
+    @property
+    def neighbour_positions(self) -> np.ndarray | None:
+        """The neighbour centres (n, N, 3) the last step used, or None."""
+        return self._neighbour_positions
+
+    def _neighbour_lam(self) -> float:
+        cfg = self.config
+        lam = self._neighbour_lambda if self._neighbour_lambda is not None else cfg.obstacle_lambda
+        return lam if cfg.obstacle_cost else 0.0
+
+    def _fill_neighbours(self, t: float) -> None:
+        """Ask the neighbour source for this step's stage times; write the block into p."""
+        cfg = self.config
+        src = self._neighbour_source
+        if cfg.max_neighbours == 0:
+            return
+        pos = None
+        if src is not None:
+            ts = t + self._ref_offsets[: cfg.N]
+            pos = src(ts) if callable(src) else src
+            pos = None if pos is None else np.asarray(pos, dtype=float).reshape(-1, cfg.N, 3)
+            if pos is not None and pos.shape[0] == 0:
+                pos = None
+        self._neighbour_positions = pos
+        self._p[self._off_nbr :] = neighbour_slots(
+            pos, cfg.max_neighbours, cfg.N, self._neighbour_radius, self._neighbour_lam(),
+            self._neighbour_shape,
+        )
 
     def reset(self) -> None:
         """Forget the warm start (the next step starts from the rolled-out auxiliary law)."""
@@ -415,6 +486,7 @@ class NmpcController:
         u_max = model.u_max
 
         w0 = self._warm_start(x, t, reference, wind)
+        self._fill_neighbours(t)
         mode, g_row, rhs_row = self._constraint_row(x, x_ref, w0, g, g_h, h_saturated, box_best)
         p[self._off_g : self._off_g + NU] = g_row
         p[self._off_g + NU] = rhs_row
@@ -494,11 +566,24 @@ class NmpcController:
     def obstacle_avoidance_active(self, x: np.ndarray, x_ref: np.ndarray, w0: np.ndarray) -> bool:
         """The release rule: True if some obstacle's J_oa / lambda reaches ``release_potential``
         at the measured position x[:3], at a position of the warm start w0 (12 N,) or at a
-        reference position x_ref[:, :3] (rows over the horizon)."""
-        if not len(self._release_rho2):
-            return False
+        reference position x_ref[:, :3] (rows over the horizon); or if a neighbour's sphere
+        (``set_neighbours``) does so at the warm start's or the reference's position of the
+        same stage."""
         cfg = self.config
         body = np.asarray(w0).reshape(cfg.N, NU + NX)
+        nbr = self._neighbour_positions
+        if nbr is not None and self._neighbour_lam() > 0:
+            shift = math.log(1.0 / cfg.release_potential - 1.0) / cfg.obstacle_k
+            rho2 = self._neighbour_radius**2 + shift
+            mask = np.array([1.0, 1.0, 0.0 if self._neighbour_shape == "cylinder" else 1.0])
+            own = np.vstack([x[None, 0:3], body[: cfg.N - 1, NU : NU + 3]])  # stage 0..N-1
+            for pts in (own, x_ref[: cfg.N, 0:3]):
+                off = (nbr - pts[None, :, :]) * mask
+                d2 = np.einsum("jki,jki->jk", off, off)
+                if np.any(np.isfinite(d2)) and np.nanmin(d2) <= rho2:
+                    return True
+        if not len(self._release_rho2):
+            return False
         pts = np.vstack([x[None, 0:3], body[:, NU : NU + 3], x_ref[:, 0:3]])  # (2N + 2, 3)
         off = (pts[None, :, :] - self._release_centres[:, None, :]) * self._release_masks[:, None]
         d2 = np.einsum("mij,mij->mi", off, off)  # (M, 2N + 2) squared masked distances

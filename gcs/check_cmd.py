@@ -44,7 +44,7 @@ def register(app: typer.Typer) -> None:
         "check", short_help="Validate a mission: preflight, whole-flight plan, feasibility."
     )
     def check(
-        mission: Path = typer.Argument(..., help="Mission file (TOML)."),
+        mission: Path = typer.Argument(..., help="Mission or fleet file (TOML)."),
         strict: bool = typer.Option(
             False, "--strict", help="Treat every plan/feasibility WARNING as an error (exit 2)."
         ),
@@ -55,6 +55,10 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.table import Table
 
+        from gcs.fleet import check_fleet, is_fleet_document
+
+        if is_fleet_document(mission):  # a fleet file (top-level [fleet] / [[vehicles]])
+            raise typer.Exit(check_fleet(mission, strict))
         console = Console(soft_wrap=True)  # no hard breaks: the terminal wraps
         try:
             m = load_mission(mission)

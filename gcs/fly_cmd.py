@@ -42,6 +42,15 @@ def open_station(
     except ValueError as exc:
         typer.echo(str(exc), err=True)
         return 2
+    from gcs.fleet import is_fleet_document
+
+    if mission is not None and is_fleet_document(mission):  # a fleet: gcs.fleet.tui
+        from gcs.fleet.cli import run_fleet_command
+
+        return run_fleet_command(
+            mission, headless=False, connect=connect, out=None, speed=speed,
+            signing_key=signing_key, quiet=False, mock_options=opts,
+        )
     from gcs.tui.app import run_app
 
     return int(run_app(mission, connect, signing_key, speed, missions_dir, opts) or 0)
