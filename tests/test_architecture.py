@@ -78,23 +78,25 @@ def violations(path: Path) -> list[str]:
             "sitl_mock": {"controller", "mavcommon"},
             "study": {"controller"},
             "gcs": {"controller", "mavcommon", "gcs", "sitl_mock", "study", "campaign"},
-            "campaign": {"controller", "mavcommon", "gcs", "study"},
+            "campaign": {"controller", "mavcommon", "gcs", "study", "sitl_mock"},
         }[top]
         if head not in allowed:
             out.append(f"{me} imports {mod}")
-        elif top == "gcs":
-            if head == "sitl_mock" and not mod.startswith("sitl_mock.launcher"):
-                out.append(f"{me} imports {mod} (only sitl_mock.launcher is product API)")
-            if head in ("study", "campaign") and me != "gcs.cli":
-                out.append(f"{me} imports {mod} (only the CLI registers that command)")
-            if _is_cli(mod) and not _is_cli(me):
-                out.append(f"{me} imports the sub-command module {mod}")
-            if me.startswith(("gcs.link", "gcs.autopilot")) and mod.startswith(
-                ("gcs.engine", "gcs.tui", "gcs.plan", "gcs.record")
-            ):
-                out.append(f"{me} (link layer) imports {mod}")
-            if me.startswith("gcs.engine") and mod.startswith("gcs.tui"):
-                out.append(f"{me} (engine) imports the UI {mod}")
+            continue
+        if head == "sitl_mock" and top != "sitl_mock" and not mod.startswith("sitl_mock.launcher"):
+            out.append(f"{me} imports {mod} (only sitl_mock.launcher is product API)")
+        if top != "gcs":
+            continue
+        if head in ("study", "campaign") and me != "gcs.cli":
+            out.append(f"{me} imports {mod} (only the CLI registers that command)")
+        if _is_cli(mod) and not _is_cli(me):
+            out.append(f"{me} imports the sub-command module {mod}")
+        if me.startswith(("gcs.link", "gcs.autopilot")) and mod.startswith(
+            ("gcs.engine", "gcs.tui", "gcs.plan", "gcs.record")
+        ):
+            out.append(f"{me} (link layer) imports {mod}")
+        if me.startswith("gcs.engine") and mod.startswith("gcs.tui"):
+            out.append(f"{me} (engine) imports the UI {mod}")
     return out
 
 
@@ -116,6 +118,7 @@ def test_the_checker_catches_each_kind_of_violation(tmp_path: Path, monkeypatch)
         "gcs/g.py": "from sitl_mock.testing import running_mock\nimport sitl_mock.server\n",
         "gcs/h.py": "from study import bench\n",
         "gcs/j.py": "_COMMAND_MODULES: list[str] = ['campaign.cli']\n",
+        "campaign/k.py": "from sitl_mock.server import MockServer\n",
         "sitl_mock/i.py": "from .testing import MavClient\n",
     }
     for rel, text in cases.items():
