@@ -38,6 +38,8 @@ from typing import Annotated, Any, Literal
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from gcs.validation import first_error
+
 #: Scalar factors: name -> (lower bound, inclusive?, upper bound or None, unit).
 SCALAR_FACTORS: dict[str, tuple[float, bool, float | None, str]] = {
     "gust": (0.0, True, None, "m/s"),
@@ -193,35 +195,10 @@ class CampaignSpec:
         return tuple(f.name.split(".", 1)[1] for f in self.factors if f.name.startswith("ctrl."))
 
 
-def _key_path(loc: tuple[Any, ...]) -> str:
-    parts: list[str] = []
-    for p in loc:
-        if isinstance(p, int):
-            if parts:
-                parts[-1] = f"{parts[-1]}[{p}]"
-        elif isinstance(p, str) and ("[" in p or "function" in p or p in ("float", "int", "bool")):
-            continue
-        else:
-            parts.append(str(p))
-    return ".".join(parts)
-
-
 def _first_error(path: Path, exc: ValidationError, prefix: str = "") -> SpecError:
-    errs = exc.errors(include_url=False)
-    err = min(errs, key=lambda e: len([p for p in e["loc"] if isinstance(p, str) and "[" in p]))
-    key = _key_path(tuple(err["loc"]))
+    key, msg, _more = first_error(exc, "the campaign schema; see campaigns/README.md")
     if prefix:
         key = f"{prefix}.{key}" if key else prefix
-    msg = err["msg"]
-    if err["type"] == "extra_forbidden":
-        msg = "unknown key (not in the campaign schema; see campaigns/README.md)"
-    elif msg.startswith("Value error, "):
-        msg = msg[len("Value error, ") :]
-    inp = err.get("input")
-    if err["type"] not in ("extra_forbidden", "missing", "value_error") and not isinstance(
-        inp, dict
-    ):
-        msg = f"{msg} (got {inp!r})"
     return SpecError(path, key, msg)
 
 

@@ -22,6 +22,7 @@ from controller.lyapunov import LbscGains
 from controller.model import QuadModel
 from controller.obstacles import Obstacle
 from controller.reference import Reference
+from gcs.validation import first_error
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
@@ -418,39 +419,9 @@ class Mission:
     estimation: EstimationSpec = EstimationSpec()
 
 
-def _key_path(loc: tuple[Any, ...]) -> str:
-    """pydantic error location -> "section.key[i]" (drops union-branch tags)."""
-    parts: list[str] = []
-    for p in loc:
-        if isinstance(p, int):
-            if parts:
-                parts[-1] = f"{parts[-1]}[{p}]"
-        elif isinstance(p, str) and ("[" in p or "function" in p or p in ("float", "int", "bool")):
-            continue
-        else:
-            parts.append(str(p))
-    return ".".join(parts)
-
-
 def _first_error(path: Path, exc: ValidationError) -> MissionError:
-    errs = exc.errors(include_url=False)
-    # Prefer errors whose location is the most specific non-union branch
-    err = min(
-        errs, key=lambda e: (len([p for p in e["loc"] if isinstance(p, str) and "[" in p]), 0)
-    )
-    key = _key_path(tuple(err["loc"]))
-    msg = err["msg"]
-    if err["type"] == "extra_forbidden":
-        msg = "unknown key (not in the mission schema; see missions/README.md)"
-    elif msg.startswith("Value error, "):
-        msg = msg[len("Value error, ") :]
-    inp = err.get("input")
-    if err["type"] not in ("extra_forbidden", "missing", "value_error") and not isinstance(
-        inp, dict
-    ):
-        msg = f"{msg} (got {inp!r})"
-    more = f" (+{len(errs) - 1} more)" if len(errs) > 1 else ""
-    return MissionError(path, key, msg + more)
+    key, msg, more = first_error(exc, "the mission schema; see missions/README.md")
+    return MissionError(path, key, msg + (f" (+{more} more)" if more else ""))
 
 
 def parse_mission(text: str, path: str | Path = "<mission>") -> Mission:

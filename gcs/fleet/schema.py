@@ -44,10 +44,10 @@ from gcs.mission import (
     TrajectorySection,
     Vec3,
     VehicleSection,
-    _first_error,
     _Strict,
     parse_mission,
 )
+from gcs.validation import first_error
 
 #: ``connection`` value that means "start the bundled sitl-mock for this vehicle".
 BUNDLED_MOCK = "mock"
@@ -343,12 +343,8 @@ def parse_fleet(text: str, path: str | Path = "<fleet>") -> Fleet:
     try:
         doc = FleetFile.model_validate(data)
     except ValidationError as exc:
-        err = _first_error(path, exc)
-        if err.message.startswith("unknown key (not in the mission schema"):
-            err = MissionError(
-                path, err.key, "unknown key (not in the fleet schema; see fleets/README.md)"
-            )
-        raise err from None
+        key, msg, more = first_error(exc, "the fleet schema; see fleets/README.md")
+        raise MissionError(path, key, msg + (f" (+{more} more)" if more else "")) from None
     vehicles: list[FleetVehicle] = []
     seen_names: dict[str, int] = {}
     seen_sysids: dict[int, int] = {}
