@@ -17,6 +17,7 @@ from gcs.autopilot import autopilot_for, autopilot_or_default, registered
 from gcs.engine.types import PreflightCheck, PreflightReport
 from gcs.link import TelemetryState, mavlink
 from gcs.mission import Mission
+from gcs.plan import PlanReport
 from gcs.safety import is_stale
 
 #: Lowest battery charge (%) preflight accepts.
@@ -205,3 +206,18 @@ def preflight_report(
         note = f"Theorem 1 not evaluated: {exc}"
     ok = all(c.ok for c in checks if c.blocking)
     return PreflightReport(ok, tuple(checks), margin, satisfied, terms, note, x0.tolist())
+
+
+def plan_check(plan: PlanReport, strict: bool) -> PreflightCheck:
+    """The whole-flight plan as a preflight check: blocking when refused (``strict``: any
+    warning too), else a one-line account (margin, planned routes, first warning)."""
+    if plan.refused(strict):
+        tag = " (strict: warnings are errors)" if strict and not plan.errors else ""
+        return PreflightCheck("plan", False, f"mission refused{tag}: {plan.reason(strict)}")
+    rerouted = [p.phase for p in plan.phases if p.rerouted]
+    detail = f"whole flight clear of every obstacle (margin {plan.margin_m:.2f} m)"
+    if rerouted:
+        detail += "; planned routes for " + ", ".join(rerouted)
+    if plan.warnings:
+        detail += f"; {len(plan.warnings)} warning(s): {plan.warnings[0]}"
+    return PreflightCheck("plan", True, detail)

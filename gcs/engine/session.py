@@ -34,13 +34,13 @@ import numpy as np
 
 from controller.simulate import Controller
 from controller.theorem import Theorem1Result
-from gcs.autopilot import autopilot_or_default
 from gcs.engine.actor import JobQueue, job_name
 from gcs.engine.measure import PhaseTimeline, measure_flight
 from gcs.engine.paths import PathFlier
-from gcs.engine.preflight import preflight_report
+from gcs.engine.preflight import plan_check, preflight_report
 from gcs.engine.procedures import FlightState, Procedures, landed_disarmed
-from gcs.engine.summary import write_run_summary
+from gcs.engine.snapshot import build_snapshot
+from gcs.engine.summary import link_fields, plan_fields, write_run_summary
 from gcs.engine.tracking import Tracker
 from gcs.engine.types import (
     Interrupt,
@@ -495,66 +495,7 @@ class FlightSession:
     # ================================================================== snapshot
     def snapshot(self) -> SessionSnapshot:
         """A consistent view for a UI (cheap; call it at any rate from any thread)."""
-        st = self.link.telemetry() if self.link is not None else TelemetryState()
-        now = time.monotonic()
-        s = self._state
-        with s.lock:
-            solve = list(s.solve_ms)
-            step = s.last_step
-            t_ref = s.t_ref
-            phase, result, reason = s.phase, s.result, s.reason
-            u_sent = None if s.last_u_sent is None else s.last_u_sent.tolist()
-            steps, missed = s.steps, s.missed_periods
-            wind = None if s.wind_estimate is None else [float(w) for w in s.wind_estimate]
-        dur = float(self.mission.plan.track_duration_s)
-        pos = vel = None
-        yaw = yaw_rate = None
-        if st.has_state():
-            x = st.state_enu()
-            pos, vel, yaw, yaw_rate = x[0:3].tolist(), x[4:7].tolist(), float(x[3]), float(x[7])
-        link_status = (
-            "disconnected" if not st.connected else ("lost" if st.link_lost else "connected")
-        )
-        trip = self.safety.tripped
-        ap = autopilot_or_default(st.autopilot)
-        return SessionSnapshot(
-            phase=phase,
-            link_status=link_status,
-            heartbeat_age_s=None if st.heartbeat_wall is None else now - st.heartbeat_wall,
-            autopilot=st.autopilot_name,
-            mode=st.mode_name,
-            hold_mode=ap.hold_name,
-            land_mode=ap.land_name,
-            external_mode=ap.external_name,
-            armed=st.armed,
-            landed_state=st.landed_state_name,
-            battery_voltage_v=st.battery_voltage_v,
-            battery_remaining_pct=st.battery_remaining_pct,
-            position_enu=pos,
-            velocity_body=vel,
-            yaw_rad=yaw,
-            yaw_rate_rad_s=yaw_rate,
-            vehicle_time_s=None if st.vehicle_time_ms is None else st.vehicle_time_ms / 1000.0,
-            progress=min(1.0, max(0.0, t_ref / dur)) if dur > 0 else 0.0,
-            elapsed_s=t_ref,
-            remaining_s=max(0.0, dur - t_ref),
-            last_step=step,
-            last_u_sent=u_sent,
-            solve_ms_median=float(np.median(solve)) if solve else None,
-            solve_ms_p99=float(np.percentile(solve, 99)) if solve else None,
-            fallbacks=self.safety.fallbacks,
-            V=None if step is None else float(step.V),
-            margin=None if step is None else float(step.margin),
-            safety_counts=self.safety.counts_copy(),
-            missed_periods=missed,
-            steps=steps,
-            setpoints_sent=0 if self.link is None else self.link.sent_setpoints,
-            run_dir=str(self.run_dir),
-            result=result,
-            reason=reason,
-            tripped="" if trip is None else trip.message,
-            wind_estimate=wind,
-        )
+        return build_snapshot(self.link, self._state, self.mission, self.safety, self.run_dir)
 
     # ================================================================== jobs
     def _do_connect(self, timeout_s: float) -> TelemetryState:
@@ -620,7 +561,8 @@ class FlightSession:
         return report
 
     def _plan_check(self) -> PreflightCheck:
-        """The whole-flight plan as a preflight check (blocking when refused)."""
+        """The whole-flight plan (made once, here if ``gcs run`` did not pass it) as a preflight
+        check, blocking when refused."""
         try:
             if self.plan is None:
                 from gcs.plan import plan_report
@@ -628,17 +570,7 @@ class FlightSession:
                 self.plan = plan_report(self.mission)
         except Exception as exc:
             return PreflightCheck("plan", False, f"the whole-flight plan failed: {exc}")
-        rep = self.plan
-        if rep.refused(self.strict):
-            tag = " (strict: warnings are errors)" if self.strict and not rep.errors else ""
-            return PreflightCheck("plan", False, f"mission refused{tag}: {rep.reason(self.strict)}")
-        rerouted = [p.phase for p in rep.phases if p.rerouted]
-        detail = f"whole flight clear of every obstacle (margin {rep.margin_m:.2f} m)"
-        if rerouted:
-            detail += "; planned routes for " + ", ".join(rerouted)
-        if rep.warnings:
-            detail += f"; {len(rep.warnings)} warning(s): {rep.warnings[0]}"
-        return PreflightCheck("plan", True, detail)
+        return plan_check(self.plan, self.strict)
 
     def _do_mission(self) -> Outcome:
         tracker = Tracker(self._proc, self._build_controller())
@@ -680,27 +612,11 @@ class FlightSession:
             figures.note = f"whole-flight measurement failed: {exc}"
         if figures.series:
             self.record.write_flight_csv(figures.series)
-        link_in = {
-            "telemetry_invalid": int(st.invalid_count),
-            "telemetry_invalid_reason": st.invalid_reason,
-            "messages_received": int(getattr(st, "messages", 0) or 0),
-            "receive_errors": int(getattr(self.link, "receive_errors", 0) or 0),
-        }
-        plan = self.plan
         extra.setdefault("phase_timeline", self.timeline.as_list())
         extra.setdefault("no_clear_landing", self.paths.no_clear_landing or None)
-        extra.setdefault("link", link_in)
-        if plan is not None:
-            extra.setdefault(
-                "plan",
-                {
-                    "refused": plan.refused(self.strict),
-                    "reason": plan.reason(self.strict),
-                    "rerouted": [ph.phase for ph in plan.phases if ph.rerouted],
-                    "warnings": plan.warnings,
-                    "errors": plan.errors,
-                },
-            )
+        extra.setdefault("link", link_fields(st, self.link))
+        if self.plan is not None:
+            extra.setdefault("plan", plan_fields(self.plan, self.strict))
         summary, within, reason = write_run_summary(
             self.record,
             self.mission,

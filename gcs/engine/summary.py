@@ -16,8 +16,9 @@ from gcs.autopilot import autopilot_for
 from gcs.engine.measure import FlightFigures
 from gcs.engine.procedures import landed_disarmed
 from gcs.engine.types import PreflightReport
-from gcs.link import TelemetryState
+from gcs.link import TelemetryState, VehicleLink
 from gcs.mission import Mission
+from gcs.plan import PlanReport
 from gcs.record import FlightRecord
 from gcs.safety import SafetyMonitor
 
@@ -135,3 +136,25 @@ def write_run_summary(
         **({"min_clearance_m": metrics["min_clearance_m"]} if figures is not None else {}),
     )
     return summary, within, reason
+
+
+def link_fields(st: TelemetryState, link: VehicleLink | None) -> dict[str, Any]:
+    """summary.json ``link``: what came in (invalid state messages refused, and why; messages
+    received; receive errors)."""
+    return {
+        "telemetry_invalid": int(st.invalid_count),
+        "telemetry_invalid_reason": st.invalid_reason,
+        "messages_received": int(getattr(st, "messages", 0) or 0),
+        "receive_errors": int(getattr(link, "receive_errors", 0) or 0),
+    }
+
+
+def plan_fields(plan: PlanReport, strict: bool) -> dict[str, Any]:
+    """summary.json ``plan``: refused (and why), the rerouted phases, warnings and errors."""
+    return {
+        "refused": plan.refused(strict),
+        "reason": plan.reason(strict),
+        "rerouted": [ph.phase for ph in plan.phases if ph.rerouted],
+        "warnings": plan.warnings,
+        "errors": plan.errors,
+    }
