@@ -54,9 +54,15 @@ def _count(db: Path) -> int:
         return 0
 
 
+#: trials of the resume test: enough that a kill after the third commit lands mid-campaign even
+#: on an idle machine, where a short sim trial takes a fraction of a second (seen with 10: all
+#: committed before the poll saw 3)
+RESUME_TRIALS = 40
+
+
 @pytest.mark.slow
 def test_resume_after_kill(tmp_path: Path) -> None:
-    spec = write_spec(tmp_path, SPEC)
+    spec = write_spec(tmp_path, SPEC.replace("trials = 10", f"trials = {RESUME_TRIALS}"))
     out = tmp_path / "o"
     cmd = [sys.executable, "-m", "gcs.cli", "campaign", str(spec), "--out", str(out),
            "--workers", "1", "--quiet"]
@@ -66,14 +72,14 @@ def test_resume_after_kill(tmp_path: Path) -> None:
     try:
         deadline = time.monotonic() + 240
         while _count(db) < 3 and time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.2)
+            time.sleep(0.02)
         assert _count(db) >= 3, "the campaign did not commit 3 trials in time"
     finally:
         os.killpg(proc.pid, signal.SIGKILL)  # driver and its local Ray, no clean-up
         proc.wait(timeout=30)
         ray_stop_force()
     first = {r["trial_id"]: r for r in read_rows(db)}
-    assert 3 <= len(first) < 10, "killed before the end"
+    assert 3 <= len(first) < RESUME_TRIALS, "killed before the end"
     # a new run into the same directory without --resume is refused (exit 2)
     res = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "--resume" in res.stderr
@@ -81,15 +87,16 @@ def test_resume_after_kill(tmp_path: Path) -> None:
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     rows = {r["trial_id"]: r for r in read_rows(db)}
-    assert len(rows) == 10
+    assert len(rows) == RESUME_TRIALS
     for tid, r in first.items():  # finished trials were not run again
         assert rows[tid]["finished_utc"] == r["finished_utc"]
         assert rows[tid]["worker"] == r["worker"] and rows[tid]["wall_s"] == r["wall_s"]
     import json
 
     s = json.loads((tmp_path / "s.json").read_text())
-    assert s["trials"] == 10 and s["pending"] == 0 and s["ran"] == 10 - len(first)
-    assert s["completed"] + s["failed"] + s["errored"] == 10
+    assert s["trials"] == RESUME_TRIALS and s["pending"] == 0
+    assert s["ran"] == RESUME_TRIALS - len(first)
+    assert s["completed"] + s["failed"] + s["errored"] == RESUME_TRIALS
     assert s["results"] == str(db)
 
 
