@@ -5,7 +5,6 @@ NMPC's wind_enu parameter) the closed loop of controller.simulate with the estim
 
 from __future__ import annotations
 
-import inspect
 import math
 
 import numpy as np
@@ -183,12 +182,6 @@ def test_simulate_refuses_the_estimate_for_a_controller_without_wind_enu():
         simulate(CalmLbsc(), ref, None, x0, 1.0, 0.05, disturbance_estimate=True)
 
 
-def _nmpc_has_wind_enu() -> bool:
-    from controller.nmpc import NmpcController
-
-    return "wind_enu" in inspect.signature(NmpcController.step).parameters
-
-
 WIND = (0.5, 0.3, 0.0)
 
 
@@ -200,9 +193,6 @@ def _required_air_speed(ref: Reference, t: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not _nmpc_has_wind_enu(),
-                    reason="POST-MERGE TEST: needs NmpcController.step(..., wind_enu=...) from "
-                    "helper 'speed'; the coordinator runs it after merging both branches")
 def test_nmpc_circle_steady_wind_error_halves_with_the_estimate():
     """Issue item 5: the circle under a steady (0.5, 0.3, 0) m/s wind loses more than half of
     its tracking error with the disturbance estimate on, on a vehicle with the authority to
@@ -225,7 +215,6 @@ def test_nmpc_circle_steady_wind_error_halves_with_the_estimate():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not _nmpc_has_wind_enu(), reason="needs NmpcController.step(wind_enu=)")
 def test_nmpc_circle_wind_beyond_u_max_estimate_removes_only_the_steady_part():
     """With u_max = 1 m/s the upwind leg needs more air speed than the input bound allows
     (1.21 m/s): there the error is the bound's, whatever the model knows. Away from that leg

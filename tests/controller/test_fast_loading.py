@@ -13,14 +13,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from controller import codegen_cache
 
-pytestmark = pytest.mark.skipif(
-    codegen_cache.casadi_hpipm_files() is None or codegen_cache.find_compiler() is None,
-    reason="needs the CasADi wheel's HPIPM and a C compiler",
-)
+# the fast path needs the CasADi wheel's HPIPM and a C compiler (README: gcc is required):
+# without them these tests fail loudly instead of skipping
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -18,7 +18,6 @@ import pytest
 from gcs.identify.excitation import build_excitation
 from sitl_mock.testing import running_mock
 
-mavsdk = pytest.importorskip("mavsdk")  # dev extra
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[2]
