@@ -130,8 +130,15 @@ def test_gcs_fly_in_tmux(terminal: Terminal, tmp_path: Path) -> None:
     screen = terminal.wait_for(lambda s: "Preflight: PASSED" in s, 90, "preflight result")
     assert "Theorem 1" in screen
     terminal.keys("Enter")
+    # the dialog closes when the app gets to the key: on a loaded machine that is not at once,
+    # and the panels behind the dialog already show telemetry, so wait for the dialog to go
     first = terminal.wait_for(
-        lambda s: vehicle_time(s) is not None and "CONNECTED" in s, 10, "telemetry"
+        lambda s: "Preflight: PASSED" not in s
+        and "mock pid" in s
+        and vehicle_time(s) is not None
+        and "CONNECTED" in s,
+        20,
+        "the preflight dialog to close and telemetry",
     )
     pid = re.search(r"mock pid (\d+)", first)
     assert pid, first
@@ -144,7 +151,7 @@ def test_gcs_fly_in_tmux(terminal: Terminal, tmp_path: Path) -> None:
     assert field(later, "landed") == "ON_GROUND"
 
     terminal.keys("t")
-    terminal.wait_for(lambda s: "Arm and take off?" in s, 5, "the take-off confirmation")
+    terminal.wait_for(lambda s: "Arm and take off?" in s, 20, "the take-off confirmation")
     terminal.keys("y")
     screen = terminal.wait_for(
         lambda s: field(s, "landed") == "IN_AIR" and "ARMED" in s, 60, "airborne"
@@ -153,7 +160,7 @@ def test_gcs_fly_in_tmux(terminal: Terminal, tmp_path: Path) -> None:
     assert field(screen, "mode").startswith(("OFFBOARD", "AUTO.LOITER"))
 
     terminal.keys("q")
-    terminal.wait_for(lambda s: "Quit while flying?" in s, 5, "the quit dialog")
+    terminal.wait_for(lambda s: "Quit while flying?" in s, 20, "the quit dialog")
     terminal.keys("h")
     terminal.wait_for(lambda s: "GCS-EXIT=0" in s, 60, "gcs fly to exit")
 
