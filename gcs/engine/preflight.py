@@ -199,8 +199,11 @@ def preflight_report(
             note = f"Theorem 1 holds at the start state: margin {margin:+.3f}"
         else:
             note = (
-                f"Theorem 1 NOT met at the start state (margin {margin:+.3f}): the paper's "
-                "recursive-feasibility guarantee does not hold for this flight; flying anyway"
+                f"Theorem 1 not certified at the start state (margin {margin:+.3f}): its "
+                "sufficient condition for recursive feasibility fails, so feasibility is not "
+                "guaranteed in advance (advisory, not blocking; the paper's own mission fails it "
+                "too); an infeasible (1d) is relaxed or falls back per [controller] "
+                "infeasible_constraint, and the record counts such steps"
             )
     except Exception as exc:
         note = f"Theorem 1 not evaluated: {exc}"

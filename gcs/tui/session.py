@@ -343,7 +343,7 @@ class LocalSession(_SessionBase):
         else:
             headline = "FAILED: " + "; ".join(f"{c.name}: {c.detail}" for c in failed)
         if report.theorem_margin is not None:  # short: the Mission panel shows it on one line
-            verdict = "holds" if report.theorem_satisfied else "NOT met"
+            verdict = "holds" if report.theorem_satisfied else "not certified"
             headline += f", Theorem 1 {verdict} ({report.theorem_margin:+.2f})"
         return PreflightInfo(report.ok, headline, report.lines(), report.theorem_margin)
 
