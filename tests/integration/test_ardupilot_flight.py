@@ -208,13 +208,27 @@ def test_stalled_gcs_leaves_ardupilot_on_a_stale_command_for_guid_timeout_only(t
     after = [_speed(r) for r in rows if float(r["t"]) > t_to + 1.0]
     assert before and min(before) > 0.3, before
     assert after and max(after) < 0.15, after
-    # the station, running again, found itself stalled and commanded BRAKE, then landed
+    # the station, running again, found itself stalled and commanded BRAKE, then landed. Who
+    # sees the stall first is a race between two legitimate paths (the stream watchdog: event
+    # "failsafe"; the control loop's lost-state rule: event "telemetry_lost"), so the wire is
+    # the judge: a DO_SET_MODE to BRAKE from the station after the stall, and the vehicle in it
+    msgs = read_tlog(out / "telemetry.tlog")
     events = [json.loads(ln) for ln in (out / "events.jsonl").read_text().splitlines()]
-    assert any(e["kind"] == "failsafe" and "BRAKE" in e["message"] for e in events), events[-8:]
+    said = [e for e in events if e["kind"] in ("failsafe", "telemetry_lost")]
+    assert any("BRAKE" in e["message"] for e in said), events[-8:]
+    brake_cmds = [
+        m
+        for m in msgs
+        if m.get_srcSystem() == 255
+        and m.get_type() == "COMMAND_LONG"
+        and m.command == mavutil.mavlink.MAV_CMD_DO_SET_MODE
+        and round(m.param2) == BRAKE
+    ]
+    assert brake_cmds, "the station never commanded BRAKE"
+    assert BRAKE in vehicle_modes(msgs)
     assert code == 1
     summary = json.loads((out / "summary.json").read_text())
     assert summary["result"] == "aborted" and "GUIDED" in summary["reason"]
-    msgs = read_tlog(out / "telemetry.tlog")
     check_ended_landed_disarmed([m for m in msgs if m.get_srcSystem() == 1])
     assert json.loads((log / "summary.json").read_text())["final"]["armed"] is False
 
