@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from gcs.engine import Interrupt, Outcome, Phase, PreflightCheck, Result, preflight_report
@@ -46,6 +46,7 @@ def test_nothing_missed_before_the_first_step():
     periods_late=st.floats(-0.25, 100.0),
     delta=st.floats(10.0, 200.0),
 )
+@example(tick=524279.0, periods_late=0.75, delta=12.044043487926274)  # on a tick, to the bit
 def test_the_state_answers_the_last_tick_within_tolerance(tick, periods_late, delta):
     tol = delta / 4.0
     t_state = tick + periods_late * delta  # at most tol early: the loop waits for tick - tol
@@ -53,7 +54,11 @@ def test_the_state_answers_the_last_tick_within_tolerance(tick, periods_late, de
     k = t.missed + 1
     answered = tick + t.missed * delta
     assert t.tick_ms == pytest.approx(tick + k * delta)
-    assert answered <= t_state + tol + 1e-6 < t.tick_ms + 1e-6
+    # a state exactly tol before a tick may answer it or the previous one: which is decided by
+    # the last bit of the sum, so both sides get a rounding allowance (relative to the times)
+    eps = 1e-9 * max(1.0, abs(t_state)) + 1e-9
+    assert answered <= t_state + tol + eps
+    assert t_state + tol <= t.tick_ms + eps
     assert t.next_ms == pytest.approx(t.tick_ms - tol)
 
 
