@@ -29,8 +29,6 @@ Optional HPIPM settings (``NativeRti`` arguments): partial condensing of the N s
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import logging
 import os
 from pathlib import Path
 
@@ -40,8 +38,7 @@ import numpy as np
 from controller import codegen_cache
 from controller.model import NU, NX
 from controller.ocp import Ocp
-
-log = logging.getLogger("controller.nmpc")
+from controller.rti_driver import DOUBLE_P, DriverHandle, load_driver, rti_functions
 
 #: Bump when the C driver changes.
 DRIVER_VERSION = 3
@@ -343,18 +340,15 @@ def check_identity(lib: ctypes.CDLL, intended: tuple[Path, Path]) -> tuple[str, 
     return got
 
 
-class NativeRti:
+class NativeRti(DriverHandle):
     """ctypes handle on the compiled driver. ``step(w, p)`` updates w in place."""
 
     def __init__(self, ocp: Ocp, hessian_mode: str, hpipm_mode: str, iter_max: int,
                  tol: tuple[float, float, float, float], cond_stages: int = 0,
                  ric_alg: int = -1, mu0: float = 0.0) -> None:
+        assert NX == 8 and NU == 4  # the driver is written for the paper's model sizes
         spec = ocp.spec
-        data_fn = ocp.stage_arrays_function(hessian_mode)
-        cost_fn = ocp.mapped_cost_function()
-        cost_fn = ca.Function("nmpc_rti_cost", [*cost_fn.mx_in()], cost_fn.call(cost_fn.mx_in()))
-        graph = data_fn.serialize() + cost_fn.serialize()
-        graph_hash = hashlib.sha256(graph.encode()).hexdigest()
+        data_fn, cost_fn, graph_hash = rti_functions(ocp, hessian_mode)
         self.cache_key = codegen_cache.structure_key(
             "rti-native", DRIVER_VERSION, _DRIVER_C, spec, hessian_mode, ca.__version__,
             codegen_cache.CFLAGS, graph_hash,
@@ -369,61 +363,24 @@ class NativeRti:
         # bind HPIPM/BLASFEO to the wheel's copies by absolute path before the driver loads
         # (its DT_NEEDED entries then match these objects; LD_LIBRARY_PATH is never searched)
         self._pinned = codegen_cache.preload_by_path([files[1], files[0]])
-        self.lib: ctypes.CDLL | None = None
-        for rebuild in (False, True):  # a cached file that does not load is rebuilt once
-            lib_path = codegen_cache.build_library(
-                "nmpc_rti", self.cache_key, [data_fn, cost_fn], {"nmpc_rti_driver.c": _DRIVER_C},
-                include_dirs=[include_dir], lib_dirs=[lib_dir], libs=["hpipm", "blasfeo", "dl"],
-                ldflags=["-Wl,-Bsymbolic"],  # bind the driver's calls inside this library
-                rebuild=rebuild,
-            )
-            if lib_path is None:
-                raise RuntimeError("native RTI driver could not be built")
-            try:
-                self.lib = codegen_cache.load_library(lib_path)
-                break
-            except OSError as exc:
-                log.warning("cached %s does not load (%s)", lib_path, exc)
-        if self.lib is None:
-            raise RuntimeError("native RTI driver could not be loaded")
-        self.hpipm_file, self.blasfeo_file = check_identity(self.lib, files)
-        dp = ctypes.POINTER(ctypes.c_double)
-        self.lib.nmpc_rti_create.restype = ctypes.c_void_p
-        self.lib.nmpc_rti_create.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp,
-                                             ctypes.c_int, ctypes.c_int, dp, ctypes.c_int,
-                                             ctypes.c_int, ctypes.c_double]
-        self.lib.nmpc_rti_step.restype = ctypes.c_int
-        self.lib.nmpc_rti_step.argtypes = [ctypes.c_void_p, dp, dp, dp]
-        self.lib.nmpc_rti_free.restype = None
-        self.lib.nmpc_rti_free.argtypes = [ctypes.c_void_p]
+        lib = load_driver(
+            "native RTI driver", self.cache_key, [data_fn, cost_fn],
+            {"nmpc_rti_driver.c": _DRIVER_C},
+            include_dirs=[include_dir], lib_dirs=[lib_dir], libs=["hpipm", "blasfeo", "dl"],
+            ldflags=["-Wl,-Bsymbolic"],  # bind the driver's calls inside this library
+        )
+        self.hpipm_file, self.blasfeo_file = check_identity(lib, files)
+        dp = DOUBLE_P
         u_max = np.ascontiguousarray(spec.u_max, dtype=float)
         R2 = np.ascontiguousarray(2 * spec.delta * np.array(spec.R), dtype=float)
         tol_arr = np.ascontiguousarray(tol, dtype=float)
         ng0 = 1 if spec.stability_constraint else 0
-        handle = self.lib.nmpc_rti_create(
-            spec.N, ng0, ocp.param_offsets()["g"], u_max.ctypes.data_as(dp),
-            R2.ctypes.data_as(dp), HPIPM_MODES[hpipm_mode], int(iter_max),
-            tol_arr.ctypes.data_as(dp), int(cond_stages), int(ric_alg), float(mu0),
+        super().__init__(
+            lib, "nmpc_rti",
+            [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp, ctypes.c_int, ctypes.c_int, dp,
+             ctypes.c_int, ctypes.c_int, ctypes.c_double],
+            [spec.N, ng0, ocp.param_offsets()["g"], u_max.ctypes.data_as(dp),
+             R2.ctypes.data_as(dp), HPIPM_MODES[hpipm_mode], int(iter_max),
+             tol_arr.ctypes.data_as(dp), int(cond_stages), int(ric_alg), float(mu0)],
+            spec.nw, spec.np_, "HPIPM",
         )
-        if not handle:
-            raise RuntimeError("HPIPM workspace allocation failed")
-        self._handle = ctypes.c_void_p(handle)
-        self._step = self.lib.nmpc_rti_step
-        self._free = self.lib.nmpc_rti_free
-        self.w = np.zeros(spec.nw)
-        self.p = np.zeros(spec.np_)
-        self.info = np.zeros(11)
-        self._w_ptr = self.w.ctypes.data_as(dp)
-        self._p_ptr = self.p.ctypes.data_as(dp)
-        self._info_ptr = self.info.ctypes.data_as(dp)
-        assert NX == 8 and NU == 4  # the driver is written for the paper's model sizes
-
-    def step(self) -> int:
-        """One RTI on ``self.w`` / ``self.p`` (fill them first); returns the status."""
-        return int(self._step(self._handle, self._w_ptr, self._p_ptr, self._info_ptr))
-
-    def __del__(self) -> None:
-        handle = getattr(self, "_handle", None)
-        if handle is not None and handle.value:
-            self._free(handle)
-            self._handle = None

@@ -23,7 +23,6 @@ the hot path.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 from pathlib import Path
 
 import casadi as ca
@@ -32,6 +31,7 @@ import numpy as np
 from controller import codegen_cache
 from controller.model import NU, NX
 from controller.ocp import Ocp
+from controller.rti_driver import DOUBLE_P, DriverHandle, load_driver, rti_functions
 
 #: Bump when the C driver changes.
 DRIVER_VERSION = 8
@@ -44,7 +44,7 @@ def driver_source(N: int) -> str:
     return f"#define NH {int(N)}\n" + _SOURCE.read_text()
 
 
-class NativeRiccati:
+class NativeRiccati(DriverHandle):
     """ctypes handle on the compiled Riccati driver; the interface of
     ``controller.rti_native.NativeRti``: fill ``w``/``p``, call ``step()``, read ``w``/``info``."""
 
@@ -52,64 +52,34 @@ class NativeRiccati:
                  tol: tuple[float, float, float, float], mu0: float = 0.0) -> None:
         assert NX == 8 and NU == 4  # the solver is written for the paper's model sizes
         spec = ocp.spec
-        data_fn = ocp.stage_arrays_function(hessian_mode)
-        cost_fn = ocp.mapped_cost_function()
-        cost_fn = ca.Function("nmpc_rti_cost", [*cost_fn.mx_in()], cost_fn.call(cost_fn.mx_in()))
-        graph = data_fn.serialize() + cost_fn.serialize()
-        graph_hash = hashlib.sha256(graph.encode()).hexdigest()
+        data_fn, cost_fn, graph_hash = rti_functions(ocp, hessian_mode)
         source = driver_source(spec.N)
         self.cache_key = codegen_cache.structure_key(
             "rti-riccati", DRIVER_VERSION, source, spec, hessian_mode, ca.__version__,
             codegen_cache.NATIVE_CFLAGS, codegen_cache.cpu_id(), graph_hash,
         )
-        self.lib: ctypes.CDLL | None = None
-        for rebuild in (False, True):  # a cached file that does not load is rebuilt once
-            lib_path = codegen_cache.build_library(
-                "nmpc_rti", self.cache_key, [data_fn, cost_fn], {"nmpc_ric_driver.c": source},
-                cflags=codegen_cache.NATIVE_CFLAGS, rebuild=rebuild,
-            )
-            if lib_path is None:
-                raise RuntimeError("Riccati RTI driver could not be built")
-            try:
-                self.lib = codegen_cache.load_library(lib_path)
-                break
-            except OSError:
-                continue
-        if self.lib is None:
-            raise RuntimeError("Riccati RTI driver could not be loaded")
-        dp = ctypes.POINTER(ctypes.c_double)
-        self.lib.nmpc_ric_create.restype = ctypes.c_void_p
-        self.lib.nmpc_ric_create.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp,
-                                             ctypes.c_int, dp, ctypes.c_double]
-        self.lib.nmpc_ric_step.restype = ctypes.c_int
-        self.lib.nmpc_ric_step.argtypes = [ctypes.c_void_p, dp, dp, dp]
-        self.lib.nmpc_ric_free.restype = None
-        self.lib.nmpc_ric_free.argtypes = [ctypes.c_void_p]
-        self.lib.nmpc_ric_set_aux.restype = None
-        self.lib.nmpc_ric_set_aux.argtypes = [ctypes.c_void_p, ctypes.c_int, dp]
-        self.lib.nmpc_ric_prepare.restype = ctypes.c_int
-        self.lib.nmpc_ric_prepare.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
-        self.lib.nmpc_ric_checks.restype = None
-        self.lib.nmpc_ric_checks.argtypes = [ctypes.c_void_p, dp, dp, dp]
+        lib = load_driver(
+            "Riccati RTI driver", self.cache_key, [data_fn, cost_fn],
+            {"nmpc_ric_driver.c": source}, cflags=codegen_cache.NATIVE_CFLAGS,
+        )
+        dp = DOUBLE_P
+        lib.nmpc_ric_set_aux.restype = None
+        lib.nmpc_ric_set_aux.argtypes = [ctypes.c_void_p, ctypes.c_int, dp]
+        lib.nmpc_ric_prepare.restype = ctypes.c_int
+        lib.nmpc_ric_prepare.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
+        lib.nmpc_ric_checks.restype = None
+        lib.nmpc_ric_checks.argtypes = [ctypes.c_void_p, dp, dp, dp]
         u_max = np.ascontiguousarray(spec.u_max, dtype=float)
         R2 = np.ascontiguousarray(2 * spec.delta * np.array(spec.R), dtype=float)
         tol_arr = np.ascontiguousarray(tol, dtype=float)
         ng0 = 1 if spec.stability_constraint else 0
-        handle = self.lib.nmpc_ric_create(
-            spec.N, ng0, ocp.param_offsets()["g"], u_max.ctypes.data_as(dp),
-            R2.ctypes.data_as(dp), int(iter_max), tol_arr.ctypes.data_as(dp), float(mu0),
+        super().__init__(
+            lib, "nmpc_ric",
+            [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp, ctypes.c_int, dp, ctypes.c_double],
+            [spec.N, ng0, ocp.param_offsets()["g"], u_max.ctypes.data_as(dp),
+             R2.ctypes.data_as(dp), int(iter_max), tol_arr.ctypes.data_as(dp), float(mu0)],
+            spec.nw, spec.np_, "Riccati RTI",
         )
-        if not handle:
-            raise RuntimeError("Riccati RTI workspace allocation failed")
-        self._handle = ctypes.c_void_p(handle)
-        self._step = self.lib.nmpc_ric_step
-        self._free = self.lib.nmpc_ric_free
-        self.w = np.zeros(spec.nw)
-        self.p = np.zeros(spec.np_)
-        self.info = np.zeros(11)
-        self._w_ptr = self.w.ctypes.data_as(dp)
-        self._p_ptr = self.p.ctypes.data_as(dp)
-        self._info_ptr = self.info.ctypes.data_as(dp)
         self._off_wind = ocp.param_offsets()["wind"]
         #: prepare's inputs: [x (8), wind ENU (3), eta_r_ddot(t) (4)], eta and eta_dot
         #: (N+1, 4) at t + delta k; outputs: [h (4), g (4), V, g'h, box best, h saturated]
@@ -133,8 +103,7 @@ class NativeRiccati:
         arr = np.ascontiguousarray(law, dtype=float).reshape(-1)
         if arr.shape != (66,):
             raise ValueError(f"auxiliary-law constants must have 66 entries, got {arr.shape}")
-        dp = ctypes.POINTER(ctypes.c_double)
-        self.lib.nmpc_ric_set_aux(self._handle, self._off_wind, arr.ctypes.data_as(dp))
+        self.lib.nmpc_ric_set_aux(self._handle, self._off_wind, arr.ctypes.data_as(DOUBLE_P))
         self._has_aux = True
 
     def prepare(self, p_ptr: ctypes._Pointer) -> None:  # type: ignore[type-arg]
@@ -149,13 +118,3 @@ class NativeRiccati:
         (the row the step imposed): ``chk``."""
         self._checks(self._handle, self._w_ptr, self._p_ptr, self._chk_ptr)
         return self.chk
-
-    def step(self) -> int:
-        """One RTI on ``self.w`` / ``self.p`` (fill them first); returns the status."""
-        return int(self._step(self._handle, self._w_ptr, self._p_ptr, self._info_ptr))
-
-    def __del__(self) -> None:
-        handle = getattr(self, "_handle", None)
-        if handle is not None and handle.value:
-            self._free(handle)
-            self._handle = None
