@@ -6,10 +6,11 @@ one control thread that runs every operator command as a job, in order, and insi
 own threads and reads :meth:`FlightSession.snapshot` and :attr:`FlightSession.events`.
 
 Interrupts: :meth:`pause`, :meth:`resume`, :meth:`land`, :meth:`abort` and :meth:`close` stop
-what the control thread runs within one control period. Land and abort are urgent jobs: they
-run next, ahead of (and cancelling) queued commands. Every job's outcome is observable: a job
-that fails emits a ``command_failed`` event (events.jsonl) and a log line, whether or not a
-caller waits for its Future.
+what the control thread runs within one control period; how each is carried out is
+:mod:`gcs.engine.interrupts`. Land and abort are urgent jobs: they run next, ahead of (and
+cancelling) queued commands. Every job's outcome is observable: a job that fails emits a
+``command_failed`` event (events.jsonl) and a log line, whether or not a caller waits for its
+Future (:mod:`gcs.engine.actor`).
 
 Waits: commands that fly (take-off, mission, land) are bounded by progress, not a constant:
 the caller gives up only when the control thread shows no sign of life for
@@ -22,7 +23,6 @@ import contextlib
 import logging
 import queue
 import sys
-import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
@@ -34,8 +34,10 @@ import numpy as np
 
 from controller.simulate import Controller
 from controller.theorem import Theorem1Result
-from gcs.engine.actor import JobQueue, job_name
+from gcs.engine.actor import ControlThread
+from gcs.engine.interrupts import InterruptHandler, stale_interrupts
 from gcs.engine.measure import PhaseTimeline, measure_flight
+from gcs.engine.params import ChangedParams
 from gcs.engine.paths import PathFlier
 from gcs.engine.preflight import plan_check, preflight_report
 from gcs.engine.procedures import FlightState, Procedures, landed_disarmed
@@ -45,12 +47,10 @@ from gcs.engine.tracking import Tracker
 from gcs.engine.types import (
     Interrupt,
     InterruptBox,
-    Interrupted,
     Outcome,
     Phase,
     PreflightCheck,
     PreflightReport,
-    SessionError,
     SessionEvent,
     SessionSnapshot,
 )
@@ -134,11 +134,11 @@ class FlightSession:
             self.time_scale,
         )
         self._preflight: PreflightReport | None = None
-        self._restore_params = bool(restore_params)
+        self._params = ChangedParams(self._emit, self.time_scale, restore=restore_params)
         #: parameters the autopilot's preflight changed: name -> value before the first change
-        self.changed_params: dict[str, float] = {}
+        self.changed_params: dict[str, float] = self._params.changed
         #: name -> True once set back to its old value (confirmed), False if that failed
-        self.restored_params: dict[str, bool] = {}
+        self.restored_params: dict[str, bool] = self._params.restored
         self._watchdog = StreamWatchdog(self._state, self._proc, self.time_scale)
         self._watchdog.start()
         #: the Future of the last :meth:`abort` (None: no abort asked)
@@ -154,72 +154,44 @@ class FlightSession:
             lambda: self.timeline.current,
             lambda phase: self.timeline.pin(phase, self._vehicle_time_s()),
         )
-        self._jobs = JobQueue(
-            lambda name, why: self._emit("command_cancelled", f"{name} {why}", "warning")
+        self._handler = InterruptHandler(
+            self._proc,
+            self._state,
+            self.safety,
+            self.limits,
+            self.paths,
+            self.timeline,
+            self._emit,
+            self._vehicle_time_s,
         )
-        self._busy = self._jobs.busy
-        self._closed = False
         # The control thread shares the GIL with the receive thread: hand it over quickly.
         if sys.getswitchinterval() > 0.001:
             sys.setswitchinterval(0.001)
-        self._thread = threading.Thread(target=self._control_loop, name="gcs-control", daemon=True)
-        self._thread.start()
+        self._control = ControlThread(
+            on_start=self._job_starts,
+            on_failure=self._job_failed,
+            on_cancel=lambda name, why: self._emit("command_cancelled", f"{name} {why}", "warning"),
+            last_beat_wall=lambda: self._state.beat_wall,
+            stall_timeout_s=self.stall_timeout_s,
+        )
+        self._busy = self._control.busy
+        self._guarded = self._handler.guarded
 
     # ================================================================== actor plumbing
-    def _control_loop(self) -> None:
-        while (item := self._jobs.take()) is not None:
-            urgent, fn, fut = item
-            if not fut.set_running_or_notify_cancel():
-                continue
-            self._busy.set()
-            self._state.beat()
-            # interrupts aimed at an earlier job do not carry over; an urgent job serves them
-            stale = [Interrupt.PAUSE, Interrupt.RESUME]
-            if urgent:
-                stale += [Interrupt.ABORT, Interrupt.LAND]
-            self._interrupts.discard(*stale)
-            name = job_name(fn)
-            try:
-                fut.set_result(fn())
-            except BaseException as exc:  # hand every failure to the caller, and log it
-                self._emit("command_failed", f"{name} failed: {exc}", "critical", command=name)
-                log.warning("%s failed: %s", name, exc)
-                fut.set_exception(exc)
-            finally:
-                self._busy.clear()
+    def _job_starts(self, urgent: bool) -> None:
+        """On the control thread, before a job: a sign of life; interrupts aimed at an
+        earlier job do not carry over (an urgent job serves ABORT/LAND)."""
+        self._state.beat()
+        self._interrupts.discard(*stale_interrupts(urgent))
+
+    def _job_failed(self, name: str, exc: BaseException) -> None:
+        self._emit("command_failed", f"{name} failed: {exc}", "critical", command=name)
+        log.warning("%s failed: %s", name, exc)
 
     def submit(self, fn: Callable[[], Any], *, urgent: bool = False) -> Future:
         """Run ``fn`` on the control thread; returns its Future. ``urgent``: ahead of every
         queued job (which are cancelled). A failure is also emitted as ``command_failed``."""
-        fut: Future = Future()
-        if self._closed:
-            fut.set_exception(SessionError("session is closed"))
-        else:
-            self._jobs.put(fn, fut, urgent=urgent)
-        return fut
-
-    def _call(self, fn: Callable[[], Any], timeout_s: float) -> Any:
-        """Submit and wait at most ``timeout_s`` wall seconds."""
-        fut = self.submit(fn)
-        try:
-            return fut.result(timeout=timeout_s)
-        except TimeoutError:
-            raise SessionError(f"{job_name(fn)} timed out after {timeout_s} s") from None
-
-    def _await(self, fut: Future, what: str) -> Any:
-        """Wait for ``fut`` while the control thread shows progress (a beat at least every
-        ``stall_timeout_s`` wall seconds once the job runs)."""
-        while True:
-            try:
-                return fut.result(timeout=0.25)
-            except TimeoutError:
-                if self._busy.is_set() and time.monotonic() - self._state.beat_wall > (
-                    self.stall_timeout_s
-                ):
-                    raise SessionError(
-                        f"{what}: no progress for {self.stall_timeout_s:.0f} s (control thread "
-                        "stuck); the vehicle's failsafe is in charge if it was streaming"
-                    ) from None
+        return self._control.submit(fn, urgent=urgent)
 
     def _emit(self, kind: str, message: str, severity: str = "info", **data: Any) -> None:
         t = self._vehicle_time_s()
@@ -250,103 +222,11 @@ class FlightSession:
         st = self.link.telemetry()
         return None if st.vehicle_time_ms is None else st.vehicle_time_ms / 1000.0
 
-    def _guarded(self, fn: Callable[[], Any], raise_after: bool = True) -> Callable[[], Any]:
-        """Run ``fn``; an interrupt inside it is handled here. Then, with ``raise_after``, a
-        SessionError tells the caller the command did not complete; otherwise the
-        :class:`Outcome` is returned."""
-
-        def run() -> Any:
-            try:
-                return fn()
-            except Interrupted as it:
-                outcome = self._handle_interrupt(it.kind)
-                if raise_after:
-                    raise SessionError(
-                        f"{job_name(fn)} interrupted: {self._state.reason or it.kind} ({outcome})"
-                    ) from None
-                return outcome
-
-        run.__name__ = getattr(fn, "__name__", "command")
-        return run
-
-    def _enter_abort(self) -> None:
-        """The measured flight enters (sticky) phase ``abort``."""
-        self.timeline.enter("abort", self._vehicle_time_s())
-
-    def _do_abort(self) -> None:
-        """Hold at once (2 s of vehicle time to confirm), then the clear landing from where
-        the vehicle is (:meth:`gcs.engine.paths.PathFlier.land_clear`): never a descent into
-        an obstacle; with no clear way down it holds and says so (SessionError)."""
-        self._enter_abort()
-        try:
-            self._proc.hold_mode(timeout_vehicle_s=2.0)
-        except SessionError as exc:
-            self._emit("abort", f"Hold not confirmed ({exc}); landing anyway", "warning")
-        try:
-            self.paths.land_clear()
-        finally:
-            with self._state.lock:
-                self._state.result = "aborted"
-
-    def _handle_interrupt(self, kind: Interrupt) -> Outcome:
-        """Carry out an interrupt taken inside a job. Operator LAND/ABORT only stop the job:
-        their urgent job (queued by :meth:`land` / :meth:`abort`) runs next and acts."""
-        proc, state = self._proc, self._state
-        trip = self.safety.tripped
-        if trip is not None:
-            state.set_reason(trip.message)
-        if kind == Interrupt.CLOSE:
-            self._emit("closed", "session closed: setpoint stream stopped", "warning")
-            proc.stream_stopped("session closed")  # no-op where the vehicle's failsafe acts
-            return Outcome.CLOSED
-        if kind == Interrupt.ABORT:
-            state.set_reason("operator abort")
-            return Outcome.ABORTED
-        if kind == Interrupt.LAND:
-            state.set_reason("operator land")
-            return Outcome.ABORTED
-        if kind != Interrupt.PAUSE:  # from here on every remaining case is an abort
-            self._enter_abort()
-        if kind == Interrupt.LIMIT_LAND:
-            try:
-                proc.hold()
-            except SessionError as exc:
-                self._emit("abort", f"Hold not confirmed ({exc}); landing anyway", "warning")
-            self.paths.land_clear()
-            return Outcome.ABORTED
-        if kind in (Interrupt.PAUSE, Interrupt.LIMIT_HOLD):
-            proc.hold()
-            return Outcome.PAUSED if kind == Interrupt.PAUSE else Outcome.ABORTED
-        if kind == Interrupt.LEFT_OFFBOARD:
-            proc.set_phase(Phase.HOLD)
-            return Outcome.ABORTED
-        # TELEMETRY_LOST: who stops the vehicle depends on the autopilot (PX4 leaves OFFBOARD
-        # by itself; ArduPilot GUIDED does not, the station's watchdog commands its Hold)
-        ap = proc.autopilot
-        state.set_reason(
-            "telemetry lost: the vehicle's failsafe took over"
-            if ap.vehicle_stream_failsafe
-            else f"telemetry lost: stream stalled in {ap.external_name}; the station commanded "
-            f"{ap.hold_name}"
-        )
-        try:
-            if self.limits.abort_action == "land":
-                self.paths.land_clear(fly=False)  # no state to steer a route by
-            else:
-                proc.hold()
-        except SessionError as exc:
-            self._emit(
-                "failsafe",
-                f"cannot command the vehicle ({exc}); its own failsafe is in charge",
-                "critical",
-            )
-        return Outcome.ABORTED
-
     # ================================================================== commands
     @property
     def closed(self) -> bool:
         """True once :meth:`close` was called."""
-        return self._closed
+        return self._control.closed
 
     def connect(self, timeout_s: float | None = None) -> TelemetryState:
         """Open the link, wait for the vehicle's HEARTBEAT, request the telemetry streams."""
@@ -355,11 +235,11 @@ class FlightSession:
         def connect() -> TelemetryState:
             return self._do_connect(t)
 
-        return self._call(connect, t + 30.0)
+        return self._control.call(connect, t + 30.0)
 
     def preflight(self) -> PreflightReport:
         """Checks (mission, link, landed, disarmed, healthy), builds the NMPC, Theorem 1."""
-        return self._call(self._do_preflight, 600.0)
+        return self._control.call(self._do_preflight, 600.0)
 
     def arm(self) -> None:
         """Hold mode, then arm (confirmed from HEARTBEAT). Needs a passed preflight."""
@@ -367,7 +247,7 @@ class FlightSession:
         def arm() -> None:
             self._proc.arm(self._preflight)
 
-        self._call(self._guarded(arm), 30.0)
+        self._control.call(self._guarded(arm), 30.0)
 
     def takeoff(self) -> None:
         """Offboard climb to the mission's take-off altitude (or, where the plan found the
@@ -376,7 +256,7 @@ class FlightSession:
         def takeoff() -> None:
             self._proc.takeoff(altitude=self._takeoff_altitude())
 
-        self._await(self.submit(self._guarded(takeoff)), "takeoff")
+        self._control.wait(self.submit(self._guarded(takeoff)), "takeoff")
 
     def _takeoff_altitude(self) -> float | None:
         ph = None if self.plan is None else self.plan.phase("takeoff")
@@ -388,7 +268,7 @@ class FlightSession:
         """Pre-stream, OFFBOARD, track the reference for the planned time, then Hold for
         ``hold_s``. Returns :attr:`Outcome.COMPLETED` when tracking ended normally, else how
         it was interrupted. Waits as long as the flight makes progress (pauses included)."""
-        return self._await(
+        return self._control.wait(
             self.submit(self._guarded(self._do_mission, raise_after=False)), "start_mission"
         )
 
@@ -401,7 +281,7 @@ class FlightSession:
             return fn(self._proc)
 
         job.__name__ = name
-        return self._await(self.submit(self._guarded(job, raise_after=False)), name)
+        return self._control.wait(self.submit(self._guarded(job, raise_after=False)), name)
 
     def land(self, *, after_s: float = 0.0) -> None:
         """AUTO.LAND now (after ``after_s`` s of vehicle time in Hold) and wait until landed
@@ -415,7 +295,7 @@ class FlightSession:
                 self._proc.wait_vehicle(after_s)
             self.paths.land_clear()
 
-        self._await(self.submit(self._guarded(land), urgent=True), "land")
+        self._control.wait(self.submit(self._guarded(land), urgent=True), "land")
 
     def pause(self) -> Future | None:
         """Hold now (AUTO.LOITER). During a mission the mission clock stops until
@@ -446,7 +326,7 @@ class FlightSession:
             self._emit("abort", f"abort ({reason}): hold, then land", "critical")
         if self._busy.is_set():
             self._interrupts.post(Interrupt.ABORT)
-        fut = self.submit(self._guarded(self._do_abort), urgent=True)
+        fut = self.submit(self._guarded(self._handler.abort), urgent=True)
         self.abort_job = fut
         return fut
 
@@ -456,12 +336,11 @@ class FlightSession:
 
     def close(self) -> None:
         """Stop the control thread and the link; closes the record (summary kept as written)."""
-        if self._closed:
+        if self._control.closed:
             return
-        self._closed = True
+        self._control.closed = True  # no job is taken from here on
         self._interrupts.post(Interrupt.CLOSE)  # a running job stops; so does its stream
-        self._jobs.stop("cancelled: session closed")
-        self._thread.join(timeout=5.0)
+        self._control.stop("cancelled: session closed")
         self._watchdog.stop()
         if self.link is not None:
             self.restore_params()
@@ -474,23 +353,7 @@ class FlightSession:
         """Set the parameters the autopilot's preflight changed back to their old values
         (PARAM_SET confirmed by PARAM_VALUE), once; with ``restore_params=False`` leave them
         as set (an event says so). Call it once the vehicle is down; :meth:`close` does."""
-        link = self.link
-        todo = {k: v for k, v in self.changed_params.items() if k not in self.restored_params}
-        if link is None or not todo:
-            return
-        if not self._restore_params:
-            for name, value in todo.items():
-                self.restored_params[name] = False
-                self._emit("param", f"{name} left as set (was {value:g}): --keep-guid-timeout")
-            return
-        for name, value in todo.items():
-            got = link.set_param(name, value, timeout_wall_s=max(0.5, 1.0 / self.time_scale))
-            ok = got is not None and abs(got - value) < 1e-3
-            self.restored_params[name] = ok
-            if ok:
-                self._emit("param", f"{name} restored to {value:g}")
-            else:
-                self._emit("param", f"{name} NOT restored to {value:g} (reports {got})", "warning")
+        self._params.set_back(self.link)
 
     # ================================================================== snapshot
     def snapshot(self) -> SessionSnapshot:
@@ -532,8 +395,7 @@ class FlightSession:
         ap_checks: list[PreflightCheck] = []
         if self.link is not None and self.link.telemetry().connected:
             prepared = self._proc.prepare()
-            for name, old in prepared.changed_params.items():
-                self.changed_params.setdefault(name, old)
+            self._params.note(prepared.changed_params)
             ap_checks = [
                 PreflightCheck(c.name, c.ok, c.detail, c.blocking) for c in prepared.checks
             ]
