@@ -33,7 +33,8 @@ from typing import Any
 from gcs.engine.actor import job_name
 from gcs.engine.measure import PhaseTimeline
 from gcs.engine.paths import PathFlier
-from gcs.engine.procedures import EmitFn, FlightState, Procedures
+from gcs.engine.procedures import EmitFn, Procedures
+from gcs.engine.state import FlightState
 from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionError
 from gcs.safety import Limits, SafetyMonitor
 

@@ -26,7 +26,8 @@ import numpy as np
 from controller.reference import RefBatch, Reference
 from controller.simulate import Controller
 from controller.trajectories import Line, Trajectory, YawFixed
-from gcs.engine.procedures import Procedures, landed_disarmed
+from gcs.engine.procedures import Procedures
+from gcs.engine.state import landed_disarmed
 from gcs.engine.types import SessionError
 from gcs.plan import landing_route
 from gcs.plan.feasibility import speed_limits

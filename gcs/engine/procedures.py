@@ -1,6 +1,6 @@
 """Flight procedures the session runs on its control thread: mode changes, arming, the
 station-keeping stream, external-control (PX4 OFFBOARD, ArduPilot GUIDED) entry, take-off,
-hold, land, abort.
+hold, land (the abort sequence is :mod:`gcs.engine.interrupts`).
 
 Everything that differs between autopilots is in the vehicle's autopilot module
 (:mod:`gcs.autopilot`, picked from its HEARTBEAT): its modes, telemetry rates, and the arm,
@@ -26,7 +26,6 @@ fail a procedure by the stop alone. Paper frame (ENU/FLU); MAVLink conversions o
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable
 from typing import Any, NoReturn
@@ -38,6 +37,7 @@ from controller.disturbance import DisturbanceObserver
 from controller.lyapunov import auxiliary_law, saturate
 from gcs.autopilot import Autopilot, ModeId, Prepared, TakeoffPlan
 from gcs.engine.clock import wait_verdict
+from gcs.engine.state import FlightState, landed_disarmed
 from gcs.engine.types import (
     Interrupt,
     InterruptBox,
@@ -61,42 +61,6 @@ STATE_SAMPLES_PER_PERIOD = 2.0
 STATION_KEEP_KP = 1.0
 
 EmitFn = Callable[..., None]
-
-
-def landed_disarmed(st: TelemetryState) -> bool:
-    return st.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND and not st.armed
-
-
-class FlightState:
-    """The flight's mutable figures, shared between the control thread (writes) and any
-    reader (snapshots). Hold :attr:`lock` to read or write several consistently."""
-
-    def __init__(self) -> None:
-        self.lock = threading.RLock()
-        self.phase = Phase.IDLE
-        self.steps = 0
-        self.missed_periods = 0
-        self.t_ref = 0.0  # reference time reached (s)
-        self.t_offset_s = 0.0  # vehicle time (s) of reference t = 0 (moves on pause)
-        self.last_step: Any = None  # controller.nmpc.StepRecord
-        self.last_u_sent: np.ndarray | None = None
-        self.wind_estimate: np.ndarray | None = None  # tracking loop's observer, ENU m/s
-        self.solve_ms: list[float] = []
-        #: vehicle time (ms, the latest telemetry's) of the last setpoint sent while a stream
-        #: runs (None: no stream running); the watchdog reads it
-        self.stream_send_vehicle_ms: float | None = None
-        self.result: str | None = None
-        self.reason = ""
-        self.beat_wall = time.monotonic()  # last sign of life of the control thread
-
-    def beat(self) -> None:
-        """The control thread made progress (a period, a wait tick)."""
-        self.beat_wall = time.monotonic()
-
-    def set_reason(self, reason: str) -> None:
-        """Keep the first reason given."""
-        with self.lock:
-            self.reason = self.reason or reason
 
 
 class Procedures:
@@ -417,9 +381,63 @@ class Procedures:
         the stream's first such state is unknown: not used) and its horizontal estimate is fed
         forward (:meth:`station_keep_u`)."""
         try:
-            self._stream_simple(
-                target_fn, until, max_vehicle_s, what, max_speed_z, require_offboard
-            )
+            link = self.link()
+            st0 = link.telemetry()
+            start_ms = float(st0.lpn_time_ms or 0)
+            next_ms = start_ms
+            start_wall = time.monotonic()
+            obs = self.observer
+            if obs is not None:
+                obs.reset(obs.estimate)  # keep the estimate, forget the interval (e.g. a Hold)
+            u_prev = np.zeros(4)
+            while True:
+                self.check()
+                st = self.wait_state(next_ms)
+                if st is None:
+                    cur = link.telemetry()
+                    v = wait_verdict(
+                        start_vehicle_ms=start_ms,
+                        budget_s=max_vehicle_s + 1.0,
+                        vehicle_ms=cur.vehicle_time_ms,
+                        last_rx_wall=cur.vehicle_time_wall,
+                        start_wall=start_wall,
+                        now_wall=time.monotonic(),
+                        telemetry_timeout_s=self.limits.telemetry_timeout_s,
+                        time_scale=self.time_scale,
+                    )
+                    if v.expired:
+                        raise SessionError(
+                            f"{what}: telemetry lost ({v.why}); the vehicle's failsafe is in charge"
+                        )
+                    continue
+                if require_offboard and not self.in_external(st):
+                    raise SessionError(
+                        f"{what}: vehicle left {self.autopilot.external_name} (now {st.mode_name})"
+                    )
+                x = st.state_enu()
+                wind = None
+                if obs is not None:
+                    if self.in_external(st):
+                        wind = obs.update(st.lpn_time_ms / 1000.0, x, u_prev)
+                    else:  # setpoints not flown (e.g. PX4's pre-stream in Hold): nothing to learn
+                        obs.reset(obs.estimate)
+                        wind = obs.estimate
+                    with self.state.lock:
+                        self.state.wind_estimate = wind
+                elapsed = (st.lpn_time_ms - start_ms) / 1000.0
+                if until(st, x, elapsed):
+                    return
+                if elapsed > max_vehicle_s:
+                    raise SessionError(
+                        f"{what}: not done after {max_vehicle_s:.0f} s (vehicle time)"
+                    )
+                u = self.station_keep_u(x, target_fn(x), max_speed_z, wind)
+                dec, _, _ = self.send_gated(u, st, x, None, st.lpn_time_ms / 1000.0)
+                if dec.action != "continue":
+                    raise Interrupted(Interrupt.for_limit(dec.action))
+                if dec.u is not None:
+                    u_prev = np.asarray(dec.u, dtype=float)
+                next_ms = st.lpn_time_ms + 0.75 * self.delta * 1000.0  # telemetry at >= 2/delta
         finally:
             self.end_stream()
 
@@ -434,71 +452,6 @@ class Procedures:
     ) -> None:
         """FlightOps: :meth:`stream_simple`."""
         self.stream_simple(target_fn, until, max_vehicle_s, what, max_speed_z, require_external)
-
-    def _stream_simple(
-        self,
-        target_fn: Callable[[np.ndarray], np.ndarray],
-        until: Callable[[TelemetryState, np.ndarray, float], bool],
-        max_vehicle_s: float,
-        what: str,
-        max_speed_z: float | None,
-        require_offboard: bool,
-    ) -> None:
-        link = self.link()
-        st0 = link.telemetry()
-        start_ms = float(st0.lpn_time_ms or 0)
-        next_ms = start_ms
-        start_wall = time.monotonic()
-        obs = self.observer
-        if obs is not None:
-            obs.reset(obs.estimate)  # keep the estimate, forget the interval (e.g. a Hold)
-        u_prev = np.zeros(4)
-        while True:
-            self.check()
-            st = self.wait_state(next_ms)
-            if st is None:
-                cur = link.telemetry()
-                v = wait_verdict(
-                    start_vehicle_ms=start_ms,
-                    budget_s=max_vehicle_s + 1.0,
-                    vehicle_ms=cur.vehicle_time_ms,
-                    last_rx_wall=cur.vehicle_time_wall,
-                    start_wall=start_wall,
-                    now_wall=time.monotonic(),
-                    telemetry_timeout_s=self.limits.telemetry_timeout_s,
-                    time_scale=self.time_scale,
-                )
-                if v.expired:
-                    raise SessionError(
-                        f"{what}: telemetry lost ({v.why}); the vehicle's failsafe is in charge"
-                    )
-                continue
-            if require_offboard and not self.in_external(st):
-                raise SessionError(
-                    f"{what}: vehicle left {self.autopilot.external_name} (now {st.mode_name})"
-                )
-            x = st.state_enu()
-            wind = None
-            if obs is not None:
-                if self.in_external(st):
-                    wind = obs.update(st.lpn_time_ms / 1000.0, x, u_prev)
-                else:  # setpoints not flown (e.g. PX4's pre-stream in Hold): nothing to learn
-                    obs.reset(obs.estimate)
-                    wind = obs.estimate
-                with self.state.lock:
-                    self.state.wind_estimate = wind
-            elapsed = (st.lpn_time_ms - start_ms) / 1000.0
-            if until(st, x, elapsed):
-                return
-            if elapsed > max_vehicle_s:
-                raise SessionError(f"{what}: not done after {max_vehicle_s:.0f} s (vehicle time)")
-            u = self.station_keep_u(x, target_fn(x), max_speed_z, wind)
-            dec, _, _ = self.send_gated(u, st, x, None, st.lpn_time_ms / 1000.0)
-            if dec.action != "continue":
-                raise Interrupted(Interrupt.for_limit(dec.action))
-            if dec.u is not None:
-                u_prev = np.asarray(dec.u, dtype=float)
-            next_ms = st.lpn_time_ms + 0.75 * self.delta * 1000.0  # telemetry at >= 2/delta
 
     def enter_offboard(self, target_fn: Callable[[np.ndarray], np.ndarray]) -> None:
         """The autopilot's external-control entry (PX4: >= 1 s of station-keeping setpoints,
@@ -567,13 +520,3 @@ class Procedures:
                 raise SessionError(f"landed but still armed (disarm ACK {res.result_name})")
         self.set_phase(Phase.LANDED)
         self.emit("landed", "landed and disarmed")
-
-    def abort(self) -> None:
-        """Hold at once (2 s of vehicle time to confirm), then land."""
-        try:
-            self.hold_mode(timeout_vehicle_s=2.0)
-        except SessionError as exc:
-            self.emit("abort", f"Hold not confirmed ({exc}); landing anyway", "warning")
-        self.land()
-        with self.state.lock:
-            self.state.result = "aborted"

@@ -40,8 +40,9 @@ from gcs.engine.measure import PhaseTimeline, measure_flight
 from gcs.engine.params import ChangedParams
 from gcs.engine.paths import PathFlier
 from gcs.engine.preflight import plan_check, preflight_report
-from gcs.engine.procedures import FlightState, Procedures, landed_disarmed
+from gcs.engine.procedures import Procedures
 from gcs.engine.snapshot import build_snapshot
+from gcs.engine.state import FlightState, landed_disarmed
 from gcs.engine.summary import link_fields, plan_fields, write_run_summary
 from gcs.engine.tracking import Tracker
 from gcs.engine.types import (
@@ -175,7 +176,6 @@ class FlightSession:
             stall_timeout_s=self.stall_timeout_s,
         )
         self._busy = self._control.busy
-        self._guarded = self._handler.guarded
 
     # ================================================================== actor plumbing
     def _job_starts(self, urgent: bool) -> None:
@@ -247,7 +247,7 @@ class FlightSession:
         def arm() -> None:
             self._proc.arm(self._preflight)
 
-        self._control.call(self._guarded(arm), 30.0)
+        self._control.call(self._handler.guarded(arm), 30.0)
 
     def takeoff(self) -> None:
         """Offboard climb to the mission's take-off altitude (or, where the plan found the
@@ -256,7 +256,7 @@ class FlightSession:
         def takeoff() -> None:
             self._proc.takeoff(altitude=self._takeoff_altitude())
 
-        self._control.wait(self.submit(self._guarded(takeoff)), "takeoff")
+        self._control.wait(self.submit(self._handler.guarded(takeoff)), "takeoff")
 
     def _takeoff_altitude(self) -> float | None:
         ph = None if self.plan is None else self.plan.phase("takeoff")
@@ -269,7 +269,7 @@ class FlightSession:
         ``hold_s``. Returns :attr:`Outcome.COMPLETED` when tracking ended normally, else how
         it was interrupted. Waits as long as the flight makes progress (pauses included)."""
         return self._control.wait(
-            self.submit(self._guarded(self._do_mission, raise_after=False)), "start_mission"
+            self.submit(self._handler.guarded(self._do_mission, raise_after=False)), "start_mission"
         )
 
     def run_procedure(self, fn: Callable[[Procedures], Outcome], name: str) -> Outcome:
@@ -281,7 +281,7 @@ class FlightSession:
             return fn(self._proc)
 
         job.__name__ = name
-        return self._control.wait(self.submit(self._guarded(job, raise_after=False)), name)
+        return self._control.wait(self.submit(self._handler.guarded(job, raise_after=False)), name)
 
     def land(self, *, after_s: float = 0.0) -> None:
         """AUTO.LAND now (after ``after_s`` s of vehicle time in Hold) and wait until landed
@@ -295,7 +295,7 @@ class FlightSession:
                 self._proc.wait_vehicle(after_s)
             self.paths.land_clear()
 
-        self._control.wait(self.submit(self._guarded(land), urgent=True), "land")
+        self._control.wait(self.submit(self._handler.guarded(land), urgent=True), "land")
 
     def pause(self) -> Future | None:
         """Hold now (AUTO.LOITER). During a mission the mission clock stops until
@@ -304,7 +304,7 @@ class FlightSession:
         if self._busy.is_set():
             self._interrupts.post(Interrupt.PAUSE)
             return None
-        return self.submit(self._guarded(self._proc.hold))
+        return self.submit(self._handler.guarded(self._proc.hold))
 
     def resume(self) -> None:
         """Continue a paused mission (setpoints ~1 s, OFFBOARD, tracking from where it paused)."""
@@ -326,7 +326,7 @@ class FlightSession:
             self._emit("abort", f"abort ({reason}): hold, then land", "critical")
         if self._busy.is_set():
             self._interrupts.post(Interrupt.ABORT)
-        fut = self.submit(self._guarded(self._handler.abort), urgent=True)
+        fut = self.submit(self._handler.guarded(self._handler.abort), urgent=True)
         self.abort_job = fut
         return fut
 

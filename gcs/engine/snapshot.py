@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs.autopilot import autopilot_or_default
-from gcs.engine.procedures import FlightState
+from gcs.engine.state import FlightState
 from gcs.engine.types import SessionSnapshot
 from gcs.link import TelemetryState, VehicleLink
 from gcs.mission import Mission

@@ -14,7 +14,7 @@ from typing import Any
 from controller.theorem import Theorem1Result
 from gcs.autopilot import autopilot_for
 from gcs.engine.measure import FlightFigures
-from gcs.engine.procedures import landed_disarmed
+from gcs.engine.state import landed_disarmed
 from gcs.engine.types import PreflightReport
 from gcs.link import TelemetryState, VehicleLink
 from gcs.mission import Mission

@@ -26,7 +26,8 @@ import contextlib
 import threading
 import time
 
-from gcs.engine.procedures import FlightState, Procedures
+from gcs.engine.procedures import Procedures
+from gcs.engine.state import FlightState
 
 #: no setpoint for this long (vehicle s) while streaming is a stall: PX4's COM_OF_LOSS_T default
 STALL_LIMIT_S = 1.0

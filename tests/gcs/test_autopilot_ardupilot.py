@@ -26,7 +26,7 @@ from test_engine_session import LawController  # noqa: E402
 from gcs.autopilot import ARDUPILOT, PX4, autopilot_for  # noqa: E402
 from gcs.autopilot import ardupilot as ap_module  # noqa: E402
 from gcs.engine import FlightSession, Outcome, Result, run_mission  # noqa: E402
-from gcs.engine.procedures import FlightState  # noqa: E402
+from gcs.engine.state import FlightState  # noqa: E402
 from gcs.engine.watchdog import StreamWatchdog  # noqa: E402
 from gcs.mission import Mission, load_mission  # noqa: E402
 
