@@ -259,16 +259,19 @@ def field_problem(msg: Any) -> str | None:
     return None
 
 
-def _state_time(
-    msg: Any, st: TelemetryState, last_ms: int | None, now: float
-) -> tuple[str | None, Decoded]:
-    """Time rule for a state message: (reason it is refused or None, the time changes and
-    reboot event to apply with it)."""
+def _state_message(
+    msg: Any, name: str, st: TelemetryState, last_ms: int | None, now: float
+) -> Decoded:
+    """Field and time rules for a state message ``name``: refused (``invalid`` names the
+    message and why) or the time changes and reboot event to apply with its own changes."""
+    problem = field_problem(msg)
+    if problem is not None:
+        return Decoded(invalid=f"{name}: {problem}")
     t = int(msg.time_boot_ms)
     out = Decoded()
     rebooted = not st.armed and last_ms is not None and last_ms - t > REBOOT_BACKSTEP_MS
     if last_ms is not None and t < last_ms and not rebooted:
-        return f"time_boot_ms went backwards ({t} < {last_ms} ms)", out
+        return Decoded(invalid=f"{name}: time_boot_ms went backwards ({t} < {last_ms} ms)")
     vt = st.vehicle_time_ms
     if vt is None or t >= vt:
         out.changes["vehicle_time_ms"] = t
@@ -277,16 +280,13 @@ def _state_time(
         out.changes["vehicle_time_ms"] = t
         out.changes["vehicle_time_wall"] = now
         out.events.append(("vehicle_reboot", "vehicle time went backwards: vehicle rebooted?", {}))
-    return None, out
+    return out
 
 
 def _on_local_position(msg: Any, st: TelemetryState, now: float) -> Decoded:
-    problem = field_problem(msg)
-    if problem is not None:
-        return Decoded(invalid=f"LOCAL_POSITION_NED: {problem}")
-    problem, out = _state_time(msg, st, st.lpn_time_ms, now)
-    if problem is not None:
-        return Decoded(invalid=f"LOCAL_POSITION_NED: {problem}")
+    out = _state_message(msg, "LOCAL_POSITION_NED", st, st.lpn_time_ms, now)
+    if out.invalid is not None:
+        return out
     out.changes.update(
         pos_ned=(float(msg.x), float(msg.y), float(msg.z)),
         vel_ned=(float(msg.vx), float(msg.vy), float(msg.vz)),
@@ -297,12 +297,9 @@ def _on_local_position(msg: Any, st: TelemetryState, now: float) -> Decoded:
 
 
 def _on_attitude(msg: Any, st: TelemetryState, now: float) -> Decoded:
-    problem = field_problem(msg)
-    if problem is not None:
-        return Decoded(invalid=f"ATTITUDE: {problem}")
-    problem, out = _state_time(msg, st, st.att_time_ms, now)
-    if problem is not None:
-        return Decoded(invalid=f"ATTITUDE: {problem}")
+    out = _state_message(msg, "ATTITUDE", st, st.att_time_ms, now)
+    if out.invalid is not None:
+        return out
     out.changes.update(
         roll=float(msg.roll),
         pitch=float(msg.pitch),

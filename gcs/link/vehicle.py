@@ -435,17 +435,12 @@ class VehicleLink:
         (value as sent, a float). None when no answer came after ``retries`` re-sends."""
         st = self._state
         pid = name.encode("ascii")
-        for _ in range(retries + 1):
-            t_send = time.monotonic()
-            self._transport.send(
-                lambda mav: mav.param_request_read_send(
-                    st.vehicle_sysid, st.vehicle_compid, pid, -1
-                )
-            )
-            value = self._wait_param(name, t_send, timeout_wall_s)
-            if value is not None:
-                return value
-        return None
+        return self._param_exchange(
+            name,
+            lambda mav: mav.param_request_read_send(st.vehicle_sysid, st.vehicle_compid, pid, -1),
+            timeout_wall_s,
+            retries,
+        )
 
     def set_param(
         self, name: str, value: float, *, timeout_wall_s: float = 1.0, retries: int = 2
@@ -455,20 +450,30 @@ class VehicleLink:
         PARAM_VALUE came after ``retries`` re-sends."""
         st = self._state
         pid = name.encode("ascii")
+        return self._param_exchange(
+            name,
+            lambda mav: mav.param_set_send(
+                st.vehicle_sysid,
+                st.vehicle_compid,
+                pid,
+                float(value),
+                mavlink.MAV_PARAM_TYPE_REAL32,
+            ),
+            timeout_wall_s,
+            retries,
+        )
+
+    def _param_exchange(
+        self, name: str, send: Callable[[Any], None], timeout_wall_s: float, retries: int
+    ) -> float | None:
+        """Send (``send(mav)``) and wait for the PARAM_VALUE of ``name`` that came after the
+        send; again up to ``retries`` times. Its value, or None."""
         for _ in range(retries + 1):
             t_send = time.monotonic()
-            self._transport.send(
-                lambda mav: mav.param_set_send(
-                    st.vehicle_sysid,
-                    st.vehicle_compid,
-                    pid,
-                    float(value),
-                    mavlink.MAV_PARAM_TYPE_REAL32,
-                )
-            )
-            got = self._wait_param(name, t_send, timeout_wall_s)
-            if got is not None:
-                return got
+            self._transport.send(send)
+            value = self._wait_param(name, t_send, timeout_wall_s)
+            if value is not None:
+                return value
         return None
 
     def recent_statustext(self, since_wall: float) -> str:
