@@ -12,6 +12,10 @@ driver's C interface, with its own symbol prefix ``P``:
   with 11 doubles of solver statistics into ``info``; returns the solver's status;
 - ``P_free(ws)``.
 
+The drivers' common C (the generated functions' work arrays) is ``rti_work.h`` next to this
+file: :func:`load_driver` puts this folder on the include path, and :data:`WORK_HEADER`, its
+text, belongs in each driver's cache key.
+
 Pure: imports nothing outside ``controller``.
 """
 
@@ -21,6 +25,7 @@ import ctypes
 import hashlib
 import logging
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -35,6 +40,9 @@ log = logging.getLogger("controller.nmpc")
 DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 #: Length of the ``info`` statistics vector ``P_step`` writes.
 INFO_LEN = 11
+_HERE = Path(__file__).resolve().parent
+#: The text of ``rti_work.h`` (``#include "rti_work.h"`` in a driver's C).
+WORK_HEADER = (_HERE / "rti_work.h").read_text()
 
 
 def rti_functions(ocp: Ocp, hessian_mode: str) -> tuple[ca.Function, ca.Function, str]:
@@ -56,10 +64,12 @@ def load_driver(
     **build: Any,
 ) -> ctypes.CDLL:
     """Build (or take from the cache) the library ``nmpc_rti``/``key`` from ``fns`` and the C
-    ``sources`` (file name -> text) and load it; ``build``: further
-    ``codegen_cache.build_library`` arguments (include/lib dirs, libs, flags). A cached file
+    ``sources`` (file name -> text; they may include ``rti_work.h``) and load it; ``build``:
+    further ``codegen_cache.build_library`` arguments (include/lib dirs, libs, flags). The
+    caller's ``key`` must cover :data:`WORK_HEADER`. A cached file
     that does not load is rebuilt once. RuntimeError naming ``what`` if it cannot be built or
     loaded."""
+    build["include_dirs"] = [*build.get("include_dirs", ()), str(_HERE)]
     for rebuild in (False, True):
         lib_path = codegen_cache.build_library(
             "nmpc_rti", key, fns, sources, rebuild=rebuild, **build

@@ -38,10 +38,16 @@ import numpy as np
 from controller import codegen_cache
 from controller.model import NU, NX
 from controller.ocp import Ocp
-from controller.rti_driver import DOUBLE_P, DriverHandle, load_driver, rti_functions
+from controller.rti_driver import (
+    DOUBLE_P,
+    WORK_HEADER,
+    DriverHandle,
+    load_driver,
+    rti_functions,
+)
 
 #: Bump when the C driver changes.
-DRIVER_VERSION = 3
+DRIVER_VERSION = 4
 
 HPIPM_MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
 
@@ -50,6 +56,7 @@ _DRIVER_C = r"""
 #include <dlfcn.h>
 #include "nmpc_rti_casadi.c"
 #include <stdlib.h>
+#include "rti_work.h"
 #include <string.h>
 #include <math.h>
 #include <time.h>
@@ -81,8 +88,7 @@ typedef struct {
   void *mem_dim2, *mem_qp2, *mem_sol2, *mem_carg, *mem_cws;
   int *nx, *nu, *nbx, *nbu, *ng, *ns, *idxbu;
   /* generated-function work */
-  const casadi_real **f_arg; casadi_real **f_res; casadi_int *f_iw; casadi_real *f_w;
-  const casadi_real **c_arg; casadi_real **c_res; casadi_int *c_iw; casadi_real *c_w;
+  rti_fn_work f, c; /* nmpc_rti_data, nmpc_rti_cost */
   /* QP blocks */
   double *A, *B, *b, *Q, *q, *r, *QN, *qN, J, *Rk, *lbu, *ubu, *du, *dx;
 } rti_t;
@@ -108,8 +114,6 @@ int nmpc_rti_identity(char *hpipm_file, char *blasfeo_file, int n) {
   return bad;
 }
 
-static void *xcalloc(size_t n) { void *p = calloc(1, n > 0 ? n : 1); return p; }
-
 static double now_s(void) {
   struct timespec ts;
   clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -122,8 +126,7 @@ void nmpc_rti_free(rti_t *s) {
   free(s->block_size); free(s->mem_dim2); free(s->mem_qp2); free(s->mem_sol2);
   free(s->mem_carg); free(s->mem_cws);
   free(s->nx); free(s->nu); free(s->nbx); free(s->nbu); free(s->ng); free(s->ns); free(s->idxbu);
-  free(s->f_arg); free(s->f_res); free(s->f_iw); free(s->f_w);
-  free(s->c_arg); free(s->c_res); free(s->c_iw); free(s->c_w);
+  rti_fn_work_free(&s->f); rti_fn_work_free(&s->c);
   free(s->A); free(s->B); free(s->b); free(s->Q); free(s->q); free(s->r); free(s->QN);
   free(s->qN); free(s->Rk); free(s->lbu); free(s->ubu); free(s->du); free(s->dx);
   free(s);
@@ -139,7 +142,6 @@ rti_t *nmpc_rti_create(int N, int ng0, int off_g, const double *u_max, const dou
   struct d_ocp_qp_dim *sdim;
   rti_t *s = (rti_t *)xcalloc(sizeof(rti_t));
   int k, i;
-  casadi_int sz_arg, sz_res, sz_iw, sz_w;
   if (!s) return NULL;
   s->N = N; s->ng0 = ng0; s->off_g = off_g;
   for (i = 0; i < NUS; ++i) s->u_max[i] = u_max[i];
@@ -195,16 +197,11 @@ rti_t *nmpc_rti_create(int N, int ng0, int off_g, const double *u_max, const dou
   s->mem_ws = xcalloc(d_ocp_qp_ipm_ws_memsize(sdim, &s->arg));
   d_ocp_qp_ipm_ws_create(sdim, &s->arg, &s->ws, s->mem_ws);
 
-  nmpc_rti_data_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-  s->f_arg = (const casadi_real **)xcalloc(sz_arg * sizeof(casadi_real *));
-  s->f_res = (casadi_real **)xcalloc(sz_res * sizeof(casadi_real *));
-  s->f_iw = (casadi_int *)xcalloc(sz_iw * sizeof(casadi_int));
-  s->f_w = (casadi_real *)xcalloc(sz_w * sizeof(casadi_real));
-  nmpc_rti_cost_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-  s->c_arg = (const casadi_real **)xcalloc(sz_arg * sizeof(casadi_real *));
-  s->c_res = (casadi_real **)xcalloc(sz_res * sizeof(casadi_real *));
-  s->c_iw = (casadi_int *)xcalloc(sz_iw * sizeof(casadi_int));
-  s->c_w = (casadi_real *)xcalloc(sz_w * sizeof(casadi_real));
+  if (rti_fn_work_alloc(&s->f, nmpc_rti_data_work)
+      || rti_fn_work_alloc(&s->c, nmpc_rti_cost_work)) {
+    nmpc_rti_free(s);
+    return NULL;
+  }
 
   s->A = (double *)xcalloc(NXS * NXS * N * sizeof(double));
   s->B = (double *)xcalloc(NXS * NUS * N * sizeof(double));
@@ -241,11 +238,11 @@ int nmpc_rti_step(rti_t *s, double *w, const double *p, double *info) {
   for (i = 0; i < 11; ++i) info[i] = 0.0;
   info[2] = NAN;
   const int su = NUS + NXS;
-  s->f_arg[0] = w; s->f_arg[1] = p;
-  s->f_res[0] = s->A; s->f_res[1] = s->B; s->f_res[2] = s->b; s->f_res[3] = s->Q;
-  s->f_res[4] = s->q; s->f_res[5] = s->r; s->f_res[6] = s->QN; s->f_res[7] = s->qN;
-  s->f_res[8] = &s->J;
-  if (nmpc_rti_data(s->f_arg, s->f_res, s->f_iw, s->f_w, 0)) return -2;
+  s->f.arg[0] = w; s->f.arg[1] = p;
+  s->f.res[0] = s->A; s->f.res[1] = s->B; s->f.res[2] = s->b; s->f.res[3] = s->Q;
+  s->f.res[4] = s->q; s->f.res[5] = s->r; s->f.res[6] = s->QN; s->f.res[7] = s->qN;
+  s->f.res[8] = &s->J;
+  if (nmpc_rti_data(s->f.arg, s->f.res, s->f.iw, s->f.w, 0)) return -2;
   for (i = 0; i < NXS * N; ++i) if (!isfinite(s->b[i]) || !isfinite(s->q[i])) return -1;
   for (i = 0; i < NXS * NXS * N; ++i) if (!isfinite(s->A[i]) || !isfinite(s->Q[i])) return -1;
   t1 = now_s();
@@ -304,8 +301,8 @@ int nmpc_rti_step(rti_t *s, double *w, const double *p, double *info) {
     for (i = 0; i < NUS; ++i) uk[i] += s->du[i];
     for (i = 0; i < NXS; ++i) xk1[i] += s->dx[i];
   }
-  s->c_arg[0] = w; s->c_arg[1] = p; s->c_res[0] = &info[2];
-  if (nmpc_rti_cost(s->c_arg, s->c_res, s->c_iw, s->c_w, 0)) return -2;
+  s->c.arg[0] = w; s->c.arg[1] = p; s->c.res[0] = &info[2];
+  if (nmpc_rti_cost(s->c.arg, s->c.res, s->c.iw, s->c.w, 0)) return -2;
   info[10] = now_s() - t3;
   return 0;
 }
@@ -350,8 +347,8 @@ class NativeRti(DriverHandle):
         spec = ocp.spec
         data_fn, cost_fn, graph_hash = rti_functions(ocp, hessian_mode)
         self.cache_key = codegen_cache.structure_key(
-            "rti-native", DRIVER_VERSION, _DRIVER_C, spec, hessian_mode, ca.__version__,
-            codegen_cache.CFLAGS, graph_hash,
+            "rti-native", DRIVER_VERSION, _DRIVER_C, WORK_HEADER, spec, hessian_mode,
+            ca.__version__, codegen_cache.CFLAGS, graph_hash,
         )
         paths = codegen_cache.casadi_hpipm_paths()
         if paths is None:

@@ -29,6 +29,7 @@
 #include <string.h>
 #include <time.h>
 #include "nmpc_rti_casadi.c"
+#include "rti_work.h"
 
 #ifndef M_PI
 #define M_PI 3.14159265358979323846
@@ -49,8 +50,7 @@ typedef struct {
   int ng0, off_g, iter_max;
   double tol[4], mu0;
   /* generated-function work */
-  const casadi_real **f_arg; casadi_real **f_res; casadi_int *f_iw; casadi_real *f_w;
-  const casadi_real **c_arg; casadi_real **c_res; casadi_int *c_iw; casadi_real *c_w;
+  rti_fn_work f, c; /* nmpc_rti_data, nmpc_rti_cost */
   /* QP data (column-major, as generated) */
   double A[NH][NXS * NXS], B[NH][NXS * NUS], b[NH][NXS], Q[NH][NXS * NXS], q[NH][NXS];
   double r[NH][NUS], QN[NXS * NXS], qN[NXS], J;
@@ -483,12 +483,9 @@ static int ipm_solve(ric_t *s, int *iter, double *res) {
 
 void nmpc_ric_free(ric_t *s) {
   if (!s) return;
-  free(s->f_arg); free(s->f_res); free(s->f_iw); free(s->f_w);
-  free(s->c_arg); free(s->c_res); free(s->c_iw); free(s->c_w);
+  rti_fn_work_free(&s->f); rti_fn_work_free(&s->c);
   free(s);
 }
-
-static void *xcalloc(size_t n) { return calloc(1, n > 0 ? n : 1); }
 
 /* N: must equal NH (checked: -3 = wrong size, NULL on allocation failure); R2: 2 delta
    diag(R) (4); tol: stat, eq, ineq, comp; mu0 > 0: initial barrier parameter */
@@ -496,25 +493,14 @@ ric_t *nmpc_ric_create(int N, int ng0, int off_g, const double *u_max, const dou
                        int iter_max, const double *tol, double mu0) {
   ric_t *s;
   int i;
-  casadi_int sz_arg, sz_res, sz_iw, sz_w;
   if (N != NH) return NULL;
   s = (ric_t *)xcalloc(sizeof(ric_t));
   if (!s) return NULL;
   s->ng0 = ng0; s->off_g = off_g; s->iter_max = iter_max; s->mu0 = mu0 > 0 ? mu0 : 1e1;
   for (i = 0; i < NUS; ++i) { s->u_max[i] = u_max[i]; s->R2[i] = R2[i]; }
   for (i = 0; i < 4; ++i) s->tol[i] = tol[i];
-  nmpc_rti_data_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-  s->f_arg = (const casadi_real **)xcalloc(sz_arg * sizeof(casadi_real *));
-  s->f_res = (casadi_real **)xcalloc(sz_res * sizeof(casadi_real *));
-  s->f_iw = (casadi_int *)xcalloc(sz_iw * sizeof(casadi_int));
-  s->f_w = (casadi_real *)xcalloc(sz_w * sizeof(casadi_real));
-  nmpc_rti_cost_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-  s->c_arg = (const casadi_real **)xcalloc(sz_arg * sizeof(casadi_real *));
-  s->c_res = (casadi_real **)xcalloc(sz_res * sizeof(casadi_real *));
-  s->c_iw = (casadi_int *)xcalloc(sz_iw * sizeof(casadi_int));
-  s->c_w = (casadi_real *)xcalloc(sz_w * sizeof(casadi_real));
-  if (!s->f_arg || !s->f_res || !s->f_iw || !s->f_w || !s->c_arg || !s->c_res || !s->c_iw ||
-      !s->c_w) {
+  if (rti_fn_work_alloc(&s->f, nmpc_rti_data_work)
+      || rti_fn_work_alloc(&s->c, nmpc_rti_cost_work)) {
     nmpc_ric_free(s);
     return NULL;
   }
@@ -531,11 +517,11 @@ int nmpc_ric_step(ric_t *s, double *w, const double *p, double *info) {
   double res[4] = {0, 0, 0, 0}, t0 = now_s(), t1, t2, t3;
   for (i = 0; i < 11; ++i) info[i] = 0.0;
   info[2] = NAN;
-  s->f_arg[0] = w; s->f_arg[1] = p;
-  s->f_res[0] = &s->A[0][0]; s->f_res[1] = &s->B[0][0]; s->f_res[2] = &s->b[0][0];
-  s->f_res[3] = &s->Q[0][0]; s->f_res[4] = &s->q[0][0]; s->f_res[5] = &s->r[0][0];
-  s->f_res[6] = s->QN; s->f_res[7] = s->qN; s->f_res[8] = &s->J;
-  if (nmpc_rti_data(s->f_arg, s->f_res, s->f_iw, s->f_w, 0)) return -2;
+  s->f.arg[0] = w; s->f.arg[1] = p;
+  s->f.res[0] = &s->A[0][0]; s->f.res[1] = &s->B[0][0]; s->f.res[2] = &s->b[0][0];
+  s->f.res[3] = &s->Q[0][0]; s->f.res[4] = &s->q[0][0]; s->f.res[5] = &s->r[0][0];
+  s->f.res[6] = s->QN; s->f.res[7] = s->qN; s->f.res[8] = &s->J;
+  if (nmpc_rti_data(s->f.arg, s->f.res, s->f.iw, s->f.w, 0)) return -2;
   for (k = 0; k < NH; ++k) {
     for (i = 0; i < NXS; ++i) if (!isfinite(s->b[k][i]) || !isfinite(s->q[k][i])) return -1;
     for (i = 0; i < NXS * NXS; ++i)
@@ -570,8 +556,8 @@ int nmpc_ric_step(ric_t *s, double *w, const double *p, double *info) {
     for (i = 0; i < NUS; ++i) uk[i] += s->u[k][i];
     for (i = 0; i < NXS; ++i) xk1[i] += s->x[k + 1][i];
   }
-  s->c_arg[0] = w; s->c_arg[1] = p; s->c_res[0] = &info[2];
-  if (nmpc_rti_cost(s->c_arg, s->c_res, s->c_iw, s->c_w, 0)) return -2;
+  s->c.arg[0] = w; s->c.arg[1] = p; s->c.res[0] = &info[2];
+  if (nmpc_rti_cost(s->c.arg, s->c.res, s->c.iw, s->c.w, 0)) return -2;
   info[10] = now_s() - t3;
   return 0;
 }

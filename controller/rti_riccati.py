@@ -31,10 +31,16 @@ import numpy as np
 from controller import codegen_cache
 from controller.model import NU, NX
 from controller.ocp import Ocp
-from controller.rti_driver import DOUBLE_P, DriverHandle, load_driver, rti_functions
+from controller.rti_driver import (
+    DOUBLE_P,
+    WORK_HEADER,
+    DriverHandle,
+    load_driver,
+    rti_functions,
+)
 
 #: Bump when the C driver changes.
-DRIVER_VERSION = 8
+DRIVER_VERSION = 9
 
 _SOURCE = Path(__file__).with_name("rti_riccati.c")
 
@@ -55,7 +61,7 @@ class NativeRiccati(DriverHandle):
         data_fn, cost_fn, graph_hash = rti_functions(ocp, hessian_mode)
         source = driver_source(spec.N)
         self.cache_key = codegen_cache.structure_key(
-            "rti-riccati", DRIVER_VERSION, source, spec, hessian_mode, ca.__version__,
+            "rti-riccati", DRIVER_VERSION, source, WORK_HEADER, spec, hessian_mode, ca.__version__,
             codegen_cache.NATIVE_CFLAGS, codegen_cache.cpu_id(), graph_hash,
         )
         lib = load_driver(
