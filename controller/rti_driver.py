@@ -56,6 +56,29 @@ def rti_functions(ocp: Ocp, hessian_mode: str) -> tuple[ca.Function, ca.Function
     return data_fn, cost_fn, hashlib.sha256(graph.encode()).hexdigest()
 
 
+#: ctypes types of :func:`problem_args`.
+PROBLEM_ARGTYPES: tuple[Any, ...] = (ctypes.c_int, ctypes.c_int, ctypes.c_int, DOUBLE_P, DOUBLE_P)
+
+
+def doubles(values: Any) -> Any:
+    """A ``double *`` to a contiguous float copy of ``values`` (the pointer keeps it alive)."""
+    return np.ascontiguousarray(values, dtype=float).ctypes.data_as(DOUBLE_P)
+
+
+def problem_args(ocp: Ocp) -> list[Any]:
+    """The first arguments of both drivers' ``P_create``: the horizon N, the number of (1d)
+    rows on u_0 (1 with the stability constraint, else 0), the offset of its gradient g in p,
+    u_max (4) and 2 delta diag(R) (4, the input Hessian)."""
+    spec = ocp.spec
+    return [
+        spec.N,
+        1 if spec.stability_constraint else 0,
+        ocp.param_offsets()["g"],
+        doubles(spec.u_max),
+        doubles(2 * spec.delta * np.array(spec.R)),
+    ]
+
+
 def load_driver(
     what: str,
     key: str,

@@ -33,16 +33,18 @@ import os
 from pathlib import Path
 
 import casadi as ca
-import numpy as np
 
 from controller import codegen_cache
 from controller.model import NU, NX
 from controller.ocp import Ocp
 from controller.rti_driver import (
     DOUBLE_P,
+    PROBLEM_ARGTYPES,
     WORK_HEADER,
     DriverHandle,
+    doubles,
     load_driver,
+    problem_args,
     rti_functions,
 )
 
@@ -367,17 +369,11 @@ class NativeRti(DriverHandle):
             ldflags=["-Wl,-Bsymbolic"],  # bind the driver's calls inside this library
         )
         self.hpipm_file, self.blasfeo_file = check_identity(lib, files)
-        dp = DOUBLE_P
-        u_max = np.ascontiguousarray(spec.u_max, dtype=float)
-        R2 = np.ascontiguousarray(2 * spec.delta * np.array(spec.R), dtype=float)
-        tol_arr = np.ascontiguousarray(tol, dtype=float)
-        ng0 = 1 if spec.stability_constraint else 0
         super().__init__(
             lib, "nmpc_rti",
-            [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp, ctypes.c_int, ctypes.c_int, dp,
-             ctypes.c_int, ctypes.c_int, ctypes.c_double],
-            [spec.N, ng0, ocp.param_offsets()["g"], u_max.ctypes.data_as(dp),
-             R2.ctypes.data_as(dp), HPIPM_MODES[hpipm_mode], int(iter_max),
-             tol_arr.ctypes.data_as(dp), int(cond_stages), int(ric_alg), float(mu0)],
+            [*PROBLEM_ARGTYPES, ctypes.c_int, ctypes.c_int, DOUBLE_P, ctypes.c_int, ctypes.c_int,
+             ctypes.c_double],
+            [*problem_args(ocp), HPIPM_MODES[hpipm_mode], int(iter_max), doubles(tol),
+             int(cond_stages), int(ric_alg), float(mu0)],
             spec.nw, spec.np_, "HPIPM",
         )

@@ -33,9 +33,12 @@ from controller.model import NU, NX
 from controller.ocp import Ocp
 from controller.rti_driver import (
     DOUBLE_P,
+    PROBLEM_ARGTYPES,
     WORK_HEADER,
     DriverHandle,
+    doubles,
     load_driver,
+    problem_args,
     rti_functions,
 )
 
@@ -75,15 +78,9 @@ class NativeRiccati(DriverHandle):
         lib.nmpc_ric_prepare.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
         lib.nmpc_ric_checks.restype = None
         lib.nmpc_ric_checks.argtypes = [ctypes.c_void_p, dp, dp, dp]
-        u_max = np.ascontiguousarray(spec.u_max, dtype=float)
-        R2 = np.ascontiguousarray(2 * spec.delta * np.array(spec.R), dtype=float)
-        tol_arr = np.ascontiguousarray(tol, dtype=float)
-        ng0 = 1 if spec.stability_constraint else 0
         super().__init__(
-            lib, "nmpc_ric",
-            [ctypes.c_int, ctypes.c_int, ctypes.c_int, dp, dp, ctypes.c_int, dp, ctypes.c_double],
-            [spec.N, ng0, ocp.param_offsets()["g"], u_max.ctypes.data_as(dp),
-             R2.ctypes.data_as(dp), int(iter_max), tol_arr.ctypes.data_as(dp), float(mu0)],
+            lib, "nmpc_ric", [*PROBLEM_ARGTYPES, ctypes.c_int, dp, ctypes.c_double],
+            [*problem_args(ocp), int(iter_max), doubles(tol), float(mu0)],
             spec.nw, spec.np_, "Riccati RTI",
         )
         self._off_wind = ocp.param_offsets()["wind"]
