@@ -2,10 +2,14 @@
 and the headless :func:`run_mission` driver built on its public API.
 
 Modules, by responsibility: :mod:`~gcs.engine.types` (phases, outcomes, interrupts, events,
-reports), :mod:`~gcs.engine.session` (the actor: operator commands, interrupts, snapshots),
+reports), :mod:`~gcs.engine.session` (the session's state machine: operator commands,
+snapshots), :mod:`~gcs.engine.actor` (the job queue and the control thread),
+:mod:`~gcs.engine.interrupts` (how each interrupt is carried out; the abort job),
+:mod:`~gcs.engine.state` (the flight's shared figures), :mod:`~gcs.engine.params` (parameters
+the autopilot's preflight changed, set back at close),
 :mod:`~gcs.engine.preflight` (a pure function of telemetry + mission),
-:mod:`~gcs.engine.procedures` (take-off, OFFBOARD/GUIDED entry, hold, land, abort, through
-the vehicle's :mod:`gcs.autopilot` module),
+:mod:`~gcs.engine.procedures` (modes, setpoint streams, take-off, OFFBOARD/GUIDED entry, hold,
+land, through the vehicle's :mod:`gcs.autopilot` module),
 :mod:`~gcs.engine.tracking` (the NMPC loop and its grid arithmetic, estimation around it),
 :mod:`~gcs.engine.excitation` (the identification flight),
 :mod:`~gcs.engine.clock` (vehicle-time waits), :mod:`~gcs.engine.watchdog` (the stall
