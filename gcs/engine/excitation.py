@@ -16,7 +16,14 @@ gain is unknown: the model's could be off by that much, and a loop can overshoot
 hover point's neighbourhood inside the geofence, below the altitude limit, above
 :data:`MIN_HOLD_HEIGHT_M` and within the mission's tracking-error limit; otherwise the
 amplitude is lowered until it does, and if that takes it below :data:`MIN_AMPLITUDE` of u_max
-(too little to identify from) the flight is refused (:class:`ExcitationError`).
+(too little to identify from) the flight is refused (:class:`ExcitationError`). The
+low-frequency ``orbit`` pieces (a lap of constant body speed and yaw rate on x and y, for the
+steady-state gain) are sized on their own: their speed is lowered until the planned orbit
+(diameter 2 A_o / r, times the factor) fits the same horizontal room; if that takes it below
+:data:`MIN_AMPLITUDE` of u_max they are left out (said in the ``excitation`` event) and the
+fit's gain is the fast pieces' one. During an orbit the orbit's axis and yaw are open loop,
+the other horizontal axis gets 0 (it is the lateral/forward one of a circle flown at constant
+body speed: 0 in calm air) and z the position-hold law.
 
 Paper frame: ENU world, FLU body, yaw CCW; commands [forward, left, up m/s, yaw rate rad/s].
 """
@@ -25,7 +32,6 @@ from __future__ import annotations
 
 import math
 import time
-import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs.engine.clock import telemetry_lost
-from gcs.engine.headless import ABORT_WAIT_S
+from gcs.engine.headless import fail_flight
 from gcs.engine.procedures import Procedures
 from gcs.engine.session import FlightSession, LinkFactory
 from gcs.engine.types import (
@@ -47,8 +53,7 @@ from gcs.engine.types import (
     SessionError,
     SessionEvent,
 )
-from gcs.identify.excitation import AXES, Excitation, build_excitation
-from gcs.link import LinkError
+from gcs.identify.excitation import AXES, ORBIT_AXES, PIECES, Excitation, build_excitation
 from gcs.mission import Mission
 from gcs.record import StepRow
 
@@ -69,12 +74,15 @@ class ExcitationError(ValueError):
 @dataclass(frozen=True)
 class ExcitationPlan:
     """An excitation that fits the mission around ``hover`` [x, y, z, psi] (ENU m, rad):
-    ``amplitude`` (fraction of u_max) and the planned excursion (m, m, m, rad) per axis."""
+    ``amplitude`` (fraction of u_max), the planned excursion (m, m, m, rad) per axis (world
+    x, y along the hover heading, z, heading) and ``orbit_amplitude`` (fraction of u_max; 0:
+    no room for the orbits, left out)."""
 
     excitation: Excitation
     hover: np.ndarray
     amplitude: float
     excursion: np.ndarray
+    orbit_amplitude: float = 0.0
 
 
 def plan_excitation(
@@ -85,18 +93,29 @@ def plan_excitation(
     step_s: float = 1.0,
     chirp_s: float = 6.0,
     hold_s: float = 2.0,
+    orbit_s: float = 20.0,
+    pieces: Sequence[str] = PIECES,
 ) -> ExcitationPlan:
     """The excitation for ``axes`` around ``hover``, its amplitude lowered (if needed) until
     the planned excursion fits the mission's limits (module docstring); ExcitationError if it
-    cannot at :data:`MIN_AMPLITUDE` or more."""
+    cannot at :data:`MIN_AMPLITUDE` or more. ``orbit_s``: the orbit's lap time (s);
+    ``pieces``: which pieces (default all, orbit included)."""
     hv = np.asarray(hover, dtype=float).reshape(4)
     um = np.asarray(mission.vehicle.model.u_max, dtype=float)
     s = mission.safety
+    fast = [p for p in pieces if p != "orbit"]
+    want_orbit = "orbit" in pieces and any(a in ORBIT_AXES for a in axes)
     try:
-        unit = build_excitation(um, axes, amplitude, step_s=step_s, chirp_s=chirp_s,
-                                hold_s=hold_s)
+        # the orbit alone is a valid excitation only for its speed: check its arguments here
+        build_excitation(um, axes, amplitude, pieces=pieces, step_s=step_s, chirp_s=chirp_s,
+                         hold_s=hold_s, orbit_s=orbit_s)
+        unit = build_excitation(um, axes, amplitude, pieces=fast, step_s=step_s,
+                                chirp_s=chirp_s, hold_s=hold_s) if fast else None
     except ValueError as exc:
         raise ExcitationError(f"excitation: {exc}") from None
+    if unit is None:
+        raise ExcitationError("excitation: the orbit alone does not identify tau and delay: "
+                              "add doublet, steps or chirp")
     peak = unit.peak_displacement() * EXCURSION_FACTOR  # at ``amplitude``
     # room around the hover point, per axis (horizontal: either body axis may point anywhere)
     lo, hi = np.asarray(s.geofence_min, float), np.asarray(s.geofence_max, float)
@@ -124,9 +143,23 @@ def plan_excitation(
             f"excitation: only {amp:.2f} x u_max fits around the hover point "
             f"{np.round(hv[:3], 2).tolist()} (needs >= {MIN_AMPLITUDE}): widen the geofence, "
             "raise the tracking-error limit or the take-off altitude")
-    exc = unit if scale >= 1.0 else build_excitation(
-        um, axes, amp, step_s=step_s, chirp_s=chirp_s, hold_s=hold_s)
-    return ExcitationPlan(exc, hv, float(amp), exc.peak_displacement() * EXCURSION_FACTOR)
+    # the orbit: diameter 2 A_o / r (times the factor) within the horizontal room and the
+    # tracking-error limit, whichever body axis it is flown on
+    orbit_amp = 0.0
+    if want_orbit:
+        rate = 2 * math.pi / orbit_s
+        room = min(room_h, s.max_tracking_error * 0.8)
+        u_h = max(float(um[AXES.index(a)]) for a in axes if a in ORBIT_AXES)
+        orbit_amp = min(amplitude, room * rate / (2.0 * EXCURSION_FACTOR * u_h))
+        if orbit_amp < MIN_AMPLITUDE:
+            orbit_amp = 0.0
+    final = list(pieces) if orbit_amp > 0 else fast
+    exc = build_excitation(um, axes, amp, pieces=final, step_s=step_s, chirp_s=chirp_s,
+                           hold_s=hold_s, orbit_s=orbit_s, orbit_amplitude=orbit_amp or None)
+    excursion = exc.peak_displacement() * EXCURSION_FACTOR
+    if orbit_amp > 0:  # any heading: the orbit's distance bounds both horizontal axes
+        excursion[0:2] = np.maximum(excursion[0:2], exc.peak_distance() * EXCURSION_FACTOR)
+    return ExcitationPlan(exc, hv, float(amp), excursion, float(orbit_amp))
 
 
 class ExcitationFlight:
@@ -144,12 +177,16 @@ class ExcitationFlight:
         x0 = st.state_enu()
         plan = self.plan = self._plan_fn(np.array([x0[0], x0[1], x0[2], x0[3]]))
         hover = plan.hover
+        orbit = (f"; orbits at {plan.orbit_amplitude:.2f} x u_max" if plan.orbit_amplitude
+                 else "; no room for the low-frequency orbits: left out (the fitted gain is "
+                 "the fast pieces' one)")
         proc.emit(
             "excitation",
             f"excitation planned: {plan.excitation.duration:.1f} s at {plan.amplitude:.2f} x "
             f"u_max around {np.round(hover[:3], 2).tolist()} (planned excursion "
-            f"{np.round(plan.excursion[:3], 2).tolist()} m)",
+            f"{np.round(plan.excursion[:3], 2).tolist()} m){orbit}",
             amplitude=plan.amplitude,
+            orbit_amplitude=plan.orbit_amplitude,
             duration_s=plan.excitation.duration,
             excursion=plan.excursion.tolist(),
         )
@@ -204,7 +241,11 @@ class ExcitationFlight:
                 if p.t0 <= t < p.t1:
                     kind = p.kind
                     if kind != "hold":
-                        u[p.axis] = exc(t)[p.axis]
+                        ue = exc(t)
+                        u[p.axis] = ue[p.axis]
+                        if kind == "orbit":  # open loop with yaw; the other horizontal: 0
+                            u[3] = ue[3]
+                            u[1 - p.axis] = 0.0
                         kind = f"{p.kind}:{AXES[p.axis]}"
                     break
             dec, age_v, age_w = proc.send_gated(u, st, x, hover, t_ms / 1000.0)
@@ -284,26 +325,12 @@ def fly_excitation(
         session.note("failed", reason, "critical")
         if can_command():
             session.land()
-    except (SessionError, LinkError) as exc:
-        reason = reason or str(exc)
-        result = Result.ABORTED if airborne else Result.FAILED
-        session.note("failed", f"identification flight failed: {exc}", "critical")
-        if airborne and can_command():
-            try:
-                session.abort(reason=str(exc)).result(timeout=ABORT_WAIT_S)
-            except Exception as exc2:
-                reason += f"; abort landing failed: {exc2}"
-    except Exception as exc:  # unexpected: record it, try to land
-        result, reason = Result.FAILED, f"internal error: {exc!r}"
-        session.note("failed", reason + "\n" + traceback.format_exc(), "critical")
-        if airborne and session.snapshot().armed:
-            try:
-                session.abort(reason=reason).result(timeout=ABORT_WAIT_S)
-            except Exception as exc2:
-                reason += f"; abort landing failed: {exc2}"
+    except Exception as exc:  # a failed command, a dead link or an internal error
+        result, reason = fail_flight(session, exc, reason, airborne, "identification flight")
     extra = {}
     if flight.plan is not None:
         extra = {"excitation": {"amplitude": flight.plan.amplitude,
+                                "orbit_amplitude": flight.plan.orbit_amplitude,
                                 "duration_s": flight.plan.excitation.duration,
                                 "hover_enu": flight.plan.hover.tolist(),
                                 "excursion": flight.plan.excursion.tolist()}}

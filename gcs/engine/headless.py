@@ -31,6 +31,38 @@ def _can_command(session: FlightSession) -> bool:
     return snap.armed and snap.link_status == "connected"
 
 
+def fail_flight(
+    session: FlightSession, exc: Exception, reason: str, airborne: bool, what: str
+) -> tuple[Result, str]:
+    """The failure tail of a headless flight (``gcs run --headless``, ``gcs identify --fly``):
+    record why and get the vehicle down; returns (result, reason) for the summary.
+
+    A :class:`SessionError` or :class:`LinkError` (a command failed, the link died): the
+    reason is ``reason`` if one was set, else the exception's text; noted as "<what> failed";
+    the result is ABORTED if the vehicle was airborne, else FAILED; airborne and still
+    commandable (armed, link connected): abort (Hold, then land), waited for up to
+    :data:`ABORT_WAIT_S`. Anything else is an internal error: FAILED, noted with its
+    traceback; airborne and armed: the same abort. A failed abort is appended to the reason."""
+    if isinstance(exc, SessionError | LinkError):
+        reason = reason or str(exc)
+        result = Result.ABORTED if airborne else Result.FAILED
+        session.note("failed", f"{what} failed: {exc}", "critical")
+        abort = airborne and _can_command(session)
+        abort_reason = str(exc)
+    else:
+        result, reason = Result.FAILED, f"internal error: {exc!r}"
+        trace = "".join(traceback.format_exception(exc))
+        session.note("failed", reason + "\n" + trace, "critical")
+        abort = airborne and session.snapshot().armed
+        abort_reason = reason
+    if abort:
+        try:
+            session.abort(reason=abort_reason).result(timeout=ABORT_WAIT_S)
+        except Exception as exc2:
+            reason += f"; abort landing failed: {exc2}"
+    return result, reason
+
+
 def run_mission(
     mission: Mission,
     connect_url: str,
@@ -103,25 +135,8 @@ def run_mission(
             elif _can_command(session):
                 session.note("headless_land", "headless run: landing after the abort hold")
                 session.land(after_s=mission.plan.hold_s)
-    except (SessionError, LinkError) as exc:
-        reason = reason or str(exc)
-        result = Result.FAILED
-        session.note("failed", f"run failed: {exc}", "critical")
-        if airborne:
-            result = Result.ABORTED
-            if _can_command(session):
-                try:
-                    session.abort(reason=str(exc)).result(timeout=ABORT_WAIT_S)
-                except Exception as exc2:
-                    reason += f"; abort landing failed: {exc2}"
-    except Exception as exc:  # unexpected: record it, try to land
-        result, reason = Result.FAILED, f"internal error: {exc!r}"
-        session.note("failed", reason + "\n" + traceback.format_exc(), "critical")
-        if airborne and session.snapshot().armed:
-            try:
-                session.abort(reason=reason).result(timeout=ABORT_WAIT_S)
-            except Exception as exc2:
-                reason += f"; abort landing failed: {exc2}"
+    except Exception as exc:  # a failed command, a dead link or an internal error
+        result, reason = fail_flight(session, exc, reason, airborne, "run")
     with contextlib.suppress(Exception):  # a dead link must not lose the summary
         session.restore_params()
     summary, within, reason = session.write_summary(result, reason, preflight)

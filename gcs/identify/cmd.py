@@ -34,7 +34,8 @@ def parse_axes(text: str) -> list[str]:
 
 
 def results_json(results: dict[str, AxisFit | AxisRefused]) -> dict:
-    """``{"axes": {ax: {tau_s, gain, delay_s, nrmse, r2}}, "refused": {ax: reason}}``."""
+    """``{"axes": {ax: {tau_s, gain, delay_s, nrmse, r2, gain_dynamic, steady_s}},
+    "refused": {ax: reason}}``."""
     def num(v: float) -> float | None:
         return v if math.isfinite(v) else None
 
@@ -56,7 +57,9 @@ def register(app: typer.Typer) -> None:
         fly: Path | None = typer.Option(
             None, "--fly", metavar="MISSION",
             help="Fly the excitation first (the mission's vehicle, limits, geofence and "
-            "take-off altitude as the hover height), then fit that flight."),
+            "take-off altitude as the hover height): doublets, steps and a chirp per axis and "
+            "a 20 s orbit on x and y (constant body speed and yaw rate, for the steady "
+            "gain; left out if the room is too small), then fit that flight."),
         connect: str | None = typer.Option(
             None, "--connect", help="With --fly: pymavlink connection to the vehicle; "
             "default: the bundled sitl-mock."),
@@ -78,7 +81,11 @@ def register(app: typer.Typer) -> None:
                                              help="Write the fit as JSON."),
     ) -> None:
         """Fit tau*v' = -v + gain*u(t - delay) per axis to the setpoints sent and the body
-        velocities reported; quality by simulation on a held-out part of the data."""
+        velocities reported; quality by simulation on a held-out part of the data.
+
+        tau and delay come from the changing commands; the gain, where the flight holds an
+        open-loop command for >= 10 s (the excitation's orbits on x, y and yaw), is the
+        steady-state one measured there ("steady s" > 0), else the dynamic fit's."""
         from rich.console import Console
         from rich.table import Table
 
@@ -119,15 +126,17 @@ def register(app: typer.Typer) -> None:
             console.print(f"{fd.source}: {fd.n_setpoints} setpoints, "
                           f"{fd.duration_s:.1f} s usable in {len(fd.segments)} segment(s)")
         table = Table(title="first-order fit per axis (quality on held-out data, simulated)")
-        for col in ("axis", "tau s", "gain", "delay s", "NRMSE", "R²", "train/test"):
+        for col in ("axis", "tau s", "gain", "delay s", "NRMSE", "R²", "train/test",
+                    "gain (dynamic)", "steady s"):
             table.add_column(col)
         for ax, r in results.items():
             if isinstance(r, AxisFit):
                 table.add_row(ax, f"{r.tau_s:.4f}", f"{r.gain:.4f}",
                               f"{r.delay_s:.3f}" if delay else "-", f"{r.nrmse:.4f}",
-                              f"{r.r2:.4f}", f"{r.n_train}/{r.n_test}")
+                              f"{r.r2:.4f}", f"{r.n_train}/{r.n_test}",
+                              f"{r.gain_dynamic:.4f}", f"{r.steady_s:.1f}")
             else:
-                table.add_row(ax, "refused", "-", "-", "-", "-", "-")
+                table.add_row(ax, "refused", "-", "-", "-", "-", "-", "-", "-")
         console.print(table)
         for ax, r in results.items():
             if isinstance(r, AxisRefused):

@@ -7,16 +7,30 @@ of pieces separated by holds (u = 0, where a flight engine holds position with i
 
 - ``doublet``: +A for T, then -A for T;
 - ``steps``: +A (T), 0 (T), -A (2T), 0 (T), +A (T) — steps of both signs and a longer one;
-- ``chirp``: A sin(2 pi (f0 t + (f1 - f0) t^2 / (2 T))), a linear sweep f0 -> f1 over T.
+- ``chirp``: A sin(2 pi (f0 t + (f1 - f0) t^2 / (2 T))), a linear sweep f0 -> f1 over T;
+- ``orbit`` (x and y only; the low-frequency piece): a constant command A_o on the axis
+  together with a constant yaw rate r = 2 pi / T_o for one lap of T_o: the vehicle flies a
+  circle of radius A_o / r through the hover point and is back there, at its heading (+2 pi),
+  after the lap. In the body frame the command is constant for T_o (20 s by default, four
+  times PX4's 5 s creep), so the fit sees the loop's steady-state gain, which 1-s steps and
+  sweeps do not; in the world frame it is a sinusoid at r (0.31 rad/s by default, the
+  bundled circle's own turn rate). A slow sine cannot do this in the room: a loop with a 5 s
+  creep has |G| = 0.62 at 0.1 Hz (docs/identify.md, phase 4), and lower frequencies need
+  metres of excursion.
 
-Guarantees (tested): |u_i| <= amplitude * u_max_i <= u_max_i at every t; u = 0 outside
-[0, duration] and during holds; the duration is at most ``max_duration_s`` (ValueError
-otherwise); and every piece has zero integral of u (the chirp is followed by a short
-constant "return" segment cancelling its integral), so the commanded displacement ∫u dt is 0
-after each piece. For any stable linear velocity loop with DC gain g, the vehicle's net
-displacement is g ∫u dt, so it comes back to the hover point after each piece whatever its
-dynamics; while a piece runs, a loop whose step response does not overshoot stays within
-g · :meth:`Excitation.peak_displacement` of it (for heading: radians).
+Guarantees (tested): |u_i| <= amplitude * u_max_i <= u_max_i at every t (the orbit: A_o =
+orbit_amplitude * u_max_i, and r <= u_max_yaw); u = 0 outside [0, duration] and during holds;
+one axis at a time except the orbit (its axis and yaw); the duration is at most
+``max_duration_s`` (ValueError otherwise); and every piece other than the orbit has zero
+integral of u (the chirp is followed by a short constant "return" segment cancelling its
+integral), so the commanded displacement ∫u dt is 0 after each piece. For any stable linear
+velocity loop with DC gain g, the vehicle's net displacement is g ∫u dt, so it comes back to
+the hover point after each piece whatever its dynamics; while a piece runs, a loop whose step
+response does not overshoot stays within g · :meth:`Excitation.peak_displacement` of it (for
+heading: radians). The orbit's commanded path (gain 1, heading from the commanded yaw rate)
+closes after its lap and never leaves :meth:`Excitation.peak_distance` = 2 A_o / r of the
+hover point; a real loop's lags leave it about A_o (tau_axis + tau_yaw) off at the end, which
+the hold after it takes back.
 """
 
 from __future__ import annotations
@@ -28,7 +42,9 @@ from dataclasses import dataclass
 import numpy as np
 
 AXES = ("x", "y", "z", "yaw")
-PIECES = ("doublet", "steps", "chirp")
+PIECES = ("doublet", "steps", "chirp", "orbit")
+#: Axes that get the ``orbit`` piece (a yaw or z orbit is not a thing).
+ORBIT_AXES = ("x", "y")
 
 
 @dataclass(frozen=True)
@@ -44,6 +60,7 @@ class Piece:
     f0: float = 0.0
     f1: float = 0.0
     ret_value: float = 0.0  # chirp: value of the closing return segment (after the sweep)
+    yaw_rate: float = 0.0  # orbit: the constant yaw rate (rad/s, CCW) flown with the axis
 
 
 def _chirp(tau: np.ndarray, a: float, f0: float, f1: float, period: float) -> np.ndarray:
@@ -66,6 +83,8 @@ class Excitation:
         for p in self.pieces:
             if p.t0 <= t < p.t1:
                 u[p.axis] = self._value(p, t - p.t0)
+                if p.kind == "orbit":
+                    u[3] = p.yaw_rate
                 break
         return u
 
@@ -83,6 +102,8 @@ class Excitation:
         if p.kind == "steps":
             k = tau / T
             return a if k < 1 else 0.0 if k < 2 else -a if k < 4 else 0.0 if k < 5 else a
+        if p.kind == "orbit":
+            return a
         if p.kind == "chirp":
             if tau < T:
                 return float(_chirp(np.array([tau]), a, p.f0, p.f1, T)[0])
@@ -93,11 +114,31 @@ class Excitation:
         """[t0, t1) of the holds (u = 0): where a flight engine holds position."""
         return [(p.t0, p.t1) for p in self.pieces if p.kind == "hold"]
 
-    def peak_displacement(self, dt: float = 0.005) -> np.ndarray:
-        """max over t of |∫_0^t u_i| per axis (m, m, m, rad): the commanded excursion."""
+    def _commanded_path(self, dt: float) -> np.ndarray:
+        """World displacement (n, 4) of the commanded motion (gain 1): heading = ∫u_yaw from 0,
+        horizontal velocity = the body command rotated by it (ENU, FLU, x along the start
+        heading)."""
         t = np.arange(0.0, self.duration + dt, dt)
-        disp = np.cumsum(self.sample(t), axis=0) * dt
-        return np.max(np.abs(disp), axis=0)
+        u = self.sample(t)
+        psi = np.concatenate([[0.0], np.cumsum(u[:-1, 3]) * dt])
+        c, s = np.cos(psi), np.sin(psi)
+        vw = np.column_stack([c * u[:, 0] - s * u[:, 1], s * u[:, 0] + c * u[:, 1],
+                              u[:, 2], u[:, 3]])
+        return np.cumsum(vw, axis=0) * dt
+
+    def peak_displacement(self, dt: float = 0.005) -> np.ndarray:
+        """max over t of the commanded displacement per axis (m, m, m, rad): world x, y (x
+        along the heading at the start), z and heading; without orbits that is max |∫u_i|."""
+        return np.max(np.abs(self._commanded_path(dt)), axis=0)
+
+    def peak_distance(self, dt: float = 0.005) -> float:
+        """max over t of the commanded horizontal distance from the start (m), any heading."""
+        p = self._commanded_path(dt)
+        return float(np.max(np.hypot(p[:, 0], p[:, 1])))
+
+    def orbits(self) -> list[Piece]:
+        """The low-frequency ``orbit`` pieces."""
+        return [p for p in self.pieces if p.kind == "orbit"]
 
 
 def build_excitation(
@@ -110,19 +151,28 @@ def build_excitation(
     chirp_hz: tuple[float, float] = (0.2, 1.5),
     hold_s: float = 2.0,
     max_duration_s: float = 180.0,
+    orbit_s: float = 20.0,
+    orbit_amplitude: float | None = None,
 ) -> Excitation:
     """The excitation for ``axes`` (x, y, z, yaw) at ``amplitude`` x u_max (0 < amplitude <= 1).
 
     ``step_s``: T of doublets and steps (s); ``chirp_s``/``chirp_hz``: sweep length and
-    frequencies; ``hold_s``: hold before each piece and at the end. Raises ValueError on bad
-    arguments or when the schedule would last longer than ``max_duration_s``.
+    frequencies; ``hold_s``: hold before each piece and at the end; ``orbit_s``: the orbit's
+    lap time T_o (s; yaw rate 2 pi / T_o, at most u_max_yaw); ``orbit_amplitude``: its speed
+    as a fraction of u_max (default ``amplitude``; the orbit is flown on x and y only). Raises
+    ValueError on bad arguments or when the schedule would last longer than
+    ``max_duration_s``.
     """
     um = np.broadcast_to(np.asarray(u_max, float), (4,)).copy()
     if not np.all(np.isfinite(um)) or np.any(um <= 0):
         raise ValueError(f"u_max must be > 0 on every axis, got {um.tolist()}")
     if not (0.0 < amplitude <= 1.0):
         raise ValueError(f"amplitude must be in (0, 1] of u_max, got {amplitude}")
-    for name, v in (("step_s", step_s), ("chirp_s", chirp_s), ("hold_s", hold_s)):
+    orbit_amp = amplitude if orbit_amplitude is None else orbit_amplitude
+    if not (0.0 < orbit_amp <= 1.0):
+        raise ValueError(f"orbit_amplitude must be in (0, 1] of u_max, got {orbit_amp}")
+    for name, v in (("step_s", step_s), ("chirp_s", chirp_s), ("hold_s", hold_s),
+                    ("orbit_s", orbit_s)):
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"{name} must be > 0 s, got {v}")
     f0, f1 = chirp_hz
@@ -131,12 +181,18 @@ def build_excitation(
     bad = [a for a in axes if a not in AXES] + [p for p in pieces if p not in PIECES]
     if bad or not axes or not pieces:
         raise ValueError(f"unknown or empty axes/pieces: {bad or (list(axes), list(pieces))}")
+    rate = 2 * math.pi / orbit_s
+    if "orbit" in pieces and rate > um[3]:
+        raise ValueError(f"orbit_s {orbit_s:g} s needs a yaw rate of {rate:.3g} rad/s > "
+                         f"u_max_yaw {um[3]:.3g} rad/s: a longer lap")
     out: list[Piece] = []
     t = 0.0
     for ax in axes:
         i = AXES.index(ax)
         a = amplitude * float(um[i])
         for kind in pieces:
+            if kind == "orbit" and ax not in ORBIT_AXES:
+                continue
             t_end = t + hold_s
             out.append(Piece(i, "hold", t, t_end, 0.0))
             t = t_end
@@ -148,6 +204,11 @@ def build_excitation(
                 t_end = t + 6 * step_s
                 out.append(Piece(i, kind, t, t_end, a, step_s))
                 t = t_end
+            elif kind == "orbit":
+                t_end = t + orbit_s
+                out.append(Piece(i, kind, t, t_end, orbit_amp * float(um[i]), orbit_s,
+                                 yaw_rate=rate))
+                t = t_end
             else:
                 # integral of the sweep (fine quadrature), cancelled at half amplitude
                 tau = np.linspace(0.0, chirp_s, 20001)
@@ -157,6 +218,9 @@ def build_excitation(
                 t_end = t + chirp_s + ret_len
                 out.append(Piece(i, kind, t, t_end, a, chirp_s, f0, f1, ret_val))
                 t = t_end
+    if not out:
+        raise ValueError(f"nothing to fly: the orbit is for {', '.join(ORBIT_AXES)} only, "
+                         f"axes {list(axes)}")
     t_end = t + hold_s
     out.append(Piece(out[-1].axis, "hold", t, t_end, 0.0))
     t = t_end

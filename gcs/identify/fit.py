@@ -15,8 +15,27 @@ nonlinear least squares (scipy.optimize.least_squares) on the *simulation* error
 the model run from each piece's first measured velocity, driven by the input alone), which is
 unbiased under measurement noise, where the one-step fit is not.
 
-Quality is measured on the held-out part (the samples after ``train_fraction`` of the axis's
-input total variation, in time order), by simulation, never by one-step prediction:
+The gain the closed loop needs. A vehicle's velocity loop is rarely first order: PX4's has a
+fast mode (57 % of the command within ~1 s) and a 5 s creep to the full gain. A first-order
+fit to steps of ~1 s gets the fast mode's gain (0.62), while a mission flown at constant
+speed (a circle: constant body-forward command) lives on the steady-state gain. So the fit
+has two parts (criterion tested against a two-time-constant plant in tests/gcs):
+
+- **Dynamic part** (tau, delay, and a gain reported as ``gain_dynamic``): the output-error
+  fit above, on every sample outside the steady stretches.
+- **Steady stretches** (the excitation's ``orbit`` pieces, or any flight holding one
+  command): the command on the axis constant (within :data:`STEADY_TOL` of its size, i.e.
+  an open-loop command, never a controller's output) at |u| >= :data:`STEADY_MIN_U` for at
+  least :data:`STEADY_MIN_S`. If there are any, the reported ``gain`` is the least-squares
+  ratio sum(u v) / sum(u^2) of measured to commanded velocity over the second half of each
+  (the first half lets the slow modes settle: after >= 10 s a 5 s creep is >= 86 % done, the
+  window's mean 94 %); tau and the delay stay the dynamic part's. ``steady_s`` says how many
+  seconds of window it used (0: no steady stretch, ``gain`` = ``gain_dynamic``).
+
+On a first-order plant both give the true gain. Quality is measured on the held-out part of
+the dynamic samples (after ``train_fraction`` of the axis's input total variation, in time
+order), by simulation of the reported model (tau, ``gain``, delay), never by one-step
+prediction:
 ``nrmse`` = RMSE / (max - min) of the measured held-out velocity, ``r2`` = 1 - SSE / SST.
 
 An axis is refused (with the reason) when the data cannot determine it: fewer than
@@ -44,6 +63,12 @@ MIN_SAMPLES = 250
 MIN_INPUT_STD = 0.05
 #: A piece shorter than this many samples is not simulated (too short to say anything).
 MIN_PIECE = 25
+#: A steady stretch: an open-loop command held at least this long (s) ...
+STEADY_MIN_S = 10.0
+#: ... constant within this fraction of its magnitude (float32 on the wire: ~1e-7) ...
+STEADY_TOL = 1e-3
+#: ... and at least this large (m/s or rad/s).
+STEADY_MIN_U = 2 * MIN_INPUT_STD
 #: Physical range of a fitted time constant (s).
 TAU_RANGE = (0.005, 30.0)
 
@@ -60,10 +85,13 @@ class AxisFit:
     r2: float
     n_train: int
     n_test: int
+    gain_dynamic: float = math.nan  # the dynamic part's gain (module docstring)
+    steady_s: float = 0.0  # seconds of steady-stretch window behind ``gain`` (0: none)
 
     def as_json(self) -> dict[str, float]:
         return {"tau_s": self.tau_s, "gain": self.gain, "delay_s": self.delay_s,
-                "nrmse": self.nrmse, "r2": self.r2}
+                "nrmse": self.nrmse, "r2": self.r2, "gain_dynamic": self.gain_dynamic,
+                "steady_s": self.steady_s}
 
 
 @dataclass(frozen=True)
@@ -102,6 +130,48 @@ def _pieces(flights: list[FlightData], axis: int, max_delay: float) -> list[_Pie
                     out.append(_Piece(seg.t[n:m], seg.v[n:m, axis], seg.inp))
                 n = m
     return out
+
+
+def _steady_split(pieces: list[_Piece], axis: int) -> tuple[list[_Piece], list[_Piece]]:
+    """(pieces with the steady stretches cut out, the steady stretches); see the module
+    docstring. A stretch is a run of grid intervals whose mean command stays within
+    :data:`STEADY_TOL` of its first; it keeps its boundary samples, so do its neighbours."""
+    dyn: list[_Piece] = []
+    steady: list[_Piece] = []
+    for p in pieces:
+        ub = _ubar(p, axis, 0.0)
+        n_min = int(math.ceil(STEADY_MIN_S / float(np.median(np.diff(p.t))))) if len(ub) else 0
+        start, k = 0, 0
+        while k < len(ub):
+            m = k + 1
+            tol = STEADY_TOL * max(abs(float(ub[k])), 1e-9)
+            while m < len(ub) and abs(float(ub[m]) - float(ub[k])) <= tol:
+                m += 1
+            if m - k >= n_min and abs(float(ub[k])) >= STEADY_MIN_U:
+                if k > start:
+                    dyn.append(_Piece(p.t[start:k + 1], p.v[start:k + 1], p.inp))
+                steady.append(_Piece(p.t[k:m + 1], p.v[k:m + 1], p.inp))
+                start = m
+            k = m
+        if start < len(p.t) - 1:
+            dyn.append(_Piece(p.t[start:], p.v[start:], p.inp))
+    return dyn, steady
+
+
+def steady_gain(steady: list[_Piece], axis: int) -> tuple[float, float]:
+    """(sum(u v) / sum(u^2) over the second half of every steady stretch, window seconds);
+    (nan, 0) without stretches."""
+    num = den = secs = 0.0
+    for p in steady:
+        ub = _ubar(p, axis, 0.0)
+        half = p.t >= p.t[0] + 0.5 * (p.t[-1] - p.t[0])
+        half[0] = False  # sample n closes interval n-1: the window's inputs are ub[n-1]
+        v = p.v[half]
+        u = ub[np.nonzero(half)[0] - 1]
+        num += float(np.sum(u * v))
+        den += float(np.sum(u * u))
+        secs += float(p.t[-1] - p.t[half][0]) if np.any(half) else 0.0
+    return (num / den, secs) if den > 0 else (math.nan, 0.0)
 
 
 def _split(pieces: list[_Piece], axis: int,
@@ -188,6 +258,7 @@ def fit_axis(flights: list[FlightData], axis: str, fit_delay: bool = False,
     if n_all < MIN_SAMPLES:
         return AxisRefused(axis, f"too few usable samples: {n_all} < {MIN_SAMPLES} "
                            f"({MIN_SAMPLES * dt:.0f} s of offboard flight with known setpoints)")
+    pieces, steady = _steady_split(pieces, i)
     train, test = _split(pieces, i, train_fraction)
     unit = AXIS_UNITS[i]
     for name, part in (("training", train), ("held-out", test)):
@@ -229,6 +300,13 @@ def fit_axis(flights: list[FlightData], axis: str, fit_delay: bool = False,
     if not (TAU_RANGE[0] * 1.01 < tau < TAU_RANGE[1] * 0.99):
         return AxisRefused(axis, f"fitted time constant {tau:.3g} s is at the edge of "
                            f"{TAU_RANGE}: not a first-order lag")
+    gain_dyn = gain
+    g_ss, steady_s = steady_gain(steady, i)
+    if steady_s > 0:
+        if not (g_ss > 0 and math.isfinite(g_ss)):
+            return AxisRefused(axis, f"the steady stretches ({steady_s:.1f} s) show no positive "
+                               f"gain ({g_ss:.3g}): the velocity does not follow the command")
+        gain = g_ss
     # held-out quality by simulation
     res = _sim_residuals(test, i, tau, gain, delay, dt)
     meas = np.concatenate([p.v[1:] for p in test])
@@ -238,7 +316,8 @@ def fit_axis(flights: list[FlightData], axis: str, fit_delay: bool = False,
     nrmse = math.sqrt(sse / len(res)) / span if span > 0 else math.inf
     r2 = 1.0 - sse / sst if sst > 0 else -math.inf
     return AxisFit(axis, tau, gain, delay, nrmse, r2,
-                   sum(len(p.t) for p in train), sum(len(p.t) for p in test))
+                   sum(len(p.t) for p in train), sum(len(p.t) for p in test), gain_dyn,
+                   steady_s)
 
 
 def fit_flights(flights: list[FlightData], axes: list[str], fit_delay: bool = False,
