@@ -96,10 +96,11 @@ def test_identify_fly_refuses_an_excitation_the_limits_cannot_hold(tmp_path: Pat
     assert state[-1]["armed"] == "0" and float(state[-1]["z"]) < 0.05  # it landed
 
 
-def _sim_rms(fd, i: int, tau: float, gain: float, delay: float) -> float:  # noqa: ANN001
+def _sim_rms(fd, i: int, tau: float, gain: float, delay: float,  # noqa: ANN001
+             skip: list[tuple[float, float]] = ()) -> float:  # type: ignore[assignment]
     """Open-loop simulation error (RMS) of tau v' = -v + gain u(t - delay) on axis ``i`` over
     every piece of the flight where the input is known 0.5 s back (the same samples for any
-    delay up to that)."""
+    delay up to that), leaving out the intervals in the ``skip`` windows (vehicle s)."""
     from gcs.identify.fit import simulate
 
     a = float(np.exp(-fd.dt / tau))
@@ -110,6 +111,8 @@ def _sim_rms(fd, i: int, tau: float, gain: float, delay: float) -> float:  # noq
         if len(t) < 3:
             continue
         ok = seg.inp.known(t[:-1] - 0.5, t[1:])
+        for t0, t1 in skip:
+            ok &= (t[1:] < t0) | (t[:-1] > t1)
         n = 0
         while n < len(ok):
             if not ok[n]:
@@ -132,9 +135,14 @@ def test_excitation_flight_on_the_px4_plant_fits_it_better_than_the_default_mode
     tmp_path: Path,
 ) -> None:
     """On the vehicle-like plant (second order + 5 s creep + 0.1 s delay, not the model) the
-    fit cannot be exact, but it must describe that flight far better than the default model
-    does, and find at least the plant's 0.1 s transport delay on the horizontal axes."""
+    fit cannot be exact. Its dynamic part (tau, gain_dynamic, delay) must describe the
+    flight's changing commands (everything but the orbits) far better than the default model
+    does and find at least the plant's 0.1 s transport delay on the horizontal axes; the
+    reported gain of x and y, from the orbits' steady stretches, must be the plant's
+    steady-state gain 1 (within 5 %: the 20 s lap's window sees 94 % of the 5 s creep, so
+    0.975 is expected), not the fast mode's 0.57-0.62."""
     from gcs.identify.data import read_flight
+    from gcs.record import read_control_csv
 
     out, js = tmp_path / "run", tmp_path / "fit.json"
     p = _identify("--fly", str(CIRCLE), "--speed", f"{SPEED:g}", "--delay", "--out", str(out),
@@ -145,11 +153,19 @@ def test_excitation_flight_on_the_px4_plant_fits_it_better_than_the_default_mode
     tau0 = -1.0 / np.diag(model.S)
     gain0 = np.diag(model.F) * tau0
     fd = read_flight(out)
+    rows = read_control_csv(out / "control.csv")
+    orbits = []
+    for ax in ("x", "y"):
+        t_orb = rows["t_vehicle_s"][rows["status"] == f"excite:orbit:{ax}"]
+        assert len(t_orb) > 100, f"no orbit on {ax}"
+        orbits.append((float(t_orb.min()), float(t_orb.max())))
     for i, ax in enumerate(("x", "y", "z", "yaw")):
         f = fit[ax]
-        e_fit = _sim_rms(fd, i, f["tau_s"], f["gain"], f["delay_s"])
-        e_def = _sim_rms(fd, i, float(tau0[i]), float(gain0[i]), 0.0)
+        e_fit = _sim_rms(fd, i, f["tau_s"], f["gain_dynamic"], f["delay_s"], orbits)
+        e_def = _sim_rms(fd, i, float(tau0[i]), float(gain0[i]), 0.0, orbits)
         assert e_fit < 0.6 * e_def, (ax, e_fit, e_def, f)
     for ax in ("x", "y"):
         assert 0.09 <= fit[ax]["delay_s"] <= 0.35, fit[ax]
-        assert fit[ax]["gain"] < 0.9  # the fast part: 57 % + what the creep adds in ~1 s
+        assert fit[ax]["gain_dynamic"] < 0.9  # the fast part: 57 % + the creep's first ~1 s
+        assert fit[ax]["steady_s"] > 9.0, fit[ax]
+        assert fit[ax]["gain"] == pytest.approx(1.0, abs=0.05), fit[ax]
