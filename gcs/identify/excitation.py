@@ -187,37 +187,39 @@ def build_excitation(
                          f"u_max_yaw {um[3]:.3g} rad/s: a longer lap")
     out: list[Piece] = []
     t = 0.0
-    for ax in axes:
+    # the orbits first (x, then y), then axis after axis the other pieces: a fit splits each
+    # axis's data by its input variation (gcs.identify.fit), and a 20-s orbit of another axis
+    # (this axis at 0) after this axis's pieces would dilute its held-out part
+    order = [(ax, "orbit") for ax in axes if ax in ORBIT_AXES and "orbit" in pieces]
+    order += [(ax, k) for ax in axes for k in pieces if k != "orbit"]
+    for ax, kind in order:
         i = AXES.index(ax)
         a = amplitude * float(um[i])
-        for kind in pieces:
-            if kind == "orbit" and ax not in ORBIT_AXES:
-                continue
-            t_end = t + hold_s
-            out.append(Piece(i, "hold", t, t_end, 0.0))
+        t_end = t + hold_s
+        out.append(Piece(i, "hold", t, t_end, 0.0))
+        t = t_end
+        if kind == "doublet":
+            t_end = t + 2 * step_s
+            out.append(Piece(i, kind, t, t_end, a, step_s))
             t = t_end
-            if kind == "doublet":
-                t_end = t + 2 * step_s
-                out.append(Piece(i, kind, t, t_end, a, step_s))
-                t = t_end
-            elif kind == "steps":
-                t_end = t + 6 * step_s
-                out.append(Piece(i, kind, t, t_end, a, step_s))
-                t = t_end
-            elif kind == "orbit":
-                t_end = t + orbit_s
-                out.append(Piece(i, kind, t, t_end, orbit_amp * float(um[i]), orbit_s,
-                                 yaw_rate=rate))
-                t = t_end
-            else:
-                # integral of the sweep (fine quadrature), cancelled at half amplitude
-                tau = np.linspace(0.0, chirp_s, 20001)
-                integral = float(np.trapezoid(_chirp(tau, a, f0, f1, chirp_s), tau))
-                ret_val = -math.copysign(0.5 * a, integral) if integral else 0.0
-                ret_len = abs(integral) / (0.5 * a) if integral else 0.0
-                t_end = t + chirp_s + ret_len
-                out.append(Piece(i, kind, t, t_end, a, chirp_s, f0, f1, ret_val))
-                t = t_end
+        elif kind == "steps":
+            t_end = t + 6 * step_s
+            out.append(Piece(i, kind, t, t_end, a, step_s))
+            t = t_end
+        elif kind == "orbit":
+            t_end = t + orbit_s
+            out.append(Piece(i, kind, t, t_end, orbit_amp * float(um[i]), orbit_s,
+                             yaw_rate=rate))
+            t = t_end
+        else:
+            # integral of the sweep (fine quadrature), cancelled at half amplitude
+            tau = np.linspace(0.0, chirp_s, 20001)
+            integral = float(np.trapezoid(_chirp(tau, a, f0, f1, chirp_s), tau))
+            ret_val = -math.copysign(0.5 * a, integral) if integral else 0.0
+            ret_len = abs(integral) / (0.5 * a) if integral else 0.0
+            t_end = t + chirp_s + ret_len
+            out.append(Piece(i, kind, t, t_end, a, chirp_s, f0, f1, ret_val))
+            t = t_end
     if not out:
         raise ValueError(f"nothing to fly: the orbit is for {', '.join(ORBIT_AXES)} only, "
                          f"axes {list(axes)}")
