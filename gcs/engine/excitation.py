@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs.engine.clock import telemetry_lost
-from gcs.engine.headless import fail_flight
+from gcs.engine.headless import Start, can_command, fail_flight, finish_flight, start_flight
 from gcs.engine.procedures import Procedures
 from gcs.engine.session import FlightSession, LinkFactory
 from gcs.engine.types import (
@@ -47,7 +47,6 @@ from gcs.engine.types import (
     Interrupted,
     Outcome,
     Phase,
-    PreflightReport,
     Result,
     RunResult,
     SessionError,
@@ -294,22 +293,9 @@ def fly_excitation(
     if on_session is not None:
         on_session(session)
     result, reason = Result.FAILED, ""
-    preflight: PreflightReport | None = None
-    airborne = False
-
-    def can_command() -> bool:
-        snap = session.snapshot()
-        return snap.armed and snap.link_status == "connected"
-
+    start = Start()
     try:
-        session.connect()
-        preflight = session.preflight()
-        if not preflight.ok:
-            reason = "preflight failed: " + preflight.failures()
-            raise SessionError(reason)
-        session.arm()
-        airborne = True
-        session.takeoff()
+        start_flight(session, start)
         outcome = session.run_procedure(flight, "excitation")
         if outcome == Outcome.COMPLETED:
             session.land()
@@ -318,15 +304,16 @@ def fly_excitation(
             snap = session.snapshot()
             result = Result.ABORTED
             reason = snap.reason or snap.tripped or f"excitation ended: {outcome}"
-            if can_command():
+            if can_command(session):
                 session.land(after_s=mission.plan.hold_s)
     except ExcitationError as exc:
         reason, result = str(exc), Result.ABORTED
         session.note("failed", reason, "critical")
-        if can_command():
+        if can_command(session):
             session.land()
     except Exception as exc:  # a failed command, a dead link or an internal error
-        result, reason = fail_flight(session, exc, reason, airborne, "identification flight")
+        result, reason = fail_flight(session, exc, reason, start.airborne,
+                                     "identification flight")
     extra = {}
     if flight.plan is not None:
         extra = {"excitation": {"amplitude": flight.plan.amplitude,
@@ -334,8 +321,4 @@ def fly_excitation(
                                 "duration_s": flight.plan.excitation.duration,
                                 "hover_enu": flight.plan.hover.tolist(),
                                 "excursion": flight.plan.excursion.tolist()}}
-    summary, within, reason = session.write_summary(result, reason, preflight, **extra)
-    ok = result == Result.COMPLETED and within
-    session.note("result", f"{result}: {reason}", "info" if ok else "critical")
-    session.close()
-    return RunResult(result, reason, session.run_dir, summary, preflight, within)
+    return finish_flight(session, result, reason, start, **extra)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import traceback
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from controller.simulate import Controller
@@ -26,9 +27,44 @@ from gcs.plan import PlanReport
 ABORT_WAIT_S = 600.0
 
 
-def _can_command(session: FlightSession) -> bool:
+def can_command(session: FlightSession) -> bool:
+    """The vehicle is armed and the link connected: a command (land, abort) can get through."""
     snap = session.snapshot()
     return snap.armed and snap.link_status == "connected"
+
+
+@dataclass
+class Start:
+    """How far :func:`start_flight` got: the preflight report (None before it ran) and
+    whether the vehicle may be airborne (armed: from then on a failure must land it)."""
+
+    preflight: PreflightReport | None = None
+    airborne: bool = False
+
+
+def start_flight(session: FlightSession, start: Start) -> None:
+    """The start of every headless flight: connect, preflight, arm, take off (to the
+    mission's take-off altitude, holding). Raises :class:`SessionError` ("preflight failed:
+    ...") when the preflight fails, before arming; ``start`` records the progress."""
+    session.connect()
+    start.preflight = session.preflight()
+    if not start.preflight.ok:
+        raise SessionError("preflight failed: " + start.preflight.failures())
+    session.arm()
+    start.airborne = True
+    session.takeoff()
+
+
+def finish_flight(session: FlightSession, result: Result, reason: str, start: Start,
+                  **extra: object) -> RunResult:
+    """The end of every headless flight: write summary.json (``extra``: more top-level keys),
+    note the result, close the session; the :class:`RunResult` (completed only if within the
+    limits too)."""
+    summary, within, reason = session.write_summary(result, reason, start.preflight, **extra)
+    ok = result == Result.COMPLETED and within
+    session.note("result", f"{result}: {reason}", "info" if ok else "critical")
+    session.close()
+    return RunResult(result, reason, session.run_dir, summary, start.preflight, within)
 
 
 def fail_flight(
@@ -47,7 +83,7 @@ def fail_flight(
         reason = reason or str(exc)
         result = Result.ABORTED if airborne else Result.FAILED
         session.note("failed", f"{what} failed: {exc}", "critical")
-        abort = airborne and _can_command(session)
+        abort = airborne and can_command(session)
         abort_reason = str(exc)
     else:
         result, reason = Result.FAILED, f"internal error: {exc!r}"
@@ -107,17 +143,9 @@ def run_mission(
     if on_session is not None:
         on_session(session)
     result, reason = Result.FAILED, ""
-    preflight: PreflightReport | None = None
-    airborne = False
+    start = Start()
     try:
-        session.connect()
-        preflight = session.preflight()
-        if not preflight.ok:
-            reason = "preflight failed: " + preflight.failures()
-            raise SessionError(reason)
-        session.arm()
-        airborne = True
-        session.takeoff()
+        start_flight(session, start)
         outcome = session.start_mission()
         if outcome == Outcome.COMPLETED:
             if mission.plan.land:
@@ -132,15 +160,11 @@ def run_mission(
                     session.abort_job.result(timeout=ABORT_WAIT_S)
                 except Exception as exc2:
                     reason += f"; abort landing failed: {exc2}"
-            elif _can_command(session):
+            elif can_command(session):
                 session.note("headless_land", "headless run: landing after the abort hold")
                 session.land(after_s=mission.plan.hold_s)
     except Exception as exc:  # a failed command, a dead link or an internal error
-        result, reason = fail_flight(session, exc, reason, airborne, "run")
+        result, reason = fail_flight(session, exc, reason, start.airborne, "run")
     with contextlib.suppress(Exception):  # a dead link must not lose the summary
         session.restore_params()
-    summary, within, reason = session.write_summary(result, reason, preflight)
-    ok = result == Result.COMPLETED and within
-    session.note("result", f"{result}: {reason}", "info" if ok else "critical")
-    session.close()
-    return RunResult(result, reason, session.run_dir, summary, preflight, within)
+    return finish_flight(session, result, reason, start)

@@ -127,7 +127,7 @@ def register(app: typer.Typer) -> None:
                           f"{fd.duration_s:.1f} s usable in {len(fd.segments)} segment(s)")
         table = Table(title="first-order fit per axis (quality on held-out data, simulated)")
         for col in ("axis", "tau s", "gain", "delay s", "NRMSE", "R²", "train/test",
-                    "gain (dynamic)", "steady s"):
+                    "gain dyn", "steady s"):
             table.add_column(col)
         for ax, r in results.items():
             if isinstance(r, AxisFit):
