@@ -2,8 +2,9 @@
 
 :func:`build_excitation` returns an :class:`Excitation`: a function of time t (s since the
 start) giving the body command u (4,) = [forward, left, up m/s, yaw rate CCW rad/s] (FLU, the
-paper's input), and a schedule of what happens when. One axis at a time, each gets a sequence
-of pieces separated by holds (u = 0, where a flight engine holds position with its own loop):
+paper's input), and a schedule of what happens when: first the orbits (x, then y), then one
+axis at a time the other pieces, each after a hold (u = 0, where a flight engine holds
+position with its own loop):
 
 - ``doublet``: +A for T, then -A for T;
 - ``steps``: +A (T), 0 (T), -A (2T), 0 (T), +A (T) — steps of both signs and a longer one;
