@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import traceback
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from controller.simulate import Controller
@@ -26,9 +27,76 @@ from gcs.plan import PlanReport
 ABORT_WAIT_S = 600.0
 
 
-def _can_command(session: FlightSession) -> bool:
+def can_command(session: FlightSession) -> bool:
+    """The vehicle is armed and the link connected: a command (land, abort) can get through."""
     snap = session.snapshot()
     return snap.armed and snap.link_status == "connected"
+
+
+@dataclass
+class Start:
+    """How far :func:`start_flight` got: the preflight report (None before it ran) and
+    whether the vehicle may be airborne (armed: from then on a failure must land it)."""
+
+    preflight: PreflightReport | None = None
+    airborne: bool = False
+
+
+def start_flight(session: FlightSession, start: Start) -> None:
+    """The start of every headless flight: connect, preflight, arm, take off (to the
+    mission's take-off altitude, holding). Raises :class:`SessionError` ("preflight failed:
+    ...") when the preflight fails, before arming; ``start`` records the progress."""
+    session.connect()
+    start.preflight = session.preflight()
+    if not start.preflight.ok:
+        raise SessionError("preflight failed: " + start.preflight.failures())
+    session.arm()
+    start.airborne = True
+    session.takeoff()
+
+
+def finish_flight(session: FlightSession, result: Result, reason: str, start: Start,
+                  **extra: object) -> RunResult:
+    """The end of every headless flight: write summary.json (``extra``: more top-level keys),
+    note the result, close the session; the :class:`RunResult` (completed only if within the
+    limits too)."""
+    summary, within, reason = session.write_summary(result, reason, start.preflight, **extra)
+    ok = result == Result.COMPLETED and within
+    session.note("result", f"{result}: {reason}", "info" if ok else "critical")
+    session.close()
+    return RunResult(result, reason, session.run_dir, summary, start.preflight, within)
+
+
+def fail_flight(
+    session: FlightSession, exc: Exception, reason: str, airborne: bool, what: str
+) -> tuple[Result, str]:
+    """The failure tail of a headless flight (``gcs run --headless``, ``gcs identify --fly``):
+    record why and get the vehicle down; returns (result, reason) for the summary.
+
+    A :class:`SessionError` or :class:`LinkError` (a command failed, the link died): the
+    reason is ``reason`` if one was set, else the exception's text; noted as "<what> failed";
+    the result is ABORTED if the vehicle was airborne, else FAILED; airborne and still
+    commandable (armed, link connected): abort (Hold, then land), waited for up to
+    :data:`ABORT_WAIT_S`. Anything else is an internal error: FAILED, noted with its
+    traceback; airborne and armed: the same abort. A failed abort is appended to the reason."""
+    if isinstance(exc, SessionError | LinkError):
+        reason = reason or str(exc)
+        result = Result.ABORTED if airborne else Result.FAILED
+        session.note("failed", f"{what} failed: {exc}", "critical")
+        abort = airborne and can_command(session)
+        abort_reason = str(exc)
+    else:
+        result, reason = Result.FAILED, f"internal error: {exc!r}"
+        trace = "".join(traceback.format_exception(exc))
+        session.note("failed", reason + "\n" + trace, "critical")
+        abort = airborne and session.snapshot().armed
+        abort_reason = reason
+    if abort:
+        try:
+            session.abort(reason=abort_reason).result(timeout=ABORT_WAIT_S)
+        except Exception as exc2:
+            reason += f"; abort landing failed: {exc2}"
+    return result, reason
 
 
 def run_mission(
@@ -75,17 +143,9 @@ def run_mission(
     if on_session is not None:
         on_session(session)
     result, reason = Result.FAILED, ""
-    preflight: PreflightReport | None = None
-    airborne = False
+    start = Start()
     try:
-        session.connect()
-        preflight = session.preflight()
-        if not preflight.ok:
-            reason = "preflight failed: " + preflight.failures()
-            raise SessionError(reason)
-        session.arm()
-        airborne = True
-        session.takeoff()
+        start_flight(session, start)
         outcome = session.start_mission()
         if outcome == Outcome.COMPLETED:
             if mission.plan.land:
@@ -100,32 +160,11 @@ def run_mission(
                     session.abort_job.result(timeout=ABORT_WAIT_S)
                 except Exception as exc2:
                     reason += f"; abort landing failed: {exc2}"
-            elif _can_command(session):
+            elif can_command(session):
                 session.note("headless_land", "headless run: landing after the abort hold")
                 session.land(after_s=mission.plan.hold_s)
-    except (SessionError, LinkError) as exc:
-        reason = reason or str(exc)
-        result = Result.FAILED
-        session.note("failed", f"run failed: {exc}", "critical")
-        if airborne:
-            result = Result.ABORTED
-            if _can_command(session):
-                try:
-                    session.abort(reason=str(exc)).result(timeout=ABORT_WAIT_S)
-                except Exception as exc2:
-                    reason += f"; abort landing failed: {exc2}"
-    except Exception as exc:  # unexpected: record it, try to land
-        result, reason = Result.FAILED, f"internal error: {exc!r}"
-        session.note("failed", reason + "\n" + traceback.format_exc(), "critical")
-        if airborne and session.snapshot().armed:
-            try:
-                session.abort(reason=reason).result(timeout=ABORT_WAIT_S)
-            except Exception as exc2:
-                reason += f"; abort landing failed: {exc2}"
+    except Exception as exc:  # a failed command, a dead link or an internal error
+        result, reason = fail_flight(session, exc, reason, start.airborne, "run")
     with contextlib.suppress(Exception):  # a dead link must not lose the summary
         session.restore_params()
-    summary, within, reason = session.write_summary(result, reason, preflight)
-    ok = result == Result.COMPLETED and within
-    session.note("result", f"{result}: {reason}", "info" if ok else "critical")
-    session.close()
-    return RunResult(result, reason, session.run_dir, summary, preflight, within)
+    return finish_flight(session, result, reason, start)
