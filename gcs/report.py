@@ -229,7 +229,8 @@ def make_report(run_dir: str | Path) -> Path:
     a1.set_title("Whole flight, arming to disarm (phases shaded)")
     for a in (a1, a2):
         a.grid(True, alpha=0.3)
-        a.legend(fontsize=7, loc="upper right", ncol=2)
+        if a.get_legend_handles_labels()[0]:  # a record without flight.csv has none
+            a.legend(fontsize=7, loc="upper right", ncol=2)
     save(fig, "whole_flight.png")
 
     md = _markdown(run, summary, cols, n, events, obstacles, mission)
