@@ -316,10 +316,17 @@ class SafetySection(_Strict):
 DEFAULT_CLEARANCE_MARGIN_M = 0.3
 
 
+#: Default ``[plan] start_ramp_s`` (s): the reference's clock rate rises from 0 to 1 over
+#: this much vehicle time at the start (``gcs.engine.progress``).
+DEFAULT_START_RAMP_S = 2.0
+
+
 class PlanSection(_Strict):
     """[plan]: take off, track for ``duration`` s or ``laps`` laps, hold ``hold_s`` s, land
     (at ``land_at`` = [x, y] ENU m if given, else below the hold point); every planned segment
-    keeps ``clearance_margin`` m from every obstacle's physical surface."""
+    keeps ``clearance_margin`` m from every obstacle's physical surface. Reference timing
+    (:class:`TimingSpec`, ``gcs.engine.progress``): ``start_ramp_s``, ``governor`` and its
+    ``governor_*`` keys (error thresholds as fractions of ``safety.max_tracking_error``)."""
 
     duration: PosFloat | None = None
     laps: PosFloat | None = None
@@ -327,6 +334,12 @@ class PlanSection(_Strict):
     land: bool = True
     land_at: Vec2 | None = None
     clearance_margin: NonNegFloat = DEFAULT_CLEARANCE_MARGIN_M
+    start_ramp_s: NonNegFloat = DEFAULT_START_RAMP_S
+    governor: bool = True
+    governor_error_start: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.1
+    governor_error_full: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.5
+    governor_min_rate: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.2
+    governor_slew: PosFloat = 1.0
 
     @field_validator("land_at")
     @classmethod
@@ -339,6 +352,11 @@ class PlanSection(_Strict):
     def _one_length(self) -> PlanSection:
         if self.duration is not None and self.laps is not None:
             raise ValueError("give duration (s) or laps, not both")
+        if self.governor_error_full <= self.governor_error_start:
+            raise ValueError(
+                "governor_error_full must be > governor_error_start (fractions of "
+                "safety.max_tracking_error)"
+            )
         return self
 
 
@@ -390,6 +408,23 @@ class SafetyLimits:
 
 
 @dataclass(frozen=True)
+class TimingSpec:
+    """How the mission's reference clock s advances (``gcs.engine.progress``), [plan] keys:
+    its rate rises C1-smoothly from 0 to 1 over ``start_ramp_s`` s of vehicle time (0: starts
+    at 1); with ``governor`` the rate drops, linearly in the tracking error e, from 1 at
+    ``error_start_m`` to ``min_rate`` at ``error_full_m`` and beyond (metres: the fractions
+    of the file times ``safety.max_tracking_error``), and to what the model can fly against
+    the estimated wind; it changes by at most ``slew_per_s`` per second."""
+
+    start_ramp_s: float = DEFAULT_START_RAMP_S
+    governor: bool = True
+    error_start_m: float = 0.3
+    error_full_m: float = 1.5
+    min_rate: float = 0.2
+    slew_per_s: float = 1.0
+
+
+@dataclass(frozen=True)
 class FlightPlan:
     """Tracking length (s of reference time), hold time after tracking (s), land at the end,
     where to land (``land_at`` [x, y] ENU m) and the planning clearance margin (m)."""
@@ -399,6 +434,7 @@ class FlightPlan:
     land: bool
     land_at: tuple[float, float] | None = None  # ENU m; None = below the hold point
     clearance_margin: float = DEFAULT_CLEARANCE_MARGIN_M  # m, see gcs.plan
+    timing: TimingSpec = TimingSpec()
 
 
 @dataclass(frozen=True)
@@ -503,7 +539,15 @@ def parse_mission(text: str, path: str | Path = "<mission>") -> Mission:
             s.abort_action,
         ),
         plan=FlightPlan(
-            track, doc.plan.hold_s, doc.plan.land, land_at, doc.plan.clearance_margin
+            track, doc.plan.hold_s, doc.plan.land, land_at, doc.plan.clearance_margin,
+            TimingSpec(
+                start_ramp_s=doc.plan.start_ramp_s,
+                governor=doc.plan.governor,
+                error_start_m=doc.plan.governor_error_start * s.max_tracking_error,
+                error_full_m=doc.plan.governor_error_full * s.max_tracking_error,
+                min_rate=doc.plan.governor_min_rate,
+                slew_per_s=doc.plan.governor_slew,
+            ),
         ),
         estimation=_estimation(doc, path),
     )

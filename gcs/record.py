@@ -10,9 +10,13 @@ steps; ``min_clearance_m`` over every step (the engine replaces it by the whole 
 Every file is written continually (each row/line flushed) so a killed GCS leaves a readable
 record up to the kill. Paper frame (ENU m, rad, FLU m/s) in control.csv; times are vehicle
 time in s (``t_vehicle_s`` = time_boot_ms / 1000 of the state, ``t_ref_s`` = reference time,
-0 at the OFFBOARD start). ``constraint`` is what the step imposed of (1d) (enforced, released,
-relaxed, off); ``wind_est_x/y/z`` the disturbance observer's wind estimate (ENU m/s) given to
-the NMPC (nan when the estimate is off).
+0 at the OFFBOARD start: the governed clock s of ``gcs.engine.progress`` for the mission's
+reference), ``t_nominal_s`` = vehicle time since the OFFBOARD start less pauses, ``ref_rate`` =
+the reference clock's rate ds/dt then (1: full speed; ``ref_v*`` are the governed reference
+velocities, eta_r_dot(s) ds/dt); summary.json's ``reference_time_lost_s`` is the last tracking
+step's t_nominal_s - t_ref_s (the start ramp's half and the governor's waits). ``constraint``
+is what the step imposed of (1d) (enforced, released, relaxed, off); ``wind_est_x/y/z`` the
+disturbance observer's wind estimate (ENU m/s) given to the NMPC (nan when the estimate is off).
 """
 
 from __future__ import annotations
@@ -51,6 +55,7 @@ SUMMARY_KEYS = (
     "solve_ms_median",
     "solve_ms_p99",
     "duration_s",
+    "reference_time_lost_s",
 )
 
 
@@ -63,7 +68,7 @@ def default_run_dir(mission_name: str, root: str | Path = "runs") -> Path:
 
 def control_columns(obstacle_names: Sequence[str]) -> list[str]:
     """The control.csv header for a mission with these obstacles."""
-    cols = ["step", "t_vehicle_s", "t_ref_s", "phase"]
+    cols = ["step", "t_vehicle_s", "t_ref_s", "t_nominal_s", "ref_rate", "phase"]
     cols += list(STATE_NAMES)
     cols += ["ref_x", "ref_y", "ref_z", "ref_psi", "ref_vx", "ref_vy", "ref_vz", "ref_r"]
     cols += ["pos_err_m", "yaw_err_rad"]
@@ -130,6 +135,10 @@ class StepRow:
     constraint: str = ""
     #: the disturbance observer's wind estimate (3,) ENU m/s fed to the NMPC; None: off
     wind_estimate: np.ndarray | None = None
+    #: vehicle time since the OFFBOARD start less pauses (s); None: = t_ref_s (ungoverned)
+    t_nominal_s: float | None = None
+    #: the reference clock's rate d t_ref / d t_nominal at this step (1: ungoverned)
+    ref_rate: float = 1.0
 
 
 class FlightRecord:
@@ -158,6 +167,7 @@ class FlightRecord:
         self._solve_ms: list[float] = []
         self._t_first: float | None = None
         self._t_last: float | None = None
+        self._time_lost = 0.0
         self.rows = 0
         self.route_rows = 0  # control steps of planned routes (phase != "track")
         self.fallbacks = 0
@@ -183,7 +193,9 @@ class FlightRecord:
         clear = self.clearances(x)
         sent = row.u_sent is not None
         u_sent = np.asarray(row.u_sent, dtype=float) if sent else np.full(4, np.nan)
-        values: list[Any] = [row.step, row.t_vehicle_s, row.t_ref_s, row.phase]
+        t_nom = row.t_ref_s if row.t_nominal_s is None else row.t_nominal_s
+        values: list[Any] = [row.step, row.t_vehicle_s, row.t_ref_s, t_nom, row.ref_rate,
+                             row.phase]
         values += list(x) + list(ref) + list(np.asarray(row.ref_eta_dot, dtype=float))
         values += [err, yaw_err]
         values += list(u_sent) + list(np.asarray(row.u_nmpc, dtype=float))
@@ -231,6 +243,7 @@ class FlightRecord:
             if self._t_first is None:
                 self._t_first = row.t_ref_s
             self._t_last = row.t_ref_s
+            self._time_lost = float(t_nom - row.t_ref_s)
 
     def log_event(
         self, kind: str, message: str, t_vehicle_s: float | None = None, **data: Any
@@ -287,6 +300,7 @@ class FlightRecord:
                     else 0.0
                 ),
                 "steps": int(self.rows),
+                "reference_time_lost_s": float(self._time_lost),
             }
 
     def write_summary(self, result: str, reason: str, **extra: Any) -> dict[str, Any]:

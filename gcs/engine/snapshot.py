@@ -1,6 +1,9 @@
 """The UI's view of a flight session: :func:`build_snapshot` reads the link's telemetry and the
 session's shared state once, under the state's lock, into a :class:`SessionSnapshot` (paper
-frame ENU/FLU, vehicle time s). Cheap; any thread, any rate."""
+frame ENU/FLU, vehicle time s). The mission's progress, elapsed and remaining time are in
+reference time (the governed clock s of :mod:`gcs.engine.progress`, which the start ramp and
+the progress governor slow): ``remaining_s`` is reference time still to fly, a lower bound on
+the vehicle time. Cheap; any thread, any rate."""
 
 from __future__ import annotations
 

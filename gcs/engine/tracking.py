@@ -4,8 +4,12 @@ The loop is clocked by vehicle time: it waits for LOCAL_POSITION_NED whose ``tim
 is at least one period past the previous step's grid tick, so a vehicle running ``--speed K``
 faster than real time is controlled at its own ``delta``. The grid is ``t0 + k delta``
 (vehicle time, t0 = the OFFBOARD start); :func:`next_tick` places each state on it and
-counts the periods it skipped. Reference time t = 0 at the confirmed OFFBOARD start; a pause
-moves the origin by the paused time, so the reference resumes where it stopped.
+counts the periods it skipped. Nominal time t = 0 at the confirmed OFFBOARD start; a pause
+moves the origin by the paused time, so the reference resumes where it stopped. The mission's
+reference is sampled at the governed reference time s (:mod:`gcs.engine.progress`: a C1 start
+ramp and the progress governor, ``[plan]`` keys), the NMPC given it as a function of t over its
+horizon (:class:`gcs.engine.progress.GovernedReference`); tracking ends when s reaches the
+planned duration. A planned route (``progress`` False) is flown at s = t.
 
 A controller exception gives the certified fallback (saturated h(x)), flagged; a step whose
 own latency (state received -> setpoint ready, vehicle time) exceeds one period sends the
@@ -19,8 +23,9 @@ take-off by the station-keeping streams) is fed every measured state and the inp
 applied since the previous one; its estimate goes to the NMPC as ``wind_enu`` (offset-free
 tracking under a steady wind) and to control.csv. With ``delay_compensation`` (default: on when
 ``[vehicle] delay`` > 0) the measured state is predicted over the delay d with the commands
-already sent (``controller.delay``) and the NMPC solves from it at reference time t + d: the
-command computed now acts from t + d on. The record keeps the measured state and the reference
+already sent (``controller.delay``) and the NMPC solves from it at nominal time t + d (the
+reference at s advanced over d at the current rate): the command computed now acts from t + d
+on. The record keeps the measured state and the reference
 at t (the tracking error is the real one).
 
 Before t = 0, when the vehicle is near the reference's start (within
@@ -50,6 +55,7 @@ from controller.simulate import Controller
 from controller.theorem import Theorem1Result
 from gcs.engine.clock import telemetry_lost
 from gcs.engine.procedures import Procedures
+from gcs.engine.progress import ProgressGovernor
 from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionError
 from gcs.link import TelemetryState
 from gcs.mission import EstimationSpec
@@ -210,6 +216,8 @@ class Tracker:
         self.theorem_at_start: Theorem1Result | None = None
         self._converged = True
         self._wind_kw = takes_wind(controller)
+        #: the mission reference's clock of the last :meth:`track` with ``progress``
+        self.governor: ProgressGovernor | None = None
         self.estimator = LoopEstimator(
             proc.mission.estimation, proc.model, self._wind_kw, proc.observer
         )
@@ -251,9 +259,12 @@ class Tracker:
             proc.end_stream()
         proc.hold_mode()
         proc.set_phase(Phase.HOLD)
+        lost = 0.0 if self.governor is None else self.governor.time_lost_s
         proc.emit(
             "tracking_done",
-            f"tracking finished at t = {t_ref:.2f} s; holding {proc.mission.plan.hold_s:.1f} s",
+            f"tracking finished at reference time {t_ref:.2f} s ({lost:.2f} s behind the "
+            f"nominal clock: start ramp and governor); holding {proc.mission.plan.hold_s:.1f} s",
+            time_lost_s=float(lost),
         )
         proc.wait_vehicle(proc.mission.plan.hold_s)
         return Outcome.COMPLETED
@@ -287,7 +298,8 @@ class Tracker:
 
     def pause(self) -> None:
         """Hold until RESUME (ABORT/LAND/CLOSE still taken), then re-enter OFFBOARD holding
-        the current position and shift the reference origin by the paused vehicle time."""
+        the current position and shift the reference origin by the paused vehicle time; the
+        reference clock's start ramp begins again (the vehicle resumes from a hover)."""
         proc = self.proc
         link = proc.link()
         proc.hold_mode()
@@ -306,6 +318,8 @@ class Tracker:
         resumed_at = (link.telemetry().lpn_time_ms or 0) / 1000.0
         with proc.state.lock:
             proc.state.t_offset_s += resumed_at - paused_at
+        if self.governor is not None:
+            self.governor.restart_ramp()
         proc.set_phase(Phase.TRACKING)
         proc.emit("resumed", f"resumed at t = {proc.state.t_ref:.2f} s")
 
@@ -319,7 +333,8 @@ class Tracker:
         """The NMPC loop over ``ref`` (default: the mission's reference) for ``duration`` s of
         reference time from ``state.t_offset_s``; returns the reference time reached.
         ``step_phase`` is control.csv's ``phase`` (``track``, or a route's flight phase);
-        ``progress``: the mission clock (snapshot progress) follows this loop."""
+        ``progress``: the mission clock (snapshot progress) follows this loop and the reference
+        time is governed (:attr:`governor`, the mission's ``[plan]`` timing); else s = t."""
         proc, state = self.proc, self.proc.state
         link = proc.link()
         ref = proc.mission.reference if ref is None else ref
@@ -331,6 +346,9 @@ class Tracker:
         last_state_ms = tick_ms
         self.estimator.seed(tick_ms / 1000.0, state.last_u_sent)
         proc.set_phase(Phase.TRACKING)
+        gov = None
+        if progress:
+            gov = self.governor = ProgressGovernor(proc.mission.plan.timing, proc.model)
         if progress:
             self._converged = bool(
                 np.linalg.norm(ref.sample(0.0).eta[0:3] - st.state_enu()[0:3]) < TRANSIT_TOL_M
@@ -395,27 +413,36 @@ class Tracker:
                 with state.lock:
                     state.missed_periods += tick.missed
             tick_ms, next_ms = tick.tick_ms, tick.next_ms
-            t_ref = t_state_ms / 1000.0 - state.t_offset_s
+            t_nom = t_state_ms / 1000.0 - state.t_offset_s
+            t_ref = t_nom if gov is None else gov.advance(t_nom)
             if t_ref >= duration:
                 break
-            self._step(st, t_state_ms, t_ref, ref, delta_ms, step_phase, progress)
+            self._step(st, t_state_ms, t_nom, t_ref, ref, delta_ms, step_phase, progress, gov)
         return t_ref
 
     def _step(
         self,
         st: TelemetryState,
         t_state_ms: float,
+        t_nom: float,
         t_ref: float,
         ref: Reference,
         delta_ms: float,
         step_phase: str = "track",
         progress: bool = True,
+        gov: ProgressGovernor | None = None,
     ) -> None:
-        """One control period: solve, gate, send, log."""
+        """One control period at nominal time ``t_nom`` and reference time ``t_ref`` (s, = the
+        governor's s, or ``t_nom`` without one): decide the rate, solve, gate, send, log."""
         proc, state = self.proc, self.proc.state
         link = proc.link()
         x = st.state_enu()
-        r = ref.sample(t_ref)
+        est = self.estimator
+        if gov is not None:
+            r_base = ref.sample(t_ref)
+            gov.update(float(np.linalg.norm(r_base.eta[0:3] - x[0:3])), r_base, est.wind)
+            ref = gov.reference(ref)  # a function of nominal time from here on
+        r = ref.sample(t_nom)
         if progress and not self._converged and np.linalg.norm(r.eta[0:3] - x[0:3]) < (
             TRANSIT_TOL_M
         ):
@@ -423,12 +450,11 @@ class Tracker:
             proc.emit("flight_phase", f"on the reference at t = {t_ref:.2f} s: tracking",
                       phase="tracking")
         t_solve0 = time.monotonic()
-        est = self.estimator
         t_meas = t_state_ms / 1000.0
         try:
             wind = est.observe(t_meas, x)
             x_solve = est.predict(t_meas, x)
-            t_solve = t_ref + est.delay_s if est.comp is not None else t_ref
+            t_solve = t_nom + est.delay_s if est.comp is not None else t_nom
             if self._wind_kw and wind is not None:
                 rec = self.controller.step(x_solve, t_solve, ref, wind_enu=wind)
             else:
@@ -454,7 +480,7 @@ class Tracker:
         if deadline_missed:
             st_send = link.telemetry()
             x_send = st_send.state_enu()
-            t_send_ref = (st_send.lpn_time_ms or t_state_ms) / 1000.0 - state.t_offset_s
+            t_send_ref = (st_send.lpn_time_ms or t_state_ms) / 1000.0 - state.t_offset_s  # nominal
             u_out = saturate(
                 auxiliary_law(x_send, ref.sample(t_send_ref), proc.model, proc.gains), proc.u_max
             )
@@ -486,6 +512,8 @@ class Tracker:
                 t_vehicle_s=t_state_ms / 1000.0,
                 t_ref_s=t_ref,
                 phase=step_phase,
+                t_nominal_s=t_nom,
+                ref_rate=1.0 if gov is None else gov.rate,
                 x=x,
                 ref_eta=r.eta,
                 ref_eta_dot=r.eta_dot,
