@@ -340,6 +340,7 @@ class PlanSection(_Strict):
     governor_error_full: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.5
     governor_min_rate: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.2
     governor_slew: PosFloat = 1.0
+    governor_measure: Literal["lag", "error"] = "lag"
 
     @field_validator("land_at")
     @classmethod
@@ -422,6 +423,7 @@ class TimingSpec:
     error_full_m: float = 1.5
     min_rate: float = 0.2
     slew_per_s: float = 1.0
+    measure: str = "lag"  # "lag" (along-path) or "error" (distance), gcs.engine.progress
 
 
 @dataclass(frozen=True)
@@ -547,6 +549,7 @@ def parse_mission(text: str, path: str | Path = "<mission>") -> Mission:
                 error_full_m=doc.plan.governor_error_full * s.max_tracking_error,
                 min_rate=doc.plan.governor_min_rate,
                 slew_per_s=doc.plan.governor_slew,
+                measure=doc.plan.governor_measure,
             ),
         ),
         estimation=_estimation(doc, path),

@@ -26,7 +26,12 @@ the OFFBOARD start, a pause excluded):
   (r_min if no rate in [0, 1] satisfies every axis). g moves toward max(g*, r_min) by at most
   ``governor_slew`` per second (no chattering), and never below r_min > 0: the reference always
   progresses, so a vehicle that does not follow still reaches the tracking-error abort (which
-  stays on the distance to the governed reference point) in bounded time.
+  stays on the distance to the governed reference point) in bounded time. While the reference runs
+  into an obstacle (within its safety radius r_s + e1 of its centre, approaching it) g_err is 1:
+  the potential field holds the vehicle off that reference on purpose, and waiting would keep
+  the reference inside the obstacle longer (measured: the calm paper mission's RMSE rose
+  0.43 -> 0.54 m and 6 s were lost when it waited there); g_fly still acts, and once the
+  reference leaves the obstacle the governor waits for the vehicle coming round.
 
 Deterministic and causal: :meth:`ProgressGovernor.advance` integrates s exactly over the
 interval since the previous state with the rate decided at that state (g held, ramp exact), then
@@ -46,6 +51,7 @@ import math
 import numpy as np
 
 from controller.model import QuadModel, rotation
+from controller.obstacles import Obstacle
 from controller.reference import RefBatch, Reference, RefSample
 from gcs.mission import TimingSpec
 
@@ -82,6 +88,21 @@ def ramp_integral(tau: np.ndarray | float, T: float) -> np.ndarray:
     x = np.clip(tau / T, 0.0, 1.0)
     inside = T * (x**3 - 0.5 * x**4)
     return np.where(tau > T, tau - 0.5 * T, inside)
+
+
+def behind_m(sample: RefSample, p: np.ndarray, measure: str) -> float:
+    """How far the vehicle at ``p`` (3,) ENU m is behind the reference point ``sample`` (m):
+    ``"error"``: the tracking error |p_r - p|; ``"lag"``: the along-path lag
+    max(0, (p_r - p) . t_r), t_r the unit reference velocity (0 when the reference is still,
+    |eta_r_dot| < 1e-3 m/s: no progress to wait for)."""
+    d = np.asarray(sample.eta[0:3], dtype=float) - np.asarray(p, dtype=float)[0:3]
+    if measure == "error":
+        return float(np.linalg.norm(d))
+    v = np.asarray(sample.eta_dot[0:3], dtype=float)
+    speed = float(np.linalg.norm(v))
+    if speed < 1e-3:
+        return 0.0
+    return max(0.0, float(d @ v) / speed)
 
 
 def error_rate(e: float, timing: TimingSpec) -> float:
@@ -127,11 +148,14 @@ class ProgressGovernor:
     reference over the horizon. :meth:`restart_ramp` after a pause."""
 
     def __init__(
-        self, timing: TimingSpec, model: QuadModel | None = None, t0: float = 0.0
+        self, timing: TimingSpec, model: QuadModel | None = None, t0: float = 0.0,
+        obstacles: list[Obstacle] | None = None,
     ) -> None:
-        """``model``: for g_fly (None: the error governor only). ``t0``: nominal time of s = 0."""
+        """``model``: for g_fly (None: the error governor only). ``t0``: nominal time of s = 0.
+        ``obstacles``: where g_err does not act (:meth:`near_obstacle`)."""
         self.timing = timing
         self.model = model
+        self.obstacles = list(obstacles or [])
         self.s = 0.0
         self.g = 1.0
         self.t = float(t0)
@@ -174,6 +198,8 @@ class ProgressGovernor:
             self.g = self.g_target = 1.0
             return self.g
         target = error_rate(error_m, tm) if math.isfinite(error_m) else tm.min_rate
+        if sample is not None and self.entering_obstacle(sample):
+            target = 1.0
         if self.model is not None and sample is not None:
             target = min(target, flyable_rate(self.model, sample, wind_enu))
         target = max(tm.min_rate, min(1.0, target))
@@ -181,6 +207,23 @@ class ProgressGovernor:
         step = tm.slew_per_s * max(0.0, dt)
         self.g = max(tm.min_rate, min(1.0, self.g + max(-step, min(step, target - self.g))))
         return self.g
+
+    def entering_obstacle(self, sample: RefSample) -> bool:
+        """The reference point within an obstacle's safety radius plus ``error_full_m`` of its
+        centre c and approaching it ((p_r - c) . eta_r_dot < 0): there the potential field
+        holds the vehicle off a reference that runs into the obstacle, on purpose, and waiting
+        would only keep the reference inside longer, so g_err does not slow it (g_fly still
+        does). Once the reference leaves (moves away from c) the governor waits again for the
+        vehicle coming round."""
+        p = np.asarray(sample.eta[0:3], dtype=float)
+        v = np.asarray(sample.eta_dot[0:3], dtype=float)
+        for o in self.obstacles:
+            d = p - np.asarray(o.center, dtype=float)
+            if float(np.linalg.norm(d)) < o.safety_radius + self.timing.error_full_m and float(
+                d @ v
+            ) < 0.0:
+                return True
+        return False
 
     def restart_ramp(self) -> None:
         """The rate rises from 0 again from now (after a pause)."""

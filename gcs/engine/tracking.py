@@ -55,7 +55,7 @@ from controller.simulate import Controller
 from controller.theorem import Theorem1Result
 from gcs.engine.clock import telemetry_lost
 from gcs.engine.procedures import Procedures
-from gcs.engine.progress import ProgressGovernor
+from gcs.engine.progress import ProgressGovernor, behind_m
 from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionError
 from gcs.link import TelemetryState
 from gcs.mission import EstimationSpec
@@ -348,7 +348,9 @@ class Tracker:
         proc.set_phase(Phase.TRACKING)
         gov = None
         if progress:
-            gov = self.governor = ProgressGovernor(proc.mission.plan.timing, proc.model)
+            gov = self.governor = ProgressGovernor(
+                proc.mission.plan.timing, proc.model, obstacles=list(proc.mission.obstacles)
+            )
         if progress:
             self._converged = bool(
                 np.linalg.norm(ref.sample(0.0).eta[0:3] - st.state_enu()[0:3]) < TRANSIT_TOL_M
@@ -440,7 +442,7 @@ class Tracker:
         est = self.estimator
         if gov is not None:
             r_base = ref.sample(t_ref)
-            gov.update(float(np.linalg.norm(r_base.eta[0:3] - x[0:3])), r_base, est.wind)
+            gov.update(behind_m(r_base, x, gov.timing.measure), r_base, est.wind)
             ref = gov.reference(ref)  # a function of nominal time from here on
         r = ref.sample(t_nom)
         if progress and not self._converged and np.linalg.norm(r.eta[0:3] - x[0:3]) < (
