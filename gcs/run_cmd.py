@@ -324,6 +324,9 @@ def _fly(
             f"fallbacks {s['fallbacks']}, solve median {s['solve_ms_median']:.2f} ms "
             f"p99 {s['solve_ms_p99']:.2f} ms"
         )
+    if s.get("reference_time_lost_s"):
+        console.print(f"reference timing: the mission took {s['reference_time_lost_s']:.1f} s "
+                      "longer than planned (start ramp, and waiting for the vehicle)")
     by_phase = s.get("min_clearance_by_phase_m") or {}
     if by_phase:
         console.print(
