@@ -55,7 +55,7 @@ from controller.simulate import Controller
 from controller.theorem import Theorem1Result
 from gcs.engine.clock import telemetry_lost
 from gcs.engine.procedures import Procedures
-from gcs.engine.progress import ProgressGovernor, behind_m
+from gcs.engine.progress import GovernedReference, ProgressGovernor, behind_m
 from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionError
 from gcs.link import TelemetryState
 from gcs.mission import EstimationSpec
@@ -96,15 +96,20 @@ def next_tick(
 
 
 def theorem_at_start(proc: Procedures, x0: np.ndarray) -> Theorem1Result | None:
-    """Theorem 1 at the measured state at t = 0 (reported, never blocking); the result."""
+    """Theorem 1 at the measured state at t = 0 (reported, never blocking); the result. The
+    reference's Lemma 1 bounds are those of the reference as flown at full rate after the start
+    ramp (:class:`gcs.engine.progress.GovernedReference` with g = 1: the ramp adds
+    eta_r_dot sddot to the acceleration); a governor rate g < 1 only lowers them, its slew adds
+    at most |eta_r_dot| ``slew_per_s``, not counted."""
     try:
         from controller.theorem import theorem1_check
 
-        ref = proc.mission.reference
+        T = proc.mission.plan.timing.start_ramp_s
+        ref = GovernedReference(proc.mission.reference, 0.0, 0.0, 1.0, 0.0, T)
         res = theorem1_check(
             proc.model,
             proc.gains,
-            ref.bounds(0.0, proc.mission.plan.track_duration_s),
+            ref.bounds(0.0, proc.mission.plan.track_duration_s + 0.5 * T),
             x0,
             ref.sample(0.0),
         )
