@@ -27,14 +27,11 @@ the OFFBOARD start, a pause excluded):
   ``governor_slew`` per second (no chattering), and never below r_min > 0: the reference always
   progresses, so a vehicle that does not follow still reaches the tracking-error abort (which
   stays on the distance to the governed reference point) in bounded time. While the reference runs
-  into an obstacle (within its safety radius r_s + e1 of its centre, approaching it, or inside
-  r_s) g_err is 1:
+  into an obstacle (within its safety radius r_s + e1 of its centre, approaching it) g_err is 1:
   the potential field holds the vehicle off that reference on purpose, and waiting would keep
   the reference inside the obstacle longer (measured: the calm paper mission's RMSE rose
-  0.43 -> 0.54 m and 6 s were lost when it waited there, and under wind the largest errors,
-  up to 1.49 m, came from waiting with the reference just past the centre); g_fly still acts,
-  and once the reference is out of r_s, leaving, the governor waits for the vehicle coming
-  round.
+  0.43 -> 0.54 m and 6 s were lost when it waited there); g_fly still acts, and once the
+  reference leaves the obstacle the governor waits for the vehicle coming round.
 
 Deterministic and causal: :meth:`ProgressGovernor.advance` integrates s exactly over the
 interval since the previous state with the rate decided at that state (g held, ramp exact), then
@@ -212,20 +209,19 @@ class ProgressGovernor:
         return self.g
 
     def entering_obstacle(self, sample: RefSample) -> bool:
-        """The reference point inside an obstacle's safety radius r_s, or within r_s plus
-        ``error_full_m`` of its centre c and approaching it ((p_r - c) . eta_r_dot < 0):
-        there the potential field holds the vehicle off a reference that runs into the
-        obstacle, on purpose, and waiting would only keep the reference inside longer, so g_err
-        does not slow it (g_fly still does). Once the reference is out of r_s and moving away
-        from c the governor waits again for the vehicle coming round."""
+        """The reference point within an obstacle's safety radius plus ``error_full_m`` of its
+        centre c and approaching it ((p_r - c) . eta_r_dot < 0): there the potential field
+        holds the vehicle off a reference that runs into the obstacle, on purpose, and waiting
+        would only keep the reference inside longer, so g_err does not slow it (g_fly still
+        does). Once the reference leaves (moves away from c) the governor waits again for the
+        vehicle coming round."""
         p = np.asarray(sample.eta[0:3], dtype=float)
         v = np.asarray(sample.eta_dot[0:3], dtype=float)
         for o in self.obstacles:
             d = p - np.asarray(o.center, dtype=float)
-            dist = float(np.linalg.norm(d))
-            if dist < o.safety_radius or (
-                dist < o.safety_radius + self.timing.error_full_m and float(d @ v) < 0.0
-            ):
+            if float(np.linalg.norm(d)) < o.safety_radius + self.timing.error_full_m and float(
+                d @ v
+            ) < 0.0:
                 return True
         return False
 
