@@ -31,7 +31,9 @@ the OFFBOARD start, a pause excluded):
   the potential field holds the vehicle off that reference on purpose, and waiting would keep
   the reference inside the obstacle longer (measured: the calm paper mission's RMSE rose
   0.43 -> 0.54 m and 6 s were lost when it waited there); g_fly still acts, and once the
-  reference leaves the obstacle the governor waits for the vehicle coming round.
+  reference leaves the obstacle the governor waits for the vehicle coming round (measured
+  under wind, gusts, loss and latency: not waiting inside r_s either, 1 of 6 runs aborted at
+  1.51 m; waiting there, 7 of 7 completed).
 
 Deterministic and causal: :meth:`ProgressGovernor.advance` integrates s exactly over the
 interval since the previous state with the rate decided at that state (g held, ramp exact), then
