@@ -356,7 +356,6 @@ class Tracker:
             gov = self.governor = ProgressGovernor(
                 proc.mission.plan.timing, proc.model, obstacles=list(proc.mission.obstacles)
             )
-        if progress:
             self._converged = bool(
                 np.linalg.norm(ref.sample(0.0).eta[0:3] - st.state_enu()[0:3]) < TRANSIT_TOL_M
             )
