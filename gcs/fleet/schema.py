@@ -21,6 +21,7 @@ the key path is the fleet file's (e.g. ``vehicles[1].trajectory.radius``).
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import tomllib
@@ -380,6 +381,7 @@ def parse_fleet(text: str, path: str | Path = "<fleet>") -> Fleet:
             else:
                 key = f"vehicles[{i}]." + key if key else f"vehicles[{i}]"
             raise MissionError(path, key, exc.message) from None
+        mission = _common_clock(mission)
         vehicles.append(
             FleetVehicle(
                 i,
@@ -422,6 +424,15 @@ def parse_fleet(text: str, path: str | Path = "<fleet>") -> Fleet:
         yielding=fs.yielding,
         neighbour_lambda=fs.neighbour_lambda,
     )
+
+
+def _common_clock(mission: Mission) -> Mission:
+    """The vehicle's mission with the progress governor off: in a fleet every reference runs on
+    one clock (the separation check and the plans the NMPCs share are functions of that time),
+    and a governor would let each vehicle's reference fall behind by its own amount. The start
+    ramp stays: it maps time to reference time the same way for every vehicle."""
+    timing = dataclasses.replace(mission.plan.timing, governor=False)
+    return dataclasses.replace(mission, plan=dataclasses.replace(mission.plan, timing=timing))
 
 
 def load_fleet(path: str | Path) -> Fleet:

@@ -244,3 +244,16 @@ def test_gcs_run_fleet_refuses_bad_options_before_flying(tmp_path) -> None:
     assert not (ROOT / "runs").exists() or not any(
         p.name.endswith("_two") for p in (ROOT / "runs").iterdir()
     )
+
+
+def test_fleet_vehicles_fly_one_clock_governor_off_ramp_kept():
+    """A mission asks for the governor (the default); in a fleet every vehicle's reference must
+    run on the one clock the separation check used, so the governor is off, the ramp kept."""
+    from gcs.mission import load_mission
+
+    circle = load_mission(ROOT / "missions" / "circle.toml")
+    assert circle.plan.timing.governor  # a mission file's default
+    for path in sorted((ROOT / "fleets").glob("*.toml")):
+        for v in load_fleet(path).vehicles:
+            assert v.mission.plan.timing.governor is False, v.name
+            assert v.mission.plan.timing.start_ramp_s == circle.plan.timing.start_ramp_s
