@@ -26,6 +26,7 @@ fail a procedure by the stop alone. Paper frame (ENU/FLU); MAVLink conversions o
 
 from __future__ import annotations
 
+import collections
 import time
 from collections.abc import Callable
 from typing import Any, NoReturn
@@ -62,6 +63,36 @@ STATION_KEEP_KP = 1.0
 
 EmitFn = Callable[..., None]
 
+
+
+class ClimbSettled:
+    """The take-off climb's end: over the last :attr:`WINDOW_S` s of vehicle time (at least
+    half of it seen), the mean altitude error within 0.1 m, the mean climb rate within
+    0.1 m/s and the mean heading error within 0.05 rad. Means over a window, not one sample:
+    in gusts (``--mock-option gust=``) a station-keeping vehicle's altitude and climb rate
+    wander by more than these bounds sample to sample while it holds its height on average;
+    in calm air the window costs at most :attr:`WINDOW_S`. ``alt``: ENU z target (m),
+    ``psi``: heading target (rad, ENU, unwrapped near the start heading)."""
+
+    WINDOW_S = 1.0
+
+    def __init__(self, alt: float, psi: float) -> None:
+        self.alt = float(alt)
+        self.psi = float(psi)
+        self._samples: collections.deque[tuple[float, float, float, float]] = collections.deque()
+
+    def update(self, elapsed_s: float, x: np.ndarray) -> bool:
+        """Add the state ``x`` (paper state: x[2] z up m, x[3] yaw rad, x[6] v_z m/s) seen at
+        ``elapsed_s`` s of vehicle time since the climb's start; True once settled."""
+        yaw_err = float(frames.wrap_angle(self.psi - float(x[3])))
+        self._samples.append((float(elapsed_s), float(x[2]) - self.alt, float(x[6]), yaw_err))
+        while self._samples and self._samples[0][0] < elapsed_s - self.WINDOW_S:
+            self._samples.popleft()
+        if self._samples[-1][0] - self._samples[0][0] < 0.5 * self.WINDOW_S:
+            return False
+        arr = np.array(self._samples)
+        dz, vz, dpsi = (float(np.mean(arr[:, k])) for k in (1, 2, 3))
+        return abs(dz) < 0.1 and abs(vz) < 0.1 and abs(dpsi) < 0.05
 
 class Procedures:
     """The procedures of one flight. Run only on the session's control thread.
@@ -481,9 +512,10 @@ class Procedures:
         self.set_phase(Phase.TAKEOFF)
         budget = alt / speed + 15.0
 
-        def reached(s: TelemetryState, xx: np.ndarray, _e: float) -> bool:
-            yaw_ok = abs(frames.wrap_angle(psi_t - xx[3])) < 0.05
-            return abs(xx[2] - alt) < 0.1 and abs(xx[6]) < 0.2 and yaw_ok
+        settle = ClimbSettled(alt, psi_t)
+
+        def reached(_s: TelemetryState, xx: np.ndarray, elapsed: float) -> bool:
+            return settle.update(elapsed, xx)
 
         self.stream_simple(
             lambda _x: target, reached, budget, "take-off climb", speed, require_offboard=True

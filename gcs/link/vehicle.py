@@ -373,9 +373,14 @@ class VehicleLink:
     def arm(
         self, arm: bool = True, *, force: bool = False, timeout_wall_s: float = 3.0
     ) -> tuple[bool, CommandResult]:
-        """MAV_CMD_COMPONENT_ARM_DISARM, confirmed from HEARTBEAT base_mode."""
+        """MAV_CMD_COMPONENT_ARM_DISARM, confirmed from HEARTBEAT base_mode. Six sends at most
+        (the command or its ACK lost on a lossy link: at 20 % loss each way an attempt fails
+        with p = 0.36, six in a row with p = 0.2 %); a re-sent arm to an armed vehicle is
+        accepted again, so a lost ACK costs only time."""
         res = self.command_long(
-            mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0, 21196.0 if force else 0.0)
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+            (1.0 if arm else 0.0, 21196.0 if force else 0.0),
+            retries=5,
         )
         if res.result is not None and not res.accepted:
             return False, res
