@@ -121,7 +121,7 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from None
         results = fit_flights(flights, ax_list, delay, max_delay)
 
-        console = Console()
+        console = Console(markup=False)  # file paths and reasons may hold [brackets]
         for fd in flights:
             console.print(f"{fd.source}: {fd.n_setpoints} setpoints, "
                           f"{fd.duration_s:.1f} s usable in {len(fd.segments)} segment(s)")

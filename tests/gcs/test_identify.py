@@ -249,6 +249,8 @@ def test_identify_real_flights_on_the_model_plant(tmp_path):
     r = _identify(str(wp), "--delay", "--json", str(tmp_path / "w.json"),
                   "--write", str(mission))
     assert r.returncode == 0, r.stdout + r.stderr
+    # "[vehicle]" not eaten as console markup (Rich may fold the long path: compare unspaced)
+    assert f"updated[vehicle]of{mission}" in "".join(r.stdout.split())
     w = json.loads((tmp_path / "w.json").read_text())
     truth = {"x": 0.5, "y": 0.5, "z": 0.333, "yaw": 0.2}
     assert {"x", "y", "yaw"} <= set(w["axes"])
