@@ -41,7 +41,10 @@ def test_paper_mission_completes_in_wind_gusts_loss_and_latency(tmp_path: Path) 
     out = tmp_path / "run"
     args = [sys.executable, "-m", "gcs.cli", "run", str(PAPER), "--headless", "--quiet",
             "--speed", f"{SPEED:g}", "--out", str(out)]
-    for m in ("wind=0.5,0.3,0", "gust=0.3", "loss=0.2", "latency_ms=50"):
+    # seed: the mock's gust and loss draws start from the same state each run (the gust history
+    # spread the peak error over 1.26-1.49 m in 13 unseeded runs; seeded, 1.31 m twice); what
+    # is left to vary is the machine's timing
+    for m in ("wind=0.5,0.3,0", "gust=0.3", "loss=0.2", "latency_ms=50", "seed=1"):
         args += ["--mock-option", m]
     p = subprocess.run(args, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=400)
     summary = json.loads((out / "summary.json").read_text())
