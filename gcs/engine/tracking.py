@@ -119,7 +119,8 @@ def theorem_at_start(proc: Procedures, x0: np.ndarray) -> Theorem1Result | None:
     verdict = (
         "holds"
         if res.satisfied
-        else "NOT met: the paper's recursive-feasibility guarantee does not hold for this flight"
+        else "not certified (advisory): the paper's sufficient condition for recursive "
+        "feasibility fails here, so feasibility is not guaranteed in advance"
     )
     proc.emit(
         "theorem1",
