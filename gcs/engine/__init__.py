@@ -22,6 +22,7 @@ from gcs.engine.preflight import MissionNumbers, mission_numbers, preflight_repo
 from gcs.engine.session import FlightSession
 from gcs.engine.types import (
     Interrupt,
+    JobInterrupted,
     Outcome,
     Phase,
     PreflightCheck,
@@ -36,6 +37,7 @@ from gcs.engine.types import (
 __all__ = [
     "FlightSession",
     "Interrupt",
+    "JobInterrupted",
     "MissionNumbers",
     "Outcome",
     "Phase",

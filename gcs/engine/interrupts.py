@@ -35,7 +35,14 @@ from gcs.engine.measure import PhaseTimeline
 from gcs.engine.paths import PathFlier
 from gcs.engine.procedures import EmitFn, Procedures
 from gcs.engine.state import FlightState
-from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionError
+from gcs.engine.types import (
+    Interrupt,
+    Interrupted,
+    JobInterrupted,
+    Outcome,
+    Phase,
+    SessionError,
+)
 from gcs.safety import Limits, SafetyMonitor
 
 
@@ -75,7 +82,8 @@ class InterruptHandler:
 
     def guarded(self, fn: Callable[[], Any], raise_after: bool = True) -> Callable[[], Any]:
         """``fn`` as a job whose interrupt is carried out here (:meth:`handle`). Then, with
-        ``raise_after``, a SessionError tells the caller the command did not complete;
+        ``raise_after``, a :class:`JobInterrupted` (a SessionError) tells the caller the
+        command did not complete;
         otherwise the :class:`Outcome` is returned. The job keeps ``fn``'s name."""
 
         def run() -> Any:
@@ -84,8 +92,9 @@ class InterruptHandler:
             except Interrupted as it:
                 outcome = self.handle(it.kind)
                 if raise_after:
-                    raise SessionError(
-                        f"{job_name(fn)} interrupted: {self.state.reason or it.kind} ({outcome})"
+                    raise JobInterrupted(
+                        f"{job_name(fn)} interrupted: {self.state.reason or it.kind} ({outcome})",
+                        it.kind,
                     ) from None
                 return outcome
 

@@ -84,6 +84,29 @@ class SessionError(RuntimeError):
     """An operator command could not be carried out; the message says why (one line)."""
 
 
+#: Interrupts an operator command posts (the rest are raised by the engine's safety paths).
+OPERATOR_INTERRUPTS = frozenset(
+    {Interrupt.ABORT, Interrupt.LAND, Interrupt.PAUSE, Interrupt.RESUME, Interrupt.CLOSE}
+)
+
+
+class JobInterrupted(SessionError):
+    """A command was cut short by an interrupt (a later operator command, or a safety action)
+    that has been carried out; ``kind`` is that interrupt, ``by_operator`` whether an operator
+    command posted it. ``str()`` is one line for the operator."""
+
+    def __init__(self, text: str, kind: Interrupt) -> None:
+        super().__init__(text)
+        self.kind = kind
+
+    @property
+    def by_operator(self) -> bool:
+        return self.kind in OPERATOR_INTERRUPTS
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (str(self), self.kind))
+
+
 class InterruptBox:
     """Thread-safe mailbox of pending interrupts (each kind at most once)."""
 

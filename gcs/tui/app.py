@@ -28,6 +28,7 @@ from textual.screen import Screen
 from textual.widgets import Footer, Header
 
 from gcs.mission import Mission, MissionError, load_mission
+from gcs.tui.protocol import CommandInterrupted
 from gcs.tui.screens import (
     ConfirmScreen,
     HelpScreen,
@@ -221,6 +222,8 @@ class GroundStationApp(App[None]):
         elif self.mission is not None:
             self.view = FlightView(u_max=self.mission.vehicle.model.u_max)
         self.history.add(self.view)
+        if not self.screen_stack:  # the app is exiting: nothing left to draw on
+            return
         if not isinstance(self.screen, FlightScreen) and not self._flight_screen_visible():
             return
         self._render_panels()
@@ -345,10 +348,19 @@ class GroundStationApp(App[None]):
     ) -> None:
         if exclusive:
             self.busy = None
-        if exc is not None:
+        if isinstance(exc, CommandInterrupted) and exc.by_operator:
+            # cut short by the operator's own later command (e.g. land during a take-off)
+            self._log("operator", "info", str(exc))
+            if on_error is not None:
+                on_error(exc)
+        elif exc is not None:
             text = str(exc) or type(exc).__name__
-            self._log("operator", "warning", f"{label} failed: {text}")
-            self.notify(text, title=f"{label} failed", severity="error", timeout=8)
+            if isinstance(exc, CommandInterrupted):  # a safety action took over
+                self._log("operator", "warning", text)
+                self.notify(text, title=f"{label} interrupted", severity="warning", timeout=8)
+            else:
+                self._log("operator", "warning", f"{label} failed: {text}")
+                self.notify(text, title=f"{label} failed", severity="error", timeout=8)
             if on_error is not None:
                 on_error(exc)
         else:

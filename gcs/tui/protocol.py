@@ -36,6 +36,18 @@ class CommandRefused(RuntimeError):
     """An operator command was not carried out; ``str()`` is one line for the operator."""
 
 
+class CommandInterrupted(CommandRefused):
+    """An operator command was cut short by an interrupt that has been carried out (a later
+    operator command when ``by_operator``, else a safety action): an outcome, not a fault."""
+
+    def __init__(self, text: str, by_operator: bool) -> None:
+        super().__init__(text)
+        self.by_operator = by_operator
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (str(self), self.by_operator))
+
+
 @dataclass(frozen=True)
 class Command:
     """One remote command: its ``name`` (the method called on the server's target), the names

@@ -28,7 +28,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from gcs.tui.protocol import Command, CommandRefused, RpcClient, RpcServer, add_proxies
+from gcs.tui.protocol import (
+    Command,
+    CommandInterrupted,
+    CommandRefused,
+    RpcClient,
+    RpcServer,
+    add_proxies,
+)
 from gcs.tui.view import FlightView, UiEvent
 
 __all__ = [
@@ -320,11 +327,13 @@ class LocalSession(_SessionBase):
 
     @staticmethod
     def _wrap(fn: Any) -> Any:
-        from gcs.engine import SessionError
+        from gcs.engine import JobInterrupted, SessionError
         from gcs.link import LinkError
 
         try:
             return fn()
+        except JobInterrupted as exc:
+            raise CommandInterrupted(str(exc), exc.by_operator) from None
         except (SessionError, LinkError) as exc:
             raise CommandRefused(str(exc)) from None
 

@@ -8,6 +8,7 @@ changed parameter confirmed by its value)."""
 
 from __future__ import annotations
 
+import pickle
 import threading
 import time
 from types import SimpleNamespace
@@ -20,7 +21,14 @@ from gcs.engine.interrupts import InterruptHandler, stale_interrupts
 from gcs.engine.measure import PhaseTimeline
 from gcs.engine.params import ChangedParams
 from gcs.engine.state import FlightState
-from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionError
+from gcs.engine.types import (
+    Interrupt,
+    Interrupted,
+    JobInterrupted,
+    Outcome,
+    Phase,
+    SessionError,
+)
 
 
 # ------------------------------------------------------------------ the control thread
@@ -266,6 +274,26 @@ def test_a_guarded_job_reports_its_interrupt() -> None:
     with pytest.raises(SessionError, match=r"^takeoff interrupted: pause \(paused\)$"):
         job()
     assert h.guarded(takeoff, raise_after=False)() == Outcome.PAUSED
+
+
+@pytest.mark.parametrize(
+    ("kind", "by_operator"),
+    [(Interrupt.LAND, True), (Interrupt.ABORT, True), (Interrupt.LIMIT_LAND, False),
+     (Interrupt.TELEMETRY_LOST, False)],
+)
+def test_an_interrupted_job_says_which_interrupt_and_whether_an_operator_posted_it(
+    kind: Interrupt, by_operator: bool
+) -> None:
+    h, _, _, _ = handler(FakeProc())
+
+    def takeoff() -> None:
+        raise Interrupted(kind)
+
+    with pytest.raises(JobInterrupted) as info:
+        h.guarded(takeoff)()
+    assert info.value.kind is kind and info.value.by_operator is by_operator
+    copy = pickle.loads(pickle.dumps(info.value))  # it crosses the TUI's process boundary
+    assert str(copy) == str(info.value) and copy.kind is kind
 
 
 def test_stale_interrupts_an_urgent_job_serves_abort_and_land() -> None:

@@ -314,6 +314,32 @@ def test_thinning_bounds_the_points_and_keeps_both_ends() -> None:
             assert out == sorted(set(out))
 
 
+def test_a_command_the_operator_cut_short_is_reported_as_interrupted_not_failed() -> None:
+    """A take-off cut short by the operator's own land is an outcome (info, no "failed");
+    one cut short by a safety action is a warning; a refusal is a failure."""
+    from gcs.tui.protocol import CommandInterrupted, CommandRefused
+
+    app = GroundStationApp(mission_path=REPO / "missions" / "hover.toml", speed=SPEED)
+
+    async def drive() -> list[tuple[str, str]]:
+        async with app.run_test(size=SIZE) as pilot:
+            await wait_until(pilot, lambda: isinstance(app.screen, FlightScreen), 10, "screen")
+            seen = len(app.events)
+            for exc in (
+                CommandInterrupted("takeoff interrupted: operator land (landed)", True),
+                CommandInterrupted("takeoff interrupted: geofence (landed)", False),
+                CommandRefused("not connected: press c first"),
+            ):
+                app._finished("takeoff", exc, None, None, False, None)
+            return [(e.severity, e.text) for e in app.events[seen:]]
+
+    assert asyncio.run(drive()) == [
+        ("info", "takeoff interrupted: operator land (landed)"),
+        ("warning", "takeoff interrupted: geofence (landed)"),
+        ("warning", "takeoff failed: not connected: press c first"),
+    ]
+
+
 @pytest.mark.integration
 @pytest.mark.slow
 @pytest.mark.timeout(240)

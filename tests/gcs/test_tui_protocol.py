@@ -21,6 +21,7 @@ import pytest
 from gcs.tui.protocol import (
     PEER_GONE,
     Command,
+    CommandInterrupted,
     CommandRefused,
     RpcClient,
     RpcServer,
@@ -35,6 +36,7 @@ TABLE = (
     Command("echo", "value back", params=("value",), returns=True),
     Command("fail", "raises ValueError"),
     Command("refuse", "raises CommandRefused"),
+    Command("interrupted", "raises CommandInterrupted (by the operator)"),
     Command("blocked", "waits for the test's release event", returns=True),
     Command("fire", "returns a value the spec says is not returned"),
 )
@@ -53,6 +55,9 @@ class Target:
 
     def refuse(self) -> None:
         raise CommandRefused("not now: press c first")
+
+    def interrupted(self) -> None:
+        raise CommandInterrupted("takeoff interrupted: operator land (landed)", True)
 
     def blocked(self) -> str:
         self.entered.set()
@@ -138,6 +143,13 @@ def test_an_exception_in_the_server_comes_back_as_an_error(pair: Pair) -> None:
         pair.client.call("refuse", timeout_s=WAIT_S)
     # the connection is still usable afterwards
     assert pair.client.call("echo", "ok", timeout_s=WAIT_S) == "ok"
+
+
+def test_an_interrupted_command_comes_back_as_such_with_who_interrupted_it(pair: Pair) -> None:
+    with pytest.raises(CommandInterrupted, match=r"^takeoff interrupted: operator land") as info:
+        pair.client.call("interrupted", timeout_s=WAIT_S)
+    assert info.value.by_operator is True
+    assert isinstance(info.value, CommandRefused)  # callers that only know refusals still work
 
 
 def test_unknown_command_and_wrong_arity_are_rejected_by_the_server() -> None:
