@@ -11,29 +11,20 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from test_gcs_flight import ROOT, SPEED, _env
 
 from gcs.mission import load_mission
 from gcs.record import read_control_csv
 
-ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions" / "paper_obstacle.toml"
-SPEED = float(os.environ.get("GCS_TEST_SPEED", "2"))
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
-
-
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"]
-                                     if env.get("PYTHONPATH") else "")
-    return env
 
 
 def test_paper_mission_completes_in_wind_gusts_loss_and_latency(tmp_path: Path) -> None:
