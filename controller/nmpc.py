@@ -90,7 +90,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -173,6 +173,10 @@ class NmpcConfig:
     avoidance is active (J_oa / lambda >= ``release_potential`` at the measured position, the
     warm-start prediction or the reference over the horizon), ``"enforce"`` imposes it always
     (the paper). ``release_potential`` in (0, 1), default 0.02.
+    ``obstacle_margin`` (m, >= 0, default 0): every obstacle's r_s is widened by this in the
+    cost and in the release test (the physical radius and the caller's Obstacle are
+    untouched): room for the model's own position error over the horizon, which
+    ``gcs identify`` measures on the identification flight.
     ``infeasible_constraint``: ``"relax"`` (default) replaces g'h by ``relax_fraction`` *
     sum_i |g_i| u_max_i when h(x) is outside the box and g'h exceeds that (so whenever (1d)
     has no solution in the box), ``"fallback"`` flies saturate(h(x)) when (1d) is infeasible
@@ -206,6 +210,7 @@ class NmpcConfig:
     margin_tol: float = 1e-6
     constraint_near_obstacles: str = "release"
     release_potential: float = 0.02
+    obstacle_margin: float = 0.0
     infeasible_constraint: str = "relax"
     relax_fraction: float = 0.5
 
@@ -273,6 +278,8 @@ class NmpcConfig:
                 f"release_potential must be in (0, 1) (a fraction of lambda), "
                 f"got {self.release_potential!r}"
             )
+        if not (math.isfinite(self.obstacle_margin) and self.obstacle_margin >= 0.0):
+            raise ValueError(f"obstacle_margin must be >= 0 m, got {self.obstacle_margin!r}")
         if not (0.0 < self.relax_fraction < 1.0):
             raise ValueError(
                 f"relax_fraction must be in (0, 1) (strictly below 1 keeps the relaxed row "
@@ -358,15 +365,19 @@ class NmpcController:
         return self._ref_offsets.copy()
 
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
-        """Replace the obstacle set (at most ``max_obstacles``); no rebuild."""
+        """Replace the obstacle set (at most ``max_obstacles``); no rebuild. The cost and the
+        release test use each r_s widened by ``config.obstacle_margin``."""
         cfg = self.config
         lam = cfg.obstacle_lambda if cfg.obstacle_cost else 0.0
-        self._obstacle_block = obstacle_slots(list(obstacles), cfg.max_obstacles, lam)
+        widened = [
+            replace(ob, safety_radius=ob.safety_radius + cfg.obstacle_margin) for ob in obstacles
+        ]
+        self._obstacle_block = obstacle_slots(widened, cfg.max_obstacles, lam)
         self._p[self._off_obs : self._off_obs + self._obstacle_block.size] = self._obstacle_block
         self._obstacles = tuple(obstacles)
         # release test data: centres (M, 3), axis masks (M, 3) (z ignored for a cylinder) and
         # squared release radii r_s^2 + ln(1/rp - 1)/k (J_oa/lambda >= rp inside them)
-        active = [ob for ob in obstacles if lam > 0]
+        active = [ob for ob in widened if lam > 0]
         self._release_centres = np.array([ob.center for ob in active], dtype=float).reshape(-1, 3)
         self._release_masks = np.array(
             [[1.0, 1.0, 0.0 if ob.shape == "cylinder" else 1.0] for ob in active]

@@ -232,6 +232,9 @@ class ControllerSection(_Strict):
     constraint_near_obstacles: Literal["release", "enforce"] = "release"
     infeasible_constraint: Literal["relax", "fallback"] = "relax"
     obstacle_cost: bool = True
+    # m added to every obstacle's r_s in the NMPC (the model's position error over one
+    # horizon, as `gcs identify --write` measures it on the identification flight)
+    obstacle_margin: Annotated[float, Field(ge=0.0, le=2.0, allow_inf_nan=False)] = 0.0
     deadline_ms: PosFloat | None = None
     rk4_substeps: Annotated[int, Field(ge=1, le=20)] | None = None
     # station-side estimation in the tracking loop (gcs.engine.tracking), not NmpcConfig keys
@@ -286,6 +289,7 @@ class ControllerSection(_Strict):
             constraint_near_obstacles=self.constraint_near_obstacles,
             infeasible_constraint=self.infeasible_constraint,
             obstacle_cost=self.obstacle_cost,
+            obstacle_margin=self.obstacle_margin,
             solver=self.solver,
             deadline_s=None if self.deadline_ms is None else self.deadline_ms / 1000.0,
         )

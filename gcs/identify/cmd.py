@@ -20,7 +20,7 @@ import typer
 
 from .data import IdentifyDataError, read_flight
 from .fit import AXES, AXIS_UNITS, AxisFit, AxisRefused, fit_flights
-from .write import WriteError, write_mission
+from .write import WriteError, obstacle_margin, write_mission
 
 
 def parse_axes(text: str) -> list[str]:
@@ -34,7 +34,8 @@ def parse_axes(text: str) -> list[str]:
 
 
 def results_json(results: dict[str, AxisFit | AxisRefused]) -> dict:
-    """``{"axes": {ax: {tau_s, gain, delay_s, nrmse, r2, gain_dynamic, steady_s}},
+    """``{"axes": {ax: {tau_s, gain, delay_s, nrmse, r2, gain_dynamic, steady_s,
+    horizon_error, horizon_s, horizon_windows}},
     "refused": {ax: reason}}``."""
     def num(v: float) -> float | None:
         return v if math.isfinite(v) else None
@@ -76,7 +77,8 @@ def register(app: typer.Typer) -> None:
         write: Path | None = typer.Option(
             None, "--write", metavar="MISSION",
             help="Update MISSION's vehicle table on the fitted axes: tau/gain (or S/F), "
-            "and delay with --delay."),
+            "and delay with --delay; and [controller] obstacle_margin, the model's position "
+            "error over MISSION's horizon (largest of x, y, z)."),
         json_out: Path | None = typer.Option(None, "--json", metavar="FILE",
                                              help="Write the fit as JSON."),
     ) -> None:
@@ -86,6 +88,7 @@ def register(app: typer.Typer) -> None:
         tau and delay come from the changing commands; the gain, where the flight holds an
         open-loop command for >= 10 s (the excitation's orbits on x, y and yaw), is the
         steady-state one measured there ("steady s" > 0), else the dynamic fit's."""
+        from rich import box
         from rich.console import Console
         from rich.table import Table
 
@@ -107,6 +110,20 @@ def register(app: typer.Typer) -> None:
         if fly is None and (connect is not None or mock_option or out is not None):
             typer.echo("error: --connect, --mock-option and --out apply to --fly only", err=True)
             raise typer.Exit(2)
+        horizon_s = 1.0  # the NMPC horizon the model's prediction error is measured over
+        for mission_path in (write, fly):
+            if mission_path is None:
+                continue
+            from gcs.mission import MissionError, load_mission
+
+            try:
+                m = load_mission(mission_path)
+            except MissionError as exc:
+                typer.echo(f"error: {'--write' if mission_path is write else '--fly'}: {exc}",
+                           err=True)
+                raise typer.Exit(2) from None
+            horizon_s = m.controller.N * m.controller.delta
+            break
         if fly is not None:
             from .flight import fly_identification
 
@@ -119,25 +136,31 @@ def register(app: typer.Typer) -> None:
         except IdentifyDataError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
-        results = fit_flights(flights, ax_list, delay, max_delay)
+        results = fit_flights(flights, ax_list, delay, max_delay, horizon_s=horizon_s)
 
         console = Console(markup=False)  # file paths and reasons may hold [brackets]
         for fd in flights:
             console.print(f"{fd.source}: {fd.n_setpoints} setpoints, "
                           f"{fd.duration_s:.1f} s usable in {len(fd.segments)} segment(s)")
-        table = Table(title="first-order fit per axis (quality on held-out data, simulated)")
-        for col in ("axis", "tau s", "gain", "delay s", "NRMSE", "R²", "train/test",
-                    "gain dyn", "steady s"):
-            table.add_column(col)
+        # two-line headers, one space between columns: ten columns of numbers fit an
+        # 80-column terminal unshortened
+        table = Table(title="first-order fit per axis", box=box.SIMPLE_HEAD,
+                      collapse_padding=True, pad_edge=False)
+        for col in ("axis", "tau\ns", "gain", "delay\ns", "NRMSE", "R²", "samples\nfit/test",
+                    "gain\ndyn", "steady\ns", "hor.\nerror"):
+            table.add_column(col, no_wrap=True)
         for ax, r in results.items():
             if isinstance(r, AxisFit):
                 table.add_row(ax, f"{r.tau_s:.4f}", f"{r.gain:.4f}",
                               f"{r.delay_s:.3f}" if delay else "-", f"{r.nrmse:.4f}",
                               f"{r.r2:.4f}", f"{r.n_train}/{r.n_test}",
-                              f"{r.gain_dynamic:.4f}", f"{r.steady_s:.1f}")
+                              f"{r.gain_dynamic:.4f}", f"{r.steady_s:.1f}",
+                              f"{r.horizon_error:.3f}")
             else:
-                table.add_row(ax, "refused", "-", "-", "-", "-", "-", "-", "-")
+                table.add_row(ax, "refused", "-", "-", "-", "-", "-", "-", "-", "-")
         console.print(table)
+        console.print(f"NRMSE, R²: the model simulated on the held-out part; hor. error (horizon): "
+                      f"p95 of its position error over {horizon_s:g} s windows (m; rad on yaw)")
         for ax, r in results.items():
             if isinstance(r, AxisRefused):
                 console.print(f"{ax} refused: {r.reason}", highlight=False)
@@ -158,4 +181,8 @@ def register(app: typer.Typer) -> None:
                 typer.echo(f"error: --write: {exc}", err=True)
                 raise typer.Exit(2) from None
             console.print(f"updated [vehicle] of {write}: axes {', '.join(fitted)}")
+            margin = obstacle_margin(fitted)
+            if margin is not None:
+                console.print(f"updated [controller] obstacle_margin of {write}: {margin:.3g} m "
+                              f"(the model's horizon error; r_s of every obstacle widened by it)")
         raise typer.Exit(0 if fitted else 1)

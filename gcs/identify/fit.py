@@ -38,6 +38,19 @@ order), by simulation of the reported model (tau, ``gain``, delay), never by one
 prediction:
 ``nrmse`` = RMSE / (max - min) of the measured held-out velocity, ``r2`` = 1 - SSE / SST.
 
+The model's error over the controller's horizon (``horizon_error``, m on x/y/z, rad on yaw):
+what the NMPC's prediction can be off by when it plans a manoeuvre. Over every window of
+``horizon_s`` (the mission's N * delta; 1 s by default) that starts every
+:data:`HORIZON_STRIDE_S` in any usable piece of the flight, steady stretches included, the
+reported model is run from the window's first measured velocity with the commands sent, and
+the largest |integral of (model - measured velocity)| within the window is that window's
+position error; windows where neither the command nor the velocity reaches
+:data:`MOVING_MIN` are hover and left out. ``horizon_error`` is the
+:data:`HORIZON_QUANTILE` quantile of those windows' errors (``horizon_windows`` of them).
+``gcs identify --write`` puts the largest of x, y and z into ``[controller]
+obstacle_margin``: the NMPC widens every obstacle's r_s by it, so a model that tracks more
+tightly does not pass closer to an obstacle than its own prediction error allows.
+
 An axis is refused (with the reason) when the data cannot determine it: fewer than
 :data:`MIN_SAMPLES` usable samples, or a command standard deviation below
 :data:`MIN_INPUT_STD` on the training or the held-out part, or a fit that is not a stable
@@ -71,6 +84,12 @@ STEADY_TOL = 1e-3
 STEADY_MIN_U = 2 * MIN_INPUT_STD
 #: Physical range of a fitted time constant (s).
 TAU_RANGE = (0.005, 30.0)
+#: Horizon windows start this often (s) ...
+HORIZON_STRIDE_S = 0.1
+#: ... and count when the command or the velocity reaches this (m/s or rad/s) in them ...
+MOVING_MIN = 0.05
+#: ... and this quantile of their position errors is the axis's ``horizon_error``.
+HORIZON_QUANTILE = 0.95
 
 
 @dataclass(frozen=True)
@@ -87,11 +106,15 @@ class AxisFit:
     n_test: int
     gain_dynamic: float = math.nan  # the dynamic part's gain (module docstring)
     steady_s: float = 0.0  # seconds of steady-stretch window behind ``gain`` (0: none)
+    horizon_error: float = math.nan  # m (rad on yaw) over horizon_s (module docstring)
+    horizon_s: float = 1.0
+    horizon_windows: int = 0
 
     def as_json(self) -> dict[str, float]:
         return {"tau_s": self.tau_s, "gain": self.gain, "delay_s": self.delay_s,
                 "nrmse": self.nrmse, "r2": self.r2, "gain_dynamic": self.gain_dynamic,
-                "steady_s": self.steady_s}
+                "steady_s": self.steady_s, "horizon_error": self.horizon_error,
+                "horizon_s": self.horizon_s, "horizon_windows": float(self.horizon_windows)}
 
 
 @dataclass(frozen=True)
@@ -242,14 +265,42 @@ def _arx(pieces: list[_Piece], axis: int, delay: float) -> tuple[float, float, f
     return float(coef[0]), float(coef[1]), sse
 
 
+def horizon_error(pieces: list[_Piece], axis: int, tau: float, gain: float, delay: float,
+                  dt: float, horizon_s: float) -> tuple[float, int]:
+    """(quantile of the windows' position errors, number of windows): module docstring."""
+    a, b = _params_ab(tau, gain, dt)
+    n = max(1, int(round(horizon_s / dt)))
+    stride = max(1, int(round(HORIZON_STRIDE_S / dt)))
+    errors: list[float] = []
+    for p in pieces:
+        ubar = _ubar(p, axis, delay)
+        for s in range(0, max(1, len(p.t) - n), stride):
+            m = min(n, len(p.t) - 1 - s)
+            if m < 1:
+                continue
+            u, v = ubar[s:s + m], p.v[s:s + m + 1]
+            if max(float(np.abs(u).max()), float(np.abs(v).max())) < MOVING_MIN:
+                continue
+            dv = simulate(float(v[0]), u, a, b) - v
+            drift = np.cumsum(0.5 * (dv[1:] + dv[:-1]) * dt)  # trapezoid: position error
+            errors.append(float(np.abs(drift).max()))
+    if not errors:
+        return math.nan, 0
+    return float(np.quantile(errors, HORIZON_QUANTILE)), len(errors)
+
+
 def _input_std(pieces: list[_Piece], axis: int) -> float:
     u = np.concatenate([_ubar(p, axis, 0.0) for p in pieces]) if pieces else np.zeros(0)
     return float(np.std(u)) if len(u) else 0.0
 
 
 def fit_axis(flights: list[FlightData], axis: str, fit_delay: bool = False,
-             max_delay: float = 0.5, train_fraction: float = 0.7) -> AxisFit | AxisRefused:
-    """Fit one axis (``x``, ``y``, ``z`` or ``yaw``) over all flights' usable data."""
+             max_delay: float = 0.5, train_fraction: float = 0.7,
+             horizon_s: float = 1.0) -> AxisFit | AxisRefused:
+    """Fit one axis (``x``, ``y``, ``z`` or ``yaw``) over all flights' usable data;
+    ``horizon_s`` (s) is the window of its ``horizon_error``."""
+    if not (math.isfinite(horizon_s) and horizon_s > 0):
+        raise ValueError(f"horizon_s must be > 0 s, got {horizon_s!r}")
     i = AXES.index(axis)
     dt = flights[0].dt if flights else 0.02
     md = max_delay if fit_delay else 0.0
@@ -258,6 +309,7 @@ def fit_axis(flights: list[FlightData], axis: str, fit_delay: bool = False,
     if n_all < MIN_SAMPLES:
         return AxisRefused(axis, f"too few usable samples: {n_all} < {MIN_SAMPLES} "
                            f"({MIN_SAMPLES * dt:.0f} s of offboard flight with known setpoints)")
+    whole = pieces  # the horizon windows run across the steady stretches' edges
     pieces, steady = _steady_split(pieces, i)
     train, test = _split(pieces, i, train_fraction)
     unit = AXIS_UNITS[i]
@@ -315,12 +367,15 @@ def fit_axis(flights: list[FlightData], axis: str, fit_delay: bool = False,
     span = float(meas.max() - meas.min())
     nrmse = math.sqrt(sse / len(res)) / span if span > 0 else math.inf
     r2 = 1.0 - sse / sst if sst > 0 else -math.inf
+    h_err, h_n = horizon_error(whole, i, tau, gain, delay, dt, horizon_s)
     return AxisFit(axis, tau, gain, delay, nrmse, r2,
                    sum(len(p.t) for p in train), sum(len(p.t) for p in test), gain_dyn,
-                   steady_s)
+                   steady_s, h_err, horizon_s, h_n)
 
 
 def fit_flights(flights: list[FlightData], axes: list[str], fit_delay: bool = False,
-                max_delay: float = 0.5) -> dict[str, AxisFit | AxisRefused]:
+                max_delay: float = 0.5,
+                horizon_s: float = 1.0) -> dict[str, AxisFit | AxisRefused]:
     """:func:`fit_axis` for each of ``axes``."""
-    return {ax: fit_axis(flights, ax, fit_delay, max_delay) for ax in axes}
+    return {ax: fit_axis(flights, ax, fit_delay, max_delay, horizon_s=horizon_s)
+            for ax in axes}

@@ -1,11 +1,15 @@
 """``gcs identify --write MISSION``: put fitted values into a mission's ``[vehicle]`` table.
 
-Only the model keys change: ``tau`` and ``gain`` (or the diagonals of ``S`` and ``F`` when the
-mission gives the matrices: S_ii = -1/tau, F_ii = gain/tau) on the fitted axes, and ``delay``
-(one value for the vehicle: the median of the fitted axes' delays) when a delay was fitted.
-Everything else — other keys, other tables, comments, blank lines, key order — is kept, by
-editing the document with tomlkit. The result is re-validated as a mission before it is
-written (atomically: a temporary file renamed over the original).
+Only the model keys change (and ``[controller] obstacle_margin``, below): ``tau`` and
+``gain`` (or the diagonals of ``S`` and ``F`` when the mission gives the matrices:
+S_ii = -1/tau, F_ii = gain/tau) on the fitted axes, and ``delay`` (one value for the vehicle:
+the median of the fitted axes' delays) when a delay was fitted.
+``[controller] obstacle_margin`` becomes the largest fitted ``horizon_error`` of x, y and z
+(m, rounded up to the centimetre): the model's own position error over the mission's horizon,
+by which the NMPC widens every obstacle's r_s. Everything else — other keys, other tables,
+comments, blank lines, key order — is kept, by editing the document with tomlkit. The result
+is re-validated as a mission before it is written (atomically: a temporary file renamed over
+the original).
 """
 
 from __future__ import annotations
@@ -61,6 +65,14 @@ def _set_diag(tbl: Any, key: str, values: dict[int, float], path: Path) -> None:
         raise WriteError(f"{path}: vehicle.{key}: expected 4 numbers or a 4x4 matrix")
 
 
+def obstacle_margin(fits: dict[str, AxisFit]) -> float | None:
+    """The largest finite ``horizon_error`` of the fitted x, y, z axes, rounded up to 0.01 m
+    (None: none of them fitted or measured)."""
+    errs = [f.horizon_error for ax, f in fits.items()
+            if ax in ("x", "y", "z") and math.isfinite(f.horizon_error)]
+    return math.ceil(max(errs) * 100.0 - 1e-9) / 100.0 if errs else None
+
+
 def update_mission_text(text: str, fits: dict[str, AxisFit], path: Path,
                         write_delay: bool) -> str:
     """The mission ``text`` with its [vehicle] model keys set from ``fits`` (fitted axes only)."""
@@ -90,6 +102,15 @@ def update_mission_text(text: str, fits: dict[str, AxisFit], path: Path,
         mid = len(delays) // 2
         med = delays[mid] if len(delays) % 2 else 0.5 * (delays[mid - 1] + delays[mid])
         veh["delay"] = _round(max(med, 0.0)) if math.isfinite(med) else 0.0
+    margin = obstacle_margin(fits)
+    if margin is not None:
+        if "controller" not in doc:
+            doc.add(tomlkit.nl())
+            doc.add("controller", tomlkit.table())
+        ctl = doc["controller"]
+        if not isinstance(ctl, dict):
+            raise WriteError(f"{path}: controller: must be a table")
+        ctl["obstacle_margin"] = margin
     return tomlkit.dumps(doc)
 
 

@@ -338,6 +338,31 @@ def test_closed_loop_offset_start_with_obstacle(fast, ipopt, model, reference):
     assert cost_fast == pytest.approx(cost_ip, rel=0.02)
 
 
+@pytest.mark.slow
+def test_obstacle_margin_is_a_wider_safety_radius_and_keeps_the_vehicle_further_out(
+    model, study_reference
+):
+    """obstacle_margin m flies exactly as r_s + m (same inputs, step for step), leaves the
+    caller's obstacle as given, and on the study's obstacle case passes further out."""
+    n = 160  # the obstacle is passed at t ~ 2-4 s
+    m = 0.2
+    wide = Obstacle(OBSTACLE.center, OBSTACLE.radius, OBSTACLE.safety_radius + m, name="wide")
+    margin = NmpcController(model, NmpcConfig(obstacle_margin=m), [OBSTACLE])
+    assert margin.obstacles == (OBSTACLE,)
+    rec_m, _, fine_m = fly(margin, study_reference, model, X0_OBSTACLE, n)
+    rec_w, _, _ = fly(NmpcController(model, NmpcConfig(), [wide]), study_reference, model,
+                      X0_OBSTACLE, n)
+    np.testing.assert_allclose([r.u for r in rec_m], [r.u for r in rec_w], rtol=0, atol=1e-9)
+    assert [r.constraint for r in rec_m] == [r.constraint for r in rec_w]
+    _, _, fine_0 = fly(NmpcController(model, NmpcConfig(), [OBSTACLE]), study_reference, model,
+                       X0_OBSTACLE, n)
+    clear_0 = float(np.min(OBSTACLE.clearance(fine_0)))
+    clear_m = float(np.min(OBSTACLE.clearance(fine_m)))
+    assert clear_m > clear_0 + 0.5 * m, (clear_0, clear_m)
+    with pytest.raises(ValueError, match="obstacle_margin"):
+        NmpcConfig(obstacle_margin=-0.1)
+
+
 # ---------------------------------------------------------------- (1d) options: release / relax
 STUDY_PHASE = -math.pi / 2  # the study's circle starts at (0, -2, 1.5), heading +x
 X0_OBSTACLE = np.array([-0.5, -2.5, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # 0.87 m off, at rest

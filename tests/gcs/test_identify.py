@@ -153,8 +153,58 @@ duration = 5.0
 """
 
 
-def _fit(ax: str, tau: float, gain: float, delay: float = 0.0) -> AxisFit:
-    return AxisFit(ax, tau, gain, delay, 0.01, 0.99, 100, 50)
+def test_horizon_error_is_the_model_s_position_drift_over_the_window():
+    """A command u0 held from the steady state v = g u0; a model with gain g' and the true tau
+    drifts by (g' - g) u0 (T - tau (1 - exp(-T / tau))) over a window T (exactly, every
+    window alike); the true model drifts by nothing; hover windows are not counted."""
+    from gcs.identify.fit import _Piece, horizon_error
+
+    tau, g, g_model, u0, dt = 0.4, 0.9, 0.6, 0.8, 0.02
+    t = np.arange(0.0, 20.0 + dt / 2, dt)
+    inp = InputSignal(np.array([-1.0, 30.0]), np.array([[u0, 0, 0, 0], [u0, 0, 0, 0]]))
+    steady = _Piece(t, np.full(len(t), g * u0), inp)
+    for horizon in (0.5, 1.0, 2.0):
+        want = (g - g_model) * u0 * (horizon - tau * (1 - math.exp(-horizon / tau)))
+        err, n = horizon_error([steady], 0, tau, g_model, 0.0, dt, horizon)
+        assert err == pytest.approx(want, rel=2e-3) and n > 50
+        assert horizon_error([steady], 0, tau, g, 0.0, dt, horizon)[0] == pytest.approx(0, abs=1e-9)
+    hover = InputSignal(np.array([-1.0, 30.0]), np.zeros((2, 4)))
+    err, n = horizon_error([_Piece(t, np.zeros(len(t)), hover)], 0, tau, g, 0.0, dt, 1.0)
+    assert n == 0 and math.isnan(err)
+
+
+def test_fit_reports_the_horizon_error_of_the_model_it_fitted(synthetic):
+    exact = fit_axis([synthetic["plain"]], "x", horizon_s=1.0)
+    assert isinstance(exact, AxisFit) and exact.horizon_windows > 100
+    assert exact.horizon_error < 2e-3  # the data is the model: nothing to drift
+    noisy = fit_axis([synthetic["noisy"]], "x", fit_delay=True, horizon_s=1.0)
+    longer = fit_axis([synthetic["noisy"]], "x", fit_delay=True, horizon_s=2.0)
+    assert isinstance(noisy, AxisFit) and isinstance(longer, AxisFit)
+    assert exact.horizon_error < noisy.horizon_error < longer.horizon_error
+    assert noisy.as_json()["horizon_s"] == 1.0
+
+
+def _fit(ax: str, tau: float, gain: float, delay: float = 0.0,
+         horizon_error: float = math.nan) -> AxisFit:
+    return AxisFit(ax, tau, gain, delay, 0.01, 0.99, 100, 50, horizon_error=horizon_error)
+
+
+def test_write_puts_the_largest_translational_horizon_error_into_obstacle_margin(tmp_path):
+    fits = {"x": _fit("x", 0.3, 0.9, horizon_error=0.1081),
+            "z": _fit("z", 0.3, 0.9, horizon_error=0.02),
+            "yaw": _fit("yaw", 0.1, 1.0, horizon_error=0.5)}  # rad: not a distance
+    data = tomllib.loads(update_mission_text(MISSION, fits, tmp_path / "m.toml", False))
+    assert data["controller"] == {"obstacle_margin": 0.11}  # rounded up to the centimetre
+    # an existing [controller] keeps its other keys; no horizon error measured: left alone
+    with_ctl = MISSION + "\n[controller]\nhorizon = 30\nobstacle_margin = 0.05\n"
+    data = tomllib.loads(update_mission_text(with_ctl, fits, tmp_path / "m.toml", False))
+    assert data["controller"] == {"horizon": 30, "obstacle_margin": 0.11}
+    data = tomllib.loads(update_mission_text(with_ctl, {"x": _fit("x", 0.3, 0.9)},
+                                             tmp_path / "m.toml", False))
+    assert data["controller"]["obstacle_margin"] == 0.05
+    p = tmp_path / "m.toml"
+    p.write_text(update_mission_text(MISSION, fits, p, False))
+    assert load_mission(p).controller.obstacle_margin == 0.11
 
 
 def test_write_updates_only_model_keys_and_keeps_comments(tmp_path):
@@ -344,6 +394,8 @@ def test_tlog_reader_frames_time_mapping_and_unknown_inputs(tmp_path):
     (["x.tlog", "--connect", "udpin:127.0.0.1:1"], "apply to --fly only"),
     (["--fly", "missions/circle.toml", "--mock-option", "plant"], "KEY=VALUE"),
     (["--fly", "missions/nonexistent.toml"], "cannot read"),
+    (["--fly", "missions/circle.toml", "--write", "missions/nonexistent.toml"],
+     "--write: "),  # the mission to update is read before anything flies
 ])
 def test_identify_fly_bad_invocations_exit_2_before_flying(args: list[str], words: str) -> None:
     from gcs.cli import app

@@ -66,6 +66,9 @@ def test_defaults_and_conversion():
     )
     assert paper.controller.constraint_near_obstacles == "enforce"
     assert paper.controller.infeasible_constraint == "fallback"
+    assert m.controller.obstacle_margin == 0.0
+    widened = parse_mission(GOOD + "\n[controller]\nobstacle_margin = 0.12\n", "m.toml")
+    assert widened.controller.obstacle_margin == 0.12
 
 
 BROKEN = [
@@ -91,6 +94,8 @@ BROKEN = [
     (GOOD + '\n[controller]\nconstraint_near_obstacles = "off"\n',
      "controller.constraint_near_obstacles", "Input should be"),
     (GOOD + "\n[controller]\ndelta = 0.05\ndeadline_ms = 80\n", "controller", "deadline_ms"),
+    (GOOD + "\n[controller]\nobstacle_margin = -0.1\n", "controller.obstacle_margin",
+     "greater than or equal to 0"),
     (GOOD + "\n[plan]\nduration = 0.01\n", "plan.duration", "shorter than delta"),
     (GOOD.replace('type = "circle"', 'type = "spiral"'), "trajectory.type", "Input should be"),
     (GOOD.replace("period = 20.0", ""), "trajectory", "needs period"),
