@@ -313,6 +313,10 @@ def test_identify_real_flights_on_the_model_plant(tmp_path):
         assert w["axes"][ax]["gain"] == pytest.approx(1.0, rel=0.03)
         assert 0.0 <= w["axes"][ax]["delay_s"] < 0.03
         assert w["axes"][ax]["r2"] > 0.99
+        # the model is the plant: its prediction over the 1-s horizon drifts by millimetres
+        assert w["axes"][ax]["horizon_error"] < 0.02 and w["axes"][ax]["horizon_s"] == 1.0
+    assert "obstacle_margin" in mission.read_text()
+    assert 0.0 <= load_mission(mission).controller.obstacle_margin <= 0.02
     v = load_mission(mission).vehicle
     assert -1 / v.model.S[0, 0] == pytest.approx(w["axes"]["x"]["tau_s"], rel=1e-3)
     assert v.takeoff_altitude == 1.5 and np.all(v.model.u_max == 1.0)  # untouched keys
