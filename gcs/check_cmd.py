@@ -83,6 +83,8 @@ def register(app: typer.Typer) -> None:
             f"(horizon {cfg.N * cfg.delta:.2f} s), solver {cfg.solver}, "
             f"stability constraint {constraint}, "
             f"obstacle cost {'on' if cfg.obstacle_cost else 'off'}"
+            + (f" (every r_s widened by obstacle_margin {cfg.obstacle_margin:g} m)"
+               if cfg.obstacle_cost and cfg.obstacle_margin > 0 and m.obstacles else "")
         )
         console.print(
             f"u_max = {np.round(m.vehicle.model.u_max, 3).tolist()} (m/s, m/s, m/s, rad/s)"

@@ -146,6 +146,10 @@ def test_gcs_check_cli(tmp_path):
     res = runner.invoke(app, ["check", str(bad)])
     assert res.exit_code == 2
     assert "obstacles[0].radius" in res.output
+    widened = tmp_path / "widened.toml"
+    widened.write_text(GOOD + "\n[controller]\nobstacle_margin = 0.12\n")
+    res = runner.invoke(app, ["check", str(widened)])
+    assert "every r_s widened by obstacle_margin 0.12 m" in " ".join(res.output.split())
 
 
 @pytest.mark.parametrize(
