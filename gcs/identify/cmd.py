@@ -77,8 +77,8 @@ def register(app: typer.Typer) -> None:
         write: Path | None = typer.Option(
             None, "--write", metavar="MISSION",
             help="Update MISSION's vehicle table on the fitted axes: tau/gain (or S/F), "
-            "and delay with --delay; and [controller] obstacle_margin, the model's position "
-            "error over MISSION's horizon (largest of x, y, z)."),
+            "and delay with --delay; and the controller table's obstacle_margin, the "
+            "model's position error over MISSION's horizon (largest of x, y, z)."),
         json_out: Path | None = typer.Option(None, "--json", metavar="FILE",
                                              help="Write the fit as JSON."),
     ) -> None:
