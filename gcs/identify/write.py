@@ -65,6 +65,17 @@ def _set_diag(tbl: Any, key: str, values: dict[int, float], path: Path) -> None:
         raise WriteError(f"{path}: vehicle.{key}: expected 4 numbers or a 4x4 matrix")
 
 
+def _table(doc: Any, name: str, path: Path) -> Any:
+    """The document's top-level table ``name``, appended (empty) when absent."""
+    if name not in doc:
+        doc.add(tomlkit.nl())
+        doc.add(name, tomlkit.table())
+    tbl = doc[name]
+    if not isinstance(tbl, dict):
+        raise WriteError(f"{path}: {name}: must be a table")
+    return tbl
+
+
 def obstacle_margin(fits: dict[str, AxisFit]) -> float | None:
     """The largest finite ``horizon_error`` of the fitted x, y, z axes, rounded up to 0.01 m
     (None: none of them fitted or measured)."""
@@ -82,12 +93,7 @@ def update_mission_text(text: str, fits: dict[str, AxisFit], path: Path,
         raise WriteError(f"{path}: cannot parse TOML: {exc}") from None
     if not fits:
         raise WriteError(f"{path}: no fitted axis to write")
-    if "vehicle" not in doc:
-        doc.add(tomlkit.nl())
-        doc.add("vehicle", tomlkit.table())
-    veh = doc["vehicle"]
-    if not isinstance(veh, dict):
-        raise WriteError(f"{path}: vehicle: must be a table")
+    veh = _table(doc, "vehicle", path)
     idx = {AXES.index(ax): f for ax, f in fits.items()}
     if "S" in veh or "F" in veh:
         if "S" not in veh or "F" not in veh:
@@ -104,13 +110,7 @@ def update_mission_text(text: str, fits: dict[str, AxisFit], path: Path,
         veh["delay"] = _round(max(med, 0.0)) if math.isfinite(med) else 0.0
     margin = obstacle_margin(fits)
     if margin is not None:
-        if "controller" not in doc:
-            doc.add(tomlkit.nl())
-            doc.add("controller", tomlkit.table())
-        ctl = doc["controller"]
-        if not isinstance(ctl, dict):
-            raise WriteError(f"{path}: controller: must be a table")
-        ctl["obstacle_margin"] = margin
+        _table(doc, "controller", path)["obstacle_margin"] = margin
     return tomlkit.dumps(doc)
 
 
