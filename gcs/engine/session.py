@@ -9,8 +9,9 @@ Interrupts: :meth:`pause`, :meth:`resume`, :meth:`land`, :meth:`abort` and :meth
 what the control thread runs within one control period; how each is carried out is
 :mod:`gcs.engine.interrupts`. Land and abort are urgent jobs: they run next, ahead of (and
 cancelling) queued commands. Every job's outcome is observable: a job that fails emits a
-``command_failed`` event (events.jsonl) and a log line, whether or not a caller waits for its
-Future (:mod:`gcs.engine.actor`).
+``command_failed`` event (events.jsonl) and a log line, one an interrupt cut short a
+``command_interrupted`` event (info when an operator command posted the interrupt, else a
+warning), whether or not a caller waits for its Future (:mod:`gcs.engine.actor`).
 
 Waits: commands that fly (take-off, mission, land) are bounded by progress, not a constant:
 the caller gives up only when the control thread shows no sign of life for
@@ -48,6 +49,7 @@ from gcs.engine.tracking import Tracker
 from gcs.engine.types import (
     Interrupt,
     InterruptBox,
+    JobInterrupted,
     Outcome,
     Phase,
     PreflightCheck,
@@ -185,6 +187,12 @@ class FlightSession:
         self._interrupts.discard(*stale_interrupts(urgent))
 
     def _job_failed(self, name: str, exc: BaseException) -> None:
+        if isinstance(exc, JobInterrupted):  # cut short, and the interrupt was carried out
+            severity = "info" if exc.by_operator else "warning"
+            self._emit("command_interrupted", str(exc), severity, command=name,
+                       interrupt=exc.kind.value)
+            log.info("%s", exc)
+            return
         self._emit("command_failed", f"{name} failed: {exc}", "critical", command=name)
         log.warning("%s failed: %s", name, exc)
 

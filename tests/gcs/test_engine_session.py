@@ -120,6 +120,43 @@ def test_pause_on_an_idle_session_reports_a_failed_hold(hover, tmp_path):
     assert '"command_failed"' in log and "AUTO.LOITER (Hold) not confirmed" in log
 
 
+def test_a_take_off_the_operator_lands_is_reported_interrupted_not_failed(hover, tmp_path):
+    """Land during the climb: the take-off's caller hears JobInterrupted (a SessionError), and
+    the record says command_interrupted (info, the interrupt named), never command_failed."""
+    from gcs.engine import JobInterrupted
+
+    s = session(hover, tmp_path)
+    errors: list[BaseException] = []
+    try:
+        s.connect()
+        assert s.preflight().ok
+        s.arm()
+
+        def climb() -> None:
+            try:
+                s.takeoff()
+            except BaseException as exc:  # noqa: BLE001 - inspected below
+                errors.append(exc)
+
+        t = threading.Thread(target=climb)
+        t.start()
+        wait_until(lambda: (s.snapshot().position_enu or [0, 0, 0])[2] > 0.2, 30, "climbing")
+        s.land()
+        t.join(30)
+        assert not t.is_alive()
+        assert len(errors) == 1 and isinstance(errors[0], JobInterrupted), errors
+        assert errors[0].by_operator and isinstance(errors[0], SessionError)
+        assert str(errors[0]).startswith("takeoff interrupted: ")
+        evs = kinds(s)
+        assert any(k == "command_interrupted" and m == str(errors[0]) for k, m in evs), evs
+        assert not any(k == "command_failed" for k, _ in evs), evs
+    finally:
+        s.close()
+    log = (tmp_path / "run" / "events.jsonl").read_text()
+    assert '"command_interrupted"' in log and '"interrupt": "land"' in log
+    assert '"command_failed"' not in log
+
+
 def test_abort_on_an_idle_session_reports_a_failed_landing(hover, tmp_path):
     s = session(hover, tmp_path)
     try:
