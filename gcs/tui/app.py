@@ -348,19 +348,18 @@ class GroundStationApp(App[None]):
     ) -> None:
         if exclusive:
             self.busy = None
-        if isinstance(exc, CommandInterrupted) and exc.by_operator:
-            # cut short by the operator's own later command (e.g. land during a take-off)
-            self._log("operator", "info", str(exc))
+        if isinstance(exc, CommandInterrupted):
+            # cut short by an interrupt that was carried out: an outcome, not a fault; the
+            # session's own command_interrupted event is in the log already
+            if not exc.by_operator:  # a safety action took over: say so
+                self.notify(str(exc), title=f"{label} interrupted", severity="warning",
+                            timeout=8)
             if on_error is not None:
                 on_error(exc)
         elif exc is not None:
             text = str(exc) or type(exc).__name__
-            if isinstance(exc, CommandInterrupted):  # a safety action took over
-                self._log("operator", "warning", text)
-                self.notify(text, title=f"{label} interrupted", severity="warning", timeout=8)
-            else:
-                self._log("operator", "warning", f"{label} failed: {text}")
-                self.notify(text, title=f"{label} failed", severity="error", timeout=8)
+            self._log("operator", "warning", f"{label} failed: {text}")
+            self.notify(text, title=f"{label} failed", severity="error", timeout=8)
             if on_error is not None:
                 on_error(exc)
         else:

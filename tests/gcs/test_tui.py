@@ -315,8 +315,9 @@ def test_thinning_bounds_the_points_and_keeps_both_ends() -> None:
 
 
 def test_a_command_the_operator_cut_short_is_reported_as_interrupted_not_failed() -> None:
-    """A take-off cut short by the operator's own land is an outcome (info, no "failed");
-    one cut short by a safety action is a warning; a refusal is a failure."""
+    """A take-off cut short by an interrupt is an outcome, no "failed" line (the session's
+    command_interrupted event tells it; one a safety action cut short is also notified); a
+    refusal is a failure."""
     from gcs.tui.protocol import CommandInterrupted, CommandRefused
 
     app = GroundStationApp(mission_path=REPO / "missions" / "hover.toml", speed=SPEED)
@@ -325,19 +326,21 @@ def test_a_command_the_operator_cut_short_is_reported_as_interrupted_not_failed(
         async with app.run_test(size=SIZE) as pilot:
             await wait_until(pilot, lambda: isinstance(app.screen, FlightScreen), 10, "screen")
             seen = len(app.events)
+            notes: list[str] = []
+            app.notify = lambda message, **_: notes.append(message)  # type: ignore[method-assign]
             for exc in (
                 CommandInterrupted("takeoff interrupted: operator land (landed)", True),
                 CommandInterrupted("takeoff interrupted: geofence (landed)", False),
                 CommandRefused("not connected: press c first"),
             ):
                 app._finished("takeoff", exc, None, None, False, None)
-            return [(e.severity, e.text) for e in app.events[seen:]]
+            shown = [(e.severity, e.text) for e in app.events[seen:]]
+            return shown, notes
 
-    assert asyncio.run(drive()) == [
-        ("info", "takeoff interrupted: operator land (landed)"),
-        ("warning", "takeoff interrupted: geofence (landed)"),
-        ("warning", "takeoff failed: not connected: press c first"),
-    ]
+    shown, notes = asyncio.run(drive())
+    assert shown == [("warning", "takeoff failed: not connected: press c first")]
+    assert "takeoff interrupted: geofence (landed)" in notes
+    assert not any("operator land" in n for n in notes)
 
 
 @pytest.mark.integration
