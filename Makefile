@@ -26,7 +26,7 @@ lint: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -ra
+	$(BIN)/python -m pytest -q -ra --durations=15  # the slowest tests, for keeping the suite short
 
 bench: $(STAMP)
 	$(BIN)/gcs bench
