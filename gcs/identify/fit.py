@@ -44,7 +44,7 @@ what the NMPC's prediction can be off by when it plans a manoeuvre. Over every w
 :data:`HORIZON_STRIDE_S` in any usable piece of the flight, steady stretches included, the
 reported model is run from the window's first measured velocity with the commands sent, and
 the largest |integral of (model - measured velocity)| within the window is that window's
-position error; windows where neither the command nor the velocity reaches
+position error (along the body axis); windows where neither the command nor the velocity reaches
 :data:`MOVING_MIN` are hover and left out. ``horizon_error`` is the
 :data:`HORIZON_QUANTILE` quantile of those windows' errors (``horizon_windows`` of them).
 ``gcs identify --write`` puts the largest of x, y and z into ``[controller]
