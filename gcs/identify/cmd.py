@@ -110,20 +110,20 @@ def register(app: typer.Typer) -> None:
         if fly is None and (connect is not None or mock_option or out is not None):
             typer.echo("error: --connect, --mock-option and --out apply to --fly only", err=True)
             raise typer.Exit(2)
-        horizon_s = 1.0  # the NMPC horizon the model's prediction error is measured over
-        for mission_path in (write, fly):
-            if mission_path is None:
-                continue
+        # the NMPC horizon the model's prediction error is measured over: the mission to be
+        # written (read now, so that a broken one stops us before anything flies), else the
+        # one flown, else 1 s
+        horizon_s = 1.0
+        horizon_mission, flag = (write, "--write") if write is not None else (fly, "--fly")
+        if horizon_mission is not None:
             from gcs.mission import MissionError, load_mission
 
             try:
-                m = load_mission(mission_path)
+                m = load_mission(horizon_mission)
             except MissionError as exc:
-                typer.echo(f"error: {'--write' if mission_path is write else '--fly'}: {exc}",
-                           err=True)
+                typer.echo(f"error: {flag}: {exc}", err=True)
                 raise typer.Exit(2) from None
             horizon_s = m.controller.N * m.controller.delta
-            break
         if fly is not None:
             from .flight import fly_identification
 

@@ -322,7 +322,7 @@ def test_a_command_the_operator_cut_short_is_reported_as_interrupted_not_failed(
 
     app = GroundStationApp(mission_path=REPO / "missions" / "hover.toml", speed=SPEED)
 
-    async def drive() -> list[tuple[str, str]]:
+    async def drive() -> tuple[list[tuple[str, str]], list[str]]:
         async with app.run_test(size=SIZE) as pilot:
             await wait_until(pilot, lambda: isinstance(app.screen, FlightScreen), 10, "screen")
             seen = len(app.events)
