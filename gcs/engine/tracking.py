@@ -13,8 +13,10 @@ planned duration. A planned route (``progress`` False) is flown at s = t.
 
 A controller exception gives the certified fallback (saturated h(x)), flagged; a step whose
 own latency (state received -> setpoint ready, vehicle time) exceeds one period sends the
-fallback at the newest state instead. Telemetry lost (:func:`gcs.engine.clock.telemetry_lost`)
-stops the stream: the vehicle's offboard-loss failsafe is then in charge.
+fallback at the newest state instead. A controller with a ``guard_fallback(x, u)`` (a fleet
+vehicle's, which removes what closes on a near neighbour) filters both fallbacks. Telemetry
+lost (:func:`gcs.engine.clock.telemetry_lost`) stops the stream: the vehicle's offboard-loss
+failsafe is then in charge.
 
 Around the controller (:class:`LoopEstimator`, the mission's ``[controller]`` keys): a wind
 observer (``controller.disturbance``, on by default, time constant
@@ -227,6 +229,13 @@ class Tracker:
         self.estimator = LoopEstimator(
             proc.mission.estimation, proc.model, self._wind_kw, proc.observer
         )
+
+    def _guarded(self, x: np.ndarray, u_fallback: np.ndarray) -> np.ndarray:
+        """The loop's fallback command at state ``x``, through the controller's
+        ``guard_fallback(x, u)`` when it has one (a fleet vehicle's separation guard,
+        :class:`gcs.fleet.board.FleetController`), else as given."""
+        guard = getattr(self.controller, "guard_fallback", None)
+        return u_fallback if guard is None else np.asarray(guard(x, u_fallback), dtype=float)
 
     def fly(self) -> Outcome:
         """Pre-stream, OFFBOARD, track for the planned time, Hold for ``plan.hold_s``."""
@@ -476,7 +485,7 @@ class Tracker:
             rec = None
             h = auxiliary_law(x, r, proc.model, proc.gains)
             h_sat = saturate(h, proc.u_max)
-            u_nmpc, fb, fb_reason = h_sat, True, f"controller error: {exc}"
+            u_nmpc, fb, fb_reason = self._guarded(x, h_sat), True, f"controller error: {exc}"
             solve_ms, status, iters = (time.monotonic() - t_solve0) * 1000.0, "error", 0
             V, margin = lyapunov_value(x, r, proc.gains), 0.0
         # deadline: this loop's own latency (state received -> setpoint ready), in vehicle
@@ -488,9 +497,9 @@ class Tracker:
             st_send = link.telemetry()
             x_send = st_send.state_enu()
             t_send_ref = (st_send.lpn_time_ms or t_state_ms) / 1000.0 - state.t_offset_s  # nominal
-            u_out = saturate(
+            u_out = self._guarded(x_send, saturate(
                 auxiliary_law(x_send, ref.sample(t_send_ref), proc.model, proc.gains), proc.u_max
-            )
+            ))
         dec, age_v, age_w = proc.send_gated(
             u_out,
             st_send,

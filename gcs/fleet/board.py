@@ -12,6 +12,7 @@ is unknown (an inactive slot)."""
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 from collections.abc import Callable
@@ -20,7 +21,17 @@ from typing import Any
 
 import numpy as np
 
+from controller import frames
 from controller.reference import Reference
+from controller.separation_guard import (
+    guard_radii,
+    guard_velocity,
+    scale_to_box,
+    slowest_time_constant,
+)
+
+#: Step intervals remembered for the guard's reaction time (:meth:`FleetController.stop_time_s`).
+STEP_HISTORY = 20
 
 
 @dataclass(frozen=True)
@@ -116,7 +127,14 @@ class FleetController:
     neighbour slots at the others' predictions (``board``, shifted to this step's stage times
     and converted to this vehicle's local frame); after it, it publishes this vehicle's
     prediction (shared frame). ``avoidance`` False: the NMPC has no neighbour slots (it still
-    publishes). Everything else is the wrapped controller's (``model``, ``step`` record)."""
+    publishes). Everything else is the wrapped controller's (``model``, ``step`` record).
+
+    With ``avoidance`` and a ``min_separation`` (m), every command goes through the separation
+    guard (:mod:`controller.separation_guard`) against the neighbours where the board says they
+    are now: the NMPC's in :meth:`step`, inside the stopping envelope of each neighbour; a
+    fallback (the NMPC's own, here, and the tracking loop's - a missed deadline, a controller
+    error - through :meth:`guard_fallback`) also inside ``radius`` (r_s), since it has no
+    neighbour term at all. ``guarded_steps`` counts the commands the guard changed."""
 
     def __init__(
         self,
@@ -128,6 +146,7 @@ class FleetController:
         avoidance: bool,
         shape: str = "sphere",
         lam: float | None = None,
+        min_separation: float | None = None,
     ) -> None:
         self.inner = inner
         self.model = inner.model
@@ -135,6 +154,15 @@ class FleetController:
         self.name = name
         self.home = np.asarray(home, dtype=float)
         self.delta = float(inner.config.delta)
+        self.radius = float(radius)
+        self.horizontal = shape == "cylinder"
+        self.avoidance = bool(avoidance)
+        self.min_separation = min_separation
+        self.guarded_steps = 0
+        self._tau_velocity_s = 0.0
+        if avoidance and min_separation is not None:
+            self._tau_velocity_s = slowest_time_constant(self.model.S)
+        self._intervals: collections.deque[float] = collections.deque(maxlen=STEP_HISTORY)
         self._tau = 0.0
         self._t = 0.0
         if avoidance:
@@ -150,13 +178,65 @@ class FleetController:
     ) -> Any:
         """One NMPC step at the local state ``x`` and reference time ``t`` (s); ``ref_batch``
         and ``wind_enu`` go to the NMPC as given (``NmpcController.step``)."""
-        self._tau = self.board.now()
+        now = self.board.now()
+        if self._tau > 0.0:
+            self._intervals.append(now - self._tau)
+        self._tau = now
         self._t = float(t)
         rec = self.inner.step(x, t, reference, ref_batch=ref_batch, wind_enu=wind_enu)
+        if getattr(rec, "fallback", False):  # its prediction is the fallback's: published
+            rec.u = self._guard(x, rec.u, self.radius)
+        elif hasattr(rec, "u"):
+            rec.u = self._guard(x, rec.u, 0.0)
         pred = np.asarray(rec.predicted_states, dtype=float)[:, 0:3]
         if np.all(np.isfinite(pred)):
             self.board.publish(self.name, self._tau, pred + self.home, self.delta)
         return rec
+
+    def guard_fallback(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The loop's fallback command ``u`` (4,: body FLU m/s, yaw rate rad/s), flown instead
+        of the step's NMPC solution, at the local state ``x`` (8,): guarded inside both the
+        stopping envelope and ``radius`` of every neighbour (class docstring). The prediction
+        this step published is withdrawn (it is not what is flown): until the next step the
+        others see this vehicle where its telemetry says it is. Without the guard ``u`` as
+        given."""
+        self.board.withdraw(self.name)
+        return self._guard(x, u, self.radius)
+
+    def stop_time_s(self) -> float:
+        """tau + 2 * the longest of the last ``STEP_HISTORY`` step intervals (vehicle s, at
+        least delta): a loop that runs late reacts late, and its envelope widens for it."""
+        lag = max([self.delta, *self._intervals])
+        return self._tau_velocity_s + 2.0 * lag
+
+    def _guard(self, x: np.ndarray, u: np.ndarray, floor_m: float) -> np.ndarray:
+        """``u`` guarded against the neighbours now, each inside max(its stopping envelope,
+        ``floor_m``); rescaled into the box if the guard left it."""
+        u = np.asarray(u, dtype=float)
+        if not self.avoidance or self.min_separation is None:
+            return u
+        if not (np.all(np.isfinite(x[0:7])) and np.all(np.isfinite(u))):
+            return u
+        now = self.board.now()
+        look = max(self.delta, 1e-3)
+        nbrs = self.board.neighbours(self.name, np.array([now, now + look]))
+        q, q_vel = nbrs[:, 0, :], (nbrs[:, 1, :] - nbrs[:, 0, :]) / look
+        psi = float(x[3])
+        p = x[0:3] + self.home
+        radii = guard_radii(
+            p, frames.body_to_world_enu(x[4:7], psi), q, q_vel, self.min_separation,
+            self.stop_time_s(), horizontal=self.horizontal,
+        )
+        v_world = frames.body_to_world_enu(u[0:3], psi)
+        guarded, n_near = guard_velocity(
+            v_world, p, q, np.maximum(radii, floor_m), self.horizontal
+        )
+        if n_near == 0 or np.array_equal(guarded, v_world):
+            return u
+        out = u.copy()
+        out[0:3] = scale_to_box(frames.world_to_body_enu(guarded, psi), self.model.u_max[0:3])
+        self.guarded_steps += 1
+        return out
 
     def __getattr__(self, item: str) -> Any:
         return getattr(self.inner, item)

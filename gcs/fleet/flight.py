@@ -54,6 +54,8 @@ class FleetFlight:
         self.mock_options = dict(mock_options or {})
         self._on_event = on_event
         self.sessions: dict[str, FlightSession] = {}
+        #: each vehicle's controller, once its session built it (``guarded_steps``)
+        self.controllers: dict[str, FleetController] = {}
         self.reports: dict[str, PreflightReport] = {}
         self.airborne: set[str] = set()
         self.outcomes: dict[str, Any] = {}
@@ -101,10 +103,12 @@ class FleetFlight:
             n_nbr = len(fleet.vehicles) - 1 if fleet.avoidance else 0
             cfg = replace(mission.controller, max_neighbours=n_nbr)
             inner = NmpcController(mission.vehicle.model, cfg, list(mission.obstacles))
-            return FleetController(
+            fc = FleetController(
                 inner, self.board, v.name, v.home, fleet.separation_radius, n_nbr > 0,
-                fleet.neighbour_shape, fleet.neighbour_lambda,
+                fleet.neighbour_shape, fleet.neighbour_lambda, fleet.min_separation,
             )
+            self.controllers[v.name] = fc
+            return fc
 
         return build
 

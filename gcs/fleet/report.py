@@ -108,13 +108,14 @@ def make_fleet_report(run_dir: str | Path) -> Path:
     for key, (d, _) in closest.items():
         ok = "ok" if d >= fleet.min_separation else "**below the limit**"
         lines.append(f"| {key} | {d:.3f} | {ok} |")
-    lines += ["", "| vehicle | result | RMSE m | solve median ms | p99 ms | missed periods |",
-              "|---|---|---|---|---|---|"]
+    lines += ["", "| vehicle | result | RMSE m | solve median ms | p99 ms | missed periods | "
+              "guarded commands |", "|---|---|---|---|---|---|---|"]
+    guarded = summary.get("guarded_steps") or {}
     for name, vs in (summary.get("vehicles") or {}).items():
         lines.append(
             f"| [{name}]({name}/report.md) | {vs.get('result')} | {vs.get('rmse_m')} | "
             f"{vs.get('solve_ms_median')} | {vs.get('solve_ms_p99')} | "
-            f"{vs.get('missed_periods')} |"
+            f"{vs.get('missed_periods')} | {guarded.get(name, '-')} |"
         )
     breaches = summary.get("breaches") or []
     lines += ["", f"Breaches: {len(breaches)}"]

@@ -219,6 +219,10 @@ def finish_fleet(flight: Any, results: dict[str, tuple[str, str]]) -> FleetRun:
         results[name] = (res, why)
     flight.close()
     summary = fleet_summary(fleet, run_dir, vehicle_summaries, flight.monitor, flight.reason)
+    summary["guarded_steps"] = {
+        name: getattr(flight.controllers.get(name), "guarded_steps", None)
+        for name in vehicle_summaries
+    }
     ok = (
         within_all and not flight.monitor.breaches
         and len(vehicle_summaries) == len(fleet.vehicles)

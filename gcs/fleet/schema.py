@@ -208,7 +208,7 @@ class Fleet:
     min_separation: float  # m, the pairwise limit between vehicle centres
     separation_radius: float  # m, r_s of the moving sphere around each neighbour's prediction
     on_separation_loss: str  # "hold_all" | "land_all"
-    avoidance: bool  # the cross-vehicle potential term on/off
+    avoidance: bool  # the cross-vehicle potential term and the separation guard on/off
     neighbour_shape: str = "sphere"  # "cylinder": horizontal distance only (no stacking)
     yielding: str = "mutual"  # "priority": each vehicle avoids only those listed before it
     neighbour_lambda: float | None = None  # potential weight of a neighbour (None: obstacles')

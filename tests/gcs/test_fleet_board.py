@@ -82,6 +82,51 @@ def test_fleet_controller_shifts_times_and_frames() -> None:
     np.testing.assert_allclose(hz.positions[:, 0], -3.0 + np.arange(4) * 0.1)  # shared
 
 
+def test_fleet_controller_guards_commands_and_withdraws_a_plan_it_does_not_fly() -> None:
+    """b stands 1.2 m north of a (shared frame); a faces north (yaw 90 deg), so its body x is
+    north, and flies at it at 0.5 m/s: inside the stopping envelope 1 + 0.05 + (0.5 + 0.1) 0.5
+    = 1.35 m, a command straight at b loses its closing part, one away from b is kept. A
+    fallback flown instead of the NMPC's solution withdraws a's published plan."""
+    from controller.model import QuadModel
+
+    clock = Clock()
+    b_at = np.array([1.0, 2.2, 1.5])
+    board = HorizonBoard(["a", "b"], 1.0, {"b": b_at, "a": None}.get, clock=clock)
+    home_a = np.array([1.0, 0.0, 0.0])
+    out: dict[str, np.ndarray] = {}
+
+    class Inner:
+        model = QuadModel()
+        config = SimpleNamespace(delta=0.05)
+
+        def set_neighbours(self, source, radius, shape, lam) -> None:
+            pass
+
+        def step(self, x, t, reference, ref_batch=None, wind_enu=None):
+            pred = np.tile(x, (4, 1))
+            return SimpleNamespace(u=out["u"].copy(), fallback=False, predicted_states=pred)
+
+    x = np.zeros(8)
+    x[1:5] = 1.0, 1.5, np.pi / 2, 0.5  # at shared (1, 1, 1.5), facing north, 0.5 m/s north
+    fc = FleetController(Inner(), board, "a", home_a, 1.5, True, min_separation=1.0)
+    out["u"] = np.array([1.0, 0.3, 0.0, 0.2])  # body: north 1 m/s (at b), west 0.3
+    rec = fc.step(x, 0.0, None)
+    np.testing.assert_allclose(rec.u, [0.0, 0.3, 0.0, 0.2], atol=1e-12)
+    assert fc.guarded_steps == 1 and board.horizon("a") is not None
+    out["u"] = np.array([-0.5, 0.3, 0.0, 0.0])  # away from b: as the NMPC said
+    np.testing.assert_allclose(fc.step(x, 0.05, None).u, out["u"])
+    assert fc.guarded_steps == 1
+    # the loop flies a fallback instead (a missed deadline): guarded, a's plan withdrawn
+    u = fc.guard_fallback(x, np.array([0.8, 0.0, 0.1, 0.0]))
+    np.testing.assert_allclose(u, [0.0, 0.0, 0.1, 0.0], atol=1e-12)
+    assert board.horizon("a") is None
+    # beyond the envelope and r_s (b 3.2 m away) nothing is touched; nor without avoidance
+    far = FleetController(Inner(), board, "a", home_a - [0, 2, 0], 1.5, True, min_separation=1.0)
+    np.testing.assert_allclose(far.guard_fallback(x, np.array([0.8, 0, 0, 0])), [0.8, 0, 0, 0])
+    off = FleetController(Inner(), board, "a", home_a, 1.5, False, min_separation=1.0)
+    np.testing.assert_allclose(off.guard_fallback(x, np.array([0.8, 0, 0, 0])), [0.8, 0, 0, 0])
+
+
 FLEET = """
 name = "m"
 [fleet]

@@ -3,9 +3,11 @@
 LOCAL_POSITION_NED, read here with pymavlink, converted NED -> ENU and moved by its home into
 the fleet's frame, compared on the tlogs' common wall clock.
 
-With the cross-vehicle term on, every bundled fleet keeps the limit although its references
-collide; with it off ([fleet] avoidance = false), the same fleets lose it, the monitor records
-the breach and holds every vehicle, and the separation lost is the term's doing."""
+With the cross-vehicle term on (and its separation guard), every bundled fleet keeps the limit
+although its references collide; with both off ([fleet] avoidance = false), the same fleets
+lose it, the monitor records the breach and holds every vehicle, and the separation lost is
+their doing. The flights run at --speed 2: the loops' wall budget is 25 ms, and on a loaded
+machine many steps are late (the guard's case: docs/fleet.md)."""
 
 from __future__ import annotations
 
@@ -80,6 +82,9 @@ def test_fleet_keeps_its_separation(tmp_path: Path, name: str) -> None:
     _check_summary(summary, fleet, seps)
     assert min(seps.values()) >= fleet.min_separation, seps
     assert summary["breaches"] == []
+    guarded = summary["guarded_steps"]  # the separation guard ran in every vehicle's loop
+    assert set(guarded) == {v.name for v in fleet.vehicles}
+    assert all(isinstance(n, int) and n >= 0 for n in guarded.values())
     for v in fleet.vehicles:
         vs = summary["vehicles"][v.name]
         assert vs["result"] == "completed", (v.name, vs["reason"])
@@ -103,6 +108,7 @@ def test_without_the_cross_vehicle_term_the_separation_is_lost(tmp_path: Path, n
     first = summary["breaches"][0]
     assert first["action"] == "hold_all" and first["distance_m"] < fleet.min_separation
     assert res.exit_code == 1
+    assert set(summary["guarded_steps"].values()) == {0}  # the guard is off with the term
     for v in fleet.vehicles:  # every vehicle was stopped, and told why
         assert summary["vehicles"][v.name]["result"] == "aborted"
         events = (tmp_path / "run" / v.name / "events.jsonl").read_text()
