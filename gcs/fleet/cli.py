@@ -90,13 +90,15 @@ def run_fleet_command(
     s = res.summary
     style = "bold green" if res.exit_code == 0 else "bold red"
     console.print(f"{s['result']}: {s['reason']}", style=style)
+    guarded = s.get("guarded_steps") or {}
     for name, vs in s["vehicles"].items():
         rmse = vs.get("rmse_m")
         console.print(
             f"  {name}: {vs.get('result')}, rmse "
             f"{'-' if rmse is None else f'{rmse:.3f}'} m, solve median "
             f"{vs.get('solve_ms_median') or 0:.2f} ms p99 {vs.get('solve_ms_p99') or 0:.2f} ms, "
-            f"missed periods {vs.get('missed_periods')}"
+            f"missed periods {vs.get('missed_periods')}, guarded commands "
+            f"{guarded.get(name, '-')}"
         )
     console.print(
         f"min separation {s['min_separation_m']} m (limit {s['separation_limit_m']:g} m); "

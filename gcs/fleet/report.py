@@ -113,8 +113,8 @@ def make_fleet_report(run_dir: str | Path) -> Path:
     guarded = summary.get("guarded_steps") or {}
     for name, vs in (summary.get("vehicles") or {}).items():
         lines.append(
-            f"| [{name}]({name}/report.md) | {vs.get('result')} | {vs.get('rmse_m')} | "
-            f"{vs.get('solve_ms_median')} | {vs.get('solve_ms_p99')} | "
+            f"| [{name}]({name}/report.md) | {vs.get('result')} | {_num(vs.get('rmse_m'), 3)} | "
+            f"{_num(vs.get('solve_ms_median'), 2)} | {_num(vs.get('solve_ms_p99'), 2)} | "
             f"{vs.get('missed_periods')} | {guarded.get(name, '-')} |"
         )
     breaches = summary.get("breaches") or []
@@ -124,3 +124,8 @@ def make_fleet_report(run_dir: str | Path) -> Path:
     out = run / "report.md"
     out.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return out
+
+
+def _num(value: object, digits: int) -> str:
+    """A summary's number rounded for a table, '-' when absent."""
+    return f"{value:.{digits}f}" if isinstance(value, int | float) else "-"
