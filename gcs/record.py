@@ -15,8 +15,10 @@ reference), ``t_nominal_s`` = vehicle time since the OFFBOARD start less pauses,
 the reference clock's rate ds/dt then (1: full speed; ``ref_v*`` are the governed reference
 velocities, eta_r_dot(s) ds/dt); summary.json's ``reference_time_lost_s`` is the last tracking
 step's t_nominal_s - t_ref_s (the start ramp's half and the governor's waits). ``constraint``
-is what the step imposed of (1d) (enforced, released, relaxed, off); ``wind_est_x/y/z`` the
-disturbance observer's wind estimate (ENU m/s) given to the NMPC (nan when the estimate is off).
+is what the step imposed of (1d) (enforced, released, relaxed, off; ``+guarded`` appended where a
+fleet's separation guard changed the command, ``nmpc_u_*`` then being the guarded one);
+``wind_est_x/y/z`` the disturbance observer's wind estimate (ENU m/s) given to the NMPC (nan when
+the estimate is off).
 """
 
 from __future__ import annotations

@@ -134,7 +134,8 @@ class FleetController:
     are now: the NMPC's in :meth:`step`, inside the stopping envelope of each neighbour; a
     fallback (the NMPC's own, here, and the tracking loop's - a missed deadline, a controller
     error - through :meth:`guard_fallback`) also inside ``radius`` (r_s), since it has no
-    neighbour term at all. ``guarded_steps`` counts the commands the guard changed."""
+    neighbour term at all. ``guarded_steps`` counts the commands the guard changed; a step
+    record whose command it changed has ``+guarded`` appended to its ``constraint``."""
 
     def __init__(
         self,
@@ -184,10 +185,12 @@ class FleetController:
         self._tau = now
         self._t = float(t)
         rec = self.inner.step(x, t, reference, ref_batch=ref_batch, wind_enu=wind_enu)
-        if getattr(rec, "fallback", False):  # its prediction is the fallback's: published
-            rec.u = self._guard(x, rec.u, self.radius)
-        elif hasattr(rec, "u"):
-            rec.u = self._guard(x, rec.u, 0.0)
+        if hasattr(rec, "u"):  # a fallback's prediction is the fallback's: published
+            floor = self.radius if getattr(rec, "fallback", False) else 0.0
+            guarded, changed = self._guard(x, rec.u, floor)
+            if changed:
+                rec.u = guarded
+                rec.constraint = f"{getattr(rec, 'constraint', '')}+guarded"
         pred = np.asarray(rec.predicted_states, dtype=float)[:, 0:3]
         if np.all(np.isfinite(pred)):
             self.board.publish(self.name, self._tau, pred + self.home, self.delta)
@@ -201,7 +204,7 @@ class FleetController:
         others see this vehicle where its telemetry says it is. Without the guard ``u`` as
         given."""
         self.board.withdraw(self.name)
-        return self._guard(x, u, self.radius)
+        return self._guard(x, u, self.radius)[0]
 
     def stop_time_s(self) -> float:
         """tau + 2 * the longest of the last ``STEP_HISTORY`` step intervals (vehicle s, at
@@ -209,14 +212,16 @@ class FleetController:
         lag = max([self.delta, *self._intervals])
         return self._tau_velocity_s + 2.0 * lag
 
-    def _guard(self, x: np.ndarray, u: np.ndarray, floor_m: float) -> np.ndarray:
-        """``u`` guarded against the neighbours now, each inside max(its stopping envelope,
-        ``floor_m``); rescaled into the box if the guard left it."""
+    def _guard(
+        self, x: np.ndarray, u: np.ndarray, floor_m: float
+    ) -> tuple[np.ndarray, bool]:
+        """(``u`` guarded against the neighbours now, each inside max(its stopping envelope,
+        ``floor_m``), rescaled into the box if the guard left it; whether it changed)."""
         u = np.asarray(u, dtype=float)
         if not self.avoidance or self.min_separation is None:
-            return u
+            return u, False
         if not (np.all(np.isfinite(x[0:7])) and np.all(np.isfinite(u))):
-            return u
+            return u, False
         now = self.board.now()
         look = max(self.delta, 1e-3)
         nbrs = self.board.neighbours(self.name, np.array([now, now + look]))
@@ -232,11 +237,11 @@ class FleetController:
             v_world, p, q, np.maximum(radii, floor_m), self.horizontal
         )
         if n_near == 0 or np.array_equal(guarded, v_world):
-            return u
+            return u, False
         out = u.copy()
         out[0:3] = scale_to_box(frames.world_to_body_enu(guarded, psi), self.model.u_max[0:3])
         self.guarded_steps += 1
-        return out
+        return out, True
 
     def __getattr__(self, item: str) -> Any:
         return getattr(self.inner, item)

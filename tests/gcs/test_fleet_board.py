@@ -104,7 +104,8 @@ def test_fleet_controller_guards_commands_and_withdraws_a_plan_it_does_not_fly()
 
         def step(self, x, t, reference, ref_batch=None, wind_enu=None):
             pred = np.tile(x, (4, 1))
-            return SimpleNamespace(u=out["u"].copy(), fallback=False, predicted_states=pred)
+            return SimpleNamespace(u=out["u"].copy(), fallback=False, predicted_states=pred,
+                                   constraint="released")
 
     x = np.zeros(8)
     x[1:5] = 1.0, 1.5, np.pi / 2, 0.5  # at shared (1, 1, 1.5), facing north, 0.5 m/s north
@@ -113,9 +114,11 @@ def test_fleet_controller_guards_commands_and_withdraws_a_plan_it_does_not_fly()
     rec = fc.step(x, 0.0, None)
     np.testing.assert_allclose(rec.u, [0.0, 0.3, 0.0, 0.2], atol=1e-12)
     assert fc.guarded_steps == 1 and board.horizon("a") is not None
+    assert rec.constraint == "released+guarded"  # control.csv says the guard acted
     out["u"] = np.array([-0.5, 0.3, 0.0, 0.0])  # away from b: as the NMPC said
-    np.testing.assert_allclose(fc.step(x, 0.05, None).u, out["u"])
-    assert fc.guarded_steps == 1
+    rec = fc.step(x, 0.05, None)
+    np.testing.assert_allclose(rec.u, out["u"])
+    assert fc.guarded_steps == 1 and rec.constraint == "released"
     # the loop flies a fallback instead (a missed deadline): guarded, a's plan withdrawn
     u = fc.guard_fallback(x, np.array([0.8, 0.0, 0.1, 0.0]))
     np.testing.assert_allclose(u, [0.0, 0.0, 0.1, 0.0], atol=1e-12)

@@ -88,7 +88,9 @@ def test_fleet_keeps_its_separation(tmp_path: Path, name: str) -> None:
     for v in fleet.vehicles:
         vs = summary["vehicles"][v.name]
         assert vs["result"] == "completed", (v.name, vs["reason"])
-        assert (tmp_path / "run" / v.name / "control.csv").exists()
+        control = (tmp_path / "run" / v.name / "control.csv").read_text()
+        # control.csv marks the NMPC steps the guard changed (its fallbacks are counted too)
+        assert control.count("+guarded") <= guarded[v.name]
     assert res.exit_code == 0, summary["reason"]
     if name == "swap":  # gcs report draws the fleet on one top view
         from gcs.fleet.report import make_fleet_report
