@@ -25,6 +25,13 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEED = 2.0
+#: Four vehicles with the cross-vehicle term fly at real time: the issue's condition (4 vehicles
+#: at 20 Hz in one process) and what a user flies. At --speed 2 the suite's machine ran 57-70 %
+#: of their steps late in two of three fresh-clone suites (four mocks at twice real time and the
+#: station on two cores); the guard kept the separation (>= 1.12 m), but a vehicle it held back
+#: fell 3.04 m behind its reference and the safety gate landed it (max_tracking_error 3 m), as
+#: it should: docs/fleet.md.
+SPEED_FOUR = 1.0
 
 
 def _track(tlog: Path, sysid: int, home: list[float]) -> tuple[np.ndarray, np.ndarray]:
@@ -61,7 +68,8 @@ def _fly(tmp_path: Path, name: str, avoidance: bool):
     path = tmp_path / f"{name}.toml"
     path.write_text(text)
     fleet = load_fleet(path)
-    res = run_fleet(fleet, tmp_path / "run", time_scale=SPEED)
+    speed = SPEED_FOUR if avoidance and len(fleet.vehicles) >= 4 else SPEED
+    res = run_fleet(fleet, tmp_path / "run", time_scale=speed)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     return fleet, res, summary, _min_separation(tmp_path / "run", fleet)
 
