@@ -48,6 +48,10 @@ def register(app: typer.Typer) -> None:
         strict: bool = typer.Option(
             False, "--strict", help="Treat every plan/feasibility WARNING as an error (exit 2)."
         ),
+        origin: str = typer.Option(
+            "", "--origin", help="LAT,LON,ALT (m AMSL) standing in for the vehicle's origin of "
+            "an [origin] source = ... mission (docs/missions-geo.md)."
+        ),
     ) -> None:
         """Validate MISSION and print preflight numbers (Theorem 1 margin), the whole-flight
         plan (clearance per phase) and the reference's feasibility; exit 2 if invalid or
@@ -60,9 +64,11 @@ def register(app: typer.Typer) -> None:
         if is_fleet_document(mission):  # a fleet file (top-level [fleet] / [[vehicles]])
             raise typer.Exit(check_fleet(mission, strict))
         console = Console(soft_wrap=True)  # no hard breaks: the terminal wraps
+        from gcs.geo_origin import describe_origin, parse_origin_arg
+
         try:
-            m = load_mission(mission)
-        except MissionError as exc:
+            m = load_mission(mission, parse_origin_arg(origin) if origin else None)
+        except (MissionError, ValueError) as exc:  # ValueError: a bad --origin
             typer.echo(f"invalid mission: {exc}", err=True)
             raise typer.Exit(2) from None
         nums = mission_numbers(m)
@@ -89,6 +95,8 @@ def register(app: typer.Typer) -> None:
         console.print(
             f"u_max = {np.round(m.vehicle.model.u_max, 3).tolist()} (m/s, m/s, m/s, rad/s)"
         )
+        for line in describe_origin(m):
+            console.print(line, markup=False)
         b = nums.bounds
         console.print(
             f"Lemma 1 bounds: sup|eta_r| {b.eta_sup:.3f}, sup|eta_r_dot| {b.eta_dot_sup:.3f}, "

@@ -18,10 +18,20 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from controller.fences import Fence
+from controller.geodetic import GeoPoint
 from controller.lyapunov import LbscGains
 from controller.model import QuadModel
 from controller.obstacles import Obstacle
 from controller.reference import Reference
+from gcs.mission_geo import (
+    FenceSection,
+    GeoError,
+    OriginSection,
+    OriginSource,
+    RallySection,
+    localize,
+)
 from gcs.validation import first_error
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
@@ -117,7 +127,7 @@ class YawSection(_Strict):
 class TrajectorySection(_Strict):
     """[trajectory]: one of the controller's reference types; see missions/README.md."""
 
-    type: Literal["hover", "line", "circle", "figure_eight", "helix", "waypoints"]
+    type: Literal["hover", "line", "circle", "figure_eight", "helix", "waypoints", "route"]
     position: Vec3 | None = None  # hover
     start: Vec3 | None = None  # line
     end: Vec3 | None = None  # line
@@ -131,6 +141,11 @@ class TrajectorySection(_Strict):
     duration: PosFloat | None = None  # line, s
     max_speed: PosFloat | None = None  # line, waypoints, m/s
     max_accel: PosFloat | None = None  # waypoints, m/s^2
+    # route (controller.legs): per-leg peak speed (m/s; default max_speed), per-point hold (s)
+    # and acceptance radius (m, kept for export: the reference stops on every point)
+    speeds: list[PosFloat] | None = None
+    holds: list[NonNegFloat] | None = None
+    acceptance_radius: list[PosFloat] | None = None
     yaw: YawSection = YawSection()
 
     @model_validator(mode="after")
@@ -142,14 +157,19 @@ class TrajectorySection(_Strict):
             "figure_eight": ["center", "radius", "period"],
             "helix": ["center", "radius", "period", "climb_rate"],
             "waypoints": ["points", "max_speed"],
+            "route": ["points", "max_speed"],
         }[self.type]
         missing = [k for k in need if getattr(self, k) is None]
         if missing:
             raise ValueError(f"type '{self.type}' needs {', '.join(missing)}")
         if self.type == "line" and (self.duration is None) == (self.max_speed is None):
             raise ValueError("type 'line' needs exactly one of duration (s) or max_speed (m/s)")
-        if self.type == "waypoints" and len(self.points or []) < 2:
-            raise ValueError("type 'waypoints' needs at least 2 points")
+        if self.type in ("waypoints", "route") and len(self.points or []) < 2:
+            raise ValueError(f"type '{self.type}' needs at least 2 points")
+        if self.type == "route":
+            _route_lengths(self)
+        elif any(v is not None for v in (self.speeds, self.holds, self.acceptance_radius)):
+            raise ValueError("speeds, holds and acceptance_radius belong to type 'route'")
         return self
 
     def to_reference(self) -> Reference:
@@ -177,9 +197,23 @@ class TrajectorySection(_Strict):
             path = tr.Helix(
                 self.center, self.radius, self.period, climb_rate=self.climb_rate, phase=phase
             )
+        elif self.type == "route":
+            from controller.legs import Legs
+
+            n = len(self.points or [])
+            path = Legs(self.points, self.speeds or [self.max_speed] * (n - 1), self.holds)
         else:
             path = tr.Waypoints(self.points, max_speed=self.max_speed, max_accel=self.max_accel)
         return tr.Trajectory(path, yaw)
+
+
+def _route_lengths(t: TrajectorySection) -> None:
+    """A route's per-leg and per-point lists must match its points."""
+    n = len(t.points or [])
+    for key, want in (("speeds", n - 1), ("holds", n), ("acceptance_radius", n)):
+        got = getattr(t, key)
+        if got is not None and len(got) != want:
+            raise ValueError(f"{key} needs {want} entries for {n} points, got {len(got)}")
 
 
 class ObstacleSection(_Strict):
@@ -307,6 +341,8 @@ class SafetySection(_Strict):
     max_tracking_error: PosFloat = 3.0
     telemetry_timeout_s: PosFloat = 0.5
     abort_action: Literal["hold", "land"] = "land"
+    # m kept from every [[fences]] boundary beyond the stopping distance (gcs.safety)
+    fence_margin: NonNegFloat = 0.5
 
     @model_validator(mode="after")
     def _box(self) -> SafetySection:
@@ -376,6 +412,9 @@ class MissionFile(_Strict):
     controller: ControllerSection = ControllerSection()
     safety: SafetySection = SafetySection()
     plan: PlanSection = PlanSection()
+    origin: OriginSection | None = None
+    fences: list[FenceSection] = []
+    rally: list[RallySection] = []
 
 
 @dataclass(frozen=True)
@@ -410,6 +449,12 @@ class SafetyLimits:
     max_tracking_error: float
     telemetry_timeout_s: float
     abort_action: str
+    #: [[fences]] (controller.fences, ENU m); the monitor holds before one is crossed
+    fences: tuple[Fence, ...] = ()
+    #: m kept from a fence beyond the stopping distance
+    fence_margin_m: float = 0.5
+    #: s: the stopping distance is the horizontal speed times this (gcs.safety)
+    stop_time_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -459,6 +504,12 @@ class Mission:
     safety: SafetyLimits
     plan: FlightPlan
     estimation: EstimationSpec = EstimationSpec()
+    #: the geographic origin of the local frame (None: a local-ENU mission)
+    origin: GeoPoint | None = None
+    #: where it came from ("explicit", "home_position", "gps_global_origin"; None without one)
+    origin_source: OriginSource | None = None
+    #: rally points (ENU m), kept for export and shown by gcs check
+    rally: tuple[tuple[float, float, float], ...] = ()
 
 
 def _first_error(path: Path, exc: ValidationError) -> MissionError:
@@ -466,13 +517,25 @@ def _first_error(path: Path, exc: ValidationError) -> MissionError:
     return MissionError(path, key, msg + (f" (+{more} more)" if more else ""))
 
 
-def parse_mission(text: str, path: str | Path = "<mission>") -> Mission:
-    """Validate TOML text and build the controller objects; raises MissionError."""
+def parse_mission(
+    text: str, path: str | Path = "<mission>", origin: GeoPoint | None = None
+) -> Mission:
+    """Validate TOML text and build the controller objects; raises MissionError.
+    ``origin``: the vehicle's origin (``gcs.geo_origin``) for a mission whose ``[origin]``
+    names a vehicle source; an explicit ``[origin]`` in the file wins."""
     path = Path(path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise MissionError(path, "", f"invalid TOML: {exc}") from None
+    try:
+        data, origin, source = localize(data, origin)
+    except GeoError as exc:
+        raise MissionError(path, exc.key, exc.message) from None
+    except ValidationError as exc:
+        err = _first_error(path, exc)
+        raise MissionError(path, "origin" + ("." + err.key if err.key else ""),
+                           err.message) from None
     try:
         doc = MissionFile.model_validate(data)
     except ValidationError as exc:
@@ -543,6 +606,9 @@ def parse_mission(text: str, path: str | Path = "<mission>") -> Mission:
             s.max_tracking_error,
             s.telemetry_timeout_s,
             s.abort_action,
+            tuple(f.to_fence(i) for i, f in enumerate(doc.fences)),
+            float(s.fence_margin),
+            _stop_time(model, config.delta),
         ),
         plan=FlightPlan(
             track, doc.plan.hold_s, doc.plan.land, land_at, doc.plan.clearance_margin,
@@ -557,7 +623,24 @@ def parse_mission(text: str, path: str | Path = "<mission>") -> Mission:
             ),
         ),
         estimation=_estimation(doc, path),
+        origin=origin,
+        origin_source=source,
+        rally=tuple((r.point[0], r.point[1], r.point[2]) for r in doc.rally),
     )
+
+
+#: s added to the stopping time for the autopilot to take a Hold after the station asks
+HOLD_LATENCY_S = 0.2
+
+
+def _stop_time(model: QuadModel, delta: float) -> float:
+    """Seconds of flight at the current horizontal speed that a stop costs: the slowest
+    horizontal velocity loop's time constant (a first-order loop commanded to rest covers
+    v tau), plus two control periods (telemetry age + the step) and :data:`HOLD_LATENCY_S`."""
+    S = np.asarray(model.S, dtype=float)
+    diag = np.diag(S)[:2] if S.ndim == 2 else S[:2]
+    tau = max(-1.0 / float(d) for d in diag if d < 0) if np.any(diag < 0) else 1.0
+    return float(tau + 2.0 * delta + HOLD_LATENCY_S)
 
 
 def _estimation(doc: MissionFile, path: Path) -> EstimationSpec:
@@ -573,14 +656,15 @@ def _estimation(doc: MissionFile, path: Path) -> EstimationSpec:
                           delay if comp else 0.0)
 
 
-def load_mission(path: str | Path) -> Mission:
-    """Read and validate a mission file; raises MissionError (one line: file, key, problem)."""
+def load_mission(path: str | Path, origin: GeoPoint | None = None) -> Mission:
+    """Read and validate a mission file; raises MissionError (one line: file, key, problem).
+    ``origin``: the vehicle's, for an ``[origin] source = ...`` mission (:func:`parse_mission`)."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise MissionError(path, "", f"cannot read: {_read_error(exc)}") from None
-    return parse_mission(text, path)
+    return parse_mission(text, path, origin)
 
 
 def _read_error(exc: OSError | UnicodeDecodeError) -> str:

@@ -17,6 +17,10 @@ Rules, in order of evaluation:
 1. Stale telemetry (the clock rule above): no setpoint leaves. The stream stops, so the
    vehicle's own offboard-loss failsafe takes over if it lasts.
 2. Geofence box, maximum altitude, position tracking error: ``abort_action`` (hold or land).
+   ``[[fences]]`` (inclusion/exclusion polygons and circles, ``controller.fences``): **hold**
+   before one is crossed: when the vehicle, or the point where it would come to rest
+   (its horizontal velocity times ``stop_time_s`` ahead), is less than ``fence_margin_m``
+   from a boundary on the allowed side (or beyond it) (:func:`fence_events`).
 3. Non-finite controller output: the certified fallback (saturated h(x)) is sent if it is
    finite, else nothing and ``abort_action``.
 4. Any |u_i| > u_max_i: clipped to the bound (counted as a u_max violation of the controller).
@@ -34,6 +38,9 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+
+from controller.fences import Fence
+from controller.frames import body_to_world_enu
 
 if TYPE_CHECKING:
     from gcs.mission import SafetyLimits
@@ -109,6 +116,9 @@ class Limits:
     max_tracking_error: float
     telemetry_timeout_s: float
     abort_action: Literal["hold", "land"] = "land"
+    fences: tuple[Fence, ...] = ()
+    fence_margin_m: float = 0.5
+    stop_time_s: float = 0.0
 
     @classmethod
     def from_mission(cls, safety: SafetyLimits, u_max: np.ndarray) -> Limits:
@@ -124,7 +134,26 @@ class Limits:
             max_tracking_error=float(safety.max_tracking_error),
             telemetry_timeout_s=float(safety.telemetry_timeout_s),
             abort_action=action,
+            fences=tuple(getattr(safety, "fences", ())),
+            fence_margin_m=float(getattr(safety, "fence_margin_m", 0.5)),
+            stop_time_s=float(getattr(safety, "stop_time_s", 0.0)),
         )
+
+
+def stop_point(x: np.ndarray, stop_time_s: float) -> np.ndarray:
+    """Where the vehicle in state ``x`` (8,) comes to rest horizontally (ENU m, (2,)): its
+    position plus its world horizontal velocity times ``stop_time_s``."""
+    x = np.asarray(x, dtype=float)
+    v = body_to_world_enu(x[4:7], float(x[3]))
+    return x[0:2] + v[0:2] * float(stop_time_s)
+
+
+def fence_margins(x: np.ndarray, limits: Limits) -> list[tuple[Fence, float]]:
+    """Per fence, the smaller margin (m, positive on the allowed side) of the vehicle's
+    position and of its stop point (:func:`stop_point`) and of the straight way between."""
+    p = np.asarray(x, dtype=float)[0:2]
+    q = stop_point(x, limits.stop_time_s)
+    return [(f, f.segment_margin(p, q, step_m=0.1)[0]) for f in limits.fences]
 
 
 def within_u_max(u: np.ndarray, u_max: np.ndarray) -> bool:
@@ -226,6 +255,23 @@ class SafetyMonitor:
                     position=p.tolist(),
                 )
             )
+        for fence, m in fence_margins(x, lim):
+            if m < lim.fence_margin_m:
+                where = "beyond" if m < 0 else "within"
+                out.append(
+                    self._event(
+                        "fence",
+                        "critical",
+                        f"position {np.round(p, 2).tolist()} m: stopping would end "
+                        f"{abs(m):.2f} m {where} the boundary of {fence.describe()} (keep "
+                        f"{lim.fence_margin_m:g} m): hold",
+                        t,
+                        "hold",
+                        fence=fence.name,
+                        margin_m=m,
+                    )
+                )
+                break
         if p[2] > lim.max_altitude:
             out.append(
                 self._event(
@@ -326,7 +372,9 @@ class SafetyMonitor:
         events.extend(limit_events)
         action: Action = "continue"
         if limit_events:
-            action = lim.abort_action
+            # a fence ahead holds; any other limit takes the mission's abort action
+            only_fence = all(e.kind == "fence" for e in limit_events)
+            action = "hold" if only_fence else lim.abort_action
             self._trip(limit_events[0])
 
         u_arr = np.asarray(u, dtype=float).reshape(-1)

@@ -40,6 +40,7 @@ from controller.clearance import column_clear_height, polyline_clearance
 from controller.lyapunov import auxiliary_law, saturate
 from controller.model import rk4_step
 from gcs.mission import Mission
+from gcs.plan.fence import check_fences
 from gcs.plan.route import (
     MIN_LATERAL_ALT_M,
     Airspace,
@@ -681,6 +682,10 @@ def plan_flight(mission: Mission) -> list[PhaseResult]:
     if mission.plan.land:
         phases.append(plan_landing(mission, space, hold.nominal.p[-1]))
     phases.append(plan_abort(mission, space, phases))
+    by_name = {ph.phase: ph for ph in phases}
+    for phase, text in check_fences(mission, phases):
+        target = by_name.get(phase, phases[-1])
+        target.findings.append(Finding("error", phase, text))
     for ph in phases:
         for fh in ph.fence:
             if fh.distance_m < 0:

@@ -1,0 +1,143 @@
+"""The geographic origin of a mission: read from the vehicle at connect, and described.
+
+``[origin] source = "home_position"`` or ``"gps_global_origin"`` names the vehicle's own
+origin. :func:`read_vehicle_origin` asks the vehicle for it over MAVLink (MAV_CMD_REQUEST_
+MESSAGE for HOME_POSITION (242) or GPS_GLOBAL_ORIGIN (49), also taking one it streams) on a
+short connection of its own, *before* the flight session binds the link; :func:`resolve_at_
+connect` then loads the mission with it (``gcs.mission.load_mission(path, origin=...)``), so
+every geographic point is placed in the vehicle's local frame. On PX4 LOCAL_POSITION_NED is
+relative to GPS_GLOBAL_ORIGIN (the EKF origin), which is therefore the exact choice there;
+HOME_POSITION is where the vehicle armed (the same point on SITL and on the bundled mock).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from controller.geodetic import GeoPoint, enu_to_geo
+from gcs.mission import Mission, MissionError, load_mission
+from gcs.mission_geo import OriginSource
+
+#: MAVLink message ids of the two origins.
+_MSG_ID = {OriginSource.HOME_POSITION: 242, OriginSource.GPS_GLOBAL_ORIGIN: 49}
+_MSG_NAME = {OriginSource.HOME_POSITION: "HOME_POSITION",
+             OriginSource.GPS_GLOBAL_ORIGIN: "GPS_GLOBAL_ORIGIN"}
+MAV_CMD_REQUEST_MESSAGE = 512
+
+
+class OriginError(RuntimeError):
+    """The vehicle did not tell its origin (one line: which message, how long we waited)."""
+
+
+def origin_from_message(msg: object) -> GeoPoint:
+    """A HOME_POSITION or GPS_GLOBAL_ORIGIN message -> GeoPoint (degE7, mm AMSL -> deg, m)."""
+    return GeoPoint(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)  # type: ignore[attr-defined]
+
+
+def read_vehicle_origin(url: str, source: OriginSource, timeout_s: float = 10.0,
+                        signing_key: bytes | None = None, target_system: int = 1) -> GeoPoint:
+    """Connect to ``url`` (a pymavlink connection string), ask for the ``source`` message
+    every second until it arrives, return it as a :class:`GeoPoint`; :class:`OriginError`
+    after ``timeout_s`` wall seconds. The connection is closed before returning."""
+    if source not in _MSG_ID:
+        raise ValueError(f"not a vehicle origin: {source}")
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(url, source_system=255, source_component=190,
+                                      dialect="common")
+    try:
+        if signing_key is not None:
+            conn.setup_signing(signing_key, sign_outgoing=True)
+        name, deadline, asked = _MSG_NAME[source], time.monotonic() + timeout_s, -1e9
+        heard = False
+        while time.monotonic() < deadline:
+            if heard and time.monotonic() - asked >= 1.0:
+                conn.mav.command_long_send(target_system, 1, MAV_CMD_REQUEST_MESSAGE, 0,
+                                           _MSG_ID[source], 0, 0, 0, 0, 0, 0)
+                asked = time.monotonic()
+            msg = conn.recv_match(type=["HEARTBEAT", name], blocking=True, timeout=0.2)
+            if msg is None:
+                continue
+            if msg.get_type() == "HEARTBEAT":
+                heard = True
+                continue
+            if msg.get_srcSystem() == target_system:
+                return origin_from_message(msg)
+        raise OriginError(f"no {name} from the vehicle at {url} within {timeout_s:g} s"
+                          + ("" if heard else " (no HEARTBEAT either)"))
+    finally:
+        conn.close()
+
+
+def resolve_at_connect(path: str | Path, url: str, timeout_s: float = 10.0,
+                       signing_key: bytes | None = None) -> Mission:
+    """Load the mission at ``path``; when its ``[origin]`` names a vehicle source, read it
+    from the vehicle at ``url`` first (:func:`read_vehicle_origin`) and place the mission's
+    geographic points with it. Raises MissionError (invalid file) or OriginError."""
+    import tomllib
+
+    try:
+        sec = tomllib.loads(Path(path).read_text(encoding="utf-8")).get("origin")
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return load_mission(path)  # load_mission words the error
+    src = sec.get("source") if isinstance(sec, dict) else None
+    if src not in (OriginSource.HOME_POSITION, OriginSource.GPS_GLOBAL_ORIGIN):
+        return load_mission(path)
+    origin = read_vehicle_origin(url, OriginSource(src), timeout_s, signing_key)
+    return load_mission(path, origin=origin)
+
+
+def parse_origin_arg(text: str) -> GeoPoint:
+    """``"LAT,LON,ALT"`` (degrees, degrees, m AMSL) -> GeoPoint; ValueError saying why."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 3:
+        raise ValueError(f"an origin is LAT,LON,ALT (degrees, degrees, m AMSL), got {text!r}")
+    try:
+        lat, lon, alt = (float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"an origin is three numbers LAT,LON,ALT, got {text!r}") from None
+    return GeoPoint(lat, lon, alt)
+
+
+def describe_origin(mission: Mission) -> list[str]:
+    """``gcs check``'s lines: the origin (or that the mission is local ENU) and the local
+    extent of the reference, the fences, the obstacles and the rally points (ENU m), with the
+    extent's corners in lat/lon when there is an origin."""
+    if mission.origin is None:
+        lines = ["origin: none (a local-ENU mission: metres from where the vehicle stands)"]
+    else:
+        o = mission.origin
+        lines = [f"origin: lat {o.lat:.7f}, lon {o.lon:.7f}, alt {o.alt:.2f} m AMSL "
+                 f"({mission.origin_source}); local frame ENU by PX4's azimuthal-equidistant "
+                 "projection"]
+    T = float(mission.plan.track_duration_s)
+    ref = np.asarray(mission.reference.sample_many(np.linspace(0.0, T, 400)).eta[:, 0:3])
+    pts = [ref, np.zeros((1, 3))]
+    for f in mission.safety.fences:
+        xy = f.polygon if f.polygon is not None else f.center + f.radius * np.array(
+            [[1, 0], [-1, 0], [0, 1], [0, -1]])
+        pts.append(np.column_stack([xy, np.zeros(len(xy))]))
+    pts += [np.asarray([ob.center]) for ob in mission.obstacles]
+    if mission.rally:
+        pts.append(np.asarray(mission.rally))
+    allp = np.vstack(pts)
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    lines.append(f"local extent: x {lo[0]:.1f}..{hi[0]:.1f} m, y {lo[1]:.1f}..{hi[1]:.1f} m, "
+                 f"z {ref[:, 2].min():.1f}..{ref[:, 2].max():.1f} m (reference, fences, "
+                 f"obstacles, rally points); {len(mission.safety.fences)} fence(s), "
+                 f"{len(mission.rally)} rally point(s)")
+    if mission.origin is not None:
+        sw = enu_to_geo(mission.origin, np.array([lo[0], lo[1], 0.0]))
+        ne = enu_to_geo(mission.origin, np.array([hi[0], hi[1], 0.0]))
+        lines.append(f"  on the map: SW corner {sw[0]:.7f}, {sw[1]:.7f}; NE corner "
+                     f"{ne[0]:.7f}, {ne[1]:.7f}")
+    return lines
+
+
+__all__ = ["MissionError", "OriginError", "describe_origin", "origin_from_message",
+           "parse_origin_arg", "read_vehicle_origin", "resolve_at_connect"]
