@@ -74,6 +74,14 @@ def register(app: typer.Typer) -> None:
             "loss=0.2, latency_ms=50, wind=1,0,0, mismatch=0.2, autopilot=ardupilot, "
             "prearm_s=2 (repeatable).",
         ),
+        lockstep: bool = typer.Option(
+            False,
+            "--lockstep",
+            help="Headless, vehicle = sitl-mock --lockstep (the bundled mock is started so): "
+            "the vehicle's world advances only when the station has finished each step, as "
+            "fast as the CPU allows; the flight is a function of mission, options and seed "
+            "(docs/lockstep.md). Excludes --speed.",
+        ),
         keep_guid_timeout: bool = typer.Option(
             False,
             "--keep-guid-timeout",
@@ -112,6 +120,7 @@ def register(app: typer.Typer) -> None:
                     ("--out", out is not None),
                     ("--quiet", quiet),
                     ("--keep-guid-timeout", keep_guid_timeout),
+                    ("--lockstep", lockstep),
                 )
                 if given
             ]
@@ -151,6 +160,12 @@ def register(app: typer.Typer) -> None:
         if connect is not None and mock_opts:
             typer.echo("error: --mock-option applies to the bundled mock only", err=True)
             raise typer.Exit(2)
+        if lockstep and speed != 1.0:
+            typer.echo("error: --lockstep and --speed exclude each other (lockstep runs as "
+                       "fast as the CPU allows)", err=True)
+            raise typer.Exit(2)
+        if lockstep and connect is None:
+            mock_opts["lockstep"] = True
         from gcs.plan import plan_report
 
         plan = plan_report(m)
@@ -163,7 +178,7 @@ def register(app: typer.Typer) -> None:
         run_dir = out if out is not None else default_run_dir(m.name)
         code = _fly(
             m, mission, connect, run_dir, speed, key, signing_key, quiet, mock_opts,
-            restore_params=not keep_guid_timeout, strict=strict, plan=plan,
+            restore_params=not keep_guid_timeout, strict=strict, plan=plan, lockstep=lockstep,
         )
         raise typer.Exit(code)
 
@@ -207,11 +222,13 @@ def _fly(
     restore_params: bool = True,
     strict: bool = False,
     plan: PlanReport | None = None,
+    lockstep: bool = False,
 ) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from gcs.engine import FlightSession, RunResult, SessionEvent, run_mission
+    from gcs.link import LockstepMismatch
 
     console = Console(stderr=True, quiet=quiet, soft_wrap=True)  # the terminal wraps
     holder: dict[str, object] = {}
@@ -234,6 +251,12 @@ def _fly(
             done.set()
 
     def _run(url: str) -> None:
+        try:
+            _run_mission(url)
+        except LockstepMismatch as exc:
+            holder["refused"] = exc
+
+    def _run_mission(url: str) -> None:
         holder["result"] = run_mission(
             m,
             url,
@@ -245,6 +268,7 @@ def _fly(
             restore_params=restore_params,
             strict=strict,
             plan=plan,
+            lockstep=lockstep,
         )
 
     with contextlib.ExitStack() as stack:
@@ -309,6 +333,10 @@ def _fly(
                 done.wait(180.0 / max(speed, 1.0) + 30.0)
         finally:
             _restore_sigterm(old_term)
+    refused = holder.get("refused")
+    if refused is not None:
+        console.print(f"error: {refused}", style="bold red")
+        return 2
     res = holder.get("result")
     if not isinstance(res, RunResult):
         console.print("run ended without a result", style="bold red")

@@ -130,7 +130,11 @@ def build_parser(
                    help="true plant S, F = nominal * (1 + FRACTION)")
     p.add_argument("--noise", type=float, default=0.0, metavar="SIGMA",
                    help="Gaussian noise on reported position (m) and velocity (m/s)")
-    p.add_argument("--seed", type=int, help="random seed (noise, loss, gusts)")
+    p.add_argument("--seed", type=int, help="random seed (noise, loss, gusts; lockstep: 0 "
+                   "when not given)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="the world advances only on the station's grants (gcs --lockstep; "
+                   "docs/lockstep.md); --speed then only applies if the station goes away")
     p.add_argument("--home", default="47.397742,8.545594,488.0", metavar="LAT,LON,ALT",
                    help="home (deg, deg, m AMSL); default PX4 SITL's")
     p.add_argument("--heading", type=float, default=90.0, metavar="DEG",
@@ -287,7 +291,7 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
         takeoff_alt=extra.get("takeoff_altitude"), takeoff_speed=extra.get("takeoff_speed"),
         land_speed=extra.get("land_speed"), signing_key=key, log_dir=ns.log, loss=ns.loss,
         latency_ms=ns.latency_ms, wind_enu=(wind[0], wind[1], wind[2]), gust=ns.gust,
-        mismatch=ns.mismatch, noise=ns.noise, seed=ns.seed,
+        mismatch=ns.mismatch, noise=ns.noise, seed=ns.seed, lockstep=bool(ns.lockstep),
         home=(home[0], home[1], home[2]), params=params, heading_deg=heading,
     )
 

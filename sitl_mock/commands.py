@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from . import vehicle as V
 from .links import Link
+from .lockstep import grant_name
 from .params import ParamError
 from .telemetry import AUTOPILOT_VERSION, HOME_POSITION, set_interval
 
@@ -59,6 +60,10 @@ class Commands:
         if mtype == "HEARTBEAT":
             if m.type == mavlink.MAV_TYPE_GCS:
                 self.srv.vehicle.gcs_heartbeat()
+                self.srv.on_gcs_heartbeat(link)
+            return
+        if mtype == "NAMED_VALUE_INT" and grant_name(m) is not None:
+            self.srv.lockstep_grant(link, m)
             return
         if mtype in ("COMMAND_LONG", "COMMAND_INT"):
             if not self._for_us(m):

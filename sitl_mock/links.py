@@ -143,6 +143,13 @@ class LinkSet:
             return
         self._sendto(link, buf)
 
+    def emit_now(self, link: Link, buf: bytes, t_sim: float) -> None:
+        """Send one packed frame now, past --loss and --latency-ms (the lockstep clock)."""
+        link.mav.seq = (link.mav.seq + 1) % 256
+        if self.on_frame is not None:
+            self.on_frame(t_sim, buf)
+        self._sendto(link, buf)
+
     def _sendto(self, link: Link, buf: bytes) -> None:
         try:
             link.sock.sendto(buf, link.target)

@@ -11,6 +11,7 @@ simulated time and all rates, timers and delays are simulated time.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import select
@@ -28,6 +29,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from controller import frames
 from controller.model import QuadModel
 
+from . import lockstep as LS
 from . import vehicle as V
 from .clock import SimClock
 from .commands import Commands
@@ -73,6 +75,8 @@ class MockConfig:
     max_tick_sim_s: float | None = None
     #: ``--plant``: velocity-loop plant parameters (sitl_mock.plant); None = the model
     plant: PlantParams | None = None
+    #: ``--lockstep``: the world advances only on the station's grants (sitl_mock.lockstep)
+    lockstep: bool = False
 
 
 class MockServer:
@@ -81,6 +85,8 @@ class MockServer:
     def __init__(self, cfg: MockConfig, dialect: Dialect | None = None) -> None:
         if cfg.speed <= 0 or not math.isfinite(cfg.speed):
             raise ValueError(f"speed must be > 0, got {cfg.speed}")
+        if cfg.lockstep and cfg.seed is None:
+            cfg.seed = LS.DEFAULT_LOCKSTEP_SEED
         self.cfg = cfg
         self.sysid = cfg.sysid
         self.speed = float(cfg.speed)
@@ -103,7 +109,7 @@ class MockServer:
         for name, value in cfg.params.items():
             self.params.set(name, value)
         self.rng = np.random.default_rng(cfg.seed)  # telemetry noise + link loss
-        self.epoch_start = time.time()
+        self.epoch_start = LS.LOCKSTEP_EPOCH_S if cfg.lockstep else time.time()
         self.log = FlightLog(cfg.log_dir, self.epoch_start) if cfg.log_dir else None
         self.stats: dict[str, int] = {}
         self.rx_count = 0
@@ -124,6 +130,15 @@ class MockServer:
         self._next_flush = 0.0
         self._last_notice: dict[str, float] = {}
         self._errors_printed = 0
+        #: lockstep: on (the world waits for grants) until the station is seen gone
+        self.lockstep = bool(cfg.lockstep)
+        self.ls_master: Link | None = None  # the link whose grants count (the first to grant)
+        self.ls_grants = 0
+        self.ls_halt_wall = time.monotonic()  # when the world last halted
+        self.ls_noticed = False  # the halt notice was given for this halt
+        self._ls_probe_wall = 0.0
+        self._ls_heard: set[int] = set()  # links a GCS spoke on before the first grant
+        self._lpn_sent_t = -1.0  # vehicle time of the last LOCAL_POSITION_NED to the master
 
     # ------------------------------------------------------------------ time
     def sync_physics(self) -> None:
@@ -196,6 +211,8 @@ class MockServer:
             "arms": c.arms,
             "disarms": c.disarms,
             "time_slips": self.clock.slips,
+            "lockstep": {"enabled": bool(self.cfg.lockstep), "grants": self.ls_grants,
+                         "station_gone": self.stats.get("lockstep_station_gone", 0) > 0},
             "time_slipped_s": round(self.clock.slipped_s, 4),
             "max_tick_sim_s": self.clock.max_tick_s,
             "final": {
@@ -220,7 +237,10 @@ class MockServer:
         """Simulated time of this instant (s): the physics runs on a fixed grid, up to one
         step behind; latency queues and the traffic log are stamped with the instant itself,
         so a --latency-ms delay is never served short by that lag."""
-        self._now_sim = max(self._now_sim, self.vehicle.t, self.clock.target())
+        if self.lockstep:
+            self._now_sim = max(self._now_sim, self.vehicle.t)
+        else:
+            self._now_sim = max(self._now_sim, self.vehicle.t, self.clock.target())
         return self._now_sim
 
     def send_statustexts(self) -> None:
@@ -239,6 +259,10 @@ class MockServer:
                 msg = self.telemetry.build(link.mav, msg_id)
                 if msg is not None:
                     self.emit(link, msg)
+                    if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED and (
+                        link is self.ls_master
+                    ):
+                        self._lpn_sent_t = t
 
     def next_wakeup_wall(self) -> float:
         """Wall seconds to wait for input: until the next scheduled message or delayed
@@ -252,7 +276,7 @@ class MockServer:
     # ------------------------------------------------------------------ receiving
     def on_datagram(self, link: Link, data: bytes, addr: tuple[str, int]) -> None:
         """A UDP datagram arrived on ``link`` (applies --loss and --latency-ms)."""
-        if self.linkset.accept(link, data, addr, self.now_sim()):
+        if LS.is_clock_frame(data) or self.linkset.accept(link, data, addr, self.now_sim()):
             self.process_datagram(link, data, addr)
 
     def process_datagram(self, link: Link, data: bytes, addr: tuple[str, int]) -> None:
@@ -326,13 +350,16 @@ class MockServer:
         self.stopping = True
 
     def run(self, duration_s: float | None = None) -> None:
-        """Serve until SIGTERM/SIGINT (or ``duration_s`` wall seconds)."""
+        """Serve until SIGTERM/SIGINT (or ``duration_s`` wall seconds). In lockstep, serve the
+        station's grants until it is gone, then go on on the wall clock."""
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)
         socks = {link.sock: link for link in self.links}
-        self.clock.start(self.vehicle.t)
         t_end = None if duration_s is None else time.monotonic() + duration_s
         try:
+            if self.lockstep:
+                self._run_lockstep(socks, t_end)
+            self.clock.start(self.vehicle.t)
             while not self.stopping:
                 self.sync_physics()
                 self._release_delayed()
@@ -350,18 +377,157 @@ class MockServer:
                 except InterruptedError:
                     continue
                 for sock in ready:
-                    link = socks[sock]
-                    for _ in range(256):
-                        try:
-                            data, addr = sock.recvfrom(65535)
-                        except (BlockingIOError, InterruptedError):
-                            break
-                        except OSError:
-                            self.count("recv_errors")
-                            break
-                        self.on_datagram(link, data, addr)
+                    self._receive(socks[sock])
         finally:
             self.close()
+
+    def _receive(self, link: Link) -> None:
+        """Read and handle what is waiting on ``link`` (at most 256 datagrams)."""
+        for _ in range(256):
+            try:
+                data, addr = link.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except ConnectionRefusedError:
+                if self.lockstep and link is self.ls_master:
+                    self._station_gone()
+                    break
+                self.count("recv_errors")
+                break
+            except OSError:
+                self.count("recv_errors")
+                break
+            self.on_datagram(link, data, addr)
+
+    # ------------------------------------------------------------------ lockstep
+    def _run_lockstep(self, socks: dict[Any, Link], t_end: float | None) -> None:
+        """The lockstep loop: nothing moves but on a grant (:meth:`lockstep_grant`, called
+        from the datagram handler). Before the first grant, HEARTBEAT + advertisement every
+        ADVERT_PERIOD_WALL_S on each link no GCS has spoken on (a UDP peer learns where to
+        send from them); halted, watch for a silent or vanished station."""
+        while not self.stopping and self.lockstep:
+            self._housekeeping()
+            if t_end is not None and time.monotonic() >= t_end:
+                self.stopping = True
+                break
+            self._lockstep_watch()
+            try:
+                ready, _, _ = select.select(list(socks), [], [], LS.PROBE_WALL_S / 4)
+            except InterruptedError:
+                continue
+            for sock in ready:
+                self._receive(socks[sock])
+
+    def _advertise(self, link: Link) -> None:
+        """HEARTBEAT and the lockstep advertisement on ``link`` (before the first grant)."""
+        hb = self.telemetry.build(link.mav, mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+        if hb is not None:
+            self._emit_now(link, hb)
+        self._emit_now(link, link.mav.named_value_int_encode(
+            int(round(self.vehicle.t * 1000.0)), LS.REPLY_NAME.encode(), LS.ADVERT_VALUE))
+
+    def _emit_now(self, link: Link, msg: Any) -> None:
+        """Send ``msg`` now, past --loss and --latency-ms (the lockstep clock channel)."""
+        try:
+            buf = msg.pack(link.mav)
+        except Exception as exc:
+            self._report_error(f"pack {msg.get_type()}: {exc}")
+            return
+        self.linkset.emit_now(link, buf, self.now_sim())
+
+    def on_gcs_heartbeat(self, link: Link) -> None:
+        """A GCS HEARTBEAT: before the first grant, a lockstep mock answers it with its own
+        HEARTBEAT and the advertisement (the station learns it may grant)."""
+        if self.lockstep and self.ls_master is None:
+            self._ls_heard.add(link.index)
+            self._advertise(link)
+
+    def lockstep_grant(self, link: Link, m: Any) -> None:
+        """A grant (NAMED_VALUE_INT ``LOCKSTEP``/``LOCKSTEP_P``, :mod:`sitl_mock.lockstep`):
+        advance the world as it allows, then reply."""
+        if not self.lockstep:
+            self.count("lockstep_grant_ignored")
+            if self.stats["lockstep_grant_ignored"] == 1:
+                text = "Lockstep tick ignored: this vehicle runs on the wall clock"
+                self.vehicle.say(V.SEV_WARNING, text)
+                print(f"sitl-mock: {text} (start sitl-mock --lockstep)", file=sys.stderr,
+                      flush=True)
+            return
+        if self.ls_master is None:
+            self.ls_master = link
+            LS.watch_port(link.sock)
+        elif link is not self.ls_master:
+            self.count("lockstep_grant_other_link")
+            return
+        kind = LS.grant_name(m)
+        grant = LS.Grant(int(m.time_boot_ms), float(m.value) / 1000.0,
+                         kind == LS.STATE_GRANT_NAME)
+        self.ls_grants += 1
+        if grant.until_s > self.vehicle.t + 1e-9 or self.ls_grants == 1:
+            self._advance(grant)
+        self.send_statustexts()
+        self._emit_now(link, link.mav.named_value_int_encode(
+            int(round(self.vehicle.t * 1000.0)), LS.REPLY_NAME.encode(), grant.seq))
+        self.ls_halt_wall = time.monotonic()
+        self.ls_noticed = False
+
+    def _advance(self, grant: LS.Grant) -> None:
+        """Physics steps up to the grant (see :mod:`sitl_mock.lockstep`), each followed by
+        what is due then: delayed datagrams, STATUSTEXTs, telemetry."""
+        v = self.vehicle
+        dt = v.physics_dt
+        limit = grant.until_s + (LS.STATE_GRANT_BOUND_S if grant.on_state else 0.0)
+        log_period = 1.0 / self.cfg.state_log_hz
+        self._emit_due()
+        while not (grant.on_state and self._lpn_sent_t >= grant.until_s - 1e-9):
+            if v.t + dt > limit + 1e-9:
+                break
+            v.step(dt)
+            if self.log is not None and v.t >= self.next_state_log:
+                self._log_state()
+                self.next_state_log += log_period
+                if self.next_state_log < v.t:
+                    self.next_state_log = v.t + log_period
+            self._emit_due()
+
+    def _emit_due(self) -> None:
+        self._release_delayed()
+        self.send_statustexts()
+        self.send_due_telemetry()
+
+    def _lockstep_watch(self) -> None:
+        """Halted: say once when no grant came for HALT_NOTICE_WALL_S; probe the station's
+        port every PROBE_WALL_S (an empty datagram; a closed port comes back as an error)."""
+        master = self.ls_master
+        now = time.monotonic()
+        if master is None:  # not started: advertise where no GCS has spoken yet
+            if now - self._ls_probe_wall > LS.ADVERT_PERIOD_WALL_S:
+                self._ls_probe_wall = now
+                for link in self.links:
+                    if link.index not in self._ls_heard:
+                        self._advertise(link)
+            return
+        halted = now - self.ls_halt_wall
+        if halted > LS.HALT_NOTICE_WALL_S and not self.ls_noticed:
+            self.ls_noticed = True
+            text = f"Lockstep: no tick for {halted:.0f} s; world held at t={self.vehicle.t:.2f}"
+            self.vehicle.say(V.SEV_WARNING, text)
+            self.send_statustexts()
+            print(f"sitl-mock: {text}", file=sys.stderr, flush=True)
+        if halted > LS.PROBE_WALL_S and now - self._ls_probe_wall > LS.PROBE_WALL_S:
+            self._ls_probe_wall = now
+            with contextlib.suppress(OSError):
+                master.sock.sendto(b"", master.target)
+
+    def _station_gone(self) -> None:
+        """The master's port is closed: lockstep ends, the wall clock takes over (failsafes
+        then fire in vehicle time)."""
+        self.lockstep = False
+        text = f"Lockstep: station gone at t={self.vehicle.t:.2f}; wall clock now"
+        self.count("lockstep_station_gone")
+        self.vehicle.say(V.SEV_WARNING, text)
+        self.send_statustexts()
+        print(f"sitl-mock: {text}", file=sys.stderr, flush=True)
 
     def close(self) -> None:
         if self.log is not None and not self.log.closed:

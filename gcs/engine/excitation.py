@@ -31,7 +31,6 @@ Paper frame: ENU world, FLU body, yaw CCW; commands [forward, left, up m/s, yaw 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -216,7 +215,7 @@ class ExcitationFlight:
                     last_state_ms=last_ms,
                     vehicle_ms=cur.vehicle_time_ms,
                     last_rx_wall=cur.vehicle_time_wall,
-                    now_wall=time.monotonic(),
+                    now_wall=link.now_wall(),
                     telemetry_timeout_s=proc.limits.telemetry_timeout_s,
                 ):
                     proc.emit("telemetry_lost", "telemetry lost during the excitation: no "

@@ -19,7 +19,7 @@ from gcs.engine.types import (
     SessionError,
     SessionEvent,
 )
-from gcs.link import LinkError
+from gcs.link import LinkError, LockstepMismatch
 from gcs.mission import Mission
 from gcs.plan import PlanReport
 
@@ -114,6 +114,7 @@ def run_mission(
     restore_params: bool = True,
     strict: bool = False,
     plan: PlanReport | None = None,
+    lockstep: bool = False,
 ) -> RunResult:
     """Fly ``mission`` end to end, headless: connect, preflight, arm, take off, track, hold,
     land, wait landed+disarmed; writes the run directory and returns the result.
@@ -125,7 +126,9 @@ def run_mission(
     ``restore_params``: set the parameters the autopilot's preflight changed (ArduPilot's
     GUID_TIMEOUT) back before the summary is written (False: leave them).
     ``plan``: the whole-flight plan (``gcs.plan.plan_report``; computed in preflight if None);
-    a refused plan (``strict``: any warning too) fails the preflight, before arming."""
+    a refused plan (``strict``: any warning too) fails the preflight, before arming.
+    ``lockstep``: fly on lockstep grants (the vehicle must advertise it: sitl-mock
+    --lockstep); the flight is then a function of the mission, the options and the seed."""
     session = FlightSession(
         mission,
         connect_url,
@@ -139,6 +142,7 @@ def run_mission(
         restore_params=restore_params,
         strict=strict,
         plan=plan,
+        lockstep=lockstep,
     )
     if on_session is not None:
         on_session(session)
@@ -163,6 +167,9 @@ def run_mission(
             elif can_command(session):
                 session.note("headless_land", "headless run: landing after the abort hold")
                 session.land(after_s=mission.plan.hold_s)
+    except LockstepMismatch:  # found at connect: nothing armed; the caller says so (exit 2)
+        session.close()
+        raise
     except Exception as exc:  # a failed command, a dead link or an internal error
         result, reason = fail_flight(session, exc, reason, start.airborne, "run")
     with contextlib.suppress(Exception):  # a dead link must not lose the summary

@@ -141,6 +141,8 @@ class Procedures:
         """Wait for the vehicle's HEARTBEAT on ``link`` (started), request the telemetry
         streams (rates in vehicle time), wait for a first full state; phase CONNECTED."""
         link.wait_heartbeat(timeout_s)
+        if getattr(link, "lockstep_requested", False):
+            link.engage_lockstep()
         # Telemetry rates in vehicle time: the state at >= 2/delta, the rest slower (the
         # autopilot's table: ATTITUDE before LOCAL_POSITION_NED, so that a vehicle that starts
         # a stream's schedule when it is set sends each ATTITUDE just before its position).
@@ -174,6 +176,11 @@ class Procedures:
         if link is None or not link.telemetry().connected:
             raise SessionError("not connected to a vehicle: connect() first")
         return link
+
+    def lockstep(self) -> bool:
+        """The link runs in lockstep (any thread; False before connect)."""
+        link = self._link_of()
+        return bool(getattr(link, "lockstep", False))
 
     def wall(self, vehicle_s: float, slack_s: float = 2.0) -> float:
         """Wall timeout for a link call expected to take ``vehicle_s`` s of vehicle time."""
@@ -297,7 +304,7 @@ class Procedures:
                 vehicle_ms=st.vehicle_time_ms,
                 last_rx_wall=st.vehicle_time_wall,
                 start_wall=start_wall,
-                now_wall=time.monotonic(),
+                now_wall=link.now_wall(),
                 telemetry_timeout_s=self.limits.telemetry_timeout_s,
                 time_scale=self.time_scale,
             )
@@ -377,7 +384,7 @@ class Procedures:
         """Gate ``u`` at state ``x`` and send what passes; returns (decision, vehicle-time
         age, wall age) of the state."""
         link = self.link()
-        age_v, age_w = st.state_age(time.monotonic())
+        age_v, age_w = st.state_age(link.now_wall())
         dec = self.safety.gate(
             u, x=x, ref_eta=ref_eta, t=t, age_vehicle_s=age_v, age_wall_s=age_w, **kw
         )
@@ -432,7 +439,7 @@ class Procedures:
                         vehicle_ms=cur.vehicle_time_ms,
                         last_rx_wall=cur.vehicle_time_wall,
                         start_wall=start_wall,
-                        now_wall=time.monotonic(),
+                        now_wall=link.now_wall(),
                         telemetry_timeout_s=self.limits.telemetry_timeout_s,
                         time_scale=self.time_scale,
                     )

@@ -101,10 +101,14 @@ class FlightSession:
         restore_params: bool = True,
         strict: bool = False,
         plan: PlanReport | None = None,
+        lockstep: bool = False,
     ) -> None:
         self.mission = mission
         self.connect_url = connect_url
-        self.time_scale = max(float(time_scale), 1e-3)
+        #: fly on lockstep grants (a sitl-mock --lockstep vehicle; docs/lockstep.md): every
+        #: wait then advances the vehicle's world, and vehicle time is the only clock
+        self.lockstep = bool(lockstep)
+        self.time_scale = 1.0 if lockstep else max(float(time_scale), 1e-3)
         self.run_dir = Path(out_dir) if out_dir is not None else default_run_dir(mission.name)
         self.record = FlightRecord(self.run_dir, mission)
         self.connect_timeout_s = connect_timeout_s
@@ -371,12 +375,14 @@ class FlightSession:
     # ================================================================== jobs
     def _do_connect(self, timeout_s: float) -> TelemetryState:
         if self.link is None:
+            extra = {"lockstep": True} if self.lockstep else {}
             self.link = self._link_factory(
                 self.connect_url,
                 signing_key=self._signing_key,
                 tlog_path=self.record.tlog_path,
                 time_scale=self.time_scale,
                 on_event=self._on_link_event,
+                **extra,
             )
             self.link.start()
         return self._proc.connect(self.link, timeout_s)
@@ -412,7 +418,7 @@ class FlightSession:
             st,
             self.mission,
             ctrl,
-            now_wall=time.monotonic(),
+            now_wall=self.link.now_wall() if self.link is not None else time.monotonic(),
             autopilot_checks=tuple(ap_checks),
             plan_check=self._plan_check(),
         )

@@ -392,7 +392,7 @@ class Tracker:
                     last_state_ms=last_state_ms,
                     vehicle_ms=cur.vehicle_time_ms,
                     last_rx_wall=cur.vehicle_time_wall,
-                    now_wall=time.monotonic(),
+                    now_wall=link.now_wall(),
                     telemetry_timeout_s=proc.limits.telemetry_timeout_s,
                 ):
                     ap = proc.autopilot
@@ -491,7 +491,8 @@ class Tracker:
         # deadline: this loop's own latency (state received -> setpoint ready), in vehicle
         # time, must stay within one period; transport latency is not the loop's fault
         late_ms = (time.monotonic() - (st.lpn_wall or time.monotonic())) * 1000.0 * proc.time_scale
-        deadline_missed = late_ms > delta_ms
+        # in lockstep the world waits for this step: a period cannot be missed
+        deadline_missed = late_ms > delta_ms and not link.lockstep
         u_out, st_send, x_send = u_nmpc, st, x
         if deadline_missed:
             st_send = link.telemetry()

@@ -69,7 +69,8 @@ class StreamWatchdog:
                 return False
             if now_vehicle_ms is not None and now_vehicle_ms - last > self.limit_ms:
                 why = f"no setpoint for {(now_vehicle_ms - last) / 1000.0:.2f} s (station stalled)"
-            elif own_gap_wall_s > self.limit_gap_wall_s:
+            elif own_gap_wall_s > self.limit_gap_wall_s and not self._proc.lockstep():
+                # (in lockstep a stopped station also stops the vehicle's world)
                 why = (
                     f"station stopped for {own_gap_wall_s * self.time_scale:.2f} s of vehicle "
                     "time (no setpoints meanwhile)"

@@ -18,6 +18,7 @@ from gcs.link.errors import (
     SIGNING_ERROR_BAD_KEY,
     SIGNING_ERROR_NO_KEY,
     LinkError,
+    LockstepMismatch,
     load_signing_key,
 )
 from gcs.link.telemetry import LANDED_STATE_NAMES, TelemetryState
@@ -43,6 +44,7 @@ __all__ = [
     "CommandResult",
     "EventCallback",
     "LinkError",
+    "LockstepMismatch",
     "TelemetryState",
     "TlogWriter",
     "VehicleLink",

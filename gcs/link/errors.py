@@ -14,6 +14,11 @@ class LinkError(RuntimeError):
     """A link-level failure with a one-line operator-readable reason."""
 
 
+class LockstepMismatch(LinkError):
+    """The station and the vehicle disagree on lockstep (asked for and not advertised, or
+    advertised and not asked for): found at connect, before anything is armed."""
+
+
 def load_signing_key(path: str | Path) -> bytes:
     """MAVLink 2 secret key (32 bytes) = SHA-256 of the one-line passphrase in ``path``
     (:mod:`mavcommon.signing`, the one derivation both sides use); LinkError on a bad file."""

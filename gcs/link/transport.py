@@ -63,6 +63,9 @@ class MavTransport:
         except Exception as exc:  # pymavlink raises many types for a bad device string
             raise LinkError(f"cannot open MAVLink connection {url!r}: {exc}") from exc
         self.tlog: TlogWriter | None = None
+        #: frames go into the tlog (a lockstep link turns it on at its first grant)
+        self.tlog_enabled = True
+        self._hb_stop = threading.Event()
         if tlog_path is not None:
             # incoming frames are written by the receive thread (mavutil's own logfile hook
             # is skipped by its UDP classes), outgoing ones by the send callback
@@ -122,13 +125,21 @@ class MavTransport:
         )
 
     # ------------------------------------------------------------------ threads
+    def stop_heartbeats(self) -> None:
+        """End the wall-clock HEARTBEAT thread's sending (lockstep sends them itself)."""
+        with self.send_lock:
+            self._hb_stop.set()
+
     def _on_sent(self, msg: Any) -> None:
-        if self.tlog is not None:
+        if self.tlog is not None and self.tlog_enabled:
             self.tlog.write_frame(msg.get_msgbuf())
 
     def _heartbeat_loop(self) -> None:
         while not self.stop_event.is_set():
-            self.send_heartbeat()
+            with self.send_lock:
+                if self._hb_stop.is_set():
+                    return
+                self.send_heartbeat()
             self.stop_event.wait(self._hb_period)
 
     def _recv_loop(self) -> None:
@@ -153,7 +164,7 @@ class MavTransport:
                     time.sleep(_IDLE_POLL_S)
                 continue
             now = time.monotonic()
-            if self.tlog is not None and msg.get_type() != "BAD_DATA":
+            if self.tlog is not None and self.tlog_enabled and msg.get_type() != "BAD_DATA":
                 with contextlib.suppress(Exception):
                     self.tlog.write_frame(msg.get_msgbuf())
             try:

@@ -18,7 +18,13 @@ from controller import frames
 from gcs.autopilot import Autopilot, ModeId, autopilot_or_default
 from gcs.link import telemetry
 from gcs.link.commands import AckBook, CommandResult
-from gcs.link.errors import SIGNING_ERROR_BAD_KEY, SIGNING_ERROR_NO_KEY, LinkError
+from gcs.link.errors import (
+    SIGNING_ERROR_BAD_KEY,
+    SIGNING_ERROR_NO_KEY,
+    LinkError,
+    LockstepMismatch,
+)
+from gcs.link.lockstep import ADVERT_VALUE, REPLY_NAME, LockstepClock
 from gcs.link.telemetry import TelemetryState
 from gcs.link.transport import MavTransport
 from gcs.link.wire import DEFAULT_URL, GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink
@@ -29,6 +35,14 @@ EventCallback = Callable[[str, str, dict[str, Any]], None]
 INVALID_EVENT_PERIOD_S = 1.0
 #: how long a send that nobody waits for keeps its claim on the command's next ACK (wall s)
 NOWAIT_ACK_HOLD_S = 2.0
+
+
+def _name(msg: Any) -> str:
+    """A NAMED_VALUE_* message's name as text."""
+    name = msg.name
+    if isinstance(name, bytes):
+        name = name.decode("ascii", "replace")
+    return str(name).rstrip("\x00")
 
 
 class VehicleLink:
@@ -54,9 +68,13 @@ class VehicleLink:
         on_event: EventCallback | None = None,
         source_system: int = GCS_SYSTEM_ID,
         source_component: int = GCS_COMPONENT_ID,
+        lockstep: bool = False,
     ) -> None:
         self.url = url
-        self.time_scale = max(float(time_scale), 1e-3)
+        #: lockstep asked for (:meth:`engage_lockstep` after the first HEARTBEAT); the vehicle
+        #: then runs on this station's grants and ``time_scale`` means nothing (1)
+        self.lockstep_requested = bool(lockstep)
+        self.time_scale = 1.0 if lockstep else max(float(time_scale), 1e-3)
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self._on_event = on_event
         self._signing_key = signing_key
@@ -89,6 +107,12 @@ class VehicleLink:
         )
         self.conn = self._transport.conn
         self.tlog = self._transport.tlog
+        #: the vehicle advertised lockstep (sitl-mock --lockstep)
+        self.lockstep_advertised = False
+        #: the engaged lockstep clock (None: wall clock)
+        self._ls: LockstepClock | None = None
+        if lockstep:  # a lockstep flight is recorded from its first grant (docs/lockstep.md)
+            self._transport.tlog_enabled = False
 
     # ------------------------------------------------------------------ threads
     def start(self) -> None:
@@ -132,6 +156,8 @@ class VehicleLink:
         self._transport.send_heartbeat()
 
     def _check_heartbeat_timeout(self, now: float) -> None:
+        if self._ls is not None:  # lockstep: the replies tell (LockstepClock.dead_wall_s)
+            return
         timeout_wall = self.heartbeat_timeout_s / self.time_scale
         st = self._state
         if st.connected and not st.link_lost and st.heartbeat_wall is not None:
@@ -150,6 +176,9 @@ class VehicleLink:
     def _handle(self, msg: Any, now: float) -> None:
         """Receive thread: decode one frame and apply it."""
         self._msg_count += 1
+        if msg.get_type() == "NAMED_VALUE_INT" and _name(msg) == REPLY_NAME:
+            self._on_lockstep(msg, now)
+            return
         dec = telemetry.decode(msg, self._state, now)
         if dec is None:
             return
@@ -178,6 +207,116 @@ class VehicleLink:
         if dec.invalid is not None:
             self._report_invalid(dec.invalid, now)
 
+    def _on_lockstep(self, msg: Any, now: float) -> None:
+        """A lockstep advertisement or reply (receive thread)."""
+        if int(msg.value) == ADVERT_VALUE:
+            self.lockstep_advertised = True
+            with self._cond:
+                self._cond.notify_all()
+            return
+        clock = self._ls
+        if clock is None:
+            return
+        t_ms = int(msg.time_boot_ms)
+        with self._cond:  # the reply carries the vehicle's clock like any state message
+            vt = self._state.vehicle_time_ms
+            if vt is None or t_ms >= vt:
+                self._state = telemetry.apply(
+                    self._state, {"vehicle_time_ms": t_ms, "vehicle_time_wall": now}
+                )
+        clock.on_reply(int(msg.value), t_ms, now)
+
+    # ------------------------------------------------------------------ lockstep
+    @property
+    def lockstep(self) -> bool:
+        """Lockstep is engaged: the vehicle's world moves only on this link's grants."""
+        return self._ls is not None
+
+    @property
+    def lockstep_grants(self) -> int:
+        """Grants sent so far (0 on the wall clock)."""
+        return 0 if self._ls is None else self._ls.grants
+
+    def now_wall(self) -> float:
+        """This link's "now" for wall-time rules (monotonic s): the wall clock, or in
+        lockstep the arrival of the last reply (the world stood still since then, so a
+        stalled or busy station never makes the state look old)."""
+        return time.monotonic() if self._ls is None else self._ls.reply_wall
+
+    def engage_lockstep(self, timeout_wall_s: float = 2.0) -> None:
+        """Start the vehicle's world on this link's grants (after :meth:`wait_heartbeat`).
+        LinkError if the vehicle did not advertise lockstep (nothing was sent to it but
+        HEARTBEATs)."""
+        if self._ls is not None:
+            return
+        st = self.wait_for(lambda _s: self.lockstep_advertised, timeout_wall_s)
+        if st is None:
+            raise LockstepMismatch(
+                f"--lockstep: the vehicle on {self.url} does not advertise lockstep (only "
+                "sitl-mock --lockstep does; a real autopilot never); nothing was armed"
+            )
+        tr = self._transport
+        tr.stop_heartbeats()
+        tr.tlog_enabled = True
+        self._ls = LockstepClock(self._send_grant, tr.send_heartbeat)
+        if not self._ls.advance(0.0):  # the first grant starts the world at t = 0
+            raise LinkError(f"--lockstep: the vehicle on {self.url} did not answer its first grant")
+
+    def _send_grant(self, seq: int, name: bytes, value_ms: int) -> bool:
+        return self._transport.send(
+            lambda mav: mav.named_value_int_send(seq & 0xFFFFFFFF, name, value_ms)
+        )
+
+    def _sent(self) -> None:
+        if self._ls is not None:
+            self._ls.sent()
+
+    def _lockstep_dead(self) -> None:
+        with self._cond:
+            if not self._state.link_lost:
+                self._state = telemetry.apply(self._state, {"link_lost": True})
+            self._cond.notify_all()
+            self._pos_cond.notify_all()
+        self._emit(
+            "link_lost",
+            f"lockstep: no reply from the vehicle for {self._ls.dead_wall_s if self._ls else 0:.0f}"
+            " s (wall): it is gone",
+        )
+
+    def _ls_wait(
+        self,
+        pred: Callable[[TelemetryState], bool],
+        budget_ms: float,
+        *,
+        hint_ms: float | None = None,
+        sync: bool = True,
+    ) -> TelemetryState | None:
+        """Lockstep wait: advance the world until ``pred`` holds at a reply (returns the
+        telemetry) or ``budget_ms`` of vehicle time passed or the vehicle is dead (None).
+        ``hint_ms``: advance to the first LOCAL_POSITION_NED at or after it; ``sync``: a
+        barrier first if something was sent since the last reply."""
+        clock = self._ls
+        assert clock is not None
+        start = clock.reached_ms
+        if sync and clock.dirty and not clock.sync():
+            self._lockstep_dead()
+            return None
+        while True:
+            if self._stopped:
+                return None
+            st = self._state
+            if pred(st):
+                return st
+            if clock.reached_ms - start >= budget_ms:
+                return None
+            if hint_ms is not None and hint_ms > clock.reached_ms:
+                ok = clock.advance(hint_ms, on_state=True)
+            else:
+                ok = clock.advance(clock.reached_ms + clock.quantum_ms)
+            if not ok:
+                self._lockstep_dead()
+                return None
+
     def _report_invalid(self, reason: str, now: float) -> None:
         count = self._state.invalid_count
         last_count, last_wall = self._invalid_reported
@@ -200,7 +339,11 @@ class VehicleLink:
     def wait_for(
         self, predicate: Callable[[TelemetryState], bool], timeout_wall_s: float
     ) -> TelemetryState | None:
-        """Block until ``predicate(telemetry)`` holds (returns it) or the wall timeout (None)."""
+        """Block until ``predicate(telemetry)`` holds (returns it) or the wall timeout (None).
+        In lockstep the timeout is vehicle time and the wait advances the world."""
+        self._refuse_unrequested_lockstep()
+        if self._ls is not None:
+            return self._ls_wait(predicate, timeout_wall_s * 1000.0)
         deadline = time.monotonic() + timeout_wall_s
         with self._cond:
             while True:
@@ -215,7 +358,16 @@ class VehicleLink:
         """Block until a LOCAL_POSITION_NED with ``time_boot_ms >= after_ms`` (vehicle ms) has
         been applied (returns the telemetry then) or the wall timeout passes (None). Same
         result as ``wait_for(lambda s: s.lpn_time_ms >= after_ms, ...)``, but woken only by
-        position frames: the control loop's wait, cheap at high telemetry rates."""
+        position frames: the control loop's wait, cheap at high telemetry rates. In lockstep
+        the world advances to that position report (one grant), the timeout is vehicle time."""
+        self._refuse_unrequested_lockstep()
+        if self._ls is not None:
+            return self._ls_wait(
+                lambda s: s.lpn_time_ms is not None and s.lpn_time_ms >= after_ms,
+                timeout_wall_s * 1000.0,
+                hint_ms=after_ms,
+                sync=False,
+            )
         deadline = time.monotonic() + timeout_wall_s
         with self._cond:
             while True:
@@ -226,6 +378,13 @@ class VehicleLink:
                 if left <= 0 or self._stopped:
                     return None
                 self._pos_cond.wait(min(left, 0.1))
+
+    def _refuse_unrequested_lockstep(self) -> None:
+        if self.lockstep_advertised and not self.lockstep_requested:
+            raise LockstepMismatch(
+                f"the vehicle on {self.url} runs in lockstep (sitl-mock --lockstep) and waits "
+                "for this station's grants: fly it with --lockstep"
+            )
 
     def wait_heartbeat(self, timeout_wall_s: float) -> TelemetryState:
         """Wait for the first vehicle HEARTBEAT; a clear error if none comes (early, after
@@ -250,6 +409,7 @@ class VehicleLink:
     # ------------------------------------------------------------------ commands
     def _send_command(self, command: int, p: list[float], confirmation: int) -> bool:
         st = self._state
+        self._sent()
         return self._transport.send(
             lambda mav: mav.command_long_send(
                 st.vehicle_sysid, st.vehicle_compid, command, confirmation, *p
@@ -272,6 +432,8 @@ class VehicleLink:
         Raises :class:`LinkError` with a signing hint when no ACK ever comes although the
         vehicle is heard."""
         p = list(params) + [0.0] * (7 - len(params))
+        if self._ls is not None:
+            return self._command_lockstep(command, p, timeout_wall_s, retries, accept_in_progress)
         book = self._acks
         claim = book.claim(command)
         hold_s = 0.0
@@ -314,6 +476,33 @@ class VehicleLink:
                 raise LinkError(SIGNING_ERROR_NO_KEY)
             if self._signing_key is not None and st.bad_signatures:
                 raise LinkError(SIGNING_ERROR_BAD_KEY)
+        return CommandResult(command, None, (), retries + 1)
+
+    def _command_lockstep(
+        self, command: int, p: list[float], budget_s: float, retries: int, accept_in_progress: bool
+    ) -> CommandResult:
+        """:meth:`command_long` in lockstep: each attempt waits ``budget_s`` of vehicle time
+        (five times that while the vehicle answers IN_PROGRESS)."""
+        book = self._acks
+        claim = book.claim(command)
+        try:
+            for attempt in range(retries + 1):
+                self._send_command(command, p, attempt)
+
+                def answered() -> bool:
+                    return claim.final is not None or (accept_in_progress and bool(claim.results))
+
+                self._ls_wait(lambda _s: answered(), budget_s * 1000.0)
+                if not answered() and claim.results:
+                    self._ls_wait(lambda _s: answered(), 4.0 * budget_s * 1000.0)
+                if claim.final is not None:
+                    return CommandResult(command, claim.final, tuple(claim.results), attempt + 1)
+                if claim.results:
+                    return CommandResult(
+                        command, claim.results[-1], tuple(claim.results), attempt + 1
+                    )
+        finally:
+            book.release(claim, hold_s=0.0)
         return CommandResult(command, None, (), retries + 1)
 
     def send_command_nowait(self, command: int, params: tuple[float, ...] = ()) -> bool:
@@ -395,7 +584,11 @@ class VehicleLink:
         vx, vy, vz, yaw_rate = frames.command_to_body_ned_setpoint(np.asarray(u_flu, dtype=float))
         ap = self.autopilot
         st = self._state
-        t_ms = int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+        if self._ls is not None:  # lockstep: the vehicle's clock (the payload is reproducible)
+            t_ms = int(self._ls.reached_ms) & 0xFFFFFFFF
+        else:
+            t_ms = int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+        self._sent()
         ok = self._transport.send(
             lambda mav: mav.set_position_target_local_ned_send(
                 t_ms,
@@ -422,6 +615,15 @@ class VehicleLink:
 
     # ------------------------------------------------------------------ parameters
     def _wait_param(self, name: str, after_wall: float, timeout_wall_s: float) -> float | None:
+        if self._ls is not None:
+
+            def fresh(_s: TelemetryState) -> bool:
+                got = self._params.get(name)
+                return got is not None and got[1] >= after_wall
+
+            self._ls_wait(fresh, timeout_wall_s * 1000.0)
+            got = self._params.get(name)
+            return got[0] if got is not None and got[1] >= after_wall else None
         deadline = time.monotonic() + timeout_wall_s
         with self._cond:
             while True:
@@ -475,6 +677,7 @@ class VehicleLink:
         send; again up to ``retries`` times. Its value, or None."""
         for _ in range(retries + 1):
             t_send = time.monotonic()
+            self._sent()
             self._transport.send(send)
             value = self._wait_param(name, t_send, timeout_wall_s)
             if value is not None:
