@@ -1,6 +1,6 @@
-"""The import rules of the README's architecture section, parsed from the source (a lazy import
-inside a function counts as much as one at the top), so a change that runs against the grain
-fails here instead of in a reviewer's head.
+"""The import rules of docs/architecture.md, parsed from the source (a lazy import inside a
+function counts as much as one at the top), so a change that runs against the grain fails here
+instead of in a reviewer's head.
 
 Layers, low to high: ``controller`` and ``mavcommon`` (nothing of the repo) <- ``sitl_mock``
 (controller, mavcommon) and ``study`` (controller) <- ``gcs`` (controller, mavcommon, the mock's

@@ -45,7 +45,7 @@ def _run(mission: Path, out: Path, *mock: str) -> subprocess.Popen:
 def _circle(tmp: Path, estimate: bool) -> Path:
     """The bundled circle with u_max 1.5 m/s: on its upwind leg the 0.63 m/s circle needs
     |v - w| = 1.21 m/s of air speed, beyond the bundled 1 m/s (there no model helps; the
-    README's table shows that case)."""
+    table in docs/identify.md shows that case)."""
     text = CIRCLE.read_text().replace("u_max = 1.0", "u_max = 1.5").replace(
         "[plan]", f"[controller]\ndisturbance_estimate = {str(estimate).lower()}\n\n[plan]")
     path = tmp / f"circle_{'on' if estimate else 'off'}.toml"
