@@ -8,7 +8,8 @@ Which pages: ``README.md`` and every ``docs/*.md``.
   ``#heading``) names a heading of that page (GitHub's slugs).
 * **README.** At most 250 lines; it keeps the two set-up commands ``make demo`` and
   ``make test`` literally; its architecture tree names only directories that exist and every
-  package (top level and ``gcs/*``). ``docs/index.md`` links every page in ``docs/``.
+  package (top level and ``gcs/*``). ``docs/index.md`` links every page in ``docs/``, and
+  ``docs/dependencies.md`` gives a reason for every package in ``pyproject.toml``.
 * **Commands.** A command is a line starting with ``gcs`` or ``sitl-mock`` in a `````sh`` block
   (what follows ``#`` is a comment), or a ``$ `` line in a `````console`` block, whose other
   lines are its expected output (``...`` skips).
@@ -40,6 +41,7 @@ import shutil
 import subprocess
 import sys
 import time
+import tomllib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -221,6 +223,23 @@ def test_readme_architecture_tree_matches_the_package_tree() -> None:
     assert not gone, f"README's architecture names directories that do not exist: {gone}"
     left_out = [p for p in packages() if p not in named]
     assert not left_out, f"README's architecture tree leaves out {left_out}"
+
+
+def test_every_dependency_has_its_reason_in_docs_dependencies() -> None:
+    """docs/dependencies.md's table names every package of pyproject.toml (core and extras)."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    wanted = list(project["dependencies"])
+    for extra in project.get("optional-dependencies", {}).values():
+        wanted += extra
+    names = {re.split(r"[<>=!~\[; ]", req, maxsplit=1)[0].lower() for req in wanted}
+    names -= {"nmpc-gcs"}  # an extra that pulls in another extra of the project itself
+    table = (DOCS / "dependencies.md").read_text(encoding="utf-8")
+    first_column = " ".join(
+        line.split("|")[1] for line in table.splitlines() if line.startswith("| ")
+    ).lower()
+    listed = set(re.findall(r"[a-z0-9][a-z0-9_.-]*", first_column))
+    missing = sorted(names - listed)
+    assert not missing, f"docs/dependencies.md gives no reason for {missing}"
 
 
 # ---------------------------------------------------------------- commands
