@@ -28,6 +28,7 @@ _COMMAND_MODULES: list[str] = [
     "gcs.fly_cmd",
     "gcs.run_cmd",
     "gcs.report",
+    "gcs.mission_import.cmd",
     # the offline study (its own package; gcs -> study, never the reverse)
     "study.reproduce",
     "study.bench",

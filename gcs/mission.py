@@ -145,7 +145,7 @@ class TrajectorySection(_Strict):
     # and acceptance radius (m, kept for export: the reference stops on every point)
     speeds: list[PosFloat] | None = None
     holds: list[NonNegFloat] | None = None
-    acceptance_radius: list[PosFloat] | None = None
+    acceptance_radius: list[NonNegFloat] | None = None  # 0: the autopilot default
     yaw: YawSection = YawSection()
 
     @model_validator(mode="after")
