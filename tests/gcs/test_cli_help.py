@@ -22,6 +22,8 @@ DOES = {
     "bench": "benchmark",
     "identify": "fit",
     "campaign": "campaign",
+    "import": "planner",
+    "export": "qgroundcontrol",
 }
 
 
