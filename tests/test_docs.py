@@ -10,7 +10,8 @@ Which pages: ``README.md`` and every ``docs/*.md``.
   ``make test`` literally; its architecture tree names only directories that exist and every
   package (top level and ``gcs/*``). ``docs/index.md`` links every page in ``docs/``, and
   ``docs/dependencies.md`` gives a reason for every package in ``pyproject.toml``.
-* **Commands.** A command is a line starting with ``gcs`` or ``sitl-mock`` in a `````sh`` block
+* **Commands.** The README shows an example of every ``gcs`` command and of ``sitl-mock``.
+  A command is a line starting with ``gcs`` or ``sitl-mock`` in a `````sh`` block
   (what follows ``#`` is a comment), or a ``$ `` line in a `````console`` block, whose other
   lines are its expected output (``...`` skips).
 
@@ -25,11 +26,12 @@ Which pages: ``README.md`` and every ``docs/*.md``.
   must appear in its output (those examples show refusals). Every other command (``gcs fly``,
   ``gcs run``, ``gcs identify``, ``gcs bench``, ``gcs reproduce``, ``gcs campaign``,
   ``gcs report``, ``sitl-mock`` with options) flies, starts a vehicle or takes long, and is
-  **not run**; it is checked instead: ``gcs COMMAND`` must be a command of ``gcs --help``, and
-  every ``--option`` it shows must be an option in that command's ``--help`` (so the ``--help``
-  of every command the pages show is run too). The run set is kept small: at most
-  ``MAX_RUNS`` distinct commands (about 3 s each, two at a time: ~20-40 s on two cores); a page
-  that shows more quick commands raises it deliberately.
+  **not run**; it is checked instead: ``gcs COMMAND`` must be one of the commands of
+  ``gcs.cli.app`` and every ``--option`` it shows one of that command's options (read in
+  process from the typer/click command: no process per command); a ``sitl-mock`` option must
+  appear in ``sitl-mock --help``. The run set is kept small: at most ``MAX_RUNS`` distinct
+  commands (about 3 s each, two at a time: ~10-25 s on two shared cores); a page that shows more
+  quick commands raises it deliberately.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 PAGES = [README, *sorted(DOCS.glob("*.md"))]
 MAX_README_LINES = 250
-MAX_RUNS = 20
+MAX_RUNS = 12
 TIMEOUT_S = 60
 
 
@@ -339,19 +341,13 @@ def run(argv: tuple[str, ...]) -> Ran:
     return Ran(proc.returncode, proc.stdout + proc.stderr, time.monotonic() - t0)
 
 
-def help_argv(argv: list[str]) -> tuple[str, ...]:
-    if argv[0] == "sitl-mock":
-        return ("sitl-mock", "--help")
-    return (
-        ("gcs", argv[1], "--help")
-        if len(argv) > 1 and not argv[1].startswith("-")
-        else ("gcs", "--help")
-    )
+SITL_HELP = ("sitl-mock", "--help")
 
 
 def to_run() -> list[tuple[str, ...]]:
-    wanted = {tuple(c.argv) for c in QUICK} | {("gcs", "--help")}
-    wanted |= {help_argv(c.argv) for c in SHOWN}
+    wanted = {tuple(c.argv) for c in QUICK}
+    if any(c.argv[0] == "sitl-mock" for c in NOT_RUN):
+        wanted.add(SITL_HELP)
     return sorted(wanted)
 
 
@@ -385,10 +381,17 @@ def test_quick_command_shown_in_docs_runs(shown: Shown, ran: dict) -> None:
         )
 
 
-def gcs_commands(ran: dict) -> set[str]:
-    text = ran[("gcs", "--help")].output
-    panel = text.split("Commands", 1)[1]
-    return set(re.findall(r"^│ ([a-z][a-z-]*)\s{2,}", panel, flags=re.M))
+def gcs_options() -> dict[str, set[str]]:
+    """Each ``gcs`` command's option names, from the click command typer builds."""
+    import typer.main
+
+    from gcs.cli import app
+
+    group = typer.main.get_group(app)
+    return {
+        name: {opt for param in cmd.params for opt in (*param.opts, *param.secondary_opts)}
+        for name, cmd in group.commands.items()
+    }
 
 
 def options(argv: list[str]) -> list[str]:
@@ -400,21 +403,33 @@ def options(argv: list[str]) -> list[str]:
     return found
 
 
+def test_readme_shows_an_example_of_every_command() -> None:
+    in_readme = {tuple(c.argv[:2]) for c in SHOWN if c.page == README}
+    missing = [f"gcs {name}" for name in sorted(gcs_options()) if ("gcs", name) not in in_readme]
+    if not any(c.page == README and c.argv[0] == "sitl-mock" for c in SHOWN):
+        missing.append("sitl-mock")
+    assert not missing, f"README.md's Commands block has no example of {missing}"
+
+
 @pytest.mark.parametrize(
     "shown", NOT_RUN, ids=[f"{c.where}:{' '.join(c.argv[:2])}" for c in NOT_RUN]
 )
 def test_command_not_run_names_a_real_command_and_real_options(shown: Shown, ran: dict) -> None:
+    line = " ".join(shown.argv)
     if shown.argv[0] == "gcs":
-        commands = gcs_commands(ran)
-        assert commands, ran[("gcs", "--help")].output
-        assert shown.argv[1] in commands, (
-            f"{shown.where}: `gcs {shown.argv[1]}` is not a command "
-            f"(gcs --help: {sorted(commands)})"
+        commands = gcs_options()
+        assert len(shown.argv) > 1 and shown.argv[1] in commands, (
+            f"{shown.where}: `{line}`: not a gcs command (those are {sorted(commands)})"
         )
-    helped = ran[help_argv(shown.argv)]
-    assert helped.returncode == 0, helped.output
-    for opt in options(shown.argv):
-        assert re.search(rf"(?<![\w-]){re.escape(opt)}(?![\w-])", helped.output), (
-            f"{shown.where}: `{' '.join(shown.argv)}`: {opt} is not an option of "
-            f"`{' '.join(help_argv(shown.argv))}`"
-        )
+        known = commands[shown.argv[1]]
+        for opt in options(shown.argv):
+            assert opt in known, (
+                f"{shown.where}: `{line}`: {opt} is not an option of `gcs {shown.argv[1]}`"
+            )
+    else:
+        helped = ran[SITL_HELP]
+        assert helped.returncode == 0, helped.output
+        for opt in options(shown.argv):
+            assert re.search(rf"(?<![\w-]){re.escape(opt)}(?![\w-])", helped.output), (
+                f"{shown.where}: `{line}`: {opt} is not in `sitl-mock --help`"
+            )
