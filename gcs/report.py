@@ -232,6 +232,14 @@ def make_report(run_dir: str | Path) -> Path:
         if a.get_legend_handles_labels()[0]:  # a record without flight.csv has none
             a.legend(fontsize=7, loc="upper right", ncol=2)
     save(fig, "whole_flight.png")
+    if mission is not None and mission.origin is not None:  # a geographic mission: the map
+        from gcs.track_geojson import write_map
+
+        if flight is not None and flight["t"].size:
+            flown = np.column_stack([flight["x"], flight["y"], flight["z"]])
+        else:
+            flown = np.column_stack([cols["x"], cols["y"], cols["z"]]) if n else np.zeros((0, 3))
+        write_map(run, mission, flown)
 
     md = _markdown(run, summary, cols, n, events, obstacles, mission)
     out = run / "report.md"

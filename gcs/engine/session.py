@@ -491,6 +491,9 @@ class FlightSession:
         extra.setdefault("phase_timeline", self.timeline.as_list())
         extra.setdefault("no_clear_landing", self.paths.no_clear_landing or None)
         extra.setdefault("link", link_fields(st, self.link))
+        # the flight's clock: "lockstep" (a function of mission, options and seed) or "wall"
+        extra.setdefault("clock", "lockstep" if self.lockstep else "wall")
+        extra.setdefault("lockstep_grants", int(getattr(self.link, "lockstep_grants", 0) or 0))
         if self.plan is not None:
             extra.setdefault("plan", plan_fields(self.plan, self.strict))
         summary, within, reason = write_run_summary(

@@ -94,3 +94,25 @@ def sphere_or_cylinder_clearance(p: np.ndarray, ob) -> np.ndarray:  # noqa: ANN0
     else:
         d = np.linalg.norm(p - c, axis=1)
     return d - float(ob.radius)
+
+
+def fence_margin(p: np.ndarray, fence) -> np.ndarray:  # noqa: ANN001
+    """Horizontal distance (m) from each row of ``p`` to the boundary of ``fence``, positive
+    on its allowed side (inside an inclusion, outside an exclusion), computed here: the
+    inside test by matplotlib's Path, the distance edge by edge."""
+    from matplotlib.path import Path as MplPath
+
+    xy = np.asarray(p, dtype=float)[:, :2]
+    if fence.polygon is None:
+        inside = np.hypot(*(xy - np.asarray(fence.center)).T) - float(fence.radius)
+        d, is_in = np.abs(inside), inside < 0
+    else:
+        poly = np.asarray(fence.polygon, dtype=float)
+        is_in = MplPath(poly).contains_points(xy)
+        d = np.full(len(xy), np.inf)
+        for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+            ab = b - a
+            t = np.clip(((xy - a) @ ab) / float(ab @ ab), 0.0, 1.0)
+            d = np.minimum(d, np.linalg.norm(xy - (a + t[:, None] * ab), axis=1))
+    signed = np.where(is_in, d, -d)
+    return signed if str(fence.kind) == "inclusion" else -signed
