@@ -25,6 +25,8 @@ from mavcommon.signing import allow_unsigned, signing_timestamp_now
 #: Command rate limit per link (token bucket, wall time): refill per s and burst size.
 CMD_RATE_PER_S = 200.0
 CMD_BURST = 100.0
+#: the largest datagram a batch sends (bytes; well under loopback's and Ethernet's MTU)
+BATCH_BYTES = 1400
 
 
 @dataclass
@@ -123,6 +125,8 @@ class LinkSet:
         self.signing_key = signing_key
         self.on_frame = on_frame
         self.tx_count = 0
+        #: while batching (lockstep: one grant's frames), link index -> frames held back
+        self._batch: dict[int, list[bytes]] | None = None
         self._delayed: list[tuple[float, int, str, int, Any]] = []
         self._seq = 0
         if signing_key is not None:
@@ -150,7 +154,30 @@ class LinkSet:
             self.on_frame(t_sim, buf)
         self._sendto(link, buf)
 
+    def begin_batch(self) -> None:
+        """Hold every frame sent from now on until :meth:`flush` (several MAVLink frames per
+        UDP datagram, as PX4 packs its UDP link: one wake-up of the receiver per datagram)."""
+        if self._batch is None:
+            self._batch = {}
+
+    def flush(self) -> None:
+        """Send the held frames, each link's in order, in datagrams of at most BATCH_BYTES."""
+        batch, self._batch = self._batch, None
+        for index, frames in (batch or {}).items():
+            link = self.links[index]
+            chunk = bytearray()
+            for buf in frames:
+                if chunk and len(chunk) + len(buf) > BATCH_BYTES:
+                    self._sendto(link, bytes(chunk))
+                    chunk = bytearray()
+                chunk += buf
+            if chunk:
+                self._sendto(link, bytes(chunk))
+
     def _sendto(self, link: Link, buf: bytes) -> None:
+        if self._batch is not None:
+            self._batch.setdefault(link.index, []).append(buf)
+            return
         try:
             link.sock.sendto(buf, link.target)
             self.tx_count += 1

@@ -463,11 +463,15 @@ class MockServer:
         grant = LS.Grant(int(m.time_boot_ms), float(m.value) / 1000.0,
                          kind == LS.STATE_GRANT_NAME)
         self.ls_grants += 1
-        if grant.until_s > self.vehicle.t + 1e-9 or self.ls_grants == 1:
-            self._advance(grant)
-        self.send_statustexts()
-        self._emit_now(link, link.mav.named_value_int_encode(
-            int(round(self.vehicle.t * 1000.0)), LS.REPLY_NAME.encode(), grant.seq))
+        self.linkset.begin_batch()
+        try:
+            if grant.until_s > self.vehicle.t + 1e-9 or self.ls_grants == 1:
+                self._advance(grant)
+            self.send_statustexts()
+            self._emit_now(link, link.mav.named_value_int_encode(
+                int(round(self.vehicle.t * 1000.0)), LS.REPLY_NAME.encode(), grant.seq))
+        finally:
+            self.linkset.flush()
         self.ls_halt_wall = time.monotonic()
         self.ls_noticed = False
 
