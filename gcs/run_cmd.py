@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -334,8 +335,8 @@ def _fly(
         finally:
             _restore_sigterm(old_term)
     refused = holder.get("refused")
-    if refused is not None:
-        console.print(f"error: {refused}", style="bold red")
+    if refused is not None:  # found at connect, nothing armed: one line, even with --quiet
+        print(f"error: {refused}", file=sys.stderr)
         return 2
     res = holder.get("result")
     if not isinstance(res, RunResult):

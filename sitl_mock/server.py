@@ -143,7 +143,9 @@ class MockServer:
     # ------------------------------------------------------------------ time
     def sync_physics(self) -> None:
         """Integrate the plant in fixed steps up to the clock's target for now (bounded by
-        the current tick: see :mod:`sitl_mock.clock`)."""
+        the current tick: see :mod:`sitl_mock.clock`). In lockstep only grants advance it."""
+        if self.lockstep:
+            return
         v = self.vehicle
         target = self.clock.target()
         dt = v.physics_dt
