@@ -52,6 +52,7 @@ from gcs.engine.types import (
     SessionEvent,
 )
 from gcs.identify.excitation import AXES, ORBIT_AXES, PIECES, Excitation, build_excitation
+from gcs.link import LockstepMismatch
 from gcs.mission import Mission
 from gcs.record import StepRow
 
@@ -278,16 +279,19 @@ def fly_excitation(
     on_session: Callable[[FlightSession], None] | None = None,
     connect_timeout_s: float = 15.0,
     link_factory: LinkFactory | None = None,
+    lockstep: bool = False,
 ) -> RunResult:
     """Fly the identification flight end to end, headless, as :func:`gcs.engine.run_mission`
     flies a mission: connect, preflight, arm, take off, excitation (``plan_fn(hover)``, default
     :func:`plan_excitation` with its defaults), hold, land; writes the run directory (tlog,
-    control.csv, events, summary.json with the excitation's amplitude and duration)."""
+    control.csv, events, summary.json with the excitation's amplitude and duration).
+    ``lockstep``: fly on lockstep grants; LockstepMismatch (at connect) propagates."""
     plan_fn = plan_fn or (lambda hv: plan_excitation(mission, hv))
     flight = ExcitationFlight(plan_fn)
     session = FlightSession(
         mission, connect_url, out_dir, signing_key=signing_key, time_scale=time_scale,
         on_event=on_event, connect_timeout_s=connect_timeout_s, link_factory=link_factory,
+        lockstep=lockstep,
     )
     if on_session is not None:
         on_session(session)
@@ -305,6 +309,9 @@ def fly_excitation(
             reason = snap.reason or snap.tripped or f"excitation ended: {outcome}"
             if can_command(session):
                 session.land(after_s=mission.plan.hold_s)
+    except LockstepMismatch:
+        session.close()
+        raise
     except ExcitationError as exc:
         reason, result = str(exc), Result.ABORTED
         session.note("failed", reason, "critical")

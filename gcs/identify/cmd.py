@@ -66,6 +66,10 @@ def register(app: typer.Typer) -> None:
             "default: the bundled sitl-mock."),
         speed: float = typer.Option(1.0, "--speed", min=0.01,
                                     help="With --fly: vehicle time / wall time."),
+        lockstep: bool = typer.Option(
+            False, "--lockstep", help="With --fly: fly in lockstep (the bundled mock, or a "
+            "sitl-mock --lockstep at --connect): as fast as the CPU allows, the same fit every "
+            "run (docs/lockstep.md). Excludes --speed."),
         mock_option: list[str] = typer.Option(
             [], "--mock-option", help="With --fly, bundled mock only: KEY=VALUE sitl-mock "
             "option, e.g. plant=px4, wind=0.5,0.3,0 (repeatable)."),
@@ -107,8 +111,12 @@ def register(app: typer.Typer) -> None:
             typer.echo("error: --fly flies and fits its own flight: give no RUN_DIR_OR_TLOG",
                        err=True)
             raise typer.Exit(2)
-        if fly is None and (connect is not None or mock_option or out is not None):
-            typer.echo("error: --connect, --mock-option and --out apply to --fly only", err=True)
+        if fly is None and (connect is not None or mock_option or out is not None or lockstep):
+            typer.echo("error: --connect, --mock-option, --out and --lockstep apply to --fly "
+                       "only", err=True)
+            raise typer.Exit(2)
+        if lockstep and speed != 1.0:
+            typer.echo("error: --lockstep and --speed exclude each other", err=True)
             raise typer.Exit(2)
         # the NMPC horizon the model's prediction error is measured over: the mission to be
         # written (read now, so that a broken one stops us before anything flies), else the
@@ -127,7 +135,8 @@ def register(app: typer.Typer) -> None:
         if fly is not None:
             from .flight import fly_identification
 
-            code, run_dir = fly_identification(fly, connect, speed, mock_option, out)
+            code, run_dir = fly_identification(fly, connect, speed, mock_option, out,
+                                               lockstep=lockstep)
             if run_dir is None:
                 raise typer.Exit(code)
             sources = [run_dir]

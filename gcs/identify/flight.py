@@ -20,14 +20,18 @@ def fly_identification(
     speed: float,
     mock_option: list[str],
     out: Path | None,
+    *,
+    lockstep: bool = False,
 ) -> tuple[int, Path | None]:
     """Fly the excitation; (0, run dir) when it was flown to the end, else (exit code, None)
-    after printing why (2: invalid mission/option, 1: the flight did not complete)."""
+    after printing why (2: invalid mission/option or a lockstep mismatch, 1: the flight did
+    not complete). ``lockstep``: fly on lockstep grants (docs/lockstep.md)."""
     from rich.console import Console
 
     from gcs.bundled_mock import bundled_mock, parse_mock_options
     from gcs.engine import SessionEvent
     from gcs.engine.excitation import fly_excitation
+    from gcs.link import LockstepMismatch
     from gcs.mission import MissionError, load_mission
     from gcs.record import default_run_dir
 
@@ -44,6 +48,8 @@ def fly_identification(
     if connect is not None and mock_opts:
         typer.echo("error: --mock-option applies to the bundled mock only", err=True)
         return 2, None
+    if lockstep and connect is None:
+        mock_opts["lockstep"] = True
     run_dir = out if out is not None else default_run_dir(mission.name + "_identify")
     console = Console(stderr=True)
 
@@ -69,7 +75,12 @@ def fly_identification(
             console.print(f"bundled sitl-mock started (pid {mock.pid}, speed {speed:g}x)")
         else:
             url = connect
-        res = fly_excitation(mission, url, run_dir, time_scale=speed, on_event=on_event)
+        try:
+            res = fly_excitation(mission, url, run_dir, time_scale=speed, on_event=on_event,
+                                 lockstep=lockstep)
+        except LockstepMismatch as exc:  # at connect, nothing armed
+            typer.echo(f"error: {exc}", err=True)
+            return 2, None
     if res.result != "completed":
         console.print(f"identification flight {res.result}: {res.reason}", style="bold red")
         console.print(f"run directory: {res.run_dir}")
