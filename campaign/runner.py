@@ -170,8 +170,10 @@ def run_campaign(
             trial_id=tr.trial_id, mode=spec.mode, mission_text=text,
             mission_file=str(mfile.resolve()), params=tr.params, seed=tr.seed,
             run_dir=str(run_dir.resolve()), speed=spec.speed, timeout_s=spec.timeout_s,
+            lockstep=spec.lockstep,
         )
-        cmd = gcs_run_command(mfile, spec.speed, tr.params, tr.seed, Path("runs") / tr.trial_id)
+        cmd = gcs_run_command(mfile, spec.speed, tr.params, tr.seed, Path("runs") / tr.trial_id,
+                              spec.lockstep)
         commands[tr.trial_id] = (sha, str(mfile), cmd)
     todo = deque(tr for tr in trials if tr.trial_id not in done_ids)
 

@@ -32,6 +32,7 @@ import hashlib
 import math
 import tomllib
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -116,10 +117,28 @@ class SamplingSection(_Strict):
         return self
 
 
-class MockSection(_Strict):
-    """[mock]: mock-mode settings."""
+class MockClock(StrEnum):
+    """How a mock-mode trial's vehicle keeps time (docs/lockstep.md)."""
 
+    #: on the station's lockstep grants: as fast as the CPU allows, a function of the seed
+    LOCKSTEP = "lockstep"
+    #: on the wall clock at ``speed`` x real time
+    WALL = "wall"
+
+
+class MockSection(_Strict):
+    """[mock]: mock-mode settings: ``clock`` (``wall`` unless given; ``lockstep``: trials as
+    fast as the CPU allows, the same every run) and, on the wall clock, ``speed``."""
+
+    clock: MockClock = MockClock.WALL
     speed: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 4.0
+
+    @model_validator(mode="after")
+    def _speed_on_the_wall_clock(self) -> MockSection:
+        if self.clock == MockClock.LOCKSTEP and "speed" in self.model_fields_set:
+            raise ValueError("speed applies to clock = 'wall'; a lockstep trial runs as fast "
+                             "as the CPU allows")
+        return self
 
 
 class SpecFile(_Strict):
@@ -181,6 +200,8 @@ class CampaignSpec:
     repeats: int
     speed: float
     factors: tuple[FactorSpec, ...] = field(default_factory=tuple)
+    #: mock mode: fly each trial in lockstep (``[mock] clock = "lockstep"``)
+    lockstep: bool = False
 
     @property
     def sha(self) -> str:
@@ -432,7 +453,7 @@ def parse_spec(text: str, path: str | Path = "<spec>") -> CampaignSpec:
         missions=tuple(missions), seed=doc.seed, timeout_s=doc.timeout_s,
         max_retries=doc.max_retries, keep_worst=doc.keep_worst, method=doc.sampling.method,
         trials=doc.sampling.trials, repeats=doc.sampling.repeats, speed=doc.mock.speed,
-        factors=tuple(factors),
+        factors=tuple(factors), lockstep=doc.mock.clock == MockClock.LOCKSTEP,
     )
 
 

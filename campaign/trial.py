@@ -85,6 +85,7 @@ class TrialTask:
     run_dir: str
     speed: float = 4.0
     timeout_s: float = 600.0
+    lockstep: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -106,20 +107,24 @@ def mock_options(params: dict[str, Any], seed: int) -> list[str]:
 
 
 def gcs_run_args(
-    mission_file: str | Path, speed: float, params: dict[str, Any], seed: int, out: str | Path
+    mission_file: str | Path, speed: float, params: dict[str, Any], seed: int, out: str | Path,
+    lockstep: bool = False,
 ) -> list[str]:
-    """Arguments after ``gcs`` that fly this trial with the station against the bundled mock."""
-    args = ["run", str(mission_file), "--headless", "--speed", f"{speed:g}"]
+    """Arguments after ``gcs`` that fly this trial with the station against the bundled mock
+    (``lockstep``: ``--lockstep`` instead of ``--speed``)."""
+    clock = ["--lockstep"] if lockstep else ["--speed", f"{speed:g}"]
+    args = ["run", str(mission_file), "--headless", *clock]
     for opt in mock_options(params, seed):
         args += ["--mock-option", opt]
     return args + ["--out", str(out)]
 
 
 def gcs_run_command(
-    mission_file: str | Path, speed: float, params: dict[str, Any], seed: int, out: str | Path
+    mission_file: str | Path, speed: float, params: dict[str, Any], seed: int, out: str | Path,
+    lockstep: bool = False,
 ) -> str:
     """The shell command line (``gcs run ...``) reproducing a trial on the bundled mock."""
-    return shlex.join(["gcs", *gcs_run_args(mission_file, speed, params, seed, out)])
+    return shlex.join(["gcs", *gcs_run_args(mission_file, speed, params, seed, out, lockstep)])
 
 
 def mission_sha(text: str) -> str:
@@ -395,7 +400,8 @@ def run_mock_trial(task: TrialTask) -> dict[str, Any]:
     run_dir = Path(task.run_dir)
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     args = [sys.executable, "-m", "gcs.cli",
-            *gcs_run_args(mission_file, task.speed, task.params, task.seed, run_dir), "--quiet"]
+            *gcs_run_args(mission_file, task.speed, task.params, task.seed, run_dir,
+                          task.lockstep), "--quiet"]
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO_ROOT) + (os.pathsep + env["PYTHONPATH"]
                                           if env.get("PYTHONPATH") else "")
