@@ -28,11 +28,13 @@ _COMMAND_MODULES: list[str] = [
     "gcs.fly_cmd",
     "gcs.run_cmd",
     "gcs.report",
+    "gcs.web.cmd",
     "gcs.mission_import.cmd",
     # the offline study (its own package; gcs -> study, never the reverse)
     "study.reproduce",
     "study.bench",
     "gcs.identify.cmd",
+    "gcs.params.cmd",
     "campaign.cli",
 ]
 

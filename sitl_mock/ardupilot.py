@@ -156,6 +156,7 @@ PARAM_DEFS_ARDUPILOT: tuple[ParamDef, ...] = tuple(
     ParamDef("RTL_SPEED", 0.0, "f", 0.0, 2000.0, "RTL horizontal speed (cm/s); 0: WPNAV_SPEED"),
     ParamDef("PSC_POSXY_P", 1.0, "f", 0.0, 5.0, "horizontal position gain (1/s)"),
     ParamDef("PSC_POSZ_P", 1.0, "f", 0.0, 5.0, "vertical position gain (1/s)"),
+    ParamDef("ANGLE_MAX", 3000, "i", 1000, 8000, "lean angle limit (cdeg)"),
     ParamDef("ATC_SLEW_YAW", 6000.0, "f", 500.0, 18000.0,
              "yaw rate limit in auto modes (cdeg/s)"),
     ParamDef("FS_GCS_ENABLE", 0, "i", 0, 7,

@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from . import vehicle as V
 from .links import Link
 from .lockstep import grant_name
-from .params import ParamError
+from .params import ParamError, ParamTypeMismatch
 from .telemetry import AUTOPILOT_VERSION, HOME_POSITION, set_interval
 
 if TYPE_CHECKING:
@@ -236,6 +236,10 @@ class Commands:
         try:
             self.srv.params.set(name, self.srv.dialect.decode_param(
                 d, float(m.param_value), int(m.param_type)))
+        except ParamTypeMismatch as exc:  # PX4: ignored, no PARAM_VALUE
+            self.srv.count("param_type_mismatch")
+            self.srv.vehicle.say(V.SEV_WARNING, f"Param set: {exc}")
+            return
         except ParamError as exc:
             self.srv.count("param_rejected")
             self.srv.vehicle.say(V.SEV_WARNING, f"Param set: {exc}")

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 #: MAV_PARAM_TYPE values used here.
 PARAM_TYPE_INT32 = 6
 PARAM_TYPE_REAL32 = 9
-_INT_TYPES = {1, 2, 3, 4, 5, 6}  # UINT8..INT32 (all decoded bytewise as int32/uint32 here)
 
 
 @dataclass(frozen=True)
@@ -76,6 +75,12 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     ParamDef("NAV_DLL_ACT", 0, "i", 0, 6,
              "GCS link-loss action: 0 off, 1 Hold, 2 RTL, 3 Land, 5 Terminate, 6 Disarm"),
     ParamDef("COM_DL_LOSS_T", 10, "i", 1, 300, "GCS heartbeat loss timeout (s)"),
+    ParamDef("COM_RC_LOSS_T", 0.5, "f", 0.0, 35.0, "RC loss timeout (s)"),
+    ParamDef("NAV_RCL_ACT", 2, "i", 1, 6,
+             "RC loss action: 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm"),
+    ParamDef("COM_RCL_EXCEPT", 0, "i", 0, 31,
+             "modes ignoring RC loss (bits): 0 Mission, 1 Auto, 2 Offboard, 3 External, 4 Alt "
+             "cruise"),
     # --- identity -------------------------------------------------------------------------
     ParamDef("MAV_SYS_ID", 1, "i", 1, 250, "MAVLink system id (read at start-up)"),
     ParamDef("MAV_TYPE", 2, "i", 0, 50, "MAV_TYPE reported (2 = quadrotor)"),
@@ -86,6 +91,11 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
 
 class ParamError(ValueError):
     """A PARAM_SET named an unknown parameter or gave a value out of range."""
+
+
+class ParamTypeMismatch(ParamError):
+    """A PARAM_SET whose MAV_PARAM_TYPE is not the parameter's: PX4 ignores it (no
+    PARAM_VALUE, "param types mismatch" on its console; mavlink_parameters.cpp)."""
 
 
 class ParamStore:
@@ -147,8 +157,13 @@ def encode_wire(d: ParamDef, value: float) -> tuple[float, int]:
 
 
 def decode_wire(d: ParamDef, wire_value: float, wire_type: int) -> float:
-    """Value from a PARAM_SET: INT types decoded bytewise; REAL32 for an int param is rounded."""
-    if wire_type in _INT_TYPES:
-        raw = struct.unpack("<i", struct.pack("<f", wire_value))[0]
-        return float(raw)
-    return float(wire_value)
+    """Value from a PARAM_SET, as PX4 takes it: an INT32 parameter only from an INT32 set
+    (decoded bytewise), a REAL32 one only from a REAL32 set; any other pairing raises
+    :class:`ParamTypeMismatch` (PX4 ignores such a set)."""
+    if d.kind == "i" and wire_type == PARAM_TYPE_INT32:
+        return float(struct.unpack("<i", struct.pack("<f", wire_value))[0])
+    if d.kind == "f" and wire_type == PARAM_TYPE_REAL32:
+        return float(wire_value)
+    raise ParamTypeMismatch(
+        f"{d.name}: param types mismatch (set as MAV_PARAM_TYPE {wire_type}, the parameter is "
+        f"{'INT32' if d.kind == 'i' else 'REAL32'})")

@@ -95,6 +95,8 @@ class VehicleLink:
         self.statustexts: list[tuple[float, int, str]] = []
         #: PARAM_VALUEs received: name -> (value, monotonic wall s of reception)
         self._params: dict[str, tuple[float, float]] = {}
+        #: callables given every received frame (receive thread): :meth:`add_message_tap`
+        self._taps: list[Callable[[Any, float], bool]] = []
         self._transport = MavTransport(
             url,
             on_message=self._handle,
@@ -176,6 +178,11 @@ class VehicleLink:
     def _handle(self, msg: Any, now: float) -> None:
         """Receive thread: decode one frame and apply it."""
         self._msg_count += 1
+        for tap in self._taps:
+            with contextlib.suppress(Exception):  # a protocol client must not kill this thread
+                if tap(msg, now):
+                    with self._cond:
+                        self._cond.notify_all()
         if msg.get_type() == "NAMED_VALUE_INT" and _name(msg) == REPLY_NAME:
             self._on_lockstep(msg, now)
             return
@@ -683,6 +690,25 @@ class VehicleLink:
             if value is not None:
                 return value
         return None
+
+    # ------------------------------------------------------------------ other protocols
+    def add_message_tap(self, tap: Callable[[Any, float], bool]) -> Callable[[], None]:
+        """Give ``tap(msg, monotonic_wall_s)`` every received frame (on the receive thread,
+        before it is decoded; keep it cheap) for a protocol client of its own (parameters,
+        logs); a True return wakes :meth:`wait_for`, so the client waits with it. Returns
+        the function removing the tap."""
+        self._taps = [*self._taps, tap]
+
+        def remove() -> None:
+            self._taps = [t for t in self._taps if t is not tap]
+
+        return remove
+
+    def send_message(self, send: Callable[[Any], None]) -> bool:
+        """Send what ``send(mav)`` builds (e.g. ``lambda mav: mav.log_request_list_send(...)``)
+        through this link's lock (and, in lockstep, with the next wait's barrier)."""
+        self._sent()
+        return self._transport.send(send)
 
     def recent_statustext(self, since_wall: float) -> str:
         """The vehicle's STATUSTEXTs since ``since_wall`` (monotonic s), joined by '; '."""
