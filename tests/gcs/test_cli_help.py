@@ -24,6 +24,7 @@ DOES = {
     "campaign": "campaign",
     "import": "planner",
     "export": "qgroundcontrol",
+    "params": "parameters",
 }
 
 
