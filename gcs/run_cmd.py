@@ -83,6 +83,18 @@ def register(app: typer.Typer) -> None:
             "fast as the CPU allows; the flight is a function of mission, options and seed "
             "(docs/lockstep.md). Excludes --speed.",
         ),
+        web: str | None = typer.Option(
+            None, "--web", metavar="[HOST:]PORT",
+            help="Headless: a read-only live web view of the flight at HOST:PORT "
+            "(default host 127.0.0.1; docs/web.md).",
+        ),
+        web_public: bool = typer.Option(
+            False, "--web-public", help="--web on a non-loopback address (needs the token)."
+        ),
+        web_token: str | None = typer.Option(
+            None, "--web-token", envvar="GCS_WEB_TOKEN",
+            help="Token the web page must present (generated with --web-public if not given).",
+        ),
         keep_guid_timeout: bool = typer.Option(
             False,
             "--keep-guid-timeout",
@@ -177,9 +189,20 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"mission refused{tag}: {plan.reason(strict)}", err=True)
             raise typer.Exit(2)
         run_dir = out if out is not None else default_run_dir(m.name)
+        web_opts = None
+        if web is not None:
+            from gcs.web.live import WebError, web_options
+
+            try:
+                web_opts = web_options(web, public=web_public, token=web_token,
+                                       runs_root=run_dir.parent)
+            except WebError as exc:
+                typer.echo(f"error: {exc}", err=True)
+                raise typer.Exit(2) from None
         code = _fly(
             m, mission, connect, run_dir, speed, key, signing_key, quiet, mock_opts,
             restore_params=not keep_guid_timeout, strict=strict, plan=plan, lockstep=lockstep,
+            web=web_opts,
         )
         raise typer.Exit(code)
 
@@ -224,6 +247,7 @@ def _fly(
     strict: bool = False,
     plan: PlanReport | None = None,
     lockstep: bool = False,
+    web: Any = None,
 ) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -298,6 +322,11 @@ def _fly(
             )
         else:
             url = connect
+        if web is not None:  # the read-only web view (gcs.web): pulls snapshots, never blocks
+            from gcs.web.live import serving, session_sources
+
+            stack.enter_context(serving(web, session_sources(lambda: holder.get("session")),
+                                        title=m.name, say=console.print))
         worker = threading.Thread(target=fly, args=(url,), name="gcs-run", daemon=True)
         worker.start()
         progress = Progress(

@@ -1,0 +1,94 @@
+"""The web view around a flight: what ``gcs run --headless --web`` (and the fleet run) wrap
+the flight in. :func:`web_options` checks the address and token rules before anything flies
+(a :class:`~gcs.web.server.WebError` is a usage error); :func:`serving` then starts the feed
+and the server for the flight's duration. A server that cannot start is reported with
+``say`` and the flight goes on without it; one that fails later ends only itself.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.web.feed import LiveFeed, Sources, Vehicle
+from gcs.web.server import Bind, WebError, WebServer, check_bind, parse_address
+
+
+@dataclass(frozen=True)
+class WebOptions:
+    """A checked ``--web`` request: where to bind (and the token), and the run folder the
+    page's run browser shows (None: none)."""
+
+    bind: Bind
+    runs_root: Path | None
+
+
+def web_options(address: str, *, public: bool = False, token: str | None = None,
+                runs_root: Path | None = None) -> WebOptions:
+    """``--web [HOST:]PORT`` with ``--web-public``/``--web-token`` checked
+    (:func:`gcs.web.server.check_bind`); raises WebError."""
+    host, port = parse_address(address)
+    return WebOptions(check_bind(host, port, public=public, token=token), runs_root)
+
+
+def session_sources(get_session: Callable[[], Any]) -> Sources:
+    """Sources of one vehicle: the session ``get_session()`` returns once it exists, named
+    after its mission, in its home frame."""
+
+    def sources() -> dict[str, Vehicle]:
+        s = get_session()
+        if s is None:
+            return {}
+        return {s.mission.name: Vehicle(s, np.zeros(3))}
+
+    return sources
+
+
+def fleet_sources(get_flight: Callable[[], Any]) -> Sources:
+    """Sources of a fleet: every session of the :class:`gcs.fleet.flight.FleetFlight`
+    ``get_flight()`` returns, in the fleet's shared frame (shifted by each vehicle's home)."""
+
+    def sources() -> dict[str, Vehicle]:
+        flight = get_flight()
+        if flight is None:
+            return {}
+        return {name: Vehicle(s, np.asarray(flight.fleet.vehicle(name).home, float))
+                for name, s in list(flight.sessions.items())}
+
+    return sources
+
+
+@contextlib.contextmanager
+def serving(opts: WebOptions, sources: Sources, *, title: str = "",
+            separation_m: float | None = None,
+            say: Callable[[str], None] = print) -> Iterator[WebServer | None]:
+    """Feed and server running for the ``with`` block (the server, or None when it could not
+    start). At the end the feed polls once more and the pages get that last frame before the
+    server stops."""
+    from gcs.web.app import POLL_S, build_app
+
+    feed = LiveFeed(sources, title=title, separation_m=separation_m)
+    app = build_app(feed, opts.runs_root, token=opts.bind.token)
+    server: WebServer | None = None
+    try:
+        server = WebServer(app, opts.bind)
+        say(f"web view (read-only): {server.start()}")
+        feed.start()
+    except (WebError, OSError) as exc:
+        say(f"warning: {exc}; flying without the web view")
+        server = None
+    try:
+        yield server
+    finally:
+        if server is not None:
+            with contextlib.suppress(Exception):
+                feed.stop()
+                if app.state.live.clients:
+                    time.sleep(4 * POLL_S)  # the last frame out to the pages
+            server.stop()
