@@ -149,10 +149,10 @@ def register(app: typer.Typer) -> None:
         """The vehicle's parameters as QGroundControl .params files (tab-separated: vehicle
         id, component id, name, value, MAV_PARAM_TYPE).
 
-        pull: --connect URL --out FILE, or FLEET.toml --out DIR (one file per vehicle, and
-        the parameters that differ between them). diff: two sources (files, or a file and
+        PULL --connect URL --out FILE, or FLEET.toml --out DIR (one file per vehicle, and
+        the parameters that differ between them). DIFF two sources (files, or a file and
         --connect), or a fleet file: each difference, the odd vehicle marked; exit 1 if any
-        differ. push FILE --connect URL: shows each change, asks (unless --yes), writes each
+        differ. PUSH FILE --connect URL: shows each change, asks (unless --yes), writes each
         and reads it back; an unknown name, a wrong type or a value the vehicle rejects is
         named and the rest still written (exit 1). Bad input: exit 2."""
         files = list(files or [])
