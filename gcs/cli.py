@@ -29,7 +29,6 @@ _COMMAND_MODULES: list[str] = [
     "gcs.run_cmd",
     "gcs.report",
     "gcs.web.cmd",
-    "gcs.web.cmd",
     "gcs.mission_import.cmd",
     # the offline study (its own package; gcs -> study, never the reverse)
     "study.reproduce",
