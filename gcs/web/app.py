@@ -5,7 +5,8 @@ that only sends; no route reaches a session's commands, the link or a file write
 :class:`Guard` middleware, in front of every route, refuses
 
 * any method but GET and HEAD (405), a request with a body (413), a request target longer
-  than :data:`MAX_TARGET` bytes (414);
+  than :data:`MAX_TARGET` bytes (414), headers above :data:`MAX_HEADERS` bytes (431; uvicorn
+  itself drops a head that stays incomplete beyond 16 KiB);
 * without the right token (when one is set): 401, or the WebSocket closed before accept
   (the token: query ``token=`` or header ``X-GCS-Token``, compared in constant time).
 
@@ -40,6 +41,8 @@ from gcs.web.runs import PathRefused, ReplayCache, list_runs, run_files, served_
 STATIC = Path(__file__).parent / "static"
 #: Longest request target (path + query) accepted, bytes.
 MAX_TARGET = 2048
+#: Largest request head (all header names and values) accepted, bytes.
+MAX_HEADERS = 16 * 1024
 #: Wall seconds a WebSocket send may take before that page is dropped.
 SEND_TIMEOUT_S = 2.0
 #: How often a page's sender looks for a new frame (s); the feed makes them at <= 10 Hz.
@@ -76,23 +79,27 @@ class Guard:
             await self.app(scope, receive, send)
             return
         target = len(scope.get("raw_path") or b"") + len(scope.get("query_string") or b"")
+        head = sum(len(k) + len(v) for k, v in scope.get("headers", []))
         if scope["type"] == "websocket":
-            if target > MAX_TARGET or not token_ok(self.token, _given_token(scope)):
+            too_big = target > MAX_TARGET or head > MAX_HEADERS
+            if too_big or not token_ok(self.token, _given_token(scope)):
                 await send({"type": "websocket.close", "code": 1008})
                 return
             await self.app(scope, receive, send)
             return
-        refusal = self._refusal(scope, target)
+        refusal = self._refusal(scope, target, head)
         if refusal is not None:
             await refusal(scope, receive, send)
             return
         await self.app(scope, receive, send)
 
-    def _refusal(self, scope: Scope, target: int) -> Response | None:
+    def _refusal(self, scope: Scope, target: int, head: int) -> Response | None:
         if scope["method"] not in ("GET", "HEAD"):
             return PlainTextResponse("read-only: GET only\n", 405, headers={"Allow": "GET, HEAD"})
         if target > MAX_TARGET:
             return PlainTextResponse("request target too long\n", 414)
+        if head > MAX_HEADERS:
+            return PlainTextResponse("request headers too large\n", 431)
         headers = dict(scope.get("headers", []))
         length = headers.get(b"content-length", b"0").strip()
         if b"transfer-encoding" in headers or (length not in (b"", b"0")):
@@ -113,7 +120,8 @@ class LiveSocket:
 
     async def endpoint(self, ws: WebSocket) -> None:
         if self.feed is None or self.clients >= self.max_clients:
-            self.refused += 1
+            self.refused += 1  # told "try again later" (a browser shows no reason before accept)
+            await ws.accept()
             await ws.close(code=1013)
             return
         self.clients += 1

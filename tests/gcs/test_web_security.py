@@ -1,0 +1,289 @@
+"""The web view is read-only and survives bad input (gcs.web.app, gcs.web.server): only GET,
+no path out of the run folder, oversized requests, malformed WebSocket frames and a flood of
+connections refused, the token enforced — each time the server stays up. The last test does
+all of it during a lockstep flight and finds the flight identical to one flown without."""
+
+from __future__ import annotations
+
+import base64
+import os
+import socket
+import struct
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from webtools import ROOT, free_port, get, raw_request, start_flight, wait_up, ws_messages
+
+from gcs.engine import FlightSession
+from gcs.mission import load_mission
+from gcs.web.app import build_app, token_ok
+from gcs.web.feed import LiveFeed, Vehicle
+from gcs.web.server import Bind, WebError, WebServer, check_bind, parse_address
+
+MISSION = "missions/paper_obstacle.toml"
+
+
+@pytest.fixture
+def runs(tmp_path: Path) -> Path:
+    """runs/ with one run directory (summary, report, a PNG); a secret beside it."""
+    root = tmp_path / "runs"
+    run = root / "20260101T000000Z_demo"
+    run.mkdir(parents=True)
+    (run / "summary.json").write_text('{"mission": "demo", "result": "completed"}')
+    (run / "report.md").write_text("# report\n")
+    (run / "plot.png").write_bytes(b"\x89PNG fake")
+    (tmp_path / "secret.png").write_bytes(b"SECRET-OUTSIDE")
+    (root / "escape").symlink_to(tmp_path)
+    return root
+
+
+def _serve(tmp_path: Path, runs: Path, token: str | None = None, max_clients: int = 4):
+    session = FlightSession(load_mission(ROOT / MISSION), "udpin:127.0.0.1:9", tmp_path / "live")
+    feed = LiveFeed(lambda: {"demo": Vehicle(session, np.zeros(3))})
+    feed.start()
+    server = WebServer(build_app(feed, runs, token=token, max_clients=max_clients),
+                       Bind("127.0.0.1", free_port(), token), max_connections=32)
+    server.start()
+    return server, feed, session
+
+
+@pytest.fixture
+def server(tmp_path: Path, runs: Path):
+    srv, feed, session = _serve(tmp_path, runs)
+    yield srv
+    srv.stop()
+    feed.stop()
+    session.close()
+
+
+def _up(port: int) -> None:
+    """The server still answers a plain GET."""
+    code, body = get(port, "/api/info")
+    assert code == 200 and b'"live":true' in body
+
+
+def test_only_get_and_head(server: WebServer) -> None:
+    port = server.bind.port
+    for method in ("POST", "PUT", "DELETE", "PATCH", "OPTIONS", "TRACE"):
+        for target in ("/", "/api/runs", "/ws", "/runs/20260101T000000Z_demo/report.md"):
+            code, _ = get(port, target, method=method)
+            assert code == 405, (method, target, code)
+    assert get(port, "/", method="HEAD")[0] == 200
+    _up(port)
+
+
+def test_path_traversal_refused(server: WebServer, runs: Path) -> None:
+    port = server.bind.port
+    good = "/runs/20260101T000000Z_demo/plot.png"
+    assert get(port, good) == (200, b"\x89PNG fake")
+    for target in (
+        "/runs/../secret.png", "/runs/..%2Fsecret.png", "/runs/%2e%2e/secret.png",
+        "/runs/20260101T000000Z_demo/../../secret.png", "/runs/%2E%2E%2Fsecret.png",
+        "/runs/escape/secret.png", "/runs//etc/passwd", "/runs/%2Fetc%2Fpasswd",
+        "/api/run/..", "/api/run/%2e%2e", "/api/replay/../..", "/runs/.%2e/secret.png",
+        "/runs/20260101T000000Z_demo/%00.png", "/runs/..\\secret.png",
+    ):
+        code, body = get(port, target)
+        assert code in (400, 404), (target, code)
+        assert b"SECRET" not in body and b"root:" not in body, target
+    _up(port)
+
+
+def test_oversized_requests_refused(server: WebServer) -> None:
+    port = server.bind.port
+    assert get(port, "/api/runs?x=" + "a" * 5000)[0] == 414
+    big_header = "X-Big: " + "b" * 40000 + "\r\n"
+    code, _ = get(port, "/", headers=big_header)
+    assert code in (None, 400, 413, 431)
+    code, _ = raw_request(port, b"GET / HTTP/1.1\r\nHost: x\r\nContent-Length: 100000\r\n"
+                                b"Connection: close\r\n\r\n" + b"z" * 1000)
+    assert code == 413
+    code, _ = raw_request(port, b"GET / HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n"
+                                b"Connection: close\r\n\r\n5\r\nhello\r\n0\r\n\r\n")
+    assert code == 413
+    _up(port)
+
+
+def _ws_handshake(port: int) -> socket.socket:
+    s = socket.create_connection(("127.0.0.1", port), timeout=5)
+    key = base64.b64encode(os.urandom(16)).decode()
+    s.sendall((f"GET /ws HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\n"
+               f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+               f"Sec-WebSocket-Version: 13\r\n\r\n").encode())
+    head = b""
+    while b"\r\n\r\n" not in head:
+        head += s.recv(4096)
+    assert head.startswith(b"HTTP/1.1 101"), head[:80]
+    return s
+
+
+def _closed_by_server(s: socket.socket, timeout_s: float = 10.0) -> bool:
+    s.settimeout(timeout_s)
+    try:
+        while s.recv(65536):
+            pass
+        return True
+    except ConnectionResetError:
+        return True
+    except TimeoutError:
+        return False
+
+
+def _masked(opcode: int, payload: bytes, fin: bool = True, rsv: int = 0) -> bytes:
+    mask = os.urandom(4)
+    b0 = (0x80 if fin else 0) | rsv | opcode
+    n = len(payload)
+    if n < 126:
+        head = struct.pack("!BB", b0, 0x80 | n)
+    elif n < 65536:
+        head = struct.pack("!BBH", b0, 0x80 | 126, n)
+    else:
+        head = struct.pack("!BBQ", b0, 0x80 | 127, n)
+    return head + mask + bytes(c ^ mask[i % 4] for i, c in enumerate(payload))
+
+
+@pytest.mark.parametrize("frame", [
+    b"\x81\x05hello",  # unmasked client frame
+    _masked(0x3, b"reserved opcode"),
+    _masked(0x1, b"rsv bits", rsv=0x40),
+    _masked(0x1, b"\xff\xfe not utf-8"),
+    _masked(0x9, b"p" * 200),  # a control frame longer than 125 bytes
+    _masked(0x1, b"x" * 10000),  # above ws_max_size
+    b"\x00\xff" + os.urandom(64),  # noise
+])
+def test_malformed_websocket_frames_refused(server: WebServer, frame: bytes) -> None:
+    port = server.bind.port
+    s = _ws_handshake(port)
+    s.sendall(frame)
+    assert _closed_by_server(s), "the server kept a connection that sent a malformed frame"
+    s.close()
+    assert ws_messages(port)[0]["type"] == "init"  # the next page is served
+    _up(port)
+
+
+def test_text_from_a_page_is_ignored(server: WebServer) -> None:
+    from websockets.sync.client import connect
+
+    with connect(f"ws://127.0.0.1:{server.bind.port}/ws") as ws:
+        assert '"type": "init"' in ws.recv(timeout=10)
+        ws.send('{"command": "arm"}')
+        ws.send("not json at all")
+        assert '"type": "frame"' in ws.recv(timeout=10)  # still fed, nothing done
+
+
+def test_connection_flood_refused_and_survived(server: WebServer) -> None:
+    port = server.bind.port
+    socks = []
+    for i in range(300):
+        s = socket.create_connection(("127.0.0.1", port), timeout=5)
+        if i % 2:
+            s.sendall(b"GET / HTTP/1.1\r\nHost: x\r\n")  # a head never finished
+        socks.append(s)
+    refused = 0
+    for _ in range(5):
+        code, _ = get(port, "/api/info")
+        refused += code in (None, 503)
+    assert refused, "300 open connections and a 32-connection cap, yet nothing was refused"
+    for s in socks:
+        s.close()
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and get(port, "/api/info")[0] != 200:
+        time.sleep(0.2)
+    _up(port)
+
+
+def test_websocket_pages_capped(server: WebServer) -> None:
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    url = f"ws://127.0.0.1:{server.bind.port}/ws"
+    pages = [connect(url, max_size=None) for _ in range(4)]
+    for p in pages:
+        assert '"init"' in p.recv(timeout=10)
+    extra = connect(url)
+    with pytest.raises(ConnectionClosed) as info:
+        extra.recv(timeout=10)
+    assert info.value.rcvd is not None and info.value.rcvd.code == 1013
+    pages.pop().close()
+    time.sleep(0.3)
+    with connect(url) as again:
+        assert '"init"' in again.recv(timeout=10)
+    for p in pages:
+        p.close()
+
+
+def test_token_refused_when_wrong(tmp_path: Path, runs: Path) -> None:
+    from websockets.exceptions import InvalidStatus
+
+    srv, feed, session = _serve(tmp_path, runs, token="s3cret-token")
+    port = srv.bind.port
+    try:
+        for target in ("/", "/api/runs", "/api/info", "/runs/20260101T000000Z_demo/plot.png"):
+            assert get(port, target)[0] == 401
+            assert get(port, target + "?token=wrong")[0] == 401
+            assert get(port, target + "?token=s3cret-token")[0] == 200
+        assert get(port, "/api/runs", headers="X-GCS-Token: s3cret-token\r\n")[0] == 200
+        assert get(port, "/api/runs", headers="X-GCS-Token: s3cret-tokeX\r\n")[0] == 401
+        with pytest.raises(InvalidStatus):
+            ws_messages(port, token="wrong")
+        assert ws_messages(port, token="s3cret-token")[0]["type"] == "init"
+    finally:
+        srv.stop()
+        feed.stop()
+        session.close()
+
+
+def test_bind_rules() -> None:
+    assert parse_address("8080") == ("127.0.0.1", 8080)
+    assert parse_address("0.0.0.0:81") == ("0.0.0.0", 81)
+    assert parse_address("[::1]:82") == ("::1", 82)
+    for bad in ("x", "1.2.3.4:99999", "host:"):
+        with pytest.raises(WebError):
+            parse_address(bad)
+    assert check_bind("127.0.0.1", 80, public=False, token=None).token is None
+    with pytest.raises(WebError, match="--web-public"):
+        check_bind("0.0.0.0", 80, public=False, token="t")
+    generated = check_bind("0.0.0.0", 80, public=True, token=None).token
+    assert generated and len(generated) >= 24
+    assert check_bind("192.168.1.5", 80, public=True, token="mine").token == "mine"
+    assert token_ok(None, None) and token_ok("a", "a")
+    assert not token_ok("a", None) and not token_ok("a", "b") and not token_ok("a", "")
+
+
+def test_public_address_needs_the_flag(tmp_path: Path) -> None:
+    import subprocess
+
+    from webtools import GCS
+
+    res = subprocess.run([str(GCS), "run", str(ROOT / MISSION), "--headless", "--lockstep",
+                          "--web", "0.0.0.0:8000", "--out", str(tmp_path / "run2")],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert res.returncode == 2 and "--web-public" in res.stderr
+    assert not (tmp_path / "run2").exists()  # nothing was started
+
+
+@pytest.mark.integration
+def test_abuse_during_a_flight_leaves_it_untouched(tmp_path: Path, lockstep_flight) -> None:
+    """Everything above at a live server while a lockstep flight flies: the flight is the
+    same, message for message, as one flown with no web view at all."""
+    port = free_port()
+    proc = start_flight(MISSION, tmp_path / "abused", port, "--lockstep")
+    wait_up(port, proc=proc)
+    for method in ("POST", "PUT", "DELETE"):
+        assert get(port, "/", method=method)[0] == 405
+    assert get(port, "/runs/../../etc/passwd")[0] == 404
+    assert get(port, "/api/runs?x=" + "a" * 5000)[0] == 414
+    s = _ws_handshake(port)
+    s.sendall(_masked(0x3, b"junk"))
+    assert _closed_by_server(s)
+    flood = [socket.create_connection(("127.0.0.1", port), timeout=5) for _ in range(100)]
+    for f in flood:
+        f.close()
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    plain = lockstep_flight(MISSION, name="plain")
+    from gcs.testing import compare_flights
+
+    assert compare_flights(tmp_path / "abused", plain.run_dir) == []
