@@ -39,6 +39,33 @@ def print_autopilot_notes() -> None:
             typer.echo(f"  {ap.name}: {note}")
 
 
+def print_vehicle_param_checks(mission: Mission, url: str, lockstep: bool = False) -> bool:
+    """Read the vehicle's offboard parameters on ``url`` and print one line per check against
+    ``mission`` (:mod:`gcs.params.offboard`). True if one refuses; typer.Exit(2) if the
+    vehicle cannot be reached."""
+    from gcs.params.offboard import Dialect, Verdict
+    from gcs.params.preflight import vehicle_checks
+    from gcs.params.vehicles import VehicleParamsError, open_link
+    from gcs.params.wire import MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    try:
+        with open_link(url, lockstep) as link:
+            st = link.telemetry()
+            dialect = (Dialect.ARDUPILOT if st.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA
+                       else Dialect.PX4)
+            checks = vehicle_checks(link, dialect, mission)
+    except VehicleParamsError as exc:
+        typer.echo(f"--connect: {exc}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"offboard parameters of the {dialect.value} vehicle on {url}:")
+    for c in checks:
+        typer.echo(f"  {c.line()}")
+    refused = [c for c in checks if c.verdict is Verdict.REFUSE]
+    if refused:
+        typer.echo(f"mission refused: {refused[0].name}: {refused[0].detail}", err=True)
+    return bool(refused)
+
+
 def register(app: typer.Typer) -> None:
     @app.command(
         "check", short_help="Validate a mission: preflight, whole-flight plan, feasibility."
@@ -51,6 +78,10 @@ def register(app: typer.Typer) -> None:
         origin: str = typer.Option(
             "", "--origin", help="LAT,LON,ALT (m AMSL) standing in for the vehicle's origin of "
             "an [origin] source = ... mission (docs/missions-geo.md)."
+        ),
+        connect: str = typer.Option(
+            "", "--connect", help="Also read the vehicle's offboard parameters (speed limits, "
+            "loss timeout and action, RC-loss exceptions) and check them against the mission."
         ),
     ) -> None:
         """Validate MISSION and print preflight numbers (Theorem 1 margin), the whole-flight
@@ -123,6 +154,9 @@ def register(app: typer.Typer) -> None:
                 "the certified fallback h(x) may saturate. The flight may still be fine.[/]"
             )
         print_autopilot_notes()
-        if print_plan_report(m, strict):
+        refused = print_plan_report(m, strict)
+        if connect and print_vehicle_param_checks(m, connect):
+            refused = True
+        if refused:
             raise typer.Exit(2)
         console.print("[green]mission valid[/]")

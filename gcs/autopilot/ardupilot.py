@@ -168,6 +168,17 @@ class ArduPilotAutopilot(Autopilot):
         return None
 
     def prepare(self, ops: FlightOps) -> Prepared:
+        """GUID_TIMEOUT set (:meth:`_guid_timeout`), then the offboard parameters read and
+        checked against the mission (WPNAV_SPEED*, ANGLE_MAX, ATC_SLEW_YAW, GUID_TIMEOUT and
+        FS_GCS_*: :mod:`gcs.params.offboard`)."""
+        from gcs.params.offboard import Dialect
+        from gcs.params.preflight import ops_checks
+
+        done = self._guid_timeout(ops)
+        return Prepared(done.checks + tuple(ops_checks(ops, Dialect.ARDUPILOT)),
+                        done.changed_params)
+
+    def _guid_timeout(self, ops: FlightOps) -> Prepared:
         """GUID_TIMEOUT -> :data:`STATION_GUID_TIMEOUT_S`, confirmed by PARAM_VALUE; the
         previous value is returned for the engine to restore."""
         link = ops.link()

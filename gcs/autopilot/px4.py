@@ -19,7 +19,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from gcs.autopilot.base import Autopilot, FlightOps, ModeId, TakeoffPlan, TargetFn, register
+from gcs.autopilot.base import (
+    Autopilot,
+    FlightOps,
+    ModeId,
+    Prepared,
+    TakeoffPlan,
+    TargetFn,
+    register,
+)
 from mavcommon import px4
 
 if TYPE_CHECKING:
@@ -104,6 +112,15 @@ class PX4Autopilot(Autopilot):
         }
 
     # ------------------------------------------------------------------ sequences
+    def prepare(self, ops: FlightOps) -> Prepared:
+        """Read the offboard parameters and check them against the mission (speed limits,
+        COM_OF_LOSS_T/COM_OBL_RC_ACT, COM_RCL_EXCEPT: :mod:`gcs.params.offboard`); nothing
+        is changed."""
+        from gcs.params.offboard import Dialect
+        from gcs.params.preflight import ops_checks
+
+        return Prepared(tuple(ops_checks(ops, Dialect.PX4)))
+
     def arm(self, ops: FlightOps) -> None:
         """Hold (AUTO.LOITER), then arm, confirmed from HEARTBEAT; refused: the vehicle's
         STATUSTEXTs since the command are the reason."""

@@ -1,0 +1,57 @@
+"""The offboard parameters read from the vehicle and checked (:mod:`gcs.params.offboard`),
+for the engine's preflight (through the autopilot modules' ``prepare``) and ``gcs check
+--connect``. A REFUSE blocks arming; a WARN is shown and flown."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from gcs.params.offboard import Dialect, ParamCheck, Verdict, mission_checks, needed
+from gcs.params.wire import Encoding, ParamType, decode
+
+#: The INT32 parameters among those checked (PX4 sends them bytewise): from PX4's
+#: commander_params.c / module.yaml; ArduPilot's arrive C-cast, so need no table.
+PX4_INT32 = frozenset({"COM_OBL_RC_ACT", "COM_RCL_EXCEPT", "NAV_RCL_ACT", "NAV_DLL_ACT",
+                       "COM_DL_LOSS_T"})
+
+if TYPE_CHECKING:
+    from gcs.link import VehicleLink
+
+
+def read_values(link: VehicleLink, dialect: Dialect, timeout_s: float = 0.5,
+                retries: int = 1) -> dict[str, float | None]:
+    """name -> value of ``dialect``'s checked parameters (None: the vehicle did not answer),
+    one PARAM_REQUEST_READ each through ``link.get_param``; PX4's INT32 ones decoded
+    bytewise."""
+    out: dict[str, float | None] = {}
+    for name in needed(dialect):
+        raw = link.get_param(name, timeout_wall_s=timeout_s, retries=retries)
+        if raw is not None and dialect is Dialect.PX4 and name in PX4_INT32:
+            raw = float(decode(raw, ParamType.INT32, Encoding.BYTEWISE))
+        out[name] = raw
+    return out
+
+
+def vehicle_checks(link: VehicleLink, dialect: Dialect, mission: Any,
+                   timeout_s: float = 0.5) -> list[ParamCheck]:
+    """Read ``dialect``'s offboard parameters from ``link`` and check them for ``mission``."""
+    return mission_checks(dialect, read_values(link, dialect, timeout_s), mission)
+
+
+def ops_checks(ops: Any, dialect: Dialect) -> list[Any]:
+    """For an autopilot's ``prepare(ops)``: the checks as autopilot Checks; none when the
+    engine offers no mission (``ops.mission``)."""
+    mission = getattr(ops, "mission", None)
+    if mission is None:
+        return []
+    return as_autopilot_checks(vehicle_checks(ops.link(), dialect, mission,
+                                              ops.wall(0.5, 0.5)))
+
+
+def as_autopilot_checks(checks: list[ParamCheck]) -> list[Any]:
+    """The checks as :class:`gcs.autopilot.base.Check` (REFUSE blocking, WARN not)."""
+    from gcs.autopilot.base import Check
+
+    return [Check(f"param {c.name}", c.verdict is Verdict.PASS,
+                  ("" if c.verdict is Verdict.PASS else f"{c.verdict.value.upper()}: ")
+                  + c.detail, blocking=c.verdict is Verdict.REFUSE) for c in checks]
