@@ -8,7 +8,8 @@ that only sends; no route reaches a session's commands, the link or a file write
   than :data:`MAX_TARGET` bytes (414), headers above :data:`MAX_HEADERS` bytes (431; uvicorn
   itself drops a head that stays incomplete beyond 16 KiB);
 * without the right token (when one is set): 401, or the WebSocket closed before accept
-  (the token: query ``token=`` or header ``X-GCS-Token``, compared in constant time).
+  (the token: query ``token=`` or header ``X-GCS-Token``, compared in constant time); only
+  ``/static/*`` (the page's own code and style, no flight data) is served without it.
 
 The WebSocket (``/ws``) accepts at most ``max_clients`` pages at once (more are closed with
 1013 "try again later"); it sends the feed's init document, then each new frame; a page that
@@ -104,7 +105,8 @@ class Guard:
         length = headers.get(b"content-length", b"0").strip()
         if b"transfer-encoding" in headers or (length not in (b"", b"0")):
             return PlainTextResponse("no request bodies\n", 413)
-        if not token_ok(self.token, _given_token(scope)):
+        public = scope.get("path", "").startswith("/static/")  # the page's code, no data
+        if not public and not token_ok(self.token, _given_token(scope)):
             return PlainTextResponse("token required\n", 401)
         return None
 

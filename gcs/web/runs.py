@@ -140,7 +140,7 @@ def _thin(n: int, k: int) -> np.ndarray:
 
 
 def tlog_replay(tlog: Path) -> dict[str, Any]:
-    """The track of the first vehicle in ``tlog``: ``t`` (s from the first sample), ``p``
+    """The track of the first vehicle in ``tlog``: ``t`` (vehicle s from the first sample), ``p``
     ([x, y, z] ENU m from home) and ``yaw`` (rad, CCW from east) per sample, thinned to
     :data:`REPLAY_POINTS` (LOCAL_POSITION_NED; heading from the latest ATTITUDE)."""
     from pymavlink import mavutil
@@ -168,7 +168,7 @@ def tlog_replay(tlog: Path) -> dict[str, Any]:
             if m.get_type() == "ATTITUDE":
                 yaw = math.pi / 2.0 - float(m.yaw)  # NED heading -> ENU yaw
                 continue
-            ts.append(float(m._timestamp))
+            ts.append(float(m.time_boot_ms) / 1000.0)  # vehicle time (lockstep: not wall)
             ps.append(ned_to_enu(np.array([m.x, m.y, m.z], dtype=float)).tolist())
             yaws.append(yaw)
     finally:

@@ -6,6 +6,16 @@ const TOKEN = new URLSearchParams(location.search).get("token");
 const withToken = (path) => TOKEN ? `${path}${path.includes("?") ? "&" : "?"}token=${encodeURIComponent(TOKEN)}` : path;
 const $ = (id) => document.getElementById(id);
 const MAX_SAMPLES = 12000, MAX_EVENTS = 200;
+/* redraw at most every RENDER_MS, each curve thinned to DRAW_POINTS: the page's own CPU stays
+   small (it may share the station's cores) */
+const RENDER_MS = 200, DRAW_POINTS = 1500;
+function thin(a) {
+  if (a.length <= DRAW_POINTS) return a;
+  const k = Math.ceil(a.length / DRAW_POINTS), out = [];
+  for (let i = 0; i < a.length; i += k) out.push(a[i]);
+  if ((a.length - 1) % k) out.push(a[a.length - 1]);
+  return out;
+}
 
 const live = { vehicles: {}, order: [], separation: null, separation_m: null, seq: 0,
                inits: 0, frames: 0, dirty: false };
@@ -93,16 +103,16 @@ function renderLive() {
   const alt = [], err = [], events = [];
   names.forEach((name, i) => {
     const v = live.vehicles[name], color = GcsDraw.COLORS[i % GcsDraw.COLORS.length];
-    const s = v.state || {};
+    const s = v.state || {}, pts = thin(v.samples);
     layers.scenes.push(v.scene);
     layers.origin = layers.origin || v.scene.origin;
-    layers.vehicles.push({ name, color, track: v.samples.map((p) => [p[1], p[2]]), pos: s.pos,
+    layers.vehicles.push({ name, color, track: pts.map((p) => [p[1], p[2]]), pos: s.pos,
       yaw: s.yaw, horizon: s.horizon, ref: s.ref,
       sep_r: live.separation_m ? live.separation_m / 2 : null });
     html += vehicleTable(name, v, color);
-    alt.push({ color, points: v.samples.map((p) => [p[0], p[3]]) });
-    alt.push({ color: "#5c7cfa", dash: [4, 3], points: v.samples.map((p) => [p[0], p[4]]) });
-    err.push({ color, points: v.samples.map((p) => [p[0], p[5]]) });
+    alt.push({ color, points: pts.map((p) => [p[0], p[3]]) });
+    alt.push({ color: "#5c7cfa", dash: [4, 3], points: pts.map((p) => [p[0], p[4]]) });
+    err.push({ color, points: pts.map((p) => [p[0], p[5]]) });
     for (const e of v.events) events.push([name, e]);
   });
   GcsDraw.drawTop($("top"), layers);
@@ -201,7 +211,7 @@ async function main() {
   let info;
   try { info = await getJson("api/info"); } catch (e) { setConn("refused", `refused: ${e.message}`); return; }
   $("tab-live").hidden = !info.live; $("tab-runs").hidden = !info.runs;
-  if (info.live) { show("live"); connect(); setInterval(renderLive, 100); }
+  if (info.live) { show("live"); connect(); setInterval(() => requestAnimationFrame(renderLive), RENDER_MS); }
   else show("runs");
 }
 main();
