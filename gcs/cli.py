@@ -35,6 +35,7 @@ _COMMAND_MODULES: list[str] = [
     "study.bench",
     "gcs.identify.cmd",
     "gcs.params.cmd",
+    "gcs.logs.cmd",
     "campaign.cli",
 ]
 

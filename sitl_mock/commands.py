@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from . import vehicle as V
 from .links import Link
 from .lockstep import grant_name
+from .onboard_log import OnboardLogs
 from .params import ParamError, ParamTypeMismatch
 from .telemetry import AUTOPILOT_VERSION, HOME_POSITION, set_interval
 
@@ -42,6 +43,8 @@ class Commands:
 
     def __init__(self, server: MockServer) -> None:
         self.srv = server
+        #: the onboard flight logs (recorded from the vehicle's steps, served on LOG_*)
+        self.onboard = OnboardLogs(server)
 
     def _for_us(self, m: Any) -> bool:
         ts = int(getattr(m, "target_system", 0))
@@ -105,6 +108,10 @@ class Commands:
             if int(m.tc1) == 0:
                 t_ns = int(self.srv.vehicle.t * 1e9)
                 self.srv.emit(link, link.mav.timesync_encode(t_ns, int(m.ts1)))
+            return
+        if mtype in ("LOG_REQUEST_LIST", "LOG_REQUEST_DATA", "LOG_REQUEST_END", "LOG_ERASE"):
+            if self._for_us(m):
+                self.onboard.handle(link, m)
             return
         if mtype == "MISSION_REQUEST_LIST":
             if self._for_us(m):

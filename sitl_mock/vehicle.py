@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -179,6 +180,8 @@ class Vehicle:
 
         self.arm_time: float | None = None
         self.has_flown = False  # airborne since arming
+        #: called with the vehicle after every :meth:`step` (the onboard log's recorder)
+        self.step_hooks: list[Callable[[Vehicle], None]] = []
         self.touchdown_time: float | None = None
         self.ground_time_in_air_mode: float | None = None
         self.hold_target: np.ndarray = np.zeros(3)  # ENU m
@@ -694,6 +697,8 @@ class Vehicle:
             self.t += dt
             self.battery_remaining = max(0.0, self.battery_remaining - 0.00002 * dt)
             self._check_failsafes()
+            for hook in self.step_hooks:
+                hook(self)
             return
         u = self._takeoff_ramp(self._mode_command())
         self._mode_transitions()
@@ -725,3 +730,5 @@ class Vehicle:
         drain = (0.0008 if self.armed else 0.00002) * dt  # fraction per s
         self.battery_remaining = max(0.0, self.battery_remaining - drain)
         self._check_failsafes()
+        for hook in self.step_hooks:
+            hook(self)

@@ -1,0 +1,69 @@
+"""Pulling one onboard log to a directory: the file name from the log's id, UTC start and the
+autopilot's format (PX4 ``.ulg``, ArduPilot ``.bin``); the last log by default."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from gcs.logs.client import Download, LogClient, LogDownloadError, LogInfo, LogProtocolError
+
+if TYPE_CHECKING:
+    from gcs.link import VehicleLink
+
+#: HEARTBEAT.autopilot of ArduPilot (its logs are DataFlash .bin)
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+
+
+class NoSuchLog(LookupError):
+    """The vehicle has no log of that id (or none at all)."""
+
+
+def log_filename(info: LogInfo, autopilot: int | None) -> str:
+    """``log_<id>_<UTC start>.ulg`` (PX4, others) or ``.bin`` (ArduPilot)."""
+    ext = ".bin" if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA else ".ulg"
+    when = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(info.time_utc)) if info.time_utc else ""
+    return f"log_{info.log_id}{'_' + when if when else ''}{ext}"
+
+
+def pull_log(link: VehicleLink, out_dir: Path, log_id: int | None = None,
+             progress: Callable[[int, int], None] | None = None,
+             timeout_s: float = 1.0) -> Download:
+    """Download log ``log_id`` (default: the last) into ``out_dir``. NoSuchLog,
+    LogProtocolError (no answer to the list), LogDownloadError (cut short: partial kept)."""
+    with LogClient(link, timeout_s=timeout_s) as lc:
+        logs = lc.list_logs()
+        if not logs:
+            raise NoSuchLog("the vehicle has no onboard log")
+        if log_id is None:
+            info = logs[-1]
+        else:
+            info = next((x for x in logs if x.log_id == log_id), None)  # type: ignore[assignment]
+            if info is None:
+                raise NoSuchLog(f"no log {log_id} (the vehicle has "
+                                f"{', '.join(str(x.log_id) for x in logs)})")
+        path = Path(out_dir) / log_filename(info, link.telemetry().autopilot)
+        return lc.download(info, path, progress)
+
+
+def pull_after_flight(url: str, run_dir: Path, lockstep: bool = False) -> str:
+    """``gcs run --pull-log``: the vehicle's last log into ``run_dir/onboard/``; one line
+    saying where it went, or why it did not (never raises for the vehicle's sake)."""
+    from gcs.link import LinkError, VehicleLink
+
+    link = VehicleLink(url, lockstep=lockstep)
+    try:
+        link.start()
+        link.wait_heartbeat(10.0)
+        if lockstep:
+            link.engage_lockstep()
+        d = pull_log(link, run_dir / "onboard")
+        return f"onboard log: {d.path} ({d.size} bytes)"
+    except (LinkError, LogProtocolError, NoSuchLog) as exc:
+        return f"onboard log not pulled: {exc}"
+    except LogDownloadError as exc:
+        return f"onboard log incomplete: {exc}"
+    finally:
+        link.close()
