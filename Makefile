@@ -13,6 +13,9 @@ $(STAMP): pyproject.toml constraints.txt
 	@# tmux drives the terminal-UI test in a real terminal (Debian package; root on CI machines)
 	command -v tmux >/dev/null || (apt-get update -qq && apt-get install -y -qq tmux) \
 		|| echo "warning: tmux missing and not installable: tests/test_tui_tmux.py will fail"
+	@# Debian's chromium drives the web view's browser test through Playwright (no browser download)
+	command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium) \
+		|| echo "warning: chromium missing and not installable: tests/gcs/test_web_browser.py is skipped"
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev,bench]'

@@ -25,6 +25,7 @@ DOES = {
     "import": "planner",
     "export": "qgroundcontrol",
     "params": "parameters",
+    "serve": "read-only",
 }
 
 

@@ -123,7 +123,7 @@ function renderLive() {
   $("separation").textContent = sep ? "separation (min " + sep.min_separation_m + " m): " +
     Object.entries(sep.pairs).map(([k, d]) => `${k} ${fmt(d, 2)} m`).join(", ") : "";
   events.sort((a, b) => (a[1].t ?? 0) - (b[1].t ?? 0));
-  $("events").innerHTML = events.slice(-20).map(([n, e]) =>
+  $("events").innerHTML = events.slice(-20).reverse().map(([n, e]) =>
     `<li class="${e.severity}">${fmt(e.t, 2)} ${n}: ${e.kind}: ${escapeHtml(e.message)}</li>`).join("");
 }
 
