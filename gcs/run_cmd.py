@@ -95,6 +95,10 @@ def register(app: typer.Typer) -> None:
             None, "--web-token", envvar="GCS_WEB_TOKEN",
             help="Token the web page must present (generated with --web-public if not given).",
         ),
+        pull_log: bool = typer.Option(
+            False, "--pull-log", help="After the flight, download the vehicle's onboard log "
+            "of it (ULog/DataFlash) into RUN_DIR/onboard/ (docs/vehicle-files.md)."
+        ),
         keep_guid_timeout: bool = typer.Option(
             False,
             "--keep-guid-timeout",
@@ -202,7 +206,7 @@ def register(app: typer.Typer) -> None:
         code = _fly(
             m, mission, connect, run_dir, speed, key, signing_key, quiet, mock_opts,
             restore_params=not keep_guid_timeout, strict=strict, plan=plan, lockstep=lockstep,
-            web=web_opts,
+            web=web_opts, pull_log=pull_log,
         )
         raise typer.Exit(code)
 
@@ -248,6 +252,7 @@ def _fly(
     plan: PlanReport | None = None,
     lockstep: bool = False,
     web: Any = None,
+    pull_log: bool = False,
 ) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -363,6 +368,10 @@ def _fly(
                 done.wait(180.0 / max(speed, 1.0) + 30.0)
         finally:
             _restore_sigterm(old_term)
+        if pull_log and done.is_set():  # the vehicle (bundled mock too) is still there
+            from gcs.logs.pull import pull_after_flight
+
+            console.print(pull_after_flight(url, run_dir, lockstep=lockstep), markup=False)
     refused = holder.get("refused")
     if refused is not None:  # found at connect, nothing armed: one line, even with --quiet
         print(f"error: {refused}", file=sys.stderr)
