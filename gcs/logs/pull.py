@@ -15,6 +15,10 @@ if TYPE_CHECKING:
 
 #: HEARTBEAT.autopilot of ArduPilot (its logs are DataFlash .bin)
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+#: after a lockstep flight: how long the station's port stays closed so that the halted mock
+#: finds it gone (it probes every 1 s, sitl_mock.lockstep.PROBE_WALL_S) and runs on the wall
+#: clock again, streaming its HEARTBEAT (wall s)
+LOCKSTEP_GONE_WAIT_S = 2.5
 
 
 class NoSuchLog(LookupError):
@@ -50,15 +54,17 @@ def pull_log(link: VehicleLink, out_dir: Path, log_id: int | None = None,
 
 def pull_after_flight(url: str, run_dir: Path, lockstep: bool = False) -> str:
     """``gcs run --pull-log``: the vehicle's last log into ``run_dir/onboard/``; one line
-    saying where it went, or why it did not (never raises for the vehicle's sake)."""
+    saying where it went, or why it did not (never raises for the vehicle's sake). After a
+    lockstep flight the mock is first let go to the wall clock (:data:`LOCKSTEP_GONE_WAIT_S`):
+    a disarmed vehicle on the ground, its log complete."""
     from gcs.link import LinkError, VehicleLink
 
-    link = VehicleLink(url, lockstep=lockstep)
+    if lockstep:
+        time.sleep(LOCKSTEP_GONE_WAIT_S)
+    link = VehicleLink(url)
     try:
         link.start()
         link.wait_heartbeat(10.0)
-        if lockstep:
-            link.engage_lockstep()
         d = pull_log(link, run_dir / "onboard")
         return f"onboard log: {d.path} ({d.size} bytes)"
     except (LinkError, LogProtocolError, NoSuchLog) as exc:
