@@ -123,6 +123,8 @@ def register(app: typer.Typer) -> None:
                 run_fleet_command(
                     mission, headless=headless, connect=connect, out=out, speed=speed,
                     signing_key=signing_key, quiet=quiet, mock_options=fleet_opts,
+                    web=_web_options(web, web_public, web_token,
+                                     out.parent if out is not None else Path("runs")),
                 )
             )
         try:
@@ -193,22 +195,27 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"mission refused{tag}: {plan.reason(strict)}", err=True)
             raise typer.Exit(2)
         run_dir = out if out is not None else default_run_dir(m.name)
-        web_opts = None
-        if web is not None:
-            from gcs.web.live import WebError, web_options
-
-            try:
-                web_opts = web_options(web, public=web_public, token=web_token,
-                                       runs_root=run_dir.parent)
-            except WebError as exc:
-                typer.echo(f"error: {exc}", err=True)
-                raise typer.Exit(2) from None
+        web_opts = _web_options(web, web_public, web_token, run_dir.parent)
         code = _fly(
             m, mission, connect, run_dir, speed, key, signing_key, quiet, mock_opts,
             restore_params=not keep_guid_timeout, strict=strict, plan=plan, lockstep=lockstep,
             web=web_opts, pull_log=pull_log,
         )
         raise typer.Exit(code)
+
+
+def _web_options(web: str | None, public: bool, token: str | None, runs_root: Path) -> Any:
+    """``--web``/``--web-public``/``--web-token`` checked (:func:`gcs.web.live.web_options`);
+    None without ``--web``; exit 2 on an address it refuses (nothing started yet)."""
+    if web is None:
+        return None
+    from gcs.web.live import WebError, web_options
+
+    try:
+        return web_options(web, public=public, token=token, runs_root=runs_root)
+    except WebError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
 
 
 class _Terminated(Exception):  # noqa: N818 - a signal, not an error

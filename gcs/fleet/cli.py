@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 from typing import Any
@@ -24,9 +25,11 @@ def run_fleet_command(
     signing_key: Path | None,
     quiet: bool,
     mock_options: dict[str, Any],
+    web: Any = None,
 ) -> int:
     """Validate, fly and report a fleet; returns the exit code (0 every vehicle completed
-    within its limits and no separation breach, 1 otherwise, 2 invalid file or options)."""
+    within its limits and no separation breach, 1 otherwise, 2 invalid file or options).
+    ``web``: a :class:`gcs.web.live.WebOptions`, the read-only live view around the flight."""
     from rich.console import Console
 
     from gcs.engine.types import SessionEvent
@@ -85,8 +88,17 @@ def run_fleet_command(
         f"fleet {fleet.name}: {len(fleet.vehicles)} vehicles, min separation "
         f"{fleet.min_separation:g} m, cross-vehicle term {'on' if fleet.avoidance else 'OFF'}"
     )
-    res = run_fleet(fleet, run_dir, time_scale=speed, mock_options=mock_options,
-                    on_event=on_event)
+    box: dict[str, Any] = {}
+    with contextlib.ExitStack() as stack:
+        if web is not None:  # the read-only web view (gcs.web): pulls snapshots, never blocks
+            from gcs.web.live import fleet_sources, serving
+
+            stack.enter_context(serving(web, fleet_sources(lambda: box.get("flight")),
+                                        title=fleet.name, separation_m=fleet.min_separation,
+                                        say=console.print))
+        res = run_fleet(fleet, run_dir, time_scale=speed, mock_options=mock_options,
+                        on_event=on_event,
+                        on_flight=lambda f: box.__setitem__("flight", f))
     s = res.summary
     style = "bold green" if res.exit_code == 0 else "bold red"
     console.print(f"{s['result']}: {s['reason']}", style=style)
