@@ -18,8 +18,9 @@ from pathlib import Path
 
 import typer
 
-from .data import IdentifyDataError, read_flight
+from .data import IdentifyDataError
 from .fit import AXES, AXIS_UNITS, AxisFit, AxisRefused, fit_flights
+from .onboard import read_any
 from .write import WriteError, obstacle_margin, write_mission
 
 
@@ -54,7 +55,8 @@ def register(app: typer.Typer) -> None:
     def identify(
         sources: list[Path] = typer.Argument(
             None, metavar="[RUN_DIR_OR_TLOG...]",
-            help="Run directories (their telemetry.tlog) or .tlog files, from any GCS."),
+            help="Run directories (their telemetry.tlog), .tlog files from any GCS, or the "
+            "autopilot's own logs (PX4 ULog .ulg, ArduPilot DataFlash .bin; by content)."),
         fly: Path | None = typer.Option(
             None, "--fly", metavar="MISSION",
             help="Fly the excitation first (the mission's vehicle, limits, geofence and "
@@ -141,7 +143,7 @@ def register(app: typer.Typer) -> None:
                 raise typer.Exit(code)
             sources = [run_dir]
         try:
-            flights = [read_flight(p) for p in sources]
+            flights = [read_any(p) for p in sources]
         except IdentifyDataError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None
