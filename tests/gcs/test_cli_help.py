@@ -25,6 +25,7 @@ DOES = {
     "import": "planner",
     "export": "qgroundcontrol",
     "params": "parameters",
+    "logs": "log",
     "serve": "read-only",
 }
 
