@@ -57,7 +57,8 @@ def diff(a: ParamSet, b: ParamSet) -> list[DiffRow]:
 @dataclass(frozen=True)
 class FleetRow:
     """One parameter not the same on every vehicle: ``values`` per vehicle label (None:
-    missing), ``majority`` the most common text, ``odd`` the vehicles that differ from it."""
+    missing), ``majority`` the most common text (None: a tie, or most vehicles lack it),
+    ``odd`` the vehicles that differ from the majority (all of them on a tie)."""
 
     name: str
     values: dict[str, str | None]
@@ -78,8 +79,7 @@ def fleet_diff(sets: dict[str, ParamSet]) -> list[FleetRow]:
             continue
         counts = Counter(values.values())
         majority, top = counts.most_common(1)[0]
-        if list(counts.values()).count(top) > 1:
-            majority = None  # a tie: no majority, every vehicle listed
-        odd = tuple(k for k, v in values.items() if majority is None or v != majority)
-        rows.append(FleetRow(name, values, majority, odd))
+        tie = list(counts.values()).count(top) > 1  # no majority: every vehicle listed
+        odd = tuple(k for k, v in values.items() if tie or v != majority)
+        rows.append(FleetRow(name, values, None if tie else majority, odd))
     return rows

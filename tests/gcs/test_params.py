@@ -73,6 +73,9 @@ def test_diff_and_fleet_diff_mark_the_odd_vehicle() -> None:
     fleet = {"a": ps(X=1.0, Y=2.0), "b": ps(X=1.0, Y=2.0), "c": ps(X=1.5, Y=2.0)}
     (row,) = fleet_diff(fleet)
     assert row.name == "X" and row.majority == "1" and row.odd == ("c",)
+    missing = {"a": ps(X=1.0), "b": ps(X=1.0), "c": ps(X=1.0, Z=3.0)}
+    (row,) = fleet_diff(missing)
+    assert row.name == "Z" and row.majority is None and row.odd == ("c",)
     assert format_value(1.5, ParamType.REAL32) == "1.5"
 
 
