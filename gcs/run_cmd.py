@@ -123,6 +123,7 @@ def register(app: typer.Typer) -> None:
                 run_fleet_command(
                     mission, headless=headless, connect=connect, out=out, speed=speed,
                     signing_key=signing_key, quiet=quiet, mock_options=fleet_opts,
+                    lockstep=lockstep,
                     web=_web_options(web, web_public, web_token,
                                      out.parent if out is not None else Path("runs")),
                 )

@@ -4,7 +4,7 @@ Wire (MAVLink 2 ``NAMED_VALUE_INT``, common dialect; the whole design is in docs
 
 * station -> vehicle, ``name = "LOCKSTEP"``: *grant* number ``time_boot_ms`` (a sequence
   number chosen by the station), ``value`` = vehicle time X (ms): integrate the world in
-  physics steps up to the last step at or before X, emitting every message due on the way,
+  physics steps up to the first step at or after X, emitting every message due on the way,
   then halt. ``name = "LOCKSTEP_P"``: the same, but halt right after the first
   ``LOCAL_POSITION_NED`` stamped at or after X has been sent to the granting link (at most
   :data:`STATE_GRANT_BOUND_S` past X when that stream is off). A grant at or before the

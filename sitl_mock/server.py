@@ -486,7 +486,7 @@ class MockServer:
         log_period = 1.0 / self.cfg.state_log_hz
         self._emit_due()
         while not (grant.on_state and self._lpn_sent_t >= grant.until_s - 1e-9):
-            if v.t + dt > limit + 1e-9:
+            if v.t >= limit - 1e-9:  # at the first physics step at or after the limit
                 break
             v.step(dt)
             if self.log is not None and v.t >= self.next_state_log:

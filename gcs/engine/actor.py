@@ -85,7 +85,8 @@ class ControlThread:
 
     ``on_start(urgent)``: called on the control thread before each job runs (the session
     drops stale interrupts there); ``on_failure(name, exc)``: a job raised ``exc``;
-    ``on_cancel(name, why)``: a queued job was cancelled; ``last_beat_wall()``: the
+    ``on_cancel(name, why)``: a queued job was cancelled; ``on_end()``: a job ended (any way);
+    ``last_beat_wall()``: the
     ``time.monotonic()`` of the running job's last sign of life."""
 
     def __init__(
@@ -96,8 +97,10 @@ class ControlThread:
         on_cancel: Callable[[str, str], None],
         last_beat_wall: Callable[[], float],
         stall_timeout_s: float,
+        on_end: Callable[[], None] | None = None,
     ) -> None:
         self._jobs = JobQueue(on_cancel)
+        self._on_end = on_end
         self.busy = self._jobs.busy  # set while a job runs
         self.closed = False  # no job is accepted once set
         self._on_start = on_start
@@ -121,6 +124,8 @@ class ControlThread:
                 fut.set_exception(exc)
             finally:
                 self.busy.clear()
+                if self._on_end is not None:
+                    self._on_end()
 
     def submit(self, fn: Job, *, urgent: bool = False) -> Future:
         """Queue ``fn``; its Future (SessionError at once if closed). ``urgent``: ahead of

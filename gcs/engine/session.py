@@ -59,6 +59,7 @@ from gcs.engine.types import (
 )
 from gcs.engine.watchdog import StreamWatchdog
 from gcs.link import TelemetryState, VehicleLink
+from gcs.link.lockstep import LockstepGroup
 from gcs.mission import Mission
 from gcs.plan import PlanReport
 from gcs.plan.flight import TRANSIT_TOL_M
@@ -102,8 +103,13 @@ class FlightSession:
         strict: bool = False,
         plan: PlanReport | None = None,
         lockstep: bool = False,
+        lockstep_group: LockstepGroup | None = None,
     ) -> None:
         self.mission = mission
+        #: the fleet whose worlds advance with this one (lockstep; its jobs are participants)
+        self.lockstep_group = lockstep_group
+        if lockstep_group is not None:
+            lockstep = True
         self.connect_url = connect_url
         #: fly on lockstep grants (a sitl-mock --lockstep vehicle; docs/lockstep.md): every
         #: wait then advances the vehicle's world, and vehicle time is the only clock
@@ -176,6 +182,7 @@ class FlightSession:
             sys.setswitchinterval(0.001)
         self._control = ControlThread(
             on_start=self._job_starts,
+            on_end=None if lockstep_group is None else lockstep_group.leave,
             on_failure=self._job_failed,
             on_cancel=lambda name, why: self._emit("command_cancelled", f"{name} {why}", "warning"),
             last_beat_wall=lambda: self._state.beat_wall,
@@ -187,6 +194,8 @@ class FlightSession:
     def _job_starts(self, urgent: bool) -> None:
         """On the control thread, before a job: a sign of life; interrupts aimed at an
         earlier job do not carry over (an urgent job serves ABORT/LAND)."""
+        if self.lockstep_group is not None:
+            self.lockstep_group.enter()
         self._state.beat()
         self._interrupts.discard(*stale_interrupts(urgent))
 
@@ -375,7 +384,9 @@ class FlightSession:
     # ================================================================== jobs
     def _do_connect(self, timeout_s: float) -> TelemetryState:
         if self.link is None:
-            extra = {"lockstep": True} if self.lockstep else {}
+            extra: dict[str, Any] = {"lockstep": True} if self.lockstep else {}
+            if self.lockstep_group is not None:
+                extra["lockstep_group"] = self.lockstep_group
             self.link = self._link_factory(
                 self.connect_url,
                 signing_key=self._signing_key,

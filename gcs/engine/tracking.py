@@ -326,7 +326,7 @@ class Tracker:
             proc.check((Interrupt.ABORT, Interrupt.LAND))
             if proc.interrupts.take(Interrupt.RESUME):
                 break
-            time.sleep(0.02)
+            link.wait_for(lambda _s: False, 0.02)  # 20 ms; in lockstep the vehicle's time
         x = link.telemetry().state_enu()
         hold = np.array([x[0], x[1], x[2], x[3]])
         proc.enter_offboard(lambda _x: hold)

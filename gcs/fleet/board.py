@@ -2,7 +2,8 @@
 shared frame, and the controller wrapper that reads the others' and publishes its own.
 
 Clock: *fleet time* tau, in vehicle seconds, = (wall monotonic - start) * time_scale; every
-mock runs at the same speed factor, so one vehicle-second is the same wall span for all.
+mock runs at the same speed factor, so one vehicle-second is the same wall span for all. In
+lockstep it is the fleet's common vehicle time (:class:`gcs.link.lockstep.LockstepGroup`).
 A prediction published at tau0 with period delta says where the vehicle will be at
 tau0 + k delta; another vehicle asks at its own stage times (its step's tau + k * its delta)
 and gets the prediction interpolated there (clamped at the ends: held at its last point).
@@ -63,8 +64,13 @@ class HorizonBoard:
         ttl_s: float = 0.3,
         priority: bool = False,
         clock: Callable[[], float] = time.monotonic,
+        staged: bool = False,
     ) -> None:
         self.names = list(names)
+        #: lockstep: publications wait for :meth:`commit` (the fleet's barrier), so a step
+        #: reads what every vehicle published before it, whichever thread runs first
+        self.staged = bool(staged)
+        self._pending: dict[str, Horizon | None] = {}
         self._clock = clock
         self.priority = bool(priority)
         self.time_scale = float(time_scale)
@@ -82,12 +88,29 @@ class HorizonBoard:
         """Store ``name``'s prediction: ``positions`` (K, 3) shared ENU m at tau0 + k dt."""
         pos = np.array(positions, dtype=float, copy=True).reshape(-1, 3)
         with self._lock:
-            self._horizons[name] = Horizon(float(tau0), float(dt), pos)
+            hz = Horizon(float(tau0), float(dt), pos)
+            if self.staged:
+                self._pending[name] = hz
+            else:
+                self._horizons[name] = hz
 
     def withdraw(self, name: str) -> None:
         """Forget ``name``'s prediction (it stopped tracking)."""
         with self._lock:
-            self._horizons.pop(name, None)
+            if self.staged:
+                self._pending[name] = None
+            else:
+                self._horizons.pop(name, None)
+
+    def commit(self) -> None:
+        """Staged board: make the publications and withdrawals since the last commit seen."""
+        with self._lock:
+            for name, hz in self._pending.items():
+                if hz is None:
+                    self._horizons.pop(name, None)
+                else:
+                    self._horizons[name] = hz
+            self._pending.clear()
 
     def horizon(self, name: str) -> Horizon | None:
         with self._lock:

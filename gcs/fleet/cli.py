@@ -26,6 +26,7 @@ def run_fleet_command(
     quiet: bool,
     mock_options: dict[str, Any],
     web: Any = None,
+    lockstep: bool = False,
 ) -> int:
     """Validate, fly and report a fleet; returns the exit code (0 every vehicle completed
     within its limits and no separation breach, 1 otherwise, 2 invalid file or options).
@@ -58,6 +59,13 @@ def run_fleet_command(
             f"error: --mock-option {', '.join(per_vehicle)}: set per vehicle by the fleet "
             "(instance = index, sysid, home_offset = home, autopilot)", err=True,
         )
+        return 2
+    if lockstep and (not headless or speed != 1.0):
+        typer.echo("error: --lockstep applies to --headless, without --speed", err=True)
+        return 2
+    if lockstep and not all(v.bundled for v in fleet.vehicles):
+        typer.echo("error: --lockstep: every vehicle of the fleet must be a bundled mock "
+                   "(connection = \"mock\")", err=True)
         return 2
     if not headless:
         if quiet:
@@ -97,7 +105,7 @@ def run_fleet_command(
                                         title=fleet.name, separation_m=fleet.min_separation,
                                         say=console.print))
         res = run_fleet(fleet, run_dir, time_scale=speed, mock_options=mock_options,
-                        on_event=on_event,
+                        on_event=on_event, lockstep=lockstep,
                         on_flight=lambda f: box.__setitem__("flight", f))
     s = res.summary
     style = "bold green" if res.exit_code == 0 else "bold red"

@@ -26,9 +26,11 @@ from gcs.engine import FlightSession, PreflightReport, SessionError
 from gcs.engine.types import SessionEvent, SessionSnapshot
 from gcs.fleet.board import FleetController, HorizonBoard
 from gcs.fleet.schema import Fleet, FleetVehicle
+from gcs.link.lockstep import LockstepGroup
 from gcs.mission import Mission
 
-#: Telemetry older than this (wall s) is not used by the monitor or the board.
+#: Telemetry older than this (wall s; in lockstep vehicle s) is not used by the monitor or
+#: the board.
 POSITION_MAX_AGE_S = 0.5
 
 
@@ -45,12 +47,18 @@ class FleetFlight:
         time_scale: float = 1.0,
         mock_options: dict[str, Any] | None = None,
         on_event: Callable[[str, SessionEvent], None] | None = None,
+        lockstep: bool = False,
     ) -> None:
         from gcs.fleet.run import SeparationMonitor
 
         self.fleet = fleet
         self.run_dir = Path(run_dir)
-        self.time_scale = float(time_scale)
+        #: lockstep: every vehicle's world advances together, on one fleet clock; the board
+        #: commits and the separation is checked at each of its barriers (docs/lockstep.md)
+        self.group: LockstepGroup | None = (
+            LockstepGroup(on_barrier=self._barrier) if lockstep else None
+        )
+        self.time_scale = 1.0 if lockstep else float(time_scale)
         self.mock_options = dict(mock_options or {})
         self._on_event = on_event
         self.sessions: dict[str, FlightSession] = {}
@@ -67,6 +75,7 @@ class FleetFlight:
         self.board = HorizonBoard(
             [v.name for v in fleet.vehicles], self.time_scale, self.position_of,
             priority=fleet.yielding == "priority",
+            **({} if self.group is None else {"clock": self.group.now_s, "staged": True}),
         )
         self.monitor = SeparationMonitor(fleet, self.position_of, self.board.now, self._breach)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -83,16 +92,37 @@ class FleetFlight:
 
     def position_of(self, name: str) -> np.ndarray | None:
         """Latest telemetry position (shared ENU m), None if unknown or older than
-        ``POSITION_MAX_AGE_S``."""
+        ``POSITION_MAX_AGE_S`` (wall s; in lockstep vehicle s)."""
         s = self.sessions.get(name)
         if s is None or s.link is None:
             return None
         st = s.link.telemetry()
         if not st.has_state() or st.lpn_wall is None:
             return None
-        if time.monotonic() - st.lpn_wall > POSITION_MAX_AGE_S:
+        if s.link.lockstep:  # the age in the vehicle's own time (the wall's is the machine's)
+            age = ((st.vehicle_time_ms or 0) - (st.lpn_time_ms or 0)) / 1000.0
+        else:
+            age = time.monotonic() - st.lpn_wall
+        if age > POSITION_MAX_AGE_S:
             return None
         return st.state_enu()[0:3] + self.fleet.vehicle(name).home
+
+    def _barrier(self, _t_ms: float) -> None:
+        """Lockstep: every flying thread waits; what they share is made consistent."""
+        self.board.commit()
+        with contextlib.suppress(Exception):  # a sample may race a closing link
+            self.monitor.check()
+
+    def wait_fleet_time(self, seconds: float) -> None:
+        """Let ``seconds`` of fleet time pass: wall time scaled, or in lockstep the fleet's
+        clock (advanced by the vehicles' own waits; at most ``seconds`` x 20 wall + 10 s)."""
+        if self.group is None:
+            time.sleep(seconds / self.time_scale)
+            return
+        end_ms = self.group.reached_ms + seconds * 1000.0
+        deadline = time.monotonic() + 20.0 * seconds + 10.0
+        while self.group.reached_ms < end_ms and time.monotonic() < deadline:
+            time.sleep(0.01)
 
     def _factory(self, v: FleetVehicle) -> Callable[[Mission], Any]:
         fleet = self.fleet
@@ -162,6 +192,8 @@ class FleetFlight:
             }
             if v.autopilot != "px4":
                 opts["autopilot"] = v.autopilot
+            if self.group is not None:
+                opts["lockstep"] = True
             opts.update(self.mock_options)
             try:
                 mock = self._stack.enter_context(running_mock(**opts))
@@ -176,7 +208,7 @@ class FleetFlight:
 
             self.sessions[v.name] = FlightSession(
                 v.mission, urls[v.name], run_dir / v.name, time_scale=self.time_scale,
-                on_event=ev, controller_factory=self._factory(v),
+                on_event=ev, controller_factory=self._factory(v), lockstep_group=self.group,
             )
         for s in self.sessions.values():
             s.connect()
@@ -184,7 +216,8 @@ class FleetFlight:
             self.reports[name] = s.preflight()
             if not self.reports[name].ok:
                 raise SessionError(f"{name}: preflight failed: {self.reports[name].failures()}")
-        self.monitor.start()
+        if self.group is None:  # in lockstep the fleet's barriers run the monitor
+            self.monitor.start()
 
     def takeoff(self, names: Iterable[str] | None = None) -> None:
         """Arm and take off each given vehicle on the ground, one after another."""
@@ -199,7 +232,9 @@ class FleetFlight:
             s.takeoff()
 
     def start_missions(self, names: Iterable[str] | None = None) -> None:
-        """Start the given airborne vehicles' missions together (each on its own thread)."""
+        """Start the given airborne vehicles' missions together (each on its own thread; in
+        lockstep at one fleet time)."""
+        started = 0
         for name in self.names(names):
             th = self._threads.get(name)
             if name not in self.airborne or (th is not None and th.is_alive()):
@@ -213,7 +248,21 @@ class FleetFlight:
 
             th = threading.Thread(target=fly, name=f"fleet-mission-{name}", daemon=True)
             self._threads[name] = th
-            th.start()
+            started += 1
+        if self.group is not None and started:
+            threads = [th for th in self._threads.values() if th.ident is None]
+            holder = threading.Thread(target=self.group.hold_until, args=(started, 10.0),
+                                      daemon=True)
+            holder.start()
+            while self.group.participants < 1 and holder.is_alive():
+                time.sleep(0.001)  # the hold is in place before any mission starts
+            for th in threads:
+                th.start()
+            holder.join(11.0)
+            return
+        for th in self._threads.values():
+            if th.ident is None:
+                th.start()
 
     def missions_running(self) -> bool:
         return any(th.is_alive() for th in self._threads.values())

@@ -24,7 +24,6 @@ import contextlib
 import itertools
 import json
 import threading
-import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -143,16 +142,18 @@ def run_fleet(
     mock_options: dict[str, Any] | None = None,
     on_event: Callable[[str, SessionEvent], None] | None = None,
     on_flight: Callable[[Any], None] | None = None,
+    lockstep: bool = False,
 ) -> FleetRun:
     """Fly ``fleet`` headless (see the module docstring) through a
     :class:`~gcs.fleet.flight.FleetFlight`; returns the fleet's result and writes
     ``run_dir/<vehicle>/`` (tlog, control.csv, events, summary, mock/) and
-    ``run_dir/summary.json``."""
+    ``run_dir/summary.json``. ``lockstep``: every bundled mock in lockstep, all worlds on one
+    fleet clock (the fleet's separation is then the same every run)."""
     from gcs.fleet.flight import FleetFlight
 
     run_dir = Path(run_dir)
     flight = FleetFlight(fleet, run_dir, time_scale=time_scale, mock_options=mock_options,
-                         on_event=on_event)
+                         on_event=on_event, lockstep=lockstep)
     if on_flight is not None:
         on_flight(flight)
     results: dict[str, tuple[str, str]] = {
@@ -166,7 +167,7 @@ def run_fleet(
         flight.wait_missions(stop=lambda: flight.breach.is_set() and hold_all)
         if flight.breach.is_set() and hold_all:
             # paused missions wait for a resume nobody gives: hold, then land one by one
-            time.sleep(max(v.mission.plan.hold_s for v in fleet.vehicles) / time_scale)
+            flight.wait_fleet_time(max(v.mission.plan.hold_s for v in fleet.vehicles))
         for v in fleet.vehicles:
             if v.name not in flight.airborne:
                 continue
@@ -230,6 +231,9 @@ def finish_fleet(flight: Any, results: dict[str, tuple[str, str]]) -> FleetRun:
     flew = any(r[0] != Result.FAILED for r in results.values())
     summary["result"] = "completed" if ok else ("aborted" if flew else "failed")
     summary["reason"] = flight.reason or ("fleet flown" if ok else "a vehicle did not complete")
+    summary["clock"] = "wall" if flight.group is None else "lockstep"
+    if flight.group is not None:
+        summary["lockstep_steps"] = flight.group.steps
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return FleetRun(run_dir, summary, 0 if ok else 1, results)
 

@@ -20,6 +20,7 @@ Only the control thread grants. Times are vehicle ms (``time_boot_ms``).
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -62,21 +63,25 @@ class LockstepClock:
         self._replied = 0
         #: vehicle time (ms) where the world halted at the last reply
         self.reached_ms = 0.0
-        #: wall time (monotonic s) of the last reply: the station's "now" in lockstep
+        #: wall time (monotonic s) of the last reply that advanced the world: the station's
+        #: "now" in lockstep (a barrier's reply does not make older frames look stale)
         self.reply_wall = time.monotonic()
         #: something was sent since the last reply (its answers may still be in flight)
         self.dirty = True
         self.grants = 0
         self.dead = False
         self._next_heartbeat_ms = 0.0
+        #: the fleet this clock advances with (None: on its own)
+        self.group: LockstepGroup | None = None
 
     def on_reply(self, seq: int, t_ms: float, now_wall: float) -> None:
         """Receive thread: reply ``seq``, the world halted at ``t_ms``."""
         with self._cond:
             if seq > self._replied:
                 self._replied = seq
+                if t_ms > self.reached_ms or seq == 1:  # the world moved (not a barrier)
+                    self.reply_wall = now_wall
                 self.reached_ms = float(t_ms)
-                self.reply_wall = now_wall
                 self._cond.notify_all()
 
     def sent(self) -> None:
@@ -87,24 +92,39 @@ class LockstepClock:
         """A barrier grant (advances nothing); False if the vehicle is dead."""
         return self._grant(GRANT_NAME, self.reached_ms)
 
+
     def advance(self, target_ms: float, on_state: bool = False) -> bool:
         """Grant up to ``target_ms`` (``on_state``: until the first LOCAL_POSITION_NED at
-        or after it) and wait for the reply; False if the vehicle is dead."""
+        or after it) and wait for the reply; False if the vehicle is dead. A clock in a
+        :class:`LockstepGroup` advances with the group instead (a time grant)."""
+        if self.group is not None:
+            return self.group.advance(target_ms)
+        return self.wait(self.send(target_ms, on_state))
+
+    def send(self, target_ms: float, on_state: bool = False) -> int:
+        """Send one advancing grant (the station's HEARTBEAT first when it crosses a second);
+        its number, 0 if the vehicle is dead or the send failed."""
         if target_ms >= self._next_heartbeat_ms:
             self._send_heartbeat()
             self._next_heartbeat_ms += HEARTBEAT_PERIOD_MS * (
                 1 + (target_ms - self._next_heartbeat_ms) // HEARTBEAT_PERIOD_MS
             )
-        return self._grant(STATE_GRANT_NAME if on_state else GRANT_NAME, target_ms)
+        return self._send(STATE_GRANT_NAME if on_state else GRANT_NAME, target_ms)
 
-    def _grant(self, name: bytes, target_ms: float) -> bool:
+    def _send(self, name: bytes, target_ms: float) -> int:
         if self.dead:
-            return False
+            return 0
         self._seq += 1
-        seq = self._seq
         self.grants += 1
-        if not self._send_grant(seq, name, int(round(target_ms))):
+        # whole ms, rounded up: a grant never falls short of the time waited for
+        if not self._send_grant(self._seq, name, math.ceil(target_ms - 1e-6)):
             self.dead = True
+            return 0
+        return self._seq
+
+    def wait(self, seq: int) -> bool:
+        """Wait for reply ``seq`` (at most ``dead_wall_s``); False if the vehicle is dead."""
+        if seq == 0:
             return False
         deadline = time.monotonic() + self.dead_wall_s
         with self._cond:
@@ -116,3 +136,100 @@ class LockstepClock:
                 self._cond.wait(min(left, 0.5))
         self.dirty = False
         return True
+
+    def _grant(self, name: bytes, target_ms: float) -> bool:
+        return self.wait(self._send(name, target_ms))
+
+
+class LockstepGroup:
+    """Lockstep clocks whose worlds advance together: a fleet flown from one station.
+
+    The participants are the threads that fly (each session's control thread, while it runs
+    a job: :meth:`enter` / :meth:`leave`). The group advances only when every participant
+    waits in :meth:`advance`, then to the earliest time any of them asked for, every member's
+    world at once (time grants sent to all, then every reply awaited), so all vehicles share
+    one clock, *fleet time* = every member's vehicle time. Before it grants, ``on_barrier(t_ms)``
+    runs with every participant waiting: what the vehicles share (the horizon board) is
+    committed there and the separation is checked, so a step never depends on which thread ran
+    first. A member that joins later is first advanced to the group's time."""
+
+    def __init__(self, on_barrier: Callable[[float], None] | None = None) -> None:
+        self.on_barrier = on_barrier
+        self._cond = threading.Condition()
+        self._clocks: list[LockstepClock] = []
+        self._active = 0
+        self._waiting: list[float] = []
+        self._epoch = 0
+        self._ok = True
+        #: fleet time (vehicle ms) of the last step
+        self.reached_ms = 0.0
+        self.steps = 0
+
+    @property
+    def participants(self) -> int:
+        """Threads flying now (in a job, or holding the group)."""
+        return self._active
+
+    def now_s(self) -> float:
+        """Fleet time (vehicle s)."""
+        return self.reached_ms / 1000.0
+
+    def join(self, clock: LockstepClock) -> bool:
+        """Add an engaged clock, first advancing its world to the group's time."""
+        with self._cond:
+            if self.reached_ms > clock.reached_ms and not clock.wait(clock.send(self.reached_ms)):
+                return False
+            clock.group = self
+            self._clocks.append(clock)
+            return True
+
+    def enter(self) -> None:
+        """A participant starts flying (its waits now hold the group back)."""
+        with self._cond:
+            self._active += 1
+            self._cond.notify_all()
+
+    def leave(self) -> None:
+        """A participant stops flying."""
+        with self._cond:
+            self._active = max(0, self._active - 1)
+            self._cond.notify_all()
+
+    def hold_until(self, participants: int, timeout_wall_s: float) -> None:
+        """Hold the group (as a participant that never waits) until ``participants`` others
+        are flying, then let go: several vehicles that start together start at one fleet time,
+        whichever thread the scheduler runs first (at most ``timeout_wall_s``)."""
+        deadline = time.monotonic() + timeout_wall_s
+        with self._cond:
+            self._active += 1
+            while self._active < participants + 1 and time.monotonic() < deadline:
+                self._cond.wait(0.05)
+        self.leave()
+
+    def advance(self, target_ms: float) -> bool:
+        """A participant waits for fleet time ``target_ms``: True once the group stepped (to
+        that time or an earlier one another participant needed), False if a vehicle is dead."""
+        with self._cond:
+            epoch = self._epoch
+            self._waiting.append(float(target_ms))
+            self._cond.notify_all()
+            while self._epoch == epoch:
+                if len(self._waiting) >= max(self._active, 1):
+                    self._step(min(self._waiting))
+                    break
+                self._cond.wait(0.5)
+            return self._ok
+
+    def _step(self, target_ms: float) -> None:
+        """Under the lock, every participant waiting: barrier, then all worlds to the target."""
+        target = max(float(math.ceil(target_ms - 1e-6)), self.reached_ms)
+        if self.on_barrier is not None:
+            self.on_barrier(self.reached_ms)
+        seqs = [(c, c.send(target)) for c in self._clocks]
+        ok = all(c.wait(seq) for c, seq in seqs)
+        self.reached_ms = max([self.reached_ms] + [c.reached_ms for c in self._clocks])
+        self._ok = ok
+        self.steps += 1
+        self._epoch += 1
+        self._waiting.clear()
+        self._cond.notify_all()

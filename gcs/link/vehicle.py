@@ -24,7 +24,7 @@ from gcs.link.errors import (
     LinkError,
     LockstepMismatch,
 )
-from gcs.link.lockstep import ADVERT_VALUE, REPLY_NAME, LockstepClock
+from gcs.link.lockstep import ADVERT_VALUE, REPLY_NAME, LockstepClock, LockstepGroup
 from gcs.link.telemetry import TelemetryState
 from gcs.link.transport import MavTransport
 from gcs.link.wire import DEFAULT_URL, GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink
@@ -69,8 +69,11 @@ class VehicleLink:
         source_system: int = GCS_SYSTEM_ID,
         source_component: int = GCS_COMPONENT_ID,
         lockstep: bool = False,
+        lockstep_group: LockstepGroup | None = None,
     ) -> None:
         self.url = url
+        #: lockstep: the fleet whose worlds advance with this one (joined at engagement)
+        self._group = lockstep_group
         #: lockstep asked for (:meth:`engage_lockstep` after the first HEARTBEAT); the vehicle
         #: then runs on this station's grants and ``time_scale`` means nothing (1)
         self.lockstep_requested = bool(lockstep)
@@ -265,8 +268,9 @@ class VehicleLink:
         tr = self._transport
         tr.stop_heartbeats()
         tr.tlog_enabled = True
-        self._ls = LockstepClock(self._send_grant, tr.send_heartbeat)
-        if not self._ls.advance(0.0):  # the first grant starts the world at t = 0
+        clock = self._ls = LockstepClock(self._send_grant, tr.send_heartbeat)
+        # the first grant starts the world at t = 0; a fleet's member then catches up with it
+        if not clock.advance(0.0) or (self._group is not None and not self._group.join(clock)):
             raise LinkError(f"--lockstep: the vehicle on {self.url} did not answer its first grant")
 
     def _send_grant(self, seq: int, name: bytes, value_ms: int) -> bool:

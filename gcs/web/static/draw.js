@@ -44,6 +44,7 @@ function sceneBounds(scenes, extra) {
       extend(b, o.center[0] + o.r_s, o.center[1] + o.r_s);
     }
     for (const f of sc.fences || []) {
+      if (f.kind === "box") continue; // the safety box is drawn, not fitted (often +-20 m)
       if (f.polygon) for (const p of f.polygon) extend(b, p[0], p[1]);
       if (f.center) { extend(b, f.center[0] - f.radius, f.center[1] - f.radius);
                       extend(b, f.center[0] + f.radius, f.center[1] + f.radius); }
