@@ -168,7 +168,10 @@ def tlog_replay(tlog: Path) -> dict[str, Any]:
             if m.get_type() == "ATTITUDE":
                 yaw = math.pi / 2.0 - float(m.yaw)  # NED heading -> ENU yaw
                 continue
-            ts.append(float(m.time_boot_ms) / 1000.0)  # vehicle time (lockstep: not wall)
+            t = float(m.time_boot_ms) / 1000.0  # vehicle time (lockstep: not wall)
+            if ts and t <= ts[-1]:
+                continue  # a repeated sample (the tlog may hold one twice)
+            ts.append(t)
             ps.append(ned_to_enu(np.array([m.x, m.y, m.z], dtype=float)).tolist())
             yaws.append(yaw)
     finally:

@@ -4,6 +4,8 @@ skipped with one line where /usr/bin/chromium or playwright is missing).
 * a flight at --speed 2 with the page open: the vehicle moves on the page, a closed and
   reopened page catches up with the whole track, and the page's numbers are the record's
   (steps and fallbacks as summary.json, positions as control.csv at the same vehicle time);
+* a fleet at --speed 2: four vehicles in the shared frame with separation pairs, each
+  vehicle's numbers its own record's;
 * the run browser with a token: a wrong token is refused, the right one lists the run, shows
   its report figures and replays its tlog;
 * (slow) five browsers and a stuck WebSocket reader on one flight: the missed control periods
@@ -114,6 +116,38 @@ def test_live_page_follows_the_flight_and_matches_the_record(browser, tmp_path: 
         j = min((i, max(i - 1, 0)), key=lambda k: abs(ts[k] - t))
         close += abs(ts[j] - t) < 0.06 and math.dist((x, y, z), ps[j]) < 0.1
     assert close >= 0.9 * len(tracked), f"{close} of {len(tracked)} page samples match control.csv"
+
+
+def test_fleet_page_shows_every_vehicle_and_matches_each_record(browser, tmp_path: Path) -> None:
+    """``gcs run FLEET --headless --web``: four vehicles on one page (shared frame), moving,
+    with the fleet's separation pairs; at the end each vehicle's steps and fallbacks are its
+    own summary.json's (whatever the fleet's result on this machine)."""
+    port = free_port()
+    run = tmp_path / "fleet"
+    proc = start_flight("fleets/four_cross.toml", run, port, "--speed", "2")
+    try:
+        wait_up(port, proc=proc)
+        page = browser.new_page(viewport={"width": 1280, "height": 900})
+        page.goto(f"http://127.0.0.1:{port}/")
+        _wait_js(page, "Object.keys(window.gcs.live.vehicles).length === 4", 120)
+        _wait_js(page, "Object.values(window.gcs.live.vehicles).every(v => "
+                       "v.samples.some(p => p[3] > 0.3))", 200)  # each one took off
+        homes = _js(page, "Object.values(window.gcs.live.vehicles).map(v => v.scene.home)")
+        assert len({tuple(h) for h in homes}) == 4  # the shared frame: four homes
+        pairs = _js(page, "Object.keys(window.gcs.live.separation.pairs)")
+        assert len(pairs) == 6
+        assert "separation (min" in page.inner_text("#separation")
+        shot = os.environ.get("GCS_WEB_FLEET_SCREENSHOT")
+        if shot:
+            page.screenshot(path=str(ROOT / shot))
+        proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    for name in ("a", "b", "c", "d"):
+        s = json.loads((run / name / "summary.json").read_text())
+        _wait_js(page, f"window.gcs.live.vehicles['{name}'].state.steps === {s['steps']}", 10)
+        assert _js(page, f"window.gcs.live.vehicles['{name}'].state.fallbacks") == s["fallbacks"]
 
 
 def test_run_browser_token_report_and_replay(browser, tmp_path: Path, lockstep_flight) -> None:
