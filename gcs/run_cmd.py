@@ -111,6 +111,10 @@ def register(app: typer.Typer) -> None:
         from gcs.fleet import is_fleet_document
         from gcs.mission import MissionError, load_mission
 
+        if web is not None and not headless:
+            typer.echo("error: --web applies to --headless only (the terminal station has no "
+                       "web view yet)", err=True)
+            raise typer.Exit(2)
         if is_fleet_document(mission):  # a fleet file: one session per vehicle
             from gcs.fleet.cli import run_fleet_command
 
@@ -339,7 +343,8 @@ def _fly(
             from gcs.web.live import serving, session_sources
 
             stack.enter_context(serving(web, session_sources(lambda: holder.get("session")),
-                                        title=m.name, say=console.print))
+                                        title=m.name,
+                                        say=lambda line: typer.echo(line, err=True)))
         worker = threading.Thread(target=fly, args=(url,), name="gcs-run", daemon=True)
         worker.start()
         progress = Progress(

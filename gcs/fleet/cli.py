@@ -103,7 +103,7 @@ def run_fleet_command(
 
             stack.enter_context(serving(web, fleet_sources(lambda: box.get("flight")),
                                         title=fleet.name, separation_m=fleet.min_separation,
-                                        say=console.print))
+                                        say=lambda line: typer.echo(line, err=True)))
         res = run_fleet(fleet, run_dir, time_scale=speed, mock_options=mock_options,
                         on_event=on_event, lockstep=lockstep,
                         on_flight=lambda f: box.__setitem__("flight", f))
