@@ -113,3 +113,25 @@ def test_cli_list_and_pull_an_ardupilot_log(tmp_path: Path) -> None:
     assert kinds == {"XKF1", "MSG", "PARM", "ARM"}
     res = CliRunner().invoke(app, ["logs", "list"])
     assert res.exit_code == 2 and "--connect" in res.output
+
+
+def test_run_pull_log_stores_the_flights_log(tmp_path: Path) -> None:
+    """gcs run --headless --lockstep --pull-log: the flight's own ULog in RUN_DIR/onboard/,
+    equal to the mock's copy, with the flight's setpoints in it."""
+    import subprocess
+    import sys
+
+    from pyulog import ULog
+
+    run = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "gcs.cli", "run", "missions/hover.toml",
+                           "--headless", "--lockstep", "--pull-log", "--out", str(run)],
+                          capture_output=True, text=True, timeout=300)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-2000:]
+    (pulled,) = (run / "onboard").glob("log_0_*.ulg")
+    assert f"onboard log: {pulled}" in out
+    (own,) = (run / "mock" / "onboard").glob("*.ulg")
+    assert pulled.read_bytes() == own.read_bytes()
+    sp = ULog(str(pulled)).get_dataset("trajectory_setpoint").data["timestamp"]
+    assert len(sp) > 100
