@@ -162,6 +162,14 @@ PARAM_DEFS_ARDUPILOT: tuple[ParamDef, ...] = tuple(
     ParamDef("FS_GCS_ENABLE", 0, "i", 0, 7,
              "GCS heartbeat loss: 0 off, 1/2/3/4/6 RTL, 5 Land, 7 Brake"),
     ParamDef("FS_GCS_TIMEOUT", 5.0, "f", 2.0, 120.0, "GCS heartbeat loss timeout (s)"),
+    # served with AC_Fence's defaults for the preflight's checks; the mock enforces no fence
+    ParamDef("FENCE_ENABLE", 0, "i", 0, 1, "fence on (1) or off (0)"),
+    ParamDef("FENCE_TYPE", 7, "i", 0, 15, "fences (bits): 0 max altitude, 1 circle, 2 polygon, "
+             "3 min altitude"),
+    ParamDef("FENCE_ACTION", 1, "i", 0, 5, "on a breach: 0 report, 1 RTL or Land, 2 Land, ..."),
+    ParamDef("FENCE_ALT_MAX", 100.0, "f", 10.0, 1000.0, "max altitude fence (m)"),
+    ParamDef("FENCE_RADIUS", 300.0, "f", 30.0, 10000.0, "circle fence radius around home (m)"),
+    ParamDef("FENCE_MARGIN", 2.0, "f", 1.0, 10.0, "distance kept from the fence (m)"),
 ) + _sr_defs()
 
 

@@ -18,6 +18,9 @@ REFUSE (arming is refused; the line names the parameter, its value, the limit an
   how soon.
 - RC loss in offboard (PX4 COM_RCL_EXCEPT bit 2): unset, an RC-less vehicle failsafes (to
   NAV_RCL_ACT) COM_RC_LOSS_T after entering OFFBOARD.
+- ArduCopter's own fence (FENCE_ENABLE, FENCE_TYPE, FENCE_RADIUS/FENCE_ALT_MAX m less
+  FENCE_MARGIN): the mission's reference leaving it refuses (the vehicle would take over
+  with FENCE_ACTION mid-mission).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -39,7 +43,14 @@ PX4_PARAMS = ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_YAW
               "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RCL_EXCEPT", "COM_RC_LOSS_T",
               "NAV_RCL_ACT", "NAV_DLL_ACT", "COM_DL_LOSS_T")
 ARDUPILOT_PARAMS = ("WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX",
-                    "ATC_SLEW_YAW", "GUID_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT")
+                    "ATC_SLEW_YAW", "GUID_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT",
+                    "FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "FENCE_ALT_MAX",
+                    "FENCE_RADIUS", "FENCE_MARGIN")
+#: ArduCopter FENCE_TYPE bits
+FENCE_ALT_MAX_BIT, FENCE_CIRCLE_BIT = 1, 2
+#: ArduCopter FENCE_ACTION
+AP_FENCE_ACTIONS = {0: "report only", 1: "RTL or Land", 2: "Land", 3: "SmartRTL or RTL or Land",
+                    4: "Brake or Land", 5: "SmartRTL or Land"}
 
 #: PX4 COM_OBL_RC_ACT: what the vehicle does once offboard setpoints stop.
 PX4_OBL_ACTIONS = {0: "Position (Hold without RC)", 1: "Altitude", 2: "Manual", 3: "Return",
@@ -233,23 +244,59 @@ def _ardupilot(p: Mapping[str, float | None], u: np.ndarray, accel_xy: float,
     return out
 
 
+def _fence(p: Mapping[str, float | None], reach_m: float, top_m: float) -> ParamCheck:
+    """ArduCopter's fence against the mission's reach from home and highest point (m)."""
+    en, kind = p.get("FENCE_ENABLE"), p.get("FENCE_TYPE")
+    if en is None or kind is None:
+        return _missing("FENCE_ENABLE/FENCE_TYPE", "autopilot fence")
+    if int(en) == 0:
+        return ParamCheck("autopilot fence", Verdict.PASS,
+                          "FENCE_ENABLE 0: no fence of the vehicle's own (the station's "
+                          "geofence still holds)")
+    margin = p.get("FENCE_MARGIN") or 0.0
+    act = int(p.get("FENCE_ACTION") or 0)
+    then = f"FENCE_ACTION {act} ({AP_FENCE_ACTIONS.get(act, '?')}) would take over mid-mission"
+    radius, alt = p.get("FENCE_RADIUS"), p.get("FENCE_ALT_MAX")
+    if int(kind) & FENCE_CIRCLE_BIT and radius is not None and reach_m > radius - margin:
+        return ParamCheck("autopilot fence", Verdict.REFUSE,
+                          f"the mission reaches {reach_m:.1f} m from home > FENCE_RADIUS "
+                          f"{radius:g} m - FENCE_MARGIN {margin:g} m: {then}; set FENCE_RADIUS "
+                          f">= {math.ceil(reach_m + margin)}")
+    if int(kind) & FENCE_ALT_MAX_BIT and alt is not None and top_m > alt - margin:
+        return ParamCheck("autopilot fence", Verdict.REFUSE,
+                          f"the mission climbs to {top_m:.1f} m > FENCE_ALT_MAX {alt:g} m - "
+                          f"FENCE_MARGIN {margin:g} m: {then}; set FENCE_ALT_MAX >= "
+                          f"{math.ceil(top_m + margin)}")
+    return ParamCheck("autopilot fence", Verdict.PASS,
+                      f"the mission stays inside the vehicle's fence (reach {reach_m:.1f} m, "
+                      f"top {top_m:.1f} m; FENCE_TYPE {int(kind)})")
+
+
 def offboard_checks(dialect: Dialect, values: Mapping[str, float | None], u_max: np.ndarray,
-                    accel_xy: float, telemetry_timeout_s: float) -> list[ParamCheck]:
+                    accel_xy: float, telemetry_timeout_s: float, reach_m: float = 0.0,
+                    top_m: float = 0.0) -> list[ParamCheck]:
     """The checks of ``dialect`` on ``values`` (name -> value read, None: not read) for a
     mission flying ``u_max`` (4,: forward, left, up m/s, yaw rate rad/s) whose model
     accelerates horizontally at most ``accel_xy`` (m/s^2), with the station's telemetry
-    timeout ``telemetry_timeout_s`` (s)."""
+    timeout ``telemetry_timeout_s`` (s), reaching ``reach_m`` from home horizontally and
+    ``top_m`` high (m, the fence check)."""
     u = np.abs(np.asarray(u_max, float).reshape(4))
     if dialect is Dialect.PX4:
         return _px4(values, u, telemetry_timeout_s)
-    return _ardupilot(values, u, accel_xy, telemetry_timeout_s)
+    return _ardupilot(values, u, accel_xy, telemetry_timeout_s) + [
+        _fence(values, reach_m, top_m)]
 
 
 def mission_checks(dialect: Dialect, values: Mapping[str, float | None],
                    mission: object) -> list[ParamCheck]:
     """:func:`offboard_checks` for a :class:`gcs.mission.Mission`."""
-    model = mission.vehicle.model  # type: ignore[attr-defined]
+    m: Any = mission
+    model = m.vehicle.model
     u = np.abs(np.asarray(model.u_max, float))
     accel = float(np.hypot(abs(model.F[0, 0]) * u[0], abs(model.F[1, 1]) * u[1]))
-    return offboard_checks(dialect, values, u, accel,
-                           float(mission.safety.telemetry_timeout_s))  # type: ignore[attr-defined]
+    t = np.linspace(0.0, float(m.plan.track_duration_s), 400)
+    eta = m.reference.sample_many(t).eta
+    reach = float(np.max(np.hypot(eta[:, 0], eta[:, 1])))
+    top = max(float(np.max(eta[:, 2])), float(m.vehicle.takeoff_altitude))
+    return offboard_checks(dialect, values, u, accel, float(m.safety.telemetry_timeout_s),
+                           reach, top)

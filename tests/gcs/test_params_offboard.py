@@ -76,6 +76,9 @@ def test_the_mock_serves_the_real_defaults() -> None:
     ap = {d.name: d.default for d in PARAM_DEFS_ARDUPILOT}
     assert {k: px4[k] for k in PX4_DEFAULTS} == PX4_DEFAULTS
     assert {k: ap[k] for k in AP_DEFAULTS} == AP_DEFAULTS
+    fence = {"FENCE_ENABLE": 0, "FENCE_TYPE": 7, "FENCE_ACTION": 1, "FENCE_ALT_MAX": 100.0,
+             "FENCE_RADIUS": 300.0, "FENCE_MARGIN": 2.0}  # AC_Fence.cpp's defaults
+    assert {k: ap[k] for k in fence} == fence
 
 
 def _check(args: list[str]) -> tuple[int, str]:
@@ -99,6 +102,7 @@ def test_gcs_check_connect_reads_the_vehicle() -> None:
     assert code == 2, out
     assert "REFUSE horizontal speed: u_max forward/left 1 m/s > WPNAV_SPEED 50 cm/s" in out
     assert "mission refused: horizontal speed" in out
+    assert "PASS   autopilot fence: FENCE_ENABLE 0" in out
     code, out = _check(["--connect", "udpin:127.0.0.1:9"])
     assert code == 2 and "no vehicle HEARTBEAT" in out
 
@@ -116,3 +120,20 @@ def test_engine_preflight_refuses_a_terminating_loss_action(tmp_path: Path) -> N
     out = proc.stdout + proc.stderr
     assert proc.returncode != 0, out
     assert "COM_OBL_RC_ACT 6 (Terminate)" in out and "armed" not in out.split("preflight")[-1]
+
+
+@pytest.mark.parametrize(("change", "reach", "top", "verdict", "says"), [
+    ({}, 400.0, 5.0, Verdict.PASS, "FENCE_ENABLE 0"),
+    ({"FENCE_ENABLE": 1}, 20.0, 5.0, Verdict.PASS, "inside the vehicle's fence"),
+    ({"FENCE_ENABLE": 1}, 299.0, 5.0, Verdict.REFUSE, "set FENCE_RADIUS >= 301"),
+    ({"FENCE_ENABLE": 1}, 20.0, 99.0, Verdict.REFUSE, "FENCE_ALT_MAX 100 m"),
+    ({"FENCE_ENABLE": 1, "FENCE_TYPE": 4}, 400.0, 200.0, Verdict.PASS, "FENCE_TYPE 4"),
+])
+def test_ardupilot_fence(change: dict, reach: float, top: float, verdict: Verdict,
+                         says: str) -> None:
+    fence = {"FENCE_ENABLE": 0, "FENCE_TYPE": 7, "FENCE_ACTION": 1, "FENCE_ALT_MAX": 100.0,
+             "FENCE_RADIUS": 300.0, "FENCE_MARGIN": 2.0}
+    checks = offboard_checks(Dialect.ARDUPILOT, AP_DEFAULTS | fence | change, U, 2.0, 0.5,
+                             reach, top)
+    (c,) = [c for c in checks if c.name == "autopilot fence"]
+    assert c.verdict is verdict and says in c.detail, c.detail
