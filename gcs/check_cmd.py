@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
 
-from gcs.engine.preflight import mission_numbers
-from gcs.mission import Mission, MissionError, load_mission
+if TYPE_CHECKING:  # the command imports the engine when it runs: `gcs --help` stays cheap
+    from gcs.mission import Mission
 
 
 def print_plan_report(mission: Mission, strict: bool = False) -> bool:
@@ -87,10 +87,13 @@ def register(app: typer.Typer) -> None:
         """Validate MISSION and print preflight numbers (Theorem 1 margin), the whole-flight
         plan (clearance per phase) and the reference's feasibility; exit 2 if invalid or
         refused (with --strict also on any warning)."""
+        import numpy as np
         from rich.console import Console
         from rich.table import Table
 
+        from gcs.engine.preflight import mission_numbers
         from gcs.fleet import check_fleet, is_fleet_document
+        from gcs.mission import MissionError, load_mission
 
         if is_fleet_document(mission):  # a fleet file (top-level [fleet] / [[vehicles]])
             raise typer.Exit(check_fleet(mission, strict))

@@ -27,9 +27,9 @@ from typing import TYPE_CHECKING, Any
 import typer
 
 from gcs.bundled_mock import bundled_mock, mock_options
-from gcs.mission import Mission
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # imported when a command runs: `gcs --help` stays cheap
+    from gcs.mission import Mission
     from gcs.plan import PlanReport
 
 

@@ -35,7 +35,6 @@ multiplied by delta).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import platform
@@ -45,7 +44,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import typer
 
 from study.scenario import (
     OBSTACLE_K,
@@ -454,46 +452,3 @@ def _finite_tree(obj: Any) -> bool:
     return True
 
 
-def register(app: typer.Typer) -> None:
-    """Add the ``bench`` sub-command to the gcs CLI."""
-
-    @app.command("bench", short_help="Benchmark the NMPC solvers on the paper's obstacle scenario.")
-    def bench(
-        json_file: Path | None = typer.Option(None, "--json", help="Write the results as JSON."),
-        quick: bool = typer.Option(False, "--quick", help="Short run (40 steps, N = 10, 20)."),
-        qp_solver: str = typer.Option(
-            "riccati", "--qp-solver", help="The fast path's QP solver: riccati | hpipm."
-        ),
-    ) -> None:
-        """Benchmark IPOPT, do-mpc and the fast path on the paper's obstacle scenario."""
-        import logging
-        import warnings
-
-        from controller.solvers import QP_SOLVERS
-
-        if qp_solver not in QP_SOLVERS:
-            typer.echo(f"error: --qp-solver must be one of {', '.join(QP_SOLVERS)}, "
-                       f"got {qp_solver!r}", err=True)
-            raise typer.Exit(2)
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
-        logging.getLogger("do_mpc").setLevel(logging.ERROR)
-        # do-mpc's import chatter (optional PyTorch feature, numpy-mode notice) is not ours
-        warnings.filterwarnings("ignore", message=".*approximateMPC.*")
-        warnings.filterwarnings("ignore", category=FutureWarning, module="do_mpc.*")
-        warnings.filterwarnings("ignore", category=UserWarning, module="do_mpc.*")
-        warnings.filterwarnings("ignore", category=FutureWarning, module="casadi.*")
-        with Progress("[progress.description]{task.description}", BarColumn(),
-                      MofNCompleteColumn(), TimeElapsedColumn()) as bar:
-
-            def factory(label: str, total: int):
-                task = bar.add_task(label, total=total)
-                return lambda k, n: bar.update(task, completed=k)
-
-            result = run_bench(quick=quick, progress_factory=factory, qp_solver=qp_solver)
-        render(result)
-        if not _finite_tree(result):
-            typer.echo("warning: the results contain non-finite numbers", err=True)
-        if json_file is not None:
-            json_file.write_text(json.dumps(result, indent=2))
-            typer.echo(f"wrote {json_file}")

@@ -53,7 +53,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import typer
 
 from study.figures import write_figures
 from study.results_md import render_markdown
@@ -453,41 +452,3 @@ def run_study(
     return payload
 
 
-def register(app: typer.Typer) -> None:
-    @app.command(
-        "reproduce", short_help="Reproduce the paper's study offline (obstacle case) into OUT."
-    )
-    def reproduce(
-        out: Path = typer.Option(Path("results"), "--out", help="Output directory."),
-        quick: bool = typer.Option(False, "--quick", help="Much shorter runs (for tests)."),
-        solver: str = typer.Option(
-            "ipopt", "--solver", help="NMPC back-end: ipopt (converged NLP) or fast (RTI)."
-        ),
-    ) -> None:
-        """Run the paper's study offline (obstacle case, short horizons) into OUT."""
-        from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-        if solver not in ("ipopt", "fast"):
-            typer.echo(f"--solver must be 'ipopt' or 'fast', got {solver!r}", err=True)
-            raise typer.Exit(2)
-        console = Console()
-        with Progress(
-            TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/"
-            "{task.total}"), TimeElapsedColumn(), console=console, transient=False,
-        ) as progress:
-            state: dict[str, Any] = {}
-
-            def start(label: str, n: int) -> None:
-                state["task"] = progress.add_task(label, total=n)
-
-            def step(k: int, n: int) -> None:
-                progress.update(state["task"], completed=k)
-
-            payload = run_study(out, quick=quick, solver=solver, on_run_start=start,
-                                on_step=step)
-        n_viol = sum(r["u_max_violations"] for r in payload["rows"])
-        console.print(
-            f"wrote {out / 'results.json'}, {out / 'results.md'} and figures "
-            f"({len(payload['rows'])} runs, solver {solver}, {n_viol} input-bound violations)"
-        )

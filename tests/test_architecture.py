@@ -249,3 +249,20 @@ def test_the_autopilot_checker_catches_each_kind(tmp_path: Path, monkeypatch):
         "def f(link, st):\n    ap = link.autopilot\n    return ap.in_external(st.custom_mode)\n"
     )
     assert autopilot_specifics(ok) == []
+
+
+def test_the_cli_imports_no_engine_until_a_command_runs():
+    """`gcs --help` (and every command's declaration) imports no numeric, MAVLink or plotting
+    stack: command modules import their library when the command runs (start-up cost is a
+    benchmark, docs/lockstep.md; this is its structural cause)."""
+    import subprocess
+    import sys
+
+    heavy = ["numpy", "scipy", "casadi", "matplotlib", "pymavlink", "pydantic", "ray",
+             "textual", "controller", "sitl_mock"]
+    code = ("import sys, gcs.cli; "
+            f"print(','.join(m for m in {heavy!r} if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, cwd=Path(__file__).resolve().parents[1])
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "", f"gcs.cli imports {out.stdout.strip()}"

@@ -15,17 +15,18 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
-from .data import IdentifyDataError
-from .fit import AXES, AXIS_UNITS, AxisFit, AxisRefused, fit_flights
-from .onboard import read_any
-from .write import WriteError, obstacle_margin, write_mission
+if TYPE_CHECKING:  # the fit (scipy) is imported when the command runs: `gcs --help` is cheap
+    from .fit import AxisFit, AxisRefused
 
 
 def parse_axes(text: str) -> list[str]:
     """``"x,y,yaw"`` -> ["x", "y", "yaw"]; ValueError naming a bad axis."""
+    from .fit import AXES
+
     axes = [a.strip() for a in text.split(",") if a.strip()]
     bad = [a for a in axes if a not in AXES]
     if bad or not axes:
@@ -38,6 +39,8 @@ def results_json(results: dict[str, AxisFit | AxisRefused]) -> dict:
     """``{"axes": {ax: {tau_s, gain, delay_s, nrmse, r2, gain_dynamic, steady_s,
     horizon_error, horizon_s, horizon_windows}},
     "refused": {ax: reason}}``."""
+    from .fit import AxisFit, AxisRefused
+
     def num(v: float) -> float | None:
         return v if math.isfinite(v) else None
 
@@ -97,6 +100,11 @@ def register(app: typer.Typer) -> None:
         from rich import box
         from rich.console import Console
         from rich.table import Table
+
+        from .data import IdentifyDataError
+        from .fit import AXES, AXIS_UNITS, AxisFit, AxisRefused, fit_flights
+        from .onboard import read_any
+        from .write import WriteError, obstacle_margin, write_mission
 
         try:
             ax_list = parse_axes(axes)

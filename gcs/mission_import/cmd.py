@@ -7,12 +7,12 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
-from controller.geodetic import GeoPoint
-from gcs.mission import MissionError, load_mission, parse_mission
-from gcs.mission_import.items import ImportRefused
+if TYPE_CHECKING:  # the importers load when a command runs: `gcs --help` stays cheap
+    from controller.geodetic import GeoPoint
 
 
 def _origin_arg(text: str) -> str | GeoPoint:
@@ -27,7 +27,9 @@ def import_file(path: Path, origin: str = "planned-home", skip_unsupported: bool
                 max_speed: float = 0.8, name: str | None = None) -> tuple[str, list[str]]:
     """The mission TOML text for planner file ``path`` and the warnings; raises
     ImportRefused (or MissionError if the result does not validate) naming what is wrong."""
+    from gcs.mission import parse_mission
     from gcs.mission_import.formats import read_plan, read_wpl
+    from gcs.mission_import.items import ImportRefused
     from gcs.mission_import.toml_out import cap_speeds, to_toml
 
     try:
@@ -68,6 +70,9 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Convert FILE to a geographic mission TOML (docs/missions-geo.md); exit 2 naming
         the file, item and reason for anything the station cannot fly."""
+        from gcs.mission import MissionError
+        from gcs.mission_import.items import ImportRefused
+
         try:
             text, warnings = import_file(file, origin, skip_unsupported, max_speed)
         except (ImportRefused, MissionError) as exc:
@@ -90,6 +95,7 @@ def register(app: typer.Typer) -> None:
         """Write MISSION as a .plan QGroundControl opens (take-off, waypoints, speed changes,
         landing, fences, rally points); exit 2 if it has no such form."""
         from gcs.geo_origin import parse_origin_arg
+        from gcs.mission import MissionError, load_mission
         from gcs.mission_import.export import ExportRefused, to_plan
 
         try:

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import enum
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
-from gcs.params.qgc import ParamFileError, ParamSet
+if TYPE_CHECKING:  # the parameter library loads when a command runs: `gcs --help` is cheap
+    from gcs.params.qgc import ParamSet
 
 
 class Action(enum.StrEnum):
@@ -58,7 +60,7 @@ def _sources(files: list[Path], connect: str, lockstep: bool) -> dict[str, Param
             continue
         try:
             out[str(f)] = qgc.read(f)
-        except ParamFileError as exc:
+        except qgc.ParamFileError as exc:
             raise _fail(f"params: {exc}") from None
     if connect:
         out[connect] = _pull_one(connect, connect, lockstep)
@@ -102,7 +104,7 @@ def _push(file: Path, connect: str, yes: bool, lockstep: bool) -> int:
 
     try:
         wanted = qgc.read(file)
-    except ParamFileError as exc:
+    except qgc.ParamFileError as exc:
         raise _fail(f"params: {exc}") from None
     try:
         with open_link(connect, lockstep) as link, ParamClient(link) as pc:
