@@ -220,5 +220,6 @@ def build_app(feed: LiveFeed | None, runs_root: Path | None, *, token: str | Non
     ]
     app = Starlette(routes=routes, exception_handlers={PathRefused: refused})
     app.state.live = live
+    app.state.replays = replays
     app.add_middleware(Guard, token=token)
     return app

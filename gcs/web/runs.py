@@ -188,11 +188,33 @@ def tlog_replay(tlog: Path) -> dict[str, Any]:
 
 
 class ReplayCache:
-    """Replays by (tlog path, size, mtime): a tlog is parsed once per change."""
+    """Replays by (tlog path, size, mtime): a tlog is parsed once per change, in a worker
+    process of its own (spawned at the first replay, one at a time): parsing a tlog is pure
+    Python for seconds, and in the station's process it would hold the GIL the control loop
+    needs while a flight is being watched."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._cache: dict[tuple[str, int, float], dict[str, Any]] = {}
+        self._pool: Any = None
+
+    def _parse(self, tlog: Path) -> dict[str, Any]:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with self._lock:
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(
+                    max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            pool = self._pool
+        return pool.submit(tlog_replay, tlog).result(timeout=300)
+
+    def close(self) -> None:
+        """Stop the worker process (if one was started)."""
+        with self._lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
 
     def replay(self, root: Path, rel: str) -> dict[str, Any]:
         """The replay of run ``rel`` (its tlog, and the scene from its mission.toml if any)."""
@@ -206,7 +228,7 @@ class ReplayCache:
             hit = self._cache.get(key)
         if hit is not None:
             return hit
-        doc = tlog_replay(tlog)
+        doc = self._parse(tlog)
         doc["scene"] = _scene_of(d)
         with self._lock:
             if len(self._cache) > 32:

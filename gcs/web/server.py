@@ -103,7 +103,7 @@ class WebServer:
             self.bind = bind
         self.config = uvicorn.Config(
             app, host=bind.host, port=bind.port, log_level="warning", access_log=False,
-            lifespan="off", ws="websockets-sansio", ws_max_size=WS_MAX_BYTES,
+            lifespan="off", log_config=None, ws="websockets-sansio", ws_max_size=WS_MAX_BYTES,
             ws_ping_interval=20.0, ws_ping_timeout=20.0, limit_concurrency=max_connections,
             h11_max_incomplete_event_size=MAX_HEAD_BYTES, timeout_keep_alive=5,
             timeout_graceful_shutdown=2,
@@ -148,6 +148,9 @@ class WebServer:
             if self._thread.is_alive():
                 self.server.force_exit = True
                 self._thread.join(timeout=timeout_s)
+        replays = getattr(getattr(self.config.app, "state", None), "replays", None)
+        if replays is not None:
+            replays.close()
 
     @property
     def alive(self) -> bool:

@@ -15,7 +15,7 @@ from gcs.engine import FlightSession
 from gcs.mission import load_mission, parse_mission
 from gcs.web import feed as feed_mod
 from gcs.web.feed import EventTail, LiveFeed, Vehicle
-from gcs.web.runs import PathRefused, list_runs, resolve_under, run_files, tlog_replay
+from gcs.web.runs import PathRefused, ReplayCache, list_runs, resolve_under, run_files, tlog_replay
 from gcs.web.scene import vehicle_scene
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -167,3 +167,11 @@ def test_replay_of_a_lockstep_flight(lockstep_flight) -> None:
     assert p[:, 2].max() == pytest.approx(1.5, abs=0.15)  # the take-off altitude
     rows = (flight.run_dir / "control.csv").read_text().splitlines()
     assert t[-1] > 0.05 * (len(rows) - 1)  # the whole flight: longer than its tracking
+    cache = ReplayCache()  # the server's way: parsed in a worker process, then cached
+    try:
+        doc = cache.replay(flight.run_dir.parent, flight.run_dir.name)
+        assert doc["t"] == rep["t"] and doc["p"] == rep["p"]
+        assert doc["scene"]["obstacles"][0]["r_s"] == 0.8
+        assert cache.replay(flight.run_dir.parent, flight.run_dir.name) is doc
+    finally:
+        cache.close()

@@ -269,6 +269,18 @@ def test_public_address_needs_the_flag(tmp_path: Path) -> None:
 
 
 @pytest.mark.integration
+def test_a_web_view_that_cannot_start_does_not_stop_the_flight(tmp_path: Path) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        proc = start_flight(MISSION, tmp_path / "run", port, "--lockstep")
+        out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert "flying without the web view" in err
+
+
+@pytest.mark.integration
 def test_abuse_during_a_flight_leaves_it_untouched(tmp_path: Path, lockstep_flight) -> None:
     """Everything above at a live server while a lockstep flight flies: the flight is the
     same, message for message, as one flown with no web view at all."""
