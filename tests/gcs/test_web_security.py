@@ -303,3 +303,50 @@ def test_abuse_during_a_flight_leaves_it_untouched(tmp_path: Path, lockstep_flig
     from gcs.testing import compare_flights
 
     assert compare_flights(tmp_path / "abused", plain.run_dir) == []
+
+
+def test_a_page_that_stops_reading_is_dropped(session_feed, monkeypatch) -> None:
+    """A send that does not complete within SEND_TIMEOUT_S ends that page's connection (its
+    slot freed); nothing else waits for it."""
+    import asyncio
+
+    from gcs.web import app as app_mod
+    from gcs.web.app import LiveSocket
+
+    monkeypatch.setattr(app_mod, "SEND_TIMEOUT_S", 0.3)
+
+    class StuckPage:
+        closed = False
+
+        async def accept(self) -> None:
+            return None
+
+        async def receive(self) -> dict:
+            await asyncio.Event().wait()  # says nothing, never leaves
+            return {}
+
+        async def send_text(self, text: str) -> None:
+            await asyncio.Event().wait()  # the socket's buffer is full for good
+
+        async def close(self, code: int = 1000) -> None:
+            self.closed = True
+
+    live = LiveSocket(session_feed, max_clients=2)
+    page = StuckPage()
+
+    async def run() -> float:
+        t0 = asyncio.get_running_loop().time()
+        await asyncio.wait_for(live.endpoint(page), 5.0)
+        return asyncio.get_running_loop().time() - t0
+
+    took = asyncio.run(run())
+    assert took < 2.0 and page.closed and live.clients == 0
+
+
+@pytest.fixture
+def session_feed(tmp_path: Path):
+    session = FlightSession(load_mission(ROOT / MISSION), "udpin:127.0.0.1:9", tmp_path / "s")
+    feed = LiveFeed(lambda: {"demo": Vehicle(session, np.zeros(3))})
+    feed.poll()
+    yield feed
+    session.close()
