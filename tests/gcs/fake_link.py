@@ -294,6 +294,15 @@ class FakeLink:
     def telemetry(self) -> TelemetryState:
         return self._state
 
+    #: the real link's lockstep API: a fake vehicle runs on the wall clock
+    lockstep = False
+    lockstep_requested = False
+    lockstep_grants = 0
+
+    def now_wall(self) -> float:
+        """The link's "now" for wall-time rules: the wall clock (no lockstep)."""
+        return time.monotonic()
+
     def wait_for(
         self, predicate: Callable[[TelemetryState], bool], timeout_wall_s: float
     ) -> TelemetryState | None:
