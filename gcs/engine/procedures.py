@@ -208,11 +208,6 @@ class Procedures:
             raise SessionError("not connected to a vehicle: connect() first")
         return link
 
-    def lockstep(self) -> bool:
-        """The link runs in lockstep (any thread; False before connect)."""
-        link = self._link_of()
-        return bool(getattr(link, "lockstep", False))
-
     def wall(self, vehicle_s: float, slack_s: float = 2.0) -> float:
         """Wall timeout for a link call expected to take ``vehicle_s`` s of vehicle time."""
         return vehicle_s / self.time_scale + slack_s
@@ -364,7 +359,14 @@ class Procedures:
         if link.telemetry().armed:
             self.set_phase(Phase.ARMED)
             return
+        st_ground = link.telemetry()
         link.autopilot.arm(self)
+        st = link.telemetry()
+        st = st if st.has_state() else st_ground
+        if st.has_state():  # heights are measured from the estimate's ground (gcs.safety)
+            gz = self.safety.record_ground(float(st.state_enu()[2]))
+            self.emit("ground", f"ground reference: the estimate's height at arming, "
+                      f"z = {gz:.2f} m (geofence heights are measured from it)")
         self.set_phase(Phase.ARMED)
 
     # ------------------------------------------------------------------ setpoint streams
@@ -416,6 +418,7 @@ class Procedures:
         age, wall age) of the state."""
         link = self.link()
         age_v, age_w = st.state_age(link.now_wall())
+        kw.setdefault("landed_state", st.landed_state)
         dec = self.safety.gate(
             u, x=x, ref_eta=ref_eta, t=t, age_vehicle_s=age_v, age_wall_s=age_w, **kw
         )

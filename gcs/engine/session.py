@@ -152,7 +152,7 @@ class FlightSession:
         self.changed_params: dict[str, float] = self._params.changed
         #: name -> True once set back to its old value (confirmed), False if that failed
         self.restored_params: dict[str, bool] = self._params.restored
-        self._watchdog = StreamWatchdog(self._state, self._proc, self.time_scale)
+        self._watchdog = StreamWatchdog(self._state, self._proc, self.time_scale, self.lockstep)
         self._watchdog.start()
         #: the Future of the last :meth:`abort` (None: no abort asked)
         self.abort_job: Future | None = None

@@ -41,8 +41,13 @@ MIN_GAP_WALL_S = 0.3
 class StreamWatchdog:
     """Watches one session's setpoint stream (see the module docstring); a daemon thread."""
 
-    def __init__(self, state: FlightState, proc: Procedures, time_scale: float) -> None:
+    def __init__(
+        self, state: FlightState, proc: Procedures, time_scale: float, lockstep: bool = False
+    ) -> None:
         self._state = state
+        #: lockstep: a stopped station also stops the vehicle's world, so the watchdog's own
+        #: gap is no stall (the vehicle-time rule still holds)
+        self.lockstep = bool(lockstep)
         self._proc = proc
         self.limit_ms = STALL_LIMIT_S * 1000.0
         self.time_scale = max(float(time_scale), 1e-3)
@@ -69,8 +74,7 @@ class StreamWatchdog:
                 return False
             if now_vehicle_ms is not None and now_vehicle_ms - last > self.limit_ms:
                 why = f"no setpoint for {(now_vehicle_ms - last) / 1000.0:.2f} s (station stalled)"
-            elif own_gap_wall_s > self.limit_gap_wall_s and not self._proc.lockstep():
-                # (in lockstep a stopped station also stops the vehicle's world)
+            elif own_gap_wall_s > self.limit_gap_wall_s and not self.lockstep:
                 why = (
                     f"station stopped for {own_gap_wall_s * self.time_scale:.2f} s of vehicle "
                     "time (no setpoints meanwhile)"
