@@ -91,7 +91,7 @@ def test_bundled_mission_flies_on_ardupilot(mission_path, tmp_path):
     mission = load_mission(mission_path)
     out = tmp_path / "run"
     proc = run_gcs(
-        str(mission_path), "--headless", "--speed", str(SPEED), "--out", str(out), "--quiet", *ARDU
+        str(mission_path), "--headless", "--lockstep", "--out", str(out), "--quiet", *ARDU
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     summary = check_run(out, mission)  # u_max on the wire, landed+disarmed, true-plant errors
@@ -113,7 +113,7 @@ def test_same_record_on_both_autopilots(tmp_path):
     for name, extra in (("px4", ()), ("ardupilot", ARDU)):
         out = tmp_path / name
         proc = run_gcs(
-            str(mission), "--headless", "--speed", str(SPEED), "--out", str(out), "--quiet", *extra
+            str(mission), "--headless", "--lockstep", "--out", str(out), "--quiet", *extra
         )
         assert proc.returncode == 0, proc.stdout + proc.stderr
         runs[name] = out

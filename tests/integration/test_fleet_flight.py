@@ -6,8 +6,11 @@ the fleet's frame, compared on the tlogs' common wall clock.
 With the cross-vehicle term on (and its separation guard), every bundled fleet keeps the limit
 although its references collide; with both off ([fleet] avoidance = false), the same fleets
 lose it, the monitor records the breach and holds every vehicle, and the separation lost is
-their doing. The flights run at --speed 2: the loops' wall budget is 25 ms, and on a loaded
-machine many steps are late (the guard's case: docs/fleet.md)."""
+their doing. The flights run in lockstep (docs/lockstep.md): every vehicle's world advances
+together on one fleet clock, so the tracks are compared on the vehicles' own time, and the
+same fleet flown twice keeps the same separation. A loop that runs late is the guard's case,
+tested on the model (tests/controller/test_separation_guard.py, tests/gcs/test_fleet_board.py)
+and in the wall-clock fleet TUI test."""
 
 from __future__ import annotations
 
@@ -24,22 +27,12 @@ from gcs.fleet.run import run_fleet
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEED = 2.0
-#: Four vehicles with the cross-vehicle term fly at real time: the issue's condition (4 vehicles
-#: at 20 Hz in one process) and what a user flies. At --speed 2 the suite's machine ran 57-70 %
-#: of their steps late in two of three fresh-clone suites (four mocks at twice real time and the
-#: station on two cores); the guard kept the separation (>= 1.12 m), but a vehicle it held back
-#: fell 3.04 m behind its reference and the safety gate landed it (max_tracking_error 3 m), as
-#: it should: docs/fleet.md.
-SPEED_FOUR = 1.0
-
-
 def _track(tlog: Path, sysid: int, home: list[float]) -> tuple[np.ndarray, np.ndarray]:
     conn = mavutil.mavlink_connection(str(tlog))
     t, p = [], []
     while (m := conn.recv_match(type="LOCAL_POSITION_NED")) is not None:
         if m.get_srcSystem() == sysid:
-            t.append(m._timestamp)
+            t.append(m.time_boot_ms / 1000.0)  # lockstep: one fleet clock for every vehicle
             p.append([m.y + home[0], m.x + home[1], -m.z + home[2]])  # NED -> ENU, + home
     conn.close()
     return np.array(t), np.array(p)
@@ -68,8 +61,7 @@ def _fly(tmp_path: Path, name: str, avoidance: bool):
     path = tmp_path / f"{name}.toml"
     path.write_text(text)
     fleet = load_fleet(path)
-    speed = SPEED_FOUR if avoidance and len(fleet.vehicles) >= 4 else SPEED
-    res = run_fleet(fleet, tmp_path / "run", time_scale=speed)
+    res = run_fleet(fleet, tmp_path / "run", lockstep=True)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     return fleet, res, summary, _min_separation(tmp_path / "run", fleet)
 
@@ -77,9 +69,11 @@ def _fly(tmp_path: Path, name: str, avoidance: bool):
 def _check_summary(summary: dict, fleet, seps: dict[str, float]) -> None:
     assert set(summary["vehicles"]) == {v.name for v in fleet.vehicles}
     assert summary["separation_limit_m"] == fleet.min_separation
+    # the monitor samples each pair at the fleet's barriers, the tlogs at every position
+    # report of each vehicle: the same minimum within the distance flown between two samples
     for key, d in seps.items():
-        assert summary["pairs"][key] == pytest.approx(d, abs=2e-3)
-    assert summary["min_separation_m"] == pytest.approx(min(seps.values()), abs=2e-3)
+        assert summary["pairs"][key] == pytest.approx(d, abs=3e-2)
+    assert summary["min_separation_m"] == pytest.approx(min(seps.values()), abs=3e-2)
 
 
 @pytest.mark.parametrize("name", ["swap", "four_cross", "shared_obstacle"])
@@ -135,7 +129,7 @@ def test_land_all_lands_every_vehicle_on_a_breach(tmp_path: Path) -> None:
     path = tmp_path / "swap_land.toml"
     path.write_text(text)
     fleet = load_fleet(path)
-    res = run_fleet(fleet, tmp_path / "run", time_scale=SPEED)
+    res = run_fleet(fleet, tmp_path / "run", lockstep=True)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert res.exit_code == 1
     assert summary["breaches"][0]["action"] == "land_all"
@@ -155,7 +149,7 @@ def test_a_px4_and_an_ardupilot_vehicle_fly_one_fleet(tmp_path: Path) -> None:
     path = tmp_path / "mixed.toml"
     path.write_text(text)
     fleet = load_fleet(path)
-    res = run_fleet(fleet, tmp_path / "run", time_scale=SPEED)
+    res = run_fleet(fleet, tmp_path / "run", lockstep=True)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert res.exit_code == 0, summary["reason"]
     seps = _min_separation(tmp_path / "run", fleet)
@@ -170,3 +164,20 @@ def test_a_px4_and_an_ardupilot_vehicle_fly_one_fleet(tmp_path: Path) -> None:
         conn.close()
     assert autopilots == {"a": mavutil.mavlink.MAV_AUTOPILOT_PX4,
                           "b": mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA}
+
+
+def test_a_fleet_in_lockstep_flies_the_same_twice(tmp_path: Path) -> None:
+    """Every vehicle's world on one fleet clock: the same fleet flown twice gives every
+    vehicle the same record (gcs.testing.compare_flights) and the same separation."""
+    from gcs.testing import compare_flights
+
+    fleet = load_fleet(ROOT / "fleets" / "swap.toml")
+    runs = []
+    for k in (1, 2):
+        res = run_fleet(fleet, tmp_path / f"run{k}", lockstep=True)
+        assert res.exit_code == 0, res.summary["reason"]
+        runs.append(res)
+    for v in fleet.vehicles:
+        assert compare_flights(runs[0].run_dir / v.name, runs[1].run_dir / v.name) == []
+    assert runs[0].summary["pairs"] == runs[1].summary["pairs"]
+    assert runs[0].summary["clock"] == "lockstep" and runs[0].summary["lockstep_steps"] > 100

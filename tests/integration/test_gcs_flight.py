@@ -161,7 +161,7 @@ def test_bundled_mission_flies_to_completion(mission_path, tmp_path):
     mission = load_mission(mission_path)
     out = tmp_path / "run"
     proc = run_gcs(
-        str(mission_path), "--headless", "--speed", str(SPEED), "--out", str(out), "--quiet"
+        str(mission_path), "--headless", "--lockstep", "--out", str(out), "--quiet"
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == str(out)
@@ -180,8 +180,7 @@ def test_paper_mission_with_faults_completes_or_stops_safely(tmp_path):
     proc = run_gcs(
         str(PAPER),
         "--headless",
-        "--speed",
-        str(SPEED),
+        "--lockstep",
         "--out",
         str(out),
         "--quiet",
@@ -363,8 +362,7 @@ def test_signing_key_on_both_sides_flies(tmp_path):
     proc = run_gcs(
         str(mission.path),
         "--headless",
-        "--speed",
-        str(SPEED),
+        "--lockstep",
         "--out",
         str(out),
         "--signing-key",
@@ -409,7 +407,7 @@ def test_summary_keys(tmp_path):
     mission = load_mission(ROOT / "missions" / "hover.toml")
     out = tmp_path / "run"
     proc = run_gcs(
-        str(mission.path), "--headless", "--speed", str(SPEED), "--out", str(out), "--quiet"
+        str(mission.path), "--headless", "--lockstep", "--out", str(out), "--quiet"
     )
     assert proc.returncode == 0, proc.stderr
     s = json.loads((out / "summary.json").read_text())

@@ -46,7 +46,7 @@ def _csv(path: Path) -> list[dict[str, str]]:
 
 def test_excitation_flight_on_the_model_plant_recovers_the_model(tmp_path: Path) -> None:
     out, js = tmp_path / "run", tmp_path / "fit.json"
-    p = _identify("--fly", str(CIRCLE), "--speed", f"{SPEED:g}", "--delay", "--out", str(out),
+    p = _identify("--fly", str(CIRCLE), "--lockstep", "--delay", "--out", str(out),
                   "--json", str(js))
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     mission = load_mission(CIRCLE)
@@ -86,7 +86,7 @@ def test_identify_fly_refuses_an_excitation_the_limits_cannot_hold(tmp_path: Pat
     text = CIRCLE.read_text().replace("[plan]", "[safety]\nmax_tracking_error = 0.2\n\n[plan]")
     mission = tmp_path / "tight.toml"
     mission.write_text(text)
-    p = _identify("--fly", str(mission), "--speed", f"{SPEED:g}", "--out",
+    p = _identify("--fly", str(mission), "--lockstep", "--out",
                   str(tmp_path / "run"))
     assert p.returncode == 1, p.stdout[-2000:] + p.stderr[-2000:]
     assert "fits around the hover point" in (p.stdout + p.stderr)
@@ -145,7 +145,7 @@ def test_excitation_flight_on_the_px4_plant_fits_it_better_than_the_default_mode
     from gcs.record import read_control_csv
 
     out, js = tmp_path / "run", tmp_path / "fit.json"
-    p = _identify("--fly", str(CIRCLE), "--speed", f"{SPEED:g}", "--delay", "--out", str(out),
+    p = _identify("--fly", str(CIRCLE), "--lockstep", "--delay", "--out", str(out),
                   "--json", str(js), "--mock-option", "plant=px4")
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     fit = json.loads(js.read_text())["axes"]

@@ -35,7 +35,7 @@ def _env() -> dict[str, str]:
 
 def _run(mission: Path, out: Path, *mock: str) -> subprocess.Popen:
     args = [sys.executable, "-m", "gcs.cli", "run", str(mission), "--headless", "--quiet",
-            "--speed", f"{SPEED:g}", "--out", str(out)]
+            "--lockstep", "--out", str(out)]
     for m in mock:
         args += ["--mock-option", m]
     return subprocess.Popen(args, cwd=ROOT, env=_env(), stdout=subprocess.PIPE,

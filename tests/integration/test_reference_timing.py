@@ -31,7 +31,7 @@ def test_paper_mission_completes_in_wind_gusts_loss_and_latency(tmp_path: Path) 
     mission = load_mission(PAPER)
     out = tmp_path / "run"
     args = [sys.executable, "-m", "gcs.cli", "run", str(PAPER), "--headless", "--quiet",
-            "--speed", f"{SPEED:g}", "--out", str(out)]
+            "--lockstep", "--out", str(out)]
     # seed: the mock's gust and loss draws start from the same state each run (the gust history
     # spread the peak error over 1.26-1.49 m in 13 unseeded runs; seeded, 1.31 m twice); what
     # is left to vary is the machine's timing

@@ -71,7 +71,7 @@ def test_helix_over_a_sphere_lands_beside_it(tmp_path):
     mission = load_mission(HELIX)
     ball = mission.obstacles[0]
     out = tmp_path / "run"
-    proc = run_gcs(str(HELIX), "--headless", "--speed", str(SPEED), "--out", str(out), "--quiet")
+    proc = run_gcs(str(HELIX), "--headless", "--lockstep", "--out", str(out), "--quiet")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     clear = clear_from_tlog(out, mission)
     assert clear[0] > 0.0, f"the vehicle entered the sphere: {clear[0]:.3f} m"
@@ -99,7 +99,7 @@ def test_takeoff_under_an_obstacle_leaves_the_column_below_it(tmp_path):
     mission = load_mission(TAKEOFF)
     lamp = mission.obstacles[0]
     out = tmp_path / "run"
-    proc = run_gcs(str(TAKEOFF), "--headless", "--speed", str(SPEED), "--out", str(out), "--quiet")
+    proc = run_gcs(str(TAKEOFF), "--headless", "--lockstep", "--out", str(out), "--quiet")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     clear = clear_from_tlog(out, mission)
     assert clear[0] > 0.0, f"the vehicle entered the lamp: {clear[0]:.3f} m"
@@ -135,6 +135,7 @@ def test_abort_above_an_obstacle_does_not_descend_into_it(tmp_path):
     ball = mission.obstacles[0]
     out = tmp_path / "run"
     proc = subprocess.Popen(
+        # wall clock: the operator's SIGTERM comes at a moment of the flight
         gcs_cmd(str(HELIX), "--headless", "--speed", str(SPEED), "--out", str(out), "--quiet"),
         cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
