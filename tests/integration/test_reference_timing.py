@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_gcs_flight import ROOT, SPEED, _env
+from test_gcs_flight import ROOT, _env
 
 from gcs.mission import load_mission
 from gcs.record import read_control_csv
