@@ -17,6 +17,13 @@ Rules, in order of evaluation:
 1. Stale telemetry (the clock rule above): no setpoint leaves. The stream stops, so the
    vehicle's own offboard-loss failsafe takes over if it lasts.
 2. Geofence box, maximum altitude, position tracking error: ``abort_action`` (hold or land).
+   Heights (the box's floor and ceiling, ``max_altitude``) are measured from the ground: the
+   height the vehicle's own estimate had at arming (:meth:`SafetyMonitor.record_ground`, 0
+   until recorded; clipped to +-:data:`GROUND_REF_MAX_M`), because a real EKF's height on the
+   ground sits off its origin (PX4 SIH: 0.1-0.5 m either way). The floor is not a breach while
+   the vehicle reports itself on the ground or landing (EXTENDED_SYS_STATE ON_GROUND, LANDING):
+   the estimate sinks below the ground at touchdown, and a landing is going to the floor by
+   design (:func:`fence_out`). The horizontal box and the ceiling hold in every state.
    ``[[fences]]`` (inclusion/exclusion polygons and circles, ``controller.fences``): **hold**
    before one is crossed: when the vehicle, or the point where it would come to rest
    (its horizontal velocity times ``stop_time_s`` ahead), is less than ``fence_margin_m``
@@ -48,6 +55,11 @@ if TYPE_CHECKING:
 Action = Literal["continue", "hold", "land"]
 #: u_max tolerance: an output counts as violating only beyond this relative excess.
 U_MAX_RTOL = 1e-9
+#: Largest ground reference (m, |ENU z| of the estimate at arming) taken as the ground; a
+#: larger offset is clipped to it (an estimate that far off is not a ground to fly from).
+GROUND_REF_MAX_M = 1.0
+#: MAV_LANDED_STATE values in which the geofence floor is not a breach: ON_GROUND, LANDING.
+FLOOR_EXEMPT_LANDED_STATES = (1, 4)
 #: Floor (wall s, unscaled) of the dead-link bound: a machine-wide stall shorter than this
 #: never counts as a lost link, whatever the vehicle's speed factor.
 LINK_DEAD_FLOOR_S = 1.0
@@ -140,6 +152,27 @@ class Limits:
         )
 
 
+def ground_reference(z_enu: float) -> float:
+    """The ground height (ENU m) the heights are measured from, for an estimate at
+    ``z_enu`` (m, ENU) at arming: ``z_enu`` clipped to +-:data:`GROUND_REF_MAX_M`; 0 if not
+    finite."""
+    z = float(z_enu)
+    return float(np.clip(z, -GROUND_REF_MAX_M, GROUND_REF_MAX_M)) if np.isfinite(z) else 0.0
+
+
+def fence_out(p: np.ndarray, lo: np.ndarray, hi: np.ndarray, ground_z: float = 0.0,
+              landed_state: int | None = None) -> bool:
+    """True when position ``p`` (3,) ENU m is outside the box ``lo``..``hi`` (ENU m) with the
+    heights measured from ``ground_z`` (ENU m, :func:`ground_reference`): x, y against the
+    box, ``p[2] - ground_z`` against its floor and ceiling; the floor is not checked in the
+    landed states :data:`FLOOR_EXEMPT_LANDED_STATES` (MAV_LANDED_STATE; None: unknown)."""
+    p = np.asarray(p, dtype=float)
+    h = float(p[2]) - float(ground_z)
+    if np.any(p[0:2] < lo[0:2]) or np.any(p[0:2] > hi[0:2]) or h > hi[2]:
+        return True
+    return h < lo[2] and landed_state not in FLOOR_EXEMPT_LANDED_STATES
+
+
 def stop_point(x: np.ndarray, stop_time_s: float) -> np.ndarray:
     """Where the vehicle in state ``x`` (8,) comes to rest horizontally (ENU m, (2,)): its
     position plus its world horizontal velocity times ``stop_time_s``."""
@@ -180,6 +213,7 @@ class SafetyMonitor:
         self.missed_deadlines = 0
         self.stale_steps = 0
         self.tripped: SafetyEvent | None = None  # first limit event that asked for hold/land
+        self.ground_z = 0.0  # ENU m: the estimate's height at arming (record_ground)
 
     # -------------------------------------------------------------- helpers
     def _event(
@@ -201,6 +235,13 @@ class SafetyMonitor:
         with self._lock:
             if self.tripped is None:
                 self.tripped = ev
+
+    def record_ground(self, z_enu: float) -> float:
+        """Record the estimate's height (ENU m) at arming as the ground the heights are
+        measured from (:func:`ground_reference`); returns the reference kept."""
+        with self._lock:
+            self.ground_z = ground_reference(z_enu)
+            return self.ground_z
 
     def counts_copy(self) -> dict[str, int]:
         """A consistent copy of the event counts."""
@@ -230,10 +271,12 @@ class SafetyMonitor:
         return is_stale(age_vehicle_s, age_wall_s, self.limits.telemetry_timeout_s)
 
     def check_limits(
-        self, x: np.ndarray, ref_eta: np.ndarray | None, t: float | None
+        self, x: np.ndarray, ref_eta: np.ndarray | None, t: float | None,
+        landed_state: int | None = None,
     ) -> list[SafetyEvent]:
         """Geofence, altitude and tracking-error checks at state ``x`` (8,) against the
-        reference position ``ref_eta`` (4,) or None (no tracking check)."""
+        reference position ``ref_eta`` (4,) or None (no tracking check); heights from
+        :attr:`ground_z`, the floor per ``landed_state`` (MAV_LANDED_STATE, :func:`fence_out`)."""
         lim = self.limits
         p = np.asarray(x, dtype=float)[0:3]
         out: list[SafetyEvent] = []
@@ -243,13 +286,15 @@ class SafetyMonitor:
                 self._event("bad_state", "critical", "non-finite position in telemetry", t, act)
             )
             return out
-        if np.any(p < lim.geofence_min) or np.any(p > lim.geofence_max):
+        gz = self.ground_z
+        if fence_out(p, lim.geofence_min, lim.geofence_max, gz, landed_state):
             out.append(
                 self._event(
                     "geofence",
                     "critical",
                     f"position {np.round(p, 2).tolist()} m outside geofence "
-                    f"{lim.geofence_min.tolist()}..{lim.geofence_max.tolist()}: {act}",
+                    f"{lim.geofence_min.tolist()}..{lim.geofence_max.tolist()} (heights from "
+                    f"the ground at arming, z = {gz:.2f} m): {act}",
                     t,
                     act,
                     position=p.tolist(),
@@ -272,12 +317,12 @@ class SafetyMonitor:
                     )
                 )
                 break
-        if p[2] > lim.max_altitude:
+        if p[2] - gz > lim.max_altitude:
             out.append(
                 self._event(
                     "altitude",
                     "critical",
-                    f"altitude {p[2]:.2f} m above max_altitude {lim.max_altitude} m: {act}",
+                    f"altitude {p[2] - gz:.2f} m above max_altitude {lim.max_altitude} m: {act}",
                     t,
                     act,
                 )
@@ -312,13 +357,15 @@ class SafetyMonitor:
         controller_fallback: bool = False,
         fallback_reason: str = "",
         deadline_missed: bool = False,
+        landed_state: int | None = None,
     ) -> GateDecision:
         """Decide what leaves for one control step.
 
         ``u`` is the controller's output (4,); ``h_saturated`` the certified fallback at the
         same state; ``controller_fallback``/``fallback_reason`` the StepRecord's flag;
         ``deadline_missed`` True when the step finished after its period (the engine then
-        passes the fallback as ``u`` and sets this).
+        passes the fallback as ``u`` and sets this); ``landed_state`` the vehicle's
+        MAV_LANDED_STATE (None: unknown) for the geofence floor (:func:`fence_out`).
         """
         with self._lock:
             return self._gate(
@@ -332,6 +379,7 @@ class SafetyMonitor:
                 controller_fallback=controller_fallback,
                 fallback_reason=fallback_reason,
                 deadline_missed=deadline_missed,
+                landed_state=landed_state,
             )
 
     def _gate(
@@ -347,6 +395,7 @@ class SafetyMonitor:
         controller_fallback: bool,
         fallback_reason: str,
         deadline_missed: bool,
+        landed_state: int | None = None,
     ) -> GateDecision:
         lim = self.limits
         events: list[SafetyEvent] = []
@@ -368,7 +417,7 @@ class SafetyMonitor:
             )
             return GateDecision(None, "continue", tuple(events))
 
-        limit_events = self.check_limits(x, ref_eta, t)
+        limit_events = self.check_limits(x, ref_eta, t, landed_state)
         events.extend(limit_events)
         action: Action = "continue"
         if limit_events:

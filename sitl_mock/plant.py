@@ -24,7 +24,8 @@ delay 0.1 s, within the 0.05-0.2 s fitted on PX4 SITL flights; 30 deg/s of yaw-r
 for 3 s turns about 85 deg); ``racer`` is a fast,
 well-damped quad with a small delay. The up axis and the limits of ``px4`` are not measured
 figures: they are PX4's default limits (MPC_ACC_HOR 3 m/s^2, MPC_ACC_UP/DOWN 3-4 m/s^2) and a
-vertical loop assumed similar to the horizontal one.
+vertical loop assumed similar to the horizontal one. ``px4`` also carries PX4 SIH's height-
+estimate error (``ground_drift_m``, ``touchdown_sink_m``: :mod:`sitl_mock.estimator`).
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ AXES = ("x", "y", "z", "yaw")
 #: Per-axis parameters (one value for all axes, or KEY_x/KEY_y/KEY_z/KEY_yaw).
 AXIS_KEYS = ("gain", "fast", "wn", "zeta", "slow_tau", "acc_max")
 #: Scalar parameters.
-SCALAR_KEYS = ("delay", "yaw_rate_max")
+SCALAR_KEYS = ("delay", "yaw_rate_max", "ground_drift_m", "ground_drift_tau", "touchdown_sink_m")
 
 
 class PlantError(ValueError):
@@ -58,6 +59,8 @@ class PlantParams:
     wn: natural frequency of the fast mode (rad/s); zeta: its damping (-);
     slow_tau: time constant of the slow mode (s); acc_max: acceleration limit (m/s^2, yaw
     rad/s^2); delay: transport delay on the command (s); yaw_rate_max: yaw-rate limit (rad/s).
+    ground_drift_m, ground_drift_tau, touchdown_sink_m: the height estimate's error (m, s, m;
+    :mod:`sitl_mock.estimator`: drift below the origin before arming, sink after touchdown).
     """
 
     gain: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
@@ -68,6 +71,9 @@ class PlantParams:
     acc_max: tuple[float, float, float, float] = (10.0, 10.0, 10.0, 20.0)
     delay: float = 0.0
     yaw_rate_max: float = math.radians(200.0)
+    ground_drift_m: float = 0.0
+    ground_drift_tau: float = 3.0
+    touchdown_sink_m: float = 0.0
 
     def validate(self) -> PlantParams:
         """Raise :class:`PlantError` naming the first out-of-range parameter; returns self."""
@@ -88,6 +94,13 @@ class PlantParams:
             raise PlantError(f"plant.delay: must be 0..2 s, got {self.delay}")
         if not (math.isfinite(self.yaw_rate_max) and self.yaw_rate_max > 0):
             raise PlantError(f"plant.yaw_rate_max: must be > 0 rad/s, got {self.yaw_rate_max}")
+        for name, hi in (("ground_drift_m", 2.0), ("touchdown_sink_m", 2.0)):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v <= hi):
+                raise PlantError(f"plant.{name}: must be 0..{hi:g} m, got {v}")
+        if not (math.isfinite(self.ground_drift_tau) and 0.01 <= self.ground_drift_tau <= 1000):
+            raise PlantError(f"plant.ground_drift_tau: must be 0.01..1000 s, "
+                             f"got {self.ground_drift_tau}")
         return self
 
 
@@ -102,6 +115,11 @@ PRESETS: dict[str, PlantParams] = {
         acc_max=(3.0, 3.0, 3.0, 6.0),
         delay=0.1,
         yaw_rate_max=math.radians(60.0),
+        # PX4 SIH's height estimate (docs/sitl.md): 0.5 m below its origin on the ground,
+        # a further 0.3 m at touchdown (sitl_mock.estimator)
+        ground_drift_m=0.5,
+        ground_drift_tau=3.0,
+        touchdown_sink_m=0.3,
     ),
     # a fast racing quad: well damped, quick, nearly no delay, generous limits
     "racer": PlantParams(

@@ -90,6 +90,10 @@ class Telemetry:
 
     def _measured_ned(self) -> tuple[np.ndarray, np.ndarray, float, float]:
         pos, vel, yaw, yawrate = frames.state_to_ned(self.vehicle.x)
+        est = getattr(self.vehicle, "height_error", None)
+        if est is not None and est.active:  # the estimate's height error (ENU up -> NED)
+            v = self.vehicle
+            pos[2] -= est.update(v.t, v.armed, v.on_ground, v.has_flown)
         if self.noise > 0:
             pos = pos + self.rng.normal(0.0, self.noise, 3)
             vel = vel + self.rng.normal(0.0, self.noise, 3)

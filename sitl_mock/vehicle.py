@@ -30,6 +30,7 @@ from mavcommon.px4 import MODE_LAND as PX4_MODE_LAND
 from mavcommon.px4 import MODE_OFFBOARD as PX4_MODE_OFFBOARD
 from mavcommon.px4 import px4_custom_mode, px4_mode_name
 
+from .estimator import HeightEstimateError
 from .params import ParamStore
 from .plant import PlantParams, VelocityLoopPlant
 
@@ -160,6 +161,11 @@ class Vehicle:
         self.rng = np.random.default_rng(self.plant_opts.seed)
         lp = self.plant_opts.loop
         self.loop_plant = VelocityLoopPlant(lp) if lp is not None else None
+        #: the height estimate's error (sitl_mock.estimator); None: the estimate is the truth
+        self.height_error = (
+            HeightEstimateError(lp.ground_drift_m, lp.ground_drift_tau, lp.touchdown_sink_m)
+            if lp is not None else None
+        )
         self.physics_dt = 1.0 / physics_hz
         self.nominal = nominal
         self.true_model = nominal

@@ -16,6 +16,10 @@ belongs to the phase active at its tlog time. The measured window is from the fi
 is sticky: once an abort began, everything until the end is the abort (its hold, its route,
 its landing).
 
+Geofence and altitude: the station's rule (:func:`gcs.safety.fence_out`): heights from the
+ground the estimate had at arming (the window's first sample, when the vehicle then reported
+ON_GROUND; else 0), the floor not a breach while EXTENDED_SYS_STATE says ON_GROUND or LANDING.
+
 Frames: positions ENU m from the vehicle's local origin (home), clearance to each obstacle's
 *physical* surface (m, negative inside); inputs u = [u_x, u_y, u_z, u_psi] (m/s, rad/s).
 """
@@ -35,6 +39,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from controller.frames import body_ned_setpoint_to_command, ned_to_enu
+from gcs.safety import fence_out as safety_fence_out
+from gcs.safety import ground_reference
 
 if TYPE_CHECKING:
     from gcs.mission import Mission
@@ -59,6 +65,8 @@ GCS_SYSID = 255
 #: The ground (z = 0 +- this, m) is inside the geofence for the measurement even where the
 #: geofence floor is at 0: a vehicle standing on it reports a little estimator noise.
 GROUND_TOL_M = 0.1
+#: MAV_LANDED_STATE_ON_GROUND
+ON_GROUND = 1
 
 
 @dataclass
@@ -312,6 +320,8 @@ def measure_flight(
     s = mission.safety
     lo, hi = np.asarray(s.geofence_min, float), np.asarray(s.geofence_max, float)
     lo[2] = min(lo[2], -GROUND_TOL_M)
+    ground_z: float | None = None  # the estimate's height at arming (gcs.safety rule)
+    landed: int | None = None  # the vehicle's last EXTENDED_SYS_STATE landed_state
     u_max = np.asarray(mission.vehicle.model.u_max, dtype=float)
     obstacles = list(mission.obstacles)
     accs: dict[str, _Acc] = {}
@@ -323,7 +333,8 @@ def measure_flight(
     try:
         while True:
             try:
-                m = log.recv_match(type=["LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED"])
+                m = log.recv_match(type=["LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED",
+                                         "EXTENDED_SYS_STATE"])
             except Exception:  # a torn last record
                 break
             if m is None:
@@ -333,6 +344,9 @@ def measure_flight(
             wall = float(getattr(m, "_timestamp", 0.0))
             phase = timeline.phase_at(wall)
             src = m.get_srcSystem()
+            if m.get_type() == "EXTENDED_SYS_STATE":
+                landed = int(m.landed_state) if src != GCS_SYSID else landed
+                continue
             if m.get_type() == "LOCAL_POSITION_NED":
                 if src == GCS_SYSID:
                     continue
@@ -345,9 +359,11 @@ def measure_flight(
                 if phase is None:
                     continue
                 p = ned_to_enu(np.array([m.x, m.y, m.z], dtype=float))
+                if ground_z is None:  # the first sample of the window: at arming
+                    ground_z = ground_reference(p[2]) if landed == ON_GROUND else 0.0
                 clear = [float(o.clearance(p)) for o in obstacles]
-                fence_out = bool(np.any(p < lo) or np.any(p > hi))
-                alt_out = bool(p[2] > s.max_altitude)
+                fence_out = safety_fence_out(p, lo, hi, ground_z, landed)
+                alt_out = bool(p[2] - ground_z > s.max_altitude)
                 t = int(m.time_boot_ms) / 1000.0
                 for acc in (accs.setdefault(phase, _Acc(n)), overall):
                     acc.state(t, p, clear, fence_out, alt_out)
