@@ -7,7 +7,8 @@ frame is what is flown), and at touchdown sinks a further 0.1-0.3 m before the l
 says ON_GROUND. :class:`HeightEstimateError` reproduces that as an offset (ENU m, negative =
 below the true height) added to the reported height:
 
-    before arming    e(t) = -ground_drift_m * (1 - exp(-t / ground_drift_tau))
+    before arming    e(t) = -ground_drift_m * (1 - exp(-t / ground_drift_tau) / 2)
+                     (half of it at boot: PX4's first report is already off its origin)
     at arming        e is frozen: e_arm
     after touchdown  e(t) = e_arm - touchdown_sink_m * (1 - exp(-(t - t_touch) / SINK_TAU_S))
                      (touchdown: on the ground again after having flown since arming)
@@ -51,7 +52,8 @@ class HeightEstimateError:
             self._e_arm, self._touch_t = self.offset, None
         self._armed = armed
         if not armed and self._touch_t is None:
-            self.offset = min(self.offset, -self.drift * (1.0 - math.exp(-t / self.tau)))
+            drift = -self.drift * (1.0 - 0.5 * math.exp(-max(t, 0.0) / self.tau))
+            self.offset = min(self.offset, drift)
             return self.offset
         if armed and has_flown and on_ground and self._touch_t is None:
             self._touch_t = t

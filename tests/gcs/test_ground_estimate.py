@@ -46,8 +46,8 @@ def test_px4_estimator_drifts_below_before_arming_and_sinks_at_touchdown() -> No
 
 @pytest.mark.integration
 @pytest.mark.slow
-def test_circle_on_the_px4_estimator_is_not_aborted_by_the_floor(lockstep_flight) -> None:
-    """On today's code before the fix this flight failed: the touchdown sink left the floor
+def test_hover_on_the_px4_estimator_keeps_inside_the_fence(lockstep_flight) -> None:
+    """Before the ground rule (772a18f) this flight exited 1: the touchdown sink left the floor
     during landing (the whole-flight measurement counted geofence breaches)."""
     flight = lockstep_flight("missions/hover.toml", mock_options={"plant": "px4"})
     s = flight.summary
