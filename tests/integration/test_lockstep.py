@@ -192,3 +192,50 @@ def test_a_dead_station_hands_the_vehicle_to_its_failsafe(tmp_path):
     assert any("offboard" in str(f).lower() for f in summary["failsafes"]), summary["failsafes"]
     # probe every 1 s wall once halted for 1 s, then COM_OF_LOSS_T (1 s) on the wall clock
     assert took < 6.0, took
+
+
+def _fly_against(mock, out: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "gcs.cli", "run", str(CIRCLE), "--headless", "--lockstep",
+         "--connect", mock.api_url, "--out", str(out), "--quiet"],
+        cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def _tracking_rows(control: Path) -> int:
+    try:
+        return max(0, len(control.read_text().splitlines()) - 1)
+    except OSError:
+        return 0
+
+
+def test_stalling_either_process_freezes_the_world_and_changes_nothing(tmp_path):
+    """SIGSTOP the mock for 2 s, then the station for 2 s, mid-tracking: no failsafe fires
+    (vehicle time does not pass while either is stopped) and the record is the unstalled
+    flight's, field for field."""
+    runs = {}
+    for name in ("calm", "stalled"):
+        out = tmp_path / name
+        with running_mock(mission=str(CIRCLE), lockstep=True, seed=3,
+                          log=str(tmp_path / f"{name}_mock")) as mock:
+            station = _fly_against(mock, out)
+            try:
+                if name == "stalled":
+                    end = time.monotonic() + 90.0
+                    while _tracking_rows(out / "control.csv") < 20 and time.monotonic() < end:
+                        assert station.poll() is None, station.stderr.read()
+                        time.sleep(0.005)
+                    for pid in (mock.pid, station.pid):
+                        os.kill(pid, signal.SIGSTOP)
+                        time.sleep(2.0)
+                        os.kill(pid, signal.SIGCONT)
+                _, err = station.communicate(timeout=180)
+            finally:
+                if station.poll() is None:
+                    station.kill()
+                    station.wait(timeout=10)
+            assert station.returncode == 0, err
+        runs[name] = out
+    assert _tracking_rows(runs["stalled"] / "control.csv") > 20
+    assert compare_flights(runs["calm"], runs["stalled"]) == []
+    summary = json.loads((tmp_path / "stalled_mock" / "summary.json").read_text())
+    assert summary["failsafes"] == [] and summary["lockstep"]["station_gone"] is False
