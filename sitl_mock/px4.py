@@ -21,6 +21,7 @@ from mavcommon.px4 import MODE_OFFBOARD, px4_custom_mode, px4_mode_name
 
 from . import vehicle as V
 from .params import PARAM_DEFS, ParamDef, ParamStore, decode_wire, encode_wire
+from .telemetry import default_rates
 
 if TYPE_CHECKING:
     from .links import Link
@@ -179,8 +180,6 @@ class Px4Dialect:
         return decode_wire(d, wire_value, wire_type)
 
     def default_rates(self, kind: str) -> dict[int, float]:
-        from .telemetry import default_rates
-
         return default_rates(kind)
 
     def setup_links(self, links: list[Link], params: ParamStore) -> None:

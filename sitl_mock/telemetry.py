@@ -10,7 +10,7 @@ dialect (:mod:`sitl_mock.px4`).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -19,7 +19,9 @@ from controller import frames
 
 from . import vehicle as V
 from .links import Link
-from .px4 import Dialect
+
+if TYPE_CHECKING:  # the dialect's interface, for annotations only (px4 imports this module)
+    from .px4 import Dialect
 
 EARTH_RADIUS_M = 6378137.0
 
