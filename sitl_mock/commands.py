@@ -28,6 +28,8 @@ CMD_NAV_RTL, CMD_NAV_LAND, CMD_NAV_TAKEOFF = 20, 21, 22
 CMD_DO_SET_MODE, CMD_ARM_DISARM, CMD_GET_HOME = 176, 400, 410
 CMD_GET_MSG_INTERVAL, CMD_SET_MSG_INTERVAL, CMD_REQUEST_MESSAGE = 510, 511, 512
 CMD_REQUEST_CAPABILITIES = 520
+#: HEARTBEAT's message id
+HEARTBEAT_ID = 0
 
 
 def _s(value: Any) -> str:
@@ -211,6 +213,10 @@ class Commands:
         if not (math.isfinite(msg_id_f) and math.isfinite(interval_us)):
             return V.DENIED, "SET_MESSAGE_INTERVAL: non-finite parameters"
         msg_id = int(msg_id_f)
+        if msg_id == HEARTBEAT_ID and self.srv.dialect.name == "px4":
+            # PX4 (mavlink_receiver.cpp set_message_interval): HEARTBEAT's interval is fixed
+            # (1 Hz), the request returns PX4_ERROR, acknowledged MAV_RESULT_FAILED
+            return V.FAILED, ""
         if msg_id == AUTOPILOT_VERSION or self.srv.telemetry.build(link.mav, msg_id) is None:
             return V.DENIED, f"SET_MESSAGE_INTERVAL: message {msg_id} not streamable"
         set_interval(link, msg_id, interval_us, self.srv.vehicle.t)

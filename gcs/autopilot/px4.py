@@ -47,7 +47,6 @@ _ATTITUDE = 30
 _LOCAL_POSITION_NED = 32
 _EXTENDED_SYS_STATE = 245
 _SYS_STATUS = 1
-_HEARTBEAT = 0
 _ATTITUDE_QUATERNION = 31
 _GLOBAL_POSITION_INT = 33
 _VFR_HUD = 74
@@ -101,7 +100,8 @@ class PX4Autopilot(Autopilot):
             _LOCAL_POSITION_NED: fast,
             _EXTENDED_SYS_STATE: 5.0,
             _SYS_STATUS: 2.0,
-            _HEARTBEAT: 2.0,
+            # no HEARTBEAT: PX4 sends it at a fixed 1 Hz and answers a SET_MESSAGE_INTERVAL
+            # for it MAV_RESULT_FAILED (mavlink_receiver.cpp set_message_interval)
             # high-rate streams the station does not use (PX4's onboard link sends them at
             # 50 Hz): slowed down so the receive thread stays cheap
             _ATTITUDE_QUATERNION: 1.0,

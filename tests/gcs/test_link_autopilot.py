@@ -74,6 +74,7 @@ def test_px4_streams_put_the_state_at_the_requested_rate():
     for mid in (
         mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
         mavlink.MAVLINK_MSG_ID_SYS_STATUS,
-        mavlink.MAVLINK_MSG_ID_HEARTBEAT,
     ):
         assert 0 < rates[mid] < 40.0
+    # PX4 refuses a HEARTBEAT interval (MAV_RESULT_FAILED, mavlink_receiver.cpp): not asked
+    assert mavlink.MAVLINK_MSG_ID_HEARTBEAT not in rates

@@ -103,6 +103,10 @@ def test_identity_autopilot_version_and_unknown_command():
                 assert caps & bit, f"capability bit {bit} missing"
         assert c.command(31337).result == 3  # UNSUPPORTED
         assert c.command(512, 99999).result == 3
+        # PX4 refuses a HEARTBEAT interval (mavlink_receiver.cpp: PX4_ERROR -> FAILED); as PX4
+        # SITL a70a5583931d answered the station (docs/sitl.md); other streams are settable
+        assert c.command(511, 0, 500000).result == 4
+        assert c.command(511, 1, 500000).result == 0
         ack = c.command(512, 242)  # HOME_POSITION on request
         assert ack.result == 0
         home = c.wait("HOME_POSITION", timeout=3)
