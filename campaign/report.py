@@ -18,12 +18,41 @@ from typing import Any
 
 import numpy as np
 
+from campaign.sampling import expand
+
 #: Parameter columns considered as factors (plus ctrl_* and mission).
 PARAM_COLUMNS = ("wind_x", "wind_y", "wind_z", "start_dx", "start_dy", "start_dz", "gust",
                  "mismatch", "noise", "loss", "latency_ms", "plant")
 QUANTILES = (0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0)
 #: A numeric factor with more distinct values than this is binned into quartiles.
 MAX_LEVELS = 6
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (default 95 %)."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = successes / n
+    den = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def summarize(rows: list[dict[str, Any]], total: int) -> dict[str, Any]:
+    """Counts over table rows (the counts of :class:`campaign.runner.CampaignResult`)."""
+    completed = sum(1 for r in rows if r["status"] == "ok" and r["success"])
+    failed = sum(1 for r in rows if r["status"] == "ok" and not r["success"])
+    errored = sum(1 for r in rows if r["status"] != "ok")
+    timeouts = sum(1 for r in rows if r["status"] == "timeout")
+    flown = completed + failed
+    return {
+        "trials": total, "completed": completed, "failed": failed, "errored": errored,
+        "timeouts": timeouts, "pending": total - len(rows),
+        "success_rate": completed / flown if flown else None,
+        "success_ci95": wilson_interval(completed, flown) if flown else None,
+        "u_max_violations": int(sum(int(r["u_max_violations"] or 0) for r in rows)),
+    }
 
 
 def _fmt(v: Any, nd: int = 3) -> str:
@@ -170,13 +199,9 @@ def _figures(out: Path, rows: list[dict[str, Any]], factors: list[str]) -> list[
 
 def write_report(out_dir: str | Path, spec: Any, rows: list[dict[str, Any]]) -> Path:
     """Write ``report.md`` and the figures into ``out_dir``; returns the report's path."""
-    from campaign.runner import summarize, wilson_interval
-
     out = Path(out_dir)
     total = len(rows) if spec is None else None
     if spec is not None:
-        from campaign.sampling import expand
-
         total = len(expand(spec))
     s = summarize(rows, int(total or len(rows)))
     ok = [r for r in rows if r["status"] == "ok"]

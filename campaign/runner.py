@@ -38,6 +38,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from campaign.report import summarize
+from campaign.report import wilson_interval as wilson_interval  # re-exported (was defined here)
+from campaign.report import write_report as write_report_md
 from campaign.sampling import Trial, expand
 from campaign.spec import CampaignSpec, mission_variant
 from campaign.store import ResultsStore, flatten_row
@@ -79,33 +82,6 @@ class CampaignResult:
         d = asdict(self)
         d["success_ci95"] = list(self.success_ci95) if self.success_ci95 else None
         return d
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion (default 95 %)."""
-    if n <= 0:
-        return (0.0, 1.0)
-    p = successes / n
-    den = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
-
-
-def summarize(rows: list[dict[str, Any]], total: int) -> dict[str, Any]:
-    """Counts over table rows (see :class:`CampaignResult`)."""
-    completed = sum(1 for r in rows if r["status"] == "ok" and r["success"])
-    failed = sum(1 for r in rows if r["status"] == "ok" and not r["success"])
-    errored = sum(1 for r in rows if r["status"] != "ok")
-    timeouts = sum(1 for r in rows if r["status"] == "timeout")
-    flown = completed + failed
-    return {
-        "trials": total, "completed": completed, "failed": failed, "errored": errored,
-        "timeouts": timeouts, "pending": total - len(rows),
-        "success_rate": completed / flown if flown else None,
-        "success_ci95": wilson_interval(completed, flown) if flown else None,
-        "u_max_violations": int(sum(int(r["u_max_violations"] or 0) for r in rows)),
-    }
 
 
 def _worst_key(row: dict[str, Any]) -> float:
@@ -281,9 +257,7 @@ def run_campaign(
     summ = summarize(rows, len(trials))
     report_path = None
     if write_report and rows:
-        from campaign.report import write_report as _write
-
-        report_path = str(_write(out, spec, rows))
+        report_path = str(write_report_md(out, spec, rows))
     return CampaignResult(
         **summ,
         trials_per_min=(60.0 * ran / wall) if ran and wall > 0 else None,
