@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 MISSION ?= missions/paper_obstacle.toml
 
-.PHONY: demo test lint bench reproduce clean venv
+.PHONY: demo test test-sitl lint bench reproduce clean venv
 
 venv: $(STAMP)
 
@@ -30,6 +30,10 @@ lint: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q -ra --durations=15  # the slowest tests, for keeping the suite short
+
+# opt-in: real SITL builds (PX4_SITL_DIR; ARDUPILOT_SITL + ARDUPILOT_DEFAULTS), docs/sitl.md
+test-sitl: $(STAMP)
+	$(BIN)/python -m pytest -q -ra -m sitl -p no:cacheprovider tests/sitl $(SITL_ARGS)
 
 bench: $(STAMP)
 	$(BIN)/gcs bench

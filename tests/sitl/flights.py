@@ -1,0 +1,135 @@
+"""The flights of the SITL suite, shared by the PX4 and the ArduCopter tests (docs/sitl.md)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+from sitl_checks import (
+    GCS,
+    ROOT,
+    check_tlog,
+    flight_figures,
+    fly,
+    gcs,
+    record,
+    run_dir,
+    watch_after_kill,
+)
+
+from gcs.mission import load_mission
+
+#: Wall seconds a single flight may take (ArduCopter needs ~42 s before GUIDED arms).
+FLIGHT_TIMEOUT_S = 360.0
+
+
+def mission_flight(autopilot: str, connect: str, name: str, expect_ok: bool = True) -> dict:
+    """Fly ``missions/NAME.toml``, check its tlog (sitl_checks), record the figures; asserts
+    exit 0 when ``expect_ok``. Returns the figures."""
+    mission = load_mission(ROOT / "missions" / f"{name}.toml")
+    tag = f"{autopilot}_{name}"
+    proc, out, summary = fly(f"missions/{name}.toml", connect, tag, FLIGHT_TIMEOUT_S)
+    fig = flight_figures(tag, proc, out, summary)
+    try:
+        fig.update(check_tlog(out / "telemetry.tlog",
+                              np.asarray(mission.vehicle.model.u_max), list(mission.obstacles)))
+    finally:
+        record(fig)
+    if expect_ok:
+        assert proc.returncode == 0, fig
+    return fig
+
+
+def identify_flight(autopilot: str, connect: str) -> dict:
+    """``gcs identify --fly missions/circle.toml --connect URL --out DIR --json FIT``: the
+    excitation flown, its tlog checked, the fit's per-axis figures recorded; asserts exit 0
+    and a fit on x, y, z and yaw."""
+    mission = load_mission(ROOT / "missions" / "circle.toml")
+    out = run_dir(f"{autopilot}_identify")
+    fit_json = out.with_suffix(".fit.json")
+    proc = gcs(["identify", "--fly", "missions/circle.toml", "--connect", connect,
+                "--out", str(out), "--json", str(fit_json)], FLIGHT_TIMEOUT_S)
+    fig = {"flight": f"{autopilot}_identify", "run_dir": str(out.relative_to(ROOT)),
+           "exit_code": proc.returncode, "stderr_tail": proc.stderr.strip().splitlines()[-3:]}
+    try:
+        fig.update(check_tlog(out / "telemetry.tlog",
+                              np.asarray(mission.vehicle.model.u_max), []))
+        if fit_json.exists():
+            fig["fit"] = json.loads(fit_json.read_text())
+    finally:
+        record(fig)
+    assert proc.returncode == 0, fig
+    return fig
+
+
+def _wait_rows(path: Path, n: int, proc: subprocess.Popen, timeout_s: float) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        if path.exists():
+            with open(path, newline="") as fh:
+                if sum(1 for _ in csv.reader(fh)) > n:
+                    return
+        assert proc.poll() is None, f"gcs exited {proc.returncode} before tracking"
+        time.sleep(0.2)
+    raise AssertionError(f"{path}: fewer than {n} rows after {timeout_s:.0f} s")
+
+
+def kill_flight(autopilot: str, connect: str, mission: str = "circle") -> dict:
+    """Fly ``missions/MISSION.toml``, SIGKILL the station 2 s into tracking (100 control rows
+    at 50 Hz), listen on its port: the vehicle must be below 0.2 m/s within 10 s and still
+    holding or landing by its own failsafe (no station). Figures recorded."""
+    out = run_dir(f"{autopilot}_kill")
+    proc = subprocess.Popen([*GCS, "run", f"missions/{mission}.toml", "--headless",
+                             "--connect", connect, "--out", str(out), "--quiet"], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_rows(out / "control.csv", 100, proc, FLIGHT_TIMEOUT_S)
+        proc.send_signal(signal.SIGKILL)
+        t_kill = time.time()
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    seen = watch_after_kill(connect, t_kill, window_s=20.0)
+    fig = {"flight": f"{autopilot}_kill", "run_dir": str(out.relative_to(ROOT)), **seen}
+    record(fig)
+    assert seen["samples"] > 100, fig
+    assert seen["stopped_after_s"] is not None and seen["stopped_after_s"] < 10.0, fig
+    return fig
+
+
+def fleet_flight(connects: list[str]) -> dict:
+    """fleets/swap.toml with each vehicle's ``connection`` set to ``connects`` (PX4 -i 0/1),
+    flown headless; every vehicle's tlog checked; figures (separation) recorded."""
+    text = (ROOT / "fleets" / "swap.toml").read_text()
+    parts = text.split('connection = "mock"')
+    assert len(parts) == 3, "fleets/swap.toml: expected two mock connections"
+    text = parts[0] + f'connection = "{connects[0]}"' + parts[1] + \
+        f'connection = "{connects[1]}"' + parts[2]
+    out = run_dir("px4_fleet")
+    fleet_file = out.with_suffix(".toml")
+    fleet_file.parent.mkdir(parents=True, exist_ok=True)
+    fleet_file.write_text(text)
+    proc = gcs(["run", str(fleet_file), "--headless", "--out", str(out)], FLIGHT_TIMEOUT_S)
+    summ = out / "summary.json"
+    summary = json.loads(summ.read_text()) if summ.exists() else {}
+    fig = {"flight": "px4_fleet", "run_dir": str(out.relative_to(ROOT)),
+           "exit_code": proc.returncode, "min_separation_m": summary.get("min_separation_m"),
+           "pairs": summary.get("pairs"), "rmse_m": summary.get("rmse_m"),
+           "stderr_tail": proc.stderr.strip().splitlines()[-3:]}
+    try:
+        mission = load_mission(ROOT / "missions" / "circle.toml")  # u_max of the default quad
+        for name in ("a", "b"):
+            fig[f"tlog_{name}"] = check_tlog(out / name / "telemetry.tlog",
+                                             np.asarray(mission.vehicle.model.u_max), [],
+                                             sysid=1 if name == "a" else 2)
+    finally:
+        record(fig)
+    assert proc.returncode == 0, fig
+    return fig

@@ -1,0 +1,25 @@
+"""ArduCopter SITL in the loop: missions, identify --fly, the kill failsafe (docs/sitl.md).
+Needs ARDUPILOT_SITL and ARDUPILOT_DEFAULTS; ``make test-sitl``."""
+
+from __future__ import annotations
+
+import pytest
+from flights import identify_flight, kill_flight, mission_flight
+
+pytestmark = [pytest.mark.sitl, pytest.mark.timeout(900)]
+
+
+@pytest.mark.parametrize("name", ["hover", "circle", "paper_obstacle"])
+def test_arducopter_mission(arducopter, name: str) -> None:
+    mission_flight("arducopter", arducopter.connect, name)
+
+
+def test_arducopter_identify_fly(arducopter) -> None:
+    identify_flight("arducopter", arducopter.connect)
+
+
+def test_arducopter_kill_failsafe(arducopter) -> None:
+    fig = kill_flight("arducopter", arducopter.connect)
+    # GUIDED without setpoints (GUID_TIMEOUT) stops and holds; LAND/RTL/BRAKE/LOITER also hold
+    guided, loiter, rtl, land, brake = 4, 5, 6, 9, 17
+    assert fig["modes"] and fig["modes"][-1] in (guided, loiter, rtl, land, brake), fig

@@ -1,0 +1,29 @@
+"""PX4 SITL (SIH quadx) in the loop: missions, identify --fly, the kill failsafe, a fleet of
+two instances (docs/sitl.md). Needs PX4_SITL_DIR; ``make test-sitl``."""
+
+from __future__ import annotations
+
+import pytest
+from flights import fleet_flight, identify_flight, kill_flight, mission_flight
+
+pytestmark = [pytest.mark.sitl, pytest.mark.timeout(900)]
+
+
+@pytest.mark.parametrize("name", ["hover", "circle", "figure_eight", "paper_obstacle"])
+def test_px4_mission(px4, name: str) -> None:
+    mission_flight("px4", px4.connect, name)
+
+
+def test_px4_identify_fly(px4) -> None:
+    identify_flight("px4", px4.connect)
+
+
+def test_px4_kill_failsafe(px4) -> None:
+    fig = kill_flight("px4", px4.connect)
+    # PX4's offboard loss (COM_OF_LOSS_T, COM_OBL_RC_ACT): it leaves OFFBOARD by itself
+    offboard = 6 << 16
+    assert fig["modes"] and fig["modes"][-1] & 0xFF0000 != offboard, fig
+
+
+def test_px4_fleet_of_two(px4_pair) -> None:
+    fleet_flight([s.connect for s in px4_pair])
