@@ -36,8 +36,10 @@ from gcs.autopilot.base import (
     Prepared,
     TakeoffPlan,
     TargetFn,
+    ops_checks,
     register,
 )
+from gcs.params.offboard import Dialect
 from mavcommon import ardupilot as apm
 
 if TYPE_CHECKING:
@@ -171,9 +173,6 @@ class ArduPilotAutopilot(Autopilot):
         """GUID_TIMEOUT set (:meth:`_guid_timeout`), then the offboard parameters read and
         checked against the mission (WPNAV_SPEED*, ANGLE_MAX, ATC_SLEW_YAW, GUID_TIMEOUT and
         FS_GCS_*: :mod:`gcs.params.offboard`)."""
-        from gcs.params.offboard import Dialect
-        from gcs.params.preflight import ops_checks
-
         done = self._guid_timeout(ops)
         return Prepared(done.checks + tuple(ops_checks(ops, Dialect.ARDUPILOT)),
                         done.changed_params)

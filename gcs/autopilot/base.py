@@ -26,6 +26,9 @@ from typing import TYPE_CHECKING, NoReturn, Protocol
 
 import numpy as np
 
+from gcs.params.offboard import Dialect, ParamCheck, Verdict
+from gcs.params.preflight import vehicle_checks
+
 if TYPE_CHECKING:
     from gcs.link.telemetry import TelemetryState
     from gcs.link.vehicle import VehicleLink
@@ -109,6 +112,24 @@ class Prepared:
 
     checks: tuple[Check, ...] = ()
     changed_params: dict[str, float] = field(default_factory=dict)
+
+
+def ops_checks(ops: FlightOps, dialect: Dialect) -> list[Check]:
+    """For an autopilot's ``prepare(ops)``: the offboard parameters read from the vehicle and
+    checked for the mission (:mod:`gcs.params.preflight`) as Checks; none when the engine
+    offers no mission (``ops.mission``)."""
+    mission = getattr(ops, "mission", None)
+    if mission is None:
+        return []
+    return as_autopilot_checks(vehicle_checks(ops.link(), dialect, mission,
+                                              ops.wall(0.5, 0.5)))
+
+
+def as_autopilot_checks(checks: list[ParamCheck]) -> list[Check]:
+    """Parameter checks as :class:`Check` (REFUSE blocking, WARN not)."""
+    return [Check(f"param {c.name}", c.verdict is Verdict.PASS,
+                  ("" if c.verdict is Verdict.PASS else f"{c.verdict.value.upper()}: ")
+                  + c.detail, blocking=c.verdict is Verdict.REFUSE) for c in checks]
 
 
 @dataclass(frozen=True)

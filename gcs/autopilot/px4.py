@@ -26,8 +26,10 @@ from gcs.autopilot.base import (
     Prepared,
     TakeoffPlan,
     TargetFn,
+    ops_checks,
     register,
 )
+from gcs.params.offboard import Dialect
 from mavcommon import px4
 
 if TYPE_CHECKING:
@@ -116,9 +118,6 @@ class PX4Autopilot(Autopilot):
         """Read the offboard parameters and check them against the mission (speed limits,
         COM_OF_LOSS_T/COM_OBL_RC_ACT, COM_RCL_EXCEPT: :mod:`gcs.params.offboard`); nothing
         is changed."""
-        from gcs.params.offboard import Dialect
-        from gcs.params.preflight import ops_checks
-
         return Prepared(tuple(ops_checks(ops, Dialect.PX4)))
 
     def arm(self, ops: FlightOps) -> None:

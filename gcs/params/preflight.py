@@ -1,12 +1,13 @@
 """The offboard parameters read from the vehicle and checked (:mod:`gcs.params.offboard`),
-for the engine's preflight (through the autopilot modules' ``prepare``) and ``gcs check
---connect``. A REFUSE blocks arming; a WARN is shown and flown."""
+for the engine's preflight (through the autopilot modules' ``prepare``:
+:func:`gcs.autopilot.base.ops_checks`) and ``gcs check --connect``. A REFUSE blocks
+arming; a WARN is shown and flown."""
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from gcs.params.offboard import Dialect, ParamCheck, Verdict, mission_checks, needed
+from gcs.params.offboard import Dialect, ParamCheck, mission_checks, needed
 from gcs.params.wire import Encoding, ParamType, decode
 
 #: The INT32 parameters among those checked (PX4 sends them bytewise): from PX4's
@@ -36,22 +37,3 @@ def vehicle_checks(link: VehicleLink, dialect: Dialect, mission: Any,
                    timeout_s: float = 0.5) -> list[ParamCheck]:
     """Read ``dialect``'s offboard parameters from ``link`` and check them for ``mission``."""
     return mission_checks(dialect, read_values(link, dialect, timeout_s), mission)
-
-
-def ops_checks(ops: Any, dialect: Dialect) -> list[Any]:
-    """For an autopilot's ``prepare(ops)``: the checks as autopilot Checks; none when the
-    engine offers no mission (``ops.mission``)."""
-    mission = getattr(ops, "mission", None)
-    if mission is None:
-        return []
-    return as_autopilot_checks(vehicle_checks(ops.link(), dialect, mission,
-                                              ops.wall(0.5, 0.5)))
-
-
-def as_autopilot_checks(checks: list[ParamCheck]) -> list[Any]:
-    """The checks as :class:`gcs.autopilot.base.Check` (REFUSE blocking, WARN not)."""
-    from gcs.autopilot.base import Check
-
-    return [Check(f"param {c.name}", c.verdict is Verdict.PASS,
-                  ("" if c.verdict is Verdict.PASS else f"{c.verdict.value.upper()}: ")
-                  + c.detail, blocking=c.verdict is Verdict.REFUSE) for c in checks]
