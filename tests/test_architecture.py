@@ -8,11 +8,18 @@ product launcher ``sitl_mock.launcher``; the study only from the CLI) <- ``campa
 ``gcs``: the link and autopilot modules know nothing of the engine, the engine nothing of the UI,
 and no module but the CLI imports a sub-command module. Only ``tests/`` and
 ``sitl_mock/testing.py`` use the test helpers in ``sitl_mock.testing``.
+
+No import circles: the imports made when a module is loaded (module level, outside
+``if TYPE_CHECKING:``, function bodies excluded) form no cycle among the project's modules.
+The CLI modules are derived, not listed: ``gcs/cli.py``, the command modules its
+``_COMMAND_MODULES`` registers, and their helpers (a module a command module imports that
+uses the CLI framework, e.g. ``gcs.fleet.cli``).
 """
 
 from __future__ import annotations
 
 import ast
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -55,8 +62,56 @@ def _module(path: Path) -> str:
     return ".".join(path.relative_to(ROOT).with_suffix("").parts)
 
 
+def _modules() -> dict[str, Path]:
+    """Every product module by dotted name (a package by its own name: ``gcs.link``)."""
+    out = {}
+    for p in product_files():
+        name = _module(p)
+        out[name.removesuffix(".__init__")] = p
+    return out
+
+
+def command_modules() -> list[str]:
+    """The command modules ``gcs/cli.py`` registers (its ``_COMMAND_MODULES`` list)."""
+    cli = ROOT / "gcs" / "cli.py"
+    if not cli.is_file():
+        return []
+    for node in ast.parse(cli.read_text(encoding="utf-8")).body:
+        targets = [node.target] if isinstance(node, ast.AnnAssign) else getattr(
+            node, "targets", [])
+        if any(isinstance(t, ast.Name) and t.id == "_COMMAND_MODULES" for t in targets):
+            assert isinstance(node.value, ast.List)
+            return [e.value for e in node.value.elts if isinstance(e, ast.Constant)]
+    return []
+
+
+CLI_FRAMEWORKS = ("typer", "click")
+
+
+def cli_modules() -> set[str]:
+    """``gcs.cli``, the command modules it registers and their helpers: a product module a
+    command module imports (lazily or not) that itself uses the CLI framework."""
+    mods = _modules()
+    commands = set(command_modules())
+    out = {"gcs.cli"} | commands
+    for name in commands:
+        if name not in mods:
+            continue
+        for dep in imported_modules(mods[name]):
+            if dep in mods and dep not in out and any(
+                m.split(".")[0] in CLI_FRAMEWORKS for m in imported_modules(mods[dep])
+            ):
+                out.add(dep)
+    return out
+
+
+_CLI_CACHE: dict[Path, set[str]] = {}
+
+
 def _is_cli(mod: str) -> bool:
-    return mod == "gcs.cli" or (mod.startswith("gcs.") and mod.split(".")[-1].endswith("_cmd"))
+    if ROOT not in _CLI_CACHE:
+        _CLI_CACHE[ROOT] = cli_modules()
+    return mod in _CLI_CACHE[ROOT]
 
 
 def violations(path: Path) -> list[str]:
@@ -85,12 +140,12 @@ def violations(path: Path) -> list[str]:
             continue
         if head == "sitl_mock" and top != "sitl_mock" and not mod.startswith("sitl_mock.launcher"):
             out.append(f"{me} imports {mod} (only sitl_mock.launcher is product API)")
+        if _is_cli(mod) and not _is_cli(me):
+            out.append(f"{me} imports the sub-command module {mod}")
         if top != "gcs":
             continue
         if head in ("study", "campaign") and me != "gcs.cli":
             out.append(f"{me} imports {mod} (only the CLI registers that command)")
-        if _is_cli(mod) and not _is_cli(me):
-            out.append(f"{me} imports the sub-command module {mod}")
         if me.startswith(("gcs.link", "gcs.autopilot")) and mod.startswith(
             ("gcs.engine", "gcs.tui", "gcs.plan", "gcs.record")
         ):
@@ -130,6 +185,165 @@ def test_the_checker_catches_each_kind_of_violation(tmp_path: Path, monkeypatch)
     ok.write_text("from controller import frames\nfrom gcs.link import VehicleLink\n"
                   "from sitl_mock.launcher import running_mock\n")
     assert violations(ok) == []
+
+
+def test_the_cli_rule_knows_every_command_module():
+    """Every module ``gcs/cli.py`` registers exists and is a CLI module; every module that
+    declares a command (a top-level ``register(app)``) is registered; the helpers the command
+    modules share (``gcs.fleet.cli``) are CLI modules too."""
+    mods = _modules()
+    commands = command_modules()
+    assert commands, "gcs/cli.py registers no command module"
+    assert [c for c in commands if c not in mods] == []
+    declaring = set()
+    for name, path in mods.items():
+        for node in ast.parse(path.read_text(encoding="utf-8")).body:
+            if (isinstance(node, ast.FunctionDef) and node.name == "register" and node.args.args
+                    and node.args.args[0].arg == "app"):
+                declaring.add(name)
+    assert sorted(declaring - set(commands)) == [], "command modules gcs/cli.py does not register"
+    for name in ("gcs.cli", "gcs.identify.cmd", "gcs.fleet.cli", "campaign.cli", "study.cmd",
+                 "gcs.report_cmd", "gcs.run_cmd"):
+        assert _is_cli(name), name
+    for name in ("gcs.fleet.run", "gcs.report", "campaign.runner", "gcs.engine.session"):
+        assert not _is_cli(name), name
+
+
+# ------------------------------------------------------------------ no import circles
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
+
+
+def _load_time_statements(body: list[ast.stmt]) -> Iterator[ast.stmt]:
+    """The statements run when a module is loaded: module level, into if/try/with blocks and
+    class bodies, but not into functions nor ``if TYPE_CHECKING:`` (its ``else`` runs)."""
+    for node in body:
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            continue
+        if isinstance(node, ast.If) and _is_type_checking(node.test):
+            yield from _load_time_statements(node.orelse)
+            continue
+        yield node
+        for block in ("body", "orelse", "finalbody", "handlers"):
+            sub = getattr(node, block, None)
+            if isinstance(sub, list):
+                yield from _load_time_statements(
+                    [s for h in sub for s in h.body] if block == "handlers" else sub)
+
+
+def load_time_imports(path: Path, modules: dict[str, Path]) -> set[str]:
+    """The product modules loading ``path`` loads: ``import a.b``, ``from a import b`` (a.b if
+    it is a module, else a), relative ones (``from . import x``) resolved, and the packages
+    above each that ``path`` is not inside of (importing a.b.c runs a/__init__ and
+    a/b/__init__)."""
+    me = _module(path).removesuffix(".__init__")
+    package = me.split(".") if path.name == "__init__.py" else me.split(".")[:-1]
+    found: set[str] = set()
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    for node in _load_time_statements(tree.body):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names if a.name in modules}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[: len(package) - node.level + 1]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            for a in node.names:
+                if f"{mod}.{a.name}" in modules:
+                    found.add(f"{mod}.{a.name}")
+                elif mod in modules:
+                    found.add(mod)
+    mine = {".".join(me.split(".")[:i]) for i in range(1, me.count(".") + 2)}
+    for mod in list(found):
+        parts = mod.split(".")
+        found |= {p for i in range(1, len(parts))
+                  if (p := ".".join(parts[:i])) in modules and p not in mine}
+    found.discard(me)
+    return found
+
+
+def import_cycles() -> list[list[str]]:
+    """Every import circle among the product modules at load time (strongly connected
+    components of more than one module, each sorted), found by Tarjan's algorithm."""
+    modules = _modules()
+    graph = {m: sorted(load_time_imports(p, modules)) for m, p in modules.items()}
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    cycles: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                cycles.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(cycles)
+
+
+def test_no_import_circles():
+    """No two product modules need each other to load (a circle means neither can be read, or
+    imported, on its own; issue 22): the shared piece belongs in one of them or below both,
+    and an import needed only for annotations goes under ``if TYPE_CHECKING:``."""
+    assert import_cycles() == []
+
+
+def test_the_cycle_checker_catches_each_kind(tmp_path: Path, monkeypatch):
+    """Circles through ``import``, ``from . import``, ``from pkg import submodule`` and a
+    package's ``__init__`` are found; ``if TYPE_CHECKING:`` and function-level imports are
+    not load-time imports."""
+    monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
+    files = {
+        "controller/__init__.py": "",
+        "controller/a.py": "import controller.b\n",
+        "controller/b.py": "from . import a\n",
+        "mavcommon/__init__.py": "",
+        "mavcommon/c.py": "from mavcommon import d\n",
+        "mavcommon/d.py": "try:\n    from mavcommon.c import X\nexcept ImportError:\n    X = 1\n",
+        "study/__init__.py": "from study.e import E\n",
+        "study/e.py": "E = 1\n",
+        "study/f.py": "from study.e import E\n",
+        "gcs/__init__.py": "",
+        "gcs/sub/__init__.py": "from gcs.sub.g import G\n",
+        "gcs/sub/g.py": "from gcs.h import H\nG = 1\n",
+        "gcs/h.py": "from gcs.sub import G\nH = 1\n",
+        "campaign/__init__.py": "",
+        "campaign/i.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                         "    from campaign.j import J\n",
+        "campaign/j.py": "from campaign.i import I\ndef f():\n    from campaign.k import K\n",
+        "campaign/k.py": "from campaign.j import J\n",
+    }
+    for rel, text in files.items():
+        p = tmp_path / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+    assert import_cycles() == [
+        ["controller.a", "controller.b"],
+        ["gcs.h", "gcs.sub", "gcs.sub.g"],
+        ["mavcommon.c", "mavcommon.d"],
+    ]
 
 
 # ------------------------------------------------------------------ autopilot-agnostic engine
