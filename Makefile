@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml constraints.txt
 		|| echo "warning: chromium missing and not installable: tests/gcs/test_web_browser.py is skipped"
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev,bench]'
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev,bench,campaign]'
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -2,15 +2,29 @@
 
 Exit codes: 0 every trial has a result, none errored, and no u_max violation; 1 some trials
 errored or timed out, a u_max violation was recorded, or the run was interrupted (130 for
-Ctrl-C); 2 an invalid spec (one line: ``FILE: key.path: what is wrong``) or a results table
-that belongs to another spec / exists without ``--resume``.
+Ctrl-C); 2 an invalid spec (one line: ``FILE: key.path: what is wrong``), a results table
+that belongs to another spec / exists without ``--resume``, or Ray (the ``campaign`` extra)
+not installed (one line: how to install it).
 """
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 import typer
+
+#: The one line `gcs campaign` prints (exit 2) when Ray, an optional extra, is not installed.
+RAY_MISSING = ("error: gcs campaign runs its trials on Ray, which is not installed: "
+               "pip install 'nmpc-gcs[campaign]'")
+
+
+def ray_available() -> bool:
+    """Whether Ray can be imported (looked up without importing it: Ray takes seconds)."""
+    try:
+        return importlib.util.find_spec("ray") is not None
+    except (ImportError, ValueError):  # a broken or half-removed installation
+        return False
 
 
 def register(app: typer.Typer) -> None:
@@ -43,6 +57,9 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Fly SPEC's trials (sim or mock mode) on Ray; write results.sqlite and report.md."""
+        if not ray_available():
+            typer.echo(RAY_MISSING, err=True)
+            raise typer.Exit(2)
         from campaign.spec import SpecError, load_spec
         from campaign.store import StoreError
 

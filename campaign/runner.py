@@ -4,7 +4,8 @@ Execution contract:
 
 * Ray: a local instance started here (``ray.init(num_cpus=workers, include_dashboard=False,
   log_to_driver=False)``) unless ``address`` names a running cluster (``ray start --head``;
-  cluster nodes need this project importable, e.g. ``pip install -e .``), or Ray is already
+  cluster nodes need this project importable with its campaign extra, e.g.
+  ``pip install -e '.[campaign]'``), or Ray is already
   initialised in this process (then it is used and left running). At most ``workers`` trials
   are in flight (default: the cluster's CPUs); each task takes 1 CPU.
 * Retries: a trial whose worker process dies is re-run by Ray up to ``max_retries`` times;
