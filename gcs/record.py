@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 import numpy as np
 
 from controller.frames import wrap_angle
+from gcs.safety import forced_deviation
 
 if TYPE_CHECKING:
     from gcs.mission import Mission
@@ -164,6 +165,7 @@ class FlightRecord:
         self._sq_err: list[float] = []
         self._yaw_sq: list[float] = []
         self._max_err = 0.0
+        self._max_err_unforced = 0.0  # error beyond what the obstacles force (gcs.safety)
         self._min_clear = [math.inf] * len(self.obstacles)
         self._max_abs_u = np.zeros(4)
         self._solve_ms: list[float] = []
@@ -234,6 +236,8 @@ class FlightRecord:
             self._sq_err.append(err * err)
             self._yaw_sq.append(yaw_err * yaw_err)
             self._max_err = max(self._max_err, err)
+            self._max_err_unforced = max(
+                self._max_err_unforced, err - forced_deviation(ref[0:3], self.obstacles))
             if sent:
                 self._max_abs_u = np.maximum(self._max_abs_u, np.abs(u_sent))
                 if np.any(np.abs(u_sent) > self.u_max * (1 + 1e-9)):
@@ -288,6 +292,7 @@ class FlightRecord:
             return {
                 "rmse_m": float(math.sqrt(np.mean(sq))) if sq else None,
                 "max_err_m": float(self._max_err) if sq else None,
+                "max_err_unforced_m": float(self._max_err_unforced) if sq else None,
                 "yaw_rmse_rad": float(math.sqrt(np.mean(ysq))) if ysq else None,
                 "min_clearance_m": [None if math.isinf(c) else float(c) for c in self._min_clear],
                 "max_abs_u": [float(v) for v in self._max_abs_u],

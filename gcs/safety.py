@@ -24,6 +24,10 @@ Rules, in order of evaluation:
    the vehicle reports itself on the ground or landing (EXTENDED_SYS_STATE ON_GROUND, LANDING):
    the estimate sinks below the ground at touchdown, and a landing is going to the floor by
    design (:func:`fence_out`). The horizontal box and the ceiling hold in every state.
+   The tracking error counts beyond what the obstacles force (:func:`forced_deviation`):
+   where the reference runs inside an obstacle's safety radius r_s, a vehicle that keeps out
+   of r_s is at least that intrusion away from it, so the limit is ``max_tracking_error``
+   plus it (the paper mission's reference runs through its obstacle's centre).
    ``[[fences]]`` (inclusion/exclusion polygons and circles, ``controller.fences``): **hold**
    before one is crossed: when the vehicle, or the point where it would come to rest
    (its horizontal velocity times ``stop_time_s`` ahead), is less than ``fence_margin_m``
@@ -131,10 +135,13 @@ class Limits:
     fences: tuple[Fence, ...] = ()
     fence_margin_m: float = 0.5
     stop_time_s: float = 0.0
+    obstacles: tuple[Any, ...] = ()
 
     @classmethod
-    def from_mission(cls, safety: SafetyLimits, u_max: np.ndarray) -> Limits:
-        """From ``Mission.safety`` (SafetyLimits) and the vehicle's u_max (4,)."""
+    def from_mission(cls, safety: SafetyLimits, u_max: np.ndarray,
+                     obstacles: tuple[Any, ...] | list[Any] = ()) -> Limits:
+        """From ``Mission.safety`` (SafetyLimits), the vehicle's u_max (4,) and the mission's
+        obstacles (for :func:`forced_deviation`)."""
         action = safety.abort_action
         if action not in ("hold", "land"):
             raise ValueError(f"abort_action must be 'hold' or 'land', got {action!r}")
@@ -149,6 +156,7 @@ class Limits:
             fences=tuple(getattr(safety, "fences", ())),
             fence_margin_m=float(getattr(safety, "fence_margin_m", 0.5)),
             stop_time_s=float(getattr(safety, "stop_time_s", 0.0)),
+            obstacles=tuple(obstacles),
         )
 
 
@@ -171,6 +179,17 @@ def fence_out(p: np.ndarray, lo: np.ndarray, hi: np.ndarray, ground_z: float = 0
     if np.any(p[0:2] < lo[0:2]) or np.any(p[0:2] > hi[0:2]) or h > hi[2]:
         return True
     return h < lo[2] and landed_state not in FLOOR_EXEMPT_LANDED_STATES
+
+
+def forced_deviation(ref_p: np.ndarray, obstacles: tuple[Any, ...] | list[Any]) -> float:
+    """The tracking error (m) the obstacles force at reference position ``ref_p`` (3,) ENU m:
+    the deepest intrusion ``r_s - distance(ref_p, centre)`` of the reference into an
+    obstacle's safety radius (``controller.obstacles.Obstacle``: centre, axis for a cylinder),
+    0 outside them all. A lower bound where safety regions overlap."""
+    depth = 0.0
+    for ob in obstacles:
+        depth = max(depth, float(ob.safety_radius) - float(ob.distance_to_center(ref_p)))
+    return depth
 
 
 def stop_point(x: np.ndarray, stop_time_s: float) -> np.ndarray:
@@ -328,14 +347,17 @@ class SafetyMonitor:
                 )
             )
         if ref_eta is not None:
-            err = float(np.linalg.norm(np.asarray(ref_eta, dtype=float)[0:3] - p))
-            if not err <= lim.max_tracking_error:
+            ref_p = np.asarray(ref_eta, dtype=float)[0:3]
+            err = float(np.linalg.norm(ref_p - p))
+            forced = forced_deviation(ref_p, lim.obstacles)
+            if not err <= lim.max_tracking_error + forced:
+                extra = f" + {forced:.2f} m the obstacles force" if forced > 0 else ""
                 out.append(
                     self._event(
                         "tracking_error",
                         "critical",
                         f"tracking error {err:.2f} m exceeds max_tracking_error "
-                        f"{lim.max_tracking_error} m: {act}",
+                        f"{lim.max_tracking_error} m{extra}: {act}",
                         t,
                         act,
                         error_m=err,

@@ -124,7 +124,7 @@ class FlightSession:
         self.config = mission.controller
         self.delta = float(self.config.delta)
         self.u_max = np.asarray(self.model.u_max, dtype=float)
-        self.limits = Limits.from_mission(mission.safety, self.u_max)
+        self.limits = Limits.from_mission(mission.safety, self.u_max, mission.obstacles)
         self.safety = SafetyMonitor(self.limits, self.time_scale)
         self.link: VehicleLink | None = None
         self.controller: Controller | None = None

@@ -27,14 +27,19 @@ def limit_breaches(
     mission: Mission, metrics: dict[str, Any], figures: FlightFigures | None = None
 ) -> str:
     """'; '-joined breaches of the mission's limits ('' if none): tracking error above
-    ``safety.max_tracking_error`` (tracking steps); with the whole flight measured
+    ``safety.max_tracking_error`` beyond what the obstacles force (tracking steps); with the
+    whole flight measured
     (``figures``), an obstacle's physical radius entered, the geofence left, max_altitude
     exceeded or a setpoint above u_max in any phase (from the tlog); otherwise setpoints above
     u_max and obstacles entered at the control steps (the record's ``metrics``)."""
     out = []
     max_err = metrics["max_err_m"]
-    if max_err is not None and max_err > mission.safety.max_tracking_error:
-        out.append(f"max tracking error {max_err:.2f} m > {mission.safety.max_tracking_error} m")
+    # the limit counts the error beyond what the obstacles force (gcs.safety.forced_deviation)
+    beyond = metrics.get("max_err_unforced_m", max_err)
+    if beyond is not None and beyond > mission.safety.max_tracking_error:
+        extra = "" if beyond == max_err else f" ({beyond:.2f} m beyond what the obstacles force)"
+        out.append(f"max tracking error {max_err:.2f} m{extra} > "
+                   f"{mission.safety.max_tracking_error} m")
     if figures is not None and figures.measured:
         out.extend(figures.breaches())
         return "; ".join(out)

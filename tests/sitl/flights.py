@@ -81,8 +81,8 @@ def _wait_rows(path: Path, n: int, proc: subprocess.Popen, timeout_s: float) -> 
 
 def kill_flight(autopilot: str, connect: str, mission: str = "circle") -> dict:
     """Fly ``missions/MISSION.toml``, SIGKILL the station 2 s into tracking (100 control rows
-    at 50 Hz), listen on its port: the vehicle must be below 0.2 m/s within 10 s and still
-    holding or landing by its own failsafe (no station). Figures recorded."""
+    at 50 Hz), listen on its port 25 s: the vehicle must be below 0.2 m/s horizontally within
+    10 s, by its own failsafe (no station). Figures (times after the kill) recorded."""
     out = run_dir(f"{autopilot}_kill")
     proc = subprocess.Popen([*GCS, "run", f"missions/{mission}.toml", "--headless",
                              "--connect", connect, "--out", str(out), "--quiet"], cwd=ROOT,
@@ -96,7 +96,7 @@ def kill_flight(autopilot: str, connect: str, mission: str = "circle") -> dict:
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=10)
-    seen = watch_after_kill(connect, t_kill, window_s=20.0)
+    seen = watch_after_kill(connect, t_kill)
     fig = {"flight": f"{autopilot}_kill", "run_dir": str(out.relative_to(ROOT)), **seen}
     record(fig)
     assert seen["samples"] > 100, fig

@@ -125,37 +125,47 @@ def flight_figures(tag: str, proc: subprocess.CompletedProcess, out: Path,
             "stderr_tail": proc.stderr.strip().splitlines()[-3:]}
 
 
-def watch_after_kill(connect: str, t_kill: float, window_s: float = 20.0,
+def watch_after_kill(connect: str, t_kill: float, window_s: float = 25.0,
                      stop_speed: float = 0.2) -> dict:
-    """Listen on ``connect`` (the killed station's port) for ``window_s`` s: the vehicle's
-    speed (LOCAL_POSITION_NED) and modes after the kill at wall time ``t_kill``. Returns
-    ``stopped_after_s`` (first time after which every sample is below ``stop_speed`` m/s for
-    1 s), ``modes`` seen (custom_mode, in order), ``armed_end``, ``landed_end``."""
+    """Listen on ``connect`` (the killed station's port) for ``window_s`` s after the kill at
+    wall time ``t_kill``. Returns (s after the kill, None: not seen): ``stopped_after_s`` (the
+    horizontal speed from LOCAL_POSITION_NED below ``stop_speed`` m/s from then on for >= 1 s),
+    ``mode_change_after_s`` (the first HEARTBEAT custom_mode other than the one at the kill),
+    ``landed_after_s`` (EXTENDED_SYS_STATE ON_GROUND), ``disarmed_after_s``; ``modes`` (the
+    custom_mode values in order), ``armed_end``, ``samples``."""
     mav = mavutil.mavlink_connection(connect, dialect="common", source_system=254)
     samples: list[tuple[float, float]] = []
     modes: list[int] = []
-    armed = landed = None
+    out: dict = {"mode_change_after_s": None, "landed_after_s": None, "disarmed_after_s": None}
+    armed = None
     try:
         t_end = time.time() + window_s
         while time.time() < t_end:
             m = mav.recv_match(blocking=True, timeout=0.5)
             if m is None or m.get_srcSystem() != 1:
                 continue
+            t = round(time.time() - t_kill, 2)
             if m.get_type() == "LOCAL_POSITION_NED":
-                samples.append((time.time() - t_kill, math.sqrt(m.vx**2 + m.vy**2 + m.vz**2)))
+                samples.append((t, math.hypot(m.vx, m.vy)))
             elif m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+                if modes and modes[-1] != m.custom_mode and out["mode_change_after_s"] is None:
+                    out["mode_change_after_s"] = t
                 if not modes or modes[-1] != m.custom_mode:
                     modes.append(int(m.custom_mode))
-                armed = bool(m.base_mode & 128)
-            elif m.get_type() == "EXTENDED_SYS_STATE":
-                landed = int(m.landed_state)
+                now = bool(m.base_mode & 128)
+                if armed and not now and out["disarmed_after_s"] is None:
+                    out["disarmed_after_s"] = t
+                armed = now
+            elif (m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == 1
+                  and out["landed_after_s"] is None):
+                out["landed_after_s"] = t
     finally:
         mav.close()
     stopped = None
     for i, (t, _v) in enumerate(samples):
         rest = [v for tt, v in samples[i:] if tt <= t + 1.0]
         if rest and max(rest) < stop_speed and samples[-1][0] >= t + 1.0:
-            stopped = round(t, 2)
+            stopped = t
             break
-    return {"stopped_after_s": stopped, "modes": modes, "armed_end": armed,
-            "landed_end": landed, "samples": len(samples)}
+    return {"stopped_after_s": stopped, **out, "modes": modes, "armed_end": armed,
+            "samples": len(samples)}
