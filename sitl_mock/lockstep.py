@@ -67,10 +67,27 @@ def grant_name(m: Any) -> str | None:
     return name if name in (GRANT_NAME, STATE_GRANT_NAME) else None
 
 
-def is_clock_frame(data: bytes) -> bool:
-    """The datagram is one MAVLink 2 NAMED_VALUE_INT frame (a grant candidate): it passes
-    the fault injection untouched. Header only, no parse."""
-    return len(data) >= 10 and data[0] == 0xFD and data[7:10] == _NAMED_VALUE_INT_ID
+def split_clock_frames(data: bytes) -> tuple[bytes, bytes]:
+    """(the vehicle's frames, the clock's frames) of one datagram: NAMED_VALUE_INT frames (grant
+    candidates) pass the fault injection untouched, everything else is the vehicle's traffic.
+    A station in lockstep sends a period's frames and its grant in one datagram, the grant
+    last. Walks the MAVLink frame headers (no parse); anything it cannot walk is traffic."""
+    rest, clock = bytearray(), bytearray()
+    i, n = 0, len(data)
+    while i < n:
+        magic = data[i]
+        if magic == 0xFD and i + 10 <= n:
+            size = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+            is_clock = data[i + 7:i + 10] == _NAMED_VALUE_INT_ID
+        elif magic == 0xFE and i + 6 <= n:
+            size, is_clock = 8 + data[i + 1], data[i + 5] == 252
+        else:  # not a frame boundary: the rest is the vehicle's (its parser judges it)
+            rest.extend(data[i:])
+            break
+        frame = data[i:i + size]
+        (clock if is_clock else rest).extend(frame)
+        i += size
+    return bytes(rest), bytes(clock)
 
 
 def watch_port(sock: socket.socket) -> None:

@@ -278,8 +278,13 @@ class MockServer:
     # ------------------------------------------------------------------ receiving
     def on_datagram(self, link: Link, data: bytes, addr: tuple[str, int]) -> None:
         """A UDP datagram arrived on ``link`` (applies --loss and --latency-ms)."""
-        if LS.is_clock_frame(data) or self.linkset.accept(link, data, addr, self.now_sim()):
+        clock = b""
+        if self.cfg.lockstep and b"\xfc" in data:  # 252: a NAMED_VALUE_INT may be in it
+            data, clock = LS.split_clock_frames(data)
+        if data and self.linkset.accept(link, data, addr, self.now_sim()):
             self.process_datagram(link, data, addr)
+        if clock:
+            self.process_datagram(link, clock, addr)
 
     def process_datagram(self, link: Link, data: bytes, addr: tuple[str, int]) -> None:
         self.sync_physics()

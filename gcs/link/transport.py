@@ -21,6 +21,25 @@ from mavcommon.tlog import TlogWriter
 _IDLE_POLL_S = 0.02
 
 
+class _HeldFrames:
+    """A pymavlink ``file`` that keeps the frames written to it until :meth:`flush`."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self._frames: list[bytes] = []
+
+    def write(self, buf: bytes) -> None:
+        self._frames.append(bytes(buf))
+
+    def flush(self) -> None:
+        if self._frames:
+            data, self._frames = b"".join(self._frames), []
+            self.inner.write(data)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+
 class MavTransport:
     """Connection + threads. ``on_message(msg, now)`` runs on the receive thread for every
     parsed frame (``now``: monotonic s at reception; frames failing to parse arrive as
@@ -125,6 +144,19 @@ class MavTransport:
         )
 
     # ------------------------------------------------------------------ threads
+    def hold_frames(self) -> None:
+        """From now on, frames wait for :meth:`release_frames` and then go out together, as
+        one UDP datagram (lockstep: a period's setpoint travels with its grant, one wake-up of
+        the vehicle instead of two). Call under :attr:`send_lock`, from the one sending thread."""
+        if not isinstance(self.conn.mav.file, _HeldFrames):
+            self.conn.mav.file = _HeldFrames(self.conn.mav.file)
+
+    def release_frames(self) -> None:
+        """Send the held frames as one datagram (under :attr:`send_lock`)."""
+        held = self.conn.mav.file
+        if isinstance(held, _HeldFrames):
+            held.flush()
+
     def stop_heartbeats(self) -> None:
         """End the wall-clock HEARTBEAT thread's sending (lockstep sends them itself)."""
         with self.send_lock:

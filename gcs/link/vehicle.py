@@ -268,15 +268,21 @@ class VehicleLink:
         tr = self._transport
         tr.stop_heartbeats()
         tr.tlog_enabled = True
+        with tr.send_lock:
+            tr.hold_frames()
         clock = self._ls = LockstepClock(self._send_grant, tr.send_heartbeat)
         # the first grant starts the world at t = 0; a fleet's member then catches up with it
         if not clock.advance(0.0) or (self._group is not None and not self._group.join(clock)):
             raise LinkError(f"--lockstep: the vehicle on {self.url} did not answer its first grant")
 
     def _send_grant(self, seq: int, name: bytes, value_ms: int) -> bool:
-        return self._transport.send(
-            lambda mav: mav.named_value_int_send(seq & 0xFFFFFFFF, name, value_ms)
-        )
+        """One grant, and with it (one datagram) every frame held since the last one."""
+
+        def send(mav: Any) -> None:
+            mav.named_value_int_send(seq & 0xFFFFFFFF, name, value_ms)
+            self._transport.release_frames()
+
+        return self._transport.send(send)
 
     def _sent(self) -> None:
         if self._ls is not None:
