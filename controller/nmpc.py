@@ -100,7 +100,15 @@ from controller.obstacles import Obstacle
 from controller.ocp import HESSIAN_MODES, NWIND, Ocp, make_spec, neighbour_slots, obstacle_slots
 from controller.reference import RefBatch, Reference
 from controller.rti_riccati import NativeRiccati
-from controller.solvers import QP_SOLVERS, IpoptBackend, RtiBackend, RtiOptions, SolveResult
+from controller.solvers import (
+    QP_SOLVERS,
+    BackendInfo,
+    IpoptBackend,
+    RtiBackend,
+    RtiOptions,
+    SolveResult,
+    backend_info,
+)
 from controller.step import LawConstants, StepRecord, auxiliary_terms, lbsc_rollout
 
 __all__ = ["NmpcConfig", "NmpcController", "StepRecord", "lbsc_rollout"]
@@ -322,7 +330,8 @@ class NmpcController:
                 ),
             )
         self.build_s = time.perf_counter() - t0
-        log.info("NMPC (%s, N=%d) built in %.2f s", config.solver, config.N, self.build_s)
+        log.info("NMPC (%s, N=%d) built in %.2f s: %s", config.solver, config.N, self.build_s,
+                 self.backend_info.describe())
         offsets = self.ocp.param_offsets()
         self._off_wind, self._off_g = offsets["wind"], offsets["g"]
         self._off_obs = offsets["obstacles"]
@@ -357,6 +366,11 @@ class NmpcController:
     @property
     def obstacles(self) -> tuple[Obstacle, ...]:
         return self._obstacles
+
+    @property
+    def backend_info(self) -> BackendInfo:
+        """The solver back-end this controller runs and where its compiled code is cached."""
+        return backend_info(self.backend)
 
     @property
     def reference_offsets(self) -> np.ndarray:

@@ -33,7 +33,8 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -274,3 +275,69 @@ class RtiBackend:
                 -2: "generated function failed"}
         why = f"{self.qp_name} status {status} ({text.get(status, '?')})"
         return SolveResult(nat.w.copy(), why, False, iters, dt, float("nan"), timers)
+
+
+# ------------------------------------------------------------------ what runs
+#: The back-ends by the name the station prints (``gcs check``, the preflight, ``gcs bench``,
+#: summary.json): what :func:`backend_info` reports.
+RICCATI_C = "compiled C Riccati"
+HPIPM_C = "HPIPM (compiled C driver)"
+HPIPM_CONIC = "HPIPM via casadi.conic (compiled QP data)"
+HPIPM_UNCOMPILED = "HPIPM via casadi.conic (uncompiled CasADi functions)"
+IPOPT = "IPOPT"
+#: What the missing compiler costs, measured on the benchmark scenario (N = 20, `gcs bench`'s
+#: closed loop, 2-core VM at load 5, issue 22): solve / whole-step medians in ms.
+NO_COMPILER_COST = ("each control step ~5x slower (median 2.0 ms against 0.4 ms on the "
+                    "benchmark scenario; the solve 1.5 ms against 0.13 ms)")
+
+
+@dataclass(frozen=True)
+class BackendInfo:
+    """Which back-end a controller runs and where its compiled code is: ``name`` (one of
+    RICCATI_C, HPIPM_C, HPIPM_CONIC, HPIPM_UNCOMPILED, IPOPT), ``library`` (the cached shared
+    library in use, None when nothing compiled runs), ``cache_dir`` (where compiled code is
+    cached: ``$NMPC_GCS_CACHE`` or ``~/.cache/nmpc-gcs``), ``warning`` ('' or what runs
+    instead of the compiled step the configuration asked for, and what that costs)."""
+
+    name: str
+    library: str | None
+    cache_dir: str
+    warning: str = ""
+
+    def describe(self) -> str:
+        """One line: the back-end and its cached library (or that nothing is compiled)."""
+        if self.library:
+            return f"{self.name}, cached in {self.library}"
+        return f"{self.name}, nothing compiled"
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def backend_info(backend: IpoptBackend | RtiBackend) -> BackendInfo:
+    """What ``backend`` runs (see :class:`BackendInfo`)."""
+    cache = str(codegen_cache.cache_dir())
+    if not isinstance(backend, RtiBackend):
+        return BackendInfo(IPOPT, None, cache)
+    opts = backend.options
+    if isinstance(backend.native, NativeRiccati):
+        name = RICCATI_C
+    elif backend.native is not None:
+        name = HPIPM_C
+    else:
+        name = HPIPM_CONIC if backend.compiled else HPIPM_UNCOMPILED
+    library = (str(codegen_cache.library_path("nmpc_rti", backend.cache_key))
+               if backend.compiled else None)
+    warning = ""
+    if opts.compile and opts.native:
+        wanted = RICCATI_C if opts.qp_solver == "riccati" else HPIPM_C
+        if name != wanted:
+            warning = (
+                f"no C compiler (gcc/cc) on PATH: the NMPC runs {name} instead of the "
+                f"{wanted} step, {NO_COMPILER_COST}; install gcc (the step is then compiled "
+                f"once and cached in {cache})"
+                if codegen_cache.find_compiler() is None
+                else f"the {wanted} step could not be built (the log says why): the NMPC "
+                f"runs {name}, slower per step"
+            )
+    return BackendInfo(name, library, cache, warning)

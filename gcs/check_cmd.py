@@ -39,6 +39,23 @@ def print_autopilot_notes() -> None:
             typer.echo(f"  {ap.name}: {note}")
 
 
+def print_nmpc_backend(mission: Mission) -> None:
+    """The solver back-end the mission's NMPC runs (built as the flight builds it: compiled
+    once, then loaded from the cache) and where its compiled code is cached; a missing compiler
+    is a WARNING line saying what it costs (never a refusal: the flight runs slower)."""
+    from controller.nmpc import NmpcController
+
+    try:
+        info = NmpcController(mission.vehicle.model, mission.controller,
+                              list(mission.obstacles)).backend_info
+    except Exception as exc:  # reported here; the preflight refuses such a flight
+        typer.echo(f"NMPC back-end: the NMPC could not be built ({exc})")
+        return
+    typer.echo(f"NMPC back-end: {info.describe()}")
+    if info.warning:
+        typer.echo(f"WARNING: {info.warning}")
+
+
 def print_vehicle_param_checks(mission: Mission, url: str, lockstep: bool = False) -> bool:
     """Read the vehicle's offboard parameters on ``url`` and print one line per check against
     ``mission`` (:mod:`gcs.params.offboard`). True if one refuses; typer.Exit(2) if the
@@ -126,6 +143,7 @@ def register(app: typer.Typer) -> None:
             + (f" (every r_s widened by obstacle_margin {cfg.obstacle_margin:g} m)"
                if cfg.obstacle_cost and cfg.obstacle_margin > 0 and m.obstacles else "")
         )
+        print_nmpc_backend(m)
         console.print(
             f"u_max = {np.round(m.vehicle.model.u_max, 3).tolist()} (m/s, m/s, m/s, rad/s)"
         )

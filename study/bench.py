@@ -285,7 +285,17 @@ def run_one(name: str, scenario: Scenario, N: int, progress=None,
         "diverged": bool(res.diverged),
         "build_s": build_s,
         "profile_median_ms": _profile(ctrl.profiles),
+        "backend": _backend(ctrl.inner),
     }
+
+
+def _backend(ctrl: Any) -> dict[str, Any]:
+    """What solved: ``controller.solvers.BackendInfo`` as a dict for the station's NMPC
+    (name, cached library, cache dir, warning); do-mpc names its own NLP solver."""
+    info = getattr(ctrl, "backend_info", None)
+    if info is None:
+        return {"name": "do-mpc (IPOPT)", "library": None, "cache_dir": None, "warning": ""}
+    return info.as_dict()
 
 
 def _profile(profiles: list[dict[str, float]]) -> dict[str, float] | None:
@@ -401,6 +411,13 @@ def render(result: dict[str, Any]) -> None:
                                                       "step_p99_ms")),
                        _fmt(st["mean_iters"], 1))
     console.print(timing)
+    for name, st in result["solvers"].items():
+        be = st.get("backend")
+        if be:
+            where = f"cached in {be['library']}" if be["library"] else "nothing compiled"
+            console.print(f"{name}: {be['name']}, {where}", markup=False, highlight=False)
+            if be["warning"]:
+                console.print(f"WARNING: {be['warning']}", style="yellow", markup=False)
     ip = result["solvers"]["ipopt"]
     quality = Table(title="Closed loop (dcost, dRMSE: relative to ipopt; clearance to the "
                           "physical surface)")

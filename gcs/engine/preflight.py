@@ -174,19 +174,23 @@ def preflight_report(
     now_wall: float,
     autopilot_checks: tuple[PreflightCheck, ...] = (),
     plan_check: PreflightCheck | None = None,
+    backend_check: PreflightCheck | None = None,
 ) -> PreflightReport:
     """The preflight report for ``mission`` given the vehicle's telemetry ``st`` (taken at
     monotonic wall time ``now_wall``), the controller's readiness ``controller_check`` and the
     checks of the autopilot's preflight I/O ``autopilot_checks`` (ArduPilot: GUID_TIMEOUT).
     ``ok`` when every blocking check passed; Theorem 1 is evaluated at the predicted start
     state and reported, never blocking. ``plan_check``: the whole-flight plan's verdict
-    (``gcs.plan.plan_report``; blocking when it refuses the mission)."""
+    (``gcs.plan.plan_report``; blocking when it refuses the mission). ``backend_check``: a
+    non-blocking warning about the NMPC's solver back-end (no compiler: a slower step)."""
     checks = [PreflightCheck("mission", True, f"{mission.name} valid ({mission.path})")]
     if plan_check is not None:
         checks.append(plan_check)
     checks += vehicle_checks(st, now_wall, mission.safety.telemetry_timeout_s)
     checks += list(autopilot_checks)
     checks.append(controller_check)
+    if backend_check is not None:
+        checks.append(backend_check)
     margin: float | None = None
     satisfied: bool | None = None
     terms: dict[str, float] = {}

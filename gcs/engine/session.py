@@ -411,10 +411,18 @@ class FlightSession:
         return self.controller
 
     def _do_preflight(self) -> PreflightReport:
+        backend_check: PreflightCheck | None = None
         try:
             t0 = time.monotonic()
-            self._build_controller()
-            ctrl = PreflightCheck("controller", True, f"NMPC ready ({time.monotonic() - t0:.1f} s)")
+            built = self._build_controller()
+            ready = f"NMPC ready ({time.monotonic() - t0:.1f} s)"
+            info = getattr(built, "backend_info", None)  # a test's controller may have none
+            if info is not None:
+                ready += f": {info.describe()}"
+                if info.warning:  # flown, slower: a warning, never a refusal
+                    backend_check = PreflightCheck("NMPC back-end", False, info.warning, False)
+                    self._emit("controller", info.warning, "warning")
+            ctrl = PreflightCheck("controller", True, ready)
         except Exception as exc:
             ctrl = PreflightCheck("controller", False, f"NMPC build failed: {exc}")
         ap_checks: list[PreflightCheck] = []
@@ -432,6 +440,7 @@ class FlightSession:
             now_wall=self.link.now_wall() if self.link is not None else time.monotonic(),
             autopilot_checks=tuple(ap_checks),
             plan_check=self._plan_check(),
+            backend_check=backend_check,
         )
         self._preflight = report
         self._emit(
@@ -505,6 +514,9 @@ class FlightSession:
         # the flight's clock: "lockstep" (a function of mission, options and seed) or "wall"
         extra.setdefault("clock", "lockstep" if self.lockstep else "wall")
         extra.setdefault("lockstep_grants", int(getattr(self.link, "lockstep_grants", 0) or 0))
+        # what solved the NMPC: back-end name, its cached library, the cache dir, any warning
+        info = getattr(self.controller, "backend_info", None)
+        extra.setdefault("solver_backend", None if info is None else info.as_dict())
         if self.plan is not None:
             extra.setdefault("plan", plan_fields(self.plan, self.strict))
         summary, within, reason = write_run_summary(
