@@ -9,9 +9,10 @@ yaw/yawspeed of the vehicle, converted by ``controller.frames`` to body FLU velo
 by yaw and the CCW yaw rate, i.e. v_b of the paper's model (x, y, z, yaw = forward, left, up,
 yaw rate; m/s and rad/s).
 
-Time is the vehicle's (``time_boot_ms``): a setpoint's vehicle time is the tlog's wall-clock
-stamp mapped through the LOCAL_POSITION_NED records' (wall stamp, time_boot_ms) pairs, so a
-vehicle simulated faster than real time (``--speed K``) is handled and link latency shows up
+Time is the vehicle's (``time_boot_ms``): a setpoint's vehicle time is its own
+``time_boot_ms`` in a lockstep flight (the tlog holds the station's grants), else the tlog's
+wall-clock stamp mapped through the LOCAL_POSITION_NED records' (wall stamp, time_boot_ms)
+pairs, so a vehicle simulated faster than real time (``--speed K``) is handled and link latency shows up
 as part of the fitted delay, as it does for the controller.
 
 Samples count only while the vehicle tracks offboard setpoints: PX4 in OFFBOARD (custom main
@@ -165,12 +166,14 @@ def read_flight(path: Path, dt: float = GRID_DT) -> FlightData:
     modes: list[tuple[float, bool]] = []  # (wall, offboard)
     # (wall, frame, type_mask, target_system, (vx, vy, vz, yaw_rate))
     sps: list[tuple[float, int, int, int, tuple[float, float, float, float]]] = []
+    sp_boot: list[float] = []  # each setpoint's own time_boot_ms (s): vehicle time in lockstep
+    lockstep = False  # the station granted the vehicle's time (docs/lockstep.md)
     vehicle: int | None = None
     try:
         while True:
             m = conn.recv_match(
                 type=["LOCAL_POSITION_NED", "ATTITUDE", "HEARTBEAT",
-                      "SET_POSITION_TARGET_LOCAL_NED"])
+                      "SET_POSITION_TARGET_LOCAL_NED", "NAMED_VALUE_INT"])
             if m is None:
                 break
             ts = float(getattr(m, "_timestamp", 0.0))
@@ -189,6 +192,11 @@ def read_flight(path: Path, dt: float = GRID_DT) -> FlightData:
             elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                 sps.append((ts, int(m.coordinate_frame), int(m.type_mask), int(m.target_system),
                             (float(m.vx), float(m.vy), float(m.vz), float(m.yaw_rate))))
+                sp_boot.append(m.time_boot_ms / 1000.0)
+            elif kind == "NAMED_VALUE_INT" and str(m.name).rstrip("\x00") in (
+                "LOCKSTEP", "LOCKSTEP_P"
+            ) and src != vehicle:
+                lockstep = True
     except Exception as exc:
         raise IdentifyDataError(f"{tlog}: unreadable tlog: {exc}") from None
     finally:
@@ -197,7 +205,8 @@ def read_flight(path: Path, dt: float = GRID_DT) -> FlightData:
         raise IdentifyDataError(f"{tlog}: too little LOCAL_POSITION_NED/ATTITUDE telemetry "
                                 f"({len(lpn)}/{len(att)} messages)")
     if vehicle is not None:
-        sps = [s for s in sps if s[3] in (vehicle, 0)]
+        keep = [k for k, s in enumerate(sps) if s[3] in (vehicle, 0)]
+        sps, sp_boot = [sps[k] for k in keep], [sp_boot[k] for k in keep]
     if not sps:
         raise IdentifyDataError(f"{tlog}: no SET_POSITION_TARGET_LOCAL_NED setpoints sent to "
                                 "the vehicle: nothing to identify from")
@@ -226,7 +235,9 @@ def read_flight(path: Path, dt: float = GRID_DT) -> FlightData:
         return np.interp(tv, A[:, 0], yaw_unwrapped)
 
     # input events (vehicle time, body FLU command; NaN = unsupported setpoint)
-    sp_t = to_vehicle(np.array([s[0] for s in sps]))
+    # in lockstep a setpoint carries the vehicle time it was computed at, and the vehicle
+    # applies it there (the world waits for it); the wall stamps say nothing about that
+    sp_t = np.array(sp_boot) if lockstep else to_vehicle(np.array([s[0] for s in sps]))
     events_t: list[float] = []
     events_u: list[np.ndarray] = []
     nan4 = np.full(4, np.nan)

@@ -117,7 +117,7 @@ seed = 3
 timeout_s = 240
 keep_worst = 2
 [mock]
-speed = 4
+clock = "lockstep"
 [factors]
 wind = { values = [[0.0, 0.0, 0.0], [0.3, -0.2, 0.0]] }
 """
@@ -162,7 +162,7 @@ seed = 5
 timeout_s = 240
 keep_worst = 2
 [mock]
-speed = 4
+clock = "lockstep"
 [factors]
 plant = { values = ["model", "px4"] }
 """

@@ -256,9 +256,10 @@ def test_cli_bad_input_exit_2(tmp_path):
 # ------------------------------------------------------------ real flights of the bundled mock
 
 
-def _fly(mission: str, out: Path, *mock_opts: str, speed: float = 4.0) -> Path:
+def _fly(mission: str, out: Path, *mock_opts: str) -> Path:
+    """Fly the bundled mission in lockstep (as fast as the CPU allows, the same every run)."""
     cmd = [sys.executable, "-m", "gcs.cli", "run", str(ROOT / "missions" / mission),
-           "--headless", "--speed", f"{speed:g}", "--out", str(out), "--quiet"]
+           "--headless", "--lockstep", "--out", str(out), "--quiet"]
     for o in mock_opts:
         cmd += ["--mock-option", o]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=400)
@@ -289,11 +290,10 @@ def test_identify_real_flights_on_the_model_plant(tmp_path):
     assert c["axes"] == {} and set(c["refused"]) == {"x", "y", "z", "yaw"}
     assert all("does not excite" in why for why in c["refused"].values())
 
-    # --speed 2: a CPU-starved moment of the shared machine delays a setpoint's effect at the
-    # vehicle by K x its wall time; against the tlog's send times (mapped to vehicle time) the
-    # vehicle applied them 31 ms (p95) later at --speed 4, 14 ms at --speed 2 (same load,
-    # docs/identify.md): on the barely excited z axis that jitter moved the fitted tau by 4 %
-    wp = _fly("waypoints.toml", tmp_path / "wp", speed=2.0)
+    # in lockstep: on the wall clock a CPU-starved moment delayed a setpoint's effect at the
+    # vehicle (31 ms p95 at --speed 4, 14 ms at --speed 2, docs/identify.md), which moved the
+    # barely excited z axis's fitted tau by 4 %; in lockstep no such jitter exists
+    wp = _fly("waypoints.toml", tmp_path / "wp")
     mission = tmp_path / "wp.toml"
     mission.write_text((ROOT / "missions" / "waypoints.toml").read_text())
     r = _identify(str(wp), "--delay", "--json", str(tmp_path / "w.json"),
