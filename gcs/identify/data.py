@@ -12,8 +12,8 @@ yaw rate; m/s and rad/s).
 Time is the vehicle's (``time_boot_ms``): a setpoint's vehicle time is its own
 ``time_boot_ms`` in a lockstep flight (the tlog holds the station's grants), else the tlog's
 wall-clock stamp mapped through the LOCAL_POSITION_NED records' (wall stamp, time_boot_ms)
-pairs, so a vehicle simulated faster than real time (``--speed K``) is handled and link latency shows up
-as part of the fitted delay, as it does for the controller.
+pairs, so a vehicle simulated faster than real time (``--speed K``) is handled and link
+latency shows up as part of the fitted delay, as it does for the controller.
 
 Samples count only while the vehicle tracks offboard setpoints: PX4 in OFFBOARD (custom main
 mode 6) or ArduPilot Copter in GUIDED (custom mode 4), the last setpoint younger than
