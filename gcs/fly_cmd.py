@@ -7,8 +7,14 @@ from pathlib import Path
 
 import typer
 
-#: --speed range the station accepts (the bundled mock's factor, or SITL's lockstep one).
-SPEED_MIN, SPEED_MAX = 0.1, 50.0
+from gcs.flight_options import (
+    SPEED_MAX,
+    SPEED_MIN,
+    connect_option,
+    mock_option_option,
+    signing_key_option,
+    speed_option,
+)
 
 
 def open_station(
@@ -64,33 +70,13 @@ def register(app: typer.Typer) -> None:
         mission: Path | None = typer.Argument(
             None, help="Mission file (TOML); without it a picker over --missions-dir opens."
         ),
-        connect: str | None = typer.Option(
-            None,
-            "--connect",
-            help="Vehicle URL, e.g. udpin:127.0.0.1:14540 (PX4 SITL). Default: start the "
-            "bundled sitl-mock and connect to it.",
-        ),
-        signing_key: Path | None = typer.Option(
-            None, "--signing-key", help="MAVLink 2 signing passphrase file (one line)."
-        ),
-        speed: float = typer.Option(
-            1.0,
-            "--speed",
-            min=SPEED_MIN,
-            max=SPEED_MAX,
-            help="Vehicle time / wall time: the bundled mock runs K times faster than real "
-            "time; with --connect, the vehicle's own speed factor (SITL lockstep).",
-        ),
+        connect: str | None = connect_option(),
+        signing_key: Path | None = signing_key_option(),
+        speed: float = speed_option(),
         missions_dir: Path = typer.Option(
             Path("missions"), "--missions-dir", help="Folder the mission picker lists."
         ),
-        mock_option: list[str] = typer.Option(
-            [],
-            "--mock-option",
-            metavar="KEY=VALUE",
-            help="Bundled mock only: KEY=VALUE sitl-mock option, e.g. autopilot=ardupilot, "
-            "prearm_s=2, plant=px4, wind=1,0,0, loss=0.2 (repeatable).",
-        ),
+        mock_option: list[str] = mock_option_option(),
     ) -> None:
         """Fly from the terminal: vehicle, mission and controller panels; keys for every command."""
         code = open_station(mission, connect, signing_key, speed, missions_dir, mock_option)

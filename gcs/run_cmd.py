@@ -27,6 +27,12 @@ from typing import TYPE_CHECKING, Any
 import typer
 
 from gcs.bundled_mock import bundled_mock, mock_options
+from gcs.flight_options import (
+    connect_option,
+    mock_option_option,
+    signing_key_option,
+    speed_option,
+)
 
 if TYPE_CHECKING:  # imported when a command runs: `gcs --help` stays cheap
     from gcs.mission import Mission
@@ -42,39 +48,19 @@ def register(app: typer.Typer) -> None:
         headless: bool = typer.Option(
             False, "--headless", help="No TUI: fly and exit. Without it the TUI opens."
         ),
-        connect: str | None = typer.Option(
-            None,
-            "--connect",
-            help="pymavlink connection (udpin:/udpout:/tcp:/serial); "
-            "default: start the bundled sitl-mock.",
-        ),
+        connect: str | None = connect_option(),
         out: Path | None = typer.Option(
             None, "--out", help="Run directory (default runs/<UTC>_<mission>)."
         ),
-        speed: float = typer.Option(
-            1.0,
-            "--speed",
-            min=0.01,
-            help="Vehicle time / wall time "
-            "(passed to the bundled mock; with --connect, the vehicle's).",
-        ),
-        signing_key: Path | None = typer.Option(
-            None, "--signing-key", help="MAVLink 2 signing passphrase file (one line)."
-        ),
+        speed: float = speed_option(),
+        signing_key: Path | None = signing_key_option(),
         quiet: bool = typer.Option(False, "--quiet", help="No progress display."),
         strict: bool = typer.Option(
             False,
             "--strict",
             help="Refuse to fly on any plan/feasibility WARNING too (as `gcs check --strict`).",
         ),
-        mock_option: list[str] = typer.Option(
-            [],
-            "--mock-option",
-            metavar="KEY=VALUE",
-            help="Bundled mock only: KEY=VALUE sitl-mock option, e.g. "
-            "loss=0.2, latency_ms=50, wind=1,0,0, mismatch=0.2, autopilot=ardupilot, "
-            "prearm_s=2 (repeatable).",
-        ),
+        mock_option: list[str] = mock_option_option(),
         lockstep: bool = typer.Option(
             False,
             "--lockstep",

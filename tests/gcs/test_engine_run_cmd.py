@@ -47,7 +47,7 @@ def test_run_without_headless_opens_the_station_on_the_mission(station, tmp_path
     [
         (["--out", "somewhere"], "--out"),
         (["--quiet"], "--quiet"),
-        (["--speed", "100"], "--speed"),
+        (["--speed", "5000"], "--speed"),  # outside the one range (0.01..1000)
     ],
 )
 def test_run_without_headless_refuses_headless_only_options(station, args, named):
