@@ -415,9 +415,11 @@ def render(result: dict[str, Any]) -> None:
         be = st.get("backend")
         if be:
             where = f"cached in {be['library']}" if be["library"] else "nothing compiled"
-            console.print(f"{name}: {be['name']}, {where}", markup=False, highlight=False)
+            console.print(f"{name}: {be['name']}, {where}", markup=False, highlight=False,
+                          soft_wrap=True)
             if be["warning"]:
-                console.print(f"WARNING: {be['warning']}", style="yellow", markup=False)
+                console.print(f"WARNING: {be['warning']}", style="yellow", markup=False,
+                              soft_wrap=True)
     ip = result["solvers"]["ipopt"]
     quality = Table(title="Closed loop (dcost, dRMSE: relative to ipopt; clearance to the "
                           "physical surface)")

@@ -42,3 +42,12 @@ def test_bench_quick_json(tmp_path):
     mach = data["machine"]
     assert {"cpu", "cores", "python", "casadi"} <= set(mach)
     assert "ipopt" in result.output and "horizon scaling" in result.output
+    # each solver's back-end and cached library, named in the JSON and the output
+    fast = data["solvers"]["fast"]["backend"]
+    assert data["solvers"]["ipopt"]["backend"]["name"] == "IPOPT"
+    assert fast["name"] in ("compiled C Riccati", "HPIPM via casadi.conic (uncompiled CasADi "
+                            "functions)")  # the latter: no compiler, with the warning
+    assert bool(fast["warning"]) == (fast["library"] is None)
+    assert "ipopt: IPOPT, nothing compiled" in result.output
+    where = f"cached in {fast['library']}" if fast["library"] else "nothing compiled"
+    assert f"fast: {fast['name']}, {where}" in result.output
