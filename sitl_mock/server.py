@@ -148,15 +148,19 @@ class MockServer:
             return
         v = self.vehicle
         target = self.clock.target()
-        dt = v.physics_dt
-        log_period = 1.0 / self.cfg.state_log_hz
-        while v.t + dt <= target + 1e-12:
-            v.step(dt)
-            if self.log is not None and v.t >= self.next_state_log:
-                self._log_state()
-                self.next_state_log += log_period
-                if self.next_state_log < v.t:
-                    self.next_state_log = v.t + log_period
+        while v.t + v.physics_dt <= target + 1e-12:
+            self._physics_step()
+
+    def _physics_step(self) -> None:
+        """One fixed physics step, and the state log's row when one is due."""
+        v = self.vehicle
+        v.step(v.physics_dt)
+        if self.log is not None and v.t >= self.next_state_log:
+            self._log_state()
+            log_period = 1.0 / self.cfg.state_log_hz
+            self.next_state_log += log_period
+            if self.next_state_log < v.t:
+                self.next_state_log = v.t + log_period
 
     def _log_state(self) -> None:
         v = self.vehicle
@@ -486,19 +490,12 @@ class MockServer:
         """Physics steps up to the grant (see :mod:`sitl_mock.lockstep`), each followed by
         what is due then: delayed datagrams, STATUSTEXTs, telemetry."""
         v = self.vehicle
-        dt = v.physics_dt
         limit = grant.until_s + (LS.STATE_GRANT_BOUND_S if grant.on_state else 0.0)
-        log_period = 1.0 / self.cfg.state_log_hz
         self._emit_due()
         while not (grant.on_state and self._lpn_sent_t >= grant.until_s - 1e-9):
             if v.t >= limit - 1e-9:  # at the first physics step at or after the limit
                 break
-            v.step(dt)
-            if self.log is not None and v.t >= self.next_state_log:
-                self._log_state()
-                self.next_state_log += log_period
-                if self.next_state_log < v.t:
-                    self.next_state_log = v.t + log_period
+            self._physics_step()
             self._emit_due()
 
     def _emit_due(self) -> None:

@@ -132,7 +132,6 @@ def test_mavsdk_connect_health_takeoff_offboard_body_velocity_land():
         rec = Recorder(mock.gcs_url)
         rec.client.wait_heartbeat(10)
         rec.client.set_interval(32, 50)  # LOCAL_POSITION_NED 50 Hz (simulated) on the GCS link
-        rec.client.set_interval(0, 20)
         rec.start()
         try:
             out = asyncio.run(asyncio.wait_for(_fly(mock, rec), 90))
@@ -157,7 +156,11 @@ def test_mavsdk_connect_health_takeoff_offboard_body_velocity_land():
     seg = [m for m in rec.lpn if t_on - 1.0 <= m.time_boot_ms / 1000.0 <= t_off]
     half = next(m for m in seg if m.vy >= 0.5 * CMD_FORWARD)
     t0 = half.time_boot_ms / 1000.0 + TAU * math.log(1.0 - half.vy / CMD_FORWARD)
-    assert abs(t0 - t_on) < 0.3, "motion starts when OFFBOARD is entered"
+    # HEARTBEAT is 1 Hz (PX4 refuses another interval for it): OFFBOARD was entered between
+    # the last heartbeat before it and the first one showing it
+    before = [t / 1000.0 for t, mode in rec.modes if t < offboard_ms[0] and mode != 0x00060000]
+    t_prev = before[-1] if before else t_on - 1.0
+    assert t_prev - 0.3 < t0 < t_on + 0.3, "motion starts when OFFBOARD is entered"
     checked = 0
     for m in seg:
         t = m.time_boot_ms / 1000.0 - t0

@@ -124,7 +124,7 @@ def test_sigstop_of_the_mock_freezes_its_world(tmp_path):
         c.wait_heartbeat(10)
         c.send_heartbeat()
         assert c.set_interval(32, 50.0).result == 0
-        assert c.set_interval(0, 20.0).result == 0
+        assert c.set_interval(0, 20.0).result == 4  # FAILED: PX4 keeps HEARTBEAT at 1 Hz
         assert c.command(400, 1).result == 0
         assert c.command(22, 0, 0, 0, float("nan"), float("nan"), float("nan"), 490.0).result == 0
         c.wait_mode(4, 3, timeout=10)
