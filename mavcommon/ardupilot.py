@@ -73,7 +73,7 @@ COPTER_MODE_NUMBERS: dict[str, int] = {name: num for num, name in COPTER_MODES.i
 
 #: HEARTBEAT.base_mode bits ArduCopter reports: CUSTOM_MODE_ENABLED | STABILIZE | MANUAL_INPUT.
 BASE_MODE = 0x51
-#: MAV_MODE_FLAG_GUIDED_ENABLED, set while in GUIDED (and GUIDED_NOGPS).
+#: MAV_MODE_FLAG_GUIDED_ENABLED, set in the modes of :data:`POS_CONTROL_MODES`.
 GUIDED_FLAG = 0x08
 #: MAV_MODE_FLAG_SAFETY_ARMED.
 ARMED_FLAG = 0x80
@@ -97,10 +97,18 @@ def copter_mode_name(custom_mode: int) -> str:
     return COPTER_MODES.get(int(custom_mode), f"MODE{int(custom_mode)}")
 
 
+#: Modes whose horizontal position controller runs: ArduCopter sets the GUIDED flag in them
+#: (GCS_MAVLink_Copter.cpp base_mode: ``pos_control->is_active_NE()``, master 90700977c553;
+#: GUIDED, BRAKE and LAND as recorded in tests/fixtures/sitl).
+POS_CONTROL_MODES = (AUTO, GUIDED, LOITER, RTL, CIRCLE, LAND, POSHOLD, BRAKE, AVOID_ADSB,
+                     SMART_RTL, FOLLOW, ZIGZAG, AUTO_RTL)
+
+
 def copter_base_mode(mode: int, armed: bool) -> int:
-    """HEARTBEAT.base_mode ArduCopter reports in ``mode`` (0x51, +0x08 GUIDED, +0x80 armed)."""
+    """HEARTBEAT.base_mode ArduCopter reports in ``mode`` (0x51, +0x08 in a mode with
+    horizontal position control (:data:`POS_CONTROL_MODES`), +0x80 armed)."""
     base = BASE_MODE
-    if mode in (GUIDED, GUIDED_NOGPS):
+    if mode in POS_CONTROL_MODES:
         base |= GUIDED_FLAG
     if armed:
         base |= ARMED_FLAG

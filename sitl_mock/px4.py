@@ -28,8 +28,13 @@ if TYPE_CHECKING:
 
 #: PX4 v1.15.0 official, packed as PX4 does (major<<24 | minor<<16 | patch<<8 | type).
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255
-#: MAV_MODE_FLAG bits PX4 SITL reports (custom mode, stabilize, guided, auto) + SAFETY_ARMED.
+#: MAV_MODE_FLAG bits PX4 SITL reports in its AUTO modes (custom mode, stabilize, guided,
+#: auto) + SAFETY_ARMED.
 BASE_MODE = 0x1D
+#: PX4 (streams/HEARTBEAT.hpp): custom mode, + stabilize with attitude control, + auto, guided
+#: and stabilize in an AUTO mode, + manual input in a manual mode. OFFBOARD: 0x11 (as PX4 SITL
+#: a70a5583931d reported it, tests/fixtures/sitl); MANUAL, ALTCTL, POSCTL: 0x51.
+BASE_MODE_BY_MAIN = {1: 0x51, 2: 0x51, 3: 0x51, 4: BASE_MODE, 6: 0x11}
 ARMED_FLAG = 0x80
 
 
@@ -203,7 +208,7 @@ class Px4Dialect:
 
     def heartbeat(self, v: V.Vehicle) -> tuple[int, int, int]:
         main, sub = v.mode
-        base = BASE_MODE | (ARMED_FLAG if v.armed else 0)
+        base = BASE_MODE_BY_MAIN.get(int(main), BASE_MODE) | (ARMED_FLAG if v.armed else 0)
         status = mavlink.MAV_STATE_ACTIVE if v.armed else mavlink.MAV_STATE_STANDBY
         return base, px4_custom_mode(main, sub), status
 

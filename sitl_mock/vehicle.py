@@ -326,6 +326,8 @@ class Vehicle:
         self.arm_time = None
         self.counters.disarms += 1
         self.say(SEV_INFO, "Disarmed" + (f" ({reason})" if reason else ""))
+        if self.mode == MODE_LAND:  # PX4: back to Hold once landed and disarmed (as recorded)
+            self._set_mode(MODE_HOLD, "disarmed")
         return ACCEPTED, ""
 
     def set_mode(self, main: int, sub: int) -> tuple[int, str, bool]:

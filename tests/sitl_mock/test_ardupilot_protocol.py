@@ -90,8 +90,8 @@ def test_prearm_window_identity_modes_and_takeoff(tmp_path: Path) -> None:
         assert c.command(CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0).result == 0
         c.wait("GLOBAL_POSITION_INT", lambda m: m.relative_alt > 1900, timeout=10)
         # SET_MODE message (pymavlink's set_mode for ArduPilot) -> LOITER
-        c.mav.set_mode_send(1, 1, ap.LOITER)
-        _hb(c, lambda m: m.custom_mode == ap.LOITER and m.base_mode == 0xD1)
+        c.mav.set_mode_send(1, 1, ap.LOITER)  # GUIDED flag: pos_control runs
+        _hb(c, lambda m: m.custom_mode == ap.LOITER and m.base_mode == 0xD9)
         # LAND: touchdown and disarm by itself
         assert c.command(CMD_DO_SET_MODE, 1, ap.LAND).result == 0
         _hb(c, lambda m: m.custom_mode == ap.LAND and not m.base_mode & 0x80, timeout=15)

@@ -299,7 +299,7 @@ def test_dialect_wire_identity() -> None:
     assert v.arm()[0] == V.ACCEPTED
     assert d.heartbeat(v) == (0xD9, ap.GUIDED, 4)
     d.set_mode_message(v, 1, ap.LOITER)
-    assert d.heartbeat(v)[:2] == (0xD1, ap.LOITER) and d.mode_name(v) == "LOITER"
+    assert d.heartbeat(v)[:2] == (0xD9, ap.LOITER) and d.mode_name(v) == "LOITER"
     # parameters: C-cast on the wire (10 stays 10.0), not PX4's bytewise int
     dd = params.definition("DISARM_DELAY")
     assert d.encode_param(dd, 10) == (10.0, 4)

@@ -27,7 +27,7 @@ def connect(mock, rate_lpn: float = 50.0) -> MavClient:
     c.wait_heartbeat(10)
     c.send_heartbeat()
     assert c.set_interval(32, rate_lpn).result == 0
-    assert c.set_interval(0, 20.0).result == 0
+    assert c.set_interval(0, 20.0).result == 4  # FAILED, as PX4: HEARTBEAT stays at 1 Hz
     return c
 
 

@@ -44,7 +44,8 @@ def connect(mock, key: bytes | None = None, rate_lpn: float = 50.0) -> MavClient
     c.wait_heartbeat(10)
     c.send_heartbeat()
     assert c.set_interval(LPN, rate_lpn).result == 0
-    assert c.set_interval(0, 20.0).result == 0  # HEARTBEAT 20 Hz (sim) to time mode changes
+    # HEARTBEAT stays at PX4's 1 Hz: PX4 answers a HEARTBEAT interval FAILED
+    assert c.set_interval(0, 20.0).result == 4
     return c
 
 
@@ -154,8 +155,11 @@ def test_arm_disarm_takeoff_land_and_acks():
         c.wait("HEARTBEAT", lambda m: not m.base_mode & 0x80, timeout=10)
         assert c.wait("LOCAL_POSITION_NED", timeout=2).z == pytest.approx(0.0, abs=0.02)
         c.wait("EXTENDED_SYS_STATE", lambda m: m.landed_state == 1, 3)
+        # PX4 (SITL a70a5583931d, tests/fixtures/sitl): back in Hold once landed and disarmed
+        c.wait_mode(*HOLD, timeout=3)
         # PX4 quirk: arming refused in AUTO.LAND; fine after switching to Hold
-        assert c.mode() == LAND
+        assert c.set_mode(*LAND).result == 0
+        c.wait_mode(*LAND, timeout=3)
         assert c.command(400, 1).result == 2
         assert c.set_mode(*HOLD).result == 0
         c.wait_mode(*HOLD, timeout=3)
@@ -523,7 +527,7 @@ def test_speed20_sixty_second_flight(tmp_path):
             connect(mock, rate_lpn=10) as c:
         for msg_id in (1, 2, 24, 30, 31, 33, 74, 141, 147, 242, 245):
             assert c.set_interval(msg_id, 0).result == 0
-        assert c.set_interval(0, 2.0).result == 0
+        assert c.set_interval(0, 2.0).result == 4  # FAILED, as PX4: HEARTBEAT stays at 1 Hz
         wall0 = time.monotonic()
         sim0 = c.wait("LOCAL_POSITION_NED", timeout=2).time_boot_ms / 1000.0
         take_off(c, 2.0)
