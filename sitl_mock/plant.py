@@ -21,7 +21,8 @@ with ``fast = 1`` there is no slow mode. Units: s, rad/s, m/s, m/s^2 (yaw: rad/s
 Presets (:data:`PRESETS`): ``px4`` reproduces the PX4 SITL (SIH) figures of a 1 m/s body-forward
 step (about 0.63 m/s after 1 s, 0.84 m/s after 5 s: a fast mode reaching 0.57 and a 5 s creep;
 delay 0.1 s, within the 0.05-0.2 s fitted on PX4 SITL flights; 30 deg/s of yaw-rate command
-for 3 s turns about 85 deg); ``racer`` is a fast,
+for 3 s turns about 85 deg); ``arducopter`` is fitted to ArduCopter SITL's excitation flight
+(docs/sitl.md); ``racer`` is a fast,
 well-damped quad with a small delay. The up axis and the limits of ``px4`` are not measured
 figures: they are PX4's default limits (MPC_ACC_HOR 3 m/s^2, MPC_ACC_UP/DOWN 3-4 m/s^2) and a
 vertical loop assumed similar to the horizontal one. ``px4`` also carries PX4 SIH's height-
@@ -121,6 +122,19 @@ PRESETS: dict[str, PlantParams] = {
         ground_drift_tau=3.0,
         touchdown_sink_m=0.3,
     ),
+    # ArduCopter SITL (master 90700977c553, --model quad): fitted to its excitation flight
+    # (tests/fixtures/sitl/arducopter_excitation.tlog; docs/sitl.md), the vertical acceleration
+    # limit to its circle
+    "arducopter": PlantParams(
+        gain=(0.973, 1.059, 1.043, 1.017),
+        fast=(0.767, 0.771, 0.913, 1.0),
+        wn=(4.25, 4.19, 3.51, 7.39),
+        zeta=(0.80, 0.83, 0.58, 0.53),
+        slow_tau=(0.75, 1.31, 50.0, 1.0),
+        acc_max=(5.0, 5.0, 1.2, 10.0),  # up: the circle's +-1 m/s reversals reach +-0.4 m/s
+        delay=0.08,
+        yaw_rate_max=math.radians(200.0),
+    ),
     # a fast racing quad: well damped, quick, nearly no delay, generous limits
     "racer": PlantParams(
         gain=(1.0, 1.0, 1.0, 1.0),
@@ -167,9 +181,10 @@ def _number(text: object, where: str) -> float:
 def resolve_plant(name: str, overrides: list[str] | None = None) -> PlantParams | None:
     """``--plant NAME`` (+ ``--plant-param KEY=VALUE[,KEY=VALUE]``) -> params, None for "model".
 
-    NAME is a preset (``px4``, ``racer``), ``model``, or a TOML file whose top-level keys are
-    plant parameters, optionally ``base = "px4"`` to start from a preset (default: the
-    :class:`PlantParams` defaults). Raises :class:`PlantError` with the option/key named.
+    NAME is a preset (``px4``, ``arducopter``, ``racer``), ``model``, or a TOML file whose
+    top-level keys are plant parameters, optionally ``base = "px4"`` to start from a preset
+    (default: the :class:`PlantParams` defaults). Raises :class:`PlantError` with the
+    option/key named.
     """
     overrides = overrides or []
     if name == "model":

@@ -20,7 +20,8 @@ class Dialogue:
     """``identity``: {(type, autopilot, mavlink_version)}; ``base_flags``: the base_mode
     values seen; ``modes``: custom_mode values in order (repeats collapsed); ``landed``:
     landed states in order (repeats collapsed); ``acks``: (command, param1 as int, result) of
-    each station command in order; ``armed_modes``: custom_mode at each arming."""
+    each station command in order; ``armed_modes``: custom_mode at each arming;
+    ``base_by_state``: (custom_mode, armed) -> the base_mode values seen in that state."""
 
     identity: set[tuple[int, int, int]] = field(default_factory=set)
     base_flags: set[int] = field(default_factory=set)
@@ -28,6 +29,7 @@ class Dialogue:
     landed: list[int] = field(default_factory=list)
     acks: list[tuple[int, int, int]] = field(default_factory=list)
     armed_modes: list[int] = field(default_factory=list)
+    base_by_state: dict[tuple[int, bool], set[int]] = field(default_factory=dict)
 
 
 def read_dialogue(tlog: Path, sysid: int = 1) -> Dialogue:
@@ -58,6 +60,7 @@ def read_dialogue(tlog: Path, sysid: int = 1) -> Dialogue:
                 if not d.modes or d.modes[-1] != m.custom_mode:
                     d.modes.append(int(m.custom_mode))
                 now = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                d.base_by_state.setdefault((int(m.custom_mode), now), set()).add(int(m.base_mode))
                 if now and not armed:
                     d.armed_modes.append(int(m.custom_mode))
                 armed = now

@@ -20,9 +20,11 @@ def test_px4_identify_fly(px4) -> None:
 
 def test_px4_kill_failsafe(px4) -> None:
     fig = kill_flight("px4", px4.connect)
-    # PX4's offboard loss (COM_OF_LOSS_T, COM_OBL_RC_ACT): it leaves OFFBOARD by itself
+    # PX4's offboard loss (COM_OF_LOSS_T, COM_OBL_RC_ACT): it leaves OFFBOARD by itself (to
+    # POSCTL without RC, then lands); once disarmed it reports the user's OFFBOARD intent again
     offboard = 6 << 16
-    assert fig["modes"] and fig["modes"][-1] & 0xFF0000 != offboard, fig
+    assert len(fig["modes"]) >= 2 and fig["modes"][0] & 0xFF0000 == offboard, fig
+    assert fig["modes"][1] & 0xFF0000 != offboard and fig["mode_change_after_s"] < 5.0, fig
 
 
 def test_px4_fleet_of_two(px4_pair) -> None:
