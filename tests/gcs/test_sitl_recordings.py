@@ -31,6 +31,8 @@ FITS: dict[str, dict[str, tuple[float, float] | None]] = {
     "arducopter_circle": {"x": None, "y": None, "z": None, "yaw": None},
     "px4_circle": {"x": (0.8105, 0.8137), "y": None, "z": (0.4365, 1.1878),
                    "yaw": (0.5023, 0.9724)},
+    "px4_excitation": {"x": (0.6967, 0.7729), "y": (0.6123, 0.6599), "z": (0.2859, 1.0529),
+                       "yaw": (0.4620, 0.9805)},
 }
 #: The fit is deterministic on a fixed file; this tolerance only absorbs numerical drift
 #: (relative, on tau and on gain).
@@ -43,6 +45,8 @@ CONFORMANCE: dict[tuple[str, str], float] = {
     ("arducopter", "arducopter_excitation"): 0.03,  # measured 0.015-0.025
     ("arducopter", "arducopter_circle"): 0.12,  # measured x 0.065, z 0.116
     ("px4", "arducopter_excitation"): 0.05,  # measured 0.039-0.047
+    ("px4", "px4_excitation"): 0.08,  # measured 0.050-0.079
+    ("arducopter", "px4_excitation"): 0.09,  # measured 0.056-0.083
 }
 
 
