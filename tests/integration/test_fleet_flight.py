@@ -99,7 +99,8 @@ def test_fleet_keeps_its_separation(tmp_path: Path, name: str) -> None:
 
         md = make_fleet_report(tmp_path / "run").read_text()
         assert (tmp_path / "run" / "fleet_top_view.png").stat().st_size > 10_000
-        assert f"| a-b | {seps['a-b']:.3f} | ok |" in md
+        # the report prints the fleet summary's figure (the monitor's samples)
+        assert f"| a-b | {summary['pairs']['a-b']:.3f} | ok |" in md
         row = next(line for line in md.splitlines() if line.startswith("| [a](a/report.md)"))
         assert row.startswith(f"| [a](a/report.md) | completed | {summary['rmse_m']['a']:.3f} |")
         assert row.endswith(f"| {summary['guarded_steps']['a']} |")
