@@ -1,6 +1,7 @@
 """Flown tracks from the records: every vehicle's LOCAL_POSITION_NED from its telemetry.tlog,
 converted to ENU (``controller.frames``) and to the fleet's shared frame with its home, on the
-tlog's common wall clock (all vehicles' tlogs are written by one station)."""
+tlog's common wall clock (all vehicles' tlogs are written by one station), or in lockstep on
+the vehicles' own clock (one fleet clock for all: the tlog holds the station's grants)."""
 
 from __future__ import annotations
 
@@ -15,27 +16,36 @@ from gcs.fleet.separation import pairwise_min
 
 
 def tlog_track(path: str | Path, sysid: int, home: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(t (n,) wall s, p (n, 3) shared ENU m) of system ``sysid``'s LOCAL_POSITION_NED in the
-    tlog at ``path`` (ENU = frames.ned_to_enu(NED) + home); empty arrays if none."""
-    ts: list[float] = []
+    """(t (n,) s, p (n, 3) shared ENU m) of system ``sysid``'s LOCAL_POSITION_NED in the tlog
+    at ``path`` (ENU = frames.ned_to_enu(NED) + home); empty arrays if none. t is the wall
+    stamp, or in a lockstep flight (grants in the tlog) the vehicle's time_boot_ms."""
+    wall: list[float] = []
+    boot: list[float] = []
     ps: list[np.ndarray] = []
+    lockstep = False
     if not Path(path).exists():
         return np.zeros(0), np.zeros((0, 3))
     conn = mavutil.mavlink_connection(str(path), robust_parsing=True)
     try:
         while True:
-            m = conn.recv_match(type="LOCAL_POSITION_NED")
+            m = conn.recv_match(type=["LOCAL_POSITION_NED", "NAMED_VALUE_INT"])
             if m is None:
                 break
+            if m.get_type() == "NAMED_VALUE_INT":
+                lockstep = lockstep or (m.get_srcSystem() != sysid and str(m.name).rstrip(
+                    "\x00") in ("LOCKSTEP", "LOCKSTEP_P"))
+                continue
             if m.get_srcSystem() != sysid:
                 continue
-            ts.append(float(m._timestamp))
+            wall.append(float(m._timestamp))
+            boot.append(m.time_boot_ms / 1000.0)
             ps.append(ned_to_enu(np.array([m.x, m.y, m.z], dtype=float)))
     finally:
         conn.close()
-    if not ts:
+    if not ps:
         return np.zeros(0), np.zeros((0, 3))
-    return np.asarray(ts), np.vstack(ps) + np.asarray(home, dtype=float)[None, :]
+    t = np.asarray(boot if lockstep else wall)
+    return t, np.vstack(ps) + np.asarray(home, dtype=float)[None, :]
 
 
 def fleet_tracks(fleet: Fleet, run_dir: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -48,6 +58,6 @@ def fleet_tracks(fleet: Fleet, run_dir: str | Path) -> dict[str, tuple[np.ndarra
 
 
 def tlog_separation(fleet: Fleet, run_dir: str | Path) -> dict[str, tuple[float, float]]:
-    """Minimum pairwise separation (m) over the whole recorded flight and when (wall s), from
-    the tlogs: ``{"a-b": (min m, t)}``."""
+    """Minimum pairwise separation (m) over the whole recorded flight and when (wall s, in
+    lockstep fleet s), from the tlogs: ``{"a-b": (min m, t)}``."""
     return pairwise_min(fleet_tracks(fleet, run_dir))
