@@ -511,6 +511,8 @@ def test_flight_session_pause_resume_then_abort(tmp_path):
             s.close()
     modes = [r["mode"] for r in read_csv(log / "state.csv")]
     seq = [m for i, m in enumerate(modes) if i == 0 or m != modes[i - 1]]
+    if seq[-2:] == ["AUTO.LAND", "AUTO.LOITER"]:  # PX4 goes back to Hold once disarmed
+        seq = seq[:-1]
     # take-off OFFBOARD, Hold, mission OFFBOARD, pause Hold, resume OFFBOARD, abort Hold, LAND.
     # The abort's Hold lasts only until the vehicle's next HEARTBEAT confirms it, which can be
     # shorter than the 50 Hz state log's period; then the vehicle's own HEARTBEATs (in the
