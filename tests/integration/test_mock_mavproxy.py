@@ -273,9 +273,10 @@ def test_mavproxy_flies_the_mock(tmp_path: Path) -> None:
         # --- mode changes by PX4 custom mode (main, sub)
         mp.send(f"long DO_SET_MODE 1 {MAIN_POSCTL} 0")
         mp.expect(r"COMMAND_ACK: DO_SET_MODE: ACCEPTED")
-        mp.expect(r"Mode POSCTL")
+        # MAVProxy's prompt is the mode of the vehicle's HEARTBEAT (1 Hz, as PX4's)
+        mp.expect(r"POSCTL> ")
         mp.send(f"long DO_SET_MODE 1 {MAIN_AUTO} {SUB_LAND}")
-        mp.expect(r"Mode LAND")
+        mp.expect(r"LAND> ")
         mp.expect(r"AP: Landing detected", timeout=30)
         mp.expect(r"^DISARMED", timeout=20)  # PX4-style auto-disarm after landing
         mavproxy_text = mp.output
