@@ -324,6 +324,9 @@ def test_vehicle_turning_hostile_in_flight(tmp_path):
     rows = read_csv(out / "control.csv")
     assert all(np.isfinite(float(r[k])) for r in rows for k in ("x", "y", "z", "psi"))
     mock_summary = json.loads((tmp_path / "mock" / "summary.json").read_text())
-    assert mock_summary["final"]["mode"] == "AUTO.LAND"  # what the station commanded
+    # the station commanded AUTO.LAND; once disarmed PX4 is back in Hold (its recordings)
+    modes = [r["mode"] for r in read_csv(tmp_path / "mock" / "state.csv")]
+    assert "OFFBOARD" in modes and "AUTO.LAND" in modes[modes.index("OFFBOARD"):]
+    assert mock_summary["final"]["mode"] == "AUTO.LOITER"
     assert mock_summary["final"]["armed"] is False
     assert mock_summary["final"]["state_enu_flu"][2] < 0.05
