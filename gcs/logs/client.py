@@ -33,6 +33,9 @@ PARTIAL = ".partial"
 QUIET_S = 0.04
 
 
+#: LOG_REQUEST_LIST sent at most this many times before the list is given up
+LIST_ATTEMPTS = 10
+
 class LogProtocolError(RuntimeError):
     """The vehicle did not answer the log protocol (one line)."""
 
@@ -123,8 +126,11 @@ class LogClient:
     # ------------------------------------------------------------------ list
     def list_logs(self) -> list[LogInfo]:
         """The vehicle's logs, oldest first (empty: it has none). LogProtocolError if no
-        LOG_ENTRY answers after the retries."""
-        for _attempt in range(self.retries + 1):
+        LOG_ENTRY answers after :data:`LIST_ATTEMPTS` requests (at least the retries + 1): the
+        request is cheap, and on a lossy link (20 % each way) four tries all fail 1.7 % of the
+        time, ten 0.004 %."""
+        attempts = max(self.retries + 1, LIST_ATTEMPTS)
+        for _attempt in range(attempts):
             self._send(lambda mav: mav.log_request_list_send(self.sysid, self.compid, 0, 0xFFFF))
             if not self._wait(lambda: self._num_logs is not None, self.timeout_s):
                 continue
@@ -133,7 +139,7 @@ class LogClient:
             if len(self._entries) >= n:
                 return [self._entries[k] for k in sorted(self._entries)]
         if self._num_logs is None:
-            raise LogProtocolError(f"no LOG_ENTRY after {self.retries + 1} LOG_REQUEST_LIST(s)"
+            raise LogProtocolError(f"no LOG_ENTRY after {attempts} LOG_REQUEST_LIST(s)"
                                    " (does the vehicle serve its logs over MAVLink?)")
         raise LogProtocolError(f"{len(self._entries)} of {self._num_logs} LOG_ENTRY received")
 
