@@ -1,4 +1,5 @@
-"""Wind (velocity-disturbance) observer on the residual of the paper's model. Pure numpy.
+"""Wind (velocity-disturbance) observer on the residual of the paper's model. Pure numpy (no
+SciPy: the station imports this at start-up, and ``scipy.linalg`` alone costs 0.3 s there).
 
 Model with a wind w (ENU m/s, world frame), as ``controller.simulate.wind_acceleration``: the
 velocity loop regulates the air-relative velocity,
@@ -35,9 +36,29 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import expm
 
 from controller.model import NU, NX, QuadModel, rotation
+
+
+def expm(a: np.ndarray) -> np.ndarray:
+    """The matrix exponential of a small square matrix ``a`` by scaling and squaring: a
+    Taylor series of ``a / 2**s`` (norm <= 0.5, terms to 1e-17 of the sum) squared ``s``
+    times. Agrees with ``scipy.linalg.expm`` to ~1e-14 relative for the observer's 4x4
+    ``S dt`` (tests/controller/test_disturbance.py)."""
+    a = np.asarray(a, dtype=float)
+    norm = float(np.max(np.sum(np.abs(a), axis=1))) if a.size else 0.0
+    s = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
+    x = a / (2.0**s)
+    term = np.eye(a.shape[0])
+    out = term.copy()
+    for k in range(1, 30):
+        term = term @ x / k
+        out = out + term
+        if float(np.max(np.abs(term))) <= 1e-17 * float(np.max(np.abs(out))):
+            break
+    for _ in range(s):
+        out = out @ out
+    return out
 
 
 @dataclass

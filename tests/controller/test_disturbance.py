@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from controller.disturbance import DisturbanceObserver
+from controller.disturbance import DisturbanceObserver, expm
 from controller.lbsc import LbscController
 from controller.model import QuadModel, rk4_step
 from controller.reference import Reference
@@ -239,3 +239,16 @@ def test_nmpc_circle_wind_beyond_u_max_estimate_removes_only_the_steady_part():
     assert rms(on.pos_err, free) < 0.5 * rms(off.pos_err, free)
     allm = off.t >= 5.0
     assert rms(on.pos_err, allm) <= rms(off.pos_err, allm)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_expm_matches_scipy(seed: int) -> None:
+    """The observer's own matrix exponential equals SciPy's, for the 4x4 S dt it sees (stiff
+    and slow loops, full coupling, long telemetry gaps) and for zero."""
+    from scipy.linalg import expm as scipy_expm
+
+    rng = np.random.default_rng(seed)
+    for scale in (1e-3, 0.05, 1.0, 8.0):
+        a = rng.normal(size=(4, 4)) * scale - np.eye(4) * scale
+        np.testing.assert_allclose(expm(a), scipy_expm(a), rtol=1e-12, atol=1e-14)
+    np.testing.assert_array_equal(expm(np.zeros((4, 4))), np.eye(4))
