@@ -164,21 +164,43 @@ def rk4_step(
     """Integrate f over ``dt`` seconds with a held input, RK4 with ``substeps`` sub-steps.
 
     ``accel_disturbance`` (4,) is added to v_b_dot, in the body frame (m/s^2, rad/s^2).
+    Returns a new (8,) array. Computed in Python floats, not small numpy arrays: the mock
+    steps its plant 250 times per simulated second and numpy's per-call overhead was most of
+    its CPU; tests/controller/test_model_frames.py holds it to the matrix form of ``dynamics``.
     """
     h = dt / substeps
-    d = (
-        np.zeros(NX)
-        if accel_disturbance is None
-        else np.concatenate([np.zeros(4), accel_disturbance])
-    )
-    x = np.asarray(x, dtype=float).copy()
+    S = model.S.tolist()
+    b = (model.F @ np.asarray(u, dtype=float)).tolist()  # F u, held over the step
+    if accel_disturbance is not None:
+        b = [bi + float(di) for bi, di in zip(b, accel_disturbance, strict=True)]
+    (s0, s1, s2, s3) = S
+    b0, b1, b2, b3 = b
+
+    def f(p: list[float]) -> list[float]:
+        c, s = math.cos(p[3]), math.sin(p[3])
+        v0, v1, v2, v3 = p[4], p[5], p[6], p[7]
+        return [
+            c * v0 - s * v1,
+            s * v0 + c * v1,
+            v2,
+            v3,
+            s0[0] * v0 + s0[1] * v1 + s0[2] * v2 + s0[3] * v3 + b0,
+            s1[0] * v0 + s1[1] * v1 + s1[2] * v2 + s1[3] * v3 + b1,
+            s2[0] * v0 + s2[1] * v1 + s2[2] * v2 + s2[3] * v3 + b2,
+            s3[0] * v0 + s3[1] * v1 + s3[2] * v2 + s3[3] * v3 + b3,
+        ]
+
+    y = [float(v) for v in np.asarray(x, dtype=float).reshape(NX)]
     for _ in range(substeps):
-        k1 = dynamics(x, u, model) + d
-        k2 = dynamics(x + 0.5 * h * k1, u, model) + d
-        k3 = dynamics(x + 0.5 * h * k2, u, model) + d
-        k4 = dynamics(x + h * k3, u, model) + d
-        x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
+        k1 = f(y)
+        k2 = f([yi + 0.5 * h * ki for yi, ki in zip(y, k1, strict=True)])
+        k3 = f([yi + 0.5 * h * ki for yi, ki in zip(y, k2, strict=True)])
+        k4 = f([yi + h * ki for yi, ki in zip(y, k3, strict=True)])
+        y = [
+            yi + (h / 6.0) * (a + 2.0 * b_ + 2.0 * c_ + d_)
+            for yi, a, b_, c_, d_ in zip(y, k1, k2, k3, k4, strict=True)
+        ]
+    return np.array(y)
 
 
 def rk4_casadi(x, u, dt: float, S: np.ndarray, F: np.ndarray, substeps: int = 1):

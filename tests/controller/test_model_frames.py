@@ -105,3 +105,29 @@ def test_wrap_angle_scalar_matches_array_path(a):
     assert -math.pi < w <= math.pi
     assert abs(math.remainder(w - a, 2 * math.pi)) < 1e-9
     assert abs(math.remainder(w - arr, 2 * math.pi)) < 1e-12
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_rk4_step_equals_rk4_of_the_matrix_dynamics(seed: int) -> None:
+    """The float-wise RK4 is the textbook RK4 of ``dynamics`` (full S and F, a disturbance,
+    sub-steps), to rounding."""
+    rng = np.random.default_rng(seed)
+    S = -np.eye(4) * rng.uniform(0.5, 5.0) + rng.normal(scale=0.3, size=(4, 4))
+    F = np.eye(4) * rng.uniform(0.5, 5.0) + rng.normal(scale=0.3, size=(4, 4))
+    m = QuadModel(S=S, F=F)
+    x, u, d = rng.normal(size=8), rng.normal(size=4), rng.normal(size=4)
+    for substeps in (1, 3):
+        h = 0.02 / substeps
+        ref = x.copy()
+        for _ in range(substeps):
+            def f(y: np.ndarray) -> np.ndarray:
+                return dynamics(y, u, m) + np.concatenate([np.zeros(4), d])
+
+            k1 = f(ref)
+            k2 = f(ref + 0.5 * h * k1)
+            k3 = f(ref + 0.5 * h * k2)
+            k4 = f(ref + h * k3)
+            ref = ref + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        got = rk4_step(x, u, 0.02, m, substeps, d)
+        np.testing.assert_allclose(got, ref, rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(rk4_step(x, u, 0.02, m), rk4_step(x, u, 0.02, m, 1, np.zeros(4)))
