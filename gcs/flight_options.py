@@ -1,9 +1,12 @@
 """The options `gcs fly` and `gcs run` share, declared once with one set of limits:
-``--connect``, ``--speed``, ``--signing-key`` and ``--mock-option`` (command-line side only;
-each call returns a fresh typer option for one command's signature)."""
+``--connect``, ``--speed``, ``--signing-key``, ``--mock-option`` and the web view's ``--web``,
+``--web-public``, ``--web-token``, ``--web-tiles`` (those last three `gcs serve` too)
+(command-line side only; each call returns a fresh typer option for one command's
+signature)."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import typer
@@ -48,3 +51,57 @@ def mock_option_option() -> Any:
         "prearm_s=2, plant=px4, wind=1,0,0, loss=0.2, latency_ms=50, mismatch=0.2 "
         "(repeatable).",
     )
+
+
+def web_option() -> Any:
+    return typer.Option(
+        None, "--web", metavar="[HOST:]PORT",
+        help="A read-only live web view of the flight at HOST:PORT (default host 127.0.0.1; "
+        "docs/web.md).",
+    )
+
+
+def web_public_option() -> Any:
+    return typer.Option(
+        False, "--web-public",
+        help="Allow --web on a non-loopback address; the page then needs the token.",
+    )
+
+
+def web_token_option() -> Any:
+    return typer.Option(
+        None, "--web-token", envvar="GCS_WEB_TOKEN",
+        help="Token the web page must present (generated with --web-public if not given).",
+    )
+
+
+def web_tiles_option() -> Any:
+    return typer.Option(
+        None, "--web-tiles", metavar="URL",
+        help="Map tiles under a geographic mission's grid on the web page, fetched by the "
+        "browser from this template, e.g. http://127.0.0.1:8080/{z}/{x}/{y}.png "
+        "(default: none, the page needs no network).",
+    )
+
+
+def web_options_or_exit(web: str | None, public: bool, token: str | None, tiles: str | None,
+                        runs_root: Path) -> Any:
+    """``--web``/``--web-public``/``--web-token``/``--web-tiles`` checked
+    (:func:`gcs.web.live.web_options`; ``runs_root``: the folder the page's run browser
+    shows): the :class:`gcs.web.live.WebOptions`, or None without ``--web``. Exit 2 with one
+    line on an address or tile URL it refuses, or ``--web-public``/``--web-tiles`` without
+    ``--web`` (called before anything is started)."""
+    if web is None:
+        stray = [name for name, given in (("--web-public", public), ("--web-tiles", tiles))
+                 if given]
+        if stray:
+            typer.echo(f"error: {', '.join(stray)} needs --web [HOST:]PORT", err=True)
+            raise typer.Exit(2)
+        return None
+    from gcs.web.live import WebError, web_options
+
+    try:
+        return web_options(web, public=public, token=token, runs_root=runs_root, tiles=tiles)
+    except WebError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None

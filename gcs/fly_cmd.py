@@ -4,6 +4,7 @@ without ``--headless`` opens the same station on that mission (:func:`open_stati
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -14,6 +15,11 @@ from gcs.flight_options import (
     mock_option_option,
     signing_key_option,
     speed_option,
+    web_option,
+    web_options_or_exit,
+    web_public_option,
+    web_tiles_option,
+    web_token_option,
 )
 
 
@@ -24,10 +30,12 @@ def open_station(
     speed: float,
     missions_dir: Path = Path("missions"),
     mock_option: list[str] | None = None,
+    web: Any = None,
 ) -> int:
     """Check the arguments (one-line error, exit 2), then run the station until the operator
     quits; returns its exit code. ``mock_option``: ``--mock-option KEY=VALUE`` items for the
-    bundled mock (refused with ``connect``)."""
+    bundled mock (refused with ``connect``); ``web``: a checked
+    :class:`gcs.web.live.WebOptions` (the read-only live view beside the station), or None."""
     from gcs.bundled_mock import mock_options
 
     if signing_key is not None and not signing_key.is_file():
@@ -55,11 +63,11 @@ def open_station(
 
         return run_fleet_command(
             mission, headless=False, connect=connect, out=None, speed=speed,
-            signing_key=signing_key, quiet=False, mock_options=opts,
+            signing_key=signing_key, quiet=False, mock_options=opts, web=web,
         )
     from gcs.tui.app import run_app
 
-    return int(run_app(mission, connect, signing_key, speed, missions_dir, opts) or 0)
+    return int(run_app(mission, connect, signing_key, speed, missions_dir, opts, web=web) or 0)
 
 
 def register(app: typer.Typer) -> None:
@@ -77,8 +85,15 @@ def register(app: typer.Typer) -> None:
             Path("missions"), "--missions-dir", help="Folder the mission picker lists."
         ),
         mock_option: list[str] = mock_option_option(),
+        web: str | None = web_option(),
+        web_public: bool = web_public_option(),
+        web_token: str | None = web_token_option(),
+        web_tiles: str | None = web_tiles_option(),
     ) -> None:
-        """Fly from the terminal: vehicle, mission and controller panels; keys for every command."""
-        code = open_station(mission, connect, signing_key, speed, missions_dir, mock_option)
+        """Fly from the terminal: vehicle, mission and controller panels; keys for every command.
+        With --web, a read-only web page shows the same flight (docs/web.md)."""
+        web_opts = web_options_or_exit(web, web_public, web_token, web_tiles, Path("runs"))
+        code = open_station(mission, connect, signing_key, speed, missions_dir, mock_option,
+                            web=web_opts)
         if code:
             raise typer.Exit(code)

@@ -32,6 +32,11 @@ from gcs.flight_options import (
     mock_option_option,
     signing_key_option,
     speed_option,
+    web_option,
+    web_options_or_exit,
+    web_public_option,
+    web_tiles_option,
+    web_token_option,
 )
 
 if TYPE_CHECKING:  # imported when a command runs: `gcs --help` stays cheap
@@ -69,18 +74,10 @@ def register(app: typer.Typer) -> None:
             "fast as the CPU allows; the flight is a function of mission, options and seed "
             "(docs/lockstep.md). Excludes --speed.",
         ),
-        web: str | None = typer.Option(
-            None, "--web", metavar="[HOST:]PORT",
-            help="Headless: a read-only live web view of the flight at HOST:PORT "
-            "(default host 127.0.0.1; docs/web.md).",
-        ),
-        web_public: bool = typer.Option(
-            False, "--web-public", help="--web on a non-loopback address (needs the token)."
-        ),
-        web_token: str | None = typer.Option(
-            None, "--web-token", envvar="GCS_WEB_TOKEN",
-            help="Token the web page must present (generated with --web-public if not given).",
-        ),
+        web: str | None = web_option(),
+        web_public: bool = web_public_option(),
+        web_token: str | None = web_token_option(),
+        web_tiles: str | None = web_tiles_option(),
         pull_log: bool = typer.Option(
             False, "--pull-log", help="After the flight, download the vehicle's onboard log "
             "of it (ULog/DataFlash) into RUN_DIR/onboard/ (docs/vehicle-files.md)."
@@ -97,10 +94,6 @@ def register(app: typer.Typer) -> None:
         from gcs.fleet import is_fleet_document
         from gcs.mission import MissionError, load_mission
 
-        if web is not None and not headless:
-            typer.echo("error: --web applies to --headless only (the terminal station has no "
-                       "web view yet)", err=True)
-            raise typer.Exit(2)
         if is_fleet_document(mission):  # a fleet file: one session per vehicle
             from gcs.fleet.cli import run_fleet_command
 
@@ -114,7 +107,7 @@ def register(app: typer.Typer) -> None:
                     mission, headless=headless, connect=connect, out=out, speed=speed,
                     signing_key=signing_key, quiet=quiet, mock_options=fleet_opts,
                     lockstep=lockstep,
-                    web=_web_options(web, web_public, web_token,
+                    web=web_options_or_exit(web, web_public, web_token, web_tiles,
                                      out.parent if out is not None else Path("runs")),
                 )
             )
@@ -148,8 +141,10 @@ def register(app: typer.Typer) -> None:
                     raise typer.Exit(2)
             from gcs.fly_cmd import open_station
 
+            web_opts = web_options_or_exit(web, web_public, web_token, web_tiles, Path("runs"))
             raise typer.Exit(
-                open_station(mission, connect, signing_key, speed, mock_option=mock_option)
+                open_station(mission, connect, signing_key, speed, mock_option=mock_option,
+                             web=web_opts)
             )
         key = None
         if signing_key is not None:
@@ -186,27 +181,13 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"mission refused{tag}: {plan.reason(strict)}", err=True)
             raise typer.Exit(2)
         run_dir = out if out is not None else default_run_dir(m.name)
-        web_opts = _web_options(web, web_public, web_token, run_dir.parent)
+        web_opts = web_options_or_exit(web, web_public, web_token, web_tiles, run_dir.parent)
         code = _fly(
             m, mission, connect, run_dir, speed, key, signing_key, quiet, mock_opts,
             restore_params=not keep_guid_timeout, strict=strict, plan=plan, lockstep=lockstep,
             web=web_opts, pull_log=pull_log,
         )
         raise typer.Exit(code)
-
-
-def _web_options(web: str | None, public: bool, token: str | None, runs_root: Path) -> Any:
-    """``--web``/``--web-public``/``--web-token`` checked (:func:`gcs.web.live.web_options`);
-    None without ``--web``; exit 2 on an address it refuses (nothing started yet)."""
-    if web is None:
-        return None
-    from gcs.web.live import WebError, web_options
-
-    try:
-        return web_options(web, public=public, token=token, runs_root=runs_root)
-    except WebError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
 
 
 class _Terminated(Exception):  # noqa: N818 - a signal, not an error

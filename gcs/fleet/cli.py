@@ -1,4 +1,5 @@
-"""`gcs run FLEET --headless`: the command-line side of :func:`gcs.fleet.run.run_fleet`."""
+"""`gcs run FLEET [--headless]` and `gcs fly FLEET`: the command-line side of
+:func:`gcs.fleet.run.run_fleet` and of the fleet station (:mod:`gcs.fleet.tui`)."""
 
 from __future__ import annotations
 
@@ -75,7 +76,7 @@ def run_fleet_command(
         from gcs.record import default_run_dir
 
         return run_fleet_app(fleet, out if out is not None else default_run_dir(fleet.name),
-                             speed, mock_options)
+                             speed, mock_options, web=web)
     console = Console(stderr=True, quiet=quiet)
     t0 = time.monotonic()
 

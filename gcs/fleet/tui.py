@@ -15,6 +15,7 @@ screen polls snapshots at 4 Hz.
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 from collections import deque
@@ -104,10 +105,14 @@ class FleetApp(App[int]):
 
     def __init__(
         self, fleet: Fleet, run_dir: Path, time_scale: float = 1.0,
-        mock_options: dict[str, Any] | None = None,
+        mock_options: dict[str, Any] | None = None, web: Any = None,
     ) -> None:
+        """``web``: a checked :class:`gcs.web.live.WebOptions` (``--web``): the read-only web
+        view of the fleet, served from this process while the app runs; None: none."""
         super().__init__()
         self.fleet = fleet
+        self.web = web
+        self._web_stack = contextlib.ExitStack()
         self.flight = FleetFlight(fleet, run_dir, time_scale=time_scale,
                                   mock_options=mock_options, on_event=self._event)
         self.all_selected = True
@@ -139,6 +144,13 @@ class FleetApp(App[int]):
         for v in self.fleet.vehicles:
             table.add_row(v.name, str(v.sysid), "-", "-", "-", "-", "-", "-", "-", key=v.name)
         self._worker.start()
+        if self.web is not None:  # pulls snapshots on its own thread, never blocks a loop
+            from gcs.web.live import fleet_sources, serving
+
+            self._web_stack.enter_context(serving(
+                self.web, fleet_sources(lambda: self.flight), title=self.fleet.name,
+                separation_m=self.fleet.min_separation,
+                say=lambda line: self._events.put(("*", line))))
         self.set_interval(1.0 / self.POLL_HZ, self._poll)
         self._poll()
 
@@ -219,7 +231,10 @@ class FleetApp(App[int]):
 
     def on_unmount(self) -> None:
         self._jobs.put(None)
-        self.flight.close()
+        try:
+            self.flight.close()
+        finally:
+            self._web_stack.close()  # after the flight: the pages get its last state
 
     # ------------------------------------------------------------------ view
     def _poll(self) -> None:
@@ -280,7 +295,9 @@ class FleetApp(App[int]):
 
 
 def run_fleet_app(
-    fleet: Fleet, run_dir: Path, time_scale: float, mock_options: dict[str, Any] | None = None
+    fleet: Fleet, run_dir: Path, time_scale: float, mock_options: dict[str, Any] | None = None,
+    web: Any = None,
 ) -> int:
-    """Run the fleet station until the operator quits; returns its exit code."""
-    return int(FleetApp(fleet, run_dir, time_scale, mock_options).run() or 0)
+    """Run the fleet station until the operator quits; returns its exit code. ``web``: see
+    :class:`FleetApp`."""
+    return int(FleetApp(fleet, run_dir, time_scale, mock_options, web=web).run() or 0)

@@ -132,8 +132,17 @@ class GroundStationApp(App[None]):
         session_factory: SessionFactory | None = None,
         poll_hz: float = 4.0,
         mock_options: dict[str, str] | None = None,
+        web: Any = None,
     ) -> None:
+        """``web``: a checked :class:`gcs.web.live.WebOptions` (``--web``): the read-only web
+        view served from this process while the app runs, fed from the snapshots the session
+        process pushes (never from the control loop's process); None: no web view."""
         super().__init__()
+        self.web = web
+        self._web_stack = contextlib.ExitStack()
+        #: the session the web view shows: the current one, kept after quitting (its last
+        #: state stays on the page), dropped when another mission is loaded
+        self._watched: Session | None = None
         self.mission_path = mission_path
         self.connect_url = connect_url
         self.signing_key = signing_key
@@ -173,6 +182,7 @@ class GroundStationApp(App[None]):
             for sig in (signal.SIGTERM, signal.SIGHUP):
                 loop.add_signal_handler(sig, self._terminated, sig)
         self.push_screen(FlightScreen())
+        self._start_web()
         self.set_interval(1.0 / self.poll_hz, self._poll)
         initial: Path | None = None
         if self.mission_path is not None:
@@ -200,6 +210,7 @@ class GroundStationApp(App[None]):
         if self.session is not None:
             self._log("operator", "info", "closing the session of the previous mission")
             old, self.session = self.session, None
+            self._watched = None
             old.close()
         self.mission = mission
         self.preflight = None
@@ -212,6 +223,21 @@ class GroundStationApp(App[None]):
             self._log("operator", "info", "press c to start the bundled mock and connect")
         else:
             self._log("operator", "info", f"press c to connect to {self.connect_url}")
+
+    def _start_web(self) -> None:
+        """The web view for the app's lifetime (a server that cannot start: a warning in the
+        log, the station flies on without it)."""
+        if self.web is None:
+            return
+        from gcs.web.live import adapter_sources, serving
+
+        def say(line: str) -> None:
+            self._log("web", "warning" if line.startswith("warning") else "info", line)
+
+        title = "gcs fly" + (f" {self.mission_path.stem}" if self.mission_path else "")
+        self._web_stack.enter_context(
+            serving(self.web, adapter_sources(lambda: self._watched), title=title, say=say)
+        )
 
     # -- polling ------------------------------------------------------------------------------
     def _poll(self) -> None:
@@ -390,6 +416,7 @@ class GroundStationApp(App[None]):
             return
         if self.session is None:
             self.session = self.session_factory(self.mission)
+            self._watched = self.session
         session = self.session
 
         def connect_and_preflight() -> PreflightInfo:
@@ -563,7 +590,10 @@ class GroundStationApp(App[None]):
             session.close()
 
     def on_unmount(self) -> None:
-        self._close_session()
+        try:
+            self._close_session()
+        finally:
+            self._web_stack.close()  # after the session: the pages get its last state
 
 
 #: After SIGTERM/SIGHUP and the vehicle-side clean-up, the process ends within this time (s).
@@ -582,9 +612,11 @@ def run_app(
     speed: float,
     missions_dir: Path,
     mock_options: dict[str, str] | None = None,
+    web: Any = None,
 ) -> int:
     """Run the ground station in this terminal until the operator quits; the exit code.
-    ``mock_options``: sitl-mock options for the bundled mock (none with ``connect_url``)."""
+    ``mock_options``: sitl-mock options for the bundled mock (none with ``connect_url``);
+    ``web``: the web view's checked options (see :class:`GroundStationApp`)."""
     app = GroundStationApp(
         mission_path=mission_path,
         connect_url=connect_url,
@@ -592,6 +624,7 @@ def run_app(
         speed=speed,
         missions_dir=missions_dir,
         mock_options=mock_options,
+        web=web,
     )
     app.run()
     return int(app.return_code or 0)

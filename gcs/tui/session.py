@@ -650,6 +650,11 @@ class SessionAdapter(_SessionBase):
         rpc.close()
 
     # -- polled from the UI thread ------------------------------------------------------------
+    def snapshot(self) -> Any:
+        """The latest :class:`gcs.engine.SessionSnapshot` the session process pushed (a copy:
+        reading it costs that process nothing), or None before the first."""
+        return self._snap
+
     def view(self) -> FlightView:
         snap = self._snap
         if snap is None:

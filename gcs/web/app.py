@@ -169,10 +169,12 @@ class LiveSocket:
 
 
 def build_app(feed: LiveFeed | None, runs_root: Path | None, *, token: str | None = None,
-              max_clients: int = 16) -> Starlette:
+              max_clients: int = 16, tiles: str | None = None) -> Starlette:
     """The app: ``/`` the page, ``/static/*``, ``/ws`` (live; refused without a feed),
     ``/api/info``, ``/api/runs``, ``/api/run/{path}``, ``/api/replay/{path}`` and
-    ``/runs/{path}`` (a run's files) under ``runs_root`` (None: no run browser)."""
+    ``/runs/{path}`` (a run's files) under ``runs_root`` (None: no run browser). ``tiles``: a
+    checked map-tile URL template (:func:`gcs.web.server.check_tiles`) the page draws under
+    a geographic mission's grid; the page fetches them itself, the server never does."""
     live = LiveSocket(feed, max_clients)
     replays = ReplayCache()
     root = None if runs_root is None else Path(runs_root)
@@ -188,7 +190,8 @@ def build_app(feed: LiveFeed | None, runs_root: Path | None, *, token: str | Non
     async def info(_: Request) -> Response:
         return JSONResponse({"live": feed is not None, "runs": root is not None,
                              "title": "" if feed is None else feed.title,
-                             "clients": live.clients, "max_clients": live.max_clients})
+                             "clients": live.clients, "max_clients": live.max_clients,
+                             "tiles": tiles})
 
     async def runs(_: Request) -> Response:
         return JSONResponse(await run_in_threadpool(list_runs, need_root()))

@@ -184,7 +184,8 @@ def _thin(values: list, n: int) -> list:
 
 
 class LiveFeed:
-    """See the module docstring. ``sources`` gives the vehicles to watch (called every poll);
+    """See the module docstring. ``sources`` gives the vehicles to watch (called every poll;
+    a vehicle that appears or leaves makes every page start again from :meth:`initial`);
     ``rate_hz`` <= 10; ``separation_m``: a fleet's minimum separation (each vehicle gets a
     circle of half of it, and pairwise distances are sent), None for one vehicle."""
 
@@ -240,7 +241,14 @@ class LiveFeed:
         states: dict[str, Any] = {}
         samples: dict[str, list] = {}
         events: dict[str, list] = {}
-        for name, v in list(self.sources().items()):
+        current = dict(self.sources())
+        gone = [name for name in self._tracks if name not in current]
+        if gone:  # a vehicle no longer watched (the station's mission changed): off the page
+            with self._lock:
+                for name in gone:
+                    del self._tracks[name]
+                self.roster_seq = self.seq + 1
+        for name, v in current.items():
             tr = self._tracks.get(name)
             if tr is None or tr.session is not v.session:
                 tr = _Track(name, v)

@@ -1,8 +1,9 @@
-"""The web view around a flight: what ``gcs run --headless --web`` (and the fleet run) wrap
-the flight in. :func:`web_options` checks the address and token rules before anything flies
-(a :class:`~gcs.web.server.WebError` is a usage error); :func:`serving` then starts the feed
-and the server for the flight's duration. A server that cannot start is reported with
-``say`` and the flight goes on without it; one that fails later ends only itself.
+"""The web view around a flight: what ``--web`` on ``gcs run`` (headless or the terminal
+station), ``gcs fly`` and the fleet runs wrap the flight in. :func:`web_options` checks the
+address, token and tile rules before anything flies (a :class:`~gcs.web.server.WebError` is
+a usage error); :func:`serving` then starts the feed and the server for the flight's
+duration. A server that cannot start is reported with ``say`` and the flight goes on without
+it; one that fails later ends only itself.
 """
 
 from __future__ import annotations
@@ -17,24 +18,27 @@ from typing import Any
 import numpy as np
 
 from gcs.web.feed import LiveFeed, Sources, Vehicle
-from gcs.web.server import Bind, WebError, WebServer, check_bind, parse_address
+from gcs.web.server import Bind, WebError, WebServer, check_bind, check_tiles, parse_address
 
 
 @dataclass(frozen=True)
 class WebOptions:
-    """A checked ``--web`` request: where to bind (and the token), and the run folder the
-    page's run browser shows (None: none)."""
+    """A checked ``--web`` request: where to bind (and the token), the run folder the page's
+    run browser shows (None: none) and the map-tile URL template (None: the grid only)."""
 
     bind: Bind
     runs_root: Path | None
+    tiles: str | None = None
 
 
 def web_options(address: str, *, public: bool = False, token: str | None = None,
-                runs_root: Path | None = None) -> WebOptions:
+                runs_root: Path | None = None, tiles: str | None = None) -> WebOptions:
     """``--web [HOST:]PORT`` with ``--web-public``/``--web-token`` checked
-    (:func:`gcs.web.server.check_bind`); raises WebError."""
+    (:func:`gcs.web.server.check_bind`) and ``--web-tiles`` (:func:`gcs.web.server.check_tiles`);
+    raises WebError."""
     host, port = parse_address(address)
-    return WebOptions(check_bind(host, port, public=public, token=token), runs_root)
+    return WebOptions(check_bind(host, port, public=public, token=token), runs_root,
+                      check_tiles(tiles))
 
 
 def session_sources(get_session: Callable[[], Any]) -> Sources:
@@ -46,6 +50,22 @@ def session_sources(get_session: Callable[[], Any]) -> Sources:
         if s is None:
             return {}
         return {s.mission.name: Vehicle(s, np.zeros(3))}
+
+    return sources
+
+
+def adapter_sources(get_adapter: Callable[[], Any]) -> Sources:
+    """Sources of the terminal station's one vehicle (``gcs fly``): the
+    :class:`gcs.tui.session.SessionAdapter` ``get_adapter()`` returns (None: none yet), in its
+    home frame, once its session process has pushed a first snapshot. The adapter's
+    ``snapshot()`` is that latest pushed copy, so the feed never calls into the process that
+    runs the control loop."""
+
+    def sources() -> dict[str, Vehicle]:
+        a = get_adapter()
+        if a is None or a.snapshot() is None:
+            return {}
+        return {a.mission.name: Vehicle(a, np.zeros(3))}
 
     return sources
 
@@ -74,7 +94,7 @@ def serving(opts: WebOptions, sources: Sources, *, title: str = "",
     from gcs.web.app import POLL_S, build_app
 
     feed = LiveFeed(sources, title=title, separation_m=separation_m)
-    app = build_app(feed, opts.runs_root, token=opts.bind.token)
+    app = build_app(feed, opts.runs_root, token=opts.bind.token, tiles=opts.tiles)
     server: WebServer | None = None
     try:
         server = WebServer(app, opts.bind)

@@ -84,6 +84,31 @@ def check_bind(host: str, port: int, *, public: bool, token: str | None) -> Bind
     return Bind(host, port, token or None)
 
 
+#: Longest map-tile URL template accepted, characters.
+MAX_TILES_URL = 512
+
+
+def check_tiles(url: str | None) -> str | None:
+    """``--web-tiles URL``: an ``http://`` or ``https://`` template with ``{z}``, ``{x}`` and
+    ``{y}`` (slippy-map tiles, Web Mercator, 256 px, e.g. a local tile server's
+    ``http://127.0.0.1:8080/{z}/{x}/{y}.png``), returned as given; None passes through.
+    WebError when it is not one (the page would fetch nothing useful from it)."""
+    if url is None:
+        return None
+    bad = None
+    if not url.startswith(("http://", "https://")):
+        bad = "expected an http:// or https:// URL"
+    elif any(k not in url for k in ("{z}", "{x}", "{y}")):
+        bad = "the URL needs {z}, {x} and {y}"
+    elif len(url) > MAX_TILES_URL:
+        bad = f"longer than {MAX_TILES_URL} characters"
+    elif any(c.isspace() or c in "\"'<>`\\" for c in url):
+        bad = "blanks, quotes, <, > or backslashes in the URL"
+    if bad:
+        raise WebError(f"--web-tiles {url[:80]!r}: {bad}")
+    return url
+
+
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port free on ``host`` now."""
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:

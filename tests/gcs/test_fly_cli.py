@@ -26,7 +26,7 @@ def station(monkeypatch: pytest.MonkeyPatch) -> list[tuple[Any, ...]]:
 
     calls: list[tuple[Any, ...]] = []
 
-    def fake_run_app(*args: Any) -> int:
+    def fake_run_app(*args: Any, web: Any = None) -> int:
         calls.append(args)
         return 0
 

@@ -123,6 +123,44 @@ def test_a_new_vehicle_forces_a_new_init(session, tmp_path: Path) -> None:
         other.close()
 
 
+def test_a_vehicle_that_leaves_is_dropped_and_pages_start_again(session) -> None:
+    vehicles = {"a": Vehicle(session, np.zeros(3))}
+    f = LiveFeed(lambda: dict(vehicles))
+    f.poll()
+    seq, _ = f.initial()
+    vehicles.clear()  # the station loaded another mission: no vehicle until it connects
+    f.poll()
+    assert f.frames_since(seq) is None
+    doc = json.loads(f.initial()[1])
+    assert doc["vehicles"] == {}
+
+
+def test_the_terminal_stations_vehicle_appears_with_its_first_pushed_snapshot(session) -> None:
+    """``gcs fly --web``: the feed reads the snapshot the session process pushed to the
+    adapter (``adapter.snapshot()``), never the session itself."""
+    from gcs.web.live import adapter_sources
+
+    class Adapter:  # what the feed uses of gcs.tui.session.SessionAdapter
+        mission = session.mission
+        run_dir = session.run_dir
+        pushed = None
+
+        def snapshot(self):
+            return self.pushed
+
+    a = Adapter()
+    box: dict = {}
+    sources = adapter_sources(lambda: box.get("adapter"))
+    assert sources() == {}  # no session yet
+    box["adapter"] = a
+    assert sources() == {}  # nothing pushed yet
+    a.pushed = session.snapshot()
+    f = LiveFeed(sources)
+    f.poll()
+    state = json.loads(f.initial()[1])["vehicles"]["paper_obstacle"]["state"]
+    assert state["phase"] == "idle" and state["steps"] == 0
+
+
 def test_a_failing_source_is_counted_and_polling_goes_on(session) -> None:
     calls = []
 

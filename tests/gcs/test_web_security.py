@@ -262,10 +262,6 @@ def test_public_address_needs_the_flag(tmp_path: Path) -> None:
                          capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert res.returncode == 2 and "--web-public" in res.stderr
     assert not (tmp_path / "run2").exists()  # nothing was started
-    for target in (MISSION, "fleets/four_cross.toml"):  # the TUI has no web view: refused
-        res = subprocess.run([str(GCS), "run", str(ROOT / target), "--web", "8000"],
-                             capture_output=True, text=True, timeout=120, cwd=ROOT)
-        assert res.returncode == 2 and "--headless only" in res.stderr, res.stderr
 
 
 @pytest.mark.integration
