@@ -8,6 +8,11 @@ skipped with one line where /usr/bin/chromium or playwright is missing).
   vehicle's numbers its own record's;
 * the run browser with a token: a wrong token is refused, the right one lists the run, shows
   its report figures and replays its tlog;
+* map tiles (--web-tiles, a tile server of the test's own on 127.0.0.1): a geographic
+  mission's live page and its replay draw the tiles the station's projection puts there (the
+  right tile under the origin, its colour on the canvas), the grid's lat/lon labels and the
+  page's projection are controller.geodetic's, no referrer (the token) reaches the tile
+  server; without --web-tiles the page asks nothing of any other host;
 * (slow) five browsers and a stuck WebSocket reader on one flight: the missed control periods
   (summary.json) stay within 1 % of the steps (docs/web.md gives the measured figure).
 
@@ -73,6 +78,8 @@ def test_live_page_follows_the_flight_and_matches_the_record(browser, tmp_path: 
     try:
         wait_up(port, proc=proc)
         page = browser.new_page(viewport={"width": 1280, "height": 860})
+        asked: list[str] = []
+        page.on("request", lambda r: asked.append(r.url))
         page.goto(f"http://127.0.0.1:{port}/")
         _wait_js(page, f"window.gcs.live.vehicles['{NAME}'] && "
                        f"window.gcs.live.vehicles['{NAME}'].state && "
@@ -85,6 +92,9 @@ def test_live_page_follows_the_flight_and_matches_the_record(browser, tmp_path: 
         assert math.dist(p1, p2) > 0.3, "the vehicle did not move on the page"
         assert shown1 != shown2
         assert _js(page, f"window.gcs.live.vehicles['{NAME}'].state.horizon.length") > 5
+        here = (f"http://127.0.0.1:{port}/", f"ws://127.0.0.1:{port}/")
+        assert asked and all(u.startswith(here) for u in asked), asked  # offline: nothing else
+        assert _js(page, "window.gcs.drawn.top.map") is None  # no tiles asked for: none
         shot = os.environ.get("GCS_WEB_SCREENSHOT")
         page.screenshot(path=str(ROOT / shot) if shot else str(tmp_path / "web.png"))
         first_t = _js(page, f"window.gcs.live.vehicles['{NAME}'].samples[0][0]")
@@ -269,3 +279,205 @@ def _stuck_reader(port: int):
     s.sendall((f"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
                f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
     return s
+
+
+def _slippy(lat: float, lon: float, z: int) -> tuple[int, int]:
+    """The tile (x, y) holding lat/lon at zoom z (the OpenStreetMap formula)."""
+    n = 2 ** z
+    la = math.radians(lat)
+    return (int((lon + 180.0) / 360.0 * n),
+            int((1.0 - math.log(math.tan(la) + 1.0 / math.cos(la)) / math.pi) / 2.0 * n))
+
+
+def _tile_corner(x: int, y: int, z: int) -> tuple[float, float]:
+    """(lat, lon) of tile (x, y)'s north-west corner at zoom z."""
+    n = 2 ** z
+    return math.degrees(math.atan(math.sinh(math.pi * (1 - 2 * y / n)))), x / n * 360.0 - 180.0
+
+
+# The origin about 1 m south-east of a corner shared by four tiles at every zoom from 15 to 19
+# (their indices at 19 are multiples of 16): the page must draw each of the four in its place.
+_TX, _TY = (v // 16 * 16 for v in _slippy(47.397742, 8.545594, 19))
+_CORNER = _tile_corner(_TX, _TY, 19)
+GEO_ORIGIN = {"lat": round(_CORNER[0] - 1e-5, 7), "lon": round(_CORNER[1] + 1.5e-5, 7),
+              "alt": 488.0}
+GEO_MISSION = f"""name = "geo_circle"
+[origin]
+lat = {GEO_ORIGIN["lat"]}
+lon = {GEO_ORIGIN["lon"]}
+alt = 488.0
+[vehicle]
+tau = [0.5, 0.5, 0.333, 0.2]
+u_max = 1.0
+takeoff_altitude = 1.5
+[trajectory]
+type = "circle"
+center = [-2.0, 0.0, 1.5]
+radius = 2.0
+period = 20.0
+[plan]
+duration = 8.0
+hold_s = 1.0
+"""
+
+
+class TileServer:
+    """Slippy-map tiles on 127.0.0.1: /{z}/{x}/{y}.png, 256 px, solid red when x + y is even,
+    solid green when odd; every request's path and Referer kept."""
+
+    def __init__(self) -> None:
+        import http.server
+        import io
+        import threading
+
+        from PIL import Image
+
+        pngs = {}
+        for name, rgb in (("red", (255, 0, 0)), ("green", (0, 255, 0))):
+            buf = io.BytesIO()
+            Image.new("RGB", (256, 256), rgb).save(buf, "PNG")
+            pngs[name] = buf.getvalue()
+        self.requests: list[tuple[str, str | None]] = []
+        outer = self
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            def do_GET(self) -> None:  # noqa: N802 - http.server's name
+                outer.requests.append((self.path, self.headers.get("Referer")))
+                try:
+                    z, x, y = (int(v) for v in self.path.removesuffix(".png").split("/")[1:])
+                except ValueError:
+                    self.send_error(404)
+                    return
+                body = pngs["red" if (x + y) % 2 == 0 else "green"]
+                self.send_response(200)
+                self.send_header("Content-Type", "image/png")
+                self.send_header("Content-Length", str(len(body)))
+                self.end_headers()
+                self.wfile.write(body)
+
+            def log_message(self, *args) -> None:
+                pass
+
+        self.httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.port = self.httpd.server_address[1]
+        self.url = f"http://127.0.0.1:{self.port}/{{z}}/{{x}}/{{y}}.png"
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+        self.thread.start()
+
+    def close(self) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+@pytest.fixture
+def tiles():
+    server = TileServer()
+    yield server
+    server.close()
+
+
+def _check_map(page, canvas: str, which: str, tiles: TileServer, origin: dict) -> None:
+    """The map under ``canvas`` (drawn.<which>): every tile drawn was fetched from the tile
+    server, the tile holding the origin is drawn where the origin is, in its colour."""
+    import io
+
+    from PIL import Image
+
+    _wait_js(page, f"window.gcs.drawn.{which} && window.gcs.drawn.{which}.map && "
+                   f"window.gcs.drawn.{which}.map.tiles.length > 0", 60)
+    m = _js(page, f"window.gcs.drawn.{which}.map")
+    z = m["zoom"]
+    assert 15 <= z <= 19  # tens of metres on a few hundred px: street level, or the finest
+    fetched = {p for p, _ in tiles.requests}
+    deadline = time.monotonic() + 20
+    want = {t["url"].split(str(tiles.port), 1)[1] for t in m["tiles"]}
+    while time.monotonic() < deadline and not want <= fetched:
+        time.sleep(0.2)
+        fetched = {p for p, _ in tiles.requests}
+    assert want <= fetched, want - fetched
+    assert all(ref is None for _, ref in tiles.requests), "the page's URL reached the tiles"
+    tx, ty = _slippy(origin["lat"], origin["lon"], z)
+    (home,) = [t for t in m["tiles"] if (t["x"], t["y"]) == (tx, ty)]
+    ox, oy = _js(page, f"window.gcs.drawn.{which}.frame.px(0, 0)")
+    x0, y0, x1, y1 = home["rect"]
+    assert x0 <= ox <= x1 and y0 <= oy <= y1, (home, ox, oy)
+    # every tile's colour where it is on the canvas (dimmed, under the flight's lines)
+    page.evaluate("() => new Promise(r => requestAnimationFrame(() => r()))")
+    time.sleep(0.5)  # a redraw with every tile loaded
+    shot = Image.open(io.BytesIO(page.locator(canvas).screenshot())).convert("RGB")
+    w, h = shot.size
+    checked = 0
+    for t in m["tiles"]:
+        x0, y0, x1, y1 = t["rect"]
+        cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, w - 1), min(y1, h - 1)
+        if cx1 - cx0 < 30 or cy1 - cy0 < 30:
+            continue  # hardly on the canvas
+        red = (t["x"] + t["y"]) % 2 == 0
+        votes = []
+        for fx in (0.1, 0.3, 0.5, 0.7, 0.9):
+            for fy in (0.1, 0.3, 0.5, 0.7, 0.9):
+                px, py = int(cx0 + fx * (cx1 - cx0)), int(cy0 + fy * (cy1 - cy0))
+                r, g, _b = shot.getpixel((px, py))
+                votes.append((r > g + 60) if red else (g > r + 60))
+        assert sum(votes) >= 0.8 * len(votes), f"tile {t}: {sum(votes)} of {len(votes)} pixels"
+        checked += 1
+    assert checked >= 4, f"{checked} tiles on the canvas: the origin is by a four-tile corner"
+
+
+def test_map_tiles_under_a_geographic_mission(browser, tmp_path: Path, tiles) -> None:
+    """--web-tiles on a geographic mission: live page and replay (gcs serve) draw the user's
+    tiles where the station's projection puts them; grid labels and the page's projection
+    are controller.geodetic's."""
+    from controller.geodetic import GeoPoint, enu_to_geo
+
+    mission = tmp_path / "geo_circle.toml"
+    mission.write_text(GEO_MISSION)
+    origin = GEO_ORIGIN
+    o = GeoPoint(**origin)
+    port = free_port()
+    run = tmp_path / "runs" / "geo"
+    proc = start_flight(str(mission), run, port, "--speed", "2", "--web-tiles", tiles.url)
+    try:
+        wait_up(port, proc=proc)
+        page = browser.new_page(viewport={"width": 1280, "height": 860})
+        page.goto(f"http://127.0.0.1:{port}/")
+        _wait_js(page, "window.gcs.live.vehicles['geo_circle'] && "
+                       "window.gcs.live.vehicles['geo_circle'].state", 120)
+        _check_map(page, "#top", "top", tiles, origin)
+        shot = os.environ.get("GCS_WEB_TILES_SCREENSHOT")
+        if shot:
+            page.screenshot(path=str(ROOT / shot))
+        # the page's projection is the station's (PX4's azimuthal equidistant)
+        for east, north in ((0.0, 0.0), (25.0, -40.0), (-900.0, 1500.0), (3000.0, 2500.0)):
+            lat, lon, _ = enu_to_geo(o, [east, north, 0.0])
+            e2, n2 = _js(page, f"GcsDraw.Geo.project({json.dumps(origin)}, {lat}, {lon})")
+            assert math.dist((e2, n2), (east, north)) < 1e-3
+            la2, lo2 = _js(page, f"GcsDraw.Geo.reproject({json.dumps(origin)}, {east}, {north})")
+            assert abs(la2 - lat) < 1e-9 and abs(lo2 - lon) < 1e-9
+        labels = _js(page, "window.gcs.drawn.top.labels")
+        for label in labels["y"]:  # "Y m LAT°" on x = 0
+            y_m, lat_s = label.split(" m ")
+            assert float(lat_s.rstrip("°")) == pytest.approx(
+                float(enu_to_geo(o, [0.0, float(y_m), 0.0])[0]), abs=2e-6)
+        for label in labels["x"]:  # "X m LON°" on y = 0
+            x_m, lon_s = label.split(" m ")
+            assert float(lon_s.rstrip("°")) == pytest.approx(
+                float(enu_to_geo(o, [float(x_m), 0.0, 0.0])[1]), abs=2e-6)
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    tiles.requests.clear()
+    sport = free_port()
+    serve = start_serve(tmp_path / "runs", sport, "--web-tiles", tiles.url)
+    try:
+        wait_up(sport, proc=serve)
+        page = browser.new_page()
+        page.goto(f"http://127.0.0.1:{sport}/")
+        page.wait_for_selector("#run-list tbody tr[data-path='geo']", timeout=20000)
+        page.click("#run-list tbody tr[data-path='geo']")
+        _check_map(page, "#replay", "replay", tiles, origin)
+    finally:
+        serve.terminate()
+        serve.wait(timeout=20)

@@ -19,7 +19,11 @@ function thin(a) {
 
 const live = { vehicles: {}, order: [], separation: null, separation_m: null, seq: 0,
                inits: 0, frames: 0, dirty: false };
-window.gcs = { live, trackLen: (n) => (live.vehicles[n] ? live.vehicles[n].samples.length : 0) };
+/* the map-tile URL template the station was given (--web-tiles), or null: the grid only */
+let TILES = null;
+/* what the top views drew last (their frame, grid labels and tiles), for the browser tests */
+const drawn = { top: null, replay: null };
+window.gcs = { live, drawn, trackLen: (n) => (live.vehicles[n] ? live.vehicles[n].samples.length : 0) };
 
 function fmt(v, d = 2, unit = "") {
   if (v == null || (typeof v === "number" && !isFinite(v))) return "-";
@@ -98,7 +102,8 @@ function renderLive() {
   if (!live.dirty) return;
   live.dirty = false;
   const names = live.order;
-  const layers = { scenes: [], vehicles: [], origin: null };
+  const layers = { scenes: [], vehicles: [], origin: null, tiles: TILES,
+                   onTile: () => { live.dirty = true; } };
   let html = "";
   const alt = [], err = [], events = [];
   names.forEach((name, i) => {
@@ -115,7 +120,7 @@ function renderLive() {
     err.push({ color, points: pts.map((p) => [p[0], p[5]]) });
     for (const e of v.events) events.push([name, e]);
   });
-  GcsDraw.drawTop($("top"), layers);
+  drawn.top = GcsDraw.drawTop($("top"), layers);
   GcsDraw.drawPlot($("alt"), "altitude", "m", alt);
   GcsDraw.drawPlot($("err"), "tracking error", "m", err);
   $("vehicles").innerHTML = html;
@@ -171,8 +176,8 @@ async function openRun(path) {
 function drawReplay() {
   if (!replay || !replay.t.length) return;
   const k = replay.k, p = replay.p[k];
-  GcsDraw.drawTop($("replay"), { scenes: replay.scene ? [replay.scene] : [],
-    origin: replay.scene ? replay.scene.origin : null,
+  drawn.replay = GcsDraw.drawTop($("replay"), { scenes: replay.scene ? [replay.scene] : [],
+    origin: replay.scene ? replay.scene.origin : null, tiles: TILES, onTile: drawReplay,
     vehicles: [{ name: "vehicle", color: GcsDraw.COLORS[0], track: replay.p.slice(0, k + 1), pos: p,
       yaw: replay.yaw[k] }] });
   $("replay-clock").textContent = `t = ${fmt(replay.t[k], 1)} s of ${fmt(replay.t[replay.t.length - 1], 1)} s, z ${fmt(p[2], 2)} m`;
@@ -211,6 +216,7 @@ async function main() {
   let info;
   try { info = await getJson("api/info"); } catch (e) { setConn("refused", `refused: ${e.message}`); return; }
   $("tab-live").hidden = !info.live; $("tab-runs").hidden = !info.runs;
+  TILES = info.tiles || null;
   if (info.live) { show("live"); connect(); setInterval(() => requestAnimationFrame(renderLive), RENDER_MS); }
   else show("runs");
 }
