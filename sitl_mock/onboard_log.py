@@ -14,7 +14,8 @@ noise is not in it, and no random number is drawn, so lockstep stays determinist
   arming_state, vehicle_type) and ``vehicle_land_detected``; every parameter at arming.
 - ArduPilot dialect, a DataFlash .bin (:class:`~sitl_mock.log_formats.DataFlashWriter`):
   ``XKF1`` (EKF attitude deg, velocity NED m/s, position NED m), ``RATE`` (desired and
-  measured yaw rate deg/s), ``GUIP`` (the guided target: velocity NEU cm/s), ``MODE``,
+  measured yaw rate deg/s), ``ATT`` (the heading target DesYaw deg: the yaw-rate command
+  integrated), ``GUIP`` (the guided target: velocity NEU m/s), ``MODE``,
   ``ARM``, ``MSG`` and ``PARM``.
 
 Finished logs are kept in memory (and written to ``<log dir>/onboard/`` when the mock has a
@@ -75,7 +76,9 @@ DF_MESSAGES = (
     ("MODE", "QMBB", "TimeUS,Mode,ModeNum,Rsn"),
     ("ARM", "QBIBB", "TimeUS,ArmState,ArmChecks,Forced,Method"),
     ("XKF1", "QBccCfffffffccce", "TimeUS,C,Roll,Pitch,Yaw,VN,VE,VD,dPD,PN,PE,PD,GX,GY,GZ,OH"),
-    ("RATE", "Qffffffffffff", "TimeUS,RDes,R,ROut,PDes,P,POut,YDes,Y,YOut,ADes,A,AOut"),
+    ("RATE", "Qfffffffffffff",
+     "TimeUS,RDes,R,ROut,PDes,P,POut,YDes,Y,YOut,ADes,A,AOut,AOutSlew"),
+    ("ATT", "QffffffB", "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw,AEKF"),
     ("GUIP", "QBfffbffffff", "TimeUS,Type,pX,pY,pZ,Terrain,vX,vY,vZ,aX,aY,aZ"),
 )
 
@@ -108,6 +111,9 @@ class _Recording:
         self.mode = ""
         self.sp_t: float | None = None
         self.yaw_cmd = 0.0  # the current setpoint's yaw rate, NED rad/s
+        self.des_yaw: float | None = None  # ATT.DesYaw: the heading target, NED rad
+        self.des_t = 0.0  # vehicle s of its last update
+        self.vel_sp = False  # the current setpoint is a velocity one
         if px4:
             self.ulog = ULogWriter(int(t_s * 1e6))
             self.ulog.info("sys_name", "PX4")
@@ -149,6 +155,14 @@ class OnboardLogs:
         rec = self._rec
         if rec is None:
             return
+        if not rec.px4:
+            # the heading target: the yaw-rate command integrated while a velocity setpoint
+            # is flown (ArduCopter's attitude target, without its shaping), else the heading
+            if rec.des_yaw is not None and rec.vel_sp:
+                rec.des_yaw += rec.yaw_cmd * (v.t - rec.des_t)
+            else:
+                rec.des_yaw = float(frames.state_to_ned(v.x)[2])
+            rec.des_t = v.t
         if v.last_setpoint_t is not None and v.last_setpoint_t != rec.sp_t:
             rec.sp_t = v.last_setpoint_t
             self._setpoint(rec, v)
@@ -171,8 +185,10 @@ class OnboardLogs:
         if sp.kind == "vel":
             v_ned = frames.enu_to_ned(frames.body_to_world_enu(sp.u_flu[0:3], float(v.x[3])))
             rec.yaw_cmd = -float(sp.u_flu[3])
+            rec.vel_sp = True
             pos = nan3
         else:
+            rec.vel_sp = False
             v_ned = np.array(nan3)
             pos = [float(a) for a in (sp.pos_ned if sp.pos_ned is not None else nan3)]
             rec.yaw_cmd = 0.0
@@ -180,10 +196,10 @@ class OnboardLogs:
             rec.ulog.data("trajectory_setpoint", [us, *pos, *[float(a) for a in v_ned],
                                                   *nan3, *nan3, math.nan, rec.yaw_cmd])
         else:
-            p_neu = [0.0, 0.0, 0.0] if sp.kind == "vel" else [pos[0] * 100, pos[1] * 100,
-                                                              -pos[2] * 100]
+            # ArduCopter's Log_Write_Guided_Position_Target: its cm targets times 0.01 (m, m/s)
+            p_neu = [0.0, 0.0, 0.0] if sp.kind == "vel" else [pos[0], pos[1], -pos[2]]
             vel = [0.0, 0.0, 0.0] if sp.kind != "vel" else [
-                float(v_ned[0]) * 100, float(v_ned[1]) * 100, -float(v_ned[2]) * 100]
+                float(v_ned[0]), float(v_ned[1]), -float(v_ned[2])]
             rec.df.write("GUIP", us, 4 if sp.kind == "vel" else 2, *p_neu, 0, *vel, 0, 0, 0)
 
     def _status(self, rec: _Recording, v: Vehicle) -> None:
@@ -212,7 +228,10 @@ class OnboardLogs:
         rec.df.write("XKF1", us, 0, deg(roll), deg(pitch), deg(float(yaw)) % 360.0,
                      *map(float, vel), float(vel[2]), *map(float, pos), 0, 0, 0, 0)
         rec.df.write("RATE", us, 0, 0, 0, 0, 0, 0, deg(rec.yaw_cmd), deg(float(yawrate)),
-                     0, 0, 0, 0)
+                     0, 0, 0, 0, 0)
+        des = float(yaw) if rec.des_yaw is None else rec.des_yaw
+        rec.df.write("ATT", us, deg(roll), deg(roll), deg(pitch), deg(pitch),
+                     deg(des) % 360.0, deg(float(yaw)) % 360.0, 3)
 
     def _finish(self, rec: _Recording, v: Vehicle) -> None:
         if not rec.px4:

@@ -161,6 +161,8 @@ def register(app: typer.Typer) -> None:
         for fd in flights:
             console.print(f"{fd.source}: {fd.n_setpoints} setpoints, "
                           f"{fd.duration_s:.1f} s usable in {len(fd.segments)} segment(s)")
+            for note in fd.notes:
+                console.print(f"note: {note}")
         # two-line headers, one space between columns: ten columns of numbers fit an
         # 80-column terminal unshortened
         table = Table(title="first-order fit per axis", box=box.SIMPLE_HEAD,

@@ -122,6 +122,8 @@ class FlightData:
     segments: list[Segment]
     n_setpoints: int
     dt: float = GRID_DT
+    #: what the reader skipped (damaged bytes of an onboard log), one line each
+    notes: tuple[str, ...] = ()
 
     @property
     def duration_s(self) -> float:

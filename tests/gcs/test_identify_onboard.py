@@ -69,8 +69,8 @@ def synth_bin(path: Path, *, vehicle: str = "ArduCopter", guided: bool = True) -
         us = int(tk * 1e6) + 2
         pd = -2.0 if tk > 1.0 else 0.0
         w.write("XKF1", us, 0, 0, 0, 0, v[k], 0, 0, 0, 0, 0, pd, 0, 0, 0, 0)
-        w.write("RATE", us, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
-        w.write("GUIP", us, 4, 0, 0, 0, 0, u[k] * 100, 0, 0, 0, 0, 0)
+        w.write("RATE", us, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        w.write("GUIP", us, 4, 0, 0, 0, 0, u[k], 0, 0, 0, 0, 0)
     path.write_bytes(w.buf)
     return path
 
@@ -137,17 +137,20 @@ def _fit(path: Path, json_out: Path) -> dict:
     return json.loads(json_out.read_text())["axes"]
 
 
-def test_tlog_and_onboard_log_of_one_flight_fit_alike(tmp_path: Path) -> None:
-    """The identification excitation flown in lockstep against the PX4 mock: its tlog and
-    its own ULog (telemetry at 50 Hz with the mock's noise vs the true state at 50 Hz)."""
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_tlog_and_onboard_log_of_one_flight_fit_alike(autopilot: str, tmp_path: Path) -> None:
+    """The identification excitation flown in lockstep against the mock: its tlog and its
+    own ULog or DataFlash log (telemetry at 50 Hz with the mock's noise vs the true state at
+    50 Hz; on ArduPilot the yaw input is the logged heading target's rate)."""
     run = tmp_path / "run"
     proc = subprocess.run([sys.executable, "-m", "gcs.cli", "identify", "--fly",
-                           "missions/circle.toml", "--lockstep", "--out", str(run)],
+                           "missions/circle.toml", "--lockstep", "--mock-option",
+                           f"autopilot={autopilot}", "--out", str(run)],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    (ulg,) = (run / "mock" / "onboard").glob("*.ulg")
+    (log,) = (run / "mock" / "onboard").glob("*.ulg" if autopilot == "px4" else "*.bin")
     a = _fit(run, tmp_path / "tlog.json")
-    b = _fit(ulg, tmp_path / "ulog.json")
+    b = _fit(log, tmp_path / "onboard.json")
     for ax, tol in (("x", 0.02), ("y", 0.02), ("z", 0.02), ("yaw", 0.03)):
         assert b[ax]["tau_s"] == pytest.approx(a[ax]["tau_s"], rel=tol), ax
         assert b[ax]["gain"] == pytest.approx(a[ax]["gain"], rel=tol), ax
