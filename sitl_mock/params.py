@@ -75,6 +75,12 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     ParamDef("NAV_DLL_ACT", 0, "i", 0, 6,
              "GCS link-loss action: 0 off, 1 Hold, 2 RTL, 3 Land, 5 Terminate, 6 Disarm"),
     ParamDef("COM_DL_LOSS_T", 10, "i", 1, 300, "GCS heartbeat loss timeout (s)"),
+    # geofence_params.c's defaults: served, not enforced (the mock has no fence of its own)
+    ParamDef("GF_ACTION", 2, "i", 0, 5,
+             "geofence action: 0 none, 1 warning, 2 Hold, 3 Return, 4 Terminate, 5 Land"),
+    ParamDef("GF_MAX_HOR_DIST", 0.0, "f", 0.0, 10000.0,
+             "max horizontal distance from home (m); 0 off"),
+    ParamDef("GF_MAX_VER_DIST", 0.0, "f", 0.0, 10000.0, "max height above home (m); 0 off"),
     ParamDef("COM_RC_LOSS_T", 0.5, "f", 0.0, 35.0, "RC loss timeout (s)"),
     ParamDef("NAV_RCL_ACT", 2, "i", 1, 6,
              "RC loss action: 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm"),

@@ -18,9 +18,11 @@ REFUSE (arming is refused; the line names the parameter, its value, the limit an
   how soon.
 - RC loss in offboard (PX4 COM_RCL_EXCEPT bit 2): unset, an RC-less vehicle failsafes (to
   NAV_RCL_ACT) COM_RC_LOSS_T after entering OFFBOARD.
-- ArduCopter's own fence (FENCE_ENABLE, FENCE_TYPE, FENCE_RADIUS/FENCE_ALT_MAX m less
-  FENCE_MARGIN): the mission's reference leaving it refuses (the vehicle would take over
-  with FENCE_ACTION mid-mission).
+- The autopilot's own fence: ArduCopter's (FENCE_ENABLE, FENCE_TYPE, FENCE_RADIUS/
+  FENCE_ALT_MAX m less FENCE_MARGIN) and PX4's distance limits (GF_MAX_HOR_DIST from home,
+  GF_MAX_VER_DIST above home, m; 0 = off). The mission's reference leaving it refuses (the
+  vehicle would take over with FENCE_ACTION / GF_ACTION mid-mission); PX4's GF_ACTION 0
+  (none) and 1 (warning) only warn.
 """
 
 from __future__ import annotations
@@ -41,7 +43,8 @@ G = 9.80665
 
 PX4_PARAMS = ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_YAWRAUTO_MAX",
               "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RCL_EXCEPT", "COM_RC_LOSS_T",
-              "NAV_RCL_ACT", "NAV_DLL_ACT", "COM_DL_LOSS_T")
+              "NAV_RCL_ACT", "NAV_DLL_ACT", "COM_DL_LOSS_T", "GF_ACTION", "GF_MAX_HOR_DIST",
+              "GF_MAX_VER_DIST")
 ARDUPILOT_PARAMS = ("WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX",
                     "ATC_SLEW_YAW", "GUID_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT",
                     "FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "FENCE_ALT_MAX",
@@ -51,6 +54,9 @@ FENCE_ALT_MAX_BIT, FENCE_CIRCLE_BIT = 1, 2
 #: ArduCopter FENCE_ACTION
 AP_FENCE_ACTIONS = {0: "report only", 1: "RTL or Land", 2: "Land", 3: "SmartRTL or RTL or Land",
                     4: "Brake or Land", 5: "SmartRTL or Land"}
+
+#: PX4 GF_ACTION (navigator/geofence_params.c)
+PX4_GF_ACTIONS = {0: "none", 1: "warning", 2: "Hold", 3: "Return", 4: "Terminate", 5: "Land"}
 
 #: PX4 COM_OBL_RC_ACT: what the vehicle does once offboard setpoints stop.
 PX4_OBL_ACTIONS = {0: "Position (Hold without RC)", 1: "Altitude", 2: "Manual", 3: "Return",
@@ -272,6 +278,33 @@ def _fence(p: Mapping[str, float | None], reach_m: float, top_m: float) -> Param
                       f"top {top_m:.1f} m; FENCE_TYPE {int(kind)})")
 
 
+def _px4_fence(p: Mapping[str, float | None], reach_m: float, top_m: float) -> ParamCheck:
+    """PX4's distance geofence against the mission's reach from home and highest point (m)."""
+    hor, ver, act = p.get("GF_MAX_HOR_DIST"), p.get("GF_MAX_VER_DIST"), p.get("GF_ACTION")
+    if hor is None or ver is None or act is None:
+        return _missing("GF_MAX_HOR_DIST/GF_MAX_VER_DIST/GF_ACTION", "autopilot fence")
+    a = int(act)
+    then = f"GF_ACTION {a} ({PX4_GF_ACTIONS.get(a, '?')})"
+    verdict = Verdict.WARN if a in (0, 1) else Verdict.REFUSE
+    then += " would report it" if a in (0, 1) else " would take over mid-mission"
+    if hor > 0 and reach_m > hor:
+        return ParamCheck("autopilot fence", verdict,
+                          f"the mission reaches {reach_m:.1f} m from home > GF_MAX_HOR_DIST "
+                          f"{hor:g} m: {then}; set GF_MAX_HOR_DIST >= {math.ceil(reach_m)}")
+    if ver > 0 and top_m > ver:
+        return ParamCheck("autopilot fence", verdict,
+                          f"the mission climbs to {top_m:.1f} m > GF_MAX_VER_DIST {ver:g} m: "
+                          f"{then}; set GF_MAX_VER_DIST >= {math.ceil(top_m)}")
+    if hor <= 0 and ver <= 0:
+        return ParamCheck("autopilot fence", Verdict.PASS,
+                          "GF_MAX_HOR_DIST 0, GF_MAX_VER_DIST 0: no distance fence of the "
+                          "vehicle's own (the station's geofence still holds)")
+    return ParamCheck("autopilot fence", Verdict.PASS,
+                      f"the mission stays inside the vehicle's fence (reach {reach_m:.1f} m, "
+                      f"top {top_m:.1f} m; GF_MAX_HOR_DIST {hor:g} m, GF_MAX_VER_DIST "
+                      f"{ver:g} m)")
+
+
 def offboard_checks(dialect: Dialect, values: Mapping[str, float | None], u_max: np.ndarray,
                     accel_xy: float, telemetry_timeout_s: float, reach_m: float = 0.0,
                     top_m: float = 0.0) -> list[ParamCheck]:
@@ -282,7 +315,7 @@ def offboard_checks(dialect: Dialect, values: Mapping[str, float | None], u_max:
     ``top_m`` high (m, the fence check)."""
     u = np.abs(np.asarray(u_max, float).reshape(4))
     if dialect is Dialect.PX4:
-        return _px4(values, u, telemetry_timeout_s)
+        return _px4(values, u, telemetry_timeout_s) + [_px4_fence(values, reach_m, top_m)]
     return _ardupilot(values, u, accel_xy, telemetry_timeout_s) + [
         _fence(values, reach_m, top_m)]
 

@@ -11,9 +11,10 @@ from gcs.params.offboard import Dialect, ParamCheck, mission_checks, needed
 from gcs.params.wire import Encoding, ParamType, decode
 
 #: The INT32 parameters among those checked (PX4 sends them bytewise): from PX4's
-#: commander_params.c / module.yaml; ArduPilot's arrive C-cast, so need no table.
+#: commander_params.c / module.yaml and navigator/geofence_params.c; ArduPilot's arrive
+#: C-cast, so need no table.
 PX4_INT32 = frozenset({"COM_OBL_RC_ACT", "COM_RCL_EXCEPT", "NAV_RCL_ACT", "NAV_DLL_ACT",
-                       "COM_DL_LOSS_T"})
+                       "COM_DL_LOSS_T", "GF_ACTION"})
 
 if TYPE_CHECKING:
     from gcs.link import VehicleLink

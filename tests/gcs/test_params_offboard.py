@@ -79,6 +79,7 @@ def test_the_mock_serves_the_real_defaults() -> None:
     fence = {"FENCE_ENABLE": 0, "FENCE_TYPE": 7, "FENCE_ACTION": 1, "FENCE_ALT_MAX": 100.0,
              "FENCE_RADIUS": 300.0, "FENCE_MARGIN": 2.0}  # AC_Fence.cpp's defaults
     assert {k: ap[k] for k in fence} == fence
+    assert {k: px4[k] for k in PX4_FENCE} == PX4_FENCE
 
 
 def _check(args: list[str]) -> tuple[int, str]:
@@ -96,6 +97,12 @@ def test_gcs_check_connect_reads_the_vehicle() -> None:
     assert "PASS   station loss: if the station dies the vehicle flies its last setpoint " \
            "for 1 s" in out
     assert "WARN   RC loss in offboard" in out
+    assert "PASS   autopilot fence: GF_MAX_HOR_DIST 0, GF_MAX_VER_DIST 0" in out
+    with running_mock(speed=1, param=["GF_MAX_VER_DIST=1"]) as mock:
+        code, out = _check(["--connect", mock.gcs_url])
+    assert code == 2, out
+    assert "REFUSE autopilot fence: the mission climbs to 1.5 m > GF_MAX_VER_DIST 1 m: " \
+           "GF_ACTION 2 (Hold) would take over mid-mission; set GF_MAX_VER_DIST >= 2" in out
     with running_mock(speed=1, autopilot="ardupilot", prearm_s=0,
                       param=["WPNAV_SPEED=50"]) as mock:
         code, out = _check(["--connect", mock.gcs_url])
@@ -134,6 +141,25 @@ def test_ardupilot_fence(change: dict, reach: float, top: float, verdict: Verdic
     fence = {"FENCE_ENABLE": 0, "FENCE_TYPE": 7, "FENCE_ACTION": 1, "FENCE_ALT_MAX": 100.0,
              "FENCE_RADIUS": 300.0, "FENCE_MARGIN": 2.0}
     checks = offboard_checks(Dialect.ARDUPILOT, AP_DEFAULTS | fence | change, U, 2.0, 0.5,
+                             reach, top)
+    (c,) = [c for c in checks if c.name == "autopilot fence"]
+    assert c.verdict is verdict and says in c.detail, c.detail
+
+
+#: PX4's geofence_params.c defaults
+PX4_FENCE = {"GF_ACTION": 2, "GF_MAX_HOR_DIST": 0.0, "GF_MAX_VER_DIST": 0.0}
+
+
+@pytest.mark.parametrize(("change", "reach", "top", "verdict", "says"), [
+    ({}, 400.0, 50.0, Verdict.PASS, "GF_MAX_HOR_DIST 0, GF_MAX_VER_DIST 0"),
+    ({"GF_MAX_HOR_DIST": 50.0}, 20.0, 5.0, Verdict.PASS, "inside the vehicle's fence"),
+    ({"GF_MAX_HOR_DIST": 50.0}, 50.5, 5.0, Verdict.REFUSE, "set GF_MAX_HOR_DIST >= 51"),
+    ({"GF_MAX_VER_DIST": 10.0}, 20.0, 12.0, Verdict.REFUSE, "GF_ACTION 2 (Hold)"),
+    ({"GF_MAX_VER_DIST": 10.0, "GF_ACTION": 1}, 20.0, 12.0, Verdict.WARN, "would report it"),
+])
+def test_px4_fence(change: dict, reach: float, top: float, verdict: Verdict,
+                   says: str) -> None:
+    checks = offboard_checks(Dialect.PX4, PX4_DEFAULTS | PX4_FENCE | change, U, 2.0, 0.5,
                              reach, top)
     (c,) = [c for c in checks if c.name == "autopilot fence"]
     assert c.verdict is verdict and says in c.detail, c.detail
