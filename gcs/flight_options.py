@@ -37,9 +37,7 @@ def speed_option() -> Any:
 
 
 def signing_key_option() -> Any:
-    return typer.Option(
-        None, "--signing-key", help="MAVLink 2 signing passphrase file (one line)."
-    )
+    return typer.Option(None, "--signing-key", help="MAVLink 2 signing passphrase file (one line).")
 
 
 def mock_option_option() -> Any:
@@ -55,7 +53,9 @@ def mock_option_option() -> Any:
 
 def web_option() -> Any:
     return typer.Option(
-        None, "--web", metavar="[HOST:]PORT",
+        None,
+        "--web",
+        metavar="[HOST:]PORT",
         help="A read-only live web view of the flight at HOST:PORT (default host 127.0.0.1; "
         "docs/web.md).",
     )
@@ -63,37 +63,44 @@ def web_option() -> Any:
 
 def web_public_option() -> Any:
     return typer.Option(
-        False, "--web-public",
+        False,
+        "--web-public",
         help="Allow --web on a non-loopback address; the page then needs the token.",
     )
 
 
 def web_token_option() -> Any:
     return typer.Option(
-        None, "--web-token", envvar="GCS_WEB_TOKEN",
+        None,
+        "--web-token",
+        envvar="GCS_WEB_TOKEN",
         help="Token the web page must present (generated with --web-public if not given).",
     )
 
 
 def web_tiles_option() -> Any:
     return typer.Option(
-        None, "--web-tiles", metavar="URL",
+        None,
+        "--web-tiles",
+        metavar="URL",
         help="Map tiles under a geographic mission's grid on the web page, fetched by the "
         "browser from this template, e.g. http://127.0.0.1:8080/{z}/{x}/{y}.png "
         "(default: none, the page needs no network).",
     )
 
 
-def web_options_or_exit(web: str | None, public: bool, token: str | None, tiles: str | None,
-                        runs_root: Path) -> Any:
+def web_options_or_exit(
+    web: str | None, public: bool, token: str | None, tiles: str | None, runs_root: Path
+) -> Any:
     """``--web``/``--web-public``/``--web-token``/``--web-tiles`` checked
     (:func:`gcs.web.live.web_options`; ``runs_root``: the folder the page's run browser
     shows): the :class:`gcs.web.live.WebOptions`, or None without ``--web``. Exit 2 with one
     line on an address or tile URL it refuses, or ``--web-public``/``--web-tiles`` without
     ``--web`` (called before anything is started)."""
     if web is None:
-        stray = [name for name, given in (("--web-public", public), ("--web-tiles", tiles))
-                 if given]
+        stray = [
+            name for name, given in (("--web-public", public), ("--web-tiles", tiles)) if given
+        ]
         if stray:
             typer.echo(f"error: {', '.join(stray)} needs --web [HOST:]PORT", err=True)
             raise typer.Exit(2)

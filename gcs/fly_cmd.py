@@ -48,8 +48,7 @@ def open_station(
         typer.echo(f"--speed: {speed:g} outside {SPEED_MIN:g}..{SPEED_MAX:g}", err=True)
         return 2
     if connect is not None and mock_option:
-        typer.echo("--mock-option: applies to the bundled mock only, not with --connect",
-                   err=True)
+        typer.echo("--mock-option: applies to the bundled mock only, not with --connect", err=True)
         return 2
     try:
         opts = mock_options(list(mock_option or []))
@@ -62,8 +61,15 @@ def open_station(
         from gcs.fleet.cli import run_fleet_command
 
         return run_fleet_command(
-            mission, headless=False, connect=connect, out=None, speed=speed,
-            signing_key=signing_key, quiet=False, mock_options=opts, web=web,
+            mission,
+            headless=False,
+            connect=connect,
+            out=None,
+            speed=speed,
+            signing_key=signing_key,
+            quiet=False,
+            mock_options=opts,
+            web=web,
         )
     from gcs.tui.app import run_app
 
@@ -93,7 +99,8 @@ def register(app: typer.Typer) -> None:
         """Fly from the terminal: vehicle, mission and controller panels; keys for every command.
         With --web, a read-only web page shows the same flight (docs/web.md)."""
         web_opts = web_options_or_exit(web, web_public, web_token, web_tiles, Path("runs"))
-        code = open_station(mission, connect, signing_key, speed, missions_dir, mock_option,
-                            web=web_opts)
+        code = open_station(
+            mission, connect, signing_key, speed, missions_dir, mock_option, web=web_opts
+        )
         if code:
             raise typer.Exit(code)

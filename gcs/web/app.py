@@ -168,8 +168,14 @@ class LiveSocket:
                 await asyncio.wait_for(ws.send_text(text), SEND_TIMEOUT_S)
 
 
-def build_app(feed: LiveFeed | None, runs_root: Path | None, *, token: str | None = None,
-              max_clients: int = 16, tiles: str | None = None) -> Starlette:
+def build_app(
+    feed: LiveFeed | None,
+    runs_root: Path | None,
+    *,
+    token: str | None = None,
+    max_clients: int = 16,
+    tiles: str | None = None,
+) -> Starlette:
     """The app: ``/`` the page, ``/static/*``, ``/ws`` (live; refused without a feed),
     ``/api/info``, ``/api/runs``, ``/api/run/{path}``, ``/api/replay/{path}`` and
     ``/runs/{path}`` (a run's files) under ``runs_root`` (None: no run browser). ``tiles``: a
@@ -188,21 +194,29 @@ def build_app(feed: LiveFeed | None, runs_root: Path | None, *, token: str | Non
         return FileResponse(STATIC / "index.html", media_type="text/html; charset=utf-8")
 
     async def info(_: Request) -> Response:
-        return JSONResponse({"live": feed is not None, "runs": root is not None,
-                             "title": "" if feed is None else feed.title,
-                             "clients": live.clients, "max_clients": live.max_clients,
-                             "tiles": tiles})
+        return JSONResponse(
+            {
+                "live": feed is not None,
+                "runs": root is not None,
+                "title": "" if feed is None else feed.title,
+                "clients": live.clients,
+                "max_clients": live.max_clients,
+                "tiles": tiles,
+            }
+        )
 
     async def runs(_: Request) -> Response:
         return JSONResponse(await run_in_threadpool(list_runs, need_root()))
 
     async def run(request: Request) -> Response:
-        return JSONResponse(await run_in_threadpool(run_files, need_root(),
-                                                    request.path_params["path"]))
+        return JSONResponse(
+            await run_in_threadpool(run_files, need_root(), request.path_params["path"])
+        )
 
     async def replay(request: Request) -> Response:
-        return JSONResponse(await run_in_threadpool(replays.replay, need_root(),
-                                                    request.path_params["path"]))
+        return JSONResponse(
+            await run_in_threadpool(replays.replay, need_root(), request.path_params["path"])
+        )
 
     async def run_file(request: Request) -> Response:
         path, media = served_file(need_root(), request.path_params["path"])

@@ -18,8 +18,12 @@ def register(app: typer.Typer) -> None:
     @app.command("serve", short_help="Browse run directories in a read-only web page.")
     def serve(
         runs_dir: Path = typer.Argument(Path("runs"), help="Folder of run directories."),
-        web: str = typer.Option(DEFAULT_ADDRESS, "--web", metavar="[HOST:]PORT",
-                                help="Where to listen (default loopback only)."),
+        web: str = typer.Option(
+            DEFAULT_ADDRESS,
+            "--web",
+            metavar="[HOST:]PORT",
+            help="Where to listen (default loopback only).",
+        ),
         web_public: bool = web_public_option(),
         web_token: str | None = web_token_option(),
         web_tiles: str | None = web_tiles_option(),
@@ -30,8 +34,9 @@ def register(app: typer.Typer) -> None:
         raise typer.Exit(serve_runs(runs_dir, web, web_public, web_token, web_tiles))
 
 
-def serve_runs(runs_dir: Path, address: str, public: bool, token: str | None,
-               tiles: str | None = None) -> int:
+def serve_runs(
+    runs_dir: Path, address: str, public: bool, token: str | None, tiles: str | None = None
+) -> int:
     """Serve until interrupted; 0 after Ctrl-C/SIGTERM, 2 on a bad folder, address or tile
     URL (:func:`gcs.web.server.check_tiles`)."""
     from gcs.web.app import build_app
@@ -43,8 +48,9 @@ def serve_runs(runs_dir: Path, address: str, public: bool, token: str | None,
         return 2
     try:
         opts = web_options(address, public=public, token=token, runs_root=runs_dir, tiles=tiles)
-        server = WebServer(build_app(None, runs_dir, token=opts.bind.token, tiles=opts.tiles),
-                           opts.bind)
+        server = WebServer(
+            build_app(None, runs_dir, token=opts.bind.token, tiles=opts.tiles), opts.bind
+        )
         typer.echo(f"run browser (read-only) on {server.start()}  (Ctrl-C stops)", err=True)
     except WebError as exc:
         typer.echo(f"error: {exc}", err=True)

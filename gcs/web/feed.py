@@ -150,12 +150,14 @@ class EventTail:
         for line in lines:
             with contextlib.suppress(ValueError):
                 ev = json.loads(line)
-                out.append({
-                    "t": _num(ev.get("t_vehicle_s")),
-                    "kind": str(ev.get("kind", "")),
-                    "severity": str(ev.get("severity", "info")),
-                    "message": str(ev.get("message", ""))[:300],
-                })
+                out.append(
+                    {
+                        "t": _num(ev.get("t_vehicle_s")),
+                        "kind": str(ev.get("kind", "")),
+                        "severity": str(ev.get("severity", "info")),
+                        "message": str(ev.get("message", ""))[:300],
+                    }
+                )
         return out
 
 
@@ -189,8 +191,14 @@ class LiveFeed:
     ``rate_hz`` <= 10; ``separation_m``: a fleet's minimum separation (each vehicle gets a
     circle of half of it, and pairwise distances are sent), None for one vehicle."""
 
-    def __init__(self, sources: Sources, *, rate_hz: float = 10.0, title: str = "",
-                 separation_m: float | None = None) -> None:
+    def __init__(
+        self,
+        sources: Sources,
+        *,
+        rate_hz: float = 10.0,
+        title: str = "",
+        separation_m: float | None = None,
+    ) -> None:
         self.sources = sources
         self.period_s = 1.0 / min(max(float(rate_hz), 0.1), 10.0)
         self.title = title
@@ -258,8 +266,10 @@ class LiveFeed:
             st = vehicle_state(tr.session.snapshot(), tr.session.mission, tr.home)
             states[name] = st
             new = []
-            if st["pos"] is not None and st["t"] is not None and (
-                tr.last_t is None or st["t"] > tr.last_t
+            if (
+                st["pos"] is not None
+                and st["t"] is not None
+                and (tr.last_t is None or st["t"] > tr.last_t)
             ):
                 tr.last_t = st["t"]
                 ref_z = None if st["ref"] is None else st["ref"][2]
@@ -271,8 +281,13 @@ class LiveFeed:
                 tr.events.extend(evs)
             samples[name] = new
             events[name] = evs
-        frame = {"type": "frame", "vehicles": states, "samples": samples, "events": events,
-                 "separation": self._separation(states)}
+        frame = {
+            "type": "frame",
+            "vehicles": states,
+            "samples": samples,
+            "events": events,
+            "separation": self._separation(states),
+        }
         with self._lock:
             self.seq += 1
             frame["seq"] = self.seq
@@ -285,10 +300,9 @@ class LiveFeed:
         names = sorted(states)
         pairs = {}
         for i, a in enumerate(names):
-            for b in names[i + 1:]:
+            for b in names[i + 1 :]:
                 pa, pb = states[a]["pos"], states[b]["pos"]
-                pairs[f"{a}-{b}"] = None if pa is None or pb is None else _num(
-                    math.dist(pa, pb))
+                pairs[f"{a}-{b}"] = None if pa is None or pb is None else _num(math.dist(pa, pb))
         return {"min_separation_m": self.separation_m, "pairs": pairs}
 
     # ------------------------------------------------------------------ readers
@@ -306,8 +320,14 @@ class LiveFeed:
             }
             seq = self.seq
             last = self._last_sep
-        doc = {"type": "init", "seq": seq, "title": self.title, "vehicles": vehicles,
-               "separation": last, "separation_m": self.separation_m}
+        doc = {
+            "type": "init",
+            "seq": seq,
+            "title": self.title,
+            "vehicles": vehicles,
+            "separation": last,
+            "separation_m": self.separation_m,
+        }
         return seq, json.dumps(doc, allow_nan=False)
 
     def frames_since(self, seq: int) -> list[str] | None:

@@ -31,14 +31,21 @@ class WebOptions:
     tiles: str | None = None
 
 
-def web_options(address: str, *, public: bool = False, token: str | None = None,
-                runs_root: Path | None = None, tiles: str | None = None) -> WebOptions:
+def web_options(
+    address: str,
+    *,
+    public: bool = False,
+    token: str | None = None,
+    runs_root: Path | None = None,
+    tiles: str | None = None,
+) -> WebOptions:
     """``--web [HOST:]PORT`` with ``--web-public``/``--web-token`` checked
     (:func:`gcs.web.server.check_bind`) and ``--web-tiles`` (:func:`gcs.web.server.check_tiles`);
     raises WebError."""
     host, port = parse_address(address)
-    return WebOptions(check_bind(host, port, public=public, token=token), runs_root,
-                      check_tiles(tiles))
+    return WebOptions(
+        check_bind(host, port, public=public, token=token), runs_root, check_tiles(tiles)
+    )
 
 
 def session_sources(get_session: Callable[[], Any]) -> Sources:
@@ -78,16 +85,23 @@ def fleet_sources(get_flight: Callable[[], Any]) -> Sources:
         flight = get_flight()
         if flight is None:
             return {}
-        return {name: Vehicle(s, np.asarray(flight.fleet.vehicle(name).home, float))
-                for name, s in list(flight.sessions.items())}
+        return {
+            name: Vehicle(s, np.asarray(flight.fleet.vehicle(name).home, float))
+            for name, s in list(flight.sessions.items())
+        }
 
     return sources
 
 
 @contextlib.contextmanager
-def serving(opts: WebOptions, sources: Sources, *, title: str = "",
-            separation_m: float | None = None,
-            say: Callable[[str], None] = print) -> Iterator[WebServer | None]:
+def serving(
+    opts: WebOptions,
+    sources: Sources,
+    *,
+    title: str = "",
+    separation_m: float | None = None,
+    say: Callable[[str], None] = print,
+) -> Iterator[WebServer | None]:
     """Feed and server running for the ``with`` block (the server, or None when it could not
     start). At the end the feed polls once more and the pages get that last frame before the
     server stops."""

@@ -95,15 +95,17 @@ def list_runs(root: Path) -> list[dict[str, Any]]:
     out = []
     for d in found[:MAX_RUNS]:
         s = _summary(d)
-        out.append({
-            "path": d.relative_to(base).as_posix(),
-            "mission": s.get("mission") or s.get("fleet") or d.name,
-            "result": s.get("result"),
-            "rmse_m": s.get("rmse_m"),
-            "missed_periods": s.get("missed_periods"),
-            "has_report": (d / "report.md").is_file(),
-            "has_tlog": (d / "telemetry.tlog").is_file(),
-        })
+        out.append(
+            {
+                "path": d.relative_to(base).as_posix(),
+                "mission": s.get("mission") or s.get("fleet") or d.name,
+                "result": s.get("result"),
+                "rmse_m": s.get("rmse_m"),
+                "missed_periods": s.get("missed_periods"),
+                "has_report": (d / "report.md").is_file(),
+                "has_tlog": (d / "telemetry.tlog").is_file(),
+            }
+        )
     return out
 
 
@@ -112,14 +114,18 @@ def run_files(root: Path, rel: str) -> dict[str, Any]:
     d = resolve_under(root, rel)
     if not d.is_dir() or not _is_run(d):
         raise PathRefused("not a run directory")
-    files = sorted(p.name for p in d.iterdir()
-                   if p.is_file() and p.suffix in SERVED_SUFFIXES and not p.name.startswith("."))
+    files = sorted(
+        p.name
+        for p in d.iterdir()
+        if p.is_file() and p.suffix in SERVED_SUFFIXES and not p.name.startswith(".")
+    )
     report = d / "report.md"
     return {
         "path": d.relative_to(root.resolve()).as_posix(),
         "summary": _summary(d),
         "report_md": report.read_text(encoding="utf-8", errors="replace")
-        if report.is_file() else None,
+        if report.is_file()
+        else None,
         "images": [f for f in files if f.endswith(".png") or f.endswith(".svg")],
         "files": files,
         "has_tlog": (d / "telemetry.tlog").is_file(),
@@ -205,7 +211,8 @@ class ReplayCache:
         with self._lock:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(
-                    max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                    max_workers=1, mp_context=multiprocessing.get_context("spawn")
+                )
             pool = self._pool
         return pool.submit(tlog_replay, tlog).result(timeout=300)
 

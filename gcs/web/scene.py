@@ -38,13 +38,15 @@ def obstacles(mission: Mission, home: np.ndarray) -> list[dict[str, Any]]:
     out = []
     for i, ob in enumerate(mission.obstacles):
         c = np.asarray(ob.center, dtype=float) + home
-        out.append({
-            "name": ob.name or f"obstacle{i}",
-            "shape": ob.shape,
-            "center": [_r(c[0]), _r(c[1]), _r(c[2])],
-            "radius": _r(ob.radius),
-            "r_s": _r(ob.safety_radius),
-        })
+        out.append(
+            {
+                "name": ob.name or f"obstacle{i}",
+                "shape": ob.shape,
+                "center": [_r(c[0]), _r(c[1]), _r(c[2])],
+                "radius": _r(ob.radius),
+                "r_s": _r(ob.safety_radius),
+            }
+        )
     return out
 
 
@@ -55,9 +57,18 @@ def fences(mission: Mission, home: np.ndarray) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
     lo = np.asarray(mission.safety.geofence_min, dtype=float)[:2] + h
     hi = np.asarray(mission.safety.geofence_max, dtype=float)[:2] + h
-    out.append({"name": "geofence box", "kind": "box",
-                "polygon": [[_r(lo[0]), _r(lo[1])], [_r(hi[0]), _r(lo[1])],
-                            [_r(hi[0]), _r(hi[1])], [_r(lo[0]), _r(hi[1])]]})
+    out.append(
+        {
+            "name": "geofence box",
+            "kind": "box",
+            "polygon": [
+                [_r(lo[0]), _r(lo[1])],
+                [_r(hi[0]), _r(lo[1])],
+                [_r(hi[0]), _r(hi[1])],
+                [_r(lo[0]), _r(hi[1])],
+            ],
+        }
+    )
     for f in getattr(mission.safety, "fences", ()) or ():
         item: dict[str, Any] = {"name": f.name, "kind": str(f.kind)}
         if f.polygon is not None:
@@ -81,7 +92,8 @@ def vehicle_scene(name: str, mission: Mission, home: Any = None) -> dict[str, An
         "obstacles": obstacles(mission, h),
         "fences": fences(mission, h),
         "u_max": [_r(u) for u in np.asarray(mission.vehicle.model.u_max, dtype=float)],
-        "origin": None if origin is None else
-        {"lat": float(origin.lat), "lon": float(origin.lon), "alt": float(origin.alt)},
+        "origin": None
+        if origin is None
+        else {"lat": float(origin.lat), "lon": float(origin.lon), "alt": float(origin.alt)},
         "track_duration_s": _r(mission.plan.track_duration_s),
     }

@@ -78,8 +78,10 @@ def check_bind(host: str, port: int, *, public: bool, token: str | None) -> Bind
     a fresh random one. WebError otherwise."""
     if not is_loopback(host):
         if not public:
-            raise WebError(f"--web {host}:{port} listens beyond this machine: add --web-public "
-                           "(the page then needs the token printed at start)")
+            raise WebError(
+                f"--web {host}:{port} listens beyond this machine: add --web-public "
+                "(the page then needs the token printed at start)"
+            )
         token = token or secrets.token_urlsafe(24)
     return Bind(host, port, token or None)
 
@@ -127,10 +129,20 @@ class WebServer:
             bind = Bind(bind.host, free_port(bind.host), bind.token)
             self.bind = bind
         self.config = uvicorn.Config(
-            app, host=bind.host, port=bind.port, log_level="warning", access_log=False,
-            lifespan="off", log_config=None, ws="websockets-sansio", ws_max_size=WS_MAX_BYTES,
-            ws_ping_interval=20.0, ws_ping_timeout=20.0, limit_concurrency=max_connections,
-            h11_max_incomplete_event_size=MAX_HEAD_BYTES, timeout_keep_alive=5,
+            app,
+            host=bind.host,
+            port=bind.port,
+            log_level="warning",
+            access_log=False,
+            lifespan="off",
+            log_config=None,
+            ws="websockets-sansio",
+            ws_max_size=WS_MAX_BYTES,
+            ws_ping_interval=20.0,
+            ws_ping_timeout=20.0,
+            limit_concurrency=max_connections,
+            h11_max_incomplete_event_size=MAX_HEAD_BYTES,
+            timeout_keep_alive=5,
             timeout_graceful_shutdown=2,
         )
         self.server = uvicorn.Server(self.config)
@@ -154,8 +166,10 @@ class WebServer:
                 break
             time.sleep(0.02)
         self.server.should_exit = True
-        raise WebError(f"web view did not start on {self.bind.host}:{self.bind.port}"
-                       + (f": {self.failed}" if self.failed else ""))
+        raise WebError(
+            f"web view did not start on {self.bind.host}:{self.bind.port}"
+            + (f": {self.failed}" if self.failed else "")
+        )
 
     def _serve(self) -> None:
         try:

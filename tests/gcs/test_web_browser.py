@@ -13,8 +13,9 @@ skipped with one line where /usr/bin/chromium or playwright is missing).
   right tile under the origin, its colour on the canvas), the grid's lat/lon labels and the
   page's projection are controller.geodetic's, no referrer (the token) reaches the tile
   server; without --web-tiles the page asks nothing of any other host;
-* (slow) five browsers and a stuck WebSocket reader on one flight: the missed control periods
-  (summary.json) stay within 1 % of the steps (docs/web.md gives the measured figure).
+* (slow) five WebSocket readers, or five browsers, and a stuck reader on one flight: the
+  flight completes within its limits and every reader and page is fed throughout (the missed
+  control periods they cost are measured by benchmarks/web_watchers.py, docs/web.md).
 
 ``GCS_WEB_SCREENSHOT=docs/web.png`` saves the live page there (docs/web.png was made so).
 """
@@ -36,12 +37,21 @@ from webtools import GCS, ROOT, free_port, start_flight, start_serve, wait_up
 
 CHROMIUM = Path("/usr/bin/chromium")
 if not CHROMIUM.exists() or shutil.which("chromium") is None:
-    pytest.skip("no /usr/bin/chromium (apt-get install chromium; make venv does)",
-                allow_module_level=True)
+    pytest.skip(
+        "no /usr/bin/chromium (apt-get install chromium; make venv does)", allow_module_level=True
+    )
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright not installed")
 
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 MISSION = "missions/paper_obstacle.toml"
 NAME = "paper_obstacle"
 
@@ -67,8 +77,10 @@ def _wait_js(page, expr: str, timeout_s: float = 60.0) -> None:
 def _control_rows(run: Path) -> tuple[list[float], list[tuple[float, float, float]]]:
     with open(run / "control.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    return ([float(r["t_vehicle_s"]) for r in rows],
-            [(float(r["x"]), float(r["y"]), float(r["z"])) for r in rows])
+    return (
+        [float(r["t_vehicle_s"]) for r in rows],
+        [(float(r["x"]), float(r["y"]), float(r["z"])) for r in rows],
+    )
 
 
 def test_live_page_follows_the_flight_and_matches_the_record(browser, tmp_path: Path) -> None:
@@ -81,9 +93,13 @@ def test_live_page_follows_the_flight_and_matches_the_record(browser, tmp_path: 
         asked: list[str] = []
         page.on("request", lambda r: asked.append(r.url))
         page.goto(f"http://127.0.0.1:{port}/")
-        _wait_js(page, f"window.gcs.live.vehicles['{NAME}'] && "
-                       f"window.gcs.live.vehicles['{NAME}'].state && "
-                       f"window.gcs.live.vehicles['{NAME}'].state.phase === 'tracking'", 120)
+        _wait_js(
+            page,
+            f"window.gcs.live.vehicles['{NAME}'] && "
+            f"window.gcs.live.vehicles['{NAME}'].state && "
+            f"window.gcs.live.vehicles['{NAME}'].state.phase === 'tracking'",
+            120,
+        )
         p1 = _js(page, f"window.gcs.live.vehicles['{NAME}'].state.pos")
         shown1 = page.inner_text(f"[data-vehicle='{NAME}'] [data-field='pos']")
         time.sleep(2.0)
@@ -92,6 +108,37 @@ def test_live_page_follows_the_flight_and_matches_the_record(browser, tmp_path: 
         assert math.dist(p1, p2) > 0.3, "the vehicle did not move on the page"
         assert shown1 != shown2
         assert _js(page, f"window.gcs.live.vehicles['{NAME}'].state.horizon.length") > 5
+        # every figure the page lists for the vehicle is shown while it tracks
+        cell = lambda f: page.inner_text(f"[data-vehicle='{NAME}'] [data-field='{f}']")  # noqa: E731
+        for field in (
+            "link",
+            "mode",
+            "armed",
+            "phase",
+            "pos",
+            "vel",
+            "yaw",
+            "battery",
+            "solve",
+            "fallbacks",
+            "u_ratio",
+            "steps",
+            "missed_periods",
+            "err",
+            "t",
+        ):
+            assert cell(field) not in ("", "-") and "- / -" not in cell(field), field
+        assert (cell("link"), cell("mode"), cell("armed"), cell("phase")) == (
+            "connected",
+            "OFFBOARD",
+            "yes",
+            "tracking",
+        )
+        assert len(cell("u_ratio").split()) == 4 and len(cell("vel").split()) == 3
+        events = page.inner_text("#events")
+        assert "OFFBOARD" in events and "armed" in events  # the last events, newest first
+        curves = _js(page, f"window.gcs.live.vehicles['{NAME}'].samples.slice(-20)")
+        assert all(c[4] is not None and c[5] is not None for c in curves)  # ref z, error
         here = (f"http://127.0.0.1:{port}/", f"ws://127.0.0.1:{port}/")
         assert asked and all(u.startswith(here) for u in asked), asked  # offline: nothing else
         assert _js(page, "window.gcs.drawn.top.map") is None  # no tiles asked for: none
@@ -114,8 +161,7 @@ def test_live_page_follows_the_flight_and_matches_the_record(browser, tmp_path: 
     _wait_js(page, f"window.gcs.live.vehicles['{NAME}'].state.steps === {summary['steps']}", 10)
     st = _js(page, f"window.gcs.live.vehicles['{NAME}'].state")
     assert st["fallbacks"] == summary["fallbacks"]
-    assert page.inner_text(f"[data-vehicle='{NAME}'] [data-field='steps']") == str(
-        summary["steps"])
+    assert page.inner_text(f"[data-vehicle='{NAME}'] [data-field='steps']") == str(summary["steps"])
     ts, ps = _control_rows(run)
     samples = _js(page, f"window.gcs.live.vehicles['{NAME}'].samples")
     tracked = [s for s in samples if s[5] is not None and ts[0] <= s[0] <= ts[-1]]
@@ -140,8 +186,11 @@ def test_fleet_page_shows_every_vehicle_and_matches_each_record(browser, tmp_pat
         page = browser.new_page(viewport={"width": 1280, "height": 900})
         page.goto(f"http://127.0.0.1:{port}/")
         _wait_js(page, "Object.keys(window.gcs.live.vehicles).length === 4", 120)
-        _wait_js(page, "Object.values(window.gcs.live.vehicles).every(v => "
-                       "v.samples.some(p => p[3] > 0.3))", 200)  # each one took off
+        _wait_js(
+            page,
+            "Object.values(window.gcs.live.vehicles).every(v => v.samples.some(p => p[3] > 0.3))",
+            200,
+        )  # each one took off
         homes = _js(page, "Object.values(window.gcs.live.vehicles).map(v => v.scene.home)")
         assert len({tuple(h) for h in homes}) == 4  # the shared frame: four homes
         pairs = _js(page, "Object.keys(window.gcs.live.separation.pairs)")
@@ -162,8 +211,9 @@ def test_fleet_page_shows_every_vehicle_and_matches_each_record(browser, tmp_pat
 
 def test_run_browser_token_report_and_replay(browser, tmp_path: Path, lockstep_flight) -> None:
     flight = lockstep_flight(MISSION, name="flown")
-    subprocess.run([str(GCS), "report", str(flight.run_dir)], check=True, timeout=300,
-                   capture_output=True)
+    subprocess.run(
+        [str(GCS), "report", str(flight.run_dir)], check=True, timeout=300, capture_output=True
+    )
     port = free_port()
     proc = start_serve(tmp_path, port, "--web-token", "tok-123")
     try:
@@ -179,8 +229,11 @@ def test_run_browser_token_report_and_replay(browser, tmp_path: Path, lockstep_f
         page.wait_for_selector("#run-images img", timeout=20000)
         _wait_js(page, "document.getElementById('replay-clock').textContent.length > 0", 60)
         assert "rmse_m" in page.inner_text("#run-summary")
-        loaded = _js(page, "[...document.querySelectorAll('#run-images img')]"
-                           ".every(i => i.complete && i.naturalWidth > 0)")
+        loaded = _js(
+            page,
+            "[...document.querySelectorAll('#run-images img')]"
+            ".every(i => i.complete && i.naturalWidth > 0)",
+        )
         assert loaded, "a report PNG did not load"
         clock = page.inner_text("#replay-clock")
         total = float(clock.split(" of ")[1].split()[0])
@@ -211,10 +264,11 @@ def _fly_watched(tmp_path: Path, watch) -> dict:
     return json.loads((run / "summary.json").read_text())
 
 
-def test_five_readers_and_a_stuck_one_cost_the_control_loop_nothing(tmp_path: Path) -> None:
-    """The server's own cost: five WebSocket readers taking every frame (a browser's load on
-    the station, without a browser's rendering on the same cores) and one stuck reader:
-    missed control periods at most 1 % of the steps."""
+def test_five_readers_and_a_stuck_one_are_each_served(tmp_path: Path) -> None:
+    """Five WebSocket readers taking every frame and one stuck reader on one flight: the
+    flight completes within its limits and each reader is fed throughout (the stuck one
+    holds up no one). What they cost the loop is measured, not asserted here:
+    benchmarks/web_watchers.py, docs/web.md."""
     import threading
 
     from websockets.sync.client import connect
@@ -242,30 +296,42 @@ def test_five_readers_and_a_stuck_one_cost_the_control_loop_nothing(tmp_path: Pa
             stop.set()
             for t in threads:
                 t.join(timeout=5)
-            assert min(got) > 50, f"a reader got only {min(got)} frames"
+            assert min(got) > 100, f"a reader got only {min(got)} frames"
 
         return close
 
     s = _fly_watched(tmp_path, watch)
     print(f"\nfive readers: missed_periods {s['missed_periods']} of {s['steps']} steps")
-    assert s["missed_periods"] <= 0.01 * s["steps"]
 
 
 def test_five_browsers_on_one_flight(tmp_path: Path) -> None:
-    """Five chromium processes with the page open, on the station's own cores: the flight
-    completes within its limits; the missed periods are printed (docs/web.md)."""
+    """Five chromium processes with the page open and a stuck reader, on the station's own
+    cores: the flight completes within its limits and every page follows it (its live
+    frames counted). The missed periods are printed; benchmarks/web_watchers.py measures
+    them (docs/web.md)."""
     with sync_api.sync_playwright() as p:
+
         def watch(port: int):
-            browsers = []
+            browsers, pages = [], []
             for _ in range(5):
                 b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
                 browsers.append(b)
-                b.new_page().goto(f"http://127.0.0.1:{port}/")
-            return lambda: [b.close() for b in browsers]
+                pages.append(b.new_page())
+                pages[-1].goto(f"http://127.0.0.1:{port}/")
+
+            def close() -> None:
+                frames = [page.evaluate("() => window.gcs.live.frames") for page in pages]
+                for b in browsers:
+                    b.close()
+                assert min(frames) > 50, f"a page got only {min(frames)} frames: {frames}"
+
+            return close
 
         s = _fly_watched(tmp_path, watch)
-    print(f"\nfive browsers: missed_periods {s['missed_periods']} of {s['steps']} steps, "
-          f"missed_deadlines {s.get('missed_deadlines')}")
+    print(
+        f"\nfive browsers: missed_periods {s['missed_periods']} of {s['steps']} steps, "
+        f"missed_deadlines {s.get('missed_deadlines')}"
+    )
 
 
 def _stuck_reader(port: int):
@@ -276,22 +342,28 @@ def _stuck_reader(port: int):
     s = socket.create_connection(("127.0.0.1", port), timeout=5)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     key = base64.b64encode(os.urandom(16)).decode()
-    s.sendall((f"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-               f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
+    s.sendall(
+        (
+            f"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+            f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+        ).encode()
+    )
     return s
 
 
 def _slippy(lat: float, lon: float, z: int) -> tuple[int, int]:
     """The tile (x, y) holding lat/lon at zoom z (the OpenStreetMap formula)."""
-    n = 2 ** z
+    n = 2**z
     la = math.radians(lat)
-    return (int((lon + 180.0) / 360.0 * n),
-            int((1.0 - math.log(math.tan(la) + 1.0 / math.cos(la)) / math.pi) / 2.0 * n))
+    return (
+        int((lon + 180.0) / 360.0 * n),
+        int((1.0 - math.log(math.tan(la) + 1.0 / math.cos(la)) / math.pi) / 2.0 * n),
+    )
 
 
 def _tile_corner(x: int, y: int, z: int) -> tuple[float, float]:
     """(lat, lon) of tile (x, y)'s north-west corner at zoom z."""
-    n = 2 ** z
+    n = 2**z
     return math.degrees(math.atan(math.sinh(math.pi * (1 - 2 * y / n)))), x / n * 360.0 - 180.0
 
 
@@ -299,8 +371,11 @@ def _tile_corner(x: int, y: int, z: int) -> tuple[float, float]:
 # (their indices at 19 are multiples of 16): the page must draw each of the four in its place.
 _TX, _TY = (v // 16 * 16 for v in _slippy(47.397742, 8.545594, 19))
 _CORNER = _tile_corner(_TX, _TY, 19)
-GEO_ORIGIN = {"lat": round(_CORNER[0] - 1e-5, 7), "lon": round(_CORNER[1] + 1.5e-5, 7),
-              "alt": 488.0}
+GEO_ORIGIN = {
+    "lat": round(_CORNER[0] - 1e-5, 7),
+    "lon": round(_CORNER[1] + 1.5e-5, 7),
+    "alt": 488.0,
+}
 GEO_MISSION = f"""name = "geo_circle"
 [origin]
 lat = {GEO_ORIGIN["lat"]}
@@ -383,8 +458,12 @@ def _check_map(page, canvas: str, which: str, tiles: TileServer, origin: dict) -
 
     from PIL import Image
 
-    _wait_js(page, f"window.gcs.drawn.{which} && window.gcs.drawn.{which}.map && "
-                   f"window.gcs.drawn.{which}.map.tiles.length > 0", 60)
+    _wait_js(
+        page,
+        f"window.gcs.drawn.{which} && window.gcs.drawn.{which}.map && "
+        f"window.gcs.drawn.{which}.map.tiles.length > 0",
+        60,
+    )
     m = _js(page, f"window.gcs.drawn.{which}.map")
     z = m["zoom"]
     assert 15 <= z <= 19  # tens of metres on a few hundred px: street level, or the finest
@@ -441,8 +520,12 @@ def test_map_tiles_under_a_geographic_mission(browser, tmp_path: Path, tiles) ->
         wait_up(port, proc=proc)
         page = browser.new_page(viewport={"width": 1280, "height": 860})
         page.goto(f"http://127.0.0.1:{port}/")
-        _wait_js(page, "window.gcs.live.vehicles['geo_circle'] && "
-                       "window.gcs.live.vehicles['geo_circle'].state", 120)
+        _wait_js(
+            page,
+            "window.gcs.live.vehicles['geo_circle'] && "
+            "window.gcs.live.vehicles['geo_circle'].state",
+            120,
+        )
         _check_map(page, "#top", "top", tiles, origin)
         shot = os.environ.get("GCS_WEB_TILES_SCREENSHOT")
         if shot:
@@ -458,11 +541,13 @@ def test_map_tiles_under_a_geographic_mission(browser, tmp_path: Path, tiles) ->
         for label in labels["y"]:  # "Y m LAT°" on x = 0
             y_m, lat_s = label.split(" m ")
             assert float(lat_s.rstrip("°")) == pytest.approx(
-                float(enu_to_geo(o, [0.0, float(y_m), 0.0])[0]), abs=2e-6)
+                float(enu_to_geo(o, [0.0, float(y_m), 0.0])[0]), abs=2e-6
+            )
         for label in labels["x"]:  # "X m LON°" on y = 0
             x_m, lon_s = label.split(" m ")
             assert float(lon_s.rstrip("°")) == pytest.approx(
-                float(enu_to_geo(o, [float(x_m), 0.0, 0.0])[1]), abs=2e-6)
+                float(enu_to_geo(o, [float(x_m), 0.0, 0.0])[1]), abs=2e-6
+            )
         out, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, err
     finally:

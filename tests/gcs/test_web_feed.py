@@ -20,7 +20,7 @@ from gcs.web.scene import vehicle_scene
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "missions/paper_obstacle.toml"
-GEO = '''name = "geo"
+GEO = """name = "geo"
 [origin]
 lat = 47.397742
 lon = 8.545594
@@ -38,7 +38,7 @@ kind = "exclusion"
 name = "tree"
 center = [4, 4]
 radius = 1.5
-'''
+"""
 
 
 def test_scene_of_the_paper_mission() -> None:
@@ -46,8 +46,9 @@ def test_scene_of_the_paper_mission() -> None:
     sc = vehicle_scene("v", m)
     assert len(sc["reference"]) == 300
     ref = np.asarray(sc["reference"])
-    expected = np.array([m.reference.sample(0.0).eta[:3], m.reference.sample(
-        m.plan.track_duration_s).eta[:3]])
+    expected = np.array(
+        [m.reference.sample(0.0).eta[:3], m.reference.sample(m.plan.track_duration_s).eta[:3]]
+    )
     assert np.allclose(ref[[0, -1]], expected, atol=1e-3)
     (ob,) = sc["obstacles"]
     assert ob["radius"] == pytest.approx(m.obstacles[0].radius)

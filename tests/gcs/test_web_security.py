@@ -43,8 +43,11 @@ def _serve(tmp_path: Path, runs: Path, token: str | None = None, max_clients: in
     session = FlightSession(load_mission(ROOT / MISSION), "udpin:127.0.0.1:9", tmp_path / "live")
     feed = LiveFeed(lambda: {"demo": Vehicle(session, np.zeros(3))})
     feed.start()
-    server = WebServer(build_app(feed, runs, token=token, max_clients=max_clients),
-                       Bind("127.0.0.1", free_port(), token), max_connections=32)
+    server = WebServer(
+        build_app(feed, runs, token=token, max_clients=max_clients),
+        Bind("127.0.0.1", free_port(), token),
+        max_connections=32,
+    )
     server.start()
     return server, feed, session
 
@@ -74,16 +77,68 @@ def test_only_get_and_head(server: WebServer) -> None:
     _up(port)
 
 
+def _tree(root: Path) -> dict[str, tuple[int, int]]:
+    """Every file under ``root``: (size, mtime ns), symlinks not followed."""
+    return {
+        str(p.relative_to(root)): (p.lstat().st_size, p.lstat().st_mtime_ns)
+        for p in sorted(root.rglob("*"))
+    }
+
+
+def test_no_route_changes_a_file(server: WebServer, runs: Path, tmp_path: Path) -> None:
+    """Every route, asked every way (GET, HEAD, the refused methods, bodies, the WebSocket
+    with text): the files under the run folder, and the one beside it, are as they were."""
+    port = server.bind.port
+    secret = tmp_path / "secret.png"
+    before = (_tree(runs), secret.stat().st_mtime_ns, secret.read_bytes())
+    run = "20260101T000000Z_demo"
+    targets = [
+        "/",
+        "/api/info",
+        "/api/runs",
+        f"/api/run/{run}",
+        f"/api/replay/{run}",
+        f"/runs/{run}/plot.png",
+        f"/runs/{run}/report.md",
+        f"/runs/{run}/summary.json",
+        "/static/app.js",
+    ]
+    for target in targets:
+        for method in ("GET", "HEAD", "POST", "PUT", "DELETE", "PATCH"):
+            get(port, target, method=method)
+        raw_request(
+            port,
+            f"PUT {target} HTTP/1.1\r\nHost: x\r\nContent-Length: 5\r\n"
+            f"Connection: close\r\n\r\nhello".encode(),
+        )
+    from websockets.sync.client import connect
+
+    with connect(f"ws://127.0.0.1:{port}/ws") as ws:
+        ws.recv(timeout=10)
+        ws.send('{"write": "summary.json"}')
+    assert (_tree(runs), secret.stat().st_mtime_ns, secret.read_bytes()) == before
+    _up(port)
+
+
 def test_path_traversal_refused(server: WebServer, runs: Path) -> None:
     port = server.bind.port
     good = "/runs/20260101T000000Z_demo/plot.png"
     assert get(port, good) == (200, b"\x89PNG fake")
     for target in (
-        "/runs/../secret.png", "/runs/..%2Fsecret.png", "/runs/%2e%2e/secret.png",
-        "/runs/20260101T000000Z_demo/../../secret.png", "/runs/%2E%2E%2Fsecret.png",
-        "/runs/escape/secret.png", "/runs//etc/passwd", "/runs/%2Fetc%2Fpasswd",
-        "/api/run/..", "/api/run/%2e%2e", "/api/replay/../..", "/runs/.%2e/secret.png",
-        "/runs/20260101T000000Z_demo/%00.png", "/runs/..\\secret.png",
+        "/runs/../secret.png",
+        "/runs/..%2Fsecret.png",
+        "/runs/%2e%2e/secret.png",
+        "/runs/20260101T000000Z_demo/../../secret.png",
+        "/runs/%2E%2E%2Fsecret.png",
+        "/runs/escape/secret.png",
+        "/runs//etc/passwd",
+        "/runs/%2Fetc%2Fpasswd",
+        "/api/run/..",
+        "/api/run/%2e%2e",
+        "/api/replay/../..",
+        "/runs/.%2e/secret.png",
+        "/runs/20260101T000000Z_demo/%00.png",
+        "/runs/..\\secret.png",
     ):
         code, body = get(port, target)
         assert code in (400, 404), (target, code)
@@ -97,11 +152,17 @@ def test_oversized_requests_refused(server: WebServer) -> None:
     big_header = "X-Big: " + "b" * 40000 + "\r\n"
     code, _ = get(port, "/", headers=big_header)
     assert code in (None, 400, 413, 431)
-    code, _ = raw_request(port, b"GET / HTTP/1.1\r\nHost: x\r\nContent-Length: 100000\r\n"
-                                b"Connection: close\r\n\r\n" + b"z" * 1000)
+    code, _ = raw_request(
+        port,
+        b"GET / HTTP/1.1\r\nHost: x\r\nContent-Length: 100000\r\n"
+        b"Connection: close\r\n\r\n" + b"z" * 1000,
+    )
     assert code == 413
-    code, _ = raw_request(port, b"GET / HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n"
-                                b"Connection: close\r\n\r\n5\r\nhello\r\n0\r\n\r\n")
+    code, _ = raw_request(
+        port,
+        b"GET / HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n"
+        b"Connection: close\r\n\r\n5\r\nhello\r\n0\r\n\r\n",
+    )
     assert code == 413
     _up(port)
 
@@ -109,9 +170,13 @@ def test_oversized_requests_refused(server: WebServer) -> None:
 def _ws_handshake(port: int) -> socket.socket:
     s = socket.create_connection(("127.0.0.1", port), timeout=5)
     key = base64.b64encode(os.urandom(16)).decode()
-    s.sendall((f"GET /ws HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\n"
-               f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
-               f"Sec-WebSocket-Version: 13\r\n\r\n").encode())
+    s.sendall(
+        (
+            f"GET /ws HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\n"
+            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+            f"Sec-WebSocket-Version: 13\r\n\r\n"
+        ).encode()
+    )
     head = b""
     while b"\r\n\r\n" not in head:
         head += s.recv(4096)
@@ -144,15 +209,18 @@ def _masked(opcode: int, payload: bytes, fin: bool = True, rsv: int = 0) -> byte
     return head + mask + bytes(c ^ mask[i % 4] for i, c in enumerate(payload))
 
 
-@pytest.mark.parametrize("frame", [
-    b"\x81\x05hello",  # unmasked client frame
-    _masked(0x3, b"reserved opcode"),
-    _masked(0x1, b"rsv bits", rsv=0x40),
-    _masked(0x1, b"\xff\xfe not utf-8"),
-    _masked(0x9, b"p" * 200),  # a control frame longer than 125 bytes
-    _masked(0x1, b"x" * 10000),  # above ws_max_size
-    b"\x00\xff" + os.urandom(64),  # noise
-])
+@pytest.mark.parametrize(
+    "frame",
+    [
+        b"\x81\x05hello",  # unmasked client frame
+        _masked(0x3, b"reserved opcode"),
+        _masked(0x1, b"rsv bits", rsv=0x40),
+        _masked(0x1, b"\xff\xfe not utf-8"),
+        _masked(0x9, b"p" * 200),  # a control frame longer than 125 bytes
+        _masked(0x1, b"x" * 10000),  # above ws_max_size
+        b"\x00\xff" + os.urandom(64),  # noise
+    ],
+)
 def test_malformed_websocket_frames_refused(server: WebServer, frame: bytes) -> None:
     port = server.bind.port
     s = _ws_handshake(port)
@@ -257,9 +325,23 @@ def test_public_address_needs_the_flag(tmp_path: Path) -> None:
 
     from webtools import GCS
 
-    res = subprocess.run([str(GCS), "run", str(ROOT / MISSION), "--headless", "--lockstep",
-                          "--web", "0.0.0.0:8000", "--out", str(tmp_path / "run2")],
-                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    res = subprocess.run(
+        [
+            str(GCS),
+            "run",
+            str(ROOT / MISSION),
+            "--headless",
+            "--lockstep",
+            "--web",
+            "0.0.0.0:8000",
+            "--out",
+            str(tmp_path / "run2"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert res.returncode == 2 and "--web-public" in res.stderr
     assert not (tmp_path / "run2").exists()  # nothing was started
 
@@ -346,3 +428,70 @@ def session_feed(tmp_path: Path):
     feed.poll()
     yield feed
     session.close()
+
+
+@pytest.mark.integration
+def test_a_server_that_fails_mid_flight_leaves_the_flight_as_it_was(
+    tmp_path: Path, lockstep_flight
+) -> None:
+    """The web server's event loop raises while the vehicle is tracking (a page connected):
+    only the server ends (WebServer.failed says why); the flight, in the same process,
+    completes and is the same, message for message, as one flown with no web view."""
+    import threading
+
+    from gcs.bundled_mock import bundled_mock
+    from gcs.engine.headless import run_mission
+    from gcs.testing import compare_flights
+    from gcs.web.live import serving, session_sources, web_options
+
+    path = (ROOT / MISSION).resolve()
+    m = load_mission(path)
+    out = tmp_path / "crashed"
+    holder: dict = {}
+    said: list[str] = []
+    crash = threading.Event()
+    opts = web_options(f"127.0.0.1:{free_port()}", runs_root=tmp_path)
+    with (
+        bundled_mock(
+            path,
+            1.0,
+            log_dir=out / "mock",
+            options={"seed": "0", "lockstep": True},
+            max_wall_s=600.0,
+        ) as mock,
+        serving(opts, session_sources(lambda: holder.get("s")), say=said.append) as srv,
+    ):
+        assert srv is not None and srv.alive
+        ticking = srv.server.on_tick
+
+        async def on_tick(counter: int) -> bool:
+            if crash.is_set():
+                raise RuntimeError("the web server's loop failed (test)")
+            return await ticking(counter)
+
+        srv.server.on_tick = on_tick
+        page = _ws_handshake(opts.bind.port)
+
+        def crash_when_tracking() -> None:
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline:
+                s = holder.get("s")
+                if s is not None and s.snapshot().phase == "tracking":
+                    crash.set()
+                    return
+                time.sleep(0.01)
+
+        watcher = threading.Thread(target=crash_when_tracking, daemon=True)
+        watcher.start()
+        res = run_mission(
+            m, mock.gcs_url, out, lockstep=True, on_session=lambda s: holder.__setitem__("s", s)
+        )
+        watcher.join(timeout=5)
+        assert crash.is_set(), "the flight never tracked"
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and srv.alive:
+            time.sleep(0.05)
+        assert not srv.alive and "failed (test)" in srv.failed
+        page.close()
+    assert res.exit_code == 0, res.reason
+    assert compare_flights(out, lockstep_flight(MISSION, name="plain").run_dir) == []

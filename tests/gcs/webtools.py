@@ -24,16 +24,33 @@ def free_port() -> int:
 
 def start_flight(mission: str, out: Path, port: int, *extra: str) -> subprocess.Popen:
     """``gcs run MISSION --headless --web 127.0.0.1:PORT --out OUT --quiet EXTRA...``."""
-    cmd = [str(GCS), "run", str(ROOT / mission), "--headless", "--web", f"127.0.0.1:{port}",
-           "--out", str(out), "--quiet", *extra]
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    cmd = [
+        str(GCS),
+        "run",
+        str(ROOT / mission),
+        "--headless",
+        "--web",
+        f"127.0.0.1:{port}",
+        "--out",
+        str(out),
+        "--quiet",
+        *extra,
+    ]
+    return subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
 
 
 def start_serve(root: Path, port: int, *extra: str) -> subprocess.Popen:
     cmd = [str(GCS), "serve", str(root), "--web", f"127.0.0.1:{port}", *extra]
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    return subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
 
 
 def raw_request(port: int, data: bytes, timeout: float = 5.0) -> tuple[int | None, bytes]:
@@ -86,8 +103,9 @@ def wait_up(port: int, timeout_s: float = 60.0, proc: subprocess.Popen | None = 
     raise AssertionError(f"web view on port {port} not up after {timeout_s} s")
 
 
-def ws_messages(port: int, token: str | None = None, count: int = 1,
-                timeout: float = 10.0) -> list[dict[str, Any]]:
+def ws_messages(
+    port: int, token: str | None = None, count: int = 1, timeout: float = 10.0
+) -> list[dict[str, Any]]:
     """The first ``count`` messages the live WebSocket sends, parsed."""
     from websockets.sync.client import connect
 
