@@ -146,7 +146,8 @@ def _thin(n: int, k: int) -> np.ndarray:
 
 
 def tlog_replay(tlog: Path) -> dict[str, Any]:
-    """The track of the first vehicle in ``tlog``: ``t`` (vehicle s from the first sample), ``p``
+    """The track of the first vehicle in ``tlog``: ``t`` (vehicle s from the first sample,
+    which is at vehicle time ``t0`` s: control.csv's ``t_vehicle_s`` = ``t0 + t``), ``p``
     ([x, y, z] ENU m from home) and ``yaw`` (rad, CCW from east) per sample, thinned to
     :data:`REPLAY_POINTS` (LOCAL_POSITION_NED; heading from the latest ATTITUDE)."""
     from pymavlink import mavutil
@@ -186,6 +187,7 @@ def tlog_replay(tlog: Path) -> dict[str, Any]:
     t0 = ts[0] if ts else 0.0
     return {
         "sysid": sysid,
+        "t0": round(t0, 3),
         "t": [round(ts[i] - t0, 3) for i in idx],
         "p": [[round(c, 3) for c in ps[i]] for i in idx],
         "yaw": [round(math.atan2(math.sin(yaws[i]), math.cos(yaws[i])), 4) for i in idx],

@@ -238,6 +238,24 @@ def test_run_browser_token_report_and_replay(browser, tmp_path: Path, lockstep_f
         clock = page.inner_text("#replay-clock")
         total = float(clock.split(" of ")[1].split()[0])
         assert total > 20.0  # take-off, the 20 s circle, hold and landing
+        report = (flight.run_dir / "report.md").read_text()
+        assert page.inner_text("#run-report").strip() == report.strip()  # the report.md made
+        # the replay's numbers are the record's: its samples where control.csv has a step at
+        # the same vehicle time (t0 + t) are at that step's position
+        rep = _js(page, "window.gcs.replay()")
+        ts, ps = _control_rows(flight.run_dir)
+        close = total_in = 0
+        for t, p in zip(rep["t"], rep["p"], strict=True):
+            tv = rep["t0"] + t
+            if not ts[0] <= tv <= ts[-1]:
+                continue
+            i = min(bisect.bisect_left(ts, tv), len(ts) - 1)
+            j = min((i, max(i - 1, 0)), key=lambda k: abs(ts[k] - tv))
+            if abs(ts[j] - tv) < 0.005:  # the same LOCAL_POSITION_NED sample
+                total_in += 1
+                close += math.dist(p, ps[j]) < 0.01
+        assert total_in > 100 and close == total_in, f"{close} of {total_in} replay samples"
+        assert clock.endswith(f"z {rep['p'][-1][2]:.2f} m")  # the slider at the end
     finally:
         proc.terminate()
         proc.wait(timeout=20)

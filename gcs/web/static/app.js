@@ -23,7 +23,8 @@ const live = { vehicles: {}, order: [], separation: null, separation_m: null, se
 let TILES = null;
 /* what the top views drew last (their frame, grid labels and tiles), for the browser tests */
 const drawn = { top: null, replay: null };
-window.gcs = { live, drawn, trackLen: (n) => (live.vehicles[n] ? live.vehicles[n].samples.length : 0) };
+window.gcs = { live, drawn, trackLen: (n) => (live.vehicles[n] ? live.vehicles[n].samples.length : 0),
+               replay: () => replay };
 
 function fmt(v, d = 2, unit = "") {
   if (v == null || (typeof v === "number" && !isFinite(v))) return "-";
