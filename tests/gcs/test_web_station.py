@@ -112,6 +112,38 @@ def test_bad_web_options_are_one_line_exit_2(
     assert not (tmp_path / "run").exists()  # nothing flown
 
 
+def test_the_runners_hand_web_to_the_apps(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """run_app and run_fleet_app build their app with the options they were given."""
+    import gcs.fleet.tui
+    import gcs.tui.app
+    from gcs.fleet import load_fleet
+
+    built: list[Any] = []
+    monkeypatch.setattr(gcs.tui.app.GroundStationApp, "run", lambda self: built.append(self))
+    monkeypatch.setattr(gcs.fleet.tui.FleetApp, "run", lambda self: built.append(self) or 0)
+    opts = web_options("127.0.0.1:0")
+    gcs.tui.app.run_app(Path(HOVER), None, None, 1.0, REPO / "missions", None, web=opts)
+    gcs.fleet.tui.run_fleet_app(load_fleet(SWAP), tmp_path / "fleet", 1.0, web=opts)
+    assert [type(a).__name__ for a in built] == ["GroundStationApp", "FleetApp"]
+    assert all(a.web is opts for a in built)
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["--web-tiles", "ftp://tiles/{z}/{x}/{y}"], "http://"),
+        (["--web", "0.0.0.0:8765"], "--web-public"),
+    ],
+)
+def test_serve_refuses_bad_web_options_in_one_line(
+    args: list[str], named: str, tmp_path: Path
+) -> None:
+    res = CliRunner().invoke(cli_app, ["serve", str(tmp_path), *args])
+    assert res.exit_code == 2, res.output
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and named in lines[0], res.stderr
+
+
 # ------------------------------------------------------------------ a live reader
 class Reader:
     """A WebSocket reader on a thread of its own: the latest state of every vehicle, the
