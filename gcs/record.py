@@ -99,6 +99,9 @@ def control_columns(obstacle_names: Sequence[str]) -> list[str]:
 
 
 def _fmt(v: Any) -> str:
+    t = type(v)
+    if t is float:  # the common case first: a step row is mostly Python floats
+        return "nan" if v != v else repr(round(v, 9))
     if isinstance(v, bool | np.bool_):
         return "1" if v else "0"
     if isinstance(v, int | np.integer):
@@ -200,10 +203,10 @@ class FlightRecord:
         t_nom = row.t_ref_s if row.t_nominal_s is None else row.t_nominal_s
         values: list[Any] = [row.step, row.t_vehicle_s, row.t_ref_s, t_nom, row.ref_rate,
                              row.phase]
-        values += list(x) + list(ref) + list(np.asarray(row.ref_eta_dot, dtype=float))
+        values += x.tolist() + ref.tolist() + np.asarray(row.ref_eta_dot, dtype=float).tolist()
         values += [err, yaw_err]
-        values += list(u_sent) + list(np.asarray(row.u_nmpc, dtype=float))
-        values += list(np.asarray(row.h, dtype=float))
+        values += u_sent.tolist() + np.asarray(row.u_nmpc, dtype=float).tolist()
+        values += np.asarray(row.h, dtype=float).tolist()
         values += [
             row.V,
             row.margin,
@@ -220,7 +223,7 @@ class FlightRecord:
             row.constraint,
         ]
         w = row.wind_estimate
-        values += [math.nan] * 3 if w is None else list(np.asarray(w, dtype=float).reshape(3))
+        values += [math.nan] * 3 if w is None else np.asarray(w, dtype=float).reshape(3).tolist()
         values += clear
         with self._lock:
             if self._closed:
