@@ -144,6 +144,23 @@ def test_serve_refuses_bad_web_options_in_one_line(
     assert len(lines) == 1 and named in lines[0], res.stderr
 
 
+def test_the_url_said_carries_the_token(tmp_path: Path) -> None:
+    """What a station shows (gcs fly's Events panel, gcs run's stderr) is the page's URL with
+    its token; the page without it is refused."""
+    from webtools import get
+
+    from gcs.web.live import serving
+
+    said: list[str] = []
+    opts = web_options("127.0.0.1:0", token="s3cret", runs_root=tmp_path)
+    with serving(opts, lambda: {}, say=said.append) as srv:
+        assert srv is not None
+        (line,) = said
+        assert line == f"web view (read-only): http://127.0.0.1:{srv.bind.port}/?token=s3cret"
+        assert get(srv.bind.port, "/")[0] == 401
+        assert get(srv.bind.port, "/?token=s3cret")[0] == 200
+
+
 # ------------------------------------------------------------------ a live reader
 class Reader:
     """A WebSocket reader on a thread of its own: the latest state of every vehicle, the
