@@ -96,6 +96,8 @@ def test_web_reaches_the_terminal_station(
         (["--web", "8000", "--web-tiles", "ftp://tiles/{z}/{x}/{y}"], "http://"),
         (["--web", "8000", "--web-tiles", "http://tiles/{z}/{x}.png"], "{y}"),
         (["--web", "8000", "--web-tiles", 'http://t/{z}/{x}/{y}"onerror=x'], "quotes"),
+        (["--web", "8000", "--web-tiles", "http://t/{z}/{x}/{y} .png"], "blanks"),
+        (["--web", "8000", "--web-tiles", "http://t/" + "a" * 600 + "/{z}/{x}/{y}"], "512"),
         (["--web-tiles", "http://t/{z}/{x}/{y}.png"], "needs --web"),
         (["--web-public"], "needs --web"),
     ],
