@@ -163,6 +163,71 @@ def test_the_url_said_carries_the_token(tmp_path: Path) -> None:
         assert get(srv.bind.port, "/?token=s3cret")[0] == 200
 
 
+def test_the_page_follows_the_stations_mission(tmp_path: Path) -> None:
+    """gcs fly --web: no vehicle on the page before connecting; the connected session's after
+    ``c``; none once another mission is loaded; after quitting, the last one's state stays
+    (the server stops with the app)."""
+    from gcs.engine import FlightSession
+    from gcs.mission import load_mission
+    from gcs.tui.app import FlightScreen, GroundStationApp
+    from gcs.tui.session import PreflightInfo
+    from gcs.tui.view import FlightView
+    from gcs.web.feed import LiveFeed
+    from gcs.web.live import adapter_sources
+
+    real = FlightSession(load_mission(PAPER), "udpin:127.0.0.1:9", tmp_path / "s")
+
+    class Pushed:  # what the app and the web view use of a SessionAdapter
+        def __init__(self, mission: Any) -> None:
+            self.mission, self.run_dir = mission, real.run_dir
+            self.url, self.owns_vehicle = "fake", True
+
+        def start(self) -> None:
+            pass
+
+        def preflight(self) -> PreflightInfo:
+            return PreflightInfo(True, "PASSED")
+
+        def snapshot(self) -> Any:
+            return real.snapshot()
+
+        def view(self) -> FlightView:
+            return FlightView()
+
+        def drain_events(self) -> list:
+            return []
+
+        def close(self) -> None:
+            pass
+
+    app = GroundStationApp(mission_path=PAPER, session_factory=Pushed)
+    feed = LiveFeed(adapter_sources(lambda: app._watched))
+
+    def on_page() -> list[str]:
+        feed.poll()
+        return list(json.loads(feed.initial()[1])["vehicles"])
+
+    async def drive() -> None:
+        async with app.run_test(size=(140, 42)) as pilot:
+            await _until(pilot, lambda: isinstance(app.screen, FlightScreen), 10, "screen")
+            assert on_page() == []
+            await pilot.press("c")
+            await _until(pilot, lambda: app.preflight is not None, 10, "preflight")
+            assert on_page() == ["paper_obstacle"]
+            app._set_mission(load_mission(HOVER))
+            assert on_page() == []
+            await pilot.press("escape")
+            await pilot.press("c")
+            await _until(pilot, lambda: app.session is not None and app.busy is None, 10, "c")
+            assert on_page() == ["hover"]
+        assert on_page() == ["hover"]  # quit: the last session stays on the page
+
+    try:
+        asyncio.run(drive())
+    finally:
+        real.close()
+
+
 # ------------------------------------------------------------------ a live reader
 class Reader:
     """A WebSocket reader on a thread of its own: the latest state of every vehicle, the
