@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import base64
 import os
+import random
 import socket
 import struct
 import time
@@ -196,8 +197,11 @@ def _closed_by_server(s: socket.socket, timeout_s: float = 10.0) -> bool:
         return False
 
 
+_RNG = random.Random(27)  # fixed: the same frames every run and in every xdist worker
+
+
 def _masked(opcode: int, payload: bytes, fin: bool = True, rsv: int = 0) -> bytes:
-    mask = os.urandom(4)
+    mask = _RNG.randbytes(4)
     b0 = (0x80 if fin else 0) | rsv | opcode
     n = len(payload)
     if n < 126:
@@ -218,8 +222,10 @@ def _masked(opcode: int, payload: bytes, fin: bool = True, rsv: int = 0) -> byte
         _masked(0x1, b"\xff\xfe not utf-8"),
         _masked(0x9, b"p" * 200),  # a control frame longer than 125 bytes
         _masked(0x1, b"x" * 10000),  # above ws_max_size
-        b"\x00\xff" + os.urandom(64),  # noise
+        b"\x00\xff" + _RNG.randbytes(64),  # noise
     ],
+    ids=["unmasked", "reserved-opcode", "rsv-bits", "not-utf8", "long-control", "oversized",
+         "noise"],
 )
 def test_malformed_websocket_frames_refused(server: WebServer, frame: bytes) -> None:
     port = server.bind.port

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_gcs_flight import ROOT, SPEED, _env
+from test_gcs_flight import ROOT, _env
 from tlog_flight import armed_flight, fence_margin
 
 from controller.geodetic import geo_to_enu
@@ -48,8 +48,8 @@ def test_imported_plan_flies_inside_its_fences(tmp_path: Path):
     m = load_mission(mission_path)
     out = tmp_path / "run"
     res = subprocess.run(
-        [sys.executable, "-m", "gcs.cli", "run", str(mission_path), "--headless", "--speed",
-         str(SPEED), "--out", str(out), "--quiet"],
+        [sys.executable, "-m", "gcs.cli", "run", str(mission_path), "--headless", "--lockstep",
+         "--out", str(out), "--quiet"],
         cwd=ROOT, capture_output=True, text=True, timeout=300, env=_env())
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     flight = armed_flight(out / "telemetry.tlog")
