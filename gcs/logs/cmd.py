@@ -24,7 +24,8 @@ def register(app: typer.Typer) -> None:
     @app.command("logs", short_help="The vehicle's onboard flight logs: list or pull them.")
     def logs(
         action: Action = typer.Argument(..., help="list or pull."),
-        log_id: int = typer.Argument(None, help="pull: the log's id (default: the last)."),
+        log_id: int = typer.Argument(None, help="pull: the log's id (default: the last "
+                                     "that is not empty)."),
         connect: str = typer.Option("", "--connect", help="The vehicle (pymavlink connection "
                                     "string, e.g. udpin:0.0.0.0:14540)."),
         out: Path = typer.Option(Path("."), "--out", help="pull: the directory."),
@@ -34,10 +35,10 @@ def register(app: typer.Typer) -> None:
         """The vehicle's onboard flight logs (PX4 ULog .ulg, ArduPilot DataFlash .bin) over
         the MAVLink log protocol.
 
-        LIST prints each log's id, start (UTC) and size. PULL [ID] downloads one (the last
-        by default) into --out with a progress bar, asking again for what a lossy link
-        dropped; a download cut short leaves NAME.partial (exit 1) and the next pull of the
-        same log resumes it. No vehicle, no such log: exit 2."""
+        LIST prints each log's id, start (UTC) and size. PULL [ID] downloads one (by
+        default the last that is not empty) into --out with a progress bar, asking again
+        for what a lossy link dropped; a download cut short leaves NAME.partial (exit 1) and
+        the next pull of the same log resumes it. No vehicle, no such log, an empty log: exit 2."""
         from rich.progress import BarColumn, DownloadColumn, Progress, TransferSpeedColumn
 
         from gcs.link import LinkError, VehicleLink

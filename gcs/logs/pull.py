@@ -32,22 +32,34 @@ def log_filename(info: LogInfo, autopilot: int | None) -> str:
     return f"log_{info.log_id}{'_' + when if when else ''}{ext}"
 
 
+def choose_log(logs: list[LogInfo], log_id: int | None = None) -> LogInfo:
+    """Log ``log_id`` of ``logs`` (oldest first), or by default the last one that is not
+    empty (ArduCopter lists the log it has just opened with 0 bytes). NoSuchLog: no logs, no
+    such id, or an empty one (nothing to pull)."""
+    if not logs:
+        raise NoSuchLog("the vehicle has no onboard log")
+    if log_id is None:
+        full = [x for x in logs if x.size > 0]
+        if not full:
+            raise NoSuchLog(f"every log of the vehicle is empty ({len(logs)} of 0 bytes)")
+        return full[-1]
+    info = next((x for x in logs if x.log_id == log_id), None)
+    if info is None:
+        raise NoSuchLog(f"no log {log_id} (the vehicle has "
+                        f"{', '.join(str(x.log_id) for x in logs)})")
+    if info.size == 0:
+        raise NoSuchLog(f"log {log_id} is empty (0 bytes): nothing to pull")
+    return info
+
+
 def pull_log(link: VehicleLink, out_dir: Path, log_id: int | None = None,
              progress: Callable[[int, int], None] | None = None,
              timeout_s: float = 1.0) -> Download:
-    """Download log ``log_id`` (default: the last) into ``out_dir``. NoSuchLog,
-    LogProtocolError (no answer to the list), LogDownloadError (cut short: partial kept)."""
+    """Download log ``log_id`` (default: the last not empty, :func:`choose_log`) into
+    ``out_dir``. NoSuchLog, LogProtocolError (no answer to the list), LogDownloadError (cut
+    short: partial kept)."""
     with LogClient(link, timeout_s=timeout_s) as lc:
-        logs = lc.list_logs()
-        if not logs:
-            raise NoSuchLog("the vehicle has no onboard log")
-        if log_id is None:
-            info = logs[-1]
-        else:
-            info = next((x for x in logs if x.log_id == log_id), None)  # type: ignore[assignment]
-            if info is None:
-                raise NoSuchLog(f"no log {log_id} (the vehicle has "
-                                f"{', '.join(str(x.log_id) for x in logs)})")
+        info = choose_log(lc.list_logs(), log_id)
         path = Path(out_dir) / log_filename(info, link.telemetry().autopilot)
         return lc.download(info, path, progress)
 

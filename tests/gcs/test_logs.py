@@ -135,3 +135,22 @@ def test_run_pull_log_stores_the_flights_log(tmp_path: Path) -> None:
     assert pulled.read_bytes() == own.read_bytes()
     sp = ULog(str(pulled)).get_dataset("trajectory_setpoint").data["timestamp"]
     assert len(sp) > 100
+
+
+def test_the_default_log_is_the_last_not_empty_and_an_empty_one_is_refused() -> None:
+    """ArduCopter SITL, after a download while it still logs after disarming, lists the log
+    it has just opened with 0 bytes (docs/sitl.md)."""
+    from gcs.logs.client import LogInfo
+    from gcs.logs.pull import NoSuchLog, choose_log
+
+    logs = [LogInfo(1, 100, 2_043_904), LogInfo(2, 101, 24_576), LogInfo(3, 102, 0)]
+    assert choose_log(logs).log_id == 2
+    assert choose_log(logs, 1).log_id == 1
+    with pytest.raises(NoSuchLog, match="log 3 is empty"):
+        choose_log(logs, 3)
+    with pytest.raises(NoSuchLog, match="no log 7"):
+        choose_log(logs, 7)
+    with pytest.raises(NoSuchLog, match="every log of the vehicle is empty"):
+        choose_log([LogInfo(1, 0, 0)])
+    with pytest.raises(NoSuchLog, match="no onboard log"):
+        choose_log([])

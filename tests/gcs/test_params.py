@@ -195,3 +195,43 @@ def test_cli_fleet_pull_marks_the_vehicle_that_differs(tmp_path: Path) -> None:
     assert "a=12  b=12  c=- <" in line, line
     assert "MAV_SYS_ID" in res.output  # each mock has its own system id
     assert "differ across 3 vehicles/files" in res.output and "c " in res.output.splitlines()[-1]
+    res = CliRunner().invoke(app, ["params", "diff", str(fleet)])  # the fleet, pulled again
+    assert res.exit_code == 1, res.output
+    line = next(ln for ln in res.output.splitlines() if ln.split()[:1] == ["MPC_XY_VEL_MAX"])
+    assert "a=12  b=12  c=- <" in line, line
+
+
+def test_cli_push_names_each_bad_row_and_writes_the_rest(tmp_path: Path) -> None:
+    """A file with a wrong type (INT32 NAV_DLL_ACT as REAL32), an unknown name, a value the
+    vehicle rejects (MPC_TKO_SPEED 99 m/s, outside the mock's range) and one good change:
+    each bad one named, the good one written and verified, nothing else touched."""
+    runner = CliRunner()
+    with running_mock(speed=1) as mock:
+        url = mock.gcs_url
+        before = tmp_path / "before.params"
+        assert runner.invoke(app, ["params", "pull", "--connect", url, "--out",
+                                   str(before)]).exit_code == 0
+        text = before.read_text()
+        for old, new in (("\tCOM_OF_LOSS_T\t1\t9", "\tCOM_OF_LOSS_T\t0.8\t9"),
+                         ("\tNAV_DLL_ACT\t0\t6", "\tNAV_DLL_ACT\t1\t9"),
+                         ("\tMPC_TKO_SPEED\t1.5\t9", "\tMPC_TKO_SPEED\t99\t9")):
+            assert old in text, old
+            text = text.replace(old, new)
+        edited = tmp_path / "edited.params"
+        edited.write_text(text + "1\t1\tNO_SUCH_PARAM\t1\t6\n")
+        res = runner.invoke(app, ["params", "push", str(edited), "--connect", url, "--yes"])
+        assert res.exit_code == 1, res.output
+        out = res.output
+        assert "refused  NAV_DLL_ACT" in out and "refused  NO_SUCH_PARAM" in out, out
+        assert "COM_OF_LOSS_T" in out and "verified" in out, out
+        assert "MPC_TKO_SPEED" in out and "REJECTED" in out, out
+        assert "1 written and verified; not written:" in out, out
+        for name in ("MPC_TKO_SPEED", "NAV_DLL_ACT", "NO_SUCH_PARAM"):
+            assert name in out.splitlines()[-1], out
+        after = tmp_path / "after.params"
+        assert runner.invoke(app, ["params", "pull", "--connect", url, "--out",
+                                   str(after)]).exit_code == 0
+    res = runner.invoke(app, ["params", "diff", str(before), str(after)])
+    changed = [ln.split()[1] for ln in res.output.splitlines() if ln.split()[:1] == ["value"]]
+    assert res.exit_code == 1 and changed == ["COM_OF_LOSS_T"], res.output
+    assert "1 parameter(s) differ" in res.output, res.output

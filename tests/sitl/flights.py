@@ -28,20 +28,41 @@ from gcs.mission import load_mission
 FLIGHT_TIMEOUT_S = 360.0
 
 
-def mission_flight(autopilot: str, connect: str, name: str, expect_ok: bool = True) -> dict:
+#: Wall seconds a log download may take (PX4 SIH logs ~0.25 MB/s of flight; ~0.33 MB/s pulled).
+PULL_TIMEOUT_S = 600.0
+#: The largest relative difference (onboard - tlog) / tlog of an axis's gain between the fits
+#: of one excitation's tlog and its onboard log (measured 2.1 % at most, docs/vehicle-files.md)
+GAIN_AGREEMENT = 0.05
+
+
+def mission_flight(autopilot: str, connect: str, name: str, expect_ok: bool = True,
+                   pull_log: bool = False) -> dict:
     """Fly ``missions/NAME.toml``, check its tlog (sitl_checks), record the figures; asserts
-    exit 0 when ``expect_ok``. Returns the figures."""
+    exit 0 when ``expect_ok``. With ``pull_log`` the run is ``gcs run --pull-log``: the
+    vehicle's own log of the flight must be in RUN_DIR/onboard/, whole (no ``.partial``) and of
+    the autopilot's format. Returns the figures."""
+    from gcs.identify.onboard import LogKind, sniff
+
     mission = load_mission(ROOT / "missions" / f"{name}.toml")
-    tag = f"{autopilot}_{name}"
-    proc, out, summary = fly(f"missions/{name}.toml", connect, tag, FLIGHT_TIMEOUT_S)
+    tag = f"{autopilot}_{name}" + ("_pull_log" if pull_log else "")
+    proc, out, summary = fly(f"missions/{name}.toml", connect, tag,
+                             FLIGHT_TIMEOUT_S + (PULL_TIMEOUT_S if pull_log else 0.0),
+                             ["--pull-log"] if pull_log else None)
     fig = flight_figures(tag, proc, out, summary)
     try:
         fig.update(check_tlog(out / "telemetry.tlog",
                               np.asarray(mission.vehicle.model.u_max), list(mission.obstacles)))
+        if pull_log:
+            logs = sorted((out / "onboard").glob("*"))
+            fig["onboard"] = [(p.name, p.stat().st_size) for p in logs]
     finally:
         record(fig)
     if expect_ok:
         assert proc.returncode == 0, fig
+    if pull_log:
+        want = LogKind.ULOG if autopilot == "px4" else LogKind.DATAFLASH
+        (log,) = [p for p in (out / "onboard").glob("*") if not p.name.endswith(".json")]
+        assert not log.name.endswith(".partial") and sniff(log) is want, fig
     return fig
 
 
@@ -61,9 +82,41 @@ def identify_flight(autopilot: str, connect: str) -> dict:
                               np.asarray(mission.vehicle.model.u_max), []))
         if fit_json.exists():
             fig["fit"] = json.loads(fit_json.read_text())
+        if proc.returncode == 0:
+            fig["onboard"] = _onboard_fit(connect, out, fig["fit"]["axes"])
     finally:
         record(fig)
     assert proc.returncode == 0, fig
+    ob = fig["onboard"]
+    assert ob["pull_exit"] == 0 and ob["fit_exit"] == 0, fig
+    for ax, (d_tau, d_gain) in ob["difference"].items():
+        assert abs(d_gain) <= GAIN_AGREEMENT, (ax, d_tau, d_gain, fig)
+    return fig
+
+
+def _onboard_fit(connect: str, out: Path, tlog_axes: dict) -> dict:
+    """``gcs logs pull`` the vehicle's log of the flight just flown into OUT/pulled, fit it
+    (``gcs identify LOG --json``); the per-axis (tau, gain) relative differences to the
+    tlog's fit ``tlog_axes``. Figures: exit codes, file, seconds to pull, fits, differences."""
+    t0 = time.monotonic()
+    pull = gcs(["logs", "pull", "--connect", connect, "--out", str(out / "pulled")],
+               PULL_TIMEOUT_S)
+    fig: dict = {"pull_exit": pull.returncode, "pull_s": round(time.monotonic() - t0, 1),
+                 "pull_tail": pull.stdout.strip().splitlines()[-1:]}
+    logs = [p for p in (out / "pulled").glob("*") if p.suffix in (".ulg", ".bin")]
+    if pull.returncode != 0 or len(logs) != 1:
+        return fig | {"fit_exit": None, "difference": {}}
+    fit_json = out / "pulled" / "fit.json"
+    ident = gcs(["identify", str(logs[0]), "--json", str(fit_json)], FLIGHT_TIMEOUT_S)
+    fig |= {"file": logs[0].name, "bytes": logs[0].stat().st_size, "fit_exit": ident.returncode}
+    if ident.returncode != 0:
+        return fig | {"difference": {}}
+    axes = json.loads(fit_json.read_text())["axes"]
+    fig["fit"] = axes
+    fig["difference"] = {
+        ax: (round(axes[ax]["tau_s"] / tlog_axes[ax]["tau_s"] - 1, 4),
+             round(axes[ax]["gain"] / tlog_axes[ax]["gain"] - 1, 4))
+        for ax in tlog_axes if ax in axes}
     return fig
 
 

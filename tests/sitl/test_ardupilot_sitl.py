@@ -1,5 +1,6 @@
-"""ArduCopter SITL in the loop: missions, identify --fly, the kill failsafe (docs/sitl.md).
-Needs ARDUPILOT_SITL and ARDUPILOT_DEFAULTS; ``make test-sitl``."""
+"""ArduCopter SITL in the loop: missions, ``gcs run --pull-log``, identify --fly (its onboard
+log pulled and fitted against its tlog), the kill failsafe (docs/sitl.md). Needs
+ARDUPILOT_SITL and ARDUPILOT_DEFAULTS; ``make test-sitl``."""
 
 from __future__ import annotations
 
@@ -12,6 +13,11 @@ pytestmark = [pytest.mark.sitl, pytest.mark.timeout(900)]
 @pytest.mark.parametrize("name", ["hover", "circle", "paper_obstacle"])
 def test_arducopter_mission(arducopter, name: str) -> None:
     mission_flight("arducopter", arducopter.connect, name)
+
+
+def test_arducopter_run_pull_log(arducopter) -> None:
+    """``gcs run --pull-log``: the vehicle's own log of the hover lands in RUN_DIR/onboard."""
+    mission_flight("arducopter", arducopter.connect, "hover", pull_log=True)
 
 
 def test_arducopter_identify_fly(arducopter) -> None:

@@ -1,5 +1,6 @@
-"""PX4 SITL (SIH quadx) in the loop: missions, identify --fly, the kill failsafe, a fleet of
-two instances (docs/sitl.md). Needs PX4_SITL_DIR; ``make test-sitl``."""
+"""PX4 SITL (SIH quadx) in the loop: missions, ``gcs run --pull-log``, identify --fly (its
+onboard log pulled and fitted against its tlog), the kill failsafe, a fleet of two instances
+(docs/sitl.md). Needs PX4_SITL_DIR; ``make test-sitl``."""
 
 from __future__ import annotations
 
@@ -12,6 +13,11 @@ pytestmark = [pytest.mark.sitl, pytest.mark.timeout(900)]
 @pytest.mark.parametrize("name", ["hover", "circle", "figure_eight", "paper_obstacle"])
 def test_px4_mission(px4, name: str) -> None:
     mission_flight("px4", px4.connect, name)
+
+
+def test_px4_run_pull_log(px4) -> None:
+    """``gcs run --pull-log``: the vehicle's own log of the hover lands in RUN_DIR/onboard."""
+    mission_flight("px4", px4.connect, "hover", pull_log=True)
 
 
 def test_px4_identify_fly(px4) -> None:
