@@ -4,13 +4,16 @@ that serves it.
 Recording (:class:`OnboardLogs`, a step hook of the vehicle): a log starts when the vehicle
 arms and is complete when it disarms (PX4 SDLOG_MODE 0, ArduPilot LOG_DISARMED 0). It
 samples the plant's true state (the estimator's output of a real vehicle; the telemetry's
-noise is not in it, and no random number is drawn, so lockstep stays deterministic) at
-:data:`SAMPLE_HZ` and every accepted setpoint when it arrives:
+noise is not in it, and no random number is drawn, so lockstep stays deterministic) at the
+rate the real autopilot's SITL logs it (:data:`SAMPLE_HZ`, :data:`SAMPLE_HZ_ARDUPILOT`) and
+the setpoints as the real logger keeps them: ArduPilot every accepted one (GUIP), PX4 at its
+logger's intervals (:data:`PX4_SETPOINT_INTERVAL_S`, :data:`PX4_LPS_INTERVAL_S`):
 
 - PX4 dialect, a ULog (:class:`~sitl_mock.log_formats.ULogWriter`): topics
   ``vehicle_local_position`` (NED m, m/s, heading rad), ``vehicle_attitude`` (q FRD->NED),
   ``vehicle_angular_velocity`` (body FRD rad/s), ``trajectory_setpoint`` (the setpoint as
-  PX4 publishes it: world NED velocity, yawspeed rad/s), ``vehicle_status`` (nav_state,
+  PX4 publishes it: world NED velocity, yawspeed rad/s), ``vehicle_local_position_setpoint``
+  (the velocity setpoint flown), ``vehicle_status`` (nav_state,
   arming_state, vehicle_type) and ``vehicle_land_detected``; every parameter at arming.
 - ArduPilot dialect, a DataFlash .bin (:class:`~sitl_mock.log_formats.DataFlashWriter`):
   ``XKF1`` (EKF attitude deg, velocity NED m/s, position NED m), ``RATE`` (desired and
@@ -44,8 +47,16 @@ if TYPE_CHECKING:
     from .server import MockServer
     from .vehicle import Vehicle
 
-#: state topics' sampling rate (vehicle Hz)
+#: state topics' sampling rate (vehicle Hz): PX4 SITL logs vehicle_local_position and
+#: vehicle_attitude at full rate (125-217 Hz measured), ArduCopter XKF1, RATE and ATT at 10 Hz
+#: (default LOG_BITMASK; both measured on SITL, docs/sitl.md)
 SAMPLE_HZ = 50.0
+SAMPLE_HZ_ARDUPILOT = 10.0
+#: PX4's logger intervals (logged_topics.cpp, s): trajectory_setpoint 200 ms and
+#: vehicle_local_position_setpoint 100 ms, whatever rate the setpoints arrive at; each logged
+#: sample is the latest message, with the time it was published
+PX4_SETPOINT_INTERVAL_S = 0.2
+PX4_LPS_INTERVAL_S = 0.1
 #: LOG_DATA messages answered per LOG_REQUEST_DATA
 MAX_BURST = 64
 #: LOG_DATA payload (bytes)
@@ -65,6 +76,11 @@ ULOG_TOPICS: dict[str, list[tuple[str, str]]] = {
     "trajectory_setpoint": [("uint64_t", "timestamp"), ("float[3]", "position"),
                             ("float[3]", "velocity"), ("float[3]", "acceleration"),
                             ("float[3]", "jerk"), ("float", "yaw"), ("float", "yawspeed")],
+    "vehicle_local_position_setpoint": [("uint64_t", "timestamp"), ("float", "x"),
+                                        ("float", "y"), ("float", "z"), ("float", "vx"),
+                                        ("float", "vy"), ("float", "vz"),
+                                        ("float[3]", "acceleration"), ("float[3]", "thrust"),
+                                        ("float", "yaw"), ("float", "yawspeed")],
     "vehicle_status": [("uint64_t", "timestamp"), ("uint8_t", "nav_state"),
                        ("uint8_t", "arming_state"), ("uint8_t", "vehicle_type"),
                        ("bool", "is_vtol")],
@@ -114,6 +130,10 @@ class _Recording:
         self.des_yaw: float | None = None  # ATT.DesYaw: the heading target, NED rad
         self.des_t = 0.0  # vehicle s of its last update
         self.vel_sp = False  # the current setpoint is a velocity one
+        self.v_ned_sp: list[float] = [0.0, 0.0, 0.0]  # its world NED velocity (m/s)
+        self.pending_sp: list | None = None  # PX4: the trajectory_setpoint not yet logged
+        self.sp_logged_t = -math.inf  # PX4: vehicle s the logger last wrote it
+        self.next_lps = t_s  # PX4: when vehicle_local_position_setpoint is due
         if px4:
             self.ulog = ULogWriter(int(t_s * 1e6))
             self.ulog.info("sys_name", "PX4")
@@ -170,8 +190,10 @@ class OnboardLogs:
         if mode != rec.mode:
             rec.mode = mode
             self._status(rec, v)
+        if rec.px4:
+            self._px4_logger(rec, v)
         if v.t + 1e-9 >= rec.next_sample:
-            rec.next_sample += 1.0 / SAMPLE_HZ
+            rec.next_sample += 1.0 / (SAMPLE_HZ if rec.px4 else SAMPLE_HZ_ARDUPILOT)
             self._sample(rec, v)
         if not v.armed:
             self._finish(rec, v)
@@ -192,15 +214,33 @@ class OnboardLogs:
             v_ned = np.array(nan3)
             pos = [float(a) for a in (sp.pos_ned if sp.pos_ned is not None else nan3)]
             rec.yaw_cmd = 0.0
-        if rec.px4:
-            rec.ulog.data("trajectory_setpoint", [us, *pos, *[float(a) for a in v_ned],
-                                                  *nan3, *nan3, math.nan, rec.yaw_cmd])
+        rec.v_ned_sp = [float(a) if math.isfinite(a) else 0.0 for a in v_ned]
+        if rec.px4:  # logged by _px4_logger at PX4's interval, with its own timestamp
+            rec.pending_sp = [us, *pos, *[float(a) for a in v_ned], *nan3, *nan3, math.nan,
+                              rec.yaw_cmd]
         else:
             # ArduCopter's Log_Write_Guided_Position_Target: its cm targets times 0.01 (m, m/s)
             p_neu = [0.0, 0.0, 0.0] if sp.kind == "vel" else [pos[0], pos[1], -pos[2]]
             vel = [0.0, 0.0, 0.0] if sp.kind != "vel" else [
                 float(v_ned[0]), float(v_ned[1]), -float(v_ned[2])]
             rec.df.write("GUIP", us, 4 if sp.kind == "vel" else 2, *p_neu, 0, *vel, 0, 0, 0)
+
+    def _px4_logger(self, rec: _Recording, v: Vehicle) -> None:
+        """PX4's logger on the two setpoint topics: the latest trajectory_setpoint once
+        :data:`PX4_SETPOINT_INTERVAL_S` has passed since the last written (with the time it
+        was published), and every :data:`PX4_LPS_INTERVAL_S` the position controller's
+        vehicle_local_position_setpoint (the velocity setpoint flown, now)."""
+        if rec.pending_sp is not None and v.t + 1e-9 >= rec.sp_logged_t + \
+                PX4_SETPOINT_INTERVAL_S:
+            rec.ulog.data("trajectory_setpoint", rec.pending_sp)
+            rec.pending_sp, rec.sp_logged_t = None, v.t
+        if v.t + 1e-9 >= rec.next_lps:
+            rec.next_lps += PX4_LPS_INTERVAL_S
+            pos, _, yaw, _ = frames.state_to_ned(v.x)
+            rate = rec.yaw_cmd if rec.vel_sp else 0.0
+            rec.ulog.data("vehicle_local_position_setpoint",
+                          [int(v.t * 1e6), *map(float, pos), *rec.v_ned_sp, 0.0, 0.0, 0.0,
+                           0.0, 0.0, 0.0, float(yaw), rate])
 
     def _status(self, rec: _Recording, v: Vehicle) -> None:
         us = int(v.t * 1e6)

@@ -140,8 +140,8 @@ def _fit(path: Path, json_out: Path) -> dict:
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_tlog_and_onboard_log_of_one_flight_fit_alike(autopilot: str, tmp_path: Path) -> None:
     """The identification excitation flown in lockstep against the mock: its tlog and its
-    own ULog or DataFlash log (telemetry at 50 Hz with the mock's noise vs the true state at
-    50 Hz; on ArduPilot the yaw input is the logged heading target's rate)."""
+    own ULog or DataFlash log agree by :data:`MOCK_AGREE` (on ArduPilot the yaw input is the
+    logged heading target's rate)."""
     run = tmp_path / "run"
     proc = subprocess.run([sys.executable, "-m", "gcs.cli", "identify", "--fly",
                            "missions/circle.toml", "--lockstep", "--mock-option",
@@ -151,6 +151,16 @@ def test_tlog_and_onboard_log_of_one_flight_fit_alike(autopilot: str, tmp_path: 
     (log,) = (run / "mock" / "onboard").glob("*.ulg" if autopilot == "px4" else "*.bin")
     a = _fit(run, tmp_path / "tlog.json")
     b = _fit(log, tmp_path / "onboard.json")
-    for ax, tol in (("x", 0.02), ("y", 0.02), ("z", 0.02), ("yaw", 0.03)):
-        assert b[ax]["tau_s"] == pytest.approx(a[ax]["tau_s"], rel=tol), ax
-        assert b[ax]["gain"] == pytest.approx(a[ax]["gain"], rel=tol), ax
+    for ax, (d_tau, d_gain) in MOCK_AGREE[autopilot].items():
+        assert abs(b[ax]["tau_s"] / a[ax]["tau_s"] - 1) <= d_tau, (ax, b[ax], a[ax])
+        assert abs(b[ax]["gain"] / a[ax]["gain"] - 1) <= d_gain, (ax, b[ax], a[ax])
+
+
+#: dialect -> axis -> the largest relative (tau, gain) difference of the onboard log's fit to
+#: the tlog's (docs/vehicle-files.md: the measured one rounded up). The mock logs as the real
+#: autopilots do: PX4 its setpoint at 5 and 10 Hz (the onboard tau comes out shorter, as on
+#: PX4 SIH), ArduPilot every setpoint and its state at 10 Hz.
+MOCK_AGREE = {
+    "px4": {"x": (0.05, 0.01), "y": (0.15, 0.01), "z": (0.19, 0.05), "yaw": (0.12, 0.01)},
+    "ardupilot": {"x": (0.02, 0.01), "y": (0.02, 0.01), "z": (0.02, 0.01), "yaw": (0.02, 0.01)},
+}
