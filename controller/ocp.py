@@ -59,7 +59,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from controller.model import NU, NX, QuadModel, rotation_casadi
+from controller.model import NU, NX, QuadModel
+from controller.model_casadi import rotation_casadi
 from controller.obstacles import Obstacle
 
 #: Numbers per obstacle parameter slot: centre (3), safety radius, lambda, zmask.

@@ -142,7 +142,7 @@ class DoMpcController:
         import do_mpc
 
         from controller.lyapunov import LbscGains
-        from controller.model import rk4_casadi
+        from controller.model_casadi import rk4_casadi
         from controller.nmpc import NmpcConfig
         from controller.ocp import sigmoid_potential
 

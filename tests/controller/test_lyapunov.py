@@ -16,7 +16,8 @@ from controller.lyapunov import (
     lyapunov_value,
     tracking_errors,
 )
-from controller.model import QuadModel, dynamics, rotation_casadi
+from controller.model import QuadModel, dynamics
+from controller.model_casadi import rotation_casadi
 from controller.reference import RefSample
 
 _t = ca.SX.sym("t")

@@ -17,7 +17,8 @@ import pytest
 from controller import codegen_cache
 from controller.lbsc import LbscController
 from controller.lyapunov import LbscGains, auxiliary_law, saturate
-from controller.model import QuadModel, rk4_step, rotation_casadi
+from controller.model import QuadModel, rk4_step
+from controller.model_casadi import rotation_casadi
 from controller.nmpc import NmpcConfig, NmpcController
 from controller.obstacles import Obstacle
 from controller.trajectories import Circle, Trajectory, YawTangent
