@@ -80,6 +80,13 @@ CAPABILITIES = (
 FORCE_ARM_MAGIC = 2989
 #: MAV_PARAM_TYPE ArduPilot reports for the mock's integer parameters.
 PARAM_TYPE_INT16 = 4
+PARAM_TYPE_INT8, PARAM_TYPE_INT32 = 2, 6
+#: the MAV_PARAM_TYPE ArduCopter sends each integer parameter with (AP_Int8/16/32; as
+#: ArduCopter SITL 90700977 sent them, tests/fixtures/sitl/arducopter_sitl.params); others INT16
+AP_INT_TYPES = {"FRAME_CLASS": PARAM_TYPE_INT8, "DISARM_DELAY": PARAM_TYPE_INT8,
+                "FS_GCS_ENABLE": PARAM_TYPE_INT8, "FENCE_ENABLE": PARAM_TYPE_INT8,
+                "FENCE_TYPE": PARAM_TYPE_INT8, "FENCE_ACTION": PARAM_TYPE_INT8,
+                "RTL_ALT": PARAM_TYPE_INT32}
 PARAM_TYPE_REAL32 = 9
 
 #: Modes the mock flies; the ones needing a position estimate; the ones arming is allowed in.
@@ -147,13 +154,13 @@ PARAM_DEFS_ARDUPILOT: tuple[ParamDef, ...] = tuple(
     ParamDef("WPNAV_SPEED_UP", 250.0, "f", 10.0, 1000.0,
              "climb speed in take-off/RTL/auto (cm/s)"),
     ParamDef("WPNAV_SPEED_DN", 150.0, "f", 10.0, 500.0, "descent speed in RTL/auto (cm/s)"),
-    ParamDef("LAND_SPEED", 50.0, "f", 30.0, 200.0, "final landing descent speed (cm/s)"),
-    ParamDef("LAND_SPEED_HIGH", 0.0, "f", 0.0, 500.0,
+    ParamDef("LAND_SPEED", 50.0, "i", 30.0, 200.0, "final landing descent speed (cm/s)"),
+    ParamDef("LAND_SPEED_HIGH", 0.0, "i", 0.0, 500.0,
              "landing descent above LAND_ALT_LOW (cm/s); 0: WPNAV_SPEED_DN"),
-    ParamDef("LAND_ALT_LOW", 1000.0, "f", 100.0, 10000.0,
+    ParamDef("LAND_ALT_LOW", 1000.0, "i", 100.0, 10000.0,
              "below this height landing slows to LAND_SPEED (cm)"),
-    ParamDef("RTL_ALT", 1500.0, "f", 200.0, 300000.0, "RTL climbs at least to this (cm)"),
-    ParamDef("RTL_SPEED", 0.0, "f", 0.0, 2000.0, "RTL horizontal speed (cm/s); 0: WPNAV_SPEED"),
+    ParamDef("RTL_ALT", 1500.0, "i", 200.0, 300000.0, "RTL climbs at least to this (cm)"),
+    ParamDef("RTL_SPEED", 0.0, "i", 0.0, 2000.0, "RTL horizontal speed (cm/s); 0: WPNAV_SPEED"),
     ParamDef("PSC_POSXY_P", 1.0, "f", 0.0, 5.0, "horizontal position gain (1/s)"),
     ParamDef("PSC_POSZ_P", 1.0, "f", 0.0, 5.0, "vertical position gain (1/s)"),
     ParamDef("ANGLE_MAX", 3000, "i", 1000, 8000, "lean angle limit (cdeg)"),
@@ -667,7 +674,9 @@ class ArduPilotDialect:
     # ------------------------------------------------------------------ parameters
     def encode_param(self, d: ParamDef, value: float) -> tuple[float, int]:
         """ArduPilot sends every value as a float (C cast), with its native type."""
-        return float(value), PARAM_TYPE_INT16 if d.kind == "i" else PARAM_TYPE_REAL32
+        if d.kind != "i":
+            return float(value), PARAM_TYPE_REAL32
+        return float(value), AP_INT_TYPES.get(d.name, PARAM_TYPE_INT16)
 
     def decode_param(self, d: ParamDef, wire_value: float, wire_type: int) -> float:
         return float(round(wire_value)) if d.kind == "i" else float(wire_value)

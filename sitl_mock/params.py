@@ -59,7 +59,8 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     ParamDef("MPC_TKO_RAMP_T", 3.0, "f", 0.0, 10.0,
              "take-off ramp: climb command ramps up over this on lift-off (s); 0 off"),
     ParamDef("MPC_LAND_SPEED", 0.7, "f", 0.1, 5.0, "landing descent speed (m/s)"),
-    ParamDef("MPC_YAWRAUTO_MAX", 45.0, "f", 1.0, 360.0, "max yaw rate in auto modes (deg/s)"),
+    # 60 in PX4 main (multicopter_autonomous_params.c; read from PX4 SIH a70a558), was 45
+    ParamDef("MPC_YAWRAUTO_MAX", 60.0, "f", 1.0, 360.0, "max yaw rate in auto modes (deg/s)"),
     ParamDef("MIS_TAKEOFF_ALT", 2.5, "f", 0.1, 100.0, "take-off altitude above home (m)"),
     ParamDef("RTL_RETURN_ALT", 30.0, "f", 0.0, 500.0, "RTL climb altitude above home (m)"),
     # --- failsafes ------------------------------------------------------------------------

@@ -515,8 +515,9 @@ class Vehicle:
         return v
 
     def _yaw_p(self, target_psi_enu: float) -> float:
-        """Yaw-rate command (rad/s, CCW) towards ``target_psi_enu``."""
-        lim = math.radians(float(self.params["MPC_YAWRAUTO_MAX"]))
+        """Yaw-rate command (rad/s, CCW) towards ``target_psi_enu``, at most
+        MPC_YAWRAUTO_MAX and the plant's own yaw-rate limit (u_max)."""
+        lim = min(math.radians(float(self.params["MPC_YAWRAUTO_MAX"])), float(self.u_max[3]))
         err = frames.wrap_angle(target_psi_enu - float(self.x[3]))
         return float(np.clip(YAW_P * err, -lim, lim))
 

@@ -13,7 +13,7 @@ from gcs.cli import app
 from gcs.params.offboard import Dialect, Verdict, offboard_checks
 
 PX4_DEFAULTS = {"MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN": 1.5,
-                "MPC_YAWRAUTO_MAX": 45.0, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0,
+                "MPC_YAWRAUTO_MAX": 60.0, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0,
                 "COM_RCL_EXCEPT": 0, "COM_RC_LOSS_T": 0.5, "NAV_RCL_ACT": 2, "NAV_DLL_ACT": 0,
                 "COM_DL_LOSS_T": 10}
 AP_DEFAULTS = {"WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0, "WPNAV_SPEED_DN": 150.0,
@@ -163,3 +163,39 @@ def test_px4_fence(change: dict, reach: float, top: float, verdict: Verdict,
                              reach, top)
     (c,) = [c for c in checks if c.name == "autopilot fence"]
     assert c.verdict is verdict and says in c.detail, c.detail
+
+
+#: the mock's parameters that are not the real SITL's default, and why (docs/sitl.md)
+NOT_AS_SITL = {
+    "px4": {"SYS_AUTOSTART": "the mock says 10016 (a quad SITL airframe), SIH is 10040",
+            "FS_HOLD_LAND_T": "gone from PX4 main; the mock keeps its Hold-then-land timer"},
+    "ardupilot": {
+        "FENCE_RADIUS": "SITL's copter.parm sets 150; the mock has AC_Fence.cpp's 300",
+        "SYSID_THISMAV": "MAV_SYSID in ArduPilot master (4.7-dev); the mock speaks 4.6",
+        "SYSID_MYGCS": "MAV_GCS_SYSID in ArduPilot master (4.7-dev)",
+        **{f"SR{n}_{s}": "MAV{n+1}_{s} in ArduPilot master (4.7-dev)"
+           for n in range(3) for s in ("EXT_STAT", "POSITION", "EXTRA1", "EXTRA2", "EXTRA3")},
+    },
+}
+
+
+@pytest.mark.parametrize(("autopilot", "fixture"), [("px4", "px4_sih.params"),
+                                                      ("ardupilot", "arducopter_sitl.params")])
+def test_the_mock_serves_what_the_real_sitl_served(autopilot: str, fixture: str) -> None:
+    """Every parameter the mock serves under a real name has the value and the
+    MAV_PARAM_TYPE the real SITL served (tests/fixtures/sitl, pulled with gcs params),
+    except :data:`NOT_AS_SITL`."""
+    from gcs.params import qgc
+    from sitl_mock.ardupilot import PARAM_DEFS_ARDUPILOT, ArduPilotDialect
+    from sitl_mock.params import PARAM_DEFS
+    from sitl_mock.px4 import Px4Dialect
+
+    real = qgc.read(Path(__file__).resolve().parents[1] / "fixtures" / "sitl" / fixture).params
+    defs, dialect = ((PARAM_DEFS, Px4Dialect()) if autopilot == "px4"
+                     else (PARAM_DEFS_ARDUPILOT, ArduPilotDialect()))
+    served = [d for d in defs if not d.name.startswith("MOCK_")]
+    odd = {d.name for d in served
+           if d.name not in real or float(real[d.name].value) != pytest.approx(float(d.default))
+           or dialect.encode_param(d, d.default)[1] != int(real[d.name].ptype)}
+    assert odd == set(NOT_AS_SITL[autopilot]), odd ^ set(NOT_AS_SITL[autopilot])
+    assert len(served) - len(odd) >= 20  # PX4 27, ArduCopter 23 held to the real SITL

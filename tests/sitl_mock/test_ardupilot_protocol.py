@@ -151,7 +151,7 @@ def test_parameters_have_ardupilot_names_and_c_cast_values() -> None:
                 count = m.param_count
         assert count is not None and len(values) == count
         assert values["GUID_TIMEOUT"] == (3.0, 9)
-        assert values["DISARM_DELAY"] == (10.0, 4)  # an int sent as its value, not bytewise
+        assert values["DISARM_DELAY"] == (10.0, 2)  # INT8 sent as its value, not bytewise
         assert values["SYSID_THISMAV"][0] == 1.0
         for name in ("WPNAV_SPEED", "LAND_SPEED", "SR0_POSITION", "SR1_EXTRA1", "MOCK_UMAX_X"):
             assert name in values

@@ -302,7 +302,7 @@ def test_dialect_wire_identity() -> None:
     assert d.heartbeat(v)[:2] == (0xD9, ap.LOITER) and d.mode_name(v) == "LOITER"
     # parameters: C-cast on the wire (10 stays 10.0), not PX4's bytewise int
     dd = params.definition("DISARM_DELAY")
-    assert d.encode_param(dd, 10) == (10.0, 4)
+    assert d.encode_param(dd, 10) == (10.0, 2)  # INT8, as ArduCopter sends it
     assert d.decode_param(dd, 4.0, 4) == 4.0
 
 
