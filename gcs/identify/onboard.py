@@ -225,7 +225,12 @@ def _captured_output() -> Iterator[io.StringIO]:
     out = io.StringIO()
     sys.stdout.flush()
     sys.stderr.flush()
-    saved = [os.dup(1), os.dup(2)]
+    try:
+        saved = [os.dup(1), os.dup(2)]
+    except OSError:  # no descriptors 1 and 2 (a daemon): nothing reaches a terminal anyway
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+            yield out
+        return
     with tempfile.TemporaryFile() as tmp:
         try:
             os.dup2(tmp.fileno(), 1)
