@@ -22,8 +22,8 @@ def station(monkeypatch: pytest.MonkeyPatch) -> list[tuple[Any, ...]]:
     """Replace the Textual app by a recorder of its arguments (no terminal needed)."""
     calls: list[tuple[Any, ...]] = []
 
-    def fake_run_app(*args: Any) -> int:
-        calls.append(args)
+    def fake_run_app(*args: Any, web: Any = None) -> int:
+        calls.append((*args, web))
         return 0
 
     monkeypatch.setattr(gcs.tui.app, "run_app", fake_run_app)
@@ -38,7 +38,7 @@ def test_run_without_headless_opens_the_station_on_the_mission(station, tmp_path
         app, ["run", str(HOVER), "--connect", url, "--speed", "4", "--signing-key", str(key)]
     )
     assert res.exit_code == 0, res.output
-    assert station == [(HOVER, url, key, 4.0, Path("missions"), {})]
+    assert station == [(HOVER, url, key, 4.0, Path("missions"), {}, None)]  # None: no --web
     assert "running headless" not in res.output
 
 

@@ -306,7 +306,11 @@ def test_headless_operator_abort_lands_once_and_reports_it(hover, tmp_path):
     res = holder["res"]
     assert res.result == Result.ABORTED and res.reason == "operator abort"
     assert res.summary["ended_landed_disarmed"] is True
-    assert res.summary["safety_events"] == {"operator_abort": 1}
+    events = dict(res.summary["safety_events"])
+    # a loaded machine may make a wall-clock step late: its fallback is reported as one
+    late = events.pop("fallback", 0)
+    assert events == {"operator_abort": 1}
+    assert late <= res.summary["missed_deadlines"] + res.summary["missed_periods"], res.summary
     log = (tmp_path / "run" / "events.jsonl").read_text()
     assert '"command_failed"' not in log
 

@@ -6,6 +6,7 @@ all of it during a lockstep flight and finds the flight identical to one flown w
 from __future__ import annotations
 
 import base64
+import json
 import os
 import random
 import socket
@@ -244,7 +245,13 @@ def test_text_from_a_page_is_ignored(server: WebServer) -> None:
         assert '"type": "init"' in ws.recv(timeout=10)
         ws.send('{"command": "arm"}')
         ws.send("not json at all")
-        assert '"type": "frame"' in ws.recv(timeout=10)  # still fed, nothing done
+        # still fed, nothing done; a page that connected before the feed's first poll is sent
+        # the whole state again once its vehicle appears (an "init"), then frames
+        deadline = time.monotonic() + 10
+        kinds = []
+        while time.monotonic() < deadline and "frame" not in kinds:
+            kinds.append(json.loads(ws.recv(timeout=10))["type"])
+        assert kinds[-1] == "frame" and set(kinds) <= {"init", "frame"}, kinds
 
 
 def test_connection_flood_refused_and_survived(server: WebServer) -> None:
