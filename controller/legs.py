@@ -14,7 +14,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from controller.trajectories import Line, Path, PathSample, _times
+from controller.trajectories import Line, Path, PathSample
+from controller.trajectories.checks import as_times
 
 
 class Legs(Path):
@@ -62,7 +63,7 @@ class Legs(Path):
                 for i in range(len(self.lines))]
 
     def evaluate(self, ts: np.ndarray) -> PathSample:
-        ts = _times(ts)
+        ts = as_times(ts)
         n = ts.shape[0]
         p = np.tile(self.points[0], (n, 1))
         v, a, j = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
