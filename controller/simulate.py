@@ -53,6 +53,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from controller.disturbance import DisturbanceObserver
 from controller.frames import wrap_angle
 from controller.model import NU, NX, QuadModel, rk4_step, rotation
 from controller.obstacles import Obstacle
@@ -227,6 +228,142 @@ def _field(rec: Any, name: str, default: Any) -> Any:
     return default if val is None else val
 
 
+# ----------------------------------------------------------------------------- set-up
+
+
+def _initial_state(x0: Sequence[float] | np.ndarray) -> np.ndarray:
+    x = np.asarray(x0, dtype=float).copy()
+    if x.shape != (NX,) or not np.all(np.isfinite(x)):
+        raise ValueError(f"x0 must be a finite 8-vector [x,y,z,psi,u,v,w,r], got {x0!r}")
+    return x
+
+
+def _check_grid(delta: float, duration_s: float, substeps: int) -> int:
+    """The substep count as an int, after checking the time grid's arguments."""
+    if not (math.isfinite(delta) and delta > 0):
+        raise ValueError(f"delta must be a positive sampling period (s), got {delta!r}")
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise ValueError(f"duration_s must be > 0 s, got {duration_s!r}")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+    return int(substeps)
+
+
+def _plant(ctrl_model: QuadModel, plant_model: QuadModel | None,
+           mismatch: float | None) -> QuadModel:
+    """The plant flown: ``plant_model`` (the controller's model if None), scaled by
+    ``mismatch``."""
+    plant = ctrl_model if plant_model is None else plant_model
+    if mismatch is not None:
+        if not (math.isfinite(mismatch) and mismatch > 0):
+            raise ValueError(f"mismatch must be a positive scale factor, got {mismatch!r}")
+        plant = plant.scaled(float(mismatch))
+    return plant
+
+
+def _wind_grid(wind: Sequence[float] | np.ndarray | None, gust: GustModel | None, m: int,
+               dt_fine: float, seed: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """The total wind (m, 3) (ENU m/s) on the m fine instants ``dt_fine`` s apart, the
+    constant ``wind`` (None: calm) plus the seeded gusts; twice, the second None if it is
+    zero throughout (the plant then integrates without a disturbance term)."""
+    wind_const = np.zeros(3) if wind is None else np.asarray(wind, dtype=float)
+    if wind_const.shape != (3,) or not np.all(np.isfinite(wind_const)):
+        raise ValueError(f"wind must be a finite ENU 3-vector (m/s), got {wind!r}")
+    wind_fine = np.tile(wind_const, (m, 1))
+    if gust is not None:
+        wind_fine = wind_fine + gust.sample(m, dt_fine, seed)
+    return wind_fine, (wind_fine if bool(np.any(wind_fine != 0.0)) else None)
+
+
+def _observer(controller: Controller, enabled: bool,
+              time_constant_s: float) -> DisturbanceObserver | None:
+    """The wind observer on the controller's model if ``enabled`` (the controller's step()
+    must take ``wind_enu``), else None."""
+    if not enabled:
+        return None
+    if "wind_enu" not in inspect.signature(controller.step).parameters:
+        raise ValueError("disturbance_estimate needs a controller whose step() takes "
+                         "wind_enu (ENU m/s)")
+    return DisturbanceObserver(controller.model, time_constant_s=time_constant_s)
+
+
+# ----------------------------------------------------------------------------- the loop
+
+
+class _Log:
+    """What the loop records: per control step (n rows, nan until written) and on the fine
+    plant grid (m rows, the first the initial state)."""
+
+    def __init__(self, n: int, m: int, x0: np.ndarray) -> None:
+        self.xs = np.full((n, NX), np.nan)
+        self.us = np.full((n, NU), np.nan)
+        self.hs = np.full((n, NU), np.nan)
+        self.Vs = np.full(n, np.nan)
+        self.margins = np.full(n, np.nan)
+        self.solve = np.full(n, np.nan)
+        self.fb = np.zeros(n, dtype=bool)
+        self.w_est = np.full((n, 3), np.nan)
+        self.status: list[str] = []
+        self.reasons: list[str] = []
+        self.x_fine = np.full((m, NX), np.nan)
+        self.x_fine[0] = x0
+
+    def record(self, k: int, x: np.ndarray, u: np.ndarray, rec: Any, step_ms: float) -> None:
+        """Step k's state, input and the controller record's fields (``step_ms``, the measured
+        wall time, where the record has no solve_ms)."""
+        self.xs[k], self.us[k] = x, u
+        self.hs[k] = np.asarray(_field(rec, "h", np.full(NU, np.nan)), dtype=float)
+        self.Vs[k] = float(_field(rec, "V", np.nan))
+        self.margins[k] = float(_field(rec, "margin", np.nan))
+        self.solve[k] = float(_field(rec, "solve_ms", np.nan))
+        if not math.isfinite(self.solve[k]):
+            self.solve[k] = step_ms
+        self.fb[k] = bool(_field(rec, "fallback", False))
+        self.status.append(str(_field(rec, "status", "")))
+        self.reasons.append(str(_field(rec, "fallback_reason", "")))
+
+
+def _divergence(x: np.ndarray, p_ref: np.ndarray, t: float, diverge_m: float) -> str:
+    """Why the run stops at time t (s) with state x and reference position ``p_ref`` (ENU m),
+    or "" if it goes on."""
+    err = float(np.linalg.norm(p_ref - x[0:3]))
+    if not np.all(np.isfinite(x)):
+        return f"non-finite state at t={t:.2f} s"
+    if err > diverge_m:
+        return f"position error {err:.1f} m > {diverge_m} m at t={t:.2f} s"
+    return ""
+
+
+def _control(controller: Controller, observer: DisturbanceObserver | None, log: _Log, k: int,
+             t: float, x: np.ndarray, reference: Reference) -> tuple[np.ndarray, Any, float]:
+    """The input (4,), the controller's record at step k and the wall time (ms) the step took
+    (the observer's update included; its wind estimate is logged and passed as
+    ``wind_enu``)."""
+    t_start = time.perf_counter()
+    if observer is not None:
+        w_hat = observer.update(t, x, log.us[k - 1] if k > 0 else np.zeros(NU))
+        log.w_est[k] = w_hat
+        rec = controller.step(x.copy(), t, reference, wind_enu=w_hat)
+    else:
+        rec = controller.step(x.copy(), t, reference)
+    step_ms = (time.perf_counter() - t_start) * 1e3
+    return np.asarray(rec.u, dtype=float).reshape(NU), rec, step_ms
+
+
+def _hold(x: np.ndarray, u: np.ndarray, k: int, plant: QuadModel, wind_fine: np.ndarray | None,
+          substeps: int, dt_fine: float, x_fine: np.ndarray) -> np.ndarray:
+    """The plant integrated over control period k with u held (RK4, ``substeps`` fine steps of
+    ``dt_fine`` s; the disturbance of the wind ``wind_fine``, None for none, re-evaluated per
+    fine step); each fine state is written to ``x_fine``. Returns the state at the period's
+    end."""
+    for j in range(substeps):
+        i = k * substeps + j
+        d = wind_acceleration(x, wind_fine[i], plant) if wind_fine is not None else None
+        x = rk4_step(x, u, dt_fine, plant, substeps=1, accel_disturbance=d)
+        x_fine[i + 1] = x
+    return x
+
+
 def simulate(
     controller: Controller,
     reference: Reference,
@@ -252,123 +389,58 @@ def simulate(
     (``seed``); ``progress(k, n)`` is called after each of the n control steps. ``obstacles``
     are only used for the clearance metrics (give the same ones to the controller yourself).
     """
-    if not (math.isfinite(delta) and delta > 0):
-        raise ValueError(f"delta must be a positive sampling period (s), got {delta!r}")
-    if not (math.isfinite(duration_s) and duration_s > 0):
-        raise ValueError(f"duration_s must be > 0 s, got {duration_s!r}")
-    if int(substeps) != substeps or substeps < 1:
-        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-    substeps = int(substeps)
-    x = np.asarray(x0, dtype=float).copy()
-    if x.shape != (NX,) or not np.all(np.isfinite(x)):
-        raise ValueError(f"x0 must be a finite 8-vector [x,y,z,psi,u,v,w,r], got {x0!r}")
-    ctrl_model: QuadModel = controller.model
-    plant = ctrl_model if plant_model is None else plant_model
-    if mismatch is not None:
-        if not (math.isfinite(mismatch) and mismatch > 0):
-            raise ValueError(f"mismatch must be a positive scale factor, got {mismatch!r}")
-        plant = plant.scaled(float(mismatch))
-    wind_const = np.zeros(3) if wind is None else np.asarray(wind, dtype=float)
-    if wind_const.shape != (3,) or not np.all(np.isfinite(wind_const)):
-        raise ValueError(f"wind must be a finite ENU 3-vector (m/s), got {wind!r}")
-    obstacles = tuple(obstacles)
-    observer = None
-    if disturbance_estimate:
-        if "wind_enu" not in inspect.signature(controller.step).parameters:
-            raise ValueError("disturbance_estimate needs a controller whose step() takes "
-                             "wind_enu (ENU m/s)")
-        from controller.disturbance import DisturbanceObserver
-
-        observer = DisturbanceObserver(ctrl_model, time_constant_s=observer_time_constant_s)
-
+    substeps = _check_grid(delta, duration_s, substeps)
+    x = _initial_state(x0)
+    plant = _plant(controller.model, plant_model, mismatch)
     n = max(1, int(round(duration_s / delta)))
     dt_fine = delta / substeps
     m = n * substeps + 1
-    wind_fine = np.tile(wind_const, (m, 1))
-    if gust is not None:
-        wind_fine = wind_fine + gust.sample(m, dt_fine, seed)
-    has_wind = bool(np.any(wind_fine != 0.0))
+    wind_fine, moved_by_wind = _wind_grid(wind, gust, m, dt_fine, seed)
+    observer = _observer(controller, disturbance_estimate, observer_time_constant_s)
 
     if hasattr(controller, "reset"):
         controller.reset()
-
     ts = np.arange(n) * delta
     x_ref_all = reference.sample_many(ts).states()
-    xs = np.full((n, NX), np.nan)
-    us = np.full((n, NU), np.nan)
-    hs = np.full((n, NU), np.nan)
-    Vs = np.full(n, np.nan)
-    margins = np.full(n, np.nan)
-    solve = np.full(n, np.nan)
-    fb = np.zeros(n, dtype=bool)
-    w_est = np.full((n, 3), np.nan)
-    status: list[str] = []
-    reasons: list[str] = []
-    x_fine = np.full((m, NX), np.nan)
-    x_fine[0] = x
-    diverged, reason = False, ""
+
+    log = _Log(n, m, x)
+    reason = ""
     done = 0
     for k in range(n):
         t = float(ts[k])
-        err = float(np.linalg.norm(x_ref_all[k, 0:3] - x[0:3]))
-        if not np.all(np.isfinite(x)):
-            diverged, reason = True, f"non-finite state at t={t:.2f} s"
+        reason = _divergence(x, x_ref_all[k, 0:3], t, diverge_m)
+        if reason:
             break
-        if err > diverge_m:
-            diverged, reason = True, f"position error {err:.1f} m > {diverge_m} m at t={t:.2f} s"
-            break
-        t_start = time.perf_counter()
-        if observer is not None:
-            w_hat = observer.update(t, x, us[k - 1] if k > 0 else np.zeros(NU))
-            w_est[k] = w_hat
-            rec = controller.step(x.copy(), t, reference, wind_enu=w_hat)
-        else:
-            rec = controller.step(x.copy(), t, reference)
-        step_ms = (time.perf_counter() - t_start) * 1e3
-        u = np.asarray(rec.u, dtype=float).reshape(NU)
-        xs[k], us[k] = x, u
-        hs[k] = np.asarray(_field(rec, "h", np.full(NU, np.nan)), dtype=float)
-        Vs[k] = float(_field(rec, "V", np.nan))
-        margins[k] = float(_field(rec, "margin", np.nan))
-        solve[k] = float(_field(rec, "solve_ms", np.nan))
-        if not math.isfinite(solve[k]):
-            solve[k] = step_ms
-        fb[k] = bool(_field(rec, "fallback", False))
-        status.append(str(_field(rec, "status", "")))
-        reasons.append(str(_field(rec, "fallback_reason", "")))
-        for j in range(substeps):
-            i = k * substeps + j
-            d = wind_acceleration(x, wind_fine[i], plant) if has_wind else None
-            x = rk4_step(x, u, dt_fine, plant, substeps=1, accel_disturbance=d)
-            x_fine[i + 1] = x
+        u, rec, step_ms = _control(controller, observer, log, k, t, x, reference)
+        log.record(k, x, u, rec, step_ms)
+        x = _hold(x, u, k, plant, moved_by_wind, substeps, dt_fine, log.x_fine)
         done = k + 1
         if progress is not None:
             progress(done, n)
-    else:
-        if not np.all(np.isfinite(x)):
-            diverged, reason = True, f"non-finite state at t={n * delta:.2f} s"
+    if not reason and not np.all(np.isfinite(x)):  # the loop ran to its end
+        reason = f"non-finite state at t={n * delta:.2f} s"
 
     m_done = done * substeps + 1
     return SimResult(
         t=ts[:done],
-        x=xs[:done],
+        x=log.xs[:done],
         x_ref=x_ref_all[:done],
-        u=us[:done],
-        h=hs[:done],
-        V=Vs[:done],
-        margin=margins[:done],
-        solve_ms=solve[:done],
-        fallback=fb[:done],
-        status=status,
-        fallback_reason=reasons,
+        u=log.us[:done],
+        h=log.hs[:done],
+        V=log.Vs[:done],
+        margin=log.margins[:done],
+        solve_ms=log.solve[:done],
+        fallback=log.fb[:done],
+        status=log.status,
+        fallback_reason=log.reasons,
         t_fine=np.arange(m_done) * dt_fine,
-        x_fine=x_fine[:m_done],
+        x_fine=log.x_fine[:m_done],
         wind_fine=wind_fine[:m_done],
-        u_max=np.asarray(ctrl_model.u_max, dtype=float).copy(),
-        obstacles=obstacles,
+        u_max=np.asarray(controller.model.u_max, dtype=float).copy(),
+        obstacles=tuple(obstacles),
         delta=float(delta),
-        diverged=diverged,
+        diverged=bool(reason),
         diverge_reason=reason,
         extra={"plant": plant, "substeps": substeps, "seed": seed,
-               **({"wind_estimate": w_est[:done]} if observer is not None else {})},
+               **({"wind_estimate": log.w_est[:done]} if observer is not None else {})},
     )
