@@ -374,14 +374,40 @@ def run_study(
     """Run every case, write results.json, results.md and the figures into ``out_dir``;
     return the JSON payload. ``on_run_start(label, n_steps)`` and ``on_step(k, n)`` drive a
     progress display."""
-    from controller.simulate import simulate
-
     if solver not in ("ipopt", "fast"):
         raise ValueError(f"solver must be 'ipopt' or 'fast', got {solver!r}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     model = paper_model()
     cases = build_cases(quick)
+    rows, sims = fly_cases(cases, model, solver, on_run_start, on_step)
+    theorem = {case.name: theorem_report(case, model) for case in cases if case.base is None}
+    payload = {
+        "solver": solver,
+        "quick": quick,
+        "settings": study_settings(cases),
+        "theorem1": theorem,
+        "rows": rows,
+    }
+    (out_dir / "results.json").write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n")
+    figures = write_figures(out_dir, cases, sims)
+    (out_dir / "results.md").write_text(render_markdown(payload, figures))
+    return payload
+
+
+def fly_cases(
+    cases: list[Case],
+    model: Any,
+    solver: str,
+    on_run_start: Callable[[str, int], None] | None = None,
+    on_step: Callable[[int, int], None] | None = None,
+) -> tuple[list[dict[str, Any]], dict[str, list[tuple[Run, Any]]]]:
+    """Fly every run of every case in order (``controller.simulate``, the NMPC on
+    ``solver``): the results.json rows, and per case name its (run, SimResult) pairs for the
+    figures. ``on_run_start(label, n_steps)`` before each run, ``on_step(k, n)`` after each
+    step."""
+    from controller.simulate import simulate
+
     rows: list[dict[str, Any]] = []
     sims: dict[str, list[tuple[Run, Any]]] = {}
     for case in cases:
@@ -401,54 +427,49 @@ def run_study(
             )
             sims[case.name].append((run, res))
             rows.append(make_row(case, run, res, solver, model, ctrl.constraints))
-    theorem = {case.name: theorem_report(case, model) for case in cases if case.base is None}
-    payload = {
-        "solver": solver,
-        "quick": quick,
-        "settings": {
-            "reference": REFERENCE_TEXT,
-            "S": list(PAPER_S),
-            "F": list(PAPER_F),
-            "u_max": PAPER_U_MAX,
-            "delta_s": PAPER_DELTA_S,
-            "alpha1": PAPER_GAINS[0],
-            "alpha2": PAPER_GAINS[1],
-            "Q": list(PAPER_Q),
-            "R": list(PAPER_R),
-            "obstacle_lambda": OBSTACLE_LAMBDA,
-            "obstacle_k": OBSTACLE_K,
-            "default_1d": _default_1d_settings(),
-            "cases": {
-                c.name: {
-                    "title": c.title,
-                    "duration_s": c.duration_s,
-                    "x0": [float(v) for v in c.x0],
-                    "start_error_m": float(
-                        np.linalg.norm(c.reference.sample(0.0).eta[:3] - c.x0[:3])
-                    ),
-                    "weights": c.weights_label,
-                    "wind_enu_m_s": None if c.wind is None else list(c.wind),
-                    "gust": None if c.gust is None else {
-                        "sigma_m_s": [float(v) for v in c.gust.sigma_vec],
-                        "tau_s": c.gust.tau_s, "seed": c.seed,
-                    },
-                    "plant_mismatch_scale": c.mismatch,
-                    "base": c.base,
-                    "obstacles": [
-                        {"center": list(o.center), "radius": o.radius,
-                         "safety_radius": o.safety_radius}
-                        for o in c.obstacles
-                    ],
-                }
-                for c in cases
-            },
-        },
-        "theorem1": theorem,
-        "rows": rows,
+    return rows, sims
+
+
+def study_settings(cases: list[Case]) -> dict[str, Any]:
+    """results.json's ``settings``: the paper's model, gains and weights, the default (1d)
+    handling, and each case's set-up."""
+    return {
+        "reference": REFERENCE_TEXT,
+        "S": list(PAPER_S),
+        "F": list(PAPER_F),
+        "u_max": PAPER_U_MAX,
+        "delta_s": PAPER_DELTA_S,
+        "alpha1": PAPER_GAINS[0],
+        "alpha2": PAPER_GAINS[1],
+        "Q": list(PAPER_Q),
+        "R": list(PAPER_R),
+        "obstacle_lambda": OBSTACLE_LAMBDA,
+        "obstacle_k": OBSTACLE_K,
+        "default_1d": _default_1d_settings(),
+        "cases": {c.name: _case_settings(c) for c in cases},
     }
-    (out_dir / "results.json").write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n")
-    figures = write_figures(out_dir, cases, sims)
-    (out_dir / "results.md").write_text(render_markdown(payload, figures))
-    return payload
 
 
+def _case_settings(c: Case) -> dict[str, Any]:
+    """One case in results.json: title, duration, start, weights, disturbances, obstacles."""
+    return {
+        "title": c.title,
+        "duration_s": c.duration_s,
+        "x0": [float(v) for v in c.x0],
+        "start_error_m": float(
+            np.linalg.norm(c.reference.sample(0.0).eta[:3] - c.x0[:3])
+        ),
+        "weights": c.weights_label,
+        "wind_enu_m_s": None if c.wind is None else list(c.wind),
+        "gust": None if c.gust is None else {
+            "sigma_m_s": [float(v) for v in c.gust.sigma_vec],
+            "tau_s": c.gust.tau_s, "seed": c.seed,
+        },
+        "plant_mismatch_scale": c.mismatch,
+        "base": c.base,
+        "obstacles": [
+            {"center": list(o.center), "radius": o.radius,
+             "safety_radius": o.safety_radius}
+            for o in c.obstacles
+        ],
+    }
