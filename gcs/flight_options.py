@@ -11,9 +11,7 @@ from typing import Any
 
 import typer
 
-#: --speed range the station accepts: the bundled mock's own (sitl-mock --speed, 0.01..1000),
-#: or with --connect the vehicle's speed factor (SITL lockstep).
-SPEED_MIN, SPEED_MAX = 0.01, 1000.0
+from gcs.station import SPEED_MAX, SPEED_MIN  # the limits live with the station's checks
 
 
 def connect_option() -> Any:
@@ -89,26 +87,28 @@ def web_tiles_option() -> Any:
     )
 
 
+def web_flags(web: str | None, public: bool, token: str | None, tiles: str | None) -> Any:
+    """The web view's four flags as one :class:`gcs.web.live.WebFlags` (checked later, by
+    the library, against the run folder)."""
+    from gcs.web.live import WebFlags
+
+    return WebFlags(web, public, token, tiles)
+
+
 def web_options_or_exit(
     web: str | None, public: bool, token: str | None, tiles: str | None, runs_root: Path
 ) -> Any:
     """``--web``/``--web-public``/``--web-token``/``--web-tiles`` checked
-    (:func:`gcs.web.live.web_options`; ``runs_root``: the folder the page's run browser
+    (:func:`gcs.web.live.web_from_flags`; ``runs_root``: the folder the page's run browser
     shows): the :class:`gcs.web.live.WebOptions`, or None without ``--web``. Exit 2 with one
     line on an address or tile URL it refuses, or ``--web-public``/``--web-tiles`` without
     ``--web`` (called before anything is started)."""
-    if web is None:
-        stray = [
-            name for name, given in (("--web-public", public), ("--web-tiles", tiles)) if given
-        ]
-        if stray:
-            typer.echo(f"error: {', '.join(stray)} needs --web [HOST:]PORT", err=True)
-            raise typer.Exit(2)
-        return None
-    from gcs.web.live import WebError, web_options
+    if web is None and not public and not tiles:
+        return None  # gcs.web (numpy) is not imported for a flight without the web view
+    from gcs.web.live import WebError, web_from_flags
 
     try:
-        return web_options(web, public=public, token=token, runs_root=runs_root, tiles=tiles)
+        return web_from_flags(web_flags(web, public, token, tiles), runs_root)
     except WebError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None

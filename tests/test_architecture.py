@@ -13,7 +13,8 @@ No import circles: the imports made when a module is loaded (module level, outsi
 ``if TYPE_CHECKING:``, function bodies excluded) form no cycle among the project's modules.
 The CLI modules are derived, not listed: ``gcs/cli.py``, the command modules its
 ``_COMMAND_MODULES`` registers, and their helpers (a module a command module imports that
-uses the CLI framework, e.g. ``gcs.fleet.cli``).
+uses the CLI framework, e.g. ``gcs.flight_options``). Every other module is a library module
+and imports no CLI framework.
 """
 
 from __future__ import annotations
@@ -190,7 +191,7 @@ def test_the_checker_catches_each_kind_of_violation(tmp_path: Path, monkeypatch)
 def test_the_cli_rule_knows_every_command_module():
     """Every module ``gcs/cli.py`` registers exists and is a CLI module; every module that
     declares a command (a top-level ``register(app)``) is registered; the helpers the command
-    modules share (``gcs.fleet.cli``) are CLI modules too."""
+    modules share (``gcs.flight_options``) are CLI modules too."""
     mods = _modules()
     commands = command_modules()
     assert commands, "gcs/cli.py registers no command module"
@@ -202,11 +203,53 @@ def test_the_cli_rule_knows_every_command_module():
                     and node.args.args[0].arg == "app"):
                 declaring.add(name)
     assert sorted(declaring - set(commands)) == [], "command modules gcs/cli.py does not register"
-    for name in ("gcs.cli", "gcs.identify.cmd", "gcs.fleet.cli", "campaign.cli", "study.cmd",
+    for name in ("gcs.cli", "gcs.identify.cmd", "gcs.flight_options", "campaign.cli", "study.cmd",
                  "gcs.report_cmd", "gcs.run_cmd"):
         assert _is_cli(name), name
-    for name in ("gcs.fleet.run", "gcs.report", "campaign.runner", "gcs.engine.session"):
+    for name in ("gcs.fleet.run", "gcs.report", "campaign.runner", "gcs.engine.session",
+                 "gcs.run", "gcs.check", "gcs.fleet.console", "gcs.identify.run"):
         assert not _is_cli(name), name
+
+
+def cli_framework_users() -> list[str]:
+    """The product modules that import a CLI framework (typer, click) but are not CLI
+    modules (:func:`cli_modules`): library modules the command line leaks into."""
+    return sorted(
+        name for name, path in _modules().items()
+        if not _is_cli(name)
+        and any(m.split(".")[0] in CLI_FRAMEWORKS for m in imported_modules(path))
+    )
+
+
+def test_library_modules_import_no_cli_framework():
+    """A command is its command line over a library call (issue 22, item 4): typer and click
+    stay in the CLI modules; a library module reports through :mod:`gcs.terminal` (exit
+    codes, :class:`~gcs.terminal.BadInput`, echo) and can be called without a command line."""
+    assert cli_framework_users() == []
+
+
+def test_the_cli_framework_checker_catches_a_library_module(tmp_path: Path, monkeypatch):
+    monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
+    _CLI_CACHE.clear()
+    files = {
+        "gcs/__init__.py": "",
+        "gcs/cli.py": "_COMMAND_MODULES: list[str] = ['gcs.a_cmd']\n",
+        "gcs/a_cmd.py": "import typer\nfrom gcs import lib\n\ndef register(app):\n    pass\n",
+        "gcs/lib.py": "def f():\n    import click\n",
+        "gcs/clean.py": "import rich\n",
+    }
+    for rel, text in files.items():
+        p = tmp_path / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+    try:
+        # gcs.lib uses click and a command module imports it: a CLI helper, allowed
+        assert cli_framework_users() == []
+        (tmp_path / "gcs/a_cmd.py").write_text("import typer\n\ndef register(app):\n    pass\n")
+        _CLI_CACHE.clear()
+        assert cli_framework_users() == ["gcs.lib"]
+    finally:
+        _CLI_CACHE.clear()
 
 
 # ------------------------------------------------------------------ no import circles

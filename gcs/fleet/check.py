@@ -7,10 +7,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import typer
 
 from gcs.fleet.schema import Fleet, MissionError, load_fleet
 from gcs.fleet.separation import PairApproach, reference_separation
+from gcs.terminal import BadInput, ExitCode, echo
 
 
 @dataclass
@@ -45,18 +45,17 @@ def _fmt(p: np.ndarray) -> str:
     return "(" + ", ".join(f"{x:.2f}" for x in p) + ")"
 
 
-def check_fleet(path: Path, strict: bool) -> int:
-    """Print the check of the fleet at ``path``; returns the exit code (0 valid, 2 invalid or
-    refused: any vehicle's plan ERROR, or with ``strict`` any WARNING)."""
+def check_fleet(path: Path, strict: bool) -> ExitCode:
+    """Print the check of the fleet at ``path`` (stdout; the refusal on stderr): OK when
+    valid, BAD_INPUT when refused (any vehicle's plan ERROR, or with ``strict`` any WARNING);
+    :class:`BadInput` (``invalid fleet: ...``) when the file is invalid."""
     from gcs.engine import mission_numbers
     from gcs.plan import plan_report
 
     try:
         fleet = load_fleet(path)
     except MissionError as exc:
-        typer.echo(f"invalid fleet: {exc}", err=True)
-        return 2
-    echo = typer.echo
+        raise BadInput(f"invalid fleet: {exc}") from None
     echo(f"fleet {fleet.name}: {fleet.description}")
     echo(
         f"{len(fleet.vehicles)} vehicles, min separation {fleet.min_separation:g} m, "
@@ -114,7 +113,7 @@ def check_fleet(path: Path, strict: bool) -> int:
     errors += sep.errors
     if errors or (strict and warnings):
         tag = " (--strict: warnings are errors)" if not errors else ""
-        typer.echo(f"fleet refused{tag}: {(errors or warnings)[0]}", err=True)
-        return 2
+        echo(f"fleet refused{tag}: {(errors or warnings)[0]}", err=True)
+        return ExitCode.BAD_INPUT
     echo(f"fleet valid ({len(warnings)} warning(s))")
-    return 0
+    return ExitCode.OK

@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 from pathlib import Path
 
-import typer
+from gcs.terminal import BadInput, ExitCode, echo
 
 
 def fly_identification(
@@ -22,10 +22,11 @@ def fly_identification(
     out: Path | None,
     *,
     lockstep: bool = False,
-) -> tuple[int, Path | None]:
-    """Fly the excitation; (0, run dir) when it was flown to the end, else (exit code, None)
-    after printing why (2: invalid mission/option or a lockstep mismatch, 1: the flight did
-    not complete). ``lockstep``: fly on lockstep grants (docs/lockstep.md)."""
+) -> tuple[ExitCode, Path | None]:
+    """Fly the excitation; (OK, run dir) when it was flown to the end, else (exit code, None)
+    after printing why (BAD_INPUT: the vehicle refused lockstep at connect, FAILED: the
+    flight did not complete). :class:`BadInput` for an invalid mission or option, before
+    anything starts. ``lockstep``: fly on lockstep grants (docs/lockstep.md)."""
     from rich.console import Console
 
     from gcs.bundled_mock import bundled_mock, parse_mock_options
@@ -38,16 +39,13 @@ def fly_identification(
     try:
         mission = load_mission(mission_path)
     except MissionError as exc:
-        typer.echo(str(exc), err=True)
-        return 2, None
+        raise BadInput(str(exc)) from None
     try:
         mock_opts = parse_mock_options(mock_option)
     except ValueError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        return 2, None
+        raise BadInput(f"error: {exc}") from None
     if connect is not None and mock_opts:
-        typer.echo("error: --mock-option applies to the bundled mock only", err=True)
-        return 2, None
+        raise BadInput("error: --mock-option applies to the bundled mock only")
     if lockstep and connect is None:
         mock_opts["lockstep"] = True
     run_dir = out if out is not None else default_run_dir(mission.name + "_identify")
@@ -70,7 +68,7 @@ def fly_identification(
             except RuntimeError as exc:
                 console.print(f"error: bundled sitl-mock did not start: {exc}",
                               style="bold red")
-                return 1, None
+                return ExitCode.FAILED, None
             url = mock.gcs_url
             console.print(f"bundled sitl-mock started (pid {mock.pid}, speed {speed:g}x)")
         else:
@@ -79,11 +77,11 @@ def fly_identification(
             res = fly_excitation(mission, url, run_dir, time_scale=speed, on_event=on_event,
                                  lockstep=lockstep)
         except LockstepMismatch as exc:  # at connect, nothing armed
-            typer.echo(f"error: {exc}", err=True)
-            return 2, None
+            echo(f"error: {exc}", err=True)
+            return ExitCode.BAD_INPUT, None
     if res.result != "completed":
         console.print(f"identification flight {res.result}: {res.reason}", style="bold red")
         console.print(f"run directory: {res.run_dir}")
-        return 1, None
+        return ExitCode.FAILED, None
     console.print(f"identification flight flown: {res.run_dir}")
-    return 0, Path(res.run_dir)
+    return ExitCode.OK, Path(res.run_dir)
