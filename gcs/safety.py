@@ -389,98 +389,121 @@ class SafetyMonitor:
         deadline_missed: bool,
         landed_state: int | None = None,
     ) -> GateDecision:
-        lim = self.limits
+        """The gate in its phases: stale telemetry blocks; the limits pick the action; a
+        non-finite output becomes h(x) (or nothing and the abort action); u_max clips; a
+        fallback is counted and noted."""
         events: list[SafetyEvent] = []
         if self.is_stale(age_vehicle_s, age_wall_s):
-            self.stale_steps += 1
-            events.append(
-                self._event(
-                    "stale_telemetry",
-                    "warning",
-                    f"telemetry {age_vehicle_s:.2f} s old in vehicle time, {age_wall_s:.2f} s "
-                    f"in wall time (limits {lim.telemetry_timeout_s} s vehicle, "
-                    f"{link_dead_wall_s(lim.telemetry_timeout_s):.2f} s wall): "
-                    "no setpoint sent",
-                    t,
-                    "block",
-                    age_vehicle_s=age_vehicle_s,
-                    age_wall_s=age_wall_s,
-                )
-            )
+            events.append(self._stale(age_vehicle_s, age_wall_s, t))
             return GateDecision(None, "continue", tuple(events))
-
-        limit_events = self.check_limits(x, ref_eta, t, landed_state)
-        events.extend(limit_events)
-        action: Action = "continue"
-        if limit_events:
-            # a fence ahead holds; any other limit takes the mission's abort action
-            only_fence = all(e.kind == "fence" for e in limit_events)
-            action = "hold" if only_fence else lim.abort_action
-            self._trip(limit_events[0])
-
+        action = self._limits_action(x, ref_eta, t, landed_state, events)
         u_arr = np.asarray(u, dtype=float).reshape(-1)
         fallback = bool(controller_fallback or deadline_missed)
         if u_arr.shape != (4,) or not np.all(np.isfinite(u_arr)):
-            h = None if h_saturated is None else np.asarray(h_saturated, dtype=float).reshape(-1)
-            if h is not None and h.shape == (4,) and np.all(np.isfinite(h)):
-                events.append(
-                    self._event(
-                        "nonfinite_u",
-                        "critical",
-                        "controller output not finite: certified fallback h(x) sent",
-                        t,
-                        "fallback",
-                    )
-                )
-                u_arr, fallback = h, True
-            else:
-                events.append(
-                    self._event(
-                        "nonfinite_u",
-                        "critical",
-                        "controller output and fallback not finite: nothing sent; "
-                        f"{lim.abort_action}",
-                        t,
-                        lim.abort_action,
-                    )
-                )
-                self._trip(events[-1])
-                return GateDecision(None, lim.abort_action, tuple(events), fallback=True)
-
-        clipped = False
-        if not within_u_max(u_arr, lim.u_max):
-            self.u_max_violations += 1
-            excess = float(np.max(np.abs(u_arr) - lim.u_max))
-            events.append(
-                self._event(
-                    "u_max_violation",
-                    "warning",
-                    f"controller output {np.round(u_arr, 4).tolist()} exceeds u_max by "
-                    f"{excess:.3g}: "
-                    "clipped",
-                    t,
-                    "clip",
-                    excess=excess,
-                )
-            )
-            u_arr = np.clip(u_arr, -lim.u_max, lim.u_max)
-            clipped = True
-
+            h = self._finite_fallback(h_saturated, t, events)
+            if h is None:
+                return GateDecision(None, self.limits.abort_action, tuple(events), fallback=True)
+            u_arr, fallback = h, True
+        u_arr, clipped = self._clip(u_arr, t, events)
         if fallback:
-            self.fallbacks += 1
-            if deadline_missed:
-                self.missed_deadlines += 1
-            reason = (
-                "missed deadline" if deadline_missed else (fallback_reason or "solver fallback")
-            )
+            self._note_fallback(deadline_missed, fallback_reason, t, events)
+        return GateDecision(u_arr, action, tuple(events), fallback=fallback, clipped=clipped)
+
+    def _stale(self, age_vehicle_s: float, age_wall_s: float, t: float | None) -> SafetyEvent:
+        """Counted and said: telemetry too old, no setpoint sent."""
+        lim = self.limits
+        self.stale_steps += 1
+        return self._event(
+            "stale_telemetry",
+            "warning",
+            f"telemetry {age_vehicle_s:.2f} s old in vehicle time, {age_wall_s:.2f} s "
+            f"in wall time (limits {lim.telemetry_timeout_s} s vehicle, "
+            f"{link_dead_wall_s(lim.telemetry_timeout_s):.2f} s wall): "
+            "no setpoint sent",
+            t,
+            "block",
+            age_vehicle_s=age_vehicle_s,
+            age_wall_s=age_wall_s,
+        )
+
+    def _limits_action(self, x: np.ndarray, ref_eta: np.ndarray | None, t: float | None,
+                       landed_state: int | None, events: list[SafetyEvent]) -> Action:
+        """The mission's limits checked (their events appended): a fence ahead holds, any
+        other limit takes the mission's abort action (and trips); none: continue."""
+        limit_events = self.check_limits(x, ref_eta, t, landed_state)
+        events.extend(limit_events)
+        if not limit_events:
+            return "continue"
+        self._trip(limit_events[0])
+        only_fence = all(e.kind == "fence" for e in limit_events)
+        return "hold" if only_fence else self.limits.abort_action
+
+    def _finite_fallback(self, h_saturated: np.ndarray | None, t: float | None,
+                         events: list[SafetyEvent]) -> np.ndarray | None:
+        """For a non-finite controller output: the certified h(x) if it is finite, else
+        None (nothing is sent; the abort action, tripped). Said in ``events``."""
+        lim = self.limits
+        h = None if h_saturated is None else np.asarray(h_saturated, dtype=float).reshape(-1)
+        if h is not None and h.shape == (4,) and np.all(np.isfinite(h)):
             events.append(
                 self._event(
-                    "fallback",
-                    "info",
-                    f"certified fallback h(x) used: {reason}",
+                    "nonfinite_u",
+                    "critical",
+                    "controller output not finite: certified fallback h(x) sent",
                     t,
                     "fallback",
-                    reason=reason,
                 )
             )
-        return GateDecision(u_arr, action, tuple(events), fallback=fallback, clipped=clipped)
+            return h
+        events.append(
+            self._event(
+                "nonfinite_u",
+                "critical",
+                "controller output and fallback not finite: nothing sent; "
+                f"{lim.abort_action}",
+                t,
+                lim.abort_action,
+            )
+        )
+        self._trip(events[-1])
+        return None
+
+    def _clip(self, u_arr: np.ndarray, t: float | None,
+              events: list[SafetyEvent]) -> tuple[np.ndarray, bool]:
+        """``u_arr`` within u_max (counted and said when it was not): (u, clipped)."""
+        lim = self.limits
+        if within_u_max(u_arr, lim.u_max):
+            return u_arr, False
+        self.u_max_violations += 1
+        excess = float(np.max(np.abs(u_arr) - lim.u_max))
+        events.append(
+            self._event(
+                "u_max_violation",
+                "warning",
+                f"controller output {np.round(u_arr, 4).tolist()} exceeds u_max by "
+                f"{excess:.3g}: "
+                "clipped",
+                t,
+                "clip",
+                excess=excess,
+            )
+        )
+        return np.clip(u_arr, -lim.u_max, lim.u_max), True
+
+    def _note_fallback(self, deadline_missed: bool, fallback_reason: str, t: float | None,
+                       events: list[SafetyEvent]) -> None:
+        """A step on the certified h(x): counted (a missed deadline too) and noted."""
+        self.fallbacks += 1
+        if deadline_missed:
+            self.missed_deadlines += 1
+        reason = "missed deadline" if deadline_missed else (fallback_reason or "solver fallback")
+        events.append(
+            self._event(
+                "fallback",
+                "info",
+                f"certified fallback h(x) used: {reason}",
+                t,
+                "fallback",
+                reason=reason,
+            )
+        )

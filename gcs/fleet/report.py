@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs.fleet.schema import load_fleet
+from gcs.fleet.schema import Fleet, load_fleet
 from gcs.fleet.separation import pairwise_min
 from gcs.fleet.tracks import fleet_tracks
 
@@ -27,12 +27,6 @@ def is_fleet_run(run_dir: str | Path) -> bool:
 def make_fleet_report(run_dir: str | Path) -> Path:
     """Write fleet_top_view.png, every vehicle's own report and report.md; returns the
     report.md path. Raises ReportError (gcs.report) when the directory is unusable."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle
-
     from gcs.mission import MissionError
     from gcs.report import ReportError, make_report
 
@@ -46,6 +40,25 @@ def make_fleet_report(run_dir: str | Path) -> Path:
         summary = json.loads((run / "summary.json").read_text(encoding="utf-8"))
     tracks = fleet_tracks(fleet, run)
     closest = pairwise_min(tracks)
+    _plot_top_view(fleet, tracks, closest, run / "fleet_top_view.png")
+    for v in fleet.vehicles:
+        if (run / v.name / "control.csv").exists():
+            make_report(run / v.name)
+    out = run / "report.md"
+    out.write_text(_markdown(fleet, summary, closest), encoding="utf-8")
+    return out
+
+
+def _plot_top_view(fleet: Fleet, tracks: dict[str, tuple[np.ndarray, np.ndarray]],
+                   closest: dict[str, tuple[float, float]], path: Path) -> None:
+    """Every vehicle's reference (dashed), flown track and home, the shared obstacles with
+    r_s, and each pair's separation circles at its closest approach, saved as PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     fig, ax = plt.subplots(figsize=(7.5, 7))
     ts = np.linspace(0.0, fleet.track_duration_s, 600)
@@ -88,11 +101,14 @@ def make_fleet_report(run_dir: str | Path) -> Path:
     ax.legend(fontsize=7, loc="best")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(run / "fleet_top_view.png", dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-    for v in fleet.vehicles:
-        if (run / v.name / "control.csv").exists():
-            make_report(run / v.name)
+
+
+def _markdown(fleet: Fleet, summary: dict[str, Any],
+              closest: dict[str, tuple[float, float]]) -> str:
+    """report.md: the result, the top view, the separation per pair, a row per vehicle
+    (linked to its own report), the breaches."""
     lines = [
         f"# Fleet {fleet.name}",
         "",
@@ -121,9 +137,7 @@ def make_fleet_report(run_dir: str | Path) -> Path:
     lines += ["", f"Breaches: {len(breaches)}"]
     lines += [f"- {b['pair']} {b['distance_m']} m at fleet t = {b['t_fleet_s']} s: "
               f"{b['action']}" for b in breaches]
-    out = run / "report.md"
-    out.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    return out
+    return "\n".join(lines) + "\n"
 
 
 def _num(value: object, digits: int) -> str:

@@ -153,9 +153,45 @@ def _offboard(autopilot: int, custom_mode: int) -> bool:
     return False
 
 
+@dataclass
+class _Tlog:
+    """What :func:`read_flight` takes from a tlog: LOCAL_POSITION_NED rows (wall s, boot s,
+    x, y, z, vx, vy, vz; NED, sorted by boot time, one per stamp), ATTITUDE rows (boot s, yaw,
+    yawspeed; NED, the same), the vehicle's modes (wall s, offboard), the setpoints sent to it
+    (wall s, frame, type_mask, target_system, (vx, vy, vz, yaw_rate)) and their own boot
+    times, and whether the station granted the vehicle's time (lockstep)."""
+
+    lpn: np.ndarray
+    att: np.ndarray
+    modes: list[tuple[float, bool]]
+    sps: list[tuple[float, int, int, int, tuple[float, float, float, float]]]
+    sp_boot: list[float]
+    lockstep: bool
+
+
 def read_flight(path: Path, dt: float = GRID_DT) -> FlightData:
     """Read one tlog (or run directory) into :class:`FlightData`; raises IdentifyDataError."""
     tlog = find_tlog(path)
+    raw = _read_tlog(tlog)
+    clock = _VehicleClock(raw.lpn, raw.att)
+    # in lockstep a setpoint carries the vehicle time it was computed at, and the vehicle
+    # applies it there (the world waits for it); the wall stamps say nothing about that
+    sp_t = (np.array(raw.sp_boot) if raw.lockstep
+            else clock.to_vehicle(np.array([s[0] for s in raw.sps])))
+    grid_lo, grid_hi = raw.lpn[0, 1], raw.lpn[-1, 1]
+    inp = _input_signal(raw, clock, sp_t, dt, grid_hi)
+    # the uniform grid and its validity
+    t = np.arange(math.ceil(grid_lo / dt) * dt, grid_hi, dt)
+    if len(t) < 2:
+        raise IdentifyDataError(f"{tlog}: telemetry spans less than {dt} s")
+    v = _body_velocities(raw, clock, t)
+    valid = _usable(raw, clock, sp_t, t)
+    return FlightData(str(tlog), _segments(t, v, valid, inp), len(raw.sps), dt)
+
+
+def _read_tlog(tlog: Path) -> _Tlog:
+    """The vehicle's telemetry and the setpoints sent to it (the vehicle: the first PX4 or
+    ArduPilot HEARTBEAT that is not a GCS); IdentifyDataError when unreadable or too thin."""
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
@@ -212,38 +248,48 @@ def read_flight(path: Path, dt: float = GRID_DT) -> FlightData:
     if not sps:
         raise IdentifyDataError(f"{tlog}: no SET_POSITION_TARGET_LOCAL_NED setpoints sent to "
                                 "the vehicle: nothing to identify from")
-    L = np.array(lpn, float)
-    L = L[np.argsort(L[:, 1], kind="stable")]
-    _, uniq = np.unique(L[:, 1], return_index=True)
-    L = L[uniq]
-    A = np.array(att, float)
-    A = A[np.argsort(A[:, 0], kind="stable")]
-    _, uniq = np.unique(A[:, 0], return_index=True)
-    A = A[uniq]
-    yaw_unwrapped = np.unwrap(A[:, 1])
+    return _Tlog(_by_first_column_unique(np.array(lpn, float), 1),
+                 _by_first_column_unique(np.array(att, float), 0), modes, sps, sp_boot, lockstep)
 
-    # wall -> vehicle time, through the telemetry's (wall stamp, time_boot) pairs
-    by_wall = L[np.argsort(L[:, 0], kind="stable")]
-    wall, boot = by_wall[:, 0], np.maximum.accumulate(by_wall[:, 1])
 
-    def to_vehicle(ts: np.ndarray) -> np.ndarray:
+def _by_first_column_unique(rows: np.ndarray, col: int) -> np.ndarray:
+    """``rows`` sorted (stably) by column ``col``, the first row of each value kept."""
+    rows = rows[np.argsort(rows[:, col], kind="stable")]
+    _, uniq = np.unique(rows[:, col], return_index=True)
+    return rows[uniq]
+
+
+class _VehicleClock:
+    """Wall time -> vehicle time through the telemetry's (wall stamp, time_boot) pairs, and
+    the vehicle's (unwrapped NED) yaw at a vehicle time."""
+
+    def __init__(self, lpn: np.ndarray, att: np.ndarray) -> None:
+        by_wall = lpn[np.argsort(lpn[:, 0], kind="stable")]
+        self.wall, self.boot = by_wall[:, 0], np.maximum.accumulate(by_wall[:, 1])
+        self.att = att
+        self.yaw_unwrapped = np.unwrap(att[:, 1])
+
+    def to_vehicle(self, ts: np.ndarray) -> np.ndarray:
+        wall, boot = self.wall, self.boot
         tv = np.interp(ts, wall, boot)
         # outside the telemetry: extrapolate at the median rate
         rate = np.median(np.diff(boot) / np.maximum(np.diff(wall), 1e-6)) if len(wall) > 2 else 1
         tv = np.where(ts < wall[0], boot[0] - (wall[0] - ts) * rate, tv)
         return np.where(ts > wall[-1], boot[-1] + (ts - wall[-1]) * rate, tv)
 
-    def yaw_at(tv: np.ndarray) -> np.ndarray:
-        return np.interp(tv, A[:, 0], yaw_unwrapped)
+    def yaw_at(self, tv: np.ndarray) -> np.ndarray:
+        return np.interp(tv, self.att[:, 0], self.yaw_unwrapped)
 
-    # input events (vehicle time, body FLU command; NaN = unsupported setpoint)
-    # in lockstep a setpoint carries the vehicle time it was computed at, and the vehicle
-    # applies it there (the world waits for it); the wall stamps say nothing about that
-    sp_t = np.array(sp_boot) if lockstep else to_vehicle(np.array([s[0] for s in sps]))
+
+def _input_signal(raw: _Tlog, clock: _VehicleClock, sp_t: np.ndarray, dt: float,
+                  grid_hi: float) -> InputSignal:
+    """The input events (vehicle time ``sp_t``, body FLU command; NaN = an unsupported
+    setpoint); a LOCAL_NED world velocity is turned into body commands every ``dt`` with the
+    vehicle's yaw, up to the next setpoint (the last: up to ``grid_hi``)."""
     events_t: list[float] = []
     events_u: list[np.ndarray] = []
     nan4 = np.full(4, np.nan)
-    grid_lo, grid_hi = L[0, 1], L[-1, 1]
+    sps = raw.sps
     for k, (_, frame, mask, _, vals) in enumerate(sps):
         t_k = float(sp_t[k])
         if mask != MASK_VEL_YAWRATE or frame not in (MAV_FRAME_BODY_NED, MAV_FRAME_LOCAL_NED) \
@@ -259,31 +305,38 @@ def read_flight(path: Path, dt: float = GRID_DT) -> FlightData:
         t_end = float(sp_t[k + 1]) if k + 1 < len(sps) else grid_hi
         ts_local = np.concatenate([[t_k], np.arange(math.ceil(t_k / dt) * dt, t_end, dt)])
         for tl in ts_local:
-            psi = frames.yaw_ned_to_enu(float(yaw_at(np.array([tl]))[0]))
+            psi = frames.yaw_ned_to_enu(float(clock.yaw_at(np.array([tl]))[0]))
             events_t.append(float(tl))
             events_u.append(frames.local_ned_velocity_to_command(
                 np.array(vals[:3]), vals[3], psi))
-    inp = InputSignal(np.array(events_t), np.array(events_u))
+    return InputSignal(np.array(events_t), np.array(events_u))
 
-    # the uniform grid and its validity
-    t = np.arange(math.ceil(grid_lo / dt) * dt, grid_hi, dt)
-    if len(t) < 2:
-        raise IdentifyDataError(f"{tlog}: telemetry spans less than {dt} s")
+
+def _body_velocities(raw: _Tlog, clock: _VehicleClock, t: np.ndarray) -> np.ndarray:
+    """The measured body FLU velocities and CCW yaw rate (n, 4) on the grid ``t``."""
+    L, A = raw.lpn, raw.att
     vel_ned = np.column_stack([np.interp(t, L[:, 1], L[:, c]) for c in (5, 6, 7)])
-    height = -np.interp(t, L[:, 1], L[:, 4])
-    yaw_ned = yaw_at(t)
+    yaw_ned = clock.yaw_at(t)
     yawspeed = np.interp(t, A[:, 0], A[:, 2])
     v = np.empty((len(t), 4))
     for n in range(len(t)):
         x = frames.state_from_ned(np.zeros(3), vel_ned[n], float(yaw_ned[n]), float(yawspeed[n]))
         v[n] = x[4:8]
+    return v
+
+
+def _usable(raw: _Tlog, clock: _VehicleClock, sp_t: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Where on the grid ``t`` a sample counts: offboard, a fresh setpoint, airborne, not
+    just after lift-off, no telemetry gap (see the module docstring)."""
+    L = raw.lpn
+    height = -np.interp(t, L[:, 1], L[:, 4])
     # gaps in the telemetry break the data
     nxt = np.clip(np.searchsorted(L[:, 1], t), 1, len(L) - 1)
     gap = L[nxt, 1] - L[nxt - 1, 1] > MAX_TELEMETRY_GAP_S
-    if modes:
-        mw = np.array([m[0] for m in modes])
-        mo = np.array([m[1] for m in modes], bool)
-        idx = np.searchsorted(to_vehicle(mw), t, side="right") - 1
+    if raw.modes:
+        mw = np.array([m[0] for m in raw.modes])
+        mo = np.array([m[1] for m in raw.modes], bool)
+        idx = np.searchsorted(clock.to_vehicle(mw), t, side="right") - 1
         offboard = np.where(idx >= 0, mo[np.clip(idx, 0, None)], False)
     else:  # no vehicle heartbeat recorded: trust the setpoints alone
         offboard = np.ones(len(t), bool)
@@ -295,7 +348,12 @@ def read_flight(path: Path, dt: float = GRID_DT) -> FlightData:
     after_liftoff = np.zeros(len(t), bool)
     for k in lift:
         after_liftoff |= (t >= t[k]) & (t < t[k] + TAKEOFF_SKIP_S)
-    valid = offboard & (age <= MAX_SETPOINT_AGE_S) & airborne & ~after_liftoff & ~gap
+    return offboard & (age <= MAX_SETPOINT_AGE_S) & airborne & ~after_liftoff & ~gap
+
+
+def _segments(t: np.ndarray, v: np.ndarray, valid: np.ndarray,
+              inp: InputSignal) -> list[Segment]:
+    """The runs of at least two valid samples."""
     segments: list[Segment] = []
     n = 0
     while n < len(t):
@@ -308,4 +366,4 @@ def read_flight(path: Path, dt: float = GRID_DT) -> FlightData:
         if m - n >= 2:
             segments.append(Segment(t[n:m], v[n:m], inp))
         n = m
-    return FlightData(str(tlog), segments, len(sps), dt)
+    return segments

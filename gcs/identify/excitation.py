@@ -165,11 +165,49 @@ def build_excitation(
     ``max_duration_s``.
     """
     um = np.broadcast_to(np.asarray(u_max, float), (4,)).copy()
+    orbit_amp = amplitude if orbit_amplitude is None else orbit_amplitude
+    _check_arguments(um, axes, amplitude, orbit_amp, pieces, step_s, chirp_s, chirp_hz,
+                     hold_s, orbit_s)
+    rate = 2 * math.pi / orbit_s
+    out: list[Piece] = []
+    t = 0.0
+    # the orbits first (x, then y), then axis after axis the other pieces: a fit splits each
+    # axis's data by its input variation (gcs.identify.fit), and a 20-s orbit of another axis
+    # (this axis at 0) after this axis's pieces would dilute its held-out part
+    order = [(ax, "orbit") for ax in axes if ax in ORBIT_AXES and "orbit" in pieces]
+    order += [(ax, k) for ax in axes for k in pieces if k != "orbit"]
+    for ax, kind in order:
+        i = AXES.index(ax)
+        t_end = t + hold_s
+        out.append(Piece(i, "hold", t, t_end, 0.0))
+        t = t_end
+        if kind == "orbit":
+            piece = Piece(i, kind, t, t + orbit_s, orbit_amp * float(um[i]), orbit_s,
+                          yaw_rate=rate)
+        else:
+            piece = _piece(i, kind, t, amplitude * float(um[i]), step_s, chirp_s, chirp_hz)
+        out.append(piece)
+        t = piece.t1
+    if not out:
+        raise ValueError(f"nothing to fly: the orbit is for {', '.join(ORBIT_AXES)} only, "
+                         f"axes {list(axes)}")
+    t_end = t + hold_s
+    out.append(Piece(out[-1].axis, "hold", t, t_end, 0.0))
+    t = t_end
+    if t > max_duration_s:
+        raise ValueError(f"the excitation would last {t:.1f} s > max_duration_s "
+                         f"{max_duration_s:.1f} s: fewer axes/pieces or shorter pieces")
+    return Excitation(out, um)
+
+
+def _check_arguments(um: np.ndarray, axes: Sequence[str], amplitude: float, orbit_amp: float,
+                     pieces: Sequence[str], step_s: float, chirp_s: float,
+                     chirp_hz: tuple[float, float], hold_s: float, orbit_s: float) -> None:
+    """:func:`build_excitation`'s arguments checked; ValueError naming the first bad one."""
     if not np.all(np.isfinite(um)) or np.any(um <= 0):
         raise ValueError(f"u_max must be > 0 on every axis, got {um.tolist()}")
     if not (0.0 < amplitude <= 1.0):
         raise ValueError(f"amplitude must be in (0, 1] of u_max, got {amplitude}")
-    orbit_amp = amplitude if orbit_amplitude is None else orbit_amplitude
     if not (0.0 < orbit_amp <= 1.0):
         raise ValueError(f"orbit_amplitude must be in (0, 1] of u_max, got {orbit_amp}")
     for name, v in (("step_s", step_s), ("chirp_s", chirp_s), ("hold_s", hold_s),
@@ -186,48 +224,20 @@ def build_excitation(
     if "orbit" in pieces and rate > um[3]:
         raise ValueError(f"orbit_s {orbit_s:g} s needs a yaw rate of {rate:.3g} rad/s > "
                          f"u_max_yaw {um[3]:.3g} rad/s: a longer lap")
-    out: list[Piece] = []
-    t = 0.0
-    # the orbits first (x, then y), then axis after axis the other pieces: a fit splits each
-    # axis's data by its input variation (gcs.identify.fit), and a 20-s orbit of another axis
-    # (this axis at 0) after this axis's pieces would dilute its held-out part
-    order = [(ax, "orbit") for ax in axes if ax in ORBIT_AXES and "orbit" in pieces]
-    order += [(ax, k) for ax in axes for k in pieces if k != "orbit"]
-    for ax, kind in order:
-        i = AXES.index(ax)
-        a = amplitude * float(um[i])
-        t_end = t + hold_s
-        out.append(Piece(i, "hold", t, t_end, 0.0))
-        t = t_end
-        if kind == "doublet":
-            t_end = t + 2 * step_s
-            out.append(Piece(i, kind, t, t_end, a, step_s))
-            t = t_end
-        elif kind == "steps":
-            t_end = t + 6 * step_s
-            out.append(Piece(i, kind, t, t_end, a, step_s))
-            t = t_end
-        elif kind == "orbit":
-            t_end = t + orbit_s
-            out.append(Piece(i, kind, t, t_end, orbit_amp * float(um[i]), orbit_s,
-                             yaw_rate=rate))
-            t = t_end
-        else:
-            # integral of the sweep (fine quadrature), cancelled at half amplitude
-            tau = np.linspace(0.0, chirp_s, 20001)
-            integral = float(np.trapezoid(_chirp(tau, a, f0, f1, chirp_s), tau))
-            ret_val = -math.copysign(0.5 * a, integral) if integral else 0.0
-            ret_len = abs(integral) / (0.5 * a) if integral else 0.0
-            t_end = t + chirp_s + ret_len
-            out.append(Piece(i, kind, t, t_end, a, chirp_s, f0, f1, ret_val))
-            t = t_end
-    if not out:
-        raise ValueError(f"nothing to fly: the orbit is for {', '.join(ORBIT_AXES)} only, "
-                         f"axes {list(axes)}")
-    t_end = t + hold_s
-    out.append(Piece(out[-1].axis, "hold", t, t_end, 0.0))
-    t = t_end
-    if t > max_duration_s:
-        raise ValueError(f"the excitation would last {t:.1f} s > max_duration_s "
-                         f"{max_duration_s:.1f} s: fewer axes/pieces or shorter pieces")
-    return Excitation(out, um)
+
+
+def _piece(i: int, kind: str, t: float, a: float, step_s: float, chirp_s: float,
+           chirp_hz: tuple[float, float]) -> Piece:
+    """The doublet, steps or chirp of axis ``i`` at amplitude ``a`` starting at ``t`` (s);
+    a chirp ends with a return at half amplitude that cancels the sweep's integral."""
+    if kind == "doublet":
+        return Piece(i, kind, t, t + 2 * step_s, a, step_s)
+    if kind == "steps":
+        return Piece(i, kind, t, t + 6 * step_s, a, step_s)
+    f0, f1 = chirp_hz
+    # integral of the sweep (fine quadrature), cancelled at half amplitude
+    tau = np.linspace(0.0, chirp_s, 20001)
+    integral = float(np.trapezoid(_chirp(tau, a, f0, f1, chirp_s), tau))
+    ret_val = -math.copysign(0.5 * a, integral) if integral else 0.0
+    ret_len = abs(integral) / (0.5 * a) if integral else 0.0
+    return Piece(i, kind, t, t + chirp_s + ret_len, a, chirp_s, f0, f1, ret_val)
