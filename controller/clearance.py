@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.obstacles import Obstacle
+from controller.obstacles import Obstacle, ObstacleShape
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,7 @@ def segments_clearance(a: np.ndarray, b: np.ndarray, obstacle: Obstacle) -> Segm
     c = np.asarray(obstacle.center, dtype=float)
     d = b - a
     w = c[None, :] - a
-    if obstacle.shape == "cylinder":
+    if obstacle.shape == ObstacleShape.CYLINDER:
         d_h, w_h = d.copy(), w.copy()
         d_h[:, 2] = 0.0
         w_h[:, 2] = 0.0
@@ -53,7 +53,7 @@ def segments_clearance(a: np.ndarray, b: np.ndarray, obstacle: Obstacle) -> Segm
     s = np.clip(s, 0.0, 1.0)
     point = a + s[:, None] * d
     off = point - c[None, :]
-    if obstacle.shape == "cylinder":
+    if obstacle.shape == ObstacleShape.CYLINDER:
         off[:, 2] = 0.0
     return SegmentClearance(np.linalg.norm(off, axis=1) - obstacle.radius, point, s)
 
@@ -104,7 +104,7 @@ def column_clear_height(x: float, y: float, z_top: float, obstacle: Obstacle,
     d_h = float(np.hypot(x - c[0], y - c[1]))
     if d_h >= reach:
         return float(z_top)
-    if obstacle.shape == "cylinder":
+    if obstacle.shape == ObstacleShape.CYLINDER:
         return float("-inf")
     half = float(np.sqrt(reach * reach - d_h * d_h))
     bottom, top = c[2] - half, c[2] + half

@@ -20,41 +20,16 @@ the solution), compared here with the same tolerances; other back-ends use the e
 numpy path. A step never rebuilds: the state, the reference over the
 horizon, the obstacle slots and the stability-constraint data are parameters.
 
-Stability constraint (1d) options (``NmpcConfig``; the paper as written is
-``constraint_near_obstacles="enforce", infeasible_constraint="fallback"``):
+Stability constraint (1d): ``NmpcConfig.constraint_near_obstacles`` (release it while
+obstacle avoidance is active, or enforce it) and ``NmpcConfig.infeasible_constraint`` (relax its
+right-hand side, or fly the fallback, when no input in the box meets it); the rules are stated
+in ``controller.nmpc_config``.
 
-* ``constraint_near_obstacles="release"`` (default): V measures tracking error only, so (1d)
-  forbids leaving a reference that runs through an obstacle. While obstacle avoidance is
-  *active* the row is dropped for that step (parameters g = 0, rhs = -1: the row reads
-  0 >= -1, trivially and strictly satisfied - an interior-point QP needs a positive slack;
-  no rebuild). Active means: the sigmoid potential J_oa / lambda = 1 / (1 + exp(-k d)) of some
-  obstacle reaches ``release_potential`` at the measured position, at a position of the warm
-  start (the previous predicted trajectory, shifted; on a cold start the rolled-out auxiliary
-  law) or at a reference position over the horizon. Equivalently, one of those points lies
-  within the release radius sqrt(r_s^2 + ln(1 / release_potential - 1) / k) of the obstacle
-  (1.19 m for r_s = 0.8 m, k = 5, release_potential = 0.02). The test is numpy before the
-  solve and is re-evaluated every step, so (1d) re-engages on the first step at which the
-  obstacle term is inactive: exactly the OA -> TT switch the paper wants stabilised.
-* ``infeasible_constraint="relax"`` (default): when h(x) lies outside the input box and
-  g'h > c * sum_i |g_i| u_max_i (c = ``relax_fraction``; this includes every step on which no
-  input in the box meets (1d), because max over the box of g'u is sum_i |g_i| u_max_i), the
-  right-hand side g'h is replaced by c * sum_i |g_i| u_max_i: V must still decrease at
-  c times the fastest rate the bounds allow, the row stays strictly feasible (c < 1), and the
-  optimiser still runs (the obstacle cost stays in charge). The rule is continuous in g'h.
-  Default c = 0.5, measured on the study's far start (3.7 m, 2.5 rad off, h(x) saturated for
-  ~5 s, N = 3 and 10): V falls at the same rate for every c tried (V(2 s)/V(0) 0.29-0.32 for
-  c = 0.5 ... 0.9, both solvers), because the entries of u with large |g_i| saturate anyway;
-  what c changes is the chattering of the entries with small |g_i| (u_z, u_psi) inside the
-  shrinking corner of the box: mean |u_k+1 - u_k| summed over axes 0.06-0.10 (IPOPT) /
-  0.07-0.25 (fast) at c = 0.5, 0.68-0.79 / 0.62-0.85 at c = 0.9 (the paper's fallback 0.13).
-  ``"fallback"`` keeps the paper's behaviour: on a step where (1d) is infeasible in the box
-  (g'h > sum_i |g_i| u_max_i beyond ``margin_tol``) the solve is skipped and the certified
-  fallback saturate(h(x)) is flown - which ignores the obstacles.
-
-``StepRecord.constraint`` says what the step imposed: ``"enforced"`` (1d) as in the paper,
-``"released"``, ``"relaxed"``, or ``"off"`` (``stability_constraint=False``, or no problem
-solved). ``StepRecord.margin`` is always g'(u - h) against the true h(x): it is negative on
-relaxed steps and may be on released ones. A relaxed step is not a fallback.
+``StepRecord.constraint`` (``controller.step.ConstraintMode``) says what the step imposed:
+``enforced`` (1d) as in the paper, ``released``, ``relaxed``, or ``off``
+(``stability_constraint=False``, or no problem solved). ``StepRecord.margin`` is always
+g'(u - h) against the true h(x): it is negative on relaxed steps and may be on released ones. A
+relaxed step is not a fallback.
 
 Known wind (``wind_enu``, ENU m/s, e.g. from an estimator): the prediction model is
 v_b_dot = S (v_b - R(psi)' [w, 0]) + F u (``controller.ocp``), the auxiliary law becomes the
@@ -90,18 +65,22 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
-from controller.lyapunov import LbscGains
 from controller.model import NU, NX, QuadModel
-from controller.obstacles import Obstacle
-from controller.ocp import HESSIAN_MODES, NWIND, Ocp, make_spec, neighbour_slots, obstacle_slots
+from controller.nmpc_config import (
+    ConstraintNearObstacles,
+    InfeasibleConstraint,
+    NmpcConfig,
+    Solver,
+)
+from controller.obstacles import Obstacle, ObstacleShape
+from controller.ocp import NWIND, Ocp, make_spec, neighbour_slots, obstacle_slots
 from controller.reference import RefBatch, Reference
 from controller.rti_riccati import NativeRiccati
 from controller.solvers import (
-    QP_SOLVERS,
     BackendInfo,
     IpoptBackend,
     RtiBackend,
@@ -109,9 +88,21 @@ from controller.solvers import (
     SolveResult,
     backend_info,
 )
-from controller.step import LawConstants, StepRecord, auxiliary_terms, lbsc_rollout
+from controller.step import (
+    ConstraintMode,
+    LawConstants,
+    StepRecord,
+    auxiliary_terms,
+    lbsc_rollout,
+)
 
-__all__ = ["NmpcConfig", "NmpcController", "StepRecord", "lbsc_rollout"]
+__all__ = [
+    "ConstraintMode",
+    "NmpcConfig",
+    "NmpcController",
+    "StepRecord",
+    "lbsc_rollout",
+]
 
 
 def _wind_vector(wind_enu: np.ndarray | Sequence[float] | None) -> np.ndarray | None:
@@ -125,174 +116,8 @@ def _wind_vector(wind_enu: np.ndarray | Sequence[float] | None) -> np.ndarray | 
 
 log = logging.getLogger("controller.nmpc")
 
-DEFAULT_Q = (10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 1.0, 1.0)
-DEFAULT_R = (0.1, 0.1, 0.1, 0.1)
-SOLVERS = ("fast", "ipopt")
-NEAR_OBSTACLE_MODES = ("enforce", "release")
-INFEASIBLE_MODES = ("fallback", "relax")
 #: The released row: 0' u0 >= -1 (strictly satisfied, so an interior point keeps a slack of 1).
 RELEASED_RHS = -1.0
-
-
-def _diag(
-    value: float | Sequence[float] | None, n: int, name: str, strict: bool
-) -> tuple[float, ...]:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.shape != (n,):
-        raise ValueError(f"{name} must be a scalar or {n} diagonal entries, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} has non-finite entries: {arr.tolist()}")
-    if strict and np.any(arr <= 0):
-        raise ValueError(
-            f"{name} must be positive definite (all diagonal entries > 0): {arr.tolist()}"
-        )
-    if np.any(arr < 0):
-        raise ValueError(f"{name} must be positive semidefinite (entries >= 0): {arr.tolist()}")
-    return tuple(float(v) for v in arr)
-
-
-@dataclass(frozen=True)
-class NmpcConfig:
-    """NMPC settings. Times in s, weights dimensionless (SI units of the state/input).
-
-    ``Q`` (8 diag) weights the state error, ``R`` (4 diag) the input, ``Q_terminal`` (default
-    Q) the terminal error; ``obstacle_lambda``/``obstacle_k`` are the sigmoid's lambda and k
-    (1/m^2); ``max_obstacles`` fixed parameter slots; ``max_neighbours`` per-stage moving-obstacle
-    slots (:meth:`NmpcController.set_neighbours`); ``deadline_s`` per-step solve budget (None:
-    no budget). Fast-path knobs: ``sqp_iterations`` (1 = real-time iteration),
-    ``hessian_mode`` (PSD treatment of the obstacle Hessian), ``hpipm_mode``,
-    ``hpipm_cond_stages`` (HPIPM partial condensing of the N stages into this many, native
-    driver only; 0 = off), ``hpipm_mu0`` (HPIPM's initial barrier parameter; default 1e-2,
-    chosen by measurement: 4.1 instead of 6.2 interior-point iterations per step on the bench
-    loop and u closer to the exact QP solution, see docs/design.md; 0 = the mode's default),
-    ``qp_solver`` (native driver: ``"riccati"``, the default, the size-specialised Riccati
-    interior point solver of ``controller.rti_riccati``, ~2x faster per solve than
-    ``"hpipm"``, the CasADi wheel's HPIPM; both use the ``hpipm_*`` iteration
-    limit, tolerances and ``hpipm_mu0``), ``compile``
-    (generate and compile C), ``native_driver`` (call the QP solver from C directly; False:
-    HPIPM through ``casadi.conic``).
-    ``bound_tol``: an input overshoot up to this is clipped, more is a violation;
-    ``margin_tol``: relative tolerance on the stability margin.
-
-    Stability constraint (1d) (see the module docstring):
-    ``constraint_near_obstacles``: ``"release"`` (default) drops (1d) on steps where obstacle
-    avoidance is active (J_oa / lambda >= ``release_potential`` at the measured position, the
-    warm-start prediction or the reference over the horizon), ``"enforce"`` imposes it always
-    (the paper). ``release_potential`` in (0, 1), default 0.02.
-    ``obstacle_margin`` (m, >= 0, default 0): every obstacle's r_s is widened by this in the
-    cost and in the release test (the physical radius and the caller's Obstacle are
-    untouched): room for the model's own position error over the horizon, which
-    ``gcs identify`` measures on the identification flight.
-    ``infeasible_constraint``: ``"relax"`` (default) replaces g'h by ``relax_fraction`` *
-    sum_i |g_i| u_max_i when h(x) is outside the box and g'h exceeds that (so whenever (1d)
-    has no solution in the box), ``"fallback"`` flies saturate(h(x)) when (1d) is infeasible
-    (the paper). ``relax_fraction`` in (0, 1), default 0.5 (why: module docstring).
-    """
-
-    N: int = 20
-    delta: float = 0.05
-    Q: tuple[float, ...] = DEFAULT_Q
-    R: tuple[float, ...] = DEFAULT_R
-    Q_terminal: tuple[float, ...] | None = None
-    gains: LbscGains = field(default_factory=LbscGains)
-    obstacle_lambda: float = 50.0
-    obstacle_k: float = 5.0
-    stability_constraint: bool = True
-    obstacle_cost: bool = True
-    solver: str = "fast"
-    rk4_substeps: int = 1
-    max_obstacles: int = 4
-    max_neighbours: int = 0
-    deadline_s: float | None = None
-    sqp_iterations: int = 1
-    hessian_mode: str = "project"
-    hpipm_mode: str = "speed"
-    hpipm_cond_stages: int = 0
-    hpipm_mu0: float = 1e-2
-    qp_solver: str = "riccati"
-    compile: bool = True
-    native_driver: bool = True
-    bound_tol: float = 1e-7
-    margin_tol: float = 1e-6
-    constraint_near_obstacles: str = "release"
-    release_potential: float = 0.02
-    obstacle_margin: float = 0.0
-    infeasible_constraint: str = "relax"
-    relax_fraction: float = 0.5
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.N, int | np.integer) or self.N < 1:
-            raise ValueError(f"horizon N must be an integer >= 1, got {self.N!r}")
-        if not (math.isfinite(self.delta) and self.delta > 0):
-            raise ValueError(f"sampling period delta must be > 0 s, got {self.delta!r}")
-        object.__setattr__(self, "N", int(self.N))
-        object.__setattr__(self, "Q", _diag(self.Q, NX, "Q", strict=False))
-        object.__setattr__(self, "R", _diag(self.R, NU, "R", strict=True))
-        qf = self.Q if self.Q_terminal is None else self.Q_terminal
-        object.__setattr__(self, "Q_terminal", _diag(qf, NX, "Q_terminal", strict=False))
-        if self.solver not in SOLVERS:
-            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
-        if not (self.obstacle_lambda >= 0 and math.isfinite(self.obstacle_lambda)):
-            raise ValueError(f"obstacle_lambda must be >= 0, got {self.obstacle_lambda!r}")
-        if not (self.obstacle_k > 0 and math.isfinite(self.obstacle_k)):
-            raise ValueError(f"obstacle_k must be > 0 (1/m^2), got {self.obstacle_k!r}")
-        if not (isinstance(self.rk4_substeps, int) and self.rk4_substeps >= 1):
-            raise ValueError(f"rk4_substeps must be an integer >= 1, got {self.rk4_substeps!r}")
-        if not (isinstance(self.max_obstacles, int) and self.max_obstacles >= 0):
-            raise ValueError(f"max_obstacles must be an integer >= 0, got {self.max_obstacles!r}")
-        if not (isinstance(self.max_neighbours, int) and self.max_neighbours >= 0):
-            raise ValueError(
-                f"max_neighbours must be an integer >= 0, got {self.max_neighbours!r}"
-            )
-        if self.deadline_s is not None and not self.deadline_s > 0:
-            raise ValueError(f"deadline_s must be > 0 s or None, got {self.deadline_s!r}")
-        if not (isinstance(self.sqp_iterations, int) and self.sqp_iterations >= 1):
-            raise ValueError(f"sqp_iterations must be an integer >= 1, got {self.sqp_iterations!r}")
-        if self.hessian_mode not in HESSIAN_MODES:
-            raise ValueError(
-                f"hessian_mode must be one of {HESSIAN_MODES}, got {self.hessian_mode!r}"
-            )
-        if self.hpipm_mode not in ("speed_abs", "speed", "balance", "robust"):
-            raise ValueError(
-                f"hpipm_mode must be speed_abs|speed|balance|robust, got {self.hpipm_mode!r}"
-            )
-        if not (isinstance(self.hpipm_cond_stages, int) and self.hpipm_cond_stages >= 0):
-            raise ValueError(
-                f"hpipm_cond_stages must be an integer >= 0 (0: no partial condensing), "
-                f"got {self.hpipm_cond_stages!r}"
-            )
-        if self.qp_solver not in QP_SOLVERS:
-            raise ValueError(f"qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
-        if not (math.isfinite(self.hpipm_mu0) and self.hpipm_mu0 >= 0):
-            raise ValueError(
-                f"hpipm_mu0 must be >= 0 (0: HPIPM's default for the mode), got {self.hpipm_mu0!r}"
-            )
-        if not self.bound_tol >= 0 or not self.margin_tol >= 0:
-            raise ValueError("bound_tol and margin_tol must be >= 0")
-        if self.constraint_near_obstacles not in NEAR_OBSTACLE_MODES:
-            raise ValueError(
-                f"constraint_near_obstacles must be one of {NEAR_OBSTACLE_MODES}, "
-                f"got {self.constraint_near_obstacles!r}"
-            )
-        if self.infeasible_constraint not in INFEASIBLE_MODES:
-            raise ValueError(
-                f"infeasible_constraint must be one of {INFEASIBLE_MODES}, "
-                f"got {self.infeasible_constraint!r}"
-            )
-        if not (0.0 < self.release_potential < 1.0):
-            raise ValueError(
-                f"release_potential must be in (0, 1) (a fraction of lambda), "
-                f"got {self.release_potential!r}"
-            )
-        if not (math.isfinite(self.obstacle_margin) and self.obstacle_margin >= 0.0):
-            raise ValueError(f"obstacle_margin must be >= 0 m, got {self.obstacle_margin!r}")
-        if not (0.0 < self.relax_fraction < 1.0):
-            raise ValueError(
-                f"relax_fraction must be in (0, 1) (strictly below 1 keeps the relaxed row "
-                f"strictly feasible), got {self.relax_fraction!r}"
-            )
 
 
 #: Where the neighbours are over a step's horizon: stage times (N,) s -> centres (n, N, 3) m.
@@ -317,7 +142,7 @@ class NmpcController:
         )
         t0 = time.perf_counter()
         self.ocp = Ocp(self.spec)
-        if config.solver == "ipopt":
+        if config.solver == Solver.IPOPT:
             self.backend: IpoptBackend | RtiBackend = IpoptBackend(self.ocp, config.deadline_s)
         else:
             self.backend = RtiBackend(
@@ -354,7 +179,7 @@ class NmpcController:
         self.set_obstacles(obstacles)
         self._neighbour_source: NeighbourSource | None = None
         self._neighbour_radius = 1.0
-        self._neighbour_shape = "sphere"
+        self._neighbour_shape = ObstacleShape.SPHERE
         self._neighbour_lambda: float | None = None
         self._neighbour_positions: np.ndarray | None = None
         self._p[self._off_nbr :] = neighbour_slots(None, config.max_neighbours, config.N, 1.0, 0.0)
@@ -394,13 +219,14 @@ class NmpcController:
         active = [ob for ob in widened if lam > 0]
         self._release_centres = np.array([ob.center for ob in active], dtype=float).reshape(-1, 3)
         self._release_masks = np.array(
-            [[1.0, 1.0, 0.0 if ob.shape == "cylinder" else 1.0] for ob in active]
+            [[1.0, 1.0, 0.0 if ob.shape == ObstacleShape.CYLINDER else 1.0] for ob in active]
         ).reshape(-1, 3)
         shift = math.log(1.0 / cfg.release_potential - 1.0) / cfg.obstacle_k
         self._release_rho2 = np.array([ob.safety_radius**2 + shift for ob in active])
 
     def set_neighbours(
-        self, source: NeighbourSource | None, radius: float = 1.0, shape: str = "sphere",
+        self, source: NeighbourSource | None, radius: float = 1.0,
+        shape: ObstacleShape | str = ObstacleShape.SPHERE,
         lam: float | None = None,
     ) -> None:
         """Moving obstacles (the other vehicles of a fleet), at most ``max_neighbours``: each
@@ -414,8 +240,12 @@ class NmpcController:
             raise ValueError("this controller has max_neighbours=0 (no neighbour slots)")
         if not (math.isfinite(radius) and radius > 0):
             raise ValueError(f"neighbour radius must be > 0 m, got {radius!r}")
-        if shape not in ("sphere", "cylinder"):
-            raise ValueError(f"neighbour shape must be 'sphere' or 'cylinder', got {shape!r}")
+        try:
+            shape = ObstacleShape(shape)
+        except ValueError:
+            raise ValueError(
+                f"neighbour shape must be 'sphere' or 'cylinder', got {shape!r}"
+            ) from None
         if lam is not None and not (math.isfinite(lam) and lam >= 0):
             raise ValueError(f"neighbour lambda must be >= 0, got {lam!r}")
         self._neighbour_shape = shape
@@ -515,11 +345,11 @@ class NmpcController:
         mode, g_row, rhs_row = self._constraint_row(x, x_ref, w0, g, g_h, h_saturated, box_best)
         p[self._off_g : self._off_g + NU] = g_row
         p[self._off_g + NU] = rhs_row
-        if mode == "infeasible":  # "fallback": no input in the box meets (1d); do not solve
+        if mode is None:  # "fallback": no input in the box meets (1d); do not solve
             res = SolveResult(w0, "skipped: (1d) infeasible in the input box", False, 0, 0.0,
                               float("nan"))
             reason = "stability constraint infeasible in the input box"
-            mode = "enforced"
+            mode = ConstraintMode.ENFORCED
         else:
             res = self.backend.solve(w0, p)
             reason = self._check(res, g_row, rhs_row, u_max)
@@ -600,7 +430,8 @@ class NmpcController:
         if nbr is not None and self._neighbour_lam() > 0:
             shift = math.log(1.0 / cfg.release_potential - 1.0) / cfg.obstacle_k
             rho2 = self._neighbour_radius**2 + shift
-            mask = np.array([1.0, 1.0, 0.0 if self._neighbour_shape == "cylinder" else 1.0])
+            vertical = 0.0 if self._neighbour_shape == ObstacleShape.CYLINDER else 1.0
+            mask = np.array([1.0, 1.0, vertical])
             own = np.vstack([x[None, 0:3], body[: cfg.N - 1, NU : NU + 3]])  # stage 0..N-1
             for pts in (own, x_ref[: cfg.N, 0:3]):
                 off = (nbr - pts[None, :, :]) * mask
@@ -618,25 +449,26 @@ class NmpcController:
     def _constraint_row(
         self, x: np.ndarray, x_ref: np.ndarray, w0: np.ndarray, g: np.ndarray, g_h: float,
         h_saturated: bool, box_best: float,
-    ) -> tuple[str, np.ndarray, float]:
-        """(mode, g_row, rhs_row) of the row g_row' u0 >= rhs_row for this step; mode is
-        enforced | released | relaxed | off, or ``infeasible`` (fallback mode, (1d) has no
-        solution in the box: the caller skips the solve). ``h_saturated``: some |h_i| >
-        u_max_i; ``box_best``: sum_i |g_i| u_max_i, the maximum over the box of g'u."""
+    ) -> tuple[ConstraintMode | None, np.ndarray, float]:
+        """(mode, g_row, rhs_row) of the row g_row' u0 >= rhs_row for this step; mode None when
+        (1d) has no solution in the box under ``infeasible_constraint="fallback"`` (the caller
+        skips the solve). ``h_saturated``: some |h_i| > u_max_i; ``box_best``:
+        sum_i |g_i| u_max_i, the maximum over the box of g'u."""
         cfg = self.config
         if not cfg.stability_constraint:
-            return "off", g, g_h
-        if cfg.constraint_near_obstacles == "release" and self.obstacle_avoidance_active(
-            x, x_ref, w0
+            return ConstraintMode.OFF, g, g_h
+        if (
+            cfg.constraint_near_obstacles == ConstraintNearObstacles.RELEASE
+            and self.obstacle_avoidance_active(x, x_ref, w0)
         ):
-            return "released", np.zeros(NU), RELEASED_RHS
-        if cfg.infeasible_constraint == "relax":
+            return ConstraintMode.RELEASED, np.zeros(NU), RELEASED_RHS
+        if cfg.infeasible_constraint == InfeasibleConstraint.RELAX:
             relaxed_rhs = cfg.relax_fraction * box_best
             if g_h > relaxed_rhs and h_saturated:
-                return "relaxed", g, relaxed_rhs
+                return ConstraintMode.RELAXED, g, relaxed_rhs
         elif g_h - box_best > cfg.margin_tol * max(1.0, abs(g_h), box_best):
-            return "infeasible", g, g_h
-        return "enforced", g, g_h
+            return None, g, g_h
+        return ConstraintMode.ENFORCED, g, g_h
 
     def _check(self, res: SolveResult, g_row: np.ndarray, rhs_row: float,
                u_max: np.ndarray) -> str:

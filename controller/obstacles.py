@@ -10,11 +10,16 @@ The CasADi form used by the NMPC is ``controller.ocp.sigmoid_potential``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from enum import StrEnum
 
 import numpy as np
 
-Shape = Literal["sphere", "cylinder"]
+
+class ObstacleShape(StrEnum):
+    """An obstacle's geometry: distances in 3-D, or horizontal only (a vertical pole)."""
+
+    SPHERE = "sphere"
+    CYLINDER = "cylinder"
 
 
 @dataclass(frozen=True)
@@ -24,12 +29,16 @@ class Obstacle:
     center: tuple[float, float, float]
     radius: float
     safety_radius: float
-    shape: Shape = "sphere"
+    shape: ObstacleShape = ObstacleShape.SPHERE
     name: str = ""
 
     def __post_init__(self) -> None:
-        if self.shape not in ("sphere", "cylinder"):
-            raise ValueError(f"obstacle shape must be 'sphere' or 'cylinder', got {self.shape!r}")
+        try:
+            object.__setattr__(self, "shape", ObstacleShape(self.shape))
+        except ValueError:
+            raise ValueError(
+                f"obstacle shape must be 'sphere' or 'cylinder', got {self.shape!r}"
+            ) from None
         if not self.radius > 0:
             raise ValueError(f"obstacle radius must be > 0 m, got {self.radius}")
         if not self.safety_radius >= self.radius:
@@ -39,7 +48,7 @@ class Obstacle:
 
     def _offset(self, p: np.ndarray) -> np.ndarray:
         off = np.asarray(p, dtype=float)[..., 0:3] - np.asarray(self.center)
-        if self.shape == "cylinder":
+        if self.shape == ObstacleShape.CYLINDER:
             off = off.copy()
             off[..., 2] = 0.0
         return off

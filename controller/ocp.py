@@ -61,14 +61,15 @@ import numpy as np
 
 from controller.model import NU, NX, QuadModel
 from controller.model_casadi import rotation_casadi
-from controller.obstacles import Obstacle
+from controller.nmpc_config import HessianMode, values
+from controller.obstacles import Obstacle, ObstacleShape
 
 #: Numbers per obstacle parameter slot: centre (3), safety radius, lambda, zmask.
 OBSTACLE_SLOT = 6
 #: Numbers of the wind parameter block (ENU m/s).
 NWIND = 3
 #: How the indefinite Hessian of the sigmoid obstacle term is convexified in the fast path.
-HESSIAN_MODES = ("project", "gauss_newton", "mirror")
+HESSIAN_MODES = values(HessianMode)
 
 
 @dataclass(frozen=True)
@@ -153,7 +154,7 @@ def obstacle_slots(obstacles: Sequence[Obstacle], max_obstacles: int, lam: float
     slots[:, 3] = 1.0  # harmless radius for empty slots
     slots[:, 2] = -100.0  # far below, and lambda 0 anyway
     for i, ob in enumerate(obstacles):
-        zmask = 0.0 if ob.shape == "cylinder" else 1.0
+        zmask = 0.0 if ob.shape == ObstacleShape.CYLINDER else 1.0
         slots[i] = [*ob.center, ob.safety_radius, lam, zmask]
     return slots.ravel()
 
@@ -164,7 +165,7 @@ INACTIVE_NEIGHBOUR_Z = -1000.0
 
 def neighbour_slots(
     positions: np.ndarray | None, max_neighbours: int, N: int, radius: float, lam: float,
-    shape: str = "sphere",
+    shape: ObstacleShape | str = ObstacleShape.SPHERE,
 ) -> np.ndarray:
     """The neighbour parameter block (N * max_neighbours * 6,), stage-major.
 
@@ -173,7 +174,7 @@ def neighbour_slots(
     that slot inactive. Every active slot is a ``shape`` ("sphere", or "cylinder": vertical,
     horizontal distance only) of safety radius ``radius`` (m) with weight ``lam``; inactive
     slots are spheres with lambda 0 at z = ``INACTIVE_NEIGHBOUR_Z``."""
-    if shape not in ("sphere", "cylinder"):
+    if shape not in values(ObstacleShape):
         raise ValueError(f"neighbour shape must be 'sphere' or 'cylinder', got {shape!r}")
     slots = np.zeros((N, max_neighbours, OBSTACLE_SLOT))
     slots[:, :, 2] = INACTIVE_NEIGHBOUR_Z
@@ -193,7 +194,7 @@ def neighbour_slots(
             slots[ok, j, 0:3] = pos[j][ok]
             slots[ok, j, 3] = radius
             slots[ok, j, 4] = lam
-            slots[ok, j, 5] = 0.0 if shape == "cylinder" else 1.0
+            slots[ok, j, 5] = 0.0 if shape == ObstacleShape.CYLINDER else 1.0
     return slots.ravel()
 
 

@@ -41,6 +41,7 @@ import numpy as np
 
 from controller import codegen_cache
 from controller.model import NU, NX
+from controller.nmpc_config import HessianMode, HpipmMode, QpSolver, values
 from controller.ocp import Ocp
 from controller.rti_native import NativeRti, hpipm_available
 from controller.rti_riccati import NativeRiccati
@@ -50,7 +51,7 @@ log = logging.getLogger("controller.nmpc")
 #: Version tag of the generated code: bump when the generated functions change meaning.
 CODEGEN_VERSION = 2
 #: QP solvers of the native fast path.
-QP_SOLVERS = ("hpipm", "riccati")
+QP_SOLVERS = values(QpSolver)
 
 
 @dataclass
@@ -129,8 +130,8 @@ class RtiOptions:
     it; if it cannot be built, HPIPM is used)."""
 
     sqp_iterations: int = 1
-    hessian_mode: str = "project"
-    hpipm_mode: str = "speed"
+    hessian_mode: HessianMode = HessianMode.PROJECT
+    hpipm_mode: HpipmMode = HpipmMode.SPEED
     hpipm_iter_max: int = 50
     hpipm_inf: float = 1e3
     hpipm_tol: tuple[float, float, float, float] = (1e-6, 1e-8, 1e-8, 1e-6)
@@ -139,7 +140,7 @@ class RtiOptions:
     hpipm_mu0: float = 1e-2
     compile: bool = True
     native: bool = True
-    qp_solver: str = "riccati"
+    qp_solver: QpSolver = QpSolver.RICCATI
 
 
 class RtiBackend:
@@ -155,22 +156,21 @@ class RtiBackend:
                 f"qp_solver must be one of {QP_SOLVERS}, got {self.options.qp_solver!r}"
             )
         self.native: NativeRti | NativeRiccati | None = None
-        if self.options.compile and self.options.native and self.options.qp_solver == "riccati":
+        o = self.options
+        # the plain strings: the compiled code's cache keys are made from their repr
+        hessian, hpipm_mode = str(o.hessian_mode), str(o.hpipm_mode)
+        if o.compile and o.native and o.qp_solver == QpSolver.RICCATI:
             try:
                 self.native = NativeRiccati(
-                    ocp, self.options.hessian_mode, self.options.hpipm_iter_max,
-                    self.options.hpipm_tol, self.options.hpipm_mu0,
+                    ocp, hessian, o.hpipm_iter_max, o.hpipm_tol, o.hpipm_mu0
                 )
             except (RuntimeError, OSError) as exc:
                 log.warning("Riccati RTI driver unavailable (%s): using HPIPM", exc)
-        if self.native is None and self.options.compile and self.options.native \
-                and hpipm_available():
+        if self.native is None and o.compile and o.native and hpipm_available():
             try:
                 self.native = NativeRti(
-                    ocp, self.options.hessian_mode, self.options.hpipm_mode,
-                    self.options.hpipm_iter_max, self.options.hpipm_tol,
-                    self.options.hpipm_cond_stages, self.options.hpipm_ric_alg,
-                    self.options.hpipm_mu0,
+                    ocp, hessian, hpipm_mode, o.hpipm_iter_max, o.hpipm_tol,
+                    o.hpipm_cond_stages, o.hpipm_ric_alg, o.hpipm_mu0,
                 )
             except (RuntimeError, OSError) as exc:
                 log.warning("native RTI driver unavailable (%s): using casadi.conic('hpipm')", exc)
@@ -185,7 +185,7 @@ class RtiBackend:
     def _init_conic(self) -> None:
         ocp = self.ocp
         spec = ocp.spec
-        qp_fn = ocp.qp_function(self.options.hessian_mode)
+        qp_fn = ocp.qp_function(str(self.options.hessian_mode))
         cost_fn = ocp.mapped_cost_function()
         self.compiled = False
         self.cache_key = ""
@@ -197,7 +197,7 @@ class RtiBackend:
                 (qp_fn.serialize() + cost_fn.serialize()).encode()
             ).hexdigest()
             self.cache_key = codegen_cache.structure_key(
-                "rti-qp", CODEGEN_VERSION, spec, self.options.hessian_mode, ca.__version__,
+                "rti-qp", CODEGEN_VERSION, spec, str(self.options.hessian_mode), ca.__version__,
                 codegen_cache.CFLAGS, graph_hash,
             )
             built = codegen_cache.compiled(fns, self.cache_key, "nmpc_rti")
@@ -214,7 +214,9 @@ class RtiBackend:
             "inf": self.options.hpipm_inf,
             "print_time": False,
             "error_on_fail": False,
-            "hpipm": {"mode": self.options.hpipm_mode, "iter_max": self.options.hpipm_iter_max},
+            "hpipm": {
+                "mode": str(self.options.hpipm_mode), "iter_max": self.options.hpipm_iter_max,
+            },
         }
         if self.options.hpipm_mu0 > 0:
             qp_opts["hpipm"]["mu0"] = self.options.hpipm_mu0
@@ -330,7 +332,7 @@ def backend_info(backend: IpoptBackend | RtiBackend) -> BackendInfo:
                if backend.compiled else None)
     warning = ""
     if opts.compile and opts.native:
-        wanted = RICCATI_C if opts.qp_solver == "riccati" else HPIPM_C
+        wanted = RICCATI_C if opts.qp_solver == QpSolver.RICCATI else HPIPM_C
         if name != wanted:
             warning = (
                 f"no C compiler (gcc/cc) on PATH: the NMPC runs {name} instead of the "

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
@@ -20,6 +21,19 @@ from controller.model import QuadModel, dynamics, rk4_step, rotation
 from controller.reference import Reference
 
 
+class ConstraintMode(StrEnum):
+    """What a step imposed of the stability constraint (1d) (``controller.nmpc_config``)."""
+
+    #: (1d) as in the paper
+    ENFORCED = "enforced"
+    #: dropped for this step: obstacle avoidance is active
+    RELEASED = "released"
+    #: right-hand side lowered to ``relax_fraction`` of the box's best decrease
+    RELAXED = "relaxed"
+    #: ``stability_constraint=False``, or no problem solved
+    OFF = "off"
+
+
 @dataclass
 class StepRecord:
     """One controller step. ``u`` (4,) is what to send (|u_i| <= u_max_i always); ``h`` the
@@ -27,9 +41,8 @@ class StepRecord:
     ``V`` the Lyapunov value at the measured state; ``solve_ms`` the solver's wall time;
     ``iterations`` IPOPT iterations or, for the fast path, HPIPM interior-point iterations;
     ``predicted_states`` (N+1, 8) starting at the measured state and ``predicted_inputs`` (N, 4);
-    ``constraint`` what the step imposed of (1d): ``"enforced"``, ``"released"`` (obstacle
-    avoidance active), ``"relaxed"`` (right-hand side lowered to ``relax_fraction`` of the
-    box's best decrease; ``margin`` is then negative), ``"off"``."""
+    ``constraint`` what the step imposed of (1d) (:class:`ConstraintMode`; ``margin`` is
+    negative on a relaxed step)."""
 
     t: float
     u: np.ndarray
@@ -45,7 +58,7 @@ class StepRecord:
     fallback_reason: str
     predicted_states: np.ndarray
     predicted_inputs: np.ndarray
-    constraint: str = "off"
+    constraint: ConstraintMode = ConstraintMode.OFF
 
 
 @dataclass(frozen=True)

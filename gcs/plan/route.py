@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.clearance import segments_clearance
-from controller.obstacles import Obstacle
+from controller.obstacles import Obstacle, ObstacleShape
 
 #: Points per ring around an obstacle in the route graph.
 RING_POINTS = 12
@@ -138,7 +138,7 @@ def clear_route(
     tops = [
         float(ob.center[2]) + ob.radius + space.margin + NODE_SLACK_M
         for ob in space.obstacles
-        if ob.shape == "sphere"
+        if ob.shape == ObstacleShape.SPHERE
     ]
     levels = sorted({float(a[2]), float(b[2]), *tops})
     cand = _rings(space, levels)
