@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from campaign.spec import FACTOR_DEFAULTS, CampaignSpec, FactorSpec
+from campaign.spec import FACTOR_DEFAULTS, CampaignSpec, FactorSpec, SamplingMethod
 
 
 @dataclass(frozen=True)
@@ -71,7 +71,7 @@ def expand(spec: CampaignSpec) -> list[Trial]:
     trials: list[Trial] = []
     for mi, ms in enumerate(spec.missions):
         assigns: list[dict[str, Any]] = []
-        if spec.method == "grid":
+        if spec.method == SamplingMethod.GRID:
             levels = [f.values or () for f in spec.factors]
             for combo in itertools.product(*levels):
                 for _ in range(spec.repeats):

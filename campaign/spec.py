@@ -30,16 +30,16 @@ from __future__ import annotations
 
 import hashlib
 import math
-import tomllib
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, model_validator
 
-from gcs.validation import first_error
+from gcs.mission import MissionError, parse_mission
+from gcs.validation import ConfigError, StrictModel, parse_toml, read_text, validate
 
 #: Scalar factors: name -> (lower bound, inclusive?, upper bound or None, unit).
 SCALAR_FACTORS: dict[str, tuple[float, bool, float | None, str]] = {
@@ -66,21 +66,33 @@ FACTOR_DEFAULTS: dict[str, Any] = {
 }
 
 
-class SpecError(ValueError):
+#: what ends an unknown key's message
+SCHEMA = "the campaign schema; see campaigns/README.md"
+
+
+class SpecError(ConfigError):
     """A campaign spec is unreadable or invalid; ``str()`` is one line naming file and key."""
 
-    def __init__(self, path: str | Path, key: str, message: str) -> None:
-        self.path = str(path)
-        self.key = key
-        self.message = message
-        super().__init__(f"{self.path}: {key}: {message}" if key else f"{self.path}: {message}")
+
+class CampaignMode(StrEnum):
+    """``mode``: how each trial flies."""
+
+    #: ``controller.simulate`` offline
+    SIM = "sim"
+    #: ``gcs run`` against the bundled sitl-mock
+    MOCK = "mock"
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class SamplingMethod(StrEnum):
+    """``[sampling] method``."""
+
+    #: every combination of the listed values
+    GRID = "grid"
+    #: ``trials`` draws per mission
+    RANDOM = "random"
 
 
-class Factor(_Strict):
+class Factor(StrictModel):
     """One factor: ``values`` (a list of levels) or ``min`` and ``max`` (uniform draws, random
     sampling only). Element types are checked per factor by :func:`_check_factor`."""
 
@@ -100,19 +112,19 @@ class Factor(_Strict):
         return self
 
 
-class SamplingSection(_Strict):
+class SamplingSection(StrictModel):
     """[sampling]: ``grid`` = every combination of the listed values (x ``repeats`` seeds);
     ``random`` = ``trials`` draws per mission."""
 
-    method: Literal["grid", "random"] = "grid"
+    method: SamplingMethod = SamplingMethod.GRID
     trials: Annotated[int, Field(ge=1, le=1_000_000)] | None = None
     repeats: Annotated[int, Field(ge=1, le=10_000)] = 1
 
     @model_validator(mode="after")
     def _trials_for_random(self) -> SamplingSection:
-        if self.method == "random" and self.trials is None:
+        if self.method == SamplingMethod.RANDOM and self.trials is None:
             raise ValueError("method 'random' needs trials (draws per mission)")
-        if self.method == "grid" and self.trials is not None:
+        if self.method == SamplingMethod.GRID and self.trials is not None:
             raise ValueError("trials applies to method 'random'; grid size = product of values")
         return self
 
@@ -126,7 +138,7 @@ class MockClock(StrEnum):
     WALL = "wall"
 
 
-class MockSection(_Strict):
+class MockSection(StrictModel):
     """[mock]: mock-mode settings: ``clock`` (``wall`` unless given; ``lockstep``: trials as
     fast as the CPU allows, the same every run) and, on the wall clock, ``speed``."""
 
@@ -141,12 +153,12 @@ class MockSection(_Strict):
         return self
 
 
-class SpecFile(_Strict):
+class SpecFile(StrictModel):
     """The whole TOML document."""
 
     name: Annotated[str, Field(min_length=1, max_length=80, pattern=r"^[A-Za-z0-9_.-]+$")]
     description: str = ""
-    mode: Literal["sim", "mock"]
+    mode: CampaignMode
     missions: Annotated[list[str], Field(min_length=1)]
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
     timeout_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 600.0
@@ -189,13 +201,13 @@ class CampaignSpec:
     text: str
     name: str
     description: str
-    mode: str
+    mode: CampaignMode
     missions: tuple[MissionSource, ...]
     seed: int
     timeout_s: float
     max_retries: int
     keep_worst: int
-    method: str
+    method: SamplingMethod
     trials: int | None
     repeats: int
     speed: float
@@ -214,13 +226,6 @@ class CampaignSpec:
     @property
     def controller_keys(self) -> tuple[str, ...]:
         return tuple(f.name.split(".", 1)[1] for f in self.factors if f.name.startswith("ctrl."))
-
-
-def _first_error(path: Path, exc: ValidationError, prefix: str = "") -> SpecError:
-    key, msg, _more = first_error(exc, "the campaign schema; see campaigns/README.md")
-    if prefix:
-        key = f"{prefix}.{key}" if key else prefix
-    return SpecError(path, key, msg)
 
 
 def _number(v: Any) -> bool:
@@ -248,10 +253,7 @@ def _check_factor(path: Path, name: str, raw: Any, method: str) -> FactorSpec:
     key = f"factors.{name}"
     if not isinstance(raw, dict):
         raise SpecError(path, key, "must be a table: { values = [...] } or { min = .., max = .. }")
-    try:
-        f = Factor.model_validate(raw)
-    except ValidationError as exc:
-        raise _first_error(path, exc, key) from None
+    f = validate(Factor, raw, path, SpecError, SCHEMA, key)
     check = _check_vector if name in VECTOR_FACTORS else (lambda v: _check_scalar(name, v))
     if f.values is not None:
         for i, v in enumerate(f.values):
@@ -260,7 +262,7 @@ def _check_factor(path: Path, name: str, raw: Any, method: str) -> FactorSpec:
                 raise SpecError(path, f"{key}.values[{i}]", err)
         vals = tuple([float(a) for a in v] if isinstance(v, list) else float(v) for v in f.values)
         return FactorSpec(name, vals)
-    if method == "grid":
+    if method == SamplingMethod.GRID:
         raise SpecError(path, f"{key}.min", "grid sampling needs values = [...], not a range")
     for bound, v in (("min", f.min), ("max", f.max)):
         err = check(v)
@@ -328,7 +330,7 @@ def mission_variant(base_text: str, params: dict[str, Any]) -> str:
     (-dx, -dy), so the reference, obstacles and limits keep their relation to each other while
     the vehicle, which takes off at home, starts (dx, dy) off; dz raises the take-off altitude
     (``vehicle.takeoff_altitude``, the height the mission starts from) by dz."""
-    doc = tomllib.loads(base_text)
+    doc = parse_toml(base_text, Path("<mission>"), SpecError)
     ctrl = params.get("controller") or {}
     if ctrl:
         doc.setdefault("controller", {}).update(ctrl)
@@ -378,17 +380,8 @@ def _check_plant_mismatch(path: Path, factors: list[FactorSpec]) -> None:
 
 def parse_spec(text: str, path: str | Path = "<spec>") -> CampaignSpec:
     """Validate spec TOML text (missions resolved relative to ``path``); raises SpecError."""
-    from gcs.mission import MissionError, parse_mission
-
     path = Path(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(path, "", f"invalid TOML: {exc}") from None
-    try:
-        doc = SpecFile.model_validate(data)
-    except ValidationError as exc:
-        raise _first_error(path, exc) from None
+    doc = validate(SpecFile, parse_toml(text, path, SpecError), path, SpecError, SCHEMA)
     factors: list[FactorSpec] = []
     for name, raw in doc.factors.items():
         if name == "controller":
@@ -411,9 +404,9 @@ def parse_spec(text: str, path: str | Path = "<spec>") -> CampaignSpec:
         mpath = Path(rel) if Path(rel).is_absolute() else path.parent / rel
         key = f"missions[{i}]"
         try:
-            mtext = mpath.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise SpecError(path, key, f"cannot read mission {rel!r}: {exc}") from None
+            mtext = read_text(mpath, SpecError, f" mission {rel!r}")
+        except SpecError as exc:
+            raise SpecError(path, key, exc.message) from None
         try:
             mission = parse_mission(mtext, mpath)
         except MissionError as exc:
@@ -460,8 +453,4 @@ def parse_spec(text: str, path: str | Path = "<spec>") -> CampaignSpec:
 def load_spec(path: str | Path) -> CampaignSpec:
     """Read and validate a spec file; raises SpecError (one line: file, key, problem)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpecError(path, "", f"cannot read: {exc}") from None
-    return parse_spec(text, path)
+    return parse_spec(read_text(path, SpecError), path)

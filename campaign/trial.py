@@ -58,6 +58,8 @@ from typing import Any
 
 import numpy as np
 
+from campaign.spec import CampaignMode
+
 #: Repository root (for the subprocess's PYTHONPATH).
 REPO_ROOT = Path(__file__).resolve().parent.parent
 #: Keys of summary.json kept in a row (plus missed_periods / missed_deadlines / steps).
@@ -77,7 +79,7 @@ class TrialTask:
     the file the reproducing ``gcs run`` command names; ``run_dir``: the trial's directory."""
 
     trial_id: str
-    mode: str  # "sim" | "mock"
+    mode: CampaignMode
     mission_text: str
     mission_file: str
     params: dict[str, Any]
@@ -153,9 +155,9 @@ def run_trial(task: TrialTask) -> dict[str, Any]:
     "timeout", never exceptions. A worker that dies is the runner's to record."""
     t0 = time.monotonic()
     try:
-        if task.mode == "sim":
+        if task.mode == CampaignMode.SIM:
             row = run_sim_trial(task)
-        elif task.mode == "mock":
+        elif task.mode == CampaignMode.MOCK:
             row = run_mock_trial(task)
         else:
             raise ValueError(f"unknown mode {task.mode!r}")

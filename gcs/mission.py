@@ -10,19 +10,26 @@ Every error is a :class:`MissionError` whose text is one line: ``FILE: key.path:
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from controller.fences import Fence
 from controller.geodetic import GeoPoint
 from controller.lyapunov import LbscGains
 from controller.model import QuadModel
-from controller.obstacles import Obstacle
+from controller.nmpc_config import (
+    DEFAULT_Q,
+    ConstraintNearObstacles,
+    InfeasibleConstraint,
+    NmpcConfig,
+    Solver,
+)
+from controller.obstacles import Obstacle, ObstacleShape
 from controller.reference import Reference
 from gcs.mission_geo import (
     FenceSection,
@@ -32,27 +39,51 @@ from gcs.mission_geo import (
     RallySection,
     localize,
 )
-from gcs.validation import first_error
+from gcs.mission_trajectory import (  # noqa: F401  (re-exported: the schema's sections)
+    NonNegFloat,
+    PosFloat,
+    TrajectoryKind,
+    TrajectorySection,
+    Vec3,
+    YawMode,
+    YawSection,
+)
+from gcs.validation import (
+    ConfigError,
+    StrictModel,
+    error_from,
+    parse_toml,
+    read_text,
+    validate,
+)
 
-Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
-PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+#: what ends an unknown key's message
+SCHEMA = "the mission schema; see missions/README.md"
 
 
-class MissionError(ValueError):
-    """A mission file is unreadable or invalid; ``str()`` is one line naming file and key."""
+class AbortAction(StrEnum):
+    """``[safety] abort_action``: what a tripped safety limit asks the autopilot for."""
 
-    def __init__(self, path: str | Path, key: str, message: str) -> None:
-        self.path = str(path)
-        self.key = key
-        self.message = message
-        super().__init__(f"{self.path}: {key}: {message}" if key else f"{self.path}: {message}")
+    HOLD = "hold"
+    LAND = "land"
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class GovernorMeasure(StrEnum):
+    """``[plan] governor_measure``: how far behind the reference the vehicle is
+    (``gcs.engine.progress``)."""
+
+    #: along the path: max(0, (p_r - p) . t_r)
+    LAG = "lag"
+    #: the tracking error |p_r - p|
+    ERROR = "error"
+
+
+class MissionError(ConfigError):
+    """A mission (or fleet) file is unreadable or invalid; ``str()`` is one line naming file
+    and key."""
 
 
 def _finite(values: list[float] | float, name: str) -> None:
@@ -61,7 +92,7 @@ def _finite(values: list[float] | float, name: str) -> None:
         raise ValueError(f"{name} must be finite numbers")
 
 
-class VehicleSection(_Strict):
+class VehicleSection(StrictModel):
     """[vehicle]: the model the NMPC uses (and the mock flies): S, F (1/s) or tau (s) + gain."""
 
     tau: Vec4 | None = None
@@ -110,117 +141,11 @@ class VehicleSection(_Strict):
         )
 
 
-class YawSection(_Strict):
-    """[trajectory.yaw]: heading reference mode."""
-
-    mode: Literal["fixed", "tangent", "look_at"] = "tangent"
-    yaw_deg: float = 0.0  # fixed heading, degrees CCW from east
-    point: Vec3 | None = None  # look_at target, ENU m
-
-    @model_validator(mode="after")
-    def _point_for_look_at(self) -> YawSection:
-        if self.mode == "look_at" and self.point is None:
-            raise ValueError("mode 'look_at' needs point = [x, y, z] (ENU m)")
-        return self
-
-
-class TrajectorySection(_Strict):
-    """[trajectory]: one of the controller's reference types; see missions/README.md."""
-
-    type: Literal["hover", "line", "circle", "figure_eight", "helix", "waypoints", "route"]
-    position: Vec3 | None = None  # hover
-    start: Vec3 | None = None  # line
-    end: Vec3 | None = None  # line
-    center: Vec3 | None = None  # circle, figure_eight, helix
-    radius: PosFloat | None = None
-    period: PosFloat | None = None  # s per lap
-    phase_deg: float = 0.0
-    clockwise: bool = False
-    climb_rate: float | None = None  # helix, m/s
-    points: list[Vec3] | None = None  # waypoints
-    duration: PosFloat | None = None  # line, s
-    max_speed: PosFloat | None = None  # line, waypoints, m/s
-    max_accel: PosFloat | None = None  # waypoints, m/s^2
-    # route (controller.legs): per-leg peak speed (m/s; default max_speed), per-point hold (s)
-    # and acceptance radius (m, kept for export: the reference stops on every point)
-    speeds: list[PosFloat] | None = None
-    holds: list[NonNegFloat] | None = None
-    acceptance_radius: list[NonNegFloat] | None = None  # 0: the autopilot default
-    yaw: YawSection = YawSection()
-
-    @model_validator(mode="after")
-    def _required_per_type(self) -> TrajectorySection:
-        need = {
-            "hover": ["position"],
-            "line": ["start", "end"],
-            "circle": ["center", "radius", "period"],
-            "figure_eight": ["center", "radius", "period"],
-            "helix": ["center", "radius", "period", "climb_rate"],
-            "waypoints": ["points", "max_speed"],
-            "route": ["points", "max_speed"],
-        }[self.type]
-        missing = [k for k in need if getattr(self, k) is None]
-        if missing:
-            raise ValueError(f"type '{self.type}' needs {', '.join(missing)}")
-        if self.type == "line" and (self.duration is None) == (self.max_speed is None):
-            raise ValueError("type 'line' needs exactly one of duration (s) or max_speed (m/s)")
-        if self.type in ("waypoints", "route") and len(self.points or []) < 2:
-            raise ValueError(f"type '{self.type}' needs at least 2 points")
-        if self.type == "route":
-            _route_lengths(self)
-        elif any(v is not None for v in (self.speeds, self.holds, self.acceptance_radius)):
-            raise ValueError("speeds, holds and acceptance_radius belong to type 'route'")
-        return self
-
-    def to_reference(self) -> Reference:
-        from controller import trajectories as tr
-
-        y = self.yaw
-        if y.mode == "fixed":
-            yaw = tr.YawFixed(math.radians(y.yaw_deg))
-        elif y.mode == "tangent":
-            yaw = tr.YawTangent()
-        else:
-            yaw = tr.YawLookAt(y.point)
-        phase = math.radians(self.phase_deg)
-        if self.type == "hover":
-            path = tr.Hover(self.position)
-        elif self.type == "line":
-            path = tr.Line(self.start, self.end, duration=self.duration, max_speed=self.max_speed)
-        elif self.type == "circle":
-            path = tr.Circle(
-                self.center, self.radius, self.period, phase=phase, clockwise=self.clockwise
-            )
-        elif self.type == "figure_eight":
-            path = tr.FigureEight(self.center, self.radius, self.period, phase=phase)
-        elif self.type == "helix":
-            path = tr.Helix(
-                self.center, self.radius, self.period, climb_rate=self.climb_rate, phase=phase
-            )
-        elif self.type == "route":
-            from controller.legs import Legs
-
-            n = len(self.points or [])
-            path = Legs(self.points, self.speeds or [self.max_speed] * (n - 1), self.holds)
-        else:
-            path = tr.Waypoints(self.points, max_speed=self.max_speed, max_accel=self.max_accel)
-        return tr.Trajectory(path, yaw)
-
-
-def _route_lengths(t: TrajectorySection) -> None:
-    """A route's per-leg and per-point lists must match its points."""
-    n = len(t.points or [])
-    for key, want in (("speeds", n - 1), ("holds", n), ("acceptance_radius", n)):
-        got = getattr(t, key)
-        if got is not None and len(got) != want:
-            raise ValueError(f"{key} needs {want} entries for {n} points, got {len(got)}")
-
-
-class ObstacleSection(_Strict):
+class ObstacleSection(StrictModel):
     """[[obstacles]]: centre ENU m, physical radius m, safety radius r_s m (>= radius)."""
 
     name: str = ""
-    shape: Literal["sphere", "cylinder"] = "sphere"
+    shape: ObstacleShape = ObstacleShape.SPHERE
     center: Vec3
     radius: PosFloat
     safety_radius: PosFloat
@@ -248,23 +173,23 @@ def _diag_pd(v: float | list[float], n: int, name: str, allow_zero: bool) -> tup
     return tuple(float(x) for x in arr)
 
 
-class ControllerSection(_Strict):
+class ControllerSection(StrictModel):
     """[controller]: NMPC parameters (paper notation)."""
 
     horizon: Annotated[int, Field(ge=1, le=400)] = 20
     delta: PosFloat = 0.05  # s
-    Q: float | list[float] = [10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 1.0, 1.0]  # diagonal
+    Q: float | list[float] = list(DEFAULT_Q)  # diagonal
     R: float | list[float] = 0.1  # diagonal
     Q_terminal: float | list[float] | None = None  # diagonal
     alpha1: PosFloat = 1.0
     alpha2: PosFloat = 1.0
     obstacle_lambda: NonNegFloat = 50.0
     obstacle_k: PosFloat = 5.0
-    solver: Literal["fast", "ipopt"] = "fast"
+    solver: Solver = Solver.FAST
     stability_constraint: bool = True
     # (1d) handling (controller.nmpc): "enforce" + "fallback" is the paper as written
-    constraint_near_obstacles: Literal["release", "enforce"] = "release"
-    infeasible_constraint: Literal["relax", "fallback"] = "relax"
+    constraint_near_obstacles: ConstraintNearObstacles = ConstraintNearObstacles.RELEASE
+    infeasible_constraint: InfeasibleConstraint = InfeasibleConstraint.RELAX
     obstacle_cost: bool = True
     # m added to every obstacle's r_s in the NMPC (the model's position error over one
     # horizon, as `gcs identify --write` measures it on the identification flight)
@@ -304,35 +229,28 @@ class ControllerSection(_Strict):
             )
         return self
 
-    def to_config(self):
-        from controller.nmpc import NmpcConfig
-
-        q = _diag_pd(self.Q, 8, "Q", True)
-        kwargs: dict[str, Any] = dict(
-            N=self.horizon,
-            delta=self.delta,
-            Q=q,
-            R=_diag_pd(self.R, 4, "R", False),
-            Q_terminal=q
-            if self.Q_terminal is None
-            else _diag_pd(self.Q_terminal, 8, "Q_terminal", True),
-            gains=LbscGains(self.alpha1, self.alpha2),
-            obstacle_lambda=self.obstacle_lambda,
-            obstacle_k=self.obstacle_k,
-            stability_constraint=self.stability_constraint,
-            constraint_near_obstacles=self.constraint_near_obstacles,
-            infeasible_constraint=self.infeasible_constraint,
-            obstacle_cost=self.obstacle_cost,
-            obstacle_margin=self.obstacle_margin,
-            solver=self.solver,
-            deadline_s=None if self.deadline_ms is None else self.deadline_ms / 1000.0,
-        )
-        if self.rk4_substeps is not None:
-            kwargs["rk4_substeps"] = self.rk4_substeps
+    def to_config(self) -> NmpcConfig:
+        """The NMPC's settings: every key given (or defaulted here) that is an
+        :class:`NmpcConfig` field under its own name, plus the three the file names
+        differently (``horizon`` -> ``N``, ``alpha1``/``alpha2`` -> ``gains``, ``deadline_ms``
+        -> ``deadline_s``); a key left out (None) takes NmpcConfig's default, and
+        :data:`STATION_KEYS` are the tracking loop's, not the controller's."""
+        kwargs = self.model_dump(exclude=STATION_KEYS | _RENAMED, exclude_none=True)
+        kwargs["N"] = self.horizon
+        kwargs["gains"] = LbscGains(self.alpha1, self.alpha2)
+        if self.deadline_ms is not None:
+            kwargs["deadline_s"] = self.deadline_ms / 1000.0
         return NmpcConfig(**kwargs)
 
 
-class SafetySection(_Strict):
+#: [controller] keys of the station's tracking loop (``gcs.engine.tracking``), not NmpcConfig's
+STATION_KEYS = frozenset({"disturbance_estimate", "disturbance_time_constant",
+                          "delay_compensation"})
+#: [controller] keys :meth:`ControllerSection.to_config` maps onto differently named fields
+_RENAMED = frozenset({"horizon", "alpha1", "alpha2", "deadline_ms"})
+
+
+class SafetySection(StrictModel):
     """[safety]: limits enforced by the GCS safety monitor (ENU m, s)."""
 
     geofence_min: Vec3 = [-20.0, -20.0, -0.5]
@@ -340,7 +258,7 @@ class SafetySection(_Strict):
     max_altitude: PosFloat = 10.0
     max_tracking_error: PosFloat = 3.0
     telemetry_timeout_s: PosFloat = 0.5
-    abort_action: Literal["hold", "land"] = "land"
+    abort_action: AbortAction = AbortAction.LAND
     # m kept from every [[fences]] boundary beyond the stopping distance (gcs.safety)
     fence_margin: NonNegFloat = 0.5
 
@@ -361,7 +279,7 @@ DEFAULT_CLEARANCE_MARGIN_M = 0.3
 DEFAULT_START_RAMP_S = 2.0
 
 
-class PlanSection(_Strict):
+class PlanSection(StrictModel):
     """[plan]: take off, track for ``duration`` s or ``laps`` laps, hold ``hold_s`` s, land
     (at ``land_at`` = [x, y] ENU m if given, else below the hold point); every planned segment
     keeps ``clearance_margin`` m from every obstacle's physical surface. Reference timing
@@ -380,7 +298,7 @@ class PlanSection(_Strict):
     governor_error_full: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.5
     governor_min_rate: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.2
     governor_slew: PosFloat = 1.0
-    governor_measure: Literal["lag", "error"] = "lag"
+    governor_measure: GovernorMeasure = GovernorMeasure.LAG
 
     @field_validator("land_at")
     @classmethod
@@ -401,7 +319,7 @@ class PlanSection(_Strict):
         return self
 
 
-class MissionFile(_Strict):
+class MissionFile(StrictModel):
     """The whole TOML document."""
 
     name: Annotated[str, Field(min_length=1, max_length=80, pattern=r"^[A-Za-z0-9_.-]+$")]
@@ -448,7 +366,7 @@ class SafetyLimits:
     max_altitude: float
     max_tracking_error: float
     telemetry_timeout_s: float
-    abort_action: str
+    abort_action: AbortAction
     #: [[fences]] (controller.fences, ENU m); the monitor holds before one is crossed
     fences: tuple[Fence, ...] = ()
     #: m kept from a fence beyond the stopping distance
@@ -472,7 +390,7 @@ class TimingSpec:
     error_full_m: float = 1.5
     min_rate: float = 0.2
     slew_per_s: float = 1.0
-    measure: str = "lag"  # "lag" (along-path) or "error" (distance), gcs.engine.progress
+    measure: GovernorMeasure = GovernorMeasure.LAG
 
 
 @dataclass(frozen=True)
@@ -498,9 +416,9 @@ class Mission:
     text: str
     vehicle: VehicleSpec
     reference: Reference
-    trajectory_type: str
+    trajectory_type: TrajectoryKind
     obstacles: list[Obstacle]
-    controller: Any  # controller.nmpc.NmpcConfig
+    controller: NmpcConfig
     safety: SafetyLimits
     plan: FlightPlan
     estimation: EstimationSpec = EstimationSpec()
@@ -512,11 +430,6 @@ class Mission:
     rally: tuple[tuple[float, float, float], ...] = ()
 
 
-def _first_error(path: Path, exc: ValidationError) -> MissionError:
-    key, msg, more = first_error(exc, "the mission schema; see missions/README.md")
-    return MissionError(path, key, msg + (f" (+{more} more)" if more else ""))
-
-
 def parse_mission(
     text: str, path: str | Path = "<mission>", origin: GeoPoint | None = None
 ) -> Mission:
@@ -524,22 +437,14 @@ def parse_mission(
     ``origin``: the vehicle's origin (``gcs.geo_origin``) for a mission whose ``[origin]``
     names a vehicle source; an explicit ``[origin]`` in the file wins."""
     path = Path(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise MissionError(path, "", f"invalid TOML: {exc}") from None
+    data = parse_toml(text, path, MissionError)
     try:
         data, origin, source = localize(data, origin)
     except GeoError as exc:
         raise MissionError(path, exc.key, exc.message) from None
-    except ValidationError as exc:
-        err = _first_error(path, exc)
-        raise MissionError(path, "origin" + ("." + err.key if err.key else ""),
-                           err.message) from None
-    try:
-        doc = MissionFile.model_validate(data)
-    except ValidationError as exc:
-        raise _first_error(path, exc) from None
+    except ValidationError as exc:  # the [origin] table itself
+        raise error_from(exc, data.get("origin"), path, MissionError, SCHEMA, "origin") from None
+    doc = validate(MissionFile, data, path, MissionError, SCHEMA)
     try:
         model = doc.vehicle.to_model()
     except ValueError as exc:
@@ -660,44 +565,18 @@ def load_mission(path: str | Path, origin: GeoPoint | None = None) -> Mission:
     """Read and validate a mission file; raises MissionError (one line: file, key, problem).
     ``origin``: the vehicle's, for an ``[origin] source = ...`` mission (:func:`parse_mission`)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MissionError(path, "", f"cannot read: {_read_error(exc)}") from None
-    return parse_mission(text, path, origin)
-
-
-def _read_error(exc: OSError | UnicodeDecodeError) -> str:
-    """Why a mission file could not be read, in words (no errno, no repeated path)."""
-    if isinstance(exc, UnicodeDecodeError):
-        return f"not a UTF-8 text file (byte 0x{exc.object[exc.start]:02x} at offset {exc.start})"
-    if isinstance(exc, FileNotFoundError):
-        return "no such file"
-    if isinstance(exc, IsADirectoryError):
-        return "is a directory, not a mission file"
-    if isinstance(exc, PermissionError):
-        return "permission denied"
-    return exc.strerror or str(exc)
+    return parse_mission(read_text(path, MissionError), path, origin)
 
 
 def load_vehicle(path: str | Path) -> VehicleSpec:
     """Only the [vehicle] section (what sitl-mock --mission needs), validated."""
     path = Path(path)
+    text = read_text(path, MissionError, " mission")
+    data = parse_toml(text, path, MissionError, " mission")
+    v = validate(VehicleSection, data.get("vehicle", {}), path, MissionError, SCHEMA, "vehicle")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MissionError(path, "", f"cannot read mission: {_read_error(exc)}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise MissionError(path, "", f"cannot read mission: invalid TOML: {exc}") from None
-    try:
-        v = VehicleSection.model_validate(data.get("vehicle", {}))
         return VehicleSpec(
             v.to_model(), v.takeoff_altitude, v.takeoff_speed, v.land_speed, v.delay
         )
-    except ValidationError as exc:
-        err = _first_error(path, exc)
-        raise MissionError(
-            path, "vehicle." + err.key if err.key else "vehicle", err.message
-        ) from None
     except ValueError as exc:
         raise MissionError(path, "vehicle", str(exc)) from None

@@ -25,10 +25,11 @@ from enum import StrEnum
 from typing import Annotated, Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
 from controller.fences import Fence, FenceKind, self_intersection
 from controller.geodetic import GeoPoint, check_lat_lon, geo_to_enu, great_circle_m
+from gcs.validation import StrictModel
 
 #: Farthest a geographic point may be from the origin (m). At 10 km the Earth's curvature
 #: drops 7.8 m below the local plane, which the flat frame does not model.
@@ -54,11 +55,7 @@ class GeoError(ValueError):
         super().__init__(f"{key}: {message}")
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class OriginSection(_Strict):
+class OriginSection(StrictModel):
     """[origin]: explicit ``lat``/``lon`` (deg) and ``alt`` (m AMSL), or ``source``."""
 
     source: OriginSource = OriginSource.EXPLICIT
@@ -88,7 +85,7 @@ class OriginSection(_Strict):
         return GeoPoint(float(self.lat), float(self.lon), float(self.alt))  # type: ignore[arg-type]
 
 
-class FenceSection(_Strict):
+class FenceSection(StrictModel):
     """[[fences]] after localisation: ``kind``, a ``polygon`` ([x, y] ENU m, >= 3 vertices,
     not self-intersecting) or a circle ``center`` [x, y] + ``radius`` (m)."""
 
@@ -127,7 +124,7 @@ class FenceSection(_Strict):
                      radius=float(self.radius))  # type: ignore[arg-type]
 
 
-class RallySection(_Strict):
+class RallySection(StrictModel):
     """[[rally]]: a rally point ``point`` [x, y, z] ENU m (or geographic), optional name."""
 
     name: str = ""

@@ -52,6 +52,7 @@ import numpy as np
 
 from controller.fences import Fence
 from controller.frames import body_to_world_enu
+from gcs.mission import AbortAction
 from gcs.safety_heights import (  # noqa: F401  (re-exported: the rules' home is gcs.safety)
     FLOOR_EXEMPT_LANDED_STATES,
     GROUND_REF_MAX_M,
@@ -133,7 +134,7 @@ class Limits:
     max_altitude: float
     max_tracking_error: float
     telemetry_timeout_s: float
-    abort_action: Literal["hold", "land"] = "land"
+    abort_action: AbortAction = AbortAction.LAND
     fences: tuple[Fence, ...] = ()
     fence_margin_m: float = 0.5
     stop_time_s: float = 0.0
@@ -144,9 +145,12 @@ class Limits:
                      obstacles: tuple[Any, ...] | list[Any] = ()) -> Limits:
         """From ``Mission.safety`` (SafetyLimits), the vehicle's u_max (4,) and the mission's
         obstacles (for :func:`forced_deviation`)."""
-        action = safety.abort_action
-        if action not in ("hold", "land"):
-            raise ValueError(f"abort_action must be 'hold' or 'land', got {action!r}")
+        try:
+            action = AbortAction(safety.abort_action)
+        except ValueError:
+            raise ValueError(
+                f"abort_action must be 'hold' or 'land', got {safety.abort_action!r}"
+            ) from None
         return cls(
             u_max=np.asarray(u_max, dtype=float),
             geofence_min=np.asarray(safety.geofence_min, dtype=float),

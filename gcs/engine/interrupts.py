@@ -43,6 +43,7 @@ from gcs.engine.types import (
     Phase,
     SessionError,
 )
+from gcs.mission import AbortAction
 from gcs.safety import Limits, SafetyMonitor
 
 
@@ -166,7 +167,7 @@ class InterruptHandler:
             f"{ap.hold_name}"
         )
         try:
-            if self.limits.abort_action == "land":
+            if self.limits.abort_action == AbortAction.LAND:
                 self.paths.land_clear(fly=False)  # no state to steer a route by
             else:
                 self.proc.hold()

@@ -55,7 +55,7 @@ import numpy as np
 from controller.model import QuadModel, rotation
 from controller.obstacles import Obstacle
 from controller.reference import RefBatch, Reference, RefSample
-from gcs.mission import TimingSpec
+from gcs.mission import GovernorMeasure, TimingSpec
 
 #: g_fly keeps the steady-state command within this fraction of u_max (the rest is the
 #: feedback's room to correct errors).
@@ -92,13 +92,13 @@ def ramp_integral(tau: np.ndarray | float, T: float) -> np.ndarray:
     return np.where(tau > T, tau - 0.5 * T, inside)
 
 
-def behind_m(sample: RefSample, p: np.ndarray, measure: str) -> float:
+def behind_m(sample: RefSample, p: np.ndarray, measure: GovernorMeasure | str) -> float:
     """How far the vehicle at ``p`` (3,) ENU m is behind the reference point ``sample`` (m):
     ``"error"``: the tracking error |p_r - p|; ``"lag"``: the along-path lag
     max(0, (p_r - p) . t_r), t_r the unit reference velocity (0 when the reference is still,
     |eta_r_dot| < 1e-3 m/s: no progress to wait for)."""
     d = np.asarray(sample.eta[0:3], dtype=float) - np.asarray(p, dtype=float)[0:3]
-    if measure == "error":
+    if measure == GovernorMeasure.ERROR:
         return float(np.linalg.norm(d))
     v = np.asarray(sample.eta_dot[0:3], dtype=float)
     speed = float(np.linalg.norm(v))

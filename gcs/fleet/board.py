@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from controller import frames
+from controller.obstacles import ObstacleShape
 from controller.reference import Reference
 from controller.separation_guard import (
     guard_radii,
@@ -168,7 +169,7 @@ class FleetController:
         home: np.ndarray,
         radius: float,
         avoidance: bool,
-        shape: str = "sphere",
+        shape: ObstacleShape | str = ObstacleShape.SPHERE,
         lam: float | None = None,
         min_separation: float | None = None,
     ) -> None:
@@ -179,7 +180,7 @@ class FleetController:
         self.home = np.asarray(home, dtype=float)
         self.delta = float(inner.config.delta)
         self.radius = float(radius)
-        self.horizontal = shape == "cylinder"
+        self.horizontal = shape == ObstacleShape.CYLINDER
         self.avoidance = bool(avoidance)
         self.min_separation = min_separation
         self.guarded_steps = 0

@@ -25,7 +25,7 @@ import numpy as np
 from gcs.engine import FlightSession, PreflightReport, SessionError
 from gcs.engine.types import SessionEvent, SessionSnapshot
 from gcs.fleet.board import FleetController, HorizonBoard
-from gcs.fleet.schema import Fleet, FleetVehicle
+from gcs.fleet.schema import Fleet, FleetVehicle, MockDialect, SeparationAction, Yielding
 from gcs.link.lockstep import LockstepGroup
 from gcs.mission import Mission
 
@@ -74,7 +74,7 @@ class FleetFlight:
         self._lock = threading.Lock()
         self.board = HorizonBoard(
             [v.name for v in fleet.vehicles], self.time_scale, self.position_of,
-            priority=fleet.yielding == "priority",
+            priority=fleet.yielding == Yielding.PRIORITY,
             **({} if self.group is None else {"clock": self.group.now_s, "staged": True}),
         )
         self.monitor = SeparationMonitor(fleet, self.position_of, self.board.now, self._breach)
@@ -158,7 +158,7 @@ class FleetFlight:
             return
         for name in list(self.airborne):
             s = self.sessions[name]
-            if fleet.on_separation_loss == "land_all":
+            if fleet.on_separation_loss == SeparationAction.LAND_ALL:
                 s.abort(reason=msg)
             else:
                 s.pause()
@@ -190,8 +190,8 @@ class FleetFlight:
                 "log": str(run_dir / v.name / "mock"),
                 "duration": f"{max(300.0, 3.0 * flight_s / self.time_scale):.0f}",
             }
-            if v.autopilot != "px4":
-                opts["autopilot"] = v.autopilot
+            if v.autopilot != MockDialect.PX4:
+                opts["autopilot"] = str(v.autopilot)
             if self.group is not None:
                 opts["lockstep"] = True
             opts.update(self.mock_options)

@@ -34,7 +34,7 @@ import numpy as np
 
 from gcs.engine import Outcome, Result, SessionError
 from gcs.engine.types import SessionEvent
-from gcs.fleet.schema import Fleet, pair_key
+from gcs.fleet.schema import Fleet, SeparationAction, pair_key
 from gcs.fleet.tracks import tlog_separation
 from gcs.link import LinkError
 
@@ -159,7 +159,7 @@ def run_fleet(
     results: dict[str, tuple[str, str]] = {
         v.name: (Result.FAILED, "not started") for v in fleet.vehicles
     }
-    hold_all = fleet.on_separation_loss == "hold_all"
+    hold_all = fleet.on_separation_loss == SeparationAction.HOLD_ALL
     try:
         flight.open()
         flight.takeoff()

@@ -24,16 +24,16 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import tomllib
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import numpy as np
 import tomli_w
-from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
-from controller.obstacles import Obstacle
+from controller.obstacles import Obstacle, ObstacleShape
 from gcs.mission import (
     ControllerSection,
     Mission,
@@ -45,32 +45,59 @@ from gcs.mission import (
     TrajectorySection,
     Vec3,
     VehicleSection,
-    _Strict,
+    load_mission,
     parse_mission,
 )
-from gcs.validation import first_error
+from gcs.validation import StrictModel, parse_toml, read_text, validate
 
 #: ``connection`` value that means "start the bundled sitl-mock for this vehicle".
 BUNDLED_MOCK = "mock"
+#: what ends an unknown key's message
+SCHEMA = "the fleet schema; see fleets/README.md"
+
+
+class SeparationAction(StrEnum):
+    """``[fleet] on_separation_loss``: what every vehicle is commanded on a breach."""
+
+    HOLD_ALL = "hold_all"
+    LAND_ALL = "land_all"
+
+
+class Yielding(StrEnum):
+    """``[fleet] yielding``: who avoids whom."""
+
+    #: every vehicle avoids every other
+    MUTUAL = "mutual"
+    #: each vehicle avoids only those listed before it
+    PRIORITY = "priority"
+
+
+class MockDialect(StrEnum):
+    """``[[vehicles]] autopilot``: which autopilot the bundled mock speaks as."""
+
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+
 #: What to do on a separation breach (every vehicle is commanded the same).
-SEPARATION_ACTIONS = ("hold_all", "land_all")
+SEPARATION_ACTIONS = tuple(a.value for a in SeparationAction)
 #: Top-level keys that make a TOML document a fleet file rather than a mission file.
 FLEET_KEYS = ("vehicles", "fleet")
 
 Name = Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[A-Za-z0-9_.]+$")]
 
 
-class FleetSection(_Strict):
+class FleetSection(StrictModel):
     """[fleet]: pairwise separation (m between vehicle centres), the r_s of the potential-field
     sphere each vehicle puts around every other vehicle's predicted positions, the action on a
     breach and the cross-vehicle term's switch."""
 
     min_separation: PosFloat = 1.0
     safety_radius: PosFloat | None = None  # default: 1.5 x min_separation
-    on_separation_loss: Literal["hold_all", "land_all"] = "hold_all"
+    on_separation_loss: SeparationAction = SeparationAction.HOLD_ALL
     avoidance: bool = True  # the other vehicles' predictions as moving obstacles in each cost
-    neighbour_shape: Literal["sphere", "cylinder"] = "sphere"
-    yielding: Literal["mutual", "priority"] = "mutual"
+    neighbour_shape: ObstacleShape = ObstacleShape.SPHERE
+    yielding: Yielding = Yielding.MUTUAL
     neighbour_lambda: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
 
     @model_validator(mode="after")
@@ -88,7 +115,7 @@ class FleetSection(_Strict):
         return self.safety_radius if self.safety_radius is not None else 1.5 * self.min_separation
 
 
-class FleetVehicleSection(_Strict):
+class FleetVehicleSection(StrictModel):
     """[[vehicles]]: one vehicle; either ``mission`` (a file, positions from its home) or an
     inline ``trajectory`` (positions in the shared frame) with optional model/controller/plan/
     safety sections."""
@@ -96,7 +123,7 @@ class FleetVehicleSection(_Strict):
     name: Name
     connection: str = BUNDLED_MOCK
     sysid: Annotated[int, Field(ge=1, le=254)] | None = None
-    autopilot: Literal["px4", "ardupilot"] | None = None  # the bundled mock's dialect
+    autopilot: MockDialect | None = None  # the bundled mock's dialect
     home: Vec3
     mission: str | None = None
     vehicle: VehicleSection | None = None
@@ -148,7 +175,7 @@ class FleetVehicleSection(_Strict):
         return self
 
 
-class FleetFile(_Strict):
+class FleetFile(StrictModel):
     """The whole fleet TOML document."""
 
     name: Annotated[str, Field(min_length=1, max_length=60, pattern=r"^[A-Za-z0-9_.-]+$")]
@@ -169,7 +196,7 @@ class FleetVehicle:
     home: np.ndarray  # (3,) ENU m in the shared frame
     mission: Mission  # local frame: positions = shared - home
     source: str  # "inline" or the mission file's path
-    autopilot: str = "px4"  # the bundled mock's dialect ("px4" | "ardupilot")
+    autopilot: MockDialect = MockDialect.PX4  # the bundled mock's dialect
 
     @property
     def bundled(self) -> bool:
@@ -207,10 +234,10 @@ class Fleet:
     obstacles: list[Obstacle]  # shared frame
     min_separation: float  # m, the pairwise limit between vehicle centres
     separation_radius: float  # m, r_s of the moving sphere around each neighbour's prediction
-    on_separation_loss: str  # "hold_all" | "land_all"
+    on_separation_loss: SeparationAction
     avoidance: bool  # the cross-vehicle potential term and the separation guard on/off
-    neighbour_shape: str = "sphere"  # "cylinder": horizontal distance only (no stacking)
-    yielding: str = "mutual"  # "priority": each vehicle avoids only those listed before it
+    neighbour_shape: ObstacleShape = ObstacleShape.SPHERE  # cylinder: horizontal distance only
+    yielding: Yielding = Yielding.MUTUAL
     neighbour_lambda: float | None = None  # potential weight of a neighbour (None: obstacles')
 
     def vehicle(self, name: str) -> FleetVehicle:
@@ -238,9 +265,10 @@ def pair_key(a: str, b: str) -> str:
 def is_fleet_document(path: str | Path) -> bool:
     """True if ``path`` is TOML with a fleet's top-level keys (``vehicles`` or ``fleet``).
     Unreadable or invalid TOML is not a fleet (the mission loader reports the error)."""
+    path = Path(path)
     try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        data = parse_toml(read_text(path, MissionError), path, MissionError)
+    except MissionError:
         return False
     return any(k in data for k in FLEET_KEYS)
 
@@ -253,25 +281,26 @@ def _shift_trajectory(t: TrajectorySection, off: np.ndarray) -> TrajectorySectio
     """The same reference translated by ``off`` (3,) m: every positional key moves."""
     upd: dict[str, Any] = {}
     for key in ("position", "start", "end", "center"):
-        val = getattr(t, key)
+        val = getattr(t, key, None)
         if val is not None:
             upd[key] = _shift(val, off)
-    if t.points is not None:
-        upd["points"] = [_shift(p, off) for p in t.points]
+    points = getattr(t, "points", None)
+    if points is not None:
+        upd["points"] = [_shift(p, off) for p in points]
     if t.yaw.point is not None:
         upd["yaw"] = t.yaw.model_copy(update={"point": _shift(t.yaw.point, off)})
     return t.model_copy(update=upd)
 
 
 def _shift_obstacle(o: ObstacleSection, off: np.ndarray) -> dict[str, Any]:
-    d = o.model_dump()
+    d = o.model_dump(mode="json")
     d["center"] = _shift(o.center, off)
     return d
 
 
 def _dump(section: Any) -> dict[str, Any]:
     """The keys the file gave (and those moved by a shift), as the mission schema spells them."""
-    return section.model_dump(exclude_none=True, exclude_unset=True)
+    return section.model_dump(mode="json", exclude_none=True, exclude_unset=True)
 
 
 def _inline_mission_doc(
@@ -318,13 +347,11 @@ def _file_mission_doc(
     if not mpath.is_absolute():
         mpath = fleet_path.parent / mpath
     key = f"vehicles[{index}].mission"
-    from gcs.mission import load_mission
-
     try:
         load_mission(mpath)  # the file's own errors, named by that file
+        doc = parse_toml(read_text(mpath, MissionError), mpath, MissionError)
     except MissionError as exc:
         raise MissionError(fleet_path, key, str(exc)) from None
-    doc = tomllib.loads(mpath.read_text(encoding="utf-8"))
     off = -np.asarray(v.home, dtype=float)
     doc["name"] = f"{fleet_name}.{v.name}"
     doc["obstacles"] = list(doc.get("obstacles", [])) + [
@@ -337,15 +364,7 @@ def parse_fleet(text: str, path: str | Path = "<fleet>") -> Fleet:
     """Validate fleet TOML text and build every vehicle's local-frame mission; raises
     MissionError (one line naming the fleet file and key path)."""
     path = Path(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise MissionError(path, "", f"invalid TOML: {exc}") from None
-    try:
-        doc = FleetFile.model_validate(data)
-    except ValidationError as exc:
-        key, msg, more = first_error(exc, "the fleet schema; see fleets/README.md")
-        raise MissionError(path, key, msg + (f" (+{more} more)" if more else "")) from None
+    doc = validate(FleetFile, parse_toml(text, path, MissionError), path, MissionError, SCHEMA)
     vehicles: list[FleetVehicle] = []
     seen_names: dict[str, int] = {}
     seen_sysids: dict[int, int] = {}
@@ -391,7 +410,7 @@ def parse_fleet(text: str, path: str | Path = "<fleet>") -> Fleet:
                 np.asarray(v.home, dtype=float),
                 mission,
                 source,
-                v.autopilot or "px4",
+                v.autopilot or MockDialect.PX4,
             )
         )
     fs = doc.fleet
@@ -438,8 +457,4 @@ def _common_clock(mission: Mission) -> Mission:
 def load_fleet(path: str | Path) -> Fleet:
     """Read and validate a fleet file; raises MissionError (one line: file, key, problem)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MissionError(path, "", f"cannot read: {exc}") from None
-    return parse_fleet(text, path)
+    return parse_fleet(read_text(path, MissionError), path)
