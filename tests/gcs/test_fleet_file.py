@@ -142,6 +142,14 @@ safety_radius = 0.8
             ('type = "line"\nstart = [-3.0', 'type = "circle"\nstart = [-3.0'),
             "f.toml: vehicles[0].trajectory: type 'circle' needs center, radius, period",
         ),
+        (
+            ("duration = 10.0", "duration = 10.0\nradius = 2.0"),
+            "f.toml: vehicles[0].trajectory.radius: unknown key for type 'line'",
+        ),
+        (
+            ("min_separation = 1.0", 'min_separation = 1.0\nyielding = "polite"'),
+            "f.toml: fleet.yielding: Input should be 'mutual' or 'priority' (got 'polite')",
+        ),
     ],
 )
 def test_invalid_fleet_names_the_key_path(edit: tuple[str, str], expected: str) -> None:

@@ -1,13 +1,26 @@
 """Mission files: every bundled one loads; broken ones fail with one line naming the key."""
 
+import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from controller.nmpc_config import InfeasibleConstraint, NmpcConfig, Solver
+from controller.obstacles import ObstacleShape
 from gcs.cli import app
-from gcs.mission import MissionError, load_mission, load_vehicle, parse_mission
+from gcs.mission import (
+    STATION_KEYS,
+    AbortAction,
+    ControllerSection,
+    MissionError,
+    TrajectoryKind,
+    load_mission,
+    load_vehicle,
+    parse_mission,
+)
 
 MISSIONS = sorted(Path(__file__).resolve().parents[2].joinpath("missions").glob("*.toml"))
 
@@ -97,8 +110,30 @@ BROKEN = [
     (GOOD + "\n[controller]\nobstacle_margin = -0.1\n", "controller.obstacle_margin",
      "greater than or equal to 0"),
     (GOOD + "\n[plan]\nduration = 0.01\n", "plan.duration", "shorter than delta"),
-    (GOOD.replace('type = "circle"', 'type = "spiral"'), "trajectory.type", "Input should be"),
-    (GOOD.replace("period = 20.0", ""), "trajectory", "needs period"),
+    (GOOD.replace('type = "circle"', 'type = "spiral"'), "trajectory.type",
+     "Input should be 'hover', 'line', 'circle', 'figure_eight', 'helix', 'waypoints' or 'route'"
+     " (got 'spiral')"),
+    (GOOD.replace('type = "circle"\n', ""), "trajectory.type", "Field required"),
+    (GOOD.replace("period = 20.0", ""), "trajectory", "type 'circle' needs period"),
+    (GOOD.replace("period = 20.0\n", "").replace("radius = 2.0\n", ""), "trajectory",
+     "type 'circle' needs radius, period"),
+    # a key of another kind is an unknown key of this one, named with its kind
+    (GOOD.replace("period = 20.0", "period = 20.0\nclimb_rate = 0.1"), "trajectory.climb_rate",
+     "unknown key for type 'circle'"),
+    ("name = 't'\n[trajectory]\ntype = 'hover'\nposition = [0, 0, 1]\nradius = 2\n",
+     "trajectory.radius", "unknown key for type 'hover'"),
+    ("name = 't'\n[trajectory]\ntype = 'route'\npoints = [[0, 0, 1], [1, 0, 1], [1, 1, 1]]\n"
+     "max_speed = 1\nholds = [0, 1]\n", "trajectory", "holds needs 3 entries for 3 points"),
+    (GOOD.replace("period = 20.0", "period = 20.0\nyaw = { mode = 'nose' }"),
+     "trajectory.yaw.mode", "Input should be 'fixed', 'tangent' or 'look_at' (got 'nose')"),
+    (GOOD.replace("radius = 0.3", "radius = 0.3\nshape = 'cube'"), "obstacles[0].shape",
+     "Input should be 'sphere' or 'cylinder' (got 'cube')"),
+    (GOOD + '\n[controller]\nsolver = "acados"\n', "controller.solver",
+     "Input should be 'fast' or 'ipopt' (got 'acados')"),
+    (GOOD + '\n[safety]\nabort_action = "rtl"\n', "safety.abort_action",
+     "Input should be 'hold' or 'land' (got 'rtl')"),
+    (GOOD + '\n[plan]\ngovernor_measure = "lead"\n', "plan.governor_measure",
+     "Input should be 'lag' or 'error' (got 'lead')"),
     (
         GOOD + "\n[safety]\ngeofence_min = [0, 0, 0]\ngeofence_max = [0, 1, 1]\n",
         "safety",
@@ -122,8 +157,41 @@ def test_broken_mission_names_the_key(text, key, words):
 
 
 def test_unreadable_file(tmp_path):
-    with pytest.raises(MissionError, match="cannot read"):
+    with pytest.raises(MissionError, match="nope.toml: cannot read: no such file$"):
         load_mission(tmp_path / "nope.toml")
+    (tmp_path / "bin.toml").write_bytes(b"name = \xff\n")
+    with pytest.raises(MissionError, match="cannot read: not a UTF-8 text file"):
+        load_mission(tmp_path / "bin.toml")
+
+
+def test_named_options_are_enums_with_the_file_strings():
+    m = parse_mission(
+        GOOD + '\n[controller]\nsolver = "ipopt"\n[safety]\nabort_action = "hold"\n', "e.toml"
+    )
+    assert m.controller.solver is Solver.IPOPT and m.controller.solver == "ipopt"
+    assert m.trajectory_type is TrajectoryKind.CIRCLE and f"{m.trajectory_type}" == "circle"
+    assert m.safety.abort_action is AbortAction.HOLD
+    assert m.obstacles[0].shape is ObstacleShape.SPHERE
+    assert json.dumps([m.controller.solver, m.trajectory_type]) == '["ipopt", "circle"]'
+
+
+def test_every_controller_key_maps_onto_nmpc_config():
+    config_fields = {f.name for f in dataclasses.fields(NmpcConfig)}
+    renamed = {"horizon": "N", "alpha1": "gains", "alpha2": "gains", "deadline_ms": "deadline_s"}
+    for key in ControllerSection.model_fields:
+        if key in STATION_KEYS:
+            assert key not in config_fields
+        else:
+            assert renamed.get(key, key) in config_fields, key
+    cfg = parse_mission(
+        GOOD + "\n[controller]\nhorizon = 7\nalpha1 = 2.0\ndeadline_ms = 20\n"
+        'Q = 2.0\nR = [1, 2, 3, 4]\nrk4_substeps = 3\ninfeasible_constraint = "fallback"\n',
+        "c.toml",
+    ).controller
+    assert (cfg.N, cfg.gains.alpha1, cfg.gains.alpha2, cfg.deadline_s) == (7, 2.0, 1.0, 0.02)
+    assert cfg.Q == (2.0,) * 8 == cfg.Q_terminal and cfg.R == (1.0, 2.0, 3.0, 4.0)
+    assert cfg.rk4_substeps == 3 and cfg.infeasible_constraint is InfeasibleConstraint.FALLBACK
+    assert parse_mission(GOOD, "d.toml").controller == NmpcConfig()
 
 
 def test_load_vehicle_only(tmp_path):
