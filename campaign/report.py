@@ -198,7 +198,9 @@ def _figures(out: Path, rows: list[dict[str, Any]], factors: list[str]) -> list[
 
 
 def write_report(out_dir: str | Path, spec: Any, rows: list[dict[str, Any]]) -> Path:
-    """Write ``report.md`` and the figures into ``out_dir``; returns the report's path."""
+    """Write ``report.md`` and the figures into ``out_dir``; returns the report's path.
+    ``spec`` (a :class:`campaign.spec.CampaignSpec`, or None: the counts are over ``rows``
+    alone) gives the name, mode, description, total trial count and ranged factors."""
     out = Path(out_dir)
     total = len(rows) if spec is None else None
     if spec is not None:
@@ -212,13 +214,30 @@ def write_report(out_dir: str | Path, spec: Any, rows: list[dict[str, Any]]) -> 
     lines = [f"# Campaign `{name}` ({mode} mode)", ""]
     if spec is not None and spec.description:
         lines += [spec.description, ""]
+    lines += _counts_section(s, ok)
+    lines += _distributions_section(ok)
+    if factors:
+        lines += _factors_section(ok, factors, spec)
+    lines += _worst_section(rows, spec, mode, out)
+    lines += _errored_section(rows)
+    if figs:
+        lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figs]
+    lines += ["", f"Results table: `results.sqlite` ({len(rows)} rows; table `trials`).", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path
+
+
+def _counts_section(s: dict[str, Any], ok: list[dict[str, Any]]) -> list[str]:
+    """Trial counts, the success rate with its interval, u_max violations, fallbacks, deadline
+    misses and missed control periods (``s``: :func:`summarize`; ``ok``: the flown rows)."""
     ci = s["success_ci95"]
     sr = (f"**{100 * s['success_rate']:.1f} %** (95 % Wilson interval "
           f"{100 * ci[0]:.1f}–{100 * ci[1]:.1f} %)") if s["success_rate"] is not None else "–"
     fallbacks = [int(r["fallbacks"] or 0) for r in ok]
     deadl = [int(r["missed_deadlines"] or 0) for r in ok]
     periods = [int(r["missed_periods"]) for r in ok if r["missed_periods"] is not None]
-    lines += [
+    return [
         f"Trials: {s['trials']} — completed within limits {s['completed']}, failed "
         f"{s['failed']} (aborted, failed or outside limits), errored {s['errored']} (of which "
         f"timed out {s['timeouts']}), not run yet {s['pending']}.",
@@ -233,6 +252,12 @@ def write_report(out_dir: str | Path, spec: Any, rows: list[dict[str, Any]]) -> 
         + (f" Missed control periods: {sum(periods)} in {sum(1 for p in periods if p)} trials."
            if periods else ""),
         "",
+    ]
+
+
+def _distributions_section(ok: list[dict[str, Any]]) -> list[str]:
+    """Quantiles (m) of RMSE, max error and the clearances over the flown rows."""
+    lines = [
         "## Distributions (m)",
         "",
         "| metric | min | p5 | p25 | median | p75 | p95 | max | n |",
@@ -247,32 +272,42 @@ def write_report(out_dir: str | Path, spec: Any, rows: list[dict[str, Any]]) -> 
     if flight:
         lines.append(_quantile_row("min clearance (whole flight, true)", flight))
     lines.append("")
-    if factors:
-        lines += ["## Which factors matter", "",
-                  "Per level (listed values, or quartile bins of drawn ranges): trials flown, "
-                  "success rate with its 95 % Wilson interval, RMSE median and mean.", "",
-                  "| factor | level | n | success | 95 % CI | RMSE median | RMSE mean |",
-                  "|---|---|---|---|---|---|---|"]
-        ranged = _range_columns(spec)
-        for c in factors:
-            for label, sel in _levels(ok, c, c in ranged):
-                n = len(sel)
-                k = sum(1 for r in sel if r["success"])
-                lo, hi = wilson_interval(k, n)
-                rm = [r["rmse_m"] for r in sel if r["rmse_m"] is not None]
-                lines.append(
-                    f"| {c} | {label} | {n} | {100 * k / n:.0f} % | {100 * lo:.0f}–{100 * hi:.0f}"
-                    f" % | {_fmt(float(np.median(rm)) if rm else None)} | "
-                    f"{_fmt(float(np.mean(rm)) if rm else None)} |" if n else
-                    f"| {c} | {label} | 0 | – | – | – | – |")
-        lines.append("")
+    return lines
+
+
+def _factors_section(ok: list[dict[str, Any]], factors: list[str], spec: Any) -> list[str]:
+    """Per level of each varying factor: trials, success rate and interval, RMSE."""
+    lines = ["## Which factors matter", "",
+             "Per level (listed values, or quartile bins of drawn ranges): trials flown, "
+             "success rate with its 95 % Wilson interval, RMSE median and mean.", "",
+             "| factor | level | n | success | 95 % CI | RMSE median | RMSE mean |",
+             "|---|---|---|---|---|---|---|"]
+    ranged = _range_columns(spec)
+    for c in factors:
+        for label, sel in _levels(ok, c, c in ranged):
+            n = len(sel)
+            k = sum(1 for r in sel if r["success"])
+            lo, hi = wilson_interval(k, n)
+            rm = [r["rmse_m"] for r in sel if r["rmse_m"] is not None]
+            lines.append(
+                f"| {c} | {label} | {n} | {100 * k / n:.0f} % | {100 * lo:.0f}–{100 * hi:.0f}"
+                f" % | {_fmt(float(np.median(rm)) if rm else None)} | "
+                f"{_fmt(float(np.mean(rm)) if rm else None)} |" if n else
+                f"| {c} | {label} | 0 | – | – | – | – |")
+    lines.append("")
+    return lines
+
+
+def _worst_section(rows: list[dict[str, Any]], spec: Any, mode: str, out: Path) -> list[str]:
+    """The worst trials (at least five, or ``keep_worst``), each with its parameters, reason,
+    run directory and the command reproducing it."""
     kw = max(5, spec.keep_worst if spec is not None else 5)
-    lines += ["## Worst trials", "",
-              "Each is reproduced on the full station against the bundled mock by its command "
-              "(from the campaign's output directory; the mission file is the exact variant "
-              "flown)." + (" In sim mode the campaign flew it offline; the command flies the "
-                           "same mission, factors and seed on the mock." if mode == "sim"
-                           else ""), ""]
+    lines = ["## Worst trials", "",
+             "Each is reproduced on the full station against the bundled mock by its command "
+             "(from the campaign's output directory; the mission file is the exact variant "
+             "flown)." + (" In sim mode the campaign flew it offline; the command flies the "
+                          "same mission, factors and seed on the mock." if mode == "sim"
+                          else ""), ""]
     for r in worst_trials(rows, kw):
         head = (f"- **{r['trial_id']}** — status {r['status']}, result {r['result'] or '–'}, "
                 f"RMSE {_fmt(r['rmse_m'])} m, max err {_fmt(r['max_err_m'])} m, "
@@ -285,16 +320,17 @@ def write_report(out_dir: str | Path, spec: Any, rows: list[dict[str, Any]]) -> 
         if mode == "sim" and spec is not None:
             lines.append(f"  - this row exactly (sim): `gcs campaign {spec.path} --only "
                          f"{r['trial_id']} --out {out / 'repro' / r['trial_id']}`")
+    return lines
+
+
+def _errored_section(rows: list[dict[str, Any]]) -> list[str]:
+    """The errored and timed-out trials with their errors (the first 50)."""
     errs = [r for r in rows if r["status"] != "ok"]
-    if errs:
-        lines += ["", "## Errored trials", ""]
-        for r in errs[:50]:
-            lines.append(f"- {r['trial_id']} ({r['status']}): {r['error']}")
-        if len(errs) > 50:
-            lines.append(f"- ... and {len(errs) - 50} more (see the table)")
-    if figs:
-        lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figs]
-    lines += ["", f"Results table: `results.sqlite` ({len(rows)} rows; table `trials`).", ""]
-    path = out / "report.md"
-    path.write_text("\n".join(lines), encoding="utf-8")
-    return path
+    if not errs:
+        return []
+    lines = ["", "## Errored trials", ""]
+    for r in errs[:50]:
+        lines.append(f"- {r['trial_id']} ({r['status']}): {r['error']}")
+    if len(errs) > 50:
+        lines.append(f"- ... and {len(errs) - 50} more (see the table)")
+    return lines

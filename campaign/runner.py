@@ -108,6 +108,86 @@ def run_campaign(
     directories. Raises ``campaign.store.StoreError`` if the table belongs to another spec or
     exists without ``resume``, ``ValueError`` for an unknown id in ``only``."""
     import ray
+
+    out = Path(out_dir)
+    trials, keep_worst = _select(expand(spec), only, spec.keep_worst)
+    store = ResultsStore(out / RESULTS_NAME, spec, resume, spec.controller_keys)
+    done_ids = store.finished_ids()
+    recorder = _Recorder(out, spec, store, keep_worst)
+    for tr in trials:
+        recorder.prepare(tr, tr.trial_id not in done_ids)
+    todo = deque(tr for tr in trials if tr.trial_id not in done_ids)
+
+    started_here = _start_ray(ray, address, workers)
+    n_workers = int(workers or max(1, int(ray.cluster_resources().get("CPU", 1))))
+    remote = ray.remote(num_cpus=1, max_retries=spec.max_retries, retry_exceptions=False)(
+        trial_fn
+    )
+    progress = _progress_bar(spec, show_progress)
+    prior = summarize(store.rows(), len(trials))
+    recorder.counts = {"failed": prior["failed"], "errored": prior["errored"]}
+    inflight: dict[Any, tuple[Trial, float]] = {}
+    interrupted = False
+    t_start = time.monotonic()
+    old_term = _raise_on_sigterm()
+    try:
+        with progress:
+            _fly(ray, remote, recorder, todo, inflight, n_workers, progress, len(trials))
+    except KeyboardInterrupt:
+        interrupted = True
+        _cancel_inflight(ray, inflight)
+    finally:
+        wall = time.monotonic() - t_start
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+        if started_here:
+            ray.shutdown()
+    rows = store.rows()
+    store.close()
+    ran, steps_total = recorder.ran, recorder.steps_total
+    return CampaignResult(
+        **summarize(rows, len(trials)),
+        trials_per_min=(60.0 * ran / wall) if ran and wall > 0 else None,
+        steps_per_s_per_core=(steps_total / wall / n_workers) if ran and wall > 0 else None,
+        workers=n_workers, ran=ran, wall_s=wall, interrupted=interrupted,
+        results=str(out / RESULTS_NAME),
+        report=str(write_report_md(out, spec, rows)) if write_report and rows else None,
+        out_dir=str(out), mode=spec.mode, address=address,
+    )
+
+
+# ----------------------------------------------------------------------------- set-up
+
+
+def _select(trials: list[Trial], only: set[str] | None,
+            keep_worst: int) -> tuple[list[Trial], int]:
+    """The trials to run (``only``: just these ids, all their run directories kept) and how
+    many successful run directories to keep."""
+    if only is None:
+        return trials, keep_worst
+    unknown = sorted(set(only) - {t.trial_id for t in trials})
+    if unknown:
+        raise ValueError(f"unknown trial id(s) {', '.join(unknown)} (ids look like "
+                         f"{trials[0].trial_id if trials else '<mission>-00000'})")
+    chosen = [t for t in trials if t.trial_id in only]
+    return chosen, len(chosen)
+
+
+def _start_ray(ray: Any, address: str | None, workers: int | None) -> bool:
+    """Connect to ``address`` or start a local Ray with ``workers`` CPUs, unless Ray is
+    already initialised in this process; True if started here (then shut down at the end)."""
+    if ray.is_initialized():
+        return False
+    if address:
+        ray.init(address=address, log_to_driver=False)
+    else:
+        ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False,
+                 log_to_driver=False)
+    return True
+
+
+def _progress_bar(spec: CampaignSpec, show_progress: bool) -> Any:
+    """The rich progress bar on stderr (silent unless ``show_progress``)."""
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -118,32 +198,58 @@ def run_campaign(
         TimeRemainingColumn,
     )
 
-    out = Path(out_dir)
-    trials = expand(spec)
-    keep_worst = spec.keep_worst
-    if only is not None:
-        unknown = sorted(set(only) - {t.trial_id for t in trials})
-        if unknown:
-            raise ValueError(f"unknown trial id(s) {', '.join(unknown)} (ids look like "
-                             f"{trials[0].trial_id if trials else '<mission>-00000'})")
-        trials = [t for t in trials if t.trial_id in only]
-        keep_worst = len(trials)
-    store = ResultsStore(out / RESULTS_NAME, spec, resume, spec.controller_keys)
-    done_ids = store.finished_ids()
-    tasks: dict[str, TrialTask] = {}
-    commands: dict[str, tuple[str, str, str]] = {}
-    for tr in trials:
-        base = spec.missions[tr.mission_index]
-        text = mission_variant(base.text, tr.params)
+    console = Console(stderr=True, quiet=not show_progress)
+    return Progress(
+        TextColumn(f"[bold]{spec.name}[/] ({spec.mode})"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("failed {task.fields[failed]}  errored {task.fields[errored]}"),
+        TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+        console=console, disable=not show_progress,
+    )
+
+
+def _raise_on_sigterm() -> Any:
+    """SIGTERM raises KeyboardInterrupt from here on (as Ctrl-C does); returns the previous
+    handler, or None outside the main thread (no handler installed there)."""
+    def on_term(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    with contextlib.suppress(ValueError):
+        return signal.signal(signal.SIGTERM, on_term)
+    return None
+
+
+class _Recorder:
+    """Each trial's task and reproduction command, and each finished trial's row into the
+    table: counts, and the raw run directories kept (failures and the ``keep_worst`` worst
+    successes by RMSE)."""
+
+    def __init__(self, out: Path, spec: CampaignSpec, store: ResultsStore,
+                 keep_worst: int) -> None:
+        self.out, self.spec, self.store, self.keep_worst = out, spec, store, keep_worst
+        self.tasks: dict[str, TrialTask] = {}
+        self.commands: dict[str, tuple[str, str, str]] = {}
+        self.ran = 0
+        self.steps_total = 0
+        self.counts = {"failed": 0, "errored": 0}
+        # kept successful trials (worst K by RMSE) from earlier invocations
+        self.kept_ok: list[dict[str, Any]] = [
+            r for r in store.rows() if r["success"] and r["run_dir"] is not None
+        ]
+
+    def prepare(self, tr: Trial, pending: bool) -> None:
+        """The trial's mission variant (written to OUT/missions and the table if ``pending``),
+        its task and its ``gcs run`` line."""
+        spec, out = self.spec, self.out
+        text = mission_variant(spec.missions[tr.mission_index].text, tr.params)
         sha = mission_sha(text)
         mfile = out / "missions" / f"{tr.mission}-{sha}.toml"
-        if tr.trial_id not in done_ids:
+        if pending:
             if not mfile.exists():
                 mfile.parent.mkdir(parents=True, exist_ok=True)
                 mfile.write_text(text, encoding="utf-8")
-            store.add_mission(sha, tr.mission, text)
+            self.store.add_mission(sha, tr.mission, text)
         run_dir = out / "runs" / tr.trial_id
-        tasks[tr.trial_id] = TrialTask(
+        self.tasks[tr.trial_id] = TrialTask(
             trial_id=tr.trial_id, mode=spec.mode, mission_text=text,
             mission_file=str(mfile.resolve()), params=tr.params, seed=tr.seed,
             run_dir=str(run_dir.resolve()), speed=spec.speed, timeout_s=spec.timeout_s,
@@ -151,122 +257,76 @@ def run_campaign(
         )
         cmd = gcs_run_command(mfile, spec.speed, tr.params, tr.seed, Path("runs") / tr.trial_id,
                               spec.lockstep)
-        commands[tr.trial_id] = (sha, str(mfile), cmd)
-    todo = deque(tr for tr in trials if tr.trial_id not in done_ids)
+        self.commands[tr.trial_id] = (sha, str(mfile), cmd)
 
-    # kept successful trials (worst K by RMSE) from earlier invocations
-    kept_ok: list[dict[str, Any]] = [
-        r for r in store.rows() if r["success"] and r["run_dir"] is not None
-    ]
-
-    started_here = False
-    if not ray.is_initialized():
-        if address:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False,
-                     log_to_driver=False)
-        started_here = True
-    n_workers = int(workers or max(1, int(ray.cluster_resources().get("CPU", 1))))
-    remote = ray.remote(num_cpus=1, max_retries=spec.max_retries, retry_exceptions=False)(
-        trial_fn
-    )
-
-    console = Console(stderr=True, quiet=not show_progress)
-    progress = Progress(
-        TextColumn(f"[bold]{spec.name}[/] ({spec.mode})"), BarColumn(), MofNCompleteColumn(),
-        TextColumn("failed {task.fields[failed]}  errored {task.fields[errored]}"),
-        TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-        console=console, disable=not show_progress,
-    )
-    prior = summarize(store.rows(), len(trials))
-    inflight: dict[Any, tuple[Trial, float]] = {}
-    ran, steps_total, interrupted = 0, 0, False
-    t_start = time.monotonic()
-
-    def on_term(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    old_term = None
-    with contextlib.suppress(ValueError):  # not in the main thread: no handler
-        old_term = signal.signal(signal.SIGTERM, on_term)
-
-    def record(tr: Trial, row: dict[str, Any]) -> None:
-        nonlocal ran, steps_total
-        sha, mfile, cmd = commands[tr.trial_id]
-        run_dir = Path(tasks[tr.trial_id].run_dir)
+    def record(self, tr: Trial, row: dict[str, Any]) -> None:
+        """Commit the trial's row; keep or delete run directories; count it."""
+        sha, mfile, cmd = self.commands[tr.trial_id]
+        run_dir = Path(self.tasks[tr.trial_id].run_dir)
         rel = str(Path("runs") / tr.trial_id) if run_dir.exists() else None
-        flat = flatten_row(tr, row, spec.controller_keys,
+        flat = flatten_row(tr, row, self.spec.controller_keys,
                            {"mission_sha": sha, "mission_file": mfile, "command": cmd,
                             "run_dir": rel})
-        store.insert(flat)
-        ran += 1
-        steps_total += int(row.get("steps") or 0)
+        self.store.insert(flat)
+        self.ran += 1
+        self.steps_total += int(row.get("steps") or 0)
         if flat["success"] and rel is not None:
+            kept_ok = self.kept_ok
             kept_ok.append(flat)
             kept_ok.sort(key=_worst_key, reverse=True)
-            while len(kept_ok) > keep_worst:
+            while len(kept_ok) > self.keep_worst:
                 gone = kept_ok.pop()
-                shutil.rmtree(out / "runs" / gone["trial_id"], ignore_errors=True)
-                store.set_run_dir(gone["trial_id"], None)
-        nonlocal_counts["failed"] += int(flat["status"] == "ok" and not flat["success"])
-        nonlocal_counts["errored"] += int(flat["status"] != "ok")
+                shutil.rmtree(self.out / "runs" / gone["trial_id"], ignore_errors=True)
+                self.store.set_run_dir(gone["trial_id"], None)
+        self.counts["failed"] += int(flat["status"] == "ok" and not flat["success"])
+        self.counts["errored"] += int(flat["status"] != "ok")
 
-    nonlocal_counts = {"failed": prior["failed"], "errored": prior["errored"]}
-    try:
-        with progress:
-            bar = progress.add_task("trials", total=len(trials),
-                                    completed=len(trials) - len(todo), **nonlocal_counts)
-            while todo or inflight:
-                while todo and len(inflight) < n_workers:
-                    tr = todo.popleft()
-                    inflight[remote.remote(tasks[tr.trial_id])] = (tr, time.monotonic())
-                ready, _ = ray.wait(list(inflight), num_returns=1, timeout=0.25)
-                if ready:
-                    more, _ = ray.wait(list(inflight), num_returns=len(inflight), timeout=0)
-                    ready = list(dict.fromkeys(ready + more))
-                for ref in ready:
-                    tr, _t0 = inflight.pop(ref)
-                    record(tr, _get_row(ray, ref, spec.max_retries))
-                now = time.monotonic()
-                for ref, (tr, t0) in list(inflight.items()):
-                    if now - t0 > spec.timeout_s:
-                        ray.cancel(ref, force=True)
-                        inflight.pop(ref)
-                        record(tr, {"status": "timeout", "success": False,
-                                    "error": f"no result within timeout_s = {spec.timeout_s:g} s "
-                                    "(cancelled, worker killed)"})
-                progress.update(bar, completed=len(trials) - len(todo) - len(inflight),
-                                **nonlocal_counts)
-    except KeyboardInterrupt:
-        interrupted = True
-        for ref in list(inflight):
-            with contextlib.suppress(Exception):
+
+# ----------------------------------------------------------------------------- the loop
+
+
+def _fly(ray: Any, remote: Any, recorder: _Recorder, todo: deque[Trial],
+         inflight: dict[Any, tuple[Trial, float]], n_workers: int, progress: Any,
+         total: int) -> None:
+    """Keep ``n_workers`` trials in flight until every one in ``todo`` is recorded: submit,
+    collect what finished, cancel what overran ``timeout_s``, update the bar."""
+    spec = recorder.spec
+    bar = progress.add_task("trials", total=total, completed=total - len(todo),
+                            **recorder.counts)
+    while todo or inflight:
+        while todo and len(inflight) < n_workers:
+            tr = todo.popleft()
+            inflight[remote.remote(recorder.tasks[tr.trial_id])] = (tr, time.monotonic())
+        ready, _ = ray.wait(list(inflight), num_returns=1, timeout=0.25)
+        if ready:
+            more, _ = ray.wait(list(inflight), num_returns=len(inflight), timeout=0)
+            ready = list(dict.fromkeys(ready + more))
+        for ref in ready:
+            tr, _t0 = inflight.pop(ref)
+            recorder.record(tr, _get_row(ray, ref, spec.max_retries))
+        now = time.monotonic()
+        for ref, (tr, t0) in list(inflight.items()):
+            if now - t0 > spec.timeout_s:
                 ray.cancel(ref, force=True)
-        inflight.clear()
-        Console(stderr=True).print(
-            "interrupted: trials in flight were cancelled; the table holds the finished "
-            "ones (--resume runs the rest)", style="bold red")
-    finally:
-        wall = time.monotonic() - t_start
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
-        if started_here:
-            ray.shutdown()
-    rows = store.rows()
-    store.close()
-    summ = summarize(rows, len(trials))
-    report_path = None
-    if write_report and rows:
-        report_path = str(write_report_md(out, spec, rows))
-    return CampaignResult(
-        **summ,
-        trials_per_min=(60.0 * ran / wall) if ran and wall > 0 else None,
-        steps_per_s_per_core=(steps_total / wall / n_workers) if ran and wall > 0 else None,
-        workers=n_workers, ran=ran, wall_s=wall, interrupted=interrupted,
-        results=str(out / RESULTS_NAME), report=report_path, out_dir=str(out),
-        mode=spec.mode, address=address,
-    )
+                inflight.pop(ref)
+                recorder.record(tr, {"status": "timeout", "success": False,
+                                     "error": f"no result within timeout_s = "
+                                     f"{spec.timeout_s:g} s (cancelled, worker killed)"})
+        progress.update(bar, completed=total - len(todo) - len(inflight), **recorder.counts)
+
+
+def _cancel_inflight(ray: Any, inflight: dict[Any, tuple[Trial, float]]) -> None:
+    """After Ctrl-C / SIGTERM: cancel the trials in flight (not recorded; --resume runs
+    them) and say so."""
+    from rich.console import Console
+
+    for ref in list(inflight):
+        with contextlib.suppress(Exception):
+            ray.cancel(ref, force=True)
+    inflight.clear()
+    Console(stderr=True).print(
+        "interrupted: trials in flight were cancelled; the table holds the finished "
+        "ones (--resume runs the rest)", style="bold red")
 
 
 def _get_row(ray: Any, ref: Any, max_retries: int) -> dict[str, Any]:
