@@ -305,8 +305,7 @@ def measure_flight(
     """Measure the flight recorded in ``tlog_path`` over ``timeline``'s window (module
     docstring). A missing tlog or an empty window gives ``measured`` False and a note."""
     names = [o.name or f"obstacle{i}" for i, o in enumerate(mission.obstacles)]
-    n = len(names)
-    empty = FlightFigures(False, "", {}, _Acc(n).f, names)
+    empty = FlightFigures(False, "", {}, _Acc(len(names)).f, names)
     path = Path(tlog_path)
     if not timeline.started:
         empty.note = "not armed: nothing flown to measure"
@@ -317,18 +316,7 @@ def measure_flight(
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
-    s = mission.safety
-    lo, hi = np.asarray(s.geofence_min, float), np.asarray(s.geofence_max, float)
-    lo[2] = min(lo[2], -GROUND_TOL_M)
-    ground_z: float | None = None  # the estimate's height at arming (gcs.safety rule)
-    landed: int | None = None  # the vehicle's last EXTENDED_SYS_STATE landed_state
-    u_max = np.asarray(mission.vehicle.model.u_max, dtype=float)
-    obstacles = list(mission.obstacles)
-    accs: dict[str, _Acc] = {}
-    overall = _Acc(n)
-    last_ms: int | None = None
-    invalid = 0
-    series: list[tuple[float, str, float, float, float, float]] = []
+    meter = _Meter(mission, len(names))
     log = mavutil.mavlink_connection(str(path), dialect="common")
     try:
         while True:
@@ -341,45 +329,73 @@ def measure_flight(
                 break
             if m.get_type() == "BAD_DATA":
                 continue
-            wall = float(getattr(m, "_timestamp", 0.0))
-            phase = timeline.phase_at(wall)
-            src = m.get_srcSystem()
-            if m.get_type() == "EXTENDED_SYS_STATE":
-                landed = int(m.landed_state) if src != GCS_SYSID else landed
-                continue
-            if m.get_type() == "LOCAL_POSITION_NED":
-                if src == GCS_SYSID:
-                    continue
-                if _state_problem(m) is not None or (
-                    last_ms is not None and int(m.time_boot_ms) < last_ms
-                ):
-                    invalid += int(phase is not None)
-                    continue
-                last_ms = int(m.time_boot_ms)
-                if phase is None:
-                    continue
-                p = ned_to_enu(np.array([m.x, m.y, m.z], dtype=float))
-                if ground_z is None:  # the first sample of the window: at arming
-                    ground_z = ground_reference(p[2]) if landed == ON_GROUND else 0.0
-                clear = [float(o.clearance(p)) for o in obstacles]
-                fence_out = safety_fence_out(p, lo, hi, ground_z, landed)
-                alt_out = bool(p[2] - ground_z > s.max_altitude)
-                t = int(m.time_boot_ms) / 1000.0
-                for acc in (accs.setdefault(phase, _Acc(n)), overall):
-                    acc.state(t, p, clear, fence_out, alt_out)
-                series.append((t, phase, float(p[0]), float(p[1]), float(p[2]),
-                               min(clear) if clear else math.inf))
-            else:
-                if src != GCS_SYSID or phase is None:
-                    continue
-                u = body_ned_setpoint_to_command(m.vx, m.vy, m.vz, m.yaw_rate)
-                over = bool(
-                    not np.all(np.isfinite(u)) or np.any(np.abs(u) > u_max * (1 + WIRE_RTOL))
-                )
-                for acc in (accs.setdefault(phase, _Acc(n)), overall):
-                    acc.setpoint(u, over)
+            meter.message(m, timeline.phase_at(float(getattr(m, "_timestamp", 0.0))))
     finally:
         log.close()
-    phases = {ph: accs[ph].f for ph in FLIGHT_PHASES if ph in accs}
+    overall = meter.overall
+    phases = {ph: meter.accs[ph].f for ph in FLIGHT_PHASES if ph in meter.accs}
     note = "" if overall.f.samples else "no valid LOCAL_POSITION_NED between arming and disarm"
-    return FlightFigures(bool(overall.f.samples), note, phases, overall.f, names, invalid, series)
+    return FlightFigures(bool(overall.f.samples), note, phases, overall.f, names,
+                         meter.invalid, meter.series)
+
+
+class _Meter:
+    """The tlog's messages, one at a time, into per-phase and whole-flight figures: the
+    vehicle's states (heights from the estimate at arming, the geofence, altitude and
+    clearances; a non-finite or time-reversed state is counted as invalid) and the station's
+    setpoints (against u_max)."""
+
+    def __init__(self, mission: Mission, n_obstacles: int) -> None:
+        s = self.safety = mission.safety
+        self.lo, self.hi = np.asarray(s.geofence_min, float), np.asarray(s.geofence_max, float)
+        self.lo[2] = min(self.lo[2], -GROUND_TOL_M)
+        self.ground_z: float | None = None  # the estimate's height at arming (gcs.safety rule)
+        self.landed: int | None = None  # the vehicle's last EXTENDED_SYS_STATE landed_state
+        self.u_max = np.asarray(mission.vehicle.model.u_max, dtype=float)
+        self.obstacles = list(mission.obstacles)
+        self.n = n_obstacles
+        self.accs: dict[str, _Acc] = {}
+        self.overall = _Acc(n_obstacles)
+        self.last_ms: int | None = None
+        self.invalid = 0
+        self.series: list[tuple[float, str, float, float, float, float]] = []
+
+    def message(self, m: Any, phase: str | None) -> None:
+        """One message recorded in ``phase`` (None: outside the flight's window)."""
+        src = m.get_srcSystem()
+        if m.get_type() == "EXTENDED_SYS_STATE":
+            self.landed = int(m.landed_state) if src != GCS_SYSID else self.landed
+        elif m.get_type() == "LOCAL_POSITION_NED":
+            if src != GCS_SYSID:
+                self._state(m, phase)
+        elif src == GCS_SYSID and phase is not None:
+            self._setpoint(m, phase)
+
+    def _state(self, m: Any, phase: str | None) -> None:
+        if _state_problem(m) is not None or (
+            self.last_ms is not None and int(m.time_boot_ms) < self.last_ms
+        ):
+            self.invalid += int(phase is not None)
+            return
+        self.last_ms = int(m.time_boot_ms)
+        if phase is None:
+            return
+        p = ned_to_enu(np.array([m.x, m.y, m.z], dtype=float))
+        if self.ground_z is None:  # the first sample of the window: at arming
+            self.ground_z = ground_reference(p[2]) if self.landed == ON_GROUND else 0.0
+        clear = [float(o.clearance(p)) for o in self.obstacles]
+        fence_out = safety_fence_out(p, self.lo, self.hi, self.ground_z, self.landed)
+        alt_out = bool(p[2] - self.ground_z > self.safety.max_altitude)
+        t = int(m.time_boot_ms) / 1000.0
+        for acc in (self.accs.setdefault(phase, _Acc(self.n)), self.overall):
+            acc.state(t, p, clear, fence_out, alt_out)
+        self.series.append((t, phase, float(p[0]), float(p[1]), float(p[2]),
+                            min(clear) if clear else math.inf))
+
+    def _setpoint(self, m: Any, phase: str) -> None:
+        u = body_ned_setpoint_to_command(m.vx, m.vy, m.vz, m.yaw_rate)
+        over = bool(
+            not np.all(np.isfinite(u)) or np.any(np.abs(u) > self.u_max * (1 + WIRE_RTOL))
+        )
+        for acc in (self.accs.setdefault(phase, _Acc(self.n)), self.overall):
+            acc.setpoint(u, over)

@@ -71,18 +71,28 @@ def _unhealthy(st: TelemetryState) -> int:
 def vehicle_checks(
     st: TelemetryState, now_wall: float, telemetry_timeout_s: float
 ) -> list[PreflightCheck]:
-    """The checks on the vehicle's telemetry ``st`` taken at wall time ``now_wall``."""
-    checks: list[PreflightCheck] = []
-    checks.append(
+    """The checks on the vehicle's telemetry ``st`` taken at wall time ``now_wall``: the link
+    and the autopilot (with its own checks), the state telemetry, then the vehicle's status
+    (landed, disarmed, healthy, charged)."""
+    checks = [
         PreflightCheck(
             "link",
             st.connected and not st.link_lost,
             f"{st.autopilot_name}, mode {st.mode_name}" if st.connected else "no vehicle heartbeat",
         )
-    )
+    ]
+    checks += _autopilot_checks(st)
+    checks += _telemetry_checks(st, now_wall, telemetry_timeout_s)
+    checks += _status_checks(st)
+    return checks
+
+
+def _autopilot_checks(st: TelemetryState) -> list[PreflightCheck]:
+    """The autopilot module picked from HEARTBEAT (none: a non-blocking failure, flown with
+    the default's modes) and the module's own checks on ``st``."""
     ap = autopilot_for(st.autopilot)
     if ap is None:
-        checks.append(
+        return [
             PreflightCheck(
                 "autopilot",
                 False,
@@ -91,34 +101,36 @@ def vehicle_checks(
                 f"{autopilot_or_default(None).name}'s modes",
                 blocking=False,
             )
-        )
-    else:
-        checks.append(
-            PreflightCheck(
-                "autopilot",
-                True,
-                f"{ap.name}: setpoints in {ap.external_name}, Hold {ap.hold_name}, "
-                f"land {ap.land_name}",
-            )
-        )
-        checks += [
-            PreflightCheck(c.name, c.ok, c.detail, c.blocking) for c in ap.vehicle_checks(st)
         ]
+    return [
+        PreflightCheck(
+            "autopilot",
+            True,
+            f"{ap.name}: setpoints in {ap.external_name}, Hold {ap.hold_name}, "
+            f"land {ap.land_name}",
+        ),
+        *(PreflightCheck(c.name, c.ok, c.detail, c.blocking) for c in ap.vehicle_checks(st)),
+    ]
+
+
+def _telemetry_checks(
+    st: TelemetryState, now_wall: float, telemetry_timeout_s: float
+) -> list[PreflightCheck]:
+    """The state telemetry fresh, and no invalid state message in the last
+    :data:`INVALID_QUIET_S` wall seconds."""
     age_v, age_w = st.state_age(now_wall)
     fresh = st.has_state() and not is_stale(age_v, age_w, telemetry_timeout_s)
-    checks.append(
+    recent_invalid = st.invalid_wall is not None and not (
+        now_wall - st.invalid_wall > INVALID_QUIET_S
+    )
+    return [
         PreflightCheck(
             "telemetry",
             fresh,
             "LOCAL_POSITION_NED + ATTITUDE fresh"
             if fresh
             else f"state missing or stale (age {age_v:.2f} s vehicle, {age_w:.2f} s wall)",
-        )
-    )
-    recent_invalid = st.invalid_wall is not None and not (
-        now_wall - st.invalid_wall > INVALID_QUIET_S
-    )
-    checks.append(
+        ),
         PreflightCheck(
             "telemetry valid",
             not recent_invalid,
@@ -129,20 +141,23 @@ def vehicle_checks(
                 f"no invalid state message in the last {INVALID_QUIET_S:g} s "
                 f"({st.invalid_count} refused in all)"
             ),
-        )
-    )
-    checks.append(
+        ),
+    ]
+
+
+def _status_checks(st: TelemetryState) -> list[PreflightCheck]:
+    """Landed (EXTENDED_SYS_STATE), disarmed, sensors healthy (SYS_STATUS) and, when the
+    vehicle reports it, the battery at least :data:`MIN_BATTERY_PCT`."""
+    healthy = st.sys_status_wall is not None and st.sensors_healthy
+    checks = [
         PreflightCheck(
             "landed",
             st.ess_wall is not None and st.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
             f"landed state {st.landed_state_name}"
             if st.ess_wall is not None
             else "no EXTENDED_SYS_STATE",
-        )
-    )
-    checks.append(PreflightCheck("disarmed", not st.armed, "armed!" if st.armed else "disarmed"))
-    healthy = st.sys_status_wall is not None and st.sensors_healthy
-    checks.append(
+        ),
+        PreflightCheck("disarmed", not st.armed, "armed!" if st.armed else "disarmed"),
         PreflightCheck(
             "health",
             healthy,
@@ -153,8 +168,8 @@ def vehicle_checks(
                 if st.sys_status_wall is None
                 else f"unhealthy sensors 0x{_unhealthy(st):x}"
             ),
-        )
-    )
+        ),
+    ]
     if st.battery_remaining_pct is not None:
         checks.append(
             PreflightCheck(

@@ -159,7 +159,7 @@ class Procedures:
         est = mission.estimation
         #: the session's wind observer (None: ``disturbance_estimate = false``): fed by every
         #: station-keeping stream from take-off on and by the tracking loop
-        #: (:class:`gcs.engine.tracking.LoopEstimator` shares it); its horizontal estimate is
+        #: (:class:`gcs.engine.estimation.LoopEstimator` shares it); its horizontal estimate is
         #: fed forward by the station-keeping law
         self.observer: DisturbanceObserver | None = (
             DisturbanceObserver(self.model, est.disturbance_time_constant_s)

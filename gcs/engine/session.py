@@ -105,11 +105,34 @@ class FlightSession:
         lockstep: bool = False,
         lockstep_group: LockstepGroup | None = None,
     ) -> None:
+        if lockstep_group is not None:
+            lockstep = True
+        self._init_settings(mission, connect_url, out_dir, time_scale, connect_timeout_s,
+                            stall_timeout_s, lockstep, lockstep_group)
+        self.link: VehicleLink | None = None
+        self.controller: Controller | None = None
+        self.theorem_at_start: Theorem1Result | None = None  # at the measured t = 0 state
+        self._signing_key = signing_key
+        self._on_event = on_event
+        self._controller_factory = controller_factory
+        self._link_factory: LinkFactory = link_factory or VehicleLink
+        self._init_engine(restore_params)
+        #: the Future of the last :meth:`abort` (None: no abort asked)
+        self.abort_job: Future | None = None
+        #: the whole-flight plan (``gcs.plan.plan_report``), computed in preflight if not given
+        self.plan: PlanReport | None = plan
+        self.strict = bool(strict)
+        self._init_phases()
+        self._init_control_thread()
+
+    def _init_settings(self, mission: Mission, connect_url: str, out_dir: str | Path | None,
+                       time_scale: float, connect_timeout_s: float, stall_timeout_s: float,
+                       lockstep: bool, lockstep_group: LockstepGroup | None) -> None:
+        """The mission and what follows from it: clocks, run directory and record, the
+        controller's period, u_max, the limits and the safety monitor."""
         self.mission = mission
         #: the fleet whose worlds advance with this one (lockstep; its jobs are participants)
         self.lockstep_group = lockstep_group
-        if lockstep_group is not None:
-            lockstep = True
         self.connect_url = connect_url
         #: fly on lockstep grants (a sitl-mock --lockstep vehicle; docs/lockstep.md): every
         #: wait then advances the vehicle's world, and vehicle time is the only clock
@@ -126,17 +149,14 @@ class FlightSession:
         self.u_max = np.asarray(self.model.u_max, dtype=float)
         self.limits = Limits.from_mission(mission.safety, self.u_max, mission.obstacles)
         self.safety = SafetyMonitor(self.limits, self.time_scale)
-        self.link: VehicleLink | None = None
-        self.controller: Controller | None = None
-        self.theorem_at_start: Theorem1Result | None = None  # at the measured t = 0 state
-        self._signing_key = signing_key
-        self._on_event = on_event
-        self._controller_factory = controller_factory
-        self._link_factory: LinkFactory = link_factory or VehicleLink
+
+    def _init_engine(self, restore_params: bool) -> None:
+        """The shared flight state, the interrupt box, the procedures, the changed-parameter
+        book and the stream watchdog (started)."""
         self._state = FlightState()
         self._interrupts = InterruptBox()
         self._proc = Procedures(
-            mission,
+            self.mission,
             self.limits,
             self.safety,
             self.record,
@@ -154,11 +174,10 @@ class FlightSession:
         self.restored_params: dict[str, bool] = self._params.restored
         self._watchdog = StreamWatchdog(self._state, self._proc, self.time_scale, self.lockstep)
         self._watchdog.start()
-        #: the Future of the last :meth:`abort` (None: no abort asked)
-        self.abort_job: Future | None = None
-        #: the whole-flight plan (``gcs.plan.plan_report``), computed in preflight if not given
-        self.plan: PlanReport | None = plan
-        self.strict = bool(strict)
+
+    def _init_phases(self) -> None:
+        """The phase timeline, the path flier (routes, clear landing) and the interrupt
+        handler."""
         #: when each flight phase began (whole-flight measurement, :mod:`gcs.engine.measure`)
         self.timeline = PhaseTimeline()
         self.paths = PathFlier(
@@ -177,6 +196,10 @@ class FlightSession:
             self._emit,
             self._vehicle_time_s,
         )
+
+    def _init_control_thread(self) -> None:
+        """The control thread that runs every job (the lockstep group's member when in one)."""
+        lockstep_group = self.lockstep_group
         # The control thread shares the GIL with the receive thread: hand it over quickly.
         if sys.getswitchinterval() > 0.001:
             sys.setswitchinterval(0.001)

@@ -18,8 +18,8 @@ vehicle's, which removes what closes on a near neighbour) filters both fallbacks
 lost (:func:`gcs.engine.clock.telemetry_lost`) stops the stream: the vehicle's offboard-loss
 failsafe is then in charge.
 
-Around the controller (:class:`LoopEstimator`, the mission's ``[controller]`` keys): a wind
-observer (``controller.disturbance``, on by default, time constant
+Around the controller (:class:`gcs.engine.estimation.LoopEstimator`, the mission's
+``[controller]`` keys): a wind observer (``controller.disturbance``, on by default, time constant
 ``disturbance_time_constant``; the session's, :attr:`Procedures.observer`, fed since the
 take-off by the station-keeping streams) is fed every measured state and the input the vehicle
 applied since the previous one; its estimate goes to the NMPC as ``wind_enu`` (offset-free
@@ -40,29 +40,27 @@ of its target.
 
 from __future__ import annotations
 
-import inspect
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from controller.delay import DelayCompensator, InputHistory
-from controller.disturbance import DisturbanceObserver
 from controller.lyapunov import auxiliary_law, lyapunov_value, saturate
-from controller.model import QuadModel
-from controller.reference import Reference
+from controller.reference import Reference, RefSample
 from controller.simulate import Controller
 from controller.theorem import Theorem1Result
 from gcs.engine.clock import telemetry_lost
+from gcs.engine.estimation import LoopEstimator, takes_wind
 from gcs.engine.procedures import Procedures
 from gcs.engine.progress import GovernedReference, ProgressGovernor, behind_m
 from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionError
-from gcs.link import TelemetryState
-from gcs.mission import EstimationSpec
+from gcs.link import TelemetryState, VehicleLink
 from gcs.plan.flight import TRANSIT_TOL_M
 from gcs.record import StepRow
+from gcs.safety import GateDecision
 
 #: The pre-stream holds the reference's start instead of the current position when the
 #: vehicle is within this distance of it on every axis (m).
@@ -133,86 +131,6 @@ def theorem_at_start(proc: Procedures, x0: np.ndarray) -> Theorem1Result | None:
         terms=dict(res.terms),
     )
     return res
-
-
-# ---------------------------------------------------------------- estimation around the NMPC
-def takes_wind(controller: Controller) -> bool:
-    """``controller.step`` accepts ``wind_enu=`` (the NMPC does; a test controller may not)."""
-    try:
-        return "wind_enu" in inspect.signature(controller.step).parameters
-    except (TypeError, ValueError):
-        return False
-
-
-class LoopEstimator:
-    """Wind observer and delay compensation of one tracking loop (see the module docstring).
-
-    Times are vehicle seconds, states the paper's (8,) ENU/FLU, inputs body FLU (4,). Call
-    :meth:`seed` once with the input in force when tracking starts, then per step
-    :meth:`observe` (the new measured state), :meth:`predict` (the state to solve from) and,
-    after the gate, :meth:`sent` (what left for the vehicle)."""
-
-    def __init__(
-        self,
-        spec: EstimationSpec,
-        model: QuadModel,
-        wind_capable: bool,
-        observer: DisturbanceObserver | None = None,
-    ) -> None:
-        """``observer``: the session's (:attr:`gcs.engine.procedures.Procedures.observer`,
-        fed since take-off) to continue from; None: a new one (if the spec asks for it)."""
-        self.observer: DisturbanceObserver | None = None
-        if spec.disturbance_estimate and wind_capable:
-            self.observer = observer or DisturbanceObserver(
-                model, spec.disturbance_time_constant_s
-            )
-        self.delay_s = float(spec.delay_s)
-        # RK4 steps of <= 20 ms over the delay: ~2e-4 m from 10 ms steps, half the time
-        self.comp = (DelayCompensator(model, self.delay_s, max_step_s=0.02)
-                     if self.delay_s > 0 else None)
-        self.history = self.comp.history if self.comp is not None else InputHistory()
-        self._t_prev: float | None = None
-        self._t_sent: float | None = None
-
-    @property
-    def wind(self) -> np.ndarray | None:
-        """The current wind estimate (3,) ENU m/s, or None when the observer is off."""
-        return None if self.observer is None else self.observer.estimate
-
-    def seed(self, t: float, u: np.ndarray | None) -> None:
-        """The input in force at ``t`` (the station-keeping stream's last setpoint), and
-        since the last state the observer saw before tracking."""
-        if u is not None:
-            self.sent(t if self._t_prev is None else min(t, self._t_prev), u)
-
-    def observe(self, t: float, x: np.ndarray) -> np.ndarray | None:
-        """Update the observer with the state ``x`` measured at ``t``; the estimate (or None).
-        The input over the interval is the one the vehicle applied at its middle: the command
-        sent ``delay_s`` earlier (the delay the loop knows; 0 without compensation)."""
-        if self.observer is None:
-            return None
-        t_prev, self._t_prev = self._t_prev, float(t)
-        t_mid = float(t) if t_prev is None else 0.5 * (t_prev + float(t))
-        return self.observer.update(float(t), x, self.history.at(t_mid - self.delay_s))
-
-    def predict(self, t: float, x: np.ndarray) -> np.ndarray:
-        """The state the next command meets: ``x`` predicted over the delay (else ``x``)."""
-        if self.comp is None:
-            return x
-        return self.comp.predict(x, float(t), wind_enu=self.wind)
-
-    def sent(self, t: float, u: np.ndarray) -> None:
-        """The command ``u`` left for the vehicle at vehicle time ``t`` (s)."""
-        u = np.asarray(u, dtype=float)
-        if np.all(np.isfinite(u)) and (self._t_sent is None or t >= self._t_sent):
-            self.history.record(float(t), u)
-            self._t_sent = float(t)
-
-    def paused(self) -> None:
-        """A pause: forget the interval (the estimate is kept)."""
-        if self.observer is not None:
-            self.observer.reset(self.observer.estimate)
-        self._t_prev = None
 
 
 class Tracker:
@@ -361,17 +279,7 @@ class Tracker:
         last_state_ms = tick_ms
         self.estimator.seed(tick_ms / 1000.0, state.last_u_sent)
         proc.set_phase(Phase.TRACKING)
-        gov = None
-        if progress:
-            gov = self.governor = ProgressGovernor(
-                proc.mission.plan.timing, proc.model, obstacles=list(proc.mission.obstacles)
-            )
-            self._converged = bool(
-                np.linalg.norm(ref.sample(0.0).eta[0:3] - st.state_enu()[0:3]) < TRANSIT_TOL_M
-            )
-            if not self._converged:
-                proc.emit("flight_phase", "transit: converging onto the reference",
-                          phase="transit")
+        gov = self._start_governor(ref, st) if progress else None
         t_ref = 0.0
         while True:
             try:
@@ -379,49 +287,16 @@ class Tracker:
             except Interrupted as it:
                 if it.kind != Interrupt.PAUSE:
                     raise
-                self.pause()
-                self.estimator.paused()
-                st = link.telemetry()
-                tick_ms = last_state_ms = float(st.lpn_time_ms or 0)
+                tick_ms = last_state_ms = self._pause_and_resume(link)
                 next_ms = tick_ms - tol_ms
                 continue
             st_new = proc.wait_state(next_ms)
             if st_new is None:
-                cur = link.telemetry()
-                if telemetry_lost(
-                    last_state_ms=last_state_ms,
-                    vehicle_ms=cur.vehicle_time_ms,
-                    last_rx_wall=cur.vehicle_time_wall,
-                    now_wall=link.now_wall(),
-                    telemetry_timeout_s=proc.limits.telemetry_timeout_s,
-                ):
-                    ap = proc.autopilot
-                    proc.emit(
-                        "telemetry_lost",
-                        "telemetry lost: no setpoints sent; "
-                        + (
-                            "the vehicle's offboard-loss failsafe is in charge"
-                            if ap.vehicle_stream_failsafe
-                            else f"{ap.name} flies the last setpoint for "
-                            f"{ap.stream_timeout_param}, then hovers: commanding "
-                            f"{ap.hold_name} (failsafe of the station)"
-                        ),
-                        "critical",
-                    )
-                    raise Interrupted(Interrupt.TELEMETRY_LOST)
+                self._raise_if_telemetry_lost(link, last_state_ms)
                 continue
             st = st_new
             if not proc.in_external(st):
-                reason = (
-                    f"vehicle left {proc.autopilot.external_name} (now {st.mode_name}): its "
-                    "failsafe or a pilot took over; mission stopped"
-                )
-                state.set_reason(reason)
-                proc.emit("left_offboard", reason, "critical")
-                proc.safety.record_external(
-                    "left_offboard", "critical", reason, (st.lpn_time_ms or 0) / 1000.0
-                )
-                raise Interrupted(Interrupt.LEFT_OFFBOARD)
+                self._left_external(st)
             t_state_ms = float(st.lpn_time_ms)
             last_state_ms = t_state_ms
             tick = next_tick(tick_ms, t_state_ms, delta_ms, tol_ms, first=state.steps == 0)
@@ -435,6 +310,70 @@ class Tracker:
                 break
             self._step(st, t_state_ms, t_nom, t_ref, ref, delta_ms, step_phase, progress, gov)
         return t_ref
+
+    def _start_governor(self, ref: Reference, st: TelemetryState) -> ProgressGovernor:
+        """The mission clock for this loop (:attr:`governor`), and whether the vehicle starts
+        on the reference (else a transit onto it is announced)."""
+        proc = self.proc
+        gov = self.governor = ProgressGovernor(
+            proc.mission.plan.timing, proc.model, obstacles=list(proc.mission.obstacles)
+        )
+        self._converged = bool(
+            np.linalg.norm(ref.sample(0.0).eta[0:3] - st.state_enu()[0:3]) < TRANSIT_TOL_M
+        )
+        if not self._converged:
+            proc.emit("flight_phase", "transit: converging onto the reference", phase="transit")
+        return gov
+
+    def _pause_and_resume(self, link: VehicleLink) -> float:
+        """PAUSE taken: hold until resumed (:meth:`pause`); the vehicle time (ms) the loop's
+        grid restarts from."""
+        self.pause()
+        self.estimator.paused()
+        return float(link.telemetry().lpn_time_ms or 0)
+
+    def _raise_if_telemetry_lost(self, link: VehicleLink, last_state_ms: float) -> None:
+        """No new state this period: :class:`Interrupted` (TELEMETRY_LOST, said) when the
+        telemetry is lost (:func:`gcs.engine.clock.telemetry_lost`), else nothing."""
+        proc = self.proc
+        cur = link.telemetry()
+        if not telemetry_lost(
+            last_state_ms=last_state_ms,
+            vehicle_ms=cur.vehicle_time_ms,
+            last_rx_wall=cur.vehicle_time_wall,
+            now_wall=link.now_wall(),
+            telemetry_timeout_s=proc.limits.telemetry_timeout_s,
+        ):
+            return
+        ap = proc.autopilot
+        proc.emit(
+            "telemetry_lost",
+            "telemetry lost: no setpoints sent; "
+            + (
+                "the vehicle's offboard-loss failsafe is in charge"
+                if ap.vehicle_stream_failsafe
+                else f"{ap.name} flies the last setpoint for "
+                f"{ap.stream_timeout_param}, then hovers: commanding "
+                f"{ap.hold_name} (failsafe of the station)"
+            ),
+            "critical",
+        )
+        raise Interrupted(Interrupt.TELEMETRY_LOST)
+
+    def _left_external(self, st: TelemetryState) -> None:
+        """The vehicle left the external mode: the reason recorded and said, then
+        :class:`Interrupted` (LEFT_OFFBOARD)."""
+        proc = self.proc
+        reason = (
+            f"vehicle left {proc.autopilot.external_name} (now {st.mode_name}): its "
+            "failsafe or a pilot took over; mission stopped"
+        )
+        proc.state.set_reason(reason)
+        proc.emit("left_offboard", reason, "critical")
+        proc.safety.record_external(
+            "left_offboard", "critical", reason, (st.lpn_time_ms or 0) / 1000.0
+        )
+        raise Interrupted(Interrupt.LEFT_OFFBOARD)
 
     def _step(
         self,
@@ -450,13 +389,12 @@ class Tracker:
     ) -> None:
         """One control period at nominal time ``t_nom`` and reference time ``t_ref`` (s, = the
         governor's s, or ``t_nom`` without one): decide the rate, solve, gate, send, log."""
-        proc, state = self.proc, self.proc.state
+        proc = self.proc
         link = proc.link()
         x = st.state_enu()
-        est = self.estimator
         if gov is not None:
             r_base = ref.sample(t_ref)
-            gov.update(behind_m(r_base, x, gov.timing.measure), r_base, est.wind)
+            gov.update(behind_m(r_base, x, gov.timing.measure), r_base, self.estimator.wind)
             ref = gov.reference(ref)  # a function of nominal time from here on
         r = ref.sample(t_nom)
         if progress and not self._converged and np.linalg.norm(r.eta[0:3] - x[0:3]) < (
@@ -465,39 +403,17 @@ class Tracker:
             self._converged = True
             proc.emit("flight_phase", f"on the reference at t = {t_ref:.2f} s: tracking",
                       phase="tracking")
-        t_solve0 = time.monotonic()
-        t_meas = t_state_ms / 1000.0
-        try:
-            wind = est.observe(t_meas, x)
-            x_solve = est.predict(t_meas, x)
-            t_solve = t_nom + est.delay_s if est.comp is not None else t_nom
-            if self._wind_kw and wind is not None:
-                rec = self.controller.step(x_solve, t_solve, ref, wind_enu=wind)
-            else:
-                rec = self.controller.step(x_solve, t_solve, ref)
-            u_nmpc = np.asarray(rec.u, dtype=float)
-            h = np.asarray(rec.h, dtype=float)
-            h_sat = saturate(h, proc.u_max)  # rec.h_saturated is a flag
-            fb, fb_reason = bool(rec.fallback), str(rec.fallback_reason or "")
-            solve_ms, status = float(rec.solve_ms), str(rec.status)
-            iters, V, margin = int(rec.iterations), float(rec.V), float(rec.margin)
-        except Exception as exc:  # controller crash: certified fallback, flagged
-            rec = None
-            h = auxiliary_law(x, r, proc.model, proc.gains)
-            h_sat = saturate(h, proc.u_max)
-            u_nmpc, fb, fb_reason = self._guarded(x, h_sat), True, f"controller error: {exc}"
-            solve_ms, status, iters = (time.monotonic() - t_solve0) * 1000.0, "error", 0
-            V, margin = lyapunov_value(x, r, proc.gains), 0.0
+        sol = self._solve(x, r, ref, t_nom, t_state_ms / 1000.0)
         # deadline: this loop's own latency (state received -> setpoint ready), in vehicle
         # time, must stay within one period; transport latency is not the loop's fault
         late_ms = (time.monotonic() - (st.lpn_wall or time.monotonic())) * 1000.0 * proc.time_scale
         # in lockstep the world waits for this step: a period cannot be missed
         deadline_missed = late_ms > delta_ms and not link.lockstep
-        u_out, st_send, x_send = u_nmpc, st, x
+        u_out, st_send, x_send = sol.u_nmpc, st, x
         if deadline_missed:
             st_send = link.telemetry()
             x_send = st_send.state_enu()
-            t_send_ref = (st_send.lpn_time_ms or t_state_ms) / 1000.0 - state.t_offset_s  # nominal
+            t_send_ref = (st_send.lpn_time_ms or t_state_ms) / 1000.0 - proc.state.t_offset_s
             u_out = self._guarded(x_send, saturate(
                 auxiliary_law(x_send, ref.sample(t_send_ref), proc.model, proc.gains), proc.u_max
             ))
@@ -507,21 +423,61 @@ class Tracker:
             x_send,
             r.eta,
             t_state_ms / 1000.0,
-            h_saturated=h_sat,
-            controller_fallback=fb,
-            fallback_reason=fb_reason,
+            h_saturated=sol.h_sat,
+            controller_fallback=sol.fallback,
+            fallback_reason=sol.fallback_reason,
             deadline_missed=deadline_missed,
         )
         if dec.u is not None:
-            est.sent(t_meas, dec.u)
+            self.estimator.sent(t_state_ms / 1000.0, dec.u)
+        self._log_step(st, t_state_ms, t_nom, t_ref, x, r, sol, dec, age_v, age_w,
+                       deadline_missed, step_phase, progress, gov)
+        if dec.action != "continue":
+            raise Interrupted(Interrupt.for_limit(dec.action))
+
+    def _solve(self, x: np.ndarray, r: RefSample, ref: Reference, t_nom: float,
+               t_meas: float) -> _Solved:
+        """The observer fed, the state predicted over the delay, the NMPC solved (with the
+        wind estimate if it takes one); a controller exception gives the certified fallback
+        (saturated h(x), guarded), flagged."""
+        proc, est = self.proc, self.estimator
+        t_solve0 = time.monotonic()
+        try:
+            wind = est.observe(t_meas, x)
+            x_solve = est.predict(t_meas, x)
+            t_solve = t_nom + est.delay_s if est.comp is not None else t_nom
+            if self._wind_kw and wind is not None:
+                rec = self.controller.step(x_solve, t_solve, ref, wind_enu=wind)
+            else:
+                rec = self.controller.step(x_solve, t_solve, ref)
+            h = np.asarray(rec.h, dtype=float)
+            return _Solved(
+                rec, np.asarray(rec.u, dtype=float), h,
+                saturate(h, proc.u_max),  # rec.h_saturated is a flag
+                bool(rec.fallback), str(rec.fallback_reason or ""), float(rec.solve_ms),
+                str(rec.status), int(rec.iterations), float(rec.V), float(rec.margin))
+        except Exception as exc:  # controller crash: certified fallback, flagged
+            h = auxiliary_law(x, r, proc.model, proc.gains)
+            h_sat = saturate(h, proc.u_max)
+            return _Solved(
+                None, self._guarded(x, h_sat), h, h_sat, True, f"controller error: {exc}",
+                (time.monotonic() - t_solve0) * 1000.0, "error", 0,
+                lyapunov_value(x, r, proc.gains), 0.0)
+
+    def _log_step(self, st: TelemetryState, t_state_ms: float, t_nom: float, t_ref: float,
+                  x: np.ndarray, r: RefSample, sol: _Solved, dec: GateDecision, age_v: float,
+                  age_w: float, deadline_missed: bool, step_phase: str, progress: bool,
+                  gov: ProgressGovernor | None) -> None:
+        """The step counted in the shared flight state and written to control.csv."""
+        proc, state, est = self.proc, self.proc.state, self.estimator
         with state.lock:
             state.steps += 1
             if progress:
                 state.t_ref = t_ref
-            state.last_step = rec
+            state.last_step = sol.rec
             state.wind_estimate = est.wind
-            if math.isfinite(solve_ms):
-                state.solve_ms.append(solve_ms)
+            if math.isfinite(sol.solve_ms):
+                state.solve_ms.append(sol.solve_ms)
             steps = state.steps
         proc.record.log_step(
             StepRow(
@@ -535,22 +491,38 @@ class Tracker:
                 ref_eta=r.eta,
                 ref_eta_dot=r.eta_dot,
                 u_sent=dec.u,
-                u_nmpc=u_nmpc,
-                h=h,
-                V=V,
-                margin=margin,
-                solve_ms=solve_ms,
-                iterations=iters,
-                status=status,
-                fallback=fb or deadline_missed,
-                fallback_reason=("missed deadline" if deadline_missed else fb_reason),
+                u_nmpc=sol.u_nmpc,
+                h=sol.h,
+                V=sol.V,
+                margin=sol.margin,
+                solve_ms=sol.solve_ms,
+                iterations=sol.iterations,
+                status=sol.status,
+                fallback=sol.fallback or deadline_missed,
+                fallback_reason=("missed deadline" if deadline_missed else sol.fallback_reason),
                 deadline_missed=deadline_missed,
                 safety_action=dec.action,
                 age_vehicle_s=age_v,
                 age_wall_s=age_w,
-                constraint="" if rec is None else str(getattr(rec, "constraint", "")),
+                constraint="" if sol.rec is None else str(getattr(sol.rec, "constraint", "")),
                 wind_estimate=est.wind,
             )
         )
-        if dec.action != "continue":
-            raise Interrupted(Interrupt.for_limit(dec.action))
+
+
+class _Solved(NamedTuple):
+    """One step's controller output: the record (None when the controller raised), u, h and
+    saturated h (m/s, rad/s), the fallback flag and reason, solve time (ms), status,
+    iterations, V and the Theorem 1 margin."""
+
+    rec: Any
+    u_nmpc: np.ndarray
+    h: np.ndarray
+    h_sat: np.ndarray
+    fallback: bool
+    fallback_reason: str
+    solve_ms: float
+    status: str
+    iterations: int
+    V: float
+    margin: float

@@ -8,7 +8,7 @@ import pytest
 
 from controller.model import QuadModel, rk4_step
 from controller.simulate import wind_acceleration
-from gcs.engine.tracking import LoopEstimator, takes_wind
+from gcs.engine.estimation import LoopEstimator, takes_wind
 from gcs.mission import EstimationSpec, MissionError, parse_mission
 
 BASE = """
