@@ -31,7 +31,7 @@ from gcs.engine.state import landed_disarmed
 from gcs.engine.types import SessionError
 from gcs.plan import landing_route
 from gcs.plan.feasibility import speed_limits
-from gcs.plan.flight import ROUTE_SPEED_M_S
+from gcs.plan.segments import ROUTE_SPEED_M_S
 
 #: Extra reference time (s) after a route's last leg, holding its last waypoint.
 SETTLE_S = 2.0

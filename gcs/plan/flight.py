@@ -32,14 +32,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from controller.clearance import column_clear_height, polyline_clearance
+from controller.clearance import column_clear_height
 from controller.lyapunov import auxiliary_law, saturate
 from controller.model import rk4_step
 from gcs.mission import Mission
+from gcs.plan.abort import plan_abort
 from gcs.plan.fence import check_fences
 from gcs.plan.route import (
     MIN_LATERAL_ALT_M,
@@ -48,207 +48,28 @@ from gcs.plan.route import (
     clear_route,
     find_landing,
 )
+from gcs.plan.segments import (
+    Finding,
+    Hit,
+    PhaseResult,
+    Segment,
+    _blocked,
+    _column,
+    _fmt_p,
+    _route_segment,
+    _route_text,
+    airspace_of,
+    check_fence,
+    check_segment,
+    describe_hit,
+)
 
 #: Sampling step (s) of the reference in the tracking segment.
 TRACK_DT_S = 0.01
 #: The predicted transit ends when the position error to the reference is below this (m).
 TRANSIT_TOL_M = 0.1
-#: Nominal horizontal speed (m/s) of planned detours and landing transits (capped by the
-#: vehicle's steady-state speed).
-ROUTE_SPEED_M_S = 0.5
-#: Abort analysis: points of the flight this far apart in time (s); at most this many blocked
-#: points get a full landing search.
-ABORT_DT_S = 0.25
-ABORT_MAX_SEARCHES = 60
 #: Margin below the lowest obstacle reach when a blocked take-off column is left sideways (m).
 TAKEOFF_EXIT_SLACK_M = 0.05
-
-PHASES = ("takeoff", "transit", "tracking", "hold", "landing", "abort")
-
-
-@dataclass(frozen=True)
-class Segment:
-    """A piece of the flight: vertices ``p`` ((n, 3), ENU m) at times ``t`` ((n,), s from the
-    start of the phase), and ``how`` the station flies it (one line). ``grounded``: the
-    segment starts or ends on the ground (the geofence floor is not tested there)."""
-
-    phase: str
-    how: str
-    t: np.ndarray
-    p: np.ndarray
-    grounded: bool = False
-
-    @property
-    def duration_s(self) -> float:
-        return float(self.t[-1] - self.t[0]) if self.t.size else 0.0
-
-    @property
-    def waypoints(self) -> list[tuple[float, float, float]]:
-        """The vertices as plain tuples (for a route: the corners to fly through)."""
-        return [(float(a), float(b), float(c)) for a, b, c in self.p]
-
-
-@dataclass(frozen=True)
-class Hit:
-    """Closest approach of a segment to one obstacle: clearance (m) to its physical surface
-    (negative inside), where (ENU m) and when (s from the start of the phase)."""
-
-    obstacle: str
-    radius_m: float
-    clearance_m: float
-    point: tuple[float, float, float]
-    t: float
-
-
-@dataclass(frozen=True)
-class FenceHit:
-    """Closest approach of a segment to the geofence/ceiling: distance (m, negative outside)
-    to ``face`` (``x min`` .. ``ceiling``, ``ground``), where and when."""
-
-    face: str
-    distance_m: float
-    point: tuple[float, float, float]
-    t: float
-
-
-@dataclass(frozen=True)
-class Finding:
-    """A warning or an error: ``severity`` (``warning``|``error``), ``phase`` and one line."""
-
-    severity: str
-    phase: str
-    text: str
-
-    def line(self) -> str:
-        return f"{self.severity.upper()}: {self.phase}: {self.text}"
-
-
-@dataclass
-class PhaseResult:
-    """One phase: the ``nominal`` segment (as today's engine flies it) and its closest
-    approaches, and the ``planned`` segment to fly (the nominal one when clear, a clear
-    alternative when ``rerouted``, None when blocked with no alternative)."""
-
-    phase: str
-    nominal: Segment
-    hits: list[Hit]
-    fence: list[FenceHit]
-    planned: Segment | None
-    planned_hits: list[Hit] = field(default_factory=list)
-    rerouted: bool = False
-    blocked: bool = False
-    findings: list[Finding] = field(default_factory=list)
-    note: str = ""
-    predicted: Segment | None = None  # tracking: the predicted flight, when it was needed
-    predicted_hits: list[Hit] = field(default_factory=list)
-
-    @property
-    def worst(self) -> Hit | None:
-        return min(self.hits, key=lambda h: h.clearance_m) if self.hits else None
-
-    @property
-    def planned_worst(self) -> Hit | None:
-        hits = self.planned_hits if self.rerouted else self.hits
-        return min(hits, key=lambda h: h.clearance_m) if hits else None
-
-
-def airspace_of(mission: Mission) -> Airspace:
-    """The mission's obstacles, clearance margin, geofence and altitude limit."""
-    s = mission.safety
-    return Airspace(
-        tuple(mission.obstacles),
-        float(mission.plan.clearance_margin),
-        np.asarray(s.geofence_min, dtype=float),
-        np.asarray(s.geofence_max, dtype=float),
-        float(s.max_altitude),
-    )
-
-
-def check_segment(seg: Segment, space: Airspace) -> list[Hit]:
-    """Exact closest approach of ``seg`` (its polyline) to every obstacle."""
-    hits = []
-    for ob in space.obstacles:
-        pc = polyline_clearance(seg.p, seg.t, ob)
-        hits.append(Hit(ob.name, ob.radius, pc.clearance, pc.point, pc.t))
-    return hits
-
-
-def check_fence(seg: Segment, space: Airspace) -> list[FenceHit]:
-    """Closest approach of ``seg``'s vertices (the box is convex, so vertices suffice) to each
-    geofence face, the ceiling (lower of geofence top and max_altitude) and, for airborne
-    segments, the geofence floor and the ground z = 0; nearest first."""
-    p = seg.p
-    lo, hi = space.fence_min, space.fence_max
-    cols = [
-        ("x min", p[:, 0] - lo[0]),
-        ("x max", hi[0] - p[:, 0]),
-        ("y min", p[:, 1] - lo[1]),
-        ("y max", hi[1] - p[:, 1]),
-        ("ceiling", space.ceiling - p[:, 2]),
-    ]
-    if not seg.grounded:
-        cols.append(("z min", p[:, 2] - lo[2]))
-        cols.append(("ground", p[:, 2]))
-    out = []
-    for face, d in cols:
-        i = int(np.argmin(d))
-        pt = (float(p[i, 0]), float(p[i, 1]), float(p[i, 2]))
-        out.append(FenceHit(face, float(d[i]), pt, float(seg.t[i])))
-    return sorted(out, key=lambda f: f.distance_m)
-
-
-def _fmt_p(p: tuple[float, float, float] | np.ndarray) -> str:
-    return f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})"
-
-
-def describe_hit(h: Hit, margin: float) -> str:
-    """'passes 0.40 m inside 'ball' (radius 0.50 m) at (x, y, z), t = 1.23 s' and the like."""
-    if h.clearance_m < 0:
-        how = f"passes {-h.clearance_m:.2f} m inside '{h.obstacle}' (radius {h.radius_m:.2f} m)"
-    else:
-        how = (
-            f"passes {h.clearance_m:.2f} m from the surface of '{h.obstacle}' "
-            f"(radius {h.radius_m:.2f} m), less than the margin {margin:.2f} m"
-        )
-    return f"{how} at {_fmt_p(h.point)}, t = {h.t:.2f} s"
-
-
-def _timed(points: np.ndarray, speed_h: float, speed_v: float) -> np.ndarray:
-    """Vertex times (s) of a route flown leg by leg: each leg takes the longer of its
-    horizontal length / ``speed_h`` and its height change / ``speed_v``."""
-    d = np.diff(points, axis=0)
-    legs = np.maximum(np.hypot(d[:, 0], d[:, 1]) / speed_h, np.abs(d[:, 2]) / speed_v)
-    return np.concatenate([[0.0], np.cumsum(legs)])
-
-
-def _speeds(mission: Mission) -> tuple[float, float]:
-    from gcs.plan.feasibility import speed_limits
-
-    lim = speed_limits(mission.vehicle.model)
-    v = mission.vehicle
-    speed_h = float(min(ROUTE_SPEED_M_S, lim[0], lim[1]))
-    speed_v = float(min(v.takeoff_speed, v.land_speed, lim[2]))
-    return speed_h, speed_v
-
-
-def _column(phase: str, how: str, xy: np.ndarray, z0: float, z1: float, speed: float) -> Segment:
-    p = np.array([[xy[0], xy[1], z0], [xy[0], xy[1], z1]])
-    return Segment(phase, how, np.array([0.0, abs(z1 - z0) / speed]), p, grounded=True)
-
-
-def _route_segment(phase: str, how: str, wp: np.ndarray, mission: Mission,
-                   grounded: bool = False) -> Segment:
-    sh, sv = _speeds(mission)
-    return Segment(phase, how, _timed(wp, sh, sv), wp, grounded=grounded)
-
-
-def _blocked(hits: list[Hit], margin: float) -> list[Hit]:
-    return sorted((h for h in hits if h.clearance_m < margin), key=lambda h: h.clearance_m)
-
-
-def _route_text(wp: np.ndarray) -> str:
-    return " -> ".join(_fmt_p(p) for p in wp)
-
 
 class ClosedLoop:
     """The flight the plan predicts: the mission's own NMPC (as the engine builds it, obstacles
@@ -554,108 +375,6 @@ def plan_landing(mission: Mission, space: Airspace, start: np.ndarray) -> PhaseR
         f"({route.spot[0]:.2f}, {route.spot[1]:.2f}) via {_route_text(route.waypoints)} "
         f"({planned.duration_s:.1f} s)",
     ))
-    return res
-
-
-def _resample(seg: Segment, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    if seg.t.size < 2 or seg.duration_s <= 0:
-        return seg.t[:1], seg.p[:1]
-    ts = np.arange(seg.t[0], seg.t[-1] + 1e-9, dt)
-    ts = np.union1d(ts, seg.t[[0, -1]])
-    ps = np.column_stack([np.interp(ts, seg.t, seg.p[:, i]) for i in range(3)])
-    return ts, ps
-
-
-def plan_abort(mission: Mission, space: Airspace, phases: list[PhaseResult]) -> PhaseResult:
-    """Aborts: Hold, then land where the vehicle stands (or at land_at): the landing from
-    points of the planned flight (the predicted one during tracking, where the reference was
-    inside a margin) every :data:`ABORT_DT_S` s. A blocked descent is a note when
-    a clear landing route exists from there, a warning where none does (the engine would hold
-    there and say so)."""
-    land_at = mission.plan.land_at
-    samples: list[tuple[str, float, np.ndarray]] = []
-    for ph in phases:
-        # where the vehicle will be: the planned segment, or the predicted tracking flight
-        seg = ph.predicted if ph.predicted is not None else ph.planned
-        if seg is None or ph.phase == "landing":
-            continue
-        ts, ps = _resample(seg, ABORT_DT_S)
-        for t, p in zip(ts, ps, strict=True):
-            if p[2] > 1e-6:
-                samples.append((ph.phase, float(t), p))
-    how = (
-        f"Hold, then land at land_at ({land_at[0]:.2f}, {land_at[1]:.2f})"
-        if land_at is not None else "Hold, then land where it stands"
-    )
-    if not samples:
-        seg = Segment("abort", how, np.array([0.0]), np.zeros((1, 3)), grounded=True)
-        return PhaseResult("abort", seg, [], [], seg, note="no airborne points")
-    # reference points inside the margin are not where the vehicle will be (the tracking
-    # check reports them; the NMPC steers around): analyse the others
-    inside = {i for i, (_, _, p) in enumerate(samples) if space.clearance(p) < space.margin}
-    skipped = len(inside)
-    samples = [s for i, s in enumerate(samples) if i not in inside]
-    skip_note = (
-        f" ({skipped} sampled points inside an obstacle's margin left out)" if skipped else ""
-    )
-    if not samples:
-        seg = Segment("abort", how, np.array([0.0]), np.zeros((1, 3)), grounded=True)
-        return PhaseResult("abort", seg, [], [], seg, note="no sampled point clear" + skip_note)
-    pts = np.stack([p for _, _, p in samples])
-    if land_at is None:
-        xy = pts[:, :2]
-    else:
-        xy = np.tile(np.asarray(land_at, dtype=float), (pts.shape[0], 1))
-    tops = np.column_stack([xy, pts[:, 2]])
-    bottoms = np.column_stack([xy, np.zeros(pts.shape[0])])
-    cl = space.edges_clearance(tops, bottoms)
-    if land_at is not None:
-        cl = np.minimum(cl, space.edges_clearance(pts, tops))
-    blocked = np.flatnonzero(cl < space.margin)
-    seg = Segment(
-        "abort", how, np.array([s[1] for s in samples]), pts, grounded=True,
-    )
-    res = PhaseResult("abort", seg, [], [], seg)
-    if blocked.size == 0:
-        res.note = f"the landing is clear from all {len(samples)} sampled points" + skip_note
-        return res
-    res.blocked = True
-    pick = blocked
-    if pick.size > ABORT_MAX_SEARCHES:
-        pick = blocked[np.linspace(0, blocked.size - 1, ABORT_MAX_SEARCHES).astype(int)]
-    stranded = [i for i in pick if find_landing(pts[i], space, land_at) is None]
-    runs: list[list[int]] = []
-    for i in blocked:
-        if runs and runs[-1][-1] == i - 1 and samples[i - 1][0] == samples[i][0]:
-            runs[-1].append(int(i))
-        else:
-            runs.append([int(i)])
-    where = ", ".join(
-        f"{samples[r[0]][0]} t = {samples[r[0]][1]:.2f}..{samples[r[-1]][1]:.2f} s"
-        for r in runs
-    )
-    res.note = (
-        f"the straight landing is blocked from {blocked.size} of {len(samples)} sampled points "
-        f"({where}); "
-        + (
-            ("a clear landing route was found from each" if pick.size == blocked.size
-             else f"a clear landing route was found from each of {pick.size} searched")
-            if not stranded
-            else f"no clear landing route from {len(stranded)} of {pick.size} searched"
-        )
-        + skip_note
-    )
-    for i in stranded[:3]:
-        ph, t, p = samples[i]
-        res.findings.append(Finding(
-            "warning", "abort",
-            f"an abort during {ph} at t = {t:.2f} s {_fmt_p(p)} has no clear landing route: "
-            "the station would hold there",
-        ))
-    if len(stranded) > 3:
-        res.findings.append(Finding(
-            "warning", "abort", f"... and {len(stranded) - 3} more such points",
-        ))
     return res
 
 

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 from gcs.mission import Mission
 from gcs.plan.feasibility import REFUSE_FACTOR, Feasibility, reference_feasibility
-from gcs.plan.flight import Finding, PhaseResult, Segment, _fmt_p, airspace_of, plan_flight
+from gcs.plan.flight import plan_flight
+from gcs.plan.segments import Finding, PhaseResult, Segment, _fmt_p, airspace_of
 
 
 @dataclass(frozen=True)

@@ -1,10 +1,10 @@
-"""The take-off climb's end (gcs.engine.procedures.ClimbSettled): window means, not one sample."""
+"""The take-off climb's end (gcs.engine.climb.ClimbSettled): window means, not one sample."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from gcs.engine.procedures import ClimbSettled
+from gcs.engine.climb import ClimbSettled
 
 DT = 0.05  # s, the loop's state period
 
