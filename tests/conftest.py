@@ -21,7 +21,9 @@ if os.environ.get("CI"):
 #: they fly or talk to a process whose clock is real (a mock at ``--speed``, MAVProxy, MAVSDK,
 #: the TUI at 20 Hz, a hostile vehicle, a browser). ``make test`` runs them apart from the
 #: CPU-bound rest, two at a time, so that no flight's deadline meets a saturated machine
-#: (docs/testing.md). Every other flight in the suite is in lockstep.
+#: (docs/testing.md). A test in one of these files that flies in lockstep all the same carries
+#: ``@pytest.mark.lockstep`` and runs with the rest. Every other flight in the suite is in
+#: lockstep.
 WALLCLOCK_FILES = {
     "tests/integration/test_ardupilot_flight.py",
     "tests/integration/test_ardupilot_guid_timeout.py",
@@ -30,12 +32,9 @@ WALLCLOCK_FILES = {
     "tests/integration/test_clock_stall.py",
     "tests/integration/test_gcs_flight.py",
     "tests/integration/test_geo_flight.py",
-    "tests/integration/test_identify_flight.py",
     "tests/integration/test_lockstep.py",  # stalls and halts measured in wall seconds
     "tests/integration/test_mock_mavproxy.py",
     "tests/integration/test_mock_mavsdk.py",
-    "tests/integration/test_offset_free.py",
-    "tests/integration/test_reference_timing.py",
     "tests/integration/test_tui_tmux.py",
     "tests/integration/test_whole_flight.py",
     "tests/gcs/test_autopilot_ardupilot.py",
@@ -75,10 +74,11 @@ HEAVY_FILES = {
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark the wall-clock files' tests ``wallclock``; put the heavy ones in one xdist group."""
+    """Mark the wall-clock files' tests ``wallclock`` (but those marked ``lockstep``); put the
+    heavy ones in one xdist group."""
     for item in items:
         path = item.nodeid.split("::", 1)[0]
-        if path in WALLCLOCK_FILES:
+        if path in WALLCLOCK_FILES and item.get_closest_marker("lockstep") is None:
             item.add_marker(pytest.mark.wallclock)
         if path in HEAVY_FILES:
             item.add_marker(pytest.mark.xdist_group("heavy"))
