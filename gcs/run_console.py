@@ -17,6 +17,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from gcs.bundled_mock import bundled_mock
 from gcs.engine import FlightSession, RunResult, SessionEvent, run_mission
+from gcs.events import EventKind
 from gcs.link import LockstepMismatch
 from gcs.terminal import ExitCode, echo
 
@@ -64,7 +65,7 @@ class _Worker:
         threading.Thread(target=self._fly, args=(url,), name="gcs-run", daemon=True).start()
 
     def _on_event(self, ev: SessionEvent) -> None:
-        if ev.kind in ("phase", "safety.fallback"):
+        if ev.kind in (EventKind.PHASE, EventKind.SAFETY_FALLBACK):
             return
         style = {"critical": "bold red", "warning": "yellow"}.get(ev.severity, "")
         t = f"{ev.t_vehicle_s:8.2f}" if ev.t_vehicle_s is not None else "       -"

@@ -52,6 +52,7 @@ import numpy as np
 
 from controller.fences import Fence
 from controller.frames import body_to_world_enu
+from gcs.events import SafetyKind, Severity
 from gcs.mission import AbortAction
 from gcs.safety_heights import (  # noqa: F401  (re-exported: the rules' home is gcs.safety)
     FLOOR_EXEMPT_LANDED_STATES,
@@ -87,15 +88,20 @@ def is_stale(age_vehicle_s: float, age_wall_s: float, telemetry_timeout_s: float
 
 @dataclass(frozen=True)
 class SafetyEvent:
-    """One safety event: ``kind`` (stable identifier), ``severity`` info|warning|critical,
-    a human ``message``, the vehicle time ``t`` (s, None if unknown), the action taken."""
+    """One safety event: ``kind`` (stable identifier), ``severity``, a human ``message``, the
+    vehicle time ``t`` (s, None if unknown), the action taken. A kind or severity given as
+    its string is turned into the member (an unknown one is a ValueError)."""
 
-    kind: str
-    severity: str
+    kind: SafetyKind
+    severity: Severity
     message: str
     t: float | None = None
     action: str = "none"
     data: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", SafetyKind(self.kind))
+        object.__setattr__(self, "severity", Severity(self.severity))
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -211,8 +217,8 @@ class SafetyMonitor:
     # -------------------------------------------------------------- helpers
     def _event(
         self,
-        kind: str,
-        severity: str,
+        kind: SafetyKind | str,
+        severity: Severity | str,
         message: str,
         t: float | None,
         action: str = "none",
@@ -220,7 +226,7 @@ class SafetyMonitor:
     ) -> SafetyEvent:
         ev = SafetyEvent(kind, severity, message, t, action, data)
         with self._lock:
-            self.counts[kind] += 1
+            self.counts[ev.kind] += 1
             self.events.append(ev)
         return ev
 
@@ -248,8 +254,8 @@ class SafetyMonitor:
 
     def record_external(
         self,
-        kind: str,
-        severity: str,
+        kind: SafetyKind | str,
+        severity: Severity | str,
         message: str,
         t: float | None = None,
         action: str = "none",

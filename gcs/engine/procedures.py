@@ -47,6 +47,7 @@ from gcs.engine.types import (
     PreflightReport,
     SessionError,
 )
+from gcs.events import EventKind
 from gcs.link import TelemetryState, VehicleLink, mavlink
 from gcs.mission import Mission
 from gcs.record import FlightRecord
@@ -362,7 +363,7 @@ class Procedures:
             u, x=x, ref_eta=ref_eta, t=t, age_vehicle_s=age_v, age_wall_s=age_w, **kw
         )
         for ev in dec.events:
-            self.emit("safety." + ev.kind, ev.message, ev.severity, action=ev.action)
+            self.emit(EventKind.of_safety(ev.kind), ev.message, ev.severity, action=ev.action)
         if dec.u is not None:
             link.send_body_velocity_setpoint(dec.u)
             with self.state.lock:

@@ -58,6 +58,7 @@ from gcs.engine.types import (
     SessionSnapshot,
 )
 from gcs.engine.watchdog import StreamWatchdog
+from gcs.events import LINK_KINDS, EventKind, SafetyKind, Severity
 from gcs.link import TelemetryState, VehicleLink
 from gcs.link.lockstep import LockstepGroup
 from gcs.mission import Mission
@@ -237,27 +238,36 @@ class FlightSession:
         queued job (which are cancelled). A failure is also emitted as ``command_failed``."""
         return self._control.submit(fn, urgent=urgent)
 
-    def _emit(self, kind: str, message: str, severity: str = "info", **data: Any) -> None:
+    def _emit(self, kind: EventKind | str, message: str, severity: Severity | str = Severity.INFO,
+              **data: Any) -> None:
         t = self._vehicle_time_s()
-        if kind == "phase":
+        ev = SessionEvent(kind, message, severity, t, _utc(), data)  # refuses an unknown kind
+        if ev.kind == EventKind.PHASE:
             self.timeline.engine_phase(str(data.get("phase", "")), t)
-        elif kind == "flight_phase":
+        elif ev.kind == EventKind.FLIGHT_PHASE:
             self.timeline.enter(str(data.get("phase", "")), t)
-        ev = SessionEvent(kind, message, severity, t, _utc(), data)
-        self.record.log_event(kind, message, t, severity=severity, **data)
+        self.record.log_event(ev.kind, message, t, severity=ev.severity, **data)
         self.events.put(ev)
         if self._on_event is not None:
             with contextlib.suppress(Exception):  # a UI callback must not kill the loop
                 self._on_event(ev)
 
     def _on_link_event(self, kind: str, message: str, data: dict[str, Any]) -> None:
-        severity = "info"
-        if kind == "link_lost":
-            severity = "critical"
-            self.safety.record_external("link_lost", "critical", message, self._vehicle_time_s())
-        elif kind == "statustext":
+        """A link event as a session event (one of :data:`gcs.events.LINK_KINDS`; another is
+        kept as ``link_other`` with its kind in the data, never dropped)."""
+        if kind not in LINK_KINDS:
+            log.warning("link event of unknown kind %r: %s", kind, message)
+            data, kind = {**data, "link_kind": kind}, EventKind.LINK_OTHER
+        severity = Severity.INFO
+        if kind == EventKind.LINK_LOST:
+            severity = Severity.CRITICAL
+            self.safety.record_external(
+                SafetyKind.LINK_LOST, Severity.CRITICAL, message, self._vehicle_time_s()
+            )
+        elif kind == EventKind.STATUSTEXT:
             sev = int(data.get("severity", 6))
-            severity = "critical" if sev <= 2 else ("warning" if sev <= 4 else "info")
+            severity = (Severity.CRITICAL if sev <= 2
+                        else (Severity.WARNING if sev <= 4 else Severity.INFO))
         self._emit(kind, message, severity, **data)
 
     def _vehicle_time_s(self) -> float | None:
@@ -374,8 +384,10 @@ class FlightSession:
         self.abort_job = fut
         return fut
 
-    def note(self, kind: str, message: str, severity: str = "info") -> None:
-        """Add an event of the caller's to the session's events and events.jsonl."""
+    def note(self, kind: EventKind | str, message: str,
+             severity: Severity | str = Severity.INFO) -> None:
+        """Add an event of the caller's to the session's events and events.jsonl (``kind``
+        one of :class:`gcs.events.EventKind`)."""
         self._emit(kind, message, severity)
 
     def close(self) -> None:

@@ -13,6 +13,8 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
+from gcs.events import EventKind, Severity
+
 
 class Phase(StrEnum):
     """Mission phase as a UI shows it."""
@@ -140,14 +142,20 @@ class InterruptBox:
 
 @dataclass(frozen=True)
 class SessionEvent:
-    """One event for the UI: kind, message, severity (info|warning|critical), vehicle time."""
+    """One event for the UI: kind, message, severity, vehicle time (s), wall time (UTC ISO)
+    and the kind's data. A kind or severity given as its string is turned into the member;
+    an unknown one is a ValueError."""
 
-    kind: str
+    kind: EventKind
     message: str
-    severity: str = "info"
+    severity: Severity = Severity.INFO
     t_vehicle_s: float | None = None
     wall_utc: str = ""
     data: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", EventKind(self.kind))
+        object.__setattr__(self, "severity", Severity(self.severity))
 
 
 @dataclass(frozen=True)

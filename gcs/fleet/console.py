@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gcs.events import EventKind, Severity
 from gcs.fleet.schema import Fleet, MissionError, load_fleet
 from gcs.terminal import BadInput, ExitCode, echo
 
@@ -110,8 +111,10 @@ def _fly(fleet: Fleet, run_dir: Path, req: FleetRequest, console: Console) -> Fl
     t0 = time.monotonic()
 
     def on_event(name: str, ev: SessionEvent) -> None:
-        if ev.kind in ("safety.fallback",) or (ev.kind == "phase" and ev.severity == "info"):
-            if ev.kind == "phase":
+        if ev.kind == EventKind.SAFETY_FALLBACK or (
+            ev.kind == EventKind.PHASE and ev.severity == Severity.INFO
+        ):
+            if ev.kind == EventKind.PHASE:
                 console.print(f"[dim]{time.monotonic() - t0:7.1f}[/] {name}: {ev.message}",
                               highlight=False)
             return

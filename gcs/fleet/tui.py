@@ -30,6 +30,7 @@ from textual.widgets import DataTable, Footer, Header, RichLog, Static
 from textual_plotext import PlotextPlot
 
 from gcs.engine.types import SessionEvent
+from gcs.events import EventKind
 from gcs.fleet.flight import FleetFlight
 from gcs.fleet.schema import Fleet
 from gcs.tui.view import circle_xy, equal_aspect_limits, thin
@@ -180,7 +181,7 @@ class FleetApp(App[int]):
                 self._busy = ""
 
     def _event(self, name: str, ev: SessionEvent) -> None:
-        if ev.kind not in ("safety.fallback",):
+        if ev.kind != EventKind.SAFETY_FALLBACK:
             self._events.put((name, ev))
 
     def action_connect(self) -> None:

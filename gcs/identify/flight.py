@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 from pathlib import Path
 
+from gcs.events import EventKind
 from gcs.terminal import BadInput, ExitCode, echo
 
 
@@ -52,7 +53,7 @@ def fly_identification(
     console = Console(stderr=True)
 
     def on_event(ev: SessionEvent) -> None:
-        if ev.kind in ("phase", "safety.fallback"):
+        if ev.kind in (EventKind.PHASE, EventKind.SAFETY_FALLBACK):
             return
         style = {"critical": "bold red", "warning": "yellow"}.get(ev.severity, "")
         t = f"{ev.t_vehicle_s:8.2f}" if ev.t_vehicle_s is not None else "       -"

@@ -28,6 +28,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from gcs.events import EventKind
 from gcs.tui.protocol import (
     Command,
     CommandInterrupted,
@@ -433,7 +434,7 @@ class LocalSession(_SessionBase):
 #: Runner phases in which the session streams setpoints (quitting there must switch to Hold).
 _STREAMING = ("takeoff", "prestream", "tracking")
 #: Event kinds too frequent or redundant for the log (the panels show them).
-_QUIET_EVENTS = ("safety.fallback",)
+_QUIET_EVENTS = (EventKind.SAFETY_FALLBACK,)
 
 
 def _source(kind: str) -> str:
