@@ -31,7 +31,7 @@ lint: $(STAMP)
 # on three workers, then the wall-clock tests on two, the heavy ones of those one at a time
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -ra -n 3 -m "not wallclock" --durations=10
+	$(BIN)/python -m pytest -q -ra -n 3 --dist loadgroup -m "not wallclock" --durations=10
 	$(BIN)/python -m pytest -q -ra -n 2 --dist loadgroup -m wallclock --durations=10
 
 # opt-in: real SITL builds (PX4_SITL_DIR; ARDUPILOT_SITL + ARDUPILOT_DEFAULTS), docs/sitl.md

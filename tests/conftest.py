@@ -21,9 +21,9 @@ if os.environ.get("CI"):
 #: they fly or talk to a process whose clock is real (a mock at ``--speed``, MAVProxy, MAVSDK,
 #: the TUI at 20 Hz, a hostile vehicle, a browser). ``make test`` runs them apart from the
 #: CPU-bound rest, two at a time, so that no flight's deadline meets a saturated machine
-#: (docs/testing.md). A test in one of these files that flies in lockstep all the same carries
-#: ``@pytest.mark.lockstep`` and runs with the rest. Every other flight in the suite is in
-#: lockstep.
+#: (docs/testing.md). A test in one of these files that runs nothing on the wall clock all the
+#: same (a lockstep flight, an offline campaign) carries ``@pytest.mark.cpu_paced`` and runs
+#: with the rest. Every other flight in the suite is in lockstep.
 WALLCLOCK_FILES = {
     "tests/integration/test_ardupilot_flight.py",
     "tests/integration/test_ardupilot_guid_timeout.py",
@@ -57,7 +57,6 @@ WALLCLOCK_FILES = {
     "tests/sitl_mock/test_onboard_log.py",
     "tests/sitl_mock/test_plant.py",
     "tests/campaign/test_runner.py",
-    "tests/campaign/test_resume_cluster.py",
 }
 #: Of those, the ones that take most of a core for their whole length (a Textual app drawing
 #: at 20 Hz, a browser, a Ray cluster): one xdist group, so no two of them run at once.
@@ -74,11 +73,11 @@ HEAVY_FILES = {
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark the wall-clock files' tests ``wallclock`` (but those marked ``lockstep``); put the
+    """Mark the wall-clock files' tests ``wallclock`` (but those marked ``cpu_paced``); put the
     heavy ones in one xdist group."""
     for item in items:
         path = item.nodeid.split("::", 1)[0]
-        if path in WALLCLOCK_FILES and item.get_closest_marker("lockstep") is None:
+        if path in WALLCLOCK_FILES and item.get_closest_marker("cpu_paced") is None:
             item.add_marker(pytest.mark.wallclock)
         if path in HEAVY_FILES:
             item.add_marker(pytest.mark.xdist_group("heavy"))

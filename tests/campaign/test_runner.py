@@ -42,6 +42,7 @@ def _table(path: Path) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in NON_DETERMINISTIC} for r in read_rows(path)]
 
 
+@pytest.mark.cpu_paced
 def test_same_seed_same_table(tmp_path: Path, local_ray: None) -> None:
     spec = load_spec(write_spec(tmp_path, SIM_SPEC))
     a = run_campaign(spec, tmp_path / "a", workers=2, show_progress=False)
@@ -108,6 +109,7 @@ def test_crash_hang_and_invalid_trials_are_recorded(
 
 @pytest.mark.slow
 @pytest.mark.integration
+@pytest.mark.cpu_paced
 def test_mock_table_agrees_with_summary_json(tmp_path: Path, local_ray: None) -> None:
     body = """
 name = "mock2"
@@ -148,6 +150,7 @@ wind = { values = [[0.0, 0.0, 0.0], [0.3, -0.2, 0.0]] }
 
 @pytest.mark.slow
 @pytest.mark.integration
+@pytest.mark.cpu_paced
 def test_mock_campaign_flies_each_plant(tmp_path: Path, local_ray: None) -> None:
     """plant = ["model", "px4"]: the same seed and mission flown by two different plants: both
     complete, the table names the plant, and the mock's true state differs between them (the

@@ -115,7 +115,7 @@ def test_cli_list_and_pull_an_ardupilot_log(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "--connect" in res.output
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 def test_run_pull_log_stores_the_flights_log(tmp_path: Path) -> None:
     """gcs run --headless --lockstep --pull-log: the flight's own ULog in RUN_DIR/onboard/,
     equal to the mock's copy, with the flight's setpoints in it."""

@@ -114,7 +114,7 @@ def test_gcs_check_connect_reads_the_vehicle() -> None:
     assert code == 2 and "no vehicle HEARTBEAT" in out
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 def test_engine_preflight_refuses_a_terminating_loss_action(tmp_path: Path) -> None:
     """A lockstep flight against a mock whose COM_OBL_RC_ACT is Terminate: refused before
     arming, the line names the parameter and the fix."""

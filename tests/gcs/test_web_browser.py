@@ -209,6 +209,7 @@ def test_fleet_page_shows_every_vehicle_and_matches_each_record(browser, tmp_pat
         assert _js(page, f"window.gcs.live.vehicles['{name}'].state.fallbacks") == s["fallbacks"]
 
 
+@pytest.mark.cpu_paced
 def test_run_browser_token_report_and_replay(browser, tmp_path: Path, lockstep_flight) -> None:
     flight = lockstep_flight(MISSION, name="flown")
     subprocess.run(

@@ -333,7 +333,7 @@ def test_bind_rules() -> None:
     assert not token_ok("a", None) and not token_ok("a", "b") and not token_ok("a", "")
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 def test_public_address_needs_the_flag(tmp_path: Path) -> None:
     import subprocess
 
@@ -360,7 +360,7 @@ def test_public_address_needs_the_flag(tmp_path: Path) -> None:
     assert not (tmp_path / "run2").exists()  # nothing was started
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 @pytest.mark.integration
 def test_a_web_view_that_cannot_start_does_not_stop_the_flight(tmp_path: Path) -> None:
     with socket.socket() as taken:
@@ -373,7 +373,7 @@ def test_a_web_view_that_cannot_start_does_not_stop_the_flight(tmp_path: Path) -
     assert "flying without the web view" in err
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 @pytest.mark.integration
 def test_abuse_during_a_flight_leaves_it_untouched(tmp_path: Path, lockstep_flight) -> None:
     """Everything above at a live server while a lockstep flight flies: the flight is the

@@ -86,7 +86,7 @@ def check_ardupilot_wire(tlog: Path, mission) -> None:
     assert modes[-5:] == [GUIDED, BRAKE, GUIDED, BRAKE, LAND], modes
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 @pytest.mark.parametrize("mission_path", MISSIONS, ids=[p.stem for p in MISSIONS])
 def test_bundled_mission_flies_on_ardupilot(mission_path, tmp_path):
     mission = load_mission(mission_path)
@@ -107,7 +107,7 @@ def test_bundled_mission_flies_on_ardupilot(mission_path, tmp_path):
     assert mock["ardupilot"]["guid_timeout_s"] == pytest.approx(3.0)  # restored
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 def test_same_record_on_both_autopilots(tmp_path):
     """The run directory of one mission has the same files and summary keys on either."""
     mission = ROOT / "missions" / "hover.toml"

@@ -156,7 +156,7 @@ def check_run(run_dir: Path, mission) -> dict:
     return summary
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 @pytest.mark.parametrize("mission_path", MISSIONS, ids=[p.stem for p in MISSIONS])
 def test_bundled_mission_flies_to_completion(mission_path, tmp_path):
     mission = load_mission(mission_path)
@@ -175,7 +175,7 @@ def test_bundled_mission_flies_to_completion(mission_path, tmp_path):
     assert (out / "mission.toml").read_text() == mission_path.read_text()
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 def test_paper_mission_with_faults_completes_or_stops_safely(tmp_path):
     mission = load_mission(PAPER)
     out = tmp_path / "run"
@@ -356,7 +356,7 @@ def test_broken_mission_arms_nothing_on_a_running_vehicle(tmp_path):
     assert summary["arms"] == 0 and summary["rx_messages"] == 0
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 def test_signing_key_on_both_sides_flies(tmp_path):
     key = tmp_path / "key.txt"
     key.write_text("a shared passphrase\n")
@@ -405,7 +405,7 @@ def test_signing_key_only_on_the_vehicle_gives_a_clear_error(tmp_path):
     assert json.loads((out / "summary.json").read_text())["result"] == "failed"
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 def test_summary_keys(tmp_path):
     """The summary of a short flight has every documented key with the documented shapes."""
     mission = load_mission(ROOT / "missions" / "hover.toml")

@@ -42,7 +42,7 @@ def test_the_mocks_home_position_is_the_missions_origin(tmp_path: Path):
                        geo_to_enu(o, 47.397772, 8.545594, 490.0), atol=1e-6)
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 def test_imported_plan_flies_inside_its_fences(tmp_path: Path):
     mission_path = tmp_path / "geo_mission.toml"
     mission_path.write_text(import_file(PLAN)[0])

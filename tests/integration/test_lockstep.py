@@ -51,7 +51,7 @@ def _gcs(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
 DISTURBED = {"gust": "0.3", "noise": "0.01", "wind": "0.4,-0.2,0", "latency_ms": "20"}
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 def test_the_same_flight_twice(lockstep_flight):
     a = lockstep_flight(PAPER, seed=7, mock_options=DISTURBED, name="a")
     b = lockstep_flight(PAPER, seed=7, mock_options=DISTURBED, name="b")

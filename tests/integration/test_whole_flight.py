@@ -67,7 +67,7 @@ def events(run_dir: Path) -> list[dict]:
     return [json.loads(ln) for ln in (run_dir / "events.jsonl").read_text().splitlines() if ln]
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 def test_helix_over_a_sphere_lands_beside_it(tmp_path):
     mission = load_mission(HELIX)
     ball = mission.obstacles[0]
@@ -96,7 +96,7 @@ def test_helix_over_a_sphere_lands_beside_it(tmp_path):
     assert [p["phase"] for p in s["phase_timeline"]][-1] == "end"
 
 
-@pytest.mark.lockstep
+@pytest.mark.cpu_paced
 def test_takeoff_under_an_obstacle_leaves_the_column_below_it(tmp_path):
     mission = load_mission(TAKEOFF)
     lamp = mission.obstacles[0]
