@@ -46,6 +46,7 @@ from controller.model import NU, QuadModel
 from mavcommon import ardupilot as ap
 
 from . import vehicle as V
+from .mission_rules import ARDUPILOT_RULES
 from .params import PARAM_DEFS, ParamDef, ParamStore
 from .telemetry import (
     ATTITUDE,
@@ -613,6 +614,7 @@ class ArduPilotDialect:
     param_defs = PARAM_DEFS_ARDUPILOT
     data_streams = True
     sysid_param = "SYSID_THISMAV"
+    mission_rules = ARDUPILOT_RULES
 
     def __init__(self, prearm_s: float = 3.0) -> None:
         if not (math.isfinite(prearm_s) and prearm_s >= 0):

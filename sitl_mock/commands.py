@@ -1,4 +1,5 @@
-"""The mock's message handlers: commands (COMMAND_LONG/INT), setpoints, parameters, modes.
+"""The mock's message handlers: commands (COMMAND_LONG/INT), setpoints, parameters, modes,
+the mission protocol (:mod:`sitl_mock.mission_store`).
 
 :class:`Commands` acts on one valid, parsed message for the server (:meth:`Commands.dispatch`):
 answers go out through the server's links, vehicle effects through :class:`sitl_mock.vehicle.
@@ -16,6 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from . import vehicle as V
 from .links import Link
 from .lockstep import grant_name
+from .mission_store import MissionStore
 from .onboard_log import OnboardLogs
 from .params import ParamError, ParamTypeMismatch
 from .telemetry import AUTOPILOT_VERSION, HOME_POSITION, set_interval
@@ -47,6 +49,10 @@ class Commands:
         self.srv = server
         #: the onboard flight logs (recorded from the vehicle's steps, served on LOG_*)
         self.onboard = OnboardLogs(server)
+        #: the mission, fence and rally lists and the mission protocol (the dialect's rules)
+        self.missions = MissionStore(
+            server.dialect.mission_rules, server.emit, server.vehicle.say,
+            lambda: server.cfg.home, lambda: server.links)
 
     def _for_us(self, m: Any) -> bool:
         ts = int(getattr(m, "target_system", 0))
@@ -115,11 +121,11 @@ class Commands:
             if self._for_us(m):
                 self.onboard.handle(link, m)
             return
-        if mtype == "MISSION_REQUEST_LIST":
+        if mtype.startswith("MISSION_") and mtype != "MISSION_CURRENT":
             if self._for_us(m):
-                self.srv.emit(link, link.mav.mission_count_encode(
-                    m.get_srcSystem(), m.get_srcComponent(), 0,
-                    int(getattr(m, "mission_type", 0))))
+                self.missions.now = self.srv.vehicle.t
+                if not self.missions.handle(link, m):
+                    self.srv.count(f"ignored_{mtype.lower()}")
             return
         self.srv.count(f"ignored_{mtype.lower()}")
 

@@ -20,6 +20,7 @@ from controller.model import QuadModel
 from mavcommon.px4 import MODE_OFFBOARD, px4_custom_mode, px4_mode_name
 
 from . import vehicle as V
+from .mission_rules import PX4_RULES, MissionRules
 from .params import PARAM_DEFS, ParamDef, ParamStore, decode_wire, encode_wire
 from .telemetry import default_rates
 
@@ -69,6 +70,8 @@ class Dialect(Protocol):
     data_streams: bool
     #: Parameter holding the MAVLink system id.
     sysid_param: str
+    #: How its mission manager runs the mission protocol (sitl_mock.mission_rules).
+    mission_rules: MissionRules
 
     def make_vehicle(self, nominal: QuadModel, params: ParamStore, plant: V.PlantOptions,
                      physics_hz: float) -> V.Vehicle:
@@ -152,6 +155,7 @@ class Px4Dialect:
     param_defs = PARAM_DEFS
     data_streams = False
     sysid_param = "MAV_SYS_ID"
+    mission_rules = PX4_RULES
 
     def make_vehicle(self, nominal: QuadModel, params: ParamStore, plant: V.PlantOptions,
                      physics_hz: float) -> V.Vehicle:

@@ -226,6 +226,7 @@ class MockServer:
                 "armed": v.armed,
                 "state_enu_flu": [round(float(a), 5) for a in v.x],
             },
+            "missions": self.commands.missions.summary(),
             **self.dialect.summary_extra(v),
         }
 
@@ -376,6 +377,7 @@ class MockServer:
                 self._release_delayed()
                 self.send_statustexts()
                 self.send_due_telemetry()
+                self.commands.missions.tick(self.vehicle.t)
                 # the next stretch of simulated time (this iteration's input, the next one's
                 # physics) starts at the time just reported: no two telemetry points are more
                 # than one tick's bound apart
@@ -500,6 +502,7 @@ class MockServer:
 
     def _emit_due(self) -> None:
         self._release_delayed()
+        self.commands.missions.tick(self.vehicle.t)
         self.send_statustexts()
         self.send_due_telemetry()
 
