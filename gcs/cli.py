@@ -30,6 +30,7 @@ _COMMAND_MODULES: list[str] = [
     "gcs.report_cmd",
     "gcs.web.cmd",
     "gcs.mission_import.cmd",
+    "gcs.mission_import.vehicle_cmd",
     # the offline study (its own package; gcs -> study, never the reverse)
     "study.cmd",
     "gcs.identify.cmd",

@@ -33,6 +33,7 @@ WALLCLOCK_FILES = {
     "tests/integration/test_gcs_flight.py",
     "tests/integration/test_geo_flight.py",
     "tests/integration/test_lockstep.py",  # stalls and halts measured in wall seconds
+    "tests/integration/test_mission_mavproxy.py",
     "tests/integration/test_mock_mavproxy.py",
     "tests/integration/test_mock_mavsdk.py",
     "tests/integration/test_tui_tmux.py",

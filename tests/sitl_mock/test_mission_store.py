@@ -124,6 +124,8 @@ def test_frames_read_back_by_dialect() -> None:
         upload(x, [wp(0, frame=3), wp(1, frame=0, alt=495.0)])
     assert [m.frame for m in download(px4)] == [6, 5]  # PX4 int mode: _INT frames
     assert [m.frame for m in download(ap)] == [0, 0]  # item 0 is home (absolute)
+    upload(ap, [wp(0, frame=0), wp(1, frame=6)])
+    assert [m.frame for m in download(ap)] == [0, 3]  # ArduPilot folds the _INT frames
     upload(ap, [wp(0, mtype=1, cmd=5003, frame=3, alt=30.0, p1=20.0)], 1)
     fence = download(ap, 1)[0]
     assert (fence.frame, fence.z) == (0, 0.0)  # ArduPilot keeps no fence altitude
@@ -203,7 +205,23 @@ def test_px4_refuses_fence_items_in_a_mission_and_short_polygons() -> None:
     assert ack.type == Result.ERROR
 
 
+def test_px4_item_checks() -> None:
+    px4 = PX4_RULES
+    # PX4 takes a rally point in any global frame, and NaN params (it stores floats)
+    assert check_item(px4, RAL, WireItem(5100, 0, (0, 0, 0, 0), 1, 1, 10.0),
+                      True) == Result.ACCEPTED
+    assert check_item(px4, MIS, WireItem(16, 3, (math.nan, 0, 0, 0), 1, 1, 5.0),
+                      True) == Result.ACCEPTED
+    # the _INT frames only in an _INT message
+    assert check_item(px4, MIS, WireItem(16, 6, (0, 0, 0, 0), 1, 1, 5.0),
+                      False) == Result.UNSUPPORTED_FRAME
+    assert check_item(px4, MIS, WireItem(178, 3, (0, 0, 0, 0), 0, 0, 0.0),
+                      True) == Result.UNSUPPORTED  # a DO item in a global frame
+
+
 def test_ardupilot_item_checks() -> None:
+    assert check_item(ARDUPILOT_RULES, MIS, WireItem(5100, 3, (0, 0, 0, 0), 1, 1, 5.0),
+                      True) == Result.UNSUPPORTED  # a rally point in the mission
     ap = ARDUPILOT_RULES
     rally = WireItem(5100, 0, (0, 0, 0, 0), 473977420, 85455940, 10.0)
     assert check_item(ap, RAL, rally, True) == Result.UNSUPPORTED_FRAME  # rally: relative only
