@@ -280,14 +280,14 @@ class MissionStore:
         if not tr.partner(link, m):
             self._ack_to(link, m, Result.DENIED)
             return
-        if m.get_type() == "MISSION_ITEM":
-            self._count("float_items")
         self._take_item(tr, m)
 
     def _take_item(self, tr: _Transfer, m: Any) -> None:
         """Check and keep the item of sequence ``tr.next_seq``; ask for the next one or
         finish."""
         item = _item_from(m)
+        if m.get_type() == "MISSION_ITEM":
+            self._count("float_items")
         result = check_item(self.rules, tr.mtype, item, m.get_type() == "MISSION_ITEM_INT")
         if result is not Result.ACCEPTED:
             self._abort(tr, result)

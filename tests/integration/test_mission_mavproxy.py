@@ -9,6 +9,7 @@ Wall clock (MAVProxy runs in real time); the mock runs at SPEED.
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -112,3 +113,30 @@ def test_bad_input_exits_2_and_leaves_the_vehicle_alone(tmp_path: Path) -> None:
         assert_same_mission(after, before)
         res = gcs_mission_here("pull", mock.api_url, "--max-speed", "0")
         assert res.returncode == 2 and "--max-speed" in res.stderr
+
+
+def test_mavproxy_loads_into_the_px4_dialect_in_either_form(tmp_path: Path) -> None:
+    """PX4 asks with MISSION_REQUEST until the GCS uses an _INT message: MAVProxy's upload is
+    taken in MISSION_ITEM_INT and, with ``set wp_use_mission_int 0``, in the legacy float
+    MISSION_ITEM; the station reads back the six items (MAVProxy sends the file's home line
+    as item 0, PX4 keeps it as a waypoint)."""
+    wpl = tmp_path / "vehicle_mission.waypoints"
+    shutil.copy(DATA / "vehicle_mission.waypoints", wpl)
+    from gcs.link.mission_protocol import MissionClient, MissionType
+    from gcs.params.vehicles import open_link
+
+    with running_mock(speed=SPEED, log=str(tmp_path / "mock")) as mock:
+        with MavProxy(mock.gcs_url, tmp_path / "mavproxy") as mp:
+            mp.expect(r"Detected vehicle 1:1", timeout=20)
+            for use_int in ("1", "0"):
+                mp.send(f"set wp_use_mission_int {use_int}")
+                mp.send(f"wp load {wpl}")
+                mp.expect(r"Got MISSION_ACK: TYPE_MISSION: ACCEPTED")
+        with open_link(mock.api_url) as link, MissionClient(link) as mc:
+            items = mc.download(MissionType.MISSION)
+    assert [i.command for i in items] == [16, 22, 178, 16, 16, 20]
+    # the last upload was in float32 degrees: within ~0.4 m (1e-7 degrees in the _INT form)
+    assert (items[0].lat, items[0].lon) == pytest.approx((47.397742, 8.545594), abs=4e-6)
+    assert items[3].lat == pytest.approx(47.39776, abs=4e-6)
+    events = json.loads((tmp_path / "mock" / "summary.json").read_text())["missions"]["events"]
+    assert events["uploads_completed"] == 2 and events["float_items"] == 6
