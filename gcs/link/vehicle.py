@@ -8,7 +8,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -665,6 +665,40 @@ class VehicleLink:
             timeout_wall_s,
             retries,
         )
+
+    def get_params(
+        self, names: Sequence[str], *, timeout_wall_s: float = 1.0, retries: int = 2,
+        batch: int = 10,
+    ) -> dict[str, float | None]:
+        """Read several parameters at once: up to ``batch`` PARAM_REQUEST_READs in flight
+        (ArduPilot queues 20 and drops the rest), one wait of ``timeout_wall_s`` for each
+        batch, then re-sends for the unanswered, up to ``retries`` times. A vehicle that
+        answers none of them costs ``(retries + 1) * timeout_wall_s`` per batch, not per
+        name. name -> value as sent (None: never answered). Timeouts are vehicle seconds
+        in lockstep."""
+        out: dict[str, float | None] = dict.fromkeys(names)
+        st = self._state
+        for _ in range(retries + 1):
+            missing = [n for n, v in out.items() if v is None]
+            if not missing:
+                break
+            for i in range(0, len(missing), max(1, batch)):
+                chunk = missing[i : i + max(1, batch)]
+                t_send = time.monotonic()
+                for n in chunk:
+                    pid = n.encode("ascii")
+                    self._sent()
+                    self._transport.send(
+                        lambda mav, pid=pid: mav.param_request_read_send(
+                            st.vehicle_sysid, st.vehicle_compid, pid, -1
+                        )
+                    )
+                deadline = t_send + timeout_wall_s
+                for n in chunk:
+                    left = (timeout_wall_s if self._ls is not None
+                            else max(0.0, deadline - time.monotonic()))
+                    out[n] = self._wait_param(n, t_send, left)
+        return out
 
     def set_param(
         self, name: str, value: float, *, timeout_wall_s: float = 1.0, retries: int = 2

@@ -23,14 +23,12 @@ if TYPE_CHECKING:
 def read_values(link: VehicleLink, dialect: Dialect, timeout_s: float = 0.5,
                 retries: int = 1) -> dict[str, float | None]:
     """name -> value of ``dialect``'s checked parameters (None: the vehicle did not answer),
-    one PARAM_REQUEST_READ each through ``link.get_param``; PX4's INT32 ones decoded
-    bytewise."""
-    out: dict[str, float | None] = {}
-    for name in needed(dialect):
-        raw = link.get_param(name, timeout_wall_s=timeout_s, retries=retries)
+    read together through ``link.get_params`` (a silent vehicle costs ``(retries + 1) *
+    timeout_s``, not that per parameter); PX4's INT32 ones decoded bytewise."""
+    out = link.get_params(list(needed(dialect)), timeout_wall_s=timeout_s, retries=retries)
+    for name, raw in out.items():
         if raw is not None and dialect is Dialect.PX4 and name in PX4_INT32:
-            raw = float(decode(raw, ParamType.INT32, Encoding.BYTEWISE))
-        out[name] = raw
+            out[name] = float(decode(raw, ParamType.INT32, Encoding.BYTEWISE))
     return out
 
 

@@ -407,6 +407,12 @@ class FakeLink:
         with self._cond:
             return self.params.get(name)
 
+    def get_params(
+        self, names, *, timeout_wall_s: float = 1.0, retries: int = 2, batch: int = 10
+    ) -> dict[str, float | None]:
+        with self._cond:
+            return {n: self.params.get(n) for n in names}
+
     def set_param(
         self, name: str, value: float, *, timeout_wall_s: float = 1.0, retries: int = 2
     ) -> float | None:

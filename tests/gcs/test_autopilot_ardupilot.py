@@ -364,13 +364,14 @@ def test_the_tui_flies_an_ardupilot_mock(tmp_path):
 
 
 @pytest.mark.integration
-def test_link_reads_and_sets_parameters_on_the_ardupilot_mock():
+def test_link_reads_and_sets_parameters_on_the_ardupilot_mock(tmp_path):
     """VehicleLink.get_param / set_param over UDP against the mock's PARAM protocol:
     PARAM_REQUEST_READ and PARAM_SET each answered by a PARAM_VALUE."""
     from gcs.link import VehicleLink
     from sitl_mock.testing import running_mock
 
-    with running_mock(speed=1, autopilot="ardupilot", prearm_s=0) as mock:
+    with running_mock(speed=1, autopilot="ardupilot", prearm_s=0,
+                      log=str(tmp_path / "mock")) as mock:
         link = VehicleLink(mock.api_url)
         link.start()
         try:
@@ -380,5 +381,18 @@ def test_link_reads_and_sets_parameters_on_the_ardupilot_mock():
             assert link.set_param("GUID_TIMEOUT", 1.0) == pytest.approx(1.0)
             assert link.get_param("GUID_TIMEOUT") == pytest.approx(1.0)
             assert link.get_param("NO_SUCH_PARAM", timeout_wall_s=0.3, retries=0) is None
+            # several at once, a batch of 2 in flight: the known answered, the unknown None
+            got = link.get_params(["GUID_TIMEOUT", "NO_SUCH_PARAM", "WPNAV_SPEED", "NOPE_2"],
+                                  timeout_wall_s=0.5, retries=1, batch=2)
+            assert got["GUID_TIMEOUT"] == pytest.approx(1.0) and got["WPNAV_SPEED"] > 0
+            assert got["NO_SUCH_PARAM"] is None and got["NOPE_2"] is None
         finally:
             link.close()
+        # from the mock's tlog: every request on the wire, the unknown ones sent once per try
+        from pymavlink import mavutil
+
+        reads: list[str] = []
+        log = mavutil.mavlink_connection(str(tmp_path / "mock" / "traffic.tlog"))
+        while (m := log.recv_match(type="PARAM_REQUEST_READ")) is not None:
+            reads.append(m.param_id)
+        assert reads.count("NOPE_2") == 2 and reads.count("NO_SUCH_PARAM") == 3
