@@ -41,6 +41,7 @@ from gcs.autopilot.base import (
 )
 from gcs.params.offboard import Dialect
 from mavcommon import ardupilot as apm
+from mavcommon.mav_result import MavResult
 
 if TYPE_CHECKING:
     from gcs.link.telemetry import TelemetryState
@@ -49,8 +50,6 @@ MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_CMD_NAV_TAKEOFF = 22
 #: type_mask for velocity + yaw-rate setpoints (ignore position, acceleration, yaw): 0x05C7
 VELOCITY_YAWRATE_TYPE_MASK = 1479
-#: MAV_RESULT values a refused arming comes with
-_RESULT_TEMPORARILY_REJECTED, _RESULT_FAILED = 1, 4
 #: HEARTBEAT.type values ArduCopter reports (MAV_TYPE: quad, coaxial, heli, hexa, octo, tri,
 #: dodeca, deca)
 COPTER_TYPES = frozenset({2, 3, 4, 13, 14, 15, 29, 35})
@@ -241,8 +240,8 @@ class ArduPilotAutopilot(Autopilot):
             why = link.recent_statustext(t_cmd)
             reason = f"arming refused (ACK {res.result_name})" + (f": {why}" if why else "")
             not_ready = "prearm" in why.lower() or res.result in (
-                _RESULT_TEMPORARILY_REJECTED,
-                _RESULT_FAILED,
+                MavResult.TEMPORARILY_REJECTED,
+                MavResult.FAILED,
             )
             waited = (time.monotonic() - start) * ops.time_scale
             if not not_ready or res.result is None:

@@ -12,6 +12,7 @@ from pathlib import Path
 from controller.simulate import Controller
 from gcs.engine.session import FlightSession, LinkFactory
 from gcs.engine.types import (
+    LinkStatus,
     Outcome,
     PreflightReport,
     Result,
@@ -30,7 +31,7 @@ ABORT_WAIT_S = 600.0
 def can_command(session: FlightSession) -> bool:
     """The vehicle is armed and the link connected: a command (land, abort) can get through."""
     snap = session.snapshot()
-    return snap.armed and snap.link_status == "connected"
+    return snap.armed and snap.link_status == LinkStatus.CONNECTED
 
 
 @dataclass

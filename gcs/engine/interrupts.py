@@ -41,6 +41,7 @@ from gcs.engine.types import (
     JobInterrupted,
     Outcome,
     Phase,
+    Result,
     SessionError,
 )
 from gcs.mission import AbortAction
@@ -120,7 +121,7 @@ class InterruptHandler:
             self.paths.land_clear()
         finally:
             with self.state.lock:
-                self.state.result = "aborted"
+                self.state.result = Result.ABORTED
 
     def handle(self, kind: Interrupt) -> Outcome:
         """Carry out ``kind``, taken inside a job; returns the job's outcome."""

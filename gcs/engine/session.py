@@ -54,6 +54,7 @@ from gcs.engine.types import (
     Phase,
     PreflightCheck,
     PreflightReport,
+    Result,
     SessionEvent,
     SessionSnapshot,
 )
@@ -522,7 +523,7 @@ class FlightSession:
     # ================================================================== summary
     def write_summary(
         self,
-        result: str,
+        result: Result | str,
         reason: str,
         preflight: PreflightReport | None = None,
         **extra: Any,
@@ -532,7 +533,9 @@ class FlightSession:
         A mission flown to the end that broke a limit (setpoint above u_max, tracking error
         above the mission's limit, an obstacle's physical radius entered) keeps ``result``
         "completed" with ``within_limits`` False and the breaches in ``reason``.
-        Returns (summary, within_limits, reason)."""
+        Returns (summary, within_limits, reason); ``result`` a :class:`Result` or its string
+        (another is a ValueError)."""
+        result = Result(result)
         st = self.link.telemetry() if self.link is not None else TelemetryState()
         with self._state.lock:
             missed = self._state.missed_periods
@@ -572,5 +575,5 @@ class FlightSession:
             **extra,
         )
         with self._state.lock:
-            self._state.result, self._state.reason = str(result), reason
+            self._state.result, self._state.reason = result, reason
         return summary, within, reason

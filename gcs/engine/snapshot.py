@@ -14,7 +14,7 @@ import numpy as np
 
 from gcs.autopilot import autopilot_or_default
 from gcs.engine.state import FlightState
-from gcs.engine.types import SessionSnapshot
+from gcs.engine.types import LinkStatus, SessionSnapshot
 from gcs.link import TelemetryState, VehicleLink
 from gcs.mission import Mission
 from gcs.safety import SafetyMonitor
@@ -46,7 +46,8 @@ def build_snapshot(
         x = st.state_enu()
         pos, vel, yaw, yaw_rate = x[0:3].tolist(), x[4:7].tolist(), float(x[3]), float(x[7])
     link_status = (
-        "disconnected" if not st.connected else ("lost" if st.link_lost else "connected")
+        LinkStatus.DISCONNECTED if not st.connected
+        else (LinkStatus.LOST if st.link_lost else LinkStatus.CONNECTED)
     )
     trip = safety.tripped
     ap = autopilot_or_default(st.autopilot)

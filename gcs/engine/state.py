@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs.engine.types import Phase
+from gcs.engine.types import Phase, Result
 from gcs.link import TelemetryState, mavlink
 
 
@@ -41,7 +41,7 @@ class FlightState:
         #: vehicle time (ms, the latest telemetry's) of the last setpoint sent while a stream
         #: runs (None: no stream running); the watchdog reads it
         self.stream_send_vehicle_ms: float | None = None
-        self.result: str | None = None
+        self.result: Result | None = None
         self.reason = ""
         self.beat_wall = time.monotonic()  # last sign of life of the control thread
 

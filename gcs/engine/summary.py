@@ -15,7 +15,7 @@ from controller.theorem import Theorem1Result
 from gcs.autopilot import autopilot_for
 from gcs.engine.measure import FlightFigures
 from gcs.engine.state import landed_disarmed
-from gcs.engine.types import PreflightReport
+from gcs.engine.types import PreflightReport, Result
 from gcs.link import TelemetryState, VehicleLink
 from gcs.mission import Mission
 from gcs.plan import PlanReport
@@ -70,7 +70,7 @@ def verdict(
     'completed' but its reason names the breaches; an aborted or failed run's reason gets
     them appended."""
     breaches = limit_breaches(mission, metrics, figures)
-    if result == "completed" and breaches:
+    if result == Result.COMPLETED and breaches:
         reason = "mission flown, but outside its limits: " + breaches
     elif breaches:
         reason = f"{reason}; outside its limits: {breaches}"
@@ -125,7 +125,7 @@ def write_run_summary(
         time_scale=time_scale,
         setpoints_sent=setpoints_sent,
         max_tracking_error_limit=float(mission.safety.max_tracking_error),
-        within_limits=bool(within and result == "completed"),
+        within_limits=bool(within and result == Result.COMPLETED),
         autopilot=st.autopilot_name,
         autopilot_modes=(
             {}

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.events import EventKind, Severity
+from gcs.terminal import ExitCode
 
 
 class Phase(StrEnum):
@@ -34,6 +35,15 @@ class Phase(StrEnum):
     ABORTED = "aborted"
     FAILED = "failed"
     CLOSED = "closed"
+
+
+class LinkStatus(StrEnum):
+    """The link to the vehicle as a UI shows it."""
+
+    DISCONNECTED = "disconnected"
+    CONNECTED = "connected"
+    #: connected once, no HEARTBEAT for the link's timeout
+    LOST = "lost"
 
 
 class Result(StrEnum):
@@ -199,7 +209,7 @@ class SessionSnapshot:
     """Everything a UI shows, consistent at one instant (paper frame, vehicle time s)."""
 
     phase: Phase
-    link_status: str  # "disconnected" | "connected" | "lost"
+    link_status: LinkStatus
     heartbeat_age_s: float | None  # wall s
     autopilot: str
     mode: str
@@ -227,7 +237,7 @@ class SessionSnapshot:
     steps: int
     setpoints_sent: int
     run_dir: str | None
-    result: str | None
+    result: Result | None
     reason: str
     tripped: str = ""  # message of the first safety limit that asked for hold/land
     #: the vehicle's autopilot's mode names: Hold, land, external control (setpoints)
@@ -249,5 +259,7 @@ class RunResult:
     within_limits: bool
 
     @property
-    def exit_code(self) -> int:
-        return 0 if self.result == Result.COMPLETED and self.within_limits else 1
+    def exit_code(self) -> ExitCode:
+        """OK for a flight completed within its limits, else FAILED."""
+        ok = self.result == Result.COMPLETED and self.within_limits
+        return ExitCode.OK if ok else ExitCode.FAILED

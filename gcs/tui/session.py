@@ -28,6 +28,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from gcs.engine.types import LinkStatus
 from gcs.events import EventKind
 from gcs.tui.protocol import (
     Command,
@@ -500,7 +501,7 @@ def view_from_snapshot(snap: Any, mission: Any, url: str) -> FlightView:
         autopilot=snap.autopilot,
         modes=(
             f"{snap.external_mode}, hold {snap.hold_mode}, land {snap.land_mode}"
-            if snap.external_mode and snap.link_status != "disconnected"
+            if snap.external_mode and snap.link_status != LinkStatus.DISCONNECTED
             else "-"
         ),
         mode=snap.mode,

@@ -10,9 +10,13 @@ from pathlib import Path
 
 import pytest
 
-from gcs.engine.types import SessionEvent
+from gcs.engine.types import Result, RunResult, SessionEvent
 from gcs.events import LINK_KINDS, EventKind, SafetyKind, Severity
+from gcs.link import mavlink
+from gcs.link.commands import ACK_RESULT_NAMES
 from gcs.safety import SafetyEvent
+from gcs.terminal import ExitCode
+from mavcommon.mav_result import MavResult
 
 GCS = Path(__file__).resolve().parents[2] / "gcs"
 #: calls whose first argument is an event kind
@@ -113,3 +117,22 @@ def test_events_keep_their_strings_and_refuse_unknown_kinds() -> None:
     with pytest.raises(ValueError):
         SafetyEvent("fence", "loud", "no such severity")
     assert SafetyEvent("fence", "critical", "m").as_dict()["kind"] == "fence"
+
+
+def test_command_results_are_mav_results_on_the_wire() -> None:
+    for m in MavResult:
+        wire = getattr(mavlink, f"MAV_RESULT_{m.name}", None)
+        assert wire is None or wire == m, m  # this pymavlink may lack the newest ones
+    assert {
+        m.value: m.name for m in MavResult if m.value in ACK_RESULT_NAMES
+    } == ACK_RESULT_NAMES
+    assert MavResult.FAILED == 4 and MavResult(1) is MavResult.TEMPORARILY_REJECTED
+
+
+def test_a_run_result_exits_with_an_exit_code() -> None:
+    def run(result: Result, within: bool) -> RunResult:
+        return RunResult(result, "", Path("."), {}, None, within)
+
+    assert run(Result.COMPLETED, True).exit_code is ExitCode.OK
+    assert run(Result.COMPLETED, False).exit_code is ExitCode.FAILED
+    assert run(Result.ABORTED, True).exit_code is ExitCode.FAILED
