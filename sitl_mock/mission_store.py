@@ -168,9 +168,10 @@ class MissionStore:
         handler(link, m)
         return True
 
-    def _known(self, link: Any, m: Any) -> MissionType | None:
-        """The message's stored type; ArduPilot answers another with UNSUPPORTED, PX4 (whose
-        tables have no such slot) with NO_SPACE for an upload and an empty list otherwise."""
+    def _known(self, m: Any) -> MissionType | None:
+        """The message's stored type (None: another; ArduPilot answers it with UNSUPPORTED,
+        PX4, whose tables have no such slot, with NO_SPACE for an upload and an empty list
+        otherwise)."""
         try:
             t = MissionType(_mtype(m))
         except ValueError:
@@ -181,10 +182,12 @@ class MissionStore:
 
     # ------------------------------------------------------------------ upload
     def _on_count(self, link: Any, m: Any) -> None:
-        mtype, count = self._known(link, m), int(m.count)
-        if mtype is None:
-            self._ack_to(link, m, Result.NO_SPACE if self.rules.px4 and count > 0
-                         else Result.UNSUPPORTED if not self.rules.px4 else Result.ACCEPTED)
+        mtype, count = self._known(m), int(m.count)
+        if mtype is None:  # PX4 has no room for it (an empty one is "cleared")
+            if self.rules.px4:
+                self._ack_to(link, m, Result.NO_SPACE if count > 0 else Result.ACCEPTED)
+            else:
+                self._ack_to(link, m, Result.UNSUPPORTED)
             return
         if self.rules.px4 and not self._px4_count_allowed(link, m):
             return
@@ -231,7 +234,7 @@ class MissionStore:
         return False
 
     def _on_item(self, link: Any, m: Any) -> None:
-        mtype = self._known(link, m)
+        mtype = self._known(m)
         if self.rules.px4:
             self._px4_item(link, m, mtype)
         else:
@@ -334,7 +337,7 @@ class MissionStore:
 
     # ------------------------------------------------------------------ download
     def _on_request_list(self, link: Any, m: Any) -> None:
-        mtype = self._known(link, m)
+        mtype = self._known(m)
         if self.rules.px4:
             tr = self._busy()
             if tr is not None and not tr.upload and tr.next_seq >= tr.count:
@@ -361,7 +364,7 @@ class MissionStore:
             m.get_srcSystem(), m.get_srcComponent(), self.count_of(mtype), int(mtype)))
 
     def _on_request(self, link: Any, m: Any) -> None:
-        mtype, seq = self._known(link, m), int(m.seq)
+        mtype, seq = self._known(m), int(m.seq)
         if self.rules.px4:
             self._px4_request(link, m, mtype, seq)
             return
@@ -458,7 +461,7 @@ class MissionStore:
     # ------------------------------------------------------------------ clear, current
     def _on_clear(self, link: Any, m: Any) -> None:
         raw = _mtype(m)
-        types = list(STORED_TYPES) if raw == MissionType.ALL else [self._known(link, m)]
+        types = list(STORED_TYPES) if raw == MissionType.ALL else [self._known(m)]
         if None in types:
             self._ack_to(link, m, Result.ERROR if self.rules.px4 else Result.UNSUPPORTED)
             return

@@ -166,3 +166,27 @@ def test_round_trip_through_a_lossy_link(autopilot: str, station_mission: Path,
         got = pull(link, "the mock", "pulled")
     (tmp_path / "pulled.toml").write_text(got.text)
     assert_same_mission(tmp_path / "pulled.toml", station_mission)
+
+
+def _cli(*args: str) -> tuple[int, str, str]:
+    from typer.testing import CliRunner
+
+    from gcs.cli import app
+
+    r = CliRunner().invoke(app, ["mission", *args])
+    return r.exit_code, r.stdout, r.stderr
+
+
+def test_the_command_in_lockstep(station_mission: Path, tmp_path: Path) -> None:
+    """``gcs mission push|pull --lockstep`` against a ``sitl-mock --lockstep`` (each its own
+    vehicle: the station's leaving ends a mock's lockstep)."""
+    from sitl_mock.testing import running_mock
+
+    with running_mock(lockstep=True) as mock:
+        code, out, err = _cli("push", mock.api_url, str(station_mission), "--lockstep")
+        assert code == 0, err
+        assert "pushed 6 mission, 9 fence, 2 rally item(s)" in out
+    with running_mock(lockstep=True) as mock:  # an empty vehicle: nothing to fly
+        code, out, err = _cli("pull", mock.api_url, "--lockstep", "-o", str(tmp_path / "x.toml"))
+        assert code == 2 and "no waypoint to fly" in err and len(err.strip().splitlines()) == 1
+        assert not (tmp_path / "x.toml").exists()
