@@ -137,6 +137,7 @@ class MockServer:
         self.ls_halt_wall = time.monotonic()  # when the world last halted
         self.ls_noticed = False  # the halt notice was given for this halt
         self._ls_probe_wall = 0.0
+        self._ls_gone_t: float | None = None  # vehicle time the station was seen gone
         self._ls_heard: set[int] = set()  # links a GCS spoke on before the first grant
         self._lpn_sent_t = -1.0  # vehicle time of the last LOCAL_POSITION_NED to the master
 
@@ -218,7 +219,8 @@ class MockServer:
             "disarms": c.disarms,
             "time_slips": self.clock.slips,
             "lockstep": {"enabled": bool(self.cfg.lockstep), "grants": self.ls_grants,
-                         "station_gone": self.stats.get("lockstep_station_gone", 0) > 0},
+                         "station_gone": self.stats.get("lockstep_station_gone", 0) > 0,
+                         "station_gone_t_s": self._ls_gone_t},
             "time_slipped_s": round(self.clock.slipped_s, 4),
             "max_tick_sim_s": self.clock.max_tick_s,
             "final": {
@@ -534,6 +536,7 @@ class MockServer:
         """The master's port is closed: lockstep ends, the wall clock takes over (failsafes
         then fire in vehicle time)."""
         self.lockstep = False
+        self._ls_gone_t = round(float(self.vehicle.t), 3)
         text = f"Lockstep: station gone at t={self.vehicle.t:.2f}; wall clock now"
         self.count("lockstep_station_gone")
         self.vehicle.say(V.SEV_WARNING, text)

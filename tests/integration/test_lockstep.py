@@ -239,4 +239,10 @@ def test_stalling_either_process_freezes_the_world_and_changes_nothing(tmp_path)
     assert _tracking_rows(runs["stalled"] / "control.csv") > 20
     assert compare_flights(runs["calm"], runs["stalled"]) == []
     summary = json.loads((tmp_path / "stalled_mock" / "summary.json").read_text())
-    assert summary["failsafes"] == [] and summary["lockstep"]["station_gone"] is False
+    assert summary["failsafes"] == []
+    # the stopped station was never taken for gone; once it has exited after its disarm the
+    # mock may see its port closed before the test stops the mock (that is not the stall)
+    gone_t = summary["lockstep"]["station_gone_t_s"]
+    end_t = json.loads((runs["stalled"] / "summary.json").read_text())["phase_timeline"][-1]
+    assert end_t["phase"] == "end"
+    assert gone_t is None or gone_t >= end_t["t_vehicle_s"], (gone_t, end_t)
