@@ -1,23 +1,14 @@
-"""``gcs logs list|pull``: the vehicle's onboard flight logs over MAVLink. Thin over
-:mod:`gcs.logs` (the library modules never import typer)."""
+"""``gcs logs list|pull``: the vehicle's onboard flight logs over MAVLink. The command line
+of :func:`gcs.logs.console.logs_command` (the library modules never import typer)."""
 
 from __future__ import annotations
 
-import enum
-import time
 from pathlib import Path
 
 import typer
 
-
-class Action(enum.StrEnum):
-    LIST = "list"
-    PULL = "pull"
-
-
-def _fail(message: str, code: int = 2) -> typer.Exit:
-    typer.echo(message, err=True)
-    return typer.Exit(code)
+from gcs.logs.console import Action
+from gcs.terminal import BadInput, ExitCode
 
 
 def register(app: typer.Typer) -> None:
@@ -39,39 +30,11 @@ def register(app: typer.Typer) -> None:
         default the last that is not empty) into --out with a progress bar, asking again
         for what a lossy link dropped; a download cut short leaves NAME.partial (exit 1) and
         the next pull of the same log resumes it. No vehicle, no such log, an empty log: exit 2."""
-        from rich.progress import BarColumn, DownloadColumn, Progress, TransferSpeedColumn
+        from gcs.logs.console import logs_command
 
-        from gcs.link import LinkError, VehicleLink
-        from gcs.logs.client import LogClient, LogDownloadError, LogProtocolError
-        from gcs.logs.pull import NoSuchLog, pull_log
-
-        if not connect:
-            raise _fail("logs: give --connect URL")
-        link = VehicleLink(connect, lockstep=lockstep)
         try:
-            link.start()
-            link.wait_heartbeat(10.0)
-            if lockstep:
-                link.engage_lockstep()
-            if action is Action.LIST:
-                with LogClient(link) as lc:
-                    found = lc.list_logs()
-                for x in found:
-                    when = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(x.time_utc))
-                    typer.echo(f"{x.log_id:>4}  {when} UTC  {x.size:>10} bytes")
-                typer.echo(f"{len(found)} log(s)")
-                return
-            with Progress(*Progress.get_default_columns()[:1], BarColumn(), DownloadColumn(),
-                          TransferSpeedColumn(), transient=True) as bar:
-                task = bar.add_task("log", total=None)
-                d = pull_log(link, out, log_id,
-                             lambda n, total: bar.update(task, completed=n, total=total))
-            resumed = f", {d.size - d.fetched} resumed" if d.fetched < d.size else ""
-            typer.echo(f"{d.path} ({d.size} bytes{resumed}; {d.requests} requests, "
-                       f"{d.rerequests} for lost packets)")
-        except (LinkError, LogProtocolError, NoSuchLog) as exc:
-            raise _fail(f"logs: {exc}") from None
-        except LogDownloadError as exc:
-            raise _fail(f"logs: {exc}", 1) from None
-        finally:
-            link.close()
+            code = logs_command(action, log_id, connect, out, lockstep)
+        except BadInput as exc:
+            typer.echo(str(exc), err=True)
+            raise typer.Exit(int(ExitCode.BAD_INPUT)) from None
+        raise typer.Exit(int(code))
