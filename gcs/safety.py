@@ -46,7 +46,8 @@ from __future__ import annotations
 import threading
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal
+from enum import StrEnum
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -65,7 +66,28 @@ from gcs.safety_heights import (  # noqa: F401  (re-exported: the rules' home is
 if TYPE_CHECKING:
     from gcs.mission import SafetyLimits
 
-Action = Literal["continue", "hold", "land"]
+
+
+class GateAction(StrEnum):
+    """What the gate asks of the runner now."""
+
+    CONTINUE = "continue"
+    HOLD = "hold"
+    LAND = "land"
+
+
+class EventAction(StrEnum):
+    """What was done about a safety event (events.jsonl's and control.csv's ``action``)."""
+
+    NONE = "none"
+    #: no setpoint sent (stale telemetry)
+    BLOCK = "block"
+    #: the output clipped to u_max
+    CLIP = "clip"
+    #: the certified fallback sent
+    FALLBACK = "fallback"
+    HOLD = "hold"
+    LAND = "land"
 #: u_max tolerance: an output counts as violating only beyond this relative excess.
 U_MAX_RTOL = 1e-9
 #: Floor (wall s, unscaled) of the dead-link bound: a machine-wide stall shorter than this
@@ -96,12 +118,13 @@ class SafetyEvent:
     severity: Severity
     message: str
     t: float | None = None
-    action: str = "none"
+    action: EventAction = EventAction.NONE
     data: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kind", SafetyKind(self.kind))
         object.__setattr__(self, "severity", Severity(self.severity))
+        object.__setattr__(self, "action", EventAction(self.action))
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -120,10 +143,13 @@ class GateDecision:
     the runner must take now; ``fallback`` True when u is the certified fallback."""
 
     u: np.ndarray | None
-    action: Action
+    action: GateAction
     events: tuple[SafetyEvent, ...]
     fallback: bool = False
     clipped: bool = False
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "action", GateAction(self.action))
 
     @property
     def send(self) -> bool:
@@ -221,7 +247,7 @@ class SafetyMonitor:
         severity: Severity | str,
         message: str,
         t: float | None,
-        action: str = "none",
+        action: EventAction | str = EventAction.NONE,
         **data: Any,
     ) -> SafetyEvent:
         ev = SafetyEvent(kind, severity, message, t, action, data)
@@ -258,7 +284,7 @@ class SafetyMonitor:
         severity: Severity | str,
         message: str,
         t: float | None = None,
-        action: str = "none",
+        action: EventAction | str = EventAction.NONE,
         **data: Any,
     ) -> SafetyEvent:
         """Log and count an event found outside the gate (link loss, operator abort, ...)."""
@@ -405,7 +431,7 @@ class SafetyMonitor:
         events: list[SafetyEvent] = []
         if self.is_stale(age_vehicle_s, age_wall_s):
             events.append(self._stale(age_vehicle_s, age_wall_s, t))
-            return GateDecision(None, "continue", tuple(events))
+            return GateDecision(None, GateAction.CONTINUE, tuple(events))
         action = self._limits_action(x, ref_eta, t, landed_state, events)
         u_arr = np.asarray(u, dtype=float).reshape(-1)
         fallback = bool(controller_fallback or deadline_missed)
@@ -437,16 +463,16 @@ class SafetyMonitor:
         )
 
     def _limits_action(self, x: np.ndarray, ref_eta: np.ndarray | None, t: float | None,
-                       landed_state: int | None, events: list[SafetyEvent]) -> Action:
+                       landed_state: int | None, events: list[SafetyEvent]) -> GateAction:
         """The mission's limits checked (their events appended): a fence ahead holds, any
         other limit takes the mission's abort action (and trips); none: continue."""
         limit_events = self.check_limits(x, ref_eta, t, landed_state)
         events.extend(limit_events)
         if not limit_events:
-            return "continue"
+            return GateAction.CONTINUE
         self._trip(limit_events[0])
-        only_fence = all(e.kind == "fence" for e in limit_events)
-        return "hold" if only_fence else self.limits.abort_action
+        only_fence = all(e.kind == SafetyKind.FENCE for e in limit_events)
+        return GateAction.HOLD if only_fence else GateAction(self.limits.abort_action)
 
     def _finite_fallback(self, h_saturated: np.ndarray | None, t: float | None,
                          events: list[SafetyEvent]) -> np.ndarray | None:

@@ -55,6 +55,7 @@ from gcs.identify.excitation import AXES, ORBIT_AXES, PIECES, Excitation, build_
 from gcs.link import LockstepMismatch
 from gcs.mission import Mission
 from gcs.record import StepRow
+from gcs.safety import GateAction
 
 #: The planned excursion is the commanded one times this (unknown gain, overshoot).
 EXCURSION_FACTOR = 2.0
@@ -262,7 +263,7 @@ class ExcitationFlight:
                     age_wall_s=age_w,
                 )
             )
-            if dec.action != "continue":
+            if dec.action != GateAction.CONTINUE:
                 raise Interrupted(Interrupt.for_limit(dec.action))
             next_ms = t_ms + 0.75 * delta_ms  # telemetry at >= 2/delta
 

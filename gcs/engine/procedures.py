@@ -51,7 +51,7 @@ from gcs.events import EventKind
 from gcs.link import TelemetryState, VehicleLink, mavlink
 from gcs.mission import Mission
 from gcs.record import FlightRecord
-from gcs.safety import GateDecision, Limits, SafetyMonitor
+from gcs.safety import GateAction, GateDecision, Limits, SafetyMonitor
 
 #: Interrupts a stream or a wait takes by default.
 STOPS = (Interrupt.ABORT, Interrupt.LAND, Interrupt.PAUSE)
@@ -445,7 +445,7 @@ class Procedures:
                     )
                 u = self.station_keep_u(x, target_fn(x), max_speed_z, wind)
                 dec, _, _ = self.send_gated(u, st, x, None, st.lpn_time_ms / 1000.0)
-                if dec.action != "continue":
+                if dec.action != GateAction.CONTINUE:
                     raise Interrupted(Interrupt.for_limit(dec.action))
                 if dec.u is not None:
                     u_prev = np.asarray(dec.u, dtype=float)

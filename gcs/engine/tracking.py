@@ -60,7 +60,7 @@ from gcs.engine.types import Interrupt, Interrupted, Outcome, Phase, SessionErro
 from gcs.link import TelemetryState, VehicleLink
 from gcs.plan.flight import TRANSIT_TOL_M
 from gcs.record import StepRow
-from gcs.safety import GateDecision
+from gcs.safety import GateAction, GateDecision
 
 #: The pre-stream holds the reference's start instead of the current position when the
 #: vehicle is within this distance of it on every axis (m).
@@ -432,7 +432,7 @@ class Tracker:
             self.estimator.sent(t_state_ms / 1000.0, dec.u)
         self._log_step(st, t_state_ms, t_nom, t_ref, x, r, sol, dec, age_v, age_w,
                        deadline_missed, step_phase, progress, gov)
-        if dec.action != "continue":
+        if dec.action != GateAction.CONTINUE:
             raise Interrupted(Interrupt.for_limit(dec.action))
 
     def _solve(self, x: np.ndarray, r: RefSample, ref: Reference, t_nom: float,

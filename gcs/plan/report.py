@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from gcs.mission import Mission
 from gcs.plan.feasibility import REFUSE_FACTOR, Feasibility, reference_feasibility
 from gcs.plan.flight import plan_flight
-from gcs.plan.segments import Finding, PhaseResult, Segment, _fmt_p, airspace_of
+from gcs.plan.segments import Finding, FindingSeverity, PhaseResult, Segment, _fmt_p, airspace_of
 
 
 @dataclass(frozen=True)
@@ -30,12 +30,12 @@ class PlanReport:
     @property
     def errors(self) -> list[str]:
         """One line per refusal."""
-        return [f.line() for f in self.findings if f.severity == "error"]
+        return [f.line() for f in self.findings if f.severity == FindingSeverity.ERROR]
 
     @property
     def warnings(self) -> list[str]:
         """One line per warning."""
-        return [f.line() for f in self.findings if f.severity == "warning"]
+        return [f.line() for f in self.findings if f.severity == FindingSeverity.WARNING]
 
     def refused(self, strict: bool = False) -> bool:
         """True if the flight must not start (any error; any warning too if ``strict``)."""
@@ -43,7 +43,8 @@ class PlanReport:
 
     def reason(self, strict: bool = False) -> str:
         """The first refusal as one line, ``phase: what`` ('' if none)."""
-        sev = ("error", "warning") if strict else ("error",)
+        err, warn = FindingSeverity.ERROR, FindingSeverity.WARNING
+        sev = (err, warn) if strict else (err,)
         first = next((f for f in self.findings if f.severity in sev), None)
         return "" if first is None else f"{first.phase}: {first.text}"
 
@@ -155,5 +156,5 @@ def plan_report(mission: Mission) -> PlanReport:
         float(airspace_of(mission).margin),
         tuple(phases),
         feas,
-        tuple(sorted(findings, key=lambda f: f.severity != "error")),
+        tuple(sorted(findings, key=lambda f: f.severity != FindingSeverity.ERROR)),
     )

@@ -7,6 +7,7 @@ ceiling (:func:`check_fence`: a :class:`FenceHit`), the :class:`Finding` lines a
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
@@ -66,13 +67,24 @@ class FenceHit:
     t: float
 
 
+class FindingSeverity(StrEnum):
+    """How a plan finding counts: a warning refuses only under ``--strict``."""
+
+    WARNING = "warning"
+    ERROR = "error"
+
+
 @dataclass(frozen=True)
 class Finding:
-    """A warning or an error: ``severity`` (``warning``|``error``), ``phase`` and one line."""
+    """A warning or an error: ``severity`` (given as a member or its string), ``phase`` and
+    one line."""
 
-    severity: str
+    severity: FindingSeverity
     phase: str
     text: str
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "severity", FindingSeverity(self.severity))
 
     def line(self) -> str:
         return f"{self.severity.upper()}: {self.phase}: {self.text}"

@@ -14,7 +14,8 @@ from gcs.engine.types import Result, RunResult, SessionEvent
 from gcs.events import LINK_KINDS, EventKind, SafetyKind, Severity
 from gcs.link import mavlink
 from gcs.link.commands import ACK_RESULT_NAMES
-from gcs.safety import SafetyEvent
+from gcs.plan.segments import Finding
+from gcs.safety import EventAction, GateAction, GateDecision, SafetyEvent
 from gcs.terminal import ExitCode
 from mavcommon.mav_result import MavResult
 
@@ -117,6 +118,15 @@ def test_events_keep_their_strings_and_refuse_unknown_kinds() -> None:
     with pytest.raises(ValueError):
         SafetyEvent("fence", "loud", "no such severity")
     assert SafetyEvent("fence", "critical", "m").as_dict()["kind"] == "fence"
+    assert SafetyEvent("u_max_violation", "warning", "m", 1.0, "clip").action is EventAction.CLIP
+    with pytest.raises(ValueError):
+        SafetyEvent("fence", "critical", "m", 1.0, "explode")
+    assert GateDecision(None, "continue", ()).action is GateAction.CONTINUE
+    with pytest.raises(ValueError):
+        GateDecision(None, "rtl", ())
+    assert Finding("warning", "tracking", "t").line() == "WARNING: tracking: t"
+    with pytest.raises(ValueError):
+        Finding("fatal", "tracking", "t")
 
 
 def test_command_results_are_mav_results_on_the_wire() -> None:
