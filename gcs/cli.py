@@ -14,6 +14,10 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # click's plain help and errors: rich's formatter costs 0.3-0.5 s of imports per command;
+    # the help wraps at the terminal's width (click's default stops at 80 columns)
+    rich_markup_mode=None,
+    context_settings={"max_content_width": 200},
 )
 
 

@@ -1,4 +1,4 @@
-"""`gcs --help` and `gcs X --help` read as prose: each command's summary in the Commands panel
+"""`gcs --help` and `gcs X --help` read as prose: each command's summary in the Commands list
 is one line on an 80-column terminal and says what the command does; no help paragraph keeps
 the source's hard line breaks."""
 
@@ -27,16 +27,18 @@ DOES = {
     "params": "parameters",
     "logs": "log",
     "serve": "read-only",
+    "mission": "mission",
 }
 
 
 def commands_panel(width: int) -> list[str]:
-    res = CliRunner().invoke(app, ["--help"], env={"COLUMNS": str(width), "TERM": "dumb"})
+    res = CliRunner().invoke(app, ["--help"], env={"COLUMNS": str(width), "TERM": "dumb"},
+                             terminal_width=width)  # CliRunner forces 80 columns otherwise
     assert res.exit_code == 0, res.output
     lines = res.output.splitlines()
-    start = next(i for i, line in enumerate(lines) if "Commands" in line)
-    end = next(i for i in range(start + 1, len(lines)) if lines[i].lstrip().startswith("╰"))
-    return [line.strip("│ ").rstrip(" │") for line in lines[start + 1 : end]]
+    start = next(i for i, line in enumerate(lines) if line.startswith("Commands:"))
+    end = next((i for i in range(start + 1, len(lines)) if not lines[i].strip()), len(lines))
+    return [line[2:] if line.startswith("  ") else line for line in lines[start + 1 : end]]
 
 
 def test_every_summary_is_one_line_at_80_columns() -> None:
@@ -66,13 +68,14 @@ def test_command_help_renders_its_first_paragraph_as_prose(name: str) -> None:
     """At 200 columns each rendered description line ends where the terminal wrapped it, i.e.
     no line of the description is a fragment ending mid-sentence far from the edge while the
     next starts lower-case."""
-    res = CliRunner().invoke(app, [name, "--help"], env={"COLUMNS": "200", "TERM": "dumb"})
+    res = CliRunner().invoke(app, [name, "--help"], env={"COLUMNS": "200", "TERM": "dumb"},
+                             terminal_width=200)
     assert res.exit_code == 0, res.output
     lines = res.output.splitlines()
     start = next(i for i, line in enumerate(lines) if line.lstrip().startswith("Usage:")) + 1
     desc = []
     for line in lines[start:]:
-        if line.lstrip().startswith("╭"):
+        if line.startswith(("Arguments:", "Options:", "Commands:")):
             break
         desc.append(line.strip())
     text = [d for d in desc if d]
