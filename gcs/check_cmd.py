@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from gcs.flight_options import check_connect
 from gcs.terminal import BadInput, ExitCode
 
 
@@ -24,7 +25,8 @@ def register(app: typer.Typer) -> None:
             "an [origin] source = ... mission (docs/missions-geo.md)."
         ),
         connect: str = typer.Option(
-            "", "--connect", help="Also read the vehicle's offboard parameters (speed limits, "
+            "", "--connect", callback=check_connect,
+            help="Also read the vehicle's offboard parameters (speed limits, "
             "loss timeout and action, RC-loss exceptions) and check them against the mission."
         ),
     ) -> None:

@@ -14,10 +14,25 @@ import typer
 from gcs.station import SPEED_MAX, SPEED_MIN  # the limits live with the station's checks
 
 
+def check_connect(url: str | None) -> str | None:
+    """Typer callback for every command's ``--connect``: a given one checked
+    (:func:`gcs.link.url.check_connection`), a wrong one a usage error (exit 2) before
+    anything is created or started; None or "" (not given) passed through."""
+    from gcs.link.url import check_connection
+
+    if not url:
+        return url
+    try:
+        return check_connection(url)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
+
+
 def connect_option() -> Any:
     return typer.Option(
         None,
         "--connect",
+        callback=check_connect,
         help="Vehicle URL (pymavlink: udpin:/udpout:/tcp:/serial), e.g. udpin:127.0.0.1:14540 "
         "(PX4 SITL). Default: start the bundled sitl-mock and connect to it.",
     )

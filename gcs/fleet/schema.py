@@ -34,6 +34,7 @@ import tomli_w
 from pydantic import Field, field_validator, model_validator
 
 from controller.obstacles import Obstacle, ObstacleShape
+from gcs.link.url import check_connection
 from gcs.mission import (
     ControllerSection,
     Mission,
@@ -143,12 +144,13 @@ class FleetVehicleSection(StrictModel):
     @classmethod
     def _connection_form(cls, v: str) -> str:
         v = v.strip()
-        if v != BUNDLED_MOCK and ":" not in v and not v.startswith("/dev/"):
-            raise ValueError(
-                f"'{BUNDLED_MOCK}' (the bundled sitl-mock) or a pymavlink connection string "
-                f"(udpin:IP:PORT, udpout:IP:PORT, tcp:IP:PORT, /dev/...), got {v!r}"
-            )
-        return v
+        if v == BUNDLED_MOCK:
+            return v
+        try:
+            return check_connection(v)
+        except ValueError as exc:
+            raise ValueError(f"'{BUNDLED_MOCK}' (the bundled sitl-mock) or a pymavlink "
+                             f"connection string: {exc}") from None
 
     @model_validator(mode="after")
     def _autopilot_for_mock(self) -> FleetVehicleSection:

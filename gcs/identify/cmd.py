@@ -18,6 +18,7 @@ from pathlib import Path
 
 import typer
 
+from gcs.flight_options import check_connect
 from gcs.terminal import BadInput, ExitCode
 
 
@@ -37,7 +38,8 @@ def register(app: typer.Typer) -> None:
             "a 20 s orbit on x and y (constant body speed and yaw rate, for the steady "
             "gain; left out if the room is too small), then fit that flight."),
         connect: str | None = typer.Option(
-            None, "--connect", help="With --fly: pymavlink connection to the vehicle; "
+            None, "--connect", callback=check_connect,
+            help="With --fly: pymavlink connection to the vehicle; "
             "default: the bundled sitl-mock."),
         speed: float = typer.Option(1.0, "--speed", min=0.01,
                                     help="With --fly: vehicle time / wall time."),

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from gcs.flight_options import check_connect
 from gcs.logs.console import Action
 from gcs.terminal import BadInput, ExitCode
 
@@ -17,8 +18,9 @@ def register(app: typer.Typer) -> None:
         action: Action = typer.Argument(..., help="list or pull."),
         log_id: int = typer.Argument(None, help="pull: the log's id (default: the last "
                                      "that is not empty)."),
-        connect: str = typer.Option("", "--connect", help="The vehicle (pymavlink connection "
-                                    "string, e.g. udpin:0.0.0.0:14540)."),
+        connect: str = typer.Option("", "--connect", callback=check_connect,
+            help="The vehicle (pymavlink connection "
+                 "string, e.g. udpin:0.0.0.0:14540)."),
         out: Path = typer.Option(Path("."), "--out", help="pull: the directory."),
         lockstep: bool = typer.Option(False, "--lockstep", help="The vehicle is a "
                                       "sitl-mock --lockstep."),

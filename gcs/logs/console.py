@@ -26,12 +26,16 @@ def logs_command(action: Action, log_id: int | None, connect: str, out: Path,
     """LIST the logs of the vehicle at ``connect``, or PULL one (``log_id``; None: the last
     that is not empty) into ``out``."""
     from gcs.link import LinkError, VehicleLink
+    from gcs.link.url import check_connection
     from gcs.logs.client import LogDownloadError, LogProtocolError
     from gcs.logs.pull import NoSuchLog
 
     if not connect:
         raise BadInput("logs: give --connect URL")
-    link = VehicleLink(connect, lockstep=lockstep)
+    try:
+        link = VehicleLink(check_connection(connect), lockstep=lockstep)
+    except (ValueError, LinkError) as exc:
+        raise BadInput(f"logs: {exc}") from None
     try:
         link.start()
         link.wait_heartbeat(10.0)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 
+from gcs.flight_options import check_connect
 from gcs.params.console import Action
 from gcs.terminal import BadInput, ExitCode
 
@@ -18,8 +19,9 @@ def register(app: typer.Typer) -> None:
         action: Action = typer.Argument(..., help="pull, diff or push."),
         files: list[Path] = typer.Argument(None, help="pull: a fleet file; diff: .params "
                                            "and/or fleet files; push: one .params file."),
-        connect: str = typer.Option("", "--connect", help="The vehicle (pymavlink connection "
-                                    "string, e.g. udpin:0.0.0.0:14540)."),
+        connect: str = typer.Option("", "--connect", callback=check_connect,
+            help="The vehicle (pymavlink connection "
+                 "string, e.g. udpin:0.0.0.0:14540)."),
         out: Path = typer.Option(None, "--out", help="pull: the .params file (one vehicle) "
                                  "or directory (a fleet)."),
         yes: bool = typer.Option(False, "--yes", help="push: write without asking."),

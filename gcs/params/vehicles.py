@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gcs.link import LinkError, VehicleLink
+from gcs.link.url import check_connection
 from gcs.params.client import ParamClient, ParamProtocolError
 from gcs.params.qgc import ParamSet
 
@@ -36,7 +37,12 @@ class VehicleSource:
 def open_link(url: str, lockstep: bool = False) -> Iterator[VehicleLink]:
     """A started VehicleLink that heard the vehicle's HEARTBEAT (lockstep engaged when asked);
     VehicleParamsError if none comes."""
-    link = VehicleLink(url, lockstep=lockstep)
+    try:
+        link = VehicleLink(check_connection(url), lockstep=lockstep)
+    except ValueError as exc:
+        raise VehicleParamsError(str(exc)) from None
+    except LinkError as exc:
+        raise VehicleParamsError(f"{url}: {exc}") from None
     try:
         link.start()
         link.wait_heartbeat(HEARTBEAT_WAIT_S)
