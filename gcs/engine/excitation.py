@@ -51,7 +51,14 @@ from gcs.engine.types import (
     SessionError,
     SessionEvent,
 )
-from gcs.identify.excitation import AXES, ORBIT_AXES, PIECES, Excitation, build_excitation
+from gcs.identify.excitation import (
+    AXES,
+    ORBIT_AXES,
+    PIECES,
+    Excitation,
+    PieceKind,
+    build_excitation,
+)
 from gcs.link import LockstepMismatch
 from gcs.mission import Mission
 from gcs.record import StepRow
@@ -103,8 +110,8 @@ def plan_excitation(
     hv = np.asarray(hover, dtype=float).reshape(4)
     um = np.asarray(mission.vehicle.model.u_max, dtype=float)
     s = mission.safety
-    fast = [p for p in pieces if p != "orbit"]
-    want_orbit = "orbit" in pieces and any(a in ORBIT_AXES for a in axes)
+    fast = [p for p in pieces if p != PieceKind.ORBIT]
+    want_orbit = PieceKind.ORBIT in pieces and any(a in ORBIT_AXES for a in axes)
     try:
         # the orbit alone is a valid excitation only for its speed: check its arguments here
         build_excitation(um, axes, amplitude, pieces=pieces, step_s=step_s, chirp_s=chirp_s,
@@ -236,14 +243,14 @@ class ExcitationFlight:
                 return
             x = st.state_enu()
             u = proc.station_keep_u(x, hover)
-            kind = "hold"
+            kind: str = PieceKind.HOLD
             for p in exc.pieces:
                 if p.t0 <= t < p.t1:
                     kind = p.kind
-                    if kind != "hold":
+                    if kind != PieceKind.HOLD:
                         ue = exc(t)
                         u[p.axis] = ue[p.axis]
-                        if kind == "orbit":  # open loop with yaw; the other horizontal: 0
+                        if kind == PieceKind.ORBIT:  # open loop with yaw; the other horizontal: 0
                             u[3] = ue[3]
                             u[1 - p.axis] = 0.0
                         kind = f"{p.kind}:{AXES[p.axis]}"

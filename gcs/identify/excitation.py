@@ -39,21 +39,38 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
 AXES = ("x", "y", "z", "yaw")
-PIECES = ("doublet", "steps", "chirp", "orbit")
+
+
+class PieceKind(StrEnum):
+    """What a scheduled piece flies on its axis."""
+
+    #: station keeping between pieces (no excitation)
+    HOLD = "hold"
+    DOUBLET = "doublet"
+    STEPS = "steps"
+    CHIRP = "chirp"
+    #: a circle flown open loop with yaw (x and y only)
+    ORBIT = "orbit"
+
+
+#: the pieces a flight may ask for (``--pieces``), in flying order
+PIECES = tuple(k.value for k in PieceKind if k != PieceKind.HOLD)
 #: Axes that get the ``orbit`` piece (a yaw or z orbit is not a thing).
 ORBIT_AXES = ("x", "y")
 
 
 @dataclass(frozen=True)
 class Piece:
-    """One scheduled piece: axis index, kind (``hold`` or a PIECES name), [t0, t1) in s."""
+    """One scheduled piece: axis index, kind (given as a member or its string), [t0, t1) in
+    s."""
 
     axis: int
-    kind: str
+    kind: PieceKind
     t0: float
     t1: float
     amplitude: float  # |u| bound of this piece (m/s or rad/s); 0 for holds
@@ -62,6 +79,9 @@ class Piece:
     f1: float = 0.0
     ret_value: float = 0.0  # chirp: value of the closing return segment (after the sweep)
     yaw_rate: float = 0.0  # orbit: the constant yaw rate (rad/s, CCW) flown with the axis
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", PieceKind(self.kind))
 
 
 def _chirp(tau: np.ndarray, a: float, f0: float, f1: float, period: float) -> np.ndarray:
@@ -84,7 +104,7 @@ class Excitation:
         for p in self.pieces:
             if p.t0 <= t < p.t1:
                 u[p.axis] = self._value(p, t - p.t0)
-                if p.kind == "orbit":
+                if p.kind == PieceKind.ORBIT:
                     u[3] = p.yaw_rate
                 break
         return u
@@ -96,16 +116,16 @@ class Excitation:
     @staticmethod
     def _value(p: Piece, tau: float) -> float:
         a, T = p.amplitude, p.period
-        if p.kind == "hold":
+        if p.kind == PieceKind.HOLD:
             return 0.0
-        if p.kind == "doublet":
+        if p.kind == PieceKind.DOUBLET:
             return a if tau < T else -a
-        if p.kind == "steps":
+        if p.kind == PieceKind.STEPS:
             k = tau / T
             return a if k < 1 else 0.0 if k < 2 else -a if k < 4 else 0.0 if k < 5 else a
-        if p.kind == "orbit":
+        if p.kind == PieceKind.ORBIT:
             return a
-        if p.kind == "chirp":
+        if p.kind == PieceKind.CHIRP:
             if tau < T:
                 return float(_chirp(np.array([tau]), a, p.f0, p.f1, T)[0])
             return p.ret_value if tau < p.t1 - p.t0 else 0.0
@@ -113,7 +133,7 @@ class Excitation:
 
     def holds(self) -> list[tuple[float, float]]:
         """[t0, t1) of the holds (u = 0): where a flight engine holds position."""
-        return [(p.t0, p.t1) for p in self.pieces if p.kind == "hold"]
+        return [(p.t0, p.t1) for p in self.pieces if p.kind == PieceKind.HOLD]
 
     def _commanded_path(self, dt: float) -> np.ndarray:
         """World displacement (n, 4) of the commanded motion (gain 1): heading = ∫u_yaw from 0,
@@ -139,7 +159,7 @@ class Excitation:
 
     def orbits(self) -> list[Piece]:
         """The low-frequency ``orbit`` pieces."""
-        return [p for p in self.pieces if p.kind == "orbit"]
+        return [p for p in self.pieces if p.kind == PieceKind.ORBIT]
 
 
 def build_excitation(
@@ -174,14 +194,14 @@ def build_excitation(
     # the orbits first (x, then y), then axis after axis the other pieces: a fit splits each
     # axis's data by its input variation (gcs.identify.fit), and a 20-s orbit of another axis
     # (this axis at 0) after this axis's pieces would dilute its held-out part
-    order = [(ax, "orbit") for ax in axes if ax in ORBIT_AXES and "orbit" in pieces]
-    order += [(ax, k) for ax in axes for k in pieces if k != "orbit"]
+    order = [(ax, PieceKind.ORBIT) for ax in axes if ax in ORBIT_AXES and PieceKind.ORBIT in pieces]
+    order += [(ax, k) for ax in axes for k in pieces if k != PieceKind.ORBIT]
     for ax, kind in order:
         i = AXES.index(ax)
         t_end = t + hold_s
-        out.append(Piece(i, "hold", t, t_end, 0.0))
+        out.append(Piece(i, PieceKind.HOLD, t, t_end, 0.0))
         t = t_end
-        if kind == "orbit":
+        if kind == PieceKind.ORBIT:
             piece = Piece(i, kind, t, t + orbit_s, orbit_amp * float(um[i]), orbit_s,
                           yaw_rate=rate)
         else:
@@ -192,7 +212,7 @@ def build_excitation(
         raise ValueError(f"nothing to fly: the orbit is for {', '.join(ORBIT_AXES)} only, "
                          f"axes {list(axes)}")
     t_end = t + hold_s
-    out.append(Piece(out[-1].axis, "hold", t, t_end, 0.0))
+    out.append(Piece(out[-1].axis, PieceKind.HOLD, t, t_end, 0.0))
     t = t_end
     if t > max_duration_s:
         raise ValueError(f"the excitation would last {t:.1f} s > max_duration_s "
@@ -221,7 +241,7 @@ def _check_arguments(um: np.ndarray, axes: Sequence[str], amplitude: float, orbi
     if bad or not axes or not pieces:
         raise ValueError(f"unknown or empty axes/pieces: {bad or (list(axes), list(pieces))}")
     rate = 2 * math.pi / orbit_s
-    if "orbit" in pieces and rate > um[3]:
+    if PieceKind.ORBIT in pieces and rate > um[3]:
         raise ValueError(f"orbit_s {orbit_s:g} s needs a yaw rate of {rate:.3g} rad/s > "
                          f"u_max_yaw {um[3]:.3g} rad/s: a longer lap")
 
@@ -230,9 +250,9 @@ def _piece(i: int, kind: str, t: float, a: float, step_s: float, chirp_s: float,
            chirp_hz: tuple[float, float]) -> Piece:
     """The doublet, steps or chirp of axis ``i`` at amplitude ``a`` starting at ``t`` (s);
     a chirp ends with a return at half amplitude that cancels the sweep's integral."""
-    if kind == "doublet":
+    if kind == PieceKind.DOUBLET:
         return Piece(i, kind, t, t + 2 * step_s, a, step_s)
-    if kind == "steps":
+    if kind == PieceKind.STEPS:
         return Piece(i, kind, t, t + 6 * step_s, a, step_s)
     f0, f1 = chirp_hz
     # integral of the sweep (fine quadrature), cancelled at half amplitude

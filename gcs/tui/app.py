@@ -34,6 +34,7 @@ from gcs.tui.screens import (
     HelpScreen,
     MissionPickerScreen,
     PreflightScreen,
+    QuitChoice,
     QuitScreen,
 )
 from gcs.tui.session import CommandRefused, PreflightInfo, Session, SessionAdapter
@@ -553,12 +554,12 @@ class GroundStationApp(App[None]):
         self.quitting = True
         self.exit()
 
-    def _quit_choice(self, choice: str | None) -> None:
+    def _quit_choice(self, choice: QuitChoice | None) -> None:
         s = self.session
-        if choice not in ("land", "hold") or s is None:
+        if choice not in (QuitChoice.LAND, QuitChoice.HOLD) or s is None:
             return
         self.quitting = True
-        if choice == "land":
+        if choice == QuitChoice.LAND:
             label = "land, then quit"
             self.notify("landing; the ground station quits when the vehicle is down", timeout=10)
             fn: Callable[[], Any] = lambda: s.land_and_release(wait_landed_s=60.0)  # noqa: E731

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
@@ -203,7 +204,15 @@ class ConfirmScreen(ModalScreen[bool]):
         self.dismiss(yes)
 
 
-class QuitScreen(ModalScreen[str]):
+class QuitChoice(StrEnum):
+    """What the operator chose on :class:`QuitScreen` (the buttons' ids)."""
+
+    LAND = "land"
+    HOLD = "hold"
+    CANCEL = "cancel"
+
+
+class QuitScreen(ModalScreen[QuitChoice]):
     """Quitting while flying: land then quit, hold then quit, or cancel."""
 
     BINDINGS = [
@@ -239,10 +248,10 @@ class QuitScreen(ModalScreen[str]):
         self.query_one("#cancel", Button).focus()
 
     def on_button_pressed(self, event: Button.Pressed) -> None:
-        self.dismiss(str(event.button.id))
+        self.dismiss(QuitChoice(str(event.button.id)))
 
     def action_choose(self, choice: str) -> None:
-        self.dismiss(choice)
+        self.dismiss(QuitChoice(choice))
 
 
 class PreflightScreen(ModalScreen[None]):
