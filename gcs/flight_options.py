@@ -18,10 +18,10 @@ def check_connect(url: str | None) -> str | None:
     """Typer callback for every command's ``--connect``: a given one checked
     (:func:`gcs.link.url.check_connection`), a wrong one a usage error (exit 2) before
     anything is created or started; None or "" (not given) passed through."""
-    from gcs.link.url import check_connection
-
     if not url:
         return url
+    from gcs.link.url import check_connection
+
     try:
         return check_connection(url)
     except ValueError as exc:
@@ -103,9 +103,9 @@ def web_tiles_option() -> Any:
 
 
 def web_flags(web: str | None, public: bool, token: str | None, tiles: str | None) -> Any:
-    """The web view's four flags as one :class:`gcs.web.live.WebFlags` (checked later, by
+    """The web view's four flags as one :class:`gcs.web.flags.WebFlags` (checked later, by
     the library, against the run folder)."""
-    from gcs.web.live import WebFlags
+    from gcs.web.flags import WebFlags
 
     return WebFlags(web, public, token, tiles)
 

@@ -19,7 +19,7 @@ from gcs.terminal import BadInput, echo
 if TYPE_CHECKING:
     from gcs.mission import Mission
     from gcs.plan import PlanReport
-    from gcs.web.live import WebFlags
+    from gcs.web.flags import WebFlags
 
 
 @dataclass(frozen=True)
@@ -82,9 +82,13 @@ def run(req: RunRequest) -> int:
 
 def _web(req: RunRequest, runs_root: Path) -> Any:
     """The web view's flags checked against ``runs_root``: WebOptions or None; BadInput."""
-    from gcs.web.live import WebError, web_from_flags
+    from gcs.web.server import WebError
 
     try:
+        if not req.web.wanted():
+            return None
+        from gcs.web.live import web_from_flags
+
         return web_from_flags(req.web, runs_root)
     except WebError as exc:
         raise BadInput(f"error: {exc}") from None

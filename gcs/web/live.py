@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from gcs.web.feed import LiveFeed, Sources, Vehicle
+from gcs.web.flags import WebFlags
 from gcs.web.server import Bind, WebError, WebServer, check_bind, check_tiles, parse_address
 
 
@@ -128,26 +129,11 @@ def serving(
             server.stop()
 
 
-@dataclass(frozen=True)
-class WebFlags:
-    """The web view's command-line flags as given: ``--web [HOST:]PORT`` (None: no web view),
-    ``--web-public``, ``--web-token``, ``--web-tiles URL``."""
-
-    web: str | None = None
-    public: bool = False
-    token: str | None = None
-    tiles: str | None = None
-
-
 def web_from_flags(flags: WebFlags, runs_root: Path) -> WebOptions | None:
     """``flags`` checked (:func:`web_options`; ``runs_root``: the folder the page's run browser
     shows): the :class:`WebOptions`, or None without ``--web``. WebError on an address or tile
     URL it refuses, or ``--web-public``/``--web-tiles`` without ``--web``."""
-    if flags.web is None:
-        stray = [name for name, given in (("--web-public", flags.public),
-                                          ("--web-tiles", flags.tiles)) if given]
-        if stray:
-            raise WebError(f"{', '.join(stray)} needs --web [HOST:]PORT")
+    if not flags.wanted():
         return None
     return web_options(flags.web, public=flags.public, token=flags.token, runs_root=runs_root,
                        tiles=flags.tiles)
