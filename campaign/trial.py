@@ -53,6 +53,7 @@ import sys
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +72,17 @@ SUMMARY_KEYS = (
 )
 #: Gust correlation time (s): the mock's fixed value.
 GUST_TAU_S = 2.0
+
+
+class TrialStatus(StrEnum):
+    """A row's ``status``: whether the trial ran to a result."""
+
+    #: it flew (completed, aborted or failed: ``result`` says which)
+    OK = "ok"
+    #: it could not run: an invalid mission, a crash, a dead worker
+    ERRORED = "errored"
+    #: no result within ``timeout_s``
+    TIMEOUT = "timeout"
 
 
 @dataclass(frozen=True)
@@ -162,11 +174,12 @@ def run_trial(task: TrialTask) -> dict[str, Any]:
         else:
             raise ValueError(f"unknown mode {task.mode!r}")
     except Exception as exc:  # a trial must always come back as a row
-        row = {"status": "errored", "error": f"{type(exc).__name__}: {exc}"}
-    row.setdefault("status", "ok")
+        row = {"status": TrialStatus.ERRORED, "error": f"{type(exc).__name__}: {exc}"}
+    row.setdefault("status", TrialStatus.OK)
     row.setdefault("error", None)
     row["success"] = bool(
-        row["status"] == "ok" and row.get("result") == "completed" and row.get("within_limits")
+        row["status"] == TrialStatus.OK and row.get("result") == "completed"
+        and row.get("within_limits")
     )
     row["wall_s"] = time.monotonic() - t0
     row["worker"] = _worker_name()
@@ -308,7 +321,7 @@ def run_sim_trial(task: TrialTask) -> dict[str, Any]:
     try:
         mission = parse_mission(task.mission_text, task.mission_file)
     except MissionError as exc:
-        return {"status": "errored", "error": f"invalid mission: {exc}"}
+        return {"status": TrialStatus.ERRORED, "error": f"invalid mission: {exc}"}
     cfg = mission.controller
     delta = float(cfg.delta)
     ctrl = _controller_for(mission, task.mission_text)
@@ -419,7 +432,7 @@ def run_mock_trial(task: TrialTask) -> dict[str, Any]:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-            return {"status": "timeout",
+            return {"status": TrialStatus.TIMEOUT,
                     "error": f"gcs run did not finish within {0.9 * task.timeout_s:.0f} s"}
         finally:
             if proc.poll() is None:  # interrupted (e.g. the task cancelled): take it down
@@ -427,10 +440,11 @@ def run_mock_trial(task: TrialTask) -> dict[str, Any]:
                     os.killpg(proc.pid, signal.SIGKILL)
     tail = (run_dir / "gcs_stderr.txt").read_text(encoding="utf-8", errors="replace")[-500:]
     if code == 2:
-        return {"status": "errored", "error": "gcs run: invalid mission: " + tail.strip()}
+        return {"status": TrialStatus.ERRORED,
+                "error": "gcs run: invalid mission: " + tail.strip()}
     summary_path = run_dir / "summary.json"
     if not summary_path.exists():
-        return {"status": "errored",
+        return {"status": TrialStatus.ERRORED,
                 "error": f"gcs run exited {code} without summary.json: {tail.strip()}"}
     s = json.loads(summary_path.read_text(encoding="utf-8"))
     row: dict[str, Any] = {k: s.get(k) for k in SUMMARY_KEYS}
