@@ -42,7 +42,8 @@ class StepRecord:
     ``iterations`` IPOPT iterations or, for the fast path, HPIPM interior-point iterations;
     ``predicted_states`` (N+1, 8) starting at the measured state and ``predicted_inputs`` (N, 4);
     ``constraint`` what the step imposed of (1d) (:class:`ConstraintMode`; ``margin`` is
-    negative on a relaxed step)."""
+    negative on a relaxed step); ``guarded``: a fleet's separation guard changed ``u`` after
+    the step (``gcs.fleet.board``)."""
 
     t: float
     u: np.ndarray
@@ -59,6 +60,7 @@ class StepRecord:
     predicted_states: np.ndarray
     predicted_inputs: np.ndarray
     constraint: ConstraintMode = ConstraintMode.OFF
+    guarded: bool = False
 
 
 @dataclass(frozen=True)

@@ -95,6 +95,16 @@ def next_tick(
     return Tick(new_tick, new_tick - tol_ms, 0 if first else k - 1)
 
 
+def constraint_column(rec: Any) -> str:
+    """control.csv's ``constraint``: what the step imposed of (1d) (``controller.step``),
+    ``+guarded`` appended when a fleet's separation guard changed its command; "" without a
+    record."""
+    if rec is None:
+        return ""
+    text = str(getattr(rec, "constraint", ""))
+    return f"{text}+guarded" if getattr(rec, "guarded", False) else text
+
+
 def theorem_at_start(proc: Procedures, x0: np.ndarray) -> Theorem1Result | None:
     """Theorem 1 at the measured state at t = 0 (reported, never blocking); the result. The
     reference's Lemma 1 bounds are those of the reference as flown at full rate after the start
@@ -504,7 +514,7 @@ class Tracker:
                 safety_action=dec.action,
                 age_vehicle_s=age_v,
                 age_wall_s=age_w,
-                constraint="" if sol.rec is None else str(getattr(sol.rec, "constraint", "")),
+                constraint=constraint_column(sol.rec),
                 wind_estimate=est.wind,
             )
         )

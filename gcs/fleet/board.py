@@ -214,7 +214,7 @@ class FleetController:
             guarded, changed = self._guard(x, rec.u, floor)
             if changed:
                 rec.u = guarded
-                rec.constraint = f"{getattr(rec, 'constraint', '')}+guarded"
+                rec.guarded = True
         pred = np.asarray(rec.predicted_states, dtype=float)[:, 0:3]
         if np.all(np.isfinite(pred)):
             self.board.publish(self.name, self._tau, pred + self.home, self.delta)

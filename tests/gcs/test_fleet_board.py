@@ -8,6 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from gcs.engine.tracking import constraint_column
 from gcs.fleet import parse_fleet
 from gcs.fleet.board import FleetController, Horizon, HorizonBoard
 from gcs.fleet.run import SeparationMonitor
@@ -114,11 +115,11 @@ def test_fleet_controller_guards_commands_and_withdraws_a_plan_it_does_not_fly()
     rec = fc.step(x, 0.0, None)
     np.testing.assert_allclose(rec.u, [0.0, 0.3, 0.0, 0.2], atol=1e-12)
     assert fc.guarded_steps == 1 and board.horizon("a") is not None
-    assert rec.constraint == "released+guarded"  # control.csv says the guard acted
+    assert rec.guarded and constraint_column(rec) == "released+guarded"  # control.csv says so
     out["u"] = np.array([-0.5, 0.3, 0.0, 0.0])  # away from b: as the NMPC said
     rec = fc.step(x, 0.05, None)
     np.testing.assert_allclose(rec.u, out["u"])
-    assert fc.guarded_steps == 1 and rec.constraint == "released"
+    assert fc.guarded_steps == 1 and constraint_column(rec) == "released"
     # the loop flies a fallback instead (a missed deadline): guarded, a's plan withdrawn
     u = fc.guard_fallback(x, np.array([0.8, 0.0, 0.1, 0.0]))
     np.testing.assert_allclose(u, [0.0, 0.0, 0.1, 0.0], atol=1e-12)
