@@ -1,12 +1,18 @@
 """`gcs fly` main application: panels, operator keys, confirmations, quit handling.
 
-The app never touches the link or the controller directly: operator commands go to a
-:class:`gcs.tui.session.Session` in daemon threads (they block on ACKs and mode changes), and
-the panels are refreshed from ``session.view()`` by a timer (``poll_hz``; plots at half that).
-The control loop runs in the session's own process (:class:`gcs.tui.session.SessionAdapter`
-is a proxy to a child process), so rendering never holds the GIL it needs and a slow terminal
-or a busy redraw cannot delay setpoints; the screen is still kept light: panels repaint without
-a re-layout and plots are thinned.
+The app never touches the link or the controller directly. Operator commands go to a
+:class:`gcs.tui.session.Session` on daemon threads (they block on ACKs and mode changes), each
+of which posts a :class:`gcs.tui.messages.CommandFinished` when the session has answered. The
+session posts :class:`gcs.tui.messages.ViewUpdated` (its latest state) and
+:class:`gcs.tui.messages.EventsArrived` (event-log lines) as the flight process pushes them;
+the handlers (``on_command_finished``, ``on_view_updated``, ``on_events_arrived``) keep the
+latest view and write the log, and a frame timer draws the panels from the latest view
+(``poll_hz``; plots at half that) and samples it into the plot history.
+
+The control loop runs in the session's own process (:class:`gcs.tui.session.SessionAdapter` is
+a proxy to a child process), so rendering never holds the GIL it needs and a slow terminal or a
+busy redraw cannot delay setpoints; the screen is still kept light: panels repaint without a
+re-layout and plots are thinned.
 """
 
 from __future__ import annotations
@@ -21,13 +27,19 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
-from textual.app import App, ComposeResult, SystemCommand
+from textual.app import App, SystemCommand
 from textual.binding import Binding
-from textual.containers import Vertical, VerticalScroll
 from textual.screen import Screen
-from textual.widgets import Footer, Header
 
 from gcs.mission import Mission, MissionError, load_mission
+from gcs.tui.flight_screen import OPERATOR_COMMANDS, FlightScreen
+from gcs.tui.messages import (
+    EXCLUSIVE_JOBS,
+    CommandFinished,
+    EventsArrived,
+    Job,
+    ViewUpdated,
+)
 from gcs.tui.protocol import CommandInterrupted
 from gcs.tui.screens import (
     ConfirmScreen,
@@ -37,80 +49,15 @@ from gcs.tui.screens import (
     QuitChoice,
     QuitScreen,
 )
-from gcs.tui.session import CommandRefused, PreflightInfo, Session, SessionAdapter
-from gcs.tui.view import FlightHistory, FlightView, UiEvent, reference_path
-from gcs.tui.widgets import (
-    AltitudePlot,
-    EventLog,
-    HealthPanel,
-    InputBars,
-    MissionPanel,
-    StatusPanel,
-    TopDownPlot,
-)
+from gcs.tui.session import PreflightInfo, Session, SessionAdapter
+from gcs.tui.view import FlightHistory, FlightView, UiEvent, next_step_hint, reference_path
+
+__all__ = ["AIRBORNE_PHASES", "FlightScreen", "GroundStationApp", "run_app"]
 
 SessionFactory = Callable[[Mission], Session]
 
 #: Runner phases in which the vehicle is in the air.
 AIRBORNE_PHASES = ("takeoff", "ready", "prestream", "tracking", "paused", "hold", "landing")
-
-#: (action, key, footer label, palette help) for every operator command.
-OPERATOR_COMMANDS: tuple[tuple[str, str, str, str], ...] = (
-    (
-        "connect",
-        "c",
-        "Connect",
-        "Connect to the vehicle (bundled mock unless --connect) and run preflight",
-    ),
-    ("arm", "a", "Arm", "Arm the vehicle (needs a passed preflight)"),
-    ("takeoff", "t", "Take off", "Take off to the mission's take-off altitude"),
-    ("start_mission", "s", "Start", "Start NMPC tracking of the mission"),
-    ("pause_resume", "p", "Pause", "Pause (hold position) or resume the mission"),
-    ("land", "l", "Land", "Land now"),
-    ("abort", "x", "ABORT", "Immediate hold, then land"),
-)
-
-
-class FlightScreen(Screen[None]):
-    """The main screen: all panels. Operator keys live here, so they are inactive (and not in
-    the footer) while the picker or a dialog is in front."""
-
-    HORIZONTAL_BREAKPOINTS = [(0, "-narrow"), (110, "-wide")]
-    VERTICAL_BREAKPOINTS = [(0, "-short"), (34, "-tall")]
-    BINDINGS = [
-        *[Binding(key, f"app.{action}", label) for action, key, label, _ in OPERATOR_COMMANDS],
-        Binding("m", "app.pick_mission", "Mission", show=False),  # in help and palette
-    ]
-
-    def compose(self) -> ComposeResult:
-        yield Header()
-        with Vertical(id="body"):
-            with VerticalScroll(id="left"):
-                yield StatusPanel(id="status", classes="panel")
-                yield MissionPanel(id="mission", classes="panel")
-                yield HealthPanel(id="health", classes="panel")
-                yield InputBars(id="inputs", classes="panel")
-            with Vertical(id="right"):
-                yield TopDownPlot(id="topdown", classes="plot")
-                yield AltitudePlot(id="altitude", classes="plot")
-                yield EventLog(id="events", classes="panel", wrap=True, markup=False, max_lines=500)
-        yield Footer(compact=True, show_command_palette=False)  # ^p: listed in the help
-
-    def on_mount(self) -> None:
-        titles = {
-            "status": "Vehicle",
-            "mission": "Mission",
-            "health": "Controller",
-            "inputs": "Inputs |u| / u_max",
-            "topdown": "Top view",
-            "altitude": "Altitude",
-            "events": "Events",
-        }
-        for wid, title in titles.items():
-            self.query_one(f"#{wid}").border_title = title
-        log = self.query_one(EventLog)
-        for ev in getattr(self.app, "events", []):  # what happened before this screen existed
-            log.add(ev)
 
 
 class GroundStationApp(App[None]):
@@ -158,11 +105,11 @@ class GroundStationApp(App[None]):
         self.view = FlightView()
         self.history = FlightHistory()
         self.ref_path = None
-        self.busy: str | None = None  # label of the running operator command
+        self.busy: Job | None = None  # the running exclusive operator command
         self.quitting = False
         self.events: list[UiEvent] = []  # every event shown (tests read it)
         self._last_plot_key: Any = None
-        self._polls = 0
+        self._frames = 0
         self._plot_phase = ""
 
     # -- set-up -------------------------------------------------------------------------------
@@ -182,9 +129,9 @@ class GroundStationApp(App[None]):
             loop = asyncio.get_running_loop()
             for sig in (signal.SIGTERM, signal.SIGHUP):
                 loop.add_signal_handler(sig, self._terminated, sig)
-        self.push_screen(FlightScreen())
+        self.push_screen(FlightScreen(self.events))
         self._start_web()
-        self.set_interval(1.0 / self.poll_hz, self._poll)
+        self.set_interval(1.0 / self.poll_hz, self.draw_frame)
         initial: Path | None = None
         if self.mission_path is not None:
             try:
@@ -240,13 +187,58 @@ class GroundStationApp(App[None]):
             serving(self.web, adapter_sources(lambda: self._watched), title=title, say=say)
         )
 
-    # -- polling ------------------------------------------------------------------------------
-    def _poll(self) -> None:
-        if self.session is not None:
-            self.view = self.session.view()
-            for ev in self.session.drain_events():
+    # -- messages from the session and the command workers ----------------------------------
+    def on_view_updated(self, message: ViewUpdated) -> None:
+        """The current session's latest state (a closed session's late ones are dropped)."""
+        if message.session is self.session:
+            self.view = message.view
+
+    def on_events_arrived(self, message: EventsArrived) -> None:
+        """The current session's event-log lines."""
+        if message.session is self.session:
+            for ev in message.events:
                 self._show_event(ev)
-        elif self.mission is not None:
+
+    def on_command_finished(self, message: CommandFinished) -> None:
+        """An operator command's outcome: logged (a refusal or failure also notified; one cut
+        short by an interrupt is an outcome, not a fault), then its follow-up, then a frame."""
+        job, exc = message.job, message.error
+        if job in EXCLUSIVE_JOBS:
+            self.busy = None
+        if isinstance(exc, CommandInterrupted):
+            # the session's own command_interrupted event is in the log already
+            if not exc.by_operator:  # a safety action took over: say so
+                self.notify(str(exc), title=f"{job} interrupted", severity="warning",
+                            timeout=8)
+        elif exc is not None:
+            text = str(exc) or type(exc).__name__
+            self._log("operator", "warning", f"{job} failed: {text}")
+            self.notify(text, title=f"{job} failed", severity="error", timeout=8)
+        elif job in EXCLUSIVE_JOBS and job != Job.MISSION:  # the mission logs its own outcome
+            self._log("operator", "info", f"{job}: done")
+        self._follow_up(job, message.result, exc)
+        self.draw_frame()
+
+    def _follow_up(self, job: Job, result: Any, exc: BaseException | None) -> None:
+        """What comes after a command: the preflight report, the plan's landing, quitting (or,
+        when the quit choice failed, the operator decides again)."""
+        if job in (Job.LAND_AND_QUIT, Job.HOLD_AND_QUIT):
+            if exc is None:
+                self.exit()
+            else:
+                self.quitting = False
+        elif exc is not None:
+            return
+        elif job == Job.CONNECT:
+            self._preflight_done(result)
+        elif job == Job.MISSION:
+            self._mission_done(result)
+
+    # -- drawing ------------------------------------------------------------------------------
+    def draw_frame(self) -> None:
+        """One frame (the timer's, and after each command): sample the latest view into the
+        plot history, then draw the panels if the flight screen is in sight."""
+        if self.session is None and self.mission is not None:
             self.view = FlightView(u_max=self.mission.vehicle.model.u_max)
         self.history.add(self.view)
         if not self.screen_stack:  # the app is exiting: nothing left to draw on
@@ -263,8 +255,8 @@ class GroundStationApp(App[None]):
             scr = next(s for s in self.screen_stack if isinstance(s, FlightScreen))
         except StopIteration:
             return
-        if not scr.query(StatusPanel):
-            return  # not composed yet
+        if not scr.composed:
+            return
         v = self.view
         name = self.mission.name if self.mission else "(none)"
         if self.preflight is None:
@@ -273,51 +265,27 @@ class GroundStationApp(App[None]):
             pf, pf_ok = self.preflight.headline, self.preflight.ok
         if self.busy:
             pf = f"{pf}   [{self.busy}...]"
-        scr.query_one(StatusPanel).show(v)
-        scr.query_one(MissionPanel).show(v, name, pf, pf_ok, self.next_step_hint())
-        scr.query_one(HealthPanel).show(v)
-        scr.query_one(InputBars).show(v)
-        self._polls += 1
+        scr.show_panels(v, name, pf, pf_ok, self.next_step_hint())
+        self._frames += 1
         plot_key = (len(self.history), v.steps, v.phase)
-        # plots (the costly part) at half the poll rate, and only when something changed
+        # plots (the costly part) at half the frame rate, and only when something changed
         if plot_key != self._last_plot_key and (
-            self._polls % 2 == 0 or v.phase != self._plot_phase
+            self._frames % 2 == 0 or v.phase != self._plot_phase
         ):
             self._plot_phase = v.phase
             self._last_plot_key = plot_key
             obstacles = self.mission.obstacles if self.mission else []
-            scr.query_one(TopDownPlot).show(self.ref_path, self.history, v, obstacles)
-            scr.query_one(AltitudePlot).show(self.history)
+            scr.show_plots(self.ref_path, self.history, v, obstacles)
 
     def next_step_hint(self) -> str:
         """What the operator can do now, in keys (shown in the Mission panel)."""
-        v = self.view
-        if self.busy and self.busy != "mission":
-            return f"wait: {self.busy} ..."
-        if self.mission is None:
-            return "m pick a mission"
-        if self.session is None or v.link == "disconnected":
-            return "c connect (runs preflight)"
-        if v.link == "lost":
-            return "link lost: the vehicle's failsafe is in charge"
-        if self.preflight is None:
-            return "wait: preflight ..."
-        if not self.preflight.ok:
-            return "preflight failed: fix it, m mission / q quit"
-        phase = v.phase
-        if phase in ("tracking", "prestream"):
-            return "p pause · l land · x abort"
-        if phase == "paused":
-            return "p resume · l land · x abort"
-        if phase == "takeoff":
-            return "wait: climbing · p hold · x abort"
-        if phase in ("ready", "hold"):
-            return "s start mission · l land · x abort"
-        if phase == "landing":
-            return "wait: landing · x abort"
-        if not v.armed:
-            return "t take off · a arm · q quit"  # (t arms first: see help)
-        return "t take off · l land"
+        return next_step_hint(
+            self.view,
+            mission_loaded=self.mission is not None,
+            connected=self.session is not None,
+            preflight_ok=None if self.preflight is None else self.preflight.ok,
+            busy=self.busy,
+        )
 
     # -- event log ----------------------------------------------------------------------------
     def _log(self, source: str, severity: str, text: str) -> None:
@@ -327,74 +295,34 @@ class GroundStationApp(App[None]):
         self.events.append(ev)
         for scr in self.screen_stack:
             if isinstance(scr, FlightScreen):
-                for log in scr.query(EventLog):
-                    log.add(ev)
+                scr.add_event(ev)
         if ev.severity == "critical":
             self.notify(ev.text, title=ev.source, severity="error", timeout=8)
 
     # -- operator commands --------------------------------------------------------------------
-    def _call(
-        self,
-        label: str,
-        fn: Callable[[], Any],
-        done: Callable[[Any], None] | None = None,
-        exclusive: bool = True,
-        on_error: Callable[[BaseException], None] | None = None,
-    ) -> None:
-        """Run a blocking session call in a worker thread; log its outcome, then call
-        ``done(result)`` or ``on_error(exc)`` on the UI thread."""
+    def _call(self, job: Job, fn: Callable[[], Any]) -> None:
+        """Run a blocking session call on a worker thread, which posts a
+        :class:`CommandFinished` with its value or error (handled by
+        :meth:`on_command_finished`). An exclusive job (:data:`EXCLUSIVE_JOBS`) is refused while
+        another runs."""
+        exclusive = job in EXCLUSIVE_JOBS
         if exclusive and self.busy:
             self.notify(f"wait: {self.busy} is still running", severity="warning")
             return
         if exclusive:
-            self.busy = label
-        self._log("operator", "info", f"{label} ..." if exclusive else label)
+            self.busy = job
+        self._log("operator", "info", f"{job} ..." if exclusive else str(job))
 
         def work() -> None:
             try:
-                result = fn()
-            except (CommandRefused, Exception) as exc:  # noqa: BLE001 - reported, not raised
-                args = (label, exc, None, done, exclusive, on_error)
-            else:
-                args = (label, None, result, done, exclusive, None)
-            with contextlib.suppress(RuntimeError):  # the app has already exited
-                self.call_from_thread(self._finished, *args)
+                message = CommandFinished(job, result=fn())
+            except Exception as exc:  # noqa: BLE001 - reported, not raised
+                message = CommandFinished(job, error=exc)
+            self.post_message(message)  # thread-safe; False once the app has exited
 
         # A daemon thread, not a Textual worker: those run in the default executor, which the
         # interpreter joins at exit, so a command still waiting on the vehicle would hang quit.
-        threading.Thread(target=work, name=f"gcs-ui {label}", daemon=True).start()
-
-    def _finished(
-        self,
-        label: str,
-        exc: BaseException | None,
-        result: Any,
-        done: Callable[[Any], None] | None,
-        exclusive: bool,
-        on_error: Callable[[BaseException], None] | None,
-    ) -> None:
-        if exclusive:
-            self.busy = None
-        if isinstance(exc, CommandInterrupted):
-            # cut short by an interrupt that was carried out: an outcome, not a fault; the
-            # session's own command_interrupted event is in the log already
-            if not exc.by_operator:  # a safety action took over: say so
-                self.notify(str(exc), title=f"{label} interrupted", severity="warning",
-                            timeout=8)
-            if on_error is not None:
-                on_error(exc)
-        elif exc is not None:
-            text = str(exc) or type(exc).__name__
-            self._log("operator", "warning", f"{label} failed: {text}")
-            self.notify(text, title=f"{label} failed", severity="error", timeout=8)
-            if on_error is not None:
-                on_error(exc)
-        else:
-            if exclusive and label != "mission":  # the mission logs its own outcome
-                self._log("operator", "info", f"{label}: done")
-            if done is not None:
-                done(result)
-        self._poll()
+        threading.Thread(target=work, name=f"gcs-ui {job}", daemon=True).start()
 
     def _confirm(self, title: str, question: str, then: Callable[[], None]) -> None:
         self.push_screen(ConfirmScreen(title, question), lambda ok: then() if ok else None)
@@ -418,13 +346,15 @@ class GroundStationApp(App[None]):
         if self.session is None:
             self.session = self.session_factory(self.mission)
             self._watched = self.session
+            self.view = self.session.view()
+            self.session.listen(self.post_message)
         session = self.session
 
         def connect_and_preflight() -> PreflightInfo:
             session.start()
             return session.preflight()
 
-        self._call("connect + preflight", connect_and_preflight, done=self._preflight_done)
+        self._call(Job.CONNECT, connect_and_preflight)
 
     def _preflight_done(self, info: PreflightInfo) -> None:
         self.preflight = info  # the runner logs the verdict itself
@@ -444,7 +374,7 @@ class GroundStationApp(App[None]):
             "Arm?",
             f"Arm the vehicle for mission {self.mission.name}? Props spin. Take off (t) "
             "soon after: PX4 and ArduPilot disarm again after ~10 s on the ground.",
-            lambda: self._call("arm", s.arm),
+            lambda: self._call(Job.ARM, s.arm),
         )
 
     def action_takeoff(self) -> None:
@@ -470,7 +400,7 @@ class GroundStationApp(App[None]):
         self._confirm(
             f"{what}?",
             f"{what} to {alt:.1f} m above home (offboard climb, then Hold)?",
-            lambda: self._call("take off", arm_and_takeoff),
+            lambda: self._call(Job.TAKEOFF, arm_and_takeoff),
         )
 
     def action_start_mission(self) -> None:
@@ -487,14 +417,14 @@ class GroundStationApp(App[None]):
             f"Start NMPC tracking of {self.mission.name} "
             f"({self.mission.plan.track_duration_s:.0f} s of reference, then hold "
             f"{self.mission.plan.hold_s:.0f} s{', then land' if self.mission.plan.land else ''})?",
-            lambda: self._call("mission", s.start_mission, done=self._mission_done),
+            lambda: self._call(Job.MISSION, s.start_mission),
         )
 
     def _mission_done(self, outcome: str) -> None:
         self._log("mission", "info" if outcome == "completed" else "warning", f"mission {outcome}")
         if outcome == "completed" and self.mission.plan.land and self.session is not None:
             self._log("mission", "info", "plan.land: landing")
-            self._call("land", self.session.land, exclusive=False)
+            self._call(Job.LAND, self.session.land)
 
     def action_pause_resume(self) -> None:
         s = self._need_session("pause")
@@ -502,9 +432,9 @@ class GroundStationApp(App[None]):
             return
         phase = self.view.phase
         if phase == "paused":
-            self._call("resume", s.resume, exclusive=False)
+            self._call(Job.RESUME, s.resume)
         elif phase in ("tracking", "prestream", "takeoff"):
-            self._call("pause (hold)", s.pause, exclusive=False)
+            self._call(Job.PAUSE, s.pause)
         else:
             self.notify(f"nothing to pause or resume (phase {phase})", severity="warning")
 
@@ -515,7 +445,7 @@ class GroundStationApp(App[None]):
         if not self.view.armed and self.view.landed == "ON_GROUND":
             self.notify("already on the ground, disarmed", severity="information")
             return
-        self._call("land", s.land, exclusive=False)
+        self._call(Job.LAND, s.land)
 
     def action_abort(self) -> None:
         s = self._need_session("abort")
@@ -524,7 +454,7 @@ class GroundStationApp(App[None]):
         if not self.view.armed and self.view.landed == "ON_GROUND":
             self.notify("nothing to abort: on the ground, disarmed", severity="information")
             return
-        self._call("ABORT (hold, then land)", s.abort, exclusive=False)
+        self._call(Job.ABORT, s.abort)
 
     def action_pick_mission(self) -> None:
         if self.view.armed:
@@ -560,17 +490,10 @@ class GroundStationApp(App[None]):
             return
         self.quitting = True
         if choice == QuitChoice.LAND:
-            label = "land, then quit"
             self.notify("landing; the ground station quits when the vehicle is down", timeout=10)
-            fn: Callable[[], Any] = lambda: s.land_and_release(wait_landed_s=60.0)  # noqa: E731
-        else:
-            label = "hold, then quit"
-            fn = s.hold_and_release
-
-        def failed(_: BaseException) -> None:
-            self.quitting = False  # the operator decides again
-
-        self._call(label, fn, done=lambda _: self.exit(), exclusive=False, on_error=failed)
+            self._call(Job.LAND_AND_QUIT, lambda: s.land_and_release(wait_landed_s=60.0))
+        else:  # exits once done; if it fails, the operator decides again (_follow_up)
+            self._call(Job.HOLD_AND_QUIT, s.hold_and_release)
 
     def _terminated(self, sig: signal.Signals) -> None:
         """SIGTERM/SIGHUP: leave the vehicle safe first (Hold if setpoints were streaming,

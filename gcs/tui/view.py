@@ -1,4 +1,6 @@
-"""What the panels show: one immutable :class:`FlightView` per UI poll, plus the plot history.
+"""The TUI's view model: one immutable :class:`FlightView` per session snapshot
+(:func:`view_from_snapshot`), the event-log line :class:`UiEvent`, the plot history, the
+operator's next-step hint, and the formatting helpers the panels share.
 
 Frames and units: positions ENU metres from home (x east, y north, z up), velocities ENU m/s,
 yaw degrees CCW from east, inputs u = [u_x fwd, u_y left, u_z up (m/s), u_psi (rad/s)], times
@@ -7,10 +9,15 @@ in vehicle seconds. No Textual import here, so this module is cheap to test.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+
+from controller import frames
+from gcs.engine.types import LinkStatus
 
 #: Axis labels and units of the four NMPC inputs.
 INPUT_AXES: tuple[tuple[str, str], ...] = (
@@ -19,6 +26,10 @@ INPUT_AXES: tuple[tuple[str, str], ...] = (
     ("u_z", "m/s"),
     ("u_psi", "rad/s"),
 )
+
+
+#: Runner phases in which the session streams setpoints (quitting there must switch to Hold).
+STREAMING_PHASES = ("takeoff", "prestream", "tracking")
 
 
 @dataclass(frozen=True)
@@ -78,6 +89,104 @@ class UiEvent:
     severity: str
     source: str
     text: str
+
+
+def view_from_snapshot(snap: Any, mission: Any, url: str) -> FlightView:
+    """Runner :class:`gcs.engine.SessionSnapshot` -> :class:`FlightView` (ENU, deg, s)."""
+    pos = None if snap.position_enu is None else np.asarray(snap.position_enu, float)
+    vel_world = None
+    if snap.velocity_body is not None and snap.yaw_rad is not None:
+        vel_world = frames.body_to_world_enu(np.asarray(snap.velocity_body, float), snap.yaw_rad)
+    step = snap.last_step
+    predicted = None if step is None else np.asarray(step.predicted_states, float)
+    iterations = None if step is None else int(step.iterations)
+    ref_pos = None
+    if snap.phase in ("tracking", "paused"):
+        ref_pos = np.asarray(mission.reference.sample(snap.elapsed_s).eta[:3], float)
+    return FlightView(
+        link=snap.link_status,
+        url=url,
+        heartbeat_age_s=snap.heartbeat_age_s,
+        autopilot=snap.autopilot,
+        modes=(
+            f"{snap.external_mode}, hold {snap.hold_mode}, land {snap.land_mode}"
+            if snap.external_mode and snap.link_status != LinkStatus.DISCONNECTED
+            else "-"
+        ),
+        mode=snap.mode,
+        armed=snap.armed,
+        landed=snap.landed_state,
+        battery_v=snap.battery_voltage_v,
+        battery_pct=snap.battery_remaining_pct,
+        position=pos,
+        velocity=vel_world,
+        yaw_deg=None if snap.yaw_rad is None else math.degrees(snap.yaw_rad),
+        vehicle_time_s=snap.vehicle_time_s,
+        phase=snap.phase,
+        progress=snap.progress,
+        elapsed_s=snap.elapsed_s,
+        remaining_s=snap.remaining_s,
+        reference_position=ref_pos,
+        u=None if snap.last_u_sent is None else np.asarray(snap.last_u_sent, float),
+        streaming=snap.phase in STREAMING_PHASES and snap.mode == snap.external_mode,
+        u_max=np.asarray(mission.vehicle.model.u_max, float),
+        predicted=predicted,
+        steps=snap.steps,
+        solve_ms_median=snap.solve_ms_median,
+        solve_ms_p99=snap.solve_ms_p99,
+        iterations=iterations,
+        fallbacks=snap.fallbacks,
+        lyapunov_v=snap.V,
+        margin=snap.margin,
+        wind_estimate=(None if getattr(snap, "wind_estimate", None) is None
+                       else np.asarray(snap.wind_estimate, float)),
+        missed_periods=snap.missed_periods,
+        safety_counts=dict(snap.safety_counts),
+    )
+
+
+def next_step_hint(
+    view: FlightView,
+    *,
+    mission_loaded: bool,
+    connected: bool,
+    preflight_ok: bool | None,
+    busy: str | None,
+) -> str:
+    """What the operator can do now, in keys (the Mission panel's *next* line): from the view,
+    whether a mission is loaded, a session exists (``connected``), the preflight verdict (None:
+    not run) and the running exclusive operator command (``busy``, None: none)."""
+    if busy and busy != "mission":
+        return f"wait: {busy} ..."
+    if not mission_loaded:
+        return "m pick a mission"
+    if not connected or view.link == "disconnected":
+        return "c connect (runs preflight)"
+    if view.link == "lost":
+        return "link lost: the vehicle's failsafe is in charge"
+    if preflight_ok is None:
+        return "wait: preflight ..."
+    if not preflight_ok:
+        return "preflight failed: fix it, m mission / q quit"
+    return _flight_hint(view)
+
+
+def _flight_hint(view: FlightView) -> str:
+    """:func:`next_step_hint` once connected with a passed preflight: by phase."""
+    phase = view.phase
+    if phase in ("tracking", "prestream"):
+        return "p pause · l land · x abort"
+    if phase == "paused":
+        return "p resume · l land · x abort"
+    if phase == "takeoff":
+        return "wait: climbing · p hold · x abort"
+    if phase in ("ready", "hold"):
+        return "s start mission · l land · x abort"
+    if phase == "landing":
+        return "wait: landing · x abort"
+    if not view.armed:
+        return "t take off · a arm · q quit"  # (t arms first: see help)
+    return "t take off · l land"
 
 
 class FlightHistory:

@@ -317,7 +317,8 @@ def test_thinning_bounds_the_points_and_keeps_both_ends() -> None:
 def test_a_command_the_operator_cut_short_is_reported_as_interrupted_not_failed() -> None:
     """A take-off cut short by an interrupt is an outcome, no "failed" line (the session's
     command_interrupted event tells it; one a safety action cut short is also notified); a
-    refusal is a failure."""
+    refusal is a failure. The outcomes come as CommandFinished messages, as from the worker."""
+    from gcs.tui.messages import CommandFinished, Job
     from gcs.tui.protocol import CommandInterrupted, CommandRefused
 
     app = GroundStationApp(mission_path=REPO / "missions" / "hover.toml", speed=SPEED)
@@ -333,12 +334,13 @@ def test_a_command_the_operator_cut_short_is_reported_as_interrupted_not_failed(
                 CommandInterrupted("takeoff interrupted: geofence (landed)", False),
                 CommandRefused("not connected: press c first"),
             ):
-                app._finished("takeoff", exc, None, None, False, None)
+                app.post_message(CommandFinished(Job.TAKEOFF, error=exc))
+            await pilot.pause()
             shown = [(e.severity, e.text) for e in app.events[seen:]]
             return shown, notes
 
     shown, notes = asyncio.run(drive())
-    assert shown == [("warning", "takeoff failed: not connected: press c first")]
+    assert shown == [("warning", "take off failed: not connected: press c first")]
     assert "takeoff interrupted: geofence (landed)" in notes
     assert not any("operator land" in n for n in notes)
 

@@ -28,7 +28,8 @@ from gcs.tui.protocol import (
     add_proxies,
     command_table,
 )
-from gcs.tui.session import COMMANDS, LocalSession, Session, SessionAdapter, SessionConfig
+from gcs.tui.local import LocalSession
+from gcs.tui.session import COMMANDS, Session, SessionAdapter, SessionConfig
 
 WAIT_S = 5.0
 
@@ -252,8 +253,8 @@ def test_both_session_sides_implement_the_command_table() -> None:
     names = {c.name for c in COMMANDS}
     protocol_methods = {n for n, v in vars(Session).items()
                         if callable(v) and not n.startswith("_")}
-    # the app's Session protocol = the table + the two cheap UI-thread reads
-    assert protocol_methods == names | {"view", "drain_events"}
+    # the app's Session protocol = the table + the latest view + where its messages go
+    assert protocol_methods == names | {"view", "listen"}
     for spec in COMMANDS:
         local = inspect.signature(getattr(LocalSession, spec.name))
         assert tuple(local.parameters)[1:] == spec.params, spec.name

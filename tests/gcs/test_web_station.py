@@ -194,8 +194,8 @@ def test_the_page_follows_the_stations_mission(tmp_path: Path) -> None:
         def view(self) -> FlightView:
             return FlightView()
 
-        def drain_events(self) -> list:
-            return []
+        def listen(self, post: Any) -> None:
+            pass
 
         def close(self) -> None:
             pass
