@@ -1,7 +1,8 @@
 """Textual terminal ground station (`gcs fly`): panels, plots, operator keys.
 
 The UI never runs the control loop: it drives a :class:`gcs.engine.FlightSession` in a child
-process through :class:`gcs.tui.session.SessionAdapter` and polls its latest snapshot.
+process through :class:`gcs.tui.session.SessionAdapter`, whose state and events reach the app as
+typed messages (:mod:`gcs.tui.messages`).
 """
 
 from __future__ import annotations

@@ -321,9 +321,9 @@ HELP_TEXT = """\
 - **Altitude**: z over vehicle time, flown and reference.
 - **Events**: STATUSTEXT from the vehicle, safety events, mode changes, operator actions.
 
-The control loop runs in its own thread and never waits for the screen, which only polls it
-(4 Hz, plots 2 Hz). The two share one Python process, so the screen is kept light; the
-*missed* count shows whether the loop ever overran its control period.
+The control loop runs in the flight session's own process and never waits for the screen,
+which draws the latest state the session sent (4 Hz, plots 2 Hz); the *missed* count shows
+whether the loop ever overran its control period.
 
 Press Escape to close.
 """

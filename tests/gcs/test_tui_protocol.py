@@ -18,6 +18,7 @@ from typing import Any
 
 import pytest
 
+from gcs.tui.local import LocalSession
 from gcs.tui.protocol import (
     PEER_GONE,
     Command,
@@ -28,7 +29,6 @@ from gcs.tui.protocol import (
     add_proxies,
     command_table,
 )
-from gcs.tui.local import LocalSession
 from gcs.tui.session import COMMANDS, Session, SessionAdapter, SessionConfig
 
 WAIT_S = 5.0

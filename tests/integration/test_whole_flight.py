@@ -248,8 +248,8 @@ def test_gcs_run_against_a_hostile_vehicle(tmp_path, valid_every):
 
 
 def test_tui_session_against_a_hostile_vehicle(tmp_path):
-    from gcs.tui.protocol import CommandRefused
     from gcs.tui.local import LocalSession
+    from gcs.tui.protocol import CommandRefused
     from gcs.tui.view import view_from_snapshot
 
     (port,) = free_udp_ports(1)
