@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -27,6 +28,8 @@ _MSG_ID = {OriginSource.HOME_POSITION: 242, OriginSource.GPS_GLOBAL_ORIGIN: 49}
 _MSG_NAME = {OriginSource.HOME_POSITION: "HOME_POSITION",
              OriginSource.GPS_GLOBAL_ORIGIN: "GPS_GLOBAL_ORIGIN"}
 MAV_CMD_REQUEST_MESSAGE = 512
+#: The bundled sitl-mock's default home (PX4 SITL's): lat, lon (deg), alt (m AMSL).
+MOCK_HOME = (47.397742, 8.545594, 488.0)
 
 
 class OriginError(RuntimeError):
@@ -74,22 +77,52 @@ def read_vehicle_origin(url: str, source: OriginSource, timeout_s: float = 10.0,
         conn.close()
 
 
-def resolve_at_connect(path: str | Path, url: str, timeout_s: float = 10.0,
-                       signing_key: bytes | None = None) -> Mission:
-    """Load the mission at ``path``; when its ``[origin]`` names a vehicle source, read it
-    from the vehicle at ``url`` first (:func:`read_vehicle_origin`) and place the mission's
-    geographic points with it. Raises MissionError (invalid file) or OriginError."""
+def vehicle_source(path: str | Path) -> OriginSource | None:
+    """The vehicle origin the mission at ``path`` asks for (``[origin] source = ...``), or
+    None (a local mission, a fixed origin, or a file :func:`load_mission` will refuse)."""
     import tomllib
 
     try:
         sec = tomllib.loads(Path(path).read_text(encoding="utf-8")).get("origin")
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        return load_mission(path)  # load_mission words the error
+        return None
     src = sec.get("source") if isinstance(sec, dict) else None
     if src not in (OriginSource.HOME_POSITION, OriginSource.GPS_GLOBAL_ORIGIN):
-        return load_mission(path)
-    origin = read_vehicle_origin(url, OriginSource(src), timeout_s, signing_key)
+        return None
+    return OriginSource(src)
+
+
+def resolve_at_connect(path: str | Path, url: str, timeout_s: float = 10.0,
+                       signing_key: bytes | None = None) -> Mission:
+    """Load the mission at ``path``; when its ``[origin]`` names a vehicle source, read it
+    from the vehicle at ``url`` first (:func:`read_vehicle_origin`) and place the mission's
+    geographic points with it. Raises MissionError (invalid file) or OriginError."""
+    src = vehicle_source(path)
+    if src is None:
+        return load_mission(path)  # load_mission words any error
+    origin = read_vehicle_origin(url, src, timeout_s, signing_key)
     return load_mission(path, origin=origin)
+
+
+def mock_home(mock_options: dict[str, Any]) -> GeoPoint:
+    """The bundled sitl-mock's home for these options (``home`` = "LAT,LON,ALT", default
+    PX4 SITL's :data:`MOCK_HOME`): what it reports as HOME_POSITION and GPS_GLOBAL_ORIGIN, so
+    a vehicle-origin mission flown on it is placed there. ValueError for a malformed home."""
+    home = mock_options.get("home")
+    if home is None:
+        return GeoPoint(*MOCK_HOME)
+    return parse_origin_arg(home if isinstance(home, str) else ",".join(map(str, home)))
+
+
+def recorded_origin(summary: dict[str, Any]) -> GeoPoint | None:
+    """The origin a run was flown with, from its summary.json (``origin``), or None."""
+    o = summary.get("origin")
+    if not isinstance(o, dict):
+        return None
+    try:
+        return GeoPoint(float(o["lat"]), float(o["lon"]), float(o["alt"]))
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 def parse_origin_arg(text: str) -> GeoPoint:

@@ -41,9 +41,17 @@ def _load_obstacles(run_dir: Path) -> tuple[list[Any], Any | None]:
     if not path.exists():
         return [], None
     try:
+        import json
+
+        from gcs.geo_origin import recorded_origin, vehicle_source
         from gcs.mission import load_mission
 
-        m = load_mission(path)
+        origin = None
+        if vehicle_source(path) is not None:  # placed at the origin the flight resolved
+            summary = run_dir / "summary.json"
+            if summary.exists():
+                origin = recorded_origin(json.loads(summary.read_text(encoding="utf-8")))
+        m = load_mission(path, origin=origin)
         return list(m.obstacles), m
     except Exception:
         return [], None

@@ -66,18 +66,56 @@ def run(req: RunRequest) -> int:
 
     if is_fleet_document(req.mission):  # a fleet file: one session per vehicle
         return _run_fleet(req)
-    from gcs.mission import MissionError, load_mission
+    if not req.headless:
+        from gcs.geo_origin import vehicle_source
 
-    try:
-        m = load_mission(req.mission)
-    except MissionError as exc:
-        raise BadInput(str(exc)) from None
+        if vehicle_source(req.mission) is not None:
+            raise BadInput(f"{req.mission}: the terminal station does not place a mission at "
+                           "the vehicle's origin yet; fly it with --headless")
+    m = _load(req)
     if not req.headless:
         return _open_station(req, m)
     flight = prepare_headless(req, m)
     from gcs.run_console import fly_on_console
 
     return fly_on_console(flight, req)
+
+
+def _load(req: RunRequest) -> Mission:
+    """The mission; one whose ``[origin]`` is the vehicle's (``source = "home_position"`` /
+    ``"gps_global_origin"``) placed at that origin first: read from the vehicle at
+    ``--connect`` before the flight's link opens, or, on the bundled mock, the mock's home
+    (its ``home`` option; it reports that as both). BadInput for a refused file or an origin
+    the vehicle does not tell."""
+    from gcs.geo_origin import (
+        OriginError,
+        mock_home,
+        read_vehicle_origin,
+        vehicle_source,
+    )
+    from gcs.mission import MissionError, load_mission
+
+    src = vehicle_source(req.mission)
+    try:
+        if src is None:
+            return load_mission(req.mission)
+        if req.connect is None:
+            origin = mock_home(_mock_opts(req))
+        else:
+            key = None
+            if req.signing_key is not None:
+                from gcs.link import LinkError, load_signing_key
+
+                try:
+                    key = load_signing_key(req.signing_key)
+                except LinkError as exc:
+                    raise BadInput(f"error: {exc}") from None
+            origin = read_vehicle_origin(req.connect, src, 10.0, key)
+        return load_mission(req.mission, origin=origin)
+    except MissionError as exc:
+        raise BadInput(str(exc)) from None
+    except (OriginError, ValueError) as exc:
+        raise BadInput(f"{req.mission}: [origin] source = {str(src)!r}: {exc}") from None
 
 
 def _web(req: RunRequest, runs_root: Path) -> Any:

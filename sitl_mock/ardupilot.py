@@ -52,6 +52,7 @@ from .telemetry import (
     ATTITUDE,
     BATTERY_STATUS,
     GLOBAL_POSITION_INT,
+    GPS_GLOBAL_ORIGIN,
     GPS_RAW_INT,
     HEARTBEAT,
     HOME_POSITION,
@@ -746,8 +747,9 @@ class ArduPilotDialect:
         return True
 
     def message_available(self, v: V.Vehicle, msg_id: int) -> bool:
-        """No position (LOCAL_POSITION_NED, HOME_POSITION) before the EKF has GPS."""
-        if msg_id in (LOCAL_POSITION_NED, HOME_POSITION):
+        """No position (LOCAL_POSITION_NED, HOME_POSITION, GPS_GLOBAL_ORIGIN) before the EKF
+        has GPS."""
+        if msg_id in (LOCAL_POSITION_NED, HOME_POSITION, GPS_GLOBAL_ORIGIN):
             return bool(getattr(v, "ekf_ready", True))
         return True
 

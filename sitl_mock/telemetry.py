@@ -30,6 +30,7 @@ HEARTBEAT, SYS_STATUS, SYSTEM_TIME, GPS_RAW_INT = 0, 1, 2, 24
 ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT = 30, 31, 32, 33
 VFR_HUD, ALTITUDE, BATTERY_STATUS, AUTOPILOT_VERSION = 74, 141, 147, 148
 HOME_POSITION, EXTENDED_SYS_STATE = 242, 245
+GPS_GLOBAL_ORIGIN = 49  # on request only: the local frame's origin (the mock's home)
 
 #: Default stream rates (Hz, simulated time). API link ~ PX4 "onboard" mode, GCS ~ "normal".
 DEFAULT_RATES_API: dict[int, float] = {
@@ -195,6 +196,10 @@ class Telemetry:
                 int(round(lat0 * 1e7)), int(round(lon0 * 1e7)), int(alt0 * 1000),
                 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._usec(),
             )
+        if msg_id == GPS_GLOBAL_ORIGIN:  # LOCAL_POSITION_NED is from home: the EKF origin
+            lat0, lon0, alt0 = self.home
+            return mav.gps_global_origin_encode(
+                int(round(lat0 * 1e7)), int(round(lon0 * 1e7)), int(alt0 * 1000), self._usec())
         if msg_id == EXTENDED_SYS_STATE:
             return mav.extended_sys_state_encode(0, v.landed_state())
         if msg_id == AUTOPILOT_VERSION:

@@ -552,6 +552,11 @@ class FlightSession:
         # the flight's clock: "lockstep" (a function of mission, options and seed) or "wall"
         extra.setdefault("clock", "lockstep" if self.lockstep else "wall")
         extra.setdefault("lockstep_grants", int(getattr(self.link, "lockstep_grants", 0) or 0))
+        if self.mission.origin is not None:  # geographic: where local ENU is (resolved)
+            o = self.mission.origin
+            src = self.mission.origin_source
+            extra.setdefault("origin", {"lat": o.lat, "lon": o.lon, "alt": o.alt,
+                                        "source": str(src) if src is not None else "mission"})
         # what solved the NMPC: back-end name, its cached library, the cache dir, any warning
         info = getattr(self.controller, "backend_info", None)
         extra.setdefault("solver_backend", None if info is None else info.as_dict())
