@@ -7,8 +7,11 @@ reported it, written with the summary) and a copy of the mission (mission.toml).
 Tracking metrics (rmse, max error, solve times, u_max, fallbacks) are over the ``track``
 steps; ``min_clearance_m`` over every step (the engine replaces it by the whole flight's).
 
-Every file is written continually (each row/line flushed) so a killed GCS leaves a readable
-record up to the kill. Paper frame (ENU m, rad, FLU m/s) in control.csv; times are vehicle
+Every file is written continually (each row/line written whole, unbuffered) so a killed GCS
+leaves a readable record up to the kill. No write raises into the caller (the control loop):
+on a full disk or a failed write the file ends at its last whole row and takes no more
+(:mod:`mavcommon.guarded_file`), and summary.json's ``record`` section says the record is
+incomplete and where it stopped. Paper frame (ENU m, rad, FLU m/s) in control.csv; times are vehicle
 time in s (``t_vehicle_s`` = time_boot_ms / 1000 of the state, ``t_ref_s`` = reference time,
 0 at the OFFBOARD start: the governed clock s of ``gcs.engine.progress`` for the mission's
 reference), ``t_nominal_s`` = vehicle time since the OFFBOARD start less pauses, ``ref_rate`` =
@@ -24,20 +27,26 @@ the estimate is off).
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import os
 import re
+import sys
+import tempfile
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from controller.frames import wrap_angle
 from gcs.safety import forced_deviation
+from gcs.terminal import BadInput
+from mavcommon.guarded_file import GuardedFile, WriteWatch, write_atomic
 
 if TYPE_CHECKING:
     from gcs.mission import Mission
@@ -67,6 +76,37 @@ def default_run_dir(mission_name: str, root: str | Path = "runs") -> Path:
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")[:-4] + "Z"
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", mission_name) or "mission"
     return Path(root) / f"{stamp}_{safe}"
+
+
+def run_dir_problem(path: str | Path) -> str | None:
+    """Why a run directory cannot be made or written at ``path``, in words (None: it can).
+    Tried, not guessed from permission bits (which root ignores): a probe file is created and
+    removed in ``path``, or, when it does not exist yet, in its nearest existing ancestor
+    (nothing is created)."""
+    p = Path(path)
+    base = p
+    while not base.exists() and base.parent != base:
+        base = base.parent
+    if not base.is_dir():
+        return ("exists and is not a directory" if base == p
+                else f"cannot be created: {base} is not a directory")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".gcs-probe-", dir=base)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+        return f"not writable ({why})" if base == p else f"cannot be created in {base} ({why})"
+    return None
+
+
+def check_run_dir(path: str | Path, what: str) -> None:
+    """:class:`gcs.terminal.BadInput` (``error: <what> <path>: <why>``, exit 2) when no run
+    directory can be written at ``path`` (:func:`run_dir_problem`); called before anything
+    connects or arms."""
+    problem = run_dir_problem(path)
+    if problem is not None:
+        raise BadInput(f"error: {what} {path}: {problem}")
 
 
 def control_columns(obstacle_names: Sequence[str]) -> list[str]:
@@ -157,13 +197,17 @@ class FlightRecord:
         self.obstacles = list(mission.obstacles)
         self.obstacle_names = [o.name or f"obstacle{i}" for i, o in enumerate(self.obstacles)]
         self.u_max = np.asarray(mission.vehicle.model.u_max, dtype=float)
-        (self.dir / "mission.toml").write_text(mission.text, encoding="utf-8")
         self._lock = threading.Lock()
-        self._csv_file: TextIO = open(self.dir / "control.csv", "w", newline="", encoding="utf-8")  # noqa: SIM115
-        self._csv = csv.writer(self._csv_file)
-        self._csv.writerow(control_columns(self.obstacle_names))
-        self._csv_file.flush()
-        self._events_file: TextIO = open(self.dir / "events.jsonl", "a", encoding="utf-8")  # noqa: SIM115
+        #: the latest vehicle time a row or event carried (s): where a failed write happened
+        self._t_vehicle_last: float | None = None
+        #: the run directory's write failures (the tlog's too, once the session attaches it)
+        self.watch = WriteWatch(clock=lambda: self._t_vehicle_last)
+        write_atomic(self.dir / "mission.toml", mission.text.encode("utf-8"), self.watch)
+        self._row_buf = io.StringIO()
+        self._row_csv = csv.writer(self._row_buf)
+        self._csv_file = GuardedFile(self.dir / "control.csv", watch=self.watch)
+        self._write_row(control_columns(self.obstacle_names))
+        self._events_file = GuardedFile(self.dir / "events.jsonl", append=True, watch=self.watch)
         # metrics accumulated over tracking steps
         self._sq_err: list[float] = []
         self._yaw_sq: list[float] = []
@@ -228,8 +272,8 @@ class FlightRecord:
         with self._lock:
             if self._closed:
                 return
-            self._csv.writerow([_fmt(v) for v in values])
-            self._csv_file.flush()
+            self._t_vehicle_last = float(row.t_vehicle_s)
+            self._write_row([_fmt(v) for v in values])
             for i, c in enumerate(clear):
                 self._min_clear[i] = min(self._min_clear[i], c)
             if row.phase != "track":  # a route's step: not part of the tracking metrics
@@ -267,9 +311,22 @@ class FlightRecord:
         ev.update({k: _jsonable(v) for k, v in data.items()})
         with self._lock:
             if not self._closed:
-                self._events_file.write(json.dumps(ev) + "\n")
-                self._events_file.flush()
+                if t_vehicle_s is not None:
+                    self._t_vehicle_last = float(t_vehicle_s)
+                self._events_file.write((json.dumps(ev) + "\n").encode("utf-8"))
         return ev
+
+    def _write_row(self, cells: Sequence[str]) -> None:
+        """One control.csv line (csv quoting, CRLF), written whole or not at all."""
+        self._row_buf.seek(0)
+        self._row_buf.truncate()
+        self._row_csv.writerow(cells)
+        self._csv_file.write(self._row_buf.getvalue().encode("utf-8"))
+
+    @property
+    def complete(self) -> bool:
+        """Every write of the record so far reached the disk (see :attr:`watch`)."""
+        return self.watch.complete
 
     def write_flight_csv(
         self, series: Sequence[tuple[float, str, float, float, float, float]]
@@ -279,12 +336,13 @@ class FlightRecord:
         ``y``, ``z`` (ENU m) and ``min_clearance_m`` (to the nearest obstacle's physical
         surface; empty without obstacles)."""
         path = self.dir / "flight.csv"
-        with open(path, "w", newline="", encoding="utf-8") as fh:
-            w = csv.writer(fh)
-            w.writerow(["t_vehicle_s", "phase", "x", "y", "z", "min_clearance_m"])
-            for t, ph, x, y, z, c in series:
-                w.writerow([_fmt(t), ph, _fmt(x), _fmt(y), _fmt(z),
-                            "" if math.isinf(c) else _fmt(c)])
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(["t_vehicle_s", "phase", "x", "y", "z", "min_clearance_m"])
+        for t, ph, x, y, z, c in series:
+            w.writerow([_fmt(t), ph, _fmt(x), _fmt(y), _fmt(z),
+                        "" if math.isinf(c) else _fmt(c)])
+        write_atomic(path, buf.getvalue().encode("utf-8"), self.watch)
         return path
 
     # ------------------------------------------------------------------ summary
@@ -314,7 +372,12 @@ class FlightRecord:
             }
 
     def write_summary(self, result: str, reason: str, **extra: Any) -> dict[str, Any]:
-        """Write summary.json (atomically: temp file + rename) and return it."""
+        """Write summary.json (atomically: temp file + rename) and return it. Its ``record``
+        section says whether every file of the run directory holds all that was written to it
+        (``complete``; else the first write that failed: file, error, vehicle time). When
+        summary.json itself cannot be written, one line on stderr says so (the run directory
+        then has no summary.json: it never looks complete) and :attr:`summary_written` stays
+        False."""
         if result not in ("completed", "aborted", "failed"):
             raise ValueError(f"result must be completed|aborted|failed, got {result!r}")
         summary: dict[str, Any] = {"result": result, "reason": reason}
@@ -323,10 +386,15 @@ class FlightRecord:
         summary["mission"] = self.mission.name
         summary["written_utc"] = datetime.now(UTC).isoformat(timespec="seconds")
         summary.update({k: _jsonable(v) for k, v in extra.items()})
-        tmp = self.dir / "summary.json.tmp"
-        tmp.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-        tmp.replace(self.dir / "summary.json")
-        self.summary_written = True
+        summary["record"] = self.watch.as_dict()
+        text = json.dumps(summary, indent=2) + "\n"
+        failures = WriteWatch()
+        if write_atomic(self.dir / "summary.json", text.encode("utf-8"), failures):
+            self.summary_written = True
+        else:
+            why = failures.first.error if failures.first is not None else "unknown error"
+            print(f"gcs: {self.dir / 'summary.json'} not written ({why}): the run directory "
+                  "has no summary and its record is incomplete", file=sys.stderr, flush=True)
         return summary
 
     def close(self) -> None:

@@ -162,6 +162,13 @@ def _markdown(rec: RunRecord) -> str:
     result = s.get("result", "unknown (no summary.json: the GCS was killed?)")
     lines.append(f"**Result: {result}** — {s.get('reason', '')}")
     lines.append("")
+    rec_state = s.get("record") or {}
+    if rec_state.get("complete") is False:
+        first = rec_state.get("first_failure") or {}
+        lines.append(f"**Record incomplete**: {first.get('file')} stopped at vehicle time "
+                     f"{first.get('t_vehicle_s')} s ({first.get('error')}); "
+                     f"{rec_state.get('dropped_writes', 0)} writes dropped after it.")
+        lines.append("")
     lines += _figures(s, rec.n)
     lines += _obstacles_section(s, rec.obstacles)
     lines += _whole_flight_section(s)

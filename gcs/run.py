@@ -183,9 +183,9 @@ def _open_station(req: RunRequest, m: Mission) -> int:
 
 def prepare_headless(req: RunRequest, m: Mission) -> HeadlessFlight:
     """The headless flight's inputs checked, in this order: the signing key, the mock options
-    (refused with ``connect``), lockstep against ``speed``, the whole-flight plan (its
-    warnings printed on stderr; refused: BadInput ``mission refused: <phase>: <why>``), the
-    web view."""
+    (refused with ``connect``), lockstep against ``speed``, the run directory (one that
+    cannot be written: ``error: --out DIR: <why>``), the whole-flight plan (its warnings
+    printed on stderr; refused: BadInput ``mission refused: <phase>: <why>``), the web view."""
     key = None
     if req.signing_key is not None:
         from gcs.link import LinkError, load_signing_key
@@ -203,13 +203,14 @@ def prepare_headless(req: RunRequest, m: Mission) -> HeadlessFlight:
     if req.lockstep and req.connect is None:
         mock_opts["lockstep"] = True
     from gcs.plan import plan_report
-    from gcs.record import default_run_dir
+    from gcs.record import check_run_dir, default_run_dir
 
+    run_dir = req.out if req.out is not None else default_run_dir(m.name)
+    check_run_dir(run_dir, "--out" if req.out is not None else "run directory")
     plan = plan_report(m)
     for line in plan.warnings:
         echo(line, err=True)
     if plan.refused(req.strict):
         tag = " (--strict: warnings are errors)" if req.strict and not plan.errors else ""
         raise BadInput(f"mission refused{tag}: {plan.reason(req.strict)}")
-    run_dir = req.out if req.out is not None else default_run_dir(m.name)
     return HeadlessFlight(m, plan, run_dir, key, mock_opts, _web(req, run_dir.parent))

@@ -211,6 +211,8 @@ def _print_result(res: RunResult, console: Console) -> None:
     if s.get("reference_time_lost_s"):
         console.print(f"reference timing: the mission took {s['reference_time_lost_s']:.1f} s "
                       "longer than planned (start ramp, and waiting for the vehicle)")
+    if not res.record_complete:
+        console.print(record_line(s), style="bold red", markup=False)
     by_phase = s.get("min_clearance_by_phase_m") or {}
     if by_phase:
         console.print(
@@ -219,6 +221,19 @@ def _print_result(res: RunResult, console: Console) -> None:
                 f"{ph} {'-' if c is None else f'{c:.2f} m'}" for ph, c in by_phase.items()
             )
         )
+
+
+def record_line(summary: dict[str, Any]) -> str:
+    """One line on an incomplete record: the first write that failed (file, vehicle time,
+    error) and the writes dropped after it; or that summary.json was not written."""
+    rec = summary.get("record") or {}
+    first = rec.get("first_failure")
+    if not first:
+        return "record incomplete: summary.json was not written"
+    t = first.get("t_vehicle_s")
+    at = "before the first vehicle time" if t is None else f"at vehicle time {t:.2f} s"
+    return (f"record incomplete: {first.get('file')} stopped {at} ({first.get('error')}); "
+            f"{rec.get('dropped_writes', 0)} writes dropped after it")
 
 
 def _clearances(summary: dict[str, Any]) -> str:

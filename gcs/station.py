@@ -34,8 +34,9 @@ class StationRequest:
 
 
 def open_station(req: StationRequest) -> int:
-    """Check ``req`` (:class:`BadInput`, one line, nothing started), then run the station
-    until the operator quits; returns its exit code."""
+    """Check ``req`` (:class:`BadInput`, one line, nothing started; a ``runs`` directory that
+    cannot be written refused too), then run the station until the operator quits; returns
+    its exit code."""
     from gcs.bundled_mock import mock_options
 
     if req.signing_key is not None and not req.signing_key.is_file():
@@ -58,7 +59,10 @@ def open_station(req: StationRequest) -> int:
         return fleet_command(req.mission, FleetRequest(
             headless=False, connect=req.connect, out=None, speed=req.speed,
             signing_key=req.signing_key, quiet=False, mock_options=opts, web=req.web))
+    from gcs.record import check_run_dir
     from gcs.tui.app import run_app
+
+    check_run_dir(Path("runs"), "runs directory")  # where the station's flight records go
 
     return int(run_app(req.mission, req.connect, req.signing_key, req.speed, req.missions_dir,
                        opts, web=req.web) or 0)

@@ -11,6 +11,11 @@ whose payloads match message for message in each direction (docs/lockstep.md).
 
 :func:`lockstep_link` yields a connected, engaged :class:`gcs.link.VehicleLink` to such a mock,
 for tests that drive the vehicle themselves (every wait on the link advances its world).
+
+:func:`simulated_full_disk` (from :mod:`mavcommon.guarded_file`) is the full-disk fault: the
+station's record files opened under a directory while it is active share a capacity in bytes,
+and the write that would pass it fails with ENOSPC, as a full disk's does
+(``with simulated_full_disk(out, 100_000): fly_lockstep(mission, out)``; docs/flight-engine.md).
 """
 
 from __future__ import annotations
@@ -25,8 +30,10 @@ from typing import Any
 from gcs.bundled_mock import bundled_mock, mock_options
 from gcs.engine.types import Result
 from gcs.mission import Mission, load_mission
+from mavcommon.guarded_file import simulated_full_disk
 
-__all__ = ["LockstepFlight", "compare_flights", "fly_lockstep", "lockstep_link"]
+__all__ = ["LockstepFlight", "compare_flights", "fly_lockstep", "lockstep_link",
+           "simulated_full_disk"]
 
 
 @dataclass(frozen=True)

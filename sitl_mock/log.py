@@ -16,11 +16,12 @@ Files (all flushed periodically so a killed process leaves data):
 from __future__ import annotations
 
 import csv
+import io
 import json
-import os
 from pathlib import Path
 from typing import Any
 
+from mavcommon.guarded_file import GuardedFile, WriteWatch, write_atomic
 from mavcommon.tlog import TlogWriter
 
 STATE_FIELDS = [
@@ -34,46 +35,58 @@ SETPOINT_FIELDS = [
 
 
 class FlightLog:
-    """Writer for the files above in ``directory`` (created if missing)."""
+    """Writer for the files above in ``directory`` (created if missing). No write raises: on
+    a full disk each file ends at its last whole row or record and takes no more
+    (:mod:`mavcommon.guarded_file`); summary.json's ``log`` section then says which file
+    stopped first, at which simulated time, and the vehicle flies on."""
 
     def __init__(self, directory: str | Path, epoch_start_s: float) -> None:
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.epoch_start_s = epoch_start_s
-        self._state_f = open(self.dir / "state.csv", "w", newline="", encoding="utf-8")  # noqa: SIM115
-        self._sp_f = open(self.dir / "setpoints.csv", "w", newline="", encoding="utf-8")  # noqa: SIM115
-        (self.dir / "traffic.tlog").write_bytes(b"")  # a fresh log per run
-        self._tlog = TlogWriter(self.dir / "traffic.tlog")
-        self._state = csv.writer(self._state_f)
-        self._sp = csv.writer(self._sp_f)
-        self._state.writerow(STATE_FIELDS)
-        self._sp.writerow(SETPOINT_FIELDS)
+        self._t_last: float | None = None
+        self.watch = WriteWatch(clock=lambda: self._t_last)
+        self._state_f = GuardedFile(self.dir / "state.csv", watch=self.watch)
+        self._sp_f = GuardedFile(self.dir / "setpoints.csv", watch=self.watch)
+        self._tlog = TlogWriter(self.dir / "traffic.tlog", append=False)  # a fresh log per run
+        self._tlog.watch(self.watch)
+        self._state_rows: list[list[Any]] = [STATE_FIELDS]
+        self._sp_rows: list[list[Any]] = [SETPOINT_FIELDS]
+        self._buf = io.StringIO()
+        self._csv = csv.writer(self._buf)
         self.closed = False
 
     def state(self, row: list[Any]) -> None:
         """One state.csv row (see STATE_FIELDS)."""
-        self._state.writerow(row)
+        self._state_rows.append(row)
 
     def setpoint(self, row: list[Any]) -> None:
         """One setpoints.csv row (see SETPOINT_FIELDS)."""
-        self._sp.writerow(row)
+        self._sp_rows.append(row)
 
     def frame(self, t_sim: float, raw: bytes) -> None:
         """Append one raw frame to the tlog at simulated time ``t_sim`` (s)."""
+        self._t_last = t_sim
         self._tlog.write_frame(raw, self.epoch_start_s + t_sim)
 
     def flush(self) -> None:
+        """Write the rows given since the last flush (each file's in one write)."""
         if self.closed:
             return
-        for f in (self._state_f, self._sp_f):
-            f.flush()
+        for f, rows in ((self._state_f, self._state_rows), (self._sp_f, self._sp_rows)):
+            if rows:
+                self._buf.seek(0)
+                self._buf.truncate()
+                self._csv.writerows(rows)
+                rows.clear()
+                f.write(self._buf.getvalue().encode("utf-8"))
 
     def write_summary(self, summary: dict[str, Any]) -> None:
-        """Atomically (tmp + rename) write summary.json."""
-        tmp = self.dir / "summary.json.tmp"
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(summary, f, indent=2, sort_keys=True, default=float)
-        os.replace(tmp, self.dir / "summary.json")
+        """Atomically (tmp + rename) write summary.json, with its ``log`` section (complete,
+        the first failed write); a summary that cannot be written is skipped."""
+        summary = dict(summary, log=self.watch.as_dict())
+        text = json.dumps(summary, indent=2, sort_keys=True, default=float)
+        write_atomic(self.dir / "summary.json", text.encode("utf-8"))
 
     def close(self) -> None:
         if self.closed:

@@ -31,6 +31,7 @@ the end of the log; LOG_REQUEST_END stops nothing (nothing streams on); LOG_ERAS
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from controller import frames
+from mavcommon.guarded_file import write_atomic
 
 from .log_formats import DataFlashWriter, ULogWriter
 
@@ -281,9 +283,10 @@ class OnboardLogs:
                          rec.data(), ".ulg" if self.px4 else ".bin")
         self.entries.append(entry)
         self._rec = None
-        if self._out_dir is not None:
-            self._out_dir.mkdir(parents=True, exist_ok=True)
-            (self._out_dir / f"log_{entry.log_id:03d}{entry.suffix}").write_bytes(entry.data)
+        if self._out_dir is not None:  # a full disk costs the file, never the vehicle's loop
+            with contextlib.suppress(OSError):
+                self._out_dir.mkdir(parents=True, exist_ok=True)
+            write_atomic(self._out_dir / f"log_{entry.log_id:03d}{entry.suffix}", entry.data)
 
     # ------------------------------------------------------------------ protocol
     def _entry(self, log_id: int) -> LogEntry | None:

@@ -65,7 +65,9 @@ def finish_flight(session: FlightSession, result: Result, reason: str, start: St
     ok = result == Result.COMPLETED and within
     session.note("result", f"{result}: {reason}", "info" if ok else "critical")
     session.close()
-    return RunResult(result, reason, session.run_dir, summary, start.preflight, within)
+    record_ok = session.record.complete and session.record.summary_written
+    return RunResult(result, reason, session.run_dir, summary, start.preflight, within,
+                     record_ok)
 
 
 def fail_flight(

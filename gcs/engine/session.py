@@ -67,6 +67,7 @@ from gcs.plan import PlanReport
 from gcs.plan.flight import TRANSIT_TOL_M
 from gcs.record import FlightRecord, default_run_dir
 from gcs.safety import Limits, SafetyMonitor
+from mavcommon.tlog import TlogWriter
 
 log = logging.getLogger("gcs.engine")
 
@@ -431,6 +432,9 @@ class FlightSession:
                 on_event=self._on_link_event,
                 **extra,
             )
+            tlog = getattr(self.link, "tlog", None)
+            if isinstance(tlog, TlogWriter):  # its write failures count as the record's
+                tlog.watch(self.record.watch)
             self.link.start()
         return self._proc.connect(self.link, timeout_s)
 
@@ -468,6 +472,7 @@ class FlightSession:
             ap_checks = [
                 PreflightCheck(c.name, c.ok, c.detail, c.blocking) for c in prepared.checks
             ]
+        ap_checks.append(self._record_check())
         st = self.link.telemetry() if self.link is not None else TelemetryState()
         report = preflight_report(
             st,
@@ -491,6 +496,15 @@ class FlightSession:
         if report.ok:
             self._proc.set_phase(Phase.PREFLIGHT_OK)
         return report
+
+    def _record_check(self) -> PreflightCheck:
+        """The flight record is being written (blocking: a disk already full or gone
+        read-only is found before arming, not during the flight)."""
+        first = self.record.watch.first
+        if first is None:
+            return PreflightCheck("record", True, f"flight record: {self.run_dir}")
+        return PreflightCheck("record", False, f"flight record: {first.file} cannot be "
+                              f"written ({first.error})")
 
     def _plan_check(self) -> PreflightCheck:
         """The whole-flight plan (made once, here if ``gcs run`` did not pass it) as a preflight

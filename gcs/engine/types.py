@@ -257,9 +257,12 @@ class RunResult:
     summary: dict[str, Any]
     preflight: PreflightReport | None
     within_limits: bool
+    #: summary.json was written and every file of the run directory holds all that was
+    #: written to it (summary.json's ``record.complete``)
+    record_complete: bool = True
 
     @property
     def exit_code(self) -> ExitCode:
-        """OK for a flight completed within its limits, else FAILED."""
-        ok = self.result == Result.COMPLETED and self.within_limits
+        """OK for a flight completed within its limits with a complete record, else FAILED."""
+        ok = self.result == Result.COMPLETED and self.within_limits and self.record_complete
         return ExitCode.OK if ok else ExitCode.FAILED

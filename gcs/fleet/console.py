@@ -82,10 +82,11 @@ def fleet_command(path: Path, req: FleetRequest) -> int:
     limits and no separation breach, FAILED otherwise; :class:`BadInput` before anything
     starts. Without ``req.headless`` the fleet station runs until the operator quits (its own
     exit code)."""
-    from gcs.record import default_run_dir
+    from gcs.record import check_run_dir, default_run_dir
 
     fleet = load_checked(path, req)
     run_dir = req.out if req.out is not None else default_run_dir(fleet.name)
+    check_run_dir(run_dir, "--out" if req.out is not None else "run directory")
     if not req.headless:
         from gcs.fleet.tui import run_fleet_app
 

@@ -37,6 +37,8 @@ from gcs.engine.types import SessionEvent
 from gcs.fleet.schema import Fleet, SeparationAction, pair_key
 from gcs.fleet.tracks import tlog_separation
 from gcs.link import LinkError
+from gcs.terminal import echo
+from mavcommon.guarded_file import write_atomic
 
 #: Wall period of the separation monitor (s).
 MONITOR_PERIOD_S = 0.02
@@ -67,7 +69,7 @@ class Breach:
 @dataclass
 class FleetRun:
     """The result of a fleet flight: ``exit_code`` 0 only if every vehicle completed within
-    its limits and no pair breached the separation."""
+    its limits, no pair breached the separation and every record is complete."""
 
     run_dir: Path
     summary: dict[str, Any]
@@ -234,8 +236,16 @@ def finish_fleet(flight: Any, results: dict[str, tuple[str, str]]) -> FleetRun:
     summary["clock"] = "wall" if flight.group is None else "lockstep"
     if flight.group is not None:
         summary["lockstep_steps"] = flight.group.steps
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    return FleetRun(run_dir, summary, 0 if ok else 1, results)
+    records = {name: s.record for name, s in flight.sessions.items()}
+    complete = all(r.complete and r.summary_written for r in records.values())
+    summary["record"] = {"complete": complete, "incomplete": sorted(
+        name for name, r in records.items() if not (r.complete and r.summary_written))}
+    text = json.dumps(summary, indent=2) + "\n"
+    if not write_atomic(run_dir / "summary.json", text.encode("utf-8")):
+        complete = False
+        echo(f"gcs: {run_dir / 'summary.json'} not written: the fleet's run directory has no "
+             "summary and its record is incomplete", err=True)
+    return FleetRun(run_dir, summary, 0 if ok and complete else 1, results)
 
 
 def fleet_summary(

@@ -35,7 +35,7 @@ def fly_identification(
     from gcs.engine.excitation import fly_excitation
     from gcs.link import LockstepMismatch
     from gcs.mission import MissionError, load_mission
-    from gcs.record import default_run_dir
+    from gcs.record import check_run_dir, default_run_dir
 
     try:
         mission = load_mission(mission_path)
@@ -50,6 +50,7 @@ def fly_identification(
     if lockstep and connect is None:
         mock_opts["lockstep"] = True
     run_dir = out if out is not None else default_run_dir(mission.name + "_identify")
+    check_run_dir(run_dir, "--out" if out is not None else "run directory")
     console = Console(stderr=True)
 
     def on_event(ev: SessionEvent) -> None:

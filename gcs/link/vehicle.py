@@ -250,8 +250,12 @@ class VehicleLink:
     def now_wall(self) -> float:
         """This link's "now" for wall-time rules (monotonic s): the wall clock, or in
         lockstep the arrival of the last reply (the world stood still since then, so a
-        stalled or busy station never makes the state look old)."""
-        return time.monotonic() if self._ls is None else self._ls.reply_wall
+        stalled or busy station never makes the state look old), until the lockstep vehicle
+        is found dead: then the wall clock again (its world is gone, not standing still, so
+        every wall-time bound on a wait expires instead of waiting on a frozen clock)."""
+        if self._ls is None or self._ls.dead:
+            return time.monotonic()
+        return self._ls.reply_wall
 
     def engage_lockstep(self, timeout_wall_s: float = 2.0) -> None:
         """Start the vehicle's world on this link's grants (after :meth:`wait_heartbeat`).
@@ -289,11 +293,16 @@ class VehicleLink:
             self._ls.sent()
 
     def _lockstep_dead(self) -> None:
+        """The lockstep vehicle stopped replying: link lost (said once; every later wait on
+        the dead clock returns at once)."""
         with self._cond:
-            if not self._state.link_lost:
+            first = not self._state.link_lost
+            if first:
                 self._state = telemetry.apply(self._state, {"link_lost": True})
             self._cond.notify_all()
             self._pos_cond.notify_all()
+        if not first:
+            return
         self._emit(
             "link_lost",
             f"lockstep: no reply from the vehicle for {self._ls.dead_wall_s if self._ls else 0:.0f}"
