@@ -10,10 +10,11 @@ Every error is a :class:`MissionError` whose text is one line: ``FILE: key.path:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 import numpy as np
 from pydantic import Field, ValidationError, field_validator, model_validator
@@ -59,6 +60,8 @@ from gcs.validation import (
 
 Vec4 = Annotated[list[float], Field(min_length=4, max_length=4)]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+T = TypeVar("T")
 
 #: what ends an unknown key's message
 SCHEMA = "the mission schema; see missions/README.md"
@@ -445,43 +448,67 @@ def parse_mission(
     except ValidationError as exc:  # the [origin] table itself
         raise error_from(exc, data.get("origin"), path, MissionError, SCHEMA, "origin") from None
     doc = validate(MissionFile, data, path, MissionError, SCHEMA)
+    model = _built(path, "vehicle", doc.vehicle.to_model)
+    reference = _built(path, "trajectory", doc.trajectory.to_reference)
+    config = _built(path, "controller", doc.controller.to_config)
+    v = doc.vehicle
+    return Mission(
+        name=doc.name,
+        description=doc.description,
+        path=path,
+        text=text,
+        vehicle=VehicleSpec(model, v.takeoff_altitude, v.takeoff_speed, v.land_speed, v.delay),
+        reference=reference,
+        trajectory_type=doc.trajectory.type,
+        obstacles=[
+            Obstacle(tuple(o.center), o.radius, o.safety_radius, o.shape, o.name or f"obstacle{i}")
+            for i, o in enumerate(doc.obstacles)
+        ],
+        controller=config,
+        safety=_safety_limits(doc, model, config.delta),
+        plan=_flight_plan(doc, path, reference),
+        estimation=_estimation(doc, path),
+        origin=origin,
+        origin_source=source,
+        rally=tuple((r.point[0], r.point[1], r.point[2]) for r in doc.rally),
+    )
+
+
+def _built(path: Path, key: str, build: Callable[[], T]) -> T:
+    """``build()``, its ValueError as the MissionError of section ``key``."""
     try:
-        model = doc.vehicle.to_model()
+        return build()
     except ValueError as exc:
-        raise MissionError(path, "vehicle", str(exc)) from None
-    try:
-        reference = doc.trajectory.to_reference()
-    except ValueError as exc:
-        raise MissionError(path, "trajectory", str(exc)) from None
-    try:
-        config = doc.controller.to_config()
-    except ValueError as exc:
-        raise MissionError(path, "controller", str(exc)) from None
-    obstacles = [
-        Obstacle(tuple(o.center), o.radius, o.safety_radius, o.shape, o.name or f"obstacle{i}")
-        for i, o in enumerate(doc.obstacles)
-    ]
-    if doc.plan.duration is not None:
-        track = doc.plan.duration
-    elif doc.plan.laps is not None:
+        raise MissionError(path, key, str(exc)) from None
+
+
+def _track_duration(doc: MissionFile, path: Path, reference: Reference) -> float:
+    """Tracking time (s): [plan] duration, laps x the lap, or one lap; at least delta."""
+    plan, kind = doc.plan, doc.trajectory.type
+    if plan.duration is not None:
+        track = plan.duration
+    elif plan.laps is not None:
         if not reference.duration:
             raise MissionError(
-                path,
-                "plan.laps",
-                f"trajectory '{doc.trajectory.type}' has no lap length; use plan.duration",
+                path, "plan.laps", f"trajectory '{kind}' has no lap length; use plan.duration"
             )
-        track = doc.plan.laps * reference.duration
+        track = plan.laps * reference.duration
     elif reference.duration:
         track = reference.duration
     else:
-        raise MissionError(
-            path, "plan.duration", f"needed for trajectory '{doc.trajectory.type}' (s)"
-        )
+        raise MissionError(path, "plan.duration", f"needed for trajectory '{kind}' (s)")
     if track < doc.controller.delta:
         raise MissionError(path, "plan.duration", f"tracking time {track} s is shorter than delta")
-    s = doc.safety
-    land_at = None if doc.plan.land_at is None else (doc.plan.land_at[0], doc.plan.land_at[1])
-    if land_at is not None and not all(
+    return track
+
+
+def _land_at(doc: MissionFile, path: Path) -> tuple[float, float] | None:
+    """[plan] land_at (ENU m), inside the geofence box horizontally."""
+    s, at = doc.safety, doc.plan.land_at
+    if at is None:
+        return None
+    land_at = (at[0], at[1])
+    if not all(
         lo < v < hi
         for v, lo, hi in zip(land_at, s.geofence_min[:2], s.geofence_max[:2], strict=True)
     ):
@@ -491,46 +518,40 @@ def parse_mission(
             f"{list(land_at)} is outside the geofence (x in [{s.geofence_min[0]:g}, "
             f"{s.geofence_max[0]:g}], y in [{s.geofence_min[1]:g}, {s.geofence_max[1]:g}] m)",
         )
-    return Mission(
-        name=doc.name,
-        description=doc.description,
-        path=path,
-        text=text,
-        vehicle=VehicleSpec(
-            model, doc.vehicle.takeoff_altitude, doc.vehicle.takeoff_speed,
-            doc.vehicle.land_speed, doc.vehicle.delay,
+    return land_at
+
+
+def _flight_plan(doc: MissionFile, path: Path, reference: Reference) -> FlightPlan:
+    """[plan] as the engine flies it (governor thresholds in metres of tracking error)."""
+    plan, e_max = doc.plan, doc.safety.max_tracking_error
+    return FlightPlan(
+        _track_duration(doc, path, reference), plan.hold_s, plan.land, _land_at(doc, path),
+        plan.clearance_margin,
+        TimingSpec(
+            start_ramp_s=plan.start_ramp_s,
+            governor=plan.governor,
+            error_start_m=plan.governor_error_start * e_max,
+            error_full_m=plan.governor_error_full * e_max,
+            min_rate=plan.governor_min_rate,
+            slew_per_s=plan.governor_slew,
+            measure=plan.governor_measure,
         ),
-        reference=reference,
-        trajectory_type=doc.trajectory.type,
-        obstacles=obstacles,
-        controller=config,
-        safety=SafetyLimits(
-            np.array(s.geofence_min),
-            np.array(s.geofence_max),
-            s.max_altitude,
-            s.max_tracking_error,
-            s.telemetry_timeout_s,
-            s.abort_action,
-            tuple(f.to_fence(i) for i, f in enumerate(doc.fences)),
-            float(s.fence_margin),
-            _stop_time(model, config.delta),
-        ),
-        plan=FlightPlan(
-            track, doc.plan.hold_s, doc.plan.land, land_at, doc.plan.clearance_margin,
-            TimingSpec(
-                start_ramp_s=doc.plan.start_ramp_s,
-                governor=doc.plan.governor,
-                error_start_m=doc.plan.governor_error_start * s.max_tracking_error,
-                error_full_m=doc.plan.governor_error_full * s.max_tracking_error,
-                min_rate=doc.plan.governor_min_rate,
-                slew_per_s=doc.plan.governor_slew,
-                measure=doc.plan.governor_measure,
-            ),
-        ),
-        estimation=_estimation(doc, path),
-        origin=origin,
-        origin_source=source,
-        rally=tuple((r.point[0], r.point[1], r.point[2]) for r in doc.rally),
+    )
+
+
+def _safety_limits(doc: MissionFile, model: QuadModel, delta: float) -> SafetyLimits:
+    """[safety] and [[fences]] as the safety monitor applies them."""
+    s = doc.safety
+    return SafetyLimits(
+        np.array(s.geofence_min),
+        np.array(s.geofence_max),
+        s.max_altitude,
+        s.max_tracking_error,
+        s.telemetry_timeout_s,
+        s.abort_action,
+        tuple(f.to_fence(i) for i, f in enumerate(doc.fences)),
+        float(s.fence_margin),
+        _stop_time(model, delta),
     )
 
 

@@ -367,54 +367,8 @@ def parse_fleet(text: str, path: str | Path = "<fleet>") -> Fleet:
     MissionError (one line naming the fleet file and key path)."""
     path = Path(path)
     doc = validate(FleetFile, parse_toml(text, path, MissionError), path, MissionError, SCHEMA)
-    vehicles: list[FleetVehicle] = []
-    seen_names: dict[str, int] = {}
-    seen_sysids: dict[int, int] = {}
-    for i, v in enumerate(doc.vehicles):
-        if v.name in seen_names:
-            raise MissionError(
-                path, f"vehicles[{i}].name", f"{v.name!r} is already vehicles[{seen_names[v.name]}]"
-            )
-        seen_names[v.name] = i
-        sysid = v.sysid if v.sysid is not None else i + 1
-        if sysid in seen_sysids:
-            raise MissionError(
-                path,
-                f"vehicles[{i}].sysid",
-                f"system id {sysid} is already used by vehicles[{seen_sysids[sysid]}]"
-                + (" (the default is index + 1)" if v.sysid is None else ""),
-            )
-        seen_sysids[sysid] = i
-        if v.mission is not None:
-            mdoc, source_path = _file_mission_doc(path, i, doc.name, v, doc.obstacles)
-            source = str(source_path)
-            n_own = len(mdoc["obstacles"]) - len(doc.obstacles)
-        else:
-            mdoc = _inline_mission_doc(doc.name, v, doc.obstacles)
-            source, n_own = "inline", 0
-        mtext = tomli_w.dumps(mdoc)
-        try:
-            mission = parse_mission(mtext, path)
-        except MissionError as exc:
-            key = exc.key
-            if key.startswith("obstacles[") and n_own == 0:
-                pass  # the shared obstacles keep their own key path
-            else:
-                key = f"vehicles[{i}]." + key if key else f"vehicles[{i}]"
-            raise MissionError(path, key, exc.message) from None
-        mission = _common_clock(mission)
-        vehicles.append(
-            FleetVehicle(
-                i,
-                v.name,
-                v.connection,
-                sysid,
-                np.asarray(v.home, dtype=float),
-                mission,
-                source,
-                v.autopilot or MockDialect.PX4,
-            )
-        )
+    sysids = _sysids(doc, path)
+    vehicles = [_vehicle(doc, path, i, v, sysids[i]) for i, v in enumerate(doc.vehicles)]
     fs = doc.fleet
     for a, b in itertools.combinations(vehicles, 2):
         d = float(np.linalg.norm(a.home[:2] - b.home[:2]))
@@ -444,6 +398,52 @@ def parse_fleet(text: str, path: str | Path = "<fleet>") -> Fleet:
         neighbour_shape=fs.neighbour_shape,
         yielding=fs.yielding,
         neighbour_lambda=fs.neighbour_lambda,
+    )
+
+
+def _sysids(doc: FleetFile, path: Path) -> list[int]:
+    """Every vehicle's system id (default index + 1); names and ids must be distinct."""
+    seen_names: dict[str, int] = {}
+    seen_sysids: dict[int, int] = {}
+    for i, v in enumerate(doc.vehicles):
+        if v.name in seen_names:
+            raise MissionError(
+                path, f"vehicles[{i}].name", f"{v.name!r} is already vehicles[{seen_names[v.name]}]"
+            )
+        seen_names[v.name] = i
+        sysid = v.sysid if v.sysid is not None else i + 1
+        if sysid in seen_sysids:
+            raise MissionError(
+                path,
+                f"vehicles[{i}].sysid",
+                f"system id {sysid} is already used by vehicles[{seen_sysids[sysid]}]"
+                + (" (the default is index + 1)" if v.sysid is None else ""),
+            )
+        seen_sysids[sysid] = i
+    return list(seen_sysids)
+
+
+def _vehicle(doc: FleetFile, path: Path, i: int, v: FleetVehicleSection,
+             sysid: int) -> FleetVehicle:
+    """Vehicle ``i`` with its mission in its local frame; a mission error carries the fleet
+    file's key path (the shared obstacles keep their own)."""
+    if v.mission is not None:
+        mdoc, source_path = _file_mission_doc(path, i, doc.name, v, doc.obstacles)
+        source = str(source_path)
+        n_own = len(mdoc["obstacles"]) - len(doc.obstacles)
+    else:
+        mdoc = _inline_mission_doc(doc.name, v, doc.obstacles)
+        source, n_own = "inline", 0
+    try:
+        mission = parse_mission(tomli_w.dumps(mdoc), path)
+    except MissionError as exc:
+        key = exc.key
+        if not (key.startswith("obstacles[") and n_own == 0):
+            key = f"vehicles[{i}]." + key if key else f"vehicles[{i}]"
+        raise MissionError(path, key, exc.message) from None
+    return FleetVehicle(
+        i, v.name, v.connection, sysid, np.asarray(v.home, dtype=float), _common_clock(mission),
+        source, v.autopilot or MockDialect.PX4,
     )
 
 
