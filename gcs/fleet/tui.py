@@ -9,8 +9,11 @@ Keys: ``c`` connect + preflight (starts the bundled mocks), ``t`` take off (one 
 ``q`` quit (aborts airborne vehicles and waits until they are down).
 
 The flight (:class:`gcs.fleet.flight.FleetFlight`) runs in this process: its commands on one
-worker thread, in order; every vehicle's control loop on its own thread (as headless); the
-screen polls snapshots at 4 Hz.
+worker thread, in order; every vehicle's control loop on its own thread (as headless). Event-log
+lines reach the app as typed messages (:class:`VehicleEvent` from the vehicles' sessions,
+:class:`StationNote` from the command worker and the keys), posted thread-safely and written by
+their ``on_...`` handlers; the rows and the top view are drawn from the flight's snapshots at
+4 Hz.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from typing import Any
 import numpy as np
 from textual.app import App, ComposeResult
 from textual.binding import Binding
+from textual.message import Message
 from textual.widgets import DataTable, Footer, Header, RichLog, Static
 from textual_plotext import PlotextPlot
 
@@ -36,6 +40,23 @@ from gcs.fleet.schema import Fleet
 from gcs.tui.view import circle_xy, equal_aspect_limits, thin
 
 COLOURS = ["cyan", "magenta", "green", "yellow", "blue", "red", "white", "orange"]
+
+
+class VehicleEvent(Message):
+    """An engine event of the vehicle ``name`` (its session's :class:`SessionEvent`)."""
+
+    def __init__(self, name: str, event: SessionEvent) -> None:
+        super().__init__()
+        self.name = name
+        self.event = event
+
+
+class StationNote(Message):
+    """A line of the station's own (queued, done, FAILED, ABORT, quit, the web view's URL)."""
+
+    def __init__(self, text: str) -> None:
+        super().__init__()
+        self.text = text
 
 
 class FleetTopView(PlotextPlot):
@@ -117,7 +138,6 @@ class FleetApp(App[int]):
         self.flight = FleetFlight(fleet, run_dir, time_scale=time_scale,
                                   mock_options=mock_options, on_event=self._event)
         self.all_selected = True
-        self._events: queue.Queue[tuple[str, SessionEvent | str]] = queue.Queue()
         self._jobs: queue.Queue[tuple[str, Callable[[], Any]] | None] = queue.Queue()
         self._busy = ""
         self._worker = threading.Thread(target=self._work, name="fleet-tui-commands",
@@ -151,7 +171,7 @@ class FleetApp(App[int]):
             self._web_stack.enter_context(serving(
                 self.web, fleet_sources(lambda: self.flight), title=self.fleet.name,
                 separation_m=self.fleet.min_separation,
-                say=lambda line: self._events.put(("*", line))))
+                say=self._note))
         self.set_interval(1.0 / self.POLL_HZ, self._poll)
         self._poll()
 
@@ -166,7 +186,7 @@ class FleetApp(App[int]):
 
     def _submit(self, what: str, fn: Callable[[], Any]) -> None:
         self._jobs.put((what, fn))
-        self._events.put(("*", f"queued: {what}"))
+        self._note(f"queued: {what}")
 
     def _work(self) -> None:
         while (item := self._jobs.get()) is not None:
@@ -174,15 +194,28 @@ class FleetApp(App[int]):
             self._busy = what
             try:
                 fn()
-                self._events.put(("*", f"done: {what}"))
+                self._note(f"done: {what}")
             except Exception as exc:
-                self._events.put(("*", f"FAILED: {what}: {exc}"))
+                self._note(f"FAILED: {what}: {exc}")
             finally:
                 self._busy = ""
 
+    def _note(self, text: str) -> None:
+        """A station line for the log (from any thread)."""
+        self.post_message(StationNote(text))
+
     def _event(self, name: str, ev: SessionEvent) -> None:
+        """The flight's event callback (a vehicle's session thread)."""
         if ev.kind != EventKind.SAFETY_FALLBACK:
-            self._events.put((name, ev))
+            self.post_message(VehicleEvent(name, ev))
+
+    def on_station_note(self, message: StationNote) -> None:
+        self.query_one("#events", RichLog).write(f"[fleet] {message.text}")
+
+    def on_vehicle_event(self, message: VehicleEvent) -> None:
+        ev = message.event
+        t = f"{ev.t_vehicle_s:7.2f}" if ev.t_vehicle_s is not None else "      -"
+        self.query_one("#events", RichLog).write(f"{t} {message.name}: {ev.kind}: {ev.message}")
 
     def action_connect(self) -> None:
         if self.opened:
@@ -210,7 +243,7 @@ class FleetApp(App[int]):
 
     def action_abort(self) -> None:
         """Every vehicle, at once, no confirmation."""
-        self._events.put(("*", "ABORT: every vehicle holds, then lands"))
+        self._note("ABORT: every vehicle holds, then lands")
         self.flight.abort(reason="operator abort (fleet)")
 
     def action_toggle_all(self) -> None:
@@ -226,7 +259,7 @@ class FleetApp(App[int]):
                 self.flight.abort(reason="operator quit")
                 self.flight.wait_landed()
 
-        self._events.put(("*", "quit: landing airborne vehicles first"))
+        self._note("quit: landing airborne vehicles first")
         threading.Thread(target=lambda: (down(), self.call_from_thread(self.exit, 0)),
                          daemon=True).start()
 
@@ -239,17 +272,6 @@ class FleetApp(App[int]):
 
     # ------------------------------------------------------------------ view
     def _poll(self) -> None:
-        log = self.query_one("#events", RichLog)
-        while True:
-            try:
-                name, ev = self._events.get_nowait()
-            except queue.Empty:
-                break
-            if isinstance(ev, str):
-                log.write(f"[fleet] {ev}")
-            else:
-                t = f"{ev.t_vehicle_s:7.2f}" if ev.t_vehicle_s is not None else "      -"
-                log.write(f"{t} {name}: {ev.kind}: {ev.message}")
         table = self.query_one("#rows", DataTable)
         snaps = self.flight.snapshots()
         positions: dict[str, np.ndarray | None] = {}
