@@ -14,35 +14,18 @@ import enum
 import math
 from dataclasses import dataclass
 
-
-class MissionType(enum.IntEnum):
-    """MAV_MISSION_TYPE."""
-
-    MISSION = 0
-    FENCE = 1
-    RALLY = 2
-    ALL = 255
-
-
-class Result(enum.IntEnum):
-    """MAV_MISSION_RESULT (the MISSION_ACK ``type``)."""
-
-    ACCEPTED = 0
-    ERROR = 1
-    UNSUPPORTED_FRAME = 2
-    UNSUPPORTED = 3
-    NO_SPACE = 4
-    INVALID = 5
-    INVALID_PARAM1 = 6
-    INVALID_PARAM2 = 7
-    INVALID_PARAM3 = 8
-    INVALID_PARAM4 = 9
-    INVALID_PARAM5_X = 10
-    INVALID_PARAM6_Y = 11
-    INVALID_PARAM7 = 12
-    INVALID_SEQUENCE = 13
-    DENIED = 14
-    OPERATION_CANCELLED = 15
+from mavcommon.mission import (
+    FRAME_GLOBAL,
+    FRAME_GLOBAL_INT,
+    FRAME_GLOBAL_REL,
+    FRAME_GLOBAL_REL_INT,
+    FRAME_MISSION,
+    GLOBAL_FRAMES,
+    RELATIVE_FRAMES,
+    MissionItem,
+    MissionType,
+)
+from mavcommon.mission import MissionResult as Result
 
 
 class Style(enum.Enum):
@@ -52,11 +35,6 @@ class Style(enum.Enum):
     ARDUPILOT = "ardupilot"
 
 
-# MAV_FRAME
-FRAME_GLOBAL, FRAME_MISSION, FRAME_GLOBAL_REL = 0, 2, 3
-FRAME_GLOBAL_INT, FRAME_GLOBAL_REL_INT, FRAME_TERRAIN, FRAME_TERRAIN_INT = 5, 6, 10, 11
-GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
-RELATIVE_FRAMES = frozenset({FRAME_GLOBAL_REL, FRAME_GLOBAL_REL_INT})
 
 # MAV_CMD
 NAV_WAYPOINT, NAV_LOITER_TIME, NAV_RTL, NAV_LAND, NAV_TAKEOFF = 16, 19, 20, 21, 22
@@ -124,21 +102,8 @@ ARDUPILOT_RULES = MissionRules(
     retry_s=1.0, timeout_s=8.0)
 
 
-@dataclass(frozen=True)
-class WireItem:
-    """One item as a mission store keeps it: ``x``/``y`` degE7 in a global frame (the
-    integer of param5/param6 in MAV_FRAME_MISSION), ``z`` m per the frame."""
-
-    command: int
-    frame: int
-    params: tuple[float, float, float, float]
-    x: int
-    y: int
-    z: float
-    autocontinue: int = 1
-
-
-def check_item(rules: MissionRules, mtype: MissionType, item: WireItem, int_form: bool) -> Result:
+def check_item(rules: MissionRules, mtype: MissionType, item: MissionItem,
+               int_form: bool) -> Result:
     """Whether the autopilot takes ``item`` into a ``mtype`` upload (``int_form``: it came as
     MISSION_ITEM_INT). PX4 checks the frame against the command; ArduPilot checks each
     store's own rules."""
@@ -151,7 +116,7 @@ def check_item(rules: MissionRules, mtype: MissionType, item: WireItem, int_form
     return _check_ap_mission(item)
 
 
-def _check_px4(mtype: MissionType, item: WireItem, int_form: bool) -> Result:
+def _check_px4(mtype: MissionType, item: MissionItem, int_form: bool) -> Result:
     global_frames = {FRAME_GLOBAL, FRAME_GLOBAL_REL} | (
         {FRAME_GLOBAL_INT, FRAME_GLOBAL_REL_INT} if int_form else set())
     if item.frame in global_frames:
@@ -170,7 +135,7 @@ def _check_px4(mtype: MissionType, item: WireItem, int_form: bool) -> Result:
     return Result.ACCEPTED
 
 
-def _check_ap_mission(item: WireItem) -> Result:
+def _check_ap_mission(item: MissionItem) -> Result:
     if item.command not in AP_COMMANDS:
         return Result.UNSUPPORTED
     for i, p in enumerate(item.params):
@@ -181,7 +146,7 @@ def _check_ap_mission(item: WireItem) -> Result:
     return Result.ACCEPTED
 
 
-def _check_ap_fence(item: WireItem) -> Result:
+def _check_ap_fence(item: MissionItem) -> Result:
     if item.frame not in GLOBAL_FRAMES:
         return Result.UNSUPPORTED_FRAME
     if not math.isfinite(item.params[0]):
@@ -193,7 +158,7 @@ def _check_ap_fence(item: WireItem) -> Result:
     return Result.ACCEPTED
 
 
-def _check_ap_rally(item: WireItem) -> Result:
+def _check_ap_rally(item: MissionItem) -> Result:
     if item.command != RALLY_POINT:
         return Result.UNSUPPORTED
     if item.frame not in RELATIVE_FRAMES:
@@ -207,7 +172,7 @@ def _check_ap_rally(item: WireItem) -> Result:
     return Result.ACCEPTED
 
 
-def fence_consistent(items: list[WireItem]) -> bool:
+def fence_consistent(items: list[MissionItem]) -> bool:
     """ArduPilot's check when a fence upload completes: every polygon is a run of at least
     3 vertices of the same command, each carrying the run's length in param1."""
     i = 0

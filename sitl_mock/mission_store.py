@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from .mission_rules import (
+from mavcommon.mission import (
     FRAME_GLOBAL,
     FRAME_GLOBAL_INT,
     FRAME_GLOBAL_REL,
@@ -38,15 +38,14 @@ from .mission_rules import (
     FRAME_MISSION,
     FRAME_TERRAIN,
     FRAME_TERRAIN_INT,
-    NAV_WAYPOINT,
     RELATIVE_FRAMES,
-    MissionRules,
+    MissionItem,
     MissionType,
-    Result,
-    WireItem,
-    check_item,
-    fence_consistent,
+    item_from_message,
 )
+from mavcommon.mission import MissionResult as Result
+
+from .mission_rules import NAV_WAYPOINT, MissionRules, check_item, fence_consistent
 
 SEV_CRITICAL, SEV_WARNING, SEV_INFO = 2, 4, 6
 #: MISSION_CURRENT period (simulated s)
@@ -68,7 +67,7 @@ class _Transfer:
     count: int
     upload: bool
     next_seq: int = 0
-    staged: list[WireItem] = field(default_factory=list)
+    staged: list[MissionItem] = field(default_factory=list)
     last_recv: float = 0.0
     last_sent: float = 0.0
 
@@ -78,19 +77,6 @@ class _Transfer:
 
 def _mtype(m: Any) -> int:
     return int(getattr(m, "mission_type", 0))
-
-
-def _item_from(m: Any) -> WireItem:
-    """A received MISSION_ITEM(_INT) as the store keeps it (float lat/lon -> degE7)."""
-    x, y = m.x, m.y
-    if m.get_type() == "MISSION_ITEM":
-        if int(m.frame) == FRAME_MISSION:
-            x, y = int(round(x)), int(round(y))
-        else:
-            x, y = int(round(x * 1e7)), int(round(y * 1e7))
-    return WireItem(int(m.command), int(m.frame),
-                    (float(m.param1), float(m.param2), float(m.param3), float(m.param4)),
-                    int(x), int(y), float(m.z), int(m.autocontinue))
 
 
 class MissionStore:
@@ -108,7 +94,7 @@ class MissionStore:
         self._say = say
         self._home = home
         self._links = links
-        self.items: dict[MissionType, list[WireItem]] = {t: [] for t in STORED_TYPES}
+        self.items: dict[MissionType, list[MissionItem]] = {t: [] for t in STORED_TYPES}
         self.current_seq = 0
         #: transfers in progress: PX4 at most one (of any type), ArduPilot one upload per type
         self.transfers: dict[MissionType, _Transfer] = {}
@@ -288,7 +274,7 @@ class MissionStore:
     def _take_item(self, tr: _Transfer, m: Any) -> None:
         """Check and keep the item of sequence ``tr.next_seq``; ask for the next one or
         finish."""
-        item = _item_from(m)
+        item = item_from_message(m)
         if m.get_type() == "MISSION_ITEM":
             self._count("float_items")
         result = check_item(self.rules, tr.mtype, item, m.get_type() == "MISSION_ITEM_INT")
@@ -420,10 +406,10 @@ class MissionStore:
             msg = link.mav.mission_item_encode(*args, item.x * scale, item.y * scale, z, int(mtype))
         self._emit(link, msg)
 
-    def _read(self, mtype: MissionType, seq: int) -> WireItem:
+    def _read(self, mtype: MissionType, seq: int) -> MissionItem:
         if self.rules.home_is_item_zero and mtype is MissionType.MISSION and seq == 0:
             lat, lon, alt = self._home()
-            return WireItem(NAV_WAYPOINT, FRAME_GLOBAL, (0.0, 0.0, 0.0, 0.0),
+            return MissionItem(NAV_WAYPOINT, FRAME_GLOBAL, (0.0, 0.0, 0.0, 0.0),
                             int(round(lat * 1e7)), int(round(lon * 1e7)), float(alt))
         return self.items[mtype][seq]
 
@@ -538,4 +524,4 @@ class MissionStore:
                 "events": dict(sorted(self.stats.items()))}
 
 
-__all__ = ["MissionStore", "MissionType", "Result", "WireItem"]
+__all__ = ["MissionStore", "MissionType", "Result", "MissionItem"]

@@ -19,37 +19,26 @@ global frame, ``z`` m per the frame.
 
 from __future__ import annotations
 
-import enum
 import math
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from gcs.link.wire import mavlink
+from mavcommon.mission import (
+    MissionItem,
+    MissionResult,
+    MissionType,
+    item_from_message,
+)
 
 if TYPE_CHECKING:
     from gcs.link.vehicle import VehicleLink
 
-FRAME_MISSION = 2
 HOME_POSITION_ID = 242
 
-
-class MissionType(enum.IntEnum):
-    """MAV_MISSION_TYPE of the three lists."""
-
-    MISSION = 0
-    FENCE = 1
-    RALLY = 2
-    ALL = 255
-
-
 #: MAV_MISSION_RESULT names (MISSION_ACK ``type``).
-RESULT_NAMES = {0: "ACCEPTED", 1: "ERROR", 2: "UNSUPPORTED_FRAME", 3: "UNSUPPORTED",
-                4: "NO_SPACE", 5: "INVALID", 6: "INVALID_PARAM1", 7: "INVALID_PARAM2",
-                8: "INVALID_PARAM3", 9: "INVALID_PARAM4", 10: "INVALID_PARAM5_X",
-                11: "INVALID_PARAM6_Y", 12: "INVALID_PARAM7", 13: "INVALID_SEQUENCE",
-                14: "DENIED", 15: "OPERATION_CANCELLED"}
+RESULT_NAMES = {r.value: r.name for r in MissionResult}
 
 
 class MissionProtocolError(RuntimeError):
@@ -70,39 +59,6 @@ class MissionRefused(MissionProtocolError):
     @property
     def result_name(self) -> str:
         return RESULT_NAMES.get(self.result, str(self.result))
-
-
-@dataclass(frozen=True)
-class MissionItem:
-    """One item: MAV_CMD ``command``, MAV_FRAME ``frame``, ``params`` p1..p4, ``x``/``y``
-    (degE7 in a global frame; the integers of p5/p6 in MAV_FRAME_MISSION), ``z`` (m)."""
-
-    command: int
-    frame: int
-    params: tuple[float, float, float, float]
-    x: int
-    y: int
-    z: float
-    autocontinue: int = 1
-
-    @property
-    def lat(self) -> float:
-        return self.x / 1e7
-
-    @property
-    def lon(self) -> float:
-        return self.y / 1e7
-
-
-def item_from_message(m: Any) -> MissionItem:
-    """A MISSION_ITEM_INT or (float degrees) MISSION_ITEM -> :class:`MissionItem`."""
-    x, y = m.x, m.y
-    if m.get_type() == "MISSION_ITEM":
-        scale = 1.0 if int(m.frame) == FRAME_MISSION else 1e7
-        x, y = round(x * scale), round(y * scale)
-    return MissionItem(int(m.command), int(m.frame),
-                       (float(m.param1), float(m.param2), float(m.param3), float(m.param4)),
-                       int(x), int(y), float(m.z), int(m.autocontinue))
 
 
 def same_item(sent: MissionItem, got: MissionItem) -> bool:

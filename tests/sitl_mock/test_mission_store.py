@@ -14,9 +14,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_mock.mission_rules import (
     ARDUPILOT_RULES,
     PX4_RULES,
+    MissionItem,
     MissionType,
     Result,
-    WireItem,
     check_item,
     fence_consistent,
 )
@@ -208,37 +208,37 @@ def test_px4_refuses_fence_items_in_a_mission_and_short_polygons() -> None:
 def test_px4_item_checks() -> None:
     px4 = PX4_RULES
     # PX4 takes a rally point in any global frame, and NaN params (it stores floats)
-    assert check_item(px4, RAL, WireItem(5100, 0, (0, 0, 0, 0), 1, 1, 10.0),
+    assert check_item(px4, RAL, MissionItem(5100, 0, (0, 0, 0, 0), 1, 1, 10.0),
                       True) == Result.ACCEPTED
-    assert check_item(px4, MIS, WireItem(16, 3, (math.nan, 0, 0, 0), 1, 1, 5.0),
+    assert check_item(px4, MIS, MissionItem(16, 3, (math.nan, 0, 0, 0), 1, 1, 5.0),
                       True) == Result.ACCEPTED
     # the _INT frames only in an _INT message
-    assert check_item(px4, MIS, WireItem(16, 6, (0, 0, 0, 0), 1, 1, 5.0),
+    assert check_item(px4, MIS, MissionItem(16, 6, (0, 0, 0, 0), 1, 1, 5.0),
                       False) == Result.UNSUPPORTED_FRAME
-    assert check_item(px4, MIS, WireItem(178, 3, (0, 0, 0, 0), 0, 0, 0.0),
+    assert check_item(px4, MIS, MissionItem(178, 3, (0, 0, 0, 0), 0, 0, 0.0),
                       True) == Result.UNSUPPORTED  # a DO item in a global frame
 
 
 def test_ardupilot_item_checks() -> None:
-    assert check_item(ARDUPILOT_RULES, MIS, WireItem(5100, 3, (0, 0, 0, 0), 1, 1, 5.0),
+    assert check_item(ARDUPILOT_RULES, MIS, MissionItem(5100, 3, (0, 0, 0, 0), 1, 1, 5.0),
                       True) == Result.UNSUPPORTED  # a rally point in the mission
     ap = ARDUPILOT_RULES
-    rally = WireItem(5100, 0, (0, 0, 0, 0), 473977420, 85455940, 10.0)
+    rally = MissionItem(5100, 0, (0, 0, 0, 0), 473977420, 85455940, 10.0)
     assert check_item(ap, RAL, rally, True) == Result.UNSUPPORTED_FRAME  # rally: relative only
-    assert check_item(ap, RAL, WireItem(5100, 3, (0, 0, 0, 0), 0, 0, 40000.0),
+    assert check_item(ap, RAL, MissionItem(5100, 3, (0, 0, 0, 0), 0, 0, 40000.0),
                       True) == Result.INVALID_PARAM7
-    nan = WireItem(16, 3, (math.nan, 0, 0, 0), 1, 1, 5.0)
+    nan = MissionItem(16, 3, (math.nan, 0, 0, 0), 1, 1, 5.0)
     assert check_item(ap, MIS, nan, True) == Result.INVALID_PARAM1
-    assert check_item(ap, MIS, WireItem(16, 3, (0, 0, 0, math.nan), 1, 1, 5.0),
+    assert check_item(ap, MIS, MissionItem(16, 3, (0, 0, 0, math.nan), 1, 1, 5.0),
                       True) == Result.ACCEPTED
-    assert check_item(ap, FEN, WireItem(5001, 0, (math.inf, 0, 0, 0), 1, 1, 0.0),
+    assert check_item(ap, FEN, MissionItem(5001, 0, (math.inf, 0, 0, 0), 1, 1, 0.0),
                       True) == Result.INVALID_PARAM1
-    assert check_item(ap, FEN, WireItem(16, 0, (0, 0, 0, 0), 1, 1, 0.0),
+    assert check_item(ap, FEN, MissionItem(16, 0, (0, 0, 0, 0), 1, 1, 0.0),
                       True) == Result.UNSUPPORTED
 
 
 def test_ardupilot_fence_is_checked_when_complete() -> None:
-    v = [WireItem(5001, 0, (3.0, 0, 0, 0), i, i, 0.0) for i in range(3)]
+    v = [MissionItem(5001, 0, (3.0, 0, 0, 0), i, i, 0.0) for i in range(3)]
     assert fence_consistent(v)
     assert not fence_consistent(v[:2])  # a polygon of 3 with 2 vertices
     h = Harness(ARDUPILOT_RULES)
