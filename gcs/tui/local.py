@@ -16,7 +16,10 @@ import threading
 import time
 from typing import Any
 
+from gcs.bundled_mock import bundled_mock
+from gcs.engine import FlightSession, JobInterrupted, SessionError
 from gcs.events import EventKind
+from gcs.link import LinkError, load_signing_key
 from gcs.tui.protocol import CommandInterrupted, CommandRefused
 from gcs.tui.session_config import PreflightInfo, SessionBase
 from gcs.tui.view import STREAMING_PHASES, UiEvent
@@ -34,7 +37,7 @@ class LocalSession(SessionBase):
     """
 
     def _init_state(self) -> None:
-        self._session: Any = None
+        self._session: FlightSession | None = None
         self._stack = contextlib.ExitStack()
         self._lock = threading.Lock()
         self._closed = False
@@ -54,13 +57,10 @@ class LocalSession(SessionBase):
             session = self._session
         self._wrap(session.connect)
 
-    def _open_session(self) -> Any:
+    def _open_session(self) -> FlightSession:
         """The FlightSession (not connected yet) for the configured vehicle: the signing key
         loaded, the bundled mock started first when there is no URL; CommandRefused if either
         fails."""
-        from gcs.engine import FlightSession
-        from gcs.link import LinkError, load_signing_key
-
         key = None
         if self.signing_key is not None:
             try:
@@ -75,8 +75,6 @@ class LocalSession(SessionBase):
 
     def _start_mock(self) -> str:
         """Start the bundled sitl-mock (stopped by :meth:`close`); its GCS link URL."""
-        from gcs.bundled_mock import bundled_mock
-
         try:
             mock = self._stack.enter_context(
                 bundled_mock(
@@ -150,9 +148,6 @@ class LocalSession(SessionBase):
 
     @staticmethod
     def _wrap(fn: Any) -> Any:
-        from gcs.engine import JobInterrupted, SessionError
-        from gcs.link import LinkError
-
         try:
             return fn()
         except JobInterrupted as exc:

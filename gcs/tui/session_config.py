@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gcs.record import default_run_dir
 from gcs.tui.protocol import Command
 
 __all__ = ["COMMANDS", "PreflightInfo", "SessionBase", "SessionConfig"]
@@ -83,8 +84,6 @@ class SessionConfig:
     ) -> SessionConfig:
         """The config of ``mission`` (a loaded :class:`gcs.mission.Mission`); paths absolute.
         ``mock_options`` with a ``url``: ValueError (they configure the bundled mock only)."""
-        from gcs.record import default_run_dir
-
         if url is not None and mock_options:
             raise ValueError("mock options apply to the bundled mock only (not with a URL)")
         rd = Path(run_dir) if run_dir is not None else default_run_dir(mission.name)
