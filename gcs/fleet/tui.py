@@ -128,15 +128,18 @@ class FleetApp(App[int]):
     def __init__(
         self, fleet: Fleet, run_dir: Path, time_scale: float = 1.0,
         mock_options: dict[str, Any] | None = None, web: Any = None,
+        flight_factory: Callable[..., FleetFlight] = FleetFlight,
     ) -> None:
         """``web``: a checked :class:`gcs.web.live.WebOptions` (``--web``): the read-only web
-        view of the fleet, served from this process while the app runs; None: none."""
+        view of the fleet, served from this process while the app runs; None: none.
+        ``flight_factory``: builds the flight, with :class:`FleetFlight`'s arguments (the
+        snapshot tests pass a scripted one)."""
         super().__init__()
         self.fleet = fleet
         self.web = web
         self._web_stack = contextlib.ExitStack()
-        self.flight = FleetFlight(fleet, run_dir, time_scale=time_scale,
-                                  mock_options=mock_options, on_event=self._event)
+        self.flight = flight_factory(fleet, run_dir, time_scale=time_scale,
+                                     mock_options=mock_options, on_event=self._event)
         self.all_selected = True
         self._jobs: queue.Queue[tuple[str, Callable[[], Any]] | None] = queue.Queue()
         self._busy = ""
@@ -185,8 +188,8 @@ class FleetApp(App[int]):
         return [self.fleet.vehicles[max(0, min(row, len(self.fleet.vehicles) - 1))].name]
 
     def _submit(self, what: str, fn: Callable[[], Any]) -> None:
+        self._note(f"queued: {what}")  # before the worker can say it is done
         self._jobs.put((what, fn))
-        self._note(f"queued: {what}")
 
     def _work(self) -> None:
         while (item := self._jobs.get()) is not None:
@@ -297,7 +300,7 @@ class FleetApp(App[int]):
                 str(snap.missed_periods),
             ]
             for col, val in zip(range(2, 9), cells, strict=True):
-                table.update_cell_at((self._row(v.name), col), val)
+                table.update_cell_at((self._row(v.name), col), val, update_width=True)
         seps = self.flight.separations()
         known = [d for d in seps.values() if d is not None]
         sel = "ALL vehicles" if self.all_selected else f"vehicle {self.targets()[0]}"
