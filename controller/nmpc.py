@@ -299,11 +299,9 @@ class NmpcController:
         ``wind_enu`` (optional, (3,) ENU m/s, None = calm): a known wind; the prediction model
         becomes v_b_dot = S (v_b - R(psi)' [w, 0]) + F u and h(x) compensates it
         (``controller.step.auxiliary_terms``)."""
-        cfg, spec, model = self.config, self.spec, self.model
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (NX,):
             raise ValueError(f"state must have 8 entries [x, y, z, psi, u, v, w, r], got {x.shape}")
-        N = cfg.N
         wind = _wind_vector(wind_enu)
         # a finite sum proves every entry finite; only otherwise look entry by entry
         finite = math.isfinite(float(x.sum())) or bool(np.isfinite(x).all())
@@ -314,31 +312,9 @@ class NmpcController:
             batch = reference.sample_many(t + self._ref_offsets)
         else:
             batch = self._checked_batch(ref_batch, t)
+        x_ref, h, g, V, g_h, box_best, h_saturated = self._prepare(x, batch, wind)
         p = self._p
-        nat = self._nat
-        if nat is not None:  # one C call: p's x, reference rows and wind; h, g, V, ...
-            ai = nat.aux_in
-            ai[0:NX] = x
-            ai[NX : NX + NWIND] = 0.0 if wind is None else wind
-            ai[NX + NWIND :] = batch.eta_ddot[0]
-            np.copyto(nat.eta, batch.eta)
-            np.copyto(nat.eta_dot, batch.eta_dot)
-            nat.prepare(self._p_ptr)
-            out = nat.aux_out
-            h, g = out[0:NU].copy(), out[NU : 2 * NU].copy()
-            V, g_h, box_best, h_out = out[2 * NU :].tolist()
-            h_saturated = h_out != 0.0
-            x_ref = self._p_xref
-        else:
-            x_ref = self._fill_reference(batch, x)
-            h, g, V = auxiliary_terms(x, batch.eta[0], batch.eta_dot[0], batch.eta_ddot[0],
-                                      self._law, wind)
-            g_h = float(g @ h)
-            box_best = float(np.abs(g) @ model.u_max)  # max over the box of g'u
-            h_saturated = bool((np.abs(h) > model.u_max).any())
-            p[0:NX] = x
-            p[self._off_wind : self._off_wind + NWIND] = 0.0 if wind is None else wind
-        u_max = model.u_max
+        u_max = self.model.u_max
 
         w0 = self._warm_start(x, t, reference, wind)
         self._fill_neighbours(t)
@@ -356,26 +332,9 @@ class NmpcController:
 
         self.last_solve = res
         if reason:
-            self.fallback_count += 1
-            h_sat = np.minimum(np.maximum(h, self._neg_u_max), u_max)  # = saturate(h, u_max)
-            u = h_sat
-            pred_x, pred_u = self._fallback_prediction(x, t, reference, h_sat, wind)
-            # a late but valid solution still makes a good warm start; a failed one does not
-            keep = reason == "deadline" and np.all(np.isfinite(res.w))
-            self._w_prev = res.w.copy() if keep else None
-            self._t_prev = t if keep else None
-            cost = self.backend.cost(spec.join(pred_x[1:], pred_u), p)
+            u, pred_x, pred_u, cost = self._fly_fallback(x, t, reference, wind, h, res, reason)
         else:
-            body = res.w.reshape(N, NU + NX)
-            # remove overshoots <= bound_tol (np.clip's result, without its call overhead)
-            pred_u = np.minimum(np.maximum(body[:, :NU], self._neg_u_max), u_max)
-            pred_x = np.empty((N + 1, NX))
-            pred_x[0] = x
-            pred_x[1:] = body[:, NU:]
-            u = pred_u[0].copy()
-            self._w_prev = res.w  # the back-end's own array (never written again)
-            self._t_prev = t
-            cost = res.cost
+            u, pred_x, pred_u, cost = self._fly_solution(x, t, res)
         margin = float(g @ (u - h))
         return StepRecord(
             t=float(t), u=u, h=h, h_saturated=h_saturated,
@@ -383,6 +342,73 @@ class NmpcController:
             cost=cost, V=V, margin=margin, fallback=bool(reason), fallback_reason=reason,
             predicted_states=pred_x, predicted_inputs=pred_u, constraint=mode,
         )
+
+    def _prepare(
+        self, x: np.ndarray, batch: RefBatch, wind: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float, bool]:
+        """Write the step's state, reference rows and wind into the parameter vector p and
+        compute the auxiliary law's terms at x: (x_ref, h, g, V, g'h, box_best, h_saturated),
+        x_ref the reference rows (N + 1, 8) as written into p, h(x) (4,) (wind-compensated),
+        g (4,) the gradient of V along u, ``box_best`` = sum_i |g_i| u_max_i (the maximum over
+        the input box of g'u), ``h_saturated``: some |h_i| > u_max_i. The native driver does it
+        in one C call, other back-ends with the equivalent numpy code."""
+        nat = self._nat
+        if nat is not None:  # one C call: p's x, reference rows and wind; h, g, V, ...
+            ai = nat.aux_in
+            ai[0:NX] = x
+            ai[NX : NX + NWIND] = 0.0 if wind is None else wind
+            ai[NX + NWIND :] = batch.eta_ddot[0]
+            np.copyto(nat.eta, batch.eta)
+            np.copyto(nat.eta_dot, batch.eta_dot)
+            nat.prepare(self._p_ptr)
+            out = nat.aux_out
+            h, g = out[0:NU].copy(), out[NU : 2 * NU].copy()
+            V, g_h, box_best, h_out = out[2 * NU :].tolist()
+            return self._p_xref, h, g, V, g_h, box_best, h_out != 0.0
+        u_max = self.model.u_max
+        p = self._p
+        x_ref = self._fill_reference(batch, x)
+        h, g, V = auxiliary_terms(x, batch.eta[0], batch.eta_dot[0], batch.eta_ddot[0],
+                                  self._law, wind)
+        g_h = float(g @ h)
+        box_best = float(np.abs(g) @ u_max)  # max over the box of g'u
+        h_saturated = bool((np.abs(h) > u_max).any())
+        p[0:NX] = x
+        p[self._off_wind : self._off_wind + NWIND] = 0.0 if wind is None else wind
+        return x_ref, h, g, V, g_h, box_best, h_saturated
+
+    def _fly_solution(
+        self, x: np.ndarray, t: float, res: SolveResult,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(u, predicted states (N + 1, 8), predicted inputs (N, 4), cost) of a usable
+        solution; it becomes the next step's warm start."""
+        N = self.config.N
+        body = res.w.reshape(N, NU + NX)
+        # remove overshoots <= bound_tol (np.clip's result, without its call overhead)
+        pred_u = np.minimum(np.maximum(body[:, :NU], self._neg_u_max), self.model.u_max)
+        pred_x = np.empty((N + 1, NX))
+        pred_x[0] = x
+        pred_x[1:] = body[:, NU:]
+        self._w_prev = res.w  # the back-end's own array (never written again)
+        self._t_prev = t
+        return pred_u[0].copy(), pred_x, pred_u, res.cost
+
+    def _fly_fallback(
+        self, x: np.ndarray, t: float, reference: Reference, wind: np.ndarray | None,
+        h: np.ndarray, res: SolveResult, reason: str,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(u, predicted states, predicted inputs, cost) of the certified fallback
+        u = saturate(h(x), u_max), counted; the prediction is the auxiliary law's roll-out.
+        A late (``deadline``) but finite solution is kept as the next warm start."""
+        self.fallback_count += 1
+        h_sat = np.minimum(np.maximum(h, self._neg_u_max), self.model.u_max)  # saturate(h)
+        pred_x, pred_u = self._fallback_prediction(x, t, reference, h_sat, wind)
+        # a late but valid solution still makes a good warm start; a failed one does not
+        keep = reason == "deadline" and np.all(np.isfinite(res.w))
+        self._w_prev = res.w.copy() if keep else None
+        self._t_prev = t if keep else None
+        cost = self.backend.cost(self.spec.join(pred_x[1:], pred_u), self._p)
+        return h_sat, pred_x, pred_u, cost
 
     def _checked_batch(self, batch: RefBatch, t: float) -> RefBatch:
         """The caller's batch, if it is the reference at t + delta * arange(N + 1)."""
