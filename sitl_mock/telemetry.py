@@ -10,6 +10,7 @@ dialect (:mod:`sitl_mock.px4`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -84,6 +85,18 @@ class Telemetry:
         self.noise = float(noise)
         self.rng = rng
         self.epoch_start = epoch_start
+        #: message id -> its builder (the mock has no message that is not here)
+        self._builders: dict[int, Callable[[mavlink.MAVLink], Any]] = {
+            HEARTBEAT: self._heartbeat, SYS_STATUS: self._sys_status,
+            SYSTEM_TIME: self._system_time, LOCAL_POSITION_NED: self._local_position_ned,
+            ATTITUDE: self._attitude, ATTITUDE_QUATERNION: self._attitude_quaternion,
+            GLOBAL_POSITION_INT: self._global_position_int, GPS_RAW_INT: self._gps_raw_int,
+            VFR_HUD: self._vfr_hud, ALTITUDE: self._altitude,
+            BATTERY_STATUS: self._battery_status, HOME_POSITION: self._home_position,
+            GPS_GLOBAL_ORIGIN: self._gps_global_origin,
+            EXTENDED_SYS_STATE: self._extended_sys_state,
+            AUTOPILOT_VERSION: self._autopilot_version,
+        }
 
     def _boot_ms(self) -> int:
         return int(self.vehicle.t * 1000.0) & 0xFFFFFFFF
@@ -102,7 +115,7 @@ class Telemetry:
             vel = vel + self.rng.normal(0.0, self.noise, 3)
         return pos, vel, yaw, yawrate
 
-    def _attitude(self) -> tuple[float, float, float, float]:
+    def _euler(self) -> tuple[float, float, float, float]:
         """(roll, pitch, yaw NED rad, yawspeed NED rad/s); tilt from body acceleration."""
         g = 9.81
         a_fwd, a_right, _, _ = frames.body_flu_to_frd(self.vehicle.v_dot)
@@ -119,97 +132,115 @@ class Telemetry:
 
     def build(self, mav: mavlink.MAVLink, msg_id: int) -> Any | None:
         """The message ``msg_id`` for the current state, or None if the mock has no such."""
+        builder = self._builders.get(msg_id)
+        return None if builder is None else builder(mav)
+
+    # ------------------------------------------------------------------ one builder per id
+    def _heartbeat(self, mav: mavlink.MAVLink) -> Any:
+        base, custom, status = self.dialect.heartbeat(self.vehicle)
+        return mav.heartbeat_encode(
+            mavlink.MAV_TYPE_QUADROTOR, self.dialect.autopilot, base, custom, status, 3,
+        )
+
+    def _sys_status(self, mav: mavlink.MAVLink) -> Any:
+        volt, cur, rem = self._battery()
+        return mav.sys_status_encode(
+            SENSOR_BITS, SENSOR_BITS, self._health(), 150, int(volt * 1000), int(cur * 100),
+            rem, 0, 0, 0, 0, 0, 0,
+        )
+
+    def _system_time(self, mav: mavlink.MAVLink) -> Any:
+        return mav.system_time_encode(
+            int((self.epoch_start + self.vehicle.t) * 1e6), self._boot_ms()
+        )
+
+    def _local_position_ned(self, mav: mavlink.MAVLink) -> Any:
+        pos, vel, _, _ = self._measured_ned()
+        return mav.local_position_ned_encode(
+            self._boot_ms(), *[float(a) for a in pos], *[float(a) for a in vel]
+        )
+
+    def _attitude(self, mav: mavlink.MAVLink) -> Any:
+        roll, pitch, yaw, yawspeed = self._euler()
+        return mav.attitude_encode(self._boot_ms(), roll, pitch, yaw, 0.0, 0.0, yawspeed)
+
+    def _attitude_quaternion(self, mav: mavlink.MAVLink) -> Any:
+        roll, pitch, yaw, yawspeed = self._euler()
+        q = _quaternion(roll, pitch, yaw)
+        return mav.attitude_quaternion_encode(
+            self._boot_ms(), *q, 0.0, 0.0, yawspeed, [0.0, 0.0, 0.0, 0.0]
+        )
+
+    def _global_position_int(self, mav: mavlink.MAVLink) -> Any:
+        pos, vel, yaw, _ = self._measured_ned()
+        lat, lon, alt = self._global(pos)
+        hdg = int(round(math.degrees(yaw) * 100)) % 36000
+        return mav.global_position_int_encode(
+            self._boot_ms(), lat, lon, int(alt * 1000), int(-pos[2] * 1000),
+            int(vel[0] * 100), int(vel[1] * 100), int(vel[2] * 100), hdg,
+        )
+
+    def _gps_raw_int(self, mav: mavlink.MAVLink) -> Any:
+        pos, vel, yaw, _ = self._measured_ned()
+        lat, lon, alt = self._global(pos)
+        gs = math.hypot(vel[0], vel[1])
+        cog = int(round(math.degrees(math.atan2(vel[1], vel[0])) * 100)) % 36000
+        fix, sats = (3, 12) if self.dialect.gps_ok(self.vehicle) else (1, 0)  # 3D fix / no fix
+        return mav.gps_raw_int_encode(
+            self._usec(), fix, lat, lon, int(alt * 1000), 80, 120, int(gs * 100), cog, sats,
+        )
+
+    def _vfr_hud(self, mav: mavlink.MAVLink) -> Any:
         v = self.vehicle
-        if msg_id == HEARTBEAT:
-            base, custom, status = self.dialect.heartbeat(v)
-            return mav.heartbeat_encode(
-                mavlink.MAV_TYPE_QUADROTOR, self.dialect.autopilot, base, custom, status, 3,
-            )
-        if msg_id == SYS_STATUS:
-            volt, cur, rem = self._battery()
-            return mav.sys_status_encode(
-                SENSOR_BITS, SENSOR_BITS, self._health(), 150, int(volt * 1000), int(cur * 100),
-                rem, 0, 0, 0, 0, 0, 0,
-            )
-        if msg_id == SYSTEM_TIME:
-            return mav.system_time_encode(
-                int((self.epoch_start + v.t) * 1e6), self._boot_ms()
-            )
-        if msg_id == LOCAL_POSITION_NED:
-            pos, vel, _, _ = self._measured_ned()
-            return mav.local_position_ned_encode(
-                self._boot_ms(), *[float(a) for a in pos], *[float(a) for a in vel]
-            )
-        if msg_id == ATTITUDE:
-            roll, pitch, yaw, yawspeed = self._attitude()
-            return mav.attitude_encode(self._boot_ms(), roll, pitch, yaw, 0.0, 0.0, yawspeed)
-        if msg_id == ATTITUDE_QUATERNION:
-            roll, pitch, yaw, yawspeed = self._attitude()
-            q = _quaternion(roll, pitch, yaw)
-            return mav.attitude_quaternion_encode(
-                self._boot_ms(), *q, 0.0, 0.0, yawspeed, [0.0, 0.0, 0.0, 0.0]
-            )
-        if msg_id == GLOBAL_POSITION_INT:
-            pos, vel, yaw, _ = self._measured_ned()
-            lat, lon, alt = self._global(pos)
-            hdg = int(round(math.degrees(yaw) * 100)) % 36000
-            return mav.global_position_int_encode(
-                self._boot_ms(), lat, lon, int(alt * 1000), int(-pos[2] * 1000),
-                int(vel[0] * 100), int(vel[1] * 100), int(vel[2] * 100), hdg,
-            )
-        if msg_id == GPS_RAW_INT:
-            pos, vel, yaw, _ = self._measured_ned()
-            lat, lon, alt = self._global(pos)
-            gs = math.hypot(vel[0], vel[1])
-            cog = int(round(math.degrees(math.atan2(vel[1], vel[0])) * 100)) % 36000
-            fix, sats = (3, 12) if self.dialect.gps_ok(v) else (1, 0)  # 3D fix / no fix
-            return mav.gps_raw_int_encode(
-                self._usec(), fix, lat, lon, int(alt * 1000), 80, 120, int(gs * 100), cog, sats,
-            )
-        if msg_id == VFR_HUD:
-            pos, vel, yaw, _ = self._measured_ned()
-            gs = math.hypot(vel[0], vel[1])
-            alt = self.home[2] - float(pos[2])
-            thr = 50 if v.armed and not v.on_ground else 0
-            return mav.vfr_hud_encode(
-                gs, gs, int(math.degrees(yaw)) % 360, thr, alt, -float(vel[2])
-            )
-        if msg_id == ALTITUDE:
-            pos, _, _, _ = self._measured_ned()
-            up = -float(pos[2])
-            amsl = self.home[2] + up
-            return mav.altitude_encode(
-                self._usec(), amsl, amsl, up, up, float("nan"), up
-            )
-        if msg_id == BATTERY_STATUS:
-            volt, cur, rem = self._battery()
-            cell = int(volt / 4 * 1000)
-            voltages = [cell] * 4 + [65535] * 6
-            used_mah = int((1.0 - v.battery_remaining) * 5000)
-            return mav.battery_status_encode(
-                0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
-                voltages, int(cur * 100), used_mah, -1, rem,
-            )
-        if msg_id == HOME_POSITION:
-            lat0, lon0, alt0 = self.home
-            return mav.home_position_encode(
-                int(round(lat0 * 1e7)), int(round(lon0 * 1e7)), int(alt0 * 1000),
-                0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._usec(),
-            )
-        if msg_id == GPS_GLOBAL_ORIGIN:  # LOCAL_POSITION_NED is from home: the EKF origin
-            lat0, lon0, alt0 = self.home
-            return mav.gps_global_origin_encode(
-                int(round(lat0 * 1e7)), int(round(lon0 * 1e7)), int(alt0 * 1000), self._usec())
-        if msg_id == EXTENDED_SYS_STATE:
-            return mav.extended_sys_state_encode(0, v.landed_state())
-        if msg_id == AUTOPILOT_VERSION:
-            uid2 = [0] * 18
-            return mav.autopilot_version_encode(
-                self.dialect.capabilities, self.dialect.flight_sw_version, 0, 0, 0,
-                [0] * 8, [0] * 8, [0] * 8,
-                0x26AC, 0x0011, 0x4D4F434B00000000 + self.sysid, uid2,
-            )
-        return None
+        pos, vel, yaw, _ = self._measured_ned()
+        gs = math.hypot(vel[0], vel[1])
+        alt = self.home[2] - float(pos[2])
+        thr = 50 if v.armed and not v.on_ground else 0
+        return mav.vfr_hud_encode(
+            gs, gs, int(math.degrees(yaw)) % 360, thr, alt, -float(vel[2])
+        )
+
+    def _altitude(self, mav: mavlink.MAVLink) -> Any:
+        pos, _, _, _ = self._measured_ned()
+        up = -float(pos[2])
+        amsl = self.home[2] + up
+        return mav.altitude_encode(
+            self._usec(), amsl, amsl, up, up, float("nan"), up
+        )
+
+    def _battery_status(self, mav: mavlink.MAVLink) -> Any:
+        volt, cur, rem = self._battery()
+        cell = int(volt / 4 * 1000)
+        voltages = [cell] * 4 + [65535] * 6
+        used_mah = int((1.0 - self.vehicle.battery_remaining) * 5000)
+        return mav.battery_status_encode(
+            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767,
+            voltages, int(cur * 100), used_mah, -1, rem,
+        )
+
+    def _home_position(self, mav: mavlink.MAVLink) -> Any:
+        lat0, lon0, alt0 = self.home
+        return mav.home_position_encode(
+            int(round(lat0 * 1e7)), int(round(lon0 * 1e7)), int(alt0 * 1000),
+            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._usec(),
+        )
+
+    def _gps_global_origin(self, mav: mavlink.MAVLink) -> Any:
+        """LOCAL_POSITION_NED is from home: home is the EKF origin."""
+        lat0, lon0, alt0 = self.home
+        return mav.gps_global_origin_encode(
+            int(round(lat0 * 1e7)), int(round(lon0 * 1e7)), int(alt0 * 1000), self._usec())
+
+    def _extended_sys_state(self, mav: mavlink.MAVLink) -> Any:
+        return mav.extended_sys_state_encode(0, self.vehicle.landed_state())
+
+    def _autopilot_version(self, mav: mavlink.MAVLink) -> Any:
+        uid2 = [0] * 18
+        return mav.autopilot_version_encode(
+            self.dialect.capabilities, self.dialect.flight_sw_version, 0, 0, 0,
+            [0] * 8, [0] * 8, [0] * 8,
+            0x26AC, 0x0011, 0x4D4F434B00000000 + self.sysid, uid2,
+        )
 
     def _health(self) -> int:
         """SYS_STATUS onboard_control_sensors_health: all healthy, but GPS and the pre-arm
