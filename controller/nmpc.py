@@ -114,6 +114,7 @@ def _wind_vector(wind_enu: np.ndarray | Sequence[float] | None) -> np.ndarray | 
         raise ValueError(f"wind_enu must be 3 finite numbers (ENU m/s), got {wind_enu!r}")
     return w if np.any(w) else None
 
+
 log = logging.getLogger("controller.nmpc")
 
 #: The released row: 0' u0 >= -1 (strictly satisfied, so an interior point keeps a slack of 1).

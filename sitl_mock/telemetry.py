@@ -65,6 +65,7 @@ SENSOR_BITS = (
     | mavlink.MAV_SYS_STATUS_PREARM_CHECK
 )
 
+
 def default_rates(kind: str) -> dict[int, float]:
     """Default stream rates (Hz, simulated) of an 'api' or a 'gcs' link."""
     return dict(DEFAULT_RATES_API if kind == "api" else DEFAULT_RATES_GCS)
