@@ -98,6 +98,8 @@ class EventKind(StrEnum):
     LANDING_ROUTE = "landing_route"
     NO_CLEAR_LANDING = "no_clear_landing"
     LANDED = "landed"
+    #: the land mode's confirmation was lost, but the vehicle reports itself landing or down
+    LAND_UNCONFIRMED = "land_unconfirmed"
     # the engine: interrupts and failsafes
     ABORT = "abort"
     OPERATOR_ABORT = "operator_abort"

@@ -528,7 +528,19 @@ class Procedures:
             return
         self.set_phase(Phase.LANDING)
         ap = self.autopilot
-        self.mode(ap.land_mode, ap.land_name)
+        try:
+            self.mode(ap.land_mode, ap.land_name)
+        except SessionError as exc:
+            # a lossy link may lose the ACK and every HEARTBEAT of a short landing: a vehicle
+            # that reports itself landing or down took the mode (PX4 is back in Hold once it
+            # has disarmed); anything else is the failure
+            st = link.telemetry()
+            down = (mavlink.MAV_LANDED_STATE_LANDING, mavlink.MAV_LANDED_STATE_ON_GROUND)
+            if st.landed_state not in down:
+                raise
+            where = "landing" if st.landed_state == down[0] else "on the ground"
+            self.emit("land_unconfirmed",
+                      f"{exc}; the vehicle reports {where}, so the landing goes on", "warning")
         st0 = link.telemetry()
         alt = st0.state_enu()[2] if st0.has_state() else 5.0
         budget = max(alt, 0.0) / max(self.mission.vehicle.land_speed, 0.1) + 20.0

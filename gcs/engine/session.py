@@ -21,6 +21,7 @@ the caller gives up only when the control thread shows no sign of life for
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import queue
 import sys
@@ -148,6 +149,10 @@ class FlightSession:
         self.events: queue.Queue[SessionEvent] = queue.Queue()
         self.model = mission.vehicle.model
         self.config = mission.controller
+        if self.lockstep and self.config.deadline_s is not None:
+            # in lockstep the vehicle's world waits for each step: a wall-clock solve budget
+            # would only make the flight depend on the machine's load (docs/lockstep.md)
+            self.config = dataclasses.replace(self.config, deadline_s=None)
         self.delta = float(self.config.delta)
         self.u_max = np.asarray(self.model.u_max, dtype=float)
         self.limits = Limits.from_mission(mission.safety, self.u_max, mission.obstacles)

@@ -132,6 +132,8 @@ class FleetFlight:
 
             n_nbr = len(fleet.vehicles) - 1 if fleet.avoidance else 0
             cfg = replace(mission.controller, max_neighbours=n_nbr)
+            if self.group is not None:  # lockstep: no wall-clock solve budget (as one vehicle)
+                cfg = replace(cfg, deadline_s=None)
             inner = NmpcController(mission.vehicle.model, cfg, list(mission.obstacles))
             fc = FleetController(
                 inner, self.board, v.name, v.home, fleet.separation_radius, n_nbr > 0,

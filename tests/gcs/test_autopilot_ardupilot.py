@@ -396,3 +396,44 @@ def test_link_reads_and_sets_parameters_on_the_ardupilot_mock(tmp_path):
         while (m := log.recv_match(type="PARAM_REQUEST_READ")) is not None:
             reads.append(m.param_id)
         assert reads.count("NOPE_2") == 2 and reads.count("NO_SUCH_PARAM") == 3
+
+
+# ------------------------------------------------------------------ a lost land confirmation
+def _ack_lost_on_land(autopilot: str, takes_it: bool) -> Any:
+    """A FakeLink whose land-mode request loses its ACK and the HEARTBEATs that would confirm
+    it: the vehicle takes the mode (``takes_it``) or never hears it."""
+    from gcs.link.commands import CommandResult
+
+    def factory(*a: Any, **kw: Any) -> FakeLink:
+        link = FakeLink(*a, autopilot=autopilot, prearm_s=0.0, **kw)
+        real = link.set_mode
+
+        def set_mode(mode: tuple[int, ...], **k: Any) -> tuple[bool, CommandResult]:
+            if mode != link.autopilot.land_mode:
+                return real(mode, **k)
+            if takes_it:
+                link._request_mode(mode)  # the vehicle lands; its answer is lost
+            link.wait_for(lambda _s: False, k.get("timeout_wall_s", 3.0))  # waited in vain
+            return False, CommandResult(apm.MAV_CMD_DO_SET_MODE, None, (), 3)
+
+        link.set_mode = set_mode  # type: ignore[method-assign]
+        return link
+
+    return factory
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_landing_whose_confirmation_is_lost_goes_on(hover, tmp_path, autopilot):
+    """The land mode's ACK and HEARTBEATs lost, the vehicle landing all the same: the station
+    sees it landing or down, says so, and completes (it does not call the flight failed)."""
+    res = fly(hover, tmp_path, _ack_lost_on_land(autopilot, takes_it=True))
+    assert res.result == Result.COMPLETED, res.reason
+    assert '"land_unconfirmed"' in events(tmp_path)
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_land_mode_never_taken_is_still_a_failure(hover, tmp_path, autopilot):
+    res = fly(hover, tmp_path, _ack_lost_on_land(autopilot, takes_it=False))
+    assert res.result != Result.COMPLETED or not res.within_limits, res.reason
+    assert "not confirmed" in res.reason
+    assert '"land_unconfirmed"' not in events(tmp_path)
