@@ -105,6 +105,7 @@ class EventKind(StrEnum):
     OPERATOR_ABORT = "operator_abort"
     LEFT_OFFBOARD = "left_offboard"
     TELEMETRY_LOST = "telemetry_lost"
+    STATION_STALL = "station_stall"
     FAILSAFE = "failsafe"
     CLOSED = "closed"
     # the headless driver, the fleet

@@ -36,6 +36,7 @@ WALLCLOCK_FILES = {
     "tests/integration/test_mission_mavproxy.py",
     "tests/integration/test_mock_mavproxy.py",
     "tests/integration/test_mock_mavsdk.py",
+    "tests/integration/test_station_stall.py",
     "tests/integration/test_tui_tmux.py",
     "tests/integration/test_whole_flight.py",
     "tests/gcs/test_autopilot_ardupilot.py",

@@ -570,6 +570,8 @@ class FlightSession:
         extra.setdefault("link", link_fields(st, self.link))
         # the flight's clock: "lockstep" (a function of mission, options and seed) or "wall"
         extra.setdefault("clock", "lockstep" if self.lockstep else "wall")
+        # the station's own stalls the watchdog saw (wall clock only; none in lockstep)
+        extra.setdefault("station_stalls", self._state.stall_fields())
         extra.setdefault("lockstep_grants", int(getattr(self.link, "lockstep_grants", 0) or 0))
         if self.mission.origin is not None:  # geographic: where local ENU is (resolved)
             o = self.mission.origin

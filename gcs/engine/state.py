@@ -44,6 +44,36 @@ class FlightState:
         self.result: Result | None = None
         self.reason = ""
         self.beat_wall = time.monotonic()  # last sign of life of the control thread
+        #: the station's own stalls, as the watchdog saw them (wall clock only): (the
+        #: monotonic wall time it ended, its length in wall s), oldest first
+        self.stalls: list[tuple[float, float]] = []
+        #: monotonic wall time of the watchdog's latest look (a stall ended before it is in
+        #: :attr:`stalls`)
+        self.watchdog_wall = 0.0
+
+    def watchdog_looked_after(self, wall: float, timeout_s: float) -> bool:
+        """Wait (polling, at most ``timeout_s`` wall s) until the watchdog has looked after
+        monotonic wall time ``wall``: every station stall ended before then is recorded."""
+        deadline = time.monotonic() + timeout_s
+        while self.watchdog_wall <= wall:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)
+        return True
+
+    def stall_since(self, wall: float) -> tuple[float, float] | None:
+        """The longest station stall that ended after monotonic wall time ``wall``: (end,
+        length s), or None."""
+        with self.lock:
+            after = [st for st in self.stalls if st[0] > wall]
+        return max(after, key=lambda st: st[1]) if after else None
+
+    def stall_fields(self) -> dict[str, Any]:
+        """summary.json ``station_stalls``: ``count``, ``max_wall_s``, ``total_wall_s``."""
+        with self.lock:
+            gaps = [g for _end, g in self.stalls]
+        return {"count": len(gaps), "max_wall_s": round(max(gaps), 3) if gaps else 0.0,
+                "total_wall_s": round(sum(gaps), 3)}
 
     def beat(self) -> None:
         """The control thread made progress (a period, a wait tick)."""

@@ -62,6 +62,17 @@ from gcs.plan.flight import TRANSIT_TOL_M
 from gcs.record import StepRow
 from gcs.safety import GateAction, GateDecision
 
+#: the loop not coming round for this long (wall s; at least STALL_GAP_PERIODS control
+#: periods of wall time) is looked at as a possible station stall (:meth:`Tracker._after_gap`)
+STALL_GAP_WALL_S = 0.3
+STALL_GAP_PERIODS = 3
+#: wall s given to the receive thread and the watchdog after such a gap (they ran too late)
+STALL_GRACE_S = 0.05
+#: the longest the telemetry-lost rule waits for the watchdog's next look (wall s)
+STALL_WAIT_WATCHDOG_S = 0.5
+#: a vehicle leaving OFFBOARD within this long (wall s) of a station stall is blamed on it
+STALL_BLAME_WALL_S = 2.0
+
 #: The pre-stream holds the reference's start instead of the current position when the
 #: vehicle is within this distance of it on every axis (m).
 PRESTREAM_TO_START_M = 1.5
@@ -151,6 +162,7 @@ class Tracker:
         self.controller = controller
         self.theorem_at_start: Theorem1Result | None = None
         self._converged = True
+        self._stalls_said = 0  # station stalls reported (FlightState.stalls[:n])
         self._wind_kw = takes_wind(controller)
         #: the mission reference's clock of the last :meth:`track` with ``progress``
         self.governor: ProgressGovernor | None = None
@@ -291,6 +303,8 @@ class Tracker:
         proc.set_phase(Phase.TRACKING)
         gov = self._start_governor(ref, st) if progress else None
         t_ref = 0.0
+        gap_wall_s = max(STALL_GAP_WALL_S, STALL_GAP_PERIODS * proc.delta / proc.time_scale)
+        pass_wall = time.monotonic()
         while True:
             try:
                 proc.check()
@@ -299,8 +313,14 @@ class Tracker:
                     raise
                 tick_ms = last_state_ms = self._pause_and_resume(link)
                 next_ms = tick_ms - tol_ms
+                pass_wall = time.monotonic()
                 continue
             st_new = proc.wait_state(next_ms)
+            if time.monotonic() - pass_wall > gap_wall_s and not link.lockstep:
+                st_new = self._after_gap(link, pass_wall, st_new)
+            elif len(state.stalls) > self._stalls_said:  # one the watchdog kept late
+                self._report_stalls(link)
+            pass_wall = time.monotonic()
             if st_new is None:
                 self._raise_if_telemetry_lost(link, last_state_ms)
                 continue
@@ -342,19 +362,53 @@ class Tracker:
         self.estimator.paused()
         return float(link.telemetry().lpn_time_ms or 0)
 
+    def _after_gap(self, link: VehicleLink, since_wall: float,
+                   st_new: TelemetryState | None) -> TelemetryState | None:
+        """The loop did not come round for several periods of wall time (since monotonic
+        ``since_wall``): the station may have been stopped, its telemetry then waiting as a
+        backlog. A moment (:data:`STALL_GRACE_S`, at most half a period of wall time) for the
+        receive thread to drain it and for the watchdog to see its own gap; when it did, the
+        stall is reported and the loop goes on from the newest state, never one of the
+        backlog (else from ``st_new``, as without a gap)."""
+        proc = self.proc
+        time.sleep(min(STALL_GRACE_S, 0.5 * proc.delta / proc.time_scale))
+        self._report_stalls(link)
+        if st_new is None or proc.state.stall_since(since_wall) is None:
+            return st_new
+        newest = link.telemetry()
+        return newest if (newest.lpn_time_ms or 0) >= (st_new.lpn_time_ms or 0) else st_new
+
+    def _report_stalls(self, link: VehicleLink) -> None:
+        """A ``station_stall`` event (warning) for each stall the watchdog kept and this loop
+        has not reported yet."""
+        proc = self.proc
+        with proc.state.lock:
+            new = proc.state.stalls[self._stalls_said:]
+            self._stalls_said += len(new)
+        for _end, wall_s in new:
+            proc.emit(
+                "station_stall",
+                f"the station did not run for {wall_s:.2f} s (wall): no setpoint meanwhile; "
+                "continuing from the newest state",
+                "warning",
+                wall_s=round(wall_s, 3),
+                t_vehicle_now_s=(link.telemetry().lpn_time_ms or 0) / 1000.0,
+            )
+
     def _raise_if_telemetry_lost(self, link: VehicleLink, last_state_ms: float) -> None:
         """No new state this period: :class:`Interrupted` (TELEMETRY_LOST, said) when the
-        telemetry is lost (:func:`gcs.engine.clock.telemetry_lost`), else nothing."""
+        telemetry is lost (:func:`gcs.engine.clock.telemetry_lost`), else nothing. A station
+        stall is no link silence: the wall time it lasted does not count, and before calling
+        the telemetry lost the watchdog's next look is waited for (it records a stall) and
+        the receive thread gets :data:`STALL_GRACE_S` to drain a backlog."""
         proc = self.proc
-        cur = link.telemetry()
-        if not telemetry_lost(
-            last_state_ms=last_state_ms,
-            vehicle_ms=cur.vehicle_time_ms,
-            last_rx_wall=cur.vehicle_time_wall,
-            now_wall=link.now_wall(),
-            telemetry_timeout_s=proc.limits.telemetry_timeout_s,
-        ):
+        if not self._telemetry_lost(link, last_state_ms):
             return
+        if not link.lockstep:  # was it this process that stopped? the watchdog knows
+            proc.state.watchdog_looked_after(time.monotonic(), STALL_WAIT_WATCHDOG_S)
+            time.sleep(STALL_GRACE_S)
+            if not self._telemetry_lost(link, last_state_ms):
+                return
         ap = proc.autopilot
         proc.emit(
             "telemetry_lost",
@@ -370,12 +424,30 @@ class Tracker:
         )
         raise Interrupted(Interrupt.TELEMETRY_LOST)
 
+    def _telemetry_lost(self, link: VehicleLink, last_state_ms: float) -> bool:
+        cur = link.telemetry()
+        last_rx = cur.vehicle_time_wall
+        stall = self.proc.state.stall_since(last_rx if last_rx is not None else 0.0)
+        if stall is not None and last_rx is not None:
+            last_rx = max(last_rx, stall[0])
+        return telemetry_lost(  # a state that arrived since the wait gave up is no loss
+            last_state_ms=max(last_state_ms, float(cur.lpn_time_ms or 0)),
+            vehicle_ms=cur.vehicle_time_ms,
+            last_rx_wall=last_rx,
+            now_wall=link.now_wall(),
+            telemetry_timeout_s=self.proc.limits.telemetry_timeout_s,
+        )
+
     def _left_external(self, st: TelemetryState) -> None:
-        """The vehicle left the external mode: the reason recorded and said, then
+        """The vehicle left the external mode: the reason recorded and said (with the
+        station's stall, when one ended within :data:`STALL_BLAME_WALL_S` before), then
         :class:`Interrupted` (LEFT_OFFBOARD)."""
         proc = self.proc
+        stall = proc.state.stall_since(time.monotonic() - STALL_BLAME_WALL_S)
+        after = "" if stall is None else (
+            f" after the station stalled {stall[1]:.2f} s (wall): no setpoints meanwhile")
         reason = (
-            f"vehicle left {proc.autopilot.external_name} (now {st.mode_name}): its "
+            f"vehicle left {proc.autopilot.external_name} (now {st.mode_name}){after}: its "
             "failsafe or a pilot took over; mission stopped"
         )
         proc.state.set_reason(reason)

@@ -14,6 +14,11 @@ cleared when the stream ends or a mode is commanded), a thread of its own looks 
   debugger, the machine starved it). Its telemetry then arrives as a backlog that hides the
   gap from the first rule, but the vehicle flew without setpoints all that time.
 
+Every gap of its own above :data:`MIN_GAP_WALL_S` (wall clock only) is also kept as a station
+stall (:attr:`FlightState.stalls`: when it ended, how long): the tracking loop reports it
+(event ``station_stall``), the telemetry-lost rule does not count it as link silence, and
+summary.json counts them (``station_stalls``).
+
 On a stall it commands the autopilot's Hold through :meth:`Procedures.stream_stopped` (which
 does nothing on PX4), once per stall; the control loop then finds the vehicle out of GUIDED
 and stops the mission as for any failsafe. While the station is stopped as a whole, only the
@@ -91,6 +96,10 @@ class StreamWatchdog:
         prev = time.monotonic()
         while not self._stop.wait(CHECK_PERIOD_S):
             now = time.monotonic()
+            if now - prev > MIN_GAP_WALL_S and not self.lockstep:  # this process did not run
+                with self._state.lock:
+                    self._state.stalls.append((now, now - prev - CHECK_PERIOD_S))
+            self._state.watchdog_wall = now
             # the link may be closing under us: never kill the thread
             with contextlib.suppress(Exception):
                 self.check(self._proc.vehicle_time_ms(), now - prev)
