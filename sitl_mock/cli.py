@@ -122,6 +122,9 @@ def build_parser(
                    help="drop this fraction of incoming and outgoing datagrams (0..1)")
     p.add_argument("--latency-ms", type=float, default=0.0,
                    help="delay every datagram in each direction by this (simulated ms)")
+    p.add_argument("--blackout", action="append", default=[], metavar="T0:DURATION",
+                   help="drop every datagram both ways from simulated time T0 (s) for "
+                   "DURATION s (a link that goes away; repeatable)")
     p.add_argument("--wind", default="0,0,0", metavar="VX,VY,VZ",
                    help="steady wind, ENU m/s: velocity disturbance on the plant")
     p.add_argument("--gust", type=float, default=0.0, metavar="M/S",
@@ -222,6 +225,7 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
         raise CliError(f"--loss: must be a fraction in [0, 1), got {ns.loss}")
     if not (math.isfinite(ns.latency_ms) and 0 <= ns.latency_ms <= 10000):
         raise CliError(f"--latency-ms: must be 0..10000, got {ns.latency_ms}")
+    blackouts = [_blackout(b) for b in ns.blackout]
     if not (math.isfinite(ns.gust) and ns.gust >= 0):
         raise CliError(f"--gust: must be >= 0 m/s, got {ns.gust}")
     if not (math.isfinite(ns.mismatch) and -0.9 <= ns.mismatch <= 10):
@@ -290,10 +294,24 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
         plant=plant, links=links, sysid=sysid, speed=ns.speed, model=model,
         takeoff_alt=extra.get("takeoff_altitude"), takeoff_speed=extra.get("takeoff_speed"),
         land_speed=extra.get("land_speed"), signing_key=key, log_dir=ns.log, loss=ns.loss,
-        latency_ms=ns.latency_ms, wind_enu=(wind[0], wind[1], wind[2]), gust=ns.gust,
+        latency_ms=ns.latency_ms, blackouts=tuple(blackouts),
+        wind_enu=(wind[0], wind[1], wind[2]), gust=ns.gust,
         mismatch=ns.mismatch, noise=ns.noise, seed=ns.seed, lockstep=bool(ns.lockstep),
         home=(home[0], home[1], home[2]), params=params, heading_deg=heading,
     )
+
+
+def _blackout(text: str) -> tuple[float, float]:
+    """``T0:DURATION`` (simulated s) -> (start, end); CliError naming the option."""
+    t0, sep, dur = text.partition(":")
+    try:
+        a, d = float(t0), float(dur)
+    except ValueError:
+        a = d = math.nan
+    if not sep or not (math.isfinite(a) and math.isfinite(d) and a >= 0 and 0 < d <= 3600):
+        raise CliError(f"--blackout: want T0:DURATION (s, T0 >= 0, 0 < DURATION <= 3600), "
+                       f"got {text!r}")
+    return a, a + d
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -3,8 +3,11 @@
 One UDP socket per link, bound to ``listen`` (PX4: 14580 API link, 18570 GCS link). Each link
 sends to its ``out`` address until someone sends it a valid frame; then it replies to the last
 sender, as PX4 does. ``--latency-ms`` delays are simulated time (they freeze with the clock);
-``--loss`` drops a fraction of datagrams both ways. The per-link command token bucket is wall
-time on purpose: it protects the process's CPU from floods, not a vehicle behaviour.
+``--loss`` drops a fraction of datagrams both ways; ``--blackout T0:DURATION`` drops every
+datagram both ways, on every link, from simulated time T0 for DURATION s (a link that goes
+away; lockstep's clock frames are not the link's and pass). The per-link command token
+bucket is wall time on purpose: it protects the process's CPU from floods, not a vehicle
+behaviour.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ import contextlib
 import heapq
 import socket
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -115,13 +118,16 @@ class LinkSet:
                  count: Callable[[str], None], rng: np.random.Generator,
                  loss: float = 0.0, latency_s: float = 0.0,
                  signing_key: bytes | None = None,
-                 on_frame: Callable[[float, bytes], None] | None = None) -> None:
+                 on_frame: Callable[[float, bytes], None] | None = None,
+                 blackouts: Sequence[tuple[float, float]] = ()) -> None:
         self.links = [Link(i, spec, sysid, default_rates(spec.kind))
                       for i, spec in enumerate(specs)]
         self.count = count
         self.rng = rng
         self.loss = float(loss)
         self.latency_s = float(latency_s)
+        #: --blackout windows: (start, end) in simulated s, every datagram dropped both ways
+        self.blackouts = [(float(a), float(b)) for a, b in blackouts]
         self.signing_key = signing_key
         self.on_frame = on_frame
         self.tx_count = 0
@@ -139,6 +145,9 @@ class LinkSet:
         link.mav.seq = (link.mav.seq + 1) % 256
         if self.on_frame is not None:
             self.on_frame(t_sim, buf)
+        if self.blacked_out(t_sim):
+            self.count("dropped_out_blackout")
+            return
         if self.loss > 0 and self.rng.random() < self.loss:
             self.count("dropped_out_loss")
             return
@@ -193,6 +202,9 @@ class LinkSet:
     def accept(self, link: Link, data: bytes, addr: tuple[str, int],
                t_sim: float) -> bool:
         """A datagram arrived: True if it is to be parsed now (not lost, not delayed)."""
+        if self.blacked_out(t_sim):
+            self.count("dropped_in_blackout")
+            return False
         if self.loss > 0 and self.rng.random() < self.loss:
             self.count("dropped_in_loss")
             return False
@@ -207,11 +219,17 @@ class LinkSet:
         while self._delayed and self._delayed[0][0] <= t_sim:
             _, _, kind, li, payload = heapq.heappop(self._delayed)
             link = self.links[li]
-            if kind == "out":
+            if self.blacked_out(t_sim):  # due inside a blackout: lost with the link
+                self.count(f"dropped_{kind}_blackout")
+            elif kind == "out":
                 self._sendto(link, payload)
             else:
                 inbound.append((link, payload[0], payload[1]))
         return inbound
+
+    def blacked_out(self, t_sim: float) -> bool:
+        """``t_sim`` (simulated s) is inside a --blackout window: the link is gone."""
+        return any(a <= t_sim < b for a, b in self.blackouts)
 
     def next_release(self) -> float | None:
         """Simulated time of the next delayed datagram, None if none is queued."""

@@ -61,6 +61,8 @@ class MockConfig:
     log_dir: Path | None = None
     loss: float = 0.0
     latency_ms: float = 0.0
+    #: --blackout windows: (start, end) simulated s
+    blackouts: tuple[tuple[float, float], ...] = ()
     wind_enu: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gust: float = 0.0
     mismatch: float = 0.0
@@ -116,6 +118,7 @@ class MockServer:
         self.linkset = LinkSet(
             cfg.links, cfg.sysid, self.dialect.default_rates, self.count, self.rng, loss=cfg.loss,
             latency_s=cfg.latency_ms / 1000.0, signing_key=cfg.signing_key,
+            blackouts=cfg.blackouts,
             on_frame=self.log.frame if self.log is not None else None,
         )
         self.links: list[Link] = self.linkset.links

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gcs.events import EventKind, Severity
-from gcs.fleet.schema import Fleet, MissionError, load_fleet
+from gcs.fleet.schema import FLEET_MOCK_OPTIONS, Fleet, MissionError, load_fleet
 from gcs.terminal import BadInput, ExitCode, echo
 
 if TYPE_CHECKING:
@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from gcs.fleet.run import FleetRun
 
 #: sitl-mock options a fleet sets for each vehicle itself (not via --mock-option).
-PER_VEHICLE_MOCK_OPTIONS = ("instance", "sysid", "home_offset", "autopilot")
+PER_VEHICLE_MOCK_OPTIONS = FLEET_MOCK_OPTIONS
 
 
 @dataclass(frozen=True)

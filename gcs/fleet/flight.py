@@ -197,6 +197,7 @@ class FleetFlight:
             if self.group is not None:
                 opts["lockstep"] = True
             opts.update(self.mock_options)
+            opts.update(v.mock_options)  # this vehicle's own (its file's mock_options)
             try:
                 mock = self._stack.enter_context(running_mock(**opts))
             except RuntimeError as exc:

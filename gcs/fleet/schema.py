@@ -34,6 +34,7 @@ import tomli_w
 from pydantic import Field, field_validator, model_validator
 
 from controller.obstacles import Obstacle, ObstacleShape
+from gcs.bundled_mock import parse_mock_options
 from gcs.link.url import check_connection
 from gcs.mission import (
     ControllerSection,
@@ -53,6 +54,9 @@ from gcs.validation import StrictModel, parse_toml, read_text, validate
 
 #: ``connection`` value that means "start the bundled sitl-mock for this vehicle".
 BUNDLED_MOCK = "mock"
+#: sitl-mock options a fleet sets for each vehicle itself (not ``--mock-option``, not a
+#: vehicle's ``mock_options``).
+FLEET_MOCK_OPTIONS = ("instance", "sysid", "home_offset", "autopilot")
 #: what ends an unknown key's message
 SCHEMA = "the fleet schema; see fleets/README.md"
 
@@ -125,6 +129,9 @@ class FleetVehicleSection(StrictModel):
     connection: str = BUNDLED_MOCK
     sysid: Annotated[int, Field(ge=1, le=254)] | None = None
     autopilot: MockDialect | None = None  # the bundled mock's dialect
+    #: sitl-mock options for this vehicle's bundled mock only, ``KEY=VALUE`` as
+    #: ``--mock-option`` takes them (e.g. ``["blackout=20:1.5"]``: its link alone goes away)
+    mock_options: list[str] = []
     home: Vec3
     mission: str | None = None
     vehicle: VehicleSection | None = None
@@ -151,6 +158,24 @@ class FleetVehicleSection(StrictModel):
         except ValueError as exc:
             raise ValueError(f"'{BUNDLED_MOCK}' (the bundled sitl-mock) or a pymavlink "
                              f"connection string: {exc}") from None
+
+    @field_validator("mock_options")
+    @classmethod
+    def _mock_options_valid(cls, v: list[str]) -> list[str]:
+        from gcs.bundled_mock import mock_options
+
+        opts = mock_options(list(v))  # ValueError naming the option
+        own = sorted(set(opts) & set(FLEET_MOCK_OPTIONS))
+        if own:
+            raise ValueError(f"{', '.join(own)}: set by the fleet for each vehicle "
+                             "(instance = index, sysid, home_offset = home, autopilot)")
+        return v
+
+    @model_validator(mode="after")
+    def _mock_options_for_mock(self) -> FleetVehicleSection:
+        if self.mock_options and self.connection != BUNDLED_MOCK:
+            raise ValueError("mock_options apply to a bundled mock (connection = \"mock\")")
+        return self
 
     @model_validator(mode="after")
     def _autopilot_for_mock(self) -> FleetVehicleSection:
@@ -199,6 +224,8 @@ class FleetVehicle:
     mission: Mission  # local frame: positions = shared - home
     source: str  # "inline" or the mission file's path
     autopilot: MockDialect = MockDialect.PX4  # the bundled mock's dialect
+    #: this vehicle's own sitl-mock options (checked), over the fleet's ``--mock-option`` ones
+    mock_options: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def bundled(self) -> bool:
@@ -443,7 +470,7 @@ def _vehicle(doc: FleetFile, path: Path, i: int, v: FleetVehicleSection,
         raise MissionError(path, key, exc.message) from None
     return FleetVehicle(
         i, v.name, v.connection, sysid, np.asarray(v.home, dtype=float), _common_clock(mission),
-        source, v.autopilot or MockDialect.PX4,
+        source, v.autopilot or MockDialect.PX4, parse_mock_options(v.mock_options),
     )
 
 

@@ -130,6 +130,13 @@ safety_radius = 0.8
         (('name = "b"', 'name = "b"\nconnection = "udpin:127.0.0.1:14541"\nautopilot = "px4"'),
          "f.toml: vehicles[1]: autopilot chooses the bundled mock's dialect"),
         (('name = "b"', 'name = "b"\nautopilot = "inav"'), "f.toml: vehicles[1].autopilot:"),
+        (('name = "b"', 'name = "b"\nmock_options = ["blackout=5"]'),
+         "f.toml: vehicles[1].mock_options: --mock-option: --blackout: want T0:DURATION"),
+        (('name = "b"', 'name = "b"\nmock_options = ["sysid=7"]'),
+         "f.toml: vehicles[1].mock_options: sysid: set by the fleet for each vehicle"),
+        (('name = "b"', 'name = "b"\nconnection = "udpin:127.0.0.1:14541"\n'
+          'mock_options = ["loss=0.1"]'),
+         "f.toml: vehicles[1]: mock_options apply to a bundled mock"),
         (
             ('name = "b"', 'name = "b"\nspeed = 3'),
             "f.toml: vehicles[1].speed: unknown key (not in the fleet schema",

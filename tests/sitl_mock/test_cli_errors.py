@@ -17,6 +17,8 @@ BAD = [
     (["--sped", "2"], {"sped": "2"}, "--sped"),
     (["--speed", "x"], {"speed": "x"}, "--speed"),
     (["--loss", "2"], {"loss": "2"}, "--loss"),
+    (["--blackout", "5"], {"blackout": "5"}, "--blackout"),
+    (["--blackout", "5:-1"], {"blackout": "5:-1"}, "--blackout"),
     (["--wind", "1,2"], {"wind": "1,2"}, "--wind"),
     (["--plant", "nope"], {"plant": "nope"}, "--plant"),
     (["--autopilot", "apm"], {"autopilot": "apm"}, "--autopilot"),
