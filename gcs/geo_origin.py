@@ -104,6 +104,21 @@ def resolve_at_connect(path: str | Path, url: str, timeout_s: float = 10.0,
     return load_mission(path, origin=origin)
 
 
+def load_for_flight(path: str | Path, url: str | None, mock_options: dict[str, Any],
+                    signing_key: bytes | None = None, timeout_s: float = 10.0) -> Mission:
+    """The mission at ``path`` as a flight places it: one whose ``[origin]`` is the vehicle's
+    is placed at that origin, read from the vehicle at ``url`` (before the flight's link
+    opens) or, on the bundled mock (``url`` None), the mock's home for ``mock_options``
+    (:func:`mock_home`). MissionError for a refused file (a point too far from that origin
+    included); OriginError when the vehicle does not tell it; ValueError for a bad ``home``."""
+    src = vehicle_source(path)
+    if src is None:
+        return load_mission(path)
+    if url is None:
+        return load_mission(path, origin=mock_home(mock_options))
+    return load_mission(path, origin=read_vehicle_origin(url, src, timeout_s, signing_key))
+
+
 def mock_home(mock_options: dict[str, Any]) -> GeoPoint:
     """The bundled sitl-mock's home for these options (``home`` = "LAT,LON,ALT", default
     PX4 SITL's :data:`MOCK_HOME`): what it reports as HOME_POSITION and GPS_GLOBAL_ORIGIN, so

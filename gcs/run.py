@@ -66,12 +66,6 @@ def run(req: RunRequest) -> int:
 
     if is_fleet_document(req.mission):  # a fleet file: one session per vehicle
         return _run_fleet(req)
-    if not req.headless:
-        from gcs.geo_origin import vehicle_source
-
-        if vehicle_source(req.mission) is not None:
-            raise BadInput(f"{req.mission}: the terminal station does not place a mission at "
-                           "the vehicle's origin yet; fly it with --headless")
     m = _load(req)
     if not req.headless:
         return _open_station(req, m)
@@ -82,39 +76,26 @@ def run(req: RunRequest) -> int:
 
 
 def _load(req: RunRequest) -> Mission:
-    """The mission; one whose ``[origin]`` is the vehicle's (``source = "home_position"`` /
-    ``"gps_global_origin"``) placed at that origin first: read from the vehicle at
-    ``--connect`` before the flight's link opens, or, on the bundled mock, the mock's home
-    (its ``home`` option; it reports that as both). BadInput for a refused file or an origin
-    the vehicle does not tell."""
-    from gcs.geo_origin import (
-        OriginError,
-        mock_home,
-        read_vehicle_origin,
-        vehicle_source,
-    )
-    from gcs.mission import MissionError, load_mission
+    """The mission as the flight places it (:func:`gcs.geo_origin.load_for_flight`: one whose
+    ``[origin]`` is the vehicle's, at the origin read from ``--connect`` or at the bundled
+    mock's home). BadInput for a refused file or an origin the vehicle does not tell."""
+    from gcs.geo_origin import OriginError, load_for_flight, vehicle_source
+    from gcs.mission import MissionError
 
-    src = vehicle_source(req.mission)
+    key = None
+    if req.signing_key is not None and req.connect is not None:
+        from gcs.link import LinkError, load_signing_key
+
+        try:
+            key = load_signing_key(req.signing_key)
+        except LinkError as exc:
+            raise BadInput(f"error: {exc}") from None
     try:
-        if src is None:
-            return load_mission(req.mission)
-        if req.connect is None:
-            origin = mock_home(_mock_opts(req))
-        else:
-            key = None
-            if req.signing_key is not None:
-                from gcs.link import LinkError, load_signing_key
-
-                try:
-                    key = load_signing_key(req.signing_key)
-                except LinkError as exc:
-                    raise BadInput(f"error: {exc}") from None
-            origin = read_vehicle_origin(req.connect, src, 10.0, key)
-        return load_mission(req.mission, origin=origin)
+        return load_for_flight(req.mission, req.connect, _mock_opts(req), key)
     except MissionError as exc:
         raise BadInput(str(exc)) from None
     except (OriginError, ValueError) as exc:
+        src = vehicle_source(req.mission)
         raise BadInput(f"{req.mission}: [origin] source = {str(src)!r}: {exc}") from None
 
 

@@ -31,7 +31,8 @@ from textual.app import App, SystemCommand
 from textual.binding import Binding
 from textual.screen import Screen
 
-from gcs.mission import Mission, MissionError, load_mission
+from gcs.geo_origin import OriginError, load_for_flight
+from gcs.mission import Mission, MissionError
 from gcs.tui.flight_screen import OPERATOR_COMMANDS, FlightScreen
 from gcs.tui.messages import (
     EXCLUSIVE_JOBS,
@@ -135,12 +136,22 @@ class GroundStationApp(App[None]):
         initial: Path | None = None
         if self.mission_path is not None:
             try:
-                self._set_mission(load_mission(self.mission_path))
-            except MissionError as exc:
+                self._set_mission(self._placed(self.mission_path))
+            except (MissionError, OriginError, ValueError) as exc:
                 initial = self.mission_path
                 self.notify(str(exc), title="invalid mission", severity="error", timeout=10)
         if self.mission is None:
             self._open_picker(initial)
+
+    def _placed(self, path: Path) -> Mission:
+        """The mission as this station's flight places it (:func:`gcs.geo_origin.
+        load_for_flight`: a vehicle origin read from the vehicle, or the bundled mock's home)."""
+        key = None
+        if self.signing_key is not None and self.connect_url is not None:
+            from gcs.link import load_signing_key
+
+            key = load_signing_key(self.signing_key)
+        return load_for_flight(path, self.connect_url, self.mock_options, key)
 
     def _open_picker(self, extra: Path | None = None) -> None:
         self.push_screen(

@@ -22,7 +22,7 @@ import time
 from multiprocessing.connection import Connection
 from typing import Any
 
-from gcs.mission import load_mission
+from gcs.geo_origin import load_for_flight
 from gcs.tui.local import LocalSession
 from gcs.tui.protocol import RpcServer
 from gcs.tui.session_config import COMMANDS, SessionConfig
@@ -34,6 +34,17 @@ __all__ = ["SNAPSHOT_HZ", "ChildServer", "serve_child"]
 SNAPSHOT_HZ = 10.0
 
 
+def _placed(config: SessionConfig) -> Any:
+    """The session's mission as its flight places it (a vehicle origin read from the vehicle,
+    or the bundled mock's home: :func:`gcs.geo_origin.load_for_flight`)."""
+    key = None
+    if config.signing_key is not None and config.url is not None:
+        from gcs.link import load_signing_key
+
+        key = load_signing_key(config.signing_key)
+    return load_for_flight(config.mission_path, config.url, dict(config.mock_options), key)
+
+
 class ChildServer:
     """One :class:`LocalSession` for ``args`` served over ``conn`` (see the module docstring);
     :meth:`run` blocks until the session is closed, then ends the process."""
@@ -42,7 +53,7 @@ class ChildServer:
         self.conn = conn
         self.parent_pid = int(args["parent_pid"])
         config = SessionConfig.from_json(args)
-        self.local = LocalSession(load_mission(config.mission_path), config.url,
+        self.local = LocalSession(_placed(config), config.url,
                                   config.signing_key, config.speed, config.run_dir,
                                   dict(config.mock_options))
         self.stop = threading.Event()  # set once the session is closed

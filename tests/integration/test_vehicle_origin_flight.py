@@ -1,6 +1,7 @@
 """A mission placed at the vehicle's own origin (``[origin] source = "home_position"`` /
-``"gps_global_origin"``) flies with `gcs run --headless`: on the bundled mock at its home (its
-``home`` option), and with --connect at what the vehicle reports; summary.json records the
+``"gps_global_origin"``) flies with `gcs run --headless` (and the TUI places it the same way):
+on the bundled mock at its home (its ``home`` option), and with --connect at what the vehicle
+reports; summary.json records the
 origin it was flown with, and `gcs report` draws the run on the map from it."""
 
 from __future__ import annotations
@@ -93,7 +94,16 @@ def test_a_vehicle_that_does_not_tell_its_origin_is_refused_before_arming(tmp_pa
     assert not (tmp_path / "run").exists()
 
 
-def test_the_terminal_station_refuses_it_and_says_how_to_fly_it(tmp_path):
+def test_the_terminal_station_places_it_as_the_headless_flight_does(tmp_path):
+    """The TUI's screen (app) and its flight process (child) load such a mission at the
+    bundled mock's home, as `gcs run --headless` does (no vehicle needed to show it)."""
+    from gcs.tui.app import GroundStationApp
+    from gcs.tui.child import _placed
+    from gcs.tui.session_config import SessionConfig
+
     mission = _vehicle_origin_mission(tmp_path, OriginSource.HOME_POSITION)
-    p = _run(str(mission))
-    assert p.returncode == 2 and "--headless" in p.stderr, p.stdout + p.stderr
+    home = {"home": "47.39776,8.54561,490"}
+    shown = GroundStationApp(mission_path=mission, mock_options=home)._placed(mission)
+    flown = _placed(SessionConfig(mission_path=mission, mock_options=tuple(home.items())))
+    assert shown.origin == flown.origin == GeoPoint(47.39776, 8.54561, 490.0)
+    assert np.allclose(shown.reference.path.points[1], flown.reference.path.points[1])
