@@ -168,7 +168,9 @@ class InterruptHandler:
             f"{ap.hold_name}"
         )
         try:
-            if self.limits.abort_action == AbortAction.LAND:
+            if self.proc.vehicle_landing():  # its own failsafe lands it: left alone
+                self.proc.land()
+            elif self.limits.abort_action == AbortAction.LAND:
                 self.paths.land_clear(fly=False)  # no state to steer a route by
             else:
                 self.proc.hold()

@@ -517,6 +517,12 @@ class Procedures:
             )
         self.emit("takeoff", f"take-off complete at {alt:.2f} m; holding")
 
+    def vehicle_landing(self) -> bool:
+        """The armed vehicle is in its autopilot's land mode already (its own failsafe's
+        landing, or a pilot's): the station neither overrides it nor commands it again."""
+        st = self.link().telemetry()
+        return bool(st.armed) and self.autopilot.in_mode(st.custom_mode, self.autopilot.land_mode)
+
     def land(self) -> None:
         """The autopilot's land mode (PX4 AUTO.LAND, ArduPilot LAND), wait (vehicle time) until
         on the ground (EXTENDED_SYS_STATE), then disarmed (asks if the vehicle did not disarm
@@ -529,7 +535,11 @@ class Procedures:
         self.set_phase(Phase.LANDING)
         ap = self.autopilot
         try:
-            self.mode(ap.land_mode, ap.land_name)
+            if self.vehicle_landing():  # its own failsafe (or a pilot) lands it: not re-sent
+                self.emit("landing", f"the vehicle is already in {ap.land_name}: its landing "
+                          "is left alone and waited for")
+            else:
+                self.mode(ap.land_mode, ap.land_name)
         except SessionError as exc:
             # a lossy link may lose the ACK and every HEARTBEAT of a short landing: a vehicle
             # that reports itself landing or down took the mode (PX4 is back in Hold once it

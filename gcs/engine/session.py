@@ -346,11 +346,15 @@ class FlightSession:
 
     def land(self, *, after_s: float = 0.0) -> None:
         """AUTO.LAND now (after ``after_s`` s of vehicle time in Hold) and wait until landed
-        and disarmed. Interrupts what runs and goes ahead of queued commands."""
+        and disarmed; a vehicle already in its land mode (its own failsafe's landing) is left
+        to land, only waited for. Interrupts what runs and goes ahead of queued commands."""
         if self._busy.is_set():
             self._interrupts.post(Interrupt.LAND)
 
         def land() -> None:
+            if self._proc.vehicle_landing():  # its failsafe lands it: no Hold, no route
+                self._proc.land()
+                return
             if after_s > 0 and not landed_disarmed(self._proc.link().telemetry()):
                 self._proc.hold()
                 self._proc.wait_vehicle(after_s)

@@ -9,7 +9,8 @@ every datagram both ways from vehicle time T0 for DURATION s.
 - either way no stale setpoint is ever replayed: every setpoint the vehicle accepted after the
   blackout carries the vehicle time it was sent at (read from the mock's own traffic log);
 - in a fleet (a vehicle's ``mock_options`` in the fleet file), the other vehicle keeps its
-  separation while one vehicle's link is gone.
+  separation while one vehicle's link is gone;
+- a failsafe that lands the vehicle during the blackout is left to land it (no Hold first).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ HOVER = ROOT / "missions" / "hover.toml"
 #: hover.toml in lockstep: tracking from vehicle time 11.0 s to 23.0 s
 T0 = 15.0
 OFFBOARD = 0x00060000  # PX4 custom_mode of OFFBOARD
+LAND = 0x06040000  # ... of AUTO.LAND
 
 pytestmark = [pytest.mark.integration]
 
@@ -107,3 +109,23 @@ def test_a_fleet_keeps_its_separation_while_one_link_is_gone(tmp_path: Path) -> 
     assert summary["min_separation_m"] > fleet.min_separation
     assert [x["why"] for x in a["failsafes"]] == ["offboard lost"] and b["failsafes"] == []
     _no_stale_setpoint(tmp_path / "run" / "a" / "mock" / "traffic.tlog", 26.5)
+
+
+def test_a_failsafe_landing_is_not_overridden(tmp_path: Path) -> None:
+    """The vehicle's failsafe lands (COM_OBL_RC_ACT 4, after COM_OF_LOSS_T 0.5 s) inside a
+    0.8 s blackout, before the station's telemetry-lost bound: back on the link, the station
+    finds it out of OFFBOARD and landing, and leaves it so (no Hold first, no new command)."""
+    f = fly_lockstep(HOVER, tmp_path / "run", mock_options=[
+        f"blackout={T0}:0.8", "param=COM_OBL_RC_ACT=4", "param=COM_OF_LOSS_T=0.5"])
+    assert (f.result, f.exit_code) == ("aborted", 1)
+    assert "left OFFBOARD (now AUTO.LAND)" in f.reason, f.reason
+    fs = f.mock_summary["failsafes"]
+    assert [(x["why"], x["action"]) for x in fs] == [("offboard lost", "land")]
+    log = mavutil.mavlink_connection(str(f.run_dir / "mock" / "traffic.tlog"), dialect="common")
+    modes = set()
+    while (m := log.recv_match(type="HEARTBEAT")) is not None:
+        armed = m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        if m.get_srcSystem() == 1 and armed and m._timestamp - LOCKSTEP_EPOCH_S > fs[0]["t"]:
+            modes.add(m.custom_mode)
+    assert modes == {LAND}, [hex(x) for x in modes]  # never Hold (0x03040000) in between
+    assert f.summary["ended_landed_disarmed"] is True
