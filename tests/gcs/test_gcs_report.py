@@ -134,6 +134,24 @@ def test_report_of_a_killed_run_without_summary(tmp_path):
     assert "no summary.json" in md
 
 
+def test_report_says_when_the_record_is_incomplete(tmp_path):
+    """A summary whose record section says a file stopped (a full disk, issue 26 item 4):
+    the report says so at its top, with the file, the vehicle time and the error."""
+    import json
+
+    synthetic_run(tmp_path / "run", steps=30)
+    path = tmp_path / "run" / "summary.json"
+    s = json.loads(path.read_text())
+    assert s["record"]["complete"] is True
+    s["record"] = {"complete": False, "failed_files": ["telemetry.tlog"], "dropped_writes": 12,
+                   "first_failure": {"file": "telemetry.tlog", "t_vehicle_s": 12.5,
+                                     "error": "[Errno 28] No space left on device"}}
+    path.write_text(json.dumps(s))
+    md = make_report(tmp_path / "run").read_text()
+    assert ("**Record incomplete**: telemetry.tlog stopped at vehicle time 12.5 s ([Errno 28] "
+            "No space left on device); 12 writes dropped after it.") in md
+
+
 def test_report_cli(tmp_path):
     synthetic_run(tmp_path / "run", steps=30)
     proc = subprocess.run(
