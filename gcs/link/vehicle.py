@@ -8,7 +8,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,8 @@ from gcs.link.errors import (
 from gcs.link.lockstep import ADVERT_VALUE, REPLY_NAME, LockstepClock, LockstepGroup
 from gcs.link.telemetry import TelemetryState
 from gcs.link.transport import MavTransport
+from gcs.link.vehicle_lockstep import LockstepMixin
+from gcs.link.vehicle_params import ParamsMixin
 from gcs.link.wire import DEFAULT_URL, GCS_COMPONENT_ID, GCS_SYSTEM_ID, mavlink
 
 EventCallback = Callable[[str, str, dict[str, Any]], None]
@@ -45,7 +47,7 @@ def _name(msg: Any) -> str:
     return str(name).rstrip("\x00")
 
 
-class VehicleLink:
+class VehicleLink(LockstepMixin, ParamsMixin):
     """One MAVLink connection to one vehicle.
 
     Threads: a receive thread (parses every frame, updates :class:`TelemetryState`, detects
@@ -235,113 +237,6 @@ class VehicleLink:
                     self._state, {"vehicle_time_ms": t_ms, "vehicle_time_wall": now}
                 )
         clock.on_reply(int(msg.value), t_ms, now)
-
-    # ------------------------------------------------------------------ lockstep
-    @property
-    def lockstep(self) -> bool:
-        """Lockstep is engaged: the vehicle's world moves only on this link's grants."""
-        return self._ls is not None
-
-    @property
-    def lockstep_grants(self) -> int:
-        """Grants sent so far (0 on the wall clock)."""
-        return 0 if self._ls is None else self._ls.grants
-
-    def now_wall(self) -> float:
-        """This link's "now" for wall-time rules (monotonic s): the wall clock, or in
-        lockstep the arrival of the last reply (the world stood still since then, so a
-        stalled or busy station never makes the state look old), until the lockstep vehicle
-        is found dead: then the wall clock again (its world is gone, not standing still, so
-        every wall-time bound on a wait expires instead of waiting on a frozen clock)."""
-        if self._ls is None or self._ls.dead:
-            return time.monotonic()
-        return self._ls.reply_wall
-
-    def engage_lockstep(self, timeout_wall_s: float = 2.0) -> None:
-        """Start the vehicle's world on this link's grants (after :meth:`wait_heartbeat`).
-        LinkError if the vehicle did not advertise lockstep (nothing was sent to it but
-        HEARTBEATs)."""
-        if self._ls is not None:
-            return
-        st = self.wait_for(lambda _s: self.lockstep_advertised, timeout_wall_s)
-        if st is None:
-            raise LockstepMismatch(
-                f"--lockstep: the vehicle on {self.url} does not advertise lockstep (only "
-                "sitl-mock --lockstep does; a real autopilot never); nothing was armed"
-            )
-        tr = self._transport
-        tr.stop_heartbeats()
-        tr.tlog_enabled = True
-        with tr.send_lock:
-            tr.hold_frames()
-        clock = self._ls = LockstepClock(self._send_grant, tr.send_heartbeat)
-        # the first grant starts the world at t = 0; a fleet's member then catches up with it
-        if not clock.advance(0.0) or (self._group is not None and not self._group.join(clock)):
-            raise LinkError(f"--lockstep: the vehicle on {self.url} did not answer its first grant")
-
-    def _send_grant(self, seq: int, name: bytes, value_ms: int) -> bool:
-        """One grant, and with it (one datagram) every frame held since the last one."""
-
-        def send(mav: Any) -> None:
-            mav.named_value_int_send(seq & 0xFFFFFFFF, name, value_ms)
-            self._transport.release_frames()
-
-        return self._transport.send(send)
-
-    def _sent(self) -> None:
-        if self._ls is not None:
-            self._ls.sent()
-
-    def _lockstep_dead(self) -> None:
-        """The lockstep vehicle stopped replying: link lost (said once; every later wait on
-        the dead clock returns at once)."""
-        with self._cond:
-            first = not self._state.link_lost
-            if first:
-                self._state = telemetry.apply(self._state, {"link_lost": True})
-            self._cond.notify_all()
-            self._pos_cond.notify_all()
-        if not first:
-            return
-        self._emit(
-            "link_lost",
-            f"lockstep: no reply from the vehicle for {self._ls.dead_wall_s if self._ls else 0:.0f}"
-            " s (wall): it is gone",
-        )
-
-    def _ls_wait(
-        self,
-        pred: Callable[[TelemetryState], bool],
-        budget_ms: float,
-        *,
-        hint_ms: float | None = None,
-        sync: bool = True,
-    ) -> TelemetryState | None:
-        """Lockstep wait: advance the world until ``pred`` holds at a reply (returns the
-        telemetry) or ``budget_ms`` of vehicle time passed or the vehicle is dead (None).
-        ``hint_ms``: advance to the first LOCAL_POSITION_NED at or after it; ``sync``: a
-        barrier first if something was sent since the last reply."""
-        clock = self._ls
-        assert clock is not None
-        start = clock.reached_ms
-        if sync and clock.dirty and not clock.sync():
-            self._lockstep_dead()
-            return None
-        while True:
-            if self._stopped:
-                return None
-            st = self._state
-            if pred(st):
-                return st
-            if clock.reached_ms - start >= budget_ms:
-                return None
-            if hint_ms is not None and hint_ms > clock.reached_ms:
-                ok = clock.advance(hint_ms, on_state=True)
-            else:
-                ok = clock.advance(clock.reached_ms + clock.quantum_ms)
-            if not ok:
-                self._lockstep_dead()
-                return None
 
     def _report_invalid(self, reason: str, now: float) -> None:
         count = self._state.invalid_count
@@ -638,111 +533,6 @@ class VehicleLink:
         if ok:
             self.sent_setpoints += 1
         return ok
-
-    # ------------------------------------------------------------------ parameters
-    def _wait_param(self, name: str, after_wall: float, timeout_wall_s: float) -> float | None:
-        if self._ls is not None:
-
-            def fresh(_s: TelemetryState) -> bool:
-                got = self._params.get(name)
-                return got is not None and got[1] >= after_wall
-
-            self._ls_wait(fresh, timeout_wall_s * 1000.0)
-            got = self._params.get(name)
-            return got[0] if got is not None and got[1] >= after_wall else None
-        deadline = time.monotonic() + timeout_wall_s
-        with self._cond:
-            while True:
-                got = self._params.get(name)
-                if got is not None and got[1] >= after_wall:
-                    return got[0]
-                left = deadline - time.monotonic()
-                if left <= 0 or self._stopped:
-                    return None
-                self._cond.wait(min(left, 0.05))
-
-    def get_param(
-        self, name: str, *, timeout_wall_s: float = 1.0, retries: int = 2
-    ) -> float | None:
-        """Read a vehicle parameter: PARAM_REQUEST_READ by name, answered by PARAM_VALUE
-        (value as sent, a float). None when no answer came after ``retries`` re-sends."""
-        st = self._state
-        pid = name.encode("ascii")
-        return self._param_exchange(
-            name,
-            lambda mav: mav.param_request_read_send(st.vehicle_sysid, st.vehicle_compid, pid, -1),
-            timeout_wall_s,
-            retries,
-        )
-
-    def get_params(
-        self, names: Sequence[str], *, timeout_wall_s: float = 1.0, retries: int = 2,
-        batch: int = 10,
-    ) -> dict[str, float | None]:
-        """Read several parameters at once: up to ``batch`` PARAM_REQUEST_READs in flight
-        (ArduPilot queues 20 and drops the rest), one wait of ``timeout_wall_s`` for each
-        batch, then re-sends for the unanswered, up to ``retries`` times. A vehicle that
-        answers none of them costs ``(retries + 1) * timeout_wall_s`` per batch, not per
-        name. name -> value as sent (None: never answered). Timeouts are vehicle seconds
-        in lockstep."""
-        out: dict[str, float | None] = dict.fromkeys(names)
-        st = self._state
-        for _ in range(retries + 1):
-            missing = [n for n, v in out.items() if v is None]
-            if not missing:
-                break
-            for i in range(0, len(missing), max(1, batch)):
-                chunk = missing[i : i + max(1, batch)]
-                t_send = time.monotonic()
-                for n in chunk:
-                    pid = n.encode("ascii")
-                    self._sent()
-                    self._transport.send(
-                        lambda mav, pid=pid: mav.param_request_read_send(
-                            st.vehicle_sysid, st.vehicle_compid, pid, -1
-                        )
-                    )
-                deadline = t_send + timeout_wall_s
-                for n in chunk:
-                    left = (timeout_wall_s if self._ls is not None
-                            else max(0.0, deadline - time.monotonic()))
-                    out[n] = self._wait_param(n, t_send, left)
-        return out
-
-    def set_param(
-        self, name: str, value: float, *, timeout_wall_s: float = 1.0, retries: int = 2
-    ) -> float | None:
-        """Set a REAL32 vehicle parameter with PARAM_SET; returns the value the vehicle's
-        PARAM_VALUE then reports (compare it: a vehicle may clamp or refuse), None when no
-        PARAM_VALUE came after ``retries`` re-sends."""
-        st = self._state
-        pid = name.encode("ascii")
-        return self._param_exchange(
-            name,
-            lambda mav: mav.param_set_send(
-                st.vehicle_sysid,
-                st.vehicle_compid,
-                pid,
-                float(value),
-                mavlink.MAV_PARAM_TYPE_REAL32,
-            ),
-            timeout_wall_s,
-            retries,
-        )
-
-    def _param_exchange(
-        self, name: str, send: Callable[[Any], None], timeout_wall_s: float, retries: int
-    ) -> float | None:
-        """Send (``send(mav)``) and wait for the PARAM_VALUE of ``name`` that came after the
-        send; again up to ``retries`` times. Its value, or None."""
-        for _ in range(retries + 1):
-            t_send = time.monotonic()
-            self._sent()
-            self._transport.send(send)
-            value = self._wait_param(name, t_send, timeout_wall_s)
-            if value is not None:
-                return value
-        return None
 
     # ------------------------------------------------------------------ other protocols
     def add_message_tap(self, tap: Callable[[Any, float], bool]) -> Callable[[], None]:
