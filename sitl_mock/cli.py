@@ -200,6 +200,46 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
     """Validate parsed options; raises CliError naming the bad option."""
     if not 0 <= ns.instance <= 249:
         raise CliError(f"--instance: must be 0..249, got {ns.instance}")
+    links = _links(ns)
+    sysid = ns.instance + 1 if ns.sysid is None else ns.sysid
+    if not 1 <= sysid <= 250:
+        raise CliError(f"--sysid: must be 1..250, got {sysid}")
+    if not (math.isfinite(ns.speed) and 0.01 <= ns.speed <= 1000):
+        raise CliError(f"--speed: must be in 0.01..1000, got {ns.speed}")
+    _check_faults(ns)
+    blackouts = [_blackout(b) for b in ns.blackout]
+    wind = _floats(ns.wind, 3, "--wind")
+    home = _home(ns)
+    heading = float(ns.heading)
+    if not math.isfinite(heading):
+        raise CliError(f"--heading: must be finite degrees, got {ns.heading}")
+    model, extra = _model(ns)
+    key = None
+    if ns.signing_key is not None:
+        try:
+            key = load_signing_key(ns.signing_key)
+        except SigningKeyError as exc:
+            raise CliError(f"--signing-key: {exc}") from None
+    try:
+        plant = resolve_plant(ns.plant, ns.plant_param)
+    except PlantError as exc:
+        raise CliError(str(exc)) from None
+    if plant is not None and ns.mismatch:
+        raise CliError("--mismatch: applies to --plant model only")
+    return MockConfig(
+        plant=plant, links=links, sysid=sysid, speed=ns.speed, model=model,
+        takeoff_alt=extra.get("takeoff_altitude"), takeoff_speed=extra.get("takeoff_speed"),
+        land_speed=extra.get("land_speed"), signing_key=key, log_dir=ns.log, loss=ns.loss,
+        latency_ms=ns.latency_ms, blackouts=tuple(blackouts),
+        wind_enu=(wind[0], wind[1], wind[2]), gust=ns.gust,
+        mismatch=ns.mismatch, noise=ns.noise, seed=ns.seed, lockstep=bool(ns.lockstep),
+        home=home, params=_params(ns.param), heading_deg=heading,
+    )
+
+
+def _links(ns: argparse.Namespace) -> list[LinkSpec]:
+    """``--out``/``--listen``/``--bind`` (or the ``--instance``'s ports) as link specs: the
+    first the API link, the rest GCS links."""
     inst_outs, inst_listen = instance_ports(ns.instance)
     outs = [parse_out(o) for o in ns.out] if ns.out else inst_outs
     listens = [parse_listen(s, ns.bind) for s in ns.listen] if ns.listen else []
@@ -216,34 +256,38 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
         links.append(LinkSpec(lhost, lport, host, port, "api" if i == 0 else "gcs"))
     if len(listens) > len(outs):
         raise CliError(f"--listen given {len(listens)} times but only {len(outs)} --out links")
-    sysid = ns.instance + 1 if ns.sysid is None else ns.sysid
-    if not 1 <= sysid <= 250:
-        raise CliError(f"--sysid: must be 1..250, got {sysid}")
-    if not (math.isfinite(ns.speed) and 0.01 <= ns.speed <= 1000):
-        raise CliError(f"--speed: must be in 0.01..1000, got {ns.speed}")
+    return links
+
+
+def _check_faults(ns: argparse.Namespace) -> None:
+    """The link and world faults' ranges: --loss, --latency-ms, --gust, --mismatch, --noise."""
     if not 0.0 <= ns.loss < 1.0:
         raise CliError(f"--loss: must be a fraction in [0, 1), got {ns.loss}")
     if not (math.isfinite(ns.latency_ms) and 0 <= ns.latency_ms <= 10000):
         raise CliError(f"--latency-ms: must be 0..10000, got {ns.latency_ms}")
-    blackouts = [_blackout(b) for b in ns.blackout]
     if not (math.isfinite(ns.gust) and ns.gust >= 0):
         raise CliError(f"--gust: must be >= 0 m/s, got {ns.gust}")
     if not (math.isfinite(ns.mismatch) and -0.9 <= ns.mismatch <= 10):
         raise CliError(f"--mismatch: must be in [-0.9, 10], got {ns.mismatch}")
     if not (math.isfinite(ns.noise) and ns.noise >= 0):
         raise CliError(f"--noise: must be >= 0, got {ns.noise}")
-    wind = _floats(ns.wind, 3, "--wind")
+
+
+def _home(ns: argparse.Namespace) -> tuple[float, float, float]:
+    """``--home`` (deg, deg, m AMSL) moved by ``--home-offset`` (ENU m, at most 10 km)."""
     home = _floats(ns.home, 3, "--home")
     if not (-90 <= home[0] <= 90 and -180 <= home[1] <= 180):
         raise CliError(f"--home: latitude/longitude out of range: {ns.home}")
     off = _floats(ns.home_offset, 3, "--home-offset")
     if max(abs(v) for v in off) > 10000.0:
         raise CliError(f"--home-offset: more than 10 km from --home: {ns.home_offset}")
-    home = list(offset_home((home[0], home[1], home[2]), (off[0], off[1], off[2])))
+    lat, lon, alt = offset_home((home[0], home[1], home[2]), (off[0], off[1], off[2]))
+    return (lat, lon, alt)
 
-    heading = float(ns.heading)
-    if not math.isfinite(heading):
-        raise CliError(f"--heading: must be finite degrees, got {ns.heading}")
+
+def _model(ns: argparse.Namespace) -> tuple[QuadModel, dict[str, float]]:
+    """The plant's model: the ``--mission`` file's ``[vehicle]`` (with its take-off and landing
+    figures in the dict), then ``--tau``/``--gain``/``--u-max`` over it."""
     model = QuadModel()
     extra: dict[str, float] = {}
     if ns.mission is not None:
@@ -268,15 +312,13 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
             model = QuadModel.from_time_constants(tau, gain, u_max)
         except ValueError as exc:
             raise CliError(f"--tau/--gain/--u-max: {exc}") from None
+    return model, extra
 
-    key = None
-    if ns.signing_key is not None:
-        try:
-            key = load_signing_key(ns.signing_key)
-        except SigningKeyError as exc:
-            raise CliError(f"--signing-key: {exc}") from None
+
+def _params(items: list[str]) -> dict[str, float]:
+    """``--param NAME=VALUE`` items as a table (values as floats)."""
     params: dict[str, float] = {}
-    for item in ns.param:
+    for item in items:
         name, sep, val = item.partition("=")
         if not sep:
             raise CliError(f"--param: expected NAME=VALUE, got {item!r}")
@@ -284,21 +326,7 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
             params[name.strip()] = float(val)
         except ValueError:
             raise CliError(f"--param: {name}: not a number: {val!r}") from None
-    try:
-        plant = resolve_plant(ns.plant, ns.plant_param)
-    except PlantError as exc:
-        raise CliError(str(exc)) from None
-    if plant is not None and ns.mismatch:
-        raise CliError("--mismatch: applies to --plant model only")
-    return MockConfig(
-        plant=plant, links=links, sysid=sysid, speed=ns.speed, model=model,
-        takeoff_alt=extra.get("takeoff_altitude"), takeoff_speed=extra.get("takeoff_speed"),
-        land_speed=extra.get("land_speed"), signing_key=key, log_dir=ns.log, loss=ns.loss,
-        latency_ms=ns.latency_ms, blackouts=tuple(blackouts),
-        wind_enu=(wind[0], wind[1], wind[2]), gust=ns.gust,
-        mismatch=ns.mismatch, noise=ns.noise, seed=ns.seed, lockstep=bool(ns.lockstep),
-        home=(home[0], home[1], home[2]), params=params, heading_deg=heading,
-    )
+    return params
 
 
 def _blackout(text: str) -> tuple[float, float]:
