@@ -176,6 +176,10 @@ class FakeProc:
         self.calls.append(f"stream_stopped {why}")
         return False
 
+    def vehicle_landing(self) -> bool:
+        """The vehicle is not in its land mode of its own (nothing to leave alone)."""
+        return False
+
 
 class FakePaths:
     def __init__(self, proc: FakeProc) -> None:
