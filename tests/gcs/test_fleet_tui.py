@@ -11,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from fleet_files import swap_with_patient_vehicles
 from textual.widgets import DataTable
 
 from gcs.fleet import load_fleet
@@ -31,7 +32,7 @@ async def _until(pilot, cond: Callable[[], bool], timeout: float, what: str) -> 
 
 
 def test_fleet_tui_flies_and_aborts_all(tmp_path: Path) -> None:
-    fleet = load_fleet(ROOT / "fleets" / "swap.toml")
+    fleet = load_fleet(swap_with_patient_vehicles(tmp_path))
     app = FleetApp(fleet, tmp_path / "run", time_scale=2.0)
 
     async def scenario() -> None:

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from fleet_files import swap_with_patient_vehicles
 from typer.testing import CliRunner
 from webtools import free_port
 
@@ -402,7 +403,7 @@ def test_fleet_station_with_web_shows_both_vehicles(tmp_path: Path) -> None:
     from gcs.fleet.tui import FleetApp
 
     port = free_port()
-    fleet = load_fleet(SWAP)
+    fleet = load_fleet(swap_with_patient_vehicles(tmp_path))
     run_dir = tmp_path / "run"
     app = FleetApp(
         fleet, run_dir, time_scale=SPEED, web=web_options(f"127.0.0.1:{port}", runs_root=tmp_path)
