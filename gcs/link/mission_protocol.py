@@ -24,6 +24,7 @@ import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+from gcs.link.tap_client import TapClient
 from gcs.link.wire import mavlink
 from mavcommon.mission import (
     MissionItem,
@@ -72,7 +73,7 @@ def same_item(sent: MissionItem, got: MissionItem) -> bool:
             and close(sent.params[0], got.params[0]) and close(sent.params[1], got.params[1]))
 
 
-class MissionClient:
+class MissionClient(TapClient):
     """The mission protocol with the vehicle behind ``link`` (connected: a HEARTBEAT heard).
     ``timeout_s`` is one wait; ``retries`` the re-sends after it. Use as a context manager
     (the message tap is removed on exit)."""
@@ -91,17 +92,7 @@ class MissionClient:
         self._lock = threading.Lock()
         self._inbox: list[Any] = []
         self.home_msg: Any = None
-        self._remove = link.add_message_tap(self._tap)
-
-    def close(self) -> None:
-        """Stop listening (the link stays open)."""
-        self._remove()
-
-    def __enter__(self) -> MissionClient:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+        self._listen()
 
     # ------------------------------------------------------------------ receiving
     def _tap(self, msg: Any, _now: float) -> bool:

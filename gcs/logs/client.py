@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gcs.link.tap_client import TapClient
+
 if TYPE_CHECKING:
     from gcs.link import VehicleLink
 
@@ -69,7 +71,7 @@ class Download:
     rerequests: int
 
 
-class LogClient:
+class LogClient(TapClient):
     """Log protocol exchange with the vehicle behind ``link`` (a HEARTBEAT heard)."""
 
     def __init__(self, link: VehicleLink, timeout_s: float = 1.0, retries: int = 3) -> None:
@@ -86,16 +88,7 @@ class LogClient:
         self._want_id = -1
         self._seq = 0
         self._last_rx = 0.0
-        self._remove = link.add_message_tap(self._tap)
-
-    def close(self) -> None:
-        self._remove()
-
-    def __enter__(self) -> LogClient:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+        self._listen()
 
     def _tap(self, msg: Any, _now: float) -> bool:
         mtype = msg.get_type()

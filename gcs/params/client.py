@@ -16,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from gcs.link.tap_client import TapClient
 from gcs.params.qgc import Param, ParamSet
 from gcs.params.wire import Encoding, ParamType, decode, encode, encoding_for, same_value
 
@@ -62,7 +63,7 @@ def _text(raw: Any) -> str:
     return s.split("\x00", 1)[0]
 
 
-class ParamClient:
+class ParamClient(TapClient):
     """Parameter exchange with the vehicle behind ``link`` (connected: a HEARTBEAT heard).
     ``timeout_s`` is one wait for an answer; ``retries`` re-sends after it."""
 
@@ -79,17 +80,7 @@ class ParamClient:
         self._by_name: dict[str, _Received] = {}
         self._count: int | None = None
         self._seq = 0
-        self._remove = link.add_message_tap(self._tap)
-
-    def close(self) -> None:
-        """Stop listening (the link stays open)."""
-        self._remove()
-
-    def __enter__(self) -> ParamClient:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+        self._listen()
 
     def _tap(self, msg: Any, now: float) -> bool:
         if msg.get_type() != "PARAM_VALUE" or msg.get_srcSystem() != self.sysid:
