@@ -119,6 +119,13 @@ class LiveSocket:
         self.max_clients = max_clients
         self.clients = 0
         self.refused = 0
+        #: the last feed seq sent to each connected page (keyed by connection)
+        self._sent: dict[int, int] = {}
+
+    def caught_up(self, seq: int) -> bool:
+        """True when every connected page has been sent the feed up to ``seq`` (a page that
+        is dropped, e.g. for a send that timed out, no longer counts)."""
+        return all(s >= seq for s in list(self._sent.values()))
 
     async def endpoint(self, ws: WebSocket) -> None:
         if self.feed is None or self.clients >= self.max_clients:
@@ -154,8 +161,17 @@ class LiveSocket:
     async def _send_loop(self, ws: WebSocket, reader: asyncio.Task) -> None:
         assert self.feed is not None
         feed = self.feed
+        key = id(ws)
         seq, text = feed.initial()
-        await asyncio.wait_for(ws.send_text(text), SEND_TIMEOUT_S)
+        try:
+            await asyncio.wait_for(ws.send_text(text), SEND_TIMEOUT_S)
+            self._sent[key] = seq
+            await self._follow(ws, reader, feed, seq)
+        finally:
+            self._sent.pop(key, None)
+
+    async def _follow(self, ws: WebSocket, reader: asyncio.Task, feed: LiveFeed, seq: int) -> None:
+        key = id(ws)
         while not reader.done():
             await asyncio.sleep(POLL_S)
             frames = feed.frames_since(seq)
@@ -166,6 +182,7 @@ class LiveSocket:
                 seq += len(frames)
             for text in frames:
                 await asyncio.wait_for(ws.send_text(text), SEND_TIMEOUT_S)
+            self._sent[key] = seq
 
 
 def build_app(

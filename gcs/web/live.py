@@ -104,9 +104,9 @@ def serving(
     say: Callable[[str], None] = print,
 ) -> Iterator[WebServer | None]:
     """Feed and server running for the ``with`` block (the server, or None when it could not
-    start). At the end the feed polls once more and the pages get that last frame before the
-    server stops."""
-    from gcs.web.app import POLL_S, build_app
+    start). At the end the feed polls once more and the server stops once every connected page
+    has been sent that last frame (at most SEND_TIMEOUT_S + 4 POLL_S later)."""
+    from gcs.web.app import POLL_S, SEND_TIMEOUT_S, build_app
 
     feed = LiveFeed(sources, title=title, separation_m=separation_m)
     app = build_app(feed, opts.runs_root, token=opts.bind.token, tiles=opts.tiles)
@@ -124,8 +124,11 @@ def serving(
         if server is not None:
             with contextlib.suppress(Exception):
                 feed.stop()
-                if app.state.live.clients:
-                    time.sleep(4 * POLL_S)  # the last frame out to the pages
+                # the last frame out to every page still connected (a page whose send times
+                # out is dropped by then, so this wait is bounded)
+                deadline = time.monotonic() + SEND_TIMEOUT_S + 4 * POLL_S
+                while not app.state.live.caught_up(feed.seq) and time.monotonic() < deadline:
+                    time.sleep(POLL_S)
             server.stop()
 
 

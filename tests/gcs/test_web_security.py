@@ -437,6 +437,67 @@ def test_a_page_that_stops_reading_is_dropped(session_feed, monkeypatch) -> None
     assert took < 2.0 and page.closed and live.clients == 0
 
 
+def test_the_last_frame_is_waited_for_until_each_page_has_it(session_feed, monkeypatch) -> None:
+    """LiveSocket.caught_up (what serving() waits on before the server stops): false while a
+    connected page has not been sent the feed's newest frame, true once it has, and true
+    again once a page whose send never completes is dropped."""
+    import asyncio
+
+    from gcs.web import app as app_mod
+    from gcs.web.app import LiveSocket
+
+    monkeypatch.setattr(app_mod, "SEND_TIMEOUT_S", 0.3)
+
+    class Page:
+        def __init__(self, stuck: bool) -> None:
+            self.stuck, self.got = stuck, []
+
+        async def accept(self) -> None:
+            return None
+
+        async def receive(self) -> dict:
+            await asyncio.Event().wait()
+            return {}
+
+        async def send_text(self, text: str) -> None:
+            if self.stuck and self.got:
+                await asyncio.Event().wait()  # takes the init, then never another frame
+            await asyncio.sleep(0.01)
+            self.got.append(json.loads(text))
+
+        async def close(self, code: int = 1000) -> None:
+            return None
+
+    live = LiveSocket(session_feed, max_clients=4)
+
+    async def run() -> tuple[list[bool], Page]:
+        seen = []
+        ok = Page(stuck=False)
+        task = asyncio.create_task(live.endpoint(ok))
+        await asyncio.sleep(0.2)
+        seen.append(live.caught_up(session_feed.seq))  # init sent: caught up
+        session_feed.poll()  # a new frame nobody has yet
+        seen.append(live.caught_up(session_feed.seq))
+        await asyncio.sleep(0.3)
+        seen.append(live.caught_up(session_feed.seq))  # sent by the page's next poll
+        stuck = Page(stuck=True)
+        task2 = asyncio.create_task(live.endpoint(stuck))
+        await asyncio.sleep(0.1)
+        session_feed.poll()
+        await asyncio.sleep(0.15)
+        seen.append(live.caught_up(session_feed.seq))  # the stuck page holds it back
+        await asyncio.sleep(0.6)
+        seen.append(live.caught_up(session_feed.seq))  # dropped after SEND_TIMEOUT_S
+        seen.append(live.clients == 1)
+        task.cancel()
+        await asyncio.gather(task, task2, return_exceptions=True)
+        return seen, ok
+
+    seen, ok = asyncio.run(run())
+    assert seen == [True, False, True, False, True, True], seen
+    assert ok.got[-1]["seq"] == session_feed.seq
+
+
 @pytest.fixture
 def session_feed(tmp_path: Path):
     session = FlightSession(load_mission(ROOT / MISSION), "udpin:127.0.0.1:9", tmp_path / "s")
