@@ -35,7 +35,7 @@ from pydantic import Field, field_validator, model_validator
 
 from controller.obstacles import Obstacle, ObstacleShape
 from gcs.bundled_mock import parse_mock_options
-from gcs.link.url import check_connection
+from gcs.link.url import check_connection, same_endpoint
 from gcs.mission import (
     ControllerSection,
     Mission,
@@ -57,6 +57,9 @@ BUNDLED_MOCK = "mock"
 #: sitl-mock options a fleet sets for each vehicle itself (not ``--mock-option``, not a
 #: vehicle's ``mock_options``).
 FLEET_MOCK_OPTIONS = ("instance", "sysid", "home_offset", "autopilot")
+#: The most vehicles a fleet file may list: every vehicle's session (link, NMPC, record) runs
+#: in the one station, and 16 is the fleet size benchmarked on a 2-core machine (docs/fleet.md).
+MAX_VEHICLES = 16
 #: what ends an unknown key's message
 SCHEMA = "the fleet schema; see fleets/README.md"
 
@@ -208,7 +211,7 @@ class FleetFile(StrictModel):
     name: Annotated[str, Field(min_length=1, max_length=60, pattern=r"^[A-Za-z0-9_.-]+$")]
     description: str = ""
     fleet: FleetSection = FleetSection()
-    vehicles: Annotated[list[FleetVehicleSection], Field(min_length=1, max_length=16)]
+    vehicles: Annotated[list[FleetVehicleSection], Field(min_length=1, max_length=MAX_VEHICLES)]
     obstacles: list[ObstacleSection] = []
 
 
@@ -393,8 +396,11 @@ def parse_fleet(text: str, path: str | Path = "<fleet>") -> Fleet:
     """Validate fleet TOML text and build every vehicle's local-frame mission; raises
     MissionError (one line naming the fleet file and key path)."""
     path = Path(path)
-    doc = validate(FleetFile, parse_toml(text, path, MissionError), path, MissionError, SCHEMA)
+    data = parse_toml(text, path, MissionError)
+    _check_count(data, path)
+    doc = validate(FleetFile, data, path, MissionError, SCHEMA)
     sysids = _sysids(doc, path)
+    _check_connections(doc, path)
     vehicles = [_vehicle(doc, path, i, v, sysids[i]) for i, v in enumerate(doc.vehicles)]
     fs = doc.fleet
     for a, b in itertools.combinations(vehicles, 2):
@@ -426,6 +432,38 @@ def parse_fleet(text: str, path: str | Path = "<fleet>") -> Fleet:
         yielding=fs.yielding,
         neighbour_lambda=fs.neighbour_lambda,
     )
+
+
+def _check_count(data: dict[str, Any], path: Path) -> None:
+    """More than :data:`MAX_VEHICLES` ``[[vehicles]]`` is refused naming the first vehicle
+    over the limit (before the schema, whose message would quote every vehicle)."""
+    vehicles = data.get("vehicles")
+    if not isinstance(vehicles, list) or len(vehicles) <= MAX_VEHICLES:
+        return
+    first = vehicles[MAX_VEHICLES]
+    name = first.get("name") if isinstance(first, dict) else None
+    raise MissionError(
+        path,
+        f"vehicles[{MAX_VEHICLES}]",
+        f"{len(vehicles)} vehicles listed; a fleet has at most {MAX_VEHICLES} (the first "
+        f"over the limit: {name!r})" if isinstance(name, str) else
+        f"{len(vehicles)} vehicles listed; a fleet has at most {MAX_VEHICLES}",
+    )
+
+
+def _check_connections(doc: FleetFile, path: Path) -> None:
+    """No two vehicles on one connection (the same listening port, remote address or serial
+    device); bundled mocks get free ports of their own."""
+    for (i, a), (j, b) in itertools.combinations(enumerate(doc.vehicles), 2):
+        if BUNDLED_MOCK in (a.connection, b.connection):
+            continue
+        if same_endpoint(a.connection, b.connection):
+            raise MissionError(
+                path,
+                f"vehicles[{j}].connection",
+                f"{b.name}'s {b.connection!r} is the same port as {a.name}'s "
+                f"{a.connection!r} (vehicles[{i}]): one connection per vehicle",
+            )
 
 
 def _sysids(doc: FleetFile, path: Path) -> list[int]:

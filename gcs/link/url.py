@@ -37,3 +37,39 @@ def check_connection(url: str) -> str:
     if device.startswith("/dev/") or re.fullmatch(r"COM\d+", device, re.IGNORECASE):
         return url
     raise ValueError(f"{url!r}: not a MAVLink connection; use {_FORMS}")
+
+
+#: Hosts that mean "every local address" for a listening connection.
+_WILDCARD_HOSTS = ("", "0.0.0.0", "::")
+
+
+def _endpoint(url: str) -> tuple[str, str, str]:
+    """(role, host, port-or-device) of a checked connection: role ``listen-udp``,
+    ``listen-tcp``, ``to-udp``, ``to-tcp`` or ``serial``; host lower-cased (a wildcard listen
+    host is ``""``)."""
+    scheme, _, rest = url.partition(":")
+    scheme = scheme.lower()
+    if scheme in _NET:
+        host, _, port = rest.rpartition(":")
+        host = host.lower()
+        if scheme in _LISTEN:
+            role = "listen-tcp" if scheme == "tcpin" else "listen-udp"
+            return role, "" if host in _WILDCARD_HOSTS else host, port
+        role = "to-tcp" if scheme == "tcp" else "to-udp"
+        return role, "localhost" if host == "127.0.0.1" else host, port
+    device = url.partition(",")[0]
+    return "serial", "", device.lower() if device.upper().startswith("COM") else device
+
+
+def same_endpoint(a: str, b: str) -> bool:
+    """True if the checked connections ``a`` and ``b`` would open the same local port or
+    device or talk to the same remote address: two listeners of one protocol on one port
+    (a wildcard host overlaps every host), two senders to one HOST:PORT (127.0.0.1 and
+    localhost alike), or one serial device (baud rates aside)."""
+    ra, ha, pa = _endpoint(a)
+    rb, hb, pb = _endpoint(b)
+    if ra != rb or pa != pb:
+        return False
+    if ra.startswith("listen-"):
+        return ha == hb or "" in (ha, hb)
+    return ha == hb

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from gcs.link.url import check_connection
+from gcs.link.url import check_connection, same_endpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -63,3 +63,27 @@ def test_each_command_refuses_it_with_exit_2_and_creates_nothing(argv: list[str]
     assert "Traceback" not in p.stderr
     assert "connect" in p.stderr.lower() or "udpin" in p.stderr or "MAVLink" in p.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("a", "b", "same"),
+    [
+        ("udpin:127.0.0.1:14540", "udpin:127.0.0.1:14540", True),
+        ("udpin:0.0.0.0:14540", "udpin:127.0.0.1:14540", True),  # the wildcard covers it
+        ("udpin::14540", "udp:127.0.0.1:14540", True),  # udp is udpin
+        ("udpin:127.0.0.1:14540", "udpin:127.0.0.1:14541", False),
+        ("udpin:127.0.0.1:14540", "udpin:127.0.0.2:14540", False),
+        ("udpin:127.0.0.1:5760", "tcpin:127.0.0.1:5760", False),  # UDP and TCP ports differ
+        ("udpout:10.0.0.2:14555", "udpout:10.0.0.2:14555", True),
+        ("udpout:127.0.0.1:14555", "udpout:localhost:14555", True),
+        ("udpout:10.0.0.2:14555", "udpout:10.0.0.3:14555", False),
+        ("udpout:10.0.0.2:14555", "udpin:0.0.0.0:14555", False),  # a remote port, a local one
+        ("tcp:127.0.0.1:5760", "tcp:127.0.0.1:5760", True),
+        ("/dev/ttyACM0", "/dev/ttyACM0,57600", True),
+        ("/dev/ttyACM0", "/dev/ttyACM1", False),
+        ("COM3", "com3,921600", True),
+    ],
+)
+def test_same_endpoint_tells_two_vehicles_on_one_port(a: str, b: str, same: bool) -> None:
+    assert same_endpoint(check_connection(a), check_connection(b)) is same
+    assert same_endpoint(b, a) is same

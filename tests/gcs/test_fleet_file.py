@@ -154,15 +154,27 @@ safety_radius = 0.8
             "f.toml: vehicles[0].trajectory.radius: unknown key for type 'line'",
         ),
         (
+            ('name = "a"', 'name = "a"\nconnection = "udpin:0.0.0.0:14541"',
+             'name = "b"', 'name = "b"\nconnection = "udpin:127.0.0.1:14541"'),
+            "f.toml: vehicles[1].connection: b's 'udpin:127.0.0.1:14541' is the same port as "
+            "a's 'udpin:0.0.0.0:14541' (vehicles[0]): one connection per vehicle",
+        ),
+        (
+            ('name = "b"', 'name = "b"\nsysid = 1\nconnection = "udpin:127.0.0.1:14541"'),
+            "f.toml: vehicles[1].sysid: system id 1 is already used by vehicles[0]",
+        ),
+        (
             ("min_separation = 1.0", 'min_separation = 1.0\nyielding = "polite"'),
             "f.toml: fleet.yielding: Input should be 'mutual' or 'priority' (got 'polite')",
         ),
     ],
 )
-def test_invalid_fleet_names_the_key_path(edit: tuple[str, str], expected: str) -> None:
-    old, new = edit
-    assert old in TWO
-    msg = _err(TWO.replace(old, new, 1))
+def test_invalid_fleet_names_the_key_path(edit: tuple[str, ...], expected: str) -> None:
+    text = TWO
+    for old, new in zip(edit[::2], edit[1::2], strict=True):
+        assert old in text
+        text = text.replace(old, new, 1)
+    msg = _err(text)
     assert "\n" not in msg
     assert msg.startswith(expected), msg
 
@@ -259,6 +271,48 @@ def test_gcs_run_fleet_refuses_bad_options_before_flying(tmp_path) -> None:
     assert not (ROOT / "runs").exists() or not any(
         p.name.endswith("_two") for p in (ROOT / "runs").iterdir()
     )
+
+
+def _many(n: int) -> str:
+    """A fleet of ``n`` hovering vehicles on a 3 m grid (ten to a row)."""
+    lines = ['name = "many"']
+    for i in range(n):
+        x, y = 3.0 * (i % 10), 3.0 * (i // 10)
+        lines += ["[[vehicles]]", f'name = "v{i}"', f"home = [{x}, {y}, 0.0]",
+                  "[vehicles.trajectory]", 'type = "hover"', f"position = [{x}, {y}, 1.5]",
+                  "[vehicles.plan]", "duration = 5.0"]
+    return "\n".join(lines) + "\n"
+
+
+def test_a_fleet_has_at_most_sixteen_vehicles() -> None:
+    from gcs.fleet.schema import MAX_VEHICLES
+
+    assert MAX_VEHICLES == 16
+    assert len(parse_fleet(_many(16), "f.toml").vehicles) == 16
+    for n in (17, 100):
+        msg = _err(_many(n))
+        assert msg == (f"f.toml: vehicles[16]: {n} vehicles listed; a fleet has at most 16 "
+                       "(the first over the limit: 'v16')"), msg
+
+
+def test_gcs_run_refuses_a_hundred_vehicles_or_one_port_twice_before_connecting(
+    tmp_path: Path,
+) -> None:
+    """Exit 2, one line naming the key and the vehicle, and no run directory: nothing started,
+    nothing connected."""
+    (tmp_path / "many.toml").write_text(_many(100), encoding="utf-8")
+    text = TWO.replace('name = "a"', 'name = "a"\nconnection = "udpin:127.0.0.1:14541"', 1)
+    text = text.replace('name = "b"', 'name = "b"\nconnection = "udp:0.0.0.0:14541"', 1)
+    (tmp_path / "port.toml").write_text(text, encoding="utf-8")
+    for name, key, who in (("many", "vehicles[16]", "'v16'"),
+                           ("port", "vehicles[1].connection", "b's")):
+        out = tmp_path / f"run_{name}"
+        res = _gcs("run", str(tmp_path / f"{name}.toml"), "--headless", "--out", str(out))
+        assert res.returncode == 2, res.stderr
+        line = res.stderr.strip()
+        assert "\n" not in line and line.startswith("invalid fleet: "), line
+        assert f": {key}: " in line and who in line, line
+        assert not out.exists()
 
 
 def test_fleet_vehicles_fly_one_clock_governor_off_ramp_kept():
