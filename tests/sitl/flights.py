@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import signal
 import subprocess
 import time
@@ -186,3 +187,108 @@ def fleet_flight(connects: list[str]) -> dict:
         record(fig)
     assert proc.returncode == 0, fig
     return fig
+
+
+#: The frame agreement the issue asks of a geographic mission on a real autopilot: the
+#: station's projection of the vehicle's GLOBAL_POSITION_INT against its LOCAL_POSITION_NED.
+FRAME_AGREEMENT_M = 0.5
+#: Largest time_boot_ms difference (ms) of a GLOBAL_POSITION_INT and LOCAL_POSITION_NED pair.
+PAIR_MS = 25
+
+
+def geo_flight(autopilot: str, connect: str) -> dict:
+    """``gcs import tests/gcs/data/geo_mission.plan`` (a QGroundControl plan: take-off,
+    waypoints, a loiter, a speed change, a landing, inclusion and exclusion fences, rally
+    points) placed at the vehicle's EKF origin (``[origin] source = "gps_global_origin"``,
+    read at connect), flown headless. Checks: exit 0, the tlog checks, every fence kept by the
+    vehicle's own positions while armed, every waypoint reached within 0.5 m, and the local
+    frame: the vehicle's GLOBAL_POSITION_INT projected by the station
+    (controller.geodetic.geo_to_enu at the mission's origin) against the LOCAL_POSITION_NED of
+    the same instant (time_boot_ms) within FRAME_AGREEMENT_M while armed."""
+    from tlog_flight import armed_flight, fence_margin
+
+    from controller.geodetic import GeoPoint
+    from gcs.mission_import.cmd import import_file
+
+    out = run_dir(f"{autopilot}_geo")
+    text = import_file(ROOT / "tests" / "gcs" / "data" / "geo_mission.plan")[0]
+    head = "[origin]\nlat = 47.397742\nlon = 8.545594\nalt = 488.0"
+    assert head in text, "the imported plan's origin block changed"
+    path = out.with_suffix(".toml")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text.replace(head, '[origin]\nsource = "gps_global_origin"'))
+    proc = gcs(["run", str(path), "--headless", "--connect", connect, "--out", str(out)],
+               FLIGHT_TIMEOUT_S)
+    summ = out / "summary.json"
+    summary = json.loads(summ.read_text()) if summ.exists() else {}
+    fig = flight_figures(f"{autopilot}_geo", proc, out, summary)
+    try:
+        o = summary.get("origin") or {}
+        fig["origin"] = o
+        if proc.returncode == 0:
+            origin = GeoPoint(float(o["lat"]), float(o["lon"]), float(o["alt"]))
+            m = load_mission(path, origin=origin)
+            fig.update(check_tlog(out / "telemetry.tlog",
+                                  np.asarray(m.vehicle.model.u_max), list(m.obstacles)))
+            fl = armed_flight(out / "telemetry.tlog")
+            fig["fence_margin_m"] = {f.name: round(float(fence_margin(fl.p, f).min()), 3)
+                                     for f in m.safety.fences}
+            fig["waypoint_miss_m"] = [round(float(np.min(np.linalg.norm(fl.p - wp, axis=1))), 3)
+                                      for wp in m.reference.path.points]
+            fig["frame_diff_m"] = _frame_agreement(out / "telemetry.tlog", origin)
+    finally:
+        record(fig)
+    assert proc.returncode == 0, fig
+    assert all(v > 0.0 for v in fig["fence_margin_m"].values()), fig
+    assert max(fig["waypoint_miss_m"]) < 0.5, fig
+    assert fig["frame_diff_m"]["pairs"] > 20, fig
+    assert fig["frame_diff_m"]["max"] < FRAME_AGREEMENT_M, fig
+    return fig
+
+
+def _frame_agreement(tlog: Path, origin) -> dict:
+    """Horizontal distance between geo_to_enu(origin, GLOBAL_POSITION_INT) and the
+    LOCAL_POSITION_NED (as ENU) nearest in time_boot_ms (within PAIR_MS: at most 2 cm of
+    motion at the mission's 0.8 m/s), while armed: pairs, median, max (m)."""
+    from pymavlink import mavutil
+
+    from controller.geodetic import geo_to_enu
+
+    log = mavutil.mavlink_connection(str(tlog), dialect="common")
+    glob: dict[int, tuple[float, float]] = {}
+    loc: dict[int, tuple[float, float]] = {}
+    armed = False
+    try:
+        while True:
+            try:
+                m = log.recv_match()
+            except Exception:  # a torn last record
+                break
+            if m is None:
+                break
+            if m.get_srcSystem() != 1:
+                continue
+            kind = m.get_type()
+            if kind == "HEARTBEAT" and m.get_srcComponent() == 1:
+                armed = bool(m.base_mode & 128)
+            elif armed and kind == "GLOBAL_POSITION_INT":
+                glob[m.time_boot_ms] = (m.lat / 1e7, m.lon / 1e7)
+            elif armed and kind == "LOCAL_POSITION_NED":
+                loc[m.time_boot_ms] = (m.y, m.x)  # NED -> ENU (east, north)
+    finally:
+        log.close()
+    d = []
+    lt = np.asarray(sorted(loc))
+    for t in sorted(glob):  # the LOCAL_POSITION_NED nearest in time, within PAIR_MS
+        if lt.size == 0:
+            break
+        j = int(np.argmin(np.abs(lt - t)))
+        if abs(int(lt[j]) - t) > PAIR_MS:
+            continue
+        e = geo_to_enu(origin, glob[t][0], glob[t][1], origin.alt)
+        east, north = loc[int(lt[j])]
+        d.append(math.hypot(e[0] - east, e[1] - north))
+    if not d:
+        return {"pairs": 0, "median": None, "max": None}
+    return {"pairs": len(d), "median": round(float(np.median(d)), 3),
+            "max": round(float(np.max(d)), 3)}

@@ -5,7 +5,7 @@ ARDUPILOT_SITL and ARDUPILOT_DEFAULTS; ``make test-sitl``."""
 from __future__ import annotations
 
 import pytest
-from flights import identify_flight, kill_flight, mission_flight
+from flights import geo_flight, identify_flight, kill_flight, mission_flight
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(900)]
 
@@ -29,3 +29,9 @@ def test_arducopter_kill_failsafe(arducopter) -> None:
     # GUIDED without setpoints (GUID_TIMEOUT) stops and holds; LAND/RTL/BRAKE/LOITER also hold
     guided, loiter, rtl, land, brake = 4, 5, 6, 9, 17
     assert fig["modes"] and fig["modes"][-1] in (guided, loiter, rtl, land, brake), fig
+
+
+def test_arducopter_imported_plan_in_its_local_frame(arducopter) -> None:
+    """A QGroundControl plan imported and placed at ArduCopter's EKF origin flies; the
+    station's projection agrees with its LOCAL_POSITION_NED (issue #23)."""
+    geo_flight("arducopter", arducopter.connect)

@@ -5,7 +5,7 @@ onboard log pulled and fitted against its tlog), the kill failsafe, a fleet of t
 from __future__ import annotations
 
 import pytest
-from flights import fleet_flight, identify_flight, kill_flight, mission_flight
+from flights import fleet_flight, geo_flight, identify_flight, kill_flight, mission_flight
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(900)]
 
@@ -35,3 +35,9 @@ def test_px4_kill_failsafe(px4) -> None:
 
 def test_px4_fleet_of_two(px4_pair) -> None:
     fleet_flight([s.connect for s in px4_pair])
+
+
+def test_px4_imported_plan_in_its_local_frame(px4) -> None:
+    """A QGroundControl plan imported and placed at PX4's EKF origin flies on SIH; the
+    station's projection agrees with PX4's LOCAL_POSITION_NED (issue #23)."""
+    geo_flight("px4", px4.connect)
