@@ -31,8 +31,8 @@ from textual.app import App, SystemCommand
 from textual.binding import Binding
 from textual.screen import Screen
 
-from gcs.geo_origin import OriginError, load_for_flight
-from gcs.mission import Mission, MissionError
+from gcs.geo_origin import OriginError, load_for_flight, vehicle_source
+from gcs.mission import Mission, MissionError, load_mission
 from gcs.tui.flight_screen import OPERATOR_COMMANDS, FlightScreen
 from gcs.tui.messages import (
     EXCLUSIVE_JOBS,
@@ -153,10 +153,26 @@ class GroundStationApp(App[None]):
             key = load_signing_key(self.signing_key)
         return load_for_flight(path, self.connect_url, self.mock_options, key)
 
+    def _placed_for_picker(self, path: Path) -> Mission:
+        """The picker's placement (:meth:`_placed`), except while this station's session holds
+        the vehicle's link: then a vehicle-origin mission takes the origin the current mission
+        was placed at when that came from the same source (the session opened after the pick
+        reads it again), and otherwise raises OriginError saying why it cannot ask now."""
+        src = vehicle_source(path)
+        if src is None or self.connect_url is None or self.session is None:
+            return self._placed(path)
+        m = self.mission
+        if m is not None and m.origin is not None and m.origin_source == src:
+            return load_mission(path, origin=m.origin)
+        raise OriginError(
+            f"{path.name} is placed at the vehicle's {src}, which the station cannot ask for "
+            f"while its link to {self.connect_url} is open: restart `gcs fly {path}`")
+
     def _open_picker(self, extra: Path | None = None) -> None:
         self.push_screen(
             MissionPickerScreen(
-                self.missions_dir, extra=extra, can_go_back=self.mission is not None
+                self.missions_dir, extra=extra, can_go_back=self.mission is not None,
+                place=self._placed_for_picker,
             ),
             self._picked,
         )

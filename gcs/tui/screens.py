@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from enum import StrEnum
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from textual.screen import ModalScreen, Screen
 from textual.widgets import Button, Footer, Header, Markdown, OptionList, Static
 from textual.widgets.option_list import Option
 
+from gcs.geo_origin import OriginError
 from gcs.mission import Mission, MissionError, load_mission
 from gcs.tui.session import PreflightInfo
 
@@ -68,7 +70,10 @@ def mission_summary(mission: Mission) -> Table:
 
 class MissionPickerScreen(Screen[Mission | None]):
     """Lists ``missions_dir/*.toml``; the highlighted file is validated and summarised (or its
-    error shown); Enter flies the highlighted mission if it is valid."""
+    error shown); Enter flies the highlighted mission if it is valid. ``place`` loads a file
+    as the flight will place it (default :func:`gcs.mission.load_mission`; the station passes
+    one that places a vehicle-origin mission at the vehicle's origin); it raises MissionError,
+    OriginError (the vehicle did not tell its origin) or ValueError."""
 
     BINDINGS = [
         Binding("escape", "back", "Back"),
@@ -77,10 +82,12 @@ class MissionPickerScreen(Screen[Mission | None]):
     ]
 
     def __init__(
-        self, missions_dir: Path, extra: Path | None = None, can_go_back: bool = False
+        self, missions_dir: Path, extra: Path | None = None, can_go_back: bool = False,
+        place: Callable[[Path], Mission] = load_mission,
     ) -> None:
         super().__init__()
         self.missions_dir = missions_dir
+        self.place = place
         paths = sorted(missions_dir.glob("*.toml")) if missions_dir.is_dir() else []
         if extra is not None and extra.resolve() not in [p.resolve() for p in paths]:
             paths.insert(0, extra)
@@ -89,7 +96,7 @@ class MissionPickerScreen(Screen[Mission | None]):
         if extra is not None:
             self.start_index = [p.resolve() for p in paths].index(extra.resolve())
         self.can_go_back = can_go_back
-        self._cache: dict[Path, Mission | MissionError] = {}
+        self._cache: dict[Path, Mission | Exception] = {}
 
     def compose(self) -> ComposeResult:
         yield Header()
@@ -116,18 +123,24 @@ class MissionPickerScreen(Screen[Mission | None]):
             )
         ol.focus()
 
-    def _load(self, path: Path) -> Mission | MissionError:
+    def _load(self, path: Path) -> Mission | Exception:
         if path not in self._cache:
             try:
-                self._cache[path] = load_mission(path)
-            except MissionError as exc:
+                self._cache[path] = self.place(path)
+            except (MissionError, OriginError, ValueError) as exc:
                 self._cache[path] = exc
         return self._cache[path]
 
     def _show(self, index: int) -> None:
         result = self._load(self.paths[index])
         detail = self.query_one("#mission-detail", Static)
-        if isinstance(result, MissionError):
+        if isinstance(result, OriginError):
+            msg = Text("CANNOT PLACE THE MISSION\n\n", style="bold red")
+            msg.append(str(result))
+            msg.append("\n\nIts origin is the vehicle's own: connect to the vehicle, or press "
+                       "r to ask again.", style="dim")
+            detail.update(msg)
+        elif isinstance(result, Exception):
             msg = Text("INVALID MISSION\n\n", style="bold red")
             msg.append(str(result))
             msg.append("\n\nFix the file (see missions/README.md) or pick another.", style="dim")
@@ -150,7 +163,7 @@ class MissionPickerScreen(Screen[Mission | None]):
 
     def on_option_list_option_selected(self, event: OptionList.OptionSelected) -> None:
         result = self._load(self.paths[event.option_index])
-        if isinstance(result, MissionError):
+        if isinstance(result, Exception):
             self.notify(str(result), title="invalid mission", severity="error")
             return
         self.dismiss(result)

@@ -408,3 +408,69 @@ async def _fly_arducopter(app: GroundStationApp) -> None:
         await wait_until(pilot, lambda: app.busy is None, 30, "mission job to end")
         await pilot.press("q")  # on the ground: no dialog
         await wait_until(pilot, lambda: not app.is_running, 30, "app to exit")
+
+
+@pytest.mark.cpu_paced
+def test_picker_places_a_vehicle_origin_mission(tmp_path: Path) -> None:
+    """A mission whose origin is the vehicle's own is summarised in the picker placed where
+    the flight will put it: on the bundled mock, at the mock's home (its first waypoint then
+    3.34 m north of it); picked, it is the station's mission with that origin."""
+    from controller.geodetic import geo_to_enu
+    from gcs.geo_origin import MOCK_HOME, mock_home
+
+    missions = tmp_path / "missions"
+    missions.mkdir()
+    (missions / "vehicle_route.toml").write_text(
+        'name = "vehicle_route"\n[origin]\nsource = "home_position"\n'
+        '[trajectory]\ntype = "waypoints"\nmax_speed = 0.8\n'
+        'points = [{ lat = 47.397742, lon = 8.545594, alt = 1.5 },\n'
+        '          { lat = 47.397772, lon = 8.545594, alt = 1.5 }]\n')
+    app = GroundStationApp(mission_path=None, missions_dir=missions, speed=SPEED,
+                           session_factory=lambda m: SessionAdapter(m, speed=SPEED,
+                                                                    run_dir=tmp_path / "r"))
+
+    async def pick() -> None:
+        async with app.run_test(size=SIZE) as pilot:
+            await wait_until(pilot, lambda: isinstance(app.screen, MissionPickerScreen), 10,
+                             "picker")
+            detail = app.screen.query_one("#mission-detail")
+            await wait_until(pilot, lambda: "Theorem 1" in text_of(detail), 10, "summary")
+            assert "INVALID" not in text_of(detail)
+            await pilot.press("enter")
+            await wait_until(pilot, lambda: isinstance(app.screen, FlightScreen), 10, "flight")
+
+    asyncio.run(pick())
+    m = app.mission
+    assert m is not None and m.origin_source == "home_position"
+    assert (m.origin.lat, m.origin.lon, m.origin.alt) == MOCK_HOME
+    want = geo_to_enu(mock_home({}), 47.397772, 8.545594, MOCK_HOME[2] + 1.5)
+    assert m.reference.path.points[1] == pytest.approx(want, abs=1e-6)
+    assert want[1] == pytest.approx(3.34, abs=0.01)
+
+
+@pytest.mark.cpu_paced
+def test_picker_placement_while_the_link_is_open(tmp_path: Path) -> None:
+    """Connected to a vehicle (its link held by the session), the picker places a
+    vehicle-origin mission at the current mission's origin of the same source, and says why
+    it cannot when there is none (OriginError naming the source and the link)."""
+    from controller.geodetic import GeoPoint
+    from gcs.geo_origin import OriginError
+    from gcs.mission import load_mission
+
+    path = tmp_path / "vehicle_route.toml"
+    path.write_text(
+        'name = "vehicle_route"\n[origin]\nsource = "home_position"\n'
+        '[trajectory]\ntype = "waypoints"\nmax_speed = 0.8\n'
+        'points = [{ lat = 47.0, lon = 8.0, alt = 1.5 },\n'
+        '          { lat = 47.00003, lon = 8.0, alt = 1.5 }]\n')
+    app = GroundStationApp(mission_path=None, missions_dir=tmp_path,
+                           connect_url="udpin:127.0.0.1:14550")
+    app.session = object()  # a session holding the link
+    with pytest.raises(OriginError, match="home_position.*udpin:127.0.0.1:14550"):
+        app._placed_for_picker(path)
+    here = GeoPoint(47.0, 8.0, 400.0)
+    app.mission = load_mission(path, origin=here)
+    m = app._placed_for_picker(path)
+    assert m.origin == here and m.reference.path.points[1][1] == pytest.approx(3.34, abs=0.01)
+    local = REPO / "missions" / "hover.toml"
+    assert app._placed_for_picker(local).origin is None  # a local mission needs no origin
