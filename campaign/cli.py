@@ -60,6 +60,7 @@ def register(app: typer.Typer) -> None:
         if not ray_available():
             typer.echo(RAY_MISSING, err=True)
             raise typer.Exit(2)
+        # lazy: the command module imports its library only when run (gcs --help stays fast)
         from campaign.spec import SpecError, load_spec
         from campaign.store import StoreError
 
@@ -68,7 +69,7 @@ def register(app: typer.Typer) -> None:
         except SpecError as exc:
             typer.echo(f"invalid campaign spec: {exc}", err=True)
             raise typer.Exit(2) from None
-        from campaign.runner import run_campaign, write_json
+        from campaign.runner import run_campaign, write_json  # lazy: as load_spec above
 
         out_dir = out if out is not None else Path("runs") / "campaigns" / s.name
         try:

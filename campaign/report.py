@@ -142,10 +142,10 @@ def worst_trials(rows: list[dict[str, Any]], k: int) -> list[dict[str, Any]]:
 
 
 def _figures(out: Path, rows: list[dict[str, Any]], factors: list[str]) -> list[str]:
-    import matplotlib
+    import matplotlib  # lazy: matplotlib (heavy) only when the figures are drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: after matplotlib.use("Agg"), a headless backend
 
     names: list[str] = []
     ok = [r for r in rows if r["status"] == "ok"]

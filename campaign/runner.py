@@ -39,6 +39,16 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
 from campaign.report import summarize
 from campaign.report import wilson_interval as wilson_interval  # re-exported (was defined here)
 from campaign.report import write_report as write_report_md
@@ -107,7 +117,7 @@ def run_campaign(
     campaign, so a sim trial's row is reproduced exactly) and keeps all their run
     directories. Raises ``campaign.store.StoreError`` if the table belongs to another spec or
     exists without ``resume``, ``ValueError`` for an unknown id in ``only``."""
-    import ray
+    import ray  # lazy: Ray is an optional extra (the campaign extra) and takes seconds to load
 
     out = Path(out_dir)
     trials, keep_worst = _select(expand(spec), only, spec.keep_worst)
@@ -188,15 +198,6 @@ def _start_ray(ray: Any, address: str | None, workers: int | None) -> bool:
 
 def _progress_bar(spec: CampaignSpec, show_progress: bool) -> Any:
     """The rich progress bar on stderr (silent unless ``show_progress``)."""
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
 
     console = Console(stderr=True, quiet=not show_progress)
     return Progress(
@@ -318,8 +319,6 @@ def _fly(ray: Any, remote: Any, recorder: _Recorder, todo: deque[Trial],
 def _cancel_inflight(ray: Any, inflight: dict[Any, tuple[Trial, float]]) -> None:
     """After Ctrl-C / SIGTERM: cancel the trials in flight (not recorded; --resume runs
     them) and say so."""
-    from rich.console import Console
-
     for ref in list(inflight):
         with contextlib.suppress(Exception):
             ray.cancel(ref, force=True)
@@ -331,7 +330,7 @@ def _cancel_inflight(ray: Any, inflight: dict[Any, tuple[Trial, float]]) -> None
 
 def _get_row(ray: Any, ref: Any, max_retries: int) -> dict[str, Any]:
     """The trial's row, or an "errored" row for a dead worker or a raising trial."""
-    from ray import exceptions as rex
+    from ray import exceptions as rex  # lazy: Ray, an optional extra (see run_campaign)
 
     try:
         row = ray.get(ref)

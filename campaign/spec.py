@@ -294,6 +294,8 @@ def _check_plant_factor(path: Path, raw: Any, mode: str) -> FactorSpec:
     vals = raw["values"]
     if not isinstance(vals, list) or not vals:
         raise SpecError(path, f"{key}.values", "must be a non-empty list of plant names")
+    # lazy: the mock's option parser (sitl_mock.cli, the whole mock, pymavlink) only for a
+    # spec with a plant factor; Ray workers import this module too
     from sitl_mock.launcher import check_options
 
     for i, v in enumerate(vals):

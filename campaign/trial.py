@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import ctypes
 import hashlib
 import json
 import math
@@ -52,7 +53,7 @@ import subprocess
 import sys
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from pathlib import Path
 from typing import Any
@@ -60,6 +61,8 @@ from typing import Any
 import numpy as np
 
 from campaign.spec import CampaignMode
+from controller.simulate import GustModel, simulate
+from gcs.mission import MissionError, parse_mission
 
 #: Repository root (for the subprocess's PYTHONPATH).
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -275,15 +278,15 @@ def _controller_for(mission: Any, text: str) -> Any:
     """NmpcController for a mission variant, reused across trials in this worker (LRU of 8;
     ``simulate`` resets it before each run). The mission's ``deadline_ms`` is not applied
     offline (see the module docstring)."""
-    import dataclasses
-
+    # lazy: CasADi (controller.nmpc) only in sim-mode trials; a mock-mode worker never builds
+    # a controller
     from controller.nmpc import NmpcController
 
     key = mission_sha(text)
     if key in _CONTROLLERS:
         _CONTROLLERS.move_to_end(key)
         return _CONTROLLERS[key]
-    cfg = dataclasses.replace(mission.controller, deadline_s=None)
+    cfg = replace(mission.controller, deadline_s=None)
     ctrl = NmpcController(mission.vehicle.model, cfg, list(mission.obstacles))
     _CONTROLLERS[key] = ctrl
     while len(_CONTROLLERS) > 8:
@@ -314,9 +317,6 @@ def _first_breach(res: Any, mission: Any) -> str:
 
 def run_sim_trial(task: TrialTask) -> dict[str, Any]:
     """A trial in sim mode (see the module docstring); writes its run directory."""
-    from controller.simulate import GustModel, simulate
-    from gcs.mission import MissionError, parse_mission
-
     p = task.params
     try:
         mission = parse_mission(task.mission_text, task.mission_file)
@@ -386,8 +386,6 @@ def _write_sim_dir(d: Path, task: TrialTask, res: Any, row: dict[str, Any]) -> N
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
     """Linux: the child gets SIGKILL when the worker that started it dies (ray.cancel)."""
     with contextlib.suppress(Exception):
-        import ctypes
-
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
@@ -409,8 +407,6 @@ def _flight_clearance(state_csv: Path, obstacles: list[Any]) -> list[float] | No
 def run_mock_trial(task: TrialTask) -> dict[str, Any]:
     """A trial in mock mode: ``gcs run`` in a subprocess (own process group, killed with the
     worker), its own timeout 0.9 x ``timeout_s``; the row from its summary.json."""
-    from gcs.mission import MissionError, parse_mission
-
     mission_file = _ensure_mission_file(task)
     run_dir = Path(task.run_dir)
     run_dir.parent.mkdir(parents=True, exist_ok=True)
