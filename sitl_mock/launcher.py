@@ -13,6 +13,7 @@ it listens on); start-up waits (bounded) for its first HEARTBEAT; stop is SIGTER
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import os
 import signal
@@ -27,6 +28,8 @@ from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from mavcommon.signing import load_signing_key
 
 __all__ = ["MockHandle", "MockStartError", "check_options", "free_udp_ports", "running_mock"]
 
@@ -161,8 +164,8 @@ def check_options(**options: Any) -> None:
     """Validate ``options`` (as :func:`running_mock` takes them) the way the mock process will,
     without starting it: ValueError with one line naming the option and the reason (an
     unknown option, a bad value), e.g. ``--autopilot: invalid choice: 'apm' ...``."""
-    import argparse
-
+    # lazy: the mock's own parser loads the whole vehicle (server, plant, NumPy); running_mock
+    # only starts a process, and the station imports this module to do just that
     from .cli import build_parser, config_from_args, dialect_from_args
 
     class _Parser(argparse.ArgumentParser):
@@ -199,8 +202,6 @@ def running_mock(
     ] + _option_args(options)
     key = None
     if options.get("signing_key"):
-        from mavcommon.signing import load_signing_key
-
         key = load_signing_key(options["signing_key"])
     log_dir = Path(options["log"]) if options.get("log") else None
     env = dict(os.environ)

@@ -49,6 +49,8 @@ class MavClient:
     def __init__(self, url: str, sysid: int = 255, compid: int = 190,
                  key: bytes | None = None, target_system: int = 1) -> None:
         os.environ["MAVLINK20"] = "1"  # pymavlink: speak MAVLink 2 (needed for signing)
+        # lazy: mavutil loads its default dialect (~0.5 s), with MAVLINK20 set just above;
+        # only a test that opens a MavClient pays for it
         from pymavlink import mavutil
 
         self.conn = mavutil.mavlink_connection(
