@@ -43,8 +43,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import casadi as ca
 import numpy as np
+from rich.console import Console
+from rich.table import Table
 
+from controller.frames import wrap_angle
+from controller.lyapunov import LbscGains, auxiliary_law, constraint_gradient, saturate
+from controller.model_casadi import rk4_casadi
+from controller.nmpc import NmpcConfig, NmpcController
+from controller.obstacles import obstacle_cost
+from controller.ocp import shift_yaw_branch, sigmoid_potential
+from controller.simulate import simulate
 from study.scenario import (
     OBSTACLE_K,
     OBSTACLE_LAMBDA,
@@ -138,13 +148,7 @@ class DoMpcController:
     """The benchmark OCP written with do-mpc (discrete-time model = the same RK4 step)."""
 
     def __init__(self, scenario: Scenario, N: int) -> None:
-        import casadi as ca
-        import do_mpc
-
-        from controller.lyapunov import LbscGains
-        from controller.model_casadi import rk4_casadi
-        from controller.nmpc import NmpcConfig
-        from controller.ocp import sigmoid_potential
+        import do_mpc  # lazy: do-mpc is an optional extra (bench), needed by this solver only
 
         cfg = NmpcConfig(N=N)
         self.cfg, self.model, self.N = cfg, scenario.model, N
@@ -190,9 +194,6 @@ class DoMpcController:
         self._first = True
 
     def step(self, x: np.ndarray, t: float, reference: Any) -> _DoMpcRecord:
-        from controller.lyapunov import auxiliary_law, constraint_gradient, saturate
-        from controller.ocp import shift_yaw_branch
-
         cfg, N = self.cfg, self.N
         batch = reference.sample_many(t + cfg.delta * np.arange(N + 1))
         x_ref = shift_yaw_branch(batch.states(), x[3])
@@ -220,8 +221,6 @@ class DoMpcController:
 
 def make_controller(name: str, scenario: Scenario, N: int, qp_solver: str = "riccati") -> Any:
     """A controller for one of SOLVERS on the scenario (``qp_solver``: the fast path's)."""
-    from controller.nmpc import NmpcConfig, NmpcController
-
     if name == "do-mpc":
         return DoMpcController(scenario, N)
     # (1d) as the paper writes it (enforced every step, fallback when infeasible): the form
@@ -233,10 +232,6 @@ def make_controller(name: str, scenario: Scenario, N: int, qp_solver: str = "ric
 
 def closed_loop_cost(res: Any, scenario: Scenario) -> float:
     """sum_k |x_k - x_r,k|_Q^2 (yaw wrapped) + J_oa(p_k) + |u_k|_R^2 over the flown loop."""
-    from controller.frames import wrap_angle
-    from controller.nmpc import NmpcConfig
-    from controller.obstacles import obstacle_cost
-
     cfg = NmpcConfig()
     e = res.x - res.x_ref
     e[:, 3] = wrap_angle(e[:, 3])
@@ -253,8 +248,6 @@ def _pct(a: np.ndarray, q: float) -> float:
 def run_one(name: str, scenario: Scenario, N: int, progress=None,
             qp_solver: str = "riccati") -> dict[str, Any]:
     """Fly the scenario with one solver; the statistics as a JSON-able dict."""
-    from controller.simulate import simulate
-
     t_build = time.perf_counter()
     ctrl = _Recorder(make_controller(name, scenario, N, qp_solver))
     build_s = time.perf_counter() - t_build
@@ -314,8 +307,6 @@ def _profile(profiles: list[dict[str, float]]) -> dict[str, float] | None:
 
 def machine_info() -> dict[str, Any]:
     """CPU model, cores, Python, CasADi (and do-mpc, numpy) versions."""
-    import casadi
-
     cpu = platform.processor() or "unknown"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -328,13 +319,13 @@ def machine_info() -> dict[str, Any]:
         "cpu": cpu,
         "cores": os.cpu_count(),
         "python": platform.python_version(),
-        "casadi": casadi.__version__,
+        "casadi": ca.__version__,
         "numpy": np.__version__,
         "platform": platform.platform(),
         "load_avg_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
     }
     try:
-        import do_mpc
+        import do_mpc  # lazy: do-mpc is an optional extra (bench); absent, its version is None
 
         info["do_mpc"] = do_mpc.__version__
     except Exception:  # noqa: BLE001 - optional extra
@@ -396,9 +387,6 @@ def _fmt(v: Any, digits: int = 3) -> str:
 
 def render(result: dict[str, Any]) -> None:
     """Rich tables of a run_bench result to stdout."""
-    from rich.console import Console
-    from rich.table import Table
-
     console = Console()
     steps = result["scenario"]["steps"]
     timing = Table(title=f"Per-step solve time (ms), paper obstacle scenario, N=20, {steps} steps")

@@ -4,6 +4,7 @@ and :mod:`study.bench` (imported when a command runs, so `gcs --help` stays chea
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,7 @@ def _register_reproduce(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Run the paper's study offline (obstacle case, short horizons) into OUT."""
+        # lazy: the command module imports its library (and rich) only when run: gcs --help
         from rich.console import Console
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -70,8 +72,8 @@ def _register_bench(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Benchmark IPOPT, do-mpc and the fast path on the paper's obstacle scenario."""
+        # lazy: the command module imports its library (and logging) only when run: gcs --help
         import logging
-        import warnings
 
         from controller.solvers import QP_SOLVERS
         from study.bench import _finite_tree, render, run_bench
@@ -80,7 +82,12 @@ def _register_bench(app: typer.Typer) -> None:
             typer.echo(f"error: --qp-solver must be one of {', '.join(QP_SOLVERS)}, "
                        f"got {qp_solver!r}", err=True)
             raise typer.Exit(2)
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+        from rich.progress import (  # lazy: as the library above
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TimeElapsedColumn,
+        )
 
         logging.getLogger("do_mpc").setLevel(logging.ERROR)
         # do-mpc's import chatter (optional PyTorch feature, numpy-mode notice) is not ours

@@ -37,10 +37,10 @@ def _style(run: Run, horizons: list[int]) -> dict[str, Any]:
 def write_figures(out_dir: Path, cases: list[Case], sims: dict[str, list]) -> list[str]:
     """Four PNGs per case (dpi 90): top-down, errors, Lyapunov value, inputs; returns their
     file names. A variant case draws its base case's runs too."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib (heavy) only when figures are drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: after matplotlib.use("Agg"), a headless backend
 
     names: list[str] = []
     for case in cases:
@@ -140,7 +140,7 @@ def _inputs(plt: Any, case: Case, runs: list, horizons: list[int]) -> Any:
 def _save(fig: Any, out_dir: Path, name: str) -> str:
     fig.tight_layout()
     fig.savefig(out_dir / name, dpi=90)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: loaded by write_figures, which drew ``fig``
 
     plt.close(fig)
     return name

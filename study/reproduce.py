@@ -48,12 +48,17 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from controller.lbsc import LbscController
+from controller.lyapunov import auxiliary_law, constraint_gradient
+from controller.nmpc import NmpcConfig, NmpcController
+from controller.simulate import GustModel, simulate
+from controller.theorem import theorem1_check
 from study.figures import write_figures
 from study.results_md import render_markdown
 from study.scenario import (
@@ -118,10 +123,8 @@ class Case:
 
 def variant_case(case: Case, suffix: str) -> Case:
     """``case`` flown by the product-default lmpc only (rows named ``<case>_<suffix>``)."""
-    import dataclasses
-
     runs = tuple(Run("lmpc", r.horizon, "default") for r in case.runs if r.controller == "lmpc")
-    return dataclasses.replace(
+    return replace(
         case, name=f"{case.name}_{suffix}", runs=runs, base=case.name,
         title=f"{case.title}; lmpc with the default (1d) handling (release near obstacles, "
         "relax when infeasible)",
@@ -131,8 +134,6 @@ def variant_case(case: Case, suffix: str) -> Case:
 def build_cases(quick: bool = False) -> list[Case]:
     """The study's cases (``quick``: a shorter obstacle pass and one short-horizon variant with
     N = 3 only, for the test)."""
-    from controller.simulate import GustModel
-
     circle = paper_reference()
     x0_obstacle = start_state(circle)
     x0_far = start_state(circle, FAR_OFFSET_M, FAR_YAW_OFFSET_RAD)
@@ -191,12 +192,9 @@ def build_cases(quick: bool = False) -> list[Case]:
 
 def make_controller(run: Run, case: Case, model: Any, solver: str) -> Any:
     """LbscController or NmpcController for ``run`` in ``case``."""
-    from controller.lbsc import LbscController
-
     gains = paper_gains()
     if run.controller == "lbsc":
         return LbscController(model, gains, horizon_steps=1, delta=PAPER_DELTA_S)
-    from controller.nmpc import NmpcConfig, NmpcController
 
     if run.controller not in ("nmpc", "lmpc") or run.horizon is None:
         raise ValueError(f"unknown run {run!r}: controller must be lbsc, nmpc or lmpc")
@@ -249,8 +247,6 @@ def constraint_stats(res: Any, reference: Any, model: Any, controller: str) -> d
     flown u_0 violates (1d) (g'(u_0 - h) < -tol); for ``lmpc`` the steps where it is active
     (|g'(u_0 - h)| <= tol); steps after which V grew; and the largest rise of V above its
     running minimum as a fraction of V(t_0) (0 = V never rose)."""
-    from controller.lyapunov import auxiliary_law, constraint_gradient
-
     gains = paper_gains()
     batch = reference.sample_many(res.t)
     infeasible = violated = active = fallback_infeasible = 0
@@ -328,8 +324,6 @@ def make_row(case: Case, run: Run, res: Any, solver: str, model: Any,
 
 def theorem_report(case: Case, model: Any) -> dict[str, Any]:
     """Theorem 1 (condition (2)) at the case's start state and, for comparison, at zero error."""
-    from controller.theorem import theorem1_check
-
     gains = paper_gains()
     ref0 = case.reference.sample(0.0)
     bounds = case.reference.bounds(0.0, case.duration_s)
@@ -353,8 +347,6 @@ def theorem_report(case: Case, model: Any) -> dict[str, Any]:
 
 def _default_1d_settings() -> dict[str, Any]:
     """The product's default (1d) handling (NmpcConfig defaults) as JSON."""
-    from controller.nmpc import NmpcConfig
-
     cfg = NmpcConfig()
     return {
         "constraint_near_obstacles": cfg.constraint_near_obstacles,
@@ -406,8 +398,6 @@ def fly_cases(
     ``solver``): the results.json rows, and per case name its (run, SimResult) pairs for the
     figures. ``on_run_start(label, n_steps)`` before each run, ``on_step(k, n)`` after each
     step."""
-    from controller.simulate import simulate
-
     rows: list[dict[str, Any]] = []
     sims: dict[str, list[tuple[Run, Any]]] = {}
     for case in cases:
