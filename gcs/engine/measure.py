@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import bisect
 import math
-import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -39,6 +38,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from controller.frames import body_ned_setpoint_to_command, ned_to_enu
+from gcs.link.telemetry import field_problem
+from gcs.link.wire import mavutil  # MAVLink 2, set up once for the station
 from gcs.safety import fence_out as safety_fence_out
 from gcs.safety import ground_reference
 
@@ -291,8 +292,6 @@ class _Acc:
 
 
 def _state_problem(msg: Any) -> str | None:
-    from gcs.link.telemetry import field_problem
-
     try:
         return field_problem(msg)
     except Exception as exc:  # a field missing or not a number
@@ -313,8 +312,6 @@ def measure_flight(
     if not path.exists() or path.stat().st_size == 0:
         empty.note = "no telemetry.tlog: the whole flight was not measured"
         return empty
-    os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink import mavutil
 
     meter = _Meter(mission, len(names))
     log = mavutil.mavlink_connection(str(path), dialect="common")

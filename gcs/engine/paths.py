@@ -28,6 +28,7 @@ from controller.simulate import Controller
 from controller.trajectories import Line, Trajectory, YawFixed
 from gcs.engine.procedures import Procedures
 from gcs.engine.state import landed_disarmed
+from gcs.engine.tracking import Tracker
 from gcs.engine.types import SessionError
 from gcs.plan import landing_route
 from gcs.plan.feasibility import speed_limits
@@ -119,8 +120,6 @@ class PathFlier:
         """Fly ``waypoints`` (ENU m; the first is replaced by where the vehicle is) with the
         NMPC in OFFBOARD, settle at the last one, then Hold. ``phase``: the flight phase it
         is measured in and control.csv's ``phase``."""
-        from gcs.engine.tracking import Tracker
-
         proc = self.proc
         link = proc.link()
         x = link.telemetry().state_enu()

@@ -11,8 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller.lyapunov import auxiliary_law
 from controller.reference import LemmaBounds
-from controller.theorem import Theorem1Result
+from controller.theorem import Theorem1Result, theorem1_check
 from gcs.autopilot import autopilot_for, autopilot_or_default, registered
 from gcs.engine.types import PreflightCheck, PreflightReport
 from gcs.link import TelemetryState, mavlink
@@ -41,9 +42,6 @@ class MissionNumbers:
 def mission_numbers(mission: Mission, x0: np.ndarray | None = None) -> MissionNumbers:
     """Theorem 1 at ``x0`` (default: hovering above home at the take-off altitude, facing the
     reference's initial heading) against the reference over the planned tracking time."""
-    from controller.lyapunov import auxiliary_law
-    from controller.theorem import theorem1_check
-
     ref0 = mission.reference.sample(0.0)
     if x0 is None:
         x0 = np.array([0.0, 0.0, mission.vehicle.takeoff_altitude, ref0.eta[3], 0, 0, 0, 0])

@@ -64,7 +64,7 @@ from gcs.events import LINK_KINDS, EventKind, SafetyKind, Severity
 from gcs.link import TelemetryState, VehicleLink
 from gcs.link.lockstep import LockstepGroup
 from gcs.mission import Mission
-from gcs.plan import PlanReport
+from gcs.plan import PlanReport, plan_report
 from gcs.plan.flight import TRANSIT_TOL_M
 from gcs.record import FlightRecord, default_run_dir
 from gcs.safety import Limits, SafetyMonitor
@@ -452,6 +452,8 @@ class FlightSession:
             if self._controller_factory is not None:
                 self.controller = self._controller_factory(self.mission)
             else:
+                # lazy: CasADi (controller.nmpc): the TUI's own process loads the engine but builds
+                # no controller (its flight child does)
                 from controller.nmpc import NmpcController
 
                 self.controller = NmpcController(
@@ -520,8 +522,6 @@ class FlightSession:
         check, blocking when refused."""
         try:
             if self.plan is None:
-                from gcs.plan import plan_report
-
                 self.plan = plan_report(self.mission)
         except Exception as exc:
             return PreflightCheck("plan", False, f"the whole-flight plan failed: {exc}")

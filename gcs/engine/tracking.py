@@ -51,7 +51,7 @@ import numpy as np
 from controller.lyapunov import auxiliary_law, lyapunov_value, saturate
 from controller.reference import Reference, RefSample
 from controller.simulate import Controller
-from controller.theorem import Theorem1Result
+from controller.theorem import Theorem1Result, theorem1_check
 from gcs.engine.clock import telemetry_lost
 from gcs.engine.estimation import LoopEstimator, takes_wind
 from gcs.engine.procedures import Procedures
@@ -123,8 +123,6 @@ def theorem_at_start(proc: Procedures, x0: np.ndarray) -> Theorem1Result | None:
     eta_r_dot sddot to the acceleration); a governor rate g < 1 only lowers them, its slew adds
     at most |eta_r_dot| ``slew_per_s``, not counted."""
     try:
-        from controller.theorem import theorem1_check
-
         T = proc.mission.plan.timing.start_ramp_s
         ref = GovernedReference(proc.mission.reference, 0.0, 0.0, 1.0, 0.0, T)
         res = theorem1_check(

@@ -86,6 +86,8 @@ class ClosedLoop:
     def _controller(self):  # noqa: ANN202 - an NmpcController or None (LBSC)
         if self._ctrl is None and not self.note:
             try:
+                # lazy: CasADi (controller.nmpc) only when a plan is made: the TUI's own process
+                # loads the planner and plans nothing (its flight child does)
                 from controller.nmpc import NmpcController
 
                 cfg = dataclasses.replace(self.mission.controller, deadline_s=None)

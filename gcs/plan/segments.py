@@ -13,6 +13,7 @@ import numpy as np
 
 from controller.clearance import polyline_clearance
 from gcs.mission import Mission
+from gcs.plan.feasibility import speed_limits
 from gcs.plan.route import Airspace
 
 #: Nominal horizontal speed (m/s) of planned detours and landing transits (capped by the
@@ -189,8 +190,6 @@ def _timed(points: np.ndarray, speed_h: float, speed_v: float) -> np.ndarray:
 
 
 def _speeds(mission: Mission) -> tuple[float, float]:
-    from gcs.plan.feasibility import speed_limits
-
     lim = speed_limits(mission.vehicle.model)
     v = mission.vehicle
     speed_h = float(min(ROUTE_SPEED_M_S, lim[0], lim[1]))
