@@ -49,6 +49,8 @@ def check_fleet(path: Path, strict: bool) -> ExitCode:
     """Print the check of the fleet at ``path`` (stdout; the refusal on stderr): OK when
     valid, BAD_INPUT when refused (any vehicle's plan ERROR, or with ``strict`` any WARNING);
     :class:`BadInput` (``invalid fleet: ...``) when the file is invalid."""
+    # lazy: the engine and the planner only to check a fleet: the gcs.fleet package
+    # (is_fleet_document, fleet files for `gcs report` and `gcs params`) loads this module
     from gcs.engine import mission_numbers
     from gcs.plan import plan_report
 

@@ -11,15 +11,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from rich.console import Console
+
+import gcs.fleet.run as fleet_run
 from gcs.events import EventKind, Severity
+from gcs.fleet.run import FleetRun
 from gcs.fleet.schema import FLEET_MOCK_OPTIONS, Fleet, MissionError, load_fleet
+from gcs.record import check_run_dir, default_run_dir
 from gcs.terminal import BadInput, ExitCode, echo
 
 if TYPE_CHECKING:
-    from rich.console import Console
-
     from gcs.engine.types import SessionEvent
-    from gcs.fleet.run import FleetRun
 
 #: sitl-mock options a fleet sets for each vehicle itself (not via --mock-option).
 PER_VEHICLE_MOCK_OPTIONS = FLEET_MOCK_OPTIONS
@@ -82,16 +84,14 @@ def fleet_command(path: Path, req: FleetRequest) -> int:
     limits and no separation breach, FAILED otherwise; :class:`BadInput` before anything
     starts. Without ``req.headless`` the fleet station runs until the operator quits (its own
     exit code)."""
-    from gcs.record import check_run_dir, default_run_dir
-
     fleet = load_checked(path, req)
     run_dir = req.out if req.out is not None else default_run_dir(fleet.name)
     check_run_dir(run_dir, "--out" if req.out is not None else "run directory")
     if not req.headless:
+        # lazy: Textual (the fleet station) only without --headless
         from gcs.fleet.tui import run_fleet_app
 
         return run_fleet_app(fleet, run_dir, req.speed, req.mock_options, web=req.web)
-    from rich.console import Console
 
     console = Console(stderr=True, quiet=req.quiet)
     console.print(
@@ -107,8 +107,6 @@ def fleet_command(path: Path, req: FleetRequest) -> int:
 def _fly(fleet: Fleet, run_dir: Path, req: FleetRequest, console: Console) -> FleetRun:
     """The headless fleet flight, its events logged on ``console`` (seconds since the start),
     inside the web view when asked."""
-    from gcs.fleet.run import run_fleet
-
     t0 = time.monotonic()
 
     def on_event(name: str, ev: SessionEvent) -> None:
@@ -128,14 +126,17 @@ def _fly(fleet: Fleet, run_dir: Path, req: FleetRequest, console: Console) -> Fl
     box: dict[str, Any] = {}
     with contextlib.ExitStack() as stack:
         if req.web is not None:  # the read-only web view (gcs.web): pulls snapshots, never blocks
+            # lazy: the web view (gcs.web) only with --web
             from gcs.web.live import fleet_sources, serving
 
             stack.enter_context(serving(req.web, fleet_sources(lambda: box.get("flight")),
                                         title=fleet.name, separation_m=fleet.min_separation,
                                         say=lambda line: echo(line, err=True)))
-        return run_fleet(fleet, run_dir, time_scale=req.speed, mock_options=req.mock_options,
-                         on_event=on_event, lockstep=req.lockstep,
-                         on_flight=lambda f: box.__setitem__("flight", f))
+        # fleet_run.run_fleet looked up when called: the tests' stand-in for a flight
+        return fleet_run.run_fleet(fleet, run_dir, time_scale=req.speed,
+                                   mock_options=req.mock_options, on_event=on_event,
+                                   lockstep=req.lockstep,
+                                   on_flight=lambda f: box.__setitem__("flight", f))
 
 
 

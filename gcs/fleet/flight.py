@@ -22,12 +22,14 @@ from typing import Any
 
 import numpy as np
 
+from controller.nmpc import NmpcController
 from gcs.engine import FlightSession, PreflightReport, SessionError
 from gcs.engine.types import SessionEvent, SessionSnapshot
 from gcs.fleet.board import FleetController, HorizonBoard
 from gcs.fleet.schema import Fleet, FleetVehicle, MockDialect, SeparationAction, Yielding
 from gcs.link.lockstep import LockstepGroup
 from gcs.mission import Mission
+from sitl_mock.launcher import running_mock
 
 #: Telemetry older than this (wall s; in lockstep vehicle s) is not used by the monitor or
 #: the board.
@@ -49,6 +51,7 @@ class FleetFlight:
         on_event: Callable[[str, SessionEvent], None] | None = None,
         lockstep: bool = False,
     ) -> None:
+        # lazy: import cycle: gcs.fleet.run imports FleetFlight from here when it is loaded
         from gcs.fleet.run import SeparationMonitor
 
         self.fleet = fleet
@@ -128,8 +131,6 @@ class FleetFlight:
         fleet = self.fleet
 
         def build(mission: Mission) -> Any:
-            from controller.nmpc import NmpcController
-
             n_nbr = len(fleet.vehicles) - 1 if fleet.avoidance else 0
             cfg = replace(mission.controller, max_neighbours=n_nbr)
             if self.group is not None:  # lockstep: no wall-clock solve budget (as one vehicle)
@@ -169,8 +170,6 @@ class FleetFlight:
     def open(self) -> None:
         """Start the bundled mocks, one session per vehicle, connect and run every preflight
         (raises SessionError naming the first vehicle that fails)."""
-        from sitl_mock.launcher import running_mock
-
         fleet, run_dir = self.fleet, self.run_dir
         flight_s = max(
             v.mission.plan.track_duration_s + v.mission.plan.hold_s for v in fleet.vehicles

@@ -17,6 +17,8 @@ import numpy as np
 from gcs.fleet.schema import Fleet, load_fleet
 from gcs.fleet.separation import pairwise_min
 from gcs.fleet.tracks import fleet_tracks
+from gcs.mission import MissionError
+from gcs.report import ReportError, make_report
 
 
 def is_fleet_run(run_dir: str | Path) -> bool:
@@ -27,9 +29,6 @@ def is_fleet_run(run_dir: str | Path) -> bool:
 def make_fleet_report(run_dir: str | Path) -> Path:
     """Write fleet_top_view.png, every vehicle's own report and report.md; returns the
     report.md path. Raises ReportError (gcs.report) when the directory is unusable."""
-    from gcs.mission import MissionError
-    from gcs.report import ReportError, make_report
-
     run = Path(run_dir)
     try:
         fleet = load_fleet(run / "fleet.toml")
@@ -53,9 +52,10 @@ def _plot_top_view(fleet: Fleet, tracks: dict[str, tuple[np.ndarray, np.ndarray]
                    closest: dict[str, tuple[float, float]], path: Path) -> None:
     """Every vehicle's reference (dashed), flown track and home, the shared obstacles with
     r_s, and each pair's separation circles at its closest approach, saved as PNG."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib (heavy) only when the figure is drawn
 
     matplotlib.use("Agg")
+    # lazy: after matplotlib.use("Agg"), a headless backend
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
 

@@ -34,6 +34,7 @@ import numpy as np
 
 from gcs.engine import Outcome, Result, SessionError
 from gcs.engine.types import SessionEvent
+from gcs.fleet.flight import FleetFlight
 from gcs.fleet.schema import Fleet, SeparationAction, pair_key
 from gcs.fleet.tracks import tlog_separation
 from gcs.link import LinkError
@@ -151,8 +152,6 @@ def run_fleet(
     ``run_dir/<vehicle>/`` (tlog, control.csv, events, summary, mock/) and
     ``run_dir/summary.json``. ``lockstep``: every bundled mock in lockstep, all worlds on one
     fleet clock (the fleet's separation is then the same every run)."""
-    from gcs.fleet.flight import FleetFlight
-
     run_dir = Path(run_dir)
     flight = FleetFlight(fleet, run_dir, time_scale=time_scale, mock_options=mock_options,
                          on_event=on_event, lockstep=lockstep)

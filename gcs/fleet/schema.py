@@ -34,7 +34,7 @@ import tomli_w
 from pydantic import Field, field_validator, model_validator
 
 from controller.obstacles import Obstacle, ObstacleShape
-from gcs.bundled_mock import parse_mock_options
+from gcs.bundled_mock import mock_options, parse_mock_options
 from gcs.link.url import check_connection, same_endpoint
 from gcs.mission import (
     ControllerSection,
@@ -165,8 +165,6 @@ class FleetVehicleSection(StrictModel):
     @field_validator("mock_options")
     @classmethod
     def _mock_options_valid(cls, v: list[str]) -> list[str]:
-        from gcs.bundled_mock import mock_options
-
         opts = mock_options(list(v))  # ValueError naming the option
         own = sorted(set(opts) & set(FLEET_MOCK_OPTIONS))
         if own:

@@ -169,6 +169,7 @@ class FleetApp(App[int]):
             table.add_row(v.name, str(v.sysid), "-", "-", "-", "-", "-", "-", "-", key=v.name)
         self._worker.start()
         if self.web is not None:  # pulls snapshots on its own thread, never blocks a loop
+            # lazy: the web view (gcs.web) only with --web
             from gcs.web.live import fleet_sources, serving
 
             self._web_stack.enter_context(serving(
