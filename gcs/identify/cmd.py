@@ -69,6 +69,7 @@ def register(app: typer.Typer) -> None:
         tau and delay come from the changing commands; the gain, where the flight holds an
         open-loop command for >= 10 s (the excitation's orbits on x, y and yaw), is the
         steady-state one measured there ("steady s" > 0), else the dynamic fit's."""
+        # lazy: the command module imports its library only when run (gcs --help stays fast)
         from .run import IdentifyRequest
         from .run import identify as run_identify
 

@@ -193,6 +193,8 @@ def _read_tlog(tlog: Path) -> _Tlog:
     """The vehicle's telemetry and the setpoints sent to it (the vehicle: the first PX4 or
     ArduPilot HEARTBEAT that is not a GCS); IdentifyDataError when unreadable or too thin."""
     os.environ.setdefault("MAVLINK20", "1")
+    # lazy: mavutil (~0.5 s, its default dialect) only to read a tlog (not for a ULog or a
+    # DataFlash log)
     from pymavlink import mavutil
 
     try:

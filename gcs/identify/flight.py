@@ -11,7 +11,15 @@ from __future__ import annotations
 import contextlib
 from pathlib import Path
 
+from rich.console import Console
+
+import gcs.bundled_mock as bundled
+from gcs.engine import SessionEvent
+from gcs.engine.excitation import fly_excitation
 from gcs.events import EventKind
+from gcs.link import LockstepMismatch
+from gcs.mission import MissionError, load_mission
+from gcs.record import check_run_dir, default_run_dir
 from gcs.terminal import BadInput, ExitCode, echo
 
 
@@ -28,21 +36,12 @@ def fly_identification(
     after printing why (BAD_INPUT: the vehicle refused lockstep at connect, FAILED: the
     flight did not complete). :class:`BadInput` for an invalid mission or option, before
     anything starts. ``lockstep``: fly on lockstep grants (docs/lockstep.md)."""
-    from rich.console import Console
-
-    from gcs.bundled_mock import bundled_mock, parse_mock_options
-    from gcs.engine import SessionEvent
-    from gcs.engine.excitation import fly_excitation
-    from gcs.link import LockstepMismatch
-    from gcs.mission import MissionError, load_mission
-    from gcs.record import check_run_dir, default_run_dir
-
     try:
         mission = load_mission(mission_path)
     except MissionError as exc:
         raise BadInput(str(exc)) from None
     try:
-        mock_opts = parse_mock_options(mock_option)
+        mock_opts = bundled.parse_mock_options(mock_option)
     except ValueError as exc:
         raise BadInput(f"error: {exc}") from None
     if connect is not None and mock_opts:
@@ -64,7 +63,7 @@ def fly_identification(
     with contextlib.ExitStack() as stack:
         if connect is None:
             try:
-                mock = stack.enter_context(bundled_mock(
+                mock = stack.enter_context(bundled.bundled_mock(
                     mission_path.resolve(), speed, None, run_dir / "mock", mock_opts,
                     max_wall_s=max(300.0, 3.0 * 300.0 / speed)))
             except RuntimeError as exc:

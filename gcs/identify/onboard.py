@@ -140,7 +140,7 @@ def _require(source: str, found: dict[str, np.ndarray], what: str) -> None:
 
 def read_ulog(path: Path, dt: float = GRID_DT) -> FlightData:
     """A PX4 ULog -> FlightData (module docstring); IdentifyDataError with the reason."""
-    from pyulog import ULog
+    from pyulog import ULog  # lazy: pyulog only to read a ULog (tlogs and DataFlash need none)
 
     src = str(path)
     try:
@@ -252,6 +252,7 @@ def _dataflash_messages(path: Path) -> tuple[dict[str, list[dict]], int]:
     """The messages identification reads (EKF core 0 only), and how many damaged bytes
     DFReader skipped (it says "bad header" for each on stderr; kept from the terminal)."""
     os.environ.setdefault("MAVLINK20", "1")
+    # lazy: DFReader loads mavutil (~0.7 s) only to read a DataFlash log
     from pymavlink import DFReader
 
     out: dict[str, list[dict]] = {k: [] for k in ("XKF1", "RATE", "ATT", "GUIP", "MODE",

@@ -15,13 +15,16 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+
+from rich import box
+from rich.console import Console
+from rich.table import Table
 
 from gcs.terminal import BadInput, ExitCode, echo
 
-if TYPE_CHECKING:  # the fit (scipy) is imported when identify runs
-    from .data import FlightData
-    from .fit import AxisFit, AxisRefused
+from .data import FlightData, IdentifyDataError
+from .fit import AXES, AXIS_UNITS, AxisFit, AxisRefused, fit_flights
+from .onboard import read_any
 
 
 @dataclass(frozen=True)
@@ -47,8 +50,6 @@ class IdentifyRequest:
 
 def parse_axes(text: str) -> list[str]:
     """``"x,y,yaw"`` -> ["x", "y", "yaw"]; ValueError naming a bad axis."""
-    from .fit import AXES
-
     axes = [a.strip() for a in text.split(",") if a.strip()]
     bad = [a for a in axes if a not in AXES]
     if bad or not axes:
@@ -61,8 +62,6 @@ def results_json(results: dict[str, AxisFit | AxisRefused]) -> dict:
     """``{"axes": {ax: {tau_s, gain, delay_s, nrmse, r2, gain_dynamic, steady_s,
     horizon_error, horizon_s, horizon_windows}},
     "refused": {ax: reason}}``."""
-    from .fit import AxisFit, AxisRefused
-
     def num(v: float) -> float | None:
         return v if math.isfinite(v) else None
 
@@ -102,6 +101,7 @@ def horizon_s(req: IdentifyRequest) -> float:
     horizon_mission, flag = (req.write, "--write") if req.write is not None else (req.fly, "--fly")
     if horizon_mission is None:
         return 1.0
+    # lazy: pydantic (gcs.mission) only with --write or --fly; a fit of recorded flights needs none
     from gcs.mission import MissionError, load_mission
 
     try:
@@ -113,14 +113,11 @@ def horizon_s(req: IdentifyRequest) -> float:
 
 def identify(req: IdentifyRequest) -> ExitCode:
     """`gcs identify`: check, fly (``req.fly``), read, fit, print, write; see the module."""
-    from .data import IdentifyDataError
-    from .fit import AxisFit, fit_flights
-    from .onboard import read_any
-
     ax_list = check_request(req)
     horizon = horizon_s(req)
     sources = list(req.sources)
     if req.fly is not None:
+        # lazy: the engine and the link (pymavlink) only with --fly
         from .flight import fly_identification
 
         code, run_dir = fly_identification(req.fly, req.connect, req.speed, req.mock_option,
@@ -147,12 +144,6 @@ def print_fit(flights: list[FlightData], results: dict[str, AxisFit | AxisRefuse
               delay: bool, horizon_s: float) -> None:
     """The flights read (their notes), the fit per axis as a table, what its columns mean,
     each refused axis with its reason, the units."""
-    from rich import box
-    from rich.console import Console
-    from rich.table import Table
-
-    from .fit import AXES, AXIS_UNITS, AxisFit, AxisRefused
-
     console = Console(markup=False)  # file paths and reasons may hold [brackets]
     for fd in flights:
         console.print(f"{fd.source}: {fd.n_setpoints} setpoints, "
@@ -191,6 +182,7 @@ def write_fit(mission: Path, fitted: dict[str, AxisFit], delay: bool) -> ExitCod
     """``--write``: the fitted axes into ``mission``'s [vehicle] (and the model's horizon
     error as [controller] obstacle_margin), said on stdout; FAILED (said on stderr, the file
     unchanged) with no fitted axis; :class:`BadInput` if the file cannot be updated."""
+    # lazy: tomlkit and pydantic (gcs.mission) only with --write
     from .write import WriteError, obstacle_margin, write_mission
 
     if not fitted:
@@ -200,7 +192,6 @@ def write_fit(mission: Path, fitted: dict[str, AxisFit], delay: bool) -> ExitCod
         write_mission(mission, fitted, delay)
     except WriteError as exc:
         raise BadInput(f"error: --write: {exc}") from None
-    from rich.console import Console
 
     console = Console(markup=False)
     console.print(f"updated [vehicle] of {mission}: axes {', '.join(fitted)}")

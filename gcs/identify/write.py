@@ -24,6 +24,7 @@ import tomlkit
 from tomlkit.exceptions import TOMLKitError
 
 from controller.model import DEFAULT_GAIN, DEFAULT_TAU
+from gcs.mission import MissionError, load_mission
 
 from .fit import AXES, AxisFit
 
@@ -121,7 +122,6 @@ def write_mission(path: Path, fits: dict[str, AxisFit], write_delay: bool) -> st
     except (OSError, UnicodeDecodeError) as exc:
         raise WriteError(f"{path}: cannot read: {exc}") from None
     new = update_mission_text(text, fits, path, write_delay)
-    from gcs.mission import MissionError, load_mission
 
     fd, tmp = tempfile.mkstemp(prefix=".identify-", suffix=".toml", dir=path.parent)
     try:

@@ -32,6 +32,7 @@ def register(app: typer.Typer) -> None:
         default the last that is not empty) into --out with a progress bar, asking again
         for what a lossy link dropped; a download cut short leaves NAME.partial (exit 1) and
         the next pull of the same log resumes it. No vehicle, no such log, an empty log: exit 2."""
+        # lazy: the command module imports its library only when run (gcs --help stays fast)
         from gcs.logs.console import logs_command
 
         try:

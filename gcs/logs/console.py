@@ -25,6 +25,7 @@ def logs_command(action: Action, log_id: int | None, connect: str, out: Path,
                  lockstep: bool) -> ExitCode:
     """LIST the logs of the vehicle at ``connect``, or PULL one (``log_id``; None: the last
     that is not empty) into ``out``."""
+    # lazy: gcs --help loads this module (for its Action enum); the command's library only when run
     from gcs.link import LinkError, VehicleLink
     from gcs.link.url import check_connection
     from gcs.logs.client import LogDownloadError, LogProtocolError
@@ -57,6 +58,7 @@ def logs_command(action: Action, log_id: int | None, connect: str, out: Path,
 
 def _list(link: VehicleLink) -> None:
     """Each log's id, start (UTC) and size, then how many."""
+    # lazy: gcs --help loads this module (for its Action enum); the command's library only when run
     from gcs.logs.client import LogClient
 
     with LogClient(link) as lc:
@@ -69,6 +71,7 @@ def _list(link: VehicleLink) -> None:
 
 def _pull(link: VehicleLink, out: Path, log_id: int | None) -> None:
     """One log downloaded into ``out`` with a progress bar; where it went and what it took."""
+    # lazy: gcs --help loads this module (for its Action enum); the command's library only when run
     from rich.progress import BarColumn, DownloadColumn, Progress, TransferSpeedColumn
 
     from gcs.logs.pull import pull_log

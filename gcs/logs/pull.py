@@ -6,12 +6,9 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from gcs.link import LinkError, VehicleLink
 from gcs.logs.client import Download, LogClient, LogDownloadError, LogInfo, LogProtocolError
-
-if TYPE_CHECKING:
-    from gcs.link import VehicleLink
 
 #: HEARTBEAT.autopilot of ArduPilot (its logs are DataFlash .bin)
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -69,8 +66,6 @@ def pull_after_flight(url: str, run_dir: Path, lockstep: bool = False) -> str:
     saying where it went, or why it did not (never raises for the vehicle's sake). After a
     lockstep flight the mock is first let go to the wall clock (:data:`LOCKSTEP_GONE_WAIT_S`):
     a disarmed vehicle on the ground, its log complete."""
-    from gcs.link import LinkError, VehicleLink
-
     if lockstep:
         time.sleep(LOCKSTEP_GONE_WAIT_S)
     link = VehicleLink(url)

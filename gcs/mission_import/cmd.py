@@ -18,6 +18,7 @@ if TYPE_CHECKING:  # the importers load when a command runs: `gcs --help` stays 
 def _origin_arg(text: str) -> str | GeoPoint:
     if text in ("planned-home", "first"):
         return text
+    # lazy: the command module imports its library only when run (gcs --help stays fast)
     from gcs.geo_origin import parse_origin_arg
 
     return parse_origin_arg(text)
@@ -27,6 +28,7 @@ def import_file(path: Path, origin: str = "planned-home", skip_unsupported: bool
                 max_speed: float = 0.8, name: str | None = None) -> tuple[str, list[str]]:
     """The mission TOML text for planner file ``path`` and the warnings; raises
     ImportRefused (or MissionError if the result does not validate) naming what is wrong."""
+    # lazy: the command module imports its library only when run (gcs --help stays fast)
     from gcs.mission import parse_mission
     from gcs.mission_import.formats import read_plan, read_wpl
     from gcs.mission_import.items import ImportRefused
@@ -70,6 +72,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Convert FILE to a geographic mission TOML (docs/missions-geo.md); exit 2 naming
         the file, item and reason for anything the station cannot fly."""
+        # lazy: the command module imports its library only when run (gcs --help stays fast)
         from gcs.mission import MissionError
         from gcs.mission_import.items import ImportRefused
 
@@ -94,6 +97,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Write MISSION as a .plan QGroundControl opens (take-off, waypoints, speed changes,
         landing, fences, rally points); exit 2 if it has no such form."""
+        # lazy: the command module imports its library only when run (gcs --help stays fast)
         from gcs.geo_origin import parse_origin_arg
         from gcs.mission import MissionError, load_mission
         from gcs.mission_import.export import ExportRefused, to_plan

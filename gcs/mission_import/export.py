@@ -15,6 +15,7 @@ waypoints (route, waypoints, line, hover) are exported; the others are refused
 from __future__ import annotations
 
 import math
+import tomllib
 
 import numpy as np
 
@@ -58,8 +59,6 @@ def _route(m: Mission) -> tuple[np.ndarray, list[float], list[float], list[float
 
 
 def _acceptance(m: Mission, n: int) -> list[float]:
-    import tomllib
-
     try:
         acc = tomllib.loads(m.text)["trajectory"].get("acceptance_radius")
     except (tomllib.TOMLDecodeError, KeyError):

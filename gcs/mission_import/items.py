@@ -93,6 +93,8 @@ class Imported:
 
 def command_name(cmd: int) -> str:
     """MAV_CMD_NAV_WAYPOINT -> 'NAV_WAYPOINT' (pymavlink's table), else 'command N'."""
+    # lazy: pymavlink's dialect (~0.1 s) only to name a command in a message; `gcs import` of
+    # a plan the station flies loads none
     from pymavlink.dialects.v20 import common
 
     e = common.enums["MAV_CMD"].get(cmd)
@@ -131,7 +133,7 @@ def _place(path: str, it: RawItem, origin: GeoPoint) -> GeoPlace:
 def _unsupported(path: str, it: RawItem) -> str | None:
     """Why the station cannot fly ``it`` (None: it can)."""
     if it.command not in SUPPORTED:
-        from pymavlink.dialects.v20 import common
+        from pymavlink.dialects.v20 import common  # lazy: as in command_name
 
         if it.command not in common.enums["MAV_CMD"]:
             return f"unknown command {it.command}"

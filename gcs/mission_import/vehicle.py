@@ -17,7 +17,7 @@ from pathlib import Path
 from controller.geodetic import GeoPoint
 from gcs.link import VehicleLink
 from gcs.link.mission_protocol import MissionClient, MissionItem, MissionType
-from gcs.mission import load_mission
+from gcs.mission import load_mission, parse_mission
 from gcs.mission_import.items import ImportRefused
 from gcs.mission_import.toml_out import cap_speeds, to_toml
 from gcs.mission_import.vehicle_items import to_imported, to_items
@@ -56,8 +56,6 @@ def pull(link: VehicleLink, source: str, name: str | None = None,
     """The vehicle's lists as a mission TOML (origin: its home). Raises
     MissionProtocolError (the transfer failed), ImportRefused (an item the station does not
     fly, named) or MissionError (the result does not validate)."""
-    from gcs.mission import parse_mission
-
     if not max_speed > 0:
         raise ImportRefused(source, "--max-speed", f"must be > 0 m/s, got {max_speed}")
     home, lists, item0_home = read_lists(link)

@@ -26,6 +26,7 @@ def _fail(message: str, code: int = 2) -> typer.Exit:
 
 def _pull(connection: str, out: Path | None, lockstep: bool, max_speed: float,
           skip_unsupported: bool) -> None:
+    # lazy: the command module imports its library only when run (gcs --help stays fast)
     from gcs.link.mission_protocol import MissionProtocolError
     from gcs.mission import MissionError
     from gcs.mission_import.items import ImportRefused
@@ -52,6 +53,7 @@ def _pull(connection: str, out: Path | None, lockstep: bool, max_speed: float,
 
 
 def _push(connection: str, mission: Path | None, lockstep: bool, origin: str) -> None:
+    # lazy: the command module imports its library only when run (gcs --help stays fast)
     from gcs.geo_origin import parse_origin_arg
     from gcs.link.mission_protocol import MissionProtocolError
     from gcs.mission import MissionError
@@ -82,6 +84,7 @@ def _push(connection: str, mission: Path | None, lockstep: bool, origin: str) ->
 
 
 def _clear(connection: str, lockstep: bool) -> None:
+    # lazy: the command module imports its library only when run (gcs --help stays fast)
     from gcs.link.mission_protocol import MissionProtocolError
     from gcs.mission_import.vehicle import clear
     from gcs.params.vehicles import VehicleParamsError, open_link

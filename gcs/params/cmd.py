@@ -37,6 +37,7 @@ def register(app: typer.Typer) -> None:
         differ. PUSH FILE --connect URL: shows each change, asks (unless --yes), writes each
         and reads it back; an unknown name, a wrong type or a value the vehicle rejects is
         named and the rest still written (exit 1). Bad input: exit 2."""
+        # lazy: the command module imports its library only when run (gcs --help stays fast)
         from gcs.params.console import params_command
 
         try:

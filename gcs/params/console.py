@@ -38,6 +38,8 @@ def params_command(action: Action, files: list[Path], connect: str, out: Path | 
             raise BadInput("params pull: give --out (a .params file; a directory for a fleet)")
     sets = _sources(files, connect, lockstep)
     if action is Action.PULL:
+        # lazy: gcs --help loads this module (for its Action enum); the command's library only when
+        # run
         from gcs.params import qgc
 
         if connect:
@@ -60,6 +62,7 @@ def params_command(action: Action, files: list[Path], connect: str, out: Path | 
 def _pull_one(label: str, url: str | None, lockstep: bool, autopilot: str = "px4",
               sysid: int = 1) -> ParamSet:
     """One vehicle's parameters pulled, with a progress bar."""
+    # lazy: gcs --help loads this module (for its Action enum); the command's library only when run
     from rich.progress import Progress
 
     from gcs.params.vehicles import VehicleParamsError, VehicleSource, pull
@@ -77,6 +80,7 @@ def _pull_one(label: str, url: str | None, lockstep: bool, autopilot: str = "px4
 def _sources(files: list[Path], connect: str, lockstep: bool) -> dict[str, ParamSet]:
     """label -> parameters: each .params file read, each fleet file's vehicles pulled, and
     the --connect vehicle pulled."""
+    # lazy: gcs --help loads this module (for its Action enum); the command's library only when run
     from gcs.fleet.schema import is_fleet_document
     from gcs.mission import MissionError
     from gcs.params import qgc
@@ -104,6 +108,7 @@ def _sources(files: list[Path], connect: str, lockstep: bool) -> dict[str, Param
 def _print_diff(sets: dict[str, ParamSet]) -> int:
     """Two sets: one line per difference; more: a table per differing parameter with the
     vehicles that differ from the majority marked. Returns how many parameters differ."""
+    # lazy: gcs --help loads this module (for its Action enum); the command's library only when run
     from gcs.params.diff import diff, fleet_diff
 
     labels = list(sets)
@@ -135,6 +140,7 @@ def _push(file: Path, connect: str, yes: bool, lockstep: bool,
     """Read ``file``, show each change against the vehicle's parameters, ask ``confirm``
     (unless ``yes``), write and read back each; FAILED when one was refused or not written
     (or the operator said no)."""
+    # lazy: gcs --help loads this module (for its Action enum); the command's library only when run
     from gcs.params import qgc
     from gcs.params.client import ParamClient, ParamProtocolError
     from gcs.params.push import apply_push, plan_push

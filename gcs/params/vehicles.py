@@ -61,6 +61,8 @@ def vehicle_url(src: VehicleSource) -> Iterator[str]:
     if src.url is not None:
         yield src.url
         return
+    # lazy: the mock's launcher (pymavlink's common dialect) only for a vehicle without a URL, a
+    # fleet's bundled one
     from sitl_mock.launcher import running_mock
 
     with running_mock(autopilot=src.autopilot, sysid=src.sysid) as handle:
@@ -83,6 +85,8 @@ def pull(src: VehicleSource, lockstep: bool = False,
 
 def fleet_sources(path: Path) -> list[VehicleSource]:
     """Every vehicle of a fleet file (MissionError if it is invalid)."""
+    # lazy: the fleet package (pydantic) only for a fleet file; `gcs params --connect` and `gcs
+    # check --connect` read none
     from gcs.fleet.schema import load_fleet
 
     fleet = load_fleet(path)
