@@ -12,6 +12,7 @@ __all__ = ["GroundStationApp"]
 
 def __getattr__(name: str):  # lazy: importing gcs.tui must not import textual
     if name == "GroundStationApp":
+        # lazy: Textual only for the app; the flight child imports gcs.tui's other modules
         from gcs.tui.app import GroundStationApp
 
         return GroundStationApp

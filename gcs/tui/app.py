@@ -32,6 +32,7 @@ from textual.binding import Binding
 from textual.screen import Screen
 
 from gcs.geo_origin import OriginError, load_for_flight, vehicle_source
+from gcs.link import load_signing_key
 from gcs.mission import Mission, MissionError, load_mission
 from gcs.tui.flight_screen import OPERATOR_COMMANDS, FlightScreen
 from gcs.tui.messages import (
@@ -148,8 +149,6 @@ class GroundStationApp(App[None]):
         load_for_flight`: a vehicle origin read from the vehicle, or the bundled mock's home)."""
         key = None
         if self.signing_key is not None and self.connect_url is not None:
-            from gcs.link import load_signing_key
-
             key = load_signing_key(self.signing_key)
         return load_for_flight(path, self.connect_url, self.mock_options, key)
 
@@ -204,6 +203,7 @@ class GroundStationApp(App[None]):
         log, the station flies on without it)."""
         if self.web is None:
             return
+        # lazy: the web view (gcs.web) only with --web
         from gcs.web.live import adapter_sources, serving
 
         def say(line: str) -> None:

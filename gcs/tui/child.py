@@ -23,6 +23,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from gcs.geo_origin import load_for_flight
+from gcs.link import load_signing_key
 from gcs.tui.local import LocalSession
 from gcs.tui.protocol import RpcServer
 from gcs.tui.session_config import COMMANDS, SessionConfig
@@ -39,8 +40,6 @@ def _placed(config: SessionConfig) -> Any:
     or the bundled mock's home: :func:`gcs.geo_origin.load_for_flight`)."""
     key = None
     if config.signing_key is not None and config.url is not None:
-        from gcs.link import load_signing_key
-
         key = load_signing_key(config.signing_key)
     return load_for_flight(config.mission_path, config.url, dict(config.mock_options), key)
 

@@ -7,6 +7,7 @@ from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
+from rich.console import Group
 from rich.table import Table
 from rich.text import Text
 from textual.app import ComposeResult
@@ -16,6 +17,7 @@ from textual.screen import ModalScreen, Screen
 from textual.widgets import Button, Footer, Header, Markdown, OptionList, Static
 from textual.widgets.option_list import Option
 
+from gcs.engine.preflight import mission_numbers
 from gcs.geo_origin import OriginError
 from gcs.mission import Mission, MissionError, load_mission
 from gcs.tui.session import PreflightInfo
@@ -23,8 +25,6 @@ from gcs.tui.session import PreflightInfo
 
 def mission_summary(mission: Mission) -> Table:
     """What the picker shows for a valid mission: plan, NMPC, u_max, Theorem 1 margin."""
-    from gcs.engine.preflight import mission_numbers
-
     t = Table.grid(padding=(0, 1))
     t.add_column(style="dim", no_wrap=True)
     t.add_column()
@@ -146,8 +146,7 @@ class MissionPickerScreen(Screen[Mission | None]):
             msg.append("\n\nFix the file (see missions/README.md) or pick another.", style="dim")
             detail.update(msg)
         else:
-            from rich.console import Group
-            from rich.syntax import Syntax
+            from rich.syntax import Syntax  # lazy: Pygments (~30 ms) only to show a mission file
 
             detail.update(
                 Group(

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from rich.console import RenderableType
+from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 from textual.widget import Widget
@@ -113,8 +114,6 @@ class MissionPanel(Panel):
     def show(
         self, v: FlightView, name: str, preflight: str, preflight_ok: bool | None, hint: str = ""
     ) -> None:
-        from rich.progress_bar import ProgressBar
-
         t = _kv_table()
         t.add_row("mission", Text(name, style="bold"))
         t.add_row("phase", Text(v.phase.upper(), style="bold magenta"))

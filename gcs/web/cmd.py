@@ -39,6 +39,7 @@ def serve_runs(
 ) -> int:
     """Serve until interrupted; 0 after Ctrl-C/SIGTERM, 2 on a bad folder, address or tile
     URL (:func:`gcs.web.server.check_tiles`)."""
+    # lazy: the command module imports its library only when run (gcs --help stays fast)
     from gcs.web.app import build_app
     from gcs.web.live import web_options
     from gcs.web.server import WebError, WebServer

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from controller import frames
 from gcs.web.scene import vehicle_scene
 
 #: Frames kept for readers that are a little behind (10 s at 10 Hz).
@@ -74,8 +75,6 @@ def vehicle_state(snap: Any, mission: Any, home: np.ndarray) -> dict[str, Any]:
     :class:`gcs.engine.SessionSnapshot`: link, mode, armed, phase, position, heading, world
     velocity, battery, solve times, fallbacks, |u_i|/u_max_i, the reference now and the
     tracking error (while tracking or paused), the predicted NMPC horizon."""
-    from controller import frames
-
     pos = None if snap.position_enu is None else np.asarray(snap.position_enu, float) + home
     vel = None
     if snap.velocity_body is not None and snap.yaw_rad is not None:

@@ -106,6 +106,8 @@ def serving(
     """Feed and server running for the ``with`` block (the server, or None when it could not
     start). At the end the feed polls once more and the server stops once every connected page
     has been sent that last frame (at most SEND_TIMEOUT_S + 4 POLL_S later)."""
+    # lazy: Starlette (gcs.web.app) once the server starts: --web's flags are checked
+    # (web_from_flags) before anything flies, and a bad one exits 2 without it
     from gcs.web.app import POLL_S, SEND_TIMEOUT_S, build_app
 
     feed = LiveFeed(sources, title=title, separation_m=separation_m)

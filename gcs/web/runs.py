@@ -13,11 +13,15 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import threading
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
+
+from controller.frames import ned_to_enu
 
 #: How deep under the root run directories are looked for (1: root/<run>, 2: root/<fleet>/<v>).
 MAX_DEPTH = 2
@@ -150,9 +154,9 @@ def tlog_replay(tlog: Path) -> dict[str, Any]:
     which is at vehicle time ``t0`` s: control.csv's ``t_vehicle_s`` = ``t0 + t``), ``p``
     ([x, y, z] ENU m from home) and ``yaw`` (rad, CCW from east) per sample, thinned to
     :data:`REPLAY_POINTS` (LOCAL_POSITION_NED; heading from the latest ATTITUDE)."""
+    # lazy: mavutil (~0.5 s) in the replay's worker process only (ReplayCache); the server
+    # itself parses no tlog
     from pymavlink import mavutil
-
-    from controller.frames import ned_to_enu
 
     if tlog.stat().st_size > MAX_TLOG_BYTES:
         raise PathRefused("tlog too large to replay")
@@ -207,9 +211,6 @@ class ReplayCache:
         self._pool: Any = None
 
     def _parse(self, tlog: Path) -> dict[str, Any]:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
         with self._lock:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(
@@ -248,6 +249,8 @@ class ReplayCache:
 
 def _scene_of(d: Path) -> dict[str, Any] | None:
     """The scene of the run's own mission.toml (None if missing or unreadable)."""
+    # lazy: the replay's worker process imports this module for tlog_replay and must not pay
+    # for pydantic (gcs.mission) and the scene, which only the server uses
     from gcs.mission import load_mission
     from gcs.web.scene import vehicle_scene
 

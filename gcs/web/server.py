@@ -122,7 +122,7 @@ class WebServer:
     """uvicorn serving ``app`` at ``bind`` on a daemon thread (see the module docstring)."""
 
     def __init__(self, app: Any, bind: Bind, *, max_connections: int = MAX_CONNECTIONS) -> None:
-        import uvicorn
+        import uvicorn  # lazy: uvicorn only to serve; `gcs run` loads this module for WebError
 
         self.bind = bind
         if bind.port == 0:
