@@ -62,6 +62,8 @@ def mock_options(items: list[str]) -> dict[str, Any]:
     for key in opts:
         if key in STATION_OPTIONS:
             raise ValueError(f"--mock-option {key}: set by {STATION_OPTIONS[key]}, not here")
+    # lazy: the mock's launcher (pymavlink's common dialect, ~0.1 s) only to check or start a
+    # mock: fleet files (gcs.fleet.schema) import this module for parse_mock_options
     from sitl_mock.launcher import check_options
 
     try:
@@ -83,7 +85,7 @@ def bundled_mock(
     """Start the bundled sitl-mock on free loopback ports (``sitl_mock.launcher.running_mock``)
     flying the mission's vehicle; stop it on exit. ``max_wall_s``: the mock exits by itself
     after that long (a safety net should this process be killed before it can stop it)."""
-    from sitl_mock.launcher import running_mock
+    from sitl_mock.launcher import running_mock  # lazy: as in mock_options
 
     opts: dict[str, Any] = {"speed": f"{speed:g}", "mission": str(mission)}
     if max_wall_s is not None:

@@ -10,6 +10,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
+from gcs.autopilot import registered
+from gcs.fleet import check_fleet, is_fleet_document
+from gcs.geo_origin import describe_origin, parse_origin_arg
+from gcs.mission import MissionError, load_mission
+from gcs.params.offboard import Dialect, Verdict
+from gcs.params.preflight import vehicle_checks
+from gcs.params.wire import MAV_AUTOPILOT_ARDUPILOTMEGA
 from gcs.terminal import BadInput, ExitCode, echo
 
 if TYPE_CHECKING:
@@ -24,8 +33,6 @@ def check(path: Path, strict: bool = False, origin: str = "", connect: str = "")
     no warning either; ``connect``: the vehicle's parameters too), BAD_INPUT when refused
     (the first reason on stderr); :class:`BadInput` when the file, ``origin`` (``LAT,LON,ALT``)
     or the vehicle at ``connect`` cannot be read."""
-    from gcs.fleet import check_fleet, is_fleet_document
-
     if is_fleet_document(path):  # a fleet file (top-level [fleet] / [[vehicles]])
         return check_fleet(path, strict)
     m = _load(path, origin)
@@ -38,16 +45,13 @@ def check(path: Path, strict: bool = False, origin: str = "", connect: str = "")
         refusals.append(print_vehicle_param_checks(m, connect))
     if any(r is not None for r in refusals):
         return ExitCode.BAD_INPUT
-    from rich.console import Console
+    from rich.console import Console  # lazy: see print_plan_report
 
     Console(soft_wrap=True).print("[green]mission valid[/]")
     return ExitCode.OK
 
 
 def _load(path: Path, origin: str) -> Mission:
-    from gcs.geo_origin import parse_origin_arg
-    from gcs.mission import MissionError, load_mission
-
     try:
         return load_mission(path, parse_origin_arg(origin) if origin else None)
     except (MissionError, ValueError) as exc:  # ValueError: a bad --origin
@@ -56,11 +60,10 @@ def _load(path: Path, origin: str) -> Mission:
 
 def _print_numbers(m: Mission) -> None:
     """The mission, its NMPC and back-end, u_max, the origin, then Theorem 1's numbers."""
-    import numpy as np
+    # lazy: see print_plan_report
     from rich.console import Console
 
     from gcs.engine.preflight import mission_numbers
-    from gcs.geo_origin import describe_origin
 
     console = Console(soft_wrap=True)  # no hard breaks: the terminal wraps
     nums = mission_numbers(m)
@@ -95,8 +98,7 @@ def _print_numbers(m: Mission) -> None:
 
 def _print_theorem(nums: MissionNumbers, console: Console) -> None:
     """Lemma 1's bounds, the start error and h(x0), Theorem 1's condition (2) term by term."""
-    import numpy as np
-    from rich.table import Table
+    from rich.table import Table  # lazy: see print_plan_report
 
     b = nums.bounds
     console.print(
@@ -130,6 +132,8 @@ def print_plan_report(mission: Mission, strict: bool = False) -> str | None:
     one plain line each (no wrapping: every WARNING/ERROR is one line). Returns the refusal
     line ``mission refused: ...`` (not printed) if the flight is refused (an error; or a
     warning under ``strict``), else None."""
+    # lazy: rich, the engine, the planner and CasADi (~1 s) once the mission is read: an
+    # invalid file exits 2 without them
     from gcs.plan import plan_report
 
     report = plan_report(mission)
@@ -144,8 +148,6 @@ def print_plan_report(mission: Mission, strict: bool = False) -> str | None:
 def print_autopilot_notes() -> None:
     """What a user must know about each autopilot the station flies (from its module), one
     plain line each: ports, modes, take-off, what happens when the station is killed."""
-    from gcs.autopilot import registered
-
     echo("autopilots (detected from HEARTBEAT; the mission file is the same for all):")
     for ap in registered():
         for note in ap.notes:
@@ -156,7 +158,7 @@ def print_nmpc_backend(mission: Mission) -> None:
     """The solver back-end the mission's NMPC runs (built as the flight builds it: compiled
     once, then loaded from the cache) and where its compiled code is cached; a missing compiler
     is a WARNING line saying what it costs (never a refusal: the flight runs slower)."""
-    from controller.nmpc import NmpcController
+    from controller.nmpc import NmpcController  # lazy: see print_plan_report
 
     try:
         info = NmpcController(mission.vehicle.model, mission.controller,
@@ -173,10 +175,8 @@ def print_vehicle_param_checks(mission: Mission, url: str, lockstep: bool = Fals
     """Read the vehicle's offboard parameters on ``url`` and print one line per check against
     ``mission`` (:mod:`gcs.params.offboard`); the first refusal is printed on stderr and
     returned (None: none). :class:`BadInput` if the vehicle cannot be reached."""
-    from gcs.params.offboard import Dialect, Verdict
-    from gcs.params.preflight import vehicle_checks
+    # lazy: the parameter client (gcs.params.vehicles) only with --connect
     from gcs.params.vehicles import VehicleParamsError, open_link
-    from gcs.params.wire import MAV_AUTOPILOT_ARDUPILOTMEGA
 
     try:
         with open_link(url, lockstep) as link:

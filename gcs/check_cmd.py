@@ -33,6 +33,7 @@ def register(app: typer.Typer) -> None:
         """Validate MISSION and print preflight numbers (Theorem 1 margin), the whole-flight
         plan (clearance per phase) and the reference's feasibility; exit 2 if invalid or
         refused (with --strict also on any warning)."""
+        # lazy: the command module imports its library only when run (gcs --help stays fast)
         from gcs.check import check as check_mission
 
         try:

@@ -20,6 +20,7 @@ def check_connect(url: str | None) -> str | None:
     anything is created or started; None or "" (not given) passed through."""
     if not url:
         return url
+    # lazy: gcs --help loads this module; gcs.link's package loads pymavlink
     from gcs.link.url import check_connection
 
     try:
@@ -105,6 +106,7 @@ def web_tiles_option() -> Any:
 def web_flags(web: str | None, public: bool, token: str | None, tiles: str | None) -> Any:
     """The web view's four flags as one :class:`gcs.web.flags.WebFlags` (checked later, by
     the library, against the run folder)."""
+    # lazy: gcs --help loads this module; gcs.web.flags (with gcs.web.server) costs ~20 ms
     from gcs.web.flags import WebFlags
 
     return WebFlags(web, public, token, tiles)
@@ -120,6 +122,7 @@ def web_options_or_exit(
     ``--web`` (called before anything is started)."""
     if web is None and not public and not tiles:
         return None  # gcs.web (numpy) is not imported for a flight without the web view
+    # lazy: gcs.web.live loads the web view (NumPy), only with --web
     from gcs.web.live import WebError, web_from_flags
 
     try:

@@ -43,6 +43,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Fly from the terminal: vehicle, mission and controller panels; keys for every command.
         With --web, a read-only web page shows the same flight (docs/web.md)."""
+        # lazy: the command module imports its library only when run (gcs --help stays fast)
         from gcs.station import StationRequest, open_station
 
         web_opts = web_options_or_exit(web, web_public, web_token, web_tiles, Path("runs"))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +50,8 @@ def read_vehicle_origin(url: str, source: OriginSource, timeout_s: float = 10.0,
     if source not in _MSG_ID:
         raise ValueError(f"not a vehicle origin: {source}")
     os.environ["MAVLINK20"] = "1"
+    # lazy: mavutil (~0.5 s, its default dialect) only to ask a vehicle; `gcs check` and
+    # `gcs report` load this module and ask none
     from pymavlink import mavutil
 
     conn = mavutil.mavlink_connection(url, source_system=255, source_component=190,
@@ -80,8 +83,6 @@ def read_vehicle_origin(url: str, source: OriginSource, timeout_s: float = 10.0,
 def vehicle_source(path: str | Path) -> OriginSource | None:
     """The vehicle origin the mission at ``path`` asks for (``[origin] source = ...``), or
     None (a local mission, a fixed origin, or a file :func:`load_mission` will refuse)."""
-    import tomllib
-
     try:
         sec = tomllib.loads(Path(path).read_text(encoding="utf-8")).get("origin")
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):

@@ -20,7 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from gcs.geo_origin import recorded_origin, vehicle_source
+from gcs.mission import load_mission
 from gcs.record import read_control_csv, read_events
+from gcs.track_geojson import write_map
 
 PLOTS = (
     "trajectory_xy.png",
@@ -41,11 +44,6 @@ def _load_obstacles(run_dir: Path) -> tuple[list[Any], Any | None]:
     if not path.exists():
         return [], None
     try:
-        import json
-
-        from gcs.geo_origin import recorded_origin, vehicle_source
-        from gcs.mission import load_mission
-
         origin = None
         if vehicle_source(path) is not None:  # placed at the origin the flight resolved
             summary = run_dir / "summary.json"
@@ -100,6 +98,8 @@ def read_run(run_dir: str | Path) -> RunRecord:
 def make_report(run_dir: str | Path) -> Path:
     """Write the plots (:data:`PLOTS`), a geographic mission's map and report.md into
     ``run_dir``; returns the report.md path. ReportError when it is not a run directory."""
+    # lazy: matplotlib (gcs.report_plots, ~0.5 s) once the run is read: a directory that is not
+    # a run exits 2 without it
     from gcs.report_plots import PLOTTERS
 
     rec = read_run(run_dir)
@@ -115,8 +115,6 @@ def make_report(run_dir: str | Path) -> Path:
 def _write_map(rec: RunRecord) -> None:
     """The map of a geographic mission (:func:`gcs.track_geojson.write_map`): the whole
     flight's track, else the tracking's."""
-    from gcs.track_geojson import write_map
-
     flight, cols = rec.flight, rec.cols
     if flight is not None and flight["t"].size:
         flown = np.column_stack([flight["x"], flight["y"], flight["z"]])

@@ -13,6 +13,7 @@ def register(app: typer.Typer) -> None:
         run_dir: Path = typer.Argument(..., help="Run directory written by `gcs run`."),
     ) -> None:
         """Plots (PNG) and report.md for a run directory (a fleet's: one top view of all)."""
+        # lazy: the command module imports its library only when run (gcs --help stays fast)
         from gcs.fleet.report import is_fleet_run, make_fleet_report
         from gcs.report import ReportError, make_report
 

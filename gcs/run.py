@@ -14,10 +14,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gcs.bundled_mock import mock_options
+from gcs.fleet import is_fleet_document
+from gcs.geo_origin import OriginError, load_for_flight, vehicle_source
+from gcs.link import LinkError, load_signing_key
+from gcs.mission import Mission, MissionError
+from gcs.station import StationRequest, open_station
 from gcs.terminal import BadInput, echo
+from gcs.web.server import WebError
 
 if TYPE_CHECKING:
-    from gcs.mission import Mission
     from gcs.plan import PlanReport
     from gcs.web.flags import WebFlags
 
@@ -62,14 +68,14 @@ class HeadlessFlight:
 def run(req: RunRequest) -> int:
     """`gcs run`: the exit code of the fleet, the station or the headless flight;
     :class:`BadInput` for a refused file, option or plan (nothing started)."""
-    from gcs.fleet import is_fleet_document
-
     if is_fleet_document(req.mission):  # a fleet file: one session per vehicle
         return _run_fleet(req)
     m = _load(req)
     if not req.headless:
         return _open_station(req, m)
     flight = prepare_headless(req, m)
+    # lazy: the engine (~1 s) only for a headless flight, once its checks have passed: refused
+    # input exits 2 without it
     from gcs.run_console import fly_on_console
 
     return fly_on_console(flight, req)
@@ -79,13 +85,8 @@ def _load(req: RunRequest) -> Mission:
     """The mission as the flight places it (:func:`gcs.geo_origin.load_for_flight`: one whose
     ``[origin]`` is the vehicle's, at the origin read from ``--connect`` or at the bundled
     mock's home). BadInput for a refused file or an origin the vehicle does not tell."""
-    from gcs.geo_origin import OriginError, load_for_flight, vehicle_source
-    from gcs.mission import MissionError
-
     key = None
     if req.signing_key is not None and req.connect is not None:
-        from gcs.link import LinkError, load_signing_key
-
         try:
             key = load_signing_key(req.signing_key)
         except LinkError as exc:
@@ -101,11 +102,10 @@ def _load(req: RunRequest) -> Mission:
 
 def _web(req: RunRequest, runs_root: Path) -> Any:
     """The web view's flags checked against ``runs_root``: WebOptions or None; BadInput."""
-    from gcs.web.server import WebError
-
     try:
         if not req.web.wanted():
             return None
+        # lazy: the web view (gcs.web) only with --web
         from gcs.web.live import web_from_flags
 
         return web_from_flags(req.web, runs_root)
@@ -114,8 +114,6 @@ def _web(req: RunRequest, runs_root: Path) -> Any:
 
 
 def _mock_opts(req: RunRequest) -> dict[str, Any]:
-    from gcs.bundled_mock import mock_options
-
     try:
         return mock_options(list(req.mock_option))
     except ValueError as exc:
@@ -123,6 +121,7 @@ def _mock_opts(req: RunRequest) -> dict[str, Any]:
 
 
 def _run_fleet(req: RunRequest) -> int:
+    # lazy: the fleet's flight (engine, CasADi) only for a fleet file
     from gcs.fleet.console import FleetRequest, fleet_command
 
     opts = _mock_opts(req)
@@ -150,13 +149,12 @@ def _open_station(req: RunRequest, m: Mission) -> int:
         raise BadInput(f"error: {', '.join(only)} applies to --headless only (the TUI opens "
                        "without it)")
     if req.strict:
+        # lazy: rich, the planner and CasADi only with --strict (a plan made before the station)
         from gcs.check import print_plan_report
 
         refusal = print_plan_report(m, strict=True)
         if refusal is not None:
             raise BadInput(refusal)
-    from gcs.station import StationRequest, open_station
-
     web = _web(req, Path("runs"))
     return open_station(StationRequest(req.mission, req.connect, req.signing_key, req.speed,
                                        mock_option=list(req.mock_option), web=web))
@@ -169,8 +167,6 @@ def prepare_headless(req: RunRequest, m: Mission) -> HeadlessFlight:
     printed on stderr; refused: BadInput ``mission refused: <phase>: <why>``), the web view."""
     key = None
     if req.signing_key is not None:
-        from gcs.link import LinkError, load_signing_key
-
         try:
             key = load_signing_key(req.signing_key)
         except LinkError as exc:
@@ -183,6 +179,8 @@ def prepare_headless(req: RunRequest, m: Mission) -> HeadlessFlight:
                        "fast as the CPU allows)")
     if req.lockstep and req.connect is None:
         mock_opts["lockstep"] = True
+    # lazy: the planner (CasADi) and the record once the options are checked: a refused one
+    # exits 2 without them
     from gcs.plan import plan_report
     from gcs.record import check_run_dir, default_run_dir
 

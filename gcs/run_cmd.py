@@ -83,6 +83,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Fly MISSION: with --headless exit 0 only when it completed within its limits;
         without, open the terminal station (`gcs fly`) on MISSION."""
+        # lazy: the command module imports its library only when run (gcs --help stays fast)
         from gcs.run import RunRequest
         from gcs.run import run as run_mission
 

@@ -103,6 +103,7 @@ def fly_on_console(flight: HeadlessFlight, req: RunRequest) -> ExitCode:
             echo(flight.run_dir)
             return ExitCode.FAILED
         if flight.web is not None:  # the read-only web view (gcs.web): pulls snapshots
+            # lazy: the web view (gcs.web) only with --web
             from gcs.web.live import serving, session_sources
 
             stack.enter_context(serving(flight.web, session_sources(lambda: worker.session),
@@ -111,7 +112,7 @@ def fly_on_console(flight: HeadlessFlight, req: RunRequest) -> ExitCode:
         worker.start(url)
         _watch(worker, console, req)
         if req.pull_log and worker.done.is_set():  # the vehicle (bundled mock too) is still there
-            from gcs.logs.pull import pull_after_flight
+            from gcs.logs.pull import pull_after_flight  # lazy: the log client with --pull-log only
 
             console.print(pull_after_flight(url, flight.run_dir, lockstep=req.lockstep),
                           markup=False)

@@ -37,6 +37,8 @@ def open_station(req: StationRequest) -> int:
     """Check ``req`` (:class:`BadInput`, one line, nothing started; a ``runs`` directory that
     cannot be written refused too), then run the station until the operator quits; returns
     its exit code."""
+    # lazy: gcs --help loads this module (flight_options takes its speed limits); the station only
+    # when run
     from gcs.bundled_mock import mock_options
 
     if req.signing_key is not None and not req.signing_key.is_file():
@@ -51,14 +53,20 @@ def open_station(req: StationRequest) -> int:
         opts = mock_options(list(req.mock_option))
     except ValueError as exc:
         raise BadInput(str(exc)) from None
+    # lazy: gcs --help loads this module (flight_options takes its speed limits); the station only
+    # when run
     from gcs.fleet import is_fleet_document
 
     if req.mission is not None and is_fleet_document(req.mission):  # a fleet: gcs.fleet.tui
+        # lazy: gcs --help loads this module (flight_options takes its speed limits); the station
+        # only when run
         from gcs.fleet.console import FleetRequest, fleet_command
 
         return fleet_command(req.mission, FleetRequest(
             headless=False, connect=req.connect, out=None, speed=req.speed,
             signing_key=req.signing_key, quiet=False, mock_options=opts, web=req.web))
+    # lazy: gcs --help loads this module (flight_options takes its speed limits); the station only
+    # when run
     from gcs.record import check_run_dir
     from gcs.tui.app import run_app
 

@@ -21,6 +21,7 @@ and the write that would pass it fails with ENOSPC, as a full disk's does
 from __future__ import annotations
 
 import contextlib
+import csv
 import json
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -28,7 +29,10 @@ from pathlib import Path
 from typing import Any
 
 from gcs.bundled_mock import bundled_mock, mock_options
+from gcs.engine.headless import run_mission
 from gcs.engine.types import Result
+from gcs.link import VehicleLink
+from gcs.link.wire import mavutil  # MAVLink 2, set up once for the station
 from gcs.mission import Mission, load_mission
 from mavcommon.guarded_file import simulated_full_disk
 
@@ -83,8 +87,6 @@ def fly_lockstep(
     (``{"wind": "1,0,0", "autopilot": "ardupilot"}`` or ``["loss=0.1"]``); ``seed`` is the
     mock's (noise, gusts, loss). Raises ``gcs.mission.MissionError`` for a bad mission file
     and ValueError for a bad mock option, before anything starts."""
-    from gcs.engine.headless import run_mission
-
     path = Path(mission).resolve()
     m: Mission = load_mission(path)
     opts = _mock_opts(seed, mock_options)
@@ -109,8 +111,6 @@ def lockstep_link(
     """A :class:`gcs.link.VehicleLink` connected to a ``sitl-mock --lockstep`` flying the
     mission's vehicle, lockstep engaged (its world at t = 0); closed, and the mock stopped, on
     exit."""
-    from gcs.link import VehicleLink
-
     opts = _mock_opts(seed, mock_options)
     with bundled_mock(Path(mission).resolve(), 1.0, options=opts, max_wall_s=600.0) as mock:
         link = VehicleLink(mock.gcs_url, lockstep=True, tlog_path=tlog_path)
@@ -135,8 +135,6 @@ def compare_flights(a: str | Path, b: str | Path) -> list[str]:
     containing a :data:`WALL_SUMMARY_KEYS` part) and the MAVLink payloads of the tlog, message
     for message in each direction (the interleaving of the two directions is wall time).
     Empty: the same flight. One line per difference (at most 20)."""
-    import csv
-
     da, db = Path(a), Path(b)
     out: list[str] = []
     with open(da / "control.csv", newline="") as fa, open(db / "control.csv", newline="") as fb:
@@ -178,8 +176,6 @@ def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
 
 def _tlog_payloads(path: Path) -> dict[int, list[tuple[str, bytes]]]:
     """Per source system: (type, payload) of every message in the tlog, in order."""
-    from pymavlink import mavutil
-
     log = mavutil.mavlink_connection(str(path), dialect="common")
     out: dict[int, list[tuple[str, bytes]]] = {}
     while True:

@@ -71,6 +71,8 @@ def track_geojson(mission: Mission, flown_enu: np.ndarray) -> dict[str, Any]:
 
 def write_map(run: Path, mission: Mission, flown_enu: np.ndarray) -> tuple[Path, Path]:
     """Write ``track.geojson`` and ``map.png`` (lon/lat axes) into ``run``; their paths."""
+    # lazy: matplotlib only for a geographic mission's map; gcs.report_plots, loaded first,
+    # chose its Agg backend
     import matplotlib.pyplot as plt
 
     doc = track_geojson(mission, flown_enu)
