@@ -389,6 +389,115 @@ def test_the_cycle_checker_catches_each_kind(tmp_path: Path, monkeypatch):
     ]
 
 
+# ------------------------------------------------------------------ function-level imports
+LAZY_TAG = "# lazy:"
+
+
+def function_level_imports(tree: ast.Module) -> Iterator[tuple[ast.stmt, list[ast.stmt]]]:
+    """Every ``import`` run inside a function (nested functions and classes included), with
+    the statement list it sits in."""
+    def walk(node: ast.AST, in_function: bool) -> Iterator[tuple[ast.stmt, list[ast.stmt]]]:
+        inside = in_function or isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+        for field in ("body", "orelse", "finalbody", "handlers", "cases"):
+            block = getattr(node, field, None)
+            if not isinstance(block, list):
+                continue
+            for stmt in block:
+                if inside and isinstance(stmt, ast.Import | ast.ImportFrom):
+                    yield stmt, block
+                yield from walk(stmt, inside)
+
+    yield from walk(tree, False)
+
+
+def unexplained_lazy_imports(path: Path) -> list[str]:
+    """``file:line`` of each function-level import in ``path`` without a reason: a
+    ``# lazy: <reason>`` comment on one of its lines or in the comment lines directly above
+    it (a reason may go on over several comment lines), or, for the second and later imports
+    of a run of consecutive imports (blank and comment lines between them allowed), on the
+    first of the run."""
+    text = path.read_text(encoding="utf-8")
+    lines = text.splitlines()
+    tree = ast.parse(text, filename=str(path))
+    rel = path.relative_to(ROOT)
+
+    def tagged(first: int, last: int) -> bool:  # 1-based line numbers, inclusive
+        return any(LAZY_TAG in lines[i - 1] for i in range(max(first, 1), last + 1))
+
+    covered: dict[int, bool] = {}
+    out = []
+    for stmt, block in function_level_imports(tree):
+        end = stmt.end_lineno or stmt.lineno
+        above = stmt.lineno - 1
+        while above >= 1 and lines[above - 1].strip().startswith("#"):
+            above -= 1
+        ok = tagged(stmt.lineno, end) or any(
+            lines[i - 1].strip().startswith(LAZY_TAG) for i in range(above + 1, stmt.lineno))
+        i = block.index(stmt)
+        if not ok and i > 0 and isinstance(prev := block[i - 1], ast.Import | ast.ImportFrom):
+            gap = lines[(prev.end_lineno or prev.lineno):stmt.lineno - 1]
+            ok = covered.get(id(prev), False) and all(
+                not g.strip() or g.strip().startswith("#") for g in gap)
+        covered[id(stmt)] = ok
+        if not ok:
+            out.append(f"{rel}:{stmt.lineno}")
+    return out
+
+
+def test_every_function_level_import_gives_its_reason():
+    """Imports go at module level (issue 22, item 2); one inside a function stays there only
+    for a reason written beside it (``# lazy: <reason>``): an optional or heavy dependency,
+    the CLI's start-up, a child process that must not pay for it (docs/architecture.md)."""
+    assert [loc for p in product_files() for loc in unexplained_lazy_imports(p)] == []
+
+
+def test_the_lazy_import_checker_catches_a_missing_reason(tmp_path: Path, monkeypatch):
+    monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
+    p = tmp_path / "gcs" / "a.py"
+    p.parent.mkdir(parents=True)
+    p.write_text(
+        "import json\n\n\n"
+        "def f():\n"
+        "    # lazy: matplotlib is heavy\n"
+        "    import matplotlib\n"
+        "\n"
+        "    from matplotlib import pyplot\n"
+        "    x = 1\n"
+        "    import numpy\n"  # 10: after a statement, not covered by the run above
+        "    import ray  # lazy: optional extra\n"
+        "\n"
+        "\n"
+        "class C:\n"
+        "    def m(self):\n"
+        "        if True:\n"
+        "            from rich import box\n"  # 17: nested in a method's if-block
+        "        # a comment, not a reason\n"
+        "        import csv\n"  # 19
+        "\n"
+        "    import typing\n"  # class body: runs at load time, not a function import
+        "\n"
+        "\n"
+        "def g():\n"
+        "    def h():\n"
+        "        from ray import (  # lazy: optional\n"
+        "            get,\n"
+        "        )\n"
+        "        from ray import put\n"
+        "    return h\n"
+        "\n"
+        "\n"
+        "def k():\n"
+        "    # lazy: a reason that goes on\n"
+        "    # over two comment lines\n"
+        "    import scipy\n"
+        "    # lazy: a reason for the statement below, not for the import after it\n"
+        "    y = 2\n"
+        "    import pandas\n"  # 39
+    )
+    assert unexplained_lazy_imports(p) == [
+        "gcs/a.py:10", "gcs/a.py:17", "gcs/a.py:19", "gcs/a.py:39"]
+
+
 # ------------------------------------------------------------------ autopilot-agnostic engine
 #: names that belong to one autopilot's module, never to the engine
 AUTOPILOT_NAMES = (
@@ -523,3 +632,36 @@ def test_the_cli_imports_no_engine_until_a_command_runs():
                          timeout=60, cwd=Path(__file__).resolve().parents[1])
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "", f"gcs.cli imports {out.stdout.strip()}"
+
+
+def test_refused_input_exits_before_the_engine_loads(tmp_path: Path):
+    """`gcs check` and `gcs run` read the mission before the planner, the engine and CasADi
+    are imported (their ``# lazy:`` reasons): an invalid file is refused without them."""
+    import subprocess
+    import sys
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\n[vehicle]\ntau = 3\n', encoding="utf-8")
+    heavy = ["casadi", "controller.nmpc", "gcs.engine", "gcs.plan", "rich"]
+    code = (
+        "import sys\n"
+        "from pathlib import Path\n"
+        "from gcs.check import check\n"
+        "from gcs.run import RunRequest, run\n"
+        "from gcs.terminal import BadInput\n"
+        "from gcs.web.flags import WebFlags\n"
+        f"bad = Path({str(bad)!r})\n"
+        "calls = (lambda: check(bad), lambda: run(RunRequest(bad, WebFlags(), headless=True)))\n"
+        "for call in calls:\n"
+        "    try:\n"
+        "        call()\n"
+        "    except BadInput:\n"
+        "        pass\n"
+        "    else:\n"
+        "        raise SystemExit('not refused')\n"
+        f"print(','.join(m for m in {heavy!r} if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "", f"loaded before the refusal: {out.stdout.strip()}"
