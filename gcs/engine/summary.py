@@ -145,11 +145,14 @@ def write_run_summary(
 
 def link_fields(st: TelemetryState, link: VehicleLink | None) -> dict[str, Any]:
     """summary.json ``link``: what came in (invalid state messages refused, and why; messages
-    received; receive errors)."""
+    received, less in lockstep the wall-timed frames no grant caused, counted apart as
+    ``wall_timed_frames``; receive errors)."""
+    wall_timed = int(getattr(link, "wall_timed_frames", 0) or 0)
     return {
         "telemetry_invalid": int(st.invalid_count),
         "telemetry_invalid_reason": st.invalid_reason,
-        "messages_received": int(getattr(st, "messages", 0) or 0),
+        "messages_received": int(getattr(st, "messages", 0) or 0) - wall_timed,
+        "wall_timed_frames": wall_timed,
         "receive_errors": int(getattr(link, "receive_errors", 0) or 0),
     }
 

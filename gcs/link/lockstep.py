@@ -84,6 +84,12 @@ class LockstepClock:
                 self.reached_ms = float(t_ms)
                 self._cond.notify_all()
 
+    def awaiting_reply(self) -> bool:
+        """A grant was sent whose reply has not arrived yet: what the vehicle sends now was
+        caused by the grants (the receive thread reads this before it handles each frame,
+        so the reply itself still counts)."""
+        return self._replied < self._seq
+
     def sent(self) -> None:
         """The link sent a frame (answers to it may follow)."""
         self.dirty = True

@@ -84,6 +84,12 @@ class MavTransport:
         self.tlog: TlogWriter | None = None
         #: frames go into the tlog (a lockstep link turns it on at its first grant)
         self.tlog_enabled = True
+        #: when set, a received frame goes into the tlog only while this returns True (a
+        #: lockstep link: while a grant awaits its reply, so the tlog holds exactly the
+        #: frames the grants caused, never a wall-timed one such as a halt notice)
+        self.tlog_gate: Callable[[], bool] | None = None
+        #: frames received while the gate was closed (wall-timed: no grant caused them)
+        self.ungated_frames = 0
         self._hb_stop = threading.Event()
         if tlog_path is not None:
             # incoming frames are written by the receive thread (mavutil's own logfile hook
@@ -196,7 +202,12 @@ class MavTransport:
                     time.sleep(_IDLE_POLL_S)
                 continue
             now = time.monotonic()
-            if self.tlog is not None and self.tlog_enabled and msg.get_type() != "BAD_DATA":
+            gate = self.tlog_gate
+            caused = gate is None or gate()
+            if not caused:
+                self.ungated_frames += 1
+            if (self.tlog is not None and self.tlog_enabled and msg.get_type() != "BAD_DATA"
+                    and caused):
                 with contextlib.suppress(Exception):
                     self.tlog.write_frame(msg.get_msgbuf())
             try:

@@ -33,6 +33,12 @@ class LockstepMixin:
         return self._ls is not None
 
     @property
+    def wall_timed_frames(self) -> int:
+        """Frames received in lockstep that no grant caused (the vehicle's wall-timed ones:
+        a halt notice, an advertisement): handled, but not part of the flight's tlog."""
+        return int(self._transport.ungated_frames) if self._ls is not None else 0
+
+    @property
     def lockstep_grants(self) -> int:
         """Grants sent so far (0 on the wall clock)."""
         return 0 if self._ls is None else self._ls.grants
@@ -61,10 +67,12 @@ class LockstepMixin:
             )
         tr = self._transport
         tr.stop_heartbeats()
+        clock = LockstepClock(self._send_grant, tr.send_heartbeat)
+        tr.tlog_gate = clock.awaiting_reply  # the flight's traffic: what the grants caused
         tr.tlog_enabled = True
         with tr.send_lock:
             tr.hold_frames()
-        clock = self._ls = LockstepClock(self._send_grant, tr.send_heartbeat)
+        self._ls = clock
         # the first grant starts the world at t = 0; a fleet's member then catches up with it
         if not clock.advance(0.0) or (self._group is not None and not self._group.join(clock)):
             raise LinkError(f"--lockstep: the vehicle on {self.url} did not answer its first grant")

@@ -210,9 +210,13 @@ def _tracking_rows(control: Path) -> int:
 
 
 def test_stalling_either_process_freezes_the_world_and_changes_nothing(tmp_path):
-    """SIGSTOP the mock for 2 s, then the station for 2 s, mid-tracking: no failsafe fires
-    (vehicle time does not pass while either is stopped) and the record is the unstalled
-    flight's, field for field."""
+    """SIGSTOP the mock for 2 s, then the station past the mock's halt notice
+    (HALT_NOTICE_WALL_S), mid-tracking: no failsafe fires (vehicle time does not pass while
+    either is stopped) and the record is the unstalled flight's, field for field: the
+    notice, a wall-timed frame no grant caused, is counted apart (summary link.
+    wall_timed_frames) and is not part of the flight's tlog."""
+    from sitl_mock.lockstep import HALT_NOTICE_WALL_S
+
     runs = {}
     for name in ("calm", "stalled"):
         out = tmp_path / name
@@ -225,9 +229,9 @@ def test_stalling_either_process_freezes_the_world_and_changes_nothing(tmp_path)
                     while _tracking_rows(out / "control.csv") < 20 and time.monotonic() < end:
                         assert station.poll() is None, station.stderr.read()
                         time.sleep(0.005)
-                    for pid in (mock.pid, station.pid):
+                    for pid, stall_s in ((mock.pid, 2.0), (station.pid, HALT_NOTICE_WALL_S + 1.5)):
                         os.kill(pid, signal.SIGSTOP)
-                        time.sleep(2.0)
+                        time.sleep(stall_s)
                         os.kill(pid, signal.SIGCONT)
                 _, err = station.communicate(timeout=180)
             finally:
@@ -238,6 +242,8 @@ def test_stalling_either_process_freezes_the_world_and_changes_nothing(tmp_path)
         runs[name] = out
     assert _tracking_rows(runs["stalled"] / "control.csv") > 20
     assert compare_flights(runs["calm"], runs["stalled"]) == []
+    link = json.loads((runs["stalled"] / "summary.json").read_text())["link"]
+    assert link["wall_timed_frames"] >= 1, link  # the notice came, and was kept apart
     summary = json.loads((tmp_path / "stalled_mock" / "summary.json").read_text())
     assert summary["failsafes"] == []
     # the stopped station was never taken for gone; once it has exited after its disarm the
