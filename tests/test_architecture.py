@@ -15,6 +15,9 @@ The CLI modules are derived, not listed: ``gcs/cli.py``, the command modules its
 ``_COMMAND_MODULES`` registers, and their helpers (a module a command module imports that
 uses the CLI framework, e.g. ``gcs.flight_options``). Every other module is a library module
 and imports no CLI framework.
+
+Imports go at module level; one inside a function carries its reason (``# lazy: <reason>``
+beside it or in the comment lines above; docs/architecture.md says which reasons hold).
 """
 
 from __future__ import annotations

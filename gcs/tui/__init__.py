@@ -10,7 +10,7 @@ from __future__ import annotations
 __all__ = ["GroundStationApp"]
 
 
-def __getattr__(name: str):  # lazy: importing gcs.tui must not import textual
+def __getattr__(name: str):  # PEP 562: GroundStationApp on first use
     if name == "GroundStationApp":
         # lazy: Textual only for the app; the flight child imports gcs.tui's other modules
         from gcs.tui.app import GroundStationApp
