@@ -132,6 +132,7 @@ def control_columns(obstacle_names: Sequence[str]) -> list[str]:
         "age_vehicle_s",
         "age_wall_s",
         "constraint",
+        "loop_ms",
     ]
     cols += [f"wind_est_{a}" for a in ("x", "y", "z")]
     cols += [f"clearance_{n}_m" for n in obstacle_names]
@@ -185,6 +186,9 @@ class StepRow:
     t_nominal_s: float | None = None
     #: the reference clock's rate d t_ref / d t_nominal at this step (1: ungoverned)
     ref_rate: float = 1.0
+    #: the step's latency: wall ms from the state's arrival at the station to the setpoint
+    #: sent (NaN: not measured)
+    loop_ms: float = math.nan
 
 
 class FlightRecord:
@@ -265,6 +269,7 @@ class FlightRecord:
             row.age_vehicle_s,
             row.age_wall_s,
             row.constraint,
+            row.loop_ms,
         ]
         w = row.wind_estimate
         values += [math.nan] * 3 if w is None else np.asarray(w, dtype=float).reshape(3).tolist()

@@ -124,7 +124,7 @@ def lockstep_link(
 
 
 #: control.csv columns that measure wall time (solve time, the state's wall age)
-WALL_COLUMNS = frozenset({"solve_ms", "age_wall_s"})
+WALL_COLUMNS = frozenset({"solve_ms", "age_wall_s", "loop_ms"})
 #: summary.json keys (dotted paths; list items as [i]) that measure wall time
 WALL_SUMMARY_KEYS = ("solve_ms", "wall", "written_utc", "cpu_")
 

@@ -508,9 +508,10 @@ class Tracker:
             fallback_reason=sol.fallback_reason,
             deadline_missed=deadline_missed,
         )
+        loop_ms = (time.monotonic() - (st.lpn_wall or time.monotonic())) * 1000.0
         if dec.u is not None:
             self.estimator.sent(t_state_ms / 1000.0, dec.u)
-        self._log_step(st, t_state_ms, t_nom, t_ref, x, r, sol, dec, age_v, age_w,
+        self._log_step(st, t_state_ms, t_nom, t_ref, x, r, sol, dec, (age_v, age_w, loop_ms),
                        deadline_missed, step_phase, progress, gov)
         if dec.action != GateAction.CONTINUE:
             raise Interrupted(Interrupt.for_limit(dec.action))
@@ -545,11 +546,14 @@ class Tracker:
                 lyapunov_value(x, r, proc.gains), 0.0)
 
     def _log_step(self, st: TelemetryState, t_state_ms: float, t_nom: float, t_ref: float,
-                  x: np.ndarray, r: RefSample, sol: _Solved, dec: GateDecision, age_v: float,
-                  age_w: float, deadline_missed: bool, step_phase: str, progress: bool,
-                  gov: ProgressGovernor | None) -> None:
-        """The step counted in the shared flight state and written to control.csv."""
+                  x: np.ndarray, r: RefSample, sol: _Solved, dec: GateDecision,
+                  ages: tuple[float, float, float], deadline_missed: bool, step_phase: str,
+                  progress: bool, gov: ProgressGovernor | None) -> None:
+        """The step counted in the shared flight state and written to control.csv; ``ages``:
+        the state's age at send in vehicle s and wall s, and the step's latency (wall ms,
+        state received -> setpoint sent)."""
         proc, state, est = self.proc, self.proc.state, self.estimator
+        age_v, age_w, loop_ms = ages
         with state.lock:
             state.steps += 1
             if progress:
@@ -586,6 +590,7 @@ class Tracker:
                 age_wall_s=age_w,
                 constraint=constraint_column(sol.rec),
                 wind_estimate=est.wind,
+                loop_ms=loop_ms,
             )
         )
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import json
+import os
 import threading
 import traceback
 from collections.abc import Callable
@@ -233,6 +234,8 @@ def finish_fleet(flight: Any, results: dict[str, tuple[str, str]]) -> FleetRun:
     summary["result"] = "completed" if ok else ("aborted" if flew else "failed")
     summary["reason"] = flight.reason or ("fleet flown" if ok else "a vehicle did not complete")
     summary["clock"] = "wall" if flight.group is None else "lockstep"
+    cpu = os.times()  # this process alone (the station), not the mocks it started
+    summary["station_cpu_s"] = {"user": round(cpu.user, 3), "system": round(cpu.system, 3)}
     if flight.group is not None:
         summary["lockstep_steps"] = flight.group.steps
     records = {name: s.record for name, s in flight.sessions.items()}
