@@ -105,8 +105,17 @@ def run_one(n: int, speed: float, laps: int, work: Path, timeout_s: float) -> di
         _, err = proc.communicate(timeout=30)
     wall = time.monotonic() - t0
     load1 = os.getloadavg()[0]
+    if not (out / "summary.json").is_file():  # timed out or crashed: what there is
+        return {"vehicles": n, "speed": speed, "exit_code": proc.returncode,
+                "wall_s": round(wall, 1), "result": "no summary", "load_before": round(load0, 2),
+                "load_after": round(load1, 2), "stderr_tail": err[-400:]}
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
-    per = {name: vehicle_figures(out / name, vs) for name, vs in summary["vehicles"].items()}
+    per = {}
+    for name, vs in summary["vehicles"].items():
+        try:
+            per[name] = vehicle_figures(out / name, vs)
+        except (OSError, ValueError, KeyError) as exc:  # a vehicle that never flew
+            per[name] = {"steps": 0, "error": str(exc), "mock_cpu_s": 0.0}
     cpu = summary.get("station_cpu_s") or {}
     station = float(cpu.get("user", math.nan)) + float(cpu.get("system", math.nan))
     mocks = sum(v["mock_cpu_s"] for v in per.values())
@@ -128,11 +137,16 @@ def run_one(n: int, speed: float, laps: int, work: Path, timeout_s: float) -> di
         "missed_deadlines": sum(v["missed_deadlines"] for v in loops),
         "loop_ms_median_max": worst("loop_ms_median"), "loop_ms_p99_max": worst("loop_ms_p99"),
         "loop_ms_max": worst("loop_ms_max"), "solve_ms_p99_max": worst("solve_ms_p99"),
+        "reason": summary.get("reason"), "overload": summary.get("overload"),
         "per_vehicle": per, "stderr_tail": err[-400:] if proc.returncode else "",
     }
 
 
 def _row(r: dict[str, Any]) -> str:
+    if "steps" not in r:
+        return (f"| {r['vehicles']} | {r['speed']:g} | {r['load_before']:.1f}-"
+                f"{r['load_after']:.1f} | {r['result']} after {r['wall_s']} s (exit "
+                f"{r['exit_code']}) |")
     return (f"| {r['vehicles']} | {r['speed']:g} | {r['load_before']:.1f}-{r['load_after']:.1f} "
             f"| {r['steps']} | {r['missed_deadlines']} | {r['loop_ms_median_max']} | "
             f"{r['loop_ms_p99_max']} | {r['loop_ms_max']} | {r['station_core_share']:.2f} | "

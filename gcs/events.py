@@ -114,6 +114,8 @@ class EventKind(StrEnum):
     FAILED = "failed"
     HEADLESS_LAND = "headless_land"
     SEPARATION_BREACH = "separation_breach"
+    #: a fleet vehicle's steps ran late: the station could not keep up (gcs.fleet.flight)
+    STATION_OVERLOADED = "station_overloaded"
 
     @classmethod
     def of_safety(cls, kind: SafetyKind | str) -> EventKind:

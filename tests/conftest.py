@@ -30,6 +30,7 @@ WALLCLOCK_FILES = {
     "tests/integration/test_ardupilot_mavproxy.py",
     "tests/integration/test_ardupilot_mavsdk.py",
     "tests/integration/test_clock_stall.py",
+    "tests/integration/test_fleet_overload.py",  # one vehicle's steps made late on purpose
     "tests/integration/test_gcs_flight.py",
     "tests/integration/test_geo_flight.py",
     "tests/integration/test_lockstep.py",  # stalls and halts measured in wall seconds

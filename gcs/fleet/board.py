@@ -159,7 +159,11 @@ class FleetController:
     fallback (the NMPC's own, here, and the tracking loop's - a missed deadline, a controller
     error - through :meth:`guard_fallback`) also inside ``radius`` (r_s), since it has no
     neighbour term at all. ``guarded_steps`` counts the commands the guard changed; a step
-    record whose command it changed has ``+guarded`` appended to its ``constraint``."""
+    record whose command it changed has ``+guarded`` appended to its ``constraint``.
+
+    ``step_delay_s`` (wall s, default 0) is an injected overload for tests and benchmarks:
+    each step first sleeps that long, so this vehicle's loop runs late as on a machine that
+    cannot keep up (its other threads and the other vehicles are not slowed)."""
 
     def __init__(
         self,
@@ -172,8 +176,10 @@ class FleetController:
         shape: ObstacleShape | str = ObstacleShape.SPHERE,
         lam: float | None = None,
         min_separation: float | None = None,
+        step_delay_s: float = 0.0,
     ) -> None:
         self.inner = inner
+        self.step_delay_s = max(0.0, float(step_delay_s))
         self.model = inner.model
         self.board = board
         self.name = name
@@ -203,6 +209,8 @@ class FleetController:
     ) -> Any:
         """One NMPC step at the local state ``x`` and reference time ``t`` (s); ``ref_batch``
         and ``wind_enu`` go to the NMPC as given (``NmpcController.step``)."""
+        if self.step_delay_s > 0.0:
+            time.sleep(self.step_delay_s)
         now = self.board.now()
         if self._tau > 0.0:
             self._intervals.append(now - self._tau)

@@ -25,7 +25,9 @@ import numpy as np
 from controller.nmpc import NmpcController
 from gcs.engine import FlightSession, PreflightReport, SessionError
 from gcs.engine.types import SessionEvent, SessionSnapshot
+from gcs.events import EventKind, Severity
 from gcs.fleet.board import FleetController, HorizonBoard
+from gcs.fleet.overload import OverloadWatch
 from gcs.fleet.schema import Fleet, FleetVehicle, MockDialect, SeparationAction, Yielding
 from gcs.link.lockstep import LockstepGroup
 from gcs.mission import Mission
@@ -50,6 +52,7 @@ class FleetFlight:
         mock_options: dict[str, Any] | None = None,
         on_event: Callable[[str, SessionEvent], None] | None = None,
         lockstep: bool = False,
+        step_delay_s: dict[str, float] | None = None,
     ) -> None:
         # lazy: import cycle: gcs.fleet.run imports FleetFlight from here when it is loaded
         from gcs.fleet.run import SeparationMonitor
@@ -81,6 +84,14 @@ class FleetFlight:
             **({} if self.group is None else {"clock": self.group.now_s, "staged": True}),
         )
         self.monitor = SeparationMonitor(fleet, self.position_of, self.board.now, self._breach)
+        #: an injected overload (tests, benchmarks): vehicle name -> wall s each step sleeps
+        self.step_delay_s = dict(step_delay_s or {})
+        unknown = sorted(set(self.step_delay_s) - {v.name for v in fleet.vehicles})
+        if unknown:
+            raise SessionError(f"step_delay_s: unknown vehicle(s) {unknown}")
+        self.overload = OverloadWatch(
+            [v.name for v in fleet.vehicles], self._late_steps, self._note, clock=time.monotonic
+        )
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "fleet.toml").write_text(fleet.text, encoding="utf-8")
 
@@ -109,6 +120,16 @@ class FleetFlight:
         if age > POSITION_MAX_AGE_S:
             return None
         return st.state_enu()[0:3] + self.fleet.vehicle(name).home
+
+    def _late_steps(self, name: str) -> int:
+        """The vehicle's missed deadlines so far (0 before its session exists)."""
+        s = self.sessions.get(name)
+        return 0 if s is None else s.safety.missed_deadlines
+
+    def _note(self, name: str, kind: EventKind, message: str, severity: Severity) -> None:
+        s = self.sessions.get(name)
+        if s is not None:
+            s.note(kind, message, severity)
 
     def _barrier(self, _t_ms: float) -> None:
         """Lockstep: every flying thread waits; what they share is made consistent."""
@@ -139,6 +160,7 @@ class FleetFlight:
             fc = FleetController(
                 inner, self.board, v.name, v.home, fleet.separation_radius, n_nbr > 0,
                 fleet.neighbour_shape, fleet.neighbour_lambda, fleet.min_separation,
+                step_delay_s=self.step_delay_s.get(v.name, 0.0),
             )
             self.controllers[v.name] = fc
             return fc
@@ -220,6 +242,7 @@ class FleetFlight:
                 raise SessionError(f"{name}: preflight failed: {self.reports[name].failures()}")
         if self.group is None:  # in lockstep the fleet's barriers run the monitor
             self.monitor.start()
+            self.overload.start()  # in lockstep no step is late
 
     def takeoff(self, names: Iterable[str] | None = None) -> None:
         """Arm and take off each given vehicle on the ground, one after another."""
@@ -327,8 +350,9 @@ class FleetFlight:
 
     # ------------------------------------------------------------------ end
     def close(self) -> None:
-        """Stop the monitor and every session, then the bundled mocks."""
+        """Stop the monitors and every session, then the bundled mocks."""
         self.monitor.stop()
+        self.overload.stop()
         for s in self.sessions.values():
             with contextlib.suppress(Exception):
                 s.close()

@@ -36,6 +36,7 @@ import numpy as np
 from gcs.engine import Outcome, Result, SessionError
 from gcs.engine.types import SessionEvent
 from gcs.fleet.flight import FleetFlight
+from gcs.fleet.overload import overload_summary
 from gcs.fleet.schema import Fleet, SeparationAction, pair_key
 from gcs.fleet.tracks import tlog_separation
 from gcs.link import LinkError
@@ -147,15 +148,18 @@ def run_fleet(
     on_event: Callable[[str, SessionEvent], None] | None = None,
     on_flight: Callable[[Any], None] | None = None,
     lockstep: bool = False,
+    step_delay_s: dict[str, float] | None = None,
 ) -> FleetRun:
     """Fly ``fleet`` headless (see the module docstring) through a
     :class:`~gcs.fleet.flight.FleetFlight`; returns the fleet's result and writes
     ``run_dir/<vehicle>/`` (tlog, control.csv, events, summary, mock/) and
     ``run_dir/summary.json``. ``lockstep``: every bundled mock in lockstep, all worlds on one
-    fleet clock (the fleet's separation is then the same every run)."""
+    fleet clock (the fleet's separation is then the same every run). ``step_delay_s``: an
+    injected overload, vehicle name -> wall s each of its steps sleeps first
+    (:class:`~gcs.fleet.board.FleetController`)."""
     run_dir = Path(run_dir)
     flight = FleetFlight(fleet, run_dir, time_scale=time_scale, mock_options=mock_options,
-                         on_event=on_event, lockstep=lockstep)
+                         on_event=on_event, lockstep=lockstep, step_delay_s=step_delay_s)
     if on_flight is not None:
         on_flight(flight)
     results: dict[str, tuple[str, str]] = {
@@ -212,6 +216,8 @@ def finish_fleet(flight: Any, results: dict[str, tuple[str, str]]) -> FleetRun:
     """Write every vehicle's summary and the fleet's ``summary.json``, close everything."""
     fleet, run_dir = flight.fleet, flight.run_dir
     flight.monitor.stop()
+    flight.overload.stop()
+    flight.overload.check()  # the last late steps, said before the sessions close
     vehicle_summaries: dict[str, dict[str, Any]] = {}
     within_all = True
     for name, s in flight.sessions.items():
@@ -233,6 +239,7 @@ def finish_fleet(flight: Any, results: dict[str, tuple[str, str]]) -> FleetRun:
     flew = any(r[0] != Result.FAILED for r in results.values())
     summary["result"] = "completed" if ok else ("aborted" if flew else "failed")
     summary["reason"] = flight.reason or ("fleet flown" if ok else "a vehicle did not complete")
+    summary["overload"] = overload_summary(vehicle_summaries, flight.overload.episodes)
     summary["clock"] = "wall" if flight.group is None else "lockstep"
     cpu = os.times()  # this process alone (the station), not the mocks it started
     summary["station_cpu_s"] = {"user": round(cpu.user, 3), "system": round(cpu.system, 3)}
