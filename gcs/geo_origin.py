@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import time
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,13 @@ _MSG_ID = {OriginSource.HOME_POSITION: 242, OriginSource.GPS_GLOBAL_ORIGIN: 49}
 _MSG_NAME = {OriginSource.HOME_POSITION: "HOME_POSITION",
              OriginSource.GPS_GLOBAL_ORIGIN: "GPS_GLOBAL_ORIGIN"}
 MAV_CMD_REQUEST_MESSAGE = 512
+#: Wall seconds to wait for the vehicle's origin at connect: an estimator tells its origin
+#: only once it has one (ArduCopter SITL ~40 s after boot, its GPS and EKF settling).
+ORIGIN_TIMEOUT_S = 90.0
+#: Wall seconds to hear the vehicle at all (its first HEARTBEAT) before giving up.
+HEARD_TIMEOUT_S = 10.0
+#: Wall seconds of silence after the first HEARTBEAT before ``say`` is told we are waiting.
+_WAIT_NOTE_S = 3.0
 #: The bundled sitl-mock's default home (PX4 SITL's): lat, lon (deg), alt (m AMSL).
 MOCK_HOME = (47.397742, 8.545594, 488.0)
 
@@ -42,11 +50,15 @@ def origin_from_message(msg: object) -> GeoPoint:
     return GeoPoint(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)  # type: ignore[attr-defined]
 
 
-def read_vehicle_origin(url: str, source: OriginSource, timeout_s: float = 10.0,
-                        signing_key: bytes | None = None, target_system: int = 1) -> GeoPoint:
+def read_vehicle_origin(url: str, source: OriginSource, timeout_s: float = ORIGIN_TIMEOUT_S,
+                        signing_key: bytes | None = None, target_system: int = 1,
+                        say: Callable[[str], None] | None = None) -> GeoPoint:
     """Connect to ``url`` (a pymavlink connection string), ask for the ``source`` message
     every second until it arrives, return it as a :class:`GeoPoint`; :class:`OriginError`
-    after ``timeout_s`` wall seconds. The connection is closed before returning."""
+    after ``timeout_s`` wall seconds, or after :data:`HEARD_TIMEOUT_S` when no HEARTBEAT
+    came at all (nobody there). ``say`` (if given) is told once when the vehicle is
+    heard but has not told its origin within a few seconds (its estimator has none yet).
+    The connection is closed before returning."""
     if source not in _MSG_ID:
         raise ValueError(f"not a vehicle origin: {source}")
     os.environ["MAVLINK20"] = "1"
@@ -60,8 +72,15 @@ def read_vehicle_origin(url: str, source: OriginSource, timeout_s: float = 10.0,
         if signing_key is not None:
             conn.setup_signing(signing_key, sign_outgoing=True)
         name, deadline, asked = _MSG_NAME[source], time.monotonic() + timeout_s, -1e9
-        heard = False
+        heard, first_heard, noted = False, 0.0, say is None
+        started = time.monotonic()
         while time.monotonic() < deadline:
+            if not heard and time.monotonic() - started > min(HEARD_TIMEOUT_S, timeout_s):
+                break
+            if heard and not noted and time.monotonic() - first_heard > _WAIT_NOTE_S:
+                noted = True
+                say(f"waiting for the vehicle's {name} (its estimator has no origin yet; "  # type: ignore[misc]
+                    f"up to {timeout_s:g} s)")
             if heard and time.monotonic() - asked >= 1.0:
                 conn.mav.command_long_send(target_system, 1, MAV_CMD_REQUEST_MESSAGE, 0,
                                            _MSG_ID[source], 0, 0, 0, 0, 0, 0)
@@ -70,12 +89,15 @@ def read_vehicle_origin(url: str, source: OriginSource, timeout_s: float = 10.0,
             if msg is None:
                 continue
             if msg.get_type() == "HEARTBEAT":
-                heard = True
+                if not heard:
+                    heard, first_heard = True, time.monotonic()
                 continue
             if msg.get_srcSystem() == target_system:
                 return origin_from_message(msg)
-        raise OriginError(f"no {name} from the vehicle at {url} within {timeout_s:g} s"
-                          + ("" if heard else " (no HEARTBEAT either)"))
+        if not heard:
+            raise OriginError(f"no vehicle at {url}: no HEARTBEAT within "
+                              f"{min(HEARD_TIMEOUT_S, timeout_s):g} s (asked for its {name})")
+        raise OriginError(f"no {name} from the vehicle at {url} within {timeout_s:g} s")
     finally:
         conn.close()
 
@@ -93,7 +115,7 @@ def vehicle_source(path: str | Path) -> OriginSource | None:
     return OriginSource(src)
 
 
-def resolve_at_connect(path: str | Path, url: str, timeout_s: float = 10.0,
+def resolve_at_connect(path: str | Path, url: str, timeout_s: float = ORIGIN_TIMEOUT_S,
                        signing_key: bytes | None = None) -> Mission:
     """Load the mission at ``path``; when its ``[origin]`` names a vehicle source, read it
     from the vehicle at ``url`` first (:func:`read_vehicle_origin`) and place the mission's
@@ -106,7 +128,8 @@ def resolve_at_connect(path: str | Path, url: str, timeout_s: float = 10.0,
 
 
 def load_for_flight(path: str | Path, url: str | None, mock_options: dict[str, Any],
-                    signing_key: bytes | None = None, timeout_s: float = 10.0) -> Mission:
+                    signing_key: bytes | None = None, timeout_s: float = ORIGIN_TIMEOUT_S,
+                    say: Callable[[str], None] | None = None) -> Mission:
     """The mission at ``path`` as a flight places it: one whose ``[origin]`` is the vehicle's
     is placed at that origin, read from the vehicle at ``url`` (before the flight's link
     opens) or, on the bundled mock (``url`` None), the mock's home for ``mock_options``
@@ -117,7 +140,8 @@ def load_for_flight(path: str | Path, url: str | None, mock_options: dict[str, A
         return load_mission(path)
     if url is None:
         return load_mission(path, origin=mock_home(mock_options))
-    return load_mission(path, origin=read_vehicle_origin(url, src, timeout_s, signing_key))
+    return load_mission(path, origin=read_vehicle_origin(url, src, timeout_s, signing_key,
+                                                         say=say))
 
 
 def mock_home(mock_options: dict[str, Any]) -> GeoPoint:

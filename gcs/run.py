@@ -10,6 +10,7 @@ within its limits over the whole flight."""
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -92,7 +93,8 @@ def _load(req: RunRequest) -> Mission:
         except LinkError as exc:
             raise BadInput(f"error: {exc}") from None
     try:
-        return load_for_flight(req.mission, req.connect, _mock_opts(req), key)
+        say = None if req.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+        return load_for_flight(req.mission, req.connect, _mock_opts(req), key, say=say)
     except MissionError as exc:
         raise BadInput(str(exc)) from None
     except (OriginError, ValueError) as exc:
