@@ -57,6 +57,7 @@ COPTER_TYPES = frozenset({2, 3, 4, 13, 14, 15, 29, 35})
 # message ids (common.xml)
 _ATTITUDE = 30
 _LOCAL_POSITION_NED = 32
+_GLOBAL_POSITION_INT = 33
 _EXTENDED_SYS_STATE = 245
 _SYS_STATUS = 1
 _HEARTBEAT = 0
@@ -125,6 +126,9 @@ class ArduPilotAutopilot(Autopilot):
             _EXTENDED_SYS_STATE: 5.0,
             _SYS_STATUS: 2.0,
             _HEARTBEAT: 2.0,
+            # the vehicle's own lat/lon in the tlog (as PX4 streams it): a replay on a map,
+            # and the check of the station's projection against the vehicle's local frame
+            _GLOBAL_POSITION_INT: 2.0,
         }
 
     def vehicle_checks(self, st: TelemetryState) -> list[Check]:

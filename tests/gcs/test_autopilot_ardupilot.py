@@ -104,7 +104,8 @@ def test_streams_requested_with_set_message_interval():
     assert keys.index(apm.MAVLINK_MSG_ID_ATTITUDE) < keys.index(
         apm.MAVLINK_MSG_ID_LOCAL_POSITION_NED
     )
-    for mid in (apm.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, apm.MAVLINK_MSG_ID_SYS_STATUS):
+    for mid in (apm.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, apm.MAVLINK_MSG_ID_SYS_STATUS,
+                apm.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
         assert 0 < rates[mid] < 50
 
 
