@@ -31,6 +31,7 @@ _COMMAND_MODULES: list[str] = [
     "gcs.check_cmd",
     "gcs.fly_cmd",
     "gcs.run_cmd",
+    "gcs.soak_cmd",
     "gcs.report_cmd",
     "gcs.web.cmd",
     "gcs.mission_import.cmd",

@@ -120,6 +120,15 @@ class MavTransport:
         if self.tlog is not None:
             self.tlog.close()
 
+    def switch_tlog(self, tlog_path: str | Path | None) -> None:
+        """Close the tlog and tee every frame into ``tlog_path`` from now on (None: no tlog).
+        Swapped under the send lock, so no outgoing frame is split between the two files; an
+        incoming frame that arrives during the swap goes into one of them or neither."""
+        with self.send_lock:
+            old, self.tlog = self.tlog, (TlogWriter(tlog_path) if tlog_path is not None else None)
+        if old is not None:
+            old.close()
+
     @property
     def receiving(self) -> bool:
         """The receive thread is running."""

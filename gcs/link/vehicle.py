@@ -134,6 +134,17 @@ class VehicleLink(LockstepMixin, ParamsMixin):
             self._pos_cond.notify_all()
         self._transport.close()
 
+    def switch_tlog(self, tlog_path: str | Path | None) -> None:
+        """Record this link's frames (both directions) into ``tlog_path`` from now on, the
+        previous tlog closed (None: none): a station that keeps one link across flights gives
+        each flight its own tlog (:mod:`gcs.link.shared`)."""
+        self._transport.switch_tlog(tlog_path)
+        self.tlog = self._transport.tlog
+
+    def set_event_callback(self, on_event: EventCallback | None) -> None:
+        """Where this link's events go from now on (None: nowhere)."""
+        self._on_event = on_event
+
     @property
     def _stopped(self) -> bool:
         return self._transport.stop_event.is_set()
