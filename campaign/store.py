@@ -19,7 +19,10 @@ Tables:
   ``max_abs_upsi``, ``u_max_json``, ``u_max_violations``, ``fallbacks``, ``solve_ms_median``,
   ``solve_ms_p99``, ``duration_s``, ``missed_periods``, ``missed_deadlines``, ``steps``);
   sim-mode link counters (``sim_delay_steps``, ``lost_states``, ``lost_setpoints``);
-  ``exit_code`` (mock); ``wall_s``, ``worker``; ``mission_sha``, ``mission_file``,
+  ``exit_code`` (mock); lockstep mock trials, from the vehicle's own log and the run
+  directory (``campaign.lockstep_trial``): ``vehicle_u_max_excess``, ``armed_obstacle_entries``,
+  ``min_clearance_armed_m``, ``vehicle_log_problems``, ``record_problems`` (JSON lists or
+  NULL); ``wall_s``, ``worker``; ``mission_sha``, ``mission_file``,
   ``command`` (the ``gcs run`` line reproducing it); ``run_dir`` (kept raw directory or NULL);
   ``finished_utc``.
 * ``missions``: ``sha``, ``name``, ``text`` — every mission variant flown.
@@ -51,7 +54,10 @@ BASE_COLUMNS: tuple[tuple[str, str], ...] = (
     ("fallbacks", "INTEGER"), ("solve_ms_median", "REAL"), ("solve_ms_p99", "REAL"),
     ("duration_s", "REAL"), ("missed_periods", "INTEGER"), ("missed_deadlines", "INTEGER"),
     ("steps", "INTEGER"), ("sim_delay_steps", "INTEGER"), ("lost_states", "INTEGER"),
-    ("lost_setpoints", "INTEGER"), ("exit_code", "INTEGER"), ("wall_s", "REAL"),
+    ("lost_setpoints", "INTEGER"), ("exit_code", "INTEGER"),
+    ("vehicle_u_max_excess", "INTEGER"), ("armed_obstacle_entries", "INTEGER"),
+    ("min_clearance_armed_m", "REAL"), ("vehicle_log_problems", "TEXT"),
+    ("record_problems", "TEXT"), ("wall_s", "REAL"),
     ("worker", "TEXT"), ("mission_sha", "TEXT"), ("mission_file", "TEXT"), ("command", "TEXT"),
     ("run_dir", "TEXT"), ("finished_utc", "TEXT"),
 )
@@ -90,7 +96,9 @@ def flatten_row(
     for k in ("status", "error", "result", "reason", "rmse_m", "max_err_m", "yaw_rmse_rad",
               "u_max_violations", "fallbacks", "solve_ms_median", "solve_ms_p99", "duration_s",
               "missed_periods", "missed_deadlines", "steps", "sim_delay_steps", "lost_states",
-              "lost_setpoints", "exit_code", "wall_s", "worker"):
+              "lost_setpoints", "exit_code", "vehicle_u_max_excess", "armed_obstacle_entries",
+              "min_clearance_armed_m", "vehicle_log_problems", "record_problems", "wall_s",
+              "worker"):
         out[k] = row.get(k)
     for k in ("within_limits", "success"):
         out[k] = None if row.get(k) is None else int(bool(row[k]))

@@ -34,7 +34,10 @@ miss one).
 **mock**: ``python -m gcs.cli run MISSION --headless --speed K --mock-option ... --out DIR``
 as a subprocess (the full station against the bundled mock), and its ``summary.json``; plus
 ``min_clearance_flight_m``, the true clearance over the whole flight (take-off to landing) from
-the mock's own ``state.csv``.
+the mock's own ``state.csv``. With ``[mock] clock = "lockstep"`` the station flies in the
+worker's process (:mod:`campaign.lockstep_trial`: start-up paid once per worker; the same
+flight as the row's ``gcs run --lockstep`` command), and the row adds the figures computed from
+the vehicle's own log.
 """
 
 from __future__ import annotations
@@ -406,7 +409,12 @@ def _flight_clearance(state_csv: Path, obstacles: list[Any]) -> list[float] | No
 
 def run_mock_trial(task: TrialTask) -> dict[str, Any]:
     """A trial in mock mode: ``gcs run`` in a subprocess (own process group, killed with the
-    worker), its own timeout 0.9 x ``timeout_s``; the row from its summary.json."""
+    worker), its own timeout 0.9 x ``timeout_s``; the row from its summary.json. A lockstep
+    trial is flown in this process instead (:mod:`campaign.lockstep_trial`)."""
+    if task.lockstep:
+        from campaign.lockstep_trial import run_lockstep_trial  # lazy: lockstep trials only
+
+        return run_lockstep_trial(task)
     mission_file = _ensure_mission_file(task)
     run_dir = Path(task.run_dir)
     run_dir.parent.mkdir(parents=True, exist_ok=True)

@@ -3,7 +3,8 @@
 - :func:`check_record`: is a run directory complete? Every file the station writes is there
   and parses to its end: ``summary.json`` (with a ``result``, and ``record.complete``),
   ``events.jsonl`` (every line one JSON event, the last the ``result``), ``control.csv`` (as
-  many rows as the summary's ``steps``), ``flight.csv``, ``telemetry.tlog`` (every frame
+  many rows as the summary's ``steps``), ``flight.csv`` (when the summary's whole flight was
+  measured: a flight that never armed has none), ``telemetry.tlog`` (every frame
   parses, frames from the vehicle and from the station, the last vehicle HEARTBEAT disarmed
   when the summary says the flight ended landed and disarmed).
 - :func:`audit_vehicle_log`: from the bundled mock's own log (its ``setpoints.csv``: every
@@ -65,7 +66,8 @@ def check_record(run_dir: str | Path) -> RecordCheck:
     steps = _csv_rows(d / "control.csv", problems)
     if summary and steps is not None and steps != summary.get("steps"):
         problems.append(f"control.csv: {steps} rows, summary.json steps {summary.get('steps')}")
-    _csv_rows(d / "flight.csv", problems)
+    if (summary.get("whole_flight") or {}).get("measured") or (d / "flight.csv").exists():
+        _csv_rows(d / "flight.csv", problems)
     frames = _check_tlog(d / "telemetry.tlog", bool(summary.get("ended_landed_disarmed")),
                          problems)
     return RecordCheck(d, tuple(problems), steps or 0, frames)

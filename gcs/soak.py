@@ -15,7 +15,10 @@ The soak passes (:attr:`SoakResult.passed`) when every flight completed within i
 every record is complete, no control period was missed (the summaries' ``missed_periods``), no
 setpoint exceeded u_max, no armed sample was inside an obstacle, and each process's RSS after
 the warm-up (the first :data:`WARMUP_FRACTION` of the flights, at least one) stayed within
-``max_rss_growth`` of its value at the end of the warm-up. Every mission must fly the same
+``max_rss_growth`` of its value at the end of the warm-up. A flight whose preflight fails ends
+the soak (``stopped``; nothing was armed, and the next flights would be refused alike). The mock
+is started with ``--battery-swap`` (a full battery at every disarm, as an operator swaps it:
+its battery lasts about 20 min of armed flight). Every mission must fly the same
 ``[vehicle]`` (the one mock flies it); a mission refused by its plan, an unwritable ``OUT`` or
 a bad mock option is :class:`gcs.terminal.BadInput` before anything starts.
 """
@@ -62,8 +65,9 @@ class SoakConfig:
 class FlightRow:
     """One flight of the soak: its number, mission, run directory (relative to OUT), result
     and reason, within limits, missed control periods, tracking time (s of vehicle time, the
-    summary's ``duration_s``), wall time (s, from the session's creation to the record's check), the record's
-    problems (empty: complete), and RSS (kB) of the station and the mock after it."""
+    summary's ``duration_s``), wall time (s, from the session's creation to the record's
+    check), the record's problems (empty: complete), and RSS (kB) of the station and the mock
+    after it."""
 
     n: int
     mission: str
@@ -95,6 +99,8 @@ class SoakResult:
     vehicle_audit: dict[str, Any] = field(default_factory=dict)
     load_average: list[float] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
+    #: why the soak stopped before its end (a flight's preflight failed), or ""
+    stopped: str = ""
 
     @property
     def passed(self) -> bool:
@@ -194,6 +200,7 @@ def run_soak(cfg: SoakConfig, on_flight: Callable[[FlightRow], None] | None = No
     res = SoakResult(config=_config_json(cfg))
     first = missions[0][0]
     opts = dict(cfg.mock_options)
+    opts["battery_swap"] = True  # hours of flights: a fresh battery after every landing
     if cfg.lockstep:
         opts["lockstep"] = True
     # the mock exits by itself well after the soak should have ended, should we be killed
@@ -239,6 +246,9 @@ def _fly_all(cfg: SoakConfig, missions: list[Any], mock: Any, shared: Any, res: 
         write_json(cfg.out, res)
         if on_flight is not None:
             on_flight(row)
+        if r.preflight is not None and not r.preflight.ok:
+            res.stopped = f"flight {n}: {r.reason} (the vehicle would refuse every next one)"
+            return
 
 
 def _finish(cfg: SoakConfig, missions: list[Any], res: SoakResult) -> None:
@@ -280,7 +290,7 @@ def _min_clearance(audit: Any) -> float | None:
 
 def criteria_failures(res: SoakResult, max_rss_growth: float) -> list[str]:
     """The soak's criteria that failed (see the module docstring), one line each."""
-    out = []
+    out = [f"stopped early: {res.stopped}"] if res.stopped else []
     bad = [r for r in res.flights if r.result != "completed" or not r.within_limits]
     if bad:
         out.append(f"{len(bad)} flight(s) not completed within limits (first: flight "

@@ -4,12 +4,14 @@ station's and the mock's memory sampled after every flight and every record chec
 files (:mod:`gcs.soak`). Prints one line per flight on stderr, the verdict at the end, and the
 soak's directory on stdout. Exit codes: 0 every criterion held (``OUT/soak.json``'s
 ``passed``), 1 one did not (each failure printed), 2 a mission, option or ``--out`` refused
-(nothing started or armed). This module is the command line only.
+(nothing started or armed). SIGTERM and Ctrl-C stop the soak (the flight under way is not
+landed: the bundled mock is stopped with it). This module is the command line only.
 """
 
 from __future__ import annotations
 
 import re
+import signal
 from pathlib import Path
 
 import typer
@@ -89,11 +91,17 @@ def _soak(missions: list[Path], duration: str | None, flights: int | None, speed
                  f"; {r.wall_s:.1f} s wall; record {rec}; RSS station {rss} MB, mock {mrss} MB",
                  err=True)
 
+    old = signal.signal(signal.SIGTERM, _interrupt)
     try:
         res = run_soak(cfg, on_flight=line)
     except RuntimeError as exc:
         echo(f"error: bundled sitl-mock did not start: {exc}", err=True)
         return ExitCode.FAILED
+    except KeyboardInterrupt:  # the mock is stopped; soak.json holds the flights finished
+        echo(f"interrupted: {cfg.out}/soak.json holds the flights finished", err=True)
+        return ExitCode.FAILED
+    finally:
+        signal.signal(signal.SIGTERM, old)
     st, mk = res.rss.get("station", {}), res.rss.get("mock", {})
     echo(f"{len(res.flights)} flights, {res.wall_s:.0f} s wall, {res.vehicle_s:.0f} s vehicle "
          f"time; RSS growth after warm-up: station {_pct(st.get('growth'))}, mock "
@@ -103,6 +111,10 @@ def _soak(missions: list[Path], duration: str | None, flights: int | None, speed
     echo("passed" if res.passed else "not passed", err=True)
     echo(cfg.out)
     return ExitCode.OK if res.passed else ExitCode.FAILED
+
+
+def _interrupt(_sig: int, _frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def _pct(g: float | None) -> str:

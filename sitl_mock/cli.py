@@ -154,6 +154,9 @@ def build_parser(
     p.add_argument("--autopilot", choices=AUTOPILOTS, default="px4",
                    help="autopilot dialect on the wire: px4 (default) or ardupilot "
                    "(ArduCopter: GUIDED, Copter mode numbers, ArduPilot parameters)")
+    p.add_argument("--battery-swap", dest="battery_swap", action="store_true",
+                   help="a full battery at every disarm, as an operator swaps it between "
+                   "flights (gcs soak flies hours of missions on one mock)")
     p.add_argument("--prearm-s", dest="prearm_s", type=float, default=None, metavar="S",
                    help="ardupilot: simulated s after start until the EKF has GPS (no "
                    "LOCAL_POSITION_NED, arming refused before; default 3, a real SITL ~30)")
@@ -234,6 +237,7 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
         wind_enu=(wind[0], wind[1], wind[2]), gust=ns.gust,
         mismatch=ns.mismatch, noise=ns.noise, seed=ns.seed, lockstep=bool(ns.lockstep),
         home=home, params=_params(ns.param), heading_deg=heading,
+        battery_swap=bool(ns.battery_swap),
     )
 
 

@@ -79,6 +79,8 @@ class MockConfig:
     plant: PlantParams | None = None
     #: ``--lockstep``: the world advances only on the station's grants (sitl_mock.lockstep)
     lockstep: bool = False
+    #: ``--battery-swap``: a full battery at every disarm
+    battery_swap: bool = False
 
 
 class MockServer:
@@ -105,6 +107,7 @@ class MockServer:
         self.vehicle = self.dialect.make_vehicle(cfg.model, self.params, plant, cfg.physics_hz)
         self.vehicle.x[3] = frames.yaw_ned_to_enu(math.radians(cfg.heading_deg))
         self.vehicle.hold_yaw = float(self.vehicle.x[3])
+        self.vehicle.battery_swap = bool(cfg.battery_swap)
         startup = self.dialect.startup_params(cfg.takeoff_alt, cfg.takeoff_speed, cfg.land_speed)
         for name, value in startup.items():
             self.params.set(name, value)

@@ -359,8 +359,12 @@ class Procedures:
         link = self.link()
         age_v, age_w = st.state_age(link.now_wall())
         kw.setdefault("landed_state", st.landed_state)
+        # lockstep: the world waits for this station, so wall time says nothing of the state's
+        # age (a starved station saw 1.1 s between a state and its barrier's reply, and did
+        # not send); the dead vehicle is the link's own rule (link lost)
+        gate_w = age_v if getattr(link, "lockstep", False) else age_w
         dec = self.safety.gate(
-            u, x=x, ref_eta=ref_eta, t=t, age_vehicle_s=age_v, age_wall_s=age_w, **kw
+            u, x=x, ref_eta=ref_eta, t=t, age_vehicle_s=age_v, age_wall_s=gate_w, **kw
         )
         for ev in dec.events:
             self.emit(EventKind.of_safety(ev.kind), ev.message, ev.severity, action=ev.action)

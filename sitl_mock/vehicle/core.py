@@ -128,6 +128,8 @@ class Vehicle(ModeRules, ModeControl, OffboardSetpoints, Failsafes):
         self._last_umax_report = -1e9
         self._umax_unreported = 0
         self.battery_remaining = 1.0  # fraction
+        #: a full battery at every disarm (``--battery-swap``: the operator swaps it)
+        self.battery_swap = False
         self.home_enu = np.zeros(3)
 
     def _params_from_model(self, m: QuadModel) -> None:
