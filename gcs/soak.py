@@ -19,8 +19,9 @@ the warm-up (the first :data:`WARMUP_FRACTION` of the flights, at least one) sta
 the soak (``stopped``; nothing was armed, and the next flights would be refused alike). The mock
 is started with ``--battery-swap`` (a full battery at every disarm, as an operator swaps it:
 its battery lasts about 20 min of armed flight). Every mission must fly the same
-``[vehicle]`` (the one mock flies it); a mission refused by its plan, an unwritable ``OUT`` or
-a bad mock option is :class:`gcs.terminal.BadInput` before anything starts.
+``[vehicle]`` (the one mock flies it) and land within :data:`LANDING_TOLERANCE_M` of where it
+takes off (the next flight takes off where it landed); a mission refused by its plan, an
+unwritable ``OUT`` or a bad mock option is :class:`gcs.terminal.BadInput` before anything starts.
 """
 
 from __future__ import annotations
@@ -38,6 +39,9 @@ import numpy as np
 
 from gcs.terminal import BadInput
 
+#: how far (m, horizontal) a soak mission's planned landing may be from its take-off: each
+#: flight takes off where the previous one landed
+LANDING_TOLERANCE_M = 0.5
 #: the share of the flights that is warm-up (caches, the solver's first builds): RSS growth is
 #: measured against the RSS at its end
 WARMUP_FRACTION = 0.1
@@ -172,12 +176,27 @@ def prepare(cfg: SoakConfig) -> list[Any]:
         plan = plan_report(m)
         if plan.refused(False):
             raise BadInput(f"{p}: mission refused: {plan.reason(False)}")
+        off = _landing_offset_m(plan)
+        if off > LANDING_TOLERANCE_M:
+            raise BadInput(f"{p}: lands {off:.1f} m from where it takes off; the flights of a "
+                           "soak start where the last one landed, so each mission must end "
+                           f"within {LANDING_TOLERANCE_M} m of its start")
         if missions and not _same_vehicle(missions[0][0], m):
             raise BadInput(f"{p}: [vehicle] differs from {cfg.missions[0]}'s (one bundled mock "
                            "flies every mission of a soak)")
         missions.append((m, plan))
     check_run_dir(cfg.out, "--out")
     return missions
+
+
+def _landing_offset_m(plan: Any) -> float:
+    """Horizontal distance (m) from the planned take-off's first point to the planned
+    landing's last one (0 when the plan has either not)."""
+    take, land = plan.phase("takeoff"), plan.phase("landing")
+    if take is None or land is None or take.planned is None or land.planned is None:
+        return 0.0
+    a, b = np.asarray(take.planned.p[0], float), np.asarray(land.planned.p[-1], float)
+    return float(np.hypot(*(b[:2] - a[:2])))
 
 
 def _same_vehicle(a: Any, b: Any) -> bool:
