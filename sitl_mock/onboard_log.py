@@ -21,12 +21,14 @@ logger's intervals (:data:`PX4_SETPOINT_INTERVAL_S`, :data:`PX4_LPS_INTERVAL_S`)
   integrated), ``GUIP`` (the guided target: velocity NEU m/s), ``MODE``,
   ``ARM``, ``MSG`` and ``PARM``.
 
-Finished logs are kept in memory (and written to ``<log dir>/onboard/`` when the mock has a
-log directory). Serving (:meth:`OnboardLogs.handle`): LOG_REQUEST_LIST -> one LOG_ENTRY per
-log (one with ``num_logs`` 0 when there is none); LOG_REQUEST_DATA -> LOG_DATA of 90 bytes
-from ``ofs``, at most :data:`MAX_BURST` of them per request (a real autopilot streams the
-whole ``count``; a client re-requests what it lacks either way), a LOG_DATA with count 0 at
-the end of the log; LOG_REQUEST_END stops nothing (nothing streams on); LOG_ERASE drops all.
+Finished logs are kept in memory (and written to ``<log dir>/onboard/`` when the mock has a log
+directory); with a log directory only the last :data:`LOGS_IN_MEMORY` keep their bytes in
+memory, older ones are read back from their files when requested. Serving
+(:meth:`OnboardLogs.handle`): LOG_REQUEST_LIST -> one LOG_ENTRY per log (one with ``num_logs``
+0 when there is none); LOG_REQUEST_DATA -> LOG_DATA of 90 bytes from ``ofs``, at most
+:data:`MAX_BURST` of them per request (a real autopilot streams the whole ``count``; a client
+re-requests what it lacks either way), a LOG_DATA with count 0 at the end of the log;
+LOG_REQUEST_END stops nothing (nothing streams on); LOG_ERASE drops all.
 """
 
 from __future__ import annotations
@@ -61,6 +63,10 @@ PX4_SETPOINT_INTERVAL_S = 0.2
 PX4_LPS_INTERVAL_S = 0.1
 #: LOG_DATA messages answered per LOG_REQUEST_DATA
 MAX_BURST = 64
+#: finished logs whose bytes stay in memory; older ones written to the log directory are read
+#: back from it when requested (hours of flights on one mock, ``gcs soak``, keep its memory
+#: flat, as a real autopilot's logs are on its SD card)
+LOGS_IN_MEMORY = 4
 #: LOG_DATA payload (bytes)
 CHUNK = 90
 #: PX4 vehicle_status.nav_state per mode name; vehicle_type 1 = rotary wing
@@ -101,14 +107,17 @@ DF_MESSAGES = (
 )
 
 
-@dataclass(frozen=True)
+@dataclass
 class LogEntry:
-    """A finished log: its id (PX4 from 0, ArduPilot from 1), UTC start (s), bytes."""
+    """A finished log: its id (PX4 from 0, ArduPilot from 1), UTC start (s), size (bytes),
+    its bytes (None once dropped from memory: then read from ``path``), the file written."""
 
     log_id: int
     time_utc: int
-    data: bytes
+    data: bytes | None
     suffix: str
+    size: int = 0
+    path: Path | None = None
 
 
 def _euler_to_quat(roll: float, pitch: float, yaw: float) -> list[float]:
@@ -279,14 +288,30 @@ class OnboardLogs:
         if not rec.px4:
             rec.df.write("ARM", int(v.t * 1e6), 0, 0, 0, 0)
         first = 0 if self.px4 else 1
+        data = rec.data()
         entry = LogEntry(first + len(self.entries), int(self.srv.epoch_start + v.t),
-                         rec.data(), ".ulg" if self.px4 else ".bin")
+                         data, ".ulg" if self.px4 else ".bin", len(data))
         self.entries.append(entry)
         self._rec = None
         if self._out_dir is not None:  # a full disk costs the file, never the vehicle's loop
             with contextlib.suppress(OSError):
                 self._out_dir.mkdir(parents=True, exist_ok=True)
-            write_atomic(self._out_dir / f"log_{entry.log_id:03d}{entry.suffix}", entry.data)
+            path = self._out_dir / f"log_{entry.log_id:03d}{entry.suffix}"
+            if write_atomic(path, data):
+                entry.path = path
+        for old in self.entries[:-LOGS_IN_MEMORY]:
+            if old.path is not None:
+                old.data = None
+
+    def _bytes(self, e: LogEntry) -> bytes:
+        """The log's bytes (read back from its file once dropped from memory; empty if that
+        file is gone)."""
+        if e.data is not None:
+            return e.data
+        try:
+            return e.path.read_bytes() if e.path is not None else b""
+        except OSError:
+            return b""
 
     # ------------------------------------------------------------------ protocol
     def _entry(self, log_id: int) -> LogEntry | None:
@@ -305,16 +330,17 @@ class OnboardLogs:
             for e in self.entries:
                 if lo <= e.log_id <= hi:
                     self.srv.emit(link, mav.log_entry_encode(
-                        e.log_id, len(self.entries), last, e.time_utc, len(e.data)))
+                        e.log_id, len(self.entries), last, e.time_utc, e.size))
         elif mtype == "LOG_REQUEST_DATA":
             e = self._entry(int(m.id))
             if e is None:
                 self.srv.count("log_unknown_id")
                 return
-            ofs, size = int(m.ofs), len(e.data)
+            data = self._bytes(e)
+            ofs, size = int(m.ofs), len(data)
             end = min(size, ofs + int(m.count), ofs + MAX_BURST * CHUNK)
             while ofs < end:
-                chunk = e.data[ofs:min(end, ofs + CHUNK)]
+                chunk = data[ofs:min(end, ofs + CHUNK)]
                 self.srv.emit(link, mav.log_data_encode(
                     e.log_id, ofs, len(chunk), list(chunk.ljust(CHUNK, b"\0"))))
                 ofs += len(chunk)

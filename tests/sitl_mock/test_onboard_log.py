@@ -85,3 +85,29 @@ def test_a_log_per_arming_and_the_protocol(tmp_path: Path) -> None:
     assert {"vehicle_local_position", "vehicle_attitude", "vehicle_status"} <= names
     t = u.get_dataset("vehicle_local_position").data["timestamp"]
     assert math.isclose((t[-1] - t[0]) / 1e6, 5.0, abs_tol=1.0)  # 1 s wall at speed 5
+
+
+def test_old_logs_are_served_from_their_files_and_the_battery_is_swapped(tmp_path: Path) -> None:
+    """``--battery-swap``: a drained battery is full again at every disarm; with a log
+    directory, logs older than the last LOGS_IN_MEMORY are dropped from memory and served from
+    their files, byte for byte (hours of flights keep the mock's memory flat)."""
+    from sitl_mock.launcher import running_mock
+    from sitl_mock.onboard_log import LOGS_IN_MEMORY
+    from sitl_mock.testing import MavClient
+
+    n = LOGS_IN_MEMORY + 2
+    with running_mock(speed=50, log=str(tmp_path / "mock"), battery_swap=True) as mock, \
+            MavClient(mock.api_url) as c:
+        c.wait_heartbeat()
+        for _ in range(n):
+            assert c.command(400, 1).result == 0
+            c.wait("SYS_STATUS", lambda m: 0 <= m.battery_remaining < 100, 10)
+            assert c.command(400, 0, 21196).result == 0
+            c.wait("SYS_STATUS", lambda m: m.battery_remaining == 100, 10)
+        c.mav.log_request_list_send(1, 1, 0, 0xFFFF)
+        first = c.wait("LOG_ENTRY", lambda m: m.id == 0, 2)
+        assert first.num_logs == n
+        c.mav.log_request_data_send(1, 1, 0, first.size - 100, 100)
+        a = c.wait("LOG_DATA", lambda m: m.id == 0 and m.ofs == first.size - 100, 2)
+    data = (tmp_path / "mock" / "onboard" / "log_000.ulg").read_bytes()
+    assert len(data) == first.size and bytes(a.data[:a.count]) == data[-100:-10]

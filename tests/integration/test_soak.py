@@ -1,0 +1,101 @@
+"""`gcs soak` in lockstep, the short form of the soak (docs/soak.md): missions back to back in
+one station process against one bundled mock over one kept link, every record checked from its
+files, the vehicle's own log audited, the memory of both processes sampled. The long form (30
+min at --speed 10) is the documented command whose last result is in docs/soak.md.
+
+Refusals (exit 2, one line, nothing started) are checked without flying."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gcs.record_audit import check_record
+
+ROOT = Path(__file__).resolve().parents[2]
+#: flights of the short soak: hover and the paper mission in turn (about 2 min of CPU)
+FLIGHTS = 12
+
+
+def _gcs(*args: str, timeout: float = 900.0) -> subprocess.CompletedProcess[str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
+                                     else "")
+    return subprocess.run([sys.executable, "-m", "gcs.cli", *args], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def soak(tmp_path_factory: pytest.TempPathFactory) -> tuple[subprocess.CompletedProcess[str],
+                                                            Path]:
+    out = tmp_path_factory.mktemp("soak") / "s"
+    proc = _gcs("soak", "missions/hover.toml", "missions/paper_obstacle.toml", "--lockstep",
+                "--flights", str(FLIGHTS), "--out", str(out))
+    return proc, out
+
+
+def test_the_short_soak_passes(soak: tuple[subprocess.CompletedProcess[str], Path]) -> None:
+    proc, out = soak
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip() == str(out)
+    s = json.loads((out / "soak.json").read_text())
+    assert s["passed"] and s["finished"] and s["failures"] == [] and s["stopped"] == ""
+    assert [f["mission"] for f in s["flights"]] == ["hover", "paper_obstacle"] * (FLIGHTS // 2)
+    assert all(f["result"] == "completed" and f["within_limits"] for f in s["flights"])
+    assert sum(f["missed_periods"] for f in s["flights"]) == 0
+    va = s["vehicle_audit"]
+    assert (va["armed_intervals"], va["u_max_excess"], va["obstacle_entries"]) == (FLIGHTS, 0, 0)
+    assert va["problems"] == [] and va["min_clearance_m"] > 0.0
+    for proc_name in ("station", "mock"):
+        fig = s["rss"][proc_name]
+        assert fig["warm_kb"] > 0 and fig["growth"] is not None and fig["growth"] <= 0.10
+
+
+def test_every_record_is_complete_and_its_own(
+        soak: tuple[subprocess.CompletedProcess[str], Path]) -> None:
+    """Each flight's directory is complete (checked again here from the files), and the kept
+    link's counters and tlog are per flight: the two hover flights sent as many setpoints and
+    grants and logged as many frames, where counts from the link's start would grow."""
+    _, out = soak
+    s = json.loads((out / "soak.json").read_text())
+    checks = [check_record(out / f["run_dir"]) for f in s["flights"]]
+    assert [c.problems for c in checks] == [() for _ in checks]
+    sums = [json.loads((out / f["run_dir"] / "summary.json").read_text()) for f in s["flights"]]
+    hover = [x for x in sums if x["mission"] == "hover"]
+    assert len({x["setpoints_sent"] for x in hover}) == 1
+    assert len({x["lockstep_grants"] for x in hover}) == 1
+    frames = [c.tlog_frames for c, f in zip(checks, s["flights"], strict=True)
+              if f["mission"] == "hover"]
+    assert max(frames) - min(frames) <= 0.02 * max(frames)
+    mock = json.loads((out / "mock" / "summary.json").read_text())
+    assert (mock["arms"], mock["disarms"], mock["failsafes"]) == (FLIGHTS, FLIGHTS, [])
+
+
+@pytest.mark.parametrize(("args", "says"), [
+    (["missions/hover.toml", "--lockstep"], "give --duration or --flights"),
+    (["missions/line.toml", "--flights", "2"], "lands 4.5 m from where it takes off"),
+    (["missions/hover.toml", "missions/helix.toml", "--flights", "2"], "lands"),
+    (["missions/hover.toml", "--flights", "1", "--duration", "3x"], "--duration '3x'"),
+    (["missions/hover.toml", "--flights", "1", "--lockstep", "--speed", "2"], "exclude"),
+    (["missions/hover.toml", "--flights", "1", "--mock-option", "bogus=1"], "--mock-option"),
+])
+def test_refusals_are_one_line_and_exit_2(tmp_path: Path, args: list[str], says: str) -> None:
+    out = tmp_path / "s"
+    proc = _gcs("soak", *args, "--out", str(out), timeout=120.0)
+    assert proc.returncode == 2, proc.stderr
+    assert says in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_missions_of_another_vehicle_are_refused(tmp_path: Path) -> None:
+    other = tmp_path / "fast.toml"
+    other.write_text((ROOT / "missions" / "hover.toml").read_text().replace(
+        "u_max = 1.0", "u_max = 2.0"))
+    proc = _gcs("soak", "missions/hover.toml", str(other), "--flights", "2", "--out",
+                str(tmp_path / "s"), timeout=120.0)
+    assert proc.returncode == 2 and "[vehicle] differs" in proc.stderr
