@@ -17,10 +17,11 @@ setpoint exceeded u_max, no armed sample was inside an obstacle, and each proces
 the warm-up (the first :data:`WARMUP_FRACTION` of the flights, at least one) stayed within
 ``max_rss_growth`` of its value at the end of the warm-up. A flight whose preflight fails ends
 the soak (``stopped``; nothing was armed, and the next flights would be refused alike). The mock
-is started with ``--battery-swap`` (a full battery at every disarm, as an operator swaps it:
-its battery lasts about 20 min of armed flight). Every mission must fly the same
-``[vehicle]`` (the one mock flies it) and land within :data:`LANDING_TOLERANCE_M` of where it
-takes off (the next flight takes off where it landed); a mission refused by its plan, an
+is started with ``--battery-swap`` and ``--carry-home``: at every disarm it has a full battery
+(it lasts about 20 min of armed flight) and stands on home again, as an operator leaves it
+between flights, so a flight that landed elsewhere (a failsafe, an abort) does not move the
+next one's start. Every mission must fly the same
+``[vehicle]`` (the one mock flies it); a mission refused by its plan, an
 unwritable ``OUT`` or a bad mock option is :class:`gcs.terminal.BadInput` before anything starts.
 """
 
@@ -39,9 +40,6 @@ import numpy as np
 
 from gcs.terminal import BadInput
 
-#: how far (m, horizontal) a soak mission's planned landing may be from its take-off: each
-#: flight takes off where the previous one landed
-LANDING_TOLERANCE_M = 0.5
 #: the share of the flights that is warm-up (caches, the solver's first builds): RSS growth is
 #: measured against the RSS at its end
 WARMUP_FRACTION = 0.1
@@ -176,27 +174,12 @@ def prepare(cfg: SoakConfig) -> list[Any]:
         plan = plan_report(m)
         if plan.refused(False):
             raise BadInput(f"{p}: mission refused: {plan.reason(False)}")
-        off = _landing_offset_m(plan)
-        if off > LANDING_TOLERANCE_M:
-            raise BadInput(f"{p}: lands {off:.1f} m from where it takes off; the flights of a "
-                           "soak start where the last one landed, so each mission must end "
-                           f"within {LANDING_TOLERANCE_M} m of its start")
         if missions and not _same_vehicle(missions[0][0], m):
             raise BadInput(f"{p}: [vehicle] differs from {cfg.missions[0]}'s (one bundled mock "
                            "flies every mission of a soak)")
         missions.append((m, plan))
     check_run_dir(cfg.out, "--out")
     return missions
-
-
-def _landing_offset_m(plan: Any) -> float:
-    """Horizontal distance (m) from the planned take-off's first point to the planned
-    landing's last one (0 when the plan has either not)."""
-    take, land = plan.phase("takeoff"), plan.phase("landing")
-    if take is None or land is None or take.planned is None or land.planned is None:
-        return 0.0
-    a, b = np.asarray(take.planned.p[0], float), np.asarray(land.planned.p[-1], float)
-    return float(np.hypot(*(b[:2] - a[:2])))
 
 
 def _same_vehicle(a: Any, b: Any) -> bool:
@@ -219,7 +202,8 @@ def run_soak(cfg: SoakConfig, on_flight: Callable[[FlightRow], None] | None = No
     res = SoakResult(config=_config_json(cfg))
     first = missions[0][0]
     opts = dict(cfg.mock_options)
-    opts["battery_swap"] = True  # hours of flights: a fresh battery after every landing
+    # the operator between flights: a fresh battery, the vehicle back on its pad
+    opts["battery_swap"] = opts["carry_home"] = True
     if cfg.lockstep:
         opts["lockstep"] = True
     # the mock exits by itself well after the soak should have ended, should we be killed

@@ -157,6 +157,9 @@ def build_parser(
     p.add_argument("--battery-swap", dest="battery_swap", action="store_true",
                    help="a full battery at every disarm, as an operator swaps it between "
                    "flights (gcs soak flies hours of missions on one mock)")
+    p.add_argument("--carry-home", dest="carry_home", action="store_true",
+                   help="back on home, at rest, at every disarm on the ground, as an operator "
+                   "carries it to its pad between flights (gcs soak)")
     p.add_argument("--prearm-s", dest="prearm_s", type=float, default=None, metavar="S",
                    help="ardupilot: simulated s after start until the EKF has GPS (no "
                    "LOCAL_POSITION_NED, arming refused before; default 3, a real SITL ~30)")
@@ -237,7 +240,7 @@ def config_from_args(ns: argparse.Namespace) -> MockConfig:
         wind_enu=(wind[0], wind[1], wind[2]), gust=ns.gust,
         mismatch=ns.mismatch, noise=ns.noise, seed=ns.seed, lockstep=bool(ns.lockstep),
         home=home, params=_params(ns.param), heading_deg=heading,
-        battery_swap=bool(ns.battery_swap),
+        battery_swap=bool(ns.battery_swap), carry_home=bool(ns.carry_home),
     )
 
 

@@ -81,6 +81,8 @@ class MockConfig:
     lockstep: bool = False
     #: ``--battery-swap``: a full battery at every disarm
     battery_swap: bool = False
+    #: ``--carry-home``: back on home at every disarm on the ground
+    carry_home: bool = False
 
 
 class MockServer:
@@ -108,6 +110,7 @@ class MockServer:
         self.vehicle.x[3] = frames.yaw_ned_to_enu(math.radians(cfg.heading_deg))
         self.vehicle.hold_yaw = float(self.vehicle.x[3])
         self.vehicle.battery_swap = bool(cfg.battery_swap)
+        self.vehicle.carry_home = bool(cfg.carry_home)
         startup = self.dialect.startup_params(cfg.takeoff_alt, cfg.takeoff_speed, cfg.land_speed)
         for name, value in startup.items():
             self.params.set(name, value)

@@ -91,8 +91,7 @@ class CopterModes:
         self.taking_off = False
         self.counters.disarms += 1
         self.disarm_reasons.append({"t": round(self.t, 3), "why": reason or "command"})
-        if self.battery_swap:
-            self.battery_remaining = 1.0
+        self.service_after_disarm()
         if self.on_ground:
             self.land_complete = True
             self.land_complete_since = self.t

@@ -130,7 +130,23 @@ class Vehicle(ModeRules, ModeControl, OffboardSetpoints, Failsafes):
         self.battery_remaining = 1.0  # fraction
         #: a full battery at every disarm (``--battery-swap``: the operator swaps it)
         self.battery_swap = False
+        #: back on home at every disarm on the ground (``--carry-home``: the operator carries it)
+        self.carry_home = False
         self.home_enu = np.zeros(3)
+
+    def service_after_disarm(self) -> None:
+        """What an operator does between two flights, as asked: ``battery_swap`` fills the
+        battery; ``carry_home`` puts a vehicle disarmed on the ground back on home, at rest,
+        its heading kept (so that a flight that landed elsewhere does not move the next
+        one's start)."""
+        if self.battery_swap:
+            self.battery_remaining = 1.0
+        if self.carry_home and self.on_ground:
+            x = self.x.copy()
+            x[0:3] = self.home_enu
+            x[4:8] = 0.0
+            self.x = x
+            self.hold_target = x[0:3].copy()
 
     def _params_from_model(self, m: QuadModel) -> None:
         diag_s = np.diag(m.S)

@@ -125,8 +125,7 @@ class ModeRules:
         self.arm_time = None
         self.counters.disarms += 1
         self.say(SEV_INFO, "Disarmed" + (f" ({reason})" if reason else ""))
-        if self.battery_swap:
-            self.battery_remaining = 1.0
+        self.service_after_disarm()
         if self.mode == MODE_LAND:  # PX4: back to Hold once landed and disarmed (as recorded)
             self._set_mode(MODE_HOLD, "disarmed")
         return ACCEPTED, ""

@@ -78,8 +78,7 @@ def test_every_record_is_complete_and_its_own(
 
 @pytest.mark.parametrize(("args", "says"), [
     (["missions/hover.toml", "--lockstep"], "give --duration or --flights"),
-    (["missions/line.toml", "--flights", "2"], "lands 4.5 m from where it takes off"),
-    (["missions/hover.toml", "missions/helix.toml", "--flights", "2"], "lands"),
+    (["missions/hover.toml", "missions/helix.toml", "--flights", "2"], "[vehicle] differs"),
     (["missions/hover.toml", "--flights", "1", "--duration", "3x"], "--duration '3x'"),
     (["missions/hover.toml", "--flights", "1", "--lockstep", "--speed", "2"], "exclude"),
     (["missions/hover.toml", "--flights", "1", "--mock-option", "bogus=1"], "--mock-option"),
