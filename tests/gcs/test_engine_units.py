@@ -240,3 +240,51 @@ def test_enum_values_are_the_strings_users_see():
     assert [r.value for r in Result] == ["completed", "aborted", "failed"]
     assert Outcome.COMPLETED == "completed" and Interrupt.for_limit("hold") == "limit_hold"
     assert np.array([Phase.HOLD]).tolist() == ["hold"]
+
+
+# ------------------------------------------------------------------ the gate's wall age
+class _GateLink:
+    """Just what Procedures.send_gated touches: a connected state 0.05 s old in vehicle time
+    whose wall stamp is 1.1 s before the link's "now" (a starved station, a barrier's reply)."""
+
+    def __init__(self, lockstep: bool) -> None:
+        self.lockstep = lockstep
+        self.sent: list[np.ndarray] = []
+        self.state = TelemetryState(
+            connected=True, pos_ned=(0.0, 0.0, -1.5), vel_ned=(0.0, 0.0, 0.0), yaw_ned=0.0,
+            lpn_time_ms=1000, att_time_ms=1000, vehicle_time_ms=1050, lpn_wall=100.0,
+            att_wall=100.0)
+
+    def telemetry(self) -> TelemetryState:
+        return self.state
+
+    def now_wall(self) -> float:
+        return 101.1
+
+    def send_body_velocity_setpoint(self, u: np.ndarray) -> bool:
+        self.sent.append(np.asarray(u))
+        return True
+
+
+@pytest.mark.parametrize("lockstep", [True, False])
+def test_in_lockstep_wall_time_never_makes_a_state_stale(lockstep: bool) -> None:
+    """On the wall clock a state 1.1 s old in wall time is stale (no setpoint); in lockstep the
+    world waits for the station, so only its vehicle-time age (0.05 s) counts."""
+    import threading
+    from types import SimpleNamespace
+
+    from gcs.engine.procedures import Procedures
+    from gcs.safety import Limits, SafetyMonitor
+
+    m = load_mission(ROOT / "missions" / "hover.toml")
+    link = _GateLink(lockstep)
+    proc = object.__new__(Procedures)
+    proc.safety = SafetyMonitor(Limits.from_mission(m.safety, np.ones(4), m.obstacles))
+    proc.emit = lambda *a, **k: None
+    proc.state = SimpleNamespace(lock=threading.Lock(), last_u_sent=None,
+                                 stream_send_vehicle_ms=0.0)
+    proc._link_of = lambda: link
+    st = link.telemetry()
+    dec, age_v, age_w = proc.send_gated(np.zeros(4), st, st.state_enu(), None, 1.0)
+    assert (round(age_v, 3), round(age_w, 3)) == (0.05, 1.1)
+    assert (len(link.sent) == 1) is lockstep and (dec.u is not None) is lockstep
