@@ -218,6 +218,7 @@ def write_report(out_dir: str | Path, spec: Any, rows: list[dict[str, Any]]) -> 
     lines += _distributions_section(ok)
     if factors:
         lines += _factors_section(ok, factors, spec)
+    lines += _classes_section(rows)
     lines += _worst_section(rows, spec, mode, out)
     lines += _errored_section(rows)
     if figs:
@@ -320,6 +321,26 @@ def _worst_section(rows: list[dict[str, Any]], spec: Any, mode: str, out: Path) 
         if mode == "sim" and spec is not None:
             lines.append(f"  - this row exactly (sim): `gcs campaign {spec.path} --only "
                          f"{r['trial_id']} --out {out / 'repro' / r['trial_id']}`")
+    return lines
+
+
+def _classes_section(rows: list[dict[str, Any]]) -> list[str]:
+    """Every trial that did not succeed by class (:mod:`campaign.classify`), and the safety
+    figures computed from the records."""
+    from campaign.classify import failure_counts, record_figures
+
+    f = record_figures(rows)
+    lines = ["## From the records", "",
+             f"Flown: {f['flown']}; u_max exceeded: **{f['u_max_excess']}**; trials with a "
+             f"true-state sample inside an obstacle: **{f['obstacle_trials']}**; least "
+             f"clearance {_fmt(f['min_clearance_m'])} m (armed, from the vehicle's log: "
+             f"{_fmt(f['min_clearance_armed_m'])} m); incomplete records: "
+             f"{f['incomplete_records']}.", ""]
+    counts = failure_counts(rows)
+    if counts:
+        lines += ["## Failures by class", "", "| class | trials |", "|---|---|"]
+        lines += [f"| {c} | {n} |" for c, n in counts.most_common()]
+        lines.append("")
     return lines
 
 

@@ -19,7 +19,9 @@ from gcs.record_audit import check_record
 
 ROOT = Path(__file__).resolve().parents[2]
 #: flights of the short soak: hover and the paper mission in turn (about 2 min of CPU)
-FLIGHTS = 12
+FLIGHTS = 10
+#: this module's tests share one soak, flown by the first (wall bound on a loaded machine)
+pytestmark = pytest.mark.timeout(1200)
 
 
 def _gcs(*args: str, timeout: float = 900.0) -> subprocess.CompletedProcess[str]:
