@@ -116,18 +116,21 @@ def _check_tlog(path: Path, ended_disarmed: bool, problems: list[str]) -> int:
     frames = bad = 0
     sources: set[int] = set()
     armed: bool | None = None
-    while True:
-        m = log.recv_msg()
-        if m is None:
-            break
-        if m.get_type() == "BAD_DATA":
-            bad += 1
-            continue
-        frames += 1
-        src = m.get_srcSystem()
-        sources.add(src)
-        if m.get_type() == "HEARTBEAT" and src != 255 and m.type != 6:  # 6: MAV_TYPE_GCS
-            armed = bool(m.base_mode & 128)
+    try:  # closed: an open one keeps its parser's buffers (a soak checks hundreds)
+        while True:
+            m = log.recv_msg()
+            if m is None:
+                break
+            if m.get_type() == "BAD_DATA":
+                bad += 1
+                continue
+            frames += 1
+            src = m.get_srcSystem()
+            sources.add(src)
+            if m.get_type() == "HEARTBEAT" and src != 255 and m.type != 6:  # 6: MAV_TYPE_GCS
+                armed = bool(m.base_mode & 128)
+    finally:
+        log.close()
     if bad:
         problems.append(f"telemetry.tlog: {bad} frames do not parse")
     if 255 not in sources or not sources - {255}:

@@ -14,7 +14,8 @@ killed soak leaves a consistent account of the flights it finished.
 The soak passes (:attr:`SoakResult.passed`) when every flight completed within its limits,
 every record is complete, no control period was missed (the summaries' ``missed_periods``), no
 setpoint exceeded u_max, no armed sample was inside an obstacle, and each process's RSS after
-the warm-up (the first :data:`WARMUP_FRACTION` of the flights, at least one) stayed within
+the warm-up (the first :data:`WARMUP_FRACTION` of the flights, at least one round of the
+missions) stayed within
 ``max_rss_growth`` of its value at the end of the warm-up. A flight whose preflight fails ends
 the soak (``stopped``; nothing was armed, and the next flights would be refused alike). The mock
 is started with ``--battery-swap`` and ``--carry-home``: at every disarm it has a full battery
@@ -138,9 +139,10 @@ def rss_growth(series: Sequence[int | None], warmup: int) -> dict[str, Any]:
             "max_kb": max(after), "end_kb": after[-1], "growth": max(after) / warm - 1.0}
 
 
-def warmup_flights(n: int) -> int:
-    """Flights counted as warm-up out of ``n``: :data:`WARMUP_FRACTION` of them, at least 1."""
-    return max(1, math.ceil(WARMUP_FRACTION * n))
+def warmup_flights(n: int, missions: int = 1) -> int:
+    """Flights counted as warm-up out of ``n``: :data:`WARMUP_FRACTION` of them, at least one
+    round of the ``missions`` (each mission's first flight builds its solver and caches)."""
+    return max(1, missions, math.ceil(WARMUP_FRACTION * n))
 
 
 def prepare(cfg: SoakConfig) -> list[Any]:
@@ -259,7 +261,7 @@ def _finish(cfg: SoakConfig, missions: list[Any], res: SoakResult) -> None:
     from gcs.record_audit import audit_vehicle_log
 
     rows = res.flights
-    warm = warmup_flights(len(rows))
+    warm = warmup_flights(len(rows), len(missions))
     res.rss = {"station": rss_growth([r.station_rss_kb for r in rows], warm),
                "mock": rss_growth([r.mock_rss_kb for r in rows], warm)}
     obstacles = [list(missions[(r.n - 1) % len(missions)][0].obstacles) for r in rows]

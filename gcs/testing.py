@@ -178,10 +178,14 @@ def _tlog_payloads(path: Path) -> dict[int, list[tuple[str, bytes]]]:
     """Per source system: (type, payload) of every message in the tlog, in order."""
     log = mavutil.mavlink_connection(str(path), dialect="common")
     out: dict[int, list[tuple[str, bytes]]] = {}
-    while True:
-        m = log.recv_msg()
-        if m is None:
-            return out
-        if m.get_type() == "BAD_DATA":
-            continue
-        out.setdefault(m.get_srcSystem(), []).append((m.get_type(), bytes(m.get_payload())))
+    try:
+        while True:
+            m = log.recv_msg()
+            if m is None:
+                return out
+            if m.get_type() == "BAD_DATA":
+                continue
+            out.setdefault(m.get_srcSystem(), []).append((m.get_type(),
+                                                          bytes(m.get_payload())))
+    finally:
+        log.close()

@@ -61,19 +61,21 @@ def test_the_short_soak_passes(soak: tuple[subprocess.CompletedProcess[str], Pat
 def test_every_record_is_complete_and_its_own(
         soak: tuple[subprocess.CompletedProcess[str], Path]) -> None:
     """Each flight's directory is complete (checked again here from the files), and the kept
-    link's counters and tlog are per flight: the two hover flights sent as many setpoints and
-    grants and logged as many frames, where counts from the link's start would grow."""
+    link's counters and tlog are per flight: the hover flights sent as many setpoints and
+    grants and logged as many frames (to 1 %: each starts at another vehicle time, so its
+    control grid may fall one period differently), where counts from the link's start would
+    grow flight by flight."""
     _, out = soak
     s = json.loads((out / "soak.json").read_text())
     checks = [check_record(out / f["run_dir"]) for f in s["flights"]]
     assert [c.problems for c in checks] == [() for _ in checks]
     sums = [json.loads((out / f["run_dir"] / "summary.json").read_text()) for f in s["flights"]]
     hover = [x for x in sums if x["mission"] == "hover"]
-    assert len({x["setpoints_sent"] for x in hover}) == 1
-    assert len({x["lockstep_grants"] for x in hover}) == 1
     frames = [c.tlog_frames for c, f in zip(checks, s["flights"], strict=True)
               if f["mission"] == "hover"]
-    assert max(frames) - min(frames) <= 0.02 * max(frames)
+    for counts in ([x["setpoints_sent"] for x in hover], [x["lockstep_grants"] for x in hover],
+                   frames):
+        assert max(counts) - min(counts) <= 0.01 * max(counts), counts
     mock = json.loads((out / "mock" / "summary.json").read_text())
     assert (mock["arms"], mock["disarms"], mock["failsafes"]) == (FLIGHTS, FLIGHTS, [])
 
