@@ -66,7 +66,9 @@ def write_spec(tmp: Path, body: str, mission: str = SHORT_MISSION, name: str = "
 
 @pytest.fixture(scope="module")
 def local_ray() -> Iterator[None]:
-    """One local Ray (2 CPUs) shared by a module's tests; stopped afterwards."""
+    """One local Ray (2 CPUs) shared by a module's tests; stopped afterwards by
+    ``ray.shutdown()``, which ends the processes this ``ray.init`` started and no others
+    (``ray stop --force`` would kill every Ray on the machine: another session's campaign)."""
     import ray
 
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
@@ -74,7 +76,6 @@ def local_ray() -> Iterator[None]:
         yield
     finally:
         ray.shutdown()
-        ray_stop_force()
 
 
 RAY_BIN = str(Path(sys.executable).parent / "ray")
