@@ -34,17 +34,17 @@ from campaign.trial import (
     _flight_clearance,
     mock_options,
 )
+from gcs.bundled_mock import bundled_mock
+from gcs.bundled_mock import mock_options as checked_options
+from gcs.engine import run_mission
+from gcs.mission import MissionError, parse_mission
+from gcs.plan import plan_report
+from gcs.record_audit import audit_vehicle_log, check_record
 
 
 def run_lockstep_trial(task: TrialTask) -> dict[str, Any]:
     """Fly ``task`` (mock mode, lockstep) in this process; its row (see the module
     docstring). An invalid mission, a refused plan or a bad mock option is an "errored" row."""
-    from gcs.bundled_mock import bundled_mock
-    from gcs.bundled_mock import mock_options as checked_options
-    from gcs.engine import run_mission
-    from gcs.mission import MissionError, parse_mission
-    from gcs.plan import plan_report
-
     mission_file = _ensure_mission_file(task)
     try:
         mission = parse_mission(task.mission_text, task.mission_file)
@@ -72,8 +72,6 @@ def run_lockstep_trial(task: TrialTask) -> dict[str, Any]:
 
 def vehicle_figures(run_dir: Path, mission: Any) -> dict[str, Any]:
     """The figures of a run directory computed from its records (see the module docstring)."""
-    from gcs.record_audit import audit_vehicle_log, check_record
-
     out: dict[str, Any] = {}
     try:
         audit = audit_vehicle_log(run_dir / "mock",

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from campaign.classify import failure_counts, record_figures
 from campaign.sampling import expand
 
 #: Parameter columns considered as factors (plus ctrl_* and mission).
@@ -327,8 +328,6 @@ def _worst_section(rows: list[dict[str, Any]], spec: Any, mode: str, out: Path) 
 def _classes_section(rows: list[dict[str, Any]]) -> list[str]:
     """Every trial that did not succeed by class (:mod:`campaign.classify`), and the safety
     figures computed from the records."""
-    from campaign.classify import failure_counts, record_figures
-
     f = record_figures(rows)
     lines = ["## From the records", "",
              f"Flown: {f['flown']}; u_max exceeded: **{f['u_max_excess']}**; trials with a "

@@ -412,7 +412,7 @@ def run_mock_trial(task: TrialTask) -> dict[str, Any]:
     worker), its own timeout 0.9 x ``timeout_s``; the row from its summary.json. A lockstep
     trial is flown in this process instead (:mod:`campaign.lockstep_trial`)."""
     if task.lockstep:
-        from campaign.lockstep_trial import run_lockstep_trial  # lazy: lockstep trials only
+        from campaign.lockstep_trial import run_lockstep_trial  # lazy: it imports this module
 
         return run_lockstep_trial(task)
     mission_file = _ensure_mission_file(task)

@@ -27,6 +27,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from gcs.link.wire import mavutil
+
 #: slack (m/s, rad/s) on u_max: the mock's log writes 5 decimals
 U_MAX_SLACK = 2e-5
 #: the raw NED/FRD setpoint columns of the mock's setpoints.csv, in u_max's order (fwd, right,
@@ -107,8 +111,6 @@ def _csv_rows(path: Path, problems: list[str]) -> int | None:
 
 
 def _check_tlog(path: Path, ended_disarmed: bool, problems: list[str]) -> int:
-    from pymavlink import mavutil
-
     if not path.exists():
         problems.append("telemetry.tlog: missing")
         return 0
@@ -191,8 +193,6 @@ def audit_vehicle_log(mock_dir: str | Path, u_max: Sequence[float],
 
 def _armed_flights(state_csv: Path, obstacles_per_flight: Sequence[Sequence[Any]]
                    ) -> tuple[list[ArmedFlight], list[str]]:
-    import numpy as np
-
     flights: list[ArmedFlight] = []
     pts: list[tuple[float, float, float]] = []
     t_arm = t_last = 0.0

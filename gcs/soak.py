@@ -39,6 +39,14 @@ from typing import Any
 
 import numpy as np
 
+from gcs.bundled_mock import bundled_mock
+from gcs.engine import run_mission
+from gcs.geo_origin import OriginError, load_for_flight
+from gcs.link.shared import SharedLink
+from gcs.mission import MissionError
+from gcs.plan import plan_report
+from gcs.record import check_run_dir
+from gcs.record_audit import audit_vehicle_log, check_record
 from gcs.terminal import BadInput
 
 #: the share of the flights that is warm-up (caches, the solver's first builds): RSS growth is
@@ -147,11 +155,6 @@ def warmup_flights(n: int, missions: int = 1) -> int:
 
 def prepare(cfg: SoakConfig) -> list[Any]:
     """The missions loaded and checked (see the module docstring); BadInput otherwise."""
-    from gcs.geo_origin import OriginError, load_for_flight
-    from gcs.mission import MissionError
-    from gcs.plan import plan_report
-    from gcs.record import check_run_dir
-
     if not cfg.missions:
         raise BadInput("error: no mission given")
     if cfg.duration_s is None and cfg.flights is None:
@@ -196,9 +199,6 @@ def run_soak(cfg: SoakConfig, on_flight: Callable[[FlightRow], None] | None = No
     """Fly the soak (see the module docstring) and return its account, also written to
     ``OUT/soak.json``. ``on_flight`` is given each flight's row as it ends. BadInput (nothing
     started) for a refused configuration; RuntimeError when the bundled mock does not start."""
-    from gcs.bundled_mock import bundled_mock
-    from gcs.link.shared import SharedLink
-
     missions = prepare(cfg)
     cfg.out.mkdir(parents=True, exist_ok=True)
     res = SoakResult(config=_config_json(cfg))
@@ -225,9 +225,6 @@ def run_soak(cfg: SoakConfig, on_flight: Callable[[FlightRow], None] | None = No
 def _fly_all(cfg: SoakConfig, missions: list[Any], mock: Any, shared: Any, res: SoakResult,
              on_flight: Callable[[FlightRow], None] | None) -> None:
     """Flights until ``flights`` or ``duration_s`` is reached, soak.json after each."""
-    from gcs.engine import run_mission
-    from gcs.record_audit import check_record
-
     t0 = time.monotonic()
     n = 0
     while (cfg.flights is None or n < cfg.flights) and (
@@ -258,8 +255,6 @@ def _fly_all(cfg: SoakConfig, missions: list[Any], mock: Any, shared: Any, res: 
 
 def _finish(cfg: SoakConfig, missions: list[Any], res: SoakResult) -> None:
     """RSS figures, the vehicle log's audit, the criteria; soak.json with ``finished``."""
-    from gcs.record_audit import audit_vehicle_log
-
     rows = res.flights
     warm = warmup_flights(len(rows), len(missions))
     res.rss = {"station": rss_growth([r.station_rss_kb for r in rows], warm),

@@ -69,6 +69,7 @@ def register(app: typer.Typer) -> None:
 def _soak(missions: list[Path], duration: str | None, flights: int | None, speed: float,
           lockstep: bool, out: Path | None, mock_option: list[str], max_rss_growth: float,
           quiet: bool) -> ExitCode:
+    # lazy: gcs --help loads this module; the soak's library (the engine, CasADi) only runs
     from gcs.bundled_mock import mock_options
     from gcs.record import default_run_dir
     from gcs.soak import FlightRow, SoakConfig, run_soak
