@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -41,21 +43,31 @@ class ArmedFlight:
         return self.arm_wall is not None
 
 
+def tlog_messages(tlog: Path) -> Iterator[Any]:
+    """Every message of ``tlog`` in order (common dialect), up to a torn last record; the
+    file is closed when the iteration ends."""
+    log = mavutil.mavlink_connection(str(tlog), dialect="common")
+    try:
+        while True:
+            try:
+                m = log.recv_match()
+            except Exception:  # a torn last record
+                return
+            if m is None:
+                return
+            yield m
+    finally:
+        log.close()
+
+
 def armed_flight(tlog: Path) -> ArmedFlight:
     """Every finite LOCAL_POSITION_NED of the vehicle (sysid != 255) received while its last
     HEARTBEAT said armed."""
-    log = mavutil.mavlink_connection(str(tlog), dialect="common")
     armed = False
     arm_wall = disarm_wall = None
     ts, walls, ps = [], [], []
     arm_cmds = 0
-    while True:
-        try:
-            m = log.recv_match()
-        except Exception:  # a torn last record
-            break
-        if m is None:
-            break
+    for m in tlog_messages(tlog):
         kind = m.get_type()
         src = m.get_srcSystem()
         if kind == "COMMAND_LONG" and src == GCS_SYSID:
@@ -77,7 +89,6 @@ def armed_flight(tlog: Path) -> ArmedFlight:
                 ts.append(m.time_boot_ms / 1000.0)
                 walls.append(m._timestamp)
                 ps.append((m.y, m.x, -m.z))
-    log.close()
     return ArmedFlight(
         np.asarray(ts), np.asarray(walls), np.asarray(ps).reshape(-1, 3), arm_wall,
         disarm_wall, arm_cmds,

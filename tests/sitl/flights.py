@@ -250,33 +250,23 @@ def _frame_agreement(tlog: Path, origin) -> dict:
     """Horizontal distance between geo_to_enu(origin, GLOBAL_POSITION_INT) and the
     LOCAL_POSITION_NED (as ENU) nearest in time_boot_ms (within PAIR_MS: at most 2 cm of
     motion at the mission's 0.8 m/s), while armed: pairs, median, max (m)."""
-    from pymavlink import mavutil
+    from tlog_flight import tlog_messages
 
     from controller.geodetic import geo_to_enu
 
-    log = mavutil.mavlink_connection(str(tlog), dialect="common")
     glob: dict[int, tuple[float, float]] = {}
     loc: dict[int, tuple[float, float]] = {}
     armed = False
-    try:
-        while True:
-            try:
-                m = log.recv_match()
-            except Exception:  # a torn last record
-                break
-            if m is None:
-                break
-            if m.get_srcSystem() != 1:
-                continue
-            kind = m.get_type()
-            if kind == "HEARTBEAT" and m.get_srcComponent() == 1:
-                armed = bool(m.base_mode & 128)
-            elif armed and kind == "GLOBAL_POSITION_INT":
-                glob[m.time_boot_ms] = (m.lat / 1e7, m.lon / 1e7)
-            elif armed and kind == "LOCAL_POSITION_NED":
-                loc[m.time_boot_ms] = (m.y, m.x)  # NED -> ENU (east, north)
-    finally:
-        log.close()
+    for m in tlog_messages(tlog):
+        if m.get_srcSystem() != 1:
+            continue
+        kind = m.get_type()
+        if kind == "HEARTBEAT" and m.get_srcComponent() == 1:
+            armed = bool(m.base_mode & 128)
+        elif armed and kind == "GLOBAL_POSITION_INT":
+            glob[m.time_boot_ms] = (m.lat / 1e7, m.lon / 1e7)
+        elif armed and kind == "LOCAL_POSITION_NED":
+            loc[m.time_boot_ms] = (m.y, m.x)  # NED -> ENU (east, north)
     d = []
     lt = np.asarray(sorted(loc))
     for t in sorted(glob):  # the LOCAL_POSITION_NED nearest in time, within PAIR_MS

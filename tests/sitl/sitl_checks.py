@@ -26,7 +26,7 @@ from pymavlink import mavutil  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests" / "integration"))
-from tlog_flight import armed_flight, sphere_or_cylinder_clearance  # noqa: E402
+from tlog_flight import armed_flight, sphere_or_cylinder_clearance, tlog_messages  # noqa: E402
 
 from controller.frames import body_ned_setpoint_to_command  # noqa: E402
 
@@ -58,34 +58,24 @@ def record(figures: dict) -> None:
 def check_tlog(tlog: Path, u_max: np.ndarray, obstacles: list, sysid: int = 1) -> dict:
     """The checks of the module docstring on ``tlog`` for vehicle ``sysid``; returns figures
     (setpoints, max |u| per axis, min clearance per obstacle, armed samples)."""
-    log = mavutil.mavlink_connection(str(tlog), dialect="common")
     n_sp, max_u = 0, np.zeros(4)
     last_hb = last_ess = None
-    try:
-        while True:
-            try:
-                m = log.recv_match()
-            except Exception:  # a torn last record
-                break
-            if m is None:
-                break
-            kind, src = m.get_type(), m.get_srcSystem()
-            if kind == "SET_POSITION_TARGET_LOCAL_NED" and src == 255:
-                if m.target_system != sysid:
-                    continue
-                assert m.coordinate_frame == BODY_NED, f"setpoint frame {m.coordinate_frame}"
-                assert m.type_mask == VEL_YAWRATE_MASK, f"setpoint type_mask {m.type_mask}"
-                u = body_ned_setpoint_to_command(m.vx, m.vy, m.vz, m.yaw_rate)
-                assert np.all(np.isfinite(u))
-                assert np.all(np.abs(u) <= u_max * (1 + 1e-6)), f"setpoint {u} over {u_max}"
-                n_sp += 1
-                max_u = np.maximum(max_u, np.abs(u))
-            elif src == sysid and kind == "HEARTBEAT" and m.get_srcComponent() == 1:
-                last_hb = m
-            elif src == sysid and kind == "EXTENDED_SYS_STATE":
-                last_ess = m
-    finally:
-        log.close()
+    for m in tlog_messages(tlog):
+        kind, src = m.get_type(), m.get_srcSystem()
+        if kind == "SET_POSITION_TARGET_LOCAL_NED" and src == 255:
+            if m.target_system != sysid:
+                continue
+            assert m.coordinate_frame == BODY_NED, f"setpoint frame {m.coordinate_frame}"
+            assert m.type_mask == VEL_YAWRATE_MASK, f"setpoint type_mask {m.type_mask}"
+            u = body_ned_setpoint_to_command(m.vx, m.vy, m.vz, m.yaw_rate)
+            assert np.all(np.isfinite(u))
+            assert np.all(np.abs(u) <= u_max * (1 + 1e-6)), f"setpoint {u} over {u_max}"
+            n_sp += 1
+            max_u = np.maximum(max_u, np.abs(u))
+        elif src == sysid and kind == "HEARTBEAT" and m.get_srcComponent() == 1:
+            last_hb = m
+        elif src == sysid and kind == "EXTENDED_SYS_STATE":
+            last_ess = m
     assert n_sp > 0, "no setpoints in the tlog"
     assert last_hb is not None and not last_hb.base_mode & 128, "the vehicle ended armed"
     assert last_ess is not None and last_ess.landed_state == 1, "the vehicle ended not landed"
