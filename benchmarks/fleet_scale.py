@@ -19,17 +19,21 @@ the station's compute; the cross-vehicle term is on, as in any fleet), flies it 
 
 A benchmark, not a test: it asserts nothing; the figures and the machine go to docs/fleet.md.
 Run it on a quiet machine (not under ``nice``: the figures are real-time ones) or read the
-load average beside each figure. Every process it starts it ends (the ``gcs run`` child by
-its own handle; the station ends its mocks); every wait has a timeout.
+load average beside each figure. Every process it starts it ends: the ``gcs run`` child by
+its own handle (the station ends its mocks); a run past ``--timeout`` is terminated, and its
+mocks, which a terminated station leaves running, are ended by their process ids, read from
+/proc before; every wait has a timeout.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import platform
+import signal
 import subprocess
 import sys
 import tempfile
@@ -88,6 +92,15 @@ def vehicle_figures(vdir: Path, summary: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def _children(pid: int) -> list[int]:
+    """The process ids of ``pid``'s children (Linux /proc)."""
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        with contextlib.suppress(OSError):
+            out += [int(c) for c in (task / "children").read_text().split()]
+    return out
+
+
 def run_one(n: int, speed: float, laps: int, work: Path, timeout_s: float) -> dict[str, Any]:
     """Fly the ``n``-vehicle fleet once; its figures."""
     fleet = work / f"bench{n}.toml"
@@ -101,8 +114,12 @@ def run_one(n: int, speed: float, laps: int, work: Path, timeout_s: float) -> di
     try:
         _, err = proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
+        mocks = _children(proc.pid)  # a terminated station leaves its mocks running
         proc.terminate()
         _, err = proc.communicate(timeout=30)
+        for pid in mocks:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGTERM)
     wall = time.monotonic() - t0
     load1 = os.getloadavg()[0]
     if not (out / "summary.json").is_file():  # timed out or crashed: what there is
