@@ -6,7 +6,10 @@ directory alone on stdout)."""
 from __future__ import annotations
 
 import contextlib
+import signal
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -25,6 +28,35 @@ if TYPE_CHECKING:
 
 #: sitl-mock options a fleet sets for each vehicle itself (not via --mock-option).
 PER_VEHICLE_MOCK_OPTIONS = FLEET_MOCK_OPTIONS
+
+
+class FleetInterrupted(RuntimeError):
+    """SIGTERM or Ctrl-C during a headless fleet run: the run ends as a failed one does
+    (:func:`gcs.fleet.run.run_fleet`: every vehicle aborts, Hold then land; the records are
+    written and the bundled mocks stopped)."""
+
+
+@contextlib.contextmanager
+def _abort_on_signals() -> Iterator[None]:
+    """SIGTERM and SIGINT raise :class:`FleetInterrupted` in the main thread (once: a second
+    signal must not break the landing under way); the old handlers are restored after.
+    Outside the main thread, where signals cannot be set, nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired: list[int] = []
+
+    def handler(sig: int, _frame: Any) -> None:
+        if not fired:
+            fired.append(sig)
+            raise FleetInterrupted(f"{signal.Signals(sig).name}: the fleet aborts (Hold, land)")
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 @dataclass(frozen=True)
@@ -132,6 +164,7 @@ def _fly(fleet: Fleet, run_dir: Path, req: FleetRequest, console: Console) -> Fl
             stack.enter_context(serving(req.web, fleet_sources(lambda: box.get("flight")),
                                         title=fleet.name, separation_m=fleet.min_separation,
                                         say=lambda line: echo(line, err=True)))
+        stack.enter_context(_abort_on_signals())
         # fleet_run.run_fleet looked up when called: the tests' stand-in for a flight
         return fleet_run.run_fleet(fleet, run_dir, time_scale=req.speed,
                                    mock_options=req.mock_options, on_event=on_event,

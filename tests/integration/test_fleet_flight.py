@@ -182,3 +182,59 @@ def test_a_fleet_in_lockstep_flies_the_same_twice(tmp_path: Path) -> None:
         assert compare_flights(runs[0].run_dir / v.name, runs[1].run_dir / v.name) == []
     assert runs[0].summary["pairs"] == runs[1].summary["pairs"]
     assert runs[0].summary["clock"] == "lockstep" and runs[0].summary["lockstep_steps"] > 100
+
+
+def test_sigterm_lands_the_fleet_and_stops_its_mocks(tmp_path: Path) -> None:
+    """`gcs run FLEET --headless --lockstep` sent SIGTERM mid-mission: every vehicle lands
+    and disarms (its own tlog), the run is recorded as not completed with the signal named,
+    the command exits 1, and no bundled mock it started is left running."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs.cli", "run", str(ROOT / "fleets" / "swap.toml"),
+         "--headless", "--lockstep", "--quiet", "--out", str(out)],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        ctl = out / "a" / "control.csv"
+        while time.monotonic() < deadline:
+            assert proc.poll() is None, proc.communicate()[1][-2000:]
+            if ctl.exists() and len(ctl.read_text().splitlines()) > 50:
+                break
+            time.sleep(0.05)
+        else:
+            raise AssertionError("the fleet never tracked")
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=20)
+    assert proc.returncode == 1, err[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["result"] != "completed" and "SIGTERM" in summary["reason"], summary["reason"]
+    for name, sysid in (("a", 1), ("b", 2)):
+        log = mavutil.mavlink_connection(str(out / name / "telemetry.tlog"), dialect="common")
+        last = None
+        while (m := log.recv_match(type="HEARTBEAT")) is not None:
+            if m.get_srcSystem() == sysid:
+                last = m
+        log.close()
+        assert last is not None and not last.base_mode & 128, f"{name} ended armed"
+    left = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            cmd = (Path("/proc") / pid / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        if "sitl_mock" in cmd and str(out) in cmd:
+            left.append(int(pid))
+    assert left == [], f"mocks left running: {left}"
