@@ -28,6 +28,7 @@ DOES = {
     "logs": "log",
     "serve": "read-only",
     "mission": "mission",
+    "soak": "back to back",
 }
 
 

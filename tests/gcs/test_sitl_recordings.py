@@ -129,6 +129,16 @@ def test_plant_preset_reproduces_the_recorded_velocity(preset: str, name: str) -
     assert max(nrmse.values()) <= bound, (preset, name, nrmse)
 
 
+#: (command, param1, result) the station sends since a recording was made, each with the real
+#: autopilot's answer as measured on SITL (its own tlog): ArduCopter SITL 90700977c553
+#: ACCEPTED SET_MESSAGE_INTERVAL for GLOBAL_POSITION_INT (33) in `make test-sitl`'s
+#: arducopter_geo flight of 2026-12-25 (docs/sitl.md, "Measured again").
+SENT_SINCE_THE_RECORDING: dict[str, set[tuple[int, int, int]]] = {
+    "px4": set(),
+    "ardupilot": {(511, 33, 0)},
+}
+
+
 @pytest.mark.integration
 @pytest.mark.parametrize(("autopilot", "name", "options"), [
     ("px4", "px4_circle", {"plant": "px4"}),
@@ -152,4 +162,4 @@ def test_mock_dialect_says_what_the_autopilot_said(lockstep_flight, autopilot: s
     assert mock.modes == real.modes
     assert mock.landed == real.landed
     assert mock.armed_modes == real.armed_modes
-    assert set(mock.acks) == set(real.acks)
+    assert set(mock.acks) == set(real.acks) | SENT_SINCE_THE_RECORDING[autopilot]
