@@ -21,13 +21,25 @@ the soak (``stopped``; nothing was armed, and the next flights would be refused 
 is started with ``--battery-swap`` and ``--carry-home``: at every disarm it has a full battery
 (it lasts about 20 min of armed flight) and stands on home again, as an operator leaves it
 between flights, so a flight that landed elsewhere (a failsafe, an abort) does not move the
-next one's start. Every mission must fly the same
-``[vehicle]`` (the one mock flies it); a mission refused by its plan, an
-unwritable ``OUT`` or a bad mock option is :class:`gcs.terminal.BadInput` before anything starts.
+next one's start.
+
+Between two flights, and once before the first, the station's memory is settled
+(:func:`settle_memory`): a full garbage collection, whose survivors are then frozen
+(``gc.freeze``) until the next one. A flight's objects (its session, its solver with the C
+workspace behind it, its record's buffers) hold one another in reference cycles, which only a
+collection frees, and the interpreter's thresholds count objects, not the memory behind them:
+unsettled, they would stay for tens of flights and then be freed during a later flight, in one
+pause of the control loop. The RSS is sampled after the settling; :func:`run_soak` unfreezes
+at its end.
+
+Every mission must fly the same ``[vehicle]`` (the one mock flies it); a mission refused by its
+plan, an unwritable ``OUT`` or a bad mock option is :class:`gcs.terminal.BadInput` before
+anything starts.
 """
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -77,8 +89,9 @@ class FlightRow:
     """One flight of the soak: its number, mission, run directory (relative to OUT), result
     and reason, within limits, missed control periods, tracking time (s of vehicle time, the
     summary's ``duration_s``), wall time (s, from the session's creation to the record's
-    check), the record's problems (empty: complete), and RSS (kB) of the station and the mock
-    after it."""
+    check), the record's problems (empty: complete), RSS (kB) of the station and the mock
+    after it, and ``settle_ms`` (wall ms) the station's memory settling after it
+    (:func:`settle_memory`) took."""
 
     n: int
     mission: str
@@ -92,6 +105,7 @@ class FlightRow:
     record_problems: list[str]
     station_rss_kb: int | None
     mock_rss_kb: int | None
+    settle_ms: float = 0.0
 
 
 @dataclass
@@ -121,6 +135,19 @@ class SoakResult:
         d = asdict(self)
         d["passed"] = self.passed
         return d
+
+
+def settle_memory() -> float:
+    """Settle this process's memory between two flights: unfreeze, collect every generation,
+    freeze the survivors (``gc.freeze``), so that the garbage of the flight just ended (reference
+    cycles) is freed now and the next flight's collections do not traverse the objects that
+    outlive flights. Returns the wall time it took (ms). Call it only where no control loop
+    runs; undo with ``gc.unfreeze()``."""
+    t0 = time.perf_counter()
+    gc.unfreeze()
+    gc.collect()
+    gc.freeze()
+    return (time.perf_counter() - t0) * 1000.0
 
 
 def rss_kb(pid: int) -> int | None:
@@ -215,8 +242,10 @@ def run_soak(cfg: SoakConfig, on_flight: Callable[[FlightRow], None] | None = No
                       max_wall_s=max_wall) as mock:
         shared = SharedLink(mock.gcs_url, time_scale=cfg.speed, lockstep=cfg.lockstep)
         try:
+            settle_memory()  # the start-up's garbage, and the start-up's objects frozen
             _fly_all(cfg, missions, mock, shared, res, on_flight)
         finally:
+            gc.unfreeze()
             shared.close()
     _finish(cfg, missions, res)
     return res
@@ -236,13 +265,15 @@ def _fly_all(cfg: SoakConfig, missions: list[Any], mock: Any, shared: Any, res: 
         r = run_mission(m, mock.gcs_url, cfg.out / rel, time_scale=cfg.speed, plan=plan,
                         lockstep=cfg.lockstep, link_factory=shared.factory)
         check = check_record(cfg.out / rel)
+        wall_s = time.monotonic() - t_f
+        settle_ms = settle_memory()
         s = r.summary or {}
         row = FlightRow(
             n=n, mission=m.name, run_dir=rel, result=str(r.result), reason=r.reason,
             within_limits=bool(r.within_limits), missed_periods=int(s.get("missed_periods") or 0),
-            tracking_s=float(s.get("duration_s") or 0.0), wall_s=time.monotonic() - t_f,
+            tracking_s=float(s.get("duration_s") or 0.0), wall_s=wall_s,
             record_problems=list(check.problems), station_rss_kb=rss_kb(os.getpid()),
-            mock_rss_kb=rss_kb(mock.pid))
+            mock_rss_kb=rss_kb(mock.pid), settle_ms=round(settle_ms, 2))
         res.flights.append(row)
         res.wall_s = time.monotonic() - t0
         write_json(cfg.out, res)

@@ -7,6 +7,7 @@ Refusals (exit 2, one line, nothing started) are checked without flying."""
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import signal
@@ -16,7 +17,9 @@ from pathlib import Path
 
 import pytest
 
+from gcs.engine.session import FlightSession
 from gcs.record_audit import check_record
+from gcs.soak import FlightRow, SoakConfig, run_soak
 
 ROOT = Path(__file__).resolve().parents[2]
 #: flights of the short soak: hover and the paper mission in turn (about 2 min of CPU)
@@ -113,3 +116,32 @@ def test_missions_of_another_vehicle_are_refused(tmp_path: Path) -> None:
     proc = _gcs("soak", "missions/hover.toml", str(other), "--flights", "2", "--out",
                 str(tmp_path / "s"), timeout=120.0)
     assert proc.returncode == 2 and "[vehicle] differs" in proc.stderr
+
+
+def _sessions() -> int:
+    """FlightSession objects this process holds, uncollected garbage included (gc.get_objects
+    lists every tracked object that has not been freed, reachable or not)."""
+    return sum(isinstance(o, FlightSession) for o in gc.get_objects())
+
+
+def test_each_flight_is_freed_before_the_next_one(tmp_path: Path) -> None:
+    """A flight's objects (its session, its solver and the C workspace behind it, its record's
+    buffers) hold one another in reference cycles. Left to the interpreter's thresholds, which
+    count objects and not the megabytes behind them, they stayed as garbage for tens of flights
+    (the station's RSS rose by a fifth in the 30-minute soak) and were freed in the middle of a
+    later flight, in one pause. The soak settles the memory between flights
+    (gcs.soak.settle_memory): when a flight's row is handed over, its session is gone, and after
+    the soak nothing is left frozen."""
+    gc.collect()
+    before = _sessions()
+    seen: list[int] = []
+
+    def after(_row: FlightRow) -> None:
+        seen.append(_sessions())
+
+    res = run_soak(SoakConfig(missions=(ROOT / "missions" / "hover.toml",), out=tmp_path / "s",
+                              flights=2, lockstep=True), on_flight=after)
+    assert [(f.result, f.within_limits) for f in res.flights] == [("completed", True)] * 2
+    assert seen == [before, before]
+    assert all(f.settle_ms > 0.0 for f in res.flights)
+    assert gc.get_freeze_count() == 0
