@@ -87,6 +87,7 @@ class DisturbanceObserver:
             raise ValueError("min_dt must be < max_dt")
         self._S = np.asarray(self.model.S, float)
         self._SinvF = np.linalg.solve(self._S, np.asarray(self.model.F, float))
+        self._phi_cache: tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
         self.w_hat = np.asarray(self.w_hat, float).reshape(3).copy()
 
     @property
@@ -108,10 +109,22 @@ class DisturbanceObserver:
         """Body velocities (4,) dt s after ``v_b`` (4,) at heading ``psi`` (rad, held) under
         input ``u`` and wind ``w_enu`` (default: the estimate): the exact solution above."""
         w = self.w_hat if w_enu is None else np.asarray(w_enu, float)
+        Phi, phi_sinvf, eye_phi = self._transition(dt)
+        w4_b = rotation(float(psi)).T @ np.array([w[0], w[1], w[2], 0.0])
+        return Phi @ v_b + phi_sinvf @ u + eye_phi @ w4_b
+
+    def _transition(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``Phi = expm(S dt)``, ``(Phi - I) S^-1 F`` and ``I - Phi`` for an interval of
+        ``dt`` s, kept for the last ``dt`` seen: telemetry comes at a steady rate, so most
+        updates reuse them (the same arrays, so the same floats, as computing them anew)."""
+        cached = self._phi_cache
+        if cached is not None and cached[0] == dt:
+            return cached[1]
         Phi = expm(self._S * dt)
         eye = np.eye(NU)
-        w4_b = rotation(float(psi)).T @ np.array([w[0], w[1], w[2], 0.0])
-        return Phi @ v_b + (Phi - eye) @ self._SinvF @ u + (eye - Phi) @ w4_b
+        out = (Phi, (Phi - eye) @ self._SinvF, eye - Phi)
+        self._phi_cache = (dt, out)
+        return out
 
     def update(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """New measurement ``x`` (8,) at ``t`` (s); ``u`` (4,) applied since the last one."""
@@ -130,8 +143,7 @@ class DisturbanceObserver:
         # the wind is rotated into the body frame at the interval's mid heading
         psi_mid = float(x0[3]) + 0.5 * math.remainder(float(x[3] - x0[3]), 2 * math.pi)
         r = x[4:8] - self.predict(x0[4:8], psi_mid, u, dt)
-        Phi = expm(self._S * dt)
-        corr_b = np.linalg.solve(np.eye(NU) - Phi, r)
+        corr_b = np.linalg.solve(self._transition(dt)[2], r)
         corr = (rotation(psi_mid) @ corr_b)[0:3]
         n = float(np.linalg.norm(corr))
         if n > self.innovation_max:

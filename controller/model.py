@@ -150,35 +150,52 @@ def rk4_step(
     its CPU; tests/controller/test_model_frames.py holds it to the matrix form of ``dynamics``.
     """
     h = dt / substeps
-    S = model.S.tolist()
+    hh = 0.5 * h
+    h6 = h / 6.0
+    (s00, s01, s02, s03), (s10, s11, s12, s13), (s20, s21, s22, s23), (s30, s31, s32, s33) = (
+        model.S.tolist()
+    )
     b = (model.F @ np.asarray(u, dtype=float)).tolist()  # F u, held over the step
     if accel_disturbance is not None:
         b = [bi + float(di) for bi, di in zip(b, accel_disturbance, strict=True)]
-    (s0, s1, s2, s3) = S
     b0, b1, b2, b3 = b
+    cos, sin = math.cos, math.sin
 
-    def f(p: list[float]) -> list[float]:
-        c, s = math.cos(p[3]), math.sin(p[3])
-        v0, v1, v2, v3 = p[4], p[5], p[6], p[7]
-        return [
+    def f(psi: float, v0: float, v1: float, v2: float, v3: float) -> tuple[float, ...]:
+        # x_dot but for its position rows 2, 3 (= v2, v3): f reads no position
+        c, s = cos(psi), sin(psi)
+        return (
             c * v0 - s * v1,
             s * v0 + c * v1,
-            v2,
-            v3,
-            s0[0] * v0 + s0[1] * v1 + s0[2] * v2 + s0[3] * v3 + b0,
-            s1[0] * v0 + s1[1] * v1 + s1[2] * v2 + s1[3] * v3 + b1,
-            s2[0] * v0 + s2[1] * v1 + s2[2] * v2 + s2[3] * v3 + b2,
-            s3[0] * v0 + s3[1] * v1 + s3[2] * v2 + s3[3] * v3 + b3,
-        ]
+            s00 * v0 + s01 * v1 + s02 * v2 + s03 * v3 + b0,
+            s10 * v0 + s11 * v1 + s12 * v2 + s13 * v3 + b1,
+            s20 * v0 + s21 * v1 + s22 * v2 + s23 * v3 + b2,
+            s30 * v0 + s31 * v1 + s32 * v2 + s33 * v3 + b3,
+        )
 
-    y = [float(v) for v in np.asarray(x, dtype=float).reshape(NX)]
+    # unrolled over the 8 states, the same operations in the same order as the textbook
+    # y + h/6 (k1 + 2 k2 + 2 k3 + k4): the same floats as the list form, in a third of the time
+    y0, y1, y2, y3, y4, y5, y6, y7 = np.asarray(x, dtype=float).reshape(NX).tolist()
     for _ in range(substeps):
-        k1 = f(y)
-        k2 = f([yi + 0.5 * h * ki for yi, ki in zip(y, k1, strict=True)])
-        k3 = f([yi + 0.5 * h * ki for yi, ki in zip(y, k2, strict=True)])
-        k4 = f([yi + h * ki for yi, ki in zip(y, k3, strict=True)])
-        y = [
-            yi + (h / 6.0) * (a + 2.0 * b_ + 2.0 * c_ + d_)
-            for yi, a, b_, c_, d_ in zip(y, k1, k2, k3, k4, strict=True)
-        ]
-    return np.array(y)
+        p0, p1, a4, a5, a6, a7 = f(y3, y4, y5, y6, y7)
+        a2, a3 = y6, y7
+        q0, q1, c4, c5, c6, c7 = f(y3 + hh * a3, y4 + hh * a4, y5 + hh * a5, y6 + hh * a6,
+                                   y7 + hh * a7)
+        c2, c3 = y6 + hh * a6, y7 + hh * a7
+        r0, r1, d4, d5, d6, d7 = f(y3 + hh * c3, y4 + hh * c4, y5 + hh * c5, y6 + hh * c6,
+                                   y7 + hh * c7)
+        d2, d3 = y6 + hh * c6, y7 + hh * c7
+        w0, w1, e4, e5, e6, e7 = f(y3 + h * d3, y4 + h * d4, y5 + h * d5, y6 + h * d6,
+                                   y7 + h * d7)
+        e2, e3 = y6 + h * d6, y7 + h * d7
+        y0, y1, y2, y3, y4, y5, y6, y7 = (
+            y0 + h6 * (p0 + 2.0 * q0 + 2.0 * r0 + w0),
+            y1 + h6 * (p1 + 2.0 * q1 + 2.0 * r1 + w1),
+            y2 + h6 * (a2 + 2.0 * c2 + 2.0 * d2 + e2),
+            y3 + h6 * (a3 + 2.0 * c3 + 2.0 * d3 + e3),
+            y4 + h6 * (a4 + 2.0 * c4 + 2.0 * d4 + e4),
+            y5 + h6 * (a5 + 2.0 * c5 + 2.0 * d5 + e5),
+            y6 + h6 * (a6 + 2.0 * c6 + 2.0 * d6 + e6),
+            y7 + h6 * (a7 + 2.0 * c7 + 2.0 * d7 + e7),
+        )
+    return np.array([y0, y1, y2, y3, y4, y5, y6, y7])

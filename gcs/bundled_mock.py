@@ -59,6 +59,8 @@ def mock_options(items: list[str]) -> dict[str, Any]:
     naming the option and the reason (bad syntax, an unknown option, a bad value, an option
     the station sets itself)."""
     opts = parse_mock_options(items)
+    if not opts:  # nothing to check: no need to load the mock's own parser (its whole vehicle)
+        return opts
     for key in opts:
         if key in STATION_OPTIONS:
             raise ValueError(f"--mock-option {key}: set by {STATION_OPTIONS[key]}, not here")

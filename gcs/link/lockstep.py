@@ -218,7 +218,10 @@ class LockstepGroup:
         with self._cond:
             epoch = self._epoch
             self._waiting.append(float(target_ms))
-            self._cond.notify_all()
+            # no wake-up of the others here: the participant whose arrival completes the set
+            # steps the group itself (below), and enter/leave wake the waiters when the count
+            # of participants changes; waking every waiter on every arrival cost each step
+            # N - 1 thread switches for nothing (a fleet's GIL ping-pong, #25)
             while self._epoch == epoch:
                 if len(self._waiting) >= max(self._active, 1):
                     self._step(min(self._waiting))
