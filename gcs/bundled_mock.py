@@ -87,7 +87,25 @@ def bundled_mock(
     """Start the bundled sitl-mock on free loopback ports (``sitl_mock.launcher.running_mock``)
     flying the mission's vehicle; stop it on exit. ``max_wall_s``: the mock exits by itself
     after that long (a safety net should this process be killed before it can stop it)."""
-    from sitl_mock.launcher import running_mock  # lazy: as in mock_options
+    with started_bundled(
+        spawn_bundled(mission, speed, signing_key, log_dir, options, max_wall_s)
+    ) as mock:
+        yield mock
+
+
+def spawn_bundled(
+    mission: Path,
+    speed: float,
+    signing_key: Path | None = None,
+    log_dir: Path | None = None,
+    options: dict[str, Any] | None = None,
+    max_wall_s: float | None = None,
+) -> SpawnedMock:
+    """Start the bundled mock's process (arguments as :func:`bundled_mock`) and return at
+    once, while it starts: the caller goes on with its own start-up and then enters
+    :func:`started_bundled`, which waits for it and stops it on exit (the caller stops it
+    with :meth:`SpawnedMock.stop` should it never get there)."""
+    from sitl_mock.launcher import spawn_mock  # lazy: as in mock_options
 
     opts: dict[str, Any] = {"speed": f"{speed:g}", "mission": str(mission)}
     if max_wall_s is not None:
@@ -98,5 +116,32 @@ def bundled_mock(
         log_dir.mkdir(parents=True, exist_ok=True)
         opts["log"] = str(log_dir)
     opts.update(options or {})
-    with running_mock(**opts) as handle:
-        yield BundledMock(handle.api_url, handle.gcs_url, handle.pid, log_dir)
+    return SpawnedMock(spawn_mock(**opts), log_dir)
+
+
+@dataclass
+class SpawnedMock:
+    """A bundled mock whose process is starting (:func:`spawn_bundled`); ``handle`` is the
+    launcher's ``MockHandle``."""
+
+    handle: Any
+    log_dir: Path | None
+
+    def stop(self) -> None:
+        """Stop the process (SIGTERM, then SIGKILL) and release the handle."""
+        from sitl_mock.launcher import stop_mock  # lazy: as in mock_options
+
+        stop_mock(self.handle)
+
+
+@contextlib.contextmanager
+def started_bundled(spawned: SpawnedMock) -> Iterator[BundledMock]:
+    """Wait for a :func:`spawn_bundled` mock's first HEARTBEAT (RuntimeError, with the tail
+    of its stderr, if it exits or stays silent), yield it, stop it on exit (also when the
+    wait failed)."""
+    try:
+        h = spawned.handle
+        h.wait_started()
+        yield BundledMock(h.api_url, h.gcs_url, h.pid, spawned.log_dir)
+    finally:
+        spawned.stop()

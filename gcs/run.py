@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gcs.bundled_mock import mock_options
+from gcs.bundled_mock import SpawnedMock, mock_options, spawn_bundled
 from gcs.fleet import is_fleet_document
 from gcs.geo_origin import OriginError, load_for_flight, vehicle_source
 from gcs.link import LinkError, load_signing_key
@@ -75,11 +75,33 @@ def run(req: RunRequest) -> int:
     if not req.headless:
         return _open_station(req, m)
     flight = prepare_headless(req, m)
-    # lazy: the engine (~1 s) only for a headless flight, once its checks have passed: refused
-    # input exits 2 without it
-    from gcs.run_console import fly_on_console
+    # the bundled mock's process starts now, once every check has passed, and starts up (its
+    # imports) on the other core while this process loads the engine below
+    spawned = None if req.connect is not None else _spawn_mock(flight, req)
+    try:
+        # lazy: the engine (~1 s) only for a headless flight, once its checks have passed:
+        # refused input exits 2 without it
+        from gcs.run_console import fly_on_console
 
-    return fly_on_console(flight, req)
+        return fly_on_console(flight, req, spawned)
+    finally:
+        if spawned is not None:  # stopped already when the flight ended; idempotent
+            spawned.stop()
+
+
+def _spawn_mock(flight: HeadlessFlight, req: RunRequest) -> SpawnedMock:
+    """Start the bundled mock's process for ``flight`` (it exits by itself well after the
+    planned flight should this process be killed)."""
+    m = flight.mission
+    flight_s = m.plan.track_duration_s + m.plan.hold_s + 180.0
+    return spawn_bundled(
+        req.mission.resolve(),
+        req.speed,
+        req.signing_key,
+        flight.run_dir / "mock",
+        flight.mock_opts,
+        max_wall_s=max(300.0, 3.0 * flight_s / req.speed),
+    )
 
 
 def _load(req: RunRequest) -> Mission:

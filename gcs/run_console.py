@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-from gcs.bundled_mock import bundled_mock
+from gcs.bundled_mock import SpawnedMock, spawn_bundled, started_bundled
 from gcs.engine import FlightSession, RunResult, SessionEvent, run_mission
 from gcs.events import EventKind
 from gcs.link import LockstepMismatch
@@ -91,14 +91,17 @@ class _Worker:
         self.session = session
 
 
-def fly_on_console(flight: HeadlessFlight, req: RunRequest) -> ExitCode:
+def fly_on_console(flight: HeadlessFlight, req: RunRequest,
+                   spawned: SpawnedMock | None = None) -> ExitCode:
     """Fly ``flight`` headless with the console log (``req.quiet``: none); OK only when it
     completed within its limits, FAILED when it aborted, failed or the bundled mock did not
-    start, BAD_INPUT when the vehicle refused lockstep at connect (nothing armed)."""
+    start, BAD_INPUT when the vehicle refused lockstep at connect (nothing armed).
+    ``spawned``: the bundled mock, its process already started (:func:`gcs.run.run`), else
+    started here (without ``req.connect``)."""
     console = Console(stderr=True, quiet=req.quiet, soft_wrap=True)  # the terminal wraps
     worker = _Worker(flight, req, console)
     with contextlib.ExitStack() as stack:
-        url = _vehicle(stack, flight, req, console)
+        url = _vehicle(stack, flight, req, console, spawned)
         if url is None:
             echo(flight.run_dir)
             return ExitCode.FAILED
@@ -130,17 +133,18 @@ def fly_on_console(flight: HeadlessFlight, req: RunRequest) -> ExitCode:
 
 
 def _vehicle(stack: contextlib.ExitStack, flight: HeadlessFlight, req: RunRequest,
-             console: Console) -> str | None:
-    """The URL the station connects to: ``req.connect``, or the bundled mock's, started on
-    ``stack`` (None, said on ``console``, when it did not start)."""
+             console: Console, spawned: SpawnedMock | None) -> str | None:
+    """The URL the station connects to: ``req.connect``, or the bundled mock's (``spawned``,
+    or started here), awaited and stopped on ``stack`` (None, said on ``console``, when it
+    did not start)."""
     if req.connect is not None:
         return req.connect
     m = flight.mission
     try:
-        # exits by itself well after the planned flight if we are killed
-        flight_s = m.plan.track_duration_s + m.plan.hold_s + 180.0
-        mock = stack.enter_context(
-            bundled_mock(
+        if spawned is None:
+            # exits by itself well after the planned flight if we are killed
+            flight_s = m.plan.track_duration_s + m.plan.hold_s + 180.0
+            spawned = spawn_bundled(
                 req.mission.resolve(),
                 req.speed,
                 req.signing_key,
@@ -148,7 +152,7 @@ def _vehicle(stack: contextlib.ExitStack, flight: HeadlessFlight, req: RunReques
                 flight.mock_opts,
                 max_wall_s=max(300.0, 3.0 * flight_s / req.speed),
             )
-        )
+        mock = stack.enter_context(started_bundled(spawned))
     except RuntimeError as exc:
         console.print(f"error: bundled sitl-mock did not start: {exc}", style="bold red")
         return None

@@ -31,7 +31,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavcommon.signing import load_signing_key
 
-__all__ = ["MockHandle", "MockStartError", "check_options", "free_udp_ports", "running_mock"]
+__all__ = [
+    "MockHandle", "MockStartError", "check_options", "free_udp_ports", "running_mock",
+    "spawn_mock", "stop_mock",
+]
 
 
 class MockStartError(RuntimeError):
@@ -70,6 +73,35 @@ class MockHandle:
     log_dir: Path | None
     args: list[str] = field(default_factory=list)
     stderr_file: Any = None
+    #: the signing key the mock's frames carry (None: unsigned)
+    key: bytes | None = None
+    #: the socket on ``gcs_port`` that :meth:`wait_started` reads the first HEARTBEAT from
+    hb_sock: socket.socket | None = None
+
+    def wait_started(self, timeout: float = 15.0, stop_timeout: float = 5.0) -> None:
+        """Wait (at most ``timeout`` wall s) for the process's first HEARTBEAT on its GCS
+        link. MockStartError, with the tail of its stderr, if it exits or stays silent (the
+        process is stopped then)."""
+        sock, self.hb_sock = self.hb_sock, None
+        if sock is None:
+            return
+        try:
+            _wait_heartbeat(sock, self.process, timeout, self.key)
+        except MockStartError as exc:
+            self.stop(stop_timeout)
+            raise MockStartError(f"{exc}\n--- sitl-mock stderr ---\n{self.read_stderr()[-2000:]}"
+                                 ) from None
+        finally:
+            sock.close()
+
+    def close(self) -> None:
+        """Release what the handle holds (its stderr file, the start-up socket); after
+        :meth:`stop`."""
+        if self.hb_sock is not None:
+            self.hb_sock.close()
+            self.hb_sock = None
+        if self.stderr_file is not None:
+            self.stderr_file.close()
 
     def read_stderr(self) -> str:
         """What the process wrote to stderr so far (start-up line, internal errors)."""
@@ -134,30 +166,27 @@ def _option_args(options: dict[str, Any]) -> list[str]:
     return args
 
 
-def _wait_heartbeat(port: int, proc: subprocess.Popen, timeout: float, key: bytes | None) -> None:
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind(("127.0.0.1", port))
-        sock.settimeout(0.2)
-        parser = mavlink.MAVLink(None)
-        parser.robust_parsing = True
-        if key is not None:
-            parser.signing.secret_key = key
-            parser.signing.allow_unsigned_callback = lambda _m, _i: True
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if proc.poll() is not None:
-                raise MockStartError(f"sitl-mock exited with code {proc.returncode} at start-up")
-            try:
-                data, _ = sock.recvfrom(65535)
-            except TimeoutError:
-                continue
-            for m in parser.parse_buffer(data) or []:
-                if m.get_type() == "HEARTBEAT":
-                    return
-        raise MockStartError(f"no HEARTBEAT from sitl-mock on port {port} within {timeout} s")
-    finally:
-        sock.close()
+def _wait_heartbeat(sock: socket.socket, proc: subprocess.Popen, timeout: float,
+                    key: bytes | None) -> None:
+    sock.settimeout(0.2)
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    if key is not None:
+        parser.signing.secret_key = key
+        parser.signing.allow_unsigned_callback = lambda _m, _i: True
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise MockStartError(f"sitl-mock exited with code {proc.returncode} at start-up")
+        try:
+            data, _ = sock.recvfrom(65535)
+        except TimeoutError:
+            continue
+        for m in parser.parse_buffer(data) or []:
+            if m.get_type() == "HEARTBEAT":
+                return
+    raise MockStartError(
+        f"no HEARTBEAT from sitl-mock on port {sock.getsockname()[1]} within {timeout} s")
 
 
 def check_options(**options: Any) -> None:
@@ -179,17 +208,11 @@ def check_options(**options: Any) -> None:
     config_from_args(ns)
 
 
-@contextlib.contextmanager
-def running_mock(
-    start_timeout: float = 15.0, stop_timeout: float = 5.0, **options: Any
-) -> Iterator[MockHandle]:
-    """Start ``python -m sitl_mock`` on free loopback ports, wait for its first HEARTBEAT,
-    yield a :class:`MockHandle`, stop it (SIGTERM then SIGKILL) on exit.
-
-    ``options`` are CLI options with underscores (``speed=10``, ``latency_ms=20``,
-    ``wind=(1, 0, 0)``, ``param=["COM_OF_LOSS_T=2"]``, ``log="DIR"``, ``signing_key="FILE"``).
-    ``out``/``listen`` are chosen here and must not be given.
-    """
+def spawn_mock(**options: Any) -> MockHandle:
+    """Start ``python -m sitl_mock`` on free loopback ports and return at once (the process is
+    still starting: :meth:`MockHandle.wait_started` waits for it). ``options`` as for
+    :func:`running_mock`. The caller stops the handle (:meth:`MockHandle.stop`, then
+    :meth:`MockHandle.close`)."""
     for bad in ("out", "listen"):
         if bad in options:
             raise ValueError(f"running_mock picks the ports itself; do not pass {bad!r}")
@@ -209,22 +232,47 @@ def running_mock(
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     if log_dir is not None:  # keep the process's stderr next to its log
         log_dir.mkdir(parents=True, exist_ok=True)
-        stderr_file = open(log_dir / "stderr.txt", "w+b")  # noqa: SIM115 - closed below
+        stderr_file = open(log_dir / "stderr.txt", "w+b")  # noqa: SIM115 - closed by close()
     else:
-        stderr_file = tempfile.TemporaryFile()  # noqa: SIM115 - closed in the finally below
-    proc = subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL, stderr=stderr_file)
-    handle = MockHandle(proc, api_out, gcs_out, api_listen, gcs_listen, sysid, log_dir, args,
-                        stderr_file)
+        stderr_file = tempfile.TemporaryFile()  # noqa: SIM115 - closed by close()
+    # the GCS link's port is bound before the process starts, so its first HEARTBEAT is
+    # never sent to a port nobody holds yet (wait_started reads it from there)
+    hb_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        try:
-            _wait_heartbeat(gcs_out, proc, start_timeout, key)
-        except MockStartError as exc:
-            handle.stop(stop_timeout)
-            stderr_file.seek(0)
-            err = stderr_file.read().decode("utf-8", "replace")[-2000:]
-            raise MockStartError(f"{exc}\n--- sitl-mock stderr ---\n{err}") from None
+        hb_sock.bind(("127.0.0.1", gcs_out))
+        proc = subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=stderr_file)
+    except BaseException:
+        hb_sock.close()
+        stderr_file.close()
+        raise
+    return MockHandle(proc, api_out, gcs_out, api_listen, gcs_listen, sysid, log_dir, args,
+                      stderr_file, key, hb_sock)
+
+
+@contextlib.contextmanager
+def running_mock(
+    start_timeout: float = 15.0, stop_timeout: float = 5.0, **options: Any
+) -> Iterator[MockHandle]:
+    """Start ``python -m sitl_mock`` on free loopback ports, wait for its first HEARTBEAT,
+    yield a :class:`MockHandle`, stop it (SIGTERM then SIGKILL) on exit.
+
+    ``options`` are CLI options with underscores (``speed=10``, ``latency_ms=20``,
+    ``wind=(1, 0, 0)``, ``param=["COM_OF_LOSS_T=2"]``, ``log="DIR"``, ``signing_key="FILE"``).
+    ``out``/``listen`` are chosen here and must not be given.
+    """
+    handle = spawn_mock(**options)
+    try:
+        handle.wait_started(start_timeout, stop_timeout)
         yield handle
     finally:
-        handle.stop(stop_timeout)
-        stderr_file.close()
+        stop_mock(handle, stop_timeout)
+
+
+def stop_mock(handle: MockHandle, timeout: float = 5.0) -> int:
+    """Stop a mock started by :func:`spawn_mock` (SIGTERM, then SIGKILL after ``timeout``)
+    and release its handle; its exit code."""
+    try:
+        return handle.stop(timeout)
+    finally:
+        handle.close()

@@ -31,7 +31,7 @@ from gcs.fleet.overload import OverloadWatch
 from gcs.fleet.schema import Fleet, FleetVehicle, MockDialect, SeparationAction, Yielding
 from gcs.link.lockstep import LockstepGroup
 from gcs.mission import Mission
-from sitl_mock.launcher import running_mock
+from sitl_mock.launcher import MockHandle, spawn_mock, stop_mock
 
 #: Telemetry older than this (wall s; in lockstep vehicle s) is not used by the monitor or
 #: the board.
@@ -197,6 +197,7 @@ class FleetFlight:
             v.mission.plan.track_duration_s + v.mission.plan.hold_s for v in fleet.vehicles
         ) + 60.0 * len(fleet.vehicles)
         urls: dict[str, str] = {}
+        spawned: list[tuple[str, MockHandle]] = []
         for v in fleet.vehicles:
             if not v.bundled:
                 urls[v.name] = v.connection
@@ -220,10 +221,19 @@ class FleetFlight:
             opts.update(self.mock_options)
             opts.update(v.mock_options)  # this vehicle's own (its file's mock_options)
             try:
-                mock = self._stack.enter_context(running_mock(**opts))
-            except RuntimeError as exc:
+                mock = spawn_mock(**opts)
+            except (RuntimeError, OSError) as exc:
                 raise SessionError(f"{v.name}: bundled sitl-mock did not start: {exc}") from None
+            self._stack.callback(stop_mock, mock)
+            spawned.append((v.name, mock))
             urls[v.name] = mock.api_url
+        # every mock was started before the first is waited for: their start-ups (imports,
+        # mostly) overlap instead of running one after another
+        for name, mock in spawned:
+            try:
+                mock.wait_started()
+            except RuntimeError as exc:
+                raise SessionError(f"{name}: bundled sitl-mock did not start: {exc}") from None
         for v in fleet.vehicles:
 
             def ev(e: SessionEvent, name: str = v.name) -> None:
