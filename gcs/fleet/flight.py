@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.frames import ned_to_enu
 from controller.nmpc import NmpcController
 from gcs.engine import FlightSession, PreflightReport, SessionError
 from gcs.engine.types import SessionEvent, SessionSnapshot
@@ -119,7 +120,9 @@ class FleetFlight:
             age = time.monotonic() - st.lpn_wall
         if age > POSITION_MAX_AGE_S:
             return None
-        return st.state_enu()[0:3] + self.fleet.vehicle(name).home
+        # the position alone (as state_enu()[0:3], the same floats): the separation monitor
+        # asks for every vehicle at every fleet step
+        return ned_to_enu(st.pos_ned) + self.fleet.vehicle(name).home
 
     def _late_steps(self, name: str) -> int:
         """The vehicle's missed deadlines so far (0 before its session exists)."""

@@ -101,6 +101,8 @@ class Vehicle(ModeRules, ModeControl, OffboardSetpoints, Failsafes):
         self.u_cmd = np.zeros(NU)  # plant input actually applied (FLU), last step
         self.v_dot = np.zeros(NU)  # body acceleration, last step (for attitude tilt)
         self.gust = np.zeros(3)
+        #: a steady wind is set (PlantOptions are fixed for the vehicle's life)
+        self._wind_set = bool(np.any(self.plant_opts.wind_enu))
         self.armed = False
         self.mode: tuple[int, int] = MODE_HOLD  # a dialect's subclass may use its own type
         self.events: deque[tuple[int, str]] = deque(maxlen=200)
@@ -200,6 +202,8 @@ class Vehicle(ModeRules, ModeControl, OffboardSetpoints, Failsafes):
     def _disturbance(self, dt: float) -> np.ndarray:
         """Body-frame acceleration (4,) making the steady velocity offset = wind + gust."""
         o = self.plant_opts
+        if o.gust_sigma <= 0 and not self._wind_set:  # calm air (the gust stays 0 then)
+            return np.zeros(NU)
         if o.gust_sigma > 0:
             a = math.exp(-dt / o.gust_tau)
             kick = o.gust_sigma * math.sqrt(1 - a * a) * self.rng.standard_normal(3)

@@ -45,7 +45,8 @@ class ModeControl:
     def _yaw_p(self, target_psi_enu: float) -> float:
         """Yaw-rate command (rad/s, CCW) towards ``target_psi_enu``, at most
         MPC_YAWRAUTO_MAX and the plant's own yaw-rate limit (u_max)."""
-        lim = min(math.radians(float(self.params["MPC_YAWRAUTO_MAX"])), float(self.u_max[3]))
+        p = self.params  # u_max[3] is MOCK_UMAX_YAW: read alone, not the whole (4,) array
+        lim = min(math.radians(float(p["MPC_YAWRAUTO_MAX"])), float(p["MOCK_UMAX_YAW"]))
         err = frames.wrap_angle(target_psi_enu - float(self.x[3]))
         return float(np.clip(YAW_P * err, -lim, lim))
 
@@ -67,7 +68,8 @@ class ModeControl:
                 return np.zeros(NU)
             u = self._setpoint_command(self.setpoint)
             if self.setpoint.kind == "vel":
-                u = np.clip(u, -self.u_max, self.u_max)
+                um = self.u_max
+                u = np.clip(u, -um, um)
             return u
         if mode == MODE_TAKEOFF:
             tgt = np.array([self.hold_target[0], self.hold_target[1], self.takeoff_alt])
