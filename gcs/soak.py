@@ -25,11 +25,15 @@ next one's start.
 
 Between two flights, and once before the first, the station's memory is settled
 (:func:`settle_memory`): a full garbage collection, whose survivors are then frozen
-(``gc.freeze``) until the next one. A flight's objects (its session, its solver with the C
+(``gc.freeze``) until the next one, and the C library's free memory handed back to the system
+(glibc's ``malloc_trim``). A flight's objects (its session, its solver with the C
 workspace behind it, its record's buffers) hold one another in reference cycles, which only a
 collection frees, and the interpreter's thresholds count objects, not the memory behind them:
 unsettled, they would stay for tens of flights and then be freed during a later flight, in one
-pause of the control loop. The RSS is sampled after the settling; :func:`run_soak` unfreezes
+pause of the control loop. And each thread a flight starts (the control thread, the
+watchdog) allocates in a malloc arena of its own, taken from those free at its start: under
+load another one than the flight before, which keeps what it grew to, free but resident, unless
+it is trimmed. The RSS is sampled after the settling; :func:`run_soak` unfreezes
 at its end.
 
 Every mission must fly the same ``[vehicle]`` (the one mock flies it); a mission refused by its
@@ -39,6 +43,7 @@ anything starts.
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import json
 import math
@@ -137,16 +142,30 @@ class SoakResult:
         return d
 
 
+def _malloc_trim() -> Callable[[int], int] | None:
+    """glibc's ``malloc_trim`` of this process (None on a C library without it)."""
+    try:
+        return ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+_MALLOC_TRIM = _malloc_trim()
+
+
 def settle_memory() -> float:
     """Settle this process's memory between two flights: unfreeze, collect every generation,
     freeze the survivors (``gc.freeze``), so that the garbage of the flight just ended (reference
     cycles) is freed now and the next flight's collections do not traverse the objects that
-    outlive flights. Returns the wall time it took (ms). Call it only where no control loop
-    runs; undo with ``gc.unfreeze()``."""
+    outlive flights; then return the C library's free pages, in every malloc arena, to the
+    system (``malloc_trim(0)``, where the C library has it). Returns the wall time it took (ms).
+    Call it only where no control loop runs; undo the freezing with ``gc.unfreeze()``."""
     t0 = time.perf_counter()
     gc.unfreeze()
     gc.collect()
     gc.freeze()
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
     return (time.perf_counter() - t0) * 1000.0
 
 

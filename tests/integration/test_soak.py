@@ -13,13 +13,15 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
 
+import gcs.soak as gcs_soak
 from gcs.engine.session import FlightSession
 from gcs.record_audit import check_record
-from gcs.soak import FlightRow, SoakConfig, run_soak
+from gcs.soak import FlightRow, SoakConfig, rss_kb, run_soak, settle_memory
 
 ROOT = Path(__file__).resolve().parents[2]
 #: flights of the short soak: hover and the paper mission in turn (about 2 min of CPU)
@@ -145,3 +147,28 @@ def test_each_flight_is_freed_before_the_next_one(tmp_path: Path) -> None:
     assert seen == [before, before]
     assert all(f.settle_ms > 0.0 for f in res.flights)
     assert gc.get_freeze_count() == 0
+
+
+@pytest.mark.skipif(gcs_soak._MALLOC_TRIM is None, reason="no malloc_trim in this C library")
+def test_settling_returns_a_finished_threads_free_memory() -> None:
+    """A thread that allocated and freed (a flight's control thread) leaves its malloc arena
+    as large as it grew, free but resident, behind a block still in use at its end; settling
+    hands those pages back: here 32 MB of 1 kB blocks, of which one is kept."""
+    kept: list[bytes] = []
+
+    def flight() -> None:
+        blocks = [bytes(1000) + bytes([i % 256]) for i in range(32_000)]
+        kept.append(blocks[-1])
+
+    settle_memory()
+    before = rss_kb(os.getpid())
+    th = threading.Thread(target=flight)
+    th.start()
+    th.join()
+    grown = rss_kb(os.getpid())
+    settle_memory()
+    settled = rss_kb(os.getpid())
+    gc.unfreeze()
+    assert before is not None and grown is not None and settled is not None
+    assert grown - before > 24_000, (before, grown)
+    assert settled - before < 8_000, (before, grown, settled)
