@@ -8,11 +8,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from pymavlink import mavutil
 
 from controller.frames import ned_to_enu
 from gcs.fleet.schema import Fleet
 from gcs.fleet.separation import pairwise_min
+from gcs.link.wire import mavutil  # MAVLink 2 and the common dialect, set up once for the station
 
 
 def tlog_track(path: str | Path, sysid: int, home: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -25,7 +25,7 @@ def tlog_track(path: str | Path, sysid: int, home: np.ndarray) -> tuple[np.ndarr
     lockstep = False
     if not Path(path).exists():
         return np.zeros(0), np.zeros((0, 3))
-    conn = mavutil.mavlink_connection(str(path), robust_parsing=True)
+    conn = mavutil.mavlink_connection(str(path), dialect="common", robust_parsing=True)
     try:
         while True:
             m = conn.recv_match(type=["LOCAL_POSITION_NED", "NAMED_VALUE_INT"])

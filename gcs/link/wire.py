@@ -6,8 +6,18 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MAVLINK20", "1")
-
-from pymavlink import mavutil  # noqa: E402
+# mavutil loads the dialect MAVLINK_DIALECT names when it is imported, "all" when unset (every
+# dialect at once, ~0.1 s of the station's start-up); the station speaks common (each of its
+# connections asks for it), so that one is loaded, and the variable is put back as it was for
+# the processes this one starts
+_DIALECT_GIVEN = "MAVLINK_DIALECT" in os.environ
+if not _DIALECT_GIVEN:
+    os.environ["MAVLINK_DIALECT"] = "common"
+try:
+    from pymavlink import mavutil  # noqa: E402
+finally:
+    if not _DIALECT_GIVEN:
+        os.environ.pop("MAVLINK_DIALECT", None)
 
 mavlink = mavutil.mavlink
 
