@@ -41,7 +41,7 @@ REPLY_NAME = GRANT_NAME
 #: the advertisement's value (a reply to no grant)
 ADVERT_VALUE = -1
 #: before the first grant: wall seconds between advertisements on a link no GCS spoke on yet
-ADVERT_PERIOD_WALL_S = 0.05
+ADVERT_PERIOD_WALL_S = 0.25
 #: a "halt after the next state" grant halts at most this far past its time (vehicle s)
 STATE_GRANT_BOUND_S = 1.0
 #: wall seconds without a grant before the halted mock says so (once per halt)

@@ -436,9 +436,7 @@ class MockServer:
                 break
             self._lockstep_watch()
             try:
-                # before the first grant, awake for every advertisement; then for the probes
-                wait = LS.ADVERT_PERIOD_WALL_S if self.ls_master is None else LS.PROBE_WALL_S / 4
-                ready, _, _ = select.select(list(socks), [], [], wait)
+                ready, _, _ = select.select(list(socks), [], [], LS.PROBE_WALL_S / 4)
             except InterruptedError:
                 continue
             for sock in ready:
