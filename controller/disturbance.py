@@ -115,8 +115,9 @@ class DisturbanceObserver:
 
     def _transition(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``Phi = expm(S dt)``, ``(Phi - I) S^-1 F`` and ``I - Phi`` for an interval of
-        ``dt`` s, kept for the last ``dt`` seen: telemetry comes at a steady rate, so most
-        updates reuse them (the same arrays, so the same floats, as computing them anew)."""
+        ``dt`` s, kept for the last ``dt`` seen: an update's prediction and correction share
+        them, and at a steady telemetry rate about every other update finds its ``dt`` (the
+        same float) kept (the same arrays, so the same floats, as computing them anew)."""
         cached = self._phi_cache
         if cached is not None and cached[0] == dt:
             return cached[1]

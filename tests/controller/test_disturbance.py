@@ -252,3 +252,18 @@ def test_expm_matches_scipy(seed: int) -> None:
         a = rng.normal(size=(4, 4)) * scale - np.eye(4) * scale
         np.testing.assert_allclose(expm(a), scipy_expm(a), rtol=1e-12, atol=1e-14)
     np.testing.assert_array_equal(expm(np.zeros((4, 4))), np.eye(4))
+
+
+def test_the_kept_transition_gives_the_same_estimate_as_computing_it_anew():
+    """The observer keeps expm(S dt) for the last dt (a steady telemetry rate reuses it): the
+    estimate is the same, to the last bit, as with the transition computed at every update,
+    through changes of dt (a dropped sample) and back."""
+    rng = np.random.default_rng(3)
+    kept, fresh = DisturbanceObserver(MODEL), DisturbanceObserver(MODEL)
+    t = 0.0
+    for k in range(200):
+        t += 0.1 if k % 37 == 0 else 0.05  # a dropped sample now and then
+        x, u = rng.normal(size=8), rng.normal(size=4)
+        fresh._phi_cache = None
+        np.testing.assert_array_equal(kept.update(t, x, u), fresh.update(t, x, u))
+    assert kept._phi_cache is not None and kept._phi_cache[0] == pytest.approx(0.05)
