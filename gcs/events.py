@@ -95,6 +95,7 @@ class EventKind(StrEnum):
     RESUMED = "resumed"
     EXCITATION = "excitation"
     EXCITATION_DONE = "excitation_done"
+    EXCITATION_CUT = "excitation_cut"
     LANDING = "landing"
     LANDING_ROUTE = "landing_route"
     NO_CLEAR_LANDING = "no_clear_landing"

@@ -176,13 +176,20 @@ def _diag_pd(v: float | list[float], n: int, name: str, allow_zero: bool) -> tup
     return tuple(float(x) for x in arr)
 
 
+#: The mission's default input weight R (forward, left, up, yaw rate): docs/sitl.md.
+DEFAULT_MISSION_R = (1.0, 1.0, 1.0, 0.1)
+
+
 class ControllerSection(StrictModel):
     """[controller]: NMPC parameters (paper notation)."""
 
     horizon: Annotated[int, Field(ge=1, le=400)] = 20
     delta: PosFloat = 0.05  # s
     Q: float | list[float] = list(DEFAULT_Q)  # diagonal
-    R: float | list[float] = 0.1  # diagonal
+    # diagonal; 1 on the translational commands: with 0.1 the NMPC is a ~10 1/s position loop
+    # that limit-cycles against a real vehicle's velocity loop (ArduCopter's vertical axis,
+    # PX4 SIH's lateral one: docs/sitl.md "Input weight")
+    R: float | list[float] = Field(default_factory=lambda: list(DEFAULT_MISSION_R))
     Q_terminal: float | list[float] | None = None  # diagonal
     alpha1: PosFloat = 1.0
     alpha2: PosFloat = 1.0

@@ -25,6 +25,12 @@ fit's gain is the fast pieces' one. During an orbit the orbit's axis and yaw are
 the other horizontal axis gets 0 (it is the lateral/forward one of a circle flown at constant
 body speed: 0 in calm air) and z the position-hold law.
 
+A piece whose vehicle drifts anyway (an open-loop orbit in a breeze, a vehicle whose loop
+creeps) is **cut**, not flown into the limit: once the vehicle is :data:`CUT_FRACTION` of
+``max_tracking_error`` from the hover point during a piece, the rest of that piece is station
+keeping (status ``excite:cut:<piece>``, one ``excitation_cut`` event, summary
+``excitation.cut``), and the schedule goes on with the next piece. The fit takes what was flown.
+
 Paper frame: ENU world, FLU body, yaw CCW; commands [forward, left, up m/s, yaw rate rad/s].
 """
 
@@ -72,6 +78,9 @@ MIN_HOLD_HEIGHT_M = 0.5
 MIN_AMPLITUDE = 0.15
 #: Default amplitude (fraction of u_max).
 DEFAULT_AMPLITUDE = 0.5
+#: A piece is cut (station keeping for its rest) once the vehicle is this fraction of the
+#: mission's max_tracking_error from the hover point.
+CUT_FRACTION = 0.7
 
 
 class ExcitationError(ValueError):
@@ -175,6 +184,8 @@ class ExcitationFlight:
     def __init__(self, plan_fn: Callable[[np.ndarray], ExcitationPlan]) -> None:
         self._plan_fn = plan_fn
         self.plan: ExcitationPlan | None = None
+        #: the pieces cut short, by index: piece label, t (s), remaining s, excursion (m)
+        self.cut: dict[int, dict[str, float | str]] = {}
 
     def __call__(self, proc: Procedures) -> Outcome:
         link = proc.link()
@@ -204,6 +215,39 @@ class ExcitationFlight:
         proc.emit("excitation_done", "excitation finished; holding")
         proc.wait_vehicle(proc.mission.plan.hold_s)
         return Outcome.COMPLETED
+
+    def _command(self, proc: Procedures, plan: ExcitationPlan, t: float,
+                 x: np.ndarray) -> tuple[np.ndarray, str]:
+        """(u, status) at excitation time ``t`` (s) and state ``x``: the piece's command, or
+        station keeping during holds and for the rest of a cut piece (module docstring)."""
+        exc, hover = plan.excitation, plan.hover
+        u = proc.station_keep_u(x, hover)
+        for i, p in enumerate(exc.pieces):
+            if not p.t0 <= t < p.t1:
+                continue
+            if p.kind == PieceKind.HOLD:
+                return u, PieceKind.HOLD
+            label = f"{p.kind}:{AXES[p.axis]}"
+            limit = CUT_FRACTION * proc.limits.max_tracking_error
+            dist = float(np.linalg.norm(x[0:3] - hover[0:3]))
+            if i not in self.cut and dist > limit:
+                self.cut[i] = {"piece": label, "t_s": round(t, 3),
+                               "remaining_s": round(p.t1 - t, 3),
+                               "excursion_m": round(dist, 3)}
+                proc.emit("excitation_cut",
+                          f"excitation piece {label} cut {t - p.t0:.1f} s in: the vehicle is "
+                          f"{dist:.2f} m from the hover point (cut at {limit:.2f} m, "
+                          f"{CUT_FRACTION:.0%} of max_tracking_error); station keeping for "
+                          f"the rest of it ({p.t1 - t:.1f} s)", "warning", **self.cut[i])
+            if i in self.cut:
+                return u, f"cut:{label}"
+            ue = exc(t)
+            u[p.axis] = ue[p.axis]
+            if p.kind == PieceKind.ORBIT:  # open loop with yaw; the other horizontal: 0
+                u[3] = ue[3]
+                u[1 - p.axis] = 0.0
+            return u, label
+        return u, PieceKind.HOLD
 
     def _stream(self, proc: Procedures, plan: ExcitationPlan) -> None:
         state, link = proc.state, proc.link()
@@ -242,19 +286,7 @@ class ExcitationFlight:
             if t >= exc.duration:
                 return
             x = st.state_enu()
-            u = proc.station_keep_u(x, hover)
-            kind: str = PieceKind.HOLD
-            for p in exc.pieces:
-                if p.t0 <= t < p.t1:
-                    kind = p.kind
-                    if kind != PieceKind.HOLD:
-                        ue = exc(t)
-                        u[p.axis] = ue[p.axis]
-                        if kind == PieceKind.ORBIT:  # open loop with yaw; the other horizontal: 0
-                            u[3] = ue[3]
-                            u[1 - p.axis] = 0.0
-                        kind = f"{p.kind}:{AXES[p.axis]}"
-                    break
+            u, kind = self._command(proc, plan, t, x)
             dec, age_v, age_w = proc.send_gated(u, st, x, hover, t_ms / 1000.0)
             with state.lock:
                 state.steps += 1
@@ -334,5 +366,6 @@ def fly_excitation(
                                 "orbit_amplitude": flight.plan.orbit_amplitude,
                                 "duration_s": flight.plan.excitation.duration,
                                 "hover_enu": flight.plan.hover.tolist(),
-                                "excursion": flight.plan.excursion.tolist()}}
+                                "excursion": flight.plan.excursion.tolist(),
+                                "cut": list(flight.cut.values())}}
     return finish_flight(session, result, reason, start, **extra)

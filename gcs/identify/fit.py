@@ -30,7 +30,9 @@ has two parts (criterion tested against a two-time-constant plant in tests/gcs):
   ratio sum(u v) / sum(u^2) of measured to commanded velocity over the second half of each
   (the first half lets the slow modes settle: after >= 10 s a 5 s creep is >= 86 % done, the
   window's mean 94 %); tau and the delay stay the dynamic part's. ``steady_s`` says how many
-  seconds of window it used (0: no steady stretch, ``gain`` = ``gain_dynamic``).
+  seconds of window it used (0: no steady stretch, ``gain`` = ``gain_dynamic``). A steady
+  gain under :data:`MIN_STEADY_RATIO` of ``gain_dynamic`` refuses the axis (a wind or a
+  drifting estimate moved the vehicle, not the command).
 
 On a first-order plant both give the true gain. Quality is measured on the held-out part of
 the dynamic samples (after ``train_fraction`` of the axis's input total variation, in time
@@ -82,6 +84,8 @@ STEADY_MIN_S = 10.0
 STEADY_TOL = 1e-3
 #: ... and at least this large (m/s or rad/s).
 STEADY_MIN_U = 2 * MIN_INPUT_STD
+#: A steady gain below this fraction of the dynamic fit's is refused, not reported.
+MIN_STEADY_RATIO = 0.25
 #: Physical range of a fitted time constant (s).
 TAU_RANGE = (0.005, 30.0)
 #: Horizon windows start this often (s) ...
@@ -358,6 +362,11 @@ def fit_axis(flights: list[FlightData], axis: str, fit_delay: bool = False,
         if not (g_ss > 0 and math.isfinite(g_ss)):
             return AxisRefused(axis, f"the steady stretches ({steady_s:.1f} s) show no positive "
                                f"gain ({g_ss:.3g}): the velocity does not follow the command")
+        if g_ss < MIN_STEADY_RATIO * gain_dyn:
+            return AxisRefused(axis, f"the steady stretches ({steady_s:.1f} s) show a gain of "
+                               f"{g_ss:.3g}, under {MIN_STEADY_RATIO:g} x the dynamic fit's "
+                               f"{gain_dyn:.3g}: the velocity does not hold the command (wind, "
+                               "or a drifting estimate)")
         gain = g_ss
     # held-out quality by simulation
     res = _sim_residuals(test, i, tau, gain, delay, dt)

@@ -288,7 +288,9 @@ def test_identify_real_flights_on_the_model_plant(tmp_path):
     assert r.returncode == 1, r.stdout + r.stderr
     c = json.loads((tmp_path / "c.json").read_text())
     assert c["axes"] == {} and set(c["refused"]) == {"x", "y", "z", "yaw"}
-    assert all("does not excite" in why for why in c["refused"].values())
+    # refused for want of excitation: too little variation, or none at all (a constant height)
+    assert all("does not excite" in why or "no training data" in why
+               for why in c["refused"].values()), c["refused"]
 
     # in lockstep: on the wall clock a CPU-starved moment delayed a setpoint's effect at the
     # vehicle (31 ms p95 at --speed 4, 14 ms at --speed 2, docs/identify.md), which moved the

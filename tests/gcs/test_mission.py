@@ -12,6 +12,7 @@ from controller.nmpc_config import InfeasibleConstraint, NmpcConfig, Solver
 from controller.obstacles import ObstacleShape
 from gcs.cli import app
 from gcs.mission import (
+    DEFAULT_MISSION_R,
     STATION_KEYS,
     AbortAction,
     ControllerSection,
@@ -191,7 +192,8 @@ def test_every_controller_key_maps_onto_nmpc_config():
     assert (cfg.N, cfg.gains.alpha1, cfg.gains.alpha2, cfg.deadline_s) == (7, 2.0, 1.0, 0.02)
     assert cfg.Q == (2.0,) * 8 == cfg.Q_terminal and cfg.R == (1.0, 2.0, 3.0, 4.0)
     assert cfg.rk4_substeps == 3 and cfg.infeasible_constraint is InfeasibleConstraint.FALLBACK
-    assert parse_mission(GOOD, "d.toml").controller == NmpcConfig()
+    # the one default that differs from the controller's: the input weight (docs/sitl.md)
+    assert parse_mission(GOOD, "d.toml").controller == NmpcConfig(R=DEFAULT_MISSION_R)
 
 
 def test_load_vehicle_only(tmp_path):

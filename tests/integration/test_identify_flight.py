@@ -171,3 +171,34 @@ def test_excitation_flight_on_the_px4_plant_fits_it_better_than_the_default_mode
         # CPU-starved moment) splits the lap: seen 8.3 s
         assert fit[ax]["steady_s"] > 5.0, fit[ax]
         assert fit[ax]["gain"] == pytest.approx(1.0, abs=0.05), fit[ax]
+
+
+def test_a_piece_that_drifts_toward_the_limit_is_cut_not_flown_into_it(tmp_path: Path) -> None:
+    """A 0.15 m/s breeze on the px4 plant: the open-loop orbits drift the vehicle ~0.15 m/s
+    from the hover point (PX4 SIH drifted alike and the flight aborted at 3.02 m). Each such
+    piece is cut at CUT_FRACTION of max_tracking_error and the flight completes; the true
+    plant (the mock's state.csv) never reaches the limit; the fit refuses what the drift
+    spoilt rather than report it."""
+    from gcs.engine.excitation import CUT_FRACTION
+
+    out, js = tmp_path / "run", tmp_path / "fit.json"
+    p = _identify("--fly", str(CIRCLE), "--lockstep", "--mock-option", "plant=px4",
+                  "--mock-option", "wind=0.15,0,0", "--out", str(out), "--json", str(js))
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["result"] == "completed", summary["reason"]
+    cut = summary["excitation"]["cut"]
+    assert {c["piece"] for c in cut} >= {"orbit:x", "orbit:y"}, cut
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    assert sum(e["kind"] == "excitation_cut" for e in events) == len(cut)
+    limit = load_mission(CIRCLE).safety.max_tracking_error
+    for c in cut:
+        assert CUT_FRACTION * limit <= c["excursion_m"] < CUT_FRACTION * limit + 0.1, c
+    hover = np.asarray(summary["excitation"]["hover_enu"][:3], float)
+    state = _csv(out / "mock" / "state.csv")
+    off = [r for r in state if r["mode"] == "OFFBOARD"]
+    dist = max(float(np.linalg.norm([float(r[k]) for k in ("x", "y", "z")] - hover))
+               for r in off)
+    assert CUT_FRACTION * limit < dist < limit, dist
+    rows = _csv(out / "control.csv")
+    assert any(r["status"].startswith("excite:cut:orbit") for r in rows)
