@@ -50,6 +50,7 @@ STATION_OPTIONS: dict[str, str] = {
     "duration": "the station",
     "out": "the station (free loopback ports)",
     "listen": "the station (free loopback ports)",
+    "ready_file": "the station (free loopback ports)",
 }
 
 

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
+import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -97,6 +99,9 @@ def build_parser(
                    "udp:127.0.0.1:14550)")
     p.add_argument("--listen", action="append", metavar="[IP:]PORT",
                    help="port link i binds (repeatable; default 14580, 18570; 0 = free port)")
+    p.add_argument("--ready-file", dest="ready_file", type=Path, metavar="PATH",
+                   help="once the links are bound, write their ports to PATH as JSON "
+                   "(written whole or not at all; the launcher waits for it)")
     p.add_argument("--bind", default="127.0.0.1",
                    help="address the links bind to (default 127.0.0.1; 0.0.0.0 only if asked)")
     p.add_argument("--sysid", type=int, default=None,
@@ -349,6 +354,25 @@ def _blackout(text: str) -> tuple[float, float]:
     return a, a + d
 
 
+def write_ready_file(path: Path, server: MockServer, sysid: int) -> None:
+    """Write ``{"pid", "sysid", "links": [{"kind", "listen": [HOST, PORT], "out": [HOST,
+    PORT]}, ...]}`` (link 0 first; ``listen`` the port each link's socket is bound to, the
+    kernel's choice for ``--listen 0``) to ``path``, through a temporary file renamed over it,
+    so a reader sees the whole file or none."""
+    doc = {
+        "pid": os.getpid(),
+        "sysid": sysid,
+        "links": [
+            {"kind": link.spec.kind, "listen": [link.spec.listen_host, link.local_port],
+             "out": [link.target[0], link.target[1]]}
+            for link in server.links
+        ],
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(doc) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console-script entry point; returns the exit status."""
     parser = build_parser()
@@ -367,6 +391,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{link.spec.kind} {link.spec.listen_host}:{link.local_port}->"
         f"{link.target[0]}:{link.target[1]}" for link in server.links
     )
+    if ns.ready_file is not None:
+        try:
+            write_ready_file(ns.ready_file, server, cfg.sysid)
+        except OSError as exc:
+            print(f"sitl-mock: cannot write --ready-file: {exc}", file=sys.stderr)
+            server.close()
+            return 2
     extra = "" if server.dialect.name == "px4" else f", autopilot {server.dialect.name}"
     print(f"sitl-mock: sysid {cfg.sysid}, speed {cfg.speed:g}x, links: {ports}{extra}",
           file=sys.stderr, flush=True)

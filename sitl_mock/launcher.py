@@ -1,4 +1,5 @@
-"""Start the real mock process on free loopback ports: :func:`running_mock`, :class:`MockHandle`.
+"""Start the real mock process on loopback ports nobody else can be given: :func:`running_mock`,
+:class:`MockHandle`.
 
 Product code: ``gcs run``/``gcs fly`` start the bundled vehicle through it, tests too (via
 :mod:`sitl_mock.testing`, which re-exports it next to the pytest fixture).
@@ -7,15 +8,24 @@ Product code: ``gcs run``/``gcs fly`` start the bundled vehicle through it, test
         conn = mavutil.mavlink_connection(mock.gcs_url)      # pymavlink, GCS link
         # or: await sdk.add_any_connection(mock.mavsdk_url)   # MAVSDK, API link
 
-The process is ``python -m sitl_mock`` with four free 127.0.0.1 UDP ports (two it sends to, two
-it listens on); start-up waits (bounded) for its first HEARTBEAT; stop is SIGTERM, then SIGKILL.
+The process is ``python -m sitl_mock`` (:func:`spawn_mock` starts it and returns at once,
+:meth:`MockHandle.wait_started` waits for it, :func:`stop_mock` stops it; :func:`running_mock`
+does all three). No port number is handed on while nobody holds it
+(docs/mock.md, "Ports"): the two ports it sends to are held here
+(:class:`mavcommon.held_ports.HeldUdpPort`) from before it starts until it is stopped, and a
+listener binds beside the holder (pymavlink's and MAVSDK's ``udpin`` set ``SO_REUSEADDR``);
+the two it listens on it binds itself on port 0 (``--listen 0``) and reports in its
+``--ready-file``. Start-up waits (bounded) for that file, then for the first HEARTBEAT; stop is
+SIGTERM, then SIGKILL.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -29,30 +39,19 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavcommon.held_ports import HeldUdpPort, hold_udp_ports
 from mavcommon.signing import load_signing_key
 
-__all__ = [
-    "MockHandle", "MockStartError", "check_options", "free_udp_ports", "running_mock",
-    "spawn_mock", "stop_mock",
-]
+__all__ = ["MockHandle", "MockStartError", "check_options", "running_mock", "spawn_mock",
+           "stop_mock"]
+
+#: sitl-mock options the launcher sets itself
+LAUNCHER_OPTIONS = ("out", "listen", "ready_file")
 
 
 class MockStartError(RuntimeError):
-    """The mock process exited or sent no HEARTBEAT within the start timeout."""
-
-
-def free_udp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
-    """``n`` distinct UDP ports that were free a moment ago (bound to port 0, then closed)."""
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind((host, 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+    """The mock process exited, bound no links, or sent no HEARTBEAT within the start timeout;
+    ``str()`` is one line saying which (with the process's last stderr line, if any)."""
 
 
 @dataclass
@@ -61,7 +60,10 @@ class MockHandle:
 
     ``gcs_url``/``api_url``: pymavlink connection strings (``udpin:127.0.0.1:PORT``);
     ``mavsdk_url``: MAVSDK (``udpin://127.0.0.1:PORT``, the API link like PX4's 14540);
-    ``*_listen_port``: where the mock listens (PX4's 18570 / 14580).
+    ``*_listen_port``: where the mock listens (PX4's 18570 / 14580), bound by the mock itself
+    and known once :meth:`wait_started` returned (0 before). ``api_port``/``gcs_port`` stay
+    held by this process until :meth:`close`: listen there with a socket that sets
+    ``SO_REUSEADDR`` and binds 127.0.0.1 (pymavlink's ``udpin``, MAVSDK's ``udpin://`` do).
     """
 
     process: subprocess.Popen
@@ -76,32 +78,44 @@ class MockHandle:
     #: the signing key the mock's frames carry (None: unsigned)
     key: bytes | None = None
     #: the socket on ``gcs_port`` that :meth:`wait_started` reads the first HEARTBEAT from
+    #: (its holder's; None once started)
     hb_sock: socket.socket | None = None
+    #: the holders of ``api_port`` and ``gcs_port`` (closed by :meth:`close`)
+    held: list[HeldUdpPort] = field(default_factory=list)
+    #: where the process writes its bound ports (``--ready-file``), in a directory of its own
+    ready_file: Path | None = None
 
     def wait_started(self, timeout: float = 15.0, stop_timeout: float = 5.0) -> None:
-        """Wait (at most ``timeout`` wall s) for the process's first HEARTBEAT on its GCS
-        link. MockStartError, with the tail of its stderr, if it exits or stays silent (the
-        process is stopped then)."""
+        """Wait (at most ``timeout`` wall s in all) for the process's ready file, then for its
+        first HEARTBEAT on its GCS link; returns at once once started. MockStartError (one
+        line, with the last line of its stderr) if it exits, binds nothing or stays silent
+        (the process is stopped then)."""
         sock, self.hb_sock = self.hb_sock, None
         if sock is None:
             return
+        deadline = time.monotonic() + timeout
         try:
-            _wait_heartbeat(sock, self.process, timeout, self.key)
+            if self.ready_file is not None:
+                (_, api), (_, gcs) = _wait_ready(self.ready_file, self.process, deadline, timeout)
+                self.api_listen_port, self.gcs_listen_port = api, gcs
+            _wait_heartbeat(sock, self.process, deadline, timeout, self.key)
         except MockStartError as exc:
             self.stop(stop_timeout)
-            raise MockStartError(f"{exc}\n--- sitl-mock stderr ---\n{self.read_stderr()[-2000:]}"
+            raise MockStartError(f"{exc}; its stderr ends: {_last_line(self.read_stderr())}"
                                  ) from None
-        finally:
-            sock.close()
+        for h in self.held:  # from now on every datagram to these ports is the listener's
+            h.park()
 
     def close(self) -> None:
-        """Release what the handle holds (its stderr file, the start-up socket); after
-        :meth:`stop`."""
-        if self.hb_sock is not None:
-            self.hb_sock.close()
-            self.hb_sock = None
+        """Release what the handle holds (its ports, its stderr file, the ready file's
+        directory); after :meth:`stop`."""
+        self.hb_sock = None
+        for h in self.held:
+            h.close()
         if self.stderr_file is not None:
             self.stderr_file.close()
+        if self.ready_file is not None:
+            shutil.rmtree(self.ready_file.parent, ignore_errors=True)
 
     def read_stderr(self) -> str:
         """What the process wrote to stderr so far (start-up line, internal errors)."""
@@ -166,15 +180,64 @@ def _option_args(options: dict[str, Any]) -> list[str]:
     return args
 
 
-def _wait_heartbeat(sock: socket.socket, proc: subprocess.Popen, timeout: float,
-                    key: bytes | None) -> None:
+def _mock_env() -> dict[str, str]:
+    """This environment with this checkout first on PYTHONPATH (the mock it starts is the
+    code it was started from)."""
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def _last_line(text: str) -> str:
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    return lines[-1] if lines else "nothing on stderr"
+
+
+def _read_ready(path: Path) -> list[tuple[str, int]] | None:
+    """The links' bound (host, port) from the mock's ready file, link 0 first; None while it
+    is not there yet. MockStartError when it is there but not what the mock writes."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None
+    try:
+        links = json.loads(text)["links"]
+        out = [(str(ln["listen"][0]), int(ln["listen"][1])) for ln in links]
+    except (ValueError, KeyError, TypeError, IndexError) as exc:
+        raise MockStartError(f"sitl-mock's ready file {path} is malformed: {exc!r}") from None
+    if len(out) != 2 or not all(1 <= port <= 65535 for _, port in out):
+        raise MockStartError(f"sitl-mock's ready file {path} names ports {out}, "
+                             "want two bound ones")
+    return out
+
+
+def _wait_ready(path: Path, proc: subprocess.Popen, deadline: float,
+                timeout_s: float) -> list[tuple[str, int]]:
+    """Poll for the ready file until ``deadline`` (monotonic s; ``timeout_s`` for the error)."""
+    while True:
+        ports = _read_ready(path)
+        if ports is not None:
+            return ports
+        if proc.poll() is not None:
+            raise MockStartError(f"sitl-mock exited with code {proc.returncode} before "
+                                 "binding its links")
+        if time.monotonic() >= deadline:
+            raise MockStartError("sitl-mock bound no links (no ready file) within the start "
+                                 "timeout")
+        time.sleep(0.02)
+
+
+def _wait_heartbeat(sock: socket.socket, proc: subprocess.Popen, deadline: float,
+                    timeout_s: float, key: bytes | None) -> None:
+    """Read ``sock`` until a HEARTBEAT parses there or ``deadline`` (monotonic s;
+    ``timeout_s`` for the error)."""
     sock.settimeout(0.2)
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
     if key is not None:
         parser.signing.secret_key = key
         parser.signing.allow_unsigned_callback = lambda _m, _i: True
-    deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise MockStartError(f"sitl-mock exited with code {proc.returncode} at start-up")
@@ -185,8 +248,8 @@ def _wait_heartbeat(sock: socket.socket, proc: subprocess.Popen, timeout: float,
         for m in parser.parse_buffer(data) or []:
             if m.get_type() == "HEARTBEAT":
                 return
-    raise MockStartError(
-        f"no HEARTBEAT from sitl-mock on port {sock.getsockname()[1]} within {timeout} s")
+    raise MockStartError(f"no HEARTBEAT from sitl-mock on port {sock.getsockname()[1]} "
+                         f"within {timeout_s:g} s")
 
 
 def check_options(**options: Any) -> None:
@@ -209,57 +272,55 @@ def check_options(**options: Any) -> None:
 
 
 def spawn_mock(**options: Any) -> MockHandle:
-    """Start ``python -m sitl_mock`` on free loopback ports and return at once (the process is
-    still starting: :meth:`MockHandle.wait_started` waits for it). ``options`` as for
-    :func:`running_mock`. The caller stops the handle (:meth:`MockHandle.stop`, then
-    :meth:`MockHandle.close`)."""
-    for bad in ("out", "listen"):
+    """Start ``python -m sitl_mock`` on loopback ports (module docstring) and return at once
+    (the process is still starting: :meth:`MockHandle.wait_started` waits for it).
+    ``options`` as for :func:`running_mock`. The caller stops the handle
+    (:func:`stop_mock`)."""
+    for bad in LAUNCHER_OPTIONS:
         if bad in options:
             raise ValueError(f"running_mock picks the ports itself; do not pass {bad!r}")
-    api_out, gcs_out, api_listen, gcs_listen = free_udp_ports(4)
+    key = load_signing_key(options["signing_key"]) if options.get("signing_key") else None
     sysid = int(options.get("sysid", int(options.get("instance", 0)) + 1))  # as --instance
-    args = [
-        sys.executable, "-m", "sitl_mock",
-        "--out", f"udp:127.0.0.1:{api_out}", "--out", f"udp:127.0.0.1:{gcs_out}",
-        "--listen", str(api_listen), "--listen", str(gcs_listen),
-    ] + _option_args(options)
-    key = None
-    if options.get("signing_key"):
-        key = load_signing_key(options["signing_key"])
     log_dir = Path(options["log"]) if options.get("log") else None
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parent.parent)
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    if log_dir is not None:  # keep the process's stderr next to its log
-        log_dir.mkdir(parents=True, exist_ok=True)
-        stderr_file = open(log_dir / "stderr.txt", "w+b")  # noqa: SIM115 - closed by close()
-    else:
-        stderr_file = tempfile.TemporaryFile()  # noqa: SIM115 - closed by close()
-    # the GCS link's port is bound before the process starts, so its first HEARTBEAT is
-    # never sent to a port nobody holds yet (wait_started reads it from there)
-    hb_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        hb_sock.bind(("127.0.0.1", gcs_out))
-        proc = subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL,
+    with contextlib.ExitStack() as undo:  # what is made so far, should the start fail
+        held = hold_udp_ports(2)
+        for h in held:
+            undo.callback(h.close)
+        api_out, gcs_out = held
+        api_out.park()  # nobody reads the API link here: queue nothing
+        ready = Path(tempfile.mkdtemp(prefix="sitl-mock-")) / "ready.json"
+        undo.callback(shutil.rmtree, ready.parent, True)
+        args = [
+            sys.executable, "-m", "sitl_mock",
+            "--out", f"udp:127.0.0.1:{api_out.port}", "--out", f"udp:127.0.0.1:{gcs_out.port}",
+            "--listen", "0", "--listen", "0", "--ready-file", str(ready),
+        ] + _option_args(options)
+        if log_dir is not None:  # keep the process's stderr next to its log
+            log_dir.mkdir(parents=True, exist_ok=True)
+            stderr_file = open(log_dir / "stderr.txt", "w+b")  # noqa: SIM115 - closed by close()
+        else:
+            stderr_file = tempfile.TemporaryFile()  # noqa: SIM115 - closed by close()
+        undo.callback(stderr_file.close)
+        proc = subprocess.Popen(args, env=_mock_env(), stdin=subprocess.DEVNULL,
                                 stdout=subprocess.DEVNULL, stderr=stderr_file)
-    except BaseException:
-        hb_sock.close()
-        stderr_file.close()
-        raise
-    return MockHandle(proc, api_out, gcs_out, api_listen, gcs_listen, sysid, log_dir, args,
-                      stderr_file, key, hb_sock)
+        undo.pop_all()
+    return MockHandle(proc, api_out.port, gcs_out.port, 0, 0, sysid, log_dir, args, stderr_file,
+                      key, gcs_out.sock, held, ready)
 
 
 @contextlib.contextmanager
 def running_mock(
     start_timeout: float = 15.0, stop_timeout: float = 5.0, **options: Any
 ) -> Iterator[MockHandle]:
-    """Start ``python -m sitl_mock`` on free loopback ports, wait for its first HEARTBEAT,
-    yield a :class:`MockHandle`, stop it (SIGTERM then SIGKILL) on exit.
+    """Start ``python -m sitl_mock`` on loopback ports (module docstring), wait for its
+    links (its ready file) and its first HEARTBEAT, both within ``start_timeout`` s, yield a
+    :class:`MockHandle`, stop it (SIGTERM then SIGKILL) on exit.
 
     ``options`` are CLI options with underscores (``speed=10``, ``latency_ms=20``,
     ``wind=(1, 0, 0)``, ``param=["COM_OF_LOSS_T=2"]``, ``log="DIR"``, ``signing_key="FILE"``).
-    ``out``/``listen`` are chosen here and must not be given.
+    ``out``/``listen``/``ready_file`` are chosen here and must not be given. A start that
+    fails raises :class:`MockStartError` (one line) with the process stopped; its whole
+    stderr is in ``log/stderr.txt`` when ``log`` is given.
     """
     handle = spawn_mock(**options)
     try:

@@ -18,10 +18,9 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
-from .launcher import MockHandle, MockStartError, free_udp_ports, running_mock
+from .launcher import MockHandle, MockStartError, running_mock
 
-__all__ = ["MavClient", "MockHandle", "MockStartError", "free_udp_ports", "running_mock",
-           "sitl_mock"]
+__all__ = ["MavClient", "MockHandle", "MockStartError", "running_mock", "sitl_mock"]
 
 
 try:
