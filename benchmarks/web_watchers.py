@@ -44,6 +44,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from mavcommon.held_ports import HeldTcpPort
+
 ROOT = Path(__file__).resolve().parents[1]
 GCS = Path(sys.executable).with_name("gcs")
 CHROMIUM = "/usr/bin/chromium"
@@ -60,10 +62,16 @@ ARGS = [
 WATCH = ("none", "web", "readers", "browsers")
 
 
+#: the holders :func:`free_port` made, kept for the life of this process
+_HELD: list[HeldTcpPort] = []
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A 127.0.0.1 TCP port held (mavcommon.held_ports) while this process runs: the web
+    server binds and listens beside the holder, no other process is given the port."""
+    held = HeldTcpPort()
+    _HELD.append(held)
+    return held.port
 
 
 def wait_up(port: int, timeout_s: float, alive: Callable[[], bool] = lambda: True) -> None:

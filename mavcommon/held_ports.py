@@ -1,5 +1,5 @@
-"""Loopback UDP ports held bound from the moment the kernel assigns them until their user is
-done: :class:`HeldUdpPort`, :func:`hold_udp_ports`.
+"""Loopback ports held bound from the moment the kernel assigns them until their user is
+done: :class:`HeldUdpPort`, :func:`hold_udp_ports`, :class:`HeldTcpPort`.
 
 Binding port 0, reading the number and closing the socket hands out a number nobody holds;
 until its user binds it, any other process binding port 0 may be given the same number (two
@@ -14,7 +14,11 @@ mocks then talk to each other's ports). A held port is never free in between:
   matches only datagrams from its peer, so every datagram sent to the port goes to the
   listener bound beside it (with none bound, nowhere), never to the holder.
 
-What it does not stop: a socket that sets ``SO_REUSEADDR`` and then binds port 0 may be
+A TCP port is held the same way (:class:`HeldTcpPort`: bound, never listening): a server that
+sets ``SO_REUSEADDR`` (uvicorn and asyncio do) binds and listens beside it, a port-0 bind
+without the option is never given it.
+
+What it does not stop: a UDP socket that sets ``SO_REUSEADDR`` and then binds port 0 may be
 given a held port (Linux lets ``SO_REUSEADDR`` UDP sockets share a port); nothing in the
 project binds so. A listener must bind the holder's address (``127.0.0.1``, not ``0.0.0.0``):
 the kernel prefers the exact address, and the holder would win.
@@ -25,7 +29,7 @@ from __future__ import annotations
 import contextlib
 import socket
 
-__all__ = ["HeldUdpPort", "hold_udp_ports"]
+__all__ = ["HeldTcpPort", "HeldUdpPort", "hold_udp_ports"]
 
 #: the holder's receive buffer (bytes): it reads only start-up datagrams, if any
 _HOLDER_RCVBUF = 64 * 1024
@@ -80,3 +84,30 @@ def hold_udp_ports(n: int, host: str = "127.0.0.1") -> list[HeldUdpPort]:
             h.close()
         raise
     return held
+
+
+class HeldTcpPort:
+    """One TCP port on ``host`` (an IPv4 address) bound by a socket of ours that never listens,
+    for a server to bind and listen on beside it; :meth:`close` frees the port."""
+
+    def __init__(self, host: str = "127.0.0.1") -> None:
+        self.host = host
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            self.sock.bind((host, 0))  # no SO_REUSEADDR yet: a port nobody holds
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        except OSError:
+            self.sock.close()
+            raise
+        self.port: int = int(self.sock.getsockname()[1])
+
+    def close(self) -> None:
+        """Free the port (idempotent)."""
+        with contextlib.suppress(OSError):
+            self.sock.close()
+
+    def __enter__(self) -> HeldTcpPort:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

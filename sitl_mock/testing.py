@@ -18,9 +18,26 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+from mavcommon.held_ports import HeldUdpPort
+
 from .launcher import MockHandle, MockStartError, running_mock
 
-__all__ = ["MavClient", "MockHandle", "MockStartError", "running_mock", "sitl_mock"]
+__all__ = ["MavClient", "MockHandle", "MockStartError", "held_udp_port", "running_mock",
+           "sitl_mock"]
+
+#: the holders :func:`held_udp_port` made, kept for the life of this process
+_HELD: list[HeldUdpPort] = []
+
+
+def held_udp_port() -> int:
+    """A 127.0.0.1 UDP port held (parked, :mod:`mavcommon.held_ports`) until this process
+    exits: a listener the test opens there (pymavlink's ``udpin:127.0.0.1:PORT``, in this
+    process or one it starts) binds beside the holder, and no other process is given the port
+    in between, as it may be one that was bound to port 0 and closed."""
+    held = HeldUdpPort()
+    held.park()
+    _HELD.append(held)
+    return held.port
 
 
 try:

@@ -111,11 +111,18 @@ def check_tiles(url: str | None) -> str | None:
     return url
 
 
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port free on ``host`` now."""
-    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
+def listening_socket(host: str) -> socket.socket:
+    """A TCP socket bound to ``host`` on a port the kernel picks, held until uvicorn serves on
+    it (no port number is handed on while nobody holds it: docs/web.md)."""
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn binds
+        sock.bind((host, 0))
+    except OSError:
+        sock.close()
+        raise
+    sock.set_inheritable(True)
+    return sock
 
 
 class WebServer:
@@ -125,8 +132,14 @@ class WebServer:
         import uvicorn  # lazy: uvicorn only to serve; `gcs run` loads this module for WebError
 
         self.bind = bind
+        #: port 0: the socket bound here and handed to uvicorn (None: uvicorn binds the port)
+        self._sock: socket.socket | None = None
         if bind.port == 0:
-            bind = Bind(bind.host, free_port(bind.host), bind.token)
+            try:
+                self._sock = listening_socket(bind.host)
+            except OSError as exc:
+                raise WebError(f"web view cannot listen on {bind.host}: {exc}") from None
+            bind = Bind(bind.host, int(self._sock.getsockname()[1]), bind.token)
             self.bind = bind
         self.config = uvicorn.Config(
             app,
@@ -173,7 +186,7 @@ class WebServer:
 
     def _serve(self) -> None:
         try:
-            self.server.run()
+            self.server.run(sockets=None if self._sock is None else [self._sock])
         except BaseException as exc:  # SystemExit from a failed bind included
             self.failed = self.failed or f"{type(exc).__name__}: {exc}"
         if not self.server.started and not self.failed:
@@ -187,6 +200,8 @@ class WebServer:
             if self._thread.is_alive():
                 self.server.force_exit = True
                 self._thread.join(timeout=timeout_s)
+        if self._sock is not None:
+            self._sock.close()  # uvicorn closes it on shutdown; not if it never started
         replays = getattr(getattr(self.config.app, "state", None), "replays", None)
         if replays is not None:
             replays.close()

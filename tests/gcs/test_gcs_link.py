@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import socket
 import threading
 import time
 
@@ -30,16 +29,11 @@ from gcs.link import (  # noqa: E402
     px4_mode_name,
 )
 from gcs.safety import Limits, SafetyMonitor  # noqa: E402
+from sitl_mock.testing import held_udp_port  # noqa: E402
 
 mavlink = mavutil.mavlink
 HOLD_MODE = 0x03040000  # PX4 facts note: Hold
 OFFBOARD_MODE = 0x00060000
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class FakeVehicle:
@@ -131,7 +125,7 @@ class FakeVehicle:
 
 @pytest.fixture
 def pair(tmp_path):
-    port = free_port()
+    port = held_udp_port()
     events: list[tuple[str, str]] = []
     link = VehicleLink(
         f"udpin:127.0.0.1:{port}",
@@ -278,7 +272,7 @@ def test_tlog_holds_both_directions(pair):
 
 
 def test_signed_vehicle_without_our_key_gives_a_clear_error(tmp_path):
-    port = free_port()
+    port = held_udp_port()
     link = VehicleLink(f"udpin:127.0.0.1:{port}")
     link.start()
     veh = FakeVehicle(port, signing_key=hashlib.sha256(b"secret").digest())
@@ -297,7 +291,7 @@ def test_signed_vehicle_without_our_key_gives_a_clear_error(tmp_path):
 
 def test_signed_both_sides_commands_work(tmp_path):
     key = hashlib.sha256(b"secret").digest()
-    port = free_port()
+    port = held_udp_port()
     link = VehicleLink(f"udpin:127.0.0.1:{port}", signing_key=key)
     link.start()
     veh = FakeVehicle(port, signing_key=key)
@@ -314,7 +308,7 @@ def test_signed_both_sides_commands_work(tmp_path):
 
 
 def test_no_vehicle_gives_a_clear_error():
-    link = VehicleLink(f"udpin:127.0.0.1:{free_port()}")
+    link = VehicleLink(f"udpin:127.0.0.1:{held_udp_port()}")
     link.start()
     try:
         with pytest.raises(LinkError, match="no vehicle HEARTBEAT"):

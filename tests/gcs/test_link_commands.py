@@ -7,7 +7,6 @@ wrong: both callers took the first ACK).
 from __future__ import annotations
 
 import os
-import socket
 import threading
 import time
 from typing import Any
@@ -19,6 +18,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from gcs.link import VehicleLink  # noqa: E402
 from gcs.link.commands import Ack, AckBook  # noqa: E402
+from sitl_mock.testing import held_udp_port  # noqa: E402
 
 mavlink = mavutil.mavlink
 OURS = (255, 190)
@@ -89,11 +89,6 @@ def test_a_released_claim_still_waiting_for_its_final_absorbs_it():
 
 
 # ---------------------------------------------------------------- over loopback UDP
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 class HoldingPeer:
     """PX4-like peer: heartbeats; buffers COMMAND_LONGs until ``batch`` arrived, then answers
@@ -151,7 +146,7 @@ class HoldingPeer:
 
 @pytest.fixture
 def link_port():
-    port = free_port()
+    port = held_udp_port()
     link = VehicleLink(f"udpin:127.0.0.1:{port}")
     link.start()
     yield link, port

@@ -25,6 +25,7 @@ import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 from gcs.link import VehicleLink  # noqa: E402
+from sitl_mock.testing import held_udp_port  # noqa: E402
 
 mavlink = mavutil.mavlink
 N_FRAMES = 12_000
@@ -50,12 +51,6 @@ BOUNDS = {
     ),
 }
 HOSTILE_VALUES = (math.nan, math.inf, -math.inf, 1e30, -1e30, 3.0e38)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class HostileSender:
@@ -197,7 +192,7 @@ def classify(frames: list[Any]) -> tuple[int, dict[str, Any]]:
 
 def test_link_survives_ten_thousand_hostile_frames(tmp_path):
     rng = random.Random(SEED)
-    port = free_port()
+    port = held_udp_port()
     tlog = tmp_path / "fuzz.tlog"
     events: list[tuple[str, str, dict[str, Any]]] = []
     link = VehicleLink(

@@ -5,7 +5,6 @@ thread keeps sending at its period."""
 from __future__ import annotations
 
 import os
-import socket
 import time
 from typing import Any
 
@@ -14,18 +13,13 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from gcs.link.transport import MavTransport  # noqa: E402
+from sitl_mock.testing import held_udp_port  # noqa: E402
 
 mavlink = mavutil.mavlink
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_receive_thread_survives_a_raising_callback(tmp_path):
-    port = free_port()
+    port = held_udp_port()
     seen: list[str] = []
 
     def boom(msg: Any, _now: float) -> None:

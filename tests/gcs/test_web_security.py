@@ -47,7 +47,7 @@ def _serve(tmp_path: Path, runs: Path, token: str | None = None, max_clients: in
     feed.start()
     server = WebServer(
         build_app(feed, runs, token=token, max_clients=max_clients),
-        Bind("127.0.0.1", free_port(), token),
+        Bind("127.0.0.1", 0, token),  # port 0: the server binds the kernel's pick itself
         max_connections=32,
     )
     server.start()
@@ -67,6 +67,14 @@ def _up(port: int) -> None:
     """The server still answers a plain GET."""
     code, body = get(port, "/api/info")
     assert code == 200 and b'"live":true' in body
+
+
+def test_port_0_is_bound_before_its_number_is_handed_on(server: WebServer) -> None:
+    port = server.bind.port
+    assert port != 0 and server.url.startswith(f"http://127.0.0.1:{port}/")
+    with socket.socket() as other, pytest.raises(OSError):
+        other.bind(("127.0.0.1", port))  # nobody else can be given it
+    _up(port)
 
 
 def test_only_get_and_head(server: WebServer) -> None:

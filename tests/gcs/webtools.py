@@ -12,14 +12,23 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mavcommon.held_ports import HeldTcpPort
+
 ROOT = Path(__file__).resolve().parents[2]
 GCS = Path(sys.executable).with_name("gcs")
 
 
+#: the holders :func:`free_port` made, kept for the life of this process
+_HELD: list[HeldTcpPort] = []
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A 127.0.0.1 TCP port held (:mod:`mavcommon.held_ports`) until this process exits: the
+    web server the test starts (here or in a ``gcs`` process) binds and listens beside the
+    holder, and no other process is given the port in between."""
+    held = HeldTcpPort()
+    _HELD.append(held)
+    return held.port
 
 
 def start_flight(mission: str, out: Path, port: int, *extra: str) -> subprocess.Popen:

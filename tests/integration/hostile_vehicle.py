@@ -228,6 +228,8 @@ class CorruptingProxy:
         import threading
 
         self._vehicle_in = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # the launcher holds the mock's out ports: bind beside its holder (docs/mock.md, Ports)
+        self._vehicle_in.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self._vehicle_in.bind(("127.0.0.1", vehicle_out_port))
         self._vehicle_in.settimeout(0.1)
         self._gcs_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

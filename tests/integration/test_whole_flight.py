@@ -35,7 +35,8 @@ from test_gcs_flight import (  # noqa: E402
 from tlog_flight import armed_flight, sphere_or_cylinder_clearance  # noqa: E402
 
 from gcs.mission import load_mission  # noqa: E402
-from sitl_mock.testing import free_udp_ports, running_mock  # noqa: E402
+from mavcommon.held_ports import HeldUdpPort  # noqa: E402
+from sitl_mock.testing import running_mock  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "gcs" / "data"
@@ -199,6 +200,15 @@ def test_look_at_on_path_refused_before_arming(tmp_path):
     assert not fl.armed_ever and fl.station_arm_commands == 0
 
 
+@pytest.fixture
+def held_port():
+    """A loopback UDP port held for the test (mavcommon.held_ports): the station the test
+    starts binds beside the holder, and no other process is given it meanwhile."""
+    with HeldUdpPort() as held:
+        held.park()
+        yield held.port
+
+
 def _hostile(port: int, summary: Path, valid_every: int) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, str(HOSTILE), "--port", str(port), "--frames", "12000",
@@ -218,8 +228,8 @@ def _stop(proc: subprocess.Popen) -> None:
 
 
 @pytest.mark.parametrize("valid_every", [0, 10], ids=["garbage_only", "some_valid_state"])
-def test_gcs_run_against_a_hostile_vehicle(tmp_path, valid_every):
-    (port,) = free_udp_ports(1)
+def test_gcs_run_against_a_hostile_vehicle(tmp_path, valid_every, held_port):
+    port = held_port
     out = tmp_path / "run"
     hostile = _hostile(port, tmp_path / "hostile.json", valid_every)
     try:
@@ -247,12 +257,12 @@ def test_gcs_run_against_a_hostile_vehicle(tmp_path, valid_every):
     assert not fl.armed_ever and fl.station_arm_commands == 0
 
 
-def test_tui_session_against_a_hostile_vehicle(tmp_path):
+def test_tui_session_against_a_hostile_vehicle(tmp_path, held_port):
     from gcs.tui.local import LocalSession
     from gcs.tui.protocol import CommandRefused
     from gcs.tui.view import view_from_snapshot
 
-    (port,) = free_udp_ports(1)
+    port = held_port
     run_dir = tmp_path / "run"
     hostile = _hostile(port, tmp_path / "hostile.json", 7)
     session = LocalSession(
@@ -286,7 +296,7 @@ def test_tui_session_against_a_hostile_vehicle(tmp_path):
     assert not fl.armed_ever and fl.station_arm_commands == 0
 
 
-def test_vehicle_turning_hostile_in_flight(tmp_path):
+def test_vehicle_turning_hostile_in_flight(tmp_path, held_port):
     """Mid-tracking every LOCAL_POSITION_NED/ATTITUDE turns to NaN/inf/1e30 (a diverged
     estimator; heartbeats and health stay valid): the station refuses them, treats the state
     as lost like stale telemetry (no setpoint from it), aborts and lands; no crash, exit 1,
@@ -294,7 +304,7 @@ def test_vehicle_turning_hostile_in_flight(tmp_path):
     from hostile_vehicle import CorruptingProxy
 
     hover = ROOT / "missions" / "hover.toml"
-    (gcs_port,) = free_udp_ports(1)
+    gcs_port = held_port
     out = tmp_path / "run"
     with running_mock(speed=SPEED, mission=str(hover), log=str(tmp_path / "mock")) as mock:
         proxy = CorruptingProxy(mock.gcs_port, mock.gcs_listen_port, gcs_port)

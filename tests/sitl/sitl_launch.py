@@ -24,6 +24,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from mavcommon.held_ports import HeldUdpPort
+
 #: The unprivileged user the simulators run as when the suite runs as root.
 SITL_USER = "sitl"
 #: Seconds a stopped simulator gets between SIGTERM and SIGKILL.
@@ -42,6 +44,8 @@ class Sitl:
     log: Path
     connect: str
     port: int
+    #: the holder of ``port`` while the simulator runs (None: a fixed port it binds itself)
+    held: HeldUdpPort | None = None
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -60,6 +64,8 @@ class Sitl:
                     break
                 except subprocess.TimeoutExpired:
                     continue
+        if self.held is not None:
+            self.held.close()
         shutil.rmtree(self.workdir, ignore_errors=True)
 
     def log_text(self) -> str:
@@ -74,13 +80,6 @@ def udp_port_free(port: int) -> bool:
         except OSError:
             return False
     return True
-
-
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 free at the time of the call."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _user_prefix() -> tuple[list[str], int | None, int | None]:
@@ -142,7 +141,9 @@ def start_arducopter(binary: Path, defaults: Path, log_dir: Path,
     client to a free loopback port (the station listens there: ``udpin:127.0.0.1:PORT``),
     SERIAL1/2 off. Its parent is a shell of the same user that waits for it (ArduPilot SITL
     exits when it cannot signal its parent)."""
-    port = free_udp_port()
+    held = HeldUdpPort()  # held while it runs: the station's udpin binds beside the holder
+    held.park()
+    port = held.port
     prefix, uid, gid = _user_prefix()
     wd = _workdir("arducopter", uid, gid)
     cmd = [*prefix, "bash", "-c",
@@ -151,8 +152,12 @@ def start_arducopter(binary: Path, defaults: Path, log_dir: Path,
            "-I0", "--home", f"{home[0]},{home[1]},{home[2]},0",
            "--serial0", f"udpclient:127.0.0.1:{port}", "--serial1", "none", "--serial2", "none"]
     log = log_dir / "arducopter.log"
-    return Sitl(_spawn(cmd, wd, log, dict(os.environ)), wd, log,
-                f"udpin:127.0.0.1:{port}", port)
+    try:
+        proc = _spawn(cmd, wd, log, dict(os.environ))
+    except BaseException:
+        held.close()
+        raise
+    return Sitl(proc, wd, log, f"udpin:127.0.0.1:{port}", port, held)
 
 
 def wait_log(sitl: Sitl, needle: str, timeout_s: float) -> float:

@@ -9,18 +9,26 @@ from pathlib import Path
 
 import pytest
 
-from sitl_mock.launcher import _option_args, free_udp_ports
+from mavcommon.held_ports import hold_udp_ports
+from sitl_mock.launcher import _option_args
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    """The mock on free ports (sending nowhere anyone listens), for 0.1 s of wall time."""
-    a, b = free_udp_ports(2)
-    return subprocess.run([sys.executable, "-m", "sitl_mock", "--listen", "0", "--listen", "0",
-                           "--out", f"udp:127.0.0.1:{a}", "--out", f"udp:127.0.0.1:{b}",
-                           *args, "--duration", "0.1"], cwd=ROOT, capture_output=True,
-                          text=True, timeout=60)
+    """The mock on free ports (sending to held ports nobody reads), for 0.1 s of wall time."""
+    held = hold_udp_ports(2)
+    try:
+        for h in held:
+            h.park()
+        a, b = (h.port for h in held)
+        return subprocess.run([sys.executable, "-m", "sitl_mock", "--listen", "0", "--listen",
+                               "0", "--out", f"udp:127.0.0.1:{a}", "--out", f"udp:127.0.0.1:{b}",
+                               *args, "--duration", "0.1"], cwd=ROOT, capture_output=True,
+                              text=True, timeout=60)
+    finally:
+        for h in held:
+            h.close()
 
 
 @pytest.mark.parametrize(("args", "needle"), [
