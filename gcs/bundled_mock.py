@@ -137,9 +137,9 @@ class SpawnedMock:
 
 @contextlib.contextmanager
 def started_bundled(spawned: SpawnedMock) -> Iterator[BundledMock]:
-    """Wait for a :func:`spawn_bundled` mock's first HEARTBEAT (RuntimeError, with the tail
-    of its stderr, if it exits or stays silent), yield it, stop it on exit (also when the
-    wait failed)."""
+    """Wait for a :func:`spawn_bundled` mock's links and first HEARTBEAT (RuntimeError, one
+    line ending with its stderr's last, if it exits, binds nothing or stays silent), yield it,
+    stop it on exit (also when the wait failed)."""
     try:
         h = spawned.handle
         h.wait_started()

@@ -28,8 +28,8 @@ def test_a_mock_that_exits_at_start_up_is_named_with_its_stderr(tmp_path) -> Non
         with pytest.raises(MockStartError) as err:
             handle.wait_started(timeout=15.0)
         text = str(err.value)
-        assert "exited with code 2" in text
-        assert "sitl-mock stderr" in text and "nope" in text
+        assert "exited with code 2" in text and "\n" not in text  # one line says why
+        assert "its stderr ends: " in text and "nope" in text
         assert not handle.alive()
     finally:
         stop_mock(handle)
