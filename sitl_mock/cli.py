@@ -100,8 +100,8 @@ def build_parser(
     p.add_argument("--listen", action="append", metavar="[IP:]PORT",
                    help="port link i binds (repeatable; default 14580, 18570; 0 = free port)")
     p.add_argument("--ready-file", dest="ready_file", type=Path, metavar="PATH",
-                   help="once the links are bound, write their ports to PATH as JSON "
-                   "(written whole or not at all; the launcher waits for it)")
+                   help="once the links are bound, before the first frame is sent, write "
+                   "their ports to PATH as JSON (written whole or not at all)")
     p.add_argument("--bind", default="127.0.0.1",
                    help="address the links bind to (default 127.0.0.1; 0.0.0.0 only if asked)")
     p.add_argument("--sysid", type=int, default=None,
@@ -358,7 +358,8 @@ def write_ready_file(path: Path, server: MockServer, sysid: int) -> None:
     """Write ``{"pid", "sysid", "links": [{"kind", "listen": [HOST, PORT], "out": [HOST,
     PORT]}, ...]}`` (link 0 first; ``listen`` the port each link's socket is bound to, the
     kernel's choice for ``--listen 0``) to ``path``, through a temporary file renamed over it,
-    so a reader sees the whole file or none."""
+    so a reader sees the whole file or none. Called before the server sends anything: whoever
+    received a frame from it finds the file there."""
     doc = {
         "pid": os.getpid(),
         "sysid": sysid,

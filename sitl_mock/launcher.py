@@ -15,8 +15,8 @@ does all three). No port number is handed on while nobody holds it
 (:class:`mavcommon.held_ports.HeldUdpPort`) from before it starts until it is stopped, and a
 listener binds beside the holder (pymavlink's and MAVSDK's ``udpin`` set ``SO_REUSEADDR``);
 the two it listens on it binds itself on port 0 (``--listen 0``) and reports in its
-``--ready-file``. Start-up waits (bounded) for that file, then for the first HEARTBEAT; stop is
-SIGTERM, then SIGKILL.
+``--ready-file`` (written before it sends anything). Start-up waits (bounded) for the first
+HEARTBEAT, then reads that file; stop is SIGTERM, then SIGKILL.
 """
 
 from __future__ import annotations
@@ -86,19 +86,23 @@ class MockHandle:
     ready_file: Path | None = None
 
     def wait_started(self, timeout: float = 15.0, stop_timeout: float = 5.0) -> None:
-        """Wait (at most ``timeout`` wall s in all) for the process's ready file, then for its
-        first HEARTBEAT on its GCS link; returns at once once started. MockStartError (one
-        line, with the last line of its stderr) if it exits, binds nothing or stays silent
-        (the process is stopped then)."""
+        """Wait (at most ``timeout`` wall s) for the process's first HEARTBEAT on its GCS link,
+        then read the ports it bound from its ready file; returns at once once started.
+        MockStartError (one line, with the last line of its stderr) if it exits, binds nothing
+        or stays silent (the process is stopped then)."""
         sock, self.hb_sock = self.hb_sock, None
         if sock is None:
             return
-        deadline = time.monotonic() + timeout
         try:
+            # the mock writes its ready file before it sends anything: once a HEARTBEAT came,
+            # the file is there (no polling for it)
+            if not _wait_heartbeat(sock, self.process, time.monotonic() + timeout, self.key):
+                raise _start_failure(self.process, self.ready_file, self.gcs_port, timeout)
             if self.ready_file is not None:
-                (_, api), (_, gcs) = _wait_ready(self.ready_file, self.process, deadline, timeout)
-                self.api_listen_port, self.gcs_listen_port = api, gcs
-            _wait_heartbeat(sock, self.process, deadline, timeout, self.key)
+                ports = _read_ready(self.ready_file)
+                if ports is None:
+                    raise MockStartError("sitl-mock sent a HEARTBEAT but wrote no ready file")
+                (_, self.api_listen_port), (_, self.gcs_listen_port) = ports
         except MockStartError as exc:
             self.stop(stop_timeout)
             raise MockStartError(f"{exc}; its stderr ends: {_last_line(self.read_stderr())}"
@@ -212,44 +216,39 @@ def _read_ready(path: Path) -> list[tuple[str, int]] | None:
     return out
 
 
-def _wait_ready(path: Path, proc: subprocess.Popen, deadline: float,
-                timeout_s: float) -> list[tuple[str, int]]:
-    """Poll for the ready file until ``deadline`` (monotonic s; ``timeout_s`` for the error)."""
-    while True:
-        ports = _read_ready(path)
-        if ports is not None:
-            return ports
-        if proc.poll() is not None:
-            raise MockStartError(f"sitl-mock exited with code {proc.returncode} before "
-                                 "binding its links")
-        if time.monotonic() >= deadline:
-            raise MockStartError("sitl-mock bound no links (no ready file) within the start "
-                                 "timeout")
-        time.sleep(0.02)
-
-
 def _wait_heartbeat(sock: socket.socket, proc: subprocess.Popen, deadline: float,
-                    timeout_s: float, key: bytes | None) -> None:
-    """Read ``sock`` until a HEARTBEAT parses there or ``deadline`` (monotonic s;
-    ``timeout_s`` for the error)."""
+                    key: bytes | None) -> bool:
+    """Read ``sock`` until a HEARTBEAT parses there (True), the process exits or ``deadline``
+    (monotonic s) passes (False)."""
     sock.settimeout(0.2)
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
     if key is not None:
         parser.signing.secret_key = key
         parser.signing.allow_unsigned_callback = lambda _m, _i: True
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise MockStartError(f"sitl-mock exited with code {proc.returncode} at start-up")
+    while time.monotonic() < deadline and proc.poll() is None:
         try:
             data, _ = sock.recvfrom(65535)
         except TimeoutError:
             continue
         for m in parser.parse_buffer(data) or []:
             if m.get_type() == "HEARTBEAT":
-                return
-    raise MockStartError(f"no HEARTBEAT from sitl-mock on port {sock.getsockname()[1]} "
-                         f"within {timeout_s:g} s")
+                return True
+    return False
+
+
+def _start_failure(proc: subprocess.Popen, ready: Path | None, port: int,
+                   timeout_s: float) -> MockStartError:
+    """Why a start sent no HEARTBEAT to ``port`` within ``timeout_s``: exited before or after
+    binding its links (its ready file written or not), bound none, or silent."""
+    bound = ready is None or _read_ready(ready) is not None
+    if proc.poll() is not None:
+        when = "at start-up" if bound else "before binding its links"
+        return MockStartError(f"sitl-mock exited with code {proc.returncode} {when}")
+    if not bound:
+        return MockStartError(f"sitl-mock bound no links (wrote no ready file) within "
+                              f"{timeout_s:g} s")
+    return MockStartError(f"no HEARTBEAT from sitl-mock on port {port} within {timeout_s:g} s")
 
 
 def check_options(**options: Any) -> None:
@@ -312,8 +311,8 @@ def spawn_mock(**options: Any) -> MockHandle:
 def running_mock(
     start_timeout: float = 15.0, stop_timeout: float = 5.0, **options: Any
 ) -> Iterator[MockHandle]:
-    """Start ``python -m sitl_mock`` on loopback ports (module docstring), wait for its
-    links (its ready file) and its first HEARTBEAT, both within ``start_timeout`` s, yield a
+    """Start ``python -m sitl_mock`` on loopback ports (module docstring), wait (at most
+    ``start_timeout`` s) for its first HEARTBEAT and read the ports it bound, yield a
     :class:`MockHandle`, stop it (SIGTERM then SIGKILL) on exit.
 
     ``options`` are CLI options with underscores (``speed=10``, ``latency_ms=20``,
