@@ -78,9 +78,11 @@ def test_every_record_is_complete_and_its_own(
         soak: tuple[subprocess.CompletedProcess[str], Path]) -> None:
     """Each flight's directory is complete (checked again here from the files), and the kept
     link's counters and tlog are per flight: the hover flights sent as many setpoints and
-    grants and logged as many frames (to 1 %: each starts at another vehicle time, so its
-    control grid may fall one period differently), where counts from the link's start would
-    grow flight by flight."""
+    grants and logged as many frames, to 10 %, where counts from the link's start would double
+    by the second hover flight. Not closer: each flight starts at another vehicle time, so the
+    OFFBOARD switch before tracking, which waits for the vehicle's 1 Hz HEARTBEAT to confirm it,
+    may stream one second longer (measured: setpoints 398 and 378, 5 %; grants 870 and 848;
+    frames 5,088 and 4,902)."""
     _, out = soak
     s = json.loads((out / "soak.json").read_text())
     checks = [check_record(out / f["run_dir"]) for f in s["flights"]]
@@ -91,7 +93,7 @@ def test_every_record_is_complete_and_its_own(
               if f["mission"] == "hover"]
     for counts in ([x["setpoints_sent"] for x in hover], [x["lockstep_grants"] for x in hover],
                    frames):
-        assert max(counts) - min(counts) <= 0.01 * max(counts), counts
+        assert max(counts) <= 1.1 * min(counts), counts
     mock = json.loads((out / "mock" / "summary.json").read_text())
     assert (mock["arms"], mock["disarms"], mock["failsafes"]) == (FLIGHTS, FLIGHTS, [])
 
