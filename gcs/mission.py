@@ -210,6 +210,9 @@ class ControllerSection(StrictModel):
     disturbance_estimate: bool = True  # wind observer -> NmpcController.step(wind_enu=)
     disturbance_time_constant: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 1.5
     delay_compensation: bool | None = None  # None: on when [vehicle] delay > 0
+    # the reported velocity held to the reported position (controller.velocity_bias)
+    velocity_bias_estimate: bool = False
+    velocity_bias_time_constant: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 2.0
 
     @field_validator("Q")
     @classmethod
@@ -255,7 +258,8 @@ class ControllerSection(StrictModel):
 
 #: [controller] keys of the station's tracking loop (``gcs.engine.tracking``), not NmpcConfig's
 STATION_KEYS = frozenset({"disturbance_estimate", "disturbance_time_constant",
-                          "delay_compensation"})
+                          "delay_compensation", "velocity_bias_estimate",
+                          "velocity_bias_time_constant"})
 #: [controller] keys :meth:`ControllerSection.to_config` maps onto differently named fields
 _RENAMED = frozenset({"horizon", "alpha1", "alpha2", "deadline_ms"})
 
@@ -365,6 +369,10 @@ class EstimationSpec:
     disturbance_estimate: bool = True
     disturbance_time_constant_s: float = 1.5
     delay_s: float = 0.0  # s the measured state is predicted forward (0: no compensation)
+    #: hold the reported velocity to the reported position (controller.velocity_bias), with
+    #: this time constant (s)
+    velocity_bias_estimate: bool = False
+    velocity_bias_time_constant_s: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -586,7 +594,8 @@ def _estimation(doc: MissionFile, path: Path) -> EstimationSpec:
             "true needs a transport delay: set [vehicle] delay > 0 s (gcs identify --delay)",
         )
     return EstimationSpec(c.disturbance_estimate, float(c.disturbance_time_constant),
-                          delay if comp else 0.0)
+                          delay if comp else 0.0, c.velocity_bias_estimate,
+                          float(c.velocity_bias_time_constant))
 
 
 def load_mission(path: str | Path, origin: GeoPoint | None = None) -> Mission:

@@ -1,8 +1,9 @@
 """Estimation around the NMPC of one tracking loop (:mod:`gcs.engine.tracking`): the wind
 observer (``controller.disturbance``) fed every measured state and the input the vehicle
-applied, and the delay compensation (``controller.delay``) that predicts the measured state
-over the vehicle's delay with the commands already sent. The mission's ``[controller]`` keys
-(:class:`gcs.mission.EstimationSpec`) say which run."""
+applied, the delay compensation (``controller.delay``) that predicts the measured state
+over the vehicle's delay with the commands already sent, and (``velocity_bias_estimate``) the
+reported velocity held to the reported position first (``controller.velocity_bias``). The
+mission's ``[controller]`` keys (:class:`gcs.mission.EstimationSpec`) say which run."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from controller.delay import DelayCompensator, InputHistory
 from controller.disturbance import DisturbanceObserver
 from controller.model import QuadModel
 from controller.simulate import Controller
+from controller.velocity_bias import VelocityBiasObserver
 from gcs.mission import EstimationSpec
 
 
@@ -55,6 +57,8 @@ class LoopEstimator:
         self.history = self.comp.history if self.comp is not None else InputHistory()
         self._t_prev: float | None = None
         self._t_sent: float | None = None
+        self.velocity_bias = (VelocityBiasObserver(spec.velocity_bias_time_constant_s)
+                              if spec.velocity_bias_estimate else None)
 
     @property
     def wind(self) -> np.ndarray | None:
@@ -66,6 +70,14 @@ class LoopEstimator:
         since the last state the observer saw before tracking."""
         if u is not None:
             self.sent(t if self._t_prev is None else min(t, self._t_prev), u)
+
+    def consistent(self, t: float, x: np.ndarray) -> np.ndarray:
+        """``x`` measured at ``t`` with its velocity held to its position (the velocity-bias
+        observer updated; ``x`` itself when that is off)."""
+        if self.velocity_bias is None:
+            return x
+        self.velocity_bias.update(float(t), x)
+        return self.velocity_bias.correct(x)
 
     def observe(self, t: float, x: np.ndarray) -> np.ndarray | None:
         """Update the observer with the state ``x`` measured at ``t``; the estimate (or None).
@@ -94,4 +106,6 @@ class LoopEstimator:
         """A pause: forget the interval (the estimate is kept)."""
         if self.observer is not None:
             self.observer.reset(self.observer.estimate)
+        if self.velocity_bias is not None:
+            self.velocity_bias.reset()
         self._t_prev = None

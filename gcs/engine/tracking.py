@@ -524,6 +524,7 @@ class Tracker:
         proc, est = self.proc, self.estimator
         t_solve0 = time.monotonic()
         try:
+            x = est.consistent(t_meas, x)
             wind = est.observe(t_meas, x)
             x_solve = est.predict(t_meas, x)
             t_solve = t_nom + est.delay_s if est.comp is not None else t_nom
