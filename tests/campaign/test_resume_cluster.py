@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import RAY_BIN, REPO, ray_stop_force, write_spec
+from conftest import RAY_BIN, REPO, kill_ray_under, ray_pids_under, write_spec
 
 from campaign.runner import run_campaign
 from campaign.spec import load_spec
@@ -61,7 +61,7 @@ RESUME_TRIALS = 40
 
 
 @pytest.mark.slow
-def test_resume_after_kill(tmp_path: Path) -> None:
+def test_resume_after_kill(tmp_path: Path, private_ray_tmp: Path) -> None:
     spec = write_spec(tmp_path, SPEC.replace("trials = 10", f"trials = {RESUME_TRIALS}"))
     out = tmp_path / "o"
     cmd = [sys.executable, "-m", "gcs.cli", "campaign", str(spec), "--out", str(out),
@@ -77,7 +77,7 @@ def test_resume_after_kill(tmp_path: Path) -> None:
     finally:
         os.killpg(proc.pid, signal.SIGKILL)  # driver and its local Ray, no clean-up
         proc.wait(timeout=30)
-        ray_stop_force()
+        kill_ray_under(private_ray_tmp)  # any of its Ray that left the process group
     first = {r["trial_id"]: r for r in read_rows(db)}
     assert 3 <= len(first) < RESUME_TRIALS, "killed before the end"
     # a new run into the same directory without --resume is refused (exit 2)
@@ -107,7 +107,7 @@ def _free_port() -> int:
 
 
 @pytest.mark.slow
-def test_cluster_table_equals_local_table(tmp_path: Path) -> None:
+def test_cluster_table_equals_local_table(tmp_path: Path, private_ray_tmp: Path) -> None:
     spec = load_spec(write_spec(tmp_path, SPEC.replace("trials = 10", "trials = 4")))
     local = run_campaign(spec, tmp_path / "local", workers=2, show_progress=False)
     port = _free_port()
@@ -116,10 +116,11 @@ def test_cluster_table_equals_local_table(tmp_path: Path) -> None:
                         "--node-ip-address=127.0.0.1", "--include-dashboard=false",
                         "--disable-usage-stats"],
                        env=_env(), check=True, capture_output=True, timeout=120)
+        assert ray_pids_under(private_ray_tmp), "the cluster runs under the test's own dir"
         cl = run_campaign(spec, tmp_path / "cluster", workers=2, address=f"127.0.0.1:{port}",
                           show_progress=False)
     finally:
-        ray_stop_force()
+        kill_ray_under(private_ray_tmp)  # `ray stop` would end every Ray on the machine
     assert cl.workers == 2 and cl.errored == 0 and cl.trials == 4
     def strip(rows: list[dict]) -> list[dict]:
         return [{k: v for k, v in r.items() if k not in NON_DETERMINISTIC} for r in rows]
