@@ -62,7 +62,7 @@ WALLCLOCK_FILES = {
     "tests/campaign/test_runner.py",
 }
 #: Of those, the ones that take most of a core for their whole length (a Textual app drawing
-#: at 20 Hz, a browser, a Ray cluster): one xdist group, so no two of them run at once.
+#: at 20 Hz, a browser): one xdist group, so no two of them run at once.
 HEAVY_FILES = {
     "tests/gcs/test_engine_run_cmd.py",
     "tests/gcs/test_fleet_tui.py",
@@ -70,6 +70,11 @@ HEAVY_FILES = {
     "tests/gcs/test_web_browser.py",
     "tests/gcs/test_web_station.py",
     "tests/integration/test_tui_tmux.py",
+}
+#: The tests that start a Ray instance: one xdist group of their own (in either part), so one
+#: Ray starts at a time. Each ends only its own Ray (``ray.shutdown()``, or by pid under its
+#: own RAY_TMPDIR: tests/campaign/conftest.py), so they may run beside the heavy group.
+RAY_FILES = {
     "tests/campaign/test_runner.py",
     "tests/campaign/test_resume_cluster.py",
 }
@@ -77,13 +82,15 @@ HEAVY_FILES = {
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Mark the wall-clock files' tests ``wallclock`` (but those marked ``cpu_paced``); put the
-    heavy ones in one xdist group."""
+    heavy ones in one xdist group and the Ray ones in another."""
     for item in items:
         path = item.nodeid.split("::", 1)[0]
         if path in WALLCLOCK_FILES and item.get_closest_marker("cpu_paced") is None:
             item.add_marker(pytest.mark.wallclock)
         if path in HEAVY_FILES:
             item.add_marker(pytest.mark.xdist_group("heavy"))
+        elif path in RAY_FILES:
+            item.add_marker(pytest.mark.xdist_group("ray"))
 
 
 if os.environ.get("GCS_TEST_CPU_LOG"):  # per-test CPU (this process + reaped children), s
