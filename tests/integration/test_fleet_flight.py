@@ -55,15 +55,29 @@ def _min_separation(run_dir: Path, fleet) -> dict[str, float]:
 
 
 def _fly(tmp_path: Path, name: str, avoidance: bool):
-    text = (ROOT / "fleets" / f"{name}.toml").read_text()
+    """fleets/NAME.toml (with ``avoidance = false`` added when not ``avoidance``) flown in
+    lockstep into ``tmp_path/run``: the fleet, the result, summary.json, the tlogs' minima."""
+    path = ROOT / "fleets" / f"{name}.toml"
     if not avoidance:
-        text = text.replace("[fleet]\n", "[fleet]\navoidance = false\n", 1)
-    path = tmp_path / f"{name}.toml"
-    path.write_text(text)
+        text = path.read_text().replace("[fleet]\n", "[fleet]\navoidance = false\n", 1)
+        path = tmp_path / f"{name}.toml"
+        path.write_text(text)
     fleet = load_fleet(path)
     res = run_fleet(fleet, tmp_path / "run", lockstep=True)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     return fleet, res, summary, _min_separation(tmp_path / "run", fleet)
+
+
+#: the tests that read the swap fleet's flight with the term on: one worker, so one flight
+SWAP_GROUP = pytest.mark.xdist_group("fleet_swap")
+
+
+@pytest.fixture(scope="module")
+def swap_flown(tmp_path_factory: pytest.TempPathFactory):
+    """fleets/swap.toml flown once in lockstep with the cross-vehicle term on (:func:`_fly`):
+    the separation test's swap case checks it, and it is the first of the two flights the
+    fly-twice test compares. Its tests are in :data:`SWAP_GROUP`."""
+    return _fly(tmp_path_factory.mktemp("swap"), "swap", avoidance=True)
 
 
 def _check_summary(summary: dict, fleet, seps: dict[str, float]) -> None:
@@ -76,9 +90,17 @@ def _check_summary(summary: dict, fleet, seps: dict[str, float]) -> None:
     assert summary["min_separation_m"] == pytest.approx(min(seps.values()), abs=3e-2)
 
 
-@pytest.mark.parametrize("name", ["swap", "four_cross", "shared_obstacle"])
-def test_fleet_keeps_its_separation(tmp_path: Path, name: str) -> None:
-    fleet, res, summary, seps = _fly(tmp_path, name, avoidance=True)
+@pytest.mark.parametrize(
+    "name", [pytest.param("swap", marks=SWAP_GROUP), "four_cross", "shared_obstacle"]
+)
+def test_fleet_keeps_its_separation(
+    tmp_path: Path, name: str, request: pytest.FixtureRequest
+) -> None:
+    if name == "swap":
+        fleet, res, summary, seps = request.getfixturevalue("swap_flown")
+    else:
+        fleet, res, summary, seps = _fly(tmp_path, name, avoidance=True)
+    run = res.run_dir
     # the references themselves collide: only the cross-vehicle term separates the vehicles
     assert min(ap.min_m for ap in reference_separation(fleet)) < fleet.min_separation
     _check_summary(summary, fleet, seps)
@@ -90,21 +112,21 @@ def test_fleet_keeps_its_separation(tmp_path: Path, name: str) -> None:
     for v in fleet.vehicles:
         vs = summary["vehicles"][v.name]
         assert vs["result"] == "completed", (v.name, vs["reason"])
-        control = (tmp_path / "run" / v.name / "control.csv").read_text()
+        control = (run / v.name / "control.csv").read_text()
         # control.csv marks the NMPC steps the guard changed (its fallbacks are counted too)
         assert control.count("+guarded") <= guarded[v.name]
     assert res.exit_code == 0, summary["reason"]
     if name == "swap":  # gcs report draws the fleet on one top view
         from gcs.fleet.report import make_fleet_report
 
-        md = make_fleet_report(tmp_path / "run").read_text()
-        assert (tmp_path / "run" / "fleet_top_view.png").stat().st_size > 10_000
+        md = make_fleet_report(run).read_text()
+        assert (run / "fleet_top_view.png").stat().st_size > 10_000
         # the report prints the fleet summary's figure (the monitor's samples)
         assert f"| a-b | {summary['pairs']['a-b']:.3f} | ok |" in md
         row = next(line for line in md.splitlines() if line.startswith("| [a](a/report.md)"))
         assert row.startswith(f"| [a](a/report.md) | completed | {summary['rmse_m']['a']:.3f} |")
         assert row.endswith(f"| {summary['guarded_steps']['a']} |")
-        assert (tmp_path / "run" / "a" / "report.md").exists()
+        assert (run / "a" / "report.md").exists()
 
 
 @pytest.mark.parametrize("name", ["swap", "four_cross"])
@@ -167,17 +189,17 @@ def test_a_px4_and_an_ardupilot_vehicle_fly_one_fleet(tmp_path: Path) -> None:
                           "b": mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA}
 
 
-def test_a_fleet_in_lockstep_flies_the_same_twice(tmp_path: Path) -> None:
-    """Every vehicle's world on one fleet clock: the same fleet flown twice gives every
-    vehicle the same record (gcs.testing.compare_flights) and the same separation."""
+@SWAP_GROUP
+def test_a_fleet_in_lockstep_flies_the_same_twice(tmp_path: Path, swap_flown) -> None:
+    """Every vehicle's world on one fleet clock: the same fleet flown twice (the first flight
+    is :func:`swap_flown`) gives every vehicle the same record (gcs.testing.compare_flights)
+    and the same separation."""
     from gcs.testing import compare_flights
 
-    fleet = load_fleet(ROOT / "fleets" / "swap.toml")
-    runs = []
-    for k in (1, 2):
-        res = run_fleet(fleet, tmp_path / f"run{k}", lockstep=True)
+    fleet, first, _, _ = swap_flown
+    runs = [first, run_fleet(fleet, tmp_path / "run2", lockstep=True)]
+    for res in runs:
         assert res.exit_code == 0, res.summary["reason"]
-        runs.append(res)
     for v in fleet.vehicles:
         assert compare_flights(runs[0].run_dir / v.name, runs[1].run_dir / v.name) == []
     assert runs[0].summary["pairs"] == runs[1].summary["pairs"]
