@@ -51,6 +51,9 @@ PROBE_WALL_S = 1.0
 #: Unix time (s) at vehicle time 0 in lockstep (SYSTEM_TIME, the log): 2026-01-01T00:00:00Z,
 #: fixed so that two lockstep flights send the same payloads
 LOCKSTEP_EPOCH_S = 1767225600.0
+#: every STATUSTEXT the lockstep mock sends on the wall clock (the halt notice, the station
+#: gone) starts with this: a station never counts such a frame as caused by a grant
+NOTICE_PREFIX = "Lockstep: "
 #: the seed of a lockstep mock started without --seed (a flight is a function of the seed)
 DEFAULT_LOCKSTEP_SEED = 0
 

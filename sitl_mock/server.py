@@ -532,7 +532,8 @@ class MockServer:
         halted = now - self.ls_halt_wall
         if halted > LS.HALT_NOTICE_WALL_S and not self.ls_noticed:
             self.ls_noticed = True
-            text = f"Lockstep: no tick for {halted:.0f} s; world held at t={self.vehicle.t:.2f}"
+            text = (f"{LS.NOTICE_PREFIX}no tick for {halted:.0f} s; world held at "
+                    f"t={self.vehicle.t:.2f}")
             self.vehicle.say(V.SEV_WARNING, text)
             self.send_statustexts()
             print(f"sitl-mock: {text}", file=sys.stderr, flush=True)
@@ -546,7 +547,7 @@ class MockServer:
         then fire in vehicle time)."""
         self.lockstep = False
         self._ls_gone_t = round(float(self.vehicle.t), 3)
-        text = f"Lockstep: station gone at t={self.vehicle.t:.2f}; wall clock now"
+        text = f"{LS.NOTICE_PREFIX}station gone at t={self.vehicle.t:.2f}; wall clock now"
         self.count("lockstep_station_gone")
         self.vehicle.say(V.SEV_WARNING, text)
         self.send_statustexts()

@@ -24,6 +24,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 #: the wire's names (the same as sitl_mock.lockstep's; not imported: the station does not
 #: depend on the mock)
@@ -31,6 +32,8 @@ GRANT_NAME = b"LOCKSTEP"
 STATE_GRANT_NAME = b"LOCKSTEP_P"
 REPLY_NAME = "LOCKSTEP"
 ADVERT_VALUE = -1
+#: the start of every STATUSTEXT a lockstep mock sends on the wall clock (halt notice, ...)
+NOTICE_PREFIX = "Lockstep: "
 #: vehicle ms one grant advances when the waiter names no time of its own
 QUANTUM_MS = 20.0
 #: wall seconds without a reply before the vehicle counts as dead
@@ -85,10 +88,27 @@ class LockstepClock:
                 self._cond.notify_all()
 
     def awaiting_reply(self) -> bool:
-        """A grant was sent whose reply has not arrived yet: what the vehicle sends now was
-        caused by the grants (the receive thread reads this before it handles each frame,
-        so the reply itself still counts)."""
-        return self._replied < self._seq
+        """A grant after the first was sent whose reply has not arrived yet: what the vehicle
+        sends now was caused by the grants (the receive thread reads this before it handles
+        each frame, so the reply itself still counts). Until the first grant's reply it is
+        False: an advertisement the vehicle sent on the wall clock just before that grant
+        reached it arrives in that window, indistinguishable from the world's t = 0 frames,
+        so neither is the flight's (the same frames every run; docs/lockstep.md)."""
+        return 1 <= self._replied < self._seq
+
+    def caused(self, msg: Any) -> bool:
+        """``msg`` (a received frame) belongs to the flight: it arrived while a grant awaits
+        its reply (:meth:`awaiting_reply`) and is no wall-timed notice of the vehicle (a
+        STATUSTEXT starting :data:`NOTICE_PREFIX`: sent while the world was halted, it can
+        sit in the socket until after the station's next grant left)."""
+        if not self.awaiting_reply():
+            return False
+        if msg.get_type() == "STATUSTEXT":
+            text = getattr(msg, "text", "")
+            if isinstance(text, bytes):
+                text = text.decode("utf-8", "replace")
+            return not str(text).startswith(NOTICE_PREFIX)
+        return True
 
     def sent(self) -> None:
         """The link sent a frame (answers to it may follow)."""

@@ -87,7 +87,7 @@ class MavTransport:
         #: when set, a received frame goes into the tlog only while this returns True (a
         #: lockstep link: while a grant awaits its reply, so the tlog holds exactly the
         #: frames the grants caused, never a wall-timed one such as a halt notice)
-        self.tlog_gate: Callable[[], bool] | None = None
+        self.tlog_gate: Callable[[Any], bool] | None = None
         #: frames received while the gate was closed (wall-timed: no grant caused them)
         self.ungated_frames = 0
         self._hb_stop = threading.Event()
@@ -212,7 +212,7 @@ class MavTransport:
                 continue
             now = time.monotonic()
             gate = self.tlog_gate
-            caused = gate is None or gate()
+            caused = gate is None or gate(msg)
             if not caused:
                 self.ungated_frames += 1
             if (self.tlog is not None and self.tlog_enabled and msg.get_type() != "BAD_DATA"

@@ -68,7 +68,7 @@ class LockstepMixin:
         tr = self._transport
         tr.stop_heartbeats()
         clock = LockstepClock(self._send_grant, tr.send_heartbeat)
-        tr.tlog_gate = clock.awaiting_reply  # the flight's traffic: what the grants caused
+        tr.tlog_gate = clock.caused  # the flight's traffic: what the grants caused
         tr.tlog_enabled = True
         with tr.send_lock:
             tr.hold_frames()
