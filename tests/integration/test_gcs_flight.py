@@ -319,7 +319,8 @@ BROKEN = {
         lambda t: t.replace("u_max = [1.0, 1.0, 1.0, 1.0]", "u_max = [1.0, 1.0, 0.0, 1.0]"),
         "vehicle.u_max",
     ),
-    "r_not_pd": (lambda t: t.replace("R = 0.1", "R = [0.1, 0.1, -1.0, 0.1]"), "controller.R"),
+    "r_not_pd": (lambda t: t.replace("R = [1.0, 1.0, 1.0, 0.1]", "R = [1.0, 1.0, -1.0, 0.1]"),
+                 "controller.R"),
     "deadline_over_delta": (
         lambda t: t.replace("deadline_ms = 25.0", "deadline_ms = 80.0"),
         "controller",
