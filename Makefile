@@ -27,19 +27,14 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
-# the suite in two parts side by side (docs/testing.md): the wall-clock tests on three workers
-# at normal priority, the heavy ones of those one at a time; beside them the CPU-paced rest
-# (lockstep flights, unit tests) on three workers at nice 19, which takes only the CPU the
-# wall-clock tests leave. Part 1's report is printed after part 2's; either failing fails.
+# the suite in two parts, one after the other (docs/testing.md): the CPU-paced tests (lockstep
+# flights, unit tests) on three workers, then the wall-clock tests on two, the heavy ones of
+# those one at a time. (Side by side was faster, ~11 min, but a wall-clock take-off lost its
+# OFFBOARD to the load once in two fresh-clone runs: docs/testing.md.)
 test: $(STAMP)
 	$(BIN)/ruff check .
-	@log=$$(mktemp); \
-	nice -n 19 $(BIN)/python -m pytest -p no:cacheprovider -q -ra -n 3 --dist loadgroup \
-		-m "not wallclock" --durations=10 >$$log 2>&1 & p1=$$!; \
-	echo "part 1 (not wallclock, nice 19, pid $$p1) runs beside part 2; its report follows"; \
-	$(BIN)/python -m pytest -q -ra -n 3 --dist loadgroup -m wallclock --durations=10; r2=$$?; \
-	wait $$p1; r1=$$?; echo "---- part 1 (not wallclock)"; cat $$log; rm -f $$log; \
-	echo "part 1: exit $$r1; part 2 (wallclock): exit $$r2"; test $$r1 -eq 0 && test $$r2 -eq 0
+	$(BIN)/python -m pytest -p no:cacheprovider -q -ra -n 3 --dist loadgroup -m "not wallclock" --durations=10
+	$(BIN)/python -m pytest -q -ra -n 2 --dist loadgroup -m wallclock --durations=10
 
 # opt-in: real SITL builds (PX4_SITL_DIR; ARDUPILOT_SITL + ARDUPILOT_DEFAULTS), docs/sitl.md
 test-sitl: $(STAMP)
