@@ -146,7 +146,9 @@ def test_each_flight_is_freed_before_the_next_one(tmp_path: Path) -> None:
     res = run_soak(SoakConfig(missions=(ROOT / "missions" / "hover.toml",), out=tmp_path / "s",
                               flights=2, lockstep=True), on_flight=after)
     assert [(f.result, f.within_limits) for f in res.flights] == [("completed", True)] * 2
-    assert seen == [before, before]
+    # none of the soak's sessions is left; an earlier test's, still held, may have been frozen
+    # by the settling (gc.get_objects does not list frozen objects): at most ``before``
+    assert all(n <= before for n in seen), (seen, before)
     assert all(f.settle_ms > 0.0 for f in res.flights)
     assert gc.get_freeze_count() == 0
 
